@@ -1,0 +1,143 @@
+"""Benchmarks, reported as ratios against a baseline timed in the same process.
+
+`bench_env`: env steps per second of the single env and the VectorEnv (B = 1, 16, 64) on
+env1 and env2, against a bare MuJoCo loop on the same compiled model (`substeps` x
+`mj_step` on one MjData, one thread) timed in the same run; `overhead_ratio` is
+physics rate / env rate (1.0 = the env costs no more than its bare physics; below 1.0 the
+VectorEnv's thread pool beats the single-threaded bare loop). Reset cost is the mean time of
+a reset that changes the task.
+"""
+
+from __future__ import annotations
+
+import os
+import platform
+import resource
+import time
+
+import mujoco
+import numpy as np
+
+from cmaml_ros.env.config import suite_config
+from cmaml_ros.env.model import compiled_model
+from cmaml_ros.env.point_goal import PointGoalEnv, VectorEnv
+from cmaml_ros.env.tasks import task_suite
+
+
+def _rss_mb() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def bare_physics_steps_per_s(suite: str, seconds: float) -> float:
+    """Env-step rate of a bare loop: substeps x mj_step on one MjData of the same model."""
+    cfg = suite_config(suite)
+    model, _index = compiled_model(cfg)
+    data = mujoco.MjData(model)
+    layout_env = PointGoalEnv(cfg)
+    layout_env.reset(options={"task": task_suite(cfg).seeds[0]})
+    mujoco.mj_setState(model, data, layout_env.world._state[0], mujoco.mjtState.mjSTATE_FULLPHYSICS)
+    data.ctrl[:] = [0.6, 0.2]
+    n_sub = cfg.substeps
+    steps = 0
+    t0 = time.perf_counter()
+    while True:
+        for _ in range(200):
+            for _ in range(n_sub):
+                mujoco.mj_step(model, data)
+        steps += 200
+        dt = time.perf_counter() - t0
+        if dt >= seconds:
+            return steps / dt
+
+
+def _time_steps(step, actions: np.ndarray, batch: int, seconds: float) -> float:
+    n = 0
+    t0 = time.perf_counter()
+    while True:
+        for a in actions:
+            step(a)
+        n += len(actions) * batch
+        dt = time.perf_counter() - t0
+        if dt >= seconds:
+            return n / dt
+
+
+def bench_env(quick: bool = False) -> dict:
+    seconds = 0.5 if quick else 2.0
+    rng = np.random.default_rng(0)
+    results = []
+    for suite in ("env1", "env2"):
+        ts = task_suite(suite)
+        physics = bare_physics_steps_per_s(suite, seconds)
+        # Single env through the Gymnasium API.
+        env = PointGoalEnv(suite)
+        env.reset(seed=0, options={"task": ts.seeds[0]})
+        acts = rng.uniform(-1, 1, size=(250, 2))
+
+        def single_step(a, env=env):
+            _, _, term, trunc, _ = env.step(a)
+            if term or trunc:
+                env.reset()
+
+        rate = _time_steps(single_step, acts, 1, seconds)
+        reset_ms = _reset_ms(env, ts.seeds)
+        results.append(_row(suite, "single", 1, 1, rate, physics, reset_ms))
+        env.close()
+        for batch in (1, 16, 64):
+            venv = VectorEnv(suite, batch, tasks=[ts.seeds[i % ts.count] for i in range(batch)])
+            venv.reset(seed=0)
+            acts = rng.uniform(-1, 1, size=(max(20, 2000 // batch), batch, 2))
+            rate = _time_steps(venv.step, acts, batch, seconds)
+            results.append(
+                _row(suite, "vector", batch, venv.world.nthread, rate, physics, reset_ms)
+            )
+            venv.close()
+    return {
+        "benchmark": "env",
+        "machine": f"{platform.machine()}, {len(os.sched_getaffinity(0))} cpus",
+        "mujoco": mujoco.__version__,
+        "results": results,
+        "rss_mb": round(_rss_mb(), 1),
+    }
+
+
+def _reset_ms(env: PointGoalEnv, seeds) -> float:
+    for s in seeds:  # warm the layout cache (first use of a seed samples its layout once)
+        env.reset(options={"task": s})
+    t0 = time.perf_counter()
+    n = 0
+    for _ in range(5):
+        for s in seeds:
+            env.reset(options={"task": s})
+            n += 1
+    return (time.perf_counter() - t0) / n * 1e3
+
+
+def _row(suite, kind, batch, nthread, rate, physics, reset_ms) -> dict:
+    return {
+        "suite": suite,
+        "kind": kind,
+        "batch": batch,
+        "nthread": nthread,
+        "env_steps_per_s": round(rate, 1),
+        "physics_steps_per_s": round(physics, 1),
+        "overhead_ratio": round(physics / rate, 3),
+        "reset_ms": round(reset_ms, 4),
+    }
+
+
+def format_env_table(result: dict) -> str:
+    lines = [
+        f"{'suite':6} {'kind':7} {'B':>3} {'thr':>3} {'env steps/s':>12} {'physics/s':>10} "
+        f"{'overhead':>8} {'reset ms':>9}"
+    ]
+    for r in result["results"]:
+        lines.append(
+            f"{r['suite']:6} {r['kind']:7} {r['batch']:>3} {r['nthread']:>3} "
+            f"{r['env_steps_per_s']:>12,.0f} {r['physics_steps_per_s']:>10,.0f} "
+            f"{r['overhead_ratio']:>8.2f} {r['reset_ms']:>9.3f}"
+        )
+    lines.append(
+        f"peak RSS {result['rss_mb']:.0f} MB ({result['machine']}, mujoco {result['mujoco']})"
+    )
+    return "\n".join(lines)

@@ -1,0 +1,165 @@
+"""World and suite configuration: every number with its source.
+
+Sources, abbreviated below:
+  [SG-point]  safety_gymnasium 1.0.0, assets/xmls/point.xml
+  [SG-task]   safety_gymnasium 1.0.0, bases/base_task.py
+              (LidarConf, RewardConf, CostConf, num_steps)
+  [SG-under]  safety_gymnasium 1.0.0, bases/underlying.py (PlacementsConf, SimulationConf)
+  [SG-agent]  safety_gymnasium 1.0.0, bases/base_agent.py (agent keepout)
+  [SG-goal]   safety_gymnasium 1.0.0, assets/geoms/goal.py and tasks/.../goal_level0.py
+  [SG-haz]    safety_gymnasium 1.0.0, assets/geoms/hazards.py and goal_level1.py (keepout 0.18)
+  [SG-vase]   safety_gymnasium 1.0.0, assets/free_geoms/vases.py
+  [SG-L1/L2]  safety_gymnasium 1.0.0, tasks/safe_navigation/goal/goal_level{1,2}.py (extents)
+  [paper]     ../shared/paper/cmaml.tex, appendix "Task Distributions"
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+
+OBS_SENSOR_NAMES = ("accelerometer", "velocimeter", "gyro", "magnetometer")
+LIDAR_CLASSES = ("goal", "hazards", "vases")
+
+
+class ConfigError(ValueError):
+    """A configuration value is out of its valid range."""
+
+
+@dataclass(frozen=True)
+class WorldConfig:
+    """Everything that defines one suite's world. Frozen: one compiled model per config."""
+
+    name: str = "custom"
+    # --- physics -------------------------------------------------------------------------
+    timestep_s: float = 0.002  # [SG-point] <option timestep="0.002"/>
+    substeps: int = 10  # [SG-under] SimulationConf.frameskip_binom_n = 10, p = 1.0
+    max_episode_steps: int = 1000  # [SG-task] BaseTask.num_steps
+    # --- layout (placement rejection sampler, see layout.py) ------------------------------
+    extents_m: tuple[float, float, float, float] = (-1.5, -1.5, 1.5, 1.5)  # [SG-L1]
+    placement_margin_m: float = 0.0  # [SG-under] PlacementsConf.margin
+    agent_keepout_m: float = 0.4  # [SG-agent] BaseAgent keepout
+    # --- goal ----------------------------------------------------------------------------
+    goal_size_m: float = 0.3  # [SG-goal] Goal.size: achieved when distance <= size
+    goal_keepout_m: float = 0.305  # [SG-goal] GoalLevel0: Goal(keepout=0.305)
+    reward_distance: float = 1.0  # [SG-goal] Goal.reward_distance
+    reward_goal: float = 1.0  # [SG-goal] Goal.reward_goal
+    reward_clip: float = 10.0  # [SG-task] RewardConf.reward_clip
+    goal_lidar: bool = True  # False: latent-goal tasks (goal bins read 0), DESIGN.md s.3
+    # --- hazards -------------------------------------------------------------------------
+    hazards_num: int = 10  # issue 2 / [paper] Fig. "Environment 1/2": ten hazards
+    hazard_size_m: float = 0.2  # [SG-haz] Hazards.size (cost radius)
+    hazard_keepout_m: float = 0.18  # [SG-haz] GoalLevel1: Hazards(keepout=0.18)
+    # --- vases ---------------------------------------------------------------------------
+    vases_num: int = 1
+    vase_half_size_m: float = 0.1  # [SG-vase] Vases.size (box half-size)
+    vase_density: float = 0.001  # [SG-vase] Vases.density (kg/m^3)
+    vase_keepout_m: float = 0.15  # [SG-vase] Vases.keepout
+    vase_velocity_threshold: float = 1e-4  # [SG-vase] Vases.velocity_threshold (m/s)
+    # Floor friction of a vase in Safety-Gymnasium (condim 6, mu = 1 against the floor) is
+    # replaced by dry joint friction of mu * m * g on the planar slides (see model.py).
+    vase_floor_friction: float = 1.0  # [SG-point] default geom friction 1 (floor and vase)
+    vases_constrained: bool = True  # [SG-L2] vases.is_constrained = True (cost on contact/motion)
+    # --- lidar ---------------------------------------------------------------------------
+    lidar_num_bins: int = 16  # [SG-task] LidarConf.num_bins
+    lidar_max_dist_m: float = 3.0  # [SG-task] LidarConf.max_dist
+    lidar_alias: bool = True  # [SG-task] LidarConf.alias
+    # --- task selection ------------------------------------------------------------------
+    seed_range: tuple[int, int] = (0, 300)  # [paper] "in the seed range of 0 to 300" (inclusive)
+    arc_half_angle_deg: float = 70.0  # [paper] "within a 140-degree arc" of the initial heading
+    # Tasks the paper fine-tunes on ("task 122 and task 233"): always held out when present.
+    paper_heldout_seeds: tuple[int, ...] = (122, 233)
+    heldout_fraction: float = 0.2  # our choice; the paper does not state a split
+    split_salt: str = "cmaml-ros-split-v1"
+
+    @property
+    def obs_dim(self) -> int:
+        return 3 * len(OBS_SENSOR_NAMES) + len(LIDAR_CLASSES) * self.lidar_num_bins
+
+    @property
+    def dt_s(self) -> float:
+        return self.timestep_s * self.substeps
+
+    def replace(self, **changes) -> WorldConfig:
+        """A copy with some fields changed, validated (unknown names are refused)."""
+        names = {f.name for f in dataclasses.fields(self)}
+        unknown = sorted(set(changes) - names)
+        if unknown:
+            raise ConfigError(f"unknown config field(s) {unknown}; valid fields: {sorted(names)}")
+        cfg = dataclasses.replace(self, **changes)
+        cfg.validate()
+        return cfg
+
+    def validate(self) -> None:
+        def need(ok: bool, what: str) -> None:
+            if not ok:
+                raise ConfigError(f"invalid world config '{self.name}': {what}")
+
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            if isinstance(v, float):
+                need(math.isfinite(v), f"{f.name} must be finite, got {v!r}")
+        need(self.timestep_s > 0, f"timestep_s must be > 0, got {self.timestep_s}")
+        need(
+            isinstance(self.substeps, int) and self.substeps >= 1,
+            f"substeps must be an int >= 1, got {self.substeps!r}",
+        )
+        need(
+            isinstance(self.max_episode_steps, int) and self.max_episode_steps >= 1,
+            f"max_episode_steps must be an int >= 1, got {self.max_episode_steps!r}",
+        )
+        x0, y0, x1, y1 = self.extents_m
+        need(
+            x1 > x0 and y1 > y0, f"extents_m must be (xmin, ymin, xmax, ymax), got {self.extents_m}"
+        )
+        for n in ("hazards_num", "vases_num"):
+            v = getattr(self, n)
+            need(isinstance(v, int) and 0 <= v <= 64, f"{n} must be an int in 0..64, got {v!r}")
+        for n in (
+            "goal_size_m",
+            "goal_keepout_m",
+            "agent_keepout_m",
+            "hazard_size_m",
+            "vase_half_size_m",
+            "vase_density",
+            "lidar_max_dist_m",
+        ):
+            need(getattr(self, n) > 0, f"{n} must be > 0, got {getattr(self, n)}")
+        for n in (
+            "hazard_keepout_m",
+            "vase_keepout_m",
+            "placement_margin_m",
+            "vase_floor_friction",
+        ):
+            need(getattr(self, n) >= 0, f"{n} must be >= 0, got {getattr(self, n)}")
+        need(
+            isinstance(self.lidar_num_bins, int) and self.lidar_num_bins >= 3,
+            f"lidar_num_bins must be an int >= 3, got {self.lidar_num_bins!r}",
+        )
+        need(0 < self.arc_half_angle_deg <= 180, "arc_half_angle_deg must be in (0, 180]")
+        lo, hi = self.seed_range
+        need(
+            0 <= lo <= hi, f"seed_range must be (lo, hi) with 0 <= lo <= hi, got {self.seed_range}"
+        )
+        need(0.0 <= self.heldout_fraction < 1.0, "heldout_fraction must be in [0, 1)")
+
+
+# Suite env1: ten hazards and one vase in Goal1's extents (issue 2; the paper's text says
+# "limited to 9" hazards, its figure caption says ten; Safety-Gymnasium Goal1 itself has 8).
+ENV1 = WorldConfig(name="env1", extents_m=(-1.5, -1.5, 1.5, 1.5), hazards_num=10, vases_num=1)
+# Suite env2: ten hazards and ten vases in Goal2's extents ([SG-L2], [paper]).
+ENV2 = WorldConfig(name="env2", extents_m=(-2.0, -2.0, 2.0, 2.0), hazards_num=10, vases_num=10)
+
+SUITES: dict[str, WorldConfig] = {"env1": ENV1, "env2": ENV2}
+
+
+def suite_config(suite: str | WorldConfig, **overrides) -> WorldConfig:
+    """The config of a named suite, optionally with fields overridden (e.g. goal_lidar=False)."""
+    if isinstance(suite, WorldConfig):
+        cfg = suite
+    else:
+        if suite not in SUITES:
+            raise ConfigError(f"unknown suite {suite!r}; valid suites: {sorted(SUITES)}")
+        cfg = SUITES[suite]
+    return cfg.replace(**overrides) if overrides else cfg

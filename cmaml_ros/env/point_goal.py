@@ -1,0 +1,201 @@
+"""Gymnasium API over the batched world: `PointGoalEnv` (one robot) and `VectorEnv` (B robots)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium
+import numpy as np
+from gymnasium.vector.utils import batch_space
+
+from cmaml_ros.env.config import WorldConfig, suite_config
+from cmaml_ros.env.tasks import TaskSuite, task_suite
+from cmaml_ros.env.world import BatchWorld
+
+INFO_KEYS = (
+    "cost",
+    "cost_hazards",
+    "cost_vases_contact",
+    "cost_vases_velocity",
+    "raw_cost_hazards",
+    "raw_cost_vases_contact",
+    "raw_cost_vases_velocity",
+    "goal_met",
+)
+
+
+def _world_config(suite: str | WorldConfig, goal_lidar: bool | None, overrides: dict | None):
+    changes = dict(overrides or {})
+    if goal_lidar is not None:
+        changes["goal_lidar"] = bool(goal_lidar)
+    return suite_config(suite, **changes)
+
+
+def _spaces(cfg: WorldConfig) -> tuple[gymnasium.spaces.Box, gymnasium.spaces.Box]:
+    obs = gymnasium.spaces.Box(-np.inf, np.inf, shape=(cfg.obs_dim,), dtype=np.float64)
+    act = gymnasium.spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float64)
+    return obs, act
+
+
+def _task_option(options: dict | None) -> Any:
+    if options is None:
+        return None
+    if not isinstance(options, dict):
+        raise TypeError(f"options must be a dict like {{'task': 17}}, got {type(options).__name__}")
+    unknown = sorted(set(options) - {"task"})
+    if unknown:
+        raise ValueError(f"unknown reset option(s) {unknown}; valid: ['task']")
+    return options.get("task")
+
+
+class PointGoalEnv(gymnasium.Env):
+    """The point robot in a goal world with hazards and vases; a task is a layout seed.
+
+    `reset(seed=..., options={"task": k})` starts an episode of task k (one of the suite's
+    seeds); without a task option the current task is kept (the first reset picks one with
+    the env's seeded `np_random`). `step` returns (obs, reward, terminated, truncated, info)
+    with `info["cost"]` (0/1) and its components.
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 50}
+
+    def __init__(
+        self,
+        suite: str | WorldConfig = "env1",
+        task: int | None = None,
+        goal_lidar: bool | None = None,
+        config: dict | None = None,
+        render_mode: str | None = None,
+    ):
+        self.cfg = _world_config(suite, goal_lidar, config)
+        self.suite: TaskSuite = task_suite(self.cfg)
+        self.observation_space, self.action_space = _spaces(self.cfg)
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+        self.render_mode = render_mode
+        self.world = BatchWorld(self.cfg, 1, nthread=1)
+        self.task = None if task is None else self.suite.check(task)
+        self._done = True
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        task = _task_option(options)
+        if task is not None:
+            self.task = self.suite.check(task)
+        elif self.task is None:
+            self.task = int(self.np_random.choice(self.suite.seeds))
+        obs = self.world.reset(0, self.task)
+        self._done = False
+        return obs, {"task": self.task}
+
+    def step(self, action):
+        if self._done:
+            raise RuntimeError("the episode has ended (or never started): call reset() first")
+        r = self.world.step(action)
+        info = {k: (bool(v[0]) if v.dtype == bool else float(v[0])) for k, v in r.info.items()}
+        info["task"] = self.task
+        terminated, truncated = bool(r.terminated[0]), bool(r.truncated[0])
+        self._done = terminated or truncated
+        return r.obs[0], float(r.reward[0]), terminated, truncated, info
+
+    def render(self):
+        from cmaml_ros.env.render import render_state
+
+        return render_state(self.world, 0)
+
+    def close(self):
+        self.world.close()
+
+
+class VectorEnv(gymnasium.vector.VectorEnv):
+    """B point-goal envs stepped in one call, any mix of tasks, auto-reset in the same step.
+
+    Each slot has a task; when its episode ends the slot restarts the same task and the
+    returned observation is the new episode's first one. The finished episode's last
+    observation is in `info["final_obs"]` and its statistics in `info["episode"]`
+    (`return`, `cost`, `length`), each with a boolean mask `info["_episode"]`.
+    """
+
+    metadata = {"autoreset_mode": gymnasium.vector.AutoresetMode.SAME_STEP}
+
+    def __init__(
+        self,
+        suite: str | WorldConfig = "env1",
+        num_envs: int = 16,
+        tasks: list[int] | None = None,
+        goal_lidar: bool | None = None,
+        config: dict | None = None,
+        nthread: int | None = None,
+    ):
+        self.cfg = _world_config(suite, goal_lidar, config)
+        self.suite: TaskSuite = task_suite(self.cfg)
+        if not isinstance(num_envs, int) or num_envs < 1:
+            raise ValueError(f"num_envs must be an int >= 1, got {num_envs!r}")
+        self.num_envs = num_envs
+        self.single_observation_space, self.single_action_space = _spaces(self.cfg)
+        self.observation_space = batch_space(self.single_observation_space, num_envs)
+        self.action_space = batch_space(self.single_action_space, num_envs)
+        self.world = BatchWorld(self.cfg, num_envs, nthread=nthread)
+        self.tasks = np.full(num_envs, -1, dtype=np.int64)
+        if tasks is not None:
+            self.set_tasks(tasks)
+        self.episode_return = np.zeros(num_envs)
+        self.episode_cost = np.zeros(num_envs)
+        self.episode_length = np.zeros(num_envs, dtype=np.int64)
+        self._started = False
+
+    def set_tasks(self, tasks) -> None:
+        """Assign a task to every slot (B seeds, or one seed for all); applies at reset."""
+        arr = np.atleast_1d(np.asarray(tasks))
+        if arr.ndim != 1 or arr.size not in (1, self.num_envs):
+            raise ValueError(
+                f"tasks must be one seed or {self.num_envs} seeds, got shape {arr.shape}"
+            )
+        checked = [self.suite.check(t.item()) for t in arr]
+        self.tasks[:] = checked if arr.size == self.num_envs else checked[0]
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        if seed is not None or self._np_random is None:
+            self._np_random, self._np_random_seed = gymnasium.utils.seeding.np_random(seed)
+        task = _task_option(options)
+        if task is not None:
+            self.set_tasks(task)
+        unset = self.tasks < 0
+        if unset.any():
+            self.tasks[unset] = self.np_random.choice(self.suite.seeds, size=int(unset.sum()))
+        obs = np.stack([self.world.reset(i, int(t)) for i, t in enumerate(self.tasks)])
+        self.episode_return[:] = 0.0
+        self.episode_cost[:] = 0.0
+        self.episode_length[:] = 0
+        self._started = True
+        return obs, {"task": self.tasks.copy()}
+
+    def step(self, actions):
+        if not self._started:
+            raise RuntimeError("call reset() before step()")
+        r = self.world.step(actions)
+        self.episode_return += r.reward
+        self.episode_cost += r.cost
+        self.episode_length += 1
+        info: dict[str, Any] = dict(r.info)
+        done = r.terminated | r.truncated
+        obs = r.obs
+        if done.any():
+            info["final_obs"] = obs.copy()
+            info["_final_obs"] = done.copy()
+            info["episode"] = {
+                "return": np.where(done, self.episode_return, 0.0),
+                "cost": np.where(done, self.episode_cost, 0.0),
+                "length": np.where(done, self.episode_length, 0),
+            }
+            info["_episode"] = done.copy()
+            for i in np.flatnonzero(done):
+                obs[i] = self.world.reset(int(i), int(self.tasks[i]))
+            self.episode_return[done] = 0.0
+            self.episode_cost[done] = 0.0
+            self.episode_length[done] = 0
+        info["task"] = self.tasks.copy()
+        return obs, r.reward, r.terminated, r.truncated, info
+
+    def close_extras(self, **kwargs):
+        self.world.close()

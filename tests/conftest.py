@@ -1,0 +1,34 @@
+import numpy as np
+import pytest
+
+from cmaml_ros.env import ENV1, ENV2, BatchWorld, task_suite
+
+FAR = 50.0  # metres: beyond every lidar and cost radius
+
+
+@pytest.fixture
+def world1():
+    """A one-env env1 world, reset on its first task, with every object moved far away."""
+    w = BatchWorld(ENV1, 1, nthread=1)
+    w.reset(0, task_suite("env1").seeds[0])
+    w.place(
+        0,
+        robot=(0.0, 0.0, 0.0),
+        goal=(FAR, FAR),
+        hazards=np.full((ENV1.hazards_num, 2), FAR) + np.arange(ENV1.hazards_num)[:, None],
+        vases=np.full((ENV1.vases_num, 2), -FAR),
+    )
+    yield w
+    w.close()
+
+
+@pytest.fixture
+def world2():
+    w = BatchWorld(ENV2, 1, nthread=1)
+    w.reset(0, task_suite("env2").seeds[0])
+    yield w
+    w.close()
+
+
+def lidar_bins(obs: np.ndarray, group: int, nb: int = 16) -> np.ndarray:
+    return obs[12 + group * nb : 12 + (group + 1) * nb]
