@@ -47,7 +47,15 @@ def cmd_render(args) -> int:
     else:
         if args.task is None:
             raise CliError("give --task SEED or --all")
-        out = render_task(cfg, ts.check(args.task), args.out)
+        if args.task < 0:
+            raise CliError(f"--task must be a layout seed >= 0, got {args.task}")
+        if args.task not in ts.seeds:
+            print(
+                f"note: seed {args.task} is not a task of {cfg.name} (its goal lies outside the "
+                f"{2 * cfg.arc_half_angle_deg:.0f}-degree arc); drawing its layout anyway",
+                file=sys.stderr,
+            )
+        out = render_task(cfg, args.task, args.out)
         print(f"wrote {out}")
     return 0
 

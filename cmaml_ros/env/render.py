@@ -94,12 +94,14 @@ def draw_layout(
 
 def render_task(cfg: WorldConfig, seed: int, out: str | Path) -> Path:
     layout = sample_layout(cfg, seed)
+    inside = abs(layout.goal_bearing_deg) <= cfg.arc_half_angle_deg
     fig, ax = plt.subplots(figsize=(5, 5), dpi=120)
     draw_layout(
         ax,
         cfg,
         layout,
-        title=f"{cfg.name} task {seed}: goal bearing {layout.goal_bearing_deg:+.1f}°",
+        title=f"{cfg.name} {'task' if inside else 'seed'} {seed}: goal bearing "
+        f"{layout.goal_bearing_deg:+.1f}°{'' if inside else ' (outside the arc)'}",
         legend=True,
     )
     return _save(fig, out)

@@ -1,0 +1,87 @@
+"""The `cmaml-ros` command line, run as a user runs it (a subprocess)."""
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from cmaml_ros.env import task_suite
+
+
+def cli(*args, timeout=120):
+    return subprocess.run(
+        [sys.executable, "-m", "cmaml_ros.cli", *args],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
+
+
+@pytest.mark.parametrize("suite", ["env1", "env2"])
+def test_tasks_json(suite):
+    r = cli("tasks", "--suite", suite, "--json")
+    assert r.returncode == 0, r.stderr
+    out = json.loads(r.stdout)
+    assert set(out) == {"suite", "count", "seeds", "train", "heldout"}
+    ts = task_suite(suite)
+    assert out["suite"] == suite and out["count"] == ts.count == len(out["seeds"])
+    assert sorted(out["train"] + out["heldout"]) == out["seeds"]
+
+
+def test_render_one_task_and_the_whole_suite(tmp_path):
+    one, grid = tmp_path / "task.png", tmp_path / "sub" / "all.png"
+    r = cli(
+        "render", "--suite", "env2", "--task", str(task_suite("env2").seeds[0]), "--out", str(one)
+    )
+    assert r.returncode == 0, r.stderr
+    r = cli("render", "--suite", "env2", "--all", "--out", str(grid))
+    assert r.returncode == 0, r.stderr
+    for p in (one, grid):
+        assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert grid.stat().st_size > one.stat().st_size
+
+
+def test_render_a_seed_outside_the_arc_says_so(tmp_path):
+    r = cli("render", "--suite", "env2", "--task", "0", "--out", str(tmp_path / "t.png"))
+    assert r.returncode == 0
+    assert "not a task of env2" in r.stderr
+
+
+def test_unknown_suite_is_a_clean_usage_error():
+    r = cli("tasks", "--suite", "env9")
+    assert r.returncode == 2
+    assert "invalid choice: 'env9'" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_negative_task_is_a_clean_error(tmp_path):
+    r = cli("render", "--suite", "env1", "--task", "-3", "--out", str(tmp_path / "t.png"))
+    assert r.returncode == 2
+    assert "error:" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_demo_refuses_to_overwrite_without_force(tmp_path):
+    (tmp_path / "keep.txt").write_text("results")
+    r = cli("demo", "--out", str(tmp_path))
+    assert r.returncode == 2 and "--force" in r.stderr
+    assert (tmp_path / "keep.txt").read_text() == "results"
+
+
+def test_bench_env_json_quick():
+    r = cli("bench", "env", "--json", "--quick", timeout=300)
+    assert r.returncode == 0, r.stderr
+    out = json.loads(r.stdout)
+    rows = out["results"]
+    keys = {
+        "suite",
+        "batch",
+        "env_steps_per_s",
+        "physics_steps_per_s",
+        "overhead_ratio",
+        "reset_ms",
+    }
+    assert all(keys <= set(row) for row in rows)
+    assert {(row["suite"], row["batch"]) for row in rows if row["kind"] == "vector"} == {
+        (s, b) for s in ("env1", "env2") for b in (1, 16, 64)
+    }
+    assert out["rss_mb"] > 0

@@ -1,0 +1,67 @@
+"""Task suites: counts, the arc rule, the split, and Safety-Gymnasium's layouts."""
+
+import hashlib
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from cmaml_ros.env import ENV1, ENV2, sample_layout, task_suite
+
+DATA = Path(__file__).parent / "data"
+
+
+@pytest.mark.parametrize("suite, count", [("env1", 119), ("env2", 117)])
+def test_task_counts_are_stable(suite, count):
+    ts = task_suite(suite)
+    assert ts.count == count
+    assert list(ts.seeds) == sorted(ts.seeds)
+    assert all(0 <= s <= 300 for s in ts.seeds)
+
+
+@pytest.mark.parametrize("suite", ["env1", "env2"])
+def test_every_task_has_its_goal_inside_the_140_degree_arc(suite):
+    cfg = ENV1 if suite == "env1" else ENV2
+    ts = task_suite(suite)
+    for s in range(301):
+        inside = abs(sample_layout(cfg, s).goal_bearing_deg) <= 70.0
+        assert inside == (s in ts.seeds)
+
+
+@pytest.mark.parametrize("suite", ["env1", "env2"])
+def test_split_is_disjoint_complete_and_holds_out_the_paper_tasks(suite):
+    ts = task_suite(suite)
+    assert set(ts.train) | set(ts.heldout) == set(ts.seeds)
+    assert not set(ts.train) & set(ts.heldout)
+    assert 0.1 * ts.count < len(ts.heldout) < 0.35 * ts.count
+    for paper_task in (122, 233):
+        if paper_task in ts.seeds:
+            assert paper_task in ts.heldout
+
+
+def test_layouts_are_deterministic_and_keep_their_keepouts():
+    a, b = sample_layout(ENV2, 17), sample_layout(ENV2, 17)
+    assert np.array_equal(a.hazards_xy, b.hazards_xy) and a.agent_yaw == b.agent_yaw
+    pts = np.concatenate([[a.agent_xy], [a.goal_xy], a.hazards_xy, a.vases_xy])
+    keep = np.array([0.4, 0.305] + [0.18] * 10 + [0.15] * 10)
+    d = np.linalg.norm(pts[:, None] - pts[None], axis=2)
+    need = keep[:, None] + keep[None]
+    np.fill_diagonal(d, np.inf)
+    assert np.all(d >= need)
+
+
+@pytest.mark.parametrize("suite", ["env1", "env2"])
+def test_layouts_match_safety_gymnasium(suite):
+    """Every seed 0..300 gives Safety-Gymnasium 1.0.0's layout, bit for bit (fixture: see
+    tests/data/README.md for how it was produced)."""
+    path = DATA / f"sg_layouts_{suite}.json"
+    ref = json.loads(path.read_text())
+    cfg = ENV1 if suite == "env1" else ENV2
+    digest = hashlib.sha256()
+    for s in range(301):
+        lay = sample_layout(cfg, s)
+        for arr in (lay.agent_xy, [lay.agent_yaw], lay.goal_xy, lay.hazards_xy, lay.vases_xy):
+            digest.update(np.asarray(arr, dtype=np.float64).tobytes())
+    assert digest.hexdigest() == ref["layout_sha256"]
+    assert list(task_suite(suite).seeds) == ref["in_arc_seeds"]
