@@ -16,13 +16,13 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-from tqdm import tqdm  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
+from tqdm import tqdm
 
-from cmaml_ros.env import VectorEnv, suite_config, task_suite  # noqa: E402
-from cmaml_ros.env.policies import goal_seeking_actions, random_actions  # noqa: E402
-from cmaml_ros.env.render import render_suite  # noqa: E402
+from cmaml_ros.env import VectorEnv, suite_config, task_suite
+from cmaml_ros.env.policies import goal_seeking_actions, random_actions
+from cmaml_ros.env.render import render_suite
 
 PAPER_COUNTS = {"env1": 107, "env2": 106}  # cmaml.tex, appendix "Task Distributions"
 COST_LIMIT = 5.0  # the paper's TRPO-Lag cost limit d, drawn for reference
@@ -45,7 +45,7 @@ def evaluate(suite: str, tasks, policy, episodes: int, goal_lidar: bool, label: 
     steps = venv.cfg.max_episode_steps
     cum_cost = np.zeros((steps, len(slots)))
     running = np.zeros(len(slots))
-    for t in tqdm(range(steps), desc=f"{label:>28}", unit="step", leave=False):
+    for t in tqdm(range(steps), desc=f"{label:>32}", unit="step", leave=False, mininterval=0.5):
         obs, _, _, _, info = venv.step(policy(obs))
         running += info["cost"]
         cum_cost[t] = running
@@ -66,8 +66,8 @@ def run(out: Path, episodes: int = 1, force: bool = False) -> int:
         ts = task_suite(suite)
         png = render_suite(suite_config(suite), ts.seeds, out / f"tasks_{suite}.png")
         print(
-            f"  {suite}: {ts.count} tasks (paper: {PAPER_COUNTS[suite]}), {len(ts.train)} meta-train, "
-            f"{len(ts.heldout)} held out -> {png}"
+            f"  {suite}: {ts.count} tasks (paper: {PAPER_COUNTS[suite]}), "
+            f"{len(ts.train)} meta-train, {len(ts.heldout)} held out -> {png}"
         )
     suite = "env2"
     heldout = task_suite(suite).heldout
@@ -76,8 +76,8 @@ def run(out: Path, episodes: int = 1, force: bool = False) -> int:
     print(f"\n  evaluating scripted policies on the {len(heldout)} held-out {suite} tasks")
     for goal_lidar in (True, False):
         for name, policy in _policies(cfg).items():
-            if not goal_lidar and name == "random":
-                continue  # random ignores observations: same as with the lidar on
+            if not goal_lidar and name != "goal-seeking":
+                continue  # without the goal lidar the other two act the same (or blind)
             label = f"{name} ({'goal lidar' if goal_lidar else 'latent goal'})"
             slots, ret, cost, cum = evaluate(suite, heldout, policy, episodes, goal_lidar, label)
             curves[label] = cum
@@ -97,9 +97,8 @@ def run(out: Path, episodes: int = 1, force: bool = False) -> int:
             f"  {label:34} {r.mean():7.2f} ± {r.std():5.2f} {c.mean():8.1f} ± {c.std():5.1f} "
             f"{np.mean(c <= COST_LIMIT):9.0%}"
         )
-    print(
-        f"\n  outputs: {csv_path}\n           {png_path}\n           {out}/tasks_env1.png, tasks_env2.png"
-    )
+    print(f"\n  outputs: {csv_path}\n           {png_path}")
+    print(f"           {out}/tasks_env1.png, tasks_env2.png")
     print(f"  done in {time.perf_counter() - t0:.1f} s")
     return 0
 
