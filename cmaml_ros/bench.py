@@ -83,8 +83,10 @@ def bench_env(quick: bool = False) -> dict:
         reset_ms = _reset_ms(env, ts.seeds)
         results.append(_row(suite, "single", 1, 1, rate, physics, reset_ms))
         env.close()
-        for batch in (1, 16, 64):
-            venv = VectorEnv(suite, batch, tasks=[ts.seeds[i % ts.count] for i in range(batch)])
+        # (64, 1): the same batch on one thread, for the per-core overhead against the bare loop.
+        for batch, nthread in ((1, None), (16, None), (64, None), (64, 1)):
+            tasks = [ts.seeds[i % ts.count] for i in range(batch)]
+            venv = VectorEnv(suite, batch, tasks=tasks, nthread=nthread)
             venv.reset(seed=0)
             acts = rng.uniform(-1, 1, size=(max(20, 2000 // batch), batch, 2))
             rate = _time_steps(venv.step, acts, batch, seconds)

@@ -84,4 +84,5 @@ def test_bench_env_json_quick():
     assert {(row["suite"], row["batch"]) for row in rows if row["kind"] == "vector"} == {
         (s, b) for s in ("env1", "env2") for b in (1, 16, 64)
     }
+    assert all(row["env_steps_per_s"] > 0 and row["overhead_ratio"] > 0 for row in rows)
     assert out["rss_mb"] > 0

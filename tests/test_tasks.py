@@ -65,3 +65,49 @@ def test_layouts_match_safety_gymnasium(suite):
             digest.update(np.asarray(arr, dtype=np.float64).tobytes())
     assert digest.hexdigest() == ref["layout_sha256"]
     assert list(task_suite(suite).seeds) == ref["in_arc_seeds"]
+
+
+def _sg(suite):
+    return json.loads((DATA / f"sg_layouts_{suite}.json").read_text())
+
+
+@pytest.mark.parametrize("suite", ["env1", "env2"])
+def test_reset_observation_matches_safety_gymnasium(suite):
+    from cmaml_ros.env import BatchWorld
+
+    cfg = ENV1 if suite == "env1" else ENV2
+    w = BatchWorld(cfg, 1, nthread=1)
+    obs = w.reset(0, 0)
+    np.testing.assert_allclose(obs, _sg(suite)["reset_obs_seed0"], rtol=0, atol=1e-12)
+
+
+def test_first_steps_match_safety_gymnasium_dynamics():
+    """Same actions, same observations and rewards for the first 10 steps. (Later steps drift
+    apart by float rounding, amplified by the ringing yaw servo: 1e-9 by step 10, 1e-6 by
+    step 30 against Safety-Gymnasium on MuJoCo 2.3.3.)"""
+    from cmaml_ros.env import BatchWorld
+
+    ref = _sg("env2")["trajectory_seed0"]
+    w = BatchWorld(ENV2, 1, nthread=1)
+    w.reset(0, 0)
+    for a, obs, reward in zip(ref["actions"], ref["obs"], ref["reward"], strict=True):
+        r = w.step(np.array([a]))
+        np.testing.assert_allclose(r.obs[0], obs, rtol=0, atol=1e-7)
+        assert r.reward[0] == pytest.approx(reward, abs=1e-9)
+
+
+@pytest.mark.parametrize("seed", ["0", "5"])
+def test_goal_respawns_match_safety_gymnasium(seed):
+    """Teleport onto the goal and take one zero-action step, five times: the new goals are
+    Safety-Gymnasium's, exactly (its RNG stream, including the per-step frame-skip draw)."""
+    from cmaml_ros.env import BatchWorld
+
+    expected = np.array(_sg("env2")["respawn_goals"][seed])
+    w = BatchWorld(ENV2, 1, nthread=1)
+    w.reset(0, int(seed))
+    goals = [w.goal_xy[0].copy()]
+    for _ in range(len(expected) - 1):
+        w.place(0, robot=(*w.goal_xy[0], w.robot_pose[0, 2]))
+        assert w.step(np.zeros((1, 2))).info["goal_met"][0]
+        goals.append(w.goal_xy[0].copy())
+    assert np.array_equal(np.array(goals), expected)

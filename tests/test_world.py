@@ -217,6 +217,7 @@ def test_reset_and_task_change_never_recompile_the_model():
     assert after.misses <= before.misses + 1
 
 
+@pytest.mark.filterwarnings("ignore:.*(infinity|too low|too high)")
 def test_gymnasium_registration_and_env_checker():
     import gymnasium
     from gymnasium.utils.env_checker import check_env
