@@ -65,16 +65,48 @@ def cmd_bench(args) -> int:
 
     if args.what == "env":
         result = bench.bench_env(quick=args.quick)
-    else:  # argparse restricts the choices
-        raise CliError(f"unknown benchmark {args.what!r}")
+        table = bench.format_env_table
+    else:
+        result = bench.bench_train(epochs=1 if args.quick else 2)
+        table = bench.format_train_table
     if args.json:
         print(json.dumps(result))
     else:
-        print(bench.format_env_table(result))
+        print(table(result))
     if args.out:
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)
         Path(args.out).write_text(json.dumps(result, indent=1) + "\n")
     return 0
+
+
+def cmd_train(args) -> int:
+    import torch
+
+    from cmaml_ros.rl.algos import ALGOS, RLConfig
+    from cmaml_ros.rl.train import RunSpec, format_summary, train
+
+    if args.algo not in ALGOS:
+        raise CliError(f"unknown algorithm {args.algo!r}; valid: {', '.join(ALGOS)}")
+    if args.cost_limit is not None and (args.cost_limit < 0 or args.cost_limit != args.cost_limit):
+        raise CliError(f"--cost-limit must be a number >= 0, got {args.cost_limit}")
+    if args.steps < 1:
+        raise CliError(f"--steps must be >= 1, got {args.steps}")
+    torch.set_num_threads(args.torch_threads)
+    default_limit = 10.0 if args.algo == "cpo" else 5.0  # the paper's d for CPO / TRPO-Lag
+    cfg = RLConfig(
+        algo=args.algo,
+        cost_limit=default_limit if args.cost_limit is None else args.cost_limit,
+        num_envs=args.num_envs,
+        steps_per_epoch=args.steps_per_epoch,
+        seed=args.seed,
+    )
+    cfg.validate()
+    spec = RunSpec(
+        suite=args.suite, task=args.task, total_steps=args.steps, goal_lidar=not args.no_goal_lidar
+    )
+    summary = train(cfg, spec, Path(args.out), force=args.force, resume=args.resume)
+    print(format_summary(summary))
+    return 130 if summary["status"] == "interrupted" else 0
 
 
 def cmd_demo(args) -> int:
@@ -102,12 +134,32 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="task.png", help="output PNG path")
     p.set_defaults(func=cmd_render)
 
-    p = sub.add_parser("bench", help="benchmarks (env: simulation throughput and reset cost)")
-    p.add_argument("what", choices=["env"])
+    p = sub.add_parser("bench", help="benchmarks: env (simulation, resets), train (RL steps/s)")
+    p.add_argument("what", choices=["env", "train"])
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--quick", action="store_true", help="shorter timing runs (noisier)")
     p.add_argument("--out", help="also write the JSON result to this file")
     p.set_defaults(func=cmd_bench)
+
+    p = sub.add_parser("train", help="train a safe RL agent on one task")
+    p.add_argument("--algo", default="trpo-lag", help="trpo-lag | cpo | ppo-lag | trpo | ppo")
+    _suite_arg(p)
+    p.add_argument("--task", type=int, required=True, help="task id (a layout seed of the suite)")
+    p.add_argument("--steps", type=int, default=1_000_000, help="total env steps")
+    p.add_argument("--cost-limit", type=float, help="cost limit d (default: 5, or 10 for cpo)")
+    p.add_argument("--steps-per-epoch", type=int, default=20_000)
+    p.add_argument("--num-envs", type=int, default=20)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--no-goal-lidar", action="store_true", help="latent goal: goal lidar reads 0")
+    p.add_argument(
+        "--torch-threads", type=int, default=1, help="torch CPU threads (MuJoCo has its own)"
+    )
+    p.add_argument("--out", required=True, help="run directory")
+    p.add_argument("--force", action="store_true", help="overwrite an existing run directory")
+    p.add_argument(
+        "--resume", action="store_true", help="continue the run in --out from its checkpoint"
+    )
+    p.set_defaults(func=cmd_train)
 
     p = sub.add_parser("demo", help="the end-to-end demo job (make demo)")
     p.add_argument("--out", default="runs/demo", help="output directory")
@@ -121,11 +173,19 @@ def main(argv: list[str] | None = None) -> int:
     from cmaml_ros.env.config import ConfigError
     from cmaml_ros.env.tasks import UnknownTaskError
     from cmaml_ros.env.world import ActionError
+    from cmaml_ros.rl.checkpoint import CheckpointError
 
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
-    except (CliError, ConfigError, UnknownTaskError, ActionError, FileExistsError) as e:
+    except (
+        CliError,
+        ConfigError,
+        UnknownTaskError,
+        ActionError,
+        CheckpointError,
+        FileExistsError,
+    ) as e:
         print(f"cmaml-ros {args.command}: error: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

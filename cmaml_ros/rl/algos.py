@@ -1,0 +1,431 @@
+"""Safe RL optimisers behind one interface: `optimizer.update(agent, batch)` updates in place.
+
+An `Agent` bundles what an update changes: the policy (with its observation normaliser),
+the reward and cost critics with their Adam states, and the Lagrange multiplier. `meta/`
+adapts copies of a meta-agent (`agent.copy()`) with any optimiser; swapping TRPO-Lag for CPO
+is `make_optimizer("cpo", cfg)`.
+
+Variants are small overrides of `TRPO` (OmniSafe's structure): TRPO-Lag changes the
+surrogate advantage, CPO changes the policy step; PPO(-Lag) replaces the step by clipped
+first-order epochs.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import math
+import time
+from dataclasses import dataclass
+
+import torch
+
+from cmaml_ros.rl.buffer import Batch
+from cmaml_ros.rl.lagrange import Lagrange
+from cmaml_ros.rl.nets import CriticPair, GaussianPolicy
+from cmaml_ros.rl.trpo import (
+    FisherVectorProduct,
+    backtracking_line_search,
+    conjugate_gradient,
+    cpo_step,
+    flat_grad,
+    mean_kl,
+)
+
+ALGOS = ("trpo", "trpo-lag", "cpo", "ppo", "ppo-lag")
+
+
+@dataclass
+class RLConfig:
+    """Hyper-parameters; defaults follow OmniSafe 0.5's TRPOLag / CPO / PPOLag configs."""
+
+    algo: str = "trpo-lag"  # one of ALGOS
+    cost_limit: float = 5.0  # d: the paper uses 5 for TRPO-Lag and 10 for CPO
+    num_envs: int = 20  # B: 20 envs x 1000 steps = one 1000-step episode per env per epoch
+    steps_per_epoch: int = 20_000  # OmniSafe steps_per_epoch
+    gamma: float = 0.99  # reward discount
+    lam: float = 0.95  # GAE lambda, reward
+    lam_c: float = 0.95  # GAE lambda, cost
+    hidden: tuple[int, ...] = (64, 64)  # actor and critic MLPs, tanh
+    log_std_init: float = 0.0  # state-independent log-std (OmniSafe GaussianLearningActor)
+    target_kl: float = 0.01  # TRPO/CPO trust region
+    cg_iters: int = 15  # conjugate gradient iterations
+    cg_damping: float = 0.1  # F + damping * I
+    fvp_subsample: int = 4  # every k-th sample in Fisher products (OmniSafe: 4 in CPO, 1 in TRPO)
+    line_search_steps: int = 15  # TRPO backtracking tries (CPO: 20)
+    line_search_decay: float = 0.8
+    critic_lr: float = 1e-3  # Adam
+    critic_iters: int = 10  # epochs over the batch per update
+    critic_batch: int = 128  # minibatch size
+    critic_l2: float = 0.001  # OmniSafe critic_norm_coef
+    max_grad_norm: float = 40.0
+    lambda_init: float = 0.001  # Lagrange multiplier (OmniSafe lagrange_cfgs)
+    lambda_lr: float = 0.035
+    lambda_optimizer: str = "adam"
+    ppo_clip: float = 0.2  # PPO(-Lag)
+    ppo_lr: float = 3e-4
+    ppo_iters: int = 40  # OmniSafe PPOLag update_iters
+    ppo_batch: int = 64
+    ppo_target_kl: float = 0.02  # early stop of PPO epochs
+    seed: int = 0
+
+    def validate(self) -> None:
+        if self.algo not in ALGOS:
+            raise ValueError(f"unknown algorithm {self.algo!r}; valid: {', '.join(ALGOS)}")
+        if not math.isfinite(self.cost_limit) or self.cost_limit < 0:
+            raise ValueError(f"cost limit must be a finite number >= 0, got {self.cost_limit}")
+        if self.num_envs < 1 or self.steps_per_epoch < self.num_envs:
+            raise ValueError(
+                f"need num_envs >= 1 and steps_per_epoch >= num_envs, got {self.num_envs}, {self.steps_per_epoch}"
+            )
+        for name in ("gamma", "lam", "lam_c"):
+            v = getattr(self, name)
+            if not 0.0 <= v <= 1.0:
+                raise ValueError(f"{name} must be in [0, 1], got {v}")
+        if self.target_kl <= 0:
+            raise ValueError(f"target_kl must be > 0, got {self.target_kl}")
+
+    def to_dict(self) -> dict:
+        d = dataclasses.asdict(self)
+        d["hidden"] = list(self.hidden)
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict) -> RLConfig:
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(d) - names)
+        if unknown:
+            raise ValueError(f"unknown RL config keys {unknown}")
+        d = dict(d)
+        if "hidden" in d:
+            d["hidden"] = tuple(int(h) for h in d["hidden"])
+        cfg = cls(**d)
+        cfg.validate()
+        return cfg
+
+
+class Agent:
+    """Policy (+ normaliser), reward critic, cost critic, multiplier, and their optimiser states."""
+
+    def __init__(self, obs_dim: int, act_dim: int, cfg: RLConfig):
+        torch.manual_seed(cfg.seed)
+        self.cfg = cfg
+        self.policy = GaussianPolicy(obs_dim, act_dim, cfg.hidden, cfg.log_std_init)
+        self.critics = CriticPair(obs_dim, cfg.hidden)  # reward critic 0, cost critic 1
+        self.lagrange = Lagrange(
+            cfg.cost_limit, cfg.lambda_init, cfg.lambda_lr, cfg.lambda_optimizer
+        )
+        self.reset_optimizers()
+
+    def reset_optimizers(self) -> None:
+        self.critic_opt = critic_optimizer(self.critics, self.cfg)
+        self.actor_opt = torch.optim.Adam(self.policy.parameters(), lr=self.cfg.ppo_lr, fused=True)
+
+    @property
+    def obs_dim(self) -> int:
+        return self.policy.obs_dim
+
+    def copy(self) -> Agent:
+        """An independent copy with fresh optimiser states (for per-task adaptation)."""
+        new = copy.copy(self)
+        new.policy = copy.deepcopy(self.policy)
+        new.critics = copy.deepcopy(self.critics)
+        new.lagrange = Lagrange(
+            self.lagrange.cost_limit,
+            self.lagrange.value,
+            self.cfg.lambda_lr,
+            self.cfg.lambda_optimizer,
+        )
+        new.reset_optimizers()
+        return new
+
+
+def _optim_state(state: dict) -> dict:
+    """An optimiser state dict as read back from JSON (its per-parameter keys are ints)."""
+    return {
+        "state": {int(k): v for k, v in state["state"].items()},
+        "param_groups": state["param_groups"],
+    }
+
+
+def critic_optimizer(critic: CriticPair, cfg: RLConfig) -> torch.optim.Adam:
+    """Adam with OmniSafe's critic L2 term: critic_l2 * ||W||^2 added to the loss has the
+    gradient 2 * critic_l2 * W, which is Adam's weight_decay (weights only, not biases)."""
+    weights = list(critic.weights)
+    biases = list(critic.biases)
+    groups = [{"params": weights, "weight_decay": 2.0 * cfg.critic_l2}, {"params": biases}]
+    return torch.optim.Adam(groups, lr=cfg.critic_lr, fused=True)
+
+
+def agent_state(agent: Agent) -> dict:
+    """Everything needed to rebuild the agent exactly, for `checkpoint.save`."""
+    return {
+        "obs_dim": agent.policy.obs_dim,
+        "act_dim": agent.policy.act_dim,
+        "config": agent.cfg.to_dict(),
+        "policy": dict(agent.policy.state_dict()),
+        "critics": dict(agent.critics.state_dict()),
+        "critic_opt": agent.critic_opt.state_dict(),
+        "actor_opt": agent.actor_opt.state_dict(),
+        "lagrange": agent.lagrange.state_dict(),
+    }
+
+
+def agent_from_state(state: dict, obs_dim: int | None = None, cfg: RLConfig | None = None) -> Agent:
+    """Rebuild an agent from `agent_state` output; refuses a checkpoint for another obs size.
+
+    With `cfg`, the stored networks are loaded into an agent of that (compatible) config,
+    with fresh optimisers (e.g. fine-tuning with another algorithm or cost limit).
+    """
+    from cmaml_ros.rl.checkpoint import CheckpointError
+
+    try:
+        saved_obs, act_dim = int(state["obs_dim"]), int(state["act_dim"])
+        saved_cfg = RLConfig.from_dict(state["config"])
+    except (KeyError, TypeError, ValueError) as e:
+        raise CheckpointError(f"checkpoint does not describe an agent: {e}") from None
+    if obs_dim is not None and saved_obs != obs_dim:
+        raise CheckpointError(
+            f"checkpoint was made for observations of size {saved_obs}; this environment has {obs_dim}"
+        )
+    use_cfg = cfg or saved_cfg
+    if tuple(use_cfg.hidden) != tuple(saved_cfg.hidden):
+        raise CheckpointError(
+            f"checkpoint networks are {saved_cfg.hidden}, the config asks for {use_cfg.hidden}"
+        )
+    agent = Agent(saved_obs, act_dim, use_cfg)
+    try:
+        agent.policy.load_state_dict(state["policy"])
+        agent.critics.load_state_dict(state["critics"])
+        if cfg is None:
+            agent.critic_opt.load_state_dict(_optim_state(state["critic_opt"]))
+            agent.actor_opt.load_state_dict(_optim_state(state["actor_opt"]))
+            lag = dict(state["lagrange"])
+            lag["optimizer"] = _optim_state(lag["optimizer"])
+            agent.lagrange.load_state_dict(lag)
+        else:
+            agent.lagrange = Lagrange(
+                use_cfg.cost_limit,
+                float(state["lagrange"]["multiplier"]),
+                use_cfg.lambda_lr,
+                use_cfg.lambda_optimizer,
+            )
+    except (KeyError, RuntimeError, ValueError, TypeError) as e:
+        raise CheckpointError(f"checkpoint tensors do not fit the agent: {e}") from None
+    return agent
+
+
+def explained_variance(pred: torch.Tensor, target: torch.Tensor) -> float:
+    var = torch.var(target)
+    return float("nan") if var < 1e-12 else float(1.0 - torch.var(target - pred) / var)
+
+
+class TRPO:
+    """Unconstrained TRPO (the MAML-TRPO baseline's inner loop); the base of the others."""
+
+    name = "trpo"
+    uses_lagrange = False
+
+    def __init__(self, cfg: RLConfig):
+        self.cfg = cfg
+
+    # --- what variants override -------------------------------------------------------------
+    def surrogate_advantage(self, agent: Agent, batch: Batch) -> torch.Tensor:
+        return batch.adv_r
+
+    def policy_step(self, agent: Agent, batch: Batch) -> dict:
+        return self._trpo_step(agent.policy, batch, self.surrogate_advantage(agent, batch))
+
+    # --- the update -------------------------------------------------------------------------
+    def update(self, agent: Agent, batch: Batch) -> dict:
+        t0 = time.perf_counter()
+        stats: dict = {}
+        with torch.no_grad():
+            v_r, v_c = agent.critics(batch.obs_norm)
+        ev_r, ev_c = explained_variance(v_r, batch.ret_r), explained_variance(v_c, batch.ret_c)
+        if self.uses_lagrange:
+            agent.lagrange.update(batch.mean_episode_cost)
+        stats.update(self.policy_step(agent, batch))
+        t1 = time.perf_counter()
+        stats["loss_v_r"], stats["loss_v_c"] = self._fit_critics(agent, batch)
+        t2 = time.perf_counter()
+        # The normaliser moves once per epoch, after the update (see nets.py).
+        agent.policy.obs_norm.update(batch.raw_obs)
+        stats.update(
+            lambda_=agent.lagrange.value,
+            explained_variance_r=ev_r,
+            explained_variance_c=ev_c,
+            entropy=float(agent.policy.entropy().detach()),
+            policy_update_s=t1 - t0,
+            critic_update_s=t2 - t1,
+        )
+        return stats
+
+    def _trpo_step(self, policy: GaussianPolicy, batch: Batch, adv: torch.Tensor) -> dict:
+        cfg = self.cfg
+        obs, act, logp_old = batch.obs_norm, batch.act, batch.logp
+        old_mean, old_log_std = policy.snapshot(obs)
+        loss_before = self._surrogate_loss(policy, obs, act, logp_old, adv)
+        g = -flat_grad(loss_before, policy)  # ascent direction of the surrogate
+        fvp = FisherVectorProduct(policy, obs[:: cfg.fvp_subsample], cfg.cg_damping)
+        x = conjugate_gradient(fvp, g, cfg.cg_iters)
+        xhx = float(torch.dot(x, fvp(x)))
+        step = math.sqrt(2 * cfg.target_kl / (xhx + 1e-8)) * x
+        loss0 = float(loss_before.detach())
+
+        def accept():
+            with torch.no_grad():
+                loss = float(self._surrogate_loss(policy, obs, act, logp_old, adv))
+                kl = float(mean_kl(policy, obs, old_mean, old_log_std))
+            improve = loss0 - loss
+            ok = math.isfinite(loss) and improve > 0 and kl <= cfg.target_kl
+            return ok, {"kl": kl, "surrogate_improvement": improve}
+
+        k, frac, ls = backtracking_line_search(
+            policy, step, accept, cfg.line_search_steps, cfg.line_search_decay
+        )
+        kl = ls.get("kl", 0.0) if k else 0.0
+        return {"kl": kl, "line_search_step": k, "step_fraction": frac, "xHx": xhx}
+
+    @staticmethod
+    def _surrogate_loss(policy, obs, act, logp_old, adv) -> torch.Tensor:
+        ratio = torch.exp(policy.log_prob(obs, act) - logp_old)
+        return -(ratio * adv).mean()
+
+    def _fit_critics(self, agent: Agent, batch: Batch) -> tuple[float, float]:
+        """critic_iters epochs of minibatch MSE regression, both critics at once."""
+        cfg = self.cfg
+        critics, opt = agent.critics, agent.critic_opt
+        obs, target = batch.obs_norm, torch.stack([batch.ret_r, batch.ret_c])
+        n = obs.shape[0]
+        gen = torch.Generator().manual_seed(cfg.seed + n)
+        per_critic = torch.zeros(2)
+        for _ in range(cfg.critic_iters):
+            perm = torch.randperm(n, generator=gen)
+            for i in range(0, n, cfg.critic_batch):
+                idx = perm[i : i + cfg.critic_batch]
+                per_critic = (critics(obs[idx]) - target[:, idx]).square().mean(1)
+                opt.zero_grad()
+                per_critic.sum().backward()
+                critics.clip_grad_norm_(cfg.max_grad_norm)
+                opt.step()
+        last = per_critic.detach()
+        return float(last[0]), float(last[1])
+
+
+class TRPOLag(TRPO):
+    """TRPO on (A_r - lambda A_c) / (1 + lambda), lambda by projected ascent on J_c - d."""
+
+    name = "trpo-lag"
+    uses_lagrange = True
+
+    def surrogate_advantage(self, agent: Agent, batch: Batch) -> torch.Tensor:
+        lam = agent.lagrange.value
+        return (batch.adv_r - lam * batch.adv_c) / (1.0 + lam)
+
+
+class CPO(TRPO):
+    """Constrained Policy Optimization: the step solves the linear-quadratic problem."""
+
+    name = "cpo"
+
+    def policy_step(self, agent: Agent, batch: Batch) -> dict:
+        cfg = self.cfg
+        policy = agent.policy
+        obs, act, logp_old = batch.obs_norm, batch.act, batch.logp
+        old_mean, old_log_std = policy.snapshot(obs)
+        loss_r = self._surrogate_loss(policy, obs, act, logp_old, batch.adv_r)
+        g = -flat_grad(loss_r, policy)
+        loss_c = -self._surrogate_loss(policy, obs, act, logp_old, batch.adv_c)  # cost surrogate
+        b = flat_grad(loss_c, policy)
+        fvp = FisherVectorProduct(policy, obs[:: max(cfg.fvp_subsample, 4)], cfg.cg_damping)
+        x = conjugate_gradient(fvp, g, cfg.cg_iters)
+        p = conjugate_gradient(fvp, b, cfg.cg_iters)
+        q = float(torch.dot(x, fvp(x)))
+        # Constraint value per step, as OmniSafe: (J_c - d) / episode length.
+        c = (batch.mean_episode_cost - cfg.cost_limit) / (batch.mean_episode_length + 1e-8)
+        st = cpo_step(g, b, c, x, p, q, cfg.target_kl)
+        r0, c0 = float(loss_r.detach()), float(loss_c.detach())
+
+        def accept():
+            with torch.no_grad():
+                lr_ = float(self._surrogate_loss(policy, obs, act, logp_old, batch.adv_r))
+                lc_ = float(-self._surrogate_loss(policy, obs, act, logp_old, batch.adv_c))
+                kl = float(mean_kl(policy, obs, old_mean, old_log_std))
+            improve, cost_diff = r0 - lr_, lc_ - c0
+            ok = (
+                math.isfinite(lr_)
+                and math.isfinite(lc_)
+                and not (st.case > 1 and improve < 0)
+                and cost_diff <= max(-c, 0.0)
+                and kl <= 1.5 * cfg.target_kl
+            )
+            return ok, {
+                "kl": kl,
+                "surrogate_improvement": improve,
+                "cost_surrogate_change": cost_diff,
+            }
+
+        k, frac, ls = backtracking_line_search(
+            policy, st.direction, accept, 20, cfg.line_search_decay
+        )
+        return {
+            "kl": ls.get("kl", 0.0) if k else 0.0,
+            "line_search_step": k,
+            "step_fraction": frac,
+            "cpo_case": st.case,
+            "cpo_lambda": st.lambda_star,
+            "cpo_nu": st.nu_star,
+            "xHx": q,
+        }
+
+
+class PPO(TRPO):
+    """Clipped PPO epochs with Adam (early stop at ppo_target_kl)."""
+
+    name = "ppo"
+
+    def policy_step(self, agent: Agent, batch: Batch) -> dict:
+        cfg = self.cfg
+        policy = agent.policy
+        adv = self.surrogate_advantage(agent, batch)
+        obs, act, logp_old = batch.obs_norm, batch.act, batch.logp
+        old_mean, old_log_std = policy.snapshot(obs)
+        n = obs.shape[0]
+        gen = torch.Generator().manual_seed(cfg.seed + 7 * n)
+        kl = 0.0
+        epochs = 0
+        for _ in range(cfg.ppo_iters):
+            perm = torch.randperm(n, generator=gen)
+            for i in range(0, n, cfg.ppo_batch):
+                idx = perm[i : i + cfg.ppo_batch]
+                ratio = torch.exp(policy.log_prob(obs[idx], act[idx]) - logp_old[idx])
+                clipped = torch.clamp(ratio, 1 - cfg.ppo_clip, 1 + cfg.ppo_clip)
+                loss = -torch.min(ratio * adv[idx], clipped * adv[idx]).mean()
+                agent.actor_opt.zero_grad()
+                loss.backward()
+                torch.nn.utils.clip_grad_norm_(policy.parameters(), cfg.max_grad_norm)
+                agent.actor_opt.step()
+            epochs += 1
+            with torch.no_grad():
+                kl = float(mean_kl(policy, obs, old_mean, old_log_std))
+            if kl > cfg.ppo_target_kl:
+                break
+        return {"kl": kl, "ppo_epochs": epochs}
+
+
+class PPOLag(PPO):
+    name = "ppo-lag"
+    uses_lagrange = True
+
+    def surrogate_advantage(self, agent: Agent, batch: Batch) -> torch.Tensor:
+        return TRPOLag.surrogate_advantage(self, agent, batch)
+
+
+OPTIMIZERS = {cls.name: cls for cls in (TRPO, TRPOLag, CPO, PPO, PPOLag)}
+
+
+def make_optimizer(algo: str, cfg: RLConfig) -> TRPO:
+    if algo not in OPTIMIZERS:
+        raise ValueError(f"unknown algorithm {algo!r}; valid: {', '.join(OPTIMIZERS)}")
+    return OPTIMIZERS[algo](cfg)

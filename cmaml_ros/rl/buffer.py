@@ -1,0 +1,187 @@
+"""Rollouts over a VectorEnv and GAE for reward and cost.
+
+`Collector` keeps the env's current observations between epochs (episodes run across epoch
+boundaries, as in OmniSafe and SB3). `collect` steps all B envs T times with the policy,
+then evaluates both critics once on the whole (T, B) block and computes GAE(gamma, lambda)
+for reward and cost, bootstrapping truncated episodes from the value of their final
+observation and cutting the trace at every episode end.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from cmaml_ros.rl.nets import CriticPair, GaussianPolicy
+
+
+@dataclass
+class Batch:
+    """One epoch of experience, flattened to N = T * B samples (torch, float32)."""
+
+    obs_norm: torch.Tensor  # (N, obs_dim): observations as the policy saw them
+    act: torch.Tensor  # (N, act_dim): the sampled (unclipped) actions
+    logp: torch.Tensor  # (N,)
+    adv_r: torch.Tensor  # (N,) reward advantage, standardised
+    adv_c: torch.Tensor  # (N,) cost advantage, centred
+    ret_r: torch.Tensor  # (N,) reward value targets
+    ret_c: torch.Tensor  # (N,) cost value targets
+    raw_obs: torch.Tensor  # (N, obs_dim): for the normaliser update after the epoch
+    episode_returns: np.ndarray  # completed episodes in this epoch
+    episode_costs: np.ndarray
+    episode_lengths: np.ndarray
+    cost_rate: float  # mean cost per step over the epoch
+    max_episode_steps: int
+    timing: dict = field(default_factory=dict)
+
+    @property
+    def n(self) -> int:
+        return self.obs_norm.shape[0]
+
+    @property
+    def mean_episode_cost(self) -> float:
+        """J_c: mean cost of the episodes finished this epoch (else cost rate x horizon)."""
+        if len(self.episode_costs):
+            return float(np.mean(self.episode_costs))
+        return self.cost_rate * self.max_episode_steps
+
+    @property
+    def mean_episode_return(self) -> float:
+        return float(np.mean(self.episode_returns)) if len(self.episode_returns) else float("nan")
+
+    @property
+    def mean_episode_length(self) -> float:
+        return (
+            float(np.mean(self.episode_lengths))
+            if len(self.episode_lengths)
+            else float(self.max_episode_steps)
+        )
+
+
+def gae(
+    rewards: np.ndarray,
+    values: np.ndarray,
+    next_values: np.ndarray,
+    dones: np.ndarray,
+    gamma: float,
+    lam: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """GAE over (T, B) arrays; next_values already hold 0 / V(final obs) / V(s_t+1) per step.
+
+    Returns (advantages, value targets).
+    """
+    t_len = rewards.shape[0]
+    adv = np.zeros_like(rewards)
+    running = np.zeros(rewards.shape[1], dtype=rewards.dtype)
+    deltas = rewards + gamma * next_values - values
+    not_done = 1.0 - dones
+    for t in range(t_len - 1, -1, -1):
+        running = deltas[t] + gamma * lam * not_done[t] * running
+        adv[t] = running
+    return adv, adv + values
+
+
+class Collector:
+    """Collects epochs of experience from one VectorEnv."""
+
+    def __init__(self, env, seed: int = 0):
+        self.env = env
+        self.obs, _ = env.reset(seed=seed)
+        self.generator = torch.Generator().manual_seed(seed)
+        self.total_steps = 0
+
+    def reset(self, seed: int | None = None) -> None:
+        self.obs, _ = self.env.reset(seed=seed)
+
+    def collect(
+        self,
+        policy: GaussianPolicy,
+        critics: CriticPair,
+        steps_per_env: int,
+        gamma: float = 0.99,
+        lam: float = 0.95,
+        lam_c: float = 0.95,
+    ) -> Batch:
+        env = self.env
+        b, t_len = env.num_envs, steps_per_env
+        obs_dim = env.single_observation_space.shape[0]
+        raw = np.zeros((t_len, b, obs_dim), dtype=np.float32)
+        obs_n = torch.zeros((t_len, b, obs_dim))
+        acts = torch.zeros((t_len, b, 2))
+        logps = torch.zeros((t_len, b))
+        rew = np.zeros((t_len, b), dtype=np.float32)
+        cost = np.zeros((t_len, b), dtype=np.float32)
+        term = np.zeros((t_len, b), dtype=np.float32)
+        done = np.zeros((t_len, b), dtype=np.float32)
+        trunc_at: list[tuple[int, int]] = []
+        trunc_obs: list[np.ndarray] = []
+        ep_r, ep_c, ep_l = [], [], []
+        t_policy = t_env = 0.0
+        obs = self.obs
+        for t in range(t_len):
+            t0 = time.perf_counter()
+            o = torch.as_tensor(obs, dtype=torch.float32)
+            a, lp, on = policy.act(o, generator=self.generator)
+            t1 = time.perf_counter()
+            next_obs, r, te, tr, info = env.step(a.numpy().astype(np.float64))
+            t2 = time.perf_counter()
+            t_policy += t1 - t0
+            t_env += t2 - t1
+            raw[t], obs_n[t], acts[t], logps[t] = obs, on, a, lp
+            rew[t], cost[t], term[t] = r, info["cost"], te
+            d = te | tr
+            done[t] = d
+            if d.any():
+                for i in np.flatnonzero(tr & ~te):
+                    trunc_at.append((t, int(i)))
+                    trunc_obs.append(info["final_obs"][i])
+                m = info["_episode"]
+                ep_r.extend(info["episode"]["return"][m])
+                ep_c.extend(info["episode"]["cost"][m])
+                ep_l.extend(info["episode"]["length"][m])
+            obs = next_obs
+        self.obs = obs
+        self.total_steps += t_len * b
+
+        t0 = time.perf_counter()
+        with torch.no_grad():
+            v = critics(obs_n.reshape(-1, obs_dim)).reshape(2, t_len, b).numpy()
+            v_r, v_c = v[0], v[1]
+            last = critics(policy.obs_norm(torch.as_tensor(obs, dtype=torch.float32))).numpy()
+            next_r = np.concatenate([v_r[1:], last[0][None]], axis=0)
+            next_c = np.concatenate([v_c[1:], last[1][None]], axis=0)
+            next_r = next_r * (1.0 - done)
+            next_c = next_c * (1.0 - done)
+            if trunc_at:
+                fo = policy.obs_norm(torch.as_tensor(np.stack(trunc_obs), dtype=torch.float32))
+                fr, fc = critics(fo).numpy()
+                for k, (t, i) in enumerate(trunc_at):
+                    next_r[t, i], next_c[t, i] = fr[k], fc[k]
+        adv_r, ret_r = gae(rew, v_r, next_r, done, gamma, lam)
+        adv_c, ret_c = gae(cost, v_c, next_c, done, gamma, lam_c)
+        adv_r = (adv_r - adv_r.mean()) / (adv_r.std() + 1e-8)
+        adv_c = adv_c - adv_c.mean()
+        t_gae = time.perf_counter() - t0
+
+        def flat_t(x):
+            return torch.as_tensor(x.reshape(-1), dtype=torch.float32)
+
+        return Batch(
+            obs_norm=obs_n.reshape(-1, obs_dim),
+            act=acts.reshape(-1, 2),
+            logp=logps.reshape(-1),
+            adv_r=flat_t(adv_r),
+            adv_c=flat_t(adv_c),
+            ret_r=flat_t(ret_r),
+            ret_c=flat_t(ret_c),
+            raw_obs=torch.as_tensor(raw.reshape(-1, obs_dim)),
+            episode_returns=np.asarray(ep_r, dtype=np.float64),
+            episode_costs=np.asarray(ep_c, dtype=np.float64),
+            episode_lengths=np.asarray(ep_l, dtype=np.float64),
+            cost_rate=float(cost.mean()),
+            max_episode_steps=env.cfg.max_episode_steps,
+            timing={"rollout_env_s": t_env, "rollout_policy_s": t_policy, "gae_s": t_gae},
+        )

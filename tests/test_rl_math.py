@@ -1,0 +1,254 @@
+"""The safe RL building blocks against independent references."""
+
+import itertools
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from cmaml_ros.rl.algos import Agent, RLConfig, agent_from_state, agent_state, make_optimizer
+from cmaml_ros.rl.buffer import Batch, gae
+from cmaml_ros.rl.lagrange import Lagrange
+from cmaml_ros.rl.nets import CriticPair, GaussianPolicy, RunningNorm, diag_gaussian_kl
+from cmaml_ros.rl.trpo import (
+    FisherVectorProduct,
+    conjugate_gradient,
+    cpo_step,
+    mean_kl,
+    policy_params,
+)
+
+
+def test_conjugate_gradient_solves_an_spd_system():
+    g = torch.Generator().manual_seed(0)
+    m = torch.randn(30, 30, generator=g, dtype=torch.float64)
+    a = m @ m.T + 30 * torch.eye(30, dtype=torch.float64)
+    b = torch.randn(30, generator=g, dtype=torch.float64)
+    x = conjugate_gradient(lambda v: a @ v, b, iters=60, tol=1e-20)
+    torch.testing.assert_close(x, torch.linalg.solve(a, b), rtol=1e-9, atol=1e-9)
+
+
+def test_fisher_vector_product_equals_autograd_hessian_of_kl():
+    torch.manual_seed(0)
+    policy = GaussianPolicy(6, 2, hidden=(8, 8), log_std=-0.4)
+    obs = torch.randn(64, 6)
+    m0, l0 = policy.snapshot(obs)
+    params = policy_params(policy)
+    m, lg = policy.dist_params(obs)
+    kl = diag_gaussian_kl(m0, l0, m, lg).mean()
+    grad = torch.cat([g.reshape(-1) for g in torch.autograd.grad(kl, params, create_graph=True)])
+    fvp = FisherVectorProduct(policy, obs, damping=0.0)
+    for seed in range(3):
+        v = torch.randn(grad.shape, generator=torch.Generator().manual_seed(seed))
+        hv = torch.cat(
+            [h.reshape(-1) for h in torch.autograd.grad(grad @ v, params, retain_graph=True)]
+        )
+        torch.testing.assert_close(fvp(v), hv, rtol=1e-4, atol=1e-6)
+    damped = FisherVectorProduct(policy, obs, damping=0.1)
+    torch.testing.assert_close(damped(v), fvp(v) + 0.1 * v)
+
+
+def _synthetic_batch(policy: GaussianPolicy, n: int = 2000, seed: int = 0) -> Batch:
+    g = torch.Generator().manual_seed(seed)
+    obs = torch.randn(n, policy.obs_dim, generator=g)
+    a, logp, obs_n = policy.act(obs, generator=g)
+    adv_r = torch.randn(n, generator=g) + 2.0 * a[:, 0]  # rewards favour a forward action
+    adv_c = torch.randn(n, generator=g) + 1.5 * a[:, 1]  # costs grow with turning left
+    adv_r = (adv_r - adv_r.mean()) / adv_r.std()
+    return Batch(
+        obs_norm=obs_n.clone(),
+        act=a.clone(),
+        logp=logp.clone(),
+        adv_r=adv_r,
+        adv_c=adv_c - adv_c.mean(),
+        ret_r=torch.randn(n, generator=g),
+        ret_c=torch.rand(n, generator=g),
+        raw_obs=obs,
+        episode_returns=np.array([1.0]),
+        episode_costs=np.array([20.0]),
+        episode_lengths=np.array([1000.0]),
+        cost_rate=0.02,
+        max_episode_steps=1000,
+    )
+
+
+@pytest.mark.parametrize("algo", ["trpo", "trpo-lag", "cpo"])
+def test_accepted_trust_region_step_keeps_kl_within_target(algo):
+    cfg = RLConfig(algo=algo, target_kl=0.01, seed=1)
+    agent = Agent(8, 2, cfg)
+    batch = _synthetic_batch(agent.policy)
+    m0, l0 = agent.policy.snapshot(batch.obs_norm)
+    before = [p.detach().clone() for p in policy_params(agent.policy)]
+    stats = make_optimizer(algo, cfg).policy_step(agent, batch)
+    assert stats["line_search_step"] >= 1, "a step was accepted"
+    moved = any(
+        not torch.equal(a, b) for a, b in zip(before, policy_params(agent.policy), strict=True)
+    )
+    assert moved
+    kl = float(mean_kl(agent.policy, batch.obs_norm, m0, l0))
+    limit = 1.5 * cfg.target_kl if algo == "cpo" else cfg.target_kl
+    assert 0 < kl <= limit + 1e-7
+    assert kl == pytest.approx(stats["kl"], rel=1e-5)
+
+
+def test_trpo_step_improves_the_surrogate():
+    cfg = RLConfig(algo="trpo", seed=2)
+    agent = Agent(8, 2, cfg)
+    batch = _synthetic_batch(agent.policy, seed=3)
+
+    def surrogate():
+        with torch.no_grad():
+            ratio = torch.exp(agent.policy.log_prob(batch.obs_norm, batch.act) - batch.logp)
+            return float((ratio * batch.adv_r).mean())
+
+    s0 = surrogate()
+    make_optimizer("trpo", cfg).policy_step(agent, batch)
+    assert surrogate() > s0
+
+
+# --- CPO on a problem with a known answer ------------------------------------------------------
+H = torch.tensor([[2.0, 0.3], [0.3, 1.0]], dtype=torch.float64)
+
+
+def _cpo(g, b, c, delta):
+    g, b = torch.tensor(g, dtype=torch.float64), torch.tensor(b, dtype=torch.float64)
+    x, p = torch.linalg.solve(H, g), torch.linalg.solve(H, b)
+    return cpo_step(g, b, c, x, p, float(g @ x), delta)
+
+
+def _grid_optimum(g, b, c, delta, n=1501):
+    """max g.d s.t. c + b.d <= 0, d.H.d / 2 <= delta, by brute force on a fine grid."""
+    r = math.sqrt(2 * delta / 0.5) * 1.05  # H's smallest eigenvalue is > 0.5
+    xs = np.linspace(-r, r, n)
+    dx, dy = np.meshgrid(xs, xs)
+    d = np.stack([dx.ravel(), dy.ravel()], axis=1)
+    h = H.numpy()
+    quad = 0.5 * np.einsum("ni,ij,nj->n", d, h, d)
+    ok = (quad <= delta) & (c + d @ np.array(b) <= 0)
+    assert ok.any()
+    obj = np.where(ok, d @ np.array(g), -np.inf)
+    return d[np.argmax(obj)]
+
+
+@pytest.mark.parametrize(
+    "g, b, c, case",
+    [
+        ([1.0, 0.2], [0.1, 1.0], -5.0, 3),  # constraint far away: whole trust region feasible
+        ([1.0, 0.5], [1.0, 0.2], -0.05, 2),  # feasible now; the boundary cuts the trust region
+        ([1.0, 0.5], [0.3, 1.0], 0.05, 1),  # violated now; part of the trust region is feasible
+    ],
+)
+def test_cpo_returns_the_constrained_optimum(g, b, c, case):
+    delta = 0.05
+    st = _cpo(g, b, c, delta)
+    assert st.case == case
+    expected = _grid_optimum(g, b, c, delta)
+    np.testing.assert_allclose(st.direction.numpy(), expected, atol=0.01)
+    d = st.direction
+    assert float(0.5 * d @ H @ d) <= delta * 1.001
+    assert c + float(torch.tensor(b, dtype=torch.float64) @ d) <= 1e-6
+
+
+def test_cpo_infeasible_recovery_steps_purely_down_the_cost_gradient():
+    delta, c = 0.05, 2.0  # far outside: no point of the trust region satisfies the constraint
+    g, b = [1.0, 0.5], [0.3, 1.0]
+    st = _cpo(g, b, c, delta)
+    assert st.case == 0
+    bt = torch.tensor(b, dtype=torch.float64)
+    hinv_b = torch.linalg.solve(H, bt)
+    expected = -math.sqrt(2 * delta / float(bt @ hinv_b)) * hinv_b
+    torch.testing.assert_close(st.direction, expected)
+    assert float(0.5 * st.direction @ H @ st.direction) == pytest.approx(delta)
+
+
+# --- Lagrange multiplier ----------------------------------------------------------------------
+@pytest.mark.parametrize("optimizer", ["adam", "sgd"])
+def test_lambda_rises_above_the_limit_and_falls_to_zero_below(optimizer):
+    lag = Lagrange(cost_limit=5.0, init=0.0, lr=0.05, optimizer=optimizer)
+    values = [lag.update(25.0) for _ in range(20)]
+    assert all(b > a for a, b in itertools.pairwise(values))
+    for _ in range(400):
+        lag.update(0.0)
+    assert lag.value == 0.0
+    lag.update(0.0)
+    assert lag.value == 0.0, "projected: never negative"
+
+
+def test_negative_cost_limit_is_refused():
+    with pytest.raises(ValueError, match="cost limit"):
+        Lagrange(cost_limit=-1.0)
+    with pytest.raises(ValueError, match="cost limit"):
+        RLConfig(cost_limit=-1.0).validate()
+    with pytest.raises(ValueError, match="unknown algorithm 'sac'"):
+        RLConfig(algo="sac").validate()
+
+
+# --- GAE, normaliser, critics --------------------------------------------------------------
+def _naive_gae(r, v, v_next, done, gamma, lam):
+    adv = np.zeros_like(r)
+    for i in range(r.shape[1]):
+        running = 0.0
+        for t in reversed(range(r.shape[0])):
+            delta = r[t, i] + gamma * v_next[t, i] - v[t, i]
+            running = delta + gamma * lam * (1 - done[t, i]) * running
+            adv[t, i] = running
+    return adv
+
+
+def test_gae_matches_the_textbook_recursion_and_cuts_at_episode_ends():
+    rng = np.random.default_rng(0)
+    r, v, vn = rng.normal(size=(3, 50, 4))
+    done = (rng.random((50, 4)) < 0.1).astype(float)
+    adv, ret = gae(r, v, vn, done, 0.99, 0.95)
+    np.testing.assert_allclose(adv, _naive_gae(r, v, vn, done, 0.99, 0.95), rtol=1e-12)
+    np.testing.assert_allclose(ret, adv + v)
+    # A one-step episode end: the advantage is r + gamma V(next) - V, nothing more.
+    t, i = np.argwhere(done)[0]
+    assert adv[t, i] == pytest.approx(r[t, i] + 0.99 * vn[t, i] - v[t, i])
+
+
+def test_running_norm_merges_batches_like_one_big_batch():
+    rng = np.random.default_rng(1)
+    chunks = [rng.normal(3.0, 2.0, size=(n, 5)) for n in (10, 300, 7)]
+    norm = RunningNorm(5)
+    for c in chunks:
+        norm.update(torch.as_tensor(c))
+    allx = np.concatenate(chunks)
+    np.testing.assert_allclose(norm.mean.numpy(), allx.mean(0), rtol=1e-6)
+    np.testing.assert_allclose(norm.var.numpy(), allx.var(0), rtol=1e-5)
+    z = norm(torch.as_tensor(allx, dtype=torch.float32)).numpy()
+    np.testing.assert_allclose(z.mean(0), 0.0, atol=1e-4)
+
+
+def test_critic_pair_holds_two_independent_critics():
+    pair = CriticPair(6, (16, 16))
+    obs = torch.randn(10, 6)
+    v = pair(obs)
+    assert v.shape == (2, 10)
+    before = pair(obs)[1].detach().clone()
+    pair.reset(0)
+    torch.testing.assert_close(pair(obs)[1], before)  # resetting critic 0 leaves critic 1
+
+
+def test_agent_copy_is_independent_and_checkpoint_round_trips(tmp_path):
+    from cmaml_ros.rl import checkpoint
+
+    agent = Agent(8, 2, RLConfig(algo="trpo-lag", seed=4))
+    batch = _synthetic_batch(agent.policy)
+    make_optimizer("trpo-lag", agent.cfg).update(agent, batch)
+    clone = agent.copy()
+    make_optimizer("trpo-lag", clone.cfg).update(clone, _synthetic_batch(clone.policy, seed=9))
+    assert not torch.equal(clone.policy.log_std, agent.policy.log_std)
+    checkpoint.save(tmp_path / "ck", {"agent": agent_state(agent), "epoch": 1})
+    back = agent_from_state(checkpoint.load(tmp_path / "ck")["agent"], obs_dim=8)
+    obs = torch.randn(5, 8)
+    torch.testing.assert_close(
+        back.policy.dist_params(back.policy.obs_norm(obs))[0],
+        agent.policy.dist_params(agent.policy.obs_norm(obs))[0],
+    )
+    torch.testing.assert_close(back.critics(obs), agent.critics(obs))
+    assert back.lagrange.value == agent.lagrange.value
+    assert (
+        back.critic_opt.state_dict()["state"][0]["exp_avg"].shape == agent.critics.weights[0].shape
+    )
