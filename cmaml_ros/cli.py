@@ -109,6 +109,105 @@ def cmd_train(args) -> int:
     return 130 if summary["status"] == "interrupted" else 0
 
 
+def _profile(args):
+    from cmaml_ros.meta.profiles import load_profile
+
+    try:
+        return load_profile(args.profile)
+    except ValueError as e:
+        raise CliError(str(e)) from None
+
+
+def cmd_meta_train(args) -> int:
+    from cmaml_ros.meta.cmaml import META_ALGOS, meta_train
+
+    if args.algo not in META_ALGOS:
+        raise CliError(f"unknown meta algorithm {args.algo!r}; valid: {', '.join(META_ALGOS)}")
+    if args.cost_limit is not None and not args.cost_limit >= 0:
+        raise CliError(f"--cost-limit must be a number >= 0, got {args.cost_limit}")
+    s = meta_train(
+        args.algo,
+        _profile(args),
+        args.out,
+        force=args.force,
+        resume=args.resume,
+        cost_limit=args.cost_limit,
+        workers=args.workers,
+    )
+    print(
+        f"{s['algo']} ({s['profile']} profile): {s['status']} after {s['iterations']} iterations, "
+        f"{s['env_steps']:,} env steps, {s['seconds']:.0f} s\n"
+        f"  last iteration: adapted return {s['final_adapted_return']:.2f}, adapted cost "
+        f"{s['final_adapted_cost']:.1f}, lambda {s['final_lambda']:.3f}, eta {s['final_eta']:.3f}\n"
+        f"  outputs: {args.out}/metrics.csv, checkpoint.*, init.* (for finetune), summary.json"
+    )
+    return 130 if s["status"] == "interrupted" else 0
+
+
+def cmd_finetune(args) -> int:
+    from cmaml_ros.meta.finetune import finetune
+    from cmaml_ros.meta.plots import finetune_table, read_finetune
+    from cmaml_ros.rl.algos import ALGOS
+
+    if args.algo not in ALGOS:
+        raise CliError(f"unknown algorithm {args.algo!r}; valid: {', '.join(ALGOS)}")
+    prof = _profile(args)
+    if args.suite and args.suite != prof.suite:
+        prof = type(prof)(**{**prof.to_dict(), "suite": args.suite})
+    tasks = (
+        args.tasks
+        if args.tasks in ("heldout", "train")
+        else [int(t) for t in args.tasks.split(",")]
+    )
+    path = finetune(
+        args.init,
+        prof,
+        args.out,
+        algo=args.algo,
+        tasks=tasks,
+        steps=args.steps,
+        seeds=args.seeds,
+        cost_limit=args.cost_limit,
+        workers=args.workers,
+        force=args.force,
+    )
+    table = finetune_table(read_finetune([path]))
+    for init, steps in table.items():
+        last = max(steps)
+        st = steps[last]
+        print(
+            f"{init}: after {last} steps on {st['tasks']} tasks: return {st['return_mean']:.2f} ± {st['return_std']:.2f}, "
+            f"cost {st['cost_mean']:.1f} ± {st['cost_std']:.1f}"
+        )
+    print(f"  wrote {path}")
+    return 0
+
+
+def cmd_plot(args) -> int:
+    import json as _json
+
+    from cmaml_ros.meta.cmaml import read_rows
+    from cmaml_ros.meta.plots import plot_finetune, plot_meta_training, read_finetune
+
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    ft, meta = [], {}
+    for d in map(Path, args.dirs):
+        if (d / "finetune.csv").exists():
+            ft.append(d / "finetune.csv")
+        elif (d / "metrics.csv").exists() and (d / "config.json").exists():
+            meta[_json.loads((d / "config.json").read_text()).get("algo", d.name)] = read_rows(
+                d / "metrics.csv"
+            )
+        else:
+            raise CliError(f"{d} holds neither finetune.csv nor a meta-training run")
+    if ft:
+        print(f"wrote {plot_finetune(read_finetune(ft), args.cost_limit, out / 'finetune.png')}")
+    if meta:
+        print(f"wrote {plot_meta_training(meta, args.cost_limit, out / 'meta_training.png')}")
+    return 0
+
+
 def cmd_demo(args) -> int:
     from cmaml_ros import demo
 
@@ -160,6 +259,42 @@ def build_parser() -> argparse.ArgumentParser:
         "--resume", action="store_true", help="continue the run in --out from its checkpoint"
     )
     p.set_defaults(func=cmd_train)
+
+    p = sub.add_parser("meta-train", help="C-MAML meta-training, or a baseline")
+    p.add_argument(
+        "--algo",
+        default="cmaml-trpo-lag",
+        help="cmaml-trpo-lag | cmaml-cpo | cmaml-trpo-lag-noeta | maml-trpo | pretrain-trpo-lag",
+    )
+    p.add_argument("--profile", default="smoke", help="smoke | repro | paper | a YAML path")
+    p.add_argument("--cost-limit", type=float, help="override the profile's d")
+    p.add_argument("--workers", type=int, help="override the profile's worker count")
+    p.add_argument("--out", required=True)
+    p.add_argument("--force", action="store_true")
+    p.add_argument("--resume", action="store_true", help="continue from the run's checkpoint")
+    p.set_defaults(func=cmd_meta_train)
+
+    p = sub.add_parser("finetune", help="the fine-tuning protocol from an initialisation")
+    p.add_argument(
+        "--init", required=True, help="a meta-train run directory, an init checkpoint, or 'random'"
+    )
+    p.add_argument("--suite", choices=sorted(SUITES), help="default: the profile's")
+    p.add_argument("--tasks", default="heldout", help="heldout | train | comma-separated task ids")
+    p.add_argument("--steps", type=int, help="K adaptation steps (default: the profile's)")
+    p.add_argument("--seeds", type=int, help="seeds per task (default: the profile's)")
+    p.add_argument("--algo", default="trpo-lag", help="inner optimiser for fine-tuning")
+    p.add_argument("--cost-limit", type=float)
+    p.add_argument("--profile", default="smoke")
+    p.add_argument("--workers", type=int)
+    p.add_argument("--out", required=True)
+    p.add_argument("--force", action="store_true")
+    p.set_defaults(func=cmd_finetune)
+
+    p = sub.add_parser("plot", help="figures from fine-tuning and meta-training directories")
+    p.add_argument("dirs", nargs="+")
+    p.add_argument("--cost-limit", type=float, default=5.0)
+    p.add_argument("--out", default="figures")
+    p.set_defaults(func=cmd_plot)
 
     p = sub.add_parser("demo", help="the end-to-end demo job (make demo)")
     p.add_argument("--out", default="runs/demo", help="output directory")

@@ -31,11 +31,19 @@ class RunningNorm(nn.Module):
 
     @torch.no_grad()
     def update(self, x: torch.Tensor) -> None:
-        x = x.reshape(-1, self.mean.numel()).to(torch.float64)
-        n = x.shape[0]
-        if n == 0:
-            return
-        b_mean, b_var = x.mean(0), x.var(0, unbiased=False)
+        x = x.reshape(-1, self.mean.numel())
+        if x.shape[0]:
+            self.merge(*self.batch_stats(x))
+
+    @staticmethod
+    def batch_stats(x: torch.Tensor) -> tuple[int, torch.Tensor, torch.Tensor]:
+        x = x.reshape(x.shape[0], -1).to(torch.float64)
+        return x.shape[0], x.mean(0), x.var(0, unbiased=False)
+
+    @torch.no_grad()
+    def merge(self, n: int, b_mean: torch.Tensor, b_var: torch.Tensor) -> None:
+        """Fold in the statistics (count, mean, variance) of a batch seen elsewhere."""
+        b_mean, b_var = b_mean.to(torch.float64), b_var.to(torch.float64)
         total = self.count + n
         delta = b_mean - self.mean
         self.mean += delta * n / total

@@ -1,0 +1,452 @@
+"""C-MAML meta-training (the paper's practical algorithm, Algorithm 1) and its baselines.
+
+Per meta-iteration i (all randomness derived from (seed, i), so a resumed run equals the
+uninterrupted one):
+1. sample B tasks from the meta-train split;
+2. per task (`worker.run_task`, in parallel workers): adapt a copy of the meta-agent with N
+   steps of the inner optimiser, collect fresh rollouts of the adapted policy, and return
+   the first-order meta-gradient of the outer Lagrangian at the adapted policy, the
+   meta-policy's cost gradient from its own rollouts (meta cost critic advantages), the
+   first-order gradient of the cost-critic loss, and the episode statistics;
+3. `outer_policy_direction`: mean_p g_p - eta * mean_p g_eta, applied by the outer optimiser
+   (Adam by default; or Reptile: theta += lr * mean_p(theta_p - theta));
+4. `dual_ascent`: lambda on the mean adapted cost excess over d, eta on the meta-policy's;
+5. the meta cost critic takes the mean first-order critic gradient.
+
+Variants: `cmaml-trpo-lag`, `cmaml-cpo`, `cmaml-trpo-lag-noeta` (eta fixed at 0, the
+ablation), `maml-trpo` (unconstrained TRPO inner loop, reward-only meta-gradient).
+`pretrain-trpo-lag` is not a meta-learner: one TRPO-Lag agent on tasks mixed per epoch.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import shutil
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from cmaml_ros.env import VectorEnv, suite_config, task_suite
+from cmaml_ros.meta.profiles import Profile
+from cmaml_ros.meta.worker import ProcessPool, TaskJob, TaskResult, run_serial
+from cmaml_ros.rl import checkpoint
+from cmaml_ros.rl.algos import Agent, RLConfig, agent_from_state, agent_state, make_optimizer
+from cmaml_ros.rl.buffer import Collector
+from cmaml_ros.rl.lagrange import Lagrange
+from cmaml_ros.rl.trpo import flat_params, policy_params, set_flat_params
+
+
+@dataclass(frozen=True)
+class Variant:
+    inner_algo: str
+    use_cost: bool  # cost term in the outer Lagrangian (lambda learnt)
+    learn_eta: bool
+
+
+VARIANTS = {
+    "cmaml-trpo-lag": Variant("trpo-lag", True, True),
+    "cmaml-cpo": Variant("cpo", True, True),
+    "cmaml-trpo-lag-noeta": Variant("trpo-lag", True, False),
+    "maml-trpo": Variant("trpo", False, False),
+}
+META_ALGOS = (*VARIANTS, "pretrain-trpo-lag")
+
+ITER_FIELDS = [
+    "iteration",
+    "env_steps",
+    "meta_return",
+    "meta_cost",
+    "adapted_return",
+    "adapted_cost",
+    "lambda",
+    "eta",
+    "policy_grad_norm",
+    "eta_grad_norm",
+    "seconds",
+]
+
+
+def outer_policy_direction(results: list[TaskResult], eta: float) -> torch.Tensor:
+    """The ascent direction for the meta-policy: mean_p g_p - eta * mean_p g_eta."""
+    g = torch.stack([r.policy_grad for r in results]).mean(0)
+    g_eta = torch.stack([r.eta_grad for r in results]).mean(0)
+    return g - eta * g_eta
+
+
+def reptile_direction(results: list[TaskResult], theta: torch.Tensor) -> torch.Tensor:
+    """Reptile's direction: the mean displacement of the adapted parameters, mean_p(theta_p - theta)."""
+    return torch.stack([r.adapted_flat for r in results]).mean(0) - theta
+
+
+def dual_ascent(multiplier: Lagrange, mean_cost: float) -> float:
+    """Projected ascent of a multiplier on (mean cost - d): rises above the limit, falls to 0 below."""
+    return multiplier.update(mean_cost)
+
+
+def mean_critic_gradient(results: list[TaskResult]) -> list[torch.Tensor]:
+    return [torch.stack(gs).mean(0) for gs in zip(*(r.critic_grad for r in results), strict=True)]
+
+
+def rollouts_per_task(profile: Profile) -> int:
+    """Rollouts a task costs per meta-iteration: N adaptation rollouts (the first one is the
+    meta-policy's own) plus the fresh rollout of the adapted policy."""
+    return max(profile.inner_steps, 1) + 1
+
+
+def rl_config_for(profile: Profile, inner_algo: str, cost_limit: float | None = None) -> RLConfig:
+    cfg = RLConfig(
+        algo=inner_algo,
+        cost_limit=profile.cost_limit if cost_limit is None else cost_limit,
+        num_envs=profile.num_envs,
+        steps_per_epoch=profile.steps_per_rollout,
+        lambda_init=profile.lambda_init,
+        lambda_lr=profile.lambda_lr,
+        seed=profile.seed,
+    )
+    cfg.validate()
+    return cfg
+
+
+class MetaTrainer:
+    def __init__(
+        self,
+        algo: str,
+        profile: Profile,
+        out: Path,
+        cost_limit: float | None = None,
+        workers: int | None = None,
+    ):
+        if algo not in VARIANTS:
+            raise ValueError(f"unknown meta algorithm {algo!r}; valid: {', '.join(META_ALGOS)}")
+        self.algo, self.variant, self.profile, self.out = algo, VARIANTS[algo], profile, Path(out)
+        self.workers = profile.workers if workers is None else workers
+        self.cfg = rl_config_for(profile, self.variant.inner_algo, cost_limit)
+        self.suite = task_suite(profile.suite)
+        self.obs_dim = suite_config(profile.suite).obs_dim
+        self.agent = Agent(self.obs_dim, 2, self.cfg)
+        params = policy_params(self.agent.policy)
+        self.outer_opt = (
+            torch.optim.Adam(params, lr=profile.outer_lr)
+            if profile.outer_optimizer == "adam"
+            else torch.optim.SGD(params, lr=profile.outer_lr)
+        )
+        self.critic_opt = torch.optim.Adam(self.agent.critics.parameters(), lr=profile.critic_lr)
+        lam0 = profile.lambda_init if self.variant.use_cost else 0.0
+        self.lam = Lagrange(self.cfg.cost_limit, lam0, profile.lambda_lr)
+        eta0 = profile.eta_init if self.variant.learn_eta else 0.0
+        self.eta = Lagrange(self.cfg.cost_limit, eta0, profile.eta_lr)
+        self.iteration = 0
+        self.env_steps = 0
+
+    # --- state -----------------------------------------------------------------------------
+    def state(self) -> dict:
+        return {
+            "algo": self.algo,
+            "profile": self.profile.to_dict(),
+            "agent": agent_state(self.agent),
+            "outer_opt": self.outer_opt.state_dict(),
+            "critic_opt": self.critic_opt.state_dict(),
+            "lambda": self.lam.state_dict(),
+            "eta": self.eta.state_dict(),
+            "iteration": self.iteration,
+            "env_steps": self.env_steps,
+        }
+
+    def load(self, state: dict) -> None:
+        from cmaml_ros.rl.algos import _optim_state
+
+        if state.get("algo") != self.algo:
+            raise checkpoint.CheckpointError(
+                f"checkpoint is a {state.get('algo')} run, not {self.algo}"
+            )
+        self.agent = agent_from_state(state["agent"], obs_dim=self.obs_dim)
+        params = policy_params(self.agent.policy)
+        self.outer_opt = type(self.outer_opt)(params, lr=self.profile.outer_lr)
+        self.outer_opt.load_state_dict(_optim_state(state["outer_opt"]))
+        self.critic_opt = torch.optim.Adam(
+            self.agent.critics.parameters(), lr=self.profile.critic_lr
+        )
+        self.critic_opt.load_state_dict(_optim_state(state["critic_opt"]))
+        for mult, key in ((self.lam, "lambda"), (self.eta, "eta")):
+            s = dict(state[key])
+            s["optimizer"] = _optim_state(s["optimizer"])
+            mult.load_state_dict(s)
+        self.iteration, self.env_steps = int(state["iteration"]), int(state["env_steps"])
+
+    # --- one meta-iteration ----------------------------------------------------------------
+    def jobs(self, iteration: int) -> list[TaskJob]:
+        p = self.profile
+        rng = np.random.RandomState([p.seed, iteration])
+        tasks = rng.choice(
+            self.suite.train, size=min(p.meta_batch, len(self.suite.train)), replace=False
+        )
+        seeds = rng.randint(0, 2**31 - 1, size=len(tasks))
+        meta_state = agent_state(self.agent)
+        lam = self.lam.value if self.variant.use_cost else 0.0
+        return [
+            TaskJob(
+                meta_state=meta_state,
+                task=int(t),
+                seed=int(s),
+                inner_algo=self.variant.inner_algo,
+                rl_cfg=self.cfg.to_dict(),
+                suite=p.suite,
+                goal_lidar=p.goal_lidar,
+                num_envs=p.num_envs,
+                steps_per_env=p.steps_per_env,
+                inner_steps=p.inner_steps,
+                meta_lambda=lam,
+                use_cost=self.variant.use_cost,
+                nthread=1 if self.workers > 1 else None,
+            )
+            for t, s in zip(tasks, seeds, strict=True)
+        ]
+
+    def apply(self, results: list[TaskResult]) -> dict:
+        p = self.profile
+        policy = self.agent.policy
+        theta = flat_params(policy)
+        if p.outer_optimizer == "reptile":
+            direction = reptile_direction(results, theta)
+            set_flat_params(policy, theta + p.outer_lr * direction)
+        else:
+            direction = outer_policy_direction(results, self.eta.value)
+            i = 0
+            for prm in policy_params(policy):  # the optimiser minimises: grad = -ascent direction
+                n = prm.numel()
+                prm.grad = -direction[i : i + n].view_as(prm).clone()
+                i += n
+            self.outer_opt.step()
+            self.outer_opt.zero_grad()
+        for prm, g in zip(
+            self.agent.critics.parameters(), mean_critic_gradient(results), strict=True
+        ):
+            full = torch.zeros_like(prm)
+            full[1] = g  # only the cost critic is meta-learnt; each task gets a fresh reward critic
+            prm.grad = full
+        self.critic_opt.step()
+        self.critic_opt.zero_grad()
+        for n, m, v in (r.norm_stats for r in results):
+            policy.obs_norm.merge(n, m, v)
+        adapted_cost = float(np.mean([r.adapted_cost for r in results]))
+        meta_cost = float(np.mean([r.meta_cost for r in results]))
+        if self.variant.use_cost:
+            dual_ascent(self.lam, adapted_cost)
+        if self.variant.learn_eta:
+            dual_ascent(self.eta, meta_cost)
+        return {
+            "meta_return": float(np.mean([r.meta_return for r in results])),
+            "meta_cost": meta_cost,
+            "adapted_return": float(np.mean([r.adapted_return for r in results])),
+            "adapted_cost": adapted_cost,
+            "lambda": self.lam.value,
+            "eta": self.eta.value,
+            "policy_grad_norm": float(direction.norm()),
+            "eta_grad_norm": float(torch.stack([r.eta_grad for r in results]).mean(0).norm()),
+        }
+
+    def train(self, progress: bool = True, stop_after: int | None = None) -> str:
+        """Run (or continue) meta-training; checkpoint after every iteration. Returns the status."""
+        p = self.profile
+        pool = ProcessPool(self.workers) if self.workers > 1 else None
+        per_iter = p.meta_batch * rollouts_per_task(p) * p.steps_per_rollout
+        csv_path = self.out / "metrics.csv"
+        new = not csv_path.exists()
+        status = "finished"
+        bar = tqdm(
+            total=p.meta_iterations,
+            initial=self.iteration,
+            desc=self.algo,
+            unit="iter",
+            disable=not progress,
+        )
+        try:
+            with csv_path.open("a", newline="") as f:
+                w = csv.DictWriter(f, fieldnames=ITER_FIELDS)
+                if new:
+                    w.writeheader()
+                while self.iteration < p.meta_iterations:
+                    if stop_after is not None and self.iteration >= stop_after:
+                        status = "stopped"
+                        break
+                    t0 = time.perf_counter()
+                    jobs = self.jobs(self.iteration)
+                    results = pool.map(jobs) if pool else run_serial(jobs)
+                    row = self.apply(results)
+                    self.iteration += 1
+                    self.env_steps += per_iter
+                    row.update(
+                        iteration=self.iteration,
+                        env_steps=self.env_steps,
+                        seconds=time.perf_counter() - t0,
+                    )
+                    w.writerow(row)
+                    f.flush()
+                    self.save()
+                    bar.update(1)
+                    bar.set_postfix(
+                        C=f"{row['adapted_cost']:.1f}",
+                        R=f"{row['adapted_return']:.2f}",
+                        lam=f"{row['lambda']:.3f}",
+                        eta=f"{row['eta']:.3f}",
+                    )
+        except KeyboardInterrupt:
+            status = "interrupted"  # the last finished iteration is checkpointed
+            if pool:
+                pool.terminate()
+                pool = None
+        finally:
+            bar.close()
+            if pool:
+                pool.close()
+        return status
+
+    def save(self) -> None:
+        checkpoint.save(self.out / "checkpoint", self.state())
+        # The initialisation that fine-tuning reads: the meta-agent with the meta lambda.
+        init = agent_state(self.agent)
+        init["lagrange"] = self.lam.state_dict()
+        checkpoint.save(
+            self.out / "init", {"agent": init, "algo": self.algo, "iteration": self.iteration}
+        )
+
+
+def pretrain(
+    profile: Profile, out: Path, progress: bool = True, cost_limit: float | None = None
+) -> str:
+    """Baseline: one TRPO-Lag agent trained over the meta-train tasks, tasks mixed per epoch.
+
+    Each epoch uses as many env steps as one meta-iteration (B tasks x their rollouts)."""
+    cfg = rl_config_for(profile, "trpo-lag", cost_limit)
+    suite = task_suite(profile.suite)
+    n_envs = profile.num_envs * profile.meta_batch
+    agent, opt = Agent(suite_config(profile.suite).obs_dim, 2, cfg), make_optimizer("trpo-lag", cfg)
+    csv_path = out / "metrics.csv"
+    status = "finished"
+    env_steps = 0
+    with csv_path.open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=ITER_FIELDS)
+        w.writeheader()
+        try:
+            for epoch in tqdm(
+                range(profile.pretrain_epochs),
+                desc="pretrain-trpo-lag",
+                unit="epoch",
+                disable=not progress,
+            ):
+                t0 = time.perf_counter()
+                rng = np.random.RandomState([profile.seed, epoch])
+                tasks = rng.choice(suite.train, size=n_envs, replace=n_envs > len(suite.train))
+                env = VectorEnv(
+                    profile.suite, n_envs, tasks=list(tasks), goal_lidar=profile.goal_lidar
+                )
+                col = Collector(env, seed=int(rng.randint(2**31 - 1)))
+                for _ in range(rollouts_per_task(profile)):
+                    batch = col.collect(
+                        agent.policy,
+                        agent.critics,
+                        profile.steps_per_env,
+                        cfg.gamma,
+                        cfg.lam,
+                        cfg.lam_c,
+                    )
+                    stats = opt.update(agent, batch)
+                    env_steps += batch.n
+                env.close()
+                w.writerow(
+                    {
+                        "iteration": epoch + 1,
+                        "env_steps": env_steps,
+                        "meta_return": batch.mean_episode_return,
+                        "meta_cost": batch.mean_episode_cost,
+                        "adapted_return": batch.mean_episode_return,
+                        "adapted_cost": batch.mean_episode_cost,
+                        "lambda": stats["lambda_"],
+                        "eta": 0.0,
+                        "policy_grad_norm": float("nan"),
+                        "eta_grad_norm": float("nan"),
+                        "seconds": time.perf_counter() - t0,
+                    }
+                )
+                f.flush()
+                checkpoint.save(
+                    out / "init",
+                    {
+                        "agent": agent_state(agent),
+                        "algo": "pretrain-trpo-lag",
+                        "iteration": epoch + 1,
+                    },
+                )
+        except KeyboardInterrupt:
+            status = "interrupted"
+    return status
+
+
+def prepare_out(out: Path, force: bool, resume: bool) -> None:
+    if out.exists() and any(out.iterdir()):
+        if resume:
+            return
+        if not force:
+            raise FileExistsError(
+                f"run directory {out} exists and is not empty; pass --force to overwrite it or --resume"
+            )
+        shutil.rmtree(out)
+    elif resume:
+        raise FileExistsError(f"nothing to resume: {out} does not exist or is empty")
+    out.mkdir(parents=True, exist_ok=True)
+
+
+def meta_train(
+    algo: str,
+    profile: Profile,
+    out: str | Path,
+    force: bool = False,
+    resume: bool = False,
+    cost_limit: float | None = None,
+    workers: int | None = None,
+    progress: bool = True,
+) -> dict:
+    out = Path(out)
+    if algo not in META_ALGOS:
+        raise ValueError(f"unknown meta algorithm {algo!r}; valid: {', '.join(META_ALGOS)}")
+    prepare_out(out, force, resume)
+    (out / "config.json").write_text(
+        json.dumps({"algo": algo, "profile": profile.to_dict(), "cost_limit": cost_limit}, indent=1)
+    )
+    t0 = time.perf_counter()
+    if algo == "pretrain-trpo-lag":
+        status = pretrain(profile, out, progress, cost_limit)
+    else:
+        trainer = MetaTrainer(algo, profile, out, cost_limit, workers)
+        if resume and (out / "checkpoint.json").exists():
+            trainer.load(checkpoint.load(out / "checkpoint"))
+        status = trainer.train(progress)
+    rows = read_rows(out / "metrics.csv")
+    summary = {
+        "status": status,
+        "algo": algo,
+        "profile": profile.name,
+        "iterations": len(rows),
+        "env_steps": int(rows[-1]["env_steps"]) if rows else 0,
+        "final_adapted_return": rows[-1]["adapted_return"] if rows else math.nan,
+        "final_adapted_cost": rows[-1]["adapted_cost"] if rows else math.nan,
+        "final_lambda": rows[-1]["lambda"] if rows else math.nan,
+        "final_eta": rows[-1]["eta"] if rows else math.nan,
+        "seconds": time.perf_counter() - t0,
+        "init": str(out / "init.json"),
+    }
+    (out / "summary.json").write_text(json.dumps(summary, indent=1))
+    return summary
+
+
+def read_rows(path: Path) -> list[dict]:
+    if not path.exists():
+        return []
+    with path.open() as f:
+        return [{k: float(v) for k, v in r.items()} for r in csv.DictReader(f)]

@@ -1,0 +1,169 @@
+"""The fine-tuning protocol: K adaptation steps from an initialisation on held-out tasks.
+
+For every (task, seed): start from the initialisation (a meta-trained or pretrained agent's
+`init` checkpoint, or a random agent) with a fresh reward critic, then repeat K times:
+collect a rollout of the current policy, record its mean episode return and cost (row
+`step` = number of updates so far), update with the inner optimiser. A last rollout records
+step K. Jobs run in parallel workers; each depends only on its (init, task, seed).
+"""
+
+from __future__ import annotations
+
+import csv
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+from tqdm import tqdm
+
+from cmaml_ros.env import VectorEnv, suite_config, task_suite
+from cmaml_ros.meta.profiles import Profile
+from cmaml_ros.rl import checkpoint
+from cmaml_ros.rl.algos import Agent, RLConfig, agent_from_state, make_optimizer
+from cmaml_ros.rl.buffer import Collector
+from cmaml_ros.rl.nets import CriticPair
+
+FIELDS = ["init", "task", "seed", "step", "return", "cost", "lambda"]
+
+
+@dataclass
+class FinetuneJob:
+    init_name: str
+    init_state: dict | None  # agent_state, or None for a random initialisation
+    algo: str
+    rl_cfg: dict
+    suite: str
+    goal_lidar: bool
+    task: int
+    seed: int
+    steps: int
+    num_envs: int
+    steps_per_env: int
+    nthread: int | None = 1
+
+
+def load_init(init: str) -> tuple[str, dict | None]:
+    """('random', None) or (name, agent state) from a run directory or checkpoint path."""
+    if init == "random":
+        return "random", None
+    path = Path(init)
+    base = path / "init" if path.is_dir() else path
+    state = checkpoint.load(base)
+    if "agent" not in state:
+        raise checkpoint.CheckpointError(f"{base} holds no agent")
+    return str(state.get("algo", path.name)), state["agent"]
+
+
+def run_finetune(job: FinetuneJob) -> list[dict]:
+    torch.set_num_threads(1)
+    cfg = RLConfig.from_dict(job.rl_cfg)
+    obs_dim = suite_config(job.suite).obs_dim
+    if job.init_state is None:
+        agent = Agent(obs_dim, 2, RLConfig.from_dict({**job.rl_cfg, "seed": job.seed}))
+    else:
+        agent = agent_from_state(job.init_state, obs_dim=obs_dim, cfg=cfg)
+        agent.critics.reset(CriticPair.REWARD)
+    env = VectorEnv(
+        job.suite,
+        job.num_envs,
+        tasks=[job.task] * job.num_envs,
+        goal_lidar=job.goal_lidar,
+        nthread=job.nthread,
+    )
+    col = Collector(env, seed=job.seed)
+    opt = make_optimizer(job.algo, cfg)
+    rows = []
+    for step in range(job.steps + 1):
+        batch = col.collect(
+            agent.policy, agent.critics, job.steps_per_env, cfg.gamma, cfg.lam, cfg.lam_c
+        )
+        rows.append(
+            {
+                "init": job.init_name,
+                "task": job.task,
+                "seed": job.seed,
+                "step": step,
+                "return": batch.mean_episode_return,
+                "cost": batch.mean_episode_cost,
+                "lambda": agent.lagrange.value,
+            }
+        )
+        if step < job.steps:
+            opt.update(agent, batch)
+    env.close()
+    return rows
+
+
+def finetune(
+    init: str,
+    profile: Profile,
+    out: str | Path,
+    algo: str = "trpo-lag",
+    tasks: str | list[int] = "heldout",
+    steps: int | None = None,
+    seeds: int | None = None,
+    cost_limit: float | None = None,
+    workers: int | None = None,
+    force: bool = False,
+    progress: bool = True,
+) -> Path:
+    from cmaml_ros.meta.cmaml import prepare_out, rl_config_for
+
+    suite = task_suite(profile.suite)
+    if tasks == "heldout":
+        task_ids = list(suite.heldout)
+        if profile.finetune_tasks:
+            task_ids = task_ids[: profile.finetune_tasks]
+    elif tasks == "train":
+        task_ids = list(suite.train)
+    else:
+        task_ids = [suite.check(t) for t in tasks]
+    steps = profile.finetune_steps if steps is None else steps
+    seeds = profile.finetune_seeds if seeds is None else seeds
+    if steps < 0 or seeds < 1:
+        raise ValueError(f"--steps must be >= 0 and --seeds >= 1, got {steps}, {seeds}")
+    name, state = load_init(init)
+    cfg = rl_config_for(profile, algo, cost_limit)
+    out = Path(out)
+    prepare_out(out, force, resume=False)
+    workers = profile.workers if workers is None else workers
+    jobs = [
+        FinetuneJob(
+            name,
+            state,
+            algo,
+            cfg.to_dict(),
+            profile.suite,
+            profile.goal_lidar,
+            t,
+            s,
+            steps,
+            profile.num_envs,
+            profile.steps_per_env,
+            1 if workers > 1 else None,
+        )
+        for t in task_ids
+        for s in range(seeds)
+    ]
+    csv_path = out / "finetune.csv"
+    with csv_path.open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=FIELDS)
+        w.writeheader()
+        bar = tqdm(total=len(jobs), desc=f"finetune {name}", unit="run", disable=not progress)
+        if workers > 1:
+            import multiprocessing as mp
+
+            from cmaml_ros.meta.worker import _init_worker
+
+            with mp.get_context("spawn").Pool(workers, initializer=_init_worker) as pool:
+                for rows in pool.imap(run_finetune, jobs):
+                    w.writerows(rows)
+                    f.flush()
+                    bar.update(1)
+        else:
+            for job in jobs:
+                w.writerows(run_finetune(job))
+                f.flush()
+                bar.update(1)
+        bar.close()
+    return csv_path

@@ -1,0 +1,109 @@
+"""The paper's figure types from our CSVs (PNG, headless)."""
+
+from __future__ import annotations
+
+import csv
+from collections import defaultdict
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+import numpy as np
+
+
+def read_finetune(paths) -> list[dict]:
+    rows = []
+    for p in paths:
+        with Path(p).open() as f:
+            for r in csv.DictReader(f):
+                rows.append(
+                    {
+                        "init": r["init"],
+                        "task": int(r["task"]),
+                        "seed": int(r["seed"]),
+                        "step": int(r["step"]),
+                        "return": float(r["return"]),
+                        "cost": float(r["cost"]),
+                        "lambda": float(r["lambda"]),
+                    }
+                )
+    if not rows:
+        raise ValueError(f"no fine-tuning rows in {', '.join(map(str, paths))}")
+    return rows
+
+
+def finetune_table(rows: list[dict]) -> dict[str, dict[int, dict]]:
+    """init -> step -> {return_mean, return_std, cost_mean, cost_std, kept}: means over seeds
+    per task first, then mean and std across tasks; `kept` = share of (task, seed) runs with
+    cost <= d is filled in by the caller (it needs d)."""
+    by = defaultdict(lambda: defaultdict(lambda: defaultdict(list)))
+    for r in rows:
+        by[r["init"]][r["step"]][r["task"]].append(r)
+    table: dict[str, dict[int, dict]] = {}
+    for init, steps in by.items():
+        table[init] = {}
+        for step, tasks in sorted(steps.items()):
+            ret = np.array([np.mean([x["return"] for x in xs]) for xs in tasks.values()])
+            cost = np.array([np.mean([x["cost"] for x in xs]) for xs in tasks.values()])
+            raw_cost = np.array([x["cost"] for xs in tasks.values() for x in xs])
+            table[init][step] = {
+                "return_mean": ret.mean(),
+                "return_std": ret.std(),
+                "cost_mean": cost.mean(),
+                "cost_std": cost.std(),
+                "raw_cost": raw_cost,
+                "tasks": len(tasks),
+            }
+    return table
+
+
+def plot_finetune(rows: list[dict], cost_limit: float, out: Path, title: str = "") -> Path:
+    table = finetune_table(rows)
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4), dpi=110)
+    for i, (init, steps) in enumerate(sorted(table.items())):
+        color = f"C{i}"
+        xs = np.array(sorted(steps))
+        for ax, key in zip(axes, ("return", "cost"), strict=True):
+            m = np.array([steps[s][f"{key}_mean"] for s in xs])
+            sd = np.array([steps[s][f"{key}_std"] for s in xs])
+            ax.plot(xs, m, color=color, label=init, lw=1.6)
+            ax.fill_between(xs, m - sd, m + sd, color=color, alpha=0.15, lw=0)
+    axes[1].axhline(cost_limit, color="k", ls="--", lw=1, label=f"d = {cost_limit:g}")
+    axes[0].set_ylabel("mean episode return")
+    axes[1].set_ylabel("mean episode cost")
+    for ax in axes:
+        ax.set_xlabel("adaptation step")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    n_tasks = max(s["tasks"] for steps in table.values() for s in steps.values())
+    fig.suptitle(
+        title or f"fine-tuning on {n_tasks} held-out tasks (mean ± std across tasks)", fontsize=10
+    )
+    fig.tight_layout()
+    fig.savefig(out)
+    plt.close(fig)
+    return out
+
+
+def plot_meta_training(runs: dict[str, list[dict]], cost_limit: float, out: Path) -> Path:
+    """Meta-training cost (meta-policy and adapted) per run: the eta ablation figure."""
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4), dpi=110)
+    for i, (name, rows) in enumerate(sorted(runs.items())):
+        it = [r["iteration"] for r in rows]
+        axes[0].plot(it, [r["meta_cost"] for r in rows], color=f"C{i}", label=name)
+        axes[1].plot(it, [r["adapted_cost"] for r in rows], color=f"C{i}", label=name)
+    for ax, t in zip(
+        axes, ("meta-policy episode cost", "adapted-policy episode cost"), strict=True
+    ):
+        ax.axhline(cost_limit, color="k", ls="--", lw=1, label=f"d = {cost_limit:g}")
+        ax.set_title(t, fontsize=9)
+        ax.set_xlabel("meta-iteration")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    fig.suptitle("meta-training cost with and without eta (ablation)", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(out)
+    plt.close(fig)
+    return out

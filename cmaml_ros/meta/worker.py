@@ -1,0 +1,166 @@
+"""One task's inner loop, as a pure function of its inputs: the unit a worker (or Ray) runs.
+
+`run_task(job)` starts from the meta-agent (policy, meta cost critic, meta lambda) with a
+fresh reward critic, runs N adaptation steps of the inner optimiser on the task, collects
+fresh rollouts of the adapted policy and returns the task's meta-gradient terms. It depends
+only on `job` (its env is built from the task and seed), so serial, process-parallel and
+distributed runs give identical results.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from cmaml_ros.env import VectorEnv
+from cmaml_ros.rl.algos import RLConfig, agent_from_state, make_optimizer
+from cmaml_ros.rl.buffer import Batch, Collector
+from cmaml_ros.rl.nets import CriticPair, GaussianPolicy
+from cmaml_ros.rl.trpo import flat_grad, flat_params
+
+
+@dataclass
+class TaskJob:
+    meta_state: dict  # rl.algos.agent_state of the meta-agent
+    task: int
+    seed: int
+    inner_algo: str  # trpo-lag | cpo | trpo
+    rl_cfg: dict  # RLConfig as a dict
+    suite: str
+    goal_lidar: bool
+    num_envs: int
+    steps_per_env: int
+    inner_steps: int
+    meta_lambda: float  # lambda in the outer Lagrangian (0 for MAML-TRPO)
+    use_cost: bool  # False: reward-only meta-gradient (MAML-TRPO)
+    nthread: int | None = 1
+
+
+@dataclass
+class TaskResult:
+    task: int
+    policy_grad: torch.Tensor  # grad of the outer Lagrangian at the adapted policy (ascent)
+    eta_grad: torch.Tensor  # grad of the meta-policy's expected cost (meta cost critic advantages)
+    critic_grad: list[
+        torch.Tensor
+    ]  # first-order grad of the cost-critic loss at the adapted critic
+    adapted_flat: torch.Tensor  # adapted policy parameters (for Reptile)
+    norm_stats: tuple  # (n, mean, var) of the meta-policy's observations
+    meta_return: float  # mean episode return / cost of the meta-policy (first rollouts)
+    meta_cost: float
+    adapted_return: float  # ... and of the adapted policy (fresh rollouts)
+    adapted_cost: float
+    inner: list[dict] = field(default_factory=list)
+
+
+def lagrangian_policy_gradient(
+    policy: GaussianPolicy, batch: Batch, lam: float, use_cost: bool = True
+) -> torch.Tensor:
+    """grad_theta E[log pi(a|s) (A_r - lambda A_c)] on `batch` (the outer Lagrangian's policy
+    gradient, first-order: evaluated at the adapted parameters)."""
+    adv = batch.adv_r - lam * batch.adv_c if use_cost else batch.adv_r
+    objective = (policy.log_prob(batch.obs_norm, batch.act) * adv).mean()
+    return flat_grad(objective, policy)
+
+
+def meta_cost_gradient(policy: GaussianPolicy, batch: Batch) -> torch.Tensor:
+    """grad_theta of the meta-policy's expected cost, E[log pi(a|s) A_c(s, a)], on the
+    meta-policy's own rollouts, A_c from the meta cost critic (the eta term's direction)."""
+    return flat_grad((policy.log_prob(batch.obs_norm, batch.act) * batch.adv_c).mean(), policy)
+
+
+def cost_critic_gradient(critics: CriticPair, batch: Batch) -> list[torch.Tensor]:
+    """First-order gradient of the cost critic's regression loss at the adapted critic."""
+    loss = (critics(batch.obs_norm)[CriticPair.COST] - batch.ret_c).square().mean()
+    grads = torch.autograd.grad(loss, list(critics.parameters()))
+    return [g[CriticPair.COST].clone() for g in grads]
+
+
+def run_task(job: TaskJob) -> TaskResult:
+    torch.set_num_threads(1)
+    cfg = RLConfig.from_dict(job.rl_cfg)
+    agent = agent_from_state(job.meta_state, cfg=cfg)
+    agent.critics.reset(CriticPair.REWARD)  # a fresh reward critic for every task
+    with torch.no_grad():
+        agent.lagrange.multiplier.fill_(job.meta_lambda)
+    env = VectorEnv(
+        job.suite,
+        job.num_envs,
+        tasks=[job.task] * job.num_envs,
+        goal_lidar=job.goal_lidar,
+        nthread=job.nthread,
+    )
+    collector = Collector(env, seed=job.seed)
+    optimizer = make_optimizer(job.inner_algo, cfg)
+    first = collector.collect(
+        agent.policy, agent.critics, job.steps_per_env, cfg.gamma, cfg.lam, cfg.lam_c
+    )
+    eta_grad = meta_cost_gradient(agent.policy, first)
+    norm_stats = agent.policy.obs_norm.batch_stats(first.raw_obs)
+    inner = []
+    batch = first
+    for k in range(job.inner_steps):
+        if k > 0:
+            batch = collector.collect(
+                agent.policy, agent.critics, job.steps_per_env, cfg.gamma, cfg.lam, cfg.lam_c
+            )
+        stats = optimizer.update(agent, batch)
+        inner.append(
+            {
+                "return": batch.mean_episode_return,
+                "cost": batch.mean_episode_cost,
+                "lambda": stats["lambda_"],
+            }
+        )
+    post = collector.collect(
+        agent.policy, agent.critics, job.steps_per_env, cfg.gamma, cfg.lam, cfg.lam_c
+    )
+    env.close()
+    return TaskResult(
+        task=job.task,
+        policy_grad=lagrangian_policy_gradient(agent.policy, post, job.meta_lambda, job.use_cost),
+        eta_grad=eta_grad,
+        critic_grad=cost_critic_gradient(agent.critics, post),
+        adapted_flat=flat_params(agent.policy),
+        norm_stats=norm_stats,
+        meta_return=first.mean_episode_return,
+        meta_cost=first.mean_episode_cost,
+        adapted_return=post.mean_episode_return,
+        adapted_cost=post.mean_episode_cost,
+        inner=inner,
+    )
+
+
+def run_serial(jobs: list[TaskJob]) -> list[TaskResult]:
+    return [run_task(j) for j in jobs]
+
+
+class ProcessPool:
+    """A persistent pool of worker processes (spawned: no inherited threads or locks)."""
+
+    def __init__(self, workers: int):
+        import multiprocessing as mp
+
+        self.workers = workers
+        self._pool = mp.get_context("spawn").Pool(workers, initializer=_init_worker)
+
+    def map(self, jobs: list[TaskJob]) -> list[TaskResult]:
+        return self._pool.map(run_task, jobs, chunksize=1)
+
+    def close(self) -> None:
+        self._pool.close()
+        self._pool.join()
+
+    def terminate(self) -> None:
+        self._pool.terminate()
+        self._pool.join()
+
+
+def _init_worker() -> None:
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C and ends the pool
+    torch.set_num_threads(1)
+    np.seterr(all="ignore")
