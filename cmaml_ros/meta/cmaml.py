@@ -124,6 +124,9 @@ class MetaTrainer:
     ):
         if algo not in VARIANTS:
             raise ValueError(f"unknown meta algorithm {algo!r}; valid: {', '.join(META_ALGOS)}")
+        # One torch thread everywhere (here and in every worker): torch's CPU kernels round
+        # differently with other thread counts, and serial must equal parallel bit for bit.
+        torch.set_num_threads(1)
         self.algo, self.variant, self.profile, self.out = algo, VARIANTS[algo], profile, Path(out)
         self.workers = profile.workers if workers is None else workers
         self.cfg = rl_config_for(profile, self.variant.inner_algo, cost_limit)
@@ -323,6 +326,7 @@ def pretrain(
     """Baseline: one TRPO-Lag agent trained over the meta-train tasks, tasks mixed per epoch.
 
     Each epoch uses as many env steps as one meta-iteration (B tasks x their rollouts)."""
+    torch.set_num_threads(1)
     cfg = rl_config_for(profile, "trpo-lag", cost_limit)
     suite = task_suite(profile.suite)
     n_envs = profile.num_envs * profile.meta_batch

@@ -109,6 +109,7 @@ def finetune(
 ) -> Path:
     from cmaml_ros.meta.cmaml import prepare_out, rl_config_for
 
+    torch.set_num_threads(1)  # as every worker: results do not depend on the worker count
     suite = task_suite(profile.suite)
     if tasks == "heldout":
         task_ids = list(suite.heldout)

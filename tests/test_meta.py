@@ -1,0 +1,250 @@
+"""C-MAML: each term of the meta-update, parallel = serial, resume = uninterrupted, smoke run."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+
+from cmaml_ros.meta.cmaml import (
+    MetaTrainer,
+    dual_ascent,
+    mean_critic_gradient,
+    outer_policy_direction,
+    reptile_direction,
+)
+from cmaml_ros.meta.profiles import load_profile
+from cmaml_ros.meta.worker import (
+    TaskResult,
+    cost_critic_gradient,
+    lagrangian_policy_gradient,
+    meta_cost_gradient,
+)
+from cmaml_ros.rl import checkpoint
+from cmaml_ros.rl.algos import Agent, RLConfig, make_optimizer
+from cmaml_ros.rl.lagrange import Lagrange
+from cmaml_ros.rl.nets import CriticPair
+from cmaml_ros.rl.trpo import flat_params, policy_params, set_flat_params
+from test_rl_math import _synthetic_batch
+
+TINY = {"meta_batch": 2, "num_envs": 1, "steps_per_env": 250, "inner_steps": 1}
+
+
+def _objective(policy, batch, lam):
+    with torch.no_grad():
+        return float(
+            (policy.log_prob(batch.obs_norm, batch.act) * (batch.adv_r - lam * batch.adv_c)).mean()
+        )
+
+
+def test_first_order_meta_gradient_is_the_lagrangian_policy_gradient_at_the_adapted_policy():
+    agent = Agent(8, 2, RLConfig(algo="trpo-lag", seed=3))
+    batch = _synthetic_batch(agent.policy)
+    adapted = agent.copy()
+    make_optimizer("trpo-lag", adapted.cfg).policy_step(adapted, batch)  # one adaptation step
+    lam = 0.7
+    g = lagrangian_policy_gradient(adapted.policy, batch, lam)
+    # Central finite differences of the objective around the ADAPTED parameters.
+    theta = flat_params(adapted.policy).double()
+    gen = torch.Generator().manual_seed(0)
+    for _ in range(3):
+        v = torch.randn(theta.shape, generator=gen, dtype=torch.float64)
+        v /= v.norm()
+        eps = 1e-3
+        set_flat_params(adapted.policy, (theta + eps * v).float())
+        up = _objective(adapted.policy, batch, lam)
+        set_flat_params(adapted.policy, (theta - eps * v).float())
+        down = _objective(adapted.policy, batch, lam)
+        set_flat_params(adapted.policy, theta.float())
+        assert float(g.double() @ v) == pytest.approx((up - down) / (2 * eps), rel=2e-2, abs=1e-4)
+    g_meta = lagrangian_policy_gradient(agent.policy, batch, lam)
+    assert not torch.allclose(g, g_meta), "evaluated at the adapted, not the meta, parameters"
+    # Linear in lambda: g(lambda) = g_r - lambda g_c; without the cost term it is g_r.
+    g_r = lagrangian_policy_gradient(adapted.policy, batch, 0.0)
+    g_c = meta_cost_gradient(adapted.policy, batch)
+    torch.testing.assert_close(g, g_r - lam * g_c, rtol=1e-5, atol=1e-6)
+    torch.testing.assert_close(
+        lagrangian_policy_gradient(adapted.policy, batch, lam, use_cost=False), g_r
+    )
+
+
+def _result(task, g, g_eta, critic, adapted=None, cost=10.0, meta_cost=10.0):
+    return TaskResult(
+        task=task,
+        policy_grad=g,
+        eta_grad=g_eta,
+        critic_grad=critic,
+        adapted_flat=adapted if adapted is not None else torch.zeros_like(g),
+        norm_stats=(1, torch.zeros(60, dtype=torch.float64), torch.ones(60, dtype=torch.float64)),
+        meta_return=0.0,
+        meta_cost=meta_cost,
+        adapted_return=0.0,
+        adapted_cost=cost,
+    )
+
+
+def test_outer_direction_averages_tasks_and_subtracts_eta_times_the_cost_gradient():
+    g1, g2 = torch.tensor([1.0, 0.0]), torch.tensor([3.0, 2.0])
+    e1, e2 = torch.tensor([0.0, 1.0]), torch.tensor([2.0, 1.0])
+    rs = [_result(1, g1, e1, []), _result(2, g2, e2, [])]
+    torch.testing.assert_close(
+        outer_policy_direction(rs, eta=0.5),
+        torch.tensor([2.0, 1.0]) - 0.5 * torch.tensor([1.0, 1.0]),
+    )
+    torch.testing.assert_close(outer_policy_direction(rs, eta=0.0), torch.tensor([2.0, 1.0]))
+    theta = torch.tensor([1.0, 1.0])
+    rs = [
+        _result(1, g1, e1, [], adapted=torch.tensor([2.0, 1.0])),
+        _result(2, g2, e2, [], adapted=torch.tensor([1.0, 3.0])),
+    ]
+    torch.testing.assert_close(reptile_direction(rs, theta), torch.tensor([0.5, 1.0]))
+    c = [torch.ones(2, 2), torch.zeros(3)]
+    rs = [_result(1, g1, e1, c), _result(2, g2, e2, [2 * x for x in c])]
+    torch.testing.assert_close(mean_critic_gradient(rs)[0], 1.5 * torch.ones(2, 2))
+
+
+@pytest.mark.parametrize("name", ["lambda", "eta"])
+def test_multipliers_stay_non_negative_and_move_the_right_way(name):
+    m = Lagrange(cost_limit=5.0, init=0.001, lr=0.035)
+    ups = [dual_ascent(m, 40.0) for _ in range(5)]
+    assert all(b > a for a, b in zip([0.001, *ups], ups, strict=False))
+    for _ in range(100):
+        dual_ascent(m, 0.0)
+    assert m.value == 0.0
+
+
+def test_cost_critic_gradient_touches_only_the_cost_critic():
+    agent = Agent(8, 2, RLConfig())
+    batch = _synthetic_batch(agent.policy)
+    grads = cost_critic_gradient(agent.critics, batch)
+    params = list(agent.critics.parameters())
+    assert [g.shape for g in grads] == [p[CriticPair.COST].shape for p in params]
+    assert any(g.abs().sum() > 0 for g in grads)
+
+
+def test_apply_moves_the_meta_policy_uphill_and_keeps_the_reward_critic(tmp_path):
+    prof = load_profile("smoke", **TINY, workers=1)
+    tr = MetaTrainer("cmaml-trpo-lag", prof, out=tmp_path)
+    theta = flat_params(tr.agent.policy)
+    direction = torch.randn(theta.shape, generator=torch.Generator().manual_seed(0))
+    critic = [torch.ones_like(p[1]) for p in tr.agent.critics.parameters()]
+    reward_before = [p[0].detach().clone() for p in tr.agent.critics.parameters()]
+    cost_before = [p[1].detach().clone() for p in tr.agent.critics.parameters()]
+    lam0, eta0 = tr.lam.value, tr.eta.value
+    tr.apply([_result(1, direction, torch.zeros_like(direction), critic, cost=50.0, meta_cost=0.0)])
+    step = flat_params(tr.agent.policy) - theta
+    assert float(step @ direction) > 0
+    assert all(
+        torch.equal(a, p[0])
+        for a, p in zip(reward_before, tr.agent.critics.parameters(), strict=True)
+    )
+    assert all(
+        not torch.equal(a, p[1])
+        for a, p in zip(cost_before, tr.agent.critics.parameters(), strict=True)
+    )
+    assert tr.lam.value > lam0, "adapted cost 50 > d: lambda up"
+    assert tr.eta.value < eta0 or tr.eta.value == 0.0, "meta cost 0 < d: eta down"
+
+
+def _params(trainer):
+    return torch.cat(
+        [
+            p.detach().reshape(-1)
+            for p in [*policy_params(trainer.agent.policy), *trainer.agent.critics.parameters()]
+        ]
+    )
+
+
+def test_parallel_workers_give_the_serial_result(tmp_path):
+    prof = load_profile("smoke", **TINY, meta_iterations=1)
+    runs = []
+    for workers in (1, 2):
+        out = tmp_path / f"w{workers}"
+        out.mkdir()
+        tr = MetaTrainer("cmaml-trpo-lag", prof, out, workers=workers)
+        assert tr.train(progress=False) == "finished"
+        runs.append(tr)
+    assert torch.equal(_params(runs[0]), _params(runs[1]))
+    assert runs[0].lam.value == runs[1].lam.value and runs[0].eta.value == runs[1].eta.value
+    assert (tmp_path / "w1" / "metrics.csv").read_text().split("\n")[1].split(",")[:8] == (
+        tmp_path / "w2" / "metrics.csv"
+    ).read_text().split("\n")[1].split(",")[:8]
+
+
+def test_resume_reproduces_the_uninterrupted_run(tmp_path):
+    prof = load_profile("smoke", **TINY, meta_iterations=2, workers=1)
+    straight = MetaTrainer("cmaml-trpo-lag", prof, tmp_path / "a")
+    (tmp_path / "a").mkdir()
+    straight.train(progress=False)
+    (tmp_path / "b").mkdir()
+    first = MetaTrainer("cmaml-trpo-lag", prof, tmp_path / "b")
+    assert first.train(progress=False, stop_after=1) == "stopped"
+    resumed = MetaTrainer("cmaml-trpo-lag", prof, tmp_path / "b")
+    resumed.load(checkpoint.load(tmp_path / "b" / "checkpoint"))
+    assert resumed.iteration == 1
+    resumed.train(progress=False)
+    assert torch.equal(_params(straight), _params(resumed))
+    a = [r.split(",")[:8] for r in (tmp_path / "a" / "metrics.csv").read_text().splitlines()]
+    b = [r.split(",")[:8] for r in (tmp_path / "b" / "metrics.csv").read_text().splitlines()]
+    assert a == b
+
+
+def cli(*args, timeout=300):
+    return subprocess.run(
+        [sys.executable, "-m", "cmaml_ros.cli", *args],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
+
+
+def test_smoke_profile_end_to_end(tmp_path):
+    """meta-train C-MAML and a baseline, fine-tune both and random, plot: every output parses."""
+    import csv
+
+    for algo in ("cmaml-trpo-lag", "pretrain-trpo-lag"):
+        r = cli("meta-train", "--algo", algo, "--profile", "smoke", "--out", str(tmp_path / algo))
+        assert r.returncode == 0, r.stderr
+        assert json.loads((tmp_path / algo / "summary.json").read_text())["status"] == "finished"
+        state = checkpoint.load(tmp_path / algo / "init")
+        assert state["agent"]["obs_dim"] == 60
+    ft = []
+    for init in ("cmaml-trpo-lag", "pretrain-trpo-lag", "random"):
+        src = "random" if init == "random" else str(tmp_path / init)
+        out = tmp_path / f"ft-{init}"
+        r = cli(
+            "finetune",
+            "--init",
+            src,
+            "--profile",
+            "smoke",
+            "--steps",
+            "1",
+            "--seeds",
+            "1",
+            "--out",
+            str(out),
+        )
+        assert r.returncode == 0, r.stderr
+        rows = list(csv.DictReader((out / "finetune.csv").open()))
+        assert {"init", "task", "seed", "step", "return", "cost", "lambda"} == set(rows[0])
+        assert sorted({int(x["step"]) for x in rows}) == [0, 1]
+        assert all(np.isfinite(float(x["cost"])) for x in rows)
+        ft.append(str(out))
+    r = cli("plot", *ft, str(tmp_path / "cmaml-trpo-lag"), "--out", str(tmp_path / "figs"))
+    assert r.returncode == 0, r.stderr
+    for png in ("finetune.png", "meta_training.png"):
+        assert (tmp_path / "figs" / png).read_bytes()[:4] == b"\x89PNG"
+
+
+def test_bad_meta_arguments_are_clean_errors(tmp_path):
+    r = cli("meta-train", "--algo", "maml-ppo", "--out", str(tmp_path / "x"))
+    assert (
+        r.returncode == 2 and "unknown meta algorithm" in r.stderr and "Traceback" not in r.stderr
+    )
+    r = cli("meta-train", "--profile", "huge", "--out", str(tmp_path / "x"))
+    assert r.returncode == 2 and "unknown profile 'huge'" in r.stderr
+    r = cli("finetune", "--init", str(tmp_path / "nowhere"), "--out", str(tmp_path / "y"))
+    assert r.returncode == 2 and "does not exist" in r.stderr
