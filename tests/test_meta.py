@@ -7,6 +7,7 @@ import sys
 import numpy as np
 import pytest
 import torch
+from test_rl_math import _synthetic_batch
 
 from cmaml_ros.meta.cmaml import (
     MetaTrainer,
@@ -27,7 +28,6 @@ from cmaml_ros.rl.algos import Agent, RLConfig, make_optimizer
 from cmaml_ros.rl.lagrange import Lagrange
 from cmaml_ros.rl.nets import CriticPair
 from cmaml_ros.rl.trpo import flat_params, policy_params, set_flat_params
-from test_rl_math import _synthetic_batch
 
 TINY = {"meta_batch": 2, "num_envs": 1, "steps_per_env": 250, "inner_steps": 1}
 
