@@ -6,7 +6,7 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 export ROS_AUTOMATIC_DISCOVERY_RANGE ?= LOCALHOST
 
-.PHONY: demo test bench lint format clean venv
+.PHONY: demo test bench repro lint format clean venv
 
 $(STAMP): pyproject.toml constraints.txt
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -26,6 +26,10 @@ test: $(STAMP)
 
 bench: $(STAMP)
 	$(PY) benchmarks/bench_env.py --out benchmarks/results/env.json
+	$(VENV)/bin/cmaml-ros bench train --out benchmarks/results/train.json
+
+repro: $(STAMP)  # the paper's experiment at the repro profile (a few hours on 2 cores)
+	scripts/meta_pipeline.sh repro runs/repro
 
 format: $(STAMP)
 	$(VENV)/bin/ruff format .
