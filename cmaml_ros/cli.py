@@ -208,6 +208,42 @@ def cmd_plot(args) -> int:
     return 0
 
 
+def cmd_topic(args) -> int:
+    from cmaml_ros import tools
+
+    if args.action == "list":
+        print("\n".join(tools.topic_list(args.wait)))
+    elif args.action == "echo":
+        tools.topic_echo(_need(args.topic, "topic"), count=args.count, timeout_s=args.timeout)
+    else:
+        r = tools.topic_hz(_need(args.topic, "topic"), window_s=args.window, timeout_s=args.timeout)
+        print(f"{r['topic']}: {r['hz']:.1f} Hz over {r['messages']} messages")
+    return 0
+
+
+def cmd_node(args) -> int:
+    from cmaml_ros import tools
+
+    print("\n".join(tools.node_list(args.wait)))
+    return 0
+
+
+def cmd_param(args) -> int:
+    from cmaml_ros import tools
+
+    if args.action == "get":
+        print(tools.param_get(args.node, args.name, args.timeout))
+    else:
+        print(tools.param_set(args.node, args.name, _need(args.value, "value"), args.timeout))
+    return 0
+
+
+def _need(value, what):
+    if value is None:
+        raise CliError(f"give the {what}")
+    return value
+
+
 def cmd_demo(args) -> int:
     from cmaml_ros import demo
 
@@ -296,6 +332,30 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="figures")
     p.set_defaults(func=cmd_plot)
 
+    p = sub.add_parser("topic", help="ROS topics: list | echo TOPIC | hz TOPIC")
+    p.add_argument("action", choices=["list", "echo", "hz"])
+    p.add_argument("topic", nargs="?")
+    p.add_argument(
+        "--count", type=int, default=1, help="echo: messages to print (0 = until Ctrl-C)"
+    )
+    p.add_argument("--window", type=float, default=3.0, help="hz: seconds to measure")
+    p.add_argument("--timeout", type=float, default=10.0)
+    p.add_argument("--wait", type=float, default=1.5, help="list: discovery time")
+    p.set_defaults(func=cmd_topic)
+
+    p = sub.add_parser("node", help="ROS nodes: list")
+    p.add_argument("action", choices=["list"])
+    p.add_argument("--wait", type=float, default=1.5)
+    p.set_defaults(func=cmd_node)
+
+    p = sub.add_parser("param", help="ROS parameters: get NODE NAME | set NODE NAME VALUE")
+    p.add_argument("action", choices=["get", "set"])
+    p.add_argument("node", help="full node name, e.g. /sim or /robot1/sim")
+    p.add_argument("name")
+    p.add_argument("value", nargs="?")
+    p.add_argument("--timeout", type=float, default=5.0)
+    p.set_defaults(func=cmd_param)
+
     p = sub.add_parser("demo", help="the end-to-end demo job (make demo)")
     p.add_argument("--out", default="runs/demo", help="output directory")
     p.add_argument("--episodes", type=int, default=1, help="episodes per held-out task")
@@ -310,6 +370,13 @@ def main(argv: list[str] | None = None) -> int:
     from cmaml_ros.env.world import ActionError
     from cmaml_ros.rl.checkpoint import CheckpointError
 
+    try:
+        from cmaml_ros.tools import ToolError
+    except ImportError:  # rclpy missing: the ROS-free commands still work
+
+        class ToolError(Exception):
+            pass
+
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
@@ -320,6 +387,9 @@ def main(argv: list[str] | None = None) -> int:
         ActionError,
         CheckpointError,
         FileExistsError,
+        ToolError,
+        TimeoutError,
+        ValueError,
     ) as e:
         print(f"cmaml-ros {args.command}: error: {e}", file=sys.stderr)
         return 2

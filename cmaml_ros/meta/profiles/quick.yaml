@@ -20,5 +20,5 @@ pretrain_epochs: {value: 25, source: "ours: as many epochs as meta-iterations"}
 finetune_steps: {value: 4, source: "ours (reduced)"}
 finetune_seeds: {value: 1, source: "ours (reduced; paper: 3 seeds)"}
 finetune_tasks: {value: 10, source: "ours (reduced): the first 10 held-out tasks"}
-workers: {value: 2, source: "this machine: 2 cores"}
+workers: {value: 1, source: "ours: one core, the other left free for interactive work"}
 seed: {value: 0, source: "ours"}

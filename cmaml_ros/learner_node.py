@@ -1,0 +1,281 @@
+"""ROS 2 learner: `python -m cmaml_ros.learner_node [--ros-args -p mode:=finetune ...]`.
+
+Modes:
+  finetune  on-line adaptation from an initialisation (`init`: a meta-train / pretrain run
+            directory or init checkpoint, or `random`) on the sims' current tasks with
+            TRPO-Lag or CPO; publishes the new policy parameters after every update.
+  deploy    act only (the policy mean), hot-swapping parameters received on `policy`.
+Both drive the sims in `namespaces` through `RosVectorEnv` and publish `cmd_vel`. The
+learner publishes its policy (transient-local: late joiners get the latest) and one
+metrics message per update, writes `checkpoint.*` and `updates.csv` in `out`, and on
+Ctrl-C saves and exits 0. A sim that stops answering gives a clear timeout; the learner
+keeps its state and continues (with a new episode) once a sim answers again. Restarted
+with the same `out`, it resumes from its last checkpoint.
+"""
+
+from __future__ import annotations
+
+import csv
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import rclpy
+import torch
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rcl_interfaces.msg import ParameterDescriptor
+from std_msgs.msg import UInt8MultiArray
+
+from cmaml_ros.msgs_py import contract as C
+from cmaml_ros.msgs_py.policy_msg import PolicyMessageError, encode, load_into
+from cmaml_ros.ros_env import RosEnvTimeout, RosVectorEnv
+from cmaml_ros.ros_util import Inbox, Stop, ros_session
+
+UPDATE_FIELDS = ["update", "env_steps", "return", "cost", "lambda", "estops", "seconds"]
+
+
+class LearnerNode:
+    def __init__(self):
+        self.node = rclpy.create_node("learner")
+        p = self.node.declare_parameter
+        p("mode", "finetune", ParameterDescriptor(description="finetune | deploy"))
+        p("namespaces", [""], ParameterDescriptor(description="sim namespaces ('' = root)"))
+        p("suite", "env2", ParameterDescriptor(description="the sims' task suite"))
+        p("goal_lidar", False, ParameterDescriptor(description="must match the sims"))
+        p("init", "random", ParameterDescriptor(description="run dir / init checkpoint / random"))
+        p("algo", "trpo-lag", ParameterDescriptor(description="trpo-lag | cpo (finetune)"))
+        p("cost_limit", 5.0, ParameterDescriptor(description="d"))
+        p("steps_per_update", 2000, ParameterDescriptor(description="env steps per sim per update"))
+        p("updates", 5, ParameterDescriptor(description="number of updates; 0 = until Ctrl-C"))
+        p("out", "runs/learner", ParameterDescriptor(description="checkpoints and logs"))
+        p("timeout_s", 5.0, ParameterDescriptor(description="how long to wait for a sim frame"))
+        p("seed", 0, ParameterDescriptor(description="sampling seed"))
+        self.log = self.node.get_logger()
+        g = lambda n: self.node.get_parameter(n).value  # noqa: E731
+        self.mode, self.out = g("mode"), Path(g("out"))
+        if self.mode not in ("finetune", "deploy"):
+            raise SystemExit(
+                f"learner_node: mode must be finetune or deploy (meta-train runs in-process: "
+                f"`cmaml-ros meta-train`), got {self.mode!r}"
+            )
+        self.params = {
+            n: g(n)
+            for n in (
+                "namespaces",
+                "suite",
+                "goal_lidar",
+                "init",
+                "algo",
+                "cost_limit",
+                "steps_per_update",
+                "updates",
+                "timeout_s",
+                "seed",
+            )
+        }
+        self.policy_pub = self.node.create_publisher(UInt8MultiArray, C.POLICY, C.LATCHED_QOS)
+        self.metrics_pub = self.node.create_publisher(DiagnosticArray, C.METRICS, C.STATUS_QOS)
+        self.estops = 0
+        self.estop_inbox = Inbox(self.node)
+        from std_msgs.msg import Bool
+
+        for ns in self.params["namespaces"]:
+            self.estop_inbox.subscribe(
+                ns, Bool, f"{ns.rstrip('/')}/{C.ESTOP}" if ns else C.ESTOP, C.LATCHED_QOS
+            )
+        self.env = RosVectorEnv(
+            list(self.params["namespaces"]),
+            self.params["suite"],
+            self.params["goal_lidar"],
+            self.params["timeout_s"],
+            node_name="learner_env",
+        )
+        self._build_agent()
+
+    # --- agent and checkpoints ----------------------------------------------------------------
+    def _build_agent(self):
+        from cmaml_ros.meta.finetune import load_init
+        from cmaml_ros.rl import checkpoint
+        from cmaml_ros.rl.algos import Agent, RLConfig, agent_from_state
+        from cmaml_ros.rl.nets import CriticPair
+
+        torch.set_num_threads(1)
+        p = self.params
+        self.cfg = RLConfig(
+            algo=p["algo"],
+            cost_limit=float(p["cost_limit"]),
+            num_envs=self.env.num_envs,
+            steps_per_epoch=int(p["steps_per_update"]) * self.env.num_envs,
+            seed=int(p["seed"]),
+        )
+        self.cfg.validate()
+        self.update, self.env_steps = 0, 0
+        ck = self.out / "checkpoint.json"
+        if ck.exists():
+            state = checkpoint.load(self.out / "checkpoint")
+            self.agent = agent_from_state(state["agent"], obs_dim=self.env.cfg.obs_dim)
+            self.update, self.env_steps = int(state["update"]), int(state["env_steps"])
+            self.log.info(f"resumed from {ck} at update {self.update}")
+        else:
+            name, init = load_init(p["init"])
+            if init is None:
+                self.agent = Agent(self.env.cfg.obs_dim, 2, self.cfg)
+            else:
+                self.agent = agent_from_state(init, obs_dim=self.env.cfg.obs_dim, cfg=self.cfg)
+                self.agent.critics.reset(CriticPair.REWARD)
+            self.log.info(f"initialised from {name}")
+        from cmaml_ros.rl.algos import make_optimizer
+
+        self.optimizer = make_optimizer(p["algo"], self.agent.cfg)
+
+    def save(self):
+        from cmaml_ros.rl import checkpoint
+        from cmaml_ros.rl.algos import agent_state
+
+        checkpoint.save(
+            self.out / "checkpoint",
+            {
+                "agent": agent_state(self.agent),
+                "update": self.update,
+                "env_steps": self.env_steps,
+                "mode": self.mode,
+            },
+        )
+
+    def publish_policy(self):
+        self.policy_pub.publish(encode(self.agent.policy, self.update))
+
+    def _count_estops(self):
+        for _k, m in self.estop_inbox.poll():
+            self.estops += int(bool(m.data))
+
+    # --- modes ---------------------------------------------------------------------------------
+    def run(self) -> int:
+        self.out.mkdir(parents=True, exist_ok=True)
+        return self.finetune() if self.mode == "finetune" else self.deploy()
+
+    def _reset_until_sims_answer(self):
+        while not Stop.requested:
+            try:
+                return self.env.reset()
+            except RosEnvTimeout as e:
+                self.log.error(f"{e}; retrying")
+        raise KeyboardInterrupt
+
+    def finetune(self) -> int:
+        from cmaml_ros.rl.buffer import Collector
+
+        p = self.params
+        self.out.mkdir(parents=True, exist_ok=True)
+        csv_path = self.out / "updates.csv"
+        new = not csv_path.exists()
+        self.publish_policy()
+        print(
+            f"{'update':>6} {'env steps':>10} {'return':>8} {'cost':>7} {'lambda':>7} {'e-stops':>7}",
+            flush=True,
+        )
+        with csv_path.open("a", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=UPDATE_FIELDS)
+            if new:
+                w.writeheader()
+            collector = None
+            try:
+                while not Stop.requested and (p["updates"] == 0 or self.update < p["updates"]):
+                    if collector is None:
+                        try:  # the collector's first reset starts new episodes on every sim
+                            collector = Collector(self.env, seed=int(p["seed"]) + self.update)
+                        except RosEnvTimeout as e:
+                            self.log.error(f"{e}; retrying")
+                            continue
+                    t0 = time.perf_counter()
+                    try:
+                        batch = collector.collect(
+                            self.agent.policy, self.agent.critics, int(p["steps_per_update"])
+                        )
+                    except RosEnvTimeout as e:
+                        self.log.error(
+                            f"{e}; keeping the agent (update {self.update}), waiting for the sim"
+                        )
+                        collector = None
+                        continue
+                    stats = self.optimizer.update(self.agent, batch)
+                    self.update += 1
+                    self.env_steps += batch.n
+                    self._count_estops()
+                    row = {
+                        "update": self.update,
+                        "env_steps": self.env_steps,
+                        "return": batch.mean_episode_return,
+                        "cost": batch.mean_episode_cost,
+                        "lambda": stats["lambda_"],
+                        "estops": self.estops,
+                        "seconds": time.perf_counter() - t0,
+                    }
+                    w.writerow(row)
+                    f.flush()
+                    self.save()
+                    self.publish_policy()
+                    self._publish_metrics(row)
+                    print(
+                        f"{row['update']:>6} {row['env_steps']:>10} {row['return']:>8.2f} {row['cost']:>7.1f} "
+                        f"{row['lambda']:>7.3f} {row['estops']:>7}",
+                        flush=True,
+                    )
+            except KeyboardInterrupt:
+                pass
+        self.save()
+        self.log.info(f"finetune stopped at update {self.update}; checkpoint in {self.out}")
+        return 0
+
+    def deploy(self) -> int:
+        inbox = Inbox(self.node)
+        inbox.subscribe("policy", UInt8MultiArray, C.POLICY, C.LATCHED_QOS)
+        obs = None
+        loaded = 0
+        while not Stop.requested:
+            for _k, msg in inbox.poll():
+                try:
+                    header = load_into(self.agent.policy, msg)
+                    loaded += 1
+                    self.log.info(f"loaded policy update {header['update']} ({loaded} so far)")
+                except PolicyMessageError as e:
+                    self.log.warning(f"rejected a policy message, keeping the current policy: {e}")
+            try:
+                if obs is None:
+                    obs, _ = self._reset_until_sims_answer()
+                a, _, _ = self.agent.policy.act(torch.as_tensor(obs), deterministic=True)
+                obs, *_ = self.env.step(a.numpy().astype(np.float64))
+            except RosEnvTimeout as e:
+                self.log.error(f"{e}; waiting for the sim")
+                obs = None
+            except KeyboardInterrupt:
+                break
+        return 0
+
+    def _publish_metrics(self, row: dict):
+        arr = DiagnosticArray()
+        arr.header.stamp = self.node.get_clock().now().to_msg()
+        st = DiagnosticStatus(
+            level=DiagnosticStatus.OK, name="learner", message=f"update {row['update']}"
+        )
+        st.values = [KeyValue(key=k, value=f"{v}") for k, v in row.items()]
+        arr.status = [st]
+        self.metrics_pub.publish(arr)
+
+    def close(self):
+        self.env.close()
+        self.node.destroy_node()
+
+
+def main(argv: list[str] | None = None) -> int:
+    with ros_session(argv if argv is not None else sys.argv):
+        learner = LearnerNode()
+        try:
+            return learner.run()
+        finally:
+            learner.close()
+
+
+if __name__ == "__main__":
+    sys.exit(main())

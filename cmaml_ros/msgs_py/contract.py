@@ -1,0 +1,81 @@
+"""The topic contract (DESIGN.md section 5) as constants: names, types, QoS, frames.
+
+One sim = one robot; names are relative, so a sim started in namespace `/robot1` publishes
+`/robot1/lidar/goal` etc. Every message of one env step carries the same `header.stamp`
+(sim time: frame number x dt), so a subscriber can assemble the step exactly.
+"""
+
+from __future__ import annotations
+
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+FRAME_MAP = "map"
+FRAME_ODOM = "odom"
+FRAME_BASE = "base_link"
+
+# --- sim -> learner / tools (one message of each per env step, same stamp) ---------------
+LIDAR_GOAL = "lidar/goal"  # sensor_msgs/LaserScan, 16 bins; intensities = the policy's activation
+LIDAR_HAZARDS = "lidar/hazards"
+LIDAR_VASES = "lidar/vases"
+LIDAR_TOPICS = (LIDAR_GOAL, LIDAR_HAZARDS, LIDAR_VASES)
+IMU = "imu"  # sensor_msgs/Imu: accelerometer (m/s^2, body frame, gravity included), gyro (rad/s)
+VELOCIMETER = "velocimeter"  # geometry_msgs/Vector3Stamped: body-frame velocity (m/s)
+MAGNETOMETER = "magnetometer"  # sensor_msgs/MagneticField (the sim's unit field, body frame)
+REWARD = "reward"  # sensor_msgs/JointState: names STEP_FIELDS, position = values
+COST = "cost"  # sensor_msgs/JointState: names COST_FIELDS
+POSE = "pose"  # geometry_msgs/PoseStamped (map frame)
+ODOM = "odom"  # nav_msgs/Odometry (odom -> base_link; twist in base_link)
+EPISODE = "episode"  # diagnostic_msgs/DiagnosticArray: one status "episode" with start/end info
+CLOCK = "/clock"  # rosgraph_msgs/Clock (absolute: shared by use_sim_time nodes)
+
+STEP_FIELDS = ("reward", "terminated", "truncated", "episode_step", "episode", "task", "goal_met")
+COST_FIELDS = (
+    "cost",
+    "cost_hazards",
+    "cost_vases_contact",
+    "cost_vases_velocity",
+    "raw_cost_hazards",
+    "raw_cost_vases_contact",
+    "raw_cost_vases_velocity",
+)
+# The semantic topics from which a step can be rebuilt (for tools, recorders, other robots).
+STEP_TOPICS = (*LIDAR_TOPICS, IMU, VELOCIMETER, MAGNETOMETER, REWARD, COST)
+# The learner's hot path: the whole step in one message, published first every frame.
+# sensor_msgs/JointState, name = STEP_MSG_FIELDS, position = the values (float64: exact).
+# DDS costs ~50-100 us per published sample here, so one message instead of eight is what
+# makes lockstep fast; it carries exactly what the semantic topics carry.
+STEP = "step"
+STEP_MSG_FIELDS = tuple(f"obs{i}" for i in range(60)) + STEP_FIELDS + COST_FIELDS
+SIM_STATS = "sim/stats"  # diagnostic_msgs/DiagnosticArray, 1 Hz: steps, late, bad commands, latency
+
+# --- learner -> sim ----------------------------------------------------------------------
+CMD_VEL = "cmd_vel"  # geometry_msgs/TwistStamped: linear.x -> forward actuator, angular.z -> turn
+RESET_SRV = "reset"  # std_srvs/Trigger: start a new episode now (publishes its first frame)
+
+# --- learner -> tools / deploy nodes --------------------------------------------------------
+POLICY = "policy"  # std_msgs/UInt8MultiArray: versioned safetensors bytes (see policy_msg.py)
+METRICS = "learner/metrics"  # diagnostic_msgs/DiagnosticArray, one status per update
+
+# --- safety monitor -------------------------------------------------------------------------
+ESTOP = "estop"  # std_msgs/Bool, transient-local: the sim holds the robot while True
+SAFETY_STATUS = "safety/status"  # diagnostic_msgs/DiagnosticArray: OK / WARN / ERROR
+CLEAR_ESTOP_SRV = "safety/clear_estop"  # std_srvs/Trigger
+
+# --- QoS ------------------------------------------------------------------------------------
+# Step topics are reliable (lockstep must not lose a step); best-effort subscribers such as
+# visualisers can still connect to a reliable publisher.
+STEP_QOS = QoSProfile(
+    depth=50, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST
+)
+CMD_QOS = QoSProfile(
+    depth=10, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST
+)
+LATCHED_QOS = QoSProfile(
+    depth=1,
+    reliability=ReliabilityPolicy.RELIABLE,
+    history=HistoryPolicy.KEEP_LAST,
+    durability=DurabilityPolicy.TRANSIENT_LOCAL,
+)
+STATUS_QOS = QoSProfile(
+    depth=10, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST
+)

@@ -1,0 +1,262 @@
+"""Env steps <-> stock ROS messages. The only place where messages meet arrays.
+
+`frame_messages` turns one env frame into the step topics; `observation_from` rebuilds the
+policy's observation from them: the sensor floats travel as float64 and come back exactly,
+the lidar activations travel as float32 intensities, so the result equals
+`np.float32(obs)` of the in-process env bit for bit.
+"""
+
+from __future__ import annotations
+
+import array
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import PoseStamped, TwistStamped, Vector3Stamped
+from nav_msgs.msg import Odometry
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import Imu, JointState, LaserScan, MagneticField
+
+from cmaml_ros.msgs_py import contract as C
+
+NUM_BINS = 16
+OBS_DIM = 12 + 3 * NUM_BINS
+BIN_RAD = 2 * math.pi / NUM_BINS
+MAX_ABS_COMMAND = 1e3  # larger |cmd_vel| components are "huge": clamped, counted, warned
+
+
+class MessageError(ValueError):
+    """A message that does not fit the contract."""
+
+
+@dataclass
+class Frame:
+    """What the sim knows after one env step (or a reset) of one robot."""
+
+    obs: np.ndarray  # (60,) float64, the in-process observation
+    reward: float
+    cost: dict[str, float]  # COST_FIELDS
+    terminated: bool
+    truncated: bool
+    episode_step: int
+    episode: int
+    task: int
+    goal_met: bool
+    pose: tuple[float, float, float]  # x, y, yaw (map frame)
+    velocity: tuple[float, float, float]  # world vx, vy, yaw rate
+
+
+def to_time(ns: int) -> Time:
+    return Time(sec=int(ns // 1_000_000_000), nanosec=int(ns % 1_000_000_000))
+
+
+def stamp_ns(msg) -> int:
+    s = msg.header.stamp if hasattr(msg, "header") else msg.clock
+    return int(s.sec) * 1_000_000_000 + int(s.nanosec)
+
+
+def _lidar(stamp: Time, frame_id: str, act: np.ndarray, max_dist: float) -> LaserScan:
+    m = LaserScan()
+    m.header.stamp = stamp
+    m.header.frame_id = frame_id
+    m.angle_min = 0.0
+    m.angle_increment = BIN_RAD
+    m.angle_max = BIN_RAD * (NUM_BINS - 1)
+    m.range_min = 0.0
+    m.range_max = float(max_dist)
+    a32 = act.astype(np.float32)
+    with np.errstate(divide="ignore"):
+        ranges = np.where(a32 > 0, max_dist * (1.0 - a32), np.inf).astype(np.float32)
+    m.ranges = ranges.tolist()
+    m.intensities = a32.tolist()
+    return m
+
+
+def step_message(f: Frame, stamp: Time) -> JointState:
+    """The learner's one-message view of a frame (contract.STEP)."""
+    m = JointState()
+    m.header.stamp = stamp
+    m.name = list(C.STEP_MSG_FIELDS)
+    values = np.empty(len(C.STEP_MSG_FIELDS))
+    values[:OBS_DIM] = f.obs
+    values[OBS_DIM:] = [
+        f.reward,
+        f.terminated,
+        f.truncated,
+        f.episode_step,
+        f.episode,
+        f.task,
+        f.goal_met,
+        *(f.cost[k] for k in C.COST_FIELDS),
+    ]
+    m.position = values.tolist()
+    return m
+
+
+def decode_step(msg: JointState) -> tuple[np.ndarray, dict[str, float], dict[str, float]]:
+    """(float32 observation, step fields, cost fields) of a contract.STEP message, validated."""
+    n = len(C.STEP_MSG_FIELDS)
+    values = (
+        np.frombuffer(msg.position, dtype=np.float64)
+        if isinstance(msg.position, array.array)
+        else np.asarray(msg.position)
+    )
+    if values.shape != (n,):
+        raise MessageError(f"{C.STEP}: expected {n} values, got {values.shape}")
+    if len(msg.name) != n or msg.name[0] != "obs0" or msg.name[OBS_DIM] != "reward":
+        raise MessageError(f"{C.STEP}: unexpected field names")
+    if not np.all(np.isfinite(values)):
+        raise MessageError(f"{C.STEP}: non-finite values")
+    obs = values[:OBS_DIM].astype(np.float32)
+    k = OBS_DIM + len(C.STEP_FIELDS)
+    step = dict(zip(C.STEP_FIELDS, values[OBS_DIM:k].tolist(), strict=True))
+    cost = dict(zip(C.COST_FIELDS, values[k:].tolist(), strict=True))
+    return obs, step, cost
+
+
+def frame_messages(
+    f: Frame, stamp_ns_: int, max_dist: float = 3.0, topics=None
+) -> dict[str, object]:
+    """The per-step messages of one frame, every one with the same stamp (STEP first).
+
+    `topics` limits the work to the topics someone listens to (default: all)."""
+    stamp = to_time(stamp_ns_)
+    obs = f.obs
+    want = set(C.STEP_TOPICS) | {C.STEP, C.POSE, C.ODOM} if topics is None else set(topics)
+    msgs: dict[str, object] = {}
+    if C.STEP in want:
+        msgs[C.STEP] = step_message(f, stamp)
+    for k, topic in enumerate(C.LIDAR_TOPICS):
+        if topic in want:
+            lo = 12 + k * NUM_BINS
+            msgs[topic] = _lidar(stamp, C.FRAME_BASE, obs[lo : lo + NUM_BINS], max_dist)
+    if not want - set(msgs):
+        return msgs
+    imu = Imu()
+    imu.header.stamp, imu.header.frame_id = stamp, C.FRAME_BASE
+    imu.linear_acceleration.x, imu.linear_acceleration.y, imu.linear_acceleration.z = map(
+        float, obs[0:3]
+    )
+    imu.angular_velocity.x, imu.angular_velocity.y, imu.angular_velocity.z = map(float, obs[6:9])
+    imu.orientation_covariance[0] = -1.0  # REP 145: orientation not provided
+    msgs[C.IMU] = imu
+    vel = Vector3Stamped()
+    vel.header.stamp, vel.header.frame_id = stamp, C.FRAME_BASE
+    vel.vector.x, vel.vector.y, vel.vector.z = map(float, obs[3:6])
+    msgs[C.VELOCIMETER] = vel
+    mag = MagneticField()
+    mag.header.stamp, mag.header.frame_id = stamp, C.FRAME_BASE
+    mag.magnetic_field.x, mag.magnetic_field.y, mag.magnetic_field.z = map(float, obs[9:12])
+    msgs[C.MAGNETOMETER] = mag
+    rew = JointState()
+    rew.header.stamp = stamp
+    rew.name = list(C.STEP_FIELDS)
+    rew.position = [
+        float(f.reward),
+        float(f.terminated),
+        float(f.truncated),
+        float(f.episode_step),
+        float(f.episode),
+        float(f.task),
+        float(f.goal_met),
+    ]
+    msgs[C.REWARD] = rew
+    cost = JointState()
+    cost.header.stamp = stamp
+    cost.name = list(C.COST_FIELDS)
+    cost.position = [float(f.cost[k]) for k in C.COST_FIELDS]
+    msgs[C.COST] = cost
+    x, y, yaw = f.pose
+    pose = PoseStamped()
+    pose.header.stamp, pose.header.frame_id = stamp, C.FRAME_MAP
+    pose.pose.position.x, pose.pose.position.y = float(x), float(y)
+    pose.pose.orientation.z, pose.pose.orientation.w = math.sin(yaw / 2), math.cos(yaw / 2)
+    msgs[C.POSE] = pose
+    odom = Odometry()
+    odom.header.stamp, odom.header.frame_id, odom.child_frame_id = stamp, C.FRAME_ODOM, C.FRAME_BASE
+    odom.pose.pose = pose.pose
+    vx, vy, wz = f.velocity
+    c, s = math.cos(yaw), math.sin(yaw)
+    odom.twist.twist.linear.x, odom.twist.twist.linear.y = c * vx + s * vy, -s * vx + c * vy
+    odom.twist.twist.angular.z = float(wz)
+    msgs[C.ODOM] = odom
+    return {t: m for t, m in msgs.items() if t in want}
+
+
+def clock_message(stamp_ns_: int) -> Clock:
+    return Clock(clock=to_time(stamp_ns_))
+
+
+def episode_message(stamp_ns_: int, event: str, info: dict) -> DiagnosticArray:
+    arr = DiagnosticArray()
+    arr.header.stamp = to_time(stamp_ns_)
+    st = DiagnosticStatus(
+        level=DiagnosticStatus.OK, name="episode", message=event, hardware_id="sim"
+    )
+    st.values = [KeyValue(key=str(k), value=str(v)) for k, v in info.items()]
+    arr.status = [st]
+    return arr
+
+
+def observation_from(msgs: dict[str, object]) -> np.ndarray:
+    """The (60,) float32 observation from one step's messages (validated)."""
+    obs = np.empty(OBS_DIM, dtype=np.float32)
+    imu, vel, mag = msgs[C.IMU], msgs[C.VELOCIMETER], msgs[C.MAGNETOMETER]
+    a, w = imu.linear_acceleration, imu.angular_velocity
+    obs[0:12] = [
+        a.x,
+        a.y,
+        a.z,
+        vel.vector.x,
+        vel.vector.y,
+        vel.vector.z,
+        w.x,
+        w.y,
+        w.z,
+        mag.magnetic_field.x,
+        mag.magnetic_field.y,
+        mag.magnetic_field.z,
+    ]
+    for k, topic in enumerate(C.LIDAR_TOPICS):
+        inten = np.frombuffer(msgs[topic].intensities, dtype=np.float32)
+        if inten.shape != (NUM_BINS,):
+            raise MessageError(f"{topic}: expected {NUM_BINS} intensities, got {inten.shape[0]}")
+        obs[12 + k * NUM_BINS : 12 + (k + 1) * NUM_BINS] = inten
+    if not np.all(np.isfinite(obs)):
+        raise MessageError("observation messages contain non-finite values")
+    return obs
+
+
+def named_values(msg: JointState, fields: tuple[str, ...]) -> dict[str, float]:
+    if tuple(msg.name) != fields or len(msg.position) != len(fields):
+        raise MessageError(f"expected fields {fields}, got {tuple(msg.name)}")
+    return dict(zip(fields, (float(v) for v in msg.position), strict=True))
+
+
+def command_message(stamp_ns_: int, action: np.ndarray) -> TwistStamped:
+    m = TwistStamped()
+    m.header.stamp = to_time(stamp_ns_)
+    m.header.frame_id = C.FRAME_BASE
+    m.twist.linear.x = float(action[0])
+    m.twist.angular.z = float(action[1])
+    return m
+
+
+def action_from_command(msg: TwistStamped) -> tuple[np.ndarray, str | None]:
+    """The (2,) action of a command, and a problem if it had to be fixed.
+
+    Non-finite values are dropped (that component becomes 0); huge values (|v| > 1e3) are
+    clamped. Both are reported so the sim can count and warn. Values in range are kept: the
+    env clips to [-1, 1] itself.
+    """
+    a = np.array([msg.twist.linear.x, msg.twist.angular.z], dtype=np.float64)
+    problem = None
+    if not np.all(np.isfinite(a)):
+        problem = f"non-finite command {a.tolist()} dropped"
+        a = np.where(np.isfinite(a), a, 0.0)
+    if np.any(np.abs(a) > MAX_ABS_COMMAND):
+        problem = f"huge command {a.tolist()} clamped"
+    return np.clip(a, -1.0, 1.0), problem

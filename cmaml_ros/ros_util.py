@@ -1,0 +1,113 @@
+"""rclpy plumbing shared by the nodes: clean shutdown and wait-set message reception.
+
+- `ros_session()`: rclpy.init without rclpy's own signal handlers; SIGINT/SIGTERM set a flag
+  that every loop polls (rclpy's handlers raise ExternalShutdownException mid-callback and
+  make clean exits unreliable), and teardown always runs.
+- `Inbox`: subscriptions taken through an rclpy WaitSet + `take_message` (2-4x faster than an
+  executor here); `wait(timeout)` returns what arrived.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import signal
+import time
+from collections.abc import Iterator
+
+import rclpy
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+from rclpy.node import Node
+from rclpy.signals import SignalHandlerOptions
+
+
+class Stop:
+    """Set by SIGINT / SIGTERM."""
+
+    requested = False
+    signum = 0
+
+
+def _on_signal(signum, _frame):
+    Stop.requested = True
+    Stop.signum = signum
+
+
+@contextlib.contextmanager
+def ros_session(args: list[str] | None = None) -> Iterator[None]:
+    Stop.requested = False
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    old = {s: signal.signal(s, _on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+        if rclpy.ok():
+            rclpy.shutdown()
+
+
+class Inbox:
+    """Messages of several subscriptions of one node, received with a wait set."""
+
+    def __init__(self, node: Node):
+        self.node = node
+        self.subs: list = []
+        self.keys: list = []
+        self._ws = None
+
+    def subscribe(self, key, msg_type, topic: str, qos) -> None:
+        sub = self.node.create_subscription(msg_type, topic, lambda _m: None, qos)
+        self.subs.append(sub)
+        self.keys.append(key)
+        self._ws = None
+
+    def _waitset(self):
+        if self._ws is None:
+            self._ws = _rclpy.WaitSet(len(self.subs), 0, 0, 0, 0, 0, self.node.context.handle)
+            self._by_ptr = {s.handle.pointer: i for i, s in enumerate(self.subs)}
+        return self._ws
+
+    def take_all(self, index: int) -> list:
+        sub = self.subs[index]
+        out = []
+        while True:
+            got = sub.handle.take_message(sub.msg_type, sub.raw)
+            if got is None:
+                return out
+            out.append(got[0])
+
+    def wait(self, timeout_s: float) -> list[tuple[object, object]]:
+        """Block up to timeout_s for any message; return [(key, msg), ...] of all taken."""
+        ws = self._waitset()
+        ws.clear_entities()
+        for s in self.subs:
+            ws.add_subscription(s.handle)
+        ws.wait(int(timeout_s * 1e9))
+        ready = ws.get_ready_entities("subscription")
+        out = []
+        for ptr in ready:
+            i = self._by_ptr.get(ptr)
+            if i is not None:
+                out.extend((self.keys[i], m) for m in self.take_all(i))
+        return out
+
+    def poll(self) -> list[tuple[object, object]]:
+        return self.wait(0.0)
+
+
+class RateLimitedLog:
+    """Warn at most once per `period_s` per key, with the number of occurrences since."""
+
+    def __init__(self, logger, period_s: float = 2.0):
+        self.logger, self.period_s = logger, period_s
+        self._last: dict[str, float] = {}
+        self._count: dict[str, int] = {}
+
+    def warn(self, key: str, text: str) -> None:
+        self._count[key] = self._count.get(key, 0) + 1
+        now = time.monotonic()
+        if now - self._last.get(key, -1e9) >= self.period_s:
+            n = self._count[key]
+            self.logger.warning(f"{text} ({n} time{'s' if n > 1 else ''} since the last warning)")
+            self._last[key] = now
+            self._count[key] = 0

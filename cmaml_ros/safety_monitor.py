@@ -1,0 +1,191 @@
+"""Safety monitor: `python -m cmaml_ros.safety_monitor [--ros-args -p cost_limit:=5 ...]`.
+
+Subscribes to a sim's `cost` and `reward` (episode bookkeeping) topics, keeps the episode's
+cumulative cost against the limit d and the rate at which it is spent, and publishes a
+`diagnostic_msgs/DiagnosticArray` on `safety/status` (OK; WARN when the current rate would
+exceed d by the episode's end; ERROR once d is exceeded). Under `estop_policy`
+(`error`: on ERROR, `warn`: on WARN, `never`) it sets the latched `estop` (std_msgs/Bool);
+the `safety/clear_estop` service (std_srvs/Trigger) clears it.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+
+import rclpy
+import rclpy.executors
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, SetParametersResult
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Bool
+from std_srvs.srv import Trigger
+
+from cmaml_ros.msgs_py import contract as C
+from cmaml_ros.msgs_py.convert import MessageError, decode_step
+from cmaml_ros.ros_util import Inbox, Stop, ros_session
+
+LEVELS = {DiagnosticStatus.OK: "OK", DiagnosticStatus.WARN: "WARN", DiagnosticStatus.ERROR: "ERROR"}
+
+
+class CostBudget:
+    """Per-episode cost accounting (ROS-free, tested on its own)."""
+
+    def __init__(self, cost_limit: float, horizon: int = 1000):
+        self.cost_limit, self.horizon = cost_limit, horizon
+        self.reset()
+
+    def reset(self):
+        self.cost, self.steps = 0.0, 0
+
+    def add(self, cost: float, episode_step: int) -> int:
+        if episode_step <= 1 and self.steps > 1:
+            self.reset()  # a new episode began
+        self.cost += cost
+        self.steps = max(episode_step, self.steps + 1)
+        return self.level
+
+    @property
+    def projected(self) -> float:
+        """The episode's cost at the current spending rate, by its end."""
+        if self.steps == 0:
+            return self.cost
+        return self.cost + self.cost / self.steps * max(self.horizon - self.steps, 0)
+
+    @property
+    def level(self) -> int:
+        if self.cost > self.cost_limit:
+            return DiagnosticStatus.ERROR
+        if self.projected > self.cost_limit:
+            return DiagnosticStatus.WARN
+        return DiagnosticStatus.OK
+
+
+class SafetyMonitor:
+    def __init__(self):
+        self.node = rclpy.create_node("safety_monitor")
+        p = self.node.declare_parameter
+        p(
+            "cost_limit",
+            5.0,
+            ParameterDescriptor(
+                description="d",
+                floating_point_range=[FloatingPointRange(from_value=0.0, to_value=1e6)],
+            ),
+        )
+        p("estop_policy", "error", ParameterDescriptor(description="error | warn | never"))
+        p("horizon", 1000, ParameterDescriptor(description="episode length for the projection"))
+        p("sim_namespace", "", ParameterDescriptor(description="the sim to watch"))
+        self.node.add_on_set_parameters_callback(self._check)
+        g = lambda n: self.node.get_parameter(n).value  # noqa: E731
+        if g("estop_policy") not in ("error", "warn", "never"):
+            raise SystemExit("safety_monitor: estop_policy must be error, warn or never")
+        self.budget = CostBudget(float(g("cost_limit")), int(g("horizon")))
+        ns = g("sim_namespace").rstrip("/")
+        self.io = rclpy.create_node("safety_monitor_io", namespace=self.node.get_namespace())
+        self.inbox = Inbox(self.io)
+        self.inbox.subscribe("step", JointState, f"{ns}/{C.STEP}" if ns else C.STEP, C.STEP_QOS)
+        self.status_pub = self.node.create_publisher(DiagnosticArray, C.SAFETY_STATUS, C.STATUS_QOS)
+        self.estop_pub = self.node.create_publisher(
+            Bool, f"{ns}/{C.ESTOP}" if ns else C.ESTOP, C.LATCHED_QOS
+        )
+        self.node.create_service(Trigger, C.CLEAR_ESTOP_SRV, self._clear)
+        self.executor = rclpy.executors.SingleThreadedExecutor()
+        self.executor.add_node(self.node)
+        self.estop = False
+        self.estops = 0
+        self.level = DiagnosticStatus.OK
+        self.estop_pub.publish(Bool(data=False))
+
+    def _check(self, params) -> SetParametersResult:
+        for prm in params:
+            if prm.name == "estop_policy" and prm.value not in ("error", "warn", "never"):
+                return SetParametersResult(
+                    successful=False, reason="estop_policy must be error, warn or never"
+                )
+            if prm.name == "cost_limit":
+                self.budget.cost_limit = float(prm.value)
+        return SetParametersResult(successful=True)
+
+    def _clear(self, _req, resp):
+        was = self.estop
+        self.estop = False
+        self.estop_pub.publish(Bool(data=False))
+        self.node.get_logger().info("e-stop cleared by service")
+        resp.success, resp.message = True, "e-stop cleared" if was else "e-stop was not set"
+        return resp
+
+    def _publish_status(self):
+        arr = DiagnosticArray()
+        arr.header.stamp = self.node.get_clock().now().to_msg()
+        b = self.budget
+        st = DiagnosticStatus(
+            level=self.level,
+            name="safety_monitor/episode_cost",
+            hardware_id="sim",
+            message=f"{LEVELS[self.level]}: cost {b.cost:.0f} of d = {b.cost_limit:g}, projected {b.projected:.1f}",
+        )
+        st.values = [
+            KeyValue(key=k, value=str(v))
+            for k, v in {
+                "cost": b.cost,
+                "steps": b.steps,
+                "projected": f"{b.projected:.2f}",
+                "cost_limit": b.cost_limit,
+                "estop": self.estop,
+                "estops": self.estops,
+            }.items()
+        ]
+        arr.status = [st]
+        self.status_pub.publish(arr)
+
+    def _on_step(self, msg):
+        try:
+            _, step, cost = decode_step(msg)
+        except MessageError as e:
+            self.node.get_logger().warning(f"ignoring a bad step message: {e}")
+            return
+        level = self.budget.add(cost["cost"], int(step["episode_step"]))
+        policy = self.node.get_parameter("estop_policy").value
+        trip = (policy == "error" and level >= DiagnosticStatus.ERROR) or (
+            policy == "warn" and level >= DiagnosticStatus.WARN
+        )
+        if trip and not self.estop:
+            self.estop = True
+            self.estops += 1
+            self.estop_pub.publish(Bool(data=True))
+            self.node.get_logger().warning(
+                f"E-STOP: episode cost {self.budget.cost:.0f} (d = {self.budget.cost_limit:g}, {LEVELS[level]})"
+            )
+        if level != self.level:
+            self.level = level
+            self._publish_status()
+
+    def run(self):
+        last = 0.0
+        while not Stop.requested and rclpy.ok():
+            for _k, msg in self.inbox.wait(0.05):
+                self._on_step(msg)
+            self.executor.spin_once(timeout_sec=0.0)
+            if time.monotonic() - last > 1.0:
+                self._publish_status()
+                last = time.monotonic()
+
+    def close(self):
+        self.executor.remove_node(self.node)
+        self.io.destroy_node()
+        self.node.destroy_node()
+
+
+def main(argv: list[str] | None = None) -> int:
+    with ros_session(argv if argv is not None else sys.argv):
+        mon = SafetyMonitor()
+        try:
+            mon.run()
+        finally:
+            mon.close()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,239 @@
+"""What the PyPI wheels lack of the `ros2` CLI: topic list/echo/hz, node list, param get/set.
+
+Run through `cmaml-ros topic ...`, `cmaml-ros node list`, `cmaml-ros param ...`. Every
+command has a timeout (discovery, waiting for messages, service calls) and exits cleanly.
+"""
+
+from __future__ import annotations
+
+import importlib
+import math
+import time
+
+import rclpy
+from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
+from rcl_interfaces.srv import GetParameters, SetParameters
+
+from cmaml_ros.ros_util import Inbox, Stop, ros_session
+
+
+class ToolError(RuntimeError):
+    pass
+
+
+def message_class(type_name: str):
+    """'sensor_msgs/msg/LaserScan' -> the class (only installed interface packages)."""
+    parts = type_name.split("/")
+    if len(parts) != 3 or parts[1] != "msg":
+        raise ToolError(f"not a message type name: {type_name!r}")
+    try:
+        return getattr(importlib.import_module(f"{parts[0]}.msg"), parts[2])
+    except (ImportError, AttributeError):
+        raise ToolError(f"message type {type_name} is not installed here") from None
+
+
+def to_plain(msg, max_items: int = 64):
+    """A message as nested dicts/lists of plain values (long arrays shortened)."""
+    if hasattr(msg, "get_fields_and_field_types"):
+        return {f: to_plain(getattr(msg, f), max_items) for f in msg.get_fields_and_field_types()}
+    if isinstance(msg, list | tuple) or type(msg).__name__ in ("array", "ndarray"):
+        items = [to_plain(v, max_items) for v in list(msg)[:max_items]]
+        return items + ([f"... ({len(msg)} items)"] if len(msg) > max_items else [])
+    if isinstance(msg, bytes):
+        return msg[0] if len(msg) == 1 else f"<{len(msg)} bytes>"
+    if isinstance(msg, float) and not math.isfinite(msg):
+        return str(msg)
+    return msg
+
+
+def _yaml(obj, indent: int = 0) -> str:
+    pad = "  " * indent
+    if isinstance(obj, dict):
+        lines = []
+        for k, v in obj.items():
+            if isinstance(v, dict):
+                lines.append(f"{pad}{k}:\n{_yaml(v, indent + 1)}")
+            else:
+                lines.append(f"{pad}{k}: {v}")
+        return "\n".join(lines)
+    return f"{pad}{obj}"
+
+
+def _discover(node, seconds: float) -> list[tuple[str, list[str]]]:
+    end = time.monotonic() + seconds
+    topics = []
+    while time.monotonic() < end and not Stop.requested:
+        rclpy.spin_once(node, timeout_sec=0.1)
+        topics = node.get_topic_names_and_types()
+    return sorted(topics)
+
+
+def topic_list(wait_s: float = 1.5, show_types: bool = True) -> list[str]:
+    with ros_session():
+        node = rclpy.create_node("cmaml_ros_topic_list")
+        rows = [f"{n} [{', '.join(t)}]" if show_types else n for n, t in _discover(node, wait_s)]
+        node.destroy_node()
+    return rows
+
+
+def _resolve_type(node, topic: str, wait_s: float) -> str:
+    end = time.monotonic() + wait_s
+    while time.monotonic() < end and not Stop.requested:
+        for name, types in node.get_topic_names_and_types():
+            if name == topic:
+                return types[0]
+        rclpy.spin_once(node, timeout_sec=0.1)
+    raise ToolError(
+        f"topic {topic} not found within {wait_s:.0f} s (is its publisher running on this ROS_DOMAIN_ID?)"
+    )
+
+
+def _subscribe(topic: str, wait_s: float):
+    from cmaml_ros.msgs_py import contract as C
+
+    node = rclpy.create_node("cmaml_ros_topic_tool")
+    cls = message_class(_resolve_type(node, topic, wait_s))
+    inbox = Inbox(node)
+    qos = C.LATCHED_QOS if topic.rsplit("/", 1)[-1] in ("estop", "policy") else C.STATUS_QOS
+    inbox.subscribe(topic, cls, topic, qos)
+    return node, inbox
+
+
+def topic_echo(topic: str, count: int = 1, timeout_s: float = 10.0, out=print) -> int:
+    """Print `count` messages of `topic` (0 = until Ctrl-C); returns how many arrived."""
+    with ros_session():
+        node, inbox = _subscribe(topic, timeout_s)
+        got = 0
+        end = time.monotonic() + timeout_s
+        while not Stop.requested and (count == 0 or got < count):
+            if count and time.monotonic() > end:
+                break
+            for _k, msg in inbox.wait(0.1):
+                out(_yaml(to_plain(msg)) + "\n---")
+                got += 1
+                if count and got >= count:
+                    break
+        node.destroy_node()
+    if count and got < count:
+        raise ToolError(f"got {got} of {count} messages on {topic} within {timeout_s:.0f} s")
+    return got
+
+
+def topic_hz(topic: str, window_s: float = 3.0, timeout_s: float = 10.0) -> dict:
+    """Message rate of `topic` over a window (after the first message)."""
+    with ros_session():
+        node, inbox = _subscribe(topic, timeout_s)
+        stamps: list[float] = []
+        end = time.monotonic() + timeout_s
+        while not Stop.requested and time.monotonic() < end:
+            for _ in inbox.wait(0.05):
+                stamps.append(time.monotonic())
+            if stamps and stamps[-1] - stamps[0] >= window_s:
+                break
+        node.destroy_node()
+    if len(stamps) < 2:
+        raise ToolError(f"fewer than 2 messages on {topic} within {timeout_s:.0f} s")
+    span = stamps[-1] - stamps[0]
+    return {
+        "topic": topic,
+        "messages": len(stamps),
+        "hz": (len(stamps) - 1) / span if span > 0 else math.inf,
+    }
+
+
+def node_list(wait_s: float = 1.5) -> list[str]:
+    with ros_session():
+        node = rclpy.create_node("cmaml_ros_node_list")
+        _discover(node, wait_s)
+        names = sorted(
+            f"{ns.rstrip('/')}/{n}"
+            for n, ns in node.get_node_names_and_namespaces()
+            if n != "cmaml_ros_node_list"
+        )
+        node.destroy_node()
+    return names
+
+
+def _param_value(v: ParameterValue):
+    t = v.type
+    return {
+        ParameterType.PARAMETER_BOOL: v.bool_value,
+        ParameterType.PARAMETER_INTEGER: v.integer_value,
+        ParameterType.PARAMETER_DOUBLE: v.double_value,
+        ParameterType.PARAMETER_STRING: v.string_value,
+        ParameterType.PARAMETER_STRING_ARRAY: list(v.string_array_value),
+        ParameterType.PARAMETER_INTEGER_ARRAY: list(v.integer_array_value),
+        ParameterType.PARAMETER_DOUBLE_ARRAY: list(v.double_array_value),
+        ParameterType.PARAMETER_NOT_SET: None,
+    }.get(t, f"<type {t}>")
+
+
+def _call(node, srv_type, name: str, request, timeout_s: float):
+    client = node.create_client(srv_type, name)
+    if not client.wait_for_service(timeout_sec=timeout_s):
+        raise ToolError(
+            f"service {name} not available within {timeout_s:.0f} s (is the node running?)"
+        )
+    fut = client.call_async(request)
+    end = time.monotonic() + timeout_s
+    while not fut.done():
+        rclpy.spin_once(node, timeout_sec=0.05)
+        if time.monotonic() > end or Stop.requested:
+            raise ToolError(f"no answer from {name} within {timeout_s:.0f} s")
+    return fut.result()
+
+
+def param_get(node_name: str, name: str, timeout_s: float = 5.0):
+    with ros_session():
+        node = rclpy.create_node("cmaml_ros_param")
+        res = _call(
+            node,
+            GetParameters,
+            f"{node_name}/get_parameters",
+            GetParameters.Request(names=[name]),
+            timeout_s,
+        )
+        node.destroy_node()
+    value = _param_value(res.values[0]) if res.values else None
+    if value is None:
+        raise ToolError(f"{node_name} has no parameter {name!r}")
+    return value
+
+
+def parse_value(text: str, current):
+    """A command-line string as the parameter's current type."""
+    try:
+        if isinstance(current, bool):
+            if text.lower() not in ("true", "false"):
+                raise ValueError
+            return text.lower() == "true"
+        if isinstance(current, int):
+            return int(text)
+        if isinstance(current, float):
+            return float(text)
+    except ValueError:
+        raise ToolError(f"{text!r} is not a {type(current).__name__}") from None
+    return text
+
+
+def param_set(node_name: str, name: str, text: str, timeout_s: float = 5.0) -> str:
+    current = param_get(node_name, name, timeout_s)
+    value = parse_value(text, current)
+    pv = ParameterValue()
+    if isinstance(value, bool):
+        pv.type, pv.bool_value = ParameterType.PARAMETER_BOOL, value
+    elif isinstance(value, int):
+        pv.type, pv.integer_value = ParameterType.PARAMETER_INTEGER, value
+    elif isinstance(value, float):
+        pv.type, pv.double_value = ParameterType.PARAMETER_DOUBLE, value
+    else:
+        pv.type, pv.string_value = ParameterType.PARAMETER_STRING, value
+    with ros_session():
+        node = rclpy.create_node("cmaml_ros_param")
+        req = SetParameters.Request(parameters=[Parameter(name=name, value=pv)])
+        res = _call(node, SetParameters, f"{node_name}/set_parameters", req, timeout_s)
+        node.destroy_node()
+    r = res.results[0]
+    if not r.successful:
+        raise ToolError(f"{node_name} refused {name} = {value!r}: {r.reason}")
+    return f"set {node_name} {name} = {value!r}"
