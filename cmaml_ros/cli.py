@@ -244,10 +244,21 @@ def _need(value, what):
     return value
 
 
-def cmd_demo(args) -> int:
+def cmd_world_demo(args) -> int:
     from cmaml_ros import demo
 
     return demo.run(Path(args.out), episodes=args.episodes, force=args.force)
+
+
+def cmd_demo(args) -> int:
+    from cmaml_ros import ros_demo
+
+    return ros_demo.run(
+        Path(args.out),
+        updates=args.updates,
+        steps_per_update=args.steps_per_update,
+        force=args.force,
+    )
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -356,11 +367,22 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--timeout", type=float, default=5.0)
     p.set_defaults(func=cmd_param)
 
-    p = sub.add_parser("demo", help="the end-to-end demo job (make demo)")
+    p = sub.add_parser(
+        "demo", help="the main job (make demo): the ROS 2 node stack fine-tuning a meta-policy"
+    )
     p.add_argument("--out", default="runs/demo", help="output directory")
+    p.add_argument("--updates", type=int, default=3)
+    p.add_argument("--steps-per-update", type=int, default=2000)
+    p.add_argument("--force", action="store_true", help="overwrite earlier demo outputs")
+    p.set_defaults(func=cmd_demo)
+
+    p = sub.add_parser(
+        "world-demo", help="the world alone: task suites and scripted policies on held-out tasks"
+    )
+    p.add_argument("--out", default="runs/world-demo", help="output directory")
     p.add_argument("--episodes", type=int, default=1, help="episodes per held-out task")
     p.add_argument("--force", action="store_true", help="overwrite an existing output directory")
-    p.set_defaults(func=cmd_demo)
+    p.set_defaults(func=cmd_world_demo)
     return parser
 
 

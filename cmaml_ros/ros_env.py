@@ -33,9 +33,9 @@ class RosEnvTimeout(TimeoutError):
     def __init__(self, namespace: str, missing: list[str], waited_s: float):
         self.namespace, self.missing = namespace, missing
         super().__init__(
-            f"no complete frame from sim '{namespace or '/'}' within {waited_s:.1f} s; "
-            f"missing topics: {', '.join(f'{namespace}/{t}' for t in missing)} (is the sim running, "
-            "in lockstep mode, on the same ROS_DOMAIN_ID?)"
+            f"sim '{namespace or '/'}' did not answer within {waited_s:.1f} s: waiting for "
+            f"{', '.join(f'{namespace}/{t}' for t in missing)} (is the sim running, in lockstep "
+            "mode, on the same ROS_DOMAIN_ID?)"
         )
 
 

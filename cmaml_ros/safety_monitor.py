@@ -5,7 +5,9 @@ cumulative cost against the limit d and the rate at which it is spent, and publi
 `diagnostic_msgs/DiagnosticArray` on `safety/status` (OK; WARN when the current rate would
 exceed d by the episode's end; ERROR once d is exceeded). Under `estop_policy`
 (`error`: on ERROR, `warn`: on WARN, `never`) it sets the latched `estop` (std_msgs/Bool);
-the `safety/clear_estop` service (std_srvs/Trigger) clears it.
+the `safety/clear_estop` service (std_srvs/Trigger) clears it, and so does a new episode while
+`clear_on_episode` is true. It reads the sim's `step` message, which carries the cost and the
+episode step of every frame.
 """
 
 from __future__ import annotations
@@ -76,6 +78,11 @@ class SafetyMonitor:
         p("estop_policy", "error", ParameterDescriptor(description="error | warn | never"))
         p("horizon", 1000, ParameterDescriptor(description="episode length for the projection"))
         p("sim_namespace", "", ParameterDescriptor(description="the sim to watch"))
+        p(
+            "clear_on_episode",
+            True,
+            ParameterDescriptor(description="clear the e-stop when a new episode starts"),
+        )
         self.node.add_on_set_parameters_callback(self._check)
         g = lambda n: self.node.get_parameter(n).value  # noqa: E731
         if g("estop_policy") not in ("error", "warn", "never"):
@@ -145,6 +152,14 @@ class SafetyMonitor:
         except MessageError as e:
             self.node.get_logger().warning(f"ignoring a bad step message: {e}")
             return
+        if (
+            int(step["episode_step"]) == 0
+            and self.estop
+            and self.node.get_parameter("clear_on_episode").value
+        ):
+            self.estop = False
+            self.estop_pub.publish(Bool(data=False))
+            self.node.get_logger().info("new episode: e-stop cleared")
         level = self.budget.add(cost["cost"], int(step["episode_step"]))
         policy = self.node.get_parameter("estop_policy").value
         trip = (policy == "error" and level >= DiagnosticStatus.ERROR) or (

@@ -259,9 +259,10 @@ class SimNode:
     def _on_estop(self, msg: Bool):
         if bool(msg.data) != self.estop:
             self.estop = bool(msg.data)
-            (self.log.warning if self.estop else self.log.info)(
-                f"e-stop {'SET: holding the robot still' if self.estop else 'cleared'}"
-            )
+            if self.estop:
+                self.log.warning("e-stop SET: holding the robot still")
+            else:
+                self.log.info("e-stop cleared")
 
     def _on_reset(self, _req, resp):
         self._reset_requested = True

@@ -62,7 +62,7 @@ def test_negative_task_is_a_clean_error(tmp_path):
 
 def test_demo_refuses_to_overwrite_without_force(tmp_path):
     (tmp_path / "keep.txt").write_text("results")
-    r = cli("demo", "--out", str(tmp_path))
+    r = cli("world-demo", "--out", str(tmp_path))
     assert r.returncode == 2 and "--force" in r.stderr
     assert (tmp_path / "keep.txt").read_text() == "results"
 
