@@ -76,14 +76,10 @@ class LearnerNode:
         }
         self.policy_pub = self.node.create_publisher(UInt8MultiArray, C.POLICY, C.LATCHED_QOS)
         self.metrics_pub = self.node.create_publisher(DiagnosticArray, C.METRICS, C.STATUS_QOS)
+        # E-stops as counted by the safety monitor (its status carries the running total).
         self.estops = 0
-        self.estop_inbox = Inbox(self.node)
-        from std_msgs.msg import Bool
-
-        for ns in self.params["namespaces"]:
-            self.estop_inbox.subscribe(
-                ns, Bool, f"{ns.rstrip('/')}/{C.ESTOP}" if ns else C.ESTOP, C.LATCHED_QOS
-            )
+        self.safety_inbox = Inbox(self.node)
+        self.safety_inbox.subscribe("safety", DiagnosticArray, C.SAFETY_STATUS, C.STATUS_QOS)
         self.env = RosVectorEnv(
             list(self.params["namespaces"]),
             self.params["suite"],
@@ -147,8 +143,11 @@ class LearnerNode:
         self.policy_pub.publish(encode(self.agent.policy, self.update))
 
     def _count_estops(self):
-        for _k, m in self.estop_inbox.poll():
-            self.estops += int(bool(m.data))
+        for _k, m in self.safety_inbox.poll():
+            for st in m.status:
+                for kv in st.values:
+                    if kv.key == "estops" and kv.value.isdigit():
+                        self.estops = max(self.estops, int(kv.value))
 
     # --- modes ---------------------------------------------------------------------------------
     def run(self) -> int:
