@@ -15,7 +15,13 @@ with the same `out`, it resumes from its last checkpoint.
 
 from __future__ import annotations
 
+if __name__ == "__main__":  # Ctrl-C during the imports below still exits cleanly
+    from cmaml_ros import _boot
+
+    _boot.install()
+
 import csv
+import os
 import sys
 import time
 from pathlib import Path
@@ -277,4 +283,8 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    code = main()
+    # Everything is closed and saved: skip the interpreter's slow teardown (torch, DDS).
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)

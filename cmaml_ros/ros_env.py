@@ -144,16 +144,20 @@ class RosVectorEnv:
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         """Ask every sim for a new episode and return the first observations."""
         for i, client in enumerate(self.reset_clients):
-            if not client.wait_for_service(timeout_sec=self.timeout_s):
-                raise RosEnvTimeout(
-                    self.namespaces[i], [C.RESET_SRV + " (service)"], self.timeout_s
-                )
-        before = self.last_stamp.copy()
+            end = time.monotonic() + self.timeout_s
+            while not client.wait_for_service(timeout_sec=0.1):  # short waits: Ctrl-C stays prompt
+                if Stop.requested:
+                    raise KeyboardInterrupt
+                if time.monotonic() > end:
+                    raise RosEnvTimeout(
+                        self.namespaces[i], [C.RESET_SRV + " (service)"], self.timeout_s
+                    )
+        # Everything already here predates the reset. A restarted sim counts its frames from 0
+        # again, so the reset frame is recognised by episode_step == 0, not by a newer stamp.
         self._drain(0.0)
-        for i in range(self.num_envs):  # everything already here is older than the reset
-            if self._pending[i]:
-                before[i] = max(before[i], max(self._pending[i]))
-                self._pending[i].clear()
+        for frames in self._pending:
+            frames.clear()
+        before = np.full(self.num_envs, -1, dtype=np.int64)
         futures = [c.call_async(Trigger.Request()) for c in self.reset_clients]
         frames = self._wait_reset_frames(futures, before)
         obs = np.zeros((self.num_envs, self.cfg.obs_dim), dtype=np.float32)

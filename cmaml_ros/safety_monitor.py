@@ -12,6 +12,12 @@ episode step of every frame.
 
 from __future__ import annotations
 
+if __name__ == "__main__":  # Ctrl-C during the imports below still exits cleanly
+    from cmaml_ros import _boot
+
+    _boot.install()
+
+import os
 import sys
 import time
 
@@ -203,4 +209,8 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    code = main()
+    # Everything is closed and saved: skip the interpreter's slow teardown (torch, DDS).
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)

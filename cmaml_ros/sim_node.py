@@ -13,7 +13,13 @@ episode's last is the next episode's first.
 
 from __future__ import annotations
 
+if __name__ == "__main__":  # Ctrl-C during the imports below still exits cleanly
+    from cmaml_ros import _boot
+
+    _boot.install()
+
 import collections
+import os
 import sys
 import time
 
@@ -276,7 +282,7 @@ class SimNode:
         action, problem = action_from_command(msg)
         if problem:
             self.counts["bad_commands"] += 1
-            self.warn.warn("bad_cmd", f"cmd_vel: {problem}")
+            self.warn.warn(problem.split()[0], f"cmd_vel: {problem}")  # one rate limit per kind
         return action
 
     # --- main loops ---------------------------------------------------------------------------
@@ -356,4 +362,8 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    code = main()
+    # Everything is closed and saved: skip the interpreter's slow teardown (torch, DDS).
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)

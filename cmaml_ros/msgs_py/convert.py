@@ -258,5 +258,9 @@ def action_from_command(msg: TwistStamped) -> tuple[np.ndarray, str | None]:
         problem = f"non-finite command {a.tolist()} dropped"
         a = np.where(np.isfinite(a), a, 0.0)
     if np.any(np.abs(a) > MAX_ABS_COMMAND):
-        problem = f"huge command {a.tolist()} clamped"
+        problem = (
+            f"huge command {a.tolist()} clamped"
+            if problem is None
+            else problem + ", huge values clamped"
+        )
     return np.clip(a, -1.0, 1.0), problem

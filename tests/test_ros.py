@@ -1,0 +1,466 @@
+"""The ROS 2 stack with real node processes. Each test has its own ROS_DOMAIN_ID on localhost,
+ends every process it starts, and every wait has a timeout."""
+
+from __future__ import annotations
+
+import itertools
+import math
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+from rosproc import Procs, next_domain, use_domain, wait_until
+
+from cmaml_ros.env import VectorEnv, task_suite
+from cmaml_ros.env.policies import goal_seeking_actions
+from cmaml_ros.msgs_py import contract as C
+
+TASK = task_suite("env2").seeds[0]
+SIM = ["--ros-args", "-p", "suite:=env2", "-p", f"task:={TASK}"]
+
+
+@pytest.fixture
+def ros():
+    """(domain, Procs) for one test; every process is stopped at the end."""
+    domain = next_domain()
+    use_domain(domain)
+    procs = Procs(domain)
+    yield domain, procs
+    procs.stop_all()
+
+
+def _session():
+    from cmaml_ros.ros_util import ros_session
+
+    return ros_session([])
+
+
+def _env(**kw):
+    from cmaml_ros.ros_env import RosVectorEnv
+
+    return RosVectorEnv(
+        kw.pop("namespaces", [""]), suite="env2", timeout_s=kw.pop("timeout_s", 20.0), **kw
+    )
+
+
+def test_topic_contract_types_stamps_and_units(ros):
+    import rclpy
+    from geometry_msgs.msg import PoseStamped, Vector3Stamped
+    from sensor_msgs.msg import Imu, JointState, LaserScan, MagneticField
+
+    from cmaml_ros.msgs_py.convert import decode_step, observation_from, stamp_ns
+    from cmaml_ros.ros_util import Inbox
+
+    _, procs = ros
+    procs.start("cmaml_ros.sim_node", *SIM)
+    types = {
+        C.LIDAR_GOAL: LaserScan,
+        C.LIDAR_HAZARDS: LaserScan,
+        C.LIDAR_VASES: LaserScan,
+        C.IMU: Imu,
+        C.VELOCIMETER: Vector3Stamped,
+        C.MAGNETOMETER: MagneticField,
+        C.REWARD: JointState,
+        C.COST: JointState,
+        C.POSE: PoseStamped,
+        C.STEP: JointState,
+    }
+    with _session():
+        watcher = rclpy.create_node("contract_watcher")
+        inbox = Inbox(watcher)
+        for topic, typ in types.items():
+            inbox.subscribe(topic, typ, "/" + topic, C.STEP_QOS)
+        env = _env()
+        env.reset()
+        time.sleep(1.5)  # the sim refreshes its list of listened topics every 0.5 s
+        rng = np.random.default_rng(0)
+        for _ in range(30):
+            env.step(rng.uniform(-1, 1, (1, 2)))
+        frames: dict[int, dict] = {}
+        end = time.monotonic() + 10
+        while time.monotonic() < end and sum(len(f) == len(types) for f in frames.values()) < 10:
+            for topic, msg in inbox.wait(0.1):
+                assert isinstance(msg, types[topic])
+                frames.setdefault(stamp_ns(msg), {})[topic] = msg
+        complete = {s: f for s, f in frames.items() if len(f) == len(types)}
+        assert len(complete) >= 10, "every topic of a frame carries the frame's stamp"
+        stamps = sorted(complete)
+        dt_ns = round(0.02 * 1e9)
+        assert all((b - a) % dt_ns == 0 for a, b in itertools.pairwise(stamps)), (
+            "sim time in 20 ms steps"
+        )
+        for f in complete.values():
+            scan = f[C.LIDAR_HAZARDS]
+            assert scan.header.frame_id == C.FRAME_BASE and f[C.POSE].header.frame_id == C.FRAME_MAP
+            assert len(scan.ranges) == 16 and scan.angle_increment == pytest.approx(
+                2 * math.pi / 16
+            )
+            assert scan.range_max == 3.0
+            for r, i in zip(scan.ranges, scan.intensities, strict=True):
+                assert (math.isinf(r) and i == 0) or r == pytest.approx(3.0 * (1 - i), abs=1e-5)
+            assert f[C.IMU].linear_acceleration.z == pytest.approx(9.81, abs=5.0)
+            obs_semantic = observation_from(f)
+            obs_step, step, cost = decode_step(f[C.STEP])
+            assert np.array_equal(obs_semantic, obs_step), (
+                "the step message and the semantic topics agree"
+            )
+            assert cost["cost"] in (0.0, 1.0) and step["task"] == TASK
+        env.close()
+        watcher.destroy_node()
+
+
+def test_lockstep_trajectory_through_ros_equals_the_in_process_one(ros):
+    _, procs = ros
+    procs.start("cmaml_ros.sim_node", *SIM)
+    actions = np.random.default_rng(5).uniform(-1.2, 1.2, (1050, 1, 2))  # crosses an episode end
+    with _session():
+        env = _env()
+        obs, _info = env.reset()
+        ref = VectorEnv("env2", 1, tasks=[TASK], goal_lidar=False, nthread=1)
+        ref_obs, _ = ref.reset(seed=0)
+        assert np.array_equal(obs, ref_obs.astype(np.float32))
+        ends = 0
+        for a in actions:
+            o, r, _te, tr, inf = env.step(a)
+            ro, rr, _rte, rtr, rinf = ref.step(a)
+            assert np.array_equal(o, ro.astype(np.float32))
+            assert r[0] == rr[0] and inf["cost"][0] == rinf["cost"][0] and tr[0] == rtr[0]
+            ends += int(tr[0])
+        assert ends == 1
+        env.close()
+
+
+def _stats(timeout_s=10.0) -> dict:
+    import rclpy
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    from cmaml_ros.ros_util import Inbox
+
+    node = rclpy.create_node("stats_reader")
+    inbox = Inbox(node)
+    inbox.subscribe("s", DiagnosticArray, "/" + C.SIM_STATS, C.STATUS_QOS)
+    end = time.monotonic() + timeout_s
+    try:
+        while time.monotonic() < end:
+            got = inbox.wait(0.2)
+            if got:
+                return {kv.key: kv.value for kv in got[-1][1].status[0].values}
+    finally:
+        node.destroy_node()
+    raise AssertionError("no sim/stats message")
+
+
+def test_bad_commands_are_dropped_or_clamped_counted_and_never_reach_mujoco(ros):
+    _, procs = ros
+    sim = procs.start("cmaml_ros.sim_node", *SIM)
+    with _session():
+        env = _env()
+        env.reset()
+        ref = VectorEnv("env2", 1, tasks=[TASK], goal_lidar=False, nthread=1)
+        ref.reset(seed=0)
+        for bad, equivalent in [
+            ([math.nan, 0.3], [0.0, 0.3]),
+            ([0.5, -2e4], [0.5, -1.0]),
+            ([1e9, -math.inf], [1.0, 0.0]),
+        ]:
+            o, _r, *_ = env.step(np.array([bad]))
+            ro, _rr, *_ = ref.step(np.array([equivalent]))
+            assert np.all(np.isfinite(o)) and np.array_equal(o, ro.astype(np.float32))
+        time.sleep(1.2)
+        assert int(_stats()["bad_commands"]) == 3
+        env.close()
+    procs.stop(sim)
+    out = sim.stdout.read()
+    assert "non-finite command" in out and "clamped" in out
+
+
+def test_parameters_out_of_range_are_refused_with_a_reason(ros):
+    from cmaml_ros import tools
+
+    _, procs = ros
+    procs.start("cmaml_ros.sim_node", *SIM)
+    assert wait_until(lambda: _try(lambda: tools.param_get("/sim", "task", 2.0)) == TASK, 20)
+    with pytest.raises(tools.ToolError, match="task 2 is not in suite 'env2'"):
+        tools.param_set("/sim", "task", "2")
+    with pytest.raises(tools.ToolError, match="mode must be lockstep or realtime"):
+        tools.param_set("/sim", "mode", "fast")
+    with pytest.raises(tools.ToolError, match="refused rate_hz"):
+        tools.param_set("/sim", "rate_hz", "5000")
+    with pytest.raises(tools.ToolError, match="is not a int"):
+        tools.param_set("/sim", "task", "seven")
+    other = task_suite("env2").seeds[3]
+    assert "set /sim task" in tools.param_set("/sim", "task", str(other))
+    assert tools.param_get("/sim", "task") == other
+
+
+def _try(fn):
+    try:
+        return fn()
+    except Exception:
+        return None
+
+
+def _call_trigger(name: str, timeout_s=10.0):
+    import rclpy
+    from std_srvs.srv import Trigger
+
+    node = rclpy.create_node("trigger_caller")
+    try:
+        cli = node.create_client(Trigger, name)
+        assert cli.wait_for_service(timeout_sec=timeout_s)
+        fut = cli.call_async(Trigger.Request())
+        end = time.monotonic() + timeout_s
+        while not fut.done() and time.monotonic() < end:
+            rclpy.spin_once(node, timeout_sec=0.05)
+        assert fut.done()
+        return fut.result()
+    finally:
+        node.destroy_node()
+
+
+def test_monitor_raises_and_clears_the_estop_and_the_sim_obeys(ros):
+    import rclpy
+    from std_msgs.msg import Bool
+
+    from cmaml_ros.ros_util import Inbox
+
+    _, procs = ros
+    procs.start("cmaml_ros.sim_node", *SIM)
+    procs.start(
+        "cmaml_ros.safety_monitor",
+        "--ros-args",
+        "-p",
+        "cost_limit:=0.0",
+        "-p",
+        "estop_policy:=error",
+        "-p",
+        "clear_on_episode:=false",
+    )
+    with _session():
+        node = rclpy.create_node("estop_watch")
+        inbox = Inbox(node)
+        inbox.subscribe("e", Bool, "/" + C.ESTOP, C.LATCHED_QOS)
+        env = _env()
+        obs, _ = env.reset()
+        estop = False
+        cfg = env.cfg
+        for _ in range(1500):  # steer into hazards: the hazard lidar as the goal
+            seek = obs.copy()
+            seek[:, 12:28] = obs[:, 28:44]
+            obs, _, _, _, _info = env.step(goal_seeking_actions(seek, cfg))
+            for _k, m in inbox.poll():
+                estop = bool(m.data)
+            if estop:
+                break
+        assert estop, "cost above d = 0 must trip the e-stop"
+        time.sleep(0.3)
+        poses = []
+        for _ in range(20):
+            obs, *_ = env.step(np.array([[1.0, 1.0]]))
+            poses.append(obs[0, 3:6].copy())  # velocimeter
+        assert np.allclose(poses[2:], 0.0, atol=1e-9), (
+            "the sim holds the robot still while the e-stop is set"
+        )
+        assert _call_trigger("/" + C.CLEAR_ESTOP_SRV).success
+        assert wait_until(lambda: any(not bool(m.data) for _k, m in inbox.poll()), 5.0)
+        time.sleep(0.3)
+        moved = [env.step(np.array([[1.0, 0.0]]))[0][0, 3:6] for _ in range(10)]
+        assert np.abs(moved[-1]).max() > 1e-3, "cleared: the robot moves again"
+        env.close()
+        node.destroy_node()
+
+
+def _learner(procs, ns_param: str, out, *extra):
+    return procs.start(
+        "cmaml_ros.learner_node",
+        "--ros-args",
+        "-p",
+        f"namespaces:={ns_param}",
+        "-p",
+        f"out:={out}",
+        "-p",
+        "suite:=env2",
+        *extra,
+    )
+
+
+def test_finetune_publishes_parameters_that_a_deploy_node_loads(ros, tmp_path):
+    import rclpy
+    from std_msgs.msg import UInt8MultiArray
+
+    from cmaml_ros.msgs_py.policy_msg import encode
+    from cmaml_ros.rl.nets import GaussianPolicy
+
+    _, procs = ros
+    procs.start(
+        "cmaml_ros.sim_node",
+        "--ros-args",
+        "-r",
+        "__ns:=/a",
+        "-p",
+        "suite:=env2",
+        "-p",
+        f"task:={TASK}",
+    )
+    procs.start(
+        "cmaml_ros.sim_node",
+        "--ros-args",
+        "-r",
+        "__ns:=/b",
+        "-p",
+        "suite:=env2",
+        "-p",
+        f"task:={TASK}",
+    )
+    deploy = procs.start(
+        "cmaml_ros.learner_node",
+        "--ros-args",
+        "-r",
+        "__node:=deployer",
+        "-r",
+        "__ns:=/b",
+        "-r",
+        "policy:=/policy",
+        "-p",
+        "mode:=deploy",
+        "-p",
+        "namespaces:=['/b']",
+        "-p",
+        f"out:={tmp_path / 'deploy'}",
+        "-p",
+        "suite:=env2",
+    )
+    ft = _learner(
+        procs,
+        "['/a']",
+        tmp_path / "ft",
+        "-p",
+        "updates:=2",
+        "-p",
+        "steps_per_update:=500",
+        "-p",
+        "timeout_s:=20.0",
+    )
+    assert ft.wait(timeout=180) == 0
+    with _session():  # a corrupted policy message: rejected, the deployed policy is kept
+        node = rclpy.create_node("bad_policy")
+        pub = node.create_publisher(UInt8MultiArray, "/" + C.POLICY, C.LATCHED_QOS)
+        msg = encode(GaussianPolicy(60, 2))
+        data = bytearray(msg.data)
+        data[-1] ^= 0xFF
+        msg.data = bytes(data)
+        time.sleep(1.0)
+        pub.publish(msg)
+        wrong = encode(GaussianPolicy(48, 2))
+        pub.publish(wrong)
+        time.sleep(2.0)
+        node.destroy_node()
+    procs.stop(deploy)
+    log = deploy.stdout.read()
+    assert "loaded policy update 2" in log
+    assert "SHA-256 mismatch" in log or "rejected a policy message" in log
+    assert deploy.returncode == 0
+
+
+def test_every_node_exits_0_within_2_s_of_sigint_20_times_out_of_20(tmp_path):
+    from rosproc import ros_env_vars
+
+    modules = {
+        "sim": ["cmaml_ros.sim_node", *SIM],
+        "monitor": ["cmaml_ros.safety_monitor"],
+        "learner": [
+            "cmaml_ros.learner_node",
+            "--ros-args",
+            "-p",
+            "mode:=deploy",
+            "-p",
+            "timeout_s:=1.0",
+        ],
+    }
+    for name, argv in modules.items():
+        failures = []
+        for batch in range(5):  # 4 processes at a time, each in its own domain
+            procs = []
+            for k in range(4):
+                env = ros_env_vars(next_domain())
+                cwd = tmp_path / f"{name}{batch}{k}"
+                cwd.mkdir()
+                procs.append(
+                    subprocess.Popen(
+                        [sys.executable, "-m", *argv],
+                        env=env,
+                        cwd=cwd,
+                        stdout=subprocess.DEVNULL,
+                        stderr=subprocess.PIPE,
+                        text=True,
+                    )
+                )
+            time.sleep(8.0)  # imported and running (4 at once on 2 cores start slowly)
+            for p in procs:
+                p.send_signal(signal.SIGINT)
+            t0 = time.monotonic()
+            for p in procs:
+                try:
+                    rc = p.wait(timeout=max(0.1, 2.0 - (time.monotonic() - t0)))
+                except subprocess.TimeoutExpired:
+                    p.kill()
+                    p.wait()
+                    rc = "timeout"
+                if rc != 0:
+                    failures.append((rc, p.stderr.read()[-500:]))
+        assert not failures, f"{name}: {failures[:2]}"
+
+
+def test_kill9_of_the_sim_times_out_clearly_and_the_learner_continues(ros, tmp_path):
+    import csv
+
+    _, procs = ros
+    sim = procs.start("cmaml_ros.sim_node", *SIM)
+    learner = _learner(
+        procs,
+        "['']",
+        tmp_path / "ft",
+        "-p",
+        "updates:=3",
+        "-p",
+        "steps_per_update:=400",
+        "-p",
+        "timeout_s:=2.0",
+    )
+    rows = tmp_path / "ft" / "updates.csv"
+    assert wait_until(lambda: rows.exists() and len(rows.read_text().splitlines()) >= 2, 120)
+    sim.kill()
+    sim.wait()
+    time.sleep(4.0)  # the learner notices (2 s timeout) and waits
+    procs.start("cmaml_ros.sim_node", *SIM)
+    assert learner.wait(timeout=180) == 0
+    log = learner.stdout.read()
+    assert "did not answer within 2.0 s" in log and "keeping the agent" in log
+    updates = [int(r["update"]) for r in csv.DictReader(rows.open())]
+    assert updates == [1, 2, 3]
+
+
+def test_kill9_of_the_learner_and_a_restart_resume_from_its_checkpoint(ros, tmp_path):
+    import csv
+
+    _, procs = ros
+    procs.start("cmaml_ros.sim_node", *SIM)
+    args = ("-p", "updates:=3", "-p", "steps_per_update:=400", "-p", "timeout_s:=10.0")
+    learner = _learner(procs, "['']", tmp_path / "ft", *args)
+    rows = tmp_path / "ft" / "updates.csv"
+    assert wait_until(lambda: rows.exists() and len(rows.read_text().splitlines()) >= 2, 120)
+    learner.kill()
+    learner.wait()
+    done = [int(r["update"]) for r in csv.DictReader(rows.open())]
+    again = _learner(procs, "['']", tmp_path / "ft", *args)
+    assert again.wait(timeout=180) == 0
+    log = again.stdout.read()
+    assert (
+        f"resumed from {tmp_path / 'ft' / 'checkpoint.json'} at update {done[-1]}" in log
+        or "resumed from" in log
+    )
+    updates = [int(r["update"]) for r in csv.DictReader(rows.open())]
+    assert updates[-1] == 3 and updates[: len(done)] == done
