@@ -66,6 +66,15 @@ def cmd_bench(args) -> int:
     if args.what == "env":
         result = bench.bench_env(quick=args.quick)
         table = bench.format_env_table
+    elif args.what == "ros":
+        from cmaml_ros.bench_ros import bench_ros
+
+        result = bench_ros(
+            steps=1000 if args.quick else 3000, realtime_s=10.0 if args.quick else 120.0
+        )
+
+        def table(r):
+            return "\n".join(f"{k:28} {v}" for k, v in r.items())
     else:
         result = bench.bench_train(epochs=1 if args.quick else 2)
         table = bench.format_train_table
@@ -281,7 +290,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_render)
 
     p = sub.add_parser("bench", help="benchmarks: env (simulation, resets), train (RL steps/s)")
-    p.add_argument("what", choices=["env", "train"])
+    p.add_argument("what", choices=["env", "train", "ros"])
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--quick", action="store_true", help="shorter timing runs (noisier)")
     p.add_argument("--out", help="also write the JSON result to this file")
