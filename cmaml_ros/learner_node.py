@@ -21,8 +21,6 @@ if __name__ == "__main__":  # Ctrl-C during the imports below still exits cleanl
     _boot.install()
 
 import csv
-import os
-import sys
 import time
 from pathlib import Path
 
@@ -36,7 +34,7 @@ from std_msgs.msg import UInt8MultiArray
 from cmaml_ros.msgs_py import contract as C
 from cmaml_ros.msgs_py.policy_msg import PolicyMessageError, encode, load_into
 from cmaml_ros.ros_env import RosEnvTimeout, RosVectorEnv
-from cmaml_ros.ros_util import Inbox, Stop, ros_session
+from cmaml_ros.ros_util import Inbox, Stop, exit_now, node_main
 
 UPDATE_FIELDS = ["update", "env_steps", "return", "cost", "lambda", "estops", "seconds"]
 
@@ -274,17 +272,8 @@ class LearnerNode:
 
 
 def main(argv: list[str] | None = None) -> int:
-    with ros_session(argv if argv is not None else sys.argv):
-        learner = LearnerNode()
-        try:
-            return learner.run()
-        finally:
-            learner.close()
+    return node_main(LearnerNode, argv)
 
 
 if __name__ == "__main__":
-    code = main()
-    # Everything is closed and saved: skip the interpreter's slow teardown (torch, DDS).
-    sys.stdout.flush()
-    sys.stderr.flush()
-    os._exit(code)
+    exit_now(main())

@@ -46,6 +46,32 @@ def ros_session(args: list[str] | None = None) -> Iterator[None]:
             rclpy.shutdown()
 
 
+def node_main(make, argv: list[str] | None = None) -> int:
+    """Run a node object (`make()` -> obj with run() and close()) inside a ROS session."""
+    import sys
+
+    with ros_session(argv if argv is not None else sys.argv):
+        if Stop.requested:  # Ctrl-C arrived while starting
+            return 0
+        node = make()
+        try:
+            code = node.run()
+        finally:
+            node.close()
+    return int(code or 0)
+
+
+def exit_now(code: int) -> None:
+    """Leave a node process once everything is closed and saved, skipping the interpreter's
+    slow teardown (torch, DDS)."""
+    import os
+    import sys
+
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)
+
+
 class Inbox:
     """Messages of several subscriptions of one node, received with a wait set."""
 

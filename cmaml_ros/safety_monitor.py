@@ -17,8 +17,6 @@ if __name__ == "__main__":  # Ctrl-C during the imports below still exits cleanl
 
     _boot.install()
 
-import os
-import sys
 import time
 
 import rclpy
@@ -31,7 +29,7 @@ from std_srvs.srv import Trigger
 
 from cmaml_ros.msgs_py import contract as C
 from cmaml_ros.msgs_py.convert import MessageError, decode_step
-from cmaml_ros.ros_util import Inbox, Stop, ros_session
+from cmaml_ros.ros_util import Inbox, Stop, exit_now, node_main
 
 LEVELS = {DiagnosticStatus.OK: "OK", DiagnosticStatus.WARN: "WARN", DiagnosticStatus.ERROR: "ERROR"}
 
@@ -199,18 +197,8 @@ class SafetyMonitor:
 
 
 def main(argv: list[str] | None = None) -> int:
-    with ros_session(argv if argv is not None else sys.argv):
-        mon = SafetyMonitor()
-        try:
-            mon.run()
-        finally:
-            mon.close()
-    return 0
+    return node_main(SafetyMonitor, argv)
 
 
 if __name__ == "__main__":
-    code = main()
-    # Everything is closed and saved: skip the interpreter's slow teardown (torch, DDS).
-    sys.stdout.flush()
-    sys.stderr.flush()
-    os._exit(code)
+    exit_now(main())

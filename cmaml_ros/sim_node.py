@@ -19,8 +19,6 @@ if __name__ == "__main__":  # Ctrl-C during the imports below still exits cleanl
     _boot.install()
 
 import collections
-import os
-import sys
 import time
 
 import numpy as np
@@ -50,7 +48,7 @@ from cmaml_ros.msgs_py.convert import (
     frame_messages,
     stamp_ns,
 )
-from cmaml_ros.ros_util import Inbox, RateLimitedLog, Stop, ros_session
+from cmaml_ros.ros_util import Inbox, RateLimitedLog, Stop, exit_now, node_main
 
 MSG_TYPES = {
     C.STEP: JointState,
@@ -352,18 +350,8 @@ class SimNode:
 
 
 def main(argv: list[str] | None = None) -> int:
-    with ros_session(argv if argv is not None else sys.argv):
-        sim = SimNode()
-        try:
-            sim.run()
-        finally:
-            sim.close()
-    return 0
+    return node_main(SimNode, argv)
 
 
 if __name__ == "__main__":
-    code = main()
-    # Everything is closed and saved: skip the interpreter's slow teardown (torch, DDS).
-    sys.stdout.flush()
-    sys.stderr.flush()
-    os._exit(code)
+    exit_now(main())

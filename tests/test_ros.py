@@ -134,23 +134,9 @@ def test_lockstep_trajectory_through_ros_equals_the_in_process_one(ros):
 
 
 def _stats(timeout_s=10.0) -> dict:
-    import rclpy
-    from diagnostic_msgs.msg import DiagnosticArray
+    from cmaml_ros.bench_ros import _sim_stats
 
-    from cmaml_ros.ros_util import Inbox
-
-    node = rclpy.create_node("stats_reader")
-    inbox = Inbox(node)
-    inbox.subscribe("s", DiagnosticArray, "/" + C.SIM_STATS, C.STATUS_QOS)
-    end = time.monotonic() + timeout_s
-    try:
-        while time.monotonic() < end:
-            got = inbox.wait(0.2)
-            if got:
-                return {kv.key: kv.value for kv in got[-1][1].status[0].values}
-    finally:
-        node.destroy_node()
-    raise AssertionError("no sim/stats message")
+    return _sim_stats(timeout_s)
 
 
 def test_bad_commands_are_dropped_or_clamped_counted_and_never_reach_mujoco(ros):

@@ -14,7 +14,6 @@ if __name__ == "__main__":  # Ctrl-C during the imports below still exits cleanl
 
     _boot.install()
 
-import os
 import sys
 import time
 from pathlib import Path
@@ -34,7 +33,7 @@ from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
 
 from cmaml_ros.msgs_py import contract as C
-from cmaml_ros.ros_util import Inbox, Stop, ros_session
+from cmaml_ros.ros_util import Inbox, Stop, exit_now, ros_session
 
 SKIP = {"/rosout", "/parameter_events"}
 
@@ -156,8 +155,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    code = main()
-    # Everything is closed and saved: skip the interpreter's slow teardown (torch, DDS).
-    sys.stdout.flush()
-    sys.stderr.flush()
-    os._exit(code)
+    exit_now(main())

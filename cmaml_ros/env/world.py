@@ -250,30 +250,18 @@ class BatchWorld:
         self._ctrl[:] = a[:, None, :]
         self._warm[:] = 0.0
         n_sub = cfg.substeps + 1
-        if self._rollout is not None:
-            self._rollout.rollout(
-                self._models,
-                self._datas,
-                self._state,
-                self._ctrl,
-                nstep=n_sub,
-                initial_warmstart=self._warm,
-                state=self._traj_state,
-                sensordata=self._traj_sensor,
-                skip_checks=True,
-            )
-        else:
-            rollout.rollout(
-                self._models,
-                self._datas,
-                self._state,
-                self._ctrl,
-                nstep=n_sub,
-                initial_warmstart=self._warm,
-                state=self._traj_state,
-                sensordata=self._traj_sensor,
-                skip_checks=True,
-            )
+        run = self._rollout.rollout if self._rollout is not None else rollout.rollout
+        run(
+            self._models,
+            self._datas,
+            self._state,
+            self._ctrl,
+            nstep=n_sub,
+            initial_warmstart=self._warm,
+            state=self._traj_state,
+            sensordata=self._traj_sensor,
+            skip_checks=True,
+        )
         self._state[:] = self._traj_state[:, cfg.substeps - 1]
         self.sensors[:] = self._traj_sensor[:, cfg.substeps]
         if not np.all(np.isfinite(self._state)):

@@ -23,7 +23,6 @@ from __future__ import annotations
 import csv
 import json
 import math
-import shutil
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -393,17 +392,10 @@ def pretrain(
 
 
 def prepare_out(out: Path, force: bool, resume: bool) -> None:
-    if out.exists() and any(out.iterdir()):
-        if resume:
-            return
-        if not force:
-            raise FileExistsError(
-                f"run directory {out} exists and is not empty; pass --force to overwrite it or --resume"
-            )
-        shutil.rmtree(out)
-    elif resume:
-        raise FileExistsError(f"nothing to resume: {out} does not exist or is empty")
-    out.mkdir(parents=True, exist_ok=True)
+    """The same rules as single-task runs: never overwrite without --force."""
+    from cmaml_ros.rl.train import prepare_run_dir
+
+    prepare_run_dir(out, force, resume)
 
 
 def meta_train(
