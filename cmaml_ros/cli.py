@@ -247,6 +247,29 @@ def cmd_param(args) -> int:
     return 0
 
 
+def cmd_bag(args) -> int:
+    import json as _json
+
+    from cmaml_ros.bags.info import BagError, bag_info, format_info
+
+    if args.action == "info":
+        try:
+            info = bag_info(_need(args.path, "bag directory"))
+        except BagError as e:
+            raise CliError(str(e)) from None
+        print(_json.dumps(info) if args.json else format_info(info))
+        return 0
+    # record: the recorder node, in this process's ROS domain
+    import subprocess
+
+    out = _need(args.out, "-o/--out bag directory")
+    params = ["-p", f"out:={out}"]
+    topics = ([args.path] if args.path else []) + list(args.topics)
+    if topics:
+        params += ["-p", "topics:=[" + ",".join(f"'{t}'" for t in topics) + "]"]
+    return subprocess.call([sys.executable, "-m", "cmaml_ros.bags.recorder", "--ros-args", *params])
+
+
 def _need(value, what):
     if value is None:
         raise CliError(f"give the {what}")
@@ -375,6 +398,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("value", nargs="?")
     p.add_argument("--timeout", type=float, default=5.0)
     p.set_defaults(func=cmd_param)
+
+    p = sub.add_parser("bag", help="MCAP bags: info DIR | record -o DIR [topics...]")
+    p.add_argument("action", choices=["info", "record"])
+    p.add_argument("path", nargs="?", help="info: the bag directory; record: a first topic")
+    p.add_argument("topics", nargs="*", help="record: more topics (default: all)")
+    p.add_argument("-o", "--out", help="record: the new bag directory")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_bag)
 
     p = sub.add_parser(
         "demo", help="the main job (make demo): the ROS 2 node stack fine-tuning a meta-policy"

@@ -450,3 +450,36 @@ def test_kill9_of_the_learner_and_a_restart_resume_from_its_checkpoint(ros, tmp_
     )
     updates = [int(r["update"]) for r in csv.DictReader(rows.open())]
     assert updates[-1] == 3 and updates[: len(done)] == done
+
+
+def test_recorder_writes_a_bag_that_rosbags_and_mcap_read(ros, tmp_path):
+    from mcap.reader import make_reader
+
+    from cmaml_ros.bags.info import bag_info
+
+    _, procs = ros
+    procs.start("cmaml_ros.sim_node", *SIM)
+    rec = procs.start(
+        "cmaml_ros.bags.recorder",
+        "--ros-args",
+        "-p",
+        f"out:={tmp_path / 'bag'}",
+        "-p",
+        "discover_s:=0.3",
+    )
+    time.sleep(3.0)
+    with _session():
+        env = _env()
+        env.reset()
+        for a in np.random.default_rng(2).uniform(-1, 1, (300, 1, 2)):
+            env.step(a)
+        env.close()
+    time.sleep(1.0)
+    assert procs.stop(rec) == 0, "SIGINT closes the bag cleanly"
+    info = bag_info(tmp_path / "bag")
+    assert info["topics"]["/step"]["count"] >= 300 and info["topics"]["/cmd_vel"]["count"] == 300
+    assert info["tasks"] == [TASK]
+    mcap_file = next((tmp_path / "bag").glob("*.mcap"))
+    with mcap_file.open("rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary is not None and summary.statistics.message_count == info["messages"]
