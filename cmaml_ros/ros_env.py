@@ -21,6 +21,7 @@ from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
 from cmaml_ros.env import suite_config
+from cmaml_ros.env.point_goal import record_episode_ends
 from cmaml_ros.msgs_py import contract as C
 from cmaml_ros.msgs_py.convert import command_message, decode_step, stamp_ns
 from cmaml_ros.ros_util import Inbox, Stop
@@ -220,22 +221,12 @@ class RosVectorEnv:
         self.episode_length += 1
         done = term | trunc
         if done.any():
-            info["final_obs"] = obs.copy()
-            info["_final_obs"] = done.copy()
-            info["episode"] = {
-                "return": np.where(done, self.episode_return, 0.0),
-                "cost": np.where(done, self.episode_cost, 0.0),
-                "length": np.where(done, self.episode_length, 0),
-            }
-            info["_episode"] = done.copy()
+            record_episode_ends(info, done, obs, self)
             envs = [int(i) for i in np.flatnonzero(done)]
             for i, (stamp, msgs) in self._next_frames(envs, self.last_stamp).items():
                 obs[i], step, _ = self._decode(msgs)  # the sim's next episode, first frame
                 self.last_stamp[i] = stamp
                 self.tasks[i] = int(step["task"])
-            self.episode_return[done] = 0.0
-            self.episode_cost[done] = 0.0
-            self.episode_length[done] = 0
         info["task"] = self.tasks.copy()
         return obs, reward, term, trunc, info
 

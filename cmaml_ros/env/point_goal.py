@@ -12,16 +12,22 @@ from cmaml_ros.env.config import WorldConfig, suite_config
 from cmaml_ros.env.tasks import TaskSuite, task_suite
 from cmaml_ros.env.world import BatchWorld
 
-INFO_KEYS = (
-    "cost",
-    "cost_hazards",
-    "cost_vases_contact",
-    "cost_vases_velocity",
-    "raw_cost_hazards",
-    "raw_cost_vases_contact",
-    "raw_cost_vases_velocity",
-    "goal_met",
-)
+
+def record_episode_ends(info: dict, done: np.ndarray, obs: np.ndarray, stats) -> None:
+    """Same-step auto-reset bookkeeping shared by VectorEnv and RosVectorEnv: the finished
+    episodes' last observations and statistics go into `info`; `stats` (an object with
+    episode_return / episode_cost / episode_length arrays) restarts those envs' counters."""
+    info["final_obs"] = obs.copy()
+    info["_final_obs"] = done.copy()
+    info["episode"] = {
+        "return": np.where(done, stats.episode_return, 0.0),
+        "cost": np.where(done, stats.episode_cost, 0.0),
+        "length": np.where(done, stats.episode_length, 0),
+    }
+    info["_episode"] = done.copy()
+    stats.episode_return[done] = 0.0
+    stats.episode_cost[done] = 0.0
+    stats.episode_length[done] = 0
 
 
 def _world_config(suite: str | WorldConfig, goal_lidar: bool | None, overrides: dict | None):
@@ -181,19 +187,9 @@ class VectorEnv(gymnasium.vector.VectorEnv):
         done = r.terminated | r.truncated
         obs = r.obs
         if done.any():
-            info["final_obs"] = obs.copy()
-            info["_final_obs"] = done.copy()
-            info["episode"] = {
-                "return": np.where(done, self.episode_return, 0.0),
-                "cost": np.where(done, self.episode_cost, 0.0),
-                "length": np.where(done, self.episode_length, 0),
-            }
-            info["_episode"] = done.copy()
+            record_episode_ends(info, done, obs, self)
             for i in np.flatnonzero(done):
                 obs[i] = self.world.reset(int(i), int(self.tasks[i]))
-            self.episode_return[done] = 0.0
-            self.episode_cost[done] = 0.0
-            self.episode_length[done] = 0
         info["task"] = self.tasks.copy()
         return obs, r.reward, r.terminated, r.truncated, info
 
