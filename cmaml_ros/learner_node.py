@@ -215,9 +215,9 @@ class LearnerNode:
                         "estops": self.estops,
                         "seconds": time.perf_counter() - t0,
                     }
+                    self.save()  # checkpoint first: a logged update is always in a checkpoint
                     w.writerow(row)
                     f.flush()
-                    self.save()
                     self.publish_policy()
                     self._publish_metrics(row)
                     print(

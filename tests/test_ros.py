@@ -471,6 +471,8 @@ def test_recorder_writes_a_bag_that_rosbags_and_mcap_read(ros, tmp_path):
     with _session():
         env = _env()
         env.reset()
+        # Step only once the recorder subscribes to our cmd_vel too (it discovers new topics).
+        assert wait_until(lambda: env.cmd_pubs[0].get_subscription_count() >= 2, 20)
         for a in np.random.default_rng(2).uniform(-1, 1, (300, 1, 2)):
             env.step(a)
         env.close()
