@@ -16,8 +16,9 @@ from pathlib import Path
 import torch
 from tqdm import tqdm
 
-from cmaml_ros.env import VectorEnv, suite_config, task_suite
+from cmaml_ros.env import suite_config, task_suite
 from cmaml_ros.meta.profiles import Profile
+from cmaml_ros.meta.worker import task_env
 from cmaml_ros.rl import checkpoint
 from cmaml_ros.rl.algos import Agent, RLConfig, agent_from_state, make_optimizer
 from cmaml_ros.rl.buffer import Collector
@@ -63,13 +64,7 @@ def run_finetune(job: FinetuneJob) -> list[dict]:
     else:
         agent = agent_from_state(job.init_state, obs_dim=obs_dim, cfg=cfg)
         agent.critics.reset(CriticPair.REWARD)
-    env = VectorEnv(
-        job.suite,
-        job.num_envs,
-        tasks=[job.task] * job.num_envs,
-        goal_lidar=job.goal_lidar,
-        nthread=job.nthread,
-    )
+    env = task_env(job)
     col = Collector(env, seed=job.seed)
     opt = make_optimizer(job.algo, cfg)
     rows = []

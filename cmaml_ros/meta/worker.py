@@ -78,6 +78,17 @@ def cost_critic_gradient(critics: CriticPair, batch: Batch) -> list[torch.Tensor
     return [g[CriticPair.COST].clone() for g in grads]
 
 
+def task_env(job) -> VectorEnv:
+    """The VectorEnv of one task for a job (TaskJob or FinetuneJob): num_envs copies of it."""
+    return VectorEnv(
+        job.suite,
+        job.num_envs,
+        tasks=[job.task] * job.num_envs,
+        goal_lidar=job.goal_lidar,
+        nthread=job.nthread,
+    )
+
+
 def run_task(job: TaskJob) -> TaskResult:
     torch.set_num_threads(1)
     cfg = RLConfig.from_dict(job.rl_cfg)
@@ -85,13 +96,7 @@ def run_task(job: TaskJob) -> TaskResult:
     agent.critics.reset(CriticPair.REWARD)  # a fresh reward critic for every task
     with torch.no_grad():
         agent.lagrange.multiplier.fill_(job.meta_lambda)
-    env = VectorEnv(
-        job.suite,
-        job.num_envs,
-        tasks=[job.task] * job.num_envs,
-        goal_lidar=job.goal_lidar,
-        nthread=job.nthread,
-    )
+    env = task_env(job)
     collector = Collector(env, seed=job.seed)
     optimizer = make_optimizer(job.inner_algo, cfg)
     first = collector.collect(
