@@ -20,7 +20,9 @@ if __name__ == "__main__":  # Ctrl-C during the imports below still exits cleanl
 
     _boot.install()
 
+import copy
 import csv
+import threading
 import time
 from pathlib import Path
 
@@ -36,7 +38,16 @@ from cmaml_ros.msgs_py.policy_msg import PolicyMessageError, encode, load_into
 from cmaml_ros.ros_env import RosEnvTimeout, RosVectorEnv
 from cmaml_ros.ros_util import Inbox, Stop, exit_now, node_main
 
-UPDATE_FIELDS = ["update", "env_steps", "return", "cost", "lambda", "estops", "seconds"]
+UPDATE_FIELDS = [
+    "update",
+    "env_steps",
+    "return",
+    "cost",
+    "lambda",
+    "estops",
+    "seconds",
+    "acted_during_update",  # realtime sims: steps driven (not learned from) while updating
+]
 
 
 class LearnerNode:
@@ -55,6 +66,14 @@ class LearnerNode:
         p("out", "runs/learner", ParameterDescriptor(description="checkpoints and logs"))
         p("timeout_s", 5.0, ParameterDescriptor(description="how long to wait for a sim frame"))
         p("seed", 0, ParameterDescriptor(description="sampling seed"))
+        p(
+            "act_during_update",
+            "auto",
+            ParameterDescriptor(
+                description="keep driving the sims while an update runs: auto (when a sim is "
+                "realtime) | true | false"
+            ),
+        )
         self.log = self.node.get_logger()
         g = lambda n: self.node.get_parameter(n).value  # noqa: E731
         self.mode, self.out = g("mode"), Path(g("out"))
@@ -76,8 +95,14 @@ class LearnerNode:
                 "updates",
                 "timeout_s",
                 "seed",
+                "act_during_update",
             )
         }
+        if self.params["act_during_update"] not in ("auto", "true", "false"):
+            raise SystemExit(
+                "learner_node: act_during_update must be auto, true or false, got "
+                f"{self.params['act_during_update']!r}"
+            )
         self.policy_pub = self.node.create_publisher(UInt8MultiArray, C.POLICY, C.LATCHED_QOS)
         self.metrics_pub = self.node.create_publisher(DiagnosticArray, C.METRICS, C.STATUS_QOS)
         # E-stops as counted by the safety monitor (its status carries the running total).
@@ -111,6 +136,7 @@ class LearnerNode:
         )
         self.cfg.validate()
         self.update, self.env_steps = 0, 0
+        self.acted_during_updates = 0
         ck = self.out / "checkpoint.json"
         if ck.exists():
             state = checkpoint.load(self.out / "checkpoint")
@@ -202,7 +228,8 @@ class LearnerNode:
                         )
                         collector = None
                         continue
-                    stats = self.optimizer.update(self.agent, batch)
+                    acted_before = self.acted_during_updates
+                    stats = self._update(collector, batch)
                     self.update += 1
                     self.env_steps += batch.n
                     self._count_estops()
@@ -214,6 +241,7 @@ class LearnerNode:
                         "lambda": stats["lambda_"],
                         "estops": self.estops,
                         "seconds": time.perf_counter() - t0,
+                        "acted_during_update": self.acted_during_updates - acted_before,
                     }
                     self.save()  # checkpoint first: a logged update is always in a checkpoint
                     w.writerow(row)
@@ -230,6 +258,59 @@ class LearnerNode:
         self.save()
         self.log.info(f"finetune stopped at update {self.update}; checkpoint in {self.out}")
         return 0
+
+    def _realtime_sims(self) -> bool:
+        """Whether any sim steps on its own clock (asked through its parameter service)."""
+        from rcl_interfaces.srv import GetParameters
+
+        from cmaml_ros.tools import ToolError, _call
+
+        for ns in self.env.namespaces:
+            try:
+                res = _call(
+                    self.env.ctl,
+                    GetParameters,
+                    f"{ns}/sim/get_parameters",
+                    GetParameters.Request(names=["mode"]),
+                    1.0,
+                )
+            except ToolError:
+                continue
+            if res.values and res.values[0].string_value == "realtime":
+                return True
+        return False
+
+    def _update(self, collector, batch) -> dict:
+        """One optimiser update; with realtime sims the robots keep being driven meanwhile.
+
+        The update runs in a thread while this one steps the sims with a frozen copy of the
+        policy that collected the batch (those steps are learned from by no one), so a
+        realtime sim never holds a stale command for the length of an update.
+        """
+        mode = self.params["act_during_update"]
+        if mode == "false" or (mode == "auto" and not self._realtime_sims()):
+            return self.optimizer.update(self.agent, batch)
+        behaviour = copy.deepcopy(self.agent.policy)
+        out: dict = {}
+
+        def work():
+            try:
+                out["stats"] = self.optimizer.update(self.agent, batch)
+            except BaseException as e:  # re-raised in the main thread
+                out["error"] = e
+
+        worker = threading.Thread(target=work, name="learner-update", daemon=True)
+        worker.start()
+        try:
+            steps = collector.act_while(behaviour, worker.is_alive)
+            self.acted_during_updates += steps
+        except RosEnvTimeout as e:
+            self.log.error(f"{e} (while updating; the update goes on)")
+        finally:
+            worker.join()  # never save or publish a half-updated agent
+        if "error" in out:
+            raise out["error"]
+        return out["stats"]
 
     def deploy(self) -> int:
         inbox = Inbox(self.node)

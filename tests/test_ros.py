@@ -351,6 +351,40 @@ def test_finetune_publishes_parameters_that_a_deploy_node_loads(ros, tmp_path):
     assert deploy.returncode == 0
 
 
+def test_realtime_finetune_keeps_driving_the_robot_while_it_updates(ros, tmp_path):
+    import csv
+
+    _, procs = ros
+    procs.start(
+        "cmaml_ros.sim_node",
+        "--ros-args",
+        "-p",
+        "suite:=env2",
+        "-p",
+        f"task:={TASK}",
+        "-p",
+        "mode:=realtime",
+        "-p",
+        "rate_hz:=100.0",
+    )
+    ft = _learner(
+        procs,
+        "['']",
+        tmp_path / "ft",
+        "-p",
+        "updates:=2",
+        "-p",
+        "steps_per_update:=200",
+        "-p",
+        "timeout_s:=20.0",
+    )
+    assert ft.wait(timeout=180) == 0
+    rows = list(csv.DictReader((tmp_path / "ft" / "updates.csv").open()))
+    assert [int(r["update"]) for r in rows] == [1, 2]
+    # Every update took frames' worth of time, and the sim was answered meanwhile.
+    assert all(int(r["acted_during_update"]) > 0 for r in rows), rows
+
+
 def test_every_node_exits_0_within_2_s_of_sigint_20_times_out_of_20(tmp_path):
     from rosproc import ros_env_vars
 

@@ -96,6 +96,25 @@ class Collector:
     def reset(self, seed: int | None = None) -> None:
         self.obs, _ = self.env.reset(seed=seed)
 
+    def act_while(self, policy: GaussianPolicy, keep_going, generator=None) -> int:
+        """Step the env with `policy` while `keep_going()`, learning nothing from it.
+
+        For realtime sims, which do not wait: the robot keeps being driven (by the policy that
+        collected the last batch) while an update runs, instead of holding a stale command.
+        Episode bookkeeping goes on (episode returns stay whole); the steps are in no batch.
+        Returns the number of steps taken.
+        """
+        n = 0
+        gen = (
+            generator if generator is not None else torch.Generator().manual_seed(self.total_steps)
+        )
+        while keep_going():
+            with torch.no_grad():
+                a, _, _ = policy.act(torch.as_tensor(self.obs, dtype=torch.float32), generator=gen)
+            self.obs, *_ = self.env.step(a.numpy().astype(np.float64))
+            n += 1
+        return n
+
     def collect(
         self,
         policy: GaussianPolicy,
