@@ -1,10 +1,18 @@
 """Record topics to a rosbag2 directory with MCAP storage: `python -m cmaml_ros.bags.recorder`.
 
 Raw (serialized) subscriptions: the CDR bytes are written as received, never decoded and
-re-encoded. Each topic's QoS is recorded as offered. SIGINT / SIGTERM close the bag with a
-valid footer and `metadata.yaml`. Arguments (ROS parameters): `out` (bag directory, must not
-exist), `topics` (list; empty = every topic found), `discover_s` (how long to look for
-topics before and while recording, new topics join as they appear).
+re-encoded (log time = when taken, publish time = the sample's source timestamp). Each topic's
+QoS is recorded as its publishers offer it (metadata.yaml and MCAP channel metadata, as rosbag2
+writes them). Crash-safe (`mcap_io.BagWriter`): completed chunks reach the OS at least every
+`flush_s` seconds, so a SIGKILL loses at most that much; SIGINT / SIGTERM close the bag with a
+valid footer and `metadata.yaml`.
+
+ROS parameters: `out` (bag directory, must not exist), `topics` (list; empty = every topic
+found), `discover_s` (how often to look for new topics; they join as they appear),
+`max_bag_size` (bytes per file, 0 = no split), `max_bag_duration` (seconds per file, 0 = no
+split), `compression` ('' | 'none' | 'zstd': MCAP chunk compression), `flush_s` (0.5),
+`chunk_size` (bytes, 1 MiB), `batch_s` (0.01: after taking a batch, let the next gather in the
+readers' queues (depth 1000) this long; fewer wake-ups, about a third of the CPU at 600 frames/s).
 """
 
 from __future__ import annotations
@@ -20,105 +28,131 @@ from pathlib import Path
 
 import rclpy
 from rcl_interfaces.msg import ParameterDescriptor
-from rclpy.qos import QoSProfile
-from rosbags.interfaces import (
-    Qos,
-    QosDurability,
-    QosHistory,
-    QosLiveliness,
-    QosReliability,
-    QosTime,
-)
-from rosbags.rosbag2 import StoragePlugin, Writer
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rosbags.typesys import Stores, get_typestore
 
+from cmaml_ros.bags.mcap_io import BagWriter, qos_dict
 from cmaml_ros.msgs_py import contract as C
-from cmaml_ros.ros_util import Inbox, Stop, exit_now, ros_session
+from cmaml_ros.ros_util import Stop, exit_now, ros_session
 
 SKIP = {"/rosout", "/parameter_events"}
+RECORDER_DEPTH = 1000  # our reader's history: a recorder descheduled for a moment loses nothing
 
 
-def _qos_for(node, topic: str) -> tuple[QoSProfile, list[Qos]]:
-    """Subscribe as the publisher offers (reliable / transient-local when all offer it)."""
+def _qos_for(node, topic: str) -> tuple[QoSProfile, list[dict]]:
+    """Subscribe as the publishers offer (reliable / transient-local when all offer it); the
+    offered profiles in rosbag2's metadata layout."""
     infos = node.get_publishers_info_by_topic(topic)
     reliable = bool(infos) and all(i.qos_profile.reliability == 1 for i in infos)
     latched = bool(infos) and all(i.qos_profile.durability == 1 for i in infos)
-    base = (
-        C.LATCHED_QOS
-        if latched
-        else (C.STEP_QOS if reliable else QoSProfile(depth=100, reliability=2))
-    )
-    offered = [
-        Qos(
-            history=QosHistory.KEEP_LAST,
-            depth=int(i.qos_profile.depth),
-            reliability=QosReliability.RELIABLE
-            if i.qos_profile.reliability == 1
-            else QosReliability.BEST_EFFORT,
-            durability=QosDurability.TRANSIENT_LOCAL
-            if i.qos_profile.durability == 1
-            else QosDurability.VOLATILE,
-            deadline=QosTime(0, 0),
-            lifespan=QosTime(0, 0),
-            liveliness=QosLiveliness.AUTOMATIC,
-            liveliness_lease_duration=QosTime(0, 0),
-            avoid_ros_namespace_conventions=False,
-        )
-        for i in infos
-    ]
-    return base, offered
+    if latched:
+        base = C.LATCHED_QOS
+    elif reliable:
+        base = QoSProfile(depth=RECORDER_DEPTH, reliability=ReliabilityPolicy.RELIABLE)
+    else:
+        base = QoSProfile(depth=RECORDER_DEPTH, reliability=ReliabilityPolicy.BEST_EFFORT)
+    return base, [qos_dict(i.qos_profile) for i in infos]
 
 
-def record(out: Path, topics: list[str], discover_s: float = 2.0, max_s: float = 0.0) -> dict:
+def record(
+    out: Path,
+    topics: list[str],
+    discover_s: float = 1.0,
+    max_s: float = 0.0,
+    *,
+    compression: str = "",
+    max_bag_size: int = 0,
+    max_bag_duration: float = 0.0,
+    flush_s: float = 0.5,
+    chunk_size: int = 1 << 20,
+    batch_s: float = 0.01,
+) -> dict:
+    """Record until SIGINT / SIGTERM (or max_s); returns the message count per topic."""
     typestore = get_typestore(Stores.ROS2_JAZZY)
+    writer = BagWriter(
+        out,
+        compression=compression,
+        chunk_bytes=chunk_size,
+        flush_s=flush_s,
+        max_bag_size=max_bag_size,
+        max_bag_duration_s=max_bag_duration,
+        typestore=typestore,
+    )
     node = rclpy.create_node("recorder")
-    inbox = Inbox(node)
-    conns = {}
+    log = node.get_logger()
+    known: set[str] = set()
+    subs: list = []  # (subscription, topic id)
     counts: dict[str, int] = {}
-    writer = Writer(out, version=9, storage_plugin=StoragePlugin.MCAP)
-    writer.open()
+    ws = None
+    by_ptr: dict = {}
     t_start = time.monotonic()
     last_discovery = -1e9
+    last_t = 0
 
-    def discover():
+    def discover() -> bool:
+        added = False
         for name, types in node.get_topic_names_and_types():
-            if name in conns or name in SKIP or (topics and name not in topics):
+            if name in known or name in SKIP or (topics and name not in topics):
                 continue
+            if not node.get_publishers_info_by_topic(name):
+                continue  # only subscribers so far: subscribe once we know what is offered
+            known.add(name)
             msgtype = types[0]
             if msgtype not in typestore.fielddefs:
-                node.get_logger().warning(
-                    f"not recording {name}: {msgtype} is not a stock Jazzy type"
-                )
-                conns[name] = None
+                log.warning(f"not recording {name}: {msgtype} is not a stock Jazzy type")
                 continue
             qos, offered = _qos_for(node, name)
-            conns[name] = writer.add_connection(
-                name, msgtype, typestore=typestore, offered_qos_profiles=offered
-            )
-            counts[name] = 0
+            tid = writer.add_topic(name, msgtype, offered)
             sub = node.create_subscription(_cls(msgtype), name, lambda _m: None, qos, raw=True)
-            inbox.subs.append(sub)
-            inbox.keys.append(name)
-            inbox._ws = None
+            subs.append((sub, tid))
+            counts[name] = 0
+            added = True
+        return added
 
     try:
         while not Stop.requested and (max_s <= 0 or time.monotonic() - t_start < max_s):
-            if time.monotonic() - last_discovery > discover_s:
-                rclpy.spin_once(node, timeout_sec=0.0)
-                discover()
-                last_discovery = time.monotonic()
-            if not inbox.subs:
+            now = time.monotonic()
+            if now - last_discovery > discover_s:
+                if discover():
+                    ws = None
+                last_discovery = now
+            if not subs:
                 time.sleep(0.05)
                 continue
-            for topic, raw in inbox.wait(0.05):
-                conn = conns.get(topic)
-                if conn is not None:
-                    writer.write(conn, time.time_ns(), raw)
-                    counts[topic] += 1
+            if ws is None:
+                ws = _rclpy.WaitSet(len(subs), 0, 0, 0, 0, 0, node.context.handle)
+                by_ptr = {s.handle.pointer: (s, tid) for s, tid in subs}
+            ws.clear_entities()
+            for s, _tid in subs:
+                ws.add_subscription(s.handle)
+            ws.wait(50_000_000)
+            for ptr in ws.get_ready_entities("subscription"):
+                s, tid = by_ptr[ptr]
+                take, typ = s.handle.take_message, s.msg_type
+                while (got := take(typ, True)) is not None:
+                    raw, info = got
+                    t = time.time_ns()
+                    if t < last_t:  # keep each file in log-time order even if the clock steps
+                        t = last_t
+                    last_t = t
+                    writer.write(
+                        tid,
+                        t,
+                        raw,
+                        info.get("source_timestamp") or t,
+                        (info.get("publication_sequence_number") or 0) & 0xFFFFFFFF,
+                    )
+            writer.tick()
+            if batch_s > 0:  # let messages gather in the readers' queues: fewer wake-ups
+                time.sleep(batch_s)
     finally:
         writer.close()
         node.destroy_node()
-    return counts
+    by_id = {t.id: t.topic for t in writer.topics}
+    for tid, n in writer.counts.items():
+        counts[by_id[tid]] = n
+    return {"counts": counts, "files": [f.path for f in writer.files]}
 
 
 def _cls(msgtype: str):
@@ -130,25 +164,50 @@ def _cls(msgtype: str):
 def main(argv: list[str] | None = None) -> int:
     with ros_session(argv if argv is not None else sys.argv):
         node = rclpy.create_node("recorder_params")
-        node.declare_parameter(
-            "out", "runs/bag", ParameterDescriptor(description="bag directory (new)")
-        )
-        node.declare_parameter(
-            "topics", [""], ParameterDescriptor(description="topics; [''] = all")
-        )
-        node.declare_parameter(
-            "discover_s", 1.0, ParameterDescriptor(description="discovery period")
-        )
-        out = Path(node.get_parameter("out").value)
-        topics = [t for t in node.get_parameter("topics").value if t]
-        discover_s = float(node.get_parameter("discover_s").value)
+        d = node.declare_parameter
+        d("out", "runs/bag", ParameterDescriptor(description="bag directory (new)"))
+        d("topics", [""], ParameterDescriptor(description="topics; [''] = all"))
+        d("discover_s", 1.0, ParameterDescriptor(description="discovery period (s)"))
+        d("max_bag_size", 0, ParameterDescriptor(description="split at this many bytes; 0: never"))
+        d("max_bag_duration", 0.0, ParameterDescriptor(description="split after s; 0: never"))
+        d("compression", "", ParameterDescriptor(description="MCAP chunk compression: '' | zstd"))
+        d("flush_s", 0.5, ParameterDescriptor(description="close and flush a chunk this often"))
+        d("chunk_size", 1 << 20, ParameterDescriptor(description="chunk size (bytes)"))
+        d("batch_s", 0.01, ParameterDescriptor(description="pause after each batch taken (s)"))
+        names = ("out", "topics", "discover_s", "max_bag_size", "max_bag_duration")
+        names += ("compression", "flush_s", "chunk_size", "batch_s")
+        p = {n: node.get_parameter(n).value for n in names}
         node.destroy_node()
+        out = Path(p["out"])
+        topics = [t for t in p["topics"] if t]
+        compression = "" if p["compression"] in ("", "none") else p["compression"]
+        problems = []
+        if compression not in ("", "zstd"):
+            problems.append(f"compression must be '', 'none' or 'zstd', got {p['compression']!r}")
+        if int(p["max_bag_size"]) < 0 or float(p["max_bag_duration"]) < 0:
+            problems.append("max_bag_size and max_bag_duration must be >= 0")
+        if float(p["flush_s"]) <= 0 or int(p["chunk_size"]) <= 0 or float(p["batch_s"]) < 0:
+            problems.append("flush_s and chunk_size must be > 0, batch_s >= 0")
         if out.exists():
-            print(f"recorder: {out} exists; refusing to overwrite a bag", file=sys.stderr)
+            problems.append(f"{out} exists; refusing to overwrite a bag")
+        if problems:
+            print(f"recorder: {'; '.join(problems)}", file=sys.stderr)
             return 2
-        counts = record(out, topics, discover_s)
+        result = record(
+            out,
+            topics,
+            float(p["discover_s"]),
+            compression=compression,
+            max_bag_size=int(p["max_bag_size"]),
+            max_bag_duration=float(p["max_bag_duration"]),
+            flush_s=float(p["flush_s"]),
+            chunk_size=int(p["chunk_size"]),
+            batch_s=float(p["batch_s"]),
+        )
+        counts = result["counts"]
         print(
-            f"recorder: wrote {sum(counts.values())} messages on {len(counts)} topics to {out}",
+            f"recorder: wrote {sum(counts.values())} messages on {len(counts)} topics to {out} "
+            f"({len(result['files'])} file{'s' if len(result['files']) != 1 else ''})",
             flush=True,
         )
     return 0

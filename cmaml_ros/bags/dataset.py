@@ -1,0 +1,317 @@
+"""Episodes and transitions from recorded bags: what the learner saw and did, exactly.
+
+The sim publishes one `<ns>/step` frame per env step (sensor_msgs/JointState, contract
+STEP_MSG_FIELDS); the learner answers the frame stamped s with a `<ns>/cmd_vel` stamped s (the
+action a_s); the next frame carries the reward, cost and flags of that action and obs_{s+1}. At
+an episode's end the sim publishes the final frame (terminated / truncated set) and then the
+next episode's first frame, which no command answers in between. So transition k of an episode
+is (frame k's obs, command stamped with frame k's stamp, frame k+1's reward / cost / flags /
+obs), for k = 0 .. final - 1.
+
+`iter_episodes(paths)` streams: messages are read in log-time order (several bag directories
+are merged; split files follow each other; bags whose recorder was killed are recovered, with a
+warning), and only the open episodes of each namespace are held in memory. Frames and commands
+are matched by stamp, not by arrival order, and an episode is closed a few frames after the
+next one has begun, so a command that reached the recorder just after the next frame still
+counts. `complete_only=True` yields only episodes from the first frame (episode_step 0) to a
+terminated / truncated frame with every frame and command present; `complete_only=False` also
+yields partial ones (every transition whose two frames and command were recorded).
+"""
+
+from __future__ import annotations
+
+import functools
+import struct
+import warnings
+from collections.abc import Iterator
+from dataclasses import dataclass
+
+import numpy as np
+
+from cmaml_ros.bags.mcap_io import Channel, iter_messages
+from cmaml_ros.msgs_py import contract as C
+from cmaml_ros.msgs_py.convert import OBS_DIM, MessageError, decode_step
+
+JOINT_STATE = "sensor_msgs/msg/JointState"
+TWIST_STAMPED = "geometry_msgs/msg/TwistStamped"
+LAG_FRAMES = 3  # an episode closes this many frames of a newer one after its last frame
+MAX_PENDING_COMMANDS = 100_000  # per namespace; commands no recorded frame claims are dropped
+
+_II = struct.Struct("<iI")
+_U32 = struct.Struct("<I")
+_D2 = struct.Struct("<d32xd")  # twist.linear.x ... twist.angular.z
+
+
+def _names_block(names) -> bytes:
+    """A string sequence as CDR serializes it from a 4-aligned offset (without end padding)."""
+    out = bytearray(_U32.pack(len(names)))
+    for i, n in enumerate(names):
+        b = n.encode() + b"\0"
+        out += _U32.pack(len(b)) + b
+        if i < len(names) - 1:
+            out += b"\0" * (-len(out) % 4)
+    return bytes(out)
+
+
+_STEP_NAMES = _names_block(C.STEP_MSG_FIELDS)
+
+
+@dataclass
+class JointStateView:
+    """The fields of a JointState that `convert.decode_step` and the dataset read."""
+
+    stamp_ns: int
+    name: list | tuple
+    position: np.ndarray
+
+
+@functools.cache
+def _typestore():
+    from rosbags.typesys import Stores, get_typestore
+
+    return get_typestore(Stores.ROS2_JAZZY)
+
+
+def parse_joint_state(raw: bytes) -> JointStateView:
+    """Deserialize a sensor_msgs/JointState (CDR) up to its positions. Little-endian CDR is
+    parsed here (~20x faster than a generic deserializer; tested equal to rosbags'); anything
+    else goes through the rosbags Jazzy typestore."""
+    if raw[:2] != b"\x00\x01":
+        return _joint_state_rosbags(raw)
+    try:
+        b = memoryview(raw)[4:]
+        sec, nsec = _II.unpack_from(b, 0)
+        (n,) = _U32.unpack_from(b, 8)
+        pos = 12 + n
+        pos += -pos % 4
+        if b[pos : pos + len(_STEP_NAMES)] == _STEP_NAMES:
+            names = C.STEP_MSG_FIELDS  # shared (a tuple): callers can test `is`
+            pos += len(_STEP_NAMES)
+        else:
+            (count,) = _U32.unpack_from(b, pos)
+            pos += 4
+            names = []
+            for _ in range(count):
+                pos += -pos % 4
+                (n,) = _U32.unpack_from(b, pos)
+                names.append(bytes(b[pos + 4 : pos + 3 + n]).decode())
+                pos += 4 + n
+        pos += -pos % 4
+        (m,) = _U32.unpack_from(b, pos)
+        pos += 4
+        if m:
+            pos += -pos % 8
+        if pos + 8 * m > len(b):
+            raise ValueError("positions run past the message")
+        position = np.frombuffer(b, dtype="<f8", count=m, offset=pos).astype(np.float64)
+        return JointStateView(int(sec) * 1_000_000_000 + int(nsec), names, position)
+    except (struct.error, ValueError, UnicodeDecodeError):
+        return _joint_state_rosbags(raw)
+
+
+def _joint_state_rosbags(raw: bytes) -> JointStateView:
+    m = _typestore().deserialize_cdr(bytes(raw), JOINT_STATE)
+    stamp = int(m.header.stamp.sec) * 1_000_000_000 + int(m.header.stamp.nanosec)
+    return JointStateView(stamp, list(m.name), np.asarray(m.position, dtype=np.float64))
+
+
+def parse_twist_stamped(raw: bytes) -> tuple[int, np.ndarray]:
+    """(stamp ns, [linear.x, angular.z]) of a geometry_msgs/TwistStamped (CDR)."""
+    if raw[:2] == b"\x00\x01":
+        try:
+            b = memoryview(raw)[4:]
+            sec, nsec = _II.unpack_from(b, 0)
+            (n,) = _U32.unpack_from(b, 8)
+            pos = 12 + n
+            pos += -pos % 8
+            lx, az = _D2.unpack_from(b, pos)
+            return int(sec) * 1_000_000_000 + int(nsec), np.array([lx, az], dtype=np.float64)
+        except struct.error:
+            pass
+    m = _typestore().deserialize_cdr(bytes(raw), TWIST_STAMPED)
+    stamp = int(m.header.stamp.sec) * 1_000_000_000 + int(m.header.stamp.nanosec)
+    return stamp, np.array([m.twist.linear.x, m.twist.angular.z], dtype=np.float64)
+
+
+@dataclass
+class Episode:
+    """One episode of one sim (namespace) as the learner saw it; T transitions."""
+
+    namespace: str  # "" for a sim in the root namespace, else e.g. "/robot1"
+    task: int
+    episode: int  # the sim's episode counter
+    obs: np.ndarray  # (T, 60) float32: obs_k (frame k)
+    action: np.ndarray  # (T, 2) float64: the command answering frame k, as sent
+    reward: np.ndarray  # (T,) float64: of that action (frame k+1)
+    cost: np.ndarray  # (T,) float64: the cost indicator of that action (frame k+1)
+    terminated: np.ndarray  # (T,) bool (frame k+1)
+    truncated: np.ndarray  # (T,) bool (frame k+1)
+    next_obs: np.ndarray  # (T, 60) float32: obs_{k+1}; the final frame's obs at the end
+    stamps: np.ndarray  # (T,) int64 ns: frame k's stamp (= its command's stamp)
+    complete: bool = True  # first frame to terminated / truncated, nothing missing
+
+    def __len__(self) -> int:
+        return len(self.reward)
+
+
+@dataclass
+class _Frame:
+    stamp: int
+    obs: np.ndarray
+    reward: float
+    cost: float
+    terminated: bool
+    truncated: bool
+
+
+class _EpisodeBuf:
+    __slots__ = ("episode", "final", "frames", "idle", "task")
+
+    def __init__(self, episode: int, task: int):
+        self.episode, self.task = episode, task
+        self.frames: dict[int, _Frame] = {}
+        self.final: int | None = None
+        self.idle = 0
+
+
+class _Namespace:
+    """Assembles the episodes of one sim from its frames and commands."""
+
+    def __init__(self, namespace: str, complete_only: bool):
+        self.namespace, self.complete_only = namespace, complete_only
+        self.open: dict[int, _EpisodeBuf] = {}
+        self.cmds: dict[int, np.ndarray] = {}
+
+    def command(self, stamp: int, action: np.ndarray) -> None:
+        self.cmds[stamp] = action
+        if len(self.cmds) > MAX_PENDING_COMMANDS:
+            del self.cmds[next(iter(self.cmds))]
+
+    def frame(self, obs: np.ndarray, step: dict, cost: dict, stamp: int) -> list[Episode]:
+        out = []
+        ep, k = int(step["episode"]), int(step["episode_step"])
+        buf = self.open.get(ep)
+        if buf is not None and k == 0 and 0 in buf.frames:  # a restarted sim reuses the number
+            out.append(self._close(self.open.pop(ep)))
+            buf = None
+        if buf is None:
+            buf = self.open[ep] = _EpisodeBuf(ep, int(step["task"]))
+        term, trunc = step["terminated"] > 0.5, step["truncated"] > 0.5
+        buf.frames[k] = _Frame(stamp, obs, step["reward"], cost["cost"], term, trunc)
+        buf.idle = 0
+        if term or trunc:
+            buf.final = k if buf.final is None else min(buf.final, k)
+        for other in list(self.open.values()):
+            if other is not buf:
+                other.idle += 1
+                if other.idle > LAG_FRAMES:
+                    out.append(self._close(self.open.pop(other.episode)))
+        return [e for e in out if e is not None]
+
+    def close_all(self) -> list[Episode]:
+        out = [self._close(b) for b in self.open.values()]
+        self.open.clear()
+        return [e for e in out if e is not None]
+
+    def _close(self, buf: _EpisodeBuf) -> Episode | None:
+        frames, cmds = buf.frames, self.cmds
+        actions = {k: cmds.pop(f.stamp) for k, f in frames.items() if f.stamp in cmds}
+        final = buf.final
+        last = final if final is not None else max(frames)
+        ks = [k for k in range(last) if k in frames and k + 1 in frames and k in actions]
+        complete = final is not None and len(ks) == final
+        if not ks or (self.complete_only and not complete):
+            return None
+        nxt = [frames[k + 1] for k in ks]
+        return Episode(
+            namespace=self.namespace,
+            task=buf.task,
+            episode=buf.episode,
+            obs=np.stack([frames[k].obs for k in ks]),
+            action=np.stack([actions[k] for k in ks]),
+            reward=np.array([f.reward for f in nxt], dtype=np.float64),
+            cost=np.array([f.cost for f in nxt], dtype=np.float64),
+            terminated=np.array([f.terminated for f in nxt], dtype=bool),
+            truncated=np.array([f.truncated for f in nxt], dtype=bool),
+            next_obs=np.stack([f.obs for f in nxt]),
+            stamps=np.array([frames[k].stamp for k in ks], dtype=np.int64),
+            complete=complete,
+        )
+
+
+def _norm_ns(ns: str) -> str:
+    ns = ns.strip()
+    return "" if ns in ("", "/") else "/" + ns.strip("/")
+
+
+def _split(topic: str) -> tuple[str, str]:
+    ns, _, leaf = topic.rpartition("/")
+    return ns, leaf
+
+
+def iter_episodes(
+    paths, namespace: str | None = None, complete_only: bool = True
+) -> Iterator[Episode]:
+    """Episodes of one or several bags (directories or .mcap files), streamed in log-time
+    order; memory holds only the open episodes of each namespace. See the module doc."""
+    want_ns = None if namespace is None else _norm_ns(namespace)
+
+    def want(ch: Channel) -> bool:
+        ns, leaf = _split(ch.topic)
+        if want_ns is not None and ns != want_ns:
+            return False
+        return (leaf == C.STEP and ch.msgtype == JOINT_STATE) or (
+            leaf == C.CMD_VEL and ch.msgtype == TWIST_STAMPED
+        )
+
+    sims: dict[str, _Namespace] = {}
+    bad: dict[str, int] = {}
+    for ch, _t, _pt, raw in iter_messages(paths, want):
+        ns, leaf = _split(ch.topic)
+        sim = sims.get(ns)
+        if sim is None:
+            sim = sims[ns] = _Namespace(ns, complete_only)
+        if leaf == C.CMD_VEL:
+            stamp, action = parse_twist_stamped(raw)
+            sim.command(stamp, action)
+            continue
+        msg = parse_joint_state(raw)
+        try:
+            obs, step, cost = decode_step(msg)
+        except MessageError:
+            bad[ch.topic] = bad.get(ch.topic, 0) + 1
+            continue
+        yield from sim.frame(obs, step, cost, msg.stamp_ns)
+    for sim in sims.values():
+        yield from sim.close_all()
+    for topic, n in bad.items():
+        warnings.warn(f"{topic}: {n} messages are not contract step frames; skipped", stacklevel=2)
+
+
+FIELDS = ("obs", "action", "reward", "cost", "terminated", "truncated", "next_obs", "stamps")
+
+
+def transitions(
+    paths, namespace: str | None = None, complete_only: bool = True
+) -> dict[str, np.ndarray]:
+    """Every transition of `iter_episodes(...)` concatenated: the Episode fields, plus
+    `episode` and `task` (int64) per transition."""
+    parts: dict[str, list] = {k: [] for k in (*FIELDS, "episode", "task")}
+    for e in iter_episodes(paths, namespace, complete_only):
+        for k in FIELDS:
+            parts[k].append(getattr(e, k))
+        parts["episode"].append(np.full(len(e), e.episode, dtype=np.int64))
+        parts["task"].append(np.full(len(e), e.task, dtype=np.int64))
+    empty = {
+        "obs": np.zeros((0, OBS_DIM), np.float32),
+        "next_obs": np.zeros((0, OBS_DIM), np.float32),
+        "action": np.zeros((0, 2)),
+        "reward": np.zeros(0),
+        "cost": np.zeros(0),
+        "terminated": np.zeros(0, bool),
+        "truncated": np.zeros(0, bool),
+        "stamps": np.zeros(0, np.int64),
+        "episode": np.zeros(0, np.int64),
+        "task": np.zeros(0, np.int64),
+    }
+    return {k: np.concatenate(v) if v else empty[k] for k, v in parts.items()}
