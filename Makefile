@@ -11,7 +11,7 @@ export ROS_AUTOMATIC_DISCOVERY_RANGE ?= LOCALHOST
 $(STAMP): pyproject.toml constraints.txt
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
-	$(PY) -m pip install --quiet -c constraints.txt -e '.[dev]'
+	$(PY) -m pip install --quiet -c constraints.txt -e '.[dev,ray]'
 	@touch $(STAMP)
 
 venv: $(STAMP)
@@ -27,6 +27,7 @@ test: $(STAMP)
 bench: $(STAMP)
 	$(PY) benchmarks/bench_env.py --out benchmarks/results/env.json
 	$(VENV)/bin/cmaml-ros bench train --out benchmarks/results/train.json
+	$(VENV)/bin/cmaml-ros bench scale --out benchmarks/results/scale.json
 
 repro: $(STAMP)  # the paper's experiment at the repro profile (a few hours on 2 cores)
 	scripts/meta_pipeline.sh repro runs/repro

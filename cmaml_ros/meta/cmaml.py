@@ -32,8 +32,9 @@ import torch
 from tqdm import tqdm
 
 from cmaml_ros.env import VectorEnv, suite_config, task_suite
+from cmaml_ros.meta.backends import make_pool
 from cmaml_ros.meta.profiles import Profile
-from cmaml_ros.meta.worker import ProcessPool, TaskJob, TaskResult, run_serial
+from cmaml_ros.meta.worker import TaskJob, TaskResult, run_serial
 from cmaml_ros.rl import checkpoint
 from cmaml_ros.rl.algos import Agent, RLConfig, agent_from_state, agent_state, make_optimizer
 from cmaml_ros.rl.buffer import Collector
@@ -120,6 +121,8 @@ class MetaTrainer:
         out: Path,
         cost_limit: float | None = None,
         workers: int | None = None,
+        backend: str = "local",
+        ray_address: str | None = None,
     ):
         if algo not in VARIANTS:
             raise ValueError(f"unknown meta algorithm {algo!r}; valid: {', '.join(META_ALGOS)}")
@@ -128,6 +131,7 @@ class MetaTrainer:
         torch.set_num_threads(1)
         self.algo, self.variant, self.profile, self.out = algo, VARIANTS[algo], profile, Path(out)
         self.workers = profile.workers if workers is None else workers
+        self.backend, self.ray_address = backend, ray_address  # see meta/backends.py
         self.cfg = rl_config_for(profile, self.variant.inner_algo, cost_limit)
         self.suite = task_suite(profile.suite)
         self.obs_dim = suite_config(profile.suite).obs_dim
@@ -253,10 +257,22 @@ class MetaTrainer:
             "eta_grad_norm": float(torch.stack([r.eta_grad for r in results]).mean(0).norm()),
         }
 
-    def train(self, progress: bool = True, stop_after: int | None = None) -> str:
-        """Run (or continue) meta-training; checkpoint after every iteration. Returns the status."""
+    def train(
+        self,
+        progress: bool = True,
+        stop_after: int | None = None,
+        pool=None,
+        on_iteration=None,
+    ) -> str:
+        """Run (or continue) meta-training; checkpoint after every iteration. Returns the status.
+
+        pool: runs the meta-batch (`map(jobs)`, `close()`, `terminate()`), e.g. sims over ROS
+        (`ros_meta.RosTaskPool`); by default the backend's. on_iteration(row): called after
+        each checkpointed iteration.
+        """
         p = self.profile
-        pool = ProcessPool(self.workers) if self.workers > 1 else None
+        if pool is None:
+            pool = make_pool(self.backend, self.workers, self.ray_address)  # None: run here
         per_iter = p.meta_batch * rollouts_per_task(p) * p.steps_per_rollout
         csv_path = self.out / "metrics.csv"
         new = not csv_path.exists()
@@ -291,6 +307,8 @@ class MetaTrainer:
                     w.writerow(row)
                     f.flush()
                     self.save()
+                    if on_iteration is not None:
+                        on_iteration(row)
                     bar.update(1)
                     bar.set_postfix(
                         C=f"{row['adapted_cost']:.1f}",
@@ -407,7 +425,11 @@ def meta_train(
     cost_limit: float | None = None,
     workers: int | None = None,
     progress: bool = True,
+    backend: str = "local",
+    ray_address: str | None = None,
+    critic_init: str | None = None,
 ) -> dict:
+    """critic_init: a cost critic from `cmaml-ros train-critic` as the initial meta cost critic."""
     out = Path(out)
     if algo not in META_ALGOS:
         raise ValueError(f"unknown meta algorithm {algo!r}; valid: {', '.join(META_ALGOS)}")
@@ -419,9 +441,13 @@ def meta_train(
     if algo == "pretrain-trpo-lag":
         status = pretrain(profile, out, progress, cost_limit)
     else:
-        trainer = MetaTrainer(algo, profile, out, cost_limit, workers)
+        trainer = MetaTrainer(algo, profile, out, cost_limit, workers, backend, ray_address)
         if resume and (out / "checkpoint.json").exists():
             trainer.load(checkpoint.load(out / "checkpoint"))
+        elif critic_init:
+            from cmaml_ros.rl.offline import apply_critic_init, load_critic
+
+            print(apply_critic_init(trainer.agent, load_critic(critic_init), "cost"))
         status = trainer.train(progress)
     rows = read_rows(out / "metrics.csv")
     summary = {

@@ -4,7 +4,8 @@ For every (task, seed): start from the initialisation (a meta-trained or pretrai
 `init` checkpoint, or a random agent) with a fresh reward critic, then repeat K times:
 collect a rollout of the current policy, record its mean episode return and cost (row
 `step` = number of updates so far), update with the inner optimiser. A last rollout records
-step K. Jobs run in parallel workers; each depends only on its (init, task, seed).
+step K. Jobs run in parallel workers (local processes or Ray tasks: `meta/backends.py`); each
+depends only on its (init, task, seed).
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ import torch
 from tqdm import tqdm
 
 from cmaml_ros.env import suite_config, task_suite
+from cmaml_ros.meta.backends import make_pool
 from cmaml_ros.meta.profiles import Profile
 from cmaml_ros.meta.worker import task_env
 from cmaml_ros.rl import checkpoint
@@ -41,6 +43,7 @@ class FinetuneJob:
     num_envs: int
     steps_per_env: int
     nthread: int | None = 1
+    critic_init: dict | None = None  # rl.offline critic state: the initial cost critic
 
 
 def load_init(init: str) -> tuple[str, dict | None]:
@@ -64,6 +67,10 @@ def run_finetune(job: FinetuneJob) -> list[dict]:
     else:
         agent = agent_from_state(job.init_state, obs_dim=obs_dim, cfg=cfg)
         agent.critics.reset(CriticPair.REWARD)
+    if job.critic_init is not None:
+        from cmaml_ros.rl.offline import apply_critic_init
+
+        apply_critic_init(agent, job.critic_init)
     env = task_env(job)
     col = Collector(env, seed=job.seed)
     opt = make_optimizer(job.algo, cfg)
@@ -101,7 +108,11 @@ def finetune(
     workers: int | None = None,
     force: bool = False,
     progress: bool = True,
+    backend: str = "local",
+    ray_address: str | None = None,
+    critic_init: str | None = None,
 ) -> Path:
+    """critic_init: a critic from `cmaml-ros train-critic` as every run's initial cost critic."""
     from cmaml_ros.meta.cmaml import prepare_out, rl_config_for
 
     torch.set_num_threads(1)  # as every worker: results do not depend on the worker count
@@ -119,6 +130,13 @@ def finetune(
     if steps < 0 or seeds < 1:
         raise ValueError(f"--steps must be >= 0 and --seeds >= 1, got {steps}, {seeds}")
     name, state = load_init(init)
+    critic = None
+    if critic_init:
+        from cmaml_ros.rl.offline import load_critic
+
+        critic = load_critic(critic_init)
+        if critic["target"] != "cost":
+            raise ValueError(f"{critic_init} is a {critic['target']} critic, not a cost critic")
     cfg = rl_config_for(profile, algo, cost_limit)
     out = Path(out)
     prepare_out(out, force, resume=False)
@@ -137,6 +155,7 @@ def finetune(
             profile.num_envs,
             profile.steps_per_env,
             1 if workers > 1 else None,
+            critic,
         )
         for t in task_ids
         for s in range(seeds)
@@ -146,20 +165,19 @@ def finetune(
         w = csv.DictWriter(f, fieldnames=FIELDS)
         w.writeheader()
         bar = tqdm(total=len(jobs), desc=f"finetune {name}", unit="run", disable=not progress)
-        if workers > 1:
-            import multiprocessing as mp
-
-            from cmaml_ros.meta.worker import _init_worker
-
-            with mp.get_context("spawn").Pool(workers, initializer=_init_worker) as pool:
-                for rows in pool.imap(run_finetune, jobs):
-                    w.writerows(rows)
-                    f.flush()
-                    bar.update(1)
-        else:
-            for job in jobs:
-                w.writerows(run_finetune(job))
+        pool = make_pool(backend, workers, ray_address, fn=run_finetune)  # None: run here
+        try:
+            for rows in pool.imap(jobs) if pool else map(run_finetune, jobs):
+                w.writerows(rows)
                 f.flush()
                 bar.update(1)
-        bar.close()
+        except BaseException:
+            if pool:
+                pool.terminate()
+                pool = None
+            raise
+        finally:
+            if pool:
+                pool.close()
+            bar.close()
     return csv_path

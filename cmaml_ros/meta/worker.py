@@ -89,14 +89,17 @@ def task_env(job) -> VectorEnv:
     )
 
 
-def run_task(job: TaskJob) -> TaskResult:
+def run_task(job: TaskJob, env=None) -> TaskResult:
+    """One task's inner loop. `env`: a VectorEnv-like env already on the task (e.g. sims
+    over ROS, `ros_meta.RosTaskPool`); by default one is built from the job and closed."""
     torch.set_num_threads(1)
     cfg = RLConfig.from_dict(job.rl_cfg)
     agent = agent_from_state(job.meta_state, cfg=cfg)
     agent.critics.reset(CriticPair.REWARD)  # a fresh reward critic for every task
     with torch.no_grad():
         agent.lagrange.multiplier.fill_(job.meta_lambda)
-    env = task_env(job)
+    own_env = env is None
+    env = task_env(job) if own_env else env
     collector = Collector(env, seed=job.seed)
     optimizer = make_optimizer(job.inner_algo, cfg)
     first = collector.collect(
@@ -122,7 +125,8 @@ def run_task(job: TaskJob) -> TaskResult:
     post = collector.collect(
         agent.policy, agent.critics, job.steps_per_env, cfg.gamma, cfg.lam, cfg.lam_c
     )
-    env.close()
+    if own_env:
+        env.close()
     return TaskResult(
         task=job.task,
         policy_grad=lagrangian_policy_gradient(agent.policy, post, job.meta_lambda, job.use_cost),
@@ -145,14 +149,18 @@ def run_serial(jobs: list[TaskJob]) -> list[TaskResult]:
 class ProcessPool:
     """A persistent pool of worker processes (spawned: no inherited threads or locks)."""
 
-    def __init__(self, workers: int):
+    def __init__(self, workers: int, fn=run_task):
         import multiprocessing as mp
 
-        self.workers = workers
+        self.workers, self.fn = workers, fn  # fn: a module-level function of one job
         self._pool = mp.get_context("spawn").Pool(workers, initializer=_init_worker)
 
     def map(self, jobs: list[TaskJob]) -> list[TaskResult]:
-        return self._pool.map(run_task, jobs, chunksize=1)
+        return self._pool.map(self.fn, jobs, chunksize=1)
+
+    def imap(self, jobs):
+        """The results of `map`, yielded in job order as they come."""
+        return self._pool.imap(self.fn, jobs)
 
     def close(self) -> None:
         self._pool.close()
