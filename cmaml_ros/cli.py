@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import time
 from pathlib import Path
 
 from cmaml_ros.env.config import SUITES
@@ -75,6 +76,27 @@ def cmd_bench(args) -> int:
 
         def table(r):
             return "\n".join(f"{k:28} {v}" for k, v in r.items())
+    elif args.what == "bag":
+        from cmaml_ros.bench_bag import bench_bag, format_bag_table
+
+        result = bench_bag(quick=args.quick)
+        table = format_bag_table
+    elif args.what == "scale":
+        from cmaml_ros.bench_scale import bench_scale, format_scale_table
+        from cmaml_ros.meta.backends import BackendError, check_backend
+
+        try:
+            check_backend("ray", args.ray_address)
+        except BackendError as e:
+            raise CliError(str(e)) from None
+        result = bench_scale(
+            profile=_profile(args),
+            iterations=args.iterations or (1 if args.quick else 2),
+            warmup=args.warmup,
+            ray_address=args.ray_address,
+            progress=not args.json,
+        )
+        table = format_scale_table
     else:
         result = bench.bench_train(epochs=1 if args.quick else 2)
         table = bench.format_train_table
@@ -127,6 +149,33 @@ def _profile(args):
         raise CliError(str(e)) from None
 
 
+def _backend_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--backend",
+        default="local",
+        choices=["local", "ray"],
+        help="where the task jobs run: local processes (--workers) or Ray tasks (docs/scaling.md)",
+    )
+    p.add_argument(
+        "--ray-address",
+        help="Ray cluster to join (HOST:PORT of the head, ray://HOST:PORT, auto); "
+        "default: RAY_ADDRESS, else a local Ray",
+    )
+
+
+def _check_backend(args, uses_pool: bool = True) -> None:
+    """Backend errors (Ray missing, no cluster at the address) before any output is written:
+    with --backend ray, Ray is joined or started here, and the run's pool uses it."""
+    from cmaml_ros.meta.backends import BackendError, check_backend, init_ray
+
+    try:
+        check_backend(args.backend, args.ray_address)
+        if args.backend == "ray" and uses_pool:
+            init_ray(args.ray_address)
+    except BackendError as e:
+        raise CliError(str(e)) from None
+
+
 def cmd_meta_train(args) -> int:
     from cmaml_ros.meta.cmaml import META_ALGOS, meta_train
 
@@ -134,6 +183,7 @@ def cmd_meta_train(args) -> int:
         raise CliError(f"unknown meta algorithm {args.algo!r}; valid: {', '.join(META_ALGOS)}")
     if args.cost_limit is not None and not args.cost_limit >= 0:
         raise CliError(f"--cost-limit must be a number >= 0, got {args.cost_limit}")
+    _check_backend(args, uses_pool=args.algo != "pretrain-trpo-lag")
     s = meta_train(
         args.algo,
         _profile(args),
@@ -142,6 +192,9 @@ def cmd_meta_train(args) -> int:
         resume=args.resume,
         cost_limit=args.cost_limit,
         workers=args.workers,
+        backend=args.backend,
+        ray_address=args.ray_address,
+        critic_init=_critic_file(args.critic_init),
     )
     print(
         f"{s['algo']} ({s['profile']} profile): {s['status']} after {s['iterations']} iterations, "
@@ -153,6 +206,63 @@ def cmd_meta_train(args) -> int:
     return 130 if s["status"] == "interrupted" else 0
 
 
+def _critic_file(path: str | None) -> str | None:
+    """A --critic-init file, checked before any work starts."""
+    if not path:
+        return None
+    from cmaml_ros.rl import checkpoint
+    from cmaml_ros.rl.offline import OfflineError, load_critic
+
+    try:
+        state = load_critic(path)
+    except (checkpoint.CheckpointError, OfflineError) as e:
+        raise CliError(f"--critic-init: {e}") from None
+    if state["target"] != "cost":
+        raise CliError(f"--critic-init: {path} is a {state['target']} critic, not a cost critic")
+    return path
+
+
+def cmd_train_critic(args) -> int:
+    from cmaml_ros.bags.dataset import iter_episodes
+    from cmaml_ros.bags.mcap_io import BagError
+    from cmaml_ros.rl.offline import CriticConfig, OfflineError, save_critic, train_critic
+
+    cfg = CriticConfig(
+        target=args.target,
+        method=args.method,
+        gamma=args.gamma,
+        lam=args.lam,
+        epochs=args.epochs,
+        heldout_every=args.heldout_every,
+        max_steps=args.max_steps,
+        seed=args.seed,
+    )
+    out = Path(args.out)
+    if (
+        out.with_suffix(".json").exists() or out.with_suffix(".safetensors").exists()
+    ) and not args.force:
+        raise CliError(f"{out} exists; pass --force to overwrite it")
+
+    def progress(r, n, loss):
+        print(f"  round {r}/{n}: training loss {loss:.4g}", flush=True)
+
+    try:
+        state, report = train_critic(iter_episodes(args.bags), cfg, progress)
+    except (BagError, OfflineError) as e:
+        raise CliError(str(e)) from None
+    path = save_critic(out, state)
+    print(
+        f"{args.target} critic ({args.method}) from {report['episodes_train']} episodes "
+        f"({report['steps_train']:,} steps); explained variance on {report['episodes_heldout']} "
+        f"held-out episodes: {report['explained_variance_heldout']:.3f} "
+        f"(train {report['explained_variance_train']:.3f})\n  wrote {path} "
+        f"(use it with meta-train / finetune --critic-init)"
+    )
+    if args.json:
+        print(json.dumps(report))
+    return 0
+
+
 def cmd_finetune(args) -> int:
     from cmaml_ros.meta.finetune import finetune
     from cmaml_ros.meta.plots import finetune_table, read_finetune
@@ -160,6 +270,7 @@ def cmd_finetune(args) -> int:
 
     if args.algo not in ALGOS:
         raise CliError(f"unknown algorithm {args.algo!r}; valid: {', '.join(ALGOS)}")
+    _check_backend(args)
     prof = _profile(args)
     if args.suite and args.suite != prof.suite:
         prof = type(prof)(**{**prof.to_dict(), "suite": args.suite})
@@ -179,6 +290,9 @@ def cmd_finetune(args) -> int:
         cost_limit=args.cost_limit,
         workers=args.workers,
         force=args.force,
+        backend=args.backend,
+        ray_address=args.ray_address,
+        critic_init=_critic_file(args.critic_init),
     )
     table = finetune_table(read_finetune([path]))
     for init, steps in table.items():
@@ -259,6 +373,17 @@ def cmd_bag(args) -> int:
             raise CliError(str(e)) from None
         print(_json.dumps(info) if args.json else format_info(info))
         return 0
+    if args.action == "repair":
+        from cmaml_ros.bags.repair import format_repair, repair_bag
+
+        try:
+            result = repair_bag(_need(args.path, "bag directory"))
+        except BagError as e:
+            raise CliError(str(e)) from None
+        print(_json.dumps(result) if args.json else format_repair(result))
+        return 0
+    if args.action == "play":
+        return _bag_play(args)
     # record: the recorder node, in this process's ROS domain
     import subprocess
 
@@ -267,7 +392,52 @@ def cmd_bag(args) -> int:
     topics = ([args.path] if args.path else []) + list(args.topics)
     if topics:
         params += ["-p", "topics:=[" + ",".join(f"'{t}'" for t in topics) + "]"]
+    if topics and args.all:
+        raise CliError("give topics or --all, not both")
+    if args.max_bag_size:
+        params += ["-p", f"max_bag_size:={int(args.max_bag_size)}"]
+    if args.max_bag_duration:
+        params += ["-p", f"max_bag_duration:={float(args.max_bag_duration)}"]
+    if args.compression:
+        params += ["-p", f"compression:={args.compression}"]
     return subprocess.call([sys.executable, "-m", "cmaml_ros.bags.recorder", "--ros-args", *params])
+
+
+def _bag_play(args) -> int:
+    import warnings
+
+    from cmaml_ros.bags.mcap_io import BagError
+    from cmaml_ros.bags.play import play
+    from cmaml_ros.ros_util import ros_session
+
+    path = _need(args.path, "bag directory")
+    if args.rate <= 0:
+        raise CliError(f"--rate must be > 0, got {args.rate}")
+    with warnings.catch_warnings(record=True) as caught, ros_session([]):
+        warnings.simplefilter("always")
+        t0 = time.monotonic()
+        try:
+            counts = play(
+                [path],
+                rate=args.rate,
+                as_fast_as_possible=args.as_fast_as_possible,
+                topics=args.play_topics,
+                clock=not args.no_clock,
+                wait_for_subscribers_s=args.wait_for_subscribers,
+            )
+        except BagError as e:
+            raise CliError(str(e)) from None
+    from cmaml_ros.bags.mcap_io import BagRecoveryWarning
+
+    for w in caught:
+        if issubclass(w.category, BagRecoveryWarning):
+            print(f"warning: {w.message}", file=sys.stderr)
+    total = sum(counts.values())
+    print(
+        f"played {total:,} messages on {len(counts)} topics in {time.monotonic() - t0:.1f} s"
+        + "".join(f"\n  {t}: {n:,}" for t, n in sorted(counts.items()))
+    )
+    return 0
 
 
 def _need(value, what):
@@ -312,11 +482,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="task.png", help="output PNG path")
     p.set_defaults(func=cmd_render)
 
-    p = sub.add_parser("bench", help="benchmarks: env (simulation, resets), train (RL steps/s)")
-    p.add_argument("what", choices=["env", "train", "ros"])
+    p = sub.add_parser(
+        "bench",
+        help="benchmarks: env (simulation, resets), train (RL steps/s), ros, scale (workers, Ray)",
+    )
+    p.add_argument("what", choices=["env", "train", "ros", "scale", "bag"])
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--quick", action="store_true", help="shorter timing runs (noisier)")
     p.add_argument("--out", help="also write the JSON result to this file")
+    p.add_argument("--profile", default="repro", help="scale: the profile whose iteration is timed")
+    p.add_argument("--iterations", type=int, help="scale: timed meta-iterations (default 2)")
+    p.add_argument("--warmup", type=int, default=1, help="scale: untimed first iterations")
+    p.add_argument("--ray-address", help="scale: a Ray cluster to join (default: a local Ray)")
     p.set_defaults(func=cmd_bench)
 
     p = sub.add_parser("train", help="train a safe RL agent on one task")
@@ -351,6 +528,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True)
     p.add_argument("--force", action="store_true")
     p.add_argument("--resume", action="store_true", help="continue from the run's checkpoint")
+    _backend_args(p)
+    p.add_argument(
+        "--critic-init", help="a cost critic from train-critic: the initial meta cost critic"
+    )
     p.set_defaults(func=cmd_meta_train)
 
     p = sub.add_parser("finetune", help="the fine-tuning protocol from an initialisation")
@@ -367,7 +548,26 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--workers", type=int)
     p.add_argument("--out", required=True)
     p.add_argument("--force", action="store_true")
+    _backend_args(p)
+    p.add_argument(
+        "--critic-init", help="a cost critic from train-critic: every run's initial cost critic"
+    )
     p.set_defaults(func=cmd_finetune)
+
+    p = sub.add_parser("train-critic", help="fit a value critic offline from recorded bags")
+    p.add_argument("--bags", nargs="+", required=True, help="bag directories (or .mcap files)")
+    p.add_argument("--target", choices=["cost", "reward"], default="cost")
+    p.add_argument("--method", choices=["mc", "td"], default="mc", help="Monte-Carlo or TD(lambda)")
+    p.add_argument("--gamma", type=float, default=0.99)
+    p.add_argument("--lam", type=float, default=0.95, help="TD(lambda)'s lambda")
+    p.add_argument("--epochs", type=int, default=30)
+    p.add_argument("--heldout-every", type=int, default=5, help="hold out every k-th episode")
+    p.add_argument("--max-steps", type=int, default=2_000_000, help="transitions kept in memory")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", required=True, help="critic file (critic.safetensors + critic.json)")
+    p.add_argument("--force", action="store_true")
+    p.add_argument("--json", action="store_true", help="also print the report as JSON")
+    p.set_defaults(func=cmd_train_critic)
 
     p = sub.add_parser("plot", help="figures from fine-tuning and meta-training directories")
     p.add_argument("dirs", nargs="+")
@@ -399,11 +599,30 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--timeout", type=float, default=5.0)
     p.set_defaults(func=cmd_param)
 
-    p = sub.add_parser("bag", help="MCAP bags: info DIR | record -o DIR [topics...]")
-    p.add_argument("action", choices=["info", "record"])
+    p = sub.add_parser(
+        "bag", help="MCAP bags: info DIR | repair DIR | record -o DIR [--all | topics...]"
+    )
+    p.add_argument("action", choices=["info", "record", "repair", "play"])
     p.add_argument("path", nargs="?", help="info: the bag directory; record: a first topic")
     p.add_argument("topics", nargs="*", help="record: more topics (default: all)")
     p.add_argument("-o", "--out", help="record: the new bag directory")
+    p.add_argument("--all", action="store_true", help="record: every topic (the default)")
+    p.add_argument("--max-bag-size", type=int, help="record: split files at this many bytes")
+    p.add_argument("--max-bag-duration", type=float, help="record: split files after S seconds")
+    p.add_argument("--compression", choices=["none", "zstd"], help="record: MCAP chunk compression")
+    p.add_argument("--rate", type=float, default=1.0, help="play: speed factor")
+    p.add_argument(
+        "--as-fast-as-possible", action="store_true", help="play: no waiting between messages"
+    )
+    p.add_argument("--topics", dest="play_topics", nargs="+", help="play: only these topics")
+    p.add_argument("--no-clock", action="store_true", help="play: do not publish /clock")
+    p.add_argument(
+        "--wait-for-subscribers",
+        type=float,
+        default=0.0,
+        metavar="S",
+        help="play: wait up to S s for a subscriber on each topic before its first message",
+    )
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_bag)
 

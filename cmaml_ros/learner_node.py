@@ -54,7 +54,7 @@ class LearnerNode:
     def __init__(self):
         self.node = rclpy.create_node("learner")
         p = self.node.declare_parameter
-        p("mode", "finetune", ParameterDescriptor(description="finetune | deploy"))
+        p("mode", "finetune", ParameterDescriptor(description="meta-train | finetune | deploy"))
         p("namespaces", [""], ParameterDescriptor(description="sim namespaces ('' = root)"))
         p("suite", "env2", ParameterDescriptor(description="the sims' task suite"))
         p("goal_lidar", False, ParameterDescriptor(description="must match the sims"))
@@ -67,6 +67,19 @@ class LearnerNode:
         p("timeout_s", 5.0, ParameterDescriptor(description="how long to wait for a sim frame"))
         p("seed", 0, ParameterDescriptor(description="sampling seed"))
         p(
+            "meta_algo",
+            "cmaml-trpo-lag",
+            ParameterDescriptor(
+                description="meta-train: cmaml-trpo-lag | cmaml-cpo | cmaml-trpo-lag-noeta | maml-trpo"
+            ),
+        )
+        p("profile", "smoke", ParameterDescriptor(description="meta-train: profile name or YAML"))
+        p(
+            "meta_iterations",
+            0,
+            ParameterDescriptor(description="meta-train: iterations (0 = the profile's)"),
+        )
+        p(
             "act_during_update",
             "auto",
             ParameterDescriptor(
@@ -77,10 +90,9 @@ class LearnerNode:
         self.log = self.node.get_logger()
         g = lambda n: self.node.get_parameter(n).value  # noqa: E731
         self.mode, self.out = g("mode"), Path(g("out"))
-        if self.mode not in ("finetune", "deploy"):
+        if self.mode not in ("meta-train", "finetune", "deploy"):
             raise SystemExit(
-                f"learner_node: mode must be finetune or deploy (meta-train runs in-process: "
-                f"`cmaml-ros meta-train`), got {self.mode!r}"
+                f"learner_node: mode must be meta-train, finetune or deploy, got {self.mode!r}"
             )
         self.params = {
             n: g(n)
@@ -96,6 +108,9 @@ class LearnerNode:
                 "timeout_s",
                 "seed",
                 "act_during_update",
+                "meta_algo",
+                "profile",
+                "meta_iterations",
             )
         }
         if self.params["act_during_update"] not in ("auto", "true", "false"):
@@ -109,6 +124,10 @@ class LearnerNode:
         self.estops = 0
         self.safety_inbox = Inbox(self.node)
         self.safety_inbox.subscribe("safety", DiagnosticArray, C.SAFETY_STATUS, C.STATUS_QOS)
+        self.update, self.env_steps, self.acted_during_updates = 0, 0, 0
+        if self.mode == "meta-train":
+            self._prepare_meta_train()
+            return
         self.env = RosVectorEnv(
             list(self.params["namespaces"]),
             self.params["suite"],
@@ -182,7 +201,76 @@ class LearnerNode:
     # --- modes ---------------------------------------------------------------------------------
     def run(self) -> int:
         self.out.mkdir(parents=True, exist_ok=True)
+        if self.mode == "meta-train":
+            return self.meta_train()
         return self.finetune() if self.mode == "finetune" else self.deploy()
+
+    # --- meta-train: C-MAML with the inner loops on the sims ------------------------------------
+    def _prepare_meta_train(self):
+        from cmaml_ros.meta.cmaml import VARIANTS, MetaTrainer
+        from cmaml_ros.meta.profiles import load_profile
+        from cmaml_ros.rl import checkpoint
+        from cmaml_ros.ros_meta import RosTaskPool
+
+        p = self.params
+        if p["meta_algo"] not in VARIANTS:
+            raise SystemExit(
+                f"learner_node: meta_algo must be one of {', '.join(VARIANTS)}, got {p['meta_algo']!r}"
+            )
+        self.pool = RosTaskPool(
+            list(p["namespaces"]),
+            p["suite"],
+            bool(p["goal_lidar"]),
+            float(p["timeout_s"]),
+            node_name="learner_meta_env",
+            log=self.log,
+        )
+        # The profile, with one env slot per sim and the rollout length of steps_per_update.
+        overrides = {"suite": p["suite"], "goal_lidar": bool(p["goal_lidar"]), "workers": 1}
+        overrides["num_envs"] = len(self.pool.namespaces)
+        overrides["steps_per_env"] = int(p["steps_per_update"])
+        if int(p["meta_iterations"]) > 0:
+            overrides["meta_iterations"] = int(p["meta_iterations"])
+        try:
+            profile = load_profile(p["profile"], **overrides)
+        except (OSError, ValueError, KeyError) as e:
+            self.pool.close()
+            raise SystemExit(f"learner_node: profile {p['profile']!r}: {e}") from None
+        self.out.mkdir(parents=True, exist_ok=True)
+        self.trainer = MetaTrainer(
+            p["meta_algo"], profile, self.out, float(p["cost_limit"]), workers=1
+        )
+        if (self.out / "checkpoint.json").exists():
+            self.trainer.load(checkpoint.load(self.out / "checkpoint"))
+            self.log.info(f"resumed meta-training at iteration {self.trainer.iteration}")
+        self.agent = self.trainer.agent
+
+    def meta_train(self) -> int:
+        t = self.trainer
+        print(
+            f"{'iter':>5} {'env steps':>10} {'meta R':>7} {'meta C':>7} {'adapt R':>7} "
+            f"{'adapt C':>7} {'lambda':>7} {'eta':>7}",
+            flush=True,
+        )
+
+        def after(row: dict) -> None:
+            self.agent, self.update = t.agent, t.iteration
+            self.publish_policy()
+            self._publish_metrics(row)
+            print(
+                f"{row['iteration']:>5} {row['env_steps']:>10} {row['meta_return']:>7.2f} "
+                f"{row['meta_cost']:>7.1f} {row['adapted_return']:>7.2f} {row['adapted_cost']:>7.1f} "
+                f"{row['lambda']:>7.3f} {row['eta']:>7.3f}",
+                flush=True,
+            )
+
+        self.agent, self.update = t.agent, t.iteration
+        self.publish_policy()
+        status = t.train(progress=False, pool=self.pool, on_iteration=after)
+        self.log.info(
+            f"meta-training {status} at iteration {t.iteration}; checkpoint and init in {self.out}"
+        )
+        return 0
 
     def _reset_until_sims_answer(self):
         while not Stop.requested:
@@ -341,14 +429,19 @@ class LearnerNode:
         arr = DiagnosticArray()
         arr.header.stamp = self.node.get_clock().now().to_msg()
         st = DiagnosticStatus(
-            level=DiagnosticStatus.OK, name="learner", message=f"update {row['update']}"
+            level=DiagnosticStatus.OK,
+            name="learner",
+            message=f"update {row.get('update', row.get('iteration'))}",
         )
         st.values = [KeyValue(key=k, value=f"{v}") for k, v in row.items()]
         arr.status = [st]
         self.metrics_pub.publish(arr)
 
     def close(self):
-        self.env.close()
+        if self.mode == "meta-train":
+            self.pool.close()
+        else:
+            self.env.close()
         self.node.destroy_node()
 
 

@@ -385,6 +385,47 @@ def test_realtime_finetune_keeps_driving_the_robot_while_it_updates(ros, tmp_pat
     assert all(int(r["acted_during_update"]) > 0 for r in rows), rows
 
 
+def test_meta_train_through_two_sims_drops_one_that_dies_and_goes_on(ros, tmp_path):
+    import csv
+
+    from cmaml_ros.rl import checkpoint
+
+    _, procs = ros
+    sims = {
+        ns: procs.start("cmaml_ros.sim_node", "--ros-args", "-r", f"__ns:={ns}", *SIM[1:])
+        for ns in ("/a", "/b")
+    }
+    out = tmp_path / "meta"
+    learner = _learner(
+        procs,
+        "['*']",  # discover the sims on the graph
+        out,
+        "-p",
+        "mode:=meta-train",
+        "-p",
+        "profile:=smoke",
+        "-p",
+        "meta_iterations:=2",
+        "-p",
+        "steps_per_update:=150",
+        "-p",
+        "timeout_s:=3.0",
+    )
+    rows = out / "metrics.csv"
+    assert wait_until(lambda: rows.exists() and len(rows.read_text().splitlines()) >= 2, 150)
+    sims["/b"].kill()
+    sims["/b"].wait()
+    rc = learner.wait(timeout=150)
+    log = learner.stdout.read()
+    assert rc == 0, log[-3000:]
+    assert "meta-training on 2 sim(s): ['/a', '/b']" in log
+    assert "dropping sim '/b' from the batch" in log and "1 sim(s) left" in log
+    assert [int(r["iteration"]) for r in csv.DictReader(rows.open())] == [1, 2]
+    state = checkpoint.load(out / "checkpoint")
+    assert state["iteration"] == 2 and state["algo"] == "cmaml-trpo-lag"
+    assert (out / "init.json").exists()
+
+
 def test_every_node_exits_0_within_2_s_of_sigint_20_times_out_of_20(tmp_path):
     from rosproc import ros_env_vars
 

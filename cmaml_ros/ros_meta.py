@@ -1,0 +1,154 @@
+"""The meta-batch's inner loops on sim nodes over ROS: `RosTaskPool`, a pool for `MetaTrainer`.
+
+`MetaTrainer` hands a pool its B `TaskJob`s per meta-iteration (`pool.map(jobs)`); the local
+pools run each job on an in-process VectorEnv. This one runs them one after another on the
+sims behind topics: it sets every sim's `task` parameter (taking effect at the reset the
+inner loop starts with), then runs the unchanged `worker.run_task` on a `RosVectorEnv` with
+one env slot per sim. So C-MAML trains through ROS exactly as in-process, with the number of
+sims in place of the profile's `num_envs`.
+
+A sim that stops answering is dropped from the fleet with a warning and the job is rerun on
+the others; with no sim left the pool waits for one to appear (discovery), so a fleet can
+also grow back. Sims are found by name: every node called `sim`, whatever its namespace.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import replace
+
+from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
+from rcl_interfaces.srv import SetParameters
+
+from cmaml_ros.meta.worker import TaskJob, TaskResult, run_task
+from cmaml_ros.ros_env import RosEnvTimeout, RosVectorEnv
+from cmaml_ros.ros_util import Stop
+from cmaml_ros.tools import ToolError, _call
+
+
+class FleetError(RuntimeError):
+    """No sim to run on, or a sim refused a task."""
+
+
+def discover_sims(node, wait_s: float = 2.0) -> list[str]:
+    """Namespaces of the sims (nodes named `sim`) on the graph, sorted."""
+    end = time.monotonic() + wait_s
+    found: set[str] = set()
+    while True:
+        found |= {ns for name, ns in node.get_node_names_and_namespaces() if name == "sim"}
+        if time.monotonic() >= end or Stop.requested:
+            return sorted(found)
+        time.sleep(0.1)
+
+
+class RosTaskPool:
+    def __init__(
+        self,
+        namespaces: list[str] | None,
+        suite: str,
+        goal_lidar: bool,
+        timeout_s: float = 10.0,
+        node_name: str = "meta_env",
+        log=None,
+        discover_s: float = 2.0,
+    ):
+        """namespaces: the sims to drive; None or ['*']: every sim found on the graph."""
+        self.suite, self.goal_lidar, self.timeout_s = suite, goal_lidar, timeout_s
+        self.node_name, self.discover_s = node_name, discover_s
+        self.log = log
+        self.discover = namespaces is None or list(namespaces) == ["*"]
+        self.env: RosVectorEnv | None = None
+        self.dropped: list[str] = []
+        self._open(None if self.discover else list(namespaces))
+
+    # --- the fleet ----------------------------------------------------------------------------
+    def _say(self, level: str, text: str) -> None:
+        if self.log is None:  # (rclpy wants one severity per call site: one line each)
+            return
+        if level == "info":
+            self.log.info(text)
+        elif level == "warning":
+            self.log.warning(text)
+        else:
+            self.log.error(text)
+
+    def _open(self, namespaces: list[str] | None) -> None:
+        import rclpy
+
+        if self.env is not None:
+            self.env.close()
+            self.env = None
+        while namespaces is None or not namespaces:
+            probe = rclpy.create_node(f"{self.node_name}_discovery")
+            try:
+                namespaces = discover_sims(probe, self.discover_s)
+            finally:
+                probe.destroy_node()
+            if not namespaces:
+                self._say("warning", "no sim node on the graph yet; waiting for one")
+                if Stop.requested:
+                    raise KeyboardInterrupt
+        self.env = RosVectorEnv(
+            namespaces, self.suite, self.goal_lidar, self.timeout_s, node_name=self.node_name
+        )
+        self._say("info", f"meta-training on {len(namespaces)} sim(s): {namespaces}")
+
+    @property
+    def namespaces(self) -> list[str]:
+        return list(self.env.namespaces) if self.env is not None else []
+
+    def _drop(self, namespace: str, why: str) -> None:
+        rest = [ns for ns in self.namespaces if ns != namespace]
+        self.dropped.append(namespace)
+        self._say(
+            "warning",
+            f"dropping sim '{namespace or '/'}' from the batch ({why}); {len(rest)} sim(s) left",
+        )
+        self._open(rest if rest or not self.discover else None)
+
+    def set_task(self, task: int) -> None:
+        """Every sim's `task` parameter; takes effect at its next reset."""
+        value = ParameterValue(type=ParameterType.PARAMETER_INTEGER, integer_value=int(task))
+        req = SetParameters.Request(parameters=[Parameter(name="task", value=value)])
+        for ns in self.namespaces:
+            try:
+                res = _call(self.env.ctl, SetParameters, f"{ns}/sim/set_parameters", req, 5.0)
+            except ToolError as e:
+                raise RosEnvTimeout(ns, ["sim/set_parameters (service)"], 5.0) from e
+            if not res.results[0].successful:
+                raise FleetError(f"sim '{ns or '/'}' refused task {task}: {res.results[0].reason}")
+
+    # --- the pool interface -------------------------------------------------------------------
+    def map(self, jobs: list[TaskJob]) -> list[TaskResult]:
+        results = []
+        for job in jobs:
+            while True:
+                try:
+                    self.set_task(job.task)
+                    result = run_task(replace(job, num_envs=self.env.num_envs), env=self.env)
+                except RosEnvTimeout as e:
+                    if len(self.namespaces) > 1 or self.discover:
+                        self._drop(e.namespace, f"no answer within {self.timeout_s:.0f} s")
+                    else:  # the only sim: keep the meta-state, rerun the job once it answers
+                        self._say("error", f"{e}; task {job.task} restarts when the sim answers")
+                    continue
+                wrong = [
+                    ns
+                    for ns, t in zip(self.namespaces, self.env.tasks, strict=True)
+                    if int(t) != job.task
+                ]
+                if wrong:
+                    raise FleetError(
+                        f"sims {wrong} ran a task other than {job.task}: is something else "
+                        "setting their `task` parameter?"
+                    )
+                results.append(result)
+                break
+        return results
+
+    def close(self) -> None:
+        if self.env is not None:
+            self.env.close()
+            self.env = None
+
+    terminate = close
