@@ -133,6 +133,49 @@ def test_lockstep_trajectory_through_ros_equals_the_in_process_one(ros):
         env.close()
 
 
+def test_sims_and_learner_find_each_other_through_a_discovery_server(ros, monkeypatch):
+    """Where multicast is not allowed: every process points at one Fast DDS discovery server."""
+    domain, procs = ros
+    server = f"127.0.0.1:{12000 + domain}"
+    procs.env["ROS_DISCOVERY_SERVER"] = server
+    monkeypatch.setenv("ROS_DISCOVERY_SERVER", server)
+    ds = procs.start(
+        "cmaml_ros.cli",
+        "discovery-server",
+        "--address",
+        "127.0.0.1",
+        "--port",
+        server.split(":")[1],
+    )
+    assert wait_until(lambda: ds.poll() is not None or _port_open(server), 20), ds.stdout.read()
+    procs.start("cmaml_ros.sim_node", *SIM)
+    with _session():
+        env = _env()
+        obs, _ = env.reset()
+        for _ in range(20):
+            obs, *_ = env.step(np.array([[0.5, 0.1]]))
+        assert obs.shape == (1, 60)
+        env.close()
+    procs.env.pop("ROS_DISCOVERY_SERVER")  # and a process without it sees nothing here
+    r = subprocess.run(
+        [sys.executable, "-m", "cmaml_ros.cli", "node", "list", "--wait", "2"],
+        env={k: v for k, v in procs.env.items() if k != "ROS_DISCOVERY_SERVER"},
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert "/sim" not in r.stdout
+
+
+def _port_open(address: str) -> bool:
+    """Whether something listens on the UDP port (the server's socket shows in /proc)."""
+    port = int(address.split(":")[1])
+    for line in open("/proc/net/udp").read().splitlines()[1:]:
+        if int(line.split()[1].split(":")[1], 16) == port:
+            return True
+    return False
+
+
 def _stats(timeout_s=10.0) -> dict:
     from cmaml_ros.bench_ros import _sim_stats
 
