@@ -133,12 +133,11 @@ def test_lockstep_trajectory_through_ros_equals_the_in_process_one(ros):
         env.close()
 
 
-def test_sims_and_learner_find_each_other_through_a_discovery_server(ros, monkeypatch):
-    """Where multicast is not allowed: every process points at one Fast DDS discovery server."""
+def test_sims_and_learner_find_each_other_through_a_discovery_server(ros):
+    """Where multicast is not allowed: every process points at one Fast DDS discovery server.
+    (The learner side runs in a process of its own: Fast DDS reads the variable once.)"""
     domain, procs = ros
     server = f"127.0.0.1:{12000 + domain}"
-    procs.env["ROS_DISCOVERY_SERVER"] = server
-    monkeypatch.setenv("ROS_DISCOVERY_SERVER", server)
     ds = procs.start(
         "cmaml_ros.cli",
         "discovery-server",
@@ -147,24 +146,34 @@ def test_sims_and_learner_find_each_other_through_a_discovery_server(ros, monkey
         "--port",
         server.split(":")[1],
     )
-    assert wait_until(lambda: ds.poll() is not None or _port_open(server), 20), ds.stdout.read()
+    assert wait_until(lambda: ds.poll() is not None or _port_open(server), 20)
+    procs.env["ROS_DISCOVERY_SERVER"] = server
     procs.start("cmaml_ros.sim_node", *SIM)
-    with _session():
-        env = _env()
-        obs, _ = env.reset()
-        for _ in range(20):
-            obs, *_ = env.step(np.array([[0.5, 0.1]]))
-        assert obs.shape == (1, 60)
-        env.close()
-    procs.env.pop("ROS_DISCOVERY_SERVER")  # and a process without it sees nothing here
+    learner = (
+        "import numpy as np\n"
+        "from cmaml_ros.ros_env import RosVectorEnv\n"
+        "from cmaml_ros.ros_util import ros_session\n"
+        "with ros_session([]):\n"
+        "    env = RosVectorEnv([''], suite='env2', timeout_s=30.0)\n"
+        "    obs, _ = env.reset()\n"
+        "    for _ in range(20):\n"
+        "        obs, *_ = env.step(np.array([[0.5, 0.1]]))\n"
+        "    print('stepped', obs.shape)\n"
+        "    env.close()\n"
+    )
     r = subprocess.run(
+        [sys.executable, "-c", learner], env=procs.env, capture_output=True, text=True, timeout=120
+    )
+    assert r.returncode == 0 and "stepped (1, 60)" in r.stdout, r.stderr[-2000:]
+    without = {k: v for k, v in procs.env.items() if k != "ROS_DISCOVERY_SERVER"}
+    r = subprocess.run(  # a process without the variable sees none of them
         [sys.executable, "-m", "cmaml_ros.cli", "node", "list", "--wait", "2"],
-        env={k: v for k, v in procs.env.items() if k != "ROS_DISCOVERY_SERVER"},
+        env=without,
         capture_output=True,
         text=True,
         timeout=60,
     )
-    assert "/sim" not in r.stdout
+    assert r.returncode == 0 and "/sim" not in r.stdout
 
 
 def _port_open(address: str) -> bool:

@@ -25,8 +25,9 @@ CLOCK = "/clock"
 def qos_from_recorded(offered: list[dict], min_depth: int = 1000) -> QoSProfile:
     """A publisher QoS close to what was offered when the topic was recorded."""
     # Nothing recorded: reliable, as rosbag2 plays by default (it matches every subscriber).
-    reliable = not offered or all(q.get("reliability") == "reliable" for q in offered)
-    latched = bool(offered) and all(q.get("durability") == "transient_local" for q in offered)
+    # (rosbag2 Jazzy writes the names, older writers the enum numbers: 1 = reliable / latched)
+    reliable = not offered or all(q.get("reliability") in ("reliable", 1) for q in offered)
+    latched = bool(offered) and all(q.get("durability") in ("transient_local", 1) for q in offered)
     depth = max([int(q.get("depth", 0) or 0) for q in offered] + [1])
     return QoSProfile(
         history=HistoryPolicy.KEEP_LAST,
@@ -68,28 +69,41 @@ def play(
     bag_has_clock = False
     last_clock = None
     t_wall0 = t_log0 = None
+
+    def publisher_for(topic: str, msgtype: str, offered: list[dict]):
+        nonlocal bag_has_clock
+        if topic == CLOCK:
+            bag_has_clock = True
+            return clock_pub
+        try:
+            cls = message_class(msgtype)
+        except Exception as e:
+            raise BagError(f"cannot replay {topic}: type {msgtype} is unknown ({e})") from None
+        return node.create_publisher(cls, topic, qos_from_recorded(offered))
+
     try:
+        # Publishers for every topic metadata.yaml lists, before the first message: subscribers
+        # match them all before playback starts (a recovered bag without metadata: on the way).
+        for topic, msgtype, offered in _listed_topics(paths):
+            if (not wanted or topic in wanted) and topic not in pubs:
+                pubs[topic] = publisher_for(topic, msgtype, offered)
+                counts.setdefault(topic, 0)
+        if wait_for_subscribers_s > 0:
+            for topic, pub in pubs.items():
+                if topic != CLOCK:
+                    _wait_subscribed(pub, topic, wait_for_subscribers_s)
         for ch, log_time, _pub_time, data in iter_messages(paths, want):
             if Stop.requested:
                 break
             pub = pubs.get(ch.topic)
             if pub is None:
-                if ch.topic == CLOCK:
-                    bag_has_clock, pub = True, clock_pub
-                else:
-                    try:
-                        cls = message_class(ch.msgtype)
-                    except Exception as e:
-                        raise BagError(
-                            f"cannot replay {ch.topic}: type {ch.msgtype} is unknown ({e})"
-                        ) from None
-                    pub = node.create_publisher(cls, ch.topic, qos_from_recorded(ch.offered_qos))
-                    if wait_for_subscribers_s > 0:
-                        waited = _wait_subscribed(pub, ch.topic, wait_for_subscribers_s)
-                        if t_wall0 is not None:  # keep the schedule: the wait is not bag time
-                            t_wall0 += waited
-                pubs[ch.topic] = pub
+                pub = pubs[ch.topic] = publisher_for(ch.topic, ch.msgtype, ch.offered_qos)
                 counts.setdefault(ch.topic, 0)
+                if wait_for_subscribers_s > 0 and ch.topic != CLOCK:
+                    waited = _wait_subscribed(pub, ch.topic, wait_for_subscribers_s)
+                    time.sleep(start_delay_s)  # the reader's side of the match
+                    if t_wall0 is not None:  # keep the schedule: the wait is not bag time
+                        t_wall0 += waited + start_delay_s
             if t_wall0 is None:
                 time.sleep(start_delay_s)  # discovery of the new publishers
                 t_wall0, t_log0 = time.monotonic(), log_time
@@ -107,10 +121,39 @@ def play(
             counts[ch.topic] += 1
             if progress is not None:
                 progress(ch.topic)
-        time.sleep(0.2)  # let reliable writers deliver the last samples before teardown
+        # Reliable readers get everything before teardown: wait (bounded) until they acked.
+        from rclpy.duration import Duration
+
+        for pub in {id(p): p for p in pubs.values()}.values():
+            if not Stop.requested:
+                pub.wait_for_all_acked(Duration(seconds=10))
     finally:
         node.destroy_node()
     return counts
+
+
+def _listed_topics(paths) -> list[tuple[str, str, list[dict]]]:
+    """(topic, type, offered QoS) of every topic in the bags' metadata.yaml files."""
+    import yaml
+
+    from cmaml_ros.bags.mcap_io import open_bag
+
+    out = []
+    for p in paths:
+        bag = open_bag(p)
+        if not bag.has_metadata:
+            continue
+        for t in bag.metadata.get("topics_with_message_count") or []:
+            md = t.get("topic_metadata", {}) if isinstance(t, dict) else {}
+            offered = md.get("offered_qos_profiles", [])
+            if isinstance(offered, str):  # rosbag2 and rosbags write it as a YAML string
+                try:
+                    offered = yaml.safe_load(offered) or []
+                except yaml.YAMLError:
+                    offered = []
+            if isinstance(md.get("name"), str) and isinstance(md.get("type"), str):
+                out.append((md["name"], md["type"], offered if isinstance(offered, list) else []))
+    return out
 
 
 def _wait_subscribed(pub, topic: str, timeout_s: float) -> float:
