@@ -190,8 +190,10 @@ def test_ctrl_c_saves_a_checkpoint_and_exits_cleanly(tmp_path):
     )
     try:
         deadline = time.time() + 120
-        while time.time() < deadline and not (
-            (run / "metrics.csv").exists() and len(_rows(run)) >= 1
+        while time.time() < deadline and not (  # a logged epoch, then its checkpoint
+            (run / "metrics.csv").exists()
+            and len(_rows(run)) >= 1
+            and (run / "checkpoint.json").exists()
         ):
             time.sleep(0.2)
         assert (run / "checkpoint.json").exists()
