@@ -680,6 +680,12 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    import signal
+
+    # Ctrl-C saves and stops long commands (train, meta-train, finetune) even when this process
+    # was started with SIGINT ignored (e.g. `cmd &` from a script): restore Python's handler.
+    if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
     from cmaml_ros.env.config import ConfigError
     from cmaml_ros.env.tasks import UnknownTaskError
     from cmaml_ros.env.world import ActionError
