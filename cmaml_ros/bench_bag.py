@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import json
 import os
-import signal
 import subprocess
 import sys
 import tempfile
@@ -25,6 +24,9 @@ import time
 from pathlib import Path
 
 import numpy as np
+
+from cmaml_ros.procs import ros_env_vars as _env
+from cmaml_ros.procs import stop
 
 
 def sim_messages(frames: int = 200) -> list[tuple[str, str, bytes]]:
@@ -95,24 +97,8 @@ def _read(bag: Path) -> tuple[float, int]:
     return n / (time.perf_counter() - t0), n
 
 
-def _env(domain: int) -> dict:
-    env = dict(os.environ)
-    env.update(
-        ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", PYTHONUNBUFFERED="1"
-    )
-    env.pop("ROS_STATIC_PEERS", None)
-    return env
-
-
-def _stop(p: subprocess.Popen, grace_s: float = 10.0) -> int:
-    if p.poll() is None:
-        p.send_signal(signal.SIGINT)
-        try:
-            p.wait(timeout=grace_s)
-        except subprocess.TimeoutExpired:
-            p.kill()
-            p.wait(timeout=5)
-    return p.returncode
+def _stop(p: subprocess.Popen) -> int:
+    return stop(p, grace_s=10.0)
 
 
 PHASES = {"off": None, "all": [], "hot": ["topics:=['/step','/cmd_vel']"], "sink": ["sink"]}

@@ -14,20 +14,14 @@ from __future__ import annotations
 
 import json
 import os
-import signal
 import subprocess
 import sys
 import time
 
 import numpy as np
 
-
-def _env(domain: int) -> dict:
-    env = dict(os.environ)
-    env.update(
-        ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", PYTHONUNBUFFERED="1"
-    )
-    return env
+from cmaml_ros.procs import ros_env_vars as _env
+from cmaml_ros.procs import stop
 
 
 def pong_main() -> int:
@@ -105,13 +99,7 @@ def _pingpong(steps: int) -> float:
 
 
 def _stop(p: subprocess.Popen) -> None:
-    if p.poll() is None:
-        p.send_signal(signal.SIGINT)
-        try:
-            p.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            p.kill()
-            p.wait()
+    stop(p, grace_s=10.0)
 
 
 def bench_ros(steps: int = 3000, realtime_s: float = 120.0) -> dict:

@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import os
 import shutil
-import signal
 import subprocess
 import sys
 import threading
@@ -20,14 +19,8 @@ import time
 from pathlib import Path
 
 from cmaml_ros.env import task_suite
-
-
-def _env(domain: int) -> dict:
-    env = dict(os.environ)
-    env.update(
-        ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", PYTHONUNBUFFERED="1"
-    )
-    return env
+from cmaml_ros.procs import ros_env_vars as _env
+from cmaml_ros.procs import stop as _stop
 
 
 def _start(module: str, params: dict, env: dict, log: Path) -> subprocess.Popen:
@@ -37,17 +30,6 @@ def _start(module: str, params: dict, env: dict, log: Path) -> subprocess.Popen:
     return subprocess.Popen(
         args, env=env, stdout=log.open("w"), stderr=subprocess.STDOUT, text=True
     )
-
-
-def _stop(p: subprocess.Popen, grace_s: float = 5.0) -> int:
-    if p.poll() is None:
-        p.send_signal(signal.SIGINT)
-        try:
-            p.wait(timeout=grace_s)
-        except subprocess.TimeoutExpired:
-            p.kill()
-            p.wait(timeout=5)
-    return p.returncode
 
 
 def run(

@@ -4,21 +4,13 @@ from __future__ import annotations
 
 import itertools
 import os
-import signal
 import subprocess
 import sys
 import time
 
+from cmaml_ros.procs import ros_env_vars, stop
+
 _domain = itertools.count(100 + (os.getpid() % 50) * 2)
-
-
-def ros_env_vars(domain: int) -> dict:
-    env = dict(os.environ)
-    env.update(
-        ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", PYTHONUNBUFFERED="1"
-    )
-    env.pop("ROS_STATIC_PEERS", None)
-    return env
 
 
 def next_domain() -> int:
@@ -45,14 +37,7 @@ class Procs:
         return p
 
     def stop(self, p: subprocess.Popen, grace_s: float = 5.0) -> int:
-        if p.poll() is None:
-            p.send_signal(signal.SIGINT)
-            try:
-                p.wait(timeout=grace_s)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait(timeout=5)
-        return p.returncode
+        return stop(p, grace_s)
 
     def stop_all(self) -> None:
         for p in self.procs:
@@ -74,3 +59,10 @@ def wait_until(pred, timeout_s: float, step_s: float = 0.05) -> bool:
             return True
         time.sleep(step_s)
     return pred()
+
+
+def session():
+    """This test process's own rclpy session (after `use_domain`)."""
+    from cmaml_ros.ros_util import ros_session
+
+    return ros_session([])
