@@ -32,3 +32,16 @@ def world2():
 
 def lidar_bins(obs: np.ndarray, group: int, nb: int = 16) -> np.ndarray:
     return obs[12 + group * nb : 12 + (group + 1) * nb]
+
+
+@pytest.fixture
+def ros():
+    """(domain, Procs) for a test that starts ROS processes: its own ROS_DOMAIN_ID on
+    localhost; every process it starts is stopped at the end."""
+    from rosproc import Procs, next_domain, use_domain
+
+    domain = next_domain()
+    use_domain(domain)
+    procs = Procs(domain)
+    yield domain, procs
+    procs.stop_all()

@@ -15,7 +15,7 @@ import warnings
 
 import numpy as np
 import pytest
-from rosproc import Procs, next_domain, use_domain, wait_until
+from rosproc import session, wait_until
 
 from cmaml_ros.bags.dataset import (
     Episode,
@@ -34,21 +34,6 @@ TASK = task_suite("env2").seeds[0]
 SIM = ["--ros-args", "-p", "suite:=env2", "-p", f"task:={TASK}", "-p", "mode:=lockstep"]
 HOT = "topics:=['/step','/cmd_vel']"
 JS, TW = "sensor_msgs/msg/JointState", "geometry_msgs/msg/TwistStamped"
-
-
-@pytest.fixture
-def ros():
-    domain = next_domain()
-    use_domain(domain)
-    procs = Procs(domain)
-    yield domain, procs
-    procs.stop_all()
-
-
-def _session():
-    from cmaml_ros.ros_util import ros_session
-
-    return ros_session([])
 
 
 def _env():
@@ -108,7 +93,7 @@ def test_dataset_from_a_recorded_run_equals_what_the_learner_saw(ros, tmp_path):
     bag = tmp_path / "bag"
     rec = _recorder(procs, bag, HOT, "max_bag_duration:=1.0")  # split files mid-episode
     actions = np.random.default_rng(3).uniform(-1.2, 1.2, (1060, 2))  # crosses an episode end
-    with _session():
+    with session():
         env = _env()
         _wait_recorder(env)
         ref = _drive(env, actions)
@@ -151,7 +136,7 @@ def test_a_sigkilled_recorder_loses_only_its_last_interval_and_is_repaired(ros, 
     procs.start("cmaml_ros.sim_node", *SIM)
     bag = tmp_path / "bag"
     rec = _recorder(procs, bag, HOT, "flush_s:=0.3")
-    with _session():
+    with session():
         env = _env()
         _wait_recorder(env)
         _drive(env, np.random.default_rng(4).uniform(-1, 1, (150, 2)))
@@ -236,7 +221,7 @@ def test_every_recorded_type_round_trips_split_and_zstd(ros, tmp_path):
     topics["/" + C.EPISODE] = message_class("diagnostic_msgs/msg/DiagnosticArray")
     topics["/" + C.CMD_VEL] = message_class("geometry_msgs/msg/TwistStamped")
     seen: dict[str, list] = {t: [] for t in topics}
-    with _session():
+    with session():
         watcher = rclpy.create_node("bag_watcher")
         inbox = Inbox(watcher)
         for t, typ in topics.items():

@@ -12,7 +12,7 @@ import time
 
 import numpy as np
 import pytest
-from rosproc import Procs, next_domain, use_domain, wait_until
+from rosproc import next_domain, session, wait_until
 
 from cmaml_ros.env import VectorEnv, task_suite
 from cmaml_ros.env.policies import goal_seeking_actions
@@ -20,22 +20,6 @@ from cmaml_ros.msgs_py import contract as C
 
 TASK = task_suite("env2").seeds[0]
 SIM = ["--ros-args", "-p", "suite:=env2", "-p", f"task:={TASK}"]
-
-
-@pytest.fixture
-def ros():
-    """(domain, Procs) for one test; every process is stopped at the end."""
-    domain = next_domain()
-    use_domain(domain)
-    procs = Procs(domain)
-    yield domain, procs
-    procs.stop_all()
-
-
-def _session():
-    from cmaml_ros.ros_util import ros_session
-
-    return ros_session([])
 
 
 def _env(**kw):
@@ -68,7 +52,7 @@ def test_topic_contract_types_stamps_and_units(ros):
         C.POSE: PoseStamped,
         C.STEP: JointState,
     }
-    with _session():
+    with session():
         watcher = rclpy.create_node("contract_watcher")
         inbox = Inbox(watcher)
         for topic, typ in types.items():
@@ -116,7 +100,7 @@ def test_lockstep_trajectory_through_ros_equals_the_in_process_one(ros):
     _, procs = ros
     procs.start("cmaml_ros.sim_node", *SIM)
     actions = np.random.default_rng(5).uniform(-1.2, 1.2, (1050, 1, 2))  # crosses an episode end
-    with _session():
+    with session():
         env = _env()
         obs, _info = env.reset()
         ref = VectorEnv("env2", 1, tasks=[TASK], goal_lidar=False, nthread=1)
@@ -194,7 +178,7 @@ def _stats(timeout_s=10.0) -> dict:
 def test_bad_commands_are_dropped_or_clamped_counted_and_never_reach_mujoco(ros):
     _, procs = ros
     sim = procs.start("cmaml_ros.sim_node", *SIM)
-    with _session():
+    with session():
         env = _env()
         env.reset()
         ref = VectorEnv("env2", 1, tasks=[TASK], goal_lidar=False, nthread=1)
@@ -277,7 +261,7 @@ def test_monitor_raises_and_clears_the_estop_and_the_sim_obeys(ros):
         "-p",
         "clear_on_episode:=false",
     )
-    with _session():
+    with session():
         node = rclpy.create_node("estop_watch")
         inbox = Inbox(node)
         inbox.subscribe("e", Bool, "/" + C.ESTOP, C.LATCHED_QOS)
@@ -383,7 +367,7 @@ def test_finetune_publishes_parameters_that_a_deploy_node_loads(ros, tmp_path):
         "timeout_s:=20.0",
     )
     assert ft.wait(timeout=180) == 0
-    with _session():  # a corrupted policy message: rejected, the deployed policy is kept
+    with session():  # a corrupted policy message: rejected, the deployed policy is kept
         node = rclpy.create_node("bad_policy")
         pub = node.create_publisher(UInt8MultiArray, "/" + C.POLICY, C.LATCHED_QOS)
         msg = encode(GaussianPolicy(60, 2))
@@ -595,7 +579,7 @@ def test_recorder_writes_a_bag_that_rosbags_and_mcap_read(ros, tmp_path):
         "discover_s:=0.3",
     )
     time.sleep(3.0)
-    with _session():
+    with session():
         env = _env()
         env.reset()
         # Step only once the recorder subscribes to our cmd_vel too (it discovers new topics).
