@@ -2,7 +2,7 @@
 
 The recorded bytes go out as they are (serialized publishing: no decode / re-encode), each
 topic with the QoS its publishers offered when it was recorded (reliability, durability;
-reliable topics keep every sample until it is acked (KEEP_ALL), so a fast replay does not overrun a
+the history depth is at least `min_depth` so a fast replay does not overrun a reliable
 reader). Timing follows the log times, scaled by `rate`, or as fast as possible. `/clock`:
 the bag's own `/clock` messages if it has them (the sim's time), otherwise one message per
 distinct log time, so `use_sim_time` nodes (a learner, the safety monitor) run against the
@@ -29,11 +29,8 @@ def qos_from_recorded(offered: list[dict], min_depth: int = 1000) -> QoSProfile:
     reliable = not offered or all(q.get("reliability") in ("reliable", 1) for q in offered)
     latched = bool(offered) and all(q.get("durability") in ("transient_local", 1) for q in offered)
     depth = max([int(q.get("depth", 0) or 0) for q in offered] + [1])
-    # Reliable and not latched: keep every sample until all readers acked it (a fast replay
-    # then waits for a slow reader instead of overwriting what it has not taken yet).
-    keep_all = reliable and not latched
     return QoSProfile(
-        history=HistoryPolicy.KEEP_ALL if keep_all else HistoryPolicy.KEEP_LAST,
+        history=HistoryPolicy.KEEP_LAST,
         depth=depth if latched else max(depth, min_depth),
         reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
         durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE,
