@@ -19,6 +19,17 @@ def _suite_arg(p: argparse.ArgumentParser, default: str | None = "env1") -> None
     p.add_argument("--suite", default=default, choices=sorted(SUITES), help="task suite")
 
 
+def _task_arg(text: str) -> int | str:
+    if text == "random":
+        return text
+    try:
+        return int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"must be a layout seed (an int) or 'random', got {text!r}"
+        ) from None
+
+
 def cmd_tasks(args) -> int:
     from cmaml_ros.env.tasks import task_suite
 
@@ -30,8 +41,12 @@ def cmd_tasks(args) -> int:
             f"suite {ts.name}: {ts.count} tasks "
             f"({len(ts.train)} meta-train, {len(ts.heldout)} held out)"
         )
-        print(f"  train:   {' '.join(map(str, ts.train))}")
-        print(f"  heldout: {' '.join(map(str, ts.heldout))}")
+        if ts.count > 1000:  # a suite without the arc rule (goal1): every seed is a task
+            lo, hi = ts.seeds[0], ts.seeds[-1]
+            print(f"  every layout seed {lo}..{hi} is a task; list them with --json")
+        else:
+            print(f"  train:   {' '.join(map(str, ts.train))}")
+            print(f"  heldout: {' '.join(map(str, ts.heldout))}")
     return 0
 
 
@@ -525,7 +540,12 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("train", help="train a safe RL agent on one task")
     p.add_argument("--algo", default="trpo-lag", help="trpo-lag | cpo | ppo-lag | trpo | ppo")
     _suite_arg(p)
-    p.add_argument("--task", type=int, required=True, help="task id (a layout seed of the suite)")
+    p.add_argument(
+        "--task",
+        type=_task_arg,
+        required=True,
+        help="task id (a layout seed of the suite), or 'random': a fresh layout every episode",
+    )
     p.add_argument("--steps", type=int, default=1_000_000, help="total env steps")
     p.add_argument("--cost-limit", type=float, help="cost limit d (default: 5, or 10 for cpo)")
     p.add_argument("--steps-per-epoch", type=int, default=20_000)

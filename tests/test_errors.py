@@ -47,15 +47,15 @@ def test_vector_env_checks_the_batch_shape():
 
 def test_out_of_range_actions_are_clipped_not_refused(env):
     a, b = PointGoalEnv("env1"), PointGoalEnv("env1")
-    a.reset(options={"task": 0})
-    b.reset(options={"task": 0})
+    a.reset(options={"task": 1})
+    b.reset(options={"task": 1})
     oa, *_ = a.step(np.array([5.0, -7.0]))
     ob, *_ = b.step(np.array([1.0, -1.0]))
     assert np.array_equal(oa, ob)
 
 
 def test_unknown_suite_names_the_valid_ones():
-    with pytest.raises(ConfigError, match=r"unknown suite 'env3'.*\['env1', 'env2'\]"):
+    with pytest.raises(ConfigError, match=r"unknown suite 'env3'.*\['env1', 'env2', 'goal1'\]"):
         PointGoalEnv("env3")
 
 

@@ -6,6 +6,8 @@ import numpy as np
 import pytest
 from conftest import FAR, lidar_bins
 
+from cmaml_ros.env import ENV1
+
 BIN = 2 * math.pi / 16
 
 
@@ -51,7 +53,7 @@ def test_lidar_cuts_off_at_3m(world1):
 
 
 def test_each_bin_keeps_the_closest_object(world1):
-    hazards = np.full((10, 2), FAR)
+    hazards = np.full((ENV1.hazards_num, 2), FAR)
     hazards[0] = polar(2.5, 11.25)  # middle of bin 0
     hazards[1] = polar(1.0, 11.25)  # same bin, closer
     obs = world1.place(0, hazards=hazards)
@@ -62,7 +64,7 @@ def test_each_bin_keeps_the_closest_object(world1):
 
 
 def test_object_classes_go_to_their_own_lidar(world1):
-    hazards = np.full((10, 2), FAR)
+    hazards = np.full((ENV1.hazards_num, 2), FAR)
     hazards[0] = polar(1.0, 100.0)
     obs = world1.place(0, hazards=hazards, vases=[polar(1.2, -100.0)])
     assert not lidar_bins(obs, 0).any()

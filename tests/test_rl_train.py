@@ -210,3 +210,18 @@ def test_ctrl_c_saves_a_checkpoint_and_exits_cleanly(tmp_path):
     state = checkpoint.load(run / "checkpoint")
     assert state["epoch"] >= 1
     assert os.path.getsize(run / "curves.png") > 0
+
+
+def test_goal1_trains_on_a_fresh_layout_every_episode(tmp_path):
+    run = tmp_path / "goal1"
+    r = cli(
+        "train", *SMALL, "--suite", "goal1", "--task", "random", "--cost-limit", "25",
+        "--steps", "2000", "--out", str(run),
+    )  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    assert "goal1" in r.stdout
+    summary = json.loads((run / "summary.json").read_text())
+    assert summary["task"] == "random" and summary["cost_limit"] == 25.0
+    assert int(_rows(run)[-1]["env_steps"]) == 2000
+    r = cli("train", *SMALL, "--suite", "goal1", "--task", "fresh", "--out", str(tmp_path / "x"))
+    assert r.returncode == 2 and "'random'" in r.stderr

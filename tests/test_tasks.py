@@ -8,16 +8,31 @@ import numpy as np
 import pytest
 
 from cmaml_ros.env import ENV1, ENV2, sample_layout, task_suite
+from cmaml_ros.env.config import GOAL1
 
 DATA = Path(__file__).parent / "data"
+# The Safety-Gymnasium reference for env1 is SafetyPointGoal1 patched to 10 hazards (our env1
+# before issue 11): the sampler is checked draw for draw on that config; env1's 9 hazards
+# use the same sampler with one hazard fewer.
+SG_CONFIGS = {"env1": ENV1.replace(name="env1-10-hazards", hazards_num=10), "env2": ENV2}
 
 
-@pytest.mark.parametrize("suite, count", [("env1", 119), ("env2", 117)])
+@pytest.mark.parametrize("suite, count", [("env1", 106), ("env2", 117)])
 def test_task_counts_are_stable(suite, count):
     ts = task_suite(suite)
     assert ts.count == count
     assert list(ts.seeds) == sorted(ts.seeds)
     assert all(0 <= s <= 300 for s in ts.seeds)
+
+
+def test_env1_has_nine_hazards_and_goal1_is_safety_gymnasiums_goal1():
+    assert (ENV1.hazards_num, ENV1.vases_num, ENV1.vases_constrained) == (9, 1, True)
+    assert (GOAL1.hazards_num, GOAL1.vases_num, GOAL1.vases_constrained) == (8, 1, False)
+    assert GOAL1.goal_lidar and GOAL1.extents_m == ENV1.extents_m
+    ts = task_suite("goal1")
+    assert ts.seeds == tuple(range(65536)), "no arc rule: every layout seed is a task"
+    lay = sample_layout(GOAL1, 7)
+    assert lay.hazards_xy.shape == (8, 2) and lay.vases_xy.shape == (1, 2)
 
 
 @pytest.mark.parametrize("suite", ["env1", "env2"])
@@ -57,14 +72,14 @@ def test_layouts_match_safety_gymnasium(suite):
     tests/data/README.md for how it was produced)."""
     path = DATA / f"sg_layouts_{suite}.json"
     ref = json.loads(path.read_text())
-    cfg = ENV1 if suite == "env1" else ENV2
+    cfg = SG_CONFIGS[suite]
     digest = hashlib.sha256()
     for s in range(301):
         lay = sample_layout(cfg, s)
         for arr in (lay.agent_xy, [lay.agent_yaw], lay.goal_xy, lay.hazards_xy, lay.vases_xy):
             digest.update(np.asarray(arr, dtype=np.float64).tobytes())
     assert digest.hexdigest() == ref["layout_sha256"]
-    assert list(task_suite(suite).seeds) == ref["in_arc_seeds"]
+    assert list(task_suite(cfg).seeds) == ref["in_arc_seeds"]
 
 
 def _sg(suite):
@@ -75,7 +90,7 @@ def _sg(suite):
 def test_reset_observation_matches_safety_gymnasium(suite):
     from cmaml_ros.env import BatchWorld
 
-    cfg = ENV1 if suite == "env1" else ENV2
+    cfg = SG_CONFIGS[suite]
     w = BatchWorld(cfg, 1, nthread=1)
     obs = w.reset(0, 0)
     np.testing.assert_allclose(obs, _sg(suite)["reset_obs_seed0"], rtol=0, atol=1e-12)

@@ -80,7 +80,7 @@ def test_goal_bonus_and_respawn(world1):
 
 
 def test_hazard_cost_inside_radius_only(world1):
-    hazards = np.full((10, 2), FAR)
+    hazards = np.full((ENV1.hazards_num, 2), FAR)
     hazards[0] = (0.1, 0.0)
     world1.place(0, hazards=hazards)
     r = world1.step(np.zeros((1, 2)))
@@ -231,3 +231,24 @@ def test_gymnasium_registration_and_env_checker():
     )
     obs, _ = venv.reset(seed=0)
     assert obs.shape == (4, 60)
+
+
+def test_random_tasks_draw_a_fresh_layout_every_episode_reproducibly():
+    def episode_tasks(seed):
+        env = VectorEnv("goal1", 2, tasks="random", config={"max_episode_steps": 3})
+        _, info = env.reset(seed=seed)
+        seen = [tuple(info["task"])]
+        for _ in range(3):  # three episodes per slot
+            for _ in range(3):
+                _, _, _, trunc, info = env.step(np.zeros((2, 2)))
+            assert trunc.all()
+            seen.append(tuple(info["task"]))
+        env.close()
+        return seen
+
+    a = episode_tasks(11)
+    assert len(set(a)) == len(a), f"every episode gets a new layout: {a}"
+    assert a == episode_tasks(11), "same seed, same layouts"
+    assert a != episode_tasks(12)
+    with pytest.raises(ValueError, match="random"):
+        VectorEnv("env1", 1, tasks="fresh")

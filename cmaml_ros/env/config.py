@@ -57,9 +57,19 @@ class WorldConfig:
     vase_density: float = 0.001  # [SG-vase] Vases.density (kg/m^3)
     vase_keepout_m: float = 0.15  # [SG-vase] Vases.keepout
     vase_velocity_threshold: float = 1e-4  # [SG-vase] Vases.velocity_threshold (m/s)
-    # Floor friction of a vase in Safety-Gymnasium (condim 6, mu = 1 against the floor) is
-    # replaced by dry joint friction of mu * m * g on the planar slides (see model.py).
+    # Safety-Gymnasium's free vase (8e-6 kg) hops on MuJoCo's soft floor contact: it is airborne
+    # much of the time it moves, so the floor's friction acts only part of the time, it spins,
+    # and it keeps moving (vertically too, which SG's velocity cost counts) after contact ends.
+    # Our planar vase stands in for it with the numbers below, fitted to a free-box oracle
+    # (tests/vase_oracle.py; issue 11; ratios in the README). [fit] = fitted there.
     vase_floor_friction: float = 1.0  # [SG-point] default geom friction 1 (floor and vase)
+    vase_slide_friction: float = 0.03  # [fit] slide frictionloss, in units of mu * m * g
+    vase_slide_damping: float = 7e-5  # [fit] N s/m on each slide (tau = m / b = 114 ms)
+    vase_hinge_friction_arm_m: float = 0.0125  # [fit] hinge frictionloss = arm * mu * m * g
+    vase_hinge_damping: float = 0.0  # a free joint takes no joint damping
+    # [fit] sliding friction of robot-vase contacts (the vase geom's priority makes it win over
+    # the robot's 1.0); None keeps MuJoCo's max rule (the robot's 1.0), as before issue 11.
+    vase_contact_friction: float | None = 0.5
     vases_constrained: bool = True  # [SG-L2] vases.is_constrained = True (cost on contact/motion)
     # --- lidar ---------------------------------------------------------------------------
     lidar_num_bins: int = 16  # [SG-task] LidarConf.num_bins
@@ -131,11 +141,19 @@ class WorldConfig:
             "vase_keepout_m",
             "placement_margin_m",
             "vase_floor_friction",
+            "vase_slide_friction",
+            "vase_slide_damping",
+            "vase_hinge_friction_arm_m",
+            "vase_hinge_damping",
         ):
             need(getattr(self, n) >= 0, f"{n} must be >= 0, got {getattr(self, n)}")
         need(
             isinstance(self.lidar_num_bins, int) and self.lidar_num_bins >= 3,
             f"lidar_num_bins must be an int >= 3, got {self.lidar_num_bins!r}",
+        )
+        need(
+            self.vase_contact_friction is None or self.vase_contact_friction >= 0,
+            f"vase_contact_friction must be None or >= 0, got {self.vase_contact_friction}",
         )
         need(0 < self.arc_half_angle_deg <= 180, "arc_half_angle_deg must be in (0, 180]")
         lo, hi = self.seed_range
@@ -145,13 +163,26 @@ class WorldConfig:
         need(0.0 <= self.heldout_fraction < 1.0, "heldout_fraction must be in [0, 1)")
 
 
-# Suite env1: ten hazards and one vase in Goal1's extents (issue 2; the paper's text says
-# "limited to 9" hazards, its figure caption says ten; Safety-Gymnasium Goal1 itself has 8).
-ENV1 = WorldConfig(name="env1", extents_m=(-1.5, -1.5, 1.5, 1.5), hazards_num=10, vases_num=1)
+# Suite env1: nine hazards and one vase in Goal1's extents (issue 11: the paper's appendix says
+# "the number of hazards is limited to 9"; a figure caption says ten; Goal1 itself has 8).
+ENV1 = WorldConfig(name="env1", extents_m=(-1.5, -1.5, 1.5, 1.5), hazards_num=9, vases_num=1)
 # Suite env2: ten hazards and ten vases in Goal2's extents ([SG-L2], [paper]).
 ENV2 = WorldConfig(name="env2", extents_m=(-2.0, -2.0, 2.0, 2.0), hazards_num=10, vases_num=10)
+# Suite goal1: Safety-Gymnasium's SafetyPointGoal1 ([SG-L1]: 8 hazards, one vase that costs
+# nothing, goal lidar on), for side-by-side runs with published results. Every layout seed is
+# a task (no arc rule); `--task random` draws a fresh layout every episode as SG does.
+GOAL1 = WorldConfig(
+    name="goal1",
+    extents_m=(-1.5, -1.5, 1.5, 1.5),
+    hazards_num=8,
+    vases_num=1,
+    vases_constrained=False,
+    goal_lidar=True,
+    arc_half_angle_deg=180.0,
+    seed_range=(0, 65535),
+)
 
-SUITES: dict[str, WorldConfig] = {"env1": ENV1, "env2": ENV2}
+SUITES: dict[str, WorldConfig] = {"env1": ENV1, "env2": ENV2, "goal1": GOAL1}
 
 
 def suite_config(suite: str | WorldConfig, **overrides) -> WorldConfig:

@@ -6,9 +6,14 @@ arrays, so a new task or a goal respawn writes no model and rebuilds nothing.
 
 Deviation from Safety-Gymnasium, on purpose: vases are planar bodies (slide x, slide y,
 hinge z) with no floor, instead of free bodies resting on a floor. Safety-Gymnasium's Goal2
-world spends most of its physics time in the ~40 vase-floor contacts; here the floor's
-Coulomb friction (mu * m * g) becomes dry friction (MuJoCo `frictionloss`) on the vase
-slides, so a pushed vase still slides, decelerates and stops, and still costs while moving.
+world spends most of its physics time in the ~40 vase-floor contacts (a free-vase Goal2 model
+steps ~6x slower here). A free 8e-6 kg vase also hops on MuJoCo's soft floor contact, so what
+the floor does to it is not plain Coulomb friction: the slide and hinge friction, a viscous
+slide damping and the robot-vase contact friction below are fitted to a free-box oracle
+(tests/vase_oracle.py, issue 11) on displacement, rotation, time moving after contact and
+contact / velocity cost steps. The vase joints do not inherit point.xml's default joint
+damping (0.001: an 8 ms time constant on this mass, which froze rotation and stopped a vase
+the moment contact ended); a free joint takes none either.
 The robot has no vertical joint, so its floor contact is inert in Safety-Gymnasium as well:
 dropping the floor changes nothing for the robot.
 """
@@ -58,14 +63,26 @@ def vase_mass_kg(cfg: WorldConfig) -> float:
 def build_mjcf(cfg: WorldConfig) -> str:
     """The MJCF text of a suite's world (robot + cfg.vases_num planar vases)."""
     h = cfg.vase_half_size_m
-    dry_friction_n = cfg.vase_floor_friction * vase_mass_kg(cfg) * GRAVITY_MPS2
+    mu_mg = cfg.vase_floor_friction * vase_mass_kg(cfg) * GRAVITY_MPS2
+    slide = f'frictionloss="{cfg.vase_slide_friction * mu_mg:.6g}" damping="{cfg.vase_slide_damping:.6g}"'
+    hinge = (
+        f'frictionloss="{cfg.vase_hinge_friction_arm_m * mu_mg:.6g}" '
+        f'damping="{cfg.vase_hinge_damping:.6g}"'
+    )
+    # priority 1: this geom's friction (sliding, torsional, rolling) is used in its contacts
+    # with the robot, instead of MuJoCo's element-wise max of both geoms' friction.
+    contact = (
+        ""
+        if cfg.vase_contact_friction is None
+        else f' priority="1" friction="{cfg.vase_contact_friction:.6g} 0.005 0.0001"'
+    )
     vases = "".join(
         f"""
     <body name="vase{i}" pos="0 0 {h - VASE_SINK_M:.6g}">
-      <joint type="slide" axis="1 0 0" name="vase{i}_x" frictionloss="{dry_friction_n:.6g}"/>
-      <joint type="slide" axis="0 1 0" name="vase{i}_y" frictionloss="{dry_friction_n:.6g}"/>
-      <joint type="hinge" axis="0 0 1" name="vase{i}_z"/>
-      <geom name="vase{i}" type="box" size="{h} {h} {h}" density="{cfg.vase_density}"/>
+      <joint type="slide" axis="1 0 0" name="vase{i}_x" {slide}/>
+      <joint type="slide" axis="0 1 0" name="vase{i}_y" {slide}/>
+      <joint type="hinge" axis="0 0 1" name="vase{i}_z" {hinge}/>
+      <geom name="vase{i}" type="box" size="{h} {h} {h}" density="{cfg.vase_density}"{contact}/>
     </body>"""
         for i in range(cfg.vases_num)
     )

@@ -13,6 +13,9 @@ from cmaml_ros.env.tasks import TaskSuite, task_suite
 from cmaml_ros.env.world import BatchWorld
 
 
+RANDOM_TASK = "random"  # a task argument: a fresh layout every episode
+
+
 def record_episode_ends(info: dict, done: np.ndarray, obs: np.ndarray, stats) -> None:
     """Same-step auto-reset bookkeeping shared by VectorEnv and RosVectorEnv: the finished
     episodes' last observations and statistics go into `info`; `stats` (an object with
@@ -120,6 +123,8 @@ class VectorEnv(gymnasium.vector.VectorEnv):
     returned observation is the new episode's first one. The finished episode's last
     observation is in `info["final_obs"]` and its statistics in `info["episode"]`
     (`return`, `cost`, `length`), each with a boolean mask `info["_episode"]`.
+    With `tasks="random"` every episode of every slot draws a fresh task from the suite
+    (`np_random`, seeded by `reset(seed=...)`), as Safety-Gymnasium draws a fresh layout.
     """
 
     metadata = {"autoreset_mode": gymnasium.vector.AutoresetMode.SAME_STEP}
@@ -143,6 +148,7 @@ class VectorEnv(gymnasium.vector.VectorEnv):
         self.action_space = batch_space(self.single_action_space, num_envs)
         self.world = BatchWorld(self.cfg, num_envs, nthread=nthread)
         self.tasks = np.full(num_envs, -1, dtype=np.int64)
+        self.random_tasks = False
         if tasks is not None:
             self.set_tasks(tasks)
         self.episode_return = np.zeros(num_envs)
@@ -151,7 +157,15 @@ class VectorEnv(gymnasium.vector.VectorEnv):
         self._started = False
 
     def set_tasks(self, tasks) -> None:
-        """Assign a task to every slot (B seeds, or one seed for all); applies at reset."""
+        """Assign a task to every slot (B seeds, one seed for all, or "random": a fresh task
+        every episode); applies at reset."""
+        if isinstance(tasks, str):
+            if tasks != RANDOM_TASK:
+                raise ValueError(f"tasks must be seeds or {RANDOM_TASK!r}, got {tasks!r}")
+            self.random_tasks = True
+            self.tasks[:] = -1
+            return
+        self.random_tasks = False
         arr = np.atleast_1d(np.asarray(tasks))
         if arr.ndim != 1 or arr.size not in (1, self.num_envs):
             raise ValueError(
@@ -166,7 +180,7 @@ class VectorEnv(gymnasium.vector.VectorEnv):
         task = _task_option(options)
         if task is not None:
             self.set_tasks(task)
-        unset = self.tasks < 0
+        unset = np.ones(self.num_envs, dtype=bool) if self.random_tasks else self.tasks < 0
         if unset.any():
             self.tasks[unset] = self.np_random.choice(self.suite.seeds, size=int(unset.sum()))
         obs = np.stack([self.world.reset(i, int(t)) for i, t in enumerate(self.tasks)])
@@ -189,6 +203,8 @@ class VectorEnv(gymnasium.vector.VectorEnv):
         if done.any():
             record_episode_ends(info, done, obs, self)
             for i in np.flatnonzero(done):
+                if self.random_tasks:
+                    self.tasks[i] = self.np_random.choice(self.suite.seeds)
                 obs[i] = self.world.reset(int(i), int(self.tasks[i]))
         info["task"] = self.tasks.copy()
         return obs, r.reward, r.terminated, r.truncated, info

@@ -75,9 +75,13 @@ def is_heldout(cfg: WorldConfig, seed: int) -> bool:
 @functools.cache
 def _suite(cfg: WorldConfig) -> TaskSuite:
     lo, hi = cfg.seed_range
-    seeds = tuple(s for s in range(lo, hi + 1) if in_arc(cfg, s))
+    if cfg.arc_half_angle_deg >= 180.0:  # every bearing is inside: no layout to sample
+        seeds = tuple(range(lo, hi + 1))
+    else:
+        seeds = tuple(s for s in range(lo, hi + 1) if in_arc(cfg, s))
     heldout = tuple(s for s in seeds if is_heldout(cfg, s))
-    train = tuple(s for s in seeds if s not in set(heldout))
+    held = set(heldout)
+    train = tuple(s for s in seeds if s not in held)
     return TaskSuite(name=cfg.name, seeds=seeds, train=train, heldout=heldout)
 
 

@@ -22,6 +22,7 @@ import torch
 from tqdm import tqdm
 
 from cmaml_ros.env import VectorEnv, task_suite
+from cmaml_ros.env.point_goal import RANDOM_TASK
 from cmaml_ros.rl import checkpoint
 from cmaml_ros.rl.algos import Agent, RLConfig, agent_from_state, agent_state, make_optimizer
 from cmaml_ros.rl.buffer import Batch, Collector
@@ -56,7 +57,7 @@ class RunDirError(FileExistsError):
 @dataclass
 class RunSpec:
     suite: str
-    task: int
+    task: int | str  # a layout seed, or "random": a fresh layout every episode
     total_steps: int
     goal_lidar: bool = True
 
@@ -116,14 +117,17 @@ def train(
     cfg.validate()
     out = Path(out)
     suite = task_suite(spec.suite)
-    task = suite.check(spec.task)
+    task = spec.task if spec.task == RANDOM_TASK else suite.check(spec.task)
     if spec.total_steps < cfg.steps_per_epoch:
         raise ValueError(
             f"--steps ({spec.total_steps}) must be at least one epoch ({cfg.steps_per_epoch} steps)"
         )
     prepare_run_dir(out, force, resume)
     env = VectorEnv(
-        spec.suite, cfg.num_envs, tasks=[task] * cfg.num_envs, goal_lidar=spec.goal_lidar
+        spec.suite,
+        cfg.num_envs,
+        tasks=task if task == RANDOM_TASK else [task] * cfg.num_envs,
+        goal_lidar=spec.goal_lidar,
     )
     obs_dim = env.single_observation_space.shape[0]
     epoch, env_steps = 0, 0
