@@ -2,10 +2,10 @@
 
 import numpy as np
 import pytest
+from vase_oracle import METRICS, Push, push_oracle, push_ours, ratios, scenario_set
 
 from cmaml_ros.env import ENV1, ENV2
 from cmaml_ros.env.model import compiled_model
-from vase_oracle import METRICS, Push, push_oracle, push_ours, ratios, scenario_set
 
 
 def test_planar_vase_matches_the_free_box_oracle_within_0_8_to_1_25():

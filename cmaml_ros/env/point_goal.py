@@ -12,7 +12,6 @@ from cmaml_ros.env.config import WorldConfig, suite_config
 from cmaml_ros.env.tasks import TaskSuite, task_suite
 from cmaml_ros.env.world import BatchWorld
 
-
 RANDOM_TASK = "random"  # a task argument: a fresh layout every episode
 
 
