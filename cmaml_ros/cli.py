@@ -139,14 +139,31 @@ def cmd_train(args) -> int:
         raise CliError(f"--steps must be >= 1, got {args.steps}")
     torch.set_num_threads(args.torch_threads)
     default_limit = 10.0 if args.algo == "cpo" else 5.0  # the paper's d for CPO / TRPO-Lag
+    extra = {}
+    if args.lambda_optimizer is not None:
+        extra["lambda_optimizer"] = args.lambda_optimizer
+    if args.pid is not None:
+        try:
+            kp, ki, kd = (float(x) for x in args.pid.split(","))
+        except ValueError:
+            raise CliError(f"--pid must be KP,KI,KD (three numbers), got {args.pid!r}") from None
+        extra.update(pid_kp=kp, pid_ki=ki, pid_kd=kd)
+    if args.cost_window is not None:
+        extra["cost_window"] = args.cost_window
+    if args.cpo_units is not None:
+        extra["cpo_constraint_units"] = args.cpo_units
     cfg = RLConfig(
         algo=args.algo,
         cost_limit=default_limit if args.cost_limit is None else args.cost_limit,
         num_envs=args.num_envs,
         steps_per_epoch=args.steps_per_epoch,
         seed=args.seed,
+        **extra,
     )
-    cfg.validate()
+    try:
+        cfg.validate()
+    except ValueError as e:
+        raise CliError(str(e)) from None
     spec = RunSpec(
         suite=args.suite, task=args.task, total_steps=args.steps, goal_lidar=not args.no_goal_lidar
     )
@@ -552,6 +569,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--num-envs", type=int, default=20)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--no-goal-lidar", action="store_true", help="latent goal: goal lidar reads 0")
+    p.add_argument(
+        "--lambda-optimizer",
+        choices=["adam", "sgd", "pid"],
+        help="lambda's update: gradient ascent (adam, the default; sgd) or the PID Lagrangian",
+    )
+    p.add_argument("--pid", metavar="KP,KI,KD", help="PID Lagrangian gains (default 0.1,0.01,0.01)")
+    p.add_argument(
+        "--cost-window", type=int, help="J_c for lambda: mean of the last N episodes (0: the batch)"
+    )
+    p.add_argument(
+        "--cpo-units",
+        choices=["per-step", "episode"],
+        help="CPO constraint c: (J_c - d) / episode length (default) or J_c - d (OmniSafe 0.5)",
+    )
     p.add_argument(
         "--torch-threads", type=int, default=1, help="torch CPU threads (MuJoCo has its own)"
     )

@@ -1,6 +1,7 @@
 """The safe RL building blocks against independent references."""
 
 import itertools
+import json
 import math
 
 import numpy as np
@@ -9,7 +10,7 @@ import torch
 
 from cmaml_ros.rl.algos import Agent, RLConfig, agent_from_state, agent_state, make_optimizer
 from cmaml_ros.rl.buffer import Batch, gae
-from cmaml_ros.rl.lagrange import Lagrange
+from cmaml_ros.rl.lagrange import Lagrange, PIDLagrange
 from cmaml_ros.rl.nets import CriticPair, GaussianPolicy, RunningNorm, diag_gaussian_kl
 from cmaml_ros.rl.trpo import (
     FisherVectorProduct,
@@ -173,6 +174,88 @@ def test_lambda_rises_above_the_limit_and_falls_to_zero_below(optimizer):
     assert lag.value == 0.0
     lag.update(0.0)
     assert lag.value == 0.0, "projected: never negative"
+
+
+def test_pid_integral_only_is_a_ramp_of_slope_ki_times_the_error():
+    # Ki alone, constant J_c = d + e: lambda_n = init + n * Ki * e (the analytic ramp).
+    pid = PIDLagrange(5.0, init=0.5, kp=0.0, ki=0.02, kd=0.0)
+    for n in range(1, 31):
+        assert pid.update(5.0 + 10.0) == pytest.approx(0.5 + n * 0.02 * 10.0, rel=1e-12)
+    # Below the limit it ramps down at the same rate and stops at 0 (the integral is clamped).
+    top = pid.value
+    for n in range(1, 8):
+        assert pid.update(5.0 - 10.0) == pytest.approx(max(0.0, top - n * 0.2), abs=1e-12)
+    for _ in range(100):
+        pid.update(0.0)
+    assert pid.value == 0.0 and pid.integral == 0.0
+
+
+def test_pid_proportional_term_is_a_first_order_lag_of_the_error():
+    # Kp alone with error EMA a: after n updates at error e, lambda = Kp * e * (1 - a^n).
+    kp, a, e = 0.3, 0.8, 12.0
+    pid = PIDLagrange(5.0, init=0.0, kp=kp, ki=0.0, kd=0.0, ema_p=a)
+    for n in range(1, 25):
+        assert pid.update(5.0 + e) == pytest.approx(kp * e * (1 - a**n), rel=1e-12)
+    unfiltered = PIDLagrange(5.0, init=0.0, kp=kp, ki=0.0, kd=0.0, ema_p=0.0)
+    assert unfiltered.update(5.0 + e) == pytest.approx(kp * e), "reacts within one update"
+    assert unfiltered.update(5.0 - e) == 0.0, "projected: never negative"
+
+
+def test_pid_derivative_term_reacts_only_to_cost_increases_over_its_delay():
+    # Kd alone, no filter, delay k: lambda_n = Kd * max(0, J_n - J_{n-k}), J before start = 0.
+    kd, k = 0.5, 3
+    pid = PIDLagrange(0.0, init=0.0, kp=0.0, ki=0.0, kd=kd, d_delay=k, ema_d=0.0)
+    costs = [0, 0, 0, 4, 4, 4, 4, 2, 2, 2, 2, 9]
+    hist = [0.0] * k
+    for c in costs:
+        expected = kd * max(0.0, c - hist[-k])
+        hist.append(c)
+        assert pid.update(float(c)) == pytest.approx(expected, abs=1e-12)
+
+
+def test_multiplier_windows_average_the_last_episodes_and_states_round_trip():
+    pid = PIDLagrange(5.0, init=0.0, kp=0.0, ki=1.0, kd=0.0, window=3)
+    pid.update_from_episodes([10.0, 20.0], fallback=99.0)  # J_c = 15
+    assert pid.last_jc == 15.0 and pid.value == pytest.approx(10.0)
+    pid.update_from_episodes([30.0, 40.0], fallback=99.0)  # window: 20, 30, 40
+    assert pid.last_jc == pytest.approx(30.0)
+    off = PIDLagrange(5.0, init=0.0, kp=0.0, ki=1.0, kd=0.0, window=0)
+    off.update_from_episodes([10.0], fallback=7.0)
+    assert off.last_jc == 7.0, "window 0: the batch's J_c"
+    copy = PIDLagrange(5.0, kp=0.0, ki=1.0, kd=0.0, window=3)
+    copy.load_state_dict(json.loads(json.dumps(pid.state_dict())))
+    assert copy.update(6.0) == pid.update(6.0) and copy.recent == pid.recent
+    asc = Lagrange(5.0, init=0.2, lr=0.05, window=2)
+    back = Lagrange(5.0, init=0.0, lr=0.05, window=2)
+    asc.update_from_episodes([9.0, 9.0, 1.0], fallback=0.0)
+    back.load_state_dict(asc.state_dict())
+    assert back.update(8.0) == asc.update(8.0)
+
+
+def test_fine_tuning_carries_the_pid_state_of_its_initialisation(tmp_path):
+    from cmaml_ros.rl import checkpoint
+
+    cfg = RLConfig(lambda_optimizer="pid", pid_ki=0.05, cost_window=10)
+    agent = Agent(8, 2, cfg)
+    for c in (30.0, 25.0, 20.0):
+        agent.lagrange.update_from_episodes([c], fallback=c)
+    checkpoint.save(tmp_path / "init", agent_state(agent))
+    state = checkpoint.load(tmp_path / "init")
+    ft_cfg = RLConfig(lambda_optimizer="pid", pid_ki=0.05, cost_window=10, cost_limit=5.0)
+    back = agent_from_state(state, cfg=ft_cfg)
+    assert back.lagrange.value == agent.lagrange.value
+    assert back.lagrange.integral == agent.lagrange.integral
+    assert list(back.lagrange.recent) == [], "the J_c window restarts on the new task"
+    assert back.lagrange.update(40.0) == agent.lagrange.copy().update(40.0)
+    # Across kinds only lambda is carried (an ascent init into a PID fine-tuning, and back).
+    asc = agent_from_state(state, cfg=RLConfig(lambda_optimizer="adam"))
+    assert asc.lagrange.kind == "ascent" and asc.lagrange.value == pytest.approx(
+        agent.lagrange.value
+    )
+    with pytest.raises(ValueError, match="lambda_optimizer"):
+        RLConfig(lambda_optimizer="rmsprop").validate()
+    with pytest.raises(ValueError, match="PID ki"):
+        RLConfig(lambda_optimizer="pid", pid_ki=-1.0).validate()
 
 
 def test_negative_cost_limit_is_refused():

@@ -96,8 +96,7 @@ def run_task(job: TaskJob, env=None) -> TaskResult:
     cfg = RLConfig.from_dict(job.rl_cfg)
     agent = agent_from_state(job.meta_state, cfg=cfg)
     agent.critics.reset(CriticPair.REWARD)  # a fresh reward critic for every task
-    with torch.no_grad():
-        agent.lagrange.multiplier.fill_(job.meta_lambda)
+    agent.lagrange.set_value(job.meta_lambda)
     own_env = env is None
     env = task_env(job) if own_env else env
     collector = Collector(env, seed=job.seed)

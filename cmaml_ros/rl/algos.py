@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import torch
 
 from cmaml_ros.rl.buffer import Batch
-from cmaml_ros.rl.lagrange import Lagrange
+from cmaml_ros.rl.lagrange import Multiplier, make_multiplier
 from cmaml_ros.rl.nets import CriticPair, GaussianPolicy
 from cmaml_ros.rl.trpo import (
     FisherVectorProduct,
@@ -61,7 +61,19 @@ class RLConfig:
     max_grad_norm: float = 40.0
     lambda_init: float = 0.001  # Lagrange multiplier (OmniSafe lagrange_cfgs)
     lambda_lr: float = 0.035
-    lambda_optimizer: str = "adam"
+    lambda_optimizer: str = "adam"  # adam | sgd (gradient ascent) | pid (rl/lagrange.py)
+    # PID Lagrangian gains (OmniSafe 0.5 CPPOPID defaults; Stooke et al. 2020)
+    pid_kp: float = 0.1
+    pid_ki: float = 0.01
+    pid_kd: float = 0.01
+    pid_d_delay: int = 10
+    pid_ema_p: float = 0.95
+    pid_ema_d: float = 0.95
+    lambda_max: float | None = None  # None: unbounded for ascent, 100 for pid (OmniSafe)
+    cost_window: int = 0  # J_c over the last n episodes (OmniSafe: a window); 0: this batch
+    # CPO's constraint value c: "per-step" (J_c - d) / episode length, or "episode" J_c - d
+    # (OmniSafe 0.5's CPO); see README, Safe RL.
+    cpo_constraint_units: str = "per-step"
     ppo_clip: float = 0.2  # PPO(-Lag)
     ppo_lr: float = 3e-4
     ppo_iters: int = 40  # OmniSafe PPOLag update_iters
@@ -84,6 +96,15 @@ class RLConfig:
                 raise ValueError(f"{name} must be in [0, 1], got {v}")
         if self.target_kl <= 0:
             raise ValueError(f"target_kl must be > 0, got {self.target_kl}")
+        if self.lambda_optimizer not in ("adam", "sgd", "pid"):
+            raise ValueError(
+                f"lambda_optimizer must be adam, sgd or pid, got {self.lambda_optimizer!r}"
+            )
+        if self.cpo_constraint_units not in ("per-step", "episode"):
+            raise ValueError(
+                f"cpo_constraint_units must be per-step or episode, got {self.cpo_constraint_units!r}"
+            )
+        make_lagrange(self)  # validates the multiplier's numbers
 
     def to_dict(self) -> dict:
         d = dataclasses.asdict(self)
@@ -112,9 +133,7 @@ class Agent:
         self.cfg = cfg
         self.policy = GaussianPolicy(obs_dim, act_dim, cfg.hidden, cfg.log_std_init)
         self.critics = CriticPair(obs_dim, cfg.hidden)  # reward critic 0, cost critic 1
-        self.lagrange = Lagrange(
-            cfg.cost_limit, cfg.lambda_init, cfg.lambda_lr, cfg.lambda_optimizer
-        )
+        self.lagrange: Multiplier = make_lagrange(cfg)
         self.reset_optimizers()
 
     def reset_optimizers(self) -> None:
@@ -130,14 +149,38 @@ class Agent:
         new = copy.copy(self)
         new.policy = copy.deepcopy(self.policy)
         new.critics = copy.deepcopy(self.critics)
-        new.lagrange = Lagrange(
-            self.lagrange.cost_limit,
-            self.lagrange.value,
-            self.cfg.lambda_lr,
-            self.cfg.lambda_optimizer,
-        )
+        new.lagrange = carry_lagrange(self.lagrange.state_dict(), self.cfg)
         new.reset_optimizers()
         return new
+
+
+def make_lagrange(cfg: RLConfig, init: float | None = None) -> Multiplier:
+    """The multiplier an RLConfig asks for (ascent or PID), starting at `init` or lambda_init."""
+    return make_multiplier(
+        cfg.lambda_optimizer,
+        cfg.cost_limit,
+        cfg.lambda_init if init is None else init,
+        lr=cfg.lambda_lr,
+        pid=(cfg.pid_kp, cfg.pid_ki, cfg.pid_kd),
+        pid_d_delay=cfg.pid_d_delay,
+        pid_ema=(cfg.pid_ema_p, cfg.pid_ema_d),
+        upper_bound=cfg.lambda_max,
+        window=cfg.cost_window,
+    )
+
+
+def carry_lagrange(state: dict, cfg: RLConfig) -> Multiplier:
+    """The one carry-over rule, for every initialisation handed to another run (adaptation,
+    fine-tuning): a multiplier of `cfg`'s kind, cost limit and gains that starts at the
+    saved lambda; a PID controller also takes the saved integral and filters (when the saved
+    state is a PID's). The J_c window starts empty: its episodes belong to the new run."""
+    lag = make_lagrange(cfg, init=float(state["multiplier"]))
+    if lag.kind == "pid" and state.get("kind") == "pid":
+        carried = {
+            k: state[k] for k in ("multiplier", "integral", "p_ema", "cost_ema", "cost_history")
+        }
+        lag.load_state_dict({**carried, "cost_limit": cfg.cost_limit, "window": cfg.cost_window})
+    return lag
 
 
 def _optim_state(state: dict) -> dict:
@@ -201,15 +244,11 @@ def agent_from_state(state: dict, obs_dim: int | None = None, cfg: RLConfig | No
             agent.critic_opt.load_state_dict(_optim_state(state["critic_opt"]))
             agent.actor_opt.load_state_dict(_optim_state(state["actor_opt"]))
             lag = dict(state["lagrange"])
-            lag["optimizer"] = _optim_state(lag["optimizer"])
+            if "optimizer" in lag:
+                lag["optimizer"] = _optim_state(lag["optimizer"])
             agent.lagrange.load_state_dict(lag)
         else:
-            agent.lagrange = Lagrange(
-                use_cfg.cost_limit,
-                float(state["lagrange"]["multiplier"]),
-                use_cfg.lambda_lr,
-                use_cfg.lambda_optimizer,
-            )
+            agent.lagrange = carry_lagrange(state["lagrange"], use_cfg)
     except (KeyError, RuntimeError, ValueError, TypeError) as e:
         raise CheckpointError(f"checkpoint tensors do not fit the agent: {e}") from None
     return agent
@@ -244,7 +283,7 @@ class TRPO:
             v_r, v_c = agent.critics(batch.obs_norm)
         ev_r, ev_c = explained_variance(v_r, batch.ret_r), explained_variance(v_c, batch.ret_c)
         if self.uses_lagrange:
-            agent.lagrange.update(batch.mean_episode_cost)
+            agent.lagrange.update_from_episodes(batch.episode_costs, batch.mean_episode_cost)
         stats.update(self.policy_step(agent, batch))
         t1 = time.perf_counter()
         stats["loss_v_r"], stats["loss_v_c"] = self._fit_critics(agent, batch)
@@ -342,8 +381,12 @@ class CPO(TRPO):
         x = conjugate_gradient(fvp, g, cfg.cg_iters)
         p = conjugate_gradient(fvp, b, cfg.cg_iters)
         q = float(torch.dot(x, fvp(x)))
-        # Constraint value per step, as OmniSafe: (J_c - d) / episode length.
-        c = (batch.mean_episode_cost - cfg.cost_limit) / (batch.mean_episode_length + 1e-8)
+        # The constraint value c: per step, (J_c - d) / episode length (the default: the cost
+        # advantages are per-step quantities, so b and c share units), or per episode,
+        # J_c - d, as OmniSafe 0.5's CPO (`cpo_constraint_units`).
+        c = batch.mean_episode_cost - cfg.cost_limit
+        if cfg.cpo_constraint_units == "per-step":
+            c = c / (batch.mean_episode_length + 1e-8)
         st = cpo_step(g, b, c, x, p, q, cfg.target_kl)
         r0, c0 = float(loss_r.detach()), float(loss_c.detach())
 

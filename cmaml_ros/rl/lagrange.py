@@ -1,19 +1,79 @@
-"""The Lagrange multiplier of a cost constraint J_c <= d (OmniSafe `common/lagrange.py`)."""
+"""The Lagrange multiplier of a cost constraint J_c <= d: gradient ascent or a PID controller.
+
+Two update rules behind one interface (`value`, `update(J_c)`, `update_from_episodes`,
+`state_dict` / `load_state_dict`, `copy`):
+
+- `Lagrange`: projected gradient ascent on lambda * (J_c - d) (OmniSafe `common/lagrange.py`:
+  Adam, lr 0.035, init 0.001). lambda moves by at most ~lr per update, whatever the excess.
+- `PIDLagrange`: Stooke, Achiam & Abbeel, "Responsive Safety in Reinforcement Learning by PID
+  Lagrangian Methods", ICML 2020 (Algorithm 2), in OmniSafe's form
+  (`common/pid_lagrange.py`): with the error e = J_c - d,
+      I      <- max(0, I + Ki * e)                    (the integral, never negative)
+      P      <- a_p * P + (1 - a_p) * e               (EMA of the error)
+      C      <- a_d * C + (1 - a_d) * J_c             (EMA of the cost)
+      D       = max(0, C - C_{delay updates ago})     (only cost *increases* push lambda up)
+      lambda  = clip(Kp * P + I + Kd * D, 0, lambda_max)
+  I starts at the initial lambda, so lambda starts there. The proportional and derivative
+  terms let lambda react within one update to a cost overshoot, which plain ascent cannot.
+
+J_c: `update_from_episodes(costs)` keeps the last `window` episode costs (OmniSafe averages
+its EpCost over a window of recent episodes) and uses their mean; window 0 uses the batch's.
+All state is plain floats (JSON in checkpoints), and `state_dict` carries everything, so an
+initialisation hands its multiplier, integral and filters on to fine-tuning.
+"""
 
 from __future__ import annotations
 
+import collections
+import copy
 import math
 
 import torch
 
 
-class Lagrange:
+def _check_limit(cost_limit: float) -> float:
+    if not math.isfinite(cost_limit) or cost_limit < 0:
+        raise ValueError(f"cost limit d must be a finite number >= 0, got {cost_limit}")
+    return float(cost_limit)
+
+
+class _Windowed:
+    """The J_c window shared by both rules."""
+
+    def _init_window(self, window: int) -> None:
+        if not isinstance(window, int) or window < 0:
+            raise ValueError(f"cost window must be an int >= 0 (episodes), got {window!r}")
+        self.window = window
+        self.recent: collections.deque[float] = collections.deque(maxlen=max(window, 1))
+
+    def update_from_episodes(self, episode_costs, fallback: float) -> float:
+        """Update on the mean cost of the last `window` episodes (these appended first), or
+        on `fallback` (the batch's J_c) when the window is off or has no episode yet."""
+        if self.window:
+            self.recent.extend(float(c) for c in episode_costs)
+        j_c = (
+            float(sum(self.recent) / len(self.recent)) if self.window and self.recent else fallback
+        )
+        self.last_jc = j_c
+        return self.update(j_c)
+
+    def _window_state(self) -> dict:
+        return {"window": self.window, "recent": list(self.recent)}
+
+    def _load_window(self, state: dict) -> None:
+        self._init_window(int(state.get("window", self.window)))
+        self.recent.extend(float(c) for c in state.get("recent", []))
+
+
+class Lagrange(_Windowed):
     """lambda >= 0, by projected gradient ascent on lambda * (J_c - d).
 
     As OmniSafe: the loss -lambda * (J_c - d) is minimised by an optimiser (Adam by default,
     lr 0.035, initial value 0.001), then lambda is clipped to [0, upper_bound]. lambda rises
     while the mean episode cost J_c exceeds the limit d and falls (to 0) while it does not.
     """
+
+    kind = "ascent"
 
     def __init__(
         self,
@@ -22,25 +82,31 @@ class Lagrange:
         lr: float = 0.035,
         optimizer: str = "adam",
         upper_bound: float = math.inf,
+        window: int = 0,
     ):
-        if not math.isfinite(cost_limit) or cost_limit < 0:
-            raise ValueError(f"cost limit d must be a finite number >= 0, got {cost_limit}")
+        self.cost_limit = _check_limit(cost_limit)
         if init < 0 or lr <= 0:
             raise ValueError(f"lambda init must be >= 0 and lr > 0, got {init}, {lr}")
-        self.cost_limit = float(cost_limit)
         self.upper_bound = upper_bound
+        self.lr = lr
         self.multiplier = torch.nn.Parameter(torch.tensor(float(init)))
         optimizers = {"adam": torch.optim.Adam, "sgd": torch.optim.SGD}
         if optimizer not in optimizers:
             raise ValueError(
-                f"lambda optimizer must be one of {sorted(optimizers)}, got {optimizer!r}"
+                f"lambda optimizer must be one of {sorted(optimizers)} or 'pid', got {optimizer!r}"
             )
         self.optimizer_name = optimizer
         self.optimizer = optimizers[optimizer]([self.multiplier], lr=lr)
+        self._init_window(window)
+        self.last_jc = math.nan
 
     @property
     def value(self) -> float:
         return float(self.multiplier.detach())
+
+    def set_value(self, value: float) -> None:
+        with torch.no_grad():
+            self.multiplier.fill_(float(value))
 
     def update(self, mean_episode_cost: float) -> float:
         """One ascent step on the cost excess; returns the new lambda."""
@@ -54,13 +120,176 @@ class Lagrange:
 
     def state_dict(self) -> dict:
         return {
+            "kind": self.kind,
             "multiplier": self.value,
             "cost_limit": self.cost_limit,
-            "optimizer": self.optimizer.state_dict(),
+            # a deep copy: torch shares the state's tensors (e.g. Adam's step counter)
+            "optimizer": copy.deepcopy(self.optimizer.state_dict()),
+            **self._window_state(),
         }
 
     def load_state_dict(self, state: dict) -> None:
-        with torch.no_grad():
-            self.multiplier.fill_(float(state["multiplier"]))
+        self.set_value(float(state["multiplier"]))
         self.cost_limit = float(state["cost_limit"])
-        self.optimizer.load_state_dict(state["optimizer"])
+        if "optimizer" in state:
+            self.optimizer.load_state_dict(state["optimizer"])
+        self._load_window(state)
+
+    def copy(self) -> Lagrange:
+        new = Lagrange(
+            self.cost_limit, self.value, self.lr, self.optimizer_name, self.upper_bound, self.window
+        )
+        new.optimizer.load_state_dict(copy.deepcopy(self.optimizer.state_dict()))
+        new.recent.extend(self.recent)
+        return new
+
+
+class PIDLagrange(_Windowed):
+    """lambda from a PID controller on the cost excess (see the module docstring)."""
+
+    kind = "pid"
+
+    def __init__(
+        self,
+        cost_limit: float,
+        init: float = 0.001,
+        kp: float = 0.1,
+        ki: float = 0.01,
+        kd: float = 0.01,
+        d_delay: int = 10,
+        ema_p: float = 0.95,
+        ema_d: float = 0.95,
+        upper_bound: float = 100.0,
+        window: int = 0,
+    ):
+        self.cost_limit = _check_limit(cost_limit)
+        for name, v in (("kp", kp), ("ki", ki), ("kd", kd), ("init", init)):
+            if not (math.isfinite(v) and v >= 0):
+                raise ValueError(f"PID {name} must be a finite number >= 0, got {v}")
+        for name, v in (("ema_p", ema_p), ("ema_d", ema_d)):
+            if not 0.0 <= v < 1.0:
+                raise ValueError(f"PID {name} must be in [0, 1), got {v}")
+        if not isinstance(d_delay, int) or d_delay < 1:
+            raise ValueError(f"PID d_delay must be an int >= 1, got {d_delay!r}")
+        if not upper_bound > 0:
+            raise ValueError(f"lambda_max must be > 0, got {upper_bound}")
+        self.kp, self.ki, self.kd = float(kp), float(ki), float(kd)
+        self.d_delay, self.ema_p, self.ema_d = d_delay, float(ema_p), float(ema_d)
+        self.upper_bound = float(upper_bound)
+        self.integral = float(init)
+        self.p_ema = 0.0
+        self.cost_ema = 0.0
+        self.cost_history: collections.deque[float] = collections.deque(
+            [0.0] * d_delay, maxlen=d_delay
+        )
+        self._value = min(float(init), self.upper_bound)
+        self._init_window(window)
+        self.last_jc = math.nan
+
+    @property
+    def value(self) -> float:
+        return self._value
+
+    @property
+    def multiplier(self) -> torch.Tensor:
+        return torch.tensor(self._value)
+
+    def set_value(self, value: float) -> None:
+        """Set lambda (e.g. a meta lambda handed to an inner loop): the integral takes it, so
+        the controller continues from there."""
+        self._value = float(value)
+        self.integral = float(value)
+
+    def update(self, mean_episode_cost: float) -> float:
+        j_c = float(mean_episode_cost)
+        if not math.isfinite(j_c):
+            return self._value  # no cost measured: hold
+        error = j_c - self.cost_limit
+        self.integral = max(0.0, self.integral + self.ki * error)
+        self.p_ema = self.ema_p * self.p_ema + (1.0 - self.ema_p) * error
+        self.cost_ema = self.ema_d * self.cost_ema + (1.0 - self.ema_d) * j_c
+        derivative = max(0.0, self.cost_ema - self.cost_history[0])
+        out = self.kp * self.p_ema + self.integral + self.kd * derivative
+        self._value = min(max(0.0, out), self.upper_bound)
+        self.cost_history.append(self.cost_ema)
+        return self._value
+
+    def state_dict(self) -> dict:
+        return {
+            "kind": self.kind,
+            "multiplier": self._value,
+            "cost_limit": self.cost_limit,
+            "integral": self.integral,
+            "p_ema": self.p_ema,
+            "cost_ema": self.cost_ema,
+            "cost_history": list(self.cost_history),
+            **self._window_state(),
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        self._value = float(state["multiplier"])
+        self.cost_limit = float(state["cost_limit"])
+        if "integral" in state:  # a PID state; an ascent state carries only the value
+            self.integral = float(state["integral"])
+            self.p_ema = float(state["p_ema"])
+            self.cost_ema = float(state["cost_ema"])
+            hist = [float(c) for c in state["cost_history"]][-self.d_delay :]
+            self.cost_history.clear()
+            self.cost_history.extend([hist[0]] * (self.d_delay - len(hist)) + hist)
+        else:
+            self.integral = self._value
+        self._load_window(state)
+
+    def copy(self) -> PIDLagrange:
+        new = PIDLagrange(
+            self.cost_limit,
+            self._value,
+            self.kp,
+            self.ki,
+            self.kd,
+            self.d_delay,
+            self.ema_p,
+            self.ema_d,
+            self.upper_bound,
+            self.window,
+        )
+        new.load_state_dict(self.state_dict())
+        return new
+
+
+Multiplier = Lagrange | PIDLagrange
+
+
+def make_multiplier(
+    kind: str,
+    cost_limit: float,
+    init: float,
+    lr: float = 0.035,
+    pid: tuple[float, float, float] = (0.1, 0.01, 0.01),
+    pid_d_delay: int = 10,
+    pid_ema: tuple[float, float] = (0.95, 0.95),
+    upper_bound: float | None = None,
+    window: int = 0,
+) -> Multiplier:
+    """`kind`: 'adam' or 'sgd' (gradient ascent with that optimiser) or 'pid'."""
+    if kind == "pid":
+        kp, ki, kd = pid
+        return PIDLagrange(
+            cost_limit,
+            init,
+            kp,
+            ki,
+            kd,
+            pid_d_delay,
+            *pid_ema,
+            upper_bound=100.0 if upper_bound is None else upper_bound,
+            window=window,
+        )
+    return Lagrange(
+        cost_limit,
+        init,
+        lr,
+        kind,
+        upper_bound=math.inf if upper_bound is None else upper_bound,
+        window=window,
+    )
