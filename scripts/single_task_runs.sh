@@ -1,0 +1,20 @@
+#!/usr/bin/env bash
+# Issue 12 item 7: single-task safe RL on env1's first task at d = 5, 1M env steps, 3 seeds.
+# Usage: scripts/single_task_runs.sh OUTDIR   (resumes unfinished runs; skips finished ones)
+set -euo pipefail
+out=${1:?output directory}
+cli=${CMAML_ROS:-.venv/bin/cmaml-ros}
+task=$($cli tasks --suite env1 --json | python3 -c 'import json,sys; print(json.load(sys.stdin)["seeds"][0])')
+mkdir -p "$out"
+run() {  # name, then train args
+  local name=$1; shift
+  local dir="$out/$name"
+  if [ -f "$dir/summary.json" ] && grep -q '"finished"' "$dir/summary.json"; then echo "== $name: done"; return; fi
+  if [ -f "$dir/checkpoint.json" ]; then mode=--resume; else mode=--force; fi
+  echo "== $name"
+  $cli train --suite env1 --task "$task" --steps 1000000 --cost-limit 5 "$@" --out "$dir" $mode
+}
+for seed in 0 1 2; do
+  run "trpo-lag-pid-s$seed" --algo trpo-lag --lambda-optimizer pid --cost-window 50 --seed $seed
+  run "cpo-episode-s$seed" --algo cpo --cpo-units episode --seed $seed
+done
