@@ -148,6 +148,8 @@ def cmd_train(args) -> int:
         except ValueError:
             raise CliError(f"--pid must be KP,KI,KD (three numbers), got {args.pid!r}") from None
         extra.update(pid_kp=kp, pid_ki=ki, pid_kd=kd)
+    if args.pid_ema is not None:
+        extra.update(pid_ema_p=args.pid_ema, pid_ema_d=args.pid_ema)
     if args.cost_window is not None:
         extra["cost_window"] = args.cost_window
     if args.cpo_units is not None:
@@ -173,11 +175,11 @@ def cmd_train(args) -> int:
 
 
 def _profile(args):
-    from cmaml_ros.meta.profiles import load_profile
+    from cmaml_ros.meta.profiles import load_profile, parse_overrides
 
     try:
-        return load_profile(args.profile)
-    except ValueError as e:
+        return load_profile(args.profile, **parse_overrides(getattr(args, "set", None)))
+    except (ValueError, TypeError) as e:
         raise CliError(str(e)) from None
 
 
@@ -576,6 +578,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--pid", metavar="KP,KI,KD", help="PID Lagrangian gains (default 0.1,0.01,0.01)")
     p.add_argument(
+        "--pid-ema", type=float, help="PID error and cost EMA factor in [0, 1) (default 0.95)"
+    )
+    p.add_argument(
         "--cost-window", type=int, help="J_c for lambda: mean of the last N episodes (0: the batch)"
     )
     p.add_argument(
@@ -600,6 +605,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="cmaml-trpo-lag | cmaml-cpo | cmaml-trpo-lag-noeta | maml-trpo | pretrain-trpo-lag",
     )
     p.add_argument("--profile", default="smoke", help="smoke | repro | paper | a YAML path")
+    p.add_argument(
+        "--set",
+        action="append",
+        metavar="KEY=VALUE",
+        help="override a profile key (repeatable), e.g. --set outer_lr=0.01 --set meta_multiplier=pid",
+    )
     p.add_argument("--cost-limit", type=float, help="override the profile's d")
     p.add_argument("--workers", type=int, help="override the profile's worker count")
     p.add_argument("--out", required=True)
@@ -622,6 +633,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--algo", default="trpo-lag", help="inner optimiser for fine-tuning")
     p.add_argument("--cost-limit", type=float)
     p.add_argument("--profile", default="smoke")
+    p.add_argument(
+        "--set",
+        action="append",
+        metavar="KEY=VALUE",
+        help="override a profile key (repeatable), e.g. --set outer_lr=0.01 --set meta_multiplier=pid",
+    )
     p.add_argument("--workers", type=int)
     p.add_argument("--out", required=True)
     p.add_argument("--force", action="store_true")

@@ -14,7 +14,10 @@ run() {  # name, then train args
   echo "== $name"
   $cli train --suite env1 --task "$task" --steps 1000000 --cost-limit 5 "$@" --out "$dir" $mode
 }
+# PID gains: OmniSafe's CPPOPID defaults (0.1, 0.01, 0.01, EMA 0.95, window 50) left the cost at
+# ~20 after 1M steps (50 updates; run trpo-lag-pid-s0); the shipped runs use a responsive set.
+PID=(--lambda-optimizer pid --pid 0.5,0.05,0.1 --pid-ema 0.5 --cost-window 20)
 for seed in 0 1 2; do
-  run "trpo-lag-pid-s$seed" --algo trpo-lag --lambda-optimizer pid --cost-window 50 --seed $seed
   run "cpo-episode-s$seed" --algo cpo --cpo-units episode --seed $seed
+  run "trpo-lag-pidfast-s$seed" --algo trpo-lag "${PID[@]}" --seed $seed
 done

@@ -38,7 +38,8 @@ from cmaml_ros.meta.worker import TaskJob, TaskResult, run_serial
 from cmaml_ros.rl import checkpoint
 from cmaml_ros.rl.algos import Agent, RLConfig, agent_from_state, agent_state, make_optimizer
 from cmaml_ros.rl.buffer import Collector
-from cmaml_ros.rl.lagrange import Lagrange
+from cmaml_ros.rl.lagrange import Multiplier, make_multiplier
+from cmaml_ros.rl.nets import CriticPair
 from cmaml_ros.rl.trpo import flat_params, policy_params, set_flat_params
 
 
@@ -68,6 +69,7 @@ ITER_FIELDS = [
     "eta",
     "policy_grad_norm",
     "eta_grad_norm",
+    "meta_critic_ev",  # explained variance of the meta cost critic on fresh meta rollouts
     "seconds",
 ]
 
@@ -84,7 +86,7 @@ def reptile_direction(results: list[TaskResult], theta: torch.Tensor) -> torch.T
     return torch.stack([r.adapted_flat for r in results]).mean(0) - theta
 
 
-def dual_ascent(multiplier: Lagrange, mean_cost: float) -> float:
+def dual_ascent(multiplier: Multiplier, mean_cost: float) -> float:
     """Projected ascent of a multiplier on (mean cost - d): rises above the limit, falls to 0 below."""
     return multiplier.update(mean_cost)
 
@@ -100,6 +102,7 @@ def rollouts_per_task(profile: Profile) -> int:
 
 
 def rl_config_for(profile: Profile, inner_algo: str, cost_limit: float | None = None) -> RLConfig:
+    kp, ki, kd = profile.pid_gains
     cfg = RLConfig(
         algo=inner_algo,
         cost_limit=profile.cost_limit if cost_limit is None else cost_limit,
@@ -107,10 +110,57 @@ def rl_config_for(profile: Profile, inner_algo: str, cost_limit: float | None = 
         steps_per_epoch=profile.steps_per_rollout,
         lambda_init=profile.lambda_init,
         lambda_lr=profile.lambda_lr,
+        lambda_optimizer=profile.inner_multiplier,
+        pid_kp=kp,
+        pid_ki=ki,
+        pid_kd=kd,
+        pid_ema_p=profile.pid_ema,
+        pid_ema_d=profile.pid_ema,
+        cost_window=profile.cost_window,
+        cpo_constraint_units=profile.cpo_constraint_units,
         seed=profile.seed,
     )
     cfg.validate()
     return cfg
+
+
+def meta_multiplier(profile: Profile, cost_limit: float, init: float, lr: float) -> Multiplier:
+    """The meta lambda or eta: ascent at `lr`, or a PID with the profile's meta gains."""
+    return make_multiplier(
+        profile.meta_multiplier,
+        cost_limit,
+        init,
+        lr=lr,
+        pid=profile.meta_pid_gains,
+        pid_ema=(profile.pid_ema, profile.pid_ema),
+    )
+
+
+def fit_meta_cost_critic(
+    critics, optimizer, obs: torch.Tensor, ret_c: torch.Tensor, epochs: int, batch: int, seed
+) -> tuple[float, float]:
+    """Regress the meta cost critic on the meta-policy's own rollouts, pooled over the
+    meta-batch, for `epochs` epochs of minibatch MSE. Returns its explained variance on
+    these rollouts before (fresh data: out of sample) and after the fit."""
+    from cmaml_ros.rl.algos import explained_variance
+
+    def ev() -> float:
+        with torch.no_grad():
+            return explained_variance(critics(obs)[CriticPair.COST], ret_c)
+
+    before = ev()
+    n = obs.shape[0]
+    gen = torch.Generator().manual_seed(int(np.random.RandomState(seed).randint(2**31 - 1)))
+    for _ in range(epochs):
+        perm = torch.randperm(n, generator=gen)
+        for i in range(0, n, batch):
+            idx = perm[i : i + batch]
+            loss = (critics(obs[idx])[CriticPair.COST] - ret_c[idx]).square().mean()
+            optimizer.zero_grad()
+            loss.backward()
+            optimizer.step()
+    optimizer.zero_grad()
+    return before, ev()
 
 
 class MetaTrainer:
@@ -144,9 +194,9 @@ class MetaTrainer:
         )
         self.critic_opt = torch.optim.Adam(self.agent.critics.parameters(), lr=profile.critic_lr)
         lam0 = profile.lambda_init if self.variant.use_cost else 0.0
-        self.lam = Lagrange(self.cfg.cost_limit, lam0, profile.lambda_lr)
+        self.lam = meta_multiplier(profile, self.cfg.cost_limit, lam0, profile.lambda_lr)
         eta0 = profile.eta_init if self.variant.learn_eta else 0.0
-        self.eta = Lagrange(self.cfg.cost_limit, eta0, profile.eta_lr)
+        self.eta = meta_multiplier(profile, self.cfg.cost_limit, eta0, profile.eta_lr)
         self.iteration = 0
         self.env_steps = 0
 
@@ -181,7 +231,8 @@ class MetaTrainer:
         self.critic_opt.load_state_dict(_optim_state(state["critic_opt"]))
         for mult, key in ((self.lam, "lambda"), (self.eta, "eta")):
             s = dict(state[key])
-            s["optimizer"] = _optim_state(s["optimizer"])
+            if "optimizer" in s:
+                s["optimizer"] = _optim_state(s["optimizer"])
             mult.load_state_dict(s)
         self.iteration, self.env_steps = int(state["iteration"]), int(state["env_steps"])
 
@@ -210,6 +261,8 @@ class MetaTrainer:
                 meta_lambda=lam,
                 use_cost=self.variant.use_cost,
                 nthread=1 if self.workers > 1 else None,
+                prefit_critics=p.prefit_critics,
+                meta_critic_data=p.meta_critic_epochs > 0,
             )
             for t, s in zip(tasks, seeds, strict=True)
         ]
@@ -230,14 +283,28 @@ class MetaTrainer:
                 i += n
             self.outer_opt.step()
             self.outer_opt.zero_grad()
-        for prm, g in zip(
-            self.agent.critics.parameters(), mean_critic_gradient(results), strict=True
-        ):
-            full = torch.zeros_like(prm)
-            full[1] = g  # only the cost critic is meta-learnt; each task gets a fresh reward critic
-            prm.grad = full
-        self.critic_opt.step()
-        self.critic_opt.zero_grad()
+        critic_ev = float("nan")
+        if p.meta_critic_epochs > 0:
+            # The paper's meta cost critic: fitted on the meta-policy's own rollouts (each
+            # task's first rollout, before adaptation), pooled over the meta-batch.
+            critic_ev, _ = fit_meta_cost_critic(
+                self.agent.critics,
+                self.critic_opt,
+                torch.cat([r.meta_obs for r in results]),
+                torch.cat([r.meta_ret_c for r in results]),
+                p.meta_critic_epochs,
+                self.cfg.critic_batch,
+                [p.seed, self.iteration, 7],
+            )
+        else:
+            for prm, g in zip(
+                self.agent.critics.parameters(), mean_critic_gradient(results), strict=True
+            ):
+                full = torch.zeros_like(prm)
+                full[1] = g  # only the cost critic is meta-learnt; each task: a fresh reward critic
+                prm.grad = full
+            self.critic_opt.step()
+            self.critic_opt.zero_grad()
         for n, m, v in (r.norm_stats for r in results):
             policy.obs_norm.merge(n, m, v)
         adapted_cost = float(np.mean([r.adapted_cost for r in results]))
@@ -255,6 +322,7 @@ class MetaTrainer:
             "eta": self.eta.value,
             "policy_grad_norm": float(direction.norm()),
             "eta_grad_norm": float(torch.stack([r.eta_grad for r in results]).mean(0).norm()),
+            "meta_critic_ev": critic_ev,
         }
 
     def train(
@@ -364,11 +432,17 @@ def pretrain(
                 t0 = time.perf_counter()
                 rng = np.random.RandomState([profile.seed, epoch])
                 tasks = rng.choice(suite.train, size=n_envs, replace=n_envs > len(suite.train))
+                rollouts = rollouts_per_task(profile)
+                if profile.pretrain_updates_per_epoch == 1:
+                    # as many updates as C-MAML's meta steps: all the epoch's env steps in
+                    # one batch (rollouts x the envs), one update
+                    tasks = np.repeat(tasks, rollouts)
+                    rollouts = 1
                 env = VectorEnv(
-                    profile.suite, n_envs, tasks=list(tasks), goal_lidar=profile.goal_lidar
+                    profile.suite, len(tasks), tasks=list(tasks), goal_lidar=profile.goal_lidar
                 )
                 col = Collector(env, seed=int(rng.randint(2**31 - 1)))
-                for _ in range(rollouts_per_task(profile)):
+                for _ in range(rollouts):
                     batch = col.collect(
                         agent.policy,
                         agent.critics,

@@ -20,7 +20,7 @@ from tqdm import tqdm
 from cmaml_ros.env import suite_config, task_suite
 from cmaml_ros.meta.backends import make_pool
 from cmaml_ros.meta.profiles import Profile
-from cmaml_ros.meta.worker import task_env
+from cmaml_ros.meta.worker import prefit_critics, task_env
 from cmaml_ros.rl import checkpoint
 from cmaml_ros.rl.algos import Agent, RLConfig, agent_from_state, make_optimizer
 from cmaml_ros.rl.buffer import Collector
@@ -44,6 +44,7 @@ class FinetuneJob:
     steps_per_env: int
     nthread: int | None = 1
     critic_init: dict | None = None  # rl.offline critic state: the initial cost critic
+    prefit_critics: bool = False  # fit both critics on the first rollout before step 1
 
 
 def load_init(init: str) -> tuple[str, dict | None]:
@@ -91,6 +92,8 @@ def run_finetune(job: FinetuneJob) -> list[dict]:
             }
         )
         if step < job.steps:
+            if step == 0 and job.prefit_critics:
+                prefit_critics(opt, agent, batch, cfg)
             opt.update(agent, batch)
     env.close()
     return rows
@@ -156,6 +159,7 @@ def finetune(
             profile.steps_per_env,
             1 if workers > 1 else None,
             critic,
+            profile.prefit_critics,
         )
         for t in task_ids
         for s in range(seeds)

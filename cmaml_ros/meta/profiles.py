@@ -35,17 +35,49 @@ class Profile:
     finetune_tasks: int  # 0 = every held-out task, else the first n
     workers: int  # parallel task workers
     seed: int
+    # --- issue 12 (defaults keep the behaviour before it) -----------------------------------
+    # Multipliers: "adam" (gradient ascent at lambda_lr / eta_lr) or "pid" (rl/lagrange.py).
+    inner_multiplier: str = "adam"  # lambda in the inner loop and in fine-tuning
+    meta_multiplier: str = "adam"  # the meta lambda and eta
+    pid_gains: tuple[float, float, float] = (0.1, 0.01, 0.01)  # inner / fine-tuning Kp, Ki, Kd
+    meta_pid_gains: tuple[float, float, float] = (0.1, 0.01, 0.01)  # meta lambda and eta
+    pid_ema: float = 0.95  # the PID's error and cost EMAs (OmniSafe: 0.95)
+    cost_window: int = 0  # inner / fine-tuning J_c: last n episodes (0: the batch)
+    # The meta cost critic: epochs of regression per meta-iteration on the meta-policy's own
+    # rollouts, pooled over the meta-batch (the paper); 0: one first-order gradient step on
+    # the adapted policies' rollouts (before issue 12).
+    meta_critic_epochs: int = 0
+    prefit_critics: bool = False  # fit both critics on the first rollout before any step
+    pretrain_updates_per_epoch: int = 0  # 0: one per rollout (as many env steps as C-MAML)
+    cpo_constraint_units: str = "per-step"  # or "episode" (OmniSafe 0.5)
 
     @property
     def steps_per_rollout(self) -> int:
         return self.num_envs * self.steps_per_env
 
     def to_dict(self) -> dict:
-        return dataclasses.asdict(self)
+        d = dataclasses.asdict(self)
+        for k in ("pid_gains", "meta_pid_gains"):
+            d[k] = list(d[k])
+        return d
 
 
 def available() -> list[str]:
     return sorted(p.stem for p in PROFILE_DIR.glob("*.yaml"))
+
+
+def parse_overrides(items: list[str] | None) -> dict:
+    """`KEY=VALUE` strings (values in YAML: 0.01, true, [0.1, 0.05, 0.0]) as a dict."""
+    out = {}
+    for item in items or []:
+        key, sep, raw = item.partition("=")
+        if not sep or not key:
+            raise ValueError(f"--set needs KEY=VALUE, got {item!r}")
+        try:
+            out[key.strip()] = yaml.safe_load(raw)
+        except yaml.YAMLError as e:
+            raise ValueError(f"--set {key}: {raw!r} is not a value: {e}") from None
+    return out
 
 
 def load_profile(name_or_path: str | Path, **overrides) -> Profile:
@@ -65,11 +97,26 @@ def load_profile(name_or_path: str | Path, **overrides) -> Profile:
         k: (v["value"] if isinstance(v, dict) and "value" in v else v) for k, v in raw.items()
     }
     values.update(overrides)
-    names = {f.name for f in dataclasses.fields(Profile)}
-    unknown, missing = sorted(set(values) - names), sorted(names - set(values))
+    fields = dataclasses.fields(Profile)
+    names = {f.name for f in fields}
+    required = {f.name for f in fields if f.default is dataclasses.MISSING}
+    unknown, missing = sorted(set(values) - names), sorted(required - set(values))
     if unknown or missing:
         raise ValueError(f"profile {path}: unknown keys {unknown}, missing keys {missing}")
+    for k in ("pid_gains", "meta_pid_gains"):
+        if k in values:
+            g = values[k]
+            if not isinstance(g, list | tuple) or len(g) != 3:
+                raise ValueError(f"profile {path}: {k} must be [kp, ki, kd], got {g!r}")
+            values[k] = tuple(float(x) for x in g)
     prof = Profile(**values)
+    for k in ("inner_multiplier", "meta_multiplier"):
+        if getattr(prof, k) not in ("adam", "sgd", "pid"):
+            raise ValueError(f"profile {path}: {k} must be adam, sgd or pid")
+    for k in ("meta_critic_epochs", "cost_window", "pretrain_updates_per_epoch"):
+        v = getattr(prof, k)
+        if not isinstance(v, int) or isinstance(v, bool) or v < 0:
+            raise ValueError(f"profile {path}: {k} must be an int >= 0, got {v!r}")
     for f in (
         "meta_iterations",
         "meta_batch",

@@ -36,6 +36,8 @@ class TaskJob:
     meta_lambda: float  # lambda in the outer Lagrangian (0 for MAML-TRPO)
     use_cost: bool  # False: reward-only meta-gradient (MAML-TRPO)
     nthread: int | None = 1
+    prefit_critics: bool = False  # fit both critics on the first rollout before the first step
+    meta_critic_data: bool = False  # return the meta-policy's rollout for the meta cost critic
 
 
 @dataclass
@@ -53,6 +55,8 @@ class TaskResult:
     adapted_return: float  # ... and of the adapted policy (fresh rollouts)
     adapted_cost: float
     inner: list[dict] = field(default_factory=list)
+    meta_obs: torch.Tensor | None = None  # the meta-policy's rollout: normalised observations
+    meta_ret_c: torch.Tensor | None = None  # ... and its cost value targets
 
 
 def lagrangian_policy_gradient(
@@ -89,6 +93,14 @@ def task_env(job) -> VectorEnv:
     )
 
 
+def prefit_critics(optimizer, agent, batch: Batch, cfg: RLConfig) -> None:
+    """Fit both critics on `batch` (the usual critic epochs), then recompute its advantages
+    with them: the first policy step of a task then learns from a fitted reward critic
+    instead of a freshly initialised one (issue 12)."""
+    optimizer._fit_critics(agent, batch)
+    batch.refresh_advantages(agent.critics, cfg.gamma, cfg.lam, cfg.lam_c)
+
+
 def run_task(job: TaskJob, env=None) -> TaskResult:
     """One task's inner loop. `env`: a VectorEnv-like env already on the task (e.g. sims
     over ROS, `ros_meta.RosTaskPool`); by default one is built from the job and closed."""
@@ -106,6 +118,10 @@ def run_task(job: TaskJob, env=None) -> TaskResult:
     )
     eta_grad = meta_cost_gradient(agent.policy, first)
     norm_stats = agent.policy.obs_norm.batch_stats(first.raw_obs)
+    meta_obs = first.obs_norm if job.meta_critic_data else None
+    meta_ret_c = first.ret_c.clone() if job.meta_critic_data else None
+    if job.prefit_critics:
+        prefit_critics(optimizer, agent, first, cfg)
     inner = []
     batch = first
     for k in range(job.inner_steps):
@@ -138,6 +154,8 @@ def run_task(job: TaskJob, env=None) -> TaskResult:
         adapted_return=post.mean_episode_return,
         adapted_cost=post.mean_episode_cost,
         inner=inner,
+        meta_obs=meta_obs,
+        meta_ret_c=meta_ret_c,
     )
 
 

@@ -36,6 +36,16 @@ class Batch:
     cost_rate: float  # mean cost per step over the epoch
     max_episode_steps: int
     timing: dict = field(default_factory=dict)
+    gae_inputs: _GaeInputs | None = None  # what `refresh_advantages` recomputes from
+
+    def refresh_advantages(self, critics: CriticPair, gamma: float, lam: float, lam_c: float):
+        """Recompute advantages and value targets with other critics (e.g. critics fitted on
+        this very batch before the first policy step of a task)."""
+        if self.gae_inputs is None:
+            raise ValueError("this batch keeps no GAE inputs")
+        self.adv_r, self.adv_c, self.ret_r, self.ret_c = self.gae_inputs.advantages(
+            critics, gamma, lam, lam_c
+        )
 
     @property
     def n(self) -> int:
@@ -59,6 +69,44 @@ class Batch:
             if len(self.episode_lengths)
             else float(self.max_episode_steps)
         )
+
+
+@dataclass
+class _GaeInputs:
+    """A rollout's (T, B) arrays, kept so advantages can be recomputed with other critics."""
+
+    obs_n: torch.Tensor  # (T, B, obs_dim)
+    last_obs_n: torch.Tensor  # (B, obs_dim): the observations after the last step
+    trunc_at: list[tuple[int, int]]  # (t, env) of truncated (not terminated) episode ends
+    trunc_obs_n: torch.Tensor | None  # their final observations
+    rew: np.ndarray
+    cost: np.ndarray
+    done: np.ndarray
+
+    def advantages(self, critics: CriticPair, gamma: float, lam: float, lam_c: float):
+        """GAE for reward (standardised) and cost (centred), bootstrapping truncated episodes
+        from the value of their final observation; flat float32 tensors."""
+        t_len, b, obs_dim = self.obs_n.shape
+        done = self.done
+        with torch.no_grad():
+            v = critics(self.obs_n.reshape(-1, obs_dim)).reshape(2, t_len, b).numpy()
+            v_r, v_c = v[0], v[1]
+            last = critics(self.last_obs_n).numpy()
+            next_r = np.concatenate([v_r[1:], last[0][None]], axis=0) * (1.0 - done)
+            next_c = np.concatenate([v_c[1:], last[1][None]], axis=0) * (1.0 - done)
+            if self.trunc_at:
+                fr, fc = critics(self.trunc_obs_n).numpy()
+                for k, (t, i) in enumerate(self.trunc_at):
+                    next_r[t, i], next_c[t, i] = fr[k], fc[k]
+        adv_r, ret_r = gae(self.rew, v_r, next_r, done, gamma, lam)
+        adv_c, ret_c = gae(self.cost, v_c, next_c, done, gamma, lam_c)
+        adv_r = (adv_r - adv_r.mean()) / (adv_r.std() + 1e-8)
+        adv_c = adv_c - adv_c.mean()
+
+        def flat_t(x):
+            return torch.as_tensor(x.reshape(-1), dtype=torch.float32)
+
+        return flat_t(adv_r), flat_t(adv_c), flat_t(ret_r), flat_t(ret_c)
 
 
 def gae(
@@ -166,36 +214,29 @@ class Collector:
         self.total_steps += t_len * b
 
         t0 = time.perf_counter()
-        with torch.no_grad():
-            v = critics(obs_n.reshape(-1, obs_dim)).reshape(2, t_len, b).numpy()
-            v_r, v_c = v[0], v[1]
-            last = critics(policy.obs_norm(torch.as_tensor(obs, dtype=torch.float32))).numpy()
-            next_r = np.concatenate([v_r[1:], last[0][None]], axis=0)
-            next_c = np.concatenate([v_c[1:], last[1][None]], axis=0)
-            next_r = next_r * (1.0 - done)
-            next_c = next_c * (1.0 - done)
-            if trunc_at:
-                fo = policy.obs_norm(torch.as_tensor(np.stack(trunc_obs), dtype=torch.float32))
-                fr, fc = critics(fo).numpy()
-                for k, (t, i) in enumerate(trunc_at):
-                    next_r[t, i], next_c[t, i] = fr[k], fc[k]
-        adv_r, ret_r = gae(rew, v_r, next_r, done, gamma, lam)
-        adv_c, ret_c = gae(cost, v_c, next_c, done, gamma, lam_c)
-        adv_r = (adv_r - adv_r.mean()) / (adv_r.std() + 1e-8)
-        adv_c = adv_c - adv_c.mean()
+        inputs = _GaeInputs(
+            obs_n=obs_n,
+            last_obs_n=policy.obs_norm(torch.as_tensor(obs, dtype=torch.float32)),
+            trunc_at=trunc_at,
+            trunc_obs_n=(
+                policy.obs_norm(torch.as_tensor(np.stack(trunc_obs), dtype=torch.float32))
+                if trunc_at
+                else None
+            ),
+            rew=rew,
+            cost=cost,
+            done=done,
+        )
+        adv_r, adv_c, ret_r, ret_c = inputs.advantages(critics, gamma, lam, lam_c)
         t_gae = time.perf_counter() - t0
-
-        def flat_t(x):
-            return torch.as_tensor(x.reshape(-1), dtype=torch.float32)
-
         return Batch(
             obs_norm=obs_n.reshape(-1, obs_dim),
             act=acts.reshape(-1, 2),
             logp=logps.reshape(-1),
-            adv_r=flat_t(adv_r),
-            adv_c=flat_t(adv_c),
-            ret_r=flat_t(ret_r),
-            ret_c=flat_t(ret_c),
+            adv_r=adv_r,
+            adv_c=adv_c,
+            ret_r=ret_r,
+            ret_c=ret_c,
             raw_obs=torch.as_tensor(raw.reshape(-1, obs_dim)),
             episode_returns=np.asarray(ep_r, dtype=np.float64),
             episode_costs=np.asarray(ep_c, dtype=np.float64),
@@ -203,4 +244,5 @@ class Collector:
             cost_rate=float(cost.mean()),
             max_episode_steps=env.cfg.max_episode_steps,
             timing={"rollout_env_s": t_env, "rollout_policy_s": t_policy, "gae_s": t_gae},
+            gae_inputs=inputs,
         )
