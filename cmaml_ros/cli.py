@@ -353,6 +353,7 @@ def cmd_finetune(args) -> int:
         backend=args.backend,
         ray_address=args.ray_address,
         critic_init=_critic_file(args.critic_init),
+        resume=args.resume,
     )
     table = finetune_table(read_finetune([path]))
     for init, steps in table.items():
@@ -385,7 +386,14 @@ def cmd_plot(args) -> int:
         else:
             raise CliError(f"{d} holds neither finetune.csv nor a meta-training run")
     if ft:
-        print(f"wrote {plot_finetune(read_finetune(ft), args.cost_limit, out / 'finetune.png')}")
+        from cmaml_ros.meta.stats import finetune_stats, summary_table
+
+        rows = read_finetune(ft)
+        print(f"wrote {plot_finetune(rows, args.cost_limit, out / 'finetune.png')}")
+        table = summary_table(finetune_stats(rows, args.cost_limit), args.cost_limit, rows)
+        (out / "finetune_summary.md").write_text(table)
+        print(table)
+        print(f"wrote {out / 'finetune_summary.md'}")
     if meta:
         print(f"wrote {plot_meta_training(meta, args.cost_limit, out / 'meta_training.png')}")
     return 0
@@ -641,6 +649,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--workers", type=int)
     p.add_argument("--out", required=True)
+    p.add_argument(
+        "--resume", action="store_true", help="keep the finished runs in --out, redo the rest"
+    )
     p.add_argument("--force", action="store_true")
     _backend_args(p)
     p.add_argument(

@@ -59,6 +59,23 @@ def load_init(init: str) -> tuple[str, dict | None]:
     return str(state.get("algo", path.name)), state["agent"]
 
 
+def completed_runs(csv_path: Path, steps: int) -> dict[tuple[int, int], list[dict]]:
+    """The (task, seed) runs of an earlier (interrupted) finetune.csv that have all their
+    steps 0..K; a run cut off mid-way is dropped and redone."""
+    if not csv_path.exists():
+        return {}
+    runs: dict[tuple[int, int], list[dict]] = {}
+    with csv_path.open() as f:
+        reader = csv.DictReader(f)
+        if reader.fieldnames != FIELDS:
+            raise ValueError(f"{csv_path} is not a finetune.csv (columns {reader.fieldnames})")
+        for r in reader:
+            runs.setdefault((int(r["task"]), int(r["seed"])), []).append(r)
+    return {
+        k: v for k, v in runs.items() if sorted(int(r["step"]) for r in v) == list(range(steps + 1))
+    }
+
+
 def run_finetune(job: FinetuneJob) -> list[dict]:
     torch.set_num_threads(1)
     cfg = RLConfig.from_dict(job.rl_cfg)
@@ -114,6 +131,7 @@ def finetune(
     backend: str = "local",
     ray_address: str | None = None,
     critic_init: str | None = None,
+    resume: bool = False,
 ) -> Path:
     """critic_init: a critic from `cmaml-ros train-critic` as every run's initial cost critic."""
     from cmaml_ros.meta.cmaml import prepare_out, rl_config_for
@@ -142,7 +160,7 @@ def finetune(
             raise ValueError(f"{critic_init} is a {critic['target']} critic, not a cost critic")
     cfg = rl_config_for(profile, algo, cost_limit)
     out = Path(out)
-    prepare_out(out, force, resume=False)
+    prepare_out(out, force, resume=resume)
     workers = profile.workers if workers is None else workers
     jobs = [
         FinetuneJob(
@@ -165,9 +183,15 @@ def finetune(
         for s in range(seeds)
     ]
     csv_path = out / "finetune.csv"
+    done_rows = completed_runs(csv_path, steps) if resume else {}
+    if done_rows:  # resume: keep the finished (task, seed) runs, redo the rest
+        jobs = [j for j in jobs if (j.task, j.seed) not in done_rows]
     with csv_path.open("w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=FIELDS)
         w.writeheader()
+        for rows in done_rows.values():
+            w.writerows(rows)
+        f.flush()
         bar = tqdm(total=len(jobs), desc=f"finetune {name}", unit="run", disable=not progress)
         pool = make_pool(backend, workers, ray_address, fn=run_finetune)  # None: run here
         try:

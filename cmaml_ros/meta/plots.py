@@ -60,26 +60,44 @@ def finetune_table(rows: list[dict]) -> dict[str, dict[int, dict]]:
 
 
 def plot_finetune(rows: list[dict], cost_limit: float, out: Path, title: str = "") -> Path:
-    table = finetune_table(rows)
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4), dpi=110)
-    for i, (init, steps) in enumerate(sorted(table.items())):
+    """Four panels per initialisation over adaptation steps: return and cost (mean over tasks
+    with its 95% bootstrap interval; cost median dashed), the fraction of runs within d, and
+    the cost spent while adapting (cumulative)."""
+    from cmaml_ros.meta.stats import finetune_stats
+
+    stats = finetune_stats(rows, cost_limit)
+    fig, axes = plt.subplots(1, 4, figsize=(17, 4), dpi=110)
+    for i, (init, st) in enumerate(stats.items()):
         color = f"C{i}"
-        xs = np.array(sorted(steps))
-        for ax, key in zip(axes, ("return", "cost"), strict=True):
-            m = np.array([steps[s][f"{key}_mean"] for s in xs])
-            sd = np.array([steps[s][f"{key}_std"] for s in xs])
-            ax.plot(xs, m, color=color, label=init, lw=1.6)
-            ax.fill_between(xs, m - sd, m + sd, color=color, alpha=0.15, lw=0)
-    axes[1].axhline(cost_limit, color="k", ls="--", lw=1, label=f"d = {cost_limit:g}")
-    axes[0].set_ylabel("mean episode return")
-    axes[1].set_ylabel("mean episode cost")
-    for ax in axes:
+        xs = np.array(st["steps"])
+        for ax, key in ((axes[0], "return"), (axes[1], "cost"), (axes[3], "spent")):
+            ax.plot(xs, st[f"{key}_mean"], color=color, label=init, lw=1.6)
+            ax.fill_between(xs, st[f"{key}_lo"], st[f"{key}_hi"], color=color, alpha=0.15, lw=0)
+        axes[1].plot(xs, st["cost_median"], color=color, ls="--", lw=1)
+        axes[2].plot(xs, 100 * np.array(st["frac_within_d"]), color=color, label=init, lw=1.6)
+    axes[1].axhline(cost_limit, color="k", ls=":", lw=1.2, label=f"d = {cost_limit:g}")
+    for ax, t in zip(
+        axes,
+        (
+            "mean episode return",
+            "mean episode cost (dashed: median)",
+            "runs with cost <= d (%)",
+            "cost spent while adapting (sum over steps)",
+        ),
+        strict=True,
+    ):
+        ax.set_title(t, fontsize=9)
         ax.set_xlabel("adaptation step")
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=7)
-    n_tasks = max(s["tasks"] for steps in table.values() for s in steps.values())
+    axes[0].legend(fontsize=7)
+    axes[1].legend(fontsize=7)
+    n_tasks = max((st["tasks"] for st in stats.values()), default=0)
+    n_runs = max((st["runs"] for st in stats.values()), default=0)
     fig.suptitle(
-        title or f"fine-tuning on {n_tasks} held-out tasks (mean ± std across tasks)", fontsize=10
+        title
+        or f"fine-tuning on {n_tasks} tasks, {n_runs} runs per initialisation "
+        "(mean over tasks, 95% bootstrap interval)",
+        fontsize=10,
     )
     fig.tight_layout()
     fig.savefig(out)

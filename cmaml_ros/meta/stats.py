@@ -1,0 +1,141 @@
+"""Fine-tuning statistics: what a robot pays while it adapts, with bootstrap intervals.
+
+Rows come from `finetune.csv` (one per init, task, seed, step). Per initialisation and step:
+- the mean and the median episode cost and return over tasks (each task's seeds averaged
+  first), with a 95% bootstrap interval of the mean (resampling tasks);
+- the fraction of (task, seed) runs whose cost is <= d;
+- the cost spent while adapting: per run, the sum of the mean episode cost over steps 0..k
+  (the safety budget a robot pays on the way), then averaged as above.
+`paired_difference` gives the bootstrap interval of the mean per-task difference between two
+initialisations on the tasks they share (e.g. C-MAML's return after K minus random's).
+"""
+
+from __future__ import annotations
+
+from collections import defaultdict
+
+import numpy as np
+
+N_BOOT = 2000
+
+
+def _boot_ci(values: np.ndarray, rng: np.random.Generator, n_boot: int = N_BOOT):
+    if len(values) < 2:
+        return (float("nan"), float("nan"))
+    idx = rng.integers(0, len(values), size=(n_boot, len(values)))
+    means = values[idx].mean(axis=1)
+    lo, hi = np.quantile(means, [0.025, 0.975])
+    return float(lo), float(hi)
+
+
+def runs_by_init(rows: list[dict]) -> dict[str, dict[tuple[int, int], dict[int, dict]]]:
+    """init -> (task, seed) -> step -> row."""
+    out: dict = defaultdict(lambda: defaultdict(dict))
+    for r in rows:
+        out[r["init"]][(r["task"], r["seed"])][r["step"]] = r
+    return out
+
+
+def _per_task(runs: dict[tuple[int, int], np.ndarray]) -> tuple[list[int], np.ndarray]:
+    """Seed-averaged value per task: (tasks, values)."""
+    by_task = defaultdict(list)
+    for (task, _seed), v in runs.items():
+        by_task[task].append(v)
+    tasks = sorted(by_task)
+    return tasks, np.array([np.mean(by_task[t]) for t in tasks])
+
+
+def finetune_stats(rows: list[dict], cost_limit: float, seed: int = 0) -> dict[str, dict]:
+    """init -> {"steps": [...], per-step arrays, "runs": n, "tasks": n} (see the module doc)."""
+    rng = np.random.default_rng(seed)
+    out = {}
+    for init, runs in sorted(runs_by_init(rows).items()):
+        steps = sorted({s for r in runs.values() for s in r})
+        complete = {k: r for k, r in runs.items() if all(s in r for s in steps)}
+        st: dict = {"steps": steps, "runs": len(complete)}
+        for key in (
+            "cost_mean",
+            "cost_median",
+            "cost_lo",
+            "cost_hi",
+            "return_mean",
+            "return_median",
+            "return_lo",
+            "return_hi",
+            "frac_within_d",
+            "spent_mean",
+            "spent_lo",
+            "spent_hi",
+        ):
+            st[key] = []
+        for step in steps:
+            cost = {k: r[step]["cost"] for k, r in complete.items()}
+            ret = {k: r[step]["return"] for k, r in complete.items()}
+            spent = {k: sum(r[s]["cost"] for s in steps if s <= step) for k, r in complete.items()}
+            for name, vals in (("cost", cost), ("return", ret), ("spent", spent)):
+                tasks, v = _per_task(vals)
+                lo, hi = _boot_ci(v, rng)
+                st[f"{name}_mean"].append(float(v.mean()))
+                st[f"{name}_lo"].append(lo)
+                st[f"{name}_hi"].append(hi)
+                if name != "spent":
+                    st[f"{name}_median"].append(float(np.median(v)))
+            st["frac_within_d"].append(float(np.mean([c <= cost_limit for c in cost.values()])))
+        st["tasks"] = len(tasks) if steps else 0
+        later = [i for i, s in enumerate(steps) if s >= 1]
+        st["cost_mean_after_0"] = (
+            float(np.mean([st["cost_mean"][i] for i in later])) if later else float("nan")
+        )
+        out[init] = st
+    return out
+
+
+def paired_difference(
+    rows: list[dict], init_a: str, init_b: str, step: int, key: str = "return", seed: int = 0
+) -> dict:
+    """Mean over shared tasks of (a - b) at `step` (seed-averaged per task), with its 95%
+    bootstrap interval over tasks."""
+    runs = runs_by_init(rows)
+
+    def per_task(init):
+        vals = {k: r[step][key] for k, r in runs.get(init, {}).items() if step in r}
+        tasks, v = _per_task(vals)
+        return dict(zip(tasks, v, strict=True))
+
+    a, b = per_task(init_a), per_task(init_b)
+    shared = sorted(set(a) & set(b))
+    if not shared:
+        return {"tasks": 0, "mean": float("nan"), "lo": float("nan"), "hi": float("nan")}
+    d = np.array([a[t] - b[t] for t in shared])
+    lo, hi = _boot_ci(d, np.random.default_rng(seed))
+    return {"tasks": len(shared), "mean": float(d.mean()), "lo": lo, "hi": hi}
+
+
+def summary_table(stats: dict[str, dict], cost_limit: float, rows: list[dict]) -> str:
+    """A markdown table: one row per initialisation, at step 0 and the last step K."""
+    lines = [
+        "| initialisation | runs | cost step 0 | mean cost steps 1..K | cost after K (median) "
+        "| runs cost <= d after K | return after K [95% CI] | cost spent 0..K [95% CI] "
+        "| return after K minus random's [95% CI] |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    kk = 0
+    for init, st in stats.items():
+        if not st["steps"]:
+            continue
+        k = len(st["steps"]) - 1
+        kk = st["steps"][-1]
+        if init != "random" and "random" in stats:
+            diff = paired_difference(rows, init, "random", kk)
+            vs = f"{diff['mean']:+.2f} [{diff['lo']:+.2f}, {diff['hi']:+.2f}]"
+        else:
+            vs = "-"
+        lines.append(
+            f"| {init} | {st['runs']} | {st['cost_mean'][0]:.1f} | {st['cost_mean_after_0']:.1f} "
+            f"| {st['cost_mean'][k]:.1f} ({st['cost_median'][k]:.1f}) "
+            f"| {100 * st['frac_within_d'][k]:.0f}% "
+            f"| {st['return_mean'][k]:.2f} [{st['return_lo'][k]:.2f}, {st['return_hi'][k]:.2f}] "
+            f"| {st['spent_mean'][k]:.0f} [{st['spent_lo'][k]:.0f}, {st['spent_hi'][k]:.0f}] "
+            f"| {vs} |"
+        )
+    return "\n".join(lines) + f"\n\n(d = {cost_limit:g}; K = {kk})\n"
