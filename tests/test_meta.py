@@ -248,3 +248,102 @@ def test_bad_meta_arguments_are_clean_errors(tmp_path):
     assert r.returncode == 2 and "unknown profile 'huge'" in r.stderr
     r = cli("finetune", "--init", str(tmp_path / "nowhere"), "--out", str(tmp_path / "y"))
     assert r.returncode == 2 and "does not exist" in r.stderr
+
+
+# --- issue 12: the meta cost critic, critic prefit, fine-tuning resume and statistics -------
+def test_meta_cost_critic_fit_raises_its_explained_variance_on_pooled_rollouts():
+    from cmaml_ros.meta.cmaml import fit_meta_cost_critic
+
+    torch.manual_seed(0)
+    agent = Agent(8, 2, RLConfig())
+    obs = torch.randn(2000, 8)
+    ret_c = 3.0 * torch.tanh(obs[:, 0]) + obs[:, 1] ** 2  # a learnable cost-to-go
+    opt = torch.optim.Adam(agent.critics.parameters(), lr=3e-3)
+    reward_before = [p[CriticPair.REWARD].clone() for p in agent.critics.parameters()]
+    ev0, ev1 = fit_meta_cost_critic(agent.critics, opt, obs, ret_c, 20, 128, [0, 1])
+    assert ev0 < 0.1 and ev1 > 0.8, (ev0, ev1)
+    for p, before in zip(agent.critics.parameters(), reward_before, strict=True):
+        assert torch.equal(p[CriticPair.REWARD], before), "the reward critic is not touched"
+
+
+def test_prefit_critics_makes_the_first_step_learn_from_a_fitted_reward_critic():
+    from cmaml_ros.env import VectorEnv, task_suite
+    from cmaml_ros.meta.worker import prefit_critics
+    from cmaml_ros.rl.buffer import Collector
+
+    env = VectorEnv("env1", 4, tasks=[task_suite("env1").train[0]] * 4)
+    cfg = RLConfig(num_envs=4, steps_per_epoch=2000, critic_iters=20)
+    agent = Agent(env.single_observation_space.shape[0], 2, cfg)
+    batch = Collector(env, seed=3).collect(agent.policy, agent.critics, 500)
+    env.close()
+    adv_fresh = batch.adv_r.clone()
+    ev = lambda: float(  # noqa: E731
+        1
+        - torch.var(batch.ret_r - agent.critics(batch.obs_norm)[0].detach())
+        / torch.var(batch.ret_r)
+    )
+    before = ev()
+    prefit_critics(make_optimizer("trpo-lag", cfg), agent, batch, cfg)
+    assert ev() > 0.0 > before, (before, ev())  # from worse than a constant to better
+    assert not torch.allclose(batch.adv_r, adv_fresh), "advantages recomputed"
+    assert abs(float(batch.adv_r.mean())) < 1e-5 and float(batch.adv_r.std()) == pytest.approx(
+        1, abs=1e-3
+    )
+
+
+def _ft_rows(init, tasks, seeds, steps, cost, ret):
+    return [
+        {"init": init, "task": t, "seed": s, "step": k, "return": ret(t, s, k),
+         "cost": cost(t, s, k), "lambda": 0.0}
+        for t in tasks for s in range(seeds) for k in range(steps + 1)
+    ]  # fmt: skip
+
+
+def test_finetune_stats_match_hand_computed_values():
+    from cmaml_ros.meta.stats import finetune_stats, paired_difference
+
+    rows = _ft_rows("a", [1, 2], 2, 2, lambda t, s, k: 10.0 * t - 4 * k + s, lambda t, s, k: k)
+    rows += _ft_rows("random", [1, 2], 2, 2, lambda t, s, k: 20.0, lambda t, s, k: 0.5 * k)
+    st = finetune_stats(rows, cost_limit=5.0)["a"]
+    # task 1: seeds 0, 1 -> costs 10-4k+{0,1}: mean 10.5-4k; task 2: 20.5-4k
+    assert st["cost_mean"] == pytest.approx([15.5, 11.5, 7.5])
+    assert st["cost_median"] == pytest.approx([15.5, 11.5, 7.5])
+    assert st["frac_within_d"] == [0.0, 0.0, 0.5]  # runs at step 2: 2, 3, 12, 13
+    assert st["spent_mean"] == pytest.approx([15.5, 27.0, 34.5])
+    assert st["cost_mean_after_0"] == pytest.approx(9.5)
+    assert st["cost_lo"][0] <= 15.5 <= st["cost_hi"][0]
+    d = paired_difference(rows, "a", "random", 2)
+    assert d["tasks"] == 2 and d["mean"] == pytest.approx(1.0) and d["lo"] == d["hi"] == 1.0
+
+
+def test_an_interrupted_finetune_resumes_keeping_only_whole_runs(tmp_path):
+    import csv
+
+    from cmaml_ros.meta.finetune import FIELDS, completed_runs
+
+    path = tmp_path / "finetune.csv"
+    rows = _ft_rows("a", [5, 6], 1, 2, lambda t, s, k: 1.0, lambda t, s, k: 0.0)[:-1]
+    with path.open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=FIELDS)
+        w.writeheader()
+        w.writerows(rows)  # task 6 lacks its last step: cut off
+    assert list(completed_runs(path, 2)) == [(5, 0)]
+    (tmp_path / "other.csv").write_text("a,b\n1,2\n")
+    with pytest.raises(ValueError, match="not a finetune.csv"):
+        completed_runs(tmp_path / "other.csv", 2)
+
+
+def test_profile_overrides_are_typed_and_checked():
+    from cmaml_ros.meta.profiles import parse_overrides
+
+    prof = load_profile(
+        "smoke",
+        **parse_overrides(["outer_lr=0.01", "meta_pid_gains=[1, 0.1, 0]", "prefit_critics=true"]),
+    )
+    assert prof.outer_lr == 0.01 and prof.meta_pid_gains == (1.0, 0.1, 0.0) and prof.prefit_critics
+    with pytest.raises(ValueError, match="unknown keys"):
+        load_profile("smoke", **parse_overrides(["outer_rate=0.01"]))
+    with pytest.raises(ValueError, match="meta_multiplier"):
+        load_profile("smoke", meta_multiplier="rmsprop")
+    with pytest.raises(ValueError, match="KEY=VALUE"):
+        parse_overrides(["outer_lr"])
