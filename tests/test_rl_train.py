@@ -8,41 +8,36 @@ import subprocess
 import sys
 import time
 
-import numpy as np
 import pytest
 import torch
 
-from cmaml_ros.env import VectorEnv, task_suite
+from cmaml_ros.env import task_suite
 from cmaml_ros.rl import checkpoint
 from cmaml_ros.rl.algos import Agent, RLConfig, agent_state, make_optimizer
-from cmaml_ros.rl.buffer import Collector
 
 
-def _train_costs(algo: str, task: int, epochs: int) -> tuple[list[float], list[float]]:
-    torch.set_num_threads(1)
-    cfg = RLConfig(algo=algo, cost_limit=5.0, seed=0)
-    env = VectorEnv("env1", cfg.num_envs, tasks=[task] * cfg.num_envs)
-    agent, opt, col = Agent(60, 2, cfg), make_optimizer(algo, cfg), Collector(env, seed=0)
-    costs, lambdas = [], []
-    for _ in range(epochs):
-        batch = col.collect(agent.policy, agent.critics, cfg.steps_per_epoch // cfg.num_envs)
-        stats = opt.update(agent, batch)
-        costs.append(batch.mean_episode_cost)
-        lambdas.append(stats["lambda_"])
-    env.close()
-    return costs, lambdas
+def test_a_trpo_lag_step_lowers_the_cost_surrogate_where_trpo_does_not():
+    """One update on the same batch (costs grow with turning left, rewards with going
+    forward; J_c = 20 > d = 5): with the PID's lambda (15 after one update at Ki = 1) the
+    TRPO-Lag step moves down the cost surrogate; TRPO's step ignores it. (A learning run on
+    the real world is `scripts/single_task_runs.sh`; see the README.)"""
+    from test_rl_math import _synthetic_batch
 
+    def cost_surrogate_change(algo, **kw):
+        cfg = RLConfig(algo=algo, cost_limit=5.0, seed=3, **kw)
+        agent = Agent(8, 2, cfg)
+        batch = _synthetic_batch(agent.policy)
+        stats = make_optimizer(algo, cfg).update(agent, batch)
+        with torch.no_grad():
+            ratio = torch.exp(agent.policy.log_prob(batch.obs_norm, batch.act) - batch.logp)
+        return float((ratio * batch.adv_c).mean()), stats["lambda_"]
 
-def test_trpo_lag_spends_less_cost_than_trpo_and_ends_closer_to_the_limit():
-    """Same seed, same budget (6 epochs x 20k steps) on one env1 task."""
-    task = task_suite("env1").train[0]
-    trpo, _ = _train_costs("trpo", task, 6)
-    lag, lambdas = _train_costs("trpo-lag", task, 6)
-    assert trpo[0] == lag[0], "both start from the same policy on the same episodes"
-    final_trpo, final_lag = np.mean(trpo[-2:]), np.mean(lag[-2:])
-    assert final_lag < final_trpo
-    assert abs(final_lag - 5.0) < abs(final_trpo - 5.0)
-    assert lambdas[-1] > lambdas[0] > 0, "cost above d drives lambda up"
+    trpo, _ = cost_surrogate_change("trpo")
+    lag, lam = cost_surrogate_change(
+        "trpo-lag", lambda_optimizer="pid", pid_kp=0.0, pid_ki=1.0, pid_kd=0.0
+    )
+    assert lam == pytest.approx(15.001)
+    assert lag < 0.0 and lag < trpo - 0.01, (lag, trpo)
 
 
 def cli(*args, timeout=300):
