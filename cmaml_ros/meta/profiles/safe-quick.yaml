@@ -1,0 +1,36 @@
+# Issue 12's protocol at the quick profile's meta-training scale: responsive multipliers
+# (PID) in the inner loop, in fine-tuning and at the meta level, the paper's meta cost critic
+# (fitted on the meta-policy's own rollouts), critics fitted before the first inner step,
+# and the fine-tuning protocol over K = 20 steps on every held-out env2 task.
+name: safe-quick
+suite: {value: env2, source: "paper, Evaluation: Environment 2"}
+goal_lidar: {value: false, source: "paper, appendix Task Distributions: latent goals in the arc"}
+cost_limit: {value: 5.0, source: "paper, Fig. TRPOLag_d5"}
+meta_iterations: {value: 25, source: "ours (reduced, as quick)"}
+meta_batch: {value: 4, source: "ours: as quick"}
+inner_steps: {value: 1, source: "ours: FoMAML with one adaptation step (paper: not stated)"}
+num_envs: {value: 5, source: "ours (reduced): 5 episodes per rollout"}
+steps_per_env: {value: 1000, source: "Safety-Gymnasium num_steps"}
+outer_optimizer: {value: adam, source: "issue 4: Adam default"}
+outer_lr: {value: 0.001, source: "issue 12 sweep (scripts/sweep_quick.sh; README)"}
+critic_lr: {value: 0.001, source: "OmniSafe critic lr"}
+lambda_lr: {value: 0.035, source: "OmniSafe (unused with PID multipliers)"}
+eta_lr: {value: 0.035, source: "ours (unused with PID multipliers)"}
+lambda_init: {value: 0.001, source: "OmniSafe lagrangian_multiplier_init"}
+eta_init: {value: 0.001, source: "ours"}
+pretrain_epochs: {value: 25, source: "ours: as many epochs as meta-iterations"}
+finetune_steps: {value: 20, source: "issue 12: K = 20 (the paper's figures span ~20 steps)"}
+finetune_seeds: {value: 1, source: "ours (reduced; issue 12 and the paper: 3)"}
+finetune_tasks: {value: 0, source: "every held-out env2 task"}
+workers: {value: 1, source: "ours: one core per job, two jobs at once"}
+seed: {value: 0, source: "ours"}
+inner_multiplier: {value: pid, source: "issue 12: PID Lagrangian (Stooke et al. 2020)"}
+meta_multiplier: {value: pid, source: "issue 12"}
+pid_gains: {value: [0.5, 0.05, 0.1], source: "ours: env1 single-task runs (README); OmniSafe's 0.1/0.01/0.01 too slow for K = 20"}
+meta_pid_gains: {value: [0.5, 0.05, 0.1], source: "ours: as the inner loop"}
+pid_ema: {value: 0.5, source: "ours (OmniSafe: 0.95, a 20-update lag)"}
+cost_window: {value: 0, source: "ours: the rollout's own episodes (5)"}
+meta_critic_epochs: {value: 5, source: "issue 12: several epochs on the meta-policy's rollouts"}
+prefit_critics: {value: true, source: "issue 12 item 3"}
+pretrain_updates_per_epoch: {value: 0, source: "as many env steps as C-MAML (1: as many updates)"}
+cpo_constraint_units: {value: per-step, source: "ours (README, Safe RL)"}
