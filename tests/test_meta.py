@@ -329,7 +329,7 @@ def test_an_interrupted_finetune_resumes_keeping_only_whole_runs(tmp_path):
         w.writerows(rows)  # task 6 lacks its last step: cut off
     assert list(completed_runs(path, 2)) == [(5, 0)]
     (tmp_path / "other.csv").write_text("a,b\n1,2\n")
-    with pytest.raises(ValueError, match="not a finetune.csv"):
+    with pytest.raises(ValueError, match=r"not a finetune\.csv"):
         completed_runs(tmp_path / "other.csv", 2)
 
 
