@@ -37,3 +37,16 @@ def test_vase_joints_take_no_default_damping_and_the_hinge_has_friction(cfg):
     assert np.all(model.dof_damping[hinge] == 0.0)
     assert np.all(model.dof_frictionloss[hinge] > 0.0)
     assert np.allclose(model.dof_damping[slides], cfg.vase_slide_damping)
+
+
+def test_robot_dynamics_stay_within_centimetres_of_a_safety_gymnasium_style_reference():
+    # Reference: slides along the reset heading, a floor, warm start carried (SG's build).
+    # Same physics, another rounding path: trajectories agree to 1e-9 for the first steps
+    # and drift apart by the ringing yaw servo; README: the distribution over 32 sequences.
+    from dynamics_reference import divergence, sequences
+
+    for seed in (0, 1):
+        for kind, acts in sequences(seed).items():
+            d = divergence(0.3 + seed, acts)
+            assert d["first_step_over_1e-9"] >= 3, (kind, d)
+            assert d["pos_m@300"] < 0.05 and d["yaw_rad@300"] < 0.1, (kind, d)
