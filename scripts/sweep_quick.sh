@@ -15,8 +15,9 @@ declare -A SETTINGS=(
   [pid-critic]="$FAST $META_PID --set meta_critic_epochs=5 --set prefit_critics=true"
   [pid-critic-lr1e-2]="$FAST $META_PID --set meta_critic_epochs=5 --set prefit_critics=true --set outer_lr=0.01"
   [pid-critic-lr3e-3]="$FAST $META_PID --set meta_critic_epochs=5 --set prefit_critics=true --set outer_lr=0.003"
+  [pid-metacritic]="$FAST $META_PID --set meta_critic_epochs=5"
 )
-names=("$@"); [ ${#names[@]} -gt 0 ] || names=(base pid pid-critic pid-critic-lr1e-2 pid-critic-lr3e-3)
+names=("$@"); [ ${#names[@]} -gt 0 ] || names=(base pid pid-critic pid-critic-lr1e-2 pid-metacritic)
 common="--profile quick --workers 1 --set finetune_steps=5"
 for name in "${names[@]}"; do
   set_args=${SETTINGS[$name]}
