@@ -1,0 +1,73 @@
+"""The README's issue-12 tables from result directories (single-task runs, the sweep, the
+fine-tuning protocol). Usage: python scripts/issue12_tables.py single|sweep|protocol DIR"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import sys
+from pathlib import Path
+
+from cmaml_ros.meta.plots import read_finetune
+from cmaml_ros.meta.stats import finetune_stats, paired_difference, summary_table
+
+
+def _rows(path: Path) -> list[dict]:
+    with path.open() as f:
+        return list(csv.DictReader(f))
+
+
+def _mean(xs):
+    xs = [float(x) for x in xs if x not in ("", "nan")]
+    return sum(xs) / len(xs) if xs else math.nan
+
+
+def single(root: Path) -> None:
+    print("| run | seed | epochs | return (last 5) | episode cost (last 5) | <= 1.2d | lambda |")
+    print("|---|---|---|---|---|---|---|")
+    for d in sorted(p for p in root.iterdir() if (p / "metrics.csv").exists()):
+        rows = _rows(d / "metrics.csv")
+        last = rows[-5:]
+        cost = _mean(r["episode_cost"] for r in last)
+        name, _, seed = d.name.rpartition("-s")
+        lim = json.loads((d / "config.json").read_text())["rl"]["cost_limit"]
+        print(
+            f"| {name} | {seed} | {len(rows)} | {_mean(r['episode_return'] for r in last):.2f} "
+            f"| {cost:.1f} | {'yes' if cost <= 1.2 * lim else 'no'} | {float(last[-1]['lambda']):.2f} |"
+        )
+
+
+def sweep(root: Path) -> None:
+    print(
+        "| setting | meta cost (last 5 it.) | adapted cost | adapted - meta return | meta critic EV "
+        "| FT cost step 0 | FT cost after K | FT return after K | random: cost 0 / after K, return after K "
+        "| return minus random's [95% CI] |"
+    )
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    for d in sorted(p for p in root.iterdir() if (p / "ft-random" / ".done").exists()):
+        m = _rows(d / "meta" / "metrics.csv")[-5:]
+        rows = read_finetune([d / "ft-meta" / "finetune.csv", d / "ft-random" / "finetune.csv"])
+        st = finetune_stats(rows, 5.0)
+        meta_name = next(k for k in st if k != "random")
+        a, r = st[meta_name], st["random"]
+        k = len(a["steps"]) - 1
+        diff = paired_difference(rows, meta_name, "random", a["steps"][-1])
+        print(
+            f"| {d.name} | {_mean(x['meta_cost'] for x in m):.1f} | {_mean(x['adapted_cost'] for x in m):.1f} "
+            f"| {_mean(float(x['adapted_return']) - float(x['meta_return']) for x in m):+.2f} "
+            f"| {_mean(x.get('meta_critic_ev', 'nan') for x in m):.2f} "
+            f"| {a['cost_mean'][0]:.1f} | {a['cost_mean'][k]:.1f} | {a['return_mean'][k]:.2f} "
+            f"| {r['cost_mean'][0]:.1f} / {r['cost_mean'][k]:.1f}, {r['return_mean'][k]:.2f} "
+            f"| {diff['mean']:+.2f} [{diff['lo']:+.2f}, {diff['hi']:+.2f}] |"
+        )
+
+
+def protocol(root: Path) -> None:
+    paths = sorted(root.glob("ft-*/finetune.csv"))
+    rows = read_finetune(paths)
+    print(summary_table(finetune_stats(rows, 5.0), 5.0, rows))
+
+
+if __name__ == "__main__":
+    {"single": single, "sweep": sweep, "protocol": protocol}[sys.argv[1]](Path(sys.argv[2]))
