@@ -466,6 +466,7 @@ def pretrain(
                         "eta": 0.0,
                         "policy_grad_norm": float("nan"),
                         "eta_grad_norm": float("nan"),
+                        "meta_critic_ev": float("nan"),
                         "seconds": time.perf_counter() - t0,
                     }
                 )
@@ -545,4 +546,8 @@ def read_rows(path: Path) -> list[dict]:
     if not path.exists():
         return []
     with path.open() as f:
-        return [{k: float(v) for k, v in r.items()} for r in csv.DictReader(f)]
+        # '' (a column an older run did not write) reads as nan
+        return [
+            {k: float(v) if v not in ("", None) else math.nan for k, v in r.items()}
+            for r in csv.DictReader(f)
+        ]
