@@ -594,7 +594,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--cpo-units",
         choices=["per-step", "episode"],
-        help="CPO constraint c: (J_c - d) / episode length (default) or J_c - d (OmniSafe 0.5)",
+        help="CPO constraint c: J_c - d (default, OmniSafe 0.5) or (J_c - d) / episode length",
     )
     p.add_argument(
         "--torch-threads", type=int, default=1, help="torch CPU threads (MuJoCo has its own)"

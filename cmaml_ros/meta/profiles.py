@@ -49,7 +49,7 @@ class Profile:
     meta_critic_epochs: int = 0
     prefit_critics: bool = False  # fit both critics on the first rollout before any step
     pretrain_updates_per_epoch: int = 0  # 0: one per rollout (as many env steps as C-MAML)
-    cpo_constraint_units: str = "per-step"  # or "episode" (OmniSafe 0.5)
+    cpo_constraint_units: str = "episode"  # J_c - d (OmniSafe 0.5), or "per-step"
 
     @property
     def steps_per_rollout(self) -> int:

@@ -71,9 +71,9 @@ class RLConfig:
     pid_ema_d: float = 0.95
     lambda_max: float | None = None  # None: unbounded for ascent, 100 for pid (OmniSafe)
     cost_window: int = 0  # J_c over the last n episodes (OmniSafe: a window); 0: this batch
-    # CPO's constraint value c: "per-step" (J_c - d) / episode length, or "episode" J_c - d
-    # (OmniSafe 0.5's CPO); see README, Safe RL.
-    cpo_constraint_units: str = "per-step"
+    # CPO's constraint value c: "episode" J_c - d (OmniSafe 0.5's CPO; the default: on env1 at
+    # d = 5 it kept the cost 4x lower than "per-step", (J_c - d) / episode length); README.
+    cpo_constraint_units: str = "episode"
     ppo_clip: float = 0.2  # PPO(-Lag)
     ppo_lr: float = 3e-4
     ppo_iters: int = 40  # OmniSafe PPOLag update_iters
@@ -381,9 +381,10 @@ class CPO(TRPO):
         x = conjugate_gradient(fvp, g, cfg.cg_iters)
         p = conjugate_gradient(fvp, b, cfg.cg_iters)
         q = float(torch.dot(x, fvp(x)))
-        # The constraint value c: per step, (J_c - d) / episode length (the default: the cost
-        # advantages are per-step quantities, so b and c share units), or per episode,
-        # J_c - d, as OmniSafe 0.5's CPO (`cpo_constraint_units`).
+        # The constraint value c: per episode, J_c - d, as OmniSafe 0.5's CPO (the default),
+        # or per step, (J_c - d) / episode length (`cpo_constraint_units`). b is the gradient
+        # of a per-step surrogate, so "episode" weighs the excess ~episode-length times more:
+        # measured on env1 (README), it is the one that holds the cost near d.
         c = batch.mean_episode_cost - cfg.cost_limit
         if cfg.cpo_constraint_units == "per-step":
             c = c / (batch.mean_episode_length + 1e-8)

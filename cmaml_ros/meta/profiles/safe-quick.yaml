@@ -33,4 +33,4 @@ cost_window: {value: 0, source: "ours: the rollout's own episodes (5)"}
 meta_critic_epochs: {value: 5, source: "issue 12: several epochs on the meta-policy's rollouts"}
 prefit_critics: {value: true, source: "issue 12 item 3"}
 pretrain_updates_per_epoch: {value: 0, source: "as many env steps as C-MAML (1: as many updates)"}
-cpo_constraint_units: {value: per-step, source: "ours (README, Safe RL)"}
+cpo_constraint_units: {value: episode, source: "OmniSafe 0.5; measured better on env1 (README, Safe RL)"}
