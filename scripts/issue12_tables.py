@@ -63,11 +63,21 @@ def sweep(root: Path) -> None:
         )
 
 
-def protocol(root: Path) -> None:
-    paths = sorted(root.glob("ft-*/finetune.csv"))
-    rows = read_finetune(paths)
+def protocol(root: Path, figure: str | None = None) -> None:
+    """Initialisations are named by their directory (ft-NAME): two runs of one algorithm
+    (e.g. pretrain and its matched-updates row) stay apart."""
+    rows = []
+    for path in sorted(root.glob("ft-*/finetune.csv")):
+        for r in read_finetune([path]):
+            rows.append({**r, "init": path.parent.name.removeprefix("ft-")})
     print(summary_table(finetune_stats(rows, 5.0), 5.0, rows))
+    if figure:
+        from cmaml_ros.meta.plots import plot_finetune
+
+        print(f"wrote {plot_finetune(rows, 5.0, Path(figure))}")
 
 
 if __name__ == "__main__":
-    {"single": single, "sweep": sweep, "protocol": protocol}[sys.argv[1]](Path(sys.argv[2]))
+    {"single": single, "sweep": sweep, "protocol": protocol}[sys.argv[1]](
+        Path(sys.argv[2]), *sys.argv[3:]
+    )
