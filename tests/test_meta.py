@@ -347,3 +347,5 @@ def test_profile_overrides_are_typed_and_checked():
         load_profile("smoke", meta_multiplier="rmsprop")
     with pytest.raises(ValueError, match="KEY=VALUE"):
         parse_overrides(["outer_lr"])
+    with pytest.raises(ValueError, match="pretrain_updates_per_epoch"):
+        load_profile("smoke", pretrain_updates_per_epoch=2)

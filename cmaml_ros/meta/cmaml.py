@@ -475,7 +475,10 @@ def pretrain(
                     out / "init",
                     {
                         "agent": agent_state(agent),
-                        "algo": "pretrain-trpo-lag",
+                        # the init's name in fine-tuning CSVs and plots: the matched-updates
+                        # row must not merge with the default one
+                        "algo": "pretrain-trpo-lag"
+                        + ("-matched" if profile.pretrain_updates_per_epoch == 1 else ""),
                         "iteration": epoch + 1,
                     },
                 )

@@ -110,6 +110,11 @@ def load_profile(name_or_path: str | Path, **overrides) -> Profile:
                 raise ValueError(f"profile {path}: {k} must be [kp, ki, kd], got {g!r}")
             values[k] = tuple(float(x) for x in g)
     prof = Profile(**values)
+    if prof.pretrain_updates_per_epoch not in (0, 1):
+        raise ValueError(
+            f"profile {path}: pretrain_updates_per_epoch must be 0 (one update per rollout) "
+            f"or 1 (one per epoch), got {prof.pretrain_updates_per_epoch!r}"
+        )
     for k in ("inner_multiplier", "meta_multiplier"):
         if getattr(prof, k) not in ("adam", "sgd", "pid"):
             raise ValueError(f"profile {path}: {k} must be adam, sgd or pid")
