@@ -11,4 +11,6 @@ for d in "$src"/sweep/*/; do n=$(basename "$d"); mkdir -p "$dst/sweep/$n"
   [ -f "$d/figures/finetune.png" ] && cp "$d/figures/finetune.png" "$dst/sweep/$n/finetune.png"; done
 for d in "$src"/proto/ft-*/; do n=$(basename "$d"); [ -f "$d/finetune.csv" ] && cp "$d/finetune.csv" "$dst/protocol-heldout/$n.csv"; done
 for d in "$src"/proto/meta-*/; do n=$(basename "$d"); [ -f "$d/metrics.csv" ] && cp "$d/metrics.csv" "$dst/protocol-heldout/$n-metrics.csv"; done
+if [ -d "$src/proto-all" ]; then mkdir -p "$dst/protocol-all"
+  for d in "$src"/proto-all/ft-*/; do n=$(basename "$d"); [ -f "$d/finetune.csv" ] && cp "$d/finetune.csv" "$dst/protocol-all/$n.csv"; done; fi
 cat "$src"/*.commit > "$dst/COMMITS.txt"
