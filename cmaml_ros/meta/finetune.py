@@ -45,6 +45,7 @@ class FinetuneJob:
     nthread: int | None = 1
     critic_init: dict | None = None  # rl.offline critic state: the initial cost critic
     prefit_critics: bool = False  # fit both critics on the first rollout before step 1
+    reset_lambda: bool = False  # start from lambda_init instead of the initialisation's
 
 
 def load_init(init: str) -> tuple[str, dict | None]:
@@ -85,6 +86,10 @@ def run_finetune(job: FinetuneJob) -> list[dict]:
     else:
         agent = agent_from_state(job.init_state, obs_dim=obs_dim, cfg=cfg)
         agent.critics.reset(CriticPair.REWARD)
+    if job.reset_lambda:
+        from cmaml_ros.rl.algos import make_lagrange
+
+        agent.lagrange = make_lagrange(cfg)
     if job.critic_init is not None:
         from cmaml_ros.rl.offline import apply_critic_init
 
@@ -178,6 +183,7 @@ def finetune(
             1 if workers > 1 else None,
             critic,
             profile.prefit_critics,
+            profile.finetune_lambda == "reset",
         )
         for t in task_ids
         for s in range(seeds)

@@ -50,6 +50,9 @@ class Profile:
     prefit_critics: bool = False  # fit both critics on the first rollout before any step
     pretrain_updates_per_epoch: int = 0  # 0: one per rollout (as many env steps as C-MAML)
     cpo_constraint_units: str = "episode"  # J_c - d (OmniSafe 0.5), or "per-step"
+    # Fine-tuning's multiplier: "carry" the initialisation's (the carry-over rule, rl/algos.py)
+    # or "reset" it to lambda_init (a fresh controller) for every initialisation.
+    finetune_lambda: str = "carry"
 
     @property
     def steps_per_rollout(self) -> int:
@@ -110,6 +113,8 @@ def load_profile(name_or_path: str | Path, **overrides) -> Profile:
                 raise ValueError(f"profile {path}: {k} must be [kp, ki, kd], got {g!r}")
             values[k] = tuple(float(x) for x in g)
     prof = Profile(**values)
+    if prof.finetune_lambda not in ("carry", "reset"):
+        raise ValueError(f"profile {path}: finetune_lambda must be carry or reset")
     if prof.pretrain_updates_per_epoch not in (0, 1):
         raise ValueError(
             f"profile {path}: pretrain_updates_per_epoch must be 0 (one update per rollout) "
