@@ -349,3 +349,24 @@ def test_profile_overrides_are_typed_and_checked():
         parse_overrides(["outer_lr"])
     with pytest.raises(ValueError, match="pretrain_updates_per_epoch"):
         load_profile("smoke", pretrain_updates_per_epoch=2)
+
+
+def test_finetune_carries_the_initialisations_lambda_or_resets_it():
+    from cmaml_ros.env import task_suite
+    from cmaml_ros.meta.finetune import FinetuneJob, run_finetune
+    from cmaml_ros.rl.algos import agent_state
+
+    cfg = RLConfig(lambda_optimizer="pid", num_envs=1, steps_per_epoch=50)
+    agent = Agent(60, 2, cfg)
+    agent.lagrange.set_value(30.0)
+    task = task_suite("env2").heldout[0]
+
+    def first_lambda(reset):
+        job = FinetuneJob(
+            "x", agent_state(agent), "trpo-lag", cfg.to_dict(), "env2", False, task, 0,
+            steps=0, num_envs=1, steps_per_env=50, reset_lambda=reset,
+        )  # fmt: skip
+        return run_finetune(job)[0]["lambda"]
+
+    assert first_lambda(False) == 30.0
+    assert first_lambda(True) == pytest.approx(cfg.lambda_init)
