@@ -431,6 +431,14 @@ def test_meta_train_through_two_sims_drops_one_that_dies_and_goes_on(ros, tmp_pa
         ns: procs.start("cmaml_ros.sim_node", "--ros-args", "-r", f"__ns:={ns}", *SIM[1:])
         for ns in ("/a", "/b")
     }
+    # Start the learner only once both sims answer (its discovery looks for 2 s; on a busy
+    # machine a sim can take longer than that to come up).
+    from cmaml_ros import tools
+
+    for ns in sims:
+        assert wait_until(
+            lambda ns=ns: _try(lambda: tools.param_get(f"{ns}/sim", "task", 2.0)) is not None, 60
+        ), f"sim {ns} never came up"
     out = tmp_path / "meta"
     learner = _learner(
         procs,
