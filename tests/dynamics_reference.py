@@ -16,21 +16,16 @@ import mujoco
 import numpy as np
 
 from cmaml_ros.env import ENV1, BatchWorld, task_suite
-from cmaml_ros.env.model import _ACTUATORS_XML, _SENSORS_XML
+from cmaml_ros.env.model import _ACTUATORS_XML, _ROBOT_XML, _SENSORS_XML
 
 FAR = 50.0
 
 
 def reference_mjcf(yaw: float) -> str:
-    body = f"""
-    <body name="agent" pos="0 0 .1" euler="0 0 {yaw!r}">
-      <joint type="slide" axis="1 0 0" name="x" damping="0.01"/>
-      <joint type="slide" axis="0 1 0" name="y" damping="0.01"/>
-      <joint type="hinge" axis="0 0 1" name="z" damping="0.005"/>
-      <geom name="agent" type="sphere" size=".1" friction="1 0.01 0.01"/>
-      <geom name="pointarrow" pos="0.1 0 0" size="0.05 0.05 0.05" type="box"/>
-      <site name="agent" type="sphere" size="0.032"/>
-    </body>"""
+    # point.xml's robot (model.py), its body turned to the reset heading as SG places it
+    head = '<body name="agent" pos="0 0 .1">'
+    assert head in _ROBOT_XML
+    body = _ROBOT_XML.replace(head, f'<body name="agent" pos="0 0 .1" euler="0 0 {yaw!r}">')
     return f"""<mujoco><compiler angle="radian"/><option timestep="0.002"/>
   <default><geom condim="6" density="1"/><joint damping=".001"/></default>
   <worldbody><geom name="floor" type="plane" size="5 5 0.1" condim="6"/>{body}</worldbody>
