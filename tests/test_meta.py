@@ -1,5 +1,6 @@
 """C-MAML: each term of the meta-update, parallel = serial, resume = uninterrupted, smoke run."""
 
+import csv
 import json
 import subprocess
 import sys
@@ -349,6 +350,62 @@ def test_profile_overrides_are_typed_and_checked():
         parse_overrides(["outer_lr"])
     with pytest.raises(ValueError, match="pretrain_updates_per_epoch"):
         load_profile("smoke", pretrain_updates_per_epoch=2)
+    with pytest.raises(ValueError, match="outer_kl"):
+        load_profile("smoke", outer_kl=0.0)
+    with pytest.raises(ValueError, match="meta_multiplier_max"):
+        load_profile("smoke", meta_multiplier_max=-1)
+    assert load_profile("smoke", outer_optimizer="trust-region").outer_kl == 0.01
+
+
+def test_trust_region_outer_step_is_kl_bounded_uphill_and_blind_to_the_gradient_scale():
+    from cmaml_ros.meta.cmaml import trust_region_outer_step
+    from cmaml_ros.rl.nets import GaussianPolicy
+    from cmaml_ros.rl.trpo import flat_grad, mean_kl
+
+    cfg = RLConfig()
+    obs = torch.randn(400, 6, generator=torch.Generator().manual_seed(1))
+    noise = 0.5 * torch.randn(400, 2, generator=torch.Generator().manual_seed(3))
+    steps = []
+    for scale in (1.0, 1e3):  # eta and lambda change the meta-gradient's scale by this much
+        torch.manual_seed(0)
+        policy = GaussianPolicy(6, 2, hidden=(8, 8), log_std=-0.4)
+        theta = flat_params(policy)
+        with torch.no_grad():
+            act = policy.dist_params(obs)[0] + noise
+        # a policy gradient (it lies where the Fisher has curvature, as a meta-gradient does)
+        g = scale * flat_grad((policy.log_prob(obs, act) * (obs[:, 0] - obs[:, 1])).mean(), policy)
+        old = policy.snapshot(obs[:: cfg.fvp_subsample])
+        out = trust_region_outer_step(policy, g, obs, 0.01, cfg)
+        with torch.no_grad():
+            kl = float(mean_kl(policy, obs[:: cfg.fvp_subsample], *old))
+        assert 0.005 < kl <= 0.01 and out["outer_kl"] == pytest.approx(kl)
+        step = flat_params(policy) - theta
+        assert float(step @ g) > 0, "uphill along the meta-gradient"
+        steps.append(step)
+    torch.testing.assert_close(steps[0], steps[1], rtol=1e-3, atol=1e-6)
+
+
+def test_meta_training_with_the_trust_region_step_and_capped_multipliers(tmp_path):
+    prof = load_profile(
+        "smoke",
+        **TINY,
+        meta_iterations=2,
+        workers=1,
+        outer_optimizer="trust-region",
+        meta_multiplier="pid",
+        meta_pid_gains=(10.0, 5.0, 0.0),
+        meta_multiplier_max=3.0,
+        cost_limit=0.0,
+    )
+    tr = MetaTrainer("cmaml-trpo-lag", prof, tmp_path)
+    theta = flat_params(tr.agent.policy)
+    assert tr.train(progress=False) == "finished"
+    rows = list(csv.DictReader((tmp_path / "metrics.csv").open()))
+    assert len(rows) == 2
+    for row in rows:
+        assert 0.0 <= float(row["outer_kl"]) <= prof.outer_kl
+        assert float(row["lambda"]) <= 3.0 and float(row["eta"]) <= 3.0
+    assert not torch.equal(flat_params(tr.agent.policy), theta)
 
 
 def test_finetune_carries_the_initialisations_lambda_or_resets_it():

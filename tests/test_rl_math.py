@@ -190,6 +190,16 @@ def test_pid_integral_only_is_a_ramp_of_slope_ki_times_the_error():
     assert pid.value == 0.0 and pid.integral == 0.0
 
 
+def test_pid_integral_is_clamped_at_the_cap_so_lambda_falls_as_soon_as_the_cost_does():
+    # Anti-windup: a long excess holds lambda at lambda_max without the integral growing past
+    # it; the first update below d then lowers lambda by exactly Ki * |e|.
+    pid = PIDLagrange(5.0, init=0.0, kp=0.0, ki=1.0, kd=0.0, upper_bound=10.0)
+    for _ in range(50):
+        pid.update(5.0 + 20.0)
+    assert pid.value == 10.0 and pid.integral == 10.0
+    assert pid.update(5.0 - 2.0) == pytest.approx(8.0, abs=1e-12)
+
+
 def test_pid_proportional_term_is_a_first_order_lag_of_the_error():
     # Kp alone with error EMA a: after n updates at error e, lambda = Kp * e * (1 - a^n).
     kp, a, e = 0.3, 0.8, 12.0

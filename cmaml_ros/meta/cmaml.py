@@ -40,7 +40,15 @@ from cmaml_ros.rl.algos import Agent, RLConfig, agent_from_state, agent_state, m
 from cmaml_ros.rl.buffer import Collector
 from cmaml_ros.rl.lagrange import Multiplier, make_multiplier
 from cmaml_ros.rl.nets import CriticPair
-from cmaml_ros.rl.trpo import flat_params, policy_params, set_flat_params
+from cmaml_ros.rl.trpo import (
+    FisherVectorProduct,
+    backtracking_line_search,
+    conjugate_gradient,
+    flat_params,
+    mean_kl,
+    policy_params,
+    set_flat_params,
+)
 
 
 @dataclass(frozen=True)
@@ -70,6 +78,7 @@ ITER_FIELDS = [
     "policy_grad_norm",
     "eta_grad_norm",
     "meta_critic_ev",  # explained variance of the meta cost critic on fresh meta rollouts
+    "outer_kl",  # KL(meta-policy before || after) of the outer step on the meta rollouts
     "seconds",
 ]
 
@@ -84,6 +93,39 @@ def outer_policy_direction(results: list[TaskResult], eta: float) -> torch.Tenso
 def reptile_direction(results: list[TaskResult], theta: torch.Tensor) -> torch.Tensor:
     """Reptile's direction: the mean displacement of the adapted parameters, mean_p(theta_p - theta)."""
     return torch.stack([r.adapted_flat for r in results]).mean(0) - theta
+
+
+def trust_region_outer_step(
+    policy, direction: torch.Tensor, obs_norm: torch.Tensor, max_kl: float, cfg: RLConfig
+) -> dict:
+    """A KL-bounded outer step: theta += s F^-1 g, with F the Fisher of the meta-policy on its
+    own rollouts (pooled over the meta-batch) and s the largest step whose mean KL on those
+    rollouts is <= max_kl (backtracking from the quadratic model's sqrt(2 max_kl / g.F^-1.g)).
+
+    The first-order meta-gradient g has no surrogate to line-search on at the meta-policy (it
+    is evaluated at the adapted policies), so the step is bounded by KL alone, as TRPO bounds
+    an inner step. Unlike Adam at a fixed lr, the step's size in policy space is the same
+    whatever the scale of g, which eta and lambda change by orders of magnitude."""
+    obs = obs_norm[:: cfg.fvp_subsample]
+    if not torch.isfinite(direction).all() or float(direction.norm()) == 0.0:
+        return {"outer_kl": 0.0}
+    old_mean, old_log_std = policy.snapshot(obs)
+    fvp = FisherVectorProduct(policy, obs, cfg.cg_damping)
+    x = conjugate_gradient(fvp, direction, cfg.cg_iters)
+    xhx = float(torch.dot(x, fvp(x)))
+    if not math.isfinite(xhx) or xhx <= 0:
+        return {"outer_kl": 0.0}
+    step = math.sqrt(2 * max_kl / (xhx + 1e-8)) * x
+
+    def accept():
+        with torch.no_grad():
+            kl = float(mean_kl(policy, obs, old_mean, old_log_std))
+        return math.isfinite(kl) and kl <= max_kl, {"kl": kl}
+
+    k, _, ls = backtracking_line_search(
+        policy, step, accept, cfg.line_search_steps, cfg.line_search_decay
+    )
+    return {"outer_kl": ls.get("kl", 0.0) if k else 0.0}
 
 
 def dual_ascent(multiplier: Multiplier, mean_cost: float) -> float:
@@ -133,6 +175,7 @@ def meta_multiplier(profile: Profile, cost_limit: float, init: float, lr: float)
         lr=lr,
         pid=profile.meta_pid_gains,
         pid_ema=(profile.pid_ema, profile.pid_ema),
+        upper_bound=profile.meta_multiplier_max,
     )
 
 
@@ -262,7 +305,7 @@ class MetaTrainer:
                 use_cost=self.variant.use_cost,
                 nthread=1 if self.workers > 1 else None,
                 prefit_critics=p.prefit_critics,
-                meta_critic_data=p.meta_critic_epochs > 0,
+                meta_critic_data=p.meta_critic_epochs > 0 or p.outer_optimizer == "trust-region",
             )
             for t, s in zip(tasks, seeds, strict=True)
         ]
@@ -271,9 +314,16 @@ class MetaTrainer:
         p = self.profile
         policy = self.agent.policy
         theta = flat_params(policy)
+        outer_kl = float("nan")
         if p.outer_optimizer == "reptile":
             direction = reptile_direction(results, theta)
             set_flat_params(policy, theta + p.outer_lr * direction)
+        elif p.outer_optimizer == "trust-region":
+            direction = outer_policy_direction(results, self.eta.value)
+            obs = torch.cat([r.meta_obs for r in results])
+            outer_kl = trust_region_outer_step(policy, direction, obs, p.outer_kl, self.cfg)[
+                "outer_kl"
+            ]
         else:
             direction = outer_policy_direction(results, self.eta.value)
             i = 0
@@ -323,6 +373,7 @@ class MetaTrainer:
             "policy_grad_norm": float(direction.norm()),
             "eta_grad_norm": float(torch.stack([r.eta_grad for r in results]).mean(0).norm()),
             "meta_critic_ev": critic_ev,
+            "outer_kl": outer_kl,
         }
 
     def train(

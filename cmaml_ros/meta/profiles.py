@@ -22,7 +22,7 @@ class Profile:
     inner_steps: int  # N: adaptation steps per task
     num_envs: int  # envs per task rollout
     steps_per_env: int  # steps per env per rollout (1000 = one full episode each)
-    outer_optimizer: str  # adam | sgd | reptile
+    outer_optimizer: str  # adam | sgd | reptile | trust-region
     outer_lr: float  # meta-policy step size
     critic_lr: float  # meta cost critic step size
     lambda_lr: float  # meta multiplier lambda
@@ -53,6 +53,11 @@ class Profile:
     # Fine-tuning's multiplier: "carry" the initialisation's (the carry-over rule, rl/algos.py)
     # or "reset" it to lambda_init (a fresh controller) for every initialisation.
     finetune_lambda: str = "carry"
+    # outer_optimizer trust-region: the outer step's KL bound on the meta-policy's rollouts.
+    outer_kl: float = 0.01
+    # The meta lambda's and eta's upper bound (None: 100 for a PID, unbounded for ascent); a
+    # PID's integral is clamped there too (anti-windup), so lambda falls as soon as J_c < d.
+    meta_multiplier_max: float | None = None
 
     @property
     def steps_per_rollout(self) -> int:
@@ -141,8 +146,15 @@ def load_profile(name_or_path: str | Path, **overrides) -> Profile:
             raise ValueError(
                 f"profile {path}: {f} must be a positive int, got {getattr(prof, f)!r}"
             )
-    if prof.outer_optimizer not in ("adam", "sgd", "reptile"):
-        raise ValueError(f"profile {path}: outer_optimizer must be adam, sgd or reptile")
+    if prof.outer_optimizer not in ("adam", "sgd", "reptile", "trust-region"):
+        raise ValueError(
+            f"profile {path}: outer_optimizer must be adam, sgd, reptile or trust-region"
+        )
+    if not (isinstance(prof.outer_kl, int | float) and 0 < prof.outer_kl < 1):
+        raise ValueError(f"profile {path}: outer_kl must be in (0, 1), got {prof.outer_kl!r}")
+    m = prof.meta_multiplier_max
+    if m is not None and not (isinstance(m, int | float) and not isinstance(m, bool) and m > 0):
+        raise ValueError(f"profile {path}: meta_multiplier_max must be > 0 or null, got {m!r}")
     if prof.cost_limit < 0:
         raise ValueError(f"profile {path}: cost_limit must be >= 0")
     return prof

@@ -8,7 +8,7 @@ Two update rules behind one interface (`value`, `update(J_c)`, `update_from_epis
 - `PIDLagrange`: Stooke, Achiam & Abbeel, "Responsive Safety in Reinforcement Learning by PID
   Lagrangian Methods", ICML 2020 (Algorithm 2), in OmniSafe's form
   (`common/pid_lagrange.py`): with the error e = J_c - d,
-      I      <- max(0, I + Ki * e)                    (the integral, never negative)
+      I      <- clip(I + Ki * e, 0, lambda_max)       (never negative; anti-windup at the cap)
       P      <- a_p * P + (1 - a_p) * e               (EMA of the error)
       C      <- a_d * C + (1 - a_d) * J_c             (EMA of the cost)
       D       = max(0, C - C_{delay updates ago})     (only cost *increases* push lambda up)
@@ -205,7 +205,9 @@ class PIDLagrange(_Windowed):
         if not math.isfinite(j_c):
             return self._value  # no cost measured: hold
         error = j_c - self.cost_limit
-        self.integral = max(0.0, self.integral + self.ki * error)
+        # Anti-windup: the integral stays in [0, lambda_max], so a lambda held at its bound
+        # by a long excess starts falling as soon as the cost drops below d.
+        self.integral = min(max(0.0, self.integral + self.ki * error), self.upper_bound)
         self.p_ema = self.ema_p * self.p_ema + (1.0 - self.ema_p) * error
         self.cost_ema = self.ema_d * self.cost_ema + (1.0 - self.ema_d) * j_c
         derivative = max(0.0, self.cost_ema - self.cost_history[0])
