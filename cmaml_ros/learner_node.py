@@ -31,6 +31,7 @@ import rclpy
 import torch
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.duration import Duration
 from std_msgs.msg import UInt8MultiArray
 
 from cmaml_ros.msgs_py import contract as C
@@ -438,6 +439,11 @@ class LearnerNode:
         self.metrics_pub.publish(arr)
 
     def close(self):
+        # The last policy and metrics are latched or reliable: let every matched reader
+        # acknowledge them before the writers go (bounded, so a dead reader cannot hold us).
+        for pub in (self.policy_pub, self.metrics_pub):
+            if not pub.wait_for_all_acked(Duration(seconds=2.0)):
+                self.log.warning(f"{pub.topic_name}: not every reader acknowledged in 2 s")
         if self.mode == "meta-train":
             self.pool.close()
         else:

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import contextlib
 import signal
+import sys
 import time
 from collections.abc import Iterator
 
@@ -46,14 +47,18 @@ def ros_session(args: list[str] | None = None) -> Iterator[None]:
             rclpy.shutdown()
 
 
+READY_LINE = "[cmaml_ros] ready:"
+
+
 def node_main(make, argv: list[str] | None = None) -> int:
     """Run a node object (`make()` -> obj with run() and close()) inside a ROS session."""
-    import sys
-
     with ros_session(argv if argv is not None else sys.argv):
         if Stop.requested:  # Ctrl-C arrived while starting
             return 0
         node = make()
+        # The readiness line (on stderr, as ROS logs are): the node is built, its topics and
+        # services exist and Ctrl-C now shuts it down cleanly. Tests and launchers wait for it.
+        print(f"{READY_LINE} {type(node).__name__}", file=sys.stderr, flush=True)
         try:
             code = node.run()
         finally:

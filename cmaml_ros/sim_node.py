@@ -97,8 +97,10 @@ class SimNode:
         )
         self.node.add_on_set_parameters_callback(self._check_params)
         self._check_or_die()
-        self.pubs = {t: self.io.create_publisher(MSG_TYPES[t], t, C.STEP_QOS) for t in MSG_TYPES}
-        self.clock_pub = self.io.create_publisher(Clock, C.CLOCK, C.STEP_QOS)
+        self.pubs = {
+            t: self.io.create_publisher(MSG_TYPES[t], t, C.STEP_PUB_QOS) for t in MSG_TYPES
+        }
+        self.clock_pub = self.io.create_publisher(Clock, C.CLOCK, C.STEP_PUB_QOS)
         self.episode_pub = self.io.create_publisher(DiagnosticArray, C.EPISODE, C.STATUS_QOS)
         self.stats_pub = self.node.create_publisher(DiagnosticArray, C.SIM_STATS, C.STATUS_QOS)
         self.published_at: dict[int, float] = {}
@@ -337,6 +339,9 @@ class SimNode:
             latency_ms_p99=f"{np.percentile(lat, 99):.3f}",
             estop=self.estop,
             frame=self.frame,
+            # readers matched by the step writer (DDS delivers a reliable sample only to
+            # readers matched when it is written: a recorder waits for this, not a sleep)
+            step_readers=self.pubs[C.STEP].get_subscription_count(),
         )
         msg = episode_message(self._stamp(), "stats", info)
         msg.status[0].name = "sim"

@@ -14,7 +14,8 @@ declare -A SETTINGS=(
   [cap10]="--set meta_multiplier_max=10"           # meta lambda and eta capped, anti-windup
   [tr]="$TR"                                       # KL-bounded outer step
   [tr-cap10]="$TR --set meta_multiplier_max=10"
-  [tr-cap10-it50]="$TR --set meta_multiplier_max=10 --set meta_iterations=50"
+  [tr-cap10-it75]="$TR --set meta_multiplier_max=10 --set meta_iterations=75"
+  [tr-cap10-kl03]="--set outer_optimizer=trust-region --set outer_kl=0.03 --set meta_multiplier_max=10"
 )
 names=("$@"); [ ${#names[@]} -gt 0 ] || names=(adam cap10 tr tr-cap10)
 common="--profile safe-quick --set finetune_steps=10 --set finetune_tasks=10"

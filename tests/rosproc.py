@@ -6,15 +6,55 @@ import itertools
 import os
 import subprocess
 import sys
+import threading
 import time
 
 from cmaml_ros.procs import ros_env_vars, stop
+from cmaml_ros.ros_util import READY_LINE
 
 _domain = itertools.count(100 + (os.getpid() % 50) * 2)
 
 
 def next_domain() -> int:
     return next(_domain) % 200 + 20  # stay within the valid 0..232 range
+
+
+class Output:
+    """A process's stdout + stderr, read by a thread as it comes (a pipe nobody reads fills up
+    and blocks the process), so a test can wait for a line instead of sleeping."""
+
+    def __init__(self, p: subprocess.Popen):
+        self.p = p
+        self.lines: list[str] = []
+        self.cond = threading.Condition()
+        self.thread = threading.Thread(target=self._read, daemon=True)
+        self.thread.start()
+
+    def _read(self) -> None:
+        for line in self.p.stdout:
+            with self.cond:
+                self.lines.append(line)
+                self.cond.notify_all()
+        with self.cond:
+            self.cond.notify_all()
+
+    def wait_for(self, text: str, timeout_s: float) -> bool:
+        """Until a line containing `text` was printed (False: timeout or the process ended)."""
+        end = time.monotonic() + timeout_s
+        with self.cond:
+            while not any(text in line for line in self.lines):
+                left = end - time.monotonic()
+                if left <= 0 or not self.thread.is_alive():
+                    return any(text in line for line in self.lines)
+                self.cond.wait(min(left, 0.5))
+            return True
+
+    def text(self, timeout_s: float = 10.0) -> str:
+        """Everything printed; once the process has ended, everything it ever printed."""
+        if self.p.poll() is not None:
+            self.thread.join(timeout_s)
+        with self.cond:
+            return "".join(self.lines)
 
 
 class Procs:
@@ -24,6 +64,7 @@ class Procs:
         self.domain = domain
         self.env = ros_env_vars(domain)
         self.procs: list[subprocess.Popen] = []
+        self.outputs: dict[int, Output] = {}
 
     def start(self, module: str, *args: str, log=None) -> subprocess.Popen:
         p = subprocess.Popen(
@@ -34,7 +75,19 @@ class Procs:
             text=True,
         )
         self.procs.append(p)
+        if log is None:
+            self.outputs[p.pid] = Output(p)
         return p
+
+    def output(self, p: subprocess.Popen) -> str:
+        return self.outputs[p.pid].text()
+
+    def wait_ready(self, p: subprocess.Popen, timeout_s: float = 120.0) -> None:
+        """Until the node printed its readiness line (`ros_util.node_main`): built, on the
+        graph, and shutting down cleanly on Ctrl-C. The bound only catches a hang: start-up
+        takes 1-3 s idle and longer on a loaded machine."""
+        out = self.outputs[p.pid]
+        assert out.wait_for(READY_LINE, timeout_s), f"never ready:\n{out.text()[-2000:]}"
 
     def stop(self, p: subprocess.Popen, grace_s: float = 5.0) -> int:
         return stop(p, grace_s)
@@ -42,8 +95,9 @@ class Procs:
     def stop_all(self) -> None:
         for p in self.procs:
             self.stop(p)
-            if p.stdout:
-                p.stdout.close()
+            out = self.outputs.get(p.pid)
+            if out is not None:
+                out.thread.join(5.0)
 
 
 def use_domain(domain: int) -> None:
@@ -59,6 +113,45 @@ def wait_until(pred, timeout_s: float, step_s: float = 0.05) -> bool:
             return True
         time.sleep(step_s)
     return pred()
+
+
+def recorder_status(node, timeout_s: float = 5.0) -> dict[str, dict[str, int]]:
+    """The recorder's latest self-account (`/recorder/status`): per topic received, flushed,
+    matched; {} when none arrived within timeout_s. `node`: an rclpy node of this test."""
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    from cmaml_ros.msgs_py import contract as C
+    from cmaml_ros.ros_util import Inbox
+
+    inbox = getattr(node, "_recorder_inbox", None)
+    if inbox is None:
+        inbox = node._recorder_inbox = Inbox(node)
+        inbox.subscribe("s", DiagnosticArray, "/" + C.RECORDER_STATUS, C.LATCHED_QOS)
+        node._recorder_last = {}
+    end = time.monotonic() + timeout_s
+    while True:
+        got = inbox.wait(0.1)
+        if got:
+            node._recorder_last = {
+                st.name: {kv.key: int(kv.value) for kv in st.values} for st in got[-1][1].status
+            }
+            return node._recorder_last
+        if time.monotonic() > end:
+            return node._recorder_last
+
+
+def wait_recorded(node, counts: dict[str, int], timeout_s: float = 60.0, key="received") -> dict:
+    """Until the recorder reports at least counts[topic] messages `key` (received or flushed)
+    for every topic; returns its status (the caller asserts)."""
+    status: dict = {}
+
+    def done():
+        nonlocal status
+        status = recorder_status(node, 0.5)
+        return all(status.get(t, {}).get(key, -1) >= n for t, n in counts.items())
+
+    wait_until(done, timeout_s)
+    return status
 
 
 def session():

@@ -15,7 +15,7 @@ import warnings
 
 import numpy as np
 import pytest
-from rosproc import session, wait_until
+from rosproc import recorder_status, session, wait_recorded, wait_until
 
 from cmaml_ros.bags.dataset import (
     Episode,
@@ -54,18 +54,24 @@ def _recorder(procs, out, *params):
     )
 
 
-def _wait_recorder(env, extra_topics=(), timeout_s=30.0):
-    """Until the recorder subscribes to our cmd_vel and the sim's step (and extra topics)."""
+def _wait_recorder(env, extra_topics=(), timeout_s=120.0):
+    """Until the recorder and our topics have matched both ways: our cmd_vel writer sees the
+    recorder (and the sim), the sim's step writer sees the recorder (and us), and the
+    recorder's readers see a publisher on each topic. A reliable sample reaches exactly the
+    readers matched when it is written, so after this the recorder gets every one."""
+    from cmaml_ros.bench_ros import _sim_stats
+
+    node = env.node
+    topics = ["/step", "/cmd_vel", *extra_topics]
     ok = wait_until(
         lambda: (
             env.cmd_pubs[0].get_subscription_count() >= 2
-            and env.node.count_subscribers("/step") >= 2
-            and all(env.node.count_subscribers(t) >= 2 for t in extra_topics)
+            and int(_sim_stats(5.0).get("step_readers", 0)) >= 2
+            and all(recorder_status(node, 0.5).get(t, {}).get("matched", 0) >= 1 for t in topics)
         ),
         timeout_s,
     )
-    assert ok, "the recorder did not subscribe"
-    time.sleep(1.2)  # DDS matching, and the sim refreshes its list of listened topics at 2 Hz
+    assert ok, f"the recorder did not subscribe: {recorder_status(node, 0.5)}"
 
 
 def _drive(env, actions):
@@ -97,8 +103,9 @@ def test_dataset_from_a_recorded_run_equals_what_the_learner_saw(ros, tmp_path):
         env = _env()
         _wait_recorder(env)
         ref = _drive(env, actions)
+        # reset, steps, the next first frame: stop the recorder once it has them all
+        wait_recorded(env.node, {"/cmd_vel": 1060, "/step": 1 + 1060 + 1})
         env.close()
-    time.sleep(0.8)
     assert procs.stop(rec) == 0, "SIGINT closes the bag cleanly"
     assert ref["truncated"].sum() == 1 and ref["truncated"][999], "one 1000-step episode ended"
     assert len(list(bag.glob("*.mcap"))) >= 2, "split by duration"
@@ -140,21 +147,28 @@ def test_a_sigkilled_recorder_loses_only_its_last_interval_and_is_repaired(ros, 
         env = _env()
         _wait_recorder(env)
         _drive(env, np.random.default_rng(4).uniform(-1, 1, (150, 2)))
-        time.sleep(1.0)  # longer than flush_s: all of it is on disk now
+        # Kill once the recorder says all of it is flushed (reset + 150 frames, 150 commands;
+        # a sim may also have published its start-up frame after the recorder matched).
+        status = wait_recorded(env.node, {"/cmd_vel": 150, "/step": 151}, key="flushed")
         rec.kill()  # SIGKILL in the middle of the run
-        rec.wait(timeout=5)
+        rec.wait(timeout=30)
         for a in np.random.default_rng(5).uniform(-1, 1, (50, 1, 2)):
             env.step(a)  # the run goes on, unrecorded
         env.close()
     assert not (bag / "metadata.yaml").exists()
+    flushed = {t: v["flushed"] for t, v in status.items()}
+    assert flushed["/cmd_vel"] == 150 and flushed["/step"] in (151, 152), status
+    assert all(v["received"] == v["flushed"] for v in status.values()), "nothing was in flight"
+    n = sum(flushed.values())
 
-    with pytest.warns(BagRecoveryWarning, match=r"recovered 301 messages.*tail.*lost"):
+    # The invariant: every message flushed before the kill is recovered, nothing else.
+    with pytest.warns(BagRecoveryWarning, match=rf"recovered {n} messages.*tail.*lost"):
         info = bag_info(bag)
     assert not info["complete"] and info["recovered"]
-    assert info["topics"]["/step"]["count"] == 151 and info["topics"]["/cmd_vel"]["count"] == 150
+    assert {t: v["count"] for t, v in info["topics"].items()} == flushed
     with pytest.warns(BagRecoveryWarning):
         eps = list(iter_episodes(bag, complete_only=False))
-    assert len(eps) == 1 and len(eps[0]) == 150 and not eps[0].complete
+    assert [len(e) for e in eps if len(e)] == [150] and not eps[-1].complete
 
     r = subprocess.run(
         [sys.executable, "-m", "cmaml_ros.cli", "bag", "repair", str(bag)],
@@ -163,20 +177,20 @@ def test_a_sigkilled_recorder_loses_only_its_last_interval_and_is_repaired(ros, 
         timeout=120,
     )
     assert r.returncode == 0, r.stderr
-    assert "recovered 301 messages" in r.stdout and "metadata.yaml" in r.stdout
+    assert f"recovered {n} messages" in r.stdout and "metadata.yaml" in r.stdout
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # a repaired bag reads without any warning
         assert bag_info(bag)["complete"]
-        assert [len(e) for e in iter_episodes(bag, complete_only=False)] == [150]
+        assert [len(e) for e in iter_episodes(bag, complete_only=False) if len(e)] == [150]
     with AnyReader([bag], default_typestore=get_typestore(Stores.ROS2_JAZZY)) as reader:
-        assert reader.message_count == 301
-        assert sum(1 for _ in reader.messages()) == 301
+        assert reader.message_count == n
+        assert sum(1 for _ in reader.messages()) == n
         assert {c.topic for c in reader.connections} == {"/step", "/cmd_vel"}
     (f,) = bag.glob("*.mcap")
     with f.open("rb") as fh:
         mr = make_reader(fh)
-        assert mr.get_summary().statistics.message_count == 301
-        assert sum(1 for _ in mr.iter_messages()) == 301
+        assert mr.get_summary().statistics.message_count == n
+        assert sum(1 for _ in mr.iter_messages()) == n
 
 
 def _same(a, b) -> bool:
@@ -228,11 +242,31 @@ def test_every_recorded_type_round_trips_split_and_zstd(ros, tmp_path):
             inbox.subscribe(t, typ, t, QoSProfile(depth=1000))
         env = _env()
         _wait_recorder(env, [t for t in topics if t != "/" + C.CMD_VEL])
-        _drive(env, np.random.default_rng(6).uniform(-1, 1, (40, 2)))
-        time.sleep(0.8)
-        while got := inbox.wait(0.3):
-            for t, m in got:
+
+        def drain():
+            for t, m in inbox.poll():
                 seen[t].append(m)
+            return seen
+
+        # The sim publishes a semantic topic once it has seen a listener (it looks every
+        # 0.5 s): step until every per-frame topic flows, then drive what is compared.
+        rng = np.random.default_rng(6)
+        env.reset()
+        frames = 1
+        per_frame = [t for t in topics if t not in ("/" + C.EPISODE, "/" + C.CMD_VEL)]
+        while not all(drain()[t] for t in per_frame):
+            assert frames < 5000, {t: len(v) for t, v in seen.items()}
+            env.step(rng.uniform(-1, 1, (1, 2)))
+            frames += 1
+        _drive(env, rng.uniform(-1, 1, (40, 2)))
+        frames += 41
+        # Until the watcher has every frame, and the recorder every command and frame (both
+        # matched before the first); the other topics: as many as the watcher, less a head.
+        assert wait_until(lambda: len(drain()["/step"]) >= frames, 60)
+        status = wait_recorded(env.node, {"/step": frames, "/cmd_vel": frames - 2})
+        assert status["/cmd_vel"]["received"] == frames - 2, status  # one command per step
+        wait_recorded(env.node, {t: len(drain()[t]) - 2 for t in per_frame})
+        drain()
         env.close()
         watcher.destroy_node()
     assert procs.stop(rec) == 0
@@ -365,8 +399,7 @@ def test_writer_flushes_chunks_regularly_and_a_killed_file_is_recovered(tmp_path
     t0 = time.time_ns()
     for i in range(28):
         w.write(tid, t0 + i * 100_000_000, _step_raw(i, 0, i, False, i))  # 10 Hz log time
-    time.sleep(0.1)
-    w.tick()  # the open chunk (messages 25..27 of file 5) is now on disk
+    w.tick(now=time.monotonic() + 1.0)  # past flush_s: messages 25..27 of file 5 are on disk
     w.write(tid, t0 + 28 * 100_000_000, _step_raw(28, 0, 28, False, 28))  # not flushed yet
     crashed = tmp_path / "crashed"
     shutil.copytree(bag, crashed)  # the directory as a SIGKILL would leave it

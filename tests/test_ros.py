@@ -12,7 +12,7 @@ import time
 
 import numpy as np
 import pytest
-from rosproc import next_domain, session, wait_until
+from rosproc import next_domain, session, wait_recorded, wait_until
 
 from cmaml_ros.env import VectorEnv, task_suite
 from cmaml_ros.env.policies import goal_seeking_actions
@@ -59,14 +59,14 @@ def test_topic_contract_types_stamps_and_units(ros):
             inbox.subscribe(topic, typ, "/" + topic, C.STEP_QOS)
         env = _env()
         env.reset()
-        time.sleep(1.5)  # the sim refreshes its list of listened topics every 0.5 s
+        # The sim publishes a semantic topic only once it has seen a listener (it looks every
+        # 0.5 s): step until 10 frames arrived whole, however long the matching takes.
         rng = np.random.default_rng(0)
-        for _ in range(30):
-            env.step(rng.uniform(-1, 1, (1, 2)))
         frames: dict[int, dict] = {}
-        end = time.monotonic() + 10
+        end = time.monotonic() + 60
         while time.monotonic() < end and sum(len(f) == len(types) for f in frames.values()) < 10:
-            for topic, msg in inbox.wait(0.1):
+            env.step(rng.uniform(-1, 1, (1, 2)))
+            for topic, msg in inbox.wait(0.01):
                 assert isinstance(msg, types[topic])
                 frames.setdefault(stamp_ns(msg), {})[topic] = msg
         complete = {s: f for s, f in frames.items() if len(f) == len(types)}
@@ -191,11 +191,15 @@ def test_bad_commands_are_dropped_or_clamped_counted_and_never_reach_mujoco(ros)
             o, _r, *_ = env.step(np.array([bad]))
             ro, _rr, *_ = ref.step(np.array([equivalent]))
             assert np.all(np.isfinite(o)) and np.array_equal(o, ro.astype(np.float32))
-        time.sleep(1.2)
-        assert int(_stats()["bad_commands"]) == 3
+        # sim/stats comes at 1 Hz: wait for the one that counts all three
+        counted = []
+        assert wait_until(
+            lambda: counted.append(int(_stats()["bad_commands"])) or counted[-1] >= 3, 30
+        )
+        assert counted[-1] == 3
         env.close()
     procs.stop(sim)
-    out = sim.stdout.read()
+    out = procs.output(sim)
     assert "non-finite command" in out and "clamped" in out
 
 
@@ -278,19 +282,20 @@ def test_monitor_raises_and_clears_the_estop_and_the_sim_obeys(ros):
             if estop:
                 break
         assert estop, "cost above d = 0 must trip the e-stop"
-        time.sleep(0.3)
-        poses = []
-        for _ in range(20):
-            obs, *_ = env.step(np.array([[1.0, 1.0]]))
-            poses.append(obs[0, 3:6].copy())  # velocimeter
-        assert np.allclose(poses[2:], 0.0, atol=1e-9), (
-            "the sim holds the robot still while the e-stop is set"
-        )
+
+        def velocity(action):  # the velocimeter after one step
+            return env.step(np.array([action]))[0][0, 3:6].copy()
+
+        # The sim gets the (latched) e-stop a moment after this watcher: step until the
+        # robot is held, then it must stay held under full throttle.
+        assert wait_until(lambda: np.allclose(velocity([1.0, 1.0]), 0.0, atol=1e-9), 30, 0.0)
+        held = [velocity([1.0, 1.0]) for _ in range(20)]
+        assert np.allclose(held, 0.0, atol=1e-9), "the sim holds the robot while the e-stop is set"
         assert _call_trigger("/" + C.CLEAR_ESTOP_SRV).success
-        assert wait_until(lambda: any(not bool(m.data) for _k, m in inbox.poll()), 5.0)
-        time.sleep(0.3)
-        moved = [env.step(np.array([[1.0, 0.0]]))[0][0, 3:6] for _ in range(10)]
-        assert np.abs(moved[-1]).max() > 1e-3, "cleared: the robot moves again"
+        assert wait_until(lambda: any(not bool(m.data) for _k, m in inbox.poll()), 30)
+        assert wait_until(lambda: np.abs(velocity([1.0, 0.0])).max() > 1e-3, 30, 0.0), (
+            "cleared: the robot moves again"
+        )
         env.close()
         node.destroy_node()
 
@@ -374,14 +379,14 @@ def test_finetune_publishes_parameters_that_a_deploy_node_loads(ros, tmp_path):
         data = bytearray(msg.data)
         data[-1] ^= 0xFF
         msg.data = bytes(data)
-        time.sleep(1.0)
+        assert wait_until(lambda: pub.get_subscription_count() >= 1, 60), "deployer matched"
         pub.publish(msg)
-        wrong = encode(GaussianPolicy(48, 2))
-        pub.publish(wrong)
-        time.sleep(2.0)
+        assert procs.outputs[deploy.pid].wait_for("rejected a policy message", 60)
+        pub.publish(encode(GaussianPolicy(48, 2)))  # the wrong observation size
+        assert wait_until(lambda: procs.output(deploy).count("rejected a policy message") >= 2, 60)
         node.destroy_node()
     procs.stop(deploy)
-    log = deploy.stdout.read()
+    log = procs.output(deploy)
     assert "loaded policy update 2" in log
     assert "SHA-256 mismatch" in log or "rejected a policy message" in log
     assert deploy.returncode == 0
@@ -460,7 +465,7 @@ def test_meta_train_through_two_sims_drops_one_that_dies_and_goes_on(ros, tmp_pa
     sims["/b"].kill()
     sims["/b"].wait()
     rc = learner.wait(timeout=150)
-    log = learner.stdout.read()
+    log = procs.output(learner)
     assert rc == 0, log[-3000:]
     assert "meta-training on 2 sim(s): ['/a', '/b']" in log
     assert "dropping sim '/b' from the batch" in log and "1 sim(s) left" in log
@@ -471,7 +476,7 @@ def test_meta_train_through_two_sims_drops_one_that_dies_and_goes_on(ros, tmp_pa
 
 
 def test_every_node_exits_0_within_2_s_of_sigint_20_times_out_of_20(tmp_path):
-    from rosproc import ros_env_vars
+    from rosproc import READY_LINE, Output, ros_env_vars
 
     modules = {
         "sim": ["cmaml_ros.sim_node", *SIM],
@@ -490,32 +495,39 @@ def test_every_node_exits_0_within_2_s_of_sigint_20_times_out_of_20(tmp_path):
         for batch in range(5):  # 4 processes at a time, each in its own domain
             procs = []
             for k in range(4):
-                env = ros_env_vars(next_domain())
                 cwd = tmp_path / f"{name}{batch}{k}"
                 cwd.mkdir()
-                procs.append(
-                    subprocess.Popen(
-                        [sys.executable, "-m", *argv],
-                        env=env,
-                        cwd=cwd,
-                        stdout=subprocess.DEVNULL,
-                        stderr=subprocess.PIPE,
-                        text=True,
-                    )
+                p = subprocess.Popen(
+                    [sys.executable, "-m", *argv],
+                    env=ros_env_vars(next_domain()),
+                    cwd=cwd,
+                    stdout=subprocess.PIPE,
+                    stderr=subprocess.STDOUT,
+                    text=True,
                 )
-            time.sleep(8.0)  # imported and running (4 at once on 2 cores start slowly)
-            for p in procs:
-                p.send_signal(signal.SIGINT)
-            t0 = time.monotonic()
-            for p in procs:
-                try:
-                    rc = p.wait(timeout=max(0.1, 2.0 - (time.monotonic() - t0)))
-                except subprocess.TimeoutExpired:
-                    p.kill()
-                    p.wait()
-                    rc = "timeout"
-                if rc != 0:
-                    failures.append((rc, p.stderr.read()[-500:]))
+                procs.append((p, Output(p)))
+            try:
+                # What is measured is shutdown, so signal a node once it is up: built, on
+                # the graph, its Ctrl-C handler installed (start-up under load is not bounded).
+                for _p, out in procs:
+                    assert out.wait_for(READY_LINE, 180), f"{name} never ready: {out.text()[-500:]}"
+                # One at a time, 2 s from its signal to its exit: a node checks for Ctrl-C at
+                # least every 0.1 s and then closes its DDS entities (~0.3 s idle); the rest
+                # is headroom for a loaded machine. (The others keep running meanwhile.)
+                for p, out in procs:
+                    t0 = time.monotonic()
+                    p.send_signal(signal.SIGINT)
+                    try:
+                        rc = p.wait(timeout=2.0)
+                    except subprocess.TimeoutExpired:
+                        rc = f"timeout after {time.monotonic() - t0:.1f} s"
+                    if rc != 0:
+                        failures.append((rc, out.text(1.0)[-500:]))
+            finally:
+                for p, _out in procs:
+                    if p.poll() is None:
+                        p.kill()
+                        p.wait()
         assert not failures, f"{name}: {failures[:2]}"
 
 
@@ -539,10 +551,10 @@ def test_kill9_of_the_sim_times_out_clearly_and_the_learner_continues(ros, tmp_p
     assert wait_until(lambda: rows.exists() and len(rows.read_text().splitlines()) >= 2, 120)
     sim.kill()
     sim.wait()
-    time.sleep(4.0)  # the learner notices (2 s timeout) and waits
+    assert procs.outputs[learner.pid].wait_for("did not answer within 2.0 s", 60)
     procs.start("cmaml_ros.sim_node", *SIM)
     assert learner.wait(timeout=180) == 0
-    log = learner.stdout.read()
+    log = procs.output(learner)
     assert "did not answer within 2.0 s" in log and "keeping the agent" in log
     updates = [int(r["update"]) for r in csv.DictReader(rows.open())]
     assert updates == [1, 2, 3]
@@ -562,7 +574,7 @@ def test_kill9_of_the_learner_and_a_restart_resume_from_its_checkpoint(ros, tmp_
     done = [int(r["update"]) for r in csv.DictReader(rows.open())]
     again = _learner(procs, "['']", tmp_path / "ft", *args)
     assert again.wait(timeout=180) == 0
-    log = again.stdout.read()
+    log = procs.output(again)
     assert (
         f"resumed from {tmp_path / 'ft' / 'checkpoint.json'} at update {done[-1]}" in log
         or "resumed from" in log
@@ -586,16 +598,17 @@ def test_recorder_writes_a_bag_that_rosbags_and_mcap_read(ros, tmp_path):
         "-p",
         "discover_s:=0.3",
     )
-    time.sleep(3.0)
+    procs.wait_ready(rec)
     with session():
         env = _env()
         env.reset()
         # Step only once the recorder subscribes to our cmd_vel too (it discovers new topics).
-        assert wait_until(lambda: env.cmd_pubs[0].get_subscription_count() >= 2, 20)
+        assert wait_until(lambda: env.cmd_pubs[0].get_subscription_count() >= 2, 60)
         for a in np.random.default_rng(2).uniform(-1, 1, (300, 1, 2)):
             env.step(a)
+        got = wait_recorded(env.node, {"/cmd_vel": 300, "/step": 300})
+        assert got["/cmd_vel"]["received"] == 300, got
         env.close()
-    time.sleep(1.0)
     assert procs.stop(rec) == 0, "SIGINT closes the bag cleanly"
     info = bag_info(tmp_path / "bag")
     assert info["topics"]["/step"]["count"] >= 300 and info["topics"]["/cmd_vel"]["count"] == 300

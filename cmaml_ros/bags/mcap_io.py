@@ -427,6 +427,7 @@ class BagWriter:
         self.topics: list[_Topic] = []
         self.schemas: dict[str, tuple[int, str, bytes]] = {}
         self.counts: dict[int, int] = {}
+        self.flushed: dict[int, int] = {}  # per topic: messages in chunks handed to the OS
         self.files: list[_FileInfo] = []
         self.file: McapFileWriter | None = None
         self._file_start = -1
@@ -479,6 +480,7 @@ class BagWriter:
         )
         self.topics.append(t)
         self.counts[t.id] = 0
+        self.flushed[t.id] = 0
         self.file.add_channel_record(t.id, t.channel_record())
         return t.id
 
@@ -497,17 +499,21 @@ class BagWriter:
         f.write(tid, log_time, data, publish_time or log_time, sequence)
         self.counts[tid] += 1
         if len(f.chunk) >= self.chunk_bytes:
-            f.close_chunk()
+            self._close_chunk()
+
+    def _close_chunk(self) -> None:
+        self.file.close_chunk()
+        self.flushed = dict(self.counts)  # everything written so far is with the OS now
 
     def tick(self, now: float | None = None) -> None:
         """Close the open chunk (and flush it) once it is flush_s old."""
         f = self.file
         if f.chunk and (time.monotonic() if now is None else now) - f.chunk_opened >= self.flush_s:
-            f.close_chunk()
+            self._close_chunk()
 
     def _close_file(self) -> None:
         f = self.file
-        f.close_chunk()
+        self._close_chunk()
         info = self.files[-1]
         info.start, info.end, info.count = f.start_time, f.end_time, f.message_count
         f.close(yaml.safe_dump(self._metadata()["rosbag2_bagfile_information"], sort_keys=False))

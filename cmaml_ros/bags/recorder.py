@@ -13,6 +13,10 @@ found), `discover_s` (how often to look for new topics; they join as they appear
 split), `compression` ('' | 'none' | 'zstd': MCAP chunk compression), `flush_s` (0.5),
 `chunk_size` (bytes, 1 MiB), `batch_s` (0.01: after taking a batch, let the next gather in the
 readers' queues (depth 1000) this long; fewer wake-ups, about a third of the CPU at 600 frames/s).
+
+It accounts for itself on `/recorder/status` (latched): per topic the messages received, those
+flushed to disk (a SIGKILL loses at most the rest) and the publishers matched, so a test or a
+launcher waits for those events instead of sleeping.
 """
 
 from __future__ import annotations
@@ -27,6 +31,7 @@ import time
 from pathlib import Path
 
 import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.qos import QoSProfile, ReliabilityPolicy
@@ -34,9 +39,10 @@ from rosbags.typesys import Stores, get_typestore
 
 from cmaml_ros.bags.mcap_io import BagWriter, qos_dict
 from cmaml_ros.msgs_py import contract as C
-from cmaml_ros.ros_util import Stop, exit_now, ros_session
+from cmaml_ros.ros_util import READY_LINE, Stop, exit_now, ros_session
 
-SKIP = {"/rosout", "/parameter_events"}
+SKIP = {"/rosout", "/parameter_events", "/" + C.RECORDER_STATUS}
+STATUS_S = 0.5  # how often the status is published while counts change
 RECORDER_DEPTH = 1000  # our reader's history: a recorder descheduled for a moment loses nothing
 
 
@@ -81,6 +87,10 @@ def record(
     )
     node = rclpy.create_node("recorder")
     log = node.get_logger()
+    status_pub = node.create_publisher(DiagnosticArray, "/" + C.RECORDER_STATUS, C.LATCHED_QOS)
+    last_status: tuple = ()
+    last_status_t = -1e9
+    print(f"{READY_LINE} recorder", file=sys.stderr, flush=True)
     known: set[str] = set()
     subs: list = []  # (subscription, topic id)
     counts: dict[str, int] = {}
@@ -89,6 +99,29 @@ def record(
     t_start = time.monotonic()
     last_discovery = -1e9
     last_t = 0
+
+    def publish_status(now: float) -> None:
+        nonlocal last_status, last_status_t
+        if now - last_status_t < STATUS_S:
+            return
+        key = (tuple(writer.counts.items()), tuple(writer.flushed.items()), len(subs))
+        matched = [s.get_publisher_count() for s, _tid in subs]
+        if (key, matched) == last_status:
+            return
+        last_status, last_status_t = (key, matched), now
+        by_id = {t.id: t.topic for t in writer.topics}
+        msg = DiagnosticArray()
+        msg.header.stamp = node.get_clock().now().to_msg()
+        for (_s, tid), m in zip(subs, matched, strict=True):
+            values = {"received": writer.counts[tid], "flushed": writer.flushed[tid], "matched": m}
+            msg.status.append(
+                DiagnosticStatus(
+                    name=by_id[tid],
+                    hardware_id="recorder",
+                    values=[KeyValue(key=k, value=str(v)) for k, v in values.items()],
+                )
+            )
+        status_pub.publish(msg)
 
     def discover() -> bool:
         added = False
@@ -117,6 +150,7 @@ def record(
                 if discover():
                     ws = None
                 last_discovery = now
+            publish_status(now)
             if not subs:
                 time.sleep(0.05)
                 continue

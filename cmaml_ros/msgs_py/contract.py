@@ -47,6 +47,9 @@ STEP_TOPICS = (*LIDAR_TOPICS, IMU, VELOCIMETER, MAGNETOMETER, REWARD, COST)
 STEP = "step"
 STEP_MSG_FIELDS = tuple(f"obs{i}" for i in range(60)) + STEP_FIELDS + COST_FIELDS
 SIM_STATS = "sim/stats"  # diagnostic_msgs/DiagnosticArray, 1 Hz: steps, late, bad commands, latency
+# recorder -> tools: diagnostic_msgs/DiagnosticArray, latched, 2 Hz while it changes: per
+# recorded topic (status name = topic) received, flushed (on disk), publishers matched.
+RECORDER_STATUS = "recorder/status"
 
 # --- learner -> sim ----------------------------------------------------------------------
 CMD_VEL = "cmd_vel"  # geometry_msgs/TwistStamped: linear.x -> forward actuator, angular.z -> turn
@@ -66,6 +69,12 @@ CLEAR_ESTOP_SRV = "safety/clear_estop"  # std_srvs/Trigger
 # visualisers can still connect to a reliable publisher.
 STEP_QOS = QoSProfile(
     depth=50, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST
+)
+# The sim's writers of the step topics keep more history than a reader needs: a reliable
+# KEEP_LAST writer drops a sample a slow reader (a recorder) has not acknowledged once its
+# history is full, so its depth is how far a recorder may lag without losing one (issue 16).
+STEP_PUB_QOS = QoSProfile(
+    depth=1000, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST
 )
 CMD_QOS = QoSProfile(
     depth=10, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST
