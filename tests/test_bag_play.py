@@ -1,5 +1,6 @@
 """`cmaml-ros bag play`: a bag played into a real subscriber arrives whole, in order, with
-its stamps and a /clock; at --rate it keeps the bag's timing."""
+its stamps and a /clock, as fast as possible into a slow reader too; at --rate it keeps the
+bag's timing."""
 
 from __future__ import annotations
 
@@ -53,7 +54,7 @@ def _write_bag(path, steps: int) -> list[int]:
 
 def _receive(domain: int, argv: list[str], expect: int, timeout_s: float = 60.0):
     """Start `bag play`, subscribe here; returns ([step stamps], [clock stamps], wall s, rc)."""
-    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
     from rosgraph_msgs.msg import Clock
     from sensor_msgs.msg import JointState
 
@@ -67,8 +68,11 @@ def _receive(domain: int, argv: list[str], expect: int, timeout_s: float = 60.0)
 
         node = rclpy.create_node("play_listener")
         inbox = Inbox(node)
-        # Deep reader queues: a fast replay outruns a Python reader's default depth of 50.
-        deep = QoSProfile(depth=2000, reliability=ReliabilityPolicy.RELIABLE)
+        # KEEP_ALL readers: a fast replay outruns a Python reader, and a KEEP_LAST history
+        # of any depth drops what the reader has not taken yet.
+        deep = QoSProfile(
+            history=HistoryPolicy.KEEP_ALL, depth=1, reliability=ReliabilityPolicy.RELIABLE
+        )
         inbox.subscribe("step", JointState, "/step", deep)
         inbox.subscribe("clock", Clock, "/clock", deep)
         player = subprocess.Popen(
@@ -103,12 +107,12 @@ def _receive(domain: int, argv: list[str], expect: int, timeout_s: float = 60.0)
 
 
 def test_play_delivers_every_message_in_order_with_its_stamp(tmp_path):
-    # At 5x (600 frames in 2.4 s). As fast as possible, a reader on a loaded machine has lost
-    # a few samples mid-stream despite reliable QoS (seen in CI; not yet explained).
+    # As fast as possible (before issue 16 a loaded reader lost samples here: the player's
+    # KEEP_LAST writers dropped what it had not acknowledged; they are KEEP_ALL now).
     stamps = _write_bag(tmp_path / "bag", 600)
     got, clocks, _, rc, out = _receive(
         next_domain(),
-        [str(tmp_path / "bag"), "--rate", "5", "--wait-for-subscribers", "20"],
+        [str(tmp_path / "bag"), "--as-fast-as-possible", "--wait-for-subscribers", "60"],
         expect=600,
     )
     assert rc == 0, out
@@ -142,3 +146,62 @@ def test_play_refuses_what_is_not_a_bag(tmp_path):
     assert r.returncode != 0
     assert "Traceback" not in r.stderr
     assert "mcap" in (r.stderr + r.stdout).lower()
+
+
+def test_as_fast_as_possible_into_a_slow_reader_loses_nothing(tmp_path):
+    """100,000 messages played as fast as possible into a KEEP_ALL reader that takes them at a
+    fraction of the player's speed: every one arrives, in order (the player's KEEP_ALL writers
+    wait on the reader's acknowledgements instead of dropping)."""
+    from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+    from rclpy.serialization import serialize_message
+    from std_msgs.msg import UInt64
+
+    from cmaml_ros.bags.mcap_io import BagWriter
+    from cmaml_ros.ros_util import Inbox, ros_session
+
+    n = 100_000
+    w = BagWriter(tmp_path / "bag")
+    tid = w.add_topic("/seq", "std_msgs/msg/UInt64", [{"reliability": "reliable", "depth": 10}])
+    for k in range(n):
+        w.write(tid, 1_000_000_000 + k * 1000, serialize_message(UInt64(data=k)))
+    w.close()
+
+    domain = next_domain()
+    use_domain(domain)
+    got: list[int] = []
+    with ros_session([]):
+        import rclpy
+
+        node = rclpy.create_node("slow_listener")
+        inbox = Inbox(node)
+        keep_all = QoSProfile(
+            history=HistoryPolicy.KEEP_ALL, depth=1, reliability=ReliabilityPolicy.RELIABLE
+        )
+        inbox.subscribe("seq", UInt64, "/seq", keep_all)
+        player = subprocess.Popen(
+            [sys.executable, "-m", "cmaml_ros.cli", "bag", "play", str(tmp_path / "bag"),
+             "--as-fast-as-possible", "--no-clock", "--wait-for-subscribers", "60"],
+            env=ros_env_vars(domain), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+        )  # fmt: skip
+        try:
+            end = time.monotonic() + 600  # a hang guard: ~20 s idle
+            while (
+                len(got) < n
+                and time.monotonic() < end
+                and (player.poll() is None or inbox.wait(0.0))
+            ):
+                for _k, msg in inbox.wait(0.1):
+                    got.append(msg.data)
+                    if len(got) % 100 == 0:
+                        time.sleep(0.002)  # deliberately slow: ~20 us of work per message
+            rc = player.wait(timeout=120)
+            got.extend(m.data for _k, m in inbox.wait(0.5))
+        finally:
+            if player.poll() is None:
+                player.kill()
+                player.wait()
+            out = player.stdout.read()
+            player.stdout.close()
+        node.destroy_node()
+    assert rc == 0, out
+    assert len(got) == n and got == list(range(n)), (len(got), out[-1000:])

@@ -23,18 +23,43 @@ CLOCK = "/clock"
 
 
 def qos_from_recorded(offered: list[dict], min_depth: int = 1000) -> QoSProfile:
-    """A publisher QoS close to what was offered when the topic was recorded."""
+    """A publisher QoS close to what was offered when the topic was recorded.
+
+    Reliable volatile topics are played KEEP_ALL: a reliable KEEP_LAST writer drops a sample
+    that a slow reader has not acknowledged once its history is full, while a KEEP_ALL writer
+    keeps it and `publish` waits (flow control against the readers' acknowledgements), so
+    a KEEP_ALL reader gets every sample at any rate. Latched topics keep their depth (late
+    joiners get the last N, as recorded); best-effort ones stay best-effort (depth min_depth).
+    """
     # Nothing recorded: reliable, as rosbag2 plays by default (it matches every subscriber).
     # (rosbag2 Jazzy writes the names, older writers the enum numbers: 1 = reliable / latched)
     reliable = not offered or all(q.get("reliability") in ("reliable", 1) for q in offered)
     latched = bool(offered) and all(q.get("durability") in ("transient_local", 1) for q in offered)
     depth = max([int(q.get("depth", 0) or 0) for q in offered] + [1])
+    keep_all = reliable and not latched
     return QoSProfile(
-        history=HistoryPolicy.KEEP_LAST,
+        history=HistoryPolicy.KEEP_ALL if keep_all else HistoryPolicy.KEEP_LAST,
         depth=depth if latched else max(depth, min_depth),
         reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
         durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE,
     )
+
+
+def publish_blocking(pub, data: bytes) -> int:
+    """Publish, waiting while a KEEP_ALL writer's history is full of unacknowledged samples
+    (DDS answers such a write with a timeout after its max blocking time; we try again until
+    it goes or Ctrl-C). Returns how many times the write had to wait."""
+    from rclpy._rclpy_pybind11 import RCLError
+
+    waits = 0
+    while True:
+        try:
+            pub.publish(data)
+            return waits
+        except RCLError:
+            if Stop.requested:
+                raise
+            waits += 1
 
 
 def play(
@@ -64,7 +89,9 @@ def play(
     pubs: dict[str, object] = {}
     counts: dict[str, int] = {}
     clock_pub = node.create_publisher(
-        Clock, CLOCK, QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+        Clock,
+        CLOCK,
+        QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE),
     )
     bag_has_clock = False
     last_clock = None
@@ -115,9 +142,10 @@ def play(
                 sec, nsec = divmod(int(log_time), 1_000_000_000)
                 msg = Clock()
                 msg.clock.sec, msg.clock.nanosec = sec, nsec
-                clock_pub.publish(msg)
+                publish_blocking(clock_pub, msg)
                 last_clock = log_time
-            pub.publish(data)  # serialized bytes, published as they were recorded
+            # serialized bytes, published as they were recorded; waits while a reader lags
+            publish_blocking(pub, data)
             counts[ch.topic] += 1
             if progress is not None:
                 progress(ch.topic)
