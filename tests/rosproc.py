@@ -98,6 +98,8 @@ class Procs:
             out = self.outputs.get(p.pid)
             if out is not None:
                 out.thread.join(5.0)
+                if not out.thread.is_alive():
+                    p.stdout.close()
 
 
 def use_domain(domain: int) -> None:
@@ -140,6 +142,26 @@ def recorder_status(node, timeout_s: float = 5.0) -> dict[str, dict[str, int]]:
             return node._recorder_last
 
 
+def wait_recorder_matched(env, extra_topics=(), timeout_s=120.0):
+    """Until the recorder and our topics have matched both ways: our cmd_vel writer sees the
+    recorder (and the sim), the sim's step writer sees the recorder (and us), and the
+    recorder's readers see a publisher on each topic. A reliable sample reaches exactly the
+    readers matched when it is written, so after this the recorder gets every one."""
+    from cmaml_ros.bench_ros import _sim_stats
+
+    node = env.node
+    topics = ["/step", "/cmd_vel", *extra_topics]
+    ok = wait_until(
+        lambda: (
+            env.cmd_pubs[0].get_subscription_count() >= 2
+            and int(_sim_stats(5.0).get("step_readers", 0)) >= 2
+            and all(recorder_status(node, 0.5).get(t, {}).get("matched", 0) >= 1 for t in topics)
+        ),
+        timeout_s,
+    )
+    assert ok, f"the recorder did not subscribe: {recorder_status(node, 0.5)}"
+
+
 def wait_recorded(node, counts: dict[str, int], timeout_s: float = 60.0, key="received") -> dict:
     """Until the recorder reports at least counts[topic] messages `key` (received or flushed)
     for every topic; returns its status (the caller asserts)."""
@@ -150,7 +172,7 @@ def wait_recorded(node, counts: dict[str, int], timeout_s: float = 60.0, key="re
         status = recorder_status(node, 0.5)
         return all(status.get(t, {}).get(key, -1) >= n for t, n in counts.items())
 
-    wait_until(done, timeout_s)
+    assert wait_until(done, timeout_s), f"the recorder has not {key} {counts}: {status}"
     return status
 
 

@@ -15,7 +15,7 @@ import warnings
 
 import numpy as np
 import pytest
-from rosproc import recorder_status, session, wait_recorded, wait_until
+from rosproc import session, wait_recorded, wait_recorder_matched, wait_until
 
 from cmaml_ros.bags.dataset import (
     Episode,
@@ -54,26 +54,6 @@ def _recorder(procs, out, *params):
     )
 
 
-def _wait_recorder(env, extra_topics=(), timeout_s=120.0):
-    """Until the recorder and our topics have matched both ways: our cmd_vel writer sees the
-    recorder (and the sim), the sim's step writer sees the recorder (and us), and the
-    recorder's readers see a publisher on each topic. A reliable sample reaches exactly the
-    readers matched when it is written, so after this the recorder gets every one."""
-    from cmaml_ros.bench_ros import _sim_stats
-
-    node = env.node
-    topics = ["/step", "/cmd_vel", *extra_topics]
-    ok = wait_until(
-        lambda: (
-            env.cmd_pubs[0].get_subscription_count() >= 2
-            and int(_sim_stats(5.0).get("step_readers", 0)) >= 2
-            and all(recorder_status(node, 0.5).get(t, {}).get("matched", 0) >= 1 for t in topics)
-        ),
-        timeout_s,
-    )
-    assert ok, f"the recorder did not subscribe: {recorder_status(node, 0.5)}"
-
-
 def _drive(env, actions):
     """Step with fixed actions; the arrays the learner saw (next_obs = the final obs at an end)."""
     obs, _ = env.reset()
@@ -101,7 +81,7 @@ def test_dataset_from_a_recorded_run_equals_what_the_learner_saw(ros, tmp_path):
     actions = np.random.default_rng(3).uniform(-1.2, 1.2, (1060, 2))  # crosses an episode end
     with session():
         env = _env()
-        _wait_recorder(env)
+        wait_recorder_matched(env)
         ref = _drive(env, actions)
         # reset, steps, the next first frame: stop the recorder once it has them all
         wait_recorded(env.node, {"/cmd_vel": 1060, "/step": 1 + 1060 + 1})
@@ -130,6 +110,10 @@ def test_dataset_from_a_recorded_run_equals_what_the_learner_saw(ros, tmp_path):
 
     info = bag_info(bag)
     assert info["complete"] and info["topics"]["/cmd_vel"]["count"] == 1060
+    # lockstep as fast as it goes, recorded whole: no frame missing, nothing lost per DDS
+    assert (
+        info["topics"]["/step"]["missing_frames"] == 0 and "dds_lost" not in info["topics"]["/step"]
+    )
     assert info["topics"]["/step"]["count"] == 1 + 1060 + 1  # reset, steps, the next first frame
     assert info["episodes"] == 2 and info["tasks"] == [TASK]
 
@@ -145,7 +129,7 @@ def test_a_sigkilled_recorder_loses_only_its_last_interval_and_is_repaired(ros, 
     rec = _recorder(procs, bag, HOT, "flush_s:=0.3")
     with session():
         env = _env()
-        _wait_recorder(env)
+        wait_recorder_matched(env)
         _drive(env, np.random.default_rng(4).uniform(-1, 1, (150, 2)))
         # Kill once the recorder says all of it is flushed (reset + 150 frames, 150 commands;
         # a sim may also have published its start-up frame after the recorder matched).
@@ -241,7 +225,7 @@ def test_every_recorded_type_round_trips_split_and_zstd(ros, tmp_path):
         for t, typ in topics.items():
             inbox.subscribe(t, typ, t, QoSProfile(depth=1000))
         env = _env()
-        _wait_recorder(env, [t for t in topics if t != "/" + C.CMD_VEL])
+        wait_recorder_matched(env, [t for t in topics if t != "/" + C.CMD_VEL])
 
         def drain():
             for t, m in inbox.poll():
@@ -462,3 +446,21 @@ def test_foreign_or_corrupt_inputs_give_a_clear_bag_error(tmp_path):
         timeout=120,
     )
     assert r.returncode != 0 and "not an MCAP file" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_bag_info_counts_frames_missing_from_a_step_stream_and_dds_losses(tmp_path):
+    from cmaml_ros.bags.info import format_info
+
+    bag = tmp_path / "bag"
+    w = BagWriter(bag)
+    tid = w.add_topic("/step", JS, [])
+    t0 = 1_000_000_000
+    frames = [(0, k) for k in range(10) if k not in (3, 4)] + [(1, k) for k in range(2, 5)]
+    for i, (ep, k) in enumerate(frames):  # episode 0 lacks frames 3, 4; episode 1 starts at 2
+        w.write(tid, t0 + i, _step_raw(k, ep, t0 + i, False, i))
+    w.custom_data["dds_lost:/step"] = "3"  # as the recorder writes what DDS reported
+    w.close()
+    info = bag_info(bag)
+    assert info["topics"]["/step"]["missing_frames"] == 4
+    assert info["topics"]["/step"]["dds_lost"] == 3
+    assert "4 frames missing, 3 lost (DDS)" in format_info(info)

@@ -12,7 +12,7 @@ import time
 
 import numpy as np
 import pytest
-from rosproc import next_domain, session, wait_recorded, wait_until
+from rosproc import next_domain, session, wait_recorded, wait_recorder_matched, wait_until
 
 from cmaml_ros.env import VectorEnv, task_suite
 from cmaml_ros.env.policies import goal_seeking_actions
@@ -601,12 +601,11 @@ def test_recorder_writes_a_bag_that_rosbags_and_mcap_read(ros, tmp_path):
     procs.wait_ready(rec)
     with session():
         env = _env()
+        wait_recorder_matched(env)  # both ways, on /step and our /cmd_vel
         env.reset()
-        # Step only once the recorder subscribes to our cmd_vel too (it discovers new topics).
-        assert wait_until(lambda: env.cmd_pubs[0].get_subscription_count() >= 2, 60)
         for a in np.random.default_rng(2).uniform(-1, 1, (300, 1, 2)):
             env.step(a)
-        got = wait_recorded(env.node, {"/cmd_vel": 300, "/step": 300})
+        got = wait_recorded(env.node, {"/cmd_vel": 300, "/step": 301})
         assert got["/cmd_vel"]["received"] == 300, got
         env.close()
     assert procs.stop(rec) == 0, "SIGINT closes the bag cleanly"

@@ -25,17 +25,33 @@ def bag_info(path: str | Path) -> dict:
     episodes, tasks = set(), set()
     index = None
     start, end, n = 0, 0, 0
+    # Frames missing from each sim's step stream: within an episode episode_step counts up
+    # by one per frame, so a jump of k + 1 is k frames the recorder never got.
+    last: dict[str, tuple[int, int]] = {}
+    missing: dict[str, int] = {}
     for ch, _t, _pt, raw in iter_messages(
         bag.path, lambda ch: ch.topic.endswith("/step") and ch.msgtype == JOINT_STATE, reports
     ):  # a recovered file warns (BagRecoveryWarning) when it has been read
         msg = parse_joint_state(raw)
         if index is None or msg.name is not index[0]:
             names = msg.name
-            ok = "episode" in names and "task" in names
-            index = (names, names.index("episode"), names.index("task")) if ok else None
+            ok = all(k in names for k in ("episode", "task", "episode_step"))
+            index = (
+                (names, names.index("episode"), names.index("task"), names.index("episode_step"))
+                if ok
+                else None
+            )
         if index is not None and len(msg.position) == len(index[0]):
-            episodes.add((ch.topic, int(msg.position[index[1]])))
+            ep, step = int(msg.position[index[1]]), int(msg.position[index[3]])
+            episodes.add((ch.topic, ep))
             tasks.add(int(msg.position[index[2]]))
+            missing.setdefault(ch.topic, 0)
+            prev = last.get(ch.topic)
+            if prev is not None and ep == prev[0] and step > prev[1] + 1:
+                missing[ch.topic] += step - prev[1] - 1
+            elif prev is not None and ep > prev[0] and step > 0:
+                missing[ch.topic] += step  # the new episode's first frames
+            last[ch.topic] = (ep, step)
     topics: dict[str, dict] = {}
     recovered = []
     for _bag, sc in reports:
@@ -62,6 +78,13 @@ def bag_info(path: str | Path) -> dict:
                     "problems": list(rep.problems),
                 }
             )
+    for name, k in missing.items():
+        topics[name]["missing_frames"] = k
+    custom = (bag.metadata or {}).get("custom_data") or {} if bag.has_metadata else {}
+    for key, value in custom.items() if isinstance(custom, dict) else []:
+        name = str(key).removeprefix("dds_lost:")
+        if str(key).startswith("dds_lost:") and name in topics and str(value).isdigit():
+            topics[name]["dds_lost"] = int(value)  # as the recorder's DDS reader reported
     files = [p for p in (path.iterdir() if path.is_dir() else [path]) if p.is_file()]
     return {
         "path": str(path),
@@ -90,5 +113,11 @@ def format_info(info: dict) -> str:
         )
     width = max((len(t) for t in info["topics"]), default=10)
     for topic, t in info["topics"].items():
-        lines.append(f"  {topic:{width}}  {t['count']:>8,}  {t['type']}")
+        extra = []
+        if "missing_frames" in t:  # a sim's step stream: its gaps, counted from episode_step
+            extra.append(f"{t['missing_frames']:,} frames missing")
+        if t.get("dds_lost"):
+            extra.append(f"{t['dds_lost']:,} lost (DDS)")
+        tail = f"  ({', '.join(extra)})" if extra else ""
+        lines.append(f"  {topic:{width}}  {t['count']:>8,}  {t['type']}{tail}")
     return "\n".join(lines)

@@ -339,7 +339,11 @@ class _FileInfo:
 
 
 def metadata_dict(
-    files: list[_FileInfo], topics: list[dict], compression: str = "", distro: str = "jazzy"
+    files: list[_FileInfo],
+    topics: list[dict],
+    compression: str = "",
+    distro: str = "jazzy",
+    custom: dict[str, str] | None = None,
 ) -> dict:
     """rosbag2 version-9 `metadata.yaml` content. topics: name, type, offered_qos (list of
     dicts), type_hash, count. MCAP chunk compression is storage-internal, so rosbag2's
@@ -379,7 +383,11 @@ def metadata_dict(
                 }
                 for f in files
             ],
-            "custom_data": {"writer": LIBRARY, "chunk_compression": compression or "none"},
+            "custom_data": {
+                "writer": LIBRARY,
+                "chunk_compression": compression or "none",
+                **(custom or {}),
+            },
             "ros_distro": distro,
         }
     }
@@ -428,6 +436,7 @@ class BagWriter:
         self.schemas: dict[str, tuple[int, str, bytes]] = {}
         self.counts: dict[int, int] = {}
         self.flushed: dict[int, int] = {}  # per topic: messages in chunks handed to the OS
+        self.custom_data: dict[str, str] = {}  # more of metadata.yaml's custom_data (strings)
         self.files: list[_FileInfo] = []
         self.file: McapFileWriter | None = None
         self._file_start = -1
@@ -533,7 +542,7 @@ class BagWriter:
             }
             for t in self.topics
         ]
-        return metadata_dict(self.files, topics, self.compression)
+        return metadata_dict(self.files, topics, self.compression, custom=self.custom_data)
 
     def close(self) -> dict:
         """Close the last file with its summary and footer, then write metadata.yaml."""

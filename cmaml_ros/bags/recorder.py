@@ -33,6 +33,7 @@ from pathlib import Path
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rosbags.typesys import Stores, get_typestore
@@ -94,7 +95,9 @@ def record(
     known: set[str] = set()
     subs: list = []  # (subscription, topic id)
     counts: dict[str, int] = {}
+    lost: dict[int, int] = {}  # per topic id: samples DDS reports lost (message-lost events)
     ws = None
+    events: list = []
     by_ptr: dict = {}
     t_start = time.monotonic()
     last_discovery = -1e9
@@ -104,7 +107,12 @@ def record(
         nonlocal last_status, last_status_t
         if now - last_status_t < STATUS_S:
             return
-        key = (tuple(writer.counts.items()), tuple(writer.flushed.items()), len(subs))
+        key = (
+            tuple(writer.counts.items()),
+            tuple(writer.flushed.items()),
+            tuple(lost.items()),
+            len(subs),
+        )
         matched = [s.get_publisher_count() for s, _tid in subs]
         if (key, matched) == last_status:
             return
@@ -113,7 +121,12 @@ def record(
         msg = DiagnosticArray()
         msg.header.stamp = node.get_clock().now().to_msg()
         for (_s, tid), m in zip(subs, matched, strict=True):
-            values = {"received": writer.counts[tid], "flushed": writer.flushed[tid], "matched": m}
+            values = {
+                "received": writer.counts[tid],
+                "flushed": writer.flushed[tid],
+                "matched": m,
+                "lost": lost[tid],
+            }
             msg.status.append(
                 DiagnosticStatus(
                     name=by_id[tid],
@@ -137,7 +150,21 @@ def record(
                 continue
             qos, offered = _qos_for(node, name)
             tid = writer.add_topic(name, msgtype, offered)
-            sub = node.create_subscription(_cls(msgtype), name, lambda _m: None, qos, raw=True)
+            lost[tid] = 0
+
+            def on_lost(info, tid=tid):
+                lost[tid] += int(info.total_count_change)
+
+            sub = node.create_subscription(
+                _cls(msgtype),
+                name,
+                lambda _m: None,
+                qos,
+                raw=True,
+                event_callbacks=SubscriptionEventCallbacks(
+                    message_lost=on_lost, use_default_callbacks=False
+                ),
+            )
             subs.append((sub, tid))
             counts[name] = 0
             added = True
@@ -155,12 +182,18 @@ def record(
                 time.sleep(0.05)
                 continue
             if ws is None:
-                ws = _rclpy.WaitSet(len(subs), 0, 0, 0, 0, 0, node.context.handle)
+                events = [h for s, _tid in subs for h in s.event_handlers]
+                ws = _rclpy.WaitSet(len(subs), 0, 0, 0, 0, len(events), node.context.handle)
                 by_ptr = {s.handle.pointer: (s, tid) for s, tid in subs}
             ws.clear_entities()
             for s, _tid in subs:
                 ws.add_subscription(s.handle)
+            for h in events:
+                h.add_to_wait_set(ws)
             ws.wait(50_000_000)
+            for h in events:  # message-lost events (the only callbacks registered)
+                if h.is_ready(ws) and (data := h.take_data()) is not None:
+                    h.callback(data)
             for ptr in ws.get_ready_entities("subscription"):
                 s, tid = by_ptr[ptr]
                 take, typ = s.handle.take_message, s.msg_type
@@ -181,6 +214,10 @@ def record(
             if batch_s > 0:  # let messages gather in the readers' queues: fewer wake-ups
                 time.sleep(batch_s)
     finally:
+        by_name = {t.id: t.topic for t in writer.topics}
+        writer.custom_data.update(
+            {f"dds_lost:{by_name[tid]}": str(n) for tid, n in lost.items() if n}
+        )
         writer.close()
         node.destroy_node()
     by_id = {t.id: t.topic for t in writer.topics}
