@@ -109,8 +109,16 @@ def parse_joint_state(raw: bytes) -> JointStateView:
         return _joint_state_rosbags(raw)
 
 
+def _deserialize(raw: bytes, msgtype: str):
+    """rosbags' CDR deserializer; MessageError for bytes that are not a `msgtype`."""
+    try:
+        return _typestore().deserialize_cdr(bytes(raw), msgtype)
+    except Exception as e:  # rosbags raises SerdeError, struct/index/unicode errors on bad bytes
+        raise MessageError(f"not a valid {msgtype} (CDR): {type(e).__name__}: {e}") from None
+
+
 def _joint_state_rosbags(raw: bytes) -> JointStateView:
-    m = _typestore().deserialize_cdr(bytes(raw), JOINT_STATE)
+    m = _deserialize(raw, JOINT_STATE)
     stamp = int(m.header.stamp.sec) * 1_000_000_000 + int(m.header.stamp.nanosec)
     return JointStateView(stamp, list(m.name), np.asarray(m.position, dtype=np.float64))
 
@@ -128,7 +136,7 @@ def parse_twist_stamped(raw: bytes) -> tuple[int, np.ndarray]:
             return int(sec) * 1_000_000_000 + int(nsec), np.array([lx, az], dtype=np.float64)
         except struct.error:
             pass
-    m = _typestore().deserialize_cdr(bytes(raw), TWIST_STAMPED)
+    m = _deserialize(raw, TWIST_STAMPED)
     stamp = int(m.header.stamp.sec) * 1_000_000_000 + int(m.header.stamp.nanosec)
     return stamp, np.array([m.twist.linear.x, m.twist.angular.z], dtype=np.float64)
 
@@ -271,12 +279,11 @@ def iter_episodes(
         sim = sims.get(ns)
         if sim is None:
             sim = sims[ns] = _Namespace(ns, complete_only)
-        if leaf == C.CMD_VEL:
-            stamp, action = parse_twist_stamped(raw)
-            sim.command(stamp, action)
-            continue
-        msg = parse_joint_state(raw)
         try:
+            if leaf == C.CMD_VEL:
+                sim.command(*parse_twist_stamped(raw))
+                continue
+            msg = parse_joint_state(raw)
             obs, step, cost = decode_step(msg)
         except MessageError:
             bad[ch.topic] = bad.get(ch.topic, 0) + 1
@@ -285,7 +292,9 @@ def iter_episodes(
     for sim in sims.values():
         yield from sim.close_all()
     for topic, n in bad.items():
-        warnings.warn(f"{topic}: {n} messages are not contract step frames; skipped", stacklevel=2)
+        warnings.warn(
+            f"{topic}: {n} messages are not valid contract messages; skipped", stacklevel=2
+        )
 
 
 FIELDS = ("obs", "action", "reward", "cost", "terminated", "truncated", "next_obs", "stamps")

@@ -18,6 +18,7 @@ def bag_info(path: str | Path) -> dict:
     """Topics, types, counts, duration, size; episodes and tasks from the sims' `step` topics;
     `complete` (closed cleanly) and, for a recovered bag, what was recovered per file."""
     from cmaml_ros.bags.dataset import JOINT_STATE, parse_joint_state
+    from cmaml_ros.msgs_py.convert import MessageError
 
     path = Path(path)
     bag = open_bag(path)
@@ -29,10 +30,15 @@ def bag_info(path: str | Path) -> dict:
     # by one per frame, so a jump of k + 1 is k frames the recorder never got.
     last: dict[str, tuple[int, int]] = {}
     missing: dict[str, int] = {}
+    bad_frames: dict[str, int] = {}  # step messages that do not parse (counted, skipped)
     for ch, _t, _pt, raw in iter_messages(
         bag.path, lambda ch: ch.topic.endswith("/step") and ch.msgtype == JOINT_STATE, reports
     ):  # a recovered file warns (BagRecoveryWarning) when it has been read
-        msg = parse_joint_state(raw)
+        try:
+            msg = parse_joint_state(raw)
+        except MessageError:
+            bad_frames[ch.topic] = bad_frames.get(ch.topic, 0) + 1
+            continue
         if index is None or msg.name is not index[0]:
             names = msg.name
             ok = all(k in names for k in ("episode", "task", "episode_step"))
@@ -80,6 +86,8 @@ def bag_info(path: str | Path) -> dict:
             )
     for name, k in missing.items():
         topics[name]["missing_frames"] = k
+    for name, k in bad_frames.items():
+        topics[name]["unreadable"] = k
     custom = (bag.metadata or {}).get("custom_data") or {} if bag.has_metadata else {}
     for key, value in custom.items() if isinstance(custom, dict) else []:
         name = str(key).removeprefix("dds_lost:")
@@ -116,6 +124,8 @@ def format_info(info: dict) -> str:
         extra = []
         if "missing_frames" in t:  # a sim's step stream: its gaps, counted from episode_step
             extra.append(f"{t['missing_frames']:,} frames missing")
+        if t.get("unreadable"):
+            extra.append(f"{t['unreadable']:,} unreadable")
         if t.get("dds_lost"):
             extra.append(f"{t['dds_lost']:,} lost (DDS)")
         tail = f"  ({', '.join(extra)})" if extra else ""

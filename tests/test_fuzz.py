@@ -1,0 +1,234 @@
+"""Bad bytes survived (issue 16): a seeded fuzzer on every decoder a message or file reaches.
+
+Each case mutates a valid input (truncation, flipped bytes, inserted or overwritten runs) and
+feeds it to the decoder; the outcome must be a result or the decoder's own clear error
+(a ValueError subclass with a message), never another exception, a hang or a changed policy.
+Our own fuzzer rather than Hypothesis: the cases are seeded and counted, and the mutations are
+the byte-level ones a torn file or a bad link produces. Case counts are in the README.
+"""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+import pytest
+import torch
+
+from cmaml_ros.bags.dataset import parse_joint_state, parse_twist_stamped
+from cmaml_ros.msgs_py import contract as C
+from cmaml_ros.msgs_py.convert import MessageError, action_from_command, decode_step
+
+CASES = 1000
+
+
+def mutate(data: bytes, rng: np.random.Generator) -> bytes:
+    """One random byte-level corruption of `data`."""
+    b = bytearray(data)
+    op = rng.integers(5)
+    if op == 0 or not b:  # torn: cut at a random offset
+        return bytes(b[: rng.integers(len(b) + 1)])
+    if op == 1:  # a few flipped bytes
+        for i in rng.integers(len(b), size=rng.integers(1, 8)):
+            b[i] ^= int(rng.integers(1, 256))
+        return bytes(b)
+    if op == 2:  # random bytes inserted
+        i = int(rng.integers(len(b) + 1))
+        return bytes(b[:i] + rng.bytes(int(rng.integers(1, 64))) + b[i:])
+    if op == 3:  # a run overwritten with 0x00 / 0xFF / random
+        i, n = int(rng.integers(len(b))), int(rng.integers(1, 256))
+        fill = [b"\0" * n, b"\xff" * n, rng.bytes(n)][int(rng.integers(3))]
+        b[i : i + n] = fill[: len(b) - i]
+        return bytes(b)
+    i, j = sorted(rng.integers(len(b) + 1, size=2))  # a slice removed
+    return bytes(b[:i] + b[j:])
+
+
+def _step_raw() -> bytes:
+    from rclpy.serialization import serialize_message
+
+    from cmaml_ros.msgs_py.convert import Frame, step_message, to_time
+
+    cost = dict.fromkeys(C.COST_FIELDS, 0.0)
+    f = Frame(np.linspace(-1, 1, 60), 0.5, cost, False, False, 3, 1, 7, False, (0, 0, 0), (0, 0, 0))
+    return serialize_message(step_message(f, to_time(123_456_789)))
+
+
+def test_cdr_step_and_command_parsers_survive_bad_bytes():
+    from rclpy.serialization import serialize_message
+
+    from cmaml_ros.msgs_py.convert import command_message
+
+    rng = np.random.default_rng(0)
+    raws = [_step_raw(), serialize_message(command_message(5, np.array([0.3, -0.2])))]
+    outcomes = {"parsed": 0, "rejected": 0}
+    for k in range(2 * CASES):
+        raw = mutate(raws[k % 2], rng)
+        try:
+            if k % 2 == 0:
+                view = parse_joint_state(raw)
+                try:
+                    decode_step(view)  # the validation every step frame goes through
+                except MessageError:
+                    pass
+            else:
+                _stamp, a = parse_twist_stamped(raw)
+                assert a.shape == (2,)
+            outcomes["parsed"] += 1
+        except MessageError as e:
+            assert str(e)
+            outcomes["rejected"] += 1
+    assert outcomes["rejected"] > 0 and sum(outcomes.values()) == 2 * CASES, outcomes
+
+
+def test_step_messages_with_bad_contents_are_rejected_not_crashed():
+    from sensor_msgs.msg import JointState
+
+    rng = np.random.default_rng(1)
+    n = len(C.STEP_MSG_FIELDS)
+    rejected = 0
+    for _ in range(CASES):
+        m = JointState()
+        names = list(C.STEP_MSG_FIELDS)
+        if rng.random() < 0.3:
+            rng.shuffle(names)
+        m.name = names[: rng.integers(n + 1)] if rng.random() < 0.3 else names
+        values = rng.normal(size=int(rng.integers(n - 2, n + 3)) if rng.random() < 0.3 else n)
+        if rng.random() < 0.3:
+            values[rng.integers(len(values))] = [np.nan, np.inf, -np.inf][rng.integers(3)]
+        m.position = values.tolist()
+        try:
+            obs, _step, _cost = decode_step(m)
+            assert obs.shape == (60,) and np.all(np.isfinite(obs))
+        except MessageError:
+            rejected += 1
+    assert 0 < rejected < CASES
+
+
+def test_commands_of_any_value_give_a_bounded_finite_action():
+    from geometry_msgs.msg import TwistStamped
+
+    rng = np.random.default_rng(2)
+    specials = [np.nan, np.inf, -np.inf, 1e308, -1e308, 0.0, 5e-324]
+    for _ in range(CASES):
+        m = TwistStamped()
+        m.twist.linear.x, m.twist.angular.z = (
+            float(rng.choice(specials)) if rng.random() < 0.5 else float(rng.normal(0, 1e4))
+            for _ in range(2)
+        )
+        a, _problem = action_from_command(m)
+        assert a.shape == (2,) and np.all(np.isfinite(a)) and np.all(np.abs(a) <= 1.0)
+
+
+def test_policy_messages_survive_bad_bytes_and_leave_the_policy_as_it_was():
+    from cmaml_ros.msgs_py.policy_msg import PolicyMessageError, encode, load_into
+    from cmaml_ros.rl.nets import GaussianPolicy
+
+    rng = np.random.default_rng(3)
+    good = encode(GaussianPolicy(60, 2), update=4)
+    target = GaussianPolicy(60, 2)
+    before = {k: v.clone() for k, v in target.state_dict().items()}
+    rejected = 0
+    for _ in range(CASES):
+        msg = type(good)()
+        msg.data = mutate(bytes(good.data), rng)
+        try:
+            load_into(target, msg)  # a mutation that kept the message valid (e.g. a no-op cut)
+            before = {k: v.clone() for k, v in target.state_dict().items()}
+        except PolicyMessageError as e:
+            assert str(e)
+            rejected += 1
+            after = target.state_dict()
+            assert all(torch.equal(before[k], after[k]) for k in before), "policy untouched"
+    assert rejected > 0.9 * CASES
+
+
+def test_checkpoints_survive_bad_bytes(tmp_path):
+    from cmaml_ros.rl import checkpoint
+
+    rng = np.random.default_rng(4)
+    state = {"agent": {"w": torch.arange(12.0).reshape(3, 4)}, "iteration": 3, "note": "x"}
+    base = tmp_path / "good" / "checkpoint"
+    checkpoint.save(base, state)
+    st, js = checkpoint.paths(base)
+    files = {"st": st.read_bytes(), "js": js.read_bytes()}
+    rejected = 0
+    for k in range(CASES // 2):
+        d = tmp_path / f"c{k}"
+        d.mkdir()
+        which = "st" if k % 2 else "js"
+        for name, p in (("st", st), ("js", js)):
+            data = mutate(files[name], rng) if name == which else files[name]
+            (d / p.name).write_bytes(data)
+        try:
+            got = checkpoint.load(d / "checkpoint")
+            assert isinstance(got, dict)
+        except checkpoint.CheckpointError as e:
+            assert str(e)
+            rejected += 1
+    assert rejected > 0
+
+
+def test_profiles_survive_bad_text(tmp_path):
+    from cmaml_ros.meta.profiles import PROFILE_DIR, load_profile
+
+    rng = np.random.default_rng(5)
+    text = (PROFILE_DIR / "smoke.yaml").read_bytes()
+    rejected = 0
+    for k in range(CASES // 2):
+        p = tmp_path / f"p{k}.yaml"
+        p.write_bytes(mutate(text, rng))
+        try:
+            load_profile(p)
+        except ValueError as e:
+            assert str(e)
+            rejected += 1
+    assert rejected > 0
+
+
+def _small_bag(path):
+    from rclpy.serialization import serialize_message
+
+    from cmaml_ros.bags.mcap_io import BagWriter
+    from cmaml_ros.msgs_py.convert import command_message
+
+    w = BagWriter(path, chunk_bytes=4000)
+    s = w.add_topic("/step", "sensor_msgs/msg/JointState", [])
+    c = w.add_topic("/cmd_vel", "geometry_msgs/msg/TwistStamped", [])
+    raw = _step_raw()
+    for i in range(40):
+        w.write(s, 1_000_000_000 + 2 * i, raw)
+        w.write(c, 1_000_000_001 + 2 * i, serialize_message(command_message(i, np.zeros(2))))
+    w.close()
+    (f,) = path.glob("*.mcap")
+    return f
+
+
+@pytest.mark.timeout(300)
+def test_mcap_files_truncated_or_corrupted_anywhere_give_data_or_a_clear_error(tmp_path):
+    from cmaml_ros.bags.dataset import iter_episodes
+    from cmaml_ros.bags.info import BagError, bag_info
+    from cmaml_ros.bags.mcap_io import iter_messages
+
+    rng = np.random.default_rng(6)
+    good = _small_bag(tmp_path / "good").read_bytes()
+    outcomes = {"read": 0, "error": 0, "short": 0}
+    for k in range(CASES // 2):
+        d = tmp_path / f"b{k}"
+        d.mkdir()
+        (d / "b_0.mcap").write_bytes(mutate(good, rng))
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")  # recovery warnings are the expected outcome
+                n = sum(1 for _ in iter_messages(d))
+                info = bag_info(d)
+                list(iter_episodes(d, complete_only=False))
+            assert n <= 80 and info["messages"] <= 80, "never more than was written"
+            outcomes["read"] += 1
+            outcomes["short"] += n < 80
+        except BagError as e:
+            assert str(e)
+            outcomes["error"] += 1
+    # Most corruptions are recovered up to the damage (the reader's recovery path), the
+    # rest are a clear BagError; none is a crash.
+    assert outcomes["read"] + outcomes["error"] == CASES // 2 and outcomes["short"] > 0, outcomes
