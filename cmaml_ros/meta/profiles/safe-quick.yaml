@@ -6,19 +6,21 @@ name: safe-quick
 suite: {value: env2, source: "paper, Evaluation: Environment 2"}
 goal_lidar: {value: false, source: "paper, appendix Task Distributions: latent goals in the arc"}
 cost_limit: {value: 5.0, source: "paper, Fig. TRPOLag_d5"}
-meta_iterations: {value: 25, source: "ours (reduced, as quick)"}
+meta_iterations: {value: 75, source: "issue 12 sweep_outer.sh: tr-cap10-it75 (25 before the KL-bounded step)"}
 meta_batch: {value: 4, source: "ours: as quick"}
 inner_steps: {value: 1, source: "ours: FoMAML with one adaptation step (paper: not stated)"}
 num_envs: {value: 5, source: "ours (reduced): 5 episodes per rollout"}
 steps_per_env: {value: 1000, source: "Safety-Gymnasium num_steps"}
-outer_optimizer: {value: adam, source: "issue 4: Adam default"}
-outer_lr: {value: 0.001, source: "issue 12 sweep (scripts/sweep_quick.sh; README)"}
+outer_optimizer: {value: trust-region, source: "issue 12 sweep_outer.sh: the KL-bounded outer step (Adam before)"}
+outer_kl: {value: 0.01, source: "issue 12 sweep_outer.sh (TRPO's inner radius)"}
+meta_multiplier_max: {value: 10.0, source: "issue 12 sweep_outer.sh: the meta lambda and eta capped, anti-windup"}
+outer_lr: {value: 0.001, source: "issue 12 sweep (scripts/sweep_quick.sh; README); unused by trust-region"}
 critic_lr: {value: 0.001, source: "OmniSafe critic lr"}
 lambda_lr: {value: 0.035, source: "OmniSafe (unused with PID multipliers)"}
 eta_lr: {value: 0.035, source: "ours (unused with PID multipliers)"}
 lambda_init: {value: 0.001, source: "OmniSafe lagrangian_multiplier_init"}
 eta_init: {value: 0.001, source: "ours"}
-pretrain_epochs: {value: 25, source: "ours: as many epochs as meta-iterations"}
+pretrain_epochs: {value: 75, source: "ours: as many epochs as meta-iterations (the same env steps)"}
 finetune_steps: {value: 20, source: "issue 12: K = 20 (the paper's figures span ~20 steps)"}
 finetune_seeds: {value: 1, source: "ours (reduced; issue 12 and the paper: 3)"}
 finetune_tasks: {value: 0, source: "every held-out env2 task"}
