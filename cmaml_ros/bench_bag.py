@@ -10,11 +10,15 @@
   (`--all`), interleaved (off, all, hot, off, all, hot, ...) in one run against the same sim;
   (mean rate without - mean rate with) / mean rate without. `hot` records only `/step` and
   `/cmd_vel` (the learner's hot path): a detail key, it separates the recorder's own cost from
-  the sim publishing every topic once someone subscribes to them.
+  the sim publishing every topic once someone subscribes to them. Each recorded phase also
+  reports the frames missing from its `/step` stream and the samples DDS reported lost.
+- replay_slow_reader: `bag play --as-fast-as-possible` of 100,000 messages into a KEEP_ALL
+  Python reader slower than the player: messages lost (0 expected) and in order.
 """
 
 from __future__ import annotations
 
+import itertools
 import json
 import os
 import subprocess
@@ -229,7 +233,14 @@ def loop_rates(
                         rec = None
                         got = {"exit": code, "cpu_per_s": round(cpu, 3)}
                         if bag.exists():
-                            got["messages"] = bag_info(bag)["messages"]
+                            info = bag_info(bag)
+                            got["messages"] = info["messages"]
+                            # lockstep at full speed: frames the recorder never got
+                            step = info["topics"].get("/step", {})
+                            got["missing_frames"] = step.get("missing_frames", 0)
+                            got["dds_lost"] = sum(
+                                t.get("dds_lost", 0) for t in info["topics"].values()
+                            )
                         recorded[phase].append(got)
             env.close()
     finally:
@@ -237,6 +248,70 @@ def loop_rates(
             _stop(rec)
         _stop(sim)
     return {"rates": rates, "recorded": recorded}
+
+
+def replay_into_slow_reader(n: int, tmp: Path, work_us_per_msg: float = 20.0) -> dict:
+    """`bag play --as-fast-as-possible` of n messages into a KEEP_ALL reader in this process
+    that spends `work_us_per_msg` per message (slower than the player): received, lost,
+    out of order, seconds from the first message to the last."""
+    from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+    from rclpy.serialization import serialize_message
+    from std_msgs.msg import UInt64
+
+    from cmaml_ros.bags.mcap_io import BagWriter
+    from cmaml_ros.ros_util import Inbox, ros_session
+
+    w = BagWriter(tmp / "replay")
+    tid = w.add_topic("/seq", "std_msgs/msg/UInt64", [{"reliability": "reliable", "depth": 10}])
+    for k in range(n):
+        w.write(tid, 1_000_000_000 + k * 1000, serialize_message(UInt64(data=k)))
+    w.close()
+    domain = 180 + os.getpid() % 40
+    os.environ.update(_env(domain))
+    got: list[int] = []
+    t_first = t_last = None
+    with ros_session([]):
+        import rclpy
+
+        node = rclpy.create_node("bench_slow_reader")
+        inbox = Inbox(node)
+        qos = QoSProfile(
+            history=HistoryPolicy.KEEP_ALL, depth=1, reliability=ReliabilityPolicy.RELIABLE
+        )
+        inbox.subscribe("seq", UInt64, "/seq", qos)
+        player = subprocess.Popen(
+            [sys.executable, "-m", "cmaml_ros.cli", "bag", "play", str(tmp / "replay"),
+             "--as-fast-as-possible", "--no-clock", "--wait-for-subscribers", "60"],
+            env=_env(domain), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+        )  # fmt: skip
+        try:
+            end = time.monotonic() + 600
+            while len(got) < n and time.monotonic() < end:
+                msgs = inbox.wait(0.1)
+                if not msgs and player.poll() is not None:
+                    break
+                for _k, m in msgs:
+                    got.append(m.data)
+                    t_last = time.monotonic()
+                    t_first = t_first or t_last
+                    if len(got) % 100 == 0:
+                        time.sleep(work_us_per_msg * 100 / 1e6)
+            rc = player.wait(timeout=120)
+        finally:
+            if player.poll() is None:
+                player.kill()
+                player.wait()
+        node.destroy_node()
+    in_order = all(a < b for a, b in itertools.pairwise(got))
+    return {
+        "messages": n,
+        "received": len(set(got)),
+        "lost": n - len(set(got)),
+        "in_order": in_order,
+        "player_exit": rc,
+        "seconds": round((t_last or 0) - (t_first or 0), 2),
+        "reader_work_us_per_msg": work_us_per_msg,
+    }
 
 
 def bench_bag(quick: bool = False, loop_s: float | None = None) -> dict:
@@ -250,6 +325,7 @@ def bench_bag(quick: bool = False, loop_s: float | None = None) -> dict:
         zread_rate, _ = _read(d / "zstd")
         assert n_read == n, (n_read, n)
         loops = loop_rates(loop_s or 3.0, rounds=2 if quick else 4, tmp=d / "loops")
+        replay = replay_into_slow_reader(20_000 if quick else 100_000, d)
     mean = {k: float(np.mean(v)) for k, v in loops["rates"].items()}
     return {
         "write_msgs_per_s": round(write_rate),
@@ -263,6 +339,7 @@ def bench_bag(quick: bool = False, loop_s: float | None = None) -> dict:
         "lockstep_steps_per_s_sink_all_topics": round(mean["sink"], 1),
         "lockstep_rates": {k: [round(x, 1) for x in v] for k, v in loops["rates"].items()},
         "recorded": loops["recorded"],
+        "replay_slow_reader": replay,
         "write_msgs_per_s_zstd": round(zstd_rate),
         "read_msgs_per_s_zstd": round(zread_rate),
         "messages": n,

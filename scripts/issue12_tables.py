@@ -1,5 +1,5 @@
 """The README's issue-12 tables from result directories (single-task runs, the sweep, the
-fine-tuning protocol). Usage: python scripts/issue12_tables.py single|sweep|protocol DIR"""
+fine-tuning protocol). Usage: python scripts/issue12_tables.py single|sweep|outer|protocol DIR"""
 
 from __future__ import annotations
 
@@ -63,6 +63,35 @@ def sweep(root: Path) -> None:
         )
 
 
+def outer(root: Path) -> None:
+    """The outer-step sweep (scripts/sweep_outer.sh): each setting's fine-tuning on the first
+    10 held-out tasks, K = 10, against the held-out protocol's random and PID C-MAML runs on
+    the same tasks and steps (ROOT/../protocol-heldout)."""
+    rows, tasks = [], None
+    for d in sorted(p for p in root.iterdir() if (p / "finetune.csv").exists()):
+        rs = read_finetune([d / "finetune.csv"])
+        tasks = {int(r["task"]) for r in rs} if tasks is None else tasks
+        rows += [{**r, "init": d.name} for r in rs]
+    k = max(int(r["step"]) for r in rows)
+    ref = root.parent / "protocol-heldout"
+    for name, f in (("pid (round 1)", "ft-cmaml-trpo-lag.csv"), ("random", "ft-random.csv")):
+        rows += [
+            {**r, "init": name}
+            for r in read_finetune([ref / f])
+            if int(r["task"]) in tasks and int(r["step"]) <= k
+        ]
+    print(summary_table(finetune_stats(rows, 5.0), 5.0, rows))
+    print("| setting | meta cost, last 5 it. | lambda / eta at the end | outer KL per step |")
+    print("|---|---|---|---|")
+    for d in sorted(p for p in root.iterdir() if (p / "meta-metrics.csv").exists()):
+        m = _rows(d / "meta-metrics.csv")
+        print(
+            f"| {d.name} | {_mean(x['meta_cost'] for x in m[-5:]):.1f} "
+            f"| {float(m[-1]['lambda']):.1f} / {float(m[-1]['eta']):.1f} "
+            f"| {_mean(x.get('outer_kl', 'nan') for x in m):.4f} |"
+        )
+
+
 def protocol(root: Path, figure: str | None = None) -> None:
     """Initialisations are named by their directory (ft-NAME): two runs of one algorithm
     (e.g. pretrain and its matched-updates row) stay apart."""
@@ -78,6 +107,6 @@ def protocol(root: Path, figure: str | None = None) -> None:
 
 
 if __name__ == "__main__":
-    {"single": single, "sweep": sweep, "protocol": protocol}[sys.argv[1]](
+    {"single": single, "sweep": sweep, "outer": outer, "protocol": protocol}[sys.argv[1]](
         Path(sys.argv[2]), *sys.argv[3:]
     )
