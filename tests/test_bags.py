@@ -38,7 +38,11 @@ def test_bag_info_counts_topics_episodes_and_tasks(tmp_path):
                 w.write(step, stamp, ts.serialize_cdr(msg, "sensor_msgs/msg/JointState"))
     info = bag_info(bag)
     assert info["messages"] == 15
-    assert info["topics"]["/step"] == {"type": "sensor_msgs/msg/JointState", "count": 15}
+    assert info["topics"]["/step"] == {
+        "type": "sensor_msgs/msg/JointState",
+        "count": 15,
+        "missing_frames": 0,
+    }
     assert info["episodes"] == 3 and info["tasks"] == [17, 18]
     assert info["duration_s"] == pytest.approx(14 * 0.02)
 
