@@ -441,9 +441,10 @@ class LearnerNode:
     def close(self):
         # The last policy and metrics are latched or reliable: let every matched reader
         # acknowledge them before the writers go (bounded, so a dead reader cannot hold us).
+        # (1 s in all: Ctrl-C must still end the node promptly)
         for pub in (self.policy_pub, self.metrics_pub):
-            if not pub.wait_for_all_acked(Duration(seconds=2.0)):
-                self.log.warning(f"{pub.topic_name}: not every reader acknowledged in 2 s")
+            if pub.get_subscription_count() and not pub.wait_for_all_acked(Duration(seconds=0.5)):
+                self.log.warning(f"{pub.topic_name}: not every reader acknowledged in 0.5 s")
         if self.mode == "meta-train":
             self.pool.close()
         else:
