@@ -96,9 +96,11 @@ def protocol(root: Path, figure: str | None = None) -> None:
     """Initialisations are named by their directory (ft-NAME): two runs of one algorithm
     (e.g. pretrain and its matched-updates row) stay apart."""
     rows = []
-    for path in sorted(root.glob("ft-*/finetune.csv")):
+    runs = [(p, p.parent.name) for p in root.glob("ft-*/finetune.csv")]
+    runs += [(p, p.stem) for p in root.glob("ft-*.csv")]  # committed results: ft-NAME.csv
+    for path, name in sorted(runs):
         for r in read_finetune([path]):
-            rows.append({**r, "init": path.parent.name.removeprefix("ft-")})
+            rows.append({**r, "init": name.removeprefix("ft-")})
     print(summary_table(finetune_stats(rows, 5.0), 5.0, rows))
     if figure:
         from cmaml_ros.meta.plots import plot_finetune
