@@ -293,11 +293,14 @@ def test_monitor_raises_and_clears_the_estop_and_the_sim_obeys(ros):
         assert np.allclose(held, 0.0, atol=1e-9), "the sim holds the robot while the e-stop is set"
         # Standing in a hazard the episode's cost keeps rising, so with d = 0 the monitor
         # would trip again at once; raise d first so that what is tested is the clear itself.
+        cmd = ["param", "set", "/safety_monitor", "cost_limit", "1e6"]
         r = subprocess.run(
-            [sys.executable, "-m", "cmaml_ros.cli", "param", "set", "/safety_monitor"]
-            + ["cost_limit", "1e6"],
-            env=procs.env, capture_output=True, text=True, timeout=120,
-        )  # fmt: skip
+            [sys.executable, "-m", "cmaml_ros.cli", *cmd],
+            env=procs.env,
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
         assert r.returncode == 0 and "set /safety_monitor cost_limit" in r.stdout, r.stderr
         assert _call_trigger("/" + C.CLEAR_ESTOP_SRV).success
         assert wait_until(lambda: any(not bool(m.data) for _k, m in inbox.poll()), 30)
