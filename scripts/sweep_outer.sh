@@ -18,7 +18,9 @@ declare -A SETTINGS=(
   [tr-cap10-kl03]="--set outer_optimizer=trust-region --set outer_kl=0.03 --set meta_multiplier_max=10"
 )
 names=("$@"); [ ${#names[@]} -gt 0 ] || names=(adam cap10 tr tr-cap10)
-common="--profile safe-quick --set finetune_steps=10 --set finetune_tasks=10"
+# Round 1's safe-quick (Adam, uncapped, 25 iterations) is the base each setting changes.
+ROUND1="--set outer_optimizer=adam --set meta_multiplier_max=null --set meta_iterations=25"
+common="--profile safe-quick $ROUND1 --set finetune_steps=10 --set finetune_tasks=10"
 run_ft() {  # dir, init source, extra args
   local d=$1 src=$2; shift 2
   [ -f "$d/.done" ] && return
