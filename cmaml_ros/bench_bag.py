@@ -250,7 +250,9 @@ def loop_rates(
     return {"rates": rates, "recorded": recorded}
 
 
-def replay_into_slow_reader(n: int, tmp: Path, work_us_per_msg: float = 20.0) -> dict:
+def replay_into_slow_reader(
+    n: int, tmp: Path, work_us_per_msg: float = 20.0, domain: int | None = None
+) -> dict:
     """`bag play --as-fast-as-possible` of n messages into a KEEP_ALL reader in this process
     that spends `work_us_per_msg` per message (slower than the player): received, lost,
     out of order, seconds from the first message to the last."""
@@ -266,7 +268,7 @@ def replay_into_slow_reader(n: int, tmp: Path, work_us_per_msg: float = 20.0) ->
     for k in range(n):
         w.write(tid, 1_000_000_000 + k * 1000, serialize_message(UInt64(data=k)))
     w.close()
-    domain = 180 + os.getpid() % 40
+    domain = 180 + os.getpid() % 40 if domain is None else domain
     os.environ.update(_env(domain))
     got: list[int] = []
     t_first = t_last = None

@@ -151,57 +151,10 @@ def test_play_refuses_what_is_not_a_bag(tmp_path):
 def test_as_fast_as_possible_into_a_slow_reader_loses_nothing(tmp_path):
     """100,000 messages played as fast as possible into a KEEP_ALL reader that takes them at a
     fraction of the player's speed: every one arrives, in order (the player's KEEP_ALL writers
-    wait on the reader's acknowledgements instead of dropping)."""
-    from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
-    from rclpy.serialization import serialize_message
-    from std_msgs.msg import UInt64
-
-    from cmaml_ros.bags.mcap_io import BagWriter
-    from cmaml_ros.ros_util import Inbox, ros_session
+    wait on the reader's acknowledgements instead of dropping). The bench's measurement."""
+    from cmaml_ros.bench_bag import replay_into_slow_reader
 
     n = 100_000
-    w = BagWriter(tmp_path / "bag")
-    tid = w.add_topic("/seq", "std_msgs/msg/UInt64", [{"reliability": "reliable", "depth": 10}])
-    for k in range(n):
-        w.write(tid, 1_000_000_000 + k * 1000, serialize_message(UInt64(data=k)))
-    w.close()
-
-    domain = next_domain()
-    use_domain(domain)
-    got: list[int] = []
-    with ros_session([]):
-        import rclpy
-
-        node = rclpy.create_node("slow_listener")
-        inbox = Inbox(node)
-        keep_all = QoSProfile(
-            history=HistoryPolicy.KEEP_ALL, depth=1, reliability=ReliabilityPolicy.RELIABLE
-        )
-        inbox.subscribe("seq", UInt64, "/seq", keep_all)
-        player = subprocess.Popen(
-            [sys.executable, "-m", "cmaml_ros.cli", "bag", "play", str(tmp_path / "bag"),
-             "--as-fast-as-possible", "--no-clock", "--wait-for-subscribers", "60"],
-            env=ros_env_vars(domain), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-        )  # fmt: skip
-        try:
-            end = time.monotonic() + 600  # a hang guard: ~20 s idle
-            while (
-                len(got) < n
-                and time.monotonic() < end
-                and (player.poll() is None or inbox.wait(0.0))
-            ):
-                for _k, msg in inbox.wait(0.1):
-                    got.append(msg.data)
-                    if len(got) % 100 == 0:
-                        time.sleep(0.002)  # deliberately slow: ~20 us of work per message
-            rc = player.wait(timeout=120)
-            got.extend(m.data for _k, m in inbox.wait(0.5))
-        finally:
-            if player.poll() is None:
-                player.kill()
-                player.wait()
-            out = player.stdout.read()
-            player.stdout.close()
-        node.destroy_node()
-    assert rc == 0, out
-    assert len(got) == n and got == list(range(n)), (len(got), out[-1000:])
+    got = replay_into_slow_reader(n, tmp_path, domain=next_domain())
+    assert got["player_exit"] == 0, got
+    assert got["received"] == n and got["lost"] == 0 and got["in_order"], got
