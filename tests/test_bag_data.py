@@ -75,7 +75,9 @@ def _drive(env, actions):
 
 def test_dataset_from_a_recorded_run_equals_what_the_learner_saw(ros, tmp_path):
     _, procs = ros
-    procs.start("cmaml_ros.sim_node", *SIM)
+    # The sim publishes its start-up frame before its readiness line; a recorder started
+    # after that line cannot receive it (volatile), so the frames recorded are ours alone.
+    procs.wait_ready(procs.start("cmaml_ros.sim_node", *SIM))
     bag = tmp_path / "bag"
     rec = _recorder(procs, bag, HOT, "max_bag_duration:=1.0")  # split files mid-episode
     actions = np.random.default_rng(3).uniform(-1.2, 1.2, (1060, 2))  # crosses an episode end
@@ -124,15 +126,16 @@ def test_a_sigkilled_recorder_loses_only_its_last_interval_and_is_repaired(ros, 
     from rosbags.typesys import Stores, get_typestore
 
     _, procs = ros
-    procs.start("cmaml_ros.sim_node", *SIM)
+    # The sim publishes its start-up frame before its readiness line; a recorder started
+    # after that line cannot receive it (volatile), so the frames recorded are ours alone.
+    procs.wait_ready(procs.start("cmaml_ros.sim_node", *SIM))
     bag = tmp_path / "bag"
     rec = _recorder(procs, bag, HOT, "flush_s:=0.3")
     with session():
         env = _env()
         wait_recorder_matched(env)
         _drive(env, np.random.default_rng(4).uniform(-1, 1, (150, 2)))
-        # Kill once the recorder says all of it is flushed (reset + 150 frames, 150 commands;
-        # a sim may also have published its start-up frame after the recorder matched).
+        # Kill once the recorder says all of it is flushed (reset + 150 frames, 150 commands).
         status = wait_recorded(env.node, {"/cmd_vel": 150, "/step": 151}, key="flushed")
         rec.kill()  # SIGKILL in the middle of the run
         rec.wait(timeout=30)
@@ -209,7 +212,9 @@ def test_every_recorded_type_round_trips_split_and_zstd(ros, tmp_path):
     from cmaml_ros.tools import message_class
 
     _, procs = ros
-    procs.start("cmaml_ros.sim_node", *SIM)
+    # The sim publishes its start-up frame before its readiness line; a recorder started
+    # after that line cannot receive it (volatile), so the frames recorded are ours alone.
+    procs.wait_ready(procs.start("cmaml_ros.sim_node", *SIM))
     bag = tmp_path / "bag"
     rec = _recorder(
         procs, bag, "compression:=zstd", "max_bag_size:=40000", "chunk_size:=8000", "flush_s:=0.2"
