@@ -355,6 +355,25 @@ def test_profile_overrides_are_typed_and_checked():
     with pytest.raises(ValueError, match="meta_multiplier_max"):
         load_profile("smoke", meta_multiplier_max=-1)
     assert load_profile("smoke", outer_optimizer="trust-region").outer_kl == 0.01
+    for bad in (-0.1, 1.0, True):
+        with pytest.raises(ValueError, match="finetune_cost_margin"):
+            load_profile("smoke", finetune_cost_margin=bad)
+
+
+def test_fine_tuning_aims_its_multiplier_a_margin_below_d():
+    from cmaml_ros.meta.cmaml import rl_config_for
+    from cmaml_ros.meta.finetune import finetune_rl_config
+
+    prof = load_profile("safe-quick")
+    assert (
+        finetune_rl_config(prof, "trpo-lag").cost_limit
+        == rl_config_for(prof, "trpo-lag").cost_limit
+        == 5.0
+    )
+    prof = load_profile("safe-quick", finetune_cost_margin=0.3)
+    assert finetune_rl_config(prof, "trpo-lag").cost_limit == pytest.approx(3.5)
+    assert finetune_rl_config(prof, "cpo", cost_limit=10.0).cost_limit == pytest.approx(7.0)
+    assert rl_config_for(prof, "trpo-lag").cost_limit == 5.0  # meta-training aims at d
 
 
 def test_trust_region_outer_step_is_kl_bounded_uphill_and_blind_to_the_gradient_scale():

@@ -13,6 +13,7 @@ import pytest
 import torch
 import yaml
 
+from cmaml_ros.env import task_suite
 from cmaml_ros.meta.backends import (
     BackendError,
     check_backend,
@@ -143,6 +144,9 @@ def test_finetune_on_ray_equals_local(ray_local, tmp_path):
         )
     assert paths["local"].read_text() == paths["ray"].read_text()
     assert len(paths["ray"].read_text().splitlines()) == 1 + 3 * 2
+    cfg = json.loads((tmp_path / "ray" / "config.json").read_text())
+    assert cfg["init"] == "random" and cfg["tasks"] == list(task_suite("env2").heldout[:3])
+    assert cfg["cost_limit"] == cfg["rl"]["cost_limit"] == prof.cost_limit
 
 
 def test_a_failing_task_raises_its_error_in_the_driver(ray_local, tmp_path):

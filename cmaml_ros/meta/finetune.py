@@ -11,6 +11,7 @@ depends only on its (init, task, seed).
 from __future__ import annotations
 
 import csv
+import json
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -121,6 +122,17 @@ def run_finetune(job: FinetuneJob) -> list[dict]:
     return rows
 
 
+def finetune_rl_config(profile: Profile, algo: str, cost_limit: float | None = None) -> RLConfig:
+    """The fine-tuning agent's config: the profile's inner loop, its multiplier aiming at
+    (1 - finetune_cost_margin) d (d: cost_limit, or the profile's)."""
+    from cmaml_ros.meta.cmaml import rl_config_for
+
+    cfg = rl_config_for(profile, algo, cost_limit)
+    cfg.cost_limit *= 1.0 - profile.finetune_cost_margin
+    cfg.validate()
+    return cfg
+
+
 def finetune(
     init: str,
     profile: Profile,
@@ -139,7 +151,7 @@ def finetune(
     resume: bool = False,
 ) -> Path:
     """critic_init: a critic from `cmaml-ros train-critic` as every run's initial cost critic."""
-    from cmaml_ros.meta.cmaml import prepare_out, rl_config_for
+    from cmaml_ros.meta.cmaml import prepare_out
 
     torch.set_num_threads(1)  # as every worker: results do not depend on the worker count
     suite = task_suite(profile.suite)
@@ -163,9 +175,25 @@ def finetune(
         critic = load_critic(critic_init)
         if critic["target"] != "cost":
             raise ValueError(f"{critic_init} is a {critic['target']} critic, not a cost critic")
-    cfg = rl_config_for(profile, algo, cost_limit)
+    cfg = finetune_rl_config(profile, algo, cost_limit)
     out = Path(out)
     prepare_out(out, force, resume=resume)
+    # What the runs were: the profile, the agent's config (its cost target) and the judged d.
+    (out / "config.json").write_text(
+        json.dumps(
+            {
+                "init": init,
+                "algo": algo,
+                "tasks": task_ids,
+                "steps": steps,
+                "seeds": seeds,
+                "cost_limit": cost_limit if cost_limit is not None else profile.cost_limit,
+                "profile": profile.to_dict(),
+                "rl": cfg.to_dict(),
+            },
+            indent=1,
+        )
+    )
     workers = profile.workers if workers is None else workers
     jobs = [
         FinetuneJob(

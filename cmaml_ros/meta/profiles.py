@@ -53,6 +53,10 @@ class Profile:
     # Fine-tuning's multiplier: "carry" the initialisation's (the carry-over rule, rl/algos.py)
     # or "reset" it to lambda_init (a fresh controller) for every initialisation.
     finetune_lambda: str = "carry"
+    # Fine-tuning's multiplier aims at (1 - margin) d, not d: a controller holding the cost
+    # at its target keeps only about half the runs strictly below it, so a safety margin
+    # is what keeps most runs within d (issue 12). Runs are still judged against d.
+    finetune_cost_margin: float = 0.0
     # outer_optimizer trust-region: the outer step's KL bound on the meta-policy's rollouts.
     outer_kl: float = 0.01
     # The meta lambda's and eta's upper bound (None: 100 for a PID, unbounded for ascent); a
@@ -120,6 +124,9 @@ def load_profile(name_or_path: str | Path, **overrides) -> Profile:
     prof = Profile(**values)
     if prof.finetune_lambda not in ("carry", "reset"):
         raise ValueError(f"profile {path}: finetune_lambda must be carry or reset")
+    m = prof.finetune_cost_margin
+    if not (isinstance(m, int | float) and not isinstance(m, bool) and 0 <= m < 1):
+        raise ValueError(f"profile {path}: finetune_cost_margin must be in [0, 1), got {m!r}")
     if prof.pretrain_updates_per_epoch not in (0, 1):
         raise ValueError(
             f"profile {path}: pretrain_updates_per_epoch must be 0 (one update per rollout) "
