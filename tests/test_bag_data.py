@@ -217,7 +217,7 @@ def test_every_recorded_type_round_trips_split_and_zstd(ros, tmp_path):
     procs.wait_ready(procs.start("cmaml_ros.sim_node", *SIM))
     bag = tmp_path / "bag"
     rec = _recorder(
-        procs, bag, "compression:=zstd", "max_bag_size:=40000", "chunk_size:=8000", "flush_s:=0.2"
+        procs, bag, "compression:=zstd", "max_bag_size:=25000", "chunk_size:=8000", "flush_s:=0.2"
     )
     topics = {"/" + t: typ for t, typ in MSG_TYPES.items()}
     topics.update({C.CLOCK: message_class("rosgraph_msgs/msg/Clock")})

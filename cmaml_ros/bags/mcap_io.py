@@ -1,52 +1,52 @@
 """rosbag2 / MCAP bags, written and read here: crash-safe writing, splitting, recovery.
 
+The MCAP format itself is the `mcap` library's: its `Writer` writes every record (chunks,
+zstd / lz4, message indexes, summary, footer) and its record classes and `breakup_chunk` read
+them. What no library does is ours:
+
 Writing (`BagWriter`): one bag directory, one or more `.mcap` files (`<dir>_<i>.mcap`, split by
 size or duration), `ros2` profile, `cdr` messages, `ros2msg` schemas as the Jazzy typestore
 generates them, channel metadata `offered_qos_profiles` / `topic_type_hash` as rosbag2 writes
-them, and `metadata.yaml` (rosbag2 version 9) when the bag is closed. Messages go into chunks
-(optionally zstd-compressed); a chunk is closed, followed by its message indexes and flushed to
-the OS every `flush_s` seconds (`tick()`) or `chunk_bytes` bytes, so a SIGKILLed writer loses at
-most the open chunk. Schema and channel records are written (and flushed) outside chunks before
-any message of theirs.
+them, and `metadata.yaml` (rosbag2 version 9) when the bag is closed. The flush policy is the
+crash-safety: the open chunk is closed and flushed to the OS (`Writer.flush`) every `flush_s`
+seconds (`tick()`) or `chunk_bytes` bytes, so a SIGKILLed writer loses at most the open chunk.
 
-Reading (`open_bag`, `iter_messages`): the data section of every file is streamed record by
-record, so a file without summary or footer (its writer was killed) still yields every complete
-chunk; such a file raises a `BagRecoveryWarning` that says what was recovered and what was lost.
-Anything that is not a bag raises `BagError` with a message that says why.
+Reading (`open_bag`, `iter_messages`): the data section of every file is read record by record
+with our own framing loop (below, `McapScanner`), so a file without summary or footer (its
+writer was killed) still yields every complete chunk; such a file raises a
+`BagRecoveryWarning` that says what was recovered and what was lost. Anything that is not a
+bag raises `BagError` with a message that says why.
 """
 
 from __future__ import annotations
 
 import heapq
+import io
 import itertools
 import os
 import re
 import struct
 import time
 import warnings
-import zlib
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from operator import itemgetter
 from pathlib import Path, PurePath
 
 import yaml
+from mcap import records as R
+from mcap.data_stream import ReadDataStream
+from mcap.exceptions import McapError
+from mcap.opcode import Opcode
+from mcap.stream_reader import breakup_chunk
+from mcap.writer import CompressionType, Writer
 
 MAGIC = b"\x89MCAP0\r\n"
 PROFILE = "ros2"
 LIBRARY = "cmaml_ros-mcap_io"
-OP_HEADER, OP_FOOTER, OP_SCHEMA, OP_CHANNEL = 0x01, 0x02, 0x03, 0x04
-OP_MESSAGE, OP_CHUNK, OP_MESSAGE_INDEX, OP_CHUNK_INDEX = 0x05, 0x06, 0x07, 0x08
-OP_STATISTICS, OP_METADATA, OP_METADATA_INDEX = 0x0B, 0x0C, 0x0D
-OP_SUMMARY_OFFSET, OP_DATA_END = 0x0E, 0x0F
-
-_REC = struct.Struct("<BQ")  # opcode, record length
-_MSG = struct.Struct("<BQHIQQ")  # a whole message record header (31 bytes)
-_MSG_BODY = struct.Struct("<HIQQ")
-_U16, _U32, _U64 = struct.Struct("<H"), struct.Struct("<I"), struct.Struct("<Q")
-_CHUNK_HEAD = struct.Struct("<QQQI")
-_HQ = struct.Struct("<HQ")
-COMPRESSIONS = ("", "zstd")
+COMPRESSIONS = {"": CompressionType.NONE, "zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4}
+MAX_CHUNK_BYTES = 1 << 30  # a chunk that says it inflates to more is refused, not allocated
+_REC = struct.Struct("<BQ")  # a record's opcode and length
 
 
 class BagError(ValueError):
@@ -55,25 +55,6 @@ class BagError(ValueError):
 
 class BagRecoveryWarning(UserWarning):
     """A bag file whose writer did not close it: what was recovered and what was lost."""
-
-
-# --- record encoding ------------------------------------------------------------------------
-def _str(s: str) -> bytes:
-    b = s.encode()
-    return _U32.pack(len(b)) + b
-
-
-def _bytes(b: bytes) -> bytes:
-    return _U32.pack(len(b)) + b
-
-
-def _map(d: dict[str, str]) -> bytes:
-    body = b"".join(_str(k) + _str(v) for k, v in d.items())
-    return _U32.pack(len(body)) + body
-
-
-def _record(op: int, body: bytes) -> bytes:
-    return _REC.pack(op, len(body)) + body
 
 
 def qos_yaml(offered: list[dict]) -> str:
@@ -90,219 +71,75 @@ class _Topic:
     id: int
     topic: str
     msgtype: str
-    schema_id: int
     offered_qos: list[dict]
     type_hash: str
-    encoding: str = "cdr"
 
-    def channel_record(self) -> bytes:
+    def channel_metadata(self) -> dict[str, str]:
         meta = {"offered_qos_profiles": qos_yaml(self.offered_qos)}
         if self.type_hash:
             meta["topic_type_hash"] = self.type_hash
-        body = (
-            _U16.pack(self.id)
-            + _U16.pack(self.schema_id)
-            + _str(self.topic)
-            + _str(self.encoding)
-            + _map(meta)
-        )
-        return _record(OP_CHANNEL, body)
+        return meta
 
 
-def _schema_record(sid: int, name: str, encoding: str, data: bytes) -> bytes:
-    return _record(OP_SCHEMA, _U16.pack(sid) + _str(name) + _str(encoding) + _bytes(data))
-
-
-class McapFileWriter:
-    """One MCAP file (ros2 profile): chunks + message indexes, then summary and footer."""
+class McapFile:
+    """One MCAP file (ros2 profile) on the `mcap` library's Writer. Chunks are closed only
+    when we say (`close_chunk`: the flush policy is the caller's); `chunk_bytes` is the open
+    chunk's size, `size` the bytes handed to the OS plus the open chunk."""
 
     def __init__(self, path: Path, compression: str = "", library: str = LIBRARY):
         if compression not in COMPRESSIONS:
-            raise ValueError(f"compression must be one of {COMPRESSIONS}, got {compression!r}")
+            raise ValueError(
+                f"compression must be one of {list(COMPRESSIONS)}, got {compression!r}"
+            )
         self.path = Path(path)
         self.f = self.path.open("xb")
+        # chunk_size: never closed by the library itself, only by close_chunk().
+        self.w = Writer(self.f, chunk_size=1 << 62, compression=COMPRESSIONS[compression])
+        self.w.start(profile=PROFILE, library=library)
+        self.w.flush()
         self.compression = compression
-        self._compress = _zstd_compressor() if compression == "zstd" else None
-        self.schemas: list[bytes] = []
-        self.channels: list[bytes] = []
-        self.chunk_indexes: list[bytes] = []
-        self.channel_counts: dict[int, int] = {}
+        self.chunk_bytes = 0
+        self.chunk_opened = 0.0  # monotonic time of the open chunk's first message
         self.message_count = 0
         self.start_time = 0
         self.end_time = 0
-        self.chunk = bytearray()
-        self.index: dict[int, list[int]] = {}
-        self.chunk_start = 2**64 - 1
-        self.chunk_end = 0
-        self.chunk_opened = 0.0  # monotonic time of the open chunk's first message
-        self.size = 0
-        self._out(MAGIC + _record(OP_HEADER, _str(PROFILE) + _str(library)), flush=True)
 
-    def _out(self, data: bytes, flush: bool = False) -> None:
-        self.f.write(data)
-        self.size += len(data)
-        if flush:
-            self.f.flush()
+    def add_schema(self, name: str, encoding: str, data: bytes) -> int:
+        return self.w.register_schema(name, encoding, data)
 
-    def add_schema(self, sid: int, name: str, encoding: str, data: bytes) -> None:
-        rec = _schema_record(sid, name, encoding, data)
-        self.schemas.append(rec)
-        self._out(rec, flush=True)
-
-    def add_channel_record(self, cid: int, rec: bytes) -> None:
-        self.channels.append(rec)
-        self.channel_counts.setdefault(cid, 0)
-        self._out(rec, flush=True)
+    def add_channel(self, topic: str, encoding: str, schema_id: int, metadata: dict) -> int:
+        return self.w.register_channel(topic, encoding, schema_id, metadata)
 
     def write(self, cid: int, log_time: int, data: bytes, publish_time: int, sequence: int) -> None:
-        chunk = self.chunk
-        if not chunk:
+        if not self.chunk_bytes:
             self.chunk_opened = time.monotonic()
-        idx = self.index.get(cid)
-        if idx is None:
-            idx = self.index[cid] = []
-        idx.append(log_time)
-        idx.append(len(chunk))
-        chunk += _MSG.pack(OP_MESSAGE, 22 + len(data), cid, sequence, log_time, publish_time)
-        chunk += data
-        if log_time < self.chunk_start:
-            self.chunk_start = log_time
-        if log_time > self.chunk_end:
-            self.chunk_end = log_time
+        self.w.add_message(cid, log_time, data, publish_time, sequence)
+        self.chunk_bytes += 31 + len(data)  # the message record's size
+        if not self.message_count or log_time < self.start_time:
+            self.start_time = log_time
+        self.end_time = max(self.end_time, log_time)
+        self.message_count += 1
 
     def close_chunk(self) -> None:
         """Write the open chunk and its message indexes, and flush them to the OS."""
-        if not self.chunk:
-            return
-        records = bytes(self.chunk)
-        crc = zlib.crc32(records)
-        data = self._compress(records) if self._compress else records
-        body = (
-            _CHUNK_HEAD.pack(self.chunk_start, self.chunk_end, len(records), crc)
-            + _str(self.compression)
-            + _U64.pack(len(data))
-        )
-        chunk_start_offset = self.size
-        head = _REC.pack(OP_CHUNK, len(body) + len(data)) + body
-        chunk_length = len(head) + len(data)
-        parts = [head, data]
-        offsets = []
-        pos = chunk_start_offset + chunk_length
-        n_msgs = 0
-        for cid, idx in self.index.items():
-            n = len(idx) // 2
-            n_msgs += n
-            self.channel_counts[cid] = self.channel_counts.get(cid, 0) + n
-            rec = _record(
-                OP_MESSAGE_INDEX,
-                _U16.pack(cid) + _U32.pack(8 * len(idx)) + struct.pack(f"<{len(idx)}Q", *idx),
-            )
-            offsets.append(_HQ.pack(cid, pos))
-            pos += len(rec)
-            parts.append(rec)
-        index_length = pos - chunk_start_offset - chunk_length
-        self.chunk_indexes.append(
-            _record(
-                OP_CHUNK_INDEX,
-                struct.pack(
-                    "<QQQQ", self.chunk_start, self.chunk_end, chunk_start_offset, chunk_length
-                )
-                + _bytes(b"".join(offsets))
-                + _U64.pack(index_length)
-                + _str(self.compression)
-                + struct.pack("<QQ", len(data), len(records)),
-            )
-        )
-        if not self.message_count:
-            self.start_time = self.chunk_start
-        self.start_time = min(self.start_time, self.chunk_start)
-        self.end_time = max(self.end_time, self.chunk_end)
-        self.message_count += n_msgs
-        self._out(b"".join(parts), flush=True)
-        self.chunk = bytearray()
-        self.index = {}
-        self.chunk_start, self.chunk_end = 2**64 - 1, 0
+        if self.chunk_bytes:
+            self.w.flush()
+            self.chunk_bytes = 0
 
-    def pending_bytes(self) -> int:
-        return self.size + len(self.chunk)
+    @property
+    def size(self) -> int:
+        return self.f.tell() + self.chunk_bytes
 
     def close(self, metadata_yaml: str | None = None) -> None:
-        """Close the last chunk, write the summary (schemas, channels, statistics, chunk
-        indexes, metadata index, summary offsets) and the footer."""
+        """Close the last chunk, then the rosbag2 metadata record, summary and footer."""
         self.close_chunk()
-        out = bytearray()
-        metadata_records = []
         if metadata_yaml is not None:
-            rec = _record(
-                OP_METADATA, _str("rosbag2") + _map({"serialized_metadata": metadata_yaml})
-            )
-            metadata_records.append((self.size, len(rec)))
-            out += rec
-        out += _record(OP_DATA_END, _U32.pack(0))
-        summary_start = self.size + len(out)
-        groups = []
-
-        def group(op: int, records: Iterable[bytes]) -> None:
-            start = self.size + len(out)  # the file offset of the group
-            blob = b"".join(records)
-            if blob:
-                groups.append((op, start, len(blob)))
-                out.extend(blob)
-
-        group(OP_SCHEMA, self.schemas)
-        group(OP_CHANNEL, self.channels)
-        counts = b"".join(_HQ.pack(c, n) for c, n in sorted(self.channel_counts.items()))
-        group(
-            OP_STATISTICS,
-            [
-                _record(
-                    OP_STATISTICS,
-                    struct.pack(
-                        "<QHIIIIQQ",
-                        self.message_count,
-                        len(self.schemas),
-                        len(self.channels),
-                        0,
-                        len(metadata_records),
-                        len(self.chunk_indexes),
-                        self.start_time if self.message_count else 0,
-                        self.end_time if self.message_count else 0,
-                    )
-                    + _bytes(counts),
-                )
-            ],
-        )
-        group(OP_CHUNK_INDEX, self.chunk_indexes)
-        group(
-            OP_METADATA_INDEX,
-            [
-                _record(OP_METADATA_INDEX, struct.pack("<QQ", off, n) + _str("rosbag2"))
-                for off, n in metadata_records
-            ],
-        )
-        summary_offset_start = self.size + len(out)
-        for op, start, length in groups:
-            out += _record(OP_SUMMARY_OFFSET, struct.pack("<BQQ", op, start, length))
-        summary_end = self.size + len(out)
-        footer_head = struct.pack("<BQQQ", OP_FOOTER, 20, summary_start, summary_offset_start)
-        crc = zlib.crc32(
-            footer_head, zlib.crc32(out[summary_start - self.size : summary_end - self.size])
-        )
-        out += footer_head + _U32.pack(crc) + MAGIC
-        self._out(bytes(out), flush=True)
+            self.w.add_metadata("rosbag2", {"serialized_metadata": metadata_yaml})
+        self.w.finish()
         self.f.close()
 
-
-def _zstd_compressor() -> Callable[[bytes], bytes]:
-    import zstandard
-
-    return zstandard.ZstdCompressor(level=3).compress
-
-
-def _zstd_decompress(data: bytes, size: int) -> bytes:
-    import zstandard
-
-    return zstandard.ZstdDecompressor().decompress(data, max_output_size=size)
+    def abort(self) -> None:
+        self.f.close()
 
 
 # --- bag directories ------------------------------------------------------------------------
@@ -331,7 +168,7 @@ def qos_dict(q) -> dict:
 
 
 @dataclass
-class _FileInfo:
+class FileInfo:
     path: str
     start: int = 0
     end: int = 0
@@ -339,7 +176,7 @@ class _FileInfo:
 
 
 def metadata_dict(
-    files: list[_FileInfo],
+    files: list[FileInfo],
     topics: list[dict],
     compression: str = "",
     distro: str = "jazzy",
@@ -419,7 +256,9 @@ class BagWriter:
         typestore=None,
     ):
         if compression not in COMPRESSIONS:
-            raise ValueError(f"compression must be one of {COMPRESSIONS}, got {compression!r}")
+            raise ValueError(
+                f"compression must be one of {list(COMPRESSIONS)}, got {compression!r}"
+            )
         if max_bag_size < 0 or max_bag_duration_s < 0 or flush_s <= 0 or chunk_bytes <= 0:
             raise ValueError("max_bag_size, max_bag_duration_s >= 0; flush_s, chunk_bytes > 0")
         self.path = Path(path)
@@ -433,12 +272,12 @@ class BagWriter:
         self.max_duration_ns = int(max_bag_duration_s * 1e9)
         self._typestore = typestore
         self.topics: list[_Topic] = []
-        self.schemas: dict[str, tuple[int, str, bytes]] = {}
+        self.schemas: dict[str, bytes] = {}  # type -> its ros2msg definition
         self.counts: dict[int, int] = {}
         self.flushed: dict[int, int] = {}  # per topic: messages in chunks handed to the OS
         self.custom_data: dict[str, str] = {}  # more of metadata.yaml's custom_data (strings)
-        self.files: list[_FileInfo] = []
-        self.file: McapFileWriter | None = None
+        self.files: list[FileInfo] = []
+        self.file: McapFile | None = None
         self._file_start = -1
         self._open_file()
 
@@ -452,13 +291,19 @@ class BagWriter:
 
     def _open_file(self) -> None:
         name = f"{self.path.name}_{len(self.files)}.mcap"
-        self.file = McapFileWriter(self.path / name, self.compression)
-        self.files.append(_FileInfo(name))
+        self.file = McapFile(self.path / name, self.compression)
+        self.files.append(FileInfo(name))
         self._file_start = -1
-        for sid, name_, data in self.schemas.values():
-            self.file.add_schema(sid, name_, "ros2msg", data)
+        self._schema_ids = {
+            typ: self.file.add_schema(typ, "ros2msg", d) for typ, d in self.schemas.items()
+        }
+        self._channel_ids = {}
         for t in self.topics:
-            self.file.add_channel_record(t.id, t.channel_record())
+            self._add_channel(t)
+
+    def _add_channel(self, t: _Topic) -> None:
+        sid = self._schema_ids[t.msgtype]
+        self._channel_ids[t.id] = self.file.add_channel(t.topic, "cdr", sid, t.channel_metadata())
 
     def add_topic(
         self,
@@ -471,26 +316,18 @@ class BagWriter:
         if msgtype not in self.schemas:
             if msgdef is None:
                 msgdef, _ = self.typestore.generate_msgdef(msgtype, ros_version=2)
-            sid = len(self.schemas) + 1
-            self.schemas[msgtype] = (sid, msgtype, msgdef.encode())
-            self.file.add_schema(sid, msgtype, "ros2msg", msgdef.encode())
+            self.schemas[msgtype] = msgdef.encode()
+            self._schema_ids[msgtype] = self.file.add_schema(msgtype, "ros2msg", msgdef.encode())
         if type_hash is None:
             try:
                 type_hash = self.typestore.hash_rihs01(msgtype)
             except Exception:  # a type the typestore does not know: rosbag2 also allows ""
                 type_hash = ""
-        t = _Topic(
-            len(self.topics) + 1,
-            topic,
-            msgtype,
-            self.schemas[msgtype][0],
-            list(offered_qos or []),
-            type_hash,
-        )
+        t = _Topic(len(self.topics) + 1, topic, msgtype, list(offered_qos or []), type_hash)
         self.topics.append(t)
         self.counts[t.id] = 0
         self.flushed[t.id] = 0
-        self.file.add_channel_record(t.id, t.channel_record())
+        self._add_channel(t)
         return t.id
 
     def write(
@@ -499,15 +336,15 @@ class BagWriter:
         f = self.file
         if self._file_start < 0:
             self._file_start = log_time
-        elif (self.max_bag_size and f.pending_bytes() + len(data) + 31 > self.max_bag_size) or (
+        elif (self.max_bag_size and f.size + len(data) + 31 > self.max_bag_size) or (
             self.max_duration_ns and log_time - self._file_start >= self.max_duration_ns
         ):
             self._split()
             f = self.file
             self._file_start = log_time
-        f.write(tid, log_time, data, publish_time or log_time, sequence)
+        f.write(self._channel_ids[tid], log_time, data, publish_time or log_time, sequence)
         self.counts[tid] += 1
-        if len(f.chunk) >= self.chunk_bytes:
+        if f.chunk_bytes >= self.chunk_bytes:
             self._close_chunk()
 
     def _close_chunk(self) -> None:
@@ -517,7 +354,10 @@ class BagWriter:
     def tick(self, now: float | None = None) -> None:
         """Close the open chunk (and flush it) once it is flush_s old."""
         f = self.file
-        if f.chunk and (time.monotonic() if now is None else now) - f.chunk_opened >= self.flush_s:
+        if (
+            f.chunk_bytes
+            and (time.monotonic() if now is None else now) - f.chunk_opened >= self.flush_s
+        ):
             self._close_chunk()
 
     def _close_file(self) -> None:
@@ -567,11 +407,6 @@ class Channel:
     schema_encoding: str
     schema_data: bytes
 
-    def record(self) -> bytes:
-        """This channel as an MCAP channel record."""
-        body = _U16.pack(self.id) + _U16.pack(self.schema_id) + _str(self.topic)
-        return _record(OP_CHANNEL, body + _str(self.encoding) + _map(self.metadata))
-
     @property
     def offered_qos(self) -> list[dict]:
         text = self.metadata.get("offered_qos_profiles", "")
@@ -604,51 +439,26 @@ class FileReport:
         return 0 if self.complete else self.size - self.good_bytes
 
 
-def _check_header(f, path: Path) -> int:
-    """Check the magic and the ros2 header record; return the offset after the header."""
-    head = f.read(17)
-    if len(head) == 0:
-        raise BagError(f"{path}: empty file, not an MCAP file")
-    if head[:8] != MAGIC:
-        raise BagError(f"{path}: not an MCAP file (starts with {head[:8]!r})")
-    if len(head) < 17 or head[8] != OP_HEADER:
-        raise BagError(f"{path}: MCAP file without a header record (truncated or corrupt)")
-    (n,) = _U64.unpack_from(head, 9)
-    body = f.read(min(n, 1 << 20))
-    if len(body) < n or n < 8:
-        raise BagError(f"{path}: MCAP header record is truncated or corrupt")
-    try:
-        profile, _ = _read_str(body, 0)
-    except (ValueError, UnicodeDecodeError, struct.error):
-        raise BagError(f"{path}: MCAP header record is corrupt") from None
-    if profile != PROFILE:
-        raise BagError(f"{path}: MCAP profile {profile!r} is not 'ros2' (not a ROS 2 bag)")
-    return 17 + n
-
-
-def _read_str(buf, pos: int) -> tuple[str, int]:
-    (n,) = _U32.unpack_from(buf, pos)
-    end = pos + 4 + n
-    if end > len(buf):
-        raise ValueError("string runs past its record")
-    return bytes(buf[pos + 4 : end]).decode(), end
-
-
-def _parse_map(buf, pos: int) -> tuple[dict, int]:
-    (n,) = _U32.unpack_from(buf, pos)
-    end = pos + 4 + n
-    pos += 4
-    out = {}
-    while pos < end:
-        k, pos = _read_str(buf, pos)
-        v, pos = _read_str(buf, pos)
-        out[k] = v
-    return out, end
+# The records a scan decodes (with the library's readers); everything else is skipped.
+_READERS = {
+    Opcode.HEADER: R.Header.read,
+    Opcode.SCHEMA: R.Schema.read,
+    Opcode.CHANNEL: R.Channel.read,
+    Opcode.CHUNK: R.Chunk.read,
+    Opcode.DATA_END: R.DataEnd.read,
+    Opcode.FOOTER: R.Footer.read,
+}
+_DECODE_ERRORS = (McapError, struct.error, ValueError, UnicodeDecodeError, KeyError)
 
 
 class McapScanner:
     """Stream one MCAP file's data section: schemas, channels, messages; tolerant of a
-    truncated tail (every complete record before it is read)."""
+    truncated tail (every complete record before it is read).
+
+    The framing loop is ours, the record decoding the library's: mcap 1.6.0's StreamReader
+    reports no record offsets (what was recovered, what was lost) and accepts a short read
+    at a torn tail as a whole record; here every record is checked against the file's end
+    before it is decoded, so a torn record is never mistaken for data."""
 
     def __init__(self, path: str | Path):
         self.path = Path(path)
@@ -656,22 +466,78 @@ class McapScanner:
         self.channels: dict[int, Channel] = {}
         self.report = FileReport(self.path)
 
-    def _schema(self, buf, pos: int) -> None:
-        (sid,) = _U16.unpack_from(buf, pos)
-        name, pos = _read_str(buf, pos + 2)
-        enc, pos = _read_str(buf, pos)
-        (n,) = _U32.unpack_from(buf, pos)
-        self.schemas[sid] = (name, enc, bytes(buf[pos + 4 : pos + 4 + n]))
+    def _frames(self, f, pos: int) -> Iterator[tuple[int, int, int, bytes | None]]:
+        """(offset, opcode, length, body or None when skipped) of each whole record from pos;
+        stops at the first record that does not fit in the file (noted in the report)."""
+        rep = self.report
+        while True:
+            hdr = f.read(9)
+            if len(hdr) < 9:
+                if hdr:
+                    rep.problems.append(f"truncated record header at byte {pos}")
+                return
+            op, n = _REC.unpack(hdr)
+            if pos + 9 + n > rep.size:
+                rep.problems.append(
+                    f"record 0x{op:02x} at byte {pos} runs past the end of the file"
+                )
+                return
+            if op in _READERS:
+                body = f.read(n)
+            else:
+                f.seek(n, 1)
+                body = None
+            yield pos, op, n, body
+            pos += 9 + n
 
-    def _channel(self, buf, pos: int) -> Channel:
-        cid, sid = struct.unpack_from("<HH", buf, pos)
-        topic, pos = _read_str(buf, pos + 4)
-        enc, pos = _read_str(buf, pos)
-        meta, _ = _parse_map(buf, pos)
-        name, senc, data = self.schemas.get(sid, ("", "", b""))
-        ch = Channel(cid, sid, topic, name, enc, meta, senc, data)
-        self.channels[cid] = ch
+    def _schema(self, s: R.Schema) -> None:
+        self.schemas[s.id] = (s.name, s.encoding, bytes(s.data))
+
+    def _channel(self, c: R.Channel) -> Channel:
+        name, senc, data = self.schemas.get(c.schema_id, ("", "", b""))
+        ch = Channel(
+            c.id, c.schema_id, c.topic, name, c.message_encoding, dict(c.metadata), senc, data
+        )
+        self.channels[c.id] = ch
         return ch
+
+    def _header(self, f) -> int:
+        """Check the magic and the ros2 header record; return the offset after the header."""
+        path = self.path
+        head = f.read(8)
+        if not head:
+            raise BagError(f"{path}: empty file, not an MCAP file")
+        if head != MAGIC:
+            raise BagError(f"{path}: not an MCAP file (starts with {head!r})")
+        first = next(self._frames(f, 8), None)
+        self.report.problems.clear()
+        if first is None or first[1] != Opcode.HEADER:
+            raise BagError(f"{path}: MCAP file without a header record (truncated or corrupt)")
+        try:
+            header = R.Header.read(ReadDataStream(io.BytesIO(first[3])))
+        except _DECODE_ERRORS:
+            raise BagError(f"{path}: MCAP header record is corrupt") from None
+        if header.profile != PROFILE:
+            raise BagError(
+                f"{path}: MCAP profile {header.profile!r} is not 'ros2' (not a ROS 2 bag)"
+            )
+        return 8 + 9 + first[2]
+
+    def _chunk_records(self, chunk: R.Chunk, pos: int):
+        self.report.compression.add(chunk.compression)
+        if chunk.uncompressed_size > MAX_CHUNK_BYTES:
+            self.report.problems.append(
+                f"chunk at byte {pos} claims {chunk.uncompressed_size:,} bytes, skipped"
+            )
+            return None
+        try:
+            recs = breakup_chunk(chunk, validate_crc=True)
+        except Exception as e:  # decompression (zstd / lz4 errors), CRC, torn records inside
+            self.report.problems.append(
+                f"chunk at byte {pos} is unreadable ({type(e).__name__}: {e}), skipped"
+            )
+            return None
+        return recs
 
     def messages(
         self, want: Callable[[Channel], bool] | None = None
@@ -679,110 +545,69 @@ class McapScanner:
         """(channel, log_time, publish_time, data) in file order; `want` filters channels."""
         rep = self.report
         with self.path.open("rb") as f:
-            pos = _check_header(f, self.path)
             f.seek(0, 2)
             rep.size = f.tell()
-            f.seek(pos)
+            f.seek(0)
+            pos = self._header(f)
             rep.good_bytes = pos
             wanted: dict[int, Channel | None] = {}
 
-            def admit(ch: Channel) -> None:
+            def admit(c: R.Channel) -> None:
+                ch = self._channel(c)
                 wanted[ch.id] = ch if want is None or want(ch) else None
 
-            while True:
-                hdr = f.read(9)
-                if len(hdr) < 9:
-                    if hdr:
-                        rep.problems.append(f"truncated record header at byte {pos}")
-                    return
-                op, n = _REC.unpack(hdr)
-                if pos + 9 + n > rep.size:
-                    rep.problems.append(
-                        f"record 0x{op:02x} at byte {pos} runs past the end of the file"
-                    )
-                    return
-                if op == OP_DATA_END:
-                    rep.complete = True
-                    rep.good_bytes = pos + 9 + n
-                    f.seek(max(rep.size - 37, 0))
-                    tail = f.read(37)
-                    rep.footer_ok = (
-                        len(tail) == 37
-                        and tail[-8:] == MAGIC
-                        and tail[:9] == _REC.pack(OP_FOOTER, 20)
-                        and rep.size - 37 >= rep.good_bytes
-                    )
-                    if not rep.footer_ok:
-                        rep.problems.append("the summary or footer after the data is damaged")
-                    return
-                if op in (OP_CHUNK, OP_MESSAGE, OP_SCHEMA, OP_CHANNEL):
-                    body = f.read(n)
-                    if len(body) < n:
-                        rep.problems.append(f"record at byte {pos} is cut short")
-                        return
-                else:
-                    f.seek(n, 1)
-                    body = b""
+            frames = self._frames(f, pos)
+            for pos, op, n, body in frames:
                 try:
-                    if op == OP_CHUNK:
-                        recs = self._chunk_records(body, pos)
+                    rec = (
+                        _READERS[op](ReadDataStream(io.BytesIO(body))) if body is not None else None
+                    )
+                    if op == Opcode.CHUNK:
+                        recs = self._chunk_records(rec, pos)
                         if recs is not None:
                             rep.chunks += 1
                             yield from self._records(recs, wanted, admit)
-                    elif op == OP_MESSAGE:
-                        yield from self._records(hdr + body, wanted, admit)
-                    elif op == OP_SCHEMA:
-                        self._schema(body, 0)
-                    elif op == OP_CHANNEL:
-                        admit(self._channel(body, 0))
-                except (struct.error, ValueError, UnicodeDecodeError) as e:
+                    elif op == Opcode.SCHEMA:
+                        self._schema(rec)
+                    elif op == Opcode.CHANNEL:
+                        admit(rec)
+                except _DECODE_ERRORS as e:
                     rep.problems.append(f"corrupt record 0x{op:02x} at byte {pos}: {e}")
-                pos += 9 + n
-                rep.good_bytes = pos
-
-    def _chunk_records(self, body: bytes, pos: int):
-        _, _, usize, crc = _CHUNK_HEAD.unpack_from(body, 0)
-        comp, p = _read_str(body, 28)
-        (csize,) = _U64.unpack_from(body, p)
-        data = body[p + 8 : p + 8 + csize]
-        self.report.compression.add(comp)
-        try:
-            if comp == "":
-                recs = data
-            elif comp == "zstd":
-                recs = _zstd_decompress(data, usize)
-            elif comp == "lz4":
-                import lz4.frame
-
-                recs = lz4.frame.decompress(data)
+                rep.good_bytes = pos + 9 + n
+                if op == Opcode.DATA_END:
+                    rep.complete = True
+                    break
             else:
-                self.report.problems.append(
-                    f"chunk at byte {pos}: unsupported compression {comp!r}"
-                )
-                return None
-        except Exception as e:  # zstd / lz4 raise their own error types
-            self.report.problems.append(f"chunk at byte {pos} does not decompress: {e}")
-            return None
-        if len(recs) != usize or (crc and zlib.crc32(recs) != crc):
-            self.report.problems.append(f"chunk at byte {pos}: size or CRC mismatch, skipped")
-            return None
-        return recs
+                return
+            self._summary(f, frames)
+
+    def _summary(self, f, frames) -> None:
+        """After the data: the summary (schemas and channels repeated there name the topics
+        that have no message) up to a footer followed by the closing magic at the end."""
+        rep = self.report
+        for _pos, op, _n, body in frames:
+            try:
+                rec = _READERS[op](ReadDataStream(io.BytesIO(body))) if body is not None else None
+            except _DECODE_ERRORS:
+                break
+            if op == Opcode.SCHEMA and rec.id not in self.schemas:
+                self._schema(rec)
+            elif op == Opcode.CHANNEL and rec.id not in self.channels:
+                self._channel(rec)
+            elif op == Opcode.FOOTER:
+                rep.footer_ok = f.read(9) == MAGIC
+                break
+        if not rep.footer_ok:
+            rep.problems.append("the summary or footer after the data is damaged")
 
     def _records(
-        self, buf: bytes, wanted: dict, admit
+        self, recs: list, wanted: dict, admit
     ) -> Iterator[tuple[Channel, int, int, bytes]]:
         rep = self.report
         counts = rep.counts
-        n_buf = len(buf)
-        pos = 0
-        unpack = _MSG.unpack_from
-        while pos < n_buf:
-            op = buf[pos]
-            if op == OP_MESSAGE:
-                _, n, cid, _seq, lt, pt = unpack(buf, pos)
-                end = pos + 9 + n
-                if end > n_buf:
-                    raise ValueError("message record runs past its chunk")
+        for r in recs:
+            if type(r) is R.Message:
+                cid, lt = r.channel_id, r.log_time
                 rep.messages += 1
                 counts[cid] = counts.get(cid, 0) + 1
                 if lt < rep.start_time or rep.messages == 1:
@@ -791,18 +616,14 @@ class McapScanner:
                     rep.end_time = lt
                 ch = wanted.get(cid)
                 if ch is not None:
-                    yield ch, lt, pt, buf[pos + 31 : end]
-                pos = end
-                continue
-            (n,) = _U64.unpack_from(buf, pos + 1)
-            if op == OP_SCHEMA:
-                self._schema(buf, pos + 9)
-            elif op == OP_CHANNEL:
-                admit(self._channel(buf, pos + 9))
-            pos += 9 + n
+                    yield ch, lt, r.publish_time, r.data
+            elif type(r) is R.Schema:
+                self._schema(r)
+            elif type(r) is R.Channel:
+                admit(r)
 
 
-def _natural_key(p: Path):
+def natural_key(p: Path):
     return [int(s) if s.isdigit() else s for s in re.split(r"(\d+)", p.name)]
 
 
@@ -828,7 +649,7 @@ def open_bag(path: str | Path) -> Bag:
         raise BagError(f"{p} does not exist")
     meta_path = p / "metadata.yaml"
     if not meta_path.is_file():
-        files = sorted(p.glob("*.mcap"), key=_natural_key)
+        files = sorted(p.glob("*.mcap"), key=natural_key)
         if not files:
             raise BagError(f"{p} is not a rosbag2 directory (no metadata.yaml and no .mcap files)")
         return Bag(p, files, None)

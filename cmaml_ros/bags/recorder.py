@@ -10,7 +10,7 @@ valid footer and `metadata.yaml`.
 ROS parameters: `out` (bag directory, must not exist), `topics` (list; empty = every topic
 found), `discover_s` (how often to look for new topics; they join as they appear),
 `max_bag_size` (bytes per file, 0 = no split), `max_bag_duration` (seconds per file, 0 = no
-split), `compression` ('' | 'none' | 'zstd': MCAP chunk compression), `flush_s` (0.5),
+split), `compression` ('' | 'none' | 'zstd' | 'lz4': MCAP chunk compression), `flush_s` (0.5),
 `chunk_size` (bytes, 1 MiB), `batch_s` (0.01: after taking a batch, let the next gather in the
 readers' queues (depth 1000) this long; fewer wake-ups, about a third of the CPU at 600 frames/s).
 
@@ -241,7 +241,11 @@ def main(argv: list[str] | None = None) -> int:
         d("discover_s", 1.0, ParameterDescriptor(description="discovery period (s)"))
         d("max_bag_size", 0, ParameterDescriptor(description="split at this many bytes; 0: never"))
         d("max_bag_duration", 0.0, ParameterDescriptor(description="split after s; 0: never"))
-        d("compression", "", ParameterDescriptor(description="MCAP chunk compression: '' | zstd"))
+        d(
+            "compression",
+            "",
+            ParameterDescriptor(description="MCAP chunk compression: '' | zstd | lz4"),
+        )
         d("flush_s", 0.5, ParameterDescriptor(description="close and flush a chunk this often"))
         d("chunk_size", 1 << 20, ParameterDescriptor(description="chunk size (bytes)"))
         d("batch_s", 0.01, ParameterDescriptor(description="pause after each batch taken (s)"))
@@ -253,8 +257,10 @@ def main(argv: list[str] | None = None) -> int:
         topics = [t for t in p["topics"] if t]
         compression = "" if p["compression"] in ("", "none") else p["compression"]
         problems = []
-        if compression not in ("", "zstd"):
-            problems.append(f"compression must be '', 'none' or 'zstd', got {p['compression']!r}")
+        if compression not in ("", "zstd", "lz4"):
+            problems.append(
+                f"compression must be '', 'none', 'zstd' or 'lz4', got {p['compression']!r}"
+            )
         if int(p["max_bag_size"]) < 0 or float(p["max_bag_duration"]) < 0:
             problems.append("max_bag_size and max_bag_duration must be >= 0")
         if float(p["flush_s"]) <= 0 or int(p["chunk_size"]) <= 0 or float(p["batch_s"]) < 0:

@@ -15,11 +15,11 @@ from pathlib import Path
 from cmaml_ros.bags.mcap_io import (
     Bag,
     BagError,
-    McapFileWriter,
+    FileInfo,
+    McapFile,
     McapScanner,
-    _FileInfo,
-    _natural_key,
     metadata_dict,
+    natural_key,
     open_bag,
     write_metadata,
 )
@@ -39,21 +39,22 @@ def _rewrite(src: Path, first: McapScanner) -> McapScanner:
     tmp = src.with_name(src.name + ".repair")
     if tmp.exists():
         tmp.unlink()
-    compression = "zstd" if "zstd" in first.report.compression else ""
-    w = McapFileWriter(tmp, compression)
+    compression = next((c for c in ("zstd", "lz4") if c in first.report.compression), "")
+    w = McapFile(tmp, compression)
     try:
-        for sid, (name, enc, data) in sorted(first.schemas.items()):
-            w.add_schema(sid, name, enc, data)
-        for cid, ch in sorted(first.channels.items()):
-            w.add_channel_record(cid, ch.record())
+        sids = {sid: w.add_schema(*first.schemas[sid]) for sid in sorted(first.schemas)}
+        cids = {
+            cid: w.add_channel(ch.topic, ch.encoding, sids.get(ch.schema_id, 0), ch.metadata)
+            for cid, ch in sorted(first.channels.items())
+        }
         sc = McapScanner(src)
         for ch, lt, pt, data in sc.messages():
-            w.write(ch.id, lt, data, pt, 0)
-            if len(w.chunk) >= CHUNK_BYTES:
+            w.write(cids[ch.id], lt, data, pt, 0)
+            if w.chunk_bytes >= CHUNK_BYTES:
                 w.close_chunk()
         w.close()
     except BaseException:
-        w.f.close()
+        w.abort()
         tmp.unlink(missing_ok=True)
         raise
     os.replace(tmp, src)
@@ -66,7 +67,7 @@ def repair_bag(path: str | Path) -> dict:
     try:
         bag = open_bag(p)
     except BagError:
-        found = sorted(p.glob("*.mcap"), key=_natural_key) if p.is_dir() else []
+        found = sorted(p.glob("*.mcap"), key=natural_key) if p.is_dir() else []
         if not found:
             raise
         bag = Bag(p, found, None)  # an unreadable metadata.yaml: rebuilt from the files
@@ -90,9 +91,7 @@ def repair_bag(path: str | Path) -> dict:
             entry["rewritten"], changed = True, True
         report.append(entry)
         compressions |= sc.report.compression
-        files.append(
-            _FileInfo(f.name, sc.report.start_time, sc.report.end_time, sc.report.messages)
-        )
+        files.append(FileInfo(f.name, sc.report.start_time, sc.report.end_time, sc.report.messages))
         for cid, ch in sc.channels.items():
             t = topics.setdefault(
                 (ch.topic, ch.msgtype),
@@ -106,7 +105,7 @@ def repair_bag(path: str | Path) -> dict:
             )
             t["count"] += sc.report.counts.get(cid, 0)
     if changed:
-        compression = "zstd" if "zstd" in compressions else ""
+        compression = next((c for c in ("zstd", "lz4") if c in compressions), "")
         write_metadata(bag.path, metadata_dict(files, list(topics.values()), compression))
     return {
         "path": str(bag.path),
