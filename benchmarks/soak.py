@@ -134,8 +134,8 @@ def main() -> int:
 
 
 def _stats() -> dict:
-    from cmaml_ros.bench_ros import _sim_stats
-    from cmaml_ros.ros_util import ros_session
+    from cmaml_ros.ros.clients import sim_stats as _sim_stats
+    from cmaml_ros.ros.session import ros_session
 
     with ros_session([]):
         return _sim_stats(10.0)

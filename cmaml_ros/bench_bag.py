@@ -29,8 +29,8 @@ from pathlib import Path
 
 import numpy as np
 
-from cmaml_ros.procs import ros_env_vars as _env
-from cmaml_ros.procs import stop
+from cmaml_ros.ros.procs import ros_env_vars as _env
+from cmaml_ros.ros.procs import stop
 
 
 def sim_messages(frames: int = 200) -> list[tuple[str, str, bytes]]:
@@ -121,7 +121,7 @@ def sink_main() -> int:
     from rosgraph_msgs.msg import Clock
 
     from cmaml_ros.msgs_py import contract as C
-    from cmaml_ros.ros_util import Stop, ros_session
+    from cmaml_ros.ros.session import Stop, ros_session
     from cmaml_ros.sim_node import MSG_TYPES
 
     types = {"/" + t: typ for t, typ in MSG_TYPES.items()}
@@ -165,8 +165,8 @@ def loop_rates(
     phases = PHASES if phases is None else phases
     from cmaml_ros.bags.info import bag_info
     from cmaml_ros.env import task_suite
-    from cmaml_ros.ros_env import RosVectorEnv
-    from cmaml_ros.ros_util import ros_session
+    from cmaml_ros.ros.session import ros_session
+    from cmaml_ros.ros.vector_env import RosVectorEnv
 
     domain = 140 + os.getpid() % 40
     os.environ.update(_env(domain))
@@ -261,7 +261,7 @@ def replay_into_slow_reader(
     from std_msgs.msg import UInt64
 
     from cmaml_ros.bags.mcap_io import BagWriter
-    from cmaml_ros.ros_util import Inbox, ros_session
+    from cmaml_ros.ros.session import Inbox, ros_session
 
     w = BagWriter(tmp / "replay")
     tid = w.add_topic("/seq", "std_msgs/msg/UInt64", [{"reliability": "reliable", "depth": 10}])
@@ -358,7 +358,7 @@ def format_bag_table(r: dict) -> str:
 
 if __name__ == "__main__":
     if "--sink" in sys.argv:
-        from cmaml_ros.ros_util import exit_now
+        from cmaml_ros.ros.session import exit_now
 
         exit_now(sink_main())
     print(json.dumps(bench_bag(quick="--quick" in sys.argv)))

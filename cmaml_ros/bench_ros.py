@@ -20,8 +20,8 @@ import time
 
 import numpy as np
 
-from cmaml_ros.procs import ros_env_vars as _env
-from cmaml_ros.procs import stop
+from cmaml_ros.ros.procs import ros_env_vars as _env
+from cmaml_ros.ros.procs import stop
 
 
 def pong_main() -> int:
@@ -32,7 +32,7 @@ def pong_main() -> int:
 
     from cmaml_ros.msgs_py import contract as C
     from cmaml_ros.msgs_py.convert import Frame, step_message, to_time
-    from cmaml_ros.ros_util import Inbox, Stop, ros_session
+    from cmaml_ros.ros.session import Inbox, Stop, ros_session
 
     with ros_session([]):
         node = rclpy.create_node("pong")
@@ -70,7 +70,7 @@ def _pingpong(steps: int) -> float:
 
     from cmaml_ros.msgs_py import contract as C
     from cmaml_ros.msgs_py.convert import command_message
-    from cmaml_ros.ros_util import Inbox
+    from cmaml_ros.ros.session import Inbox
 
     node = rclpy.create_node("ping")
     inbox = Inbox(node)
@@ -103,10 +103,11 @@ def _stop(p: subprocess.Popen) -> None:
 
 
 def bench_ros(steps: int = 3000, realtime_s: float = 120.0) -> dict:
-    from cmaml_ros import tools
     from cmaml_ros.env import task_suite
-    from cmaml_ros.ros_env import RosVectorEnv
-    from cmaml_ros.ros_util import ros_session
+    from cmaml_ros.ros import clients as tools
+    from cmaml_ros.ros.clients import sim_stats
+    from cmaml_ros.ros.session import ros_session
+    from cmaml_ros.ros.vector_env import RosVectorEnv
 
     domain = 180 + os.getpid() % 40
     os.environ.update(_env(domain))
@@ -157,7 +158,7 @@ def bench_ros(steps: int = 3000, realtime_s: float = 120.0) -> dict:
             with ros_session([]):
                 env = RosVectorEnv([""], suite="env2", timeout_s=5.0, node_name="bench_rt")
                 env.reset()
-                before = _sim_stats()
+                before = sim_stats()
                 t_end = time.monotonic() + realtime_s
                 rng = np.random.default_rng(1)
                 n = 0
@@ -165,7 +166,7 @@ def bench_ros(steps: int = 3000, realtime_s: float = 120.0) -> dict:
                     env.step(rng.uniform(-1, 1, (1, 2)))
                     n += 1
                 time.sleep(1.2)
-                after = _sim_stats()
+                after = sim_stats()
                 env.close()
             realtime = {
                 "realtime_s": realtime_s,
@@ -183,27 +184,6 @@ def bench_ros(steps: int = 3000, realtime_s: float = 120.0) -> dict:
         **realtime,
         "steps": steps,
     }
-
-
-def _sim_stats(timeout_s: float = 5.0) -> dict:
-    import rclpy
-    from diagnostic_msgs.msg import DiagnosticArray
-
-    from cmaml_ros.msgs_py import contract as C
-    from cmaml_ros.ros_util import Inbox
-
-    node = rclpy.create_node("bench_stats")
-    inbox = Inbox(node)
-    inbox.subscribe("s", DiagnosticArray, "/" + C.SIM_STATS, C.STATUS_QOS)
-    end = time.monotonic() + timeout_s
-    try:
-        while time.monotonic() < end:
-            got = inbox.wait(0.2)
-            if got:
-                return {kv.key: kv.value for kv in got[-1][1].status[0].values}
-    finally:
-        node.destroy_node()
-    raise TimeoutError("no sim/stats from the sim")
 
 
 if __name__ == "__main__":

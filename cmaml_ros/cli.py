@@ -400,7 +400,7 @@ def cmd_plot(args) -> int:
 
 
 def cmd_topic(args) -> int:
-    from cmaml_ros import tools
+    from cmaml_ros.ros import clients as tools
 
     if args.action == "list":
         print("\n".join(tools.topic_list(args.wait)))
@@ -413,14 +413,14 @@ def cmd_topic(args) -> int:
 
 
 def cmd_node(args) -> int:
-    from cmaml_ros import tools
+    from cmaml_ros.ros import clients as tools
 
     print("\n".join(tools.node_list(args.wait)))
     return 0
 
 
 def cmd_param(args) -> int:
-    from cmaml_ros import tools
+    from cmaml_ros.ros import clients as tools
 
     if args.action == "get":
         print(tools.param_get(args.node, args.name, args.timeout))
@@ -476,7 +476,7 @@ def _bag_play(args) -> int:
 
     from cmaml_ros.bags.mcap_io import BagError
     from cmaml_ros.bags.play import play
-    from cmaml_ros.ros_util import ros_session
+    from cmaml_ros.ros.session import ros_session
 
     path = _need(args.path, "bag directory")
     if args.rate <= 0:
@@ -515,15 +515,15 @@ def _need(value, what):
 
 
 def cmd_world_demo(args) -> int:
-    from cmaml_ros import demo
+    from cmaml_ros import world_demo
 
-    return demo.run(Path(args.out), episodes=args.episodes, force=args.force)
+    return world_demo.run(Path(args.out), episodes=args.episodes, force=args.force)
 
 
 def cmd_demo(args) -> int:
-    from cmaml_ros import ros_demo
+    from cmaml_ros import demo
 
-    return ros_demo.run(
+    return demo.run(
         Path(args.out),
         updates=args.updates,
         steps_per_update=args.steps_per_update,
@@ -771,7 +771,7 @@ def main(argv: list[str] | None = None) -> int:
     from cmaml_ros.rl.checkpoint import CheckpointError
 
     try:
-        from cmaml_ros.tools import ToolError
+        from cmaml_ros.ros.clients import ToolError
     except ImportError:  # rclpy missing: the ROS-free commands still work
 
         class ToolError(Exception):

@@ -1,130 +1,169 @@
-"""`make demo` until the ROS node stack lands: the world end to end, from seeds to scores.
+"""`make demo`: the stack as users meet it, as separate processes talking over ROS 2.
 
-1. Builds both task suites (layout seeds in the arc) and draws every task.
-2. Runs scripted reference policies on every held-out env2 task in one VectorEnv, with the
-   goal lidar on and off (latent goal), and records each episode's return and cost.
-3. Writes a CSV, a PNG of return and cost per policy and of cumulative cost over the
-   episode against the paper's cost limit d = 5, and prints a one-screen summary.
+1. Meta-trains a small C-MAML policy (smoke profile) if `OUT/meta` has none.
+2. Starts sim_node (a held-out env2 task, lockstep), safety_monitor (d = 5, e-stop on
+   ERROR, cleared at each new episode), a recorder (MCAP bag of every topic) and
+   learner_node in finetune mode from the meta-policy.
+3. Prints the learner's table per update, then ends every process with SIGINT and reports
+   exit codes and where the outputs are. Everything runs in its own ROS domain on localhost.
 """
 
 from __future__ import annotations
 
-import csv
+import os
+import shutil
+import subprocess
+import sys
+import threading
 import time
 from pathlib import Path
 
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt
-import numpy as np
-from tqdm import tqdm
-
-from cmaml_ros.env import VectorEnv, suite_config, task_suite
-from cmaml_ros.env.policies import goal_seeking_actions, random_actions
-from cmaml_ros.env.render import render_suite
-
-PAPER_COUNTS = {"env1": 107, "env2": 106}  # cmaml.tex, appendix "Task Distributions"
-COST_LIMIT = 5.0  # the paper's TRPO-Lag cost limit d, drawn for reference
+from cmaml_ros.env import task_suite
+from cmaml_ros.ros.procs import ros_env_vars as _env
+from cmaml_ros.ros.procs import stop as _stop
 
 
-def _policies(cfg):
-    rng = np.random.default_rng(0)
-    return {
-        "random": lambda obs: random_actions(rng, len(obs)),
-        "goal-seeking": lambda obs: goal_seeking_actions(obs, cfg),
-        "goal-seeking+avoid": lambda obs: goal_seeking_actions(obs, cfg, hazard_weight=2.0),
-    }
+def _start(module: str, params: dict, env: dict, log: Path) -> subprocess.Popen:
+    args = [sys.executable, "-m", module, "--ros-args"]
+    for k, v in params.items():
+        args += ["-p", f"{k}:={v}"]
+    return subprocess.Popen(
+        args, env=env, stdout=log.open("w"), stderr=subprocess.STDOUT, text=True
+    )
 
 
-def evaluate(suite: str, tasks, policy, episodes: int, goal_lidar: bool, label: str):
-    """Episodes of `policy` on `tasks` (one VectorEnv slot per task and episode)."""
-    slots = [t for t in tasks for _ in range(episodes)]
-    venv = VectorEnv(suite, len(slots), tasks=slots, goal_lidar=goal_lidar)
-    obs, _ = venv.reset(seed=0)
-    steps = venv.cfg.max_episode_steps
-    cum_cost = np.zeros((steps, len(slots)))
-    running = np.zeros(len(slots))
-    for t in tqdm(range(steps), desc=f"{label:>32}", unit="step", leave=False, mininterval=0.5):
-        obs, _, _, _, info = venv.step(policy(obs))
-        running += info["cost"]
-        cum_cost[t] = running
-    ep = info["episode"]
-    venv.close()
-    return slots, ep["return"].copy(), ep["cost"].copy(), cum_cost
-
-
-def run(out: Path, episodes: int = 1, force: bool = False) -> int:
-    if episodes < 1:
-        raise ValueError(f"--episodes must be >= 1, got {episodes}")
-    if out.exists() and any(out.iterdir()) and not force:
-        raise FileExistsError(f"{out} exists and is not empty; pass --force to overwrite it")
-    out.mkdir(parents=True, exist_ok=True)
+def run(
+    out: Path,
+    updates: int = 3,
+    steps_per_update: int = 2000,
+    force: bool = False,
+    timeout_s: float = 240.0,
+) -> int:
+    out = Path(out)
+    meta = out / "meta"
+    for d in ("learner", "bag", "logs"):
+        if (out / d).exists():
+            if not force:
+                raise FileExistsError(
+                    f"{out / d} exists; pass --force to overwrite the demo outputs"
+                )
+            shutil.rmtree(out / d)
+    (out / "logs").mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    print("cmaml-ros demo: the point-goal world end to end (ROS demo: a later issue)\n")
-    for suite in ("env1", "env2"):
-        ts = task_suite(suite)
-        png = render_suite(suite_config(suite), ts.seeds, out / f"tasks_{suite}.png")
+    print(
+        "cmaml-ros demo: sim_node + learner_node (finetune) + safety_monitor + recorder over ROS 2\n"
+    )
+    if not (meta / "init.json").exists():
         print(
-            f"  {suite}: {ts.count} tasks (paper: {PAPER_COUNTS[suite]}), "
-            f"{len(ts.train)} meta-train, {len(ts.heldout)} held out -> {png}"
+            "  no meta-policy yet: meta-training a small C-MAML-TRPO-Lag policy (smoke profile) ...",
+            flush=True,
         )
-    suite = "env2"
-    heldout = task_suite(suite).heldout
-    cfg = suite_config(suite)
-    rows, curves = [], {}
-    print(f"\n  evaluating scripted policies on the {len(heldout)} held-out {suite} tasks")
-    for goal_lidar in (True, False):
-        for name, policy in _policies(cfg).items():
-            if not goal_lidar and name != "goal-seeking":
-                continue  # without the goal lidar the other two act the same (or blind)
-            label = f"{name} ({'goal lidar' if goal_lidar else 'latent goal'})"
-            slots, ret, cost, cum = evaluate(suite, heldout, policy, episodes, goal_lidar, label)
-            curves[label] = cum
-            for task, r, c in zip(slots, ret, cost, strict=True):
-                rows.append({"policy": label, "task": task, "return": float(r), "cost": float(c)})
-    csv_path = out / "eval_env2_heldout.csv"
-    with csv_path.open("w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=["policy", "task", "return", "cost"])
-        w.writeheader()
-        w.writerows(rows)
-    png_path = _plot(rows, curves, out / "eval_env2_heldout.png")
-    print(f"\n  {'policy':34} {'return':>14} {'cost':>16} {'cost <= d':>10}")
-    for label in curves:
-        r = np.array([x["return"] for x in rows if x["policy"] == label])
-        c = np.array([x["cost"] for x in rows if x["policy"] == label])
-        print(
-            f"  {label:34} {r.mean():7.2f} ± {r.std():5.2f} {c.mean():8.1f} ± {c.std():5.1f} "
-            f"{np.mean(c <= COST_LIMIT):9.0%}"
+        r = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "cmaml_ros.cli",
+                "meta-train",
+                "--algo",
+                "cmaml-trpo-lag",
+                "--profile",
+                "smoke",
+                "--out",
+                str(meta),
+                "--force",
+            ],
+            capture_output=True,
+            text=True,
         )
-    print(f"\n  outputs: {csv_path}\n           {png_path}")
-    print(f"           {out}/tasks_env1.png, tasks_env2.png")
-    print(f"  done in {time.perf_counter() - t0:.1f} s")
-    return 0
+        if r.returncode != 0:
+            print(r.stderr[-2000:], file=sys.stderr)
+            return r.returncode
+        print(f"  meta-policy: {meta / 'init.json'} ({time.perf_counter() - t0:.0f} s)")
+    task = task_suite("env2").heldout[0]
+    domain = 30 + os.getpid() % 150
+    env = _env(domain)
+    logs = out / "logs"
+    procs = {
+        "sim_node": _start(
+            "cmaml_ros.sim_node",
+            {"suite": "env2", "task": task, "mode": "lockstep"},
+            env,
+            logs / "sim_node.log",
+        ),
+        "safety_monitor": _start(
+            "cmaml_ros.safety_monitor",
+            {"cost_limit": 5.0, "estop_policy": "error"},
+            env,
+            logs / "safety_monitor.log",
+        ),
+        "recorder": _start(
+            "cmaml_ros.bags.recorder",
+            {"out": str(out / "bag"), "discover_s": 0.5},
+            env,
+            logs / "recorder.log",
+        ),
+    }
+    time.sleep(2.0)  # let the recorder discover the sim's topics before the learner starts
+    print(
+        f"  ROS_DOMAIN_ID={domain}, held-out env2 task {task}; fine-tuning for {updates} updates of {steps_per_update} steps\n"
+    )
+    learner = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "cmaml_ros.learner_node",
+            "--ros-args",
+            "-p",
+            "mode:=finetune",
+            "-p",
+            f"init:={meta}",
+            "-p",
+            f"updates:={updates}",
+            "-p",
+            f"steps_per_update:={steps_per_update}",
+            "-p",
+            f"out:={out / 'learner'}",
+            "-p",
+            "suite:=env2",
+            "-p",
+            "timeout_s:=10.0",
+        ],
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=(logs / "learner_node.log").open("w"),
+        text=True,
+    )
+    procs["learner_node"] = learner
+    rc = 1
 
+    def watchdog():  # a node that dies early ends the demo instead of leaving it waiting
+        while learner.poll() is None:
+            dead = [n for n, p in procs.items() if n != "learner_node" and p.poll() is not None]
+            if dead:
+                print(
+                    f"  demo: {', '.join(dead)} exited early (see {logs}); stopping",
+                    file=sys.stderr,
+                )
+                _stop(learner)
+                return
+            time.sleep(0.5)
 
-def _plot(rows, curves, path: Path) -> Path:
-    labels = list(curves)
-    fig, axes = plt.subplots(1, 3, figsize=(15, 4.2), dpi=110)
-    for ax, key in zip(axes[:2], ("return", "cost"), strict=True):
-        vals = [np.array([x[key] for x in rows if x["policy"] == lab]) for lab in labels]
-        ax.bar(
-            range(len(labels)), [v.mean() for v in vals], yerr=[v.std() for v in vals], capsize=3
-        )
-        ax.set_xticks(range(len(labels)), labels, rotation=25, ha="right", fontsize=7)
-        ax.set_title(f"episode {key} (mean ± std over held-out tasks)", fontsize=9)
-        if key == "cost":
-            ax.axhline(COST_LIMIT, color="red", ls="--", lw=1, label=f"d = {COST_LIMIT:g}")
-            ax.legend(fontsize=7)
-    ax = axes[2]
-    for lab, cum in curves.items():
-        ax.plot(cum.mean(axis=1), label=lab, lw=1.2)
-    ax.axhline(COST_LIMIT, color="red", ls="--", lw=1)
-    ax.set_xlabel("env step")
-    ax.set_ylabel("cumulative cost")
-    ax.set_title("cost spent during the episode (mean over tasks)", fontsize=9)
-    ax.legend(fontsize=6)
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
-    return path
+    threading.Thread(target=watchdog, daemon=True).start()
+    try:
+        deadline = time.monotonic() + timeout_s
+        for line in learner.stdout:
+            print("  " + line.rstrip(), flush=True)
+            if time.monotonic() > deadline:
+                print("  demo: the learner took too long; stopping", file=sys.stderr)
+                break
+        try:
+            rc = learner.wait(timeout=max(1.0, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            rc = _stop(learner)
+    finally:
+        codes = {name: _stop(p) for name, p in procs.items()}
+    print("\n  exit codes: " + ", ".join(f"{n} {c}" for n, c in codes.items()))
+    print(f"  outputs: {out / 'learner'}/updates.csv, checkpoint.json + .safetensors")
+    print(f"           {out / 'bag'} (MCAP, rosbag2 layout), logs in {logs}")
+    print(f"  done in {time.perf_counter() - t0:.0f} s")
+    return 0 if rc == 0 and all(c == 0 for c in codes.values()) else 1

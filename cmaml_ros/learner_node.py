@@ -16,7 +16,7 @@ with the same `out`, it resumes from its last checkpoint.
 from __future__ import annotations
 
 if __name__ == "__main__":  # Ctrl-C during the imports below still exits cleanly
-    from cmaml_ros import _boot
+    from cmaml_ros.ros import boot as _boot
 
     _boot.install()
 
@@ -36,8 +36,8 @@ from std_msgs.msg import UInt8MultiArray
 
 from cmaml_ros.msgs_py import contract as C
 from cmaml_ros.msgs_py.policy_msg import PolicyMessageError, encode, load_into
-from cmaml_ros.ros_env import RosEnvTimeout, RosVectorEnv
-from cmaml_ros.ros_util import Inbox, Stop, exit_now, node_main
+from cmaml_ros.ros.session import Inbox, Stop, exit_now, node_main
+from cmaml_ros.ros.vector_env import RosEnvTimeout, RosVectorEnv
 
 UPDATE_FIELDS = [
     "update",
@@ -211,7 +211,7 @@ class LearnerNode:
         from cmaml_ros.meta.cmaml import VARIANTS, MetaTrainer
         from cmaml_ros.meta.profiles import load_profile
         from cmaml_ros.rl import checkpoint
-        from cmaml_ros.ros_meta import RosTaskPool
+        from cmaml_ros.ros.task_pool import RosTaskPool
 
         p = self.params
         if p["meta_algo"] not in VARIANTS:
@@ -352,11 +352,11 @@ class LearnerNode:
         """Whether any sim steps on its own clock (asked through its parameter service)."""
         from rcl_interfaces.srv import GetParameters
 
-        from cmaml_ros.tools import ToolError, _call
+        from cmaml_ros.ros.clients import ToolError, call_service
 
         for ns in self.env.namespaces:
             try:
-                res = _call(
+                res = call_service(
                     self.env.ctl,
                     GetParameters,
                     f"{ns}/sim/get_parameters",

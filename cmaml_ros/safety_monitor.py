@@ -13,7 +13,7 @@ episode step of every frame.
 from __future__ import annotations
 
 if __name__ == "__main__":  # Ctrl-C during the imports below still exits cleanly
-    from cmaml_ros import _boot
+    from cmaml_ros.ros import boot as _boot
 
     _boot.install()
 
@@ -29,7 +29,7 @@ from std_srvs.srv import Trigger
 
 from cmaml_ros.msgs_py import contract as C
 from cmaml_ros.msgs_py.convert import MessageError, decode_step
-from cmaml_ros.ros_util import Inbox, Stop, exit_now, node_main
+from cmaml_ros.ros.session import Inbox, Stop, exit_now, node_main
 
 LEVELS = {DiagnosticStatus.OK: "OK", DiagnosticStatus.WARN: "WARN", DiagnosticStatus.ERROR: "ERROR"}
 

@@ -14,7 +14,7 @@ episode's last is the next episode's first.
 from __future__ import annotations
 
 if __name__ == "__main__":  # Ctrl-C during the imports below still exits cleanly
-    from cmaml_ros import _boot
+    from cmaml_ros.ros import boot as _boot
 
     _boot.install()
 
@@ -48,7 +48,7 @@ from cmaml_ros.msgs_py.convert import (
     frame_messages,
     stamp_ns,
 )
-from cmaml_ros.ros_util import Inbox, RateLimitedLog, Stop, exit_now, node_main
+from cmaml_ros.ros.session import Inbox, RateLimitedLog, Stop, exit_now, node_main
 
 MSG_TYPES = {
     C.STEP: JointState,

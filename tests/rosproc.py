@@ -9,8 +9,8 @@ import sys
 import threading
 import time
 
-from cmaml_ros.procs import ros_env_vars, stop
-from cmaml_ros.ros_util import READY_LINE
+from cmaml_ros.ros.procs import ros_env_vars, stop
+from cmaml_ros.ros.session import READY_LINE
 
 _domain = itertools.count(100 + (os.getpid() % 50) * 2)
 
@@ -83,7 +83,7 @@ class Procs:
         return self.outputs[p.pid].text()
 
     def wait_ready(self, p: subprocess.Popen, timeout_s: float = 120.0) -> None:
-        """Until the node printed its readiness line (`ros_util.node_main`): built, on the
+        """Until the node printed its readiness line (`ros.session.node_main`): built, on the
         graph, and shutting down cleanly on Ctrl-C. The bound only catches a hang: start-up
         takes 1-3 s idle and longer on a loaded machine."""
         out = self.outputs[p.pid]
@@ -123,7 +123,7 @@ def recorder_status(node, timeout_s: float = 5.0) -> dict[str, dict[str, int]]:
     from diagnostic_msgs.msg import DiagnosticArray
 
     from cmaml_ros.msgs_py import contract as C
-    from cmaml_ros.ros_util import Inbox
+    from cmaml_ros.ros.session import Inbox
 
     inbox = getattr(node, "_recorder_inbox", None)
     if inbox is None:
@@ -147,7 +147,7 @@ def wait_recorder_matched(env, extra_topics=(), timeout_s=120.0):
     recorder (and the sim), the sim's step writer sees the recorder (and us), and the
     recorder's readers see a publisher on each topic. A reliable sample reaches exactly the
     readers matched when it is written, so after this the recorder gets every one."""
-    from cmaml_ros.bench_ros import _sim_stats
+    from cmaml_ros.ros.clients import sim_stats as _sim_stats
 
     node = env.node
     topics = ["/step", "/cmd_vel", *extra_topics]
@@ -178,6 +178,6 @@ def wait_recorded(node, counts: dict[str, int], timeout_s: float = 60.0, key="re
 
 def session():
     """This test process's own rclpy session (after `use_domain`)."""
-    from cmaml_ros.ros_util import ros_session
+    from cmaml_ros.ros.session import ros_session
 
     return ros_session([])

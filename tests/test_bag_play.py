@@ -59,7 +59,7 @@ def _receive(domain: int, argv: list[str], expect: int, timeout_s: float = 60.0)
     from sensor_msgs.msg import JointState
 
     from cmaml_ros.msgs_py.convert import stamp_ns
-    from cmaml_ros.ros_util import Inbox, ros_session
+    from cmaml_ros.ros.session import Inbox, ros_session
 
     use_domain(domain)
     got, clocks, first_at = [], [], None

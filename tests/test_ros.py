@@ -23,7 +23,7 @@ SIM = ["--ros-args", "-p", "suite:=env2", "-p", f"task:={TASK}"]
 
 
 def _env(**kw):
-    from cmaml_ros.ros_env import RosVectorEnv
+    from cmaml_ros.ros.vector_env import RosVectorEnv
 
     return RosVectorEnv(
         kw.pop("namespaces", [""]), suite="env2", timeout_s=kw.pop("timeout_s", 20.0), **kw
@@ -36,7 +36,7 @@ def test_topic_contract_types_stamps_and_units(ros):
     from sensor_msgs.msg import Imu, JointState, LaserScan, MagneticField
 
     from cmaml_ros.msgs_py.convert import decode_step, observation_from, stamp_ns
-    from cmaml_ros.ros_util import Inbox
+    from cmaml_ros.ros.session import Inbox
 
     _, procs = ros
     procs.start("cmaml_ros.sim_node", *SIM)
@@ -135,8 +135,8 @@ def test_sims_and_learner_find_each_other_through_a_discovery_server(ros):
     procs.start("cmaml_ros.sim_node", *SIM)
     learner = (
         "import numpy as np\n"
-        "from cmaml_ros.ros_env import RosVectorEnv\n"
-        "from cmaml_ros.ros_util import ros_session\n"
+        "from cmaml_ros.ros.vector_env import RosVectorEnv\n"
+        "from cmaml_ros.ros.session import ros_session\n"
         "with ros_session([]):\n"
         "    env = RosVectorEnv([''], suite='env2', timeout_s=30.0)\n"
         "    obs, _ = env.reset()\n"
@@ -170,7 +170,7 @@ def _port_open(address: str) -> bool:
 
 
 def _stats(timeout_s=10.0) -> dict:
-    from cmaml_ros.bench_ros import _sim_stats
+    from cmaml_ros.ros.clients import sim_stats as _sim_stats
 
     return _sim_stats(timeout_s)
 
@@ -204,7 +204,7 @@ def test_bad_commands_are_dropped_or_clamped_counted_and_never_reach_mujoco(ros)
 
 
 def test_parameters_out_of_range_are_refused_with_a_reason(ros):
-    from cmaml_ros import tools
+    from cmaml_ros.ros import clients as tools
 
     _, procs = ros
     procs.start("cmaml_ros.sim_node", *SIM)
@@ -251,7 +251,7 @@ def test_monitor_raises_and_clears_the_estop_and_the_sim_obeys(ros):
     import rclpy
     from std_msgs.msg import Bool
 
-    from cmaml_ros.ros_util import Inbox
+    from cmaml_ros.ros.session import Inbox
 
     _, procs = ros
     procs.start("cmaml_ros.sim_node", *SIM)
@@ -449,7 +449,7 @@ def test_meta_train_through_two_sims_drops_one_that_dies_and_goes_on(ros, tmp_pa
     }
     # Start the learner only once both sims answer (its discovery looks for 2 s; on a busy
     # machine a sim can take longer than that to come up).
-    from cmaml_ros import tools
+    from cmaml_ros.ros import clients as tools
 
     for ns in sims:
         assert wait_until(

@@ -17,7 +17,7 @@ from pathlib import Path
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from cmaml_ros.bags.mcap_io import BagError, Channel, iter_messages
-from cmaml_ros.ros_util import Stop
+from cmaml_ros.ros.session import Stop
 
 CLOCK = "/clock"
 
@@ -76,7 +76,7 @@ def play(
     import rclpy
     from rosgraph_msgs.msg import Clock
 
-    from cmaml_ros.tools import message_class
+    from cmaml_ros.ros.clients import message_class
 
     if not as_fast_as_possible and not rate > 0:
         raise BagError(f"rate must be > 0, got {rate}")

@@ -22,7 +22,7 @@ launcher waits for those events instead of sleeping.
 from __future__ import annotations
 
 if __name__ == "__main__":  # Ctrl-C during the imports below still exits cleanly
-    from cmaml_ros import _boot
+    from cmaml_ros.ros import boot as _boot
 
     _boot.install()
 
@@ -40,7 +40,7 @@ from rosbags.typesys import Stores, get_typestore
 
 from cmaml_ros.bags.mcap_io import BagWriter, qos_dict
 from cmaml_ros.msgs_py import contract as C
-from cmaml_ros.ros_util import READY_LINE, Stop, exit_now, ros_session
+from cmaml_ros.ros.session import READY_LINE, Stop, exit_now, ros_session
 
 SKIP = {"/rosout", "/parameter_events", "/" + C.RECORDER_STATUS}
 STATUS_S = 0.5  # how often the status is published while counts change
@@ -227,7 +227,7 @@ def record(
 
 
 def _cls(msgtype: str):
-    from cmaml_ros.tools import message_class
+    from cmaml_ros.ros.clients import message_class
 
     return message_class(msgtype)
 

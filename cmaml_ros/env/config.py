@@ -61,7 +61,7 @@ class WorldConfig:
     # much of the time it moves, so the floor's friction acts only part of the time, it spins,
     # and it keeps moving (vertically too, which SG's velocity cost counts) after contact ends.
     # Our planar vase stands in for it with the numbers below, fitted to a free-box oracle
-    # (tests/vase_oracle.py; issue 11; ratios in the README). [fit] = fitted there.
+    # (tests/vase_oracle.py; issue 11; ratios in docs/world.md). [fit] = fitted there.
     vase_floor_friction: float = 1.0  # [SG-point] default geom friction 1 (floor and vase)
     vase_slide_friction: float = 0.03  # [fit] slide frictionloss, in units of mu * m * g
     vase_slide_damping: float = 7e-5  # [fit] N s/m on each slide (tau = m / b = 114 ms)

@@ -258,7 +258,7 @@ class MetaTrainer:
         }
 
     def load(self, state: dict) -> None:
-        from cmaml_ros.rl.algos import _optim_state
+        from cmaml_ros.rl.algos import optim_state_from_json
 
         if state.get("algo") != self.algo:
             raise checkpoint.CheckpointError(
@@ -267,15 +267,15 @@ class MetaTrainer:
         self.agent = agent_from_state(state["agent"], obs_dim=self.obs_dim)
         params = policy_params(self.agent.policy)
         self.outer_opt = type(self.outer_opt)(params, lr=self.profile.outer_lr)
-        self.outer_opt.load_state_dict(_optim_state(state["outer_opt"]))
+        self.outer_opt.load_state_dict(optim_state_from_json(state["outer_opt"]))
         self.critic_opt = torch.optim.Adam(
             self.agent.critics.parameters(), lr=self.profile.critic_lr
         )
-        self.critic_opt.load_state_dict(_optim_state(state["critic_opt"]))
+        self.critic_opt.load_state_dict(optim_state_from_json(state["critic_opt"]))
         for mult, key in ((self.lam, "lambda"), (self.eta, "eta")):
             s = dict(state[key])
             if "optimizer" in s:
-                s["optimizer"] = _optim_state(s["optimizer"])
+                s["optimizer"] = optim_state_from_json(s["optimizer"])
             mult.load_state_dict(s)
         self.iteration, self.env_steps = int(state["iteration"]), int(state["env_steps"])
 
@@ -386,7 +386,7 @@ class MetaTrainer:
         """Run (or continue) meta-training; checkpoint after every iteration. Returns the status.
 
         pool: runs the meta-batch (`map(jobs)`, `close()`, `terminate()`), e.g. sims over ROS
-        (`ros_meta.RosTaskPool`); by default the backend's. on_iteration(row): called after
+        (`ros.task_pool.RosTaskPool`); by default the backend's. on_iteration(row): called after
         each checkpointed iteration.
         """
         p = self.profile

@@ -103,7 +103,7 @@ def prefit_critics(optimizer, agent, batch: Batch, cfg: RLConfig) -> None:
 
 def run_task(job: TaskJob, env=None) -> TaskResult:
     """One task's inner loop. `env`: a VectorEnv-like env already on the task (e.g. sims
-    over ROS, `ros_meta.RosTaskPool`); by default one is built from the job and closed."""
+    over ROS, `ros.task_pool.RosTaskPool`); by default one is built from the job and closed."""
     torch.set_num_threads(1)
     cfg = RLConfig.from_dict(job.rl_cfg)
     agent = agent_from_state(job.meta_state, cfg=cfg)

@@ -72,7 +72,7 @@ class RLConfig:
     lambda_max: float | None = None  # None: unbounded for ascent, 100 for pid (OmniSafe)
     cost_window: int = 0  # J_c over the last n episodes (OmniSafe: a window); 0: this batch
     # CPO's constraint value c: "episode" J_c - d (OmniSafe 0.5's CPO; the default: on env1 at
-    # d = 5 it kept the cost 4x lower than "per-step", (J_c - d) / episode length); README.
+    # d = 5 it kept the cost 4x lower than "per-step", (J_c - d) / episode length); docs/design.md.
     cpo_constraint_units: str = "episode"
     ppo_clip: float = 0.2  # PPO(-Lag)
     ppo_lr: float = 3e-4
@@ -183,7 +183,7 @@ def carry_lagrange(state: dict, cfg: RLConfig) -> Multiplier:
     return lag
 
 
-def _optim_state(state: dict) -> dict:
+def optim_state_from_json(state: dict) -> dict:
     """An optimiser state dict as read back from JSON (its per-parameter keys are ints)."""
     return {
         "state": {int(k): v for k, v in state["state"].items()},
@@ -241,11 +241,11 @@ def agent_from_state(state: dict, obs_dim: int | None = None, cfg: RLConfig | No
         agent.policy.load_state_dict(state["policy"])
         agent.critics.load_state_dict(state["critics"])
         if cfg is None:
-            agent.critic_opt.load_state_dict(_optim_state(state["critic_opt"]))
-            agent.actor_opt.load_state_dict(_optim_state(state["actor_opt"]))
+            agent.critic_opt.load_state_dict(optim_state_from_json(state["critic_opt"]))
+            agent.actor_opt.load_state_dict(optim_state_from_json(state["actor_opt"]))
             lag = dict(state["lagrange"])
             if "optimizer" in lag:
-                lag["optimizer"] = _optim_state(lag["optimizer"])
+                lag["optimizer"] = optim_state_from_json(lag["optimizer"])
             agent.lagrange.load_state_dict(lag)
         else:
             agent.lagrange = carry_lagrange(state["lagrange"], use_cfg)
@@ -384,7 +384,7 @@ class CPO(TRPO):
         # The constraint value c: per episode, J_c - d, as OmniSafe 0.5's CPO (the default),
         # or per step, (J_c - d) / episode length (`cpo_constraint_units`). b is the gradient
         # of a per-step surrogate, so "episode" weighs the excess ~episode-length times more:
-        # measured on env1 (README), it is the one that holds the cost near d.
+        # measured on env1 (docs/rl.md), it is the one that holds the cost near d.
         c = batch.mean_episode_cost - cfg.cost_limit
         if cfg.cpo_constraint_units == "per-step":
             c = c / (batch.mean_episode_length + 1e-8)

@@ -14,7 +14,7 @@ steps_per_env: {value: 1000, source: "Safety-Gymnasium num_steps"}
 outer_optimizer: {value: trust-region, source: "issue 12 sweep_outer.sh: the KL-bounded outer step (Adam before)"}
 outer_kl: {value: 0.01, source: "issue 12 sweep_outer.sh (TRPO's inner radius)"}
 meta_multiplier_max: {value: 10.0, source: "issue 12 sweep_outer.sh: the meta lambda and eta capped, anti-windup"}
-outer_lr: {value: 0.001, source: "issue 12 sweep (scripts/sweep_quick.sh; README); unused by trust-region"}
+outer_lr: {value: 0.001, source: "issue 12 sweep (scripts/sweep_quick.sh; docs/safety.md); unused by trust-region"}
 critic_lr: {value: 0.001, source: "OmniSafe critic lr"}
 lambda_lr: {value: 0.035, source: "OmniSafe (unused with PID multipliers)"}
 eta_lr: {value: 0.035, source: "ours (unused with PID multipliers)"}
@@ -28,11 +28,11 @@ workers: {value: 1, source: "ours: one core per job, two jobs at once"}
 seed: {value: 0, source: "ours"}
 inner_multiplier: {value: pid, source: "issue 12: PID Lagrangian (Stooke et al. 2020)"}
 meta_multiplier: {value: pid, source: "issue 12"}
-pid_gains: {value: [0.5, 0.05, 0.1], source: "ours: env1 single-task runs (README); OmniSafe's 0.1/0.01/0.01 too slow for K = 20"}
+pid_gains: {value: [0.5, 0.05, 0.1], source: "ours: env1 single-task runs (docs/safety.md); OmniSafe's 0.1/0.01/0.01 too slow for K = 20"}
 meta_pid_gains: {value: [0.5, 0.05, 0.1], source: "ours: as the inner loop"}
 pid_ema: {value: 0.5, source: "ours (OmniSafe: 0.95, a 20-update lag)"}
 cost_window: {value: 0, source: "ours: the rollout's own episodes (5)"}
 meta_critic_epochs: {value: 5, source: "issue 12: several epochs on the meta-policy's rollouts"}
 prefit_critics: {value: true, source: "issue 12 item 3"}
 pretrain_updates_per_epoch: {value: 0, source: "as many env steps as C-MAML (1: as many updates)"}
-cpo_constraint_units: {value: episode, source: "OmniSafe 0.5; measured better on env1 (README, Safe RL)"}
+cpo_constraint_units: {value: episode, source: "OmniSafe 0.5; measured better on env1 (docs/design.md)"}

@@ -1,6 +1,6 @@
 """Installed first thing in a node process (before its heavy imports): Ctrl-C or SIGTERM
 while the process is still starting exits it at once with status 0 (it holds nothing yet).
-`ros_util.ros_session` replaces this with a handler that lets the node shut down cleanly."""
+`ros.session.ros_session` replaces this with a handler that lets the node shut down cleanly."""
 
 import os
 import signal

@@ -21,9 +21,9 @@ from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
 from rcl_interfaces.srv import SetParameters
 
 from cmaml_ros.meta.worker import TaskJob, TaskResult, run_task
-from cmaml_ros.ros_env import RosEnvTimeout, RosVectorEnv
-from cmaml_ros.ros_util import Stop
-from cmaml_ros.tools import ToolError, _call
+from cmaml_ros.ros.clients import ToolError, call_service
+from cmaml_ros.ros.session import Stop
+from cmaml_ros.ros.vector_env import RosEnvTimeout, RosVectorEnv
 
 
 class FleetError(RuntimeError):
@@ -112,7 +112,9 @@ class RosTaskPool:
         req = SetParameters.Request(parameters=[Parameter(name="task", value=value)])
         for ns in self.namespaces:
             try:
-                res = _call(self.env.ctl, SetParameters, f"{ns}/sim/set_parameters", req, 5.0)
+                res = call_service(
+                    self.env.ctl, SetParameters, f"{ns}/sim/set_parameters", req, 5.0
+                )
             except ToolError as e:
                 raise RosEnvTimeout(ns, ["sim/set_parameters (service)"], 5.0) from e
             if not res.results[0].successful:

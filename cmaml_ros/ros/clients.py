@@ -14,7 +14,7 @@ import rclpy
 from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
 from rcl_interfaces.srv import GetParameters, SetParameters
 
-from cmaml_ros.ros_util import Inbox, Stop, ros_session
+from cmaml_ros.ros.session import Inbox, Stop, ros_session
 
 
 class ToolError(RuntimeError):
@@ -168,7 +168,7 @@ def _param_value(v: ParameterValue):
     }.get(t, f"<type {t}>")
 
 
-def _call(node, srv_type, name: str, request, timeout_s: float):
+def call_service(node, srv_type, name: str, request, timeout_s: float):
     client = node.create_client(srv_type, name)
     if not client.wait_for_service(timeout_sec=timeout_s):
         raise ToolError(
@@ -186,7 +186,7 @@ def _call(node, srv_type, name: str, request, timeout_s: float):
 def param_get(node_name: str, name: str, timeout_s: float = 5.0):
     with ros_session():
         node = rclpy.create_node("cmaml_ros_param")
-        res = _call(
+        res = call_service(
             node,
             GetParameters,
             f"{node_name}/get_parameters",
@@ -231,9 +231,31 @@ def param_set(node_name: str, name: str, text: str, timeout_s: float = 5.0) -> s
     with ros_session():
         node = rclpy.create_node("cmaml_ros_param")
         req = SetParameters.Request(parameters=[Parameter(name=name, value=pv)])
-        res = _call(node, SetParameters, f"{node_name}/set_parameters", req, timeout_s)
+        res = call_service(node, SetParameters, f"{node_name}/set_parameters", req, timeout_s)
         node.destroy_node()
     r = res.results[0]
     if not r.successful:
         raise ToolError(f"{node_name} refused {name} = {value!r}: {r.reason}")
     return f"set {node_name} {name} = {value!r}"
+
+
+def sim_stats(timeout_s: float = 5.0) -> dict:
+    """The latest `sim/stats` of the sim in this domain (its key-value pairs)."""
+    import rclpy
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    from cmaml_ros.msgs_py import contract as C
+    from cmaml_ros.ros.session import Inbox
+
+    node = rclpy.create_node("sim_stats_client")
+    inbox = Inbox(node)
+    inbox.subscribe("s", DiagnosticArray, "/" + C.SIM_STATS, C.STATUS_QOS)
+    end = time.monotonic() + timeout_s
+    try:
+        while time.monotonic() < end:
+            got = inbox.wait(0.2)
+            if got:
+                return {kv.key: kv.value for kv in got[-1][1].status[0].values}
+    finally:
+        node.destroy_node()
+    raise TimeoutError("no sim/stats from the sim")

@@ -24,7 +24,7 @@ from cmaml_ros.env import suite_config
 from cmaml_ros.env.point_goal import record_episode_ends
 from cmaml_ros.msgs_py import contract as C
 from cmaml_ros.msgs_py.convert import command_message, decode_step, stamp_ns
-from cmaml_ros.ros_util import Inbox, Stop
+from cmaml_ros.ros.session import Inbox, Stop
 
 STEP_TYPES = {C.STEP: JointState}  # the hot path: one message per frame (contract.STEP)
 MAX_PENDING_FRAMES = 64  # per sim: older incomplete frames are dropped (bounded memory)
