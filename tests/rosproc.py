@@ -12,7 +12,13 @@ import time
 from cmaml_ros.ros.procs import ros_env_vars, stop
 from cmaml_ros.ros.session import READY_LINE
 
-_domain = itertools.count(100 + (os.getpid() % 50) * 2)
+# Domains 20..219. Under pytest-xdist worker k of n takes k, k + n, k + 2n, ... (never one a
+# sibling worker holds); a lone run starts at a pid-dependent offset (two suites at once on
+# one machine rarely meet).
+_worker = int(os.environ.get("PYTEST_XDIST_WORKER", "gw0").removeprefix("gw") or 0)
+_workers = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1"))
+_start = _worker if _workers > 1 else (os.getpid() % 50) * 2
+_domain = itertools.count(_start, _workers)
 
 
 def next_domain() -> int:

@@ -1,21 +1,12 @@
-"""The `cmaml-ros` command line, run as a user runs it (a subprocess)."""
+"""The `cmaml-ros` command line: in process (`clirun.cli`) and, where the process matters
+(exit status, no traceback on stderr), as a user runs it (`clirun.cli_process`)."""
 
 import json
-import subprocess
-import sys
 
 import pytest
+from clirun import cli, cli_process
 
 from cmaml_ros.env import task_suite
-
-
-def cli(*args, timeout=120):
-    return subprocess.run(
-        [sys.executable, "-m", "cmaml_ros.cli", *args],
-        capture_output=True,
-        text=True,
-        timeout=timeout,
-    )
 
 
 @pytest.mark.parametrize("suite", ["env1", "env2"])
@@ -49,7 +40,7 @@ def test_render_a_seed_outside_the_arc_says_so(tmp_path):
 
 
 def test_unknown_suite_is_a_clean_usage_error():
-    r = cli("tasks", "--suite", "env9")
+    r = cli_process("tasks", "--suite", "env9")
     assert r.returncode == 2
     assert "invalid choice: 'env9'" in r.stderr and "Traceback" not in r.stderr
 
@@ -68,7 +59,7 @@ def test_demo_refuses_to_overwrite_without_force(tmp_path):
 
 
 def test_bench_env_json_quick():
-    r = cli("bench", "env", "--json", "--quick", timeout=300)
+    r = cli("bench", "env", "--json", "--quick")
     assert r.returncode == 0, r.stderr
     out = json.loads(r.stdout)
     rows = out["results"]

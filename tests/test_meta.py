@@ -2,12 +2,11 @@
 
 import csv
 import json
-import subprocess
-import sys
 
 import numpy as np
 import pytest
 import torch
+from clirun import cli
 from test_rl_math import _synthetic_batch
 
 from cmaml_ros.meta.cmaml import (
@@ -190,15 +189,6 @@ def test_resume_reproduces_the_uninterrupted_run(tmp_path):
     a = [r.split(",")[:8] for r in (tmp_path / "a" / "metrics.csv").read_text().splitlines()]
     b = [r.split(",")[:8] for r in (tmp_path / "b" / "metrics.csv").read_text().splitlines()]
     assert a == b
-
-
-def cli(*args, timeout=300):
-    return subprocess.run(
-        [sys.executable, "-m", "cmaml_ros.cli", *args],
-        capture_output=True,
-        text=True,
-        timeout=timeout,
-    )
 
 
 def test_smoke_profile_end_to_end(tmp_path):

@@ -3,12 +3,10 @@ use as the initial cost critic (rebased exactly onto another agent's normaliser)
 
 from __future__ import annotations
 
-import subprocess
-import sys
-
 import numpy as np
 import pytest
 import torch
+from clirun import cli
 
 from cmaml_ros.bags.mcap_io import BagWriter
 from cmaml_ros.env import VectorEnv, task_suite
@@ -161,40 +159,10 @@ def test_the_critic_file_loads_as_the_cost_critic_of_fresh_and_trained_agents(ba
 
 def test_train_critic_cli_and_meta_train_critic_init(bag, tmp_path):
     critic = tmp_path / "critic.safetensors"
-    r = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "cmaml_ros.cli",
-            "train-critic",
-            "--bags",
-            str(bag),
-            "--out",
-            str(critic),
-            "--epochs",
-            "5",
-        ],
-        capture_output=True,
-        text=True,
-        timeout=300,
-    )
+    r = cli("train-critic", "--bags", bag, "--out", critic, "--epochs", "5")
     assert r.returncode == 0, r.stderr
     assert "explained variance on 4 held-out episodes" in r.stdout
-    bad = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "cmaml_ros.cli",
-            "train-critic",
-            "--bags",
-            str(tmp_path / "nope"),
-            "--out",
-            str(tmp_path / "x"),
-        ],
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
+    bad = cli("train-critic", "--bags", tmp_path / "nope", "--out", tmp_path / "x")
     assert bad.returncode != 0 and "Traceback" not in bad.stderr
     from cmaml_ros.meta.cmaml import meta_train
     from cmaml_ros.meta.profiles import load_profile

@@ -10,6 +10,7 @@ import time
 
 import pytest
 import torch
+from clirun import cli
 
 from cmaml_ros.env import task_suite
 from cmaml_ros.rl import checkpoint
@@ -38,15 +39,6 @@ def test_a_trpo_lag_step_lowers_the_cost_surrogate_where_trpo_does_not():
     )
     assert lam == pytest.approx(15.001)
     assert lag < 0.0 and lag < trpo - 0.01, (lag, trpo)
-
-
-def cli(*args, timeout=300):
-    return subprocess.run(
-        [sys.executable, "-m", "cmaml_ros.cli", *args],
-        capture_output=True,
-        text=True,
-        timeout=timeout,
-    )
 
 
 SMALL = ["--suite", "env1", "--steps-per-epoch", "2000", "--num-envs", "2"]

@@ -12,6 +12,7 @@ import sys
 import pytest
 import torch
 import yaml
+from clirun import cli_process as _cli
 
 from cmaml_ros.env import task_suite
 from cmaml_ros.meta.backends import (
@@ -63,16 +64,6 @@ def _state(trainer):
 def _rows(path):
     # Every column but the wall-clock seconds.
     return [r.split(",")[:-1] for r in path.read_text().splitlines()]
-
-
-def _cli(*args, env=None, timeout=300):
-    return subprocess.run(
-        [sys.executable, "-m", "cmaml_ros.cli", *args],
-        capture_output=True,
-        text=True,
-        timeout=timeout,
-        env=env,
-    )
 
 
 def _free_port() -> int:
