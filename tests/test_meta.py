@@ -196,7 +196,12 @@ def test_smoke_profile_end_to_end(tmp_path):
     import csv
 
     for algo in ("cmaml-trpo-lag", "pretrain-trpo-lag"):
-        r = cli("meta-train", "--algo", algo, "--profile", "smoke", "--out", str(tmp_path / algo))
+        # One worker: this checks the pipeline's outputs; worker pools are
+        # test_parallel_workers_give_the_serial_result's (a pool's start-up is most of the time).
+        r = cli(
+            "meta-train", "--algo", algo, "--profile", "smoke", "--workers", "1",
+            "--out", str(tmp_path / algo),
+        )  # fmt: skip
         assert r.returncode == 0, r.stderr
         assert json.loads((tmp_path / algo / "summary.json").read_text())["status"] == "finished"
         state = checkpoint.load(tmp_path / algo / "init")
@@ -214,6 +219,8 @@ def test_smoke_profile_end_to_end(tmp_path):
             "--steps",
             "1",
             "--seeds",
+            "1",
+            "--workers",
             "1",
             "--out",
             str(out),
