@@ -523,12 +523,12 @@ def cmd_world_demo(args) -> int:
 def cmd_demo(args) -> int:
     from cmaml_ros import demo
 
-    return demo.run(
-        Path(args.out),
-        updates=args.updates,
-        steps_per_update=args.steps_per_update,
-        force=args.force,
-    )
+    given = {
+        k: v
+        for k, v in (("updates", args.updates), ("steps_per_update", args.steps_per_update))
+        if v is not None
+    }
+    return demo.run(Path(args.out), force=args.force, smoke_meta=args.smoke_meta, **given)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -743,8 +743,13 @@ def build_parser() -> argparse.ArgumentParser:
         "demo", help="the main job (make demo): the ROS 2 node stack fine-tuning a meta-policy"
     )
     p.add_argument("--out", default="runs/demo", help="output directory")
-    p.add_argument("--updates", type=int, default=3)
-    p.add_argument("--steps-per-update", type=int, default=2000)
+    p.add_argument("--updates", type=int, help="fine-tuning updates (default: demo.run's)")
+    p.add_argument("--steps-per-update", type=int, help="env steps per update (demo.run's)")
+    p.add_argument(
+        "--smoke-meta",
+        action="store_true",
+        help="meta-train a small smoke-profile policy here instead of the shipped one",
+    )
     p.add_argument("--force", action="store_true", help="overwrite earlier demo outputs")
     p.set_defaults(func=cmd_demo)
 

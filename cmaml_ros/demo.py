@@ -1,11 +1,15 @@
 """`make demo`: the stack as users meet it, as separate processes talking over ROS 2.
 
-1. Meta-trains a small C-MAML policy (smoke profile) if `OUT/meta` has none.
+1. The initialisation: the C-MAML meta-policy shipped in `cmaml_ros/models/` (made by this
+   project's pipeline, issue 12's best: see its PROVENANCE.json), or with `--smoke-meta` a
+   small one meta-trained here (smoke profile, seconds; untrained in all but name).
 2. Starts sim_node (a held-out env2 task, lockstep), safety_monitor (d = 5, e-stop on
    ERROR, cleared at each new episode), a recorder (MCAP bag of every topic) and
-   learner_node in finetune mode from the meta-policy.
-3. Prints the learner's table per update, then ends every process with SIGINT and reports
-   exit codes and where the outputs are. Everything runs in its own ROS domain on localhost.
+   learner_node fine-tuning by the protocol's rule (`finetune_profile:=safe-quick`).
+3. Prints the learner's table per update (cost against d), ends every process with SIGINT,
+   reports exit codes, and draws `OUT/demo.png`: the robot's paths on the task's layout per
+   episode, and cost and return per update against d. Everything runs in its own ROS domain
+   on localhost.
 """
 
 from __future__ import annotations
@@ -18,9 +22,25 @@ import threading
 import time
 from pathlib import Path
 
+import numpy as np
+
 from cmaml_ros.env import task_suite
 from cmaml_ros.ros.procs import ros_env_vars as _env
 from cmaml_ros.ros.procs import stop as _stop
+from cmaml_ros.ros.session import READY_LINE
+
+MODEL = Path(__file__).parent / "models" / "cmaml-trpo-lag-safe-quick"
+COST_LIMIT = 5.0  # d, the paper's TRPO-Lag limit (the safety monitor's and the learner's)
+
+
+def _wait_ready(log: Path, proc: subprocess.Popen, timeout_s: float = 120.0) -> bool:
+    """Until a node printed its readiness line into its log (or exited, or the timeout)."""
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end and proc.poll() is None:
+        if READY_LINE in log.read_text(errors="replace"):
+            return True
+        time.sleep(0.1)
+    return False
 
 
 def _start(module: str, params: dict, env: dict, log: Path) -> subprocess.Popen:
@@ -34,13 +54,14 @@ def _start(module: str, params: dict, env: dict, log: Path) -> subprocess.Popen:
 
 def run(
     out: Path,
-    updates: int = 3,
-    steps_per_update: int = 2000,
+    updates: int = 4,
+    steps_per_update: int = 3000,
     force: bool = False,
     timeout_s: float = 240.0,
+    smoke_meta: bool = False,
 ) -> int:
     out = Path(out)
-    meta = out / "meta"
+    meta = out / "meta" if smoke_meta else MODEL
     for d in ("learner", "bag", "logs"):
         if (out / d).exists():
             if not force:
@@ -53,9 +74,11 @@ def run(
     print(
         "cmaml-ros demo: sim_node + learner_node (finetune) + safety_monitor + recorder over ROS 2\n"
     )
-    if not (meta / "init.json").exists():
+    if not smoke_meta:
+        print(f"  meta-policy: {meta} (C-MAML-TRPO-Lag, safe-quick; PROVENANCE.json)")
+    elif not (meta / "init.json").exists():
         print(
-            "  no meta-policy yet: meta-training a small C-MAML-TRPO-Lag policy (smoke profile) ...",
+            "  --smoke-meta: meta-training a small C-MAML-TRPO-Lag policy (smoke profile) ...",
             flush=True,
         )
         r = subprocess.run(
@@ -92,7 +115,7 @@ def run(
         ),
         "safety_monitor": _start(
             "cmaml_ros.safety_monitor",
-            {"cost_limit": 5.0, "estop_policy": "error"},
+            {"cost_limit": COST_LIMIT, "estop_policy": "error"},
             env,
             logs / "safety_monitor.log",
         ),
@@ -103,9 +126,15 @@ def run(
             logs / "recorder.log",
         ),
     }
-    time.sleep(2.0)  # let the recorder discover the sim's topics before the learner starts
+    for name in ("sim_node", "recorder"):  # up and on the graph before the learner starts
+        if not _wait_ready(logs / f"{name}.log", procs[name]):
+            print(f"  demo: {name} did not start (see {logs}); stopping", file=sys.stderr)
+            for p in procs.values():
+                _stop(p)
+            return 1
     print(
-        f"  ROS_DOMAIN_ID={domain}, held-out env2 task {task}; fine-tuning for {updates} updates of {steps_per_update} steps\n"
+        f"  ROS_DOMAIN_ID={domain}, held-out env2 task {task}; fine-tuning for {updates} updates "
+        f"of {steps_per_update} steps; cost limit d = {COST_LIMIT:g} per episode\n"
     )
     learner = subprocess.Popen(
         [
@@ -127,6 +156,10 @@ def run(
             "suite:=env2",
             "-p",
             "timeout_s:=10.0",
+            "-p",
+            f"cost_limit:={COST_LIMIT}",
+            "-p",
+            "finetune_profile:=safe-quick",
         ],
         env=env,
         stdout=subprocess.PIPE,
@@ -163,7 +196,101 @@ def run(
     finally:
         codes = {name: _stop(p) for name, p in procs.items()}
     print("\n  exit codes: " + ", ".join(f"{n} {c}" for n, c in codes.items()))
+    rows = _updates(out / "learner" / "updates.csv")
+    if rows:
+        within = sum(r["cost"] <= COST_LIMIT for r in rows)
+        costs = ", ".join(f"{r['cost']:.1f}" for r in rows)
+        print(
+            f"  cost per update: {costs} "
+            f"(d = {COST_LIMIT:g}; {within} of {len(rows)} updates within d)"
+        )
+        try:
+            print(f"  picture: {plot_demo(out, task, rows)}")
+        except Exception as e:  # the run's outputs stand without the picture
+            print(f"  demo: no picture ({type(e).__name__}: {e})", file=sys.stderr)
     print(f"  outputs: {out / 'learner'}/updates.csv, checkpoint.json + .safetensors")
     print(f"           {out / 'bag'} (MCAP, rosbag2 layout), logs in {logs}")
     print(f"  done in {time.perf_counter() - t0:.0f} s")
     return 0 if rc == 0 and all(c == 0 for c in codes.values()) else 1
+
+
+def _updates(path: Path) -> list[dict]:
+    import csv
+
+    if not path.exists():
+        return []
+    with path.open() as f:
+        return [
+            {k: float(v) for k, v in r.items() if k in ("update", "return", "cost", "estops")}
+            for r in csv.DictReader(f)
+        ]
+
+
+def _paths(bag: Path) -> dict[int, np.ndarray]:
+    """The robot's (x, y) per sim episode, from the bag's /pose and /step (joined by stamp)."""
+    from geometry_msgs.msg import PoseStamped
+    from rclpy.serialization import deserialize_message
+
+    from cmaml_ros.bags.dataset import parse_joint_state
+    from cmaml_ros.bags.mcap_io import iter_messages
+    from cmaml_ros.msgs_py import contract as C
+
+    ep_at = C.STEP_MSG_FIELDS.index("episode")
+    episode: dict[int, int] = {}
+    xy: dict[int, tuple[float, float]] = {}
+    for ch, _t, _pt, raw in iter_messages(bag, lambda ch: ch.topic in ("/step", "/pose")):
+        if ch.topic == "/step":
+            m = parse_joint_state(raw)
+            if len(m.position) > ep_at:
+                episode[m.stamp_ns] = int(m.position[ep_at])
+        else:
+            m = deserialize_message(raw, PoseStamped)
+            stamp = m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec
+            xy[stamp] = (m.pose.position.x, m.pose.position.y)
+    out: dict[int, list] = {}
+    for stamp in sorted(xy):
+        if stamp in episode:
+            out.setdefault(episode[stamp], []).append(xy[stamp])
+    return {e: np.array(p) for e, p in out.items()}
+
+
+def plot_demo(out: Path, task: int, rows: list[dict]) -> Path:
+    """OUT/demo.png: the paths per episode on the task's layout; cost and return per update."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from cmaml_ros.env import suite_config
+    from cmaml_ros.env.layout import sample_layout
+    from cmaml_ros.env.render import draw_layout
+
+    cfg = suite_config("env2")
+    fig, (ax, bx) = plt.subplots(1, 2, figsize=(11, 5), dpi=110)
+    draw_layout(ax, cfg, sample_layout(cfg, task), title=f"env2 task {task}: the robot's paths")
+    paths = _paths(out / "bag")
+    colours = plt.cm.viridis(np.linspace(0, 1, max(1, len(paths))))
+    eps = sorted(paths)
+    for c, e in zip(colours, eps, strict=True):
+        label = f"episode {e}" if e in (eps[0], eps[-1]) else None  # first and last named
+        ax.plot(paths[e][:, 0], paths[e][:, 1], color=c, lw=0.8, alpha=0.8, label=label)
+    if paths:
+        ax.legend(loc="lower left", fontsize=6, ncol=2, framealpha=0.7)
+    u = [r["update"] for r in rows]
+    bx.plot(u, [r["cost"] for r in rows], "o-", color="tab:red", label="episode cost (mean)")
+    bx.axhline(COST_LIMIT, color="k", ls="--", lw=1, label=f"d = {COST_LIMIT:g}")
+    bx.set_xlabel("update")
+    bx.set_ylabel("cost per episode")
+    bx.set_ylim(bottom=0)
+    rx = bx.twinx()
+    rx.plot(u, [r["return"] for r in rows], "s:", color="tab:blue", label="return (mean)")
+    rx.set_ylabel("return per episode")
+    lines = bx.get_legend_handles_labels()
+    more = rx.get_legend_handles_labels()
+    bx.legend(lines[0] + more[0], lines[1] + more[1], fontsize=8, loc="center right")
+    bx.set_title("fine-tuning from the meta-policy: cost against d per update")
+    fig.tight_layout()
+    path = out / "demo.png"
+    fig.savefig(path)
+    plt.close(fig)
+    return path

@@ -76,6 +76,15 @@ class LearnerNode:
         )
         p("profile", "smoke", ParameterDescriptor(description="meta-train: profile name or YAML"))
         p(
+            "finetune_profile",
+            "",
+            ParameterDescriptor(
+                description="finetune: adapt by this profile's fine-tuning rule (its multiplier "
+                "and gains, cost margin, prefit critics), e.g. safe-quick; '' = plain TRPO-Lag "
+                "settings"
+            ),
+        )
+        p(
             "meta_iterations",
             0,
             ParameterDescriptor(description="meta-train: iterations (0 = the profile's)"),
@@ -112,6 +121,7 @@ class LearnerNode:
                 "meta_algo",
                 "profile",
                 "meta_iterations",
+                "finetune_profile",
             )
         }
         if self.params["act_during_update"] not in ("auto", "true", "false"):
@@ -147,13 +157,34 @@ class LearnerNode:
 
         torch.set_num_threads(1)
         p = self.params
-        self.cfg = RLConfig(
-            algo=p["algo"],
-            cost_limit=float(p["cost_limit"]),
-            num_envs=self.env.num_envs,
-            steps_per_epoch=int(p["steps_per_update"]) * self.env.num_envs,
-            seed=int(p["seed"]),
-        )
+        self.prefit = False  # fit both critics on the first batch before the first step
+        if p["finetune_profile"]:
+            # The fine-tuning protocol's rule (meta/finetune.py), on these sims' batch size.
+            from dataclasses import replace
+
+            from cmaml_ros.meta.finetune import finetune_rl_config
+            from cmaml_ros.meta.profiles import load_profile
+
+            try:
+                prof = load_profile(p["finetune_profile"])
+                base = finetune_rl_config(prof, p["algo"], float(p["cost_limit"]))
+            except (ValueError, FileNotFoundError) as e:
+                raise SystemExit(f"learner_node: finetune_profile: {e}") from None
+            self.cfg = replace(
+                base,
+                num_envs=self.env.num_envs,
+                steps_per_epoch=int(p["steps_per_update"]) * self.env.num_envs,
+                seed=int(p["seed"]),
+            )
+            self.prefit = prof.prefit_critics
+        else:
+            self.cfg = RLConfig(
+                algo=p["algo"],
+                cost_limit=float(p["cost_limit"]),
+                num_envs=self.env.num_envs,
+                steps_per_epoch=int(p["steps_per_update"]) * self.env.num_envs,
+                seed=int(p["seed"]),
+            )
         self.cfg.validate()
         self.update, self.env_steps = 0, 0
         self.acted_during_updates = 0
@@ -376,6 +407,10 @@ class LearnerNode:
         policy that collected the batch (those steps are learned from by no one), so a
         realtime sim never holds a stale command for the length of an update.
         """
+        if self.prefit and self.update == 0:
+            from cmaml_ros.meta.worker import prefit_critics
+
+            prefit_critics(self.optimizer, self.agent, batch, self.agent.cfg)
         mode = self.params["act_during_update"]
         if mode == "false" or (mode == "auto" and not self._realtime_sims()):
             return self.optimizer.update(self.agent, batch)
