@@ -371,6 +371,9 @@ def test_finetune_publishes_parameters_that_a_deploy_node_loads(ros, tmp_path):
         "-p",
         "suite:=env2",
     )
+    # From the shipped meta-policy, by the fine-tuning protocol's rule (as `make demo`).
+    from cmaml_ros.demo import MODEL
+
     ft = _learner(
         procs,
         "['/a']",
@@ -381,8 +384,16 @@ def test_finetune_publishes_parameters_that_a_deploy_node_loads(ros, tmp_path):
         "steps_per_update:=500",
         "-p",
         "timeout_s:=20.0",
+        "-p",
+        f"init:={MODEL}",
+        "-p",
+        "finetune_profile:=safe-quick",
     )
     assert ft.wait(timeout=180) == 0
+    assert "initialised from cmaml-trpo-lag" in procs.output(ft)
+    bad = _learner(procs, "['/a']", tmp_path / "bad", "-p", "finetune_profile:=nope")
+    assert bad.wait(timeout=180) != 0
+    assert "finetune_profile: unknown profile 'nope'" in procs.output(bad)
     with session():  # a corrupted policy message: rejected, the deployed policy is kept
         node = rclpy.create_node("bad_policy")
         pub = node.create_publisher(UInt8MultiArray, "/" + C.POLICY, C.LATCHED_QOS)
