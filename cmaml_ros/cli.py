@@ -128,17 +128,15 @@ def cmd_bench(args) -> int:
 def cmd_train(args) -> int:
     import torch
 
-    from cmaml_ros.rl.algos import ALGOS, RLConfig
+    from cmaml_ros.rl.algos import RLConfig
+    from cmaml_ros.rl.config import paper_cost_limit
     from cmaml_ros.rl.train import RunSpec, format_summary, train
 
-    if args.algo not in ALGOS:
-        raise CliError(f"unknown algorithm {args.algo!r}; valid: {', '.join(ALGOS)}")
     if args.cost_limit is not None and (args.cost_limit < 0 or args.cost_limit != args.cost_limit):
         raise CliError(f"--cost-limit must be a number >= 0, got {args.cost_limit}")
     if args.steps < 1:
         raise CliError(f"--steps must be >= 1, got {args.steps}")
     torch.set_num_threads(args.torch_threads)
-    default_limit = 10.0 if args.algo == "cpo" else 5.0  # the paper's d for CPO / TRPO-Lag
     extra = {}
     if args.lambda_optimizer is not None:
         extra["lambda_optimizer"] = args.lambda_optimizer
@@ -156,7 +154,7 @@ def cmd_train(args) -> int:
         extra["cpo_constraint_units"] = args.cpo_units
     cfg = RLConfig(
         algo=args.algo,
-        cost_limit=default_limit if args.cost_limit is None else args.cost_limit,
+        cost_limit=paper_cost_limit(args.algo) if args.cost_limit is None else args.cost_limit,
         num_envs=args.num_envs,
         steps_per_epoch=args.steps_per_epoch,
         seed=args.seed,
@@ -211,10 +209,8 @@ def _check_backend(args, uses_pool: bool = True) -> None:
 
 
 def cmd_meta_train(args) -> int:
-    from cmaml_ros.meta.cmaml import META_ALGOS, meta_train
+    from cmaml_ros.meta.cmaml import meta_train
 
-    if args.algo not in META_ALGOS:
-        raise CliError(f"unknown meta algorithm {args.algo!r}; valid: {', '.join(META_ALGOS)}")
     if args.cost_limit is not None and not args.cost_limit >= 0:
         raise CliError(f"--cost-limit must be a number >= 0, got {args.cost_limit}")
     _check_backend(args, uses_pool=args.algo != "pretrain-trpo-lag")
@@ -326,10 +322,7 @@ def cmd_train_critic(args) -> int:
 def cmd_finetune(args) -> int:
     from cmaml_ros.meta.finetune import finetune
     from cmaml_ros.meta.plots import finetune_table, read_finetune
-    from cmaml_ros.rl.algos import ALGOS
 
-    if args.algo not in ALGOS:
-        raise CliError(f"unknown algorithm {args.algo!r}; valid: {', '.join(ALGOS)}")
     _check_backend(args)
     prof = _profile(args)
     if args.suite and args.suite != prof.suite:
@@ -399,69 +392,81 @@ def cmd_plot(args) -> int:
     return 0
 
 
-def cmd_topic(args) -> int:
-    from cmaml_ros.ros import clients as tools
+def cmd_topic_list(args) -> int:
+    from cmaml_ros.ros import clients
 
-    if args.action == "list":
-        print("\n".join(tools.topic_list(args.wait)))
-    elif args.action == "echo":
-        tools.topic_echo(_need(args.topic, "topic"), count=args.count, timeout_s=args.timeout)
-    else:
-        r = tools.topic_hz(_need(args.topic, "topic"), window_s=args.window, timeout_s=args.timeout)
-        print(f"{r['topic']}: {r['hz']:.1f} Hz over {r['messages']} messages")
+    print("\n".join(clients.topic_list(args.wait)))
     return 0
 
 
-def cmd_node(args) -> int:
-    from cmaml_ros.ros import clients as tools
+def cmd_topic_echo(args) -> int:
+    from cmaml_ros.ros import clients
 
-    print("\n".join(tools.node_list(args.wait)))
+    clients.topic_echo(args.topic, count=args.count, timeout_s=args.timeout)
     return 0
 
 
-def cmd_param(args) -> int:
-    from cmaml_ros.ros import clients as tools
+def cmd_topic_hz(args) -> int:
+    from cmaml_ros.ros import clients
 
-    if args.action == "get":
-        print(tools.param_get(args.node, args.name, args.timeout))
-    else:
-        print(tools.param_set(args.node, args.name, _need(args.value, "value"), args.timeout))
+    r = clients.topic_hz(args.topic, window_s=args.window, timeout_s=args.timeout)
+    print(f"{r['topic']}: {r['hz']:.1f} Hz over {r['messages']} messages")
     return 0
 
 
-def cmd_bag(args) -> int:
-    import json as _json
+def cmd_node_list(args) -> int:
+    from cmaml_ros.ros import clients
 
-    from cmaml_ros.bags.info import BagError, bag_info, format_info
+    print("\n".join(clients.node_list(args.wait)))
+    return 0
 
-    if args.action == "info":
-        try:
-            info = bag_info(_need(args.path, "bag directory"))
-        except BagError as e:
-            raise CliError(str(e)) from None
-        print(_json.dumps(info) if args.json else format_info(info))
-        return 0
-    if args.action == "repair":
-        from cmaml_ros.bags.repair import format_repair, repair_bag
 
-        try:
-            result = repair_bag(_need(args.path, "bag directory"))
-        except BagError as e:
-            raise CliError(str(e)) from None
-        print(_json.dumps(result) if args.json else format_repair(result))
-        return 0
-    if args.action == "play":
-        return _bag_play(args)
-    # record: the recorder node, in this process's ROS domain
+def cmd_param_get(args) -> int:
+    from cmaml_ros.ros import clients
+
+    print(clients.param_get(args.node, args.name, args.timeout))
+    return 0
+
+
+def cmd_param_set(args) -> int:
+    from cmaml_ros.ros import clients
+
+    print(clients.param_set(args.node, args.name, args.value, args.timeout))
+    return 0
+
+
+def _bag_command(args, run, fmt) -> int:
+    from cmaml_ros.bags.info import BagError
+
+    try:
+        result = run(args.path)
+    except BagError as e:
+        raise CliError(str(e)) from None
+    print(json.dumps(result) if args.json else fmt(result))
+    return 0
+
+
+def cmd_bag_info(args) -> int:
+    from cmaml_ros.bags.info import bag_info, format_info
+
+    return _bag_command(args, bag_info, format_info)
+
+
+def cmd_bag_repair(args) -> int:
+    from cmaml_ros.bags.repair import format_repair, repair_bag
+
+    return _bag_command(args, repair_bag, format_repair)
+
+
+def cmd_bag_record(args) -> int:
+    """The recorder node, in this process's ROS domain."""
     import subprocess
 
-    out = _need(args.out, "-o/--out bag directory")
-    params = ["-p", f"out:={out}"]
-    topics = ([args.path] if args.path else []) + list(args.topics)
-    if topics:
-        params += ["-p", "topics:=[" + ",".join(f"'{t}'" for t in topics) + "]"]
-    if topics and args.all:
+    params = ["-p", f"out:={args.out}"]
+    if args.topics and args.all:
         raise CliError("give topics or --all, not both")
+    if args.topics:
+        params += ["-p", "topics:=[" + ",".join(f"'{t}'" for t in args.topics) + "]"]
     if args.max_bag_size:
         params += ["-p", f"max_bag_size:={int(args.max_bag_size)}"]
     if args.max_bag_duration:
@@ -478,7 +483,7 @@ def _bag_play(args) -> int:
     from cmaml_ros.bags.play import play
     from cmaml_ros.ros.session import ros_session
 
-    path = _need(args.path, "bag directory")
+    path = args.path
     if args.rate <= 0:
         raise CliError(f"--rate must be > 0, got {args.rate}")
     with warnings.catch_warnings(record=True) as caught, ros_session([]):
@@ -506,12 +511,6 @@ def _bag_play(args) -> int:
         + "".join(f"\n  {t}: {n:,}" for t, n in sorted(counts.items()))
     )
     return 0
-
-
-def _need(value, what):
-    if value is None:
-        raise CliError(f"give the {what}")
-    return value
 
 
 def cmd_world_demo(args) -> int:
@@ -564,8 +563,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--ray-address", help="scale: a Ray cluster to join (default: a local Ray)")
     p.set_defaults(func=cmd_bench)
 
+    from cmaml_ros.meta.variants import META_ALGOS
+    from cmaml_ros.rl.config import ALGOS, PAPER_COST_LIMITS, RLConfig
+
+    rl = RLConfig()  # the defaults live in the dataclass; the CLI only names them
     p = sub.add_parser("train", help="train a safe RL agent on one task")
-    p.add_argument("--algo", default="trpo-lag", help="trpo-lag | cpo | ppo-lag | trpo | ppo")
+    p.add_argument("--algo", default=rl.algo, choices=ALGOS)
     _suite_arg(p)
     p.add_argument(
         "--task",
@@ -574,19 +577,31 @@ def build_parser() -> argparse.ArgumentParser:
         help="task id (a layout seed of the suite), or 'random': a fresh layout every episode",
     )
     p.add_argument("--steps", type=int, default=1_000_000, help="total env steps")
-    p.add_argument("--cost-limit", type=float, help="cost limit d (default: 5, or 10 for cpo)")
-    p.add_argument("--steps-per-epoch", type=int, default=20_000)
-    p.add_argument("--num-envs", type=int, default=20)
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument(
+        "--cost-limit",
+        type=float,
+        help=f"cost limit d (default: the paper's, {rl.cost_limit:g}; "
+        + ", ".join(f"{a} {d:g}" for a, d in PAPER_COST_LIMITS.items())
+        + ")",
+    )
+    p.add_argument("--steps-per-epoch", type=int, default=rl.steps_per_epoch)
+    p.add_argument("--num-envs", type=int, default=rl.num_envs)
+    p.add_argument("--seed", type=int, default=rl.seed)
     p.add_argument("--no-goal-lidar", action="store_true", help="latent goal: goal lidar reads 0")
     p.add_argument(
         "--lambda-optimizer",
         choices=["adam", "sgd", "pid"],
         help="lambda's update: gradient ascent (adam, the default; sgd) or the PID Lagrangian",
     )
-    p.add_argument("--pid", metavar="KP,KI,KD", help="PID Lagrangian gains (default 0.1,0.01,0.01)")
     p.add_argument(
-        "--pid-ema", type=float, help="PID error and cost EMA factor in [0, 1) (default 0.95)"
+        "--pid",
+        metavar="KP,KI,KD",
+        help=f"PID Lagrangian gains (default {rl.pid_kp:g},{rl.pid_ki:g},{rl.pid_kd:g})",
+    )
+    p.add_argument(
+        "--pid-ema",
+        type=float,
+        help=f"PID error and cost EMA factor in [0, 1) (default {rl.pid_ema_p:g})",
     )
     p.add_argument(
         "--cost-window", type=int, help="J_c for lambda: mean of the last N episodes (0: the batch)"
@@ -607,11 +622,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_train)
 
     p = sub.add_parser("meta-train", help="C-MAML meta-training, or a baseline")
-    p.add_argument(
-        "--algo",
-        default="cmaml-trpo-lag",
-        help="cmaml-trpo-lag | cmaml-cpo | cmaml-trpo-lag-noeta | maml-trpo | pretrain-trpo-lag",
-    )
+    p.add_argument("--algo", default=META_ALGOS[0], choices=META_ALGOS)
     p.add_argument("--profile", default="smoke", help="smoke | repro | paper | a YAML path")
     p.add_argument(
         "--set",
@@ -638,7 +649,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--tasks", default="heldout", help="heldout | train | comma-separated task ids")
     p.add_argument("--steps", type=int, help="K adaptation steps (default: the profile's)")
     p.add_argument("--seeds", type=int, help="seeds per task (default: the profile's)")
-    p.add_argument("--algo", default="trpo-lag", help="inner optimiser for fine-tuning")
+    p.add_argument("--algo", default=rl.algo, choices=ALGOS, help="fine-tuning's optimiser")
     p.add_argument("--cost-limit", type=float)
     p.add_argument("--profile", default="smoke")
     p.add_argument(
@@ -689,55 +700,70 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_plot)
 
     p = sub.add_parser("topic", help="ROS topics: list | echo TOPIC | hz TOPIC")
-    p.add_argument("action", choices=["list", "echo", "hz"])
-    p.add_argument("topic", nargs="?")
-    p.add_argument(
-        "--count", type=int, default=1, help="echo: messages to print (0 = until Ctrl-C)"
-    )
-    p.add_argument("--window", type=float, default=3.0, help="hz: seconds to measure")
-    p.add_argument("--timeout", type=float, default=10.0)
-    p.add_argument("--wait", type=float, default=1.5, help="list: discovery time")
-    p.set_defaults(func=cmd_topic)
+    tsub = p.add_subparsers(dest="action", required=True, metavar="ACTION")
+    q = tsub.add_parser("list", help="topics on the graph, with their types")
+    q.add_argument("--wait", type=float, default=1.5, help="discovery time (s)")
+    q.set_defaults(func=cmd_topic_list)
+    q = tsub.add_parser("echo", help="print messages of a topic")
+    q.add_argument("topic")
+    q.add_argument("--count", type=int, default=1, help="messages to print (0 = until Ctrl-C)")
+    q.add_argument("--timeout", type=float, default=10.0)
+    q.set_defaults(func=cmd_topic_echo)
+    q = tsub.add_parser("hz", help="a topic's message rate")
+    q.add_argument("topic")
+    q.add_argument("--window", type=float, default=3.0, help="seconds to measure")
+    q.add_argument("--timeout", type=float, default=10.0)
+    q.set_defaults(func=cmd_topic_hz)
 
     p = sub.add_parser("node", help="ROS nodes: list")
-    p.add_argument("action", choices=["list"])
-    p.add_argument("--wait", type=float, default=1.5)
-    p.set_defaults(func=cmd_node)
+    nsub = p.add_subparsers(dest="action", required=True, metavar="ACTION")
+    q = nsub.add_parser("list", help="nodes on the graph")
+    q.add_argument("--wait", type=float, default=1.5, help="discovery time (s)")
+    q.set_defaults(func=cmd_node_list)
 
     p = sub.add_parser("param", help="ROS parameters: get NODE NAME | set NODE NAME VALUE")
-    p.add_argument("action", choices=["get", "set"])
-    p.add_argument("node", help="full node name, e.g. /sim or /robot1/sim")
-    p.add_argument("name")
-    p.add_argument("value", nargs="?")
-    p.add_argument("--timeout", type=float, default=5.0)
-    p.set_defaults(func=cmd_param)
+    psub = p.add_subparsers(dest="action", required=True, metavar="ACTION")
+    for action, func in (("get", cmd_param_get), ("set", cmd_param_set)):
+        q = psub.add_parser(action, help=f"{action} a node's parameter")
+        q.add_argument("node", help="full node name, e.g. /sim or /robot1/sim")
+        q.add_argument("name")
+        if action == "set":
+            q.add_argument("value", help="parsed as the parameter's current type")
+        q.add_argument("--timeout", type=float, default=5.0)
+        q.set_defaults(func=func)
 
-    p = sub.add_parser(
-        "bag", help="MCAP bags: info DIR | repair DIR | record -o DIR [--all | topics...]"
-    )
-    p.add_argument("action", choices=["info", "record", "repair", "play"])
-    p.add_argument("path", nargs="?", help="info: the bag directory; record: a first topic")
-    p.add_argument("topics", nargs="*", help="record: more topics (default: all)")
-    p.add_argument("-o", "--out", help="record: the new bag directory")
-    p.add_argument("--all", action="store_true", help="record: every topic (the default)")
-    p.add_argument("--max-bag-size", type=int, help="record: split files at this many bytes")
-    p.add_argument("--max-bag-duration", type=float, help="record: split files after S seconds")
-    p.add_argument("--compression", choices=["none", "zstd"], help="record: MCAP chunk compression")
-    p.add_argument("--rate", type=float, default=1.0, help="play: speed factor")
-    p.add_argument(
-        "--as-fast-as-possible", action="store_true", help="play: no waiting between messages"
-    )
-    p.add_argument("--topics", dest="play_topics", nargs="+", help="play: only these topics")
-    p.add_argument("--no-clock", action="store_true", help="play: do not publish /clock")
-    p.add_argument(
+    p = sub.add_parser("bag", help="MCAP bags: info | repair | record | play")
+    bsub = p.add_subparsers(dest="action", required=True, metavar="ACTION")
+    for action, func, what in (
+        ("info", cmd_bag_info, "what a bag holds (also a recovered one)"),
+        ("repair", cmd_bag_repair, "rewrite a killed recorder's bag as a valid bag"),
+    ):
+        q = bsub.add_parser(action, help=what)
+        q.add_argument("path", help="the bag directory")
+        q.add_argument("--json", action="store_true")
+        q.set_defaults(func=func)
+    q = bsub.add_parser("record", help="record topics into a new bag (Ctrl-C closes it)")
+    q.add_argument("topics", nargs="*", help="topics (default: every topic)")
+    q.add_argument("-o", "--out", required=True, help="the new bag directory")
+    q.add_argument("--all", action="store_true", help="every topic (the default)")
+    q.add_argument("--max-bag-size", type=int, help="split files at this many bytes")
+    q.add_argument("--max-bag-duration", type=float, help="split files after S seconds")
+    q.add_argument("--compression", choices=["none", "zstd", "lz4"], help="MCAP chunk compression")
+    q.set_defaults(func=cmd_bag_record)
+    q = bsub.add_parser("play", help="publish a bag's messages (with /clock)")
+    q.add_argument("path", help="the bag directory")
+    q.add_argument("--rate", type=float, default=1.0, help="speed factor")
+    q.add_argument("--as-fast-as-possible", action="store_true", help="no waiting between messages")
+    q.add_argument("--topics", dest="play_topics", nargs="+", help="only these topics")
+    q.add_argument("--no-clock", action="store_true", help="do not publish /clock")
+    q.add_argument(
         "--wait-for-subscribers",
         type=float,
         default=0.0,
         metavar="S",
-        help="play: wait up to S s for a subscriber on each topic before its first message",
+        help="wait up to S s for a subscriber on each topic before its first message",
     )
-    p.add_argument("--json", action="store_true")
-    p.set_defaults(func=cmd_bag)
+    q.set_defaults(func=_bag_play)
 
     p = sub.add_parser(
         "demo", help="the main job (make demo): the ROS 2 node stack fine-tuning a meta-policy"

@@ -112,7 +112,7 @@ def test_existing_run_directory_is_never_overwritten_without_force(tmp_path):
     [
         (
             ["--algo", "sac", "--task", "TASK"],
-            "unknown algorithm 'sac'; valid: trpo, trpo-lag, cpo, ppo, ppo-lag",
+            "argument --algo: invalid choice: 'sac' (choose from 'trpo', 'trpo-lag', 'cpo', 'ppo', 'ppo-lag')",
         ),
         (["--cost-limit", "-1", "--task", "TASK"], "--cost-limit must be a number >= 0"),
         (["--task", "2"], "task 2 is not in suite 'env1'"),

@@ -24,7 +24,6 @@ import csv
 import json
 import math
 import time
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -34,6 +33,7 @@ from tqdm import tqdm
 from cmaml_ros.env import VectorEnv, suite_config, task_suite
 from cmaml_ros.meta.backends import make_pool
 from cmaml_ros.meta.profiles import Profile
+from cmaml_ros.meta.variants import META_ALGOS, VARIANTS, Variant  # noqa: F401
 from cmaml_ros.meta.worker import TaskJob, TaskResult, run_serial
 from cmaml_ros.rl import checkpoint
 from cmaml_ros.rl.algos import Agent, RLConfig, agent_from_state, agent_state, make_optimizer
@@ -49,22 +49,6 @@ from cmaml_ros.rl.trpo import (
     policy_params,
     set_flat_params,
 )
-
-
-@dataclass(frozen=True)
-class Variant:
-    inner_algo: str
-    use_cost: bool  # cost term in the outer Lagrangian (lambda learnt)
-    learn_eta: bool
-
-
-VARIANTS = {
-    "cmaml-trpo-lag": Variant("trpo-lag", True, True),
-    "cmaml-cpo": Variant("cpo", True, True),
-    "cmaml-trpo-lag-noeta": Variant("trpo-lag", True, False),
-    "maml-trpo": Variant("trpo", False, False),
-}
-META_ALGOS = (*VARIANTS, "pretrain-trpo-lag")
 
 ITER_FIELDS = [
     "iteration",

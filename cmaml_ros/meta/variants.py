@@ -1,0 +1,21 @@
+"""The meta-learning algorithms by name (no torch: the CLI takes its choices from here)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class Variant:
+    inner_algo: str
+    use_cost: bool  # cost term in the outer Lagrangian (lambda learnt)
+    learn_eta: bool
+
+
+VARIANTS = {
+    "cmaml-trpo-lag": Variant("trpo-lag", True, True),
+    "cmaml-cpo": Variant("cpo", True, True),
+    "cmaml-trpo-lag-noeta": Variant("trpo-lag", True, False),
+    "maml-trpo": Variant("trpo", False, False),
+}
+META_ALGOS = (*VARIANTS, "pretrain-trpo-lag")
