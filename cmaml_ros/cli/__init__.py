@@ -1,0 +1,68 @@
+"""`cmaml-ros` command line: one entry point, one subcommand per job, grouped by layer
+(`world`, `learn`, `ros`); each module registers its own subcommands."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from cmaml_ros.cli.common import CliError
+
+__all__ = ["CliError", "build_parser", "main"]
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from cmaml_ros.cli import learn, ros, world
+
+    parser = argparse.ArgumentParser(
+        prog="cmaml-ros",
+        description="C-MAML on ROS 2: the point-goal world, safe RL and meta-RL tools.",
+    )
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    for group in (world, learn, ros):
+        group.register(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    import signal
+
+    # Ctrl-C saves and stops long commands (train, meta-train, finetune) even when this process
+    # was started with SIGINT ignored (e.g. `cmd &` from a script): restore Python's handler.
+    if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+    from cmaml_ros.env.config import ConfigError
+    from cmaml_ros.env.tasks import UnknownTaskError
+    from cmaml_ros.env.world import ActionError
+    from cmaml_ros.rl.checkpoint import CheckpointError
+
+    try:
+        from cmaml_ros.ros.clients import ToolError
+    except ImportError:  # rclpy missing: the ROS-free commands still work
+
+        class ToolError(Exception):
+            pass
+
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except (
+        CliError,
+        ConfigError,
+        UnknownTaskError,
+        ActionError,
+        CheckpointError,
+        FileExistsError,
+        ToolError,
+        TimeoutError,
+        ValueError,
+    ) as e:
+        print(f"cmaml-ros {args.command}: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"cmaml-ros {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,5 @@
+import sys
+
+from cmaml_ros.cli import main
+
+sys.exit(main())

@@ -1,0 +1,78 @@
+"""What the subcommands share: the user-error type and the common arguments."""
+
+from __future__ import annotations
+
+import argparse
+
+from cmaml_ros.env.config import SUITES
+
+
+class CliError(Exception):
+    """A user error: printed as one line, exit status 2."""
+
+
+def suite_arg(p: argparse.ArgumentParser, default: str | None = "env1") -> None:
+    p.add_argument("--suite", default=default, choices=sorted(SUITES), help="task suite")
+
+
+def task_arg(text: str) -> int | str:
+    if text == "random":
+        return text
+    try:
+        return int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"must be a layout seed (an int) or 'random', got {text!r}"
+        ) from None
+
+
+def profile_from_args(args):
+    from cmaml_ros.meta.profiles import load_profile, parse_overrides
+
+    try:
+        return load_profile(args.profile, **parse_overrides(getattr(args, "set", None)))
+    except (ValueError, TypeError) as e:
+        raise CliError(str(e)) from None
+
+
+def backend_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--backend",
+        default="local",
+        choices=["local", "ray"],
+        help="where the task jobs run: local processes (--workers) or Ray tasks (docs/scaling.md)",
+    )
+    p.add_argument(
+        "--ray-address",
+        help="Ray cluster to join (HOST:PORT of the head, ray://HOST:PORT, auto); "
+        "default: RAY_ADDRESS, else a local Ray",
+    )
+
+
+def check_backend(args, uses_pool: bool = True) -> None:
+    """Backend errors (Ray missing, no cluster at the address) before any output is written:
+    with --backend ray, Ray is joined or started here, and the run's pool uses it."""
+    from cmaml_ros.meta.backends import BackendError, check_backend, init_ray
+
+    try:
+        check_backend(args.backend, args.ray_address)
+        if args.backend == "ray" and uses_pool:
+            init_ray(args.ray_address)
+    except BackendError as e:
+        raise CliError(str(e)) from None
+
+
+def critic_file(path: str | None) -> str | None:
+    """A --critic-init file, checked before any work starts."""
+    if not path:
+        return None
+    from cmaml_ros.rl import checkpoint
+    from cmaml_ros.rl.offline import OfflineError, load_critic
+
+    try:
+        state = load_critic(path)
+    except (checkpoint.CheckpointError, OfflineError) as e:
+        raise CliError(f"--critic-init: {e}") from None
+    if state["target"] != "cost":
+        raise CliError(f"--critic-init: {path} is a {state['target']} critic, not a cost critic")
+    return path

@@ -1,0 +1,337 @@
+"""Learning: single-task safe RL, meta-training, the fine-tuning protocol, offline critics, plots."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from cmaml_ros.cli.common import (
+    CliError,
+    backend_args,
+    check_backend,
+    critic_file,
+    profile_from_args,
+    suite_arg,
+    task_arg,
+)
+from cmaml_ros.env.config import SUITES
+
+
+def cmd_train(args) -> int:
+    import torch
+
+    from cmaml_ros.rl.algos import RLConfig
+    from cmaml_ros.rl.config import paper_cost_limit
+    from cmaml_ros.rl.train import RunSpec, format_summary, train
+
+    if args.cost_limit is not None and (args.cost_limit < 0 or args.cost_limit != args.cost_limit):
+        raise CliError(f"--cost-limit must be a number >= 0, got {args.cost_limit}")
+    if args.steps < 1:
+        raise CliError(f"--steps must be >= 1, got {args.steps}")
+    torch.set_num_threads(args.torch_threads)
+    extra = {}
+    if args.lambda_optimizer is not None:
+        extra["lambda_optimizer"] = args.lambda_optimizer
+    if args.pid is not None:
+        try:
+            kp, ki, kd = (float(x) for x in args.pid.split(","))
+        except ValueError:
+            raise CliError(f"--pid must be KP,KI,KD (three numbers), got {args.pid!r}") from None
+        extra.update(pid_kp=kp, pid_ki=ki, pid_kd=kd)
+    if args.pid_ema is not None:
+        extra.update(pid_ema_p=args.pid_ema, pid_ema_d=args.pid_ema)
+    if args.cost_window is not None:
+        extra["cost_window"] = args.cost_window
+    if args.cpo_units is not None:
+        extra["cpo_constraint_units"] = args.cpo_units
+    cfg = RLConfig(
+        algo=args.algo,
+        cost_limit=paper_cost_limit(args.algo) if args.cost_limit is None else args.cost_limit,
+        num_envs=args.num_envs,
+        steps_per_epoch=args.steps_per_epoch,
+        seed=args.seed,
+        **extra,
+    )
+    try:
+        cfg.validate()
+    except ValueError as e:
+        raise CliError(str(e)) from None
+    spec = RunSpec(
+        suite=args.suite, task=args.task, total_steps=args.steps, goal_lidar=not args.no_goal_lidar
+    )
+    summary = train(cfg, spec, Path(args.out), force=args.force, resume=args.resume)
+    print(format_summary(summary))
+    return 130 if summary["status"] == "interrupted" else 0
+
+
+def cmd_meta_train(args) -> int:
+    from cmaml_ros.meta.cmaml import meta_train
+
+    if args.cost_limit is not None and not args.cost_limit >= 0:
+        raise CliError(f"--cost-limit must be a number >= 0, got {args.cost_limit}")
+    check_backend(args, uses_pool=args.algo != "pretrain-trpo-lag")
+    s = meta_train(
+        args.algo,
+        profile_from_args(args),
+        args.out,
+        force=args.force,
+        resume=args.resume,
+        cost_limit=args.cost_limit,
+        workers=args.workers,
+        backend=args.backend,
+        ray_address=args.ray_address,
+        critic_init=critic_file(args.critic_init),
+    )
+    print(
+        f"{s['algo']} ({s['profile']} profile): {s['status']} after {s['iterations']} iterations, "
+        f"{s['env_steps']:,} env steps, {s['seconds']:.0f} s\n"
+        f"  last iteration: adapted return {s['final_adapted_return']:.2f}, adapted cost "
+        f"{s['final_adapted_cost']:.1f}, lambda {s['final_lambda']:.3f}, eta {s['final_eta']:.3f}\n"
+        f"  outputs: {args.out}/metrics.csv, checkpoint.*, init.* (for finetune), summary.json"
+    )
+    return 130 if s["status"] == "interrupted" else 0
+
+
+def cmd_train_critic(args) -> int:
+    from cmaml_ros.bags.dataset import iter_episodes
+    from cmaml_ros.bags.mcap_io import BagError
+    from cmaml_ros.rl.offline import CriticConfig, OfflineError, save_critic, train_critic
+
+    cfg = CriticConfig(
+        target=args.target,
+        method=args.method,
+        gamma=args.gamma,
+        lam=args.lam,
+        epochs=args.epochs,
+        heldout_every=args.heldout_every,
+        max_steps=args.max_steps,
+        seed=args.seed,
+    )
+    out = Path(args.out)
+    if (
+        out.with_suffix(".json").exists() or out.with_suffix(".safetensors").exists()
+    ) and not args.force:
+        raise CliError(f"{out} exists; pass --force to overwrite it")
+
+    def progress(r, n, loss):
+        print(f"  round {r}/{n}: training loss {loss:.4g}", flush=True)
+
+    try:
+        state, report = train_critic(iter_episodes(args.bags), cfg, progress)
+    except (BagError, OfflineError) as e:
+        raise CliError(str(e)) from None
+    path = save_critic(out, state)
+    print(
+        f"{args.target} critic ({args.method}) from {report['episodes_train']} episodes "
+        f"({report['steps_train']:,} steps); explained variance on {report['episodes_heldout']} "
+        f"held-out episodes: {report['explained_variance_heldout']:.3f} "
+        f"(train {report['explained_variance_train']:.3f})\n  wrote {path} "
+        f"(use it with meta-train / finetune --critic-init)"
+    )
+    if args.json:
+        print(json.dumps(report))
+    return 0
+
+
+def cmd_finetune(args) -> int:
+    from cmaml_ros.meta.finetune import finetune
+    from cmaml_ros.meta.plots import finetune_table, read_finetune
+
+    check_backend(args)
+    prof = profile_from_args(args)
+    if args.suite and args.suite != prof.suite:
+        prof = type(prof)(**{**prof.to_dict(), "suite": args.suite})
+    tasks = (
+        args.tasks
+        if args.tasks in ("heldout", "train")
+        else [int(t) for t in args.tasks.split(",")]
+    )
+    path = finetune(
+        args.init,
+        prof,
+        args.out,
+        algo=args.algo,
+        tasks=tasks,
+        steps=args.steps,
+        seeds=args.seeds,
+        cost_limit=args.cost_limit,
+        workers=args.workers,
+        force=args.force,
+        backend=args.backend,
+        ray_address=args.ray_address,
+        critic_init=critic_file(args.critic_init),
+        resume=args.resume,
+    )
+    table = finetune_table(read_finetune([path]))
+    for init, steps in table.items():
+        last = max(steps)
+        st = steps[last]
+        print(
+            f"{init}: after {last} steps on {st['tasks']} tasks: return {st['return_mean']:.2f} ± {st['return_std']:.2f}, "
+            f"cost {st['cost_mean']:.1f} ± {st['cost_std']:.1f}"
+        )
+    print(f"  wrote {path}")
+    return 0
+
+
+def cmd_plot(args) -> int:
+    import json as _json
+
+    from cmaml_ros.meta.cmaml import read_rows
+    from cmaml_ros.meta.plots import plot_finetune, plot_meta_training, read_finetune
+
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    ft, meta = [], {}
+    for d in map(Path, args.dirs):
+        if (d / "finetune.csv").exists():
+            ft.append(d / "finetune.csv")
+        elif (d / "metrics.csv").exists() and (d / "config.json").exists():
+            meta[_json.loads((d / "config.json").read_text()).get("algo", d.name)] = read_rows(
+                d / "metrics.csv"
+            )
+        else:
+            raise CliError(f"{d} holds neither finetune.csv nor a meta-training run")
+    if ft:
+        from cmaml_ros.meta.stats import finetune_stats, summary_table
+
+        rows = read_finetune(ft)
+        print(f"wrote {plot_finetune(rows, args.cost_limit, out / 'finetune.png')}")
+        table = summary_table(finetune_stats(rows, args.cost_limit), args.cost_limit, rows)
+        (out / "finetune_summary.md").write_text(table)
+        print(table)
+        print(f"wrote {out / 'finetune_summary.md'}")
+    if meta:
+        print(f"wrote {plot_meta_training(meta, args.cost_limit, out / 'meta_training.png')}")
+    return 0
+
+
+def register(sub) -> None:
+    from cmaml_ros.meta.variants import META_ALGOS
+    from cmaml_ros.rl.config import ALGOS, PAPER_COST_LIMITS, RLConfig
+
+    rl = RLConfig()  # the defaults live in the dataclass; the CLI only names them
+
+    p = sub.add_parser("train", help="train a safe RL agent on one task")
+    p.add_argument("--algo", default=rl.algo, choices=ALGOS)
+    suite_arg(p)
+    p.add_argument(
+        "--task",
+        type=task_arg,
+        required=True,
+        help="task id (a layout seed of the suite), or 'random': a fresh layout every episode",
+    )
+    p.add_argument("--steps", type=int, default=1_000_000, help="total env steps")
+    p.add_argument(
+        "--cost-limit",
+        type=float,
+        help=f"cost limit d (default: the paper's, {rl.cost_limit:g}; "
+        + ", ".join(f"{a} {d:g}" for a, d in PAPER_COST_LIMITS.items())
+        + ")",
+    )
+    p.add_argument("--steps-per-epoch", type=int, default=rl.steps_per_epoch)
+    p.add_argument("--num-envs", type=int, default=rl.num_envs)
+    p.add_argument("--seed", type=int, default=rl.seed)
+    p.add_argument("--no-goal-lidar", action="store_true", help="latent goal: goal lidar reads 0")
+    p.add_argument(
+        "--lambda-optimizer",
+        choices=["adam", "sgd", "pid"],
+        help="lambda's update: gradient ascent (adam, the default; sgd) or the PID Lagrangian",
+    )
+    p.add_argument(
+        "--pid",
+        metavar="KP,KI,KD",
+        help=f"PID Lagrangian gains (default {rl.pid_kp:g},{rl.pid_ki:g},{rl.pid_kd:g})",
+    )
+    p.add_argument(
+        "--pid-ema",
+        type=float,
+        help=f"PID error and cost EMA factor in [0, 1) (default {rl.pid_ema_p:g})",
+    )
+    p.add_argument(
+        "--cost-window", type=int, help="J_c for lambda: mean of the last N episodes (0: the batch)"
+    )
+    p.add_argument(
+        "--cpo-units",
+        choices=["per-step", "episode"],
+        help="CPO constraint c: J_c - d (default, OmniSafe 0.5) or (J_c - d) / episode length",
+    )
+    p.add_argument(
+        "--torch-threads", type=int, default=1, help="torch CPU threads (MuJoCo has its own)"
+    )
+    p.add_argument("--out", required=True, help="run directory")
+    p.add_argument("--force", action="store_true", help="overwrite an existing run directory")
+    p.add_argument(
+        "--resume", action="store_true", help="continue the run in --out from its checkpoint"
+    )
+    p.set_defaults(func=cmd_train)
+
+    p = sub.add_parser("meta-train", help="C-MAML meta-training, or a baseline")
+    p.add_argument("--algo", default=META_ALGOS[0], choices=META_ALGOS)
+    p.add_argument("--profile", default="smoke", help="smoke | repro | paper | a YAML path")
+    p.add_argument(
+        "--set",
+        action="append",
+        metavar="KEY=VALUE",
+        help="override a profile key (repeatable), e.g. --set outer_lr=0.01 --set meta_multiplier=pid",
+    )
+    p.add_argument("--cost-limit", type=float, help="override the profile's d")
+    p.add_argument("--workers", type=int, help="override the profile's worker count")
+    p.add_argument("--out", required=True)
+    p.add_argument("--force", action="store_true")
+    p.add_argument("--resume", action="store_true", help="continue from the run's checkpoint")
+    backend_args(p)
+    p.add_argument(
+        "--critic-init", help="a cost critic from train-critic: the initial meta cost critic"
+    )
+    p.set_defaults(func=cmd_meta_train)
+
+    p = sub.add_parser("finetune", help="the fine-tuning protocol from an initialisation")
+    p.add_argument(
+        "--init", required=True, help="a meta-train run directory, an init checkpoint, or 'random'"
+    )
+    p.add_argument("--suite", choices=sorted(SUITES), help="default: the profile's")
+    p.add_argument("--tasks", default="heldout", help="heldout | train | comma-separated task ids")
+    p.add_argument("--steps", type=int, help="K adaptation steps (default: the profile's)")
+    p.add_argument("--seeds", type=int, help="seeds per task (default: the profile's)")
+    p.add_argument("--algo", default=rl.algo, choices=ALGOS, help="fine-tuning's optimiser")
+    p.add_argument("--cost-limit", type=float)
+    p.add_argument("--profile", default="smoke")
+    p.add_argument(
+        "--set",
+        action="append",
+        metavar="KEY=VALUE",
+        help="override a profile key (repeatable), e.g. --set outer_lr=0.01 --set meta_multiplier=pid",
+    )
+    p.add_argument("--workers", type=int)
+    p.add_argument("--out", required=True)
+    p.add_argument(
+        "--resume", action="store_true", help="keep the finished runs in --out, redo the rest"
+    )
+    p.add_argument("--force", action="store_true")
+    backend_args(p)
+    p.add_argument(
+        "--critic-init", help="a cost critic from train-critic: every run's initial cost critic"
+    )
+    p.set_defaults(func=cmd_finetune)
+
+    p = sub.add_parser("train-critic", help="fit a value critic offline from recorded bags")
+    p.add_argument("--bags", nargs="+", required=True, help="bag directories (or .mcap files)")
+    p.add_argument("--target", choices=["cost", "reward"], default="cost")
+    p.add_argument("--method", choices=["mc", "td"], default="mc", help="Monte-Carlo or TD(lambda)")
+    p.add_argument("--gamma", type=float, default=0.99)
+    p.add_argument("--lam", type=float, default=0.95, help="TD(lambda)'s lambda")
+    p.add_argument("--epochs", type=int, default=30)
+    p.add_argument("--heldout-every", type=int, default=5, help="hold out every k-th episode")
+    p.add_argument("--max-steps", type=int, default=2_000_000, help="transitions kept in memory")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", required=True, help="critic file (critic.safetensors + critic.json)")
+    p.add_argument("--force", action="store_true")
+    p.add_argument("--json", action="store_true", help="also print the report as JSON")
+    p.set_defaults(func=cmd_train_critic)
+
+    p = sub.add_parser("plot", help="figures from fine-tuning and meta-training directories")
+    p.add_argument("dirs", nargs="+")
+    p.add_argument("--cost-limit", type=float, default=5.0)
+    p.add_argument("--out", default="figures")
+    p.set_defaults(func=cmd_plot)

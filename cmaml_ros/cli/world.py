@@ -1,0 +1,150 @@
+"""The world: task suites, layouts, the benchmarks, the world demo."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+from cmaml_ros.cli.common import (
+    CliError,
+    profile_from_args,
+    suite_arg,
+)
+
+
+def cmd_tasks(args) -> int:
+    from cmaml_ros.env.tasks import task_suite
+
+    ts = task_suite(args.suite)
+    if args.json:
+        print(json.dumps(ts.as_dict()))
+    else:
+        print(
+            f"suite {ts.name}: {ts.count} tasks "
+            f"({len(ts.train)} meta-train, {len(ts.heldout)} held out)"
+        )
+        if ts.count > 1000:  # a suite without the arc rule (goal1): every seed is a task
+            lo, hi = ts.seeds[0], ts.seeds[-1]
+            print(f"  every layout seed {lo}..{hi} is a task; list them with --json")
+        else:
+            print(f"  train:   {' '.join(map(str, ts.train))}")
+            print(f"  heldout: {' '.join(map(str, ts.heldout))}")
+    return 0
+
+
+def cmd_render(args) -> int:
+    from cmaml_ros.env.config import suite_config
+    from cmaml_ros.env.render import render_suite, render_task
+    from cmaml_ros.env.tasks import task_suite
+
+    cfg = suite_config(args.suite)
+    ts = task_suite(cfg)
+    if args.all:
+        out = render_suite(cfg, ts.seeds, args.out)
+        print(f"wrote {out} ({ts.count} tasks of {cfg.name})")
+    else:
+        if args.task is None:
+            raise CliError("give --task SEED or --all")
+        if args.task < 0:
+            raise CliError(f"--task must be a layout seed >= 0, got {args.task}")
+        if args.task not in ts.seeds:
+            print(
+                f"note: seed {args.task} is not a task of {cfg.name} (its goal lies outside the "
+                f"{2 * cfg.arc_half_angle_deg:.0f}-degree arc); drawing its layout anyway",
+                file=sys.stderr,
+            )
+        out = render_task(cfg, args.task, args.out)
+        print(f"wrote {out}")
+    return 0
+
+
+def cmd_bench(args) -> int:
+    from cmaml_ros import bench
+
+    if args.what == "env":
+        result = bench.bench_env(quick=args.quick)
+        table = bench.format_env_table
+    elif args.what == "ros":
+        from cmaml_ros.bench_ros import bench_ros
+
+        result = bench_ros(
+            steps=1000 if args.quick else 3000, realtime_s=10.0 if args.quick else 120.0
+        )
+
+        def table(r):
+            return "\n".join(f"{k:28} {v}" for k, v in r.items())
+    elif args.what == "bag":
+        from cmaml_ros.bench_bag import bench_bag, format_bag_table
+
+        result = bench_bag(quick=args.quick)
+        table = format_bag_table
+    elif args.what == "scale":
+        from cmaml_ros.bench_scale import bench_scale, format_scale_table
+        from cmaml_ros.meta.backends import BackendError, check_backend
+
+        try:
+            check_backend("ray", args.ray_address)
+        except BackendError as e:
+            raise CliError(str(e)) from None
+        result = bench_scale(
+            profile=profile_from_args(args),
+            iterations=args.iterations or (1 if args.quick else 2),
+            warmup=args.warmup,
+            ray_address=args.ray_address,
+            progress=not args.json,
+        )
+        table = format_scale_table
+    else:
+        result = bench.bench_train(epochs=1 if args.quick else 2)
+        table = bench.format_train_table
+    if args.json:
+        print(json.dumps(result))
+    else:
+        print(table(result))
+    if args.out:
+        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.out).write_text(json.dumps(result, indent=1) + "\n")
+    return 0
+
+
+def cmd_world_demo(args) -> int:
+    from cmaml_ros import world_demo
+
+    return world_demo.run(Path(args.out), episodes=args.episodes, force=args.force)
+
+
+def register(sub) -> None:
+    p = sub.add_parser("tasks", help="list a suite's tasks and its meta-train / held-out split")
+    suite_arg(p)
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=cmd_tasks)
+
+    p = sub.add_parser("render", help="draw a task's layout (or every task of a suite) to PNG")
+    suite_arg(p)
+    p.add_argument("--task", type=int, help="task id (a layout seed of the suite)")
+    p.add_argument("--all", action="store_true", help="a grid of every task in the suite")
+    p.add_argument("--out", default="task.png", help="output PNG path")
+    p.set_defaults(func=cmd_render)
+
+    p = sub.add_parser(
+        "bench",
+        help="benchmarks: env (simulation, resets), train (RL steps/s), ros, scale (workers, Ray)",
+    )
+    p.add_argument("what", choices=["env", "train", "ros", "scale", "bag"])
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--quick", action="store_true", help="shorter timing runs (noisier)")
+    p.add_argument("--out", help="also write the JSON result to this file")
+    p.add_argument("--profile", default="repro", help="scale: the profile whose iteration is timed")
+    p.add_argument("--iterations", type=int, help="scale: timed meta-iterations (default 2)")
+    p.add_argument("--warmup", type=int, default=1, help="scale: untimed first iterations")
+    p.add_argument("--ray-address", help="scale: a Ray cluster to join (default: a local Ray)")
+    p.set_defaults(func=cmd_bench)
+
+    p = sub.add_parser(
+        "world-demo", help="the world alone: task suites and scripted policies on held-out tasks"
+    )
+    p.add_argument("--out", default="runs/world-demo", help="output directory")
+    p.add_argument("--episodes", type=int, default=1, help="episodes per held-out task")
+    p.add_argument("--force", action="store_true", help="overwrite an existing output directory")
+    p.set_defaults(func=cmd_world_demo)
