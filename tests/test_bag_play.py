@@ -152,7 +152,7 @@ def test_as_fast_as_possible_into_a_slow_reader_loses_nothing(tmp_path):
     """100,000 messages played as fast as possible into a KEEP_ALL reader that takes them at a
     fraction of the player's speed: every one arrives, in order (the player's KEEP_ALL writers
     wait on the reader's acknowledgements instead of dropping). The bench's measurement."""
-    from cmaml_ros.bench_bag import replay_into_slow_reader
+    from cmaml_ros.bench.bag import replay_into_slow_reader
 
     n = 100_000
     got = replay_into_slow_reader(n, tmp_path, domain=next_domain())

@@ -240,7 +240,9 @@ def test_smoke_profile_end_to_end(tmp_path):
 def test_bad_meta_arguments_are_clean_errors(tmp_path):
     r = cli("meta-train", "--algo", "maml-ppo", "--out", str(tmp_path / "x"))
     assert (
-        r.returncode == 2 and "argument --algo: invalid choice: 'maml-ppo'" in r.stderr and "Traceback" not in r.stderr
+        r.returncode == 2
+        and "argument --algo: invalid choice: 'maml-ppo'" in r.stderr
+        and "Traceback" not in r.stderr
     )
     r = cli("meta-train", "--profile", "huge", "--out", str(tmp_path / "x"))
     assert r.returncode == 2 and "unknown profile 'huge'" in r.stderr

@@ -60,13 +60,13 @@ def cmd_render(args) -> int:
 
 
 def cmd_bench(args) -> int:
-    from cmaml_ros import bench
+    from cmaml_ros.bench import core as bench
 
     if args.what == "env":
         result = bench.bench_env(quick=args.quick)
         table = bench.format_env_table
     elif args.what == "ros":
-        from cmaml_ros.bench_ros import bench_ros
+        from cmaml_ros.bench.ros import bench_ros
 
         result = bench_ros(
             steps=1000 if args.quick else 3000, realtime_s=10.0 if args.quick else 120.0
@@ -75,12 +75,12 @@ def cmd_bench(args) -> int:
         def table(r):
             return "\n".join(f"{k:28} {v}" for k, v in r.items())
     elif args.what == "bag":
-        from cmaml_ros.bench_bag import bench_bag, format_bag_table
+        from cmaml_ros.bench.bag import bench_bag, format_bag_table
 
         result = bench_bag(quick=args.quick)
         table = format_bag_table
     elif args.what == "scale":
-        from cmaml_ros.bench_scale import bench_scale, format_scale_table
+        from cmaml_ros.bench.scale import bench_scale, format_scale_table
         from cmaml_ros.meta.backends import BackendError, check_backend
 
         try:

@@ -113,7 +113,7 @@ def bench_ros(steps: int = 3000, realtime_s: float = 120.0) -> dict:
     os.environ.update(_env(domain))
     task = task_suite("env2").heldout[0]
     pong = subprocess.Popen(
-        [sys.executable, "-m", "cmaml_ros.bench_ros", "--pong"],
+        [sys.executable, "-m", "cmaml_ros.bench.ros", "--pong"],
         env=_env(domain),
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,

@@ -199,7 +199,7 @@ def loop_rates(
                         args += [a for x in extra for a in ("-p", x)]
                         cmd = ["cmaml_ros.bags.recorder", "--ros-args", *args]
                         if extra == ["sink"]:
-                            cmd = ["cmaml_ros.bench_bag", "--sink"]
+                            cmd = ["cmaml_ros.bench.bag", "--sink"]
                         rec = subprocess.Popen(
                             [sys.executable, "-m", *cmd],
                             env=_env(domain),
