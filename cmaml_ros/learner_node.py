@@ -36,7 +36,7 @@ from std_msgs.msg import UInt8MultiArray
 
 from cmaml_ros.msgs_py import contract as C
 from cmaml_ros.msgs_py.policy_msg import PolicyMessageError, encode, load_into
-from cmaml_ros.ros.session import Inbox, Stop, exit_now, node_main
+from cmaml_ros.ros.session import STOP, Inbox, StopRequested, exit_now, node_main
 from cmaml_ros.ros.vector_env import RosEnvTimeout, RosVectorEnv
 
 UPDATE_FIELDS = [
@@ -305,12 +305,12 @@ class LearnerNode:
         return 0
 
     def _reset_until_sims_answer(self):
-        while not Stop.requested:
+        while not STOP.requested:
             try:
                 return self.env.reset()
             except RosEnvTimeout as e:
                 self.log.error(f"{e}; retrying")
-        raise KeyboardInterrupt
+        raise StopRequested
 
     def finetune(self) -> int:
         from cmaml_ros.rl.buffer import Collector
@@ -330,7 +330,7 @@ class LearnerNode:
                 w.writeheader()
             collector = None
             try:
-                while not Stop.requested and (p["updates"] == 0 or self.update < p["updates"]):
+                while not STOP.requested and (p["updates"] == 0 or self.update < p["updates"]):
                     if collector is None:
                         try:  # the collector's first reset starts new episodes on every sim
                             collector = Collector(self.env, seed=int(p["seed"]) + self.update)
@@ -441,7 +441,7 @@ class LearnerNode:
         inbox.subscribe("policy", UInt8MultiArray, C.POLICY, C.LATCHED_QOS)
         obs = None
         loaded = 0
-        while not Stop.requested:
+        while not STOP.requested:
             for _k, msg in inbox.poll():
                 try:
                     header = load_into(self.agent.policy, msg)

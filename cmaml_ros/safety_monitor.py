@@ -29,7 +29,7 @@ from std_srvs.srv import Trigger
 
 from cmaml_ros.msgs_py import contract as C
 from cmaml_ros.msgs_py.convert import MessageError, decode_step
-from cmaml_ros.ros.session import Inbox, Stop, exit_now, node_main
+from cmaml_ros.ros.session import STOP, Inbox, exit_now, node_main
 
 LEVELS = {DiagnosticStatus.OK: "OK", DiagnosticStatus.WARN: "WARN", DiagnosticStatus.ERROR: "ERROR"}
 
@@ -182,7 +182,7 @@ class SafetyMonitor:
 
     def run(self):
         last = 0.0
-        while not Stop.requested and rclpy.ok():
+        while not STOP.requested and rclpy.ok():
             for _k, msg in self.inbox.wait(0.05):
                 self._on_step(msg)
             self.executor.spin_once(timeout_sec=0.0)

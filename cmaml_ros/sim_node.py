@@ -48,7 +48,7 @@ from cmaml_ros.msgs_py.convert import (
     frame_messages,
     stamp_ns,
 )
-from cmaml_ros.ros.session import Inbox, RateLimitedLog, Stop, exit_now, node_main
+from cmaml_ros.ros.session import STOP, Inbox, RateLimitedLog, exit_now, node_main
 
 MSG_TYPES = {
     C.STEP: JointState,
@@ -300,7 +300,7 @@ class SimNode:
         next_tick = time.perf_counter()
         idle = 0
         last_stats = time.monotonic()
-        while not Stop.requested and rclpy.ok():
+        while not STOP.requested and rclpy.ok():
             if time.monotonic() - last_stats >= 1.0:
                 self._publish_stats()
                 last_stats = time.monotonic()
@@ -317,7 +317,7 @@ class SimNode:
             # Realtime: step on the clock with the newest command; none new = late, hold the last.
             period = 1.0 / float(self._param("rate_hz"))
             fresh = False
-            while (remaining := next_tick - time.perf_counter()) > 0 and not Stop.requested:
+            while (remaining := next_tick - time.perf_counter()) > 0 and not STOP.requested:
                 got = self.inbox.wait(min(remaining, 0.02))
                 if got:
                     self.last_action, fresh = self._command(got[-1][1]), True

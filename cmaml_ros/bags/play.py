@@ -17,7 +17,7 @@ from pathlib import Path
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from cmaml_ros.bags.mcap_io import BagError, Channel, iter_messages
-from cmaml_ros.ros.session import Stop
+from cmaml_ros.ros.session import STOP
 
 CLOCK = "/clock"
 
@@ -57,7 +57,7 @@ def publish_blocking(pub, data: bytes) -> int:
             pub.publish(data)
             return waits
         except RCLError:
-            if Stop.requested:
+            if STOP.requested:
                 raise
             waits += 1
 
@@ -120,7 +120,7 @@ def play(
                 if topic != CLOCK:
                     _wait_subscribed(pub, topic, wait_for_subscribers_s)
         for ch, log_time, _pub_time, data in iter_messages(paths, want):
-            if Stop.requested:
+            if STOP.requested:
                 break
             pub = pubs.get(ch.topic)
             if pub is None:
@@ -136,7 +136,7 @@ def play(
                 t_wall0, t_log0 = time.monotonic(), log_time
             if not as_fast_as_possible:
                 due = t_wall0 + (log_time - t_log0) / 1e9 / rate
-                while (wait := due - time.monotonic()) > 0 and not Stop.requested:
+                while (wait := due - time.monotonic()) > 0 and not STOP.requested:
                     time.sleep(min(wait, 0.1))
             if clock and not bag_has_clock and log_time != last_clock:
                 sec, nsec = divmod(int(log_time), 1_000_000_000)
@@ -153,7 +153,7 @@ def play(
         from rclpy.duration import Duration
 
         for pub in {id(p): p for p in pubs.values()}.values():
-            if not Stop.requested:
+            if not STOP.requested:
                 pub.wait_for_all_acked(Duration(seconds=10))
     finally:
         node.destroy_node()
@@ -187,7 +187,7 @@ def _listed_topics(paths) -> list[tuple[str, str, list[dict]]]:
 def _wait_subscribed(pub, topic: str, timeout_s: float) -> float:
     t0 = time.monotonic()
     while pub.get_subscription_count() == 0:
-        if time.monotonic() - t0 > timeout_s or Stop.requested:
+        if time.monotonic() - t0 > timeout_s or STOP.requested:
             raise BagError(f"no subscriber on {topic} within {timeout_s:.0f} s")
         time.sleep(0.05)
     return time.monotonic() - t0

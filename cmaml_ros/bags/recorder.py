@@ -40,7 +40,7 @@ from rosbags.typesys import Stores, get_typestore
 
 from cmaml_ros.bags.mcap_io import BagWriter, qos_dict
 from cmaml_ros.msgs_py import contract as C
-from cmaml_ros.ros.session import READY_LINE, Stop, exit_now, ros_session
+from cmaml_ros.ros.session import READY_LINE, STOP, exit_now, ros_session
 
 SKIP = {"/rosout", "/parameter_events", "/" + C.RECORDER_STATUS}
 STATUS_S = 0.5  # how often the status is published while counts change
@@ -171,7 +171,7 @@ def record(
         return added
 
     try:
-        while not Stop.requested and (max_s <= 0 or time.monotonic() - t_start < max_s):
+        while not STOP.requested and (max_s <= 0 or time.monotonic() - t_start < max_s):
             now = time.monotonic()
             if now - last_discovery > discover_s:
                 if discover():

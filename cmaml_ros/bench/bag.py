@@ -121,7 +121,7 @@ def sink_main() -> int:
     from rosgraph_msgs.msg import Clock
 
     from cmaml_ros.msgs_py import contract as C
-    from cmaml_ros.ros.session import Stop, ros_session
+    from cmaml_ros.ros.session import STOP, ros_session
     from cmaml_ros.sim_node import MSG_TYPES
 
     types = {"/" + t: typ for t, typ in MSG_TYPES.items()}
@@ -136,7 +136,7 @@ def sink_main() -> int:
         ]
         ws = _rclpy.WaitSet(len(subs), 0, 0, 0, 0, 0, node.context.handle)
         by_ptr = {s.handle.pointer: s for s in subs}
-        while not Stop.requested:
+        while not STOP.requested:
             ws.clear_entities()
             for s in subs:
                 ws.add_subscription(s.handle)

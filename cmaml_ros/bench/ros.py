@@ -32,7 +32,7 @@ def pong_main() -> int:
 
     from cmaml_ros.msgs_py import contract as C
     from cmaml_ros.msgs_py.convert import Frame, step_message, to_time
-    from cmaml_ros.ros.session import Inbox, Stop, ros_session
+    from cmaml_ros.ros.session import STOP, Inbox, ros_session
 
     with ros_session([]):
         node = rclpy.create_node("pong")
@@ -54,7 +54,7 @@ def pong_main() -> int:
         )
         msg = step_message(frame, to_time(0))
         n = 0
-        while not Stop.requested:
+        while not STOP.requested:
             for _k, _cmd in inbox.wait(0.05):
                 n += 1
                 msg.header.stamp = to_time(n)

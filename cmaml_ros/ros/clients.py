@@ -14,7 +14,7 @@ import rclpy
 from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
 from rcl_interfaces.srv import GetParameters, SetParameters
 
-from cmaml_ros.ros.session import Inbox, Stop, ros_session
+from cmaml_ros.ros.session import STOP, Inbox, ros_session
 
 
 class ToolError(RuntimeError):
@@ -62,7 +62,7 @@ def _yaml(obj, indent: int = 0) -> str:
 def _discover(node, seconds: float) -> list[tuple[str, list[str]]]:
     end = time.monotonic() + seconds
     topics = []
-    while time.monotonic() < end and not Stop.requested:
+    while time.monotonic() < end and not STOP.requested:
         rclpy.spin_once(node, timeout_sec=0.1)
         topics = node.get_topic_names_and_types()
     return sorted(topics)
@@ -78,7 +78,7 @@ def topic_list(wait_s: float = 1.5, show_types: bool = True) -> list[str]:
 
 def _resolve_type(node, topic: str, wait_s: float) -> str:
     end = time.monotonic() + wait_s
-    while time.monotonic() < end and not Stop.requested:
+    while time.monotonic() < end and not STOP.requested:
         for name, types in node.get_topic_names_and_types():
             if name == topic:
                 return types[0]
@@ -105,7 +105,7 @@ def topic_echo(topic: str, count: int = 1, timeout_s: float = 10.0, out=print) -
         node, inbox = _subscribe(topic, timeout_s)
         got = 0
         end = time.monotonic() + timeout_s
-        while not Stop.requested and (count == 0 or got < count):
+        while not STOP.requested and (count == 0 or got < count):
             if count and time.monotonic() > end:
                 break
             for _k, msg in inbox.wait(0.1):
@@ -125,7 +125,7 @@ def topic_hz(topic: str, window_s: float = 3.0, timeout_s: float = 10.0) -> dict
         node, inbox = _subscribe(topic, timeout_s)
         stamps: list[float] = []
         end = time.monotonic() + timeout_s
-        while not Stop.requested and time.monotonic() < end:
+        while not STOP.requested and time.monotonic() < end:
             for _ in inbox.wait(0.05):
                 stamps.append(time.monotonic())
             if stamps and stamps[-1] - stamps[0] >= window_s:
@@ -178,7 +178,7 @@ def call_service(node, srv_type, name: str, request, timeout_s: float):
     end = time.monotonic() + timeout_s
     while not fut.done():
         rclpy.spin_once(node, timeout_sec=0.05)
-        if time.monotonic() > end or Stop.requested:
+        if time.monotonic() > end or STOP.requested:
             raise ToolError(f"no answer from {name} within {timeout_s:.0f} s")
     return fut.result()
 

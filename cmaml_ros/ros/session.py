@@ -12,6 +12,7 @@ from __future__ import annotations
 import contextlib
 import signal
 import sys
+import threading
 import time
 from collections.abc import Iterator
 
@@ -21,21 +22,46 @@ from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 
 
-class Stop:
-    """Set by SIGINT / SIGTERM."""
+class StopRequested(KeyboardInterrupt):
+    """Raised where a wait ends because SIGINT / SIGTERM asked the process to stop. It is a
+    KeyboardInterrupt, so the ROS-free core's Ctrl-C handling (save a checkpoint, then stop)
+    applies unchanged, and it says where it came from."""
 
-    requested = False
-    signum = 0
+
+class StopFlag:
+    """Set by SIGINT / SIGTERM inside a `ros_session`: loops poll `STOP.requested`."""
+
+    def __init__(self) -> None:
+        self._event = threading.Event()
+        self.signum = 0
+
+    @property
+    def requested(self) -> bool:
+        return self._event.is_set()
+
+    def set(self, signum: int = 0) -> None:
+        self.signum = signum
+        self._event.set()
+
+    def clear(self) -> None:
+        self.signum = 0
+        self._event.clear()
+
+    def wait(self, timeout_s: float) -> bool:
+        """Sleep until a stop is requested or timeout_s passes; True if requested."""
+        return self._event.wait(timeout_s)
+
+
+STOP = StopFlag()
 
 
 def _on_signal(signum, _frame):
-    Stop.requested = True
-    Stop.signum = signum
+    STOP.set(signum)
 
 
 @contextlib.contextmanager
 def ros_session(args: list[str] | None = None) -> Iterator[None]:
-    Stop.requested = False
+    STOP.clear()
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     old = {s: signal.signal(s, _on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
@@ -53,7 +79,7 @@ READY_LINE = "[cmaml_ros] ready:"
 def node_main(make, argv: list[str] | None = None) -> int:
     """Run a node object (`make()` -> obj with run() and close()) inside a ROS session."""
     with ros_session(argv if argv is not None else sys.argv):
-        if Stop.requested:  # Ctrl-C arrived while starting
+        if STOP.requested:  # Ctrl-C arrived while starting
             return 0
         node = make()
         # The readiness line (on stderr, as ROS logs are): the node is built, its topics and

@@ -22,7 +22,7 @@ from rcl_interfaces.srv import SetParameters
 
 from cmaml_ros.meta.worker import TaskJob, TaskResult, run_task
 from cmaml_ros.ros.clients import ToolError, call_service
-from cmaml_ros.ros.session import Stop
+from cmaml_ros.ros.session import STOP, StopRequested
 from cmaml_ros.ros.vector_env import RosEnvTimeout, RosVectorEnv
 
 
@@ -36,7 +36,7 @@ def discover_sims(node, wait_s: float = 2.0) -> list[str]:
     found: set[str] = set()
     while True:
         found |= {ns for name, ns in node.get_node_names_and_namespaces() if name == "sim"}
-        if time.monotonic() >= end or Stop.requested:
+        if time.monotonic() >= end or STOP.requested:
             return sorted(found)
         time.sleep(0.1)
 
@@ -86,8 +86,8 @@ class RosTaskPool:
                 probe.destroy_node()
             if not namespaces:
                 self._say("warning", "no sim node on the graph yet; waiting for one")
-                if Stop.requested:
-                    raise KeyboardInterrupt
+                if STOP.requested:
+                    raise StopRequested
         self.env = RosVectorEnv(
             namespaces, self.suite, self.goal_lidar, self.timeout_s, node_name=self.node_name
         )

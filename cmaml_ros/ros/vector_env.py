@@ -24,7 +24,7 @@ from cmaml_ros.env import suite_config
 from cmaml_ros.env.point_goal import record_episode_ends
 from cmaml_ros.msgs_py import contract as C
 from cmaml_ros.msgs_py.convert import command_message, decode_step, stamp_ns
-from cmaml_ros.ros.session import Inbox, Stop
+from cmaml_ros.ros.session import STOP, Inbox, StopRequested
 
 STEP_TYPES = {C.STEP: JointState}  # the hot path: one message per frame (contract.STEP)
 MAX_PENDING_FRAMES = 64  # per sim: older incomplete frames are dropped (bounded memory)
@@ -125,13 +125,13 @@ class RosVectorEnv:
             if len(got) == len(envs):
                 return got
             now = time.monotonic()
-            if now >= deadline or Stop.requested:
+            if now >= deadline or STOP.requested:
                 i = next(j for j in envs if j not in got)
                 newest = max(self._pending[i], default=None)
                 have = set(self._pending[i][newest]) if newest is not None else set()
                 self.timeouts += 1
-                if Stop.requested:
-                    raise KeyboardInterrupt
+                if STOP.requested:
+                    raise StopRequested
                 raise RosEnvTimeout(
                     self.namespaces[i], sorted(set(STEP_TYPES) - have), self.timeout_s
                 )
@@ -147,8 +147,8 @@ class RosVectorEnv:
         for i, client in enumerate(self.reset_clients):
             end = time.monotonic() + self.timeout_s
             while not client.wait_for_service(timeout_sec=0.1):  # short waits: Ctrl-C stays prompt
-                if Stop.requested:
-                    raise KeyboardInterrupt
+                if STOP.requested:
+                    raise StopRequested
                 if time.monotonic() > end:
                     raise RosEnvTimeout(
                         self.namespaces[i], [C.RESET_SRV + " (service)"], self.timeout_s
