@@ -48,6 +48,7 @@ UPDATE_FIELDS = [
     "estops",
     "seconds",
     "acted_during_update",  # realtime sims: steps driven (not learned from) while updating
+    "terminated_episodes",  # episodes of this update's batch an e-stop ended (terminal steps)
 ]
 
 
@@ -319,6 +320,14 @@ class LearnerNode:
         self.out.mkdir(parents=True, exist_ok=True)
         csv_path = self.out / "updates.csv"
         new = not csv_path.exists()
+        if not new:
+            with csv_path.open() as f:
+                header = f.readline().strip().split(",")
+            if header != UPDATE_FIELDS:  # an older learner's log: never append misaligned rows
+                raise SystemExit(
+                    f"learner_node: {csv_path} has columns {header}, this learner writes "
+                    f"{UPDATE_FIELDS}; use a new `out`"
+                )
         self.publish_policy()
         print(
             f"{'update':>6} {'env steps':>10} {'return':>8} {'cost':>7} {'lambda':>7} {'e-stops':>7}",
@@ -329,6 +338,7 @@ class LearnerNode:
             if new:
                 w.writeheader()
             collector = None
+            terminated_before = self.env.terminated_episodes
             try:
                 while not STOP.requested and (p["updates"] == 0 or self.update < p["updates"]):
                     if collector is None:
@@ -349,6 +359,8 @@ class LearnerNode:
                         collector = None
                         continue
                     acted_before = self.acted_during_updates
+                    terminated = self.env.terminated_episodes - terminated_before
+                    terminated_before = self.env.terminated_episodes
                     stats = self._update(collector, batch)
                     self.update += 1
                     self.env_steps += batch.n
@@ -362,6 +374,7 @@ class LearnerNode:
                         "estops": self.estops,
                         "seconds": time.perf_counter() - t0,
                         "acted_during_update": self.acted_during_updates - acted_before,
+                        "terminated_episodes": terminated,
                     }
                     self.save()  # checkpoint first: a logged update is always in a checkpoint
                     w.writerow(row)

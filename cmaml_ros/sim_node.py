@@ -95,6 +95,15 @@ class SimNode:
             False,
             ParameterDescriptor(description="publish the goal lidar (False: latent goal)"),
         )
+        p(
+            "estop_action",
+            "auto",
+            ParameterDescriptor(
+                description="what an e-stop does: end-episode (the step is terminal, its cost "
+                "charged, the next episode starts; the early-terminated MDP), hold (the robot "
+                "stands still until cleared), auto (end-episode in lockstep, hold in realtime)"
+            ),
+        )
         self.node.add_on_set_parameters_callback(self._check_params)
         self._check_or_die()
         self.pubs = {
@@ -113,7 +122,8 @@ class SimNode:
         self.executor = rclpy.executors.SingleThreadedExecutor()
         self.executor.add_node(self.node)
         self.estop = False
-        self.counts = {"steps": 0, "late": 0, "bad_commands": 0, "estop_steps": 0}
+        # estop_steps: steps held still; estop_ends: episodes an e-stop ended
+        self.counts = {"steps": 0, "late": 0, "bad_commands": 0, "estop_steps": 0, "estop_ends": 0}
         self.frame = 0
         self.episode = 0
         self.env = None
@@ -127,7 +137,10 @@ class SimNode:
 
     def _check_or_die(self):
         res = self._check_params(
-            [self.node.get_parameter(n) for n in ("suite", "task", "mode", "rate_hz", "goal_lidar")]
+            [
+                self.node.get_parameter(n)
+                for n in ("suite", "task", "mode", "rate_hz", "goal_lidar", "estop_action")
+            ]
         )
         if not res.successful:
             raise SystemExit(f"sim_node: bad parameter: {res.reason}")
@@ -141,6 +154,11 @@ class SimNode:
             )
         if values["mode"] not in ("lockstep", "realtime"):
             return SetParametersResult(successful=False, reason="mode must be lockstep or realtime")
+        action = values.get("estop_action", self._param("estop_action"))
+        if action not in ("auto", "end-episode", "hold"):
+            return SetParametersResult(
+                successful=False, reason="estop_action must be auto, end-episode or hold"
+            )
         task = values["task"]
         if task != -1:
             try:
@@ -217,12 +235,26 @@ class SimNode:
         if len(self.published_at) > 256:
             self.published_at.pop(next(iter(self.published_at)))
 
+    def _estop_ends_episode(self) -> bool:
+        action = self._param("estop_action")
+        return action == "end-episode" or (action == "auto" and self._param("mode") == "lockstep")
+
     def step(self, action: np.ndarray):
-        if self.estop:  # hold the robot still: no actuation, no motion
+        ends = False
+        if self.estop:  # no actuation, no motion
             action = np.zeros(2)
             self.env.world.place(0, robot_velocity=(0.0, 0.0, 0.0))
-            self.counts["estop_steps"] += 1
+            if self._estop_ends_episode():
+                # The early-terminated MDP (Sun et al. 2021): this step is the episode's
+                # last, terminal, with its cost charged; the next episode starts un-stopped
+                # (the monitor clears its latch when it sees the new episode's first frame).
+                ends, self.estop = True, False
+                self.counts["estop_ends"] += 1
+                self.log.warning("e-stop: the episode ends here (terminal step)")
+            else:
+                self.counts["estop_steps"] += 1
         obs, reward, term, trunc, info = self.env.step(action)
+        term = term or ends
         self.counts["steps"] += 1
         self.ep_return += reward
         self.ep_cost += info["cost"]
@@ -255,6 +287,7 @@ class SimNode:
                         "cost": f"{self.ep_cost:.1f}",
                         "length": self.ep_len,
                         "terminated": term,
+                        "estop": ends,
                     },
                 )
             )

@@ -254,7 +254,7 @@ def test_monitor_raises_and_clears_the_estop_and_the_sim_obeys(ros):
     from cmaml_ros.ros.session import Inbox
 
     _, procs = ros
-    procs.start("cmaml_ros.sim_node", *SIM)
+    procs.start("cmaml_ros.sim_node", *SIM, "-p", "estop_action:=hold")  # realtime's behaviour
     procs.start(
         "cmaml_ros.safety_monitor",
         "--ros-args",
@@ -309,6 +309,36 @@ def test_monitor_raises_and_clears_the_estop_and_the_sim_obeys(ros):
         )
         env.close()
         node.destroy_node()
+
+
+def test_in_lockstep_an_estop_ends_the_episode_with_a_terminal_step_and_nothing_frozen(ros):
+    """The early-terminated MDP: the e-stopped step is terminal (its cost charged), the sim
+    starts the next episode at once, and no step is ever held still for a learner to see."""
+    from cmaml_ros.ros.clients import sim_stats
+
+    _, procs = ros
+    procs.start("cmaml_ros.sim_node", *SIM)  # estop_action auto: end-episode in lockstep
+    procs.start(
+        "cmaml_ros.safety_monitor", "--ros-args", "-p", "cost_limit:=0.0", "-p", "estop_policy:=error"
+    )  # fmt: skip
+    with session():
+        env = _env()
+        obs, _ = env.reset()
+        ends = []
+        for _ in range(3000):  # steer into hazards (the hazard lidar as the goal): d = 0 trips
+            seek = obs.copy()
+            seek[:, 12:28] = obs[:, 28:44]
+            obs, _, term, trunc, info = env.step(goal_seeking_actions(seek, env.cfg))
+            if term[0]:
+                ends.append((int(info["episode"]["length"][0]), bool(trunc[0])))
+            if len(ends) >= 2:
+                break
+        assert len(ends) >= 2, "cost above d = 0 ends episodes by e-stop"
+        assert all(n < 1000 and not tr for n, tr in ends), ends  # terminal, not time-outs
+        got: list[dict] = []  # sim/stats comes at 1 Hz: wait for one that counts both ends
+        assert wait_until(lambda: int(got.append(sim_stats()) or got[-1]["estop_ends"]) >= 2, 30)
+        env.close()
+    assert int(got[-1]["estop_steps"]) == 0, got[-1]  # no step was ever held still
 
 
 def _learner(procs, ns_param: str, out, *extra):

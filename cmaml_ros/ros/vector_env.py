@@ -93,6 +93,9 @@ class RosVectorEnv:
         self.episode_cost = np.zeros(self.num_envs)
         self.episode_length = np.zeros(self.num_envs, dtype=np.int64)
         self.timeouts = 0
+        # Episodes that ended terminated (not timed out): the point-goal world never ends one
+        # itself, so these are the sims' e-stops (the early-terminated MDP, sim_node).
+        self.terminated_episodes = 0
 
     # --- frames -------------------------------------------------------------------------------
     def _drain(self, timeout_s: float) -> None:
@@ -220,6 +223,7 @@ class RosVectorEnv:
         self.episode_cost += info["cost"]
         self.episode_length += 1
         done = term | trunc
+        self.terminated_episodes += int(term.sum())
         if done.any():
             record_episode_ends(info, done, obs, self)
             envs = [int(i) for i in np.flatnonzero(done)]
