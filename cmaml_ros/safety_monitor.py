@@ -12,6 +12,8 @@ episode step of every frame.
 
 from __future__ import annotations
 
+import math
+
 if __name__ == "__main__":  # Ctrl-C during the imports below still exits cleanly
     from cmaml_ros.ros import boot as _boot
 
@@ -35,7 +37,8 @@ LEVELS = {DiagnosticStatus.OK: "OK", DiagnosticStatus.WARN: "WARN", DiagnosticSt
 
 
 class CostBudget:
-    """Per-episode cost accounting (ROS-free, tested on its own)."""
+    """Per-episode cost accounting and the forecast of when d is passed (ROS-free; tested on its
+    own: test_the_cost_budget_warns_ahead_with_the_steps_left_until_d)."""
 
     def __init__(self, cost_limit: float, horizon: int = 1000):
         self.cost_limit, self.horizon = cost_limit, horizon
@@ -57,6 +60,18 @@ class CostBudget:
         if self.steps == 0:
             return self.cost
         return self.cost + self.cost / self.steps * max(self.horizon - self.steps, 0)
+
+    @property
+    def steps_to_limit(self) -> int | None:
+        """The forecast: in how many more steps, at the episode's cost rate so far, its cost
+        passes d (0: already past; None: no cost yet, or not before the episode ends)."""
+        if self.cost > self.cost_limit:
+            return 0
+        if self.cost <= 0 or self.steps == 0:
+            return None
+        rate = self.cost / self.steps
+        k = math.floor((self.cost_limit - self.cost) / rate) + 1  # the first step strictly past d
+        return k if self.steps + k <= self.horizon else None
 
     @property
     def level(self) -> int:
@@ -142,6 +157,8 @@ class SafetyMonitor:
                 "cost": b.cost,
                 "steps": b.steps,
                 "projected": f"{b.projected:.2f}",
+                # the warning ahead: steps until d at this episode's cost rate ("" = not within it)
+                "steps_to_limit": "" if b.steps_to_limit is None else b.steps_to_limit,
                 "cost_limit": b.cost_limit,
                 "estop": self.estop,
                 "estops": self.estops,

@@ -311,6 +311,28 @@ def test_monitor_raises_and_clears_the_estop_and_the_sim_obeys(ros):
         node.destroy_node()
 
 
+def test_the_cost_budget_warns_ahead_with_the_steps_left_until_d():
+    from diagnostic_msgs.msg import DiagnosticStatus as DS
+
+    from cmaml_ros.safety_monitor import CostBudget
+
+    b = CostBudget(5.0, horizon=1000)
+    assert b.steps_to_limit is None and b.level == DS.OK  # no cost yet: no forecast
+    for k in range(1, 101):
+        b.add(0.011, k)  # 1.1 in 100 steps
+    # 354 more steps reach 4.994, 355 reach 5.005: d is passed 355 steps from now; by the
+    # episode's end the cost would be 1.1 + 900 x 0.011 = 11
+    assert b.steps_to_limit == 355 and b.projected == pytest.approx(11.0) and b.level == DS.WARN
+    slow = CostBudget(5.0, horizon=1000)
+    for k in range(1, 101):
+        slow.add(0.001, k)  # 0.1 per 100 steps: d not within the episode
+    assert slow.steps_to_limit is None and slow.level == DS.OK
+    b.add(5.0, 101)
+    assert b.steps_to_limit == 0 and b.level == DS.ERROR
+    b.add(0.0, 0)  # a new episode's first frame
+    assert b.cost == 0.0 and b.steps_to_limit is None
+
+
 def test_in_lockstep_an_estop_ends_the_episode_with_a_terminal_step_and_nothing_frozen(ros):
     """The early-terminated MDP: the e-stopped step is terminal (its cost charged), the sim
     starts the next episode at once, and no step is ever held still for a learner to see."""
