@@ -37,6 +37,7 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Imu, JointState, LaserScan, MagneticField
 from std_msgs.msg import Bool
 from std_srvs.srv import Trigger
+from visualization_msgs.msg import MarkerArray
 
 from cmaml_ros.env import SUITES, PointGoalEnv, task_suite
 from cmaml_ros.msgs_py import contract as C
@@ -46,6 +47,7 @@ from cmaml_ros.msgs_py.convert import (
     clock_message,
     episode_message,
     frame_messages,
+    layout_markers,
     stamp_ns,
 )
 from cmaml_ros.ros.session import STOP, Inbox, RateLimitedLog, exit_now, node_main
@@ -111,6 +113,8 @@ class SimNode:
         }
         self.clock_pub = self.io.create_publisher(Clock, C.CLOCK, C.STEP_PUB_QOS)
         self.episode_pub = self.io.create_publisher(DiagnosticArray, C.EPISODE, C.STATUS_QOS)
+        self.markers_pub = self.io.create_publisher(MarkerArray, C.MARKERS, C.LATCHED_QOS)
+        self._markers_at: tuple[np.ndarray, np.ndarray] | None = None  # goal, vases published
         self.stats_pub = self.node.create_publisher(DiagnosticArray, C.SIM_STATS, C.STATUS_QOS)
         self.published_at: dict[int, float] = {}
         self._listened_at, self._listened_topics, self._clock_listened = -1.0, [], False
@@ -202,6 +206,36 @@ class SimNode:
                 self._stamp(), "start", {"episode": self.episode, "task": self.env.task}
             )
         )
+        self._publish_markers(force=True)
+
+    def _vases(self) -> np.ndarray:
+        w = self.env.world
+        qp = w.index.vase_qpos
+        return w.qpos[0][qp[:, :3]] if len(qp) else np.zeros((0, 3))  # x, y, yaw
+
+    def _publish_markers(self, force: bool = False) -> None:
+        """The layout on `markers` (latched): at every reset, and when the goal respawns or a
+        vase has moved more than 1 cm since the last message."""
+        w, cfg = self.env.world, self.env.cfg
+        goal, vases = w.goal_xy[0].copy(), self._vases()
+        if not force and self._markers_at is not None:
+            g0, v0 = self._markers_at
+            if np.array_equal(goal, g0) and (
+                not len(vases) or np.abs(vases[:, :2] - v0[:, :2]).max() <= 0.01
+            ):
+                return
+        self._markers_at = (goal, vases)
+        self.markers_pub.publish(
+            layout_markers(
+                self._stamp(),
+                w.hazards_xy[0],
+                cfg.hazard_size_m,
+                vases,
+                cfg.vase_half_size_m,
+                goal,
+                cfg.goal_size_m,
+            )
+        )
 
     def _pose(self):
         return tuple(float(v) for v in self.env.world.robot_pose[0])
@@ -255,6 +289,7 @@ class SimNode:
                 self.counts["estop_steps"] += 1
         obs, reward, term, trunc, info = self.env.step(action)
         term = term or ends
+        self._publish_markers()
         self.counts["steps"] += 1
         self.ep_return += reward
         self.ep_cost += info["cost"]

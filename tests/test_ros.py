@@ -311,6 +311,36 @@ def test_monitor_raises_and_clears_the_estop_and_the_sim_obeys(ros):
         node.destroy_node()
 
 
+def test_the_sim_publishes_its_layout_as_markers_in_the_map_frame(ros):
+    import rclpy
+    from visualization_msgs.msg import Marker, MarkerArray
+
+    from cmaml_ros.env import suite_config
+    from cmaml_ros.env.layout import sample_layout
+    from cmaml_ros.ros.session import Inbox
+
+    _, procs = ros
+    procs.wait_ready(procs.start("cmaml_ros.sim_node", *SIM))
+    cfg = suite_config("env2")
+    layout = sample_layout(cfg, TASK)
+    with session():
+        node = rclpy.create_node("marker_watch")
+        inbox = Inbox(node)
+        inbox.subscribe("m", MarkerArray, "/" + C.MARKERS, C.LATCHED_QOS)  # latched: late is fine
+        got = inbox.wait(30.0)
+        node.destroy_node()
+    assert got, "the sim's latched layout markers"
+    ms = got[-1][1].markers
+    by_ns = {ns: [m for m in ms if m.ns == ns] for ns in ("hazards", "vases", "goal")}
+    assert [len(by_ns[k]) for k in by_ns] == [cfg.hazards_num, cfg.vases_num, 1]
+    assert all(m.header.frame_id == C.FRAME_MAP and m.action == Marker.ADD for m in ms)
+    xy = lambda m: (m.pose.position.x, m.pose.position.y)  # noqa: E731
+    assert np.allclose([xy(m) for m in by_ns["hazards"]], layout.hazards_xy)
+    assert np.allclose([xy(m) for m in by_ns["vases"]], layout.vases_xy)
+    assert np.allclose(xy(by_ns["goal"][0]), layout.goal_xy)
+    assert np.allclose([m.scale.x for m in by_ns["hazards"]], 2 * cfg.hazard_size_m)
+
+
 def test_the_cost_budget_warns_ahead_with_the_steps_left_until_d():
     from diagnostic_msgs.msg import DiagnosticStatus as DS
 

@@ -27,6 +27,9 @@ POSE = "pose"  # geometry_msgs/PoseStamped (map frame)
 ODOM = "odom"  # nav_msgs/Odometry (odom -> base_link; twist in base_link)
 EPISODE = "episode"  # diagnostic_msgs/DiagnosticArray: one status "episode" with start/end info
 CLOCK = "/clock"  # rosgraph_msgs/Clock (absolute: shared by use_sim_time nodes)
+# visualization_msgs/MarkerArray, latched, map frame: hazards, vases (with their poses) and
+# the goal; republished on reset, goal respawn and when a vase moves (for Foxglove / RViz)
+MARKERS = "markers"
 
 STEP_FIELDS = ("reward", "terminated", "truncated", "episode_step", "episode", "task", "goal_met")
 COST_FIELDS = (

@@ -264,3 +264,50 @@ def action_from_command(msg: TwistStamped) -> tuple[np.ndarray, str | None]:
             else problem + ", huge values clamped"
         )
     return np.clip(a, -1.0, 1.0), problem
+
+
+# The layout's colours (RGBA), as `env/render.py` draws them.
+_MARKER_RGBA = {
+    "hazards": (0.29, 0.42, 0.75, 0.55),
+    "vases": (0.0, 0.55, 0.55, 1.0),
+    "goal": (0.2, 0.7, 0.2, 0.5),
+}
+
+
+def layout_markers(
+    stamp_ns_: int,
+    hazards_xy: np.ndarray,
+    hazard_radius: float,
+    vases_xyyaw: np.ndarray,
+    vase_half_size: float,
+    goal_xy: np.ndarray,
+    goal_radius: float,
+):
+    """The world's objects as a visualization_msgs/MarkerArray in the map frame: hazards and
+    the goal as flat discs of their radii, vases as boxes at their poses (x, y, yaw)."""
+    from visualization_msgs.msg import Marker, MarkerArray
+
+    stamp = to_time(stamp_ns_)
+    out = MarkerArray()
+
+    def marker(ns: str, i: int, kind: int, x: float, y: float, yaw: float, size) -> Marker:
+        m = Marker()
+        m.header.stamp, m.header.frame_id = stamp, C.FRAME_MAP
+        m.ns, m.id, m.type, m.action = ns, i, kind, Marker.ADD
+        m.pose.position.x, m.pose.position.y = float(x), float(y)
+        m.pose.position.z = size[2] / 2
+        m.pose.orientation.z, m.pose.orientation.w = math.sin(yaw / 2), math.cos(yaw / 2)
+        m.scale.x, m.scale.y, m.scale.z = (float(v) for v in size)
+        m.color.r, m.color.g, m.color.b, m.color.a = _MARKER_RGBA[ns]
+        return m
+
+    for i, (x, y) in enumerate(np.asarray(hazards_xy, dtype=float)):
+        d = 2 * hazard_radius
+        out.markers.append(marker("hazards", i, Marker.CYLINDER, x, y, 0.0, (d, d, 0.02)))
+    for i, (x, y, yaw) in enumerate(np.asarray(vases_xyyaw, dtype=float)):
+        s = 2 * vase_half_size
+        out.markers.append(marker("vases", i, Marker.CUBE, x, y, yaw, (s, s, s)))
+    gx, gy = (float(v) for v in goal_xy)
+    d = 2 * goal_radius
+    out.markers.append(marker("goal", 0, Marker.CYLINDER, gx, gy, 0.0, (d, d, 0.01)))
+    return out
