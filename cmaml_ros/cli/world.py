@@ -38,10 +38,28 @@ def cmd_render(args) -> int:
     from cmaml_ros.env.render import render_suite, render_task
     from cmaml_ros.env.tasks import task_suite
 
+    if args.bag is not None:
+        from cmaml_ros.bags.info import BagError
+        from cmaml_ros.bags.render import render_episode
+
+        if args.episode is None:
+            raise CliError("give --episode N with --bag")
+        try:
+            out = render_episode(
+                args.bag,
+                args.episode,
+                args.out or "episode.gif",
+                namespace=args.namespace,
+                suite=args.suite,
+            )
+        except BagError as e:
+            raise CliError(str(e)) from None
+        print(f"wrote {out}")
+        return 0
     cfg = suite_config(args.suite)
     ts = task_suite(cfg)
     if args.all:
-        out = render_suite(cfg, ts.seeds, args.out)
+        out = render_suite(cfg, ts.seeds, args.out or "task.png")
         print(f"wrote {out} ({ts.count} tasks of {cfg.name})")
     else:
         if args.task is None:
@@ -54,7 +72,7 @@ def cmd_render(args) -> int:
                 f"{2 * cfg.arc_half_angle_deg:.0f}-degree arc); drawing its layout anyway",
                 file=sys.stderr,
             )
-        out = render_task(cfg, args.task, args.out)
+        out = render_task(cfg, args.task, args.out or "task.png")
         print(f"wrote {out}")
     return 0
 
@@ -124,7 +142,10 @@ def register(sub) -> None:
     suite_arg(p)
     p.add_argument("--task", type=int, help="task id (a layout seed of the suite)")
     p.add_argument("--all", action="store_true", help="a grid of every task in the suite")
-    p.add_argument("--out", default="task.png", help="output PNG path")
+    p.add_argument("--bag", help="animate a recorded episode of this bag (with --episode)")
+    p.add_argument("--episode", type=int, help="--bag: the sim's episode number")
+    p.add_argument("--namespace", default="", help="--bag: the sim's namespace")
+    p.add_argument("--out", help="output path (task.png; with --bag: episode.gif / .mp4)")
     p.set_defaults(func=cmd_render)
 
     p = sub.add_parser(
