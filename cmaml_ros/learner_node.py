@@ -24,19 +24,26 @@ import copy
 import csv
 import threading
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 import rclpy
 import torch
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.duration import Duration
 from std_msgs.msg import UInt8MultiArray
 
 from cmaml_ros.msgs_py import contract as C
 from cmaml_ros.msgs_py.policy_msg import PolicyMessageError, encode, load_into
-from cmaml_ros.ros.session import STOP, Inbox, StopRequested, exit_now, node_main
+from cmaml_ros.ros.session import (
+    STOP,
+    Inbox,
+    StopRequested,
+    declare_and_read,
+    exit_now,
+    node_main,
+)
 from cmaml_ros.ros.vector_env import RosEnvTimeout, RosVectorEnv
 
 UPDATE_FIELDS = [
@@ -52,83 +59,60 @@ UPDATE_FIELDS = [
 ]
 
 
+def _param(default, description: str):
+    return field(default=default, metadata={"description": description})
+
+
+@dataclass
+class LearnerParams:
+    """The learner's ROS parameters: declared from these fields (default, type, description)
+    and read back into one typed object (`ros.session.declare_and_read`)."""
+
+    mode: str = _param("finetune", "meta-train | finetune | deploy")
+    namespaces: list = field(
+        default_factory=lambda: [""], metadata={"description": "sim namespaces ('' = root)"}
+    )
+    suite: str = _param("env2", "the sims' task suite")
+    goal_lidar: bool = _param(False, "must match the sims")
+    init: str = _param("random", "run dir / init checkpoint / random")
+    algo: str = _param("trpo-lag", "trpo-lag | cpo (finetune)")
+    cost_limit: float = _param(5.0, "d")
+    steps_per_update: int = _param(2000, "env steps per sim per update")
+    updates: int = _param(5, "number of updates; 0 = until Ctrl-C")
+    out: str = _param("runs/learner", "checkpoints and logs")
+    timeout_s: float = _param(5.0, "how long to wait for a sim frame")
+    seed: int = _param(0, "sampling seed")
+    meta_algo: str = _param(
+        "cmaml-trpo-lag",
+        "meta-train: cmaml-trpo-lag | cmaml-cpo | cmaml-trpo-lag-noeta | maml-trpo",
+    )
+    profile: str = _param("smoke", "meta-train: profile name or YAML")
+    finetune_profile: str = _param(
+        "",
+        "finetune: adapt by this profile's fine-tuning rule (its multiplier and gains, cost "
+        "margin, prefit critics), e.g. safe-quick; '' = plain TRPO-Lag settings",
+    )
+    meta_iterations: int = _param(0, "meta-train: iterations (0 = the profile's)")
+    act_during_update: str = _param(
+        "auto",
+        "keep driving the sims while an update runs: auto (when a sim is realtime) | true | false",
+    )
+
+
 class LearnerNode:
     def __init__(self):
         self.node = rclpy.create_node("learner")
-        p = self.node.declare_parameter
-        p("mode", "finetune", ParameterDescriptor(description="meta-train | finetune | deploy"))
-        p("namespaces", [""], ParameterDescriptor(description="sim namespaces ('' = root)"))
-        p("suite", "env2", ParameterDescriptor(description="the sims' task suite"))
-        p("goal_lidar", False, ParameterDescriptor(description="must match the sims"))
-        p("init", "random", ParameterDescriptor(description="run dir / init checkpoint / random"))
-        p("algo", "trpo-lag", ParameterDescriptor(description="trpo-lag | cpo (finetune)"))
-        p("cost_limit", 5.0, ParameterDescriptor(description="d"))
-        p("steps_per_update", 2000, ParameterDescriptor(description="env steps per sim per update"))
-        p("updates", 5, ParameterDescriptor(description="number of updates; 0 = until Ctrl-C"))
-        p("out", "runs/learner", ParameterDescriptor(description="checkpoints and logs"))
-        p("timeout_s", 5.0, ParameterDescriptor(description="how long to wait for a sim frame"))
-        p("seed", 0, ParameterDescriptor(description="sampling seed"))
-        p(
-            "meta_algo",
-            "cmaml-trpo-lag",
-            ParameterDescriptor(
-                description="meta-train: cmaml-trpo-lag | cmaml-cpo | cmaml-trpo-lag-noeta | maml-trpo"
-            ),
-        )
-        p("profile", "smoke", ParameterDescriptor(description="meta-train: profile name or YAML"))
-        p(
-            "finetune_profile",
-            "",
-            ParameterDescriptor(
-                description="finetune: adapt by this profile's fine-tuning rule (its multiplier "
-                "and gains, cost margin, prefit critics), e.g. safe-quick; '' = plain TRPO-Lag "
-                "settings"
-            ),
-        )
-        p(
-            "meta_iterations",
-            0,
-            ParameterDescriptor(description="meta-train: iterations (0 = the profile's)"),
-        )
-        p(
-            "act_during_update",
-            "auto",
-            ParameterDescriptor(
-                description="keep driving the sims while an update runs: auto (when a sim is "
-                "realtime) | true | false"
-            ),
-        )
+        self.params = declare_and_read(self.node, LearnerParams)
+        self.mode, self.out = self.params.mode, Path(self.params.out)
         self.log = self.node.get_logger()
-        g = lambda n: self.node.get_parameter(n).value  # noqa: E731
-        self.mode, self.out = g("mode"), Path(g("out"))
         if self.mode not in ("meta-train", "finetune", "deploy"):
             raise SystemExit(
                 f"learner_node: mode must be meta-train, finetune or deploy, got {self.mode!r}"
             )
-        self.params = {
-            n: g(n)
-            for n in (
-                "namespaces",
-                "suite",
-                "goal_lidar",
-                "init",
-                "algo",
-                "cost_limit",
-                "steps_per_update",
-                "updates",
-                "timeout_s",
-                "seed",
-                "act_during_update",
-                "meta_algo",
-                "profile",
-                "meta_iterations",
-                "finetune_profile",
-            )
-        }
-        if self.params["act_during_update"] not in ("auto", "true", "false"):
+        if self.params.act_during_update not in ("auto", "true", "false"):
             raise SystemExit(
                 "learner_node: act_during_update must be auto, true or false, got "
-                f"{self.params['act_during_update']!r}"
+                f"{self.params.act_during_update!r}"
             )
         self.policy_pub = self.node.create_publisher(UInt8MultiArray, C.POLICY, C.LATCHED_QOS)
         self.metrics_pub = self.node.create_publisher(DiagnosticArray, C.METRICS, C.STATUS_QOS)
@@ -141,10 +125,10 @@ class LearnerNode:
             self._prepare_meta_train()
             return
         self.env = RosVectorEnv(
-            list(self.params["namespaces"]),
-            self.params["suite"],
-            self.params["goal_lidar"],
-            self.params["timeout_s"],
+            list(self.params.namespaces),
+            self.params.suite,
+            self.params.goal_lidar,
+            self.params.timeout_s,
             node_name="learner_env",
         )
         self._build_agent()
@@ -159,7 +143,7 @@ class LearnerNode:
         torch.set_num_threads(1)
         p = self.params
         self.prefit = False  # fit both critics on the first batch before the first step
-        if p["finetune_profile"]:
+        if p.finetune_profile:
             # The fine-tuning protocol's rule (meta/finetune.py), on these sims' batch size.
             from dataclasses import replace
 
@@ -167,24 +151,24 @@ class LearnerNode:
             from cmaml_ros.meta.profiles import load_profile
 
             try:
-                prof = load_profile(p["finetune_profile"])
-                base = finetune_rl_config(prof, p["algo"], float(p["cost_limit"]))
+                prof = load_profile(p.finetune_profile)
+                base = finetune_rl_config(prof, p.algo, float(p.cost_limit))
             except (ValueError, FileNotFoundError) as e:
                 raise SystemExit(f"learner_node: finetune_profile: {e}") from None
             self.cfg = replace(
                 base,
                 num_envs=self.env.num_envs,
-                steps_per_epoch=int(p["steps_per_update"]) * self.env.num_envs,
-                seed=int(p["seed"]),
+                steps_per_epoch=int(p.steps_per_update) * self.env.num_envs,
+                seed=int(p.seed),
             )
             self.prefit = prof.prefit_critics
         else:
             self.cfg = RLConfig(
-                algo=p["algo"],
-                cost_limit=float(p["cost_limit"]),
+                algo=p.algo,
+                cost_limit=float(p.cost_limit),
                 num_envs=self.env.num_envs,
-                steps_per_epoch=int(p["steps_per_update"]) * self.env.num_envs,
-                seed=int(p["seed"]),
+                steps_per_epoch=int(p.steps_per_update) * self.env.num_envs,
+                seed=int(p.seed),
             )
         self.cfg.validate()
         self.update, self.env_steps = 0, 0
@@ -196,7 +180,7 @@ class LearnerNode:
             self.update, self.env_steps = int(state["update"]), int(state["env_steps"])
             self.log.info(f"resumed from {ck} at update {self.update}")
         else:
-            name, init = load_init(p["init"])
+            name, init = load_init(p.init)
             if init is None:
                 self.agent = Agent(self.env.cfg.obs_dim, 2, self.cfg)
             else:
@@ -205,7 +189,7 @@ class LearnerNode:
             self.log.info(f"initialised from {name}")
         from cmaml_ros.rl.algos import make_optimizer
 
-        self.optimizer = make_optimizer(p["algo"], self.agent.cfg)
+        self.optimizer = make_optimizer(p.algo, self.agent.cfg)
 
     def save(self):
         from cmaml_ros.rl import checkpoint
@@ -246,33 +230,31 @@ class LearnerNode:
         from cmaml_ros.ros.task_pool import RosTaskPool
 
         p = self.params
-        if p["meta_algo"] not in VARIANTS:
+        if p.meta_algo not in VARIANTS:
             raise SystemExit(
                 f"learner_node: meta_algo must be one of {', '.join(VARIANTS)}, got {p['meta_algo']!r}"
             )
         self.pool = RosTaskPool(
-            list(p["namespaces"]),
-            p["suite"],
-            bool(p["goal_lidar"]),
-            float(p["timeout_s"]),
+            list(p.namespaces),
+            p.suite,
+            bool(p.goal_lidar),
+            float(p.timeout_s),
             node_name="learner_meta_env",
             log=self.log,
         )
         # The profile, with one env slot per sim and the rollout length of steps_per_update.
-        overrides = {"suite": p["suite"], "goal_lidar": bool(p["goal_lidar"]), "workers": 1}
+        overrides = {"suite": p.suite, "goal_lidar": bool(p.goal_lidar), "workers": 1}
         overrides["num_envs"] = len(self.pool.namespaces)
-        overrides["steps_per_env"] = int(p["steps_per_update"])
-        if int(p["meta_iterations"]) > 0:
-            overrides["meta_iterations"] = int(p["meta_iterations"])
+        overrides["steps_per_env"] = int(p.steps_per_update)
+        if int(p.meta_iterations) > 0:
+            overrides["meta_iterations"] = int(p.meta_iterations)
         try:
-            profile = load_profile(p["profile"], **overrides)
+            profile = load_profile(p.profile, **overrides)
         except (OSError, ValueError, KeyError) as e:
             self.pool.close()
             raise SystemExit(f"learner_node: profile {p['profile']!r}: {e}") from None
         self.out.mkdir(parents=True, exist_ok=True)
-        self.trainer = MetaTrainer(
-            p["meta_algo"], profile, self.out, float(p["cost_limit"]), workers=1
-        )
+        self.trainer = MetaTrainer(p.meta_algo, profile, self.out, float(p.cost_limit), workers=1)
         if (self.out / "checkpoint.json").exists():
             self.trainer.load(checkpoint.load(self.out / "checkpoint"))
             self.log.info(f"resumed meta-training at iteration {self.trainer.iteration}")
@@ -340,17 +322,17 @@ class LearnerNode:
             collector = None
             terminated_before = self.env.terminated_episodes
             try:
-                while not STOP.requested and (p["updates"] == 0 or self.update < p["updates"]):
+                while not STOP.requested and (p.updates == 0 or self.update < p.updates):
                     if collector is None:
                         try:  # the collector's first reset starts new episodes on every sim
-                            collector = Collector(self.env, seed=int(p["seed"]) + self.update)
+                            collector = Collector(self.env, seed=int(p.seed) + self.update)
                         except RosEnvTimeout as e:
                             self.log.error(f"{e}; retrying")
                             continue
                     t0 = time.perf_counter()
                     try:
                         batch = collector.collect(
-                            self.agent.policy, self.agent.critics, int(p["steps_per_update"])
+                            self.agent.policy, self.agent.critics, int(p.steps_per_update)
                         )
                     except RosEnvTimeout as e:
                         self.log.error(
@@ -424,7 +406,7 @@ class LearnerNode:
             from cmaml_ros.meta.worker import prefit_critics
 
             prefit_critics(self.optimizer, self.agent, batch, self.agent.cfg)
-        mode = self.params["act_during_update"]
+        mode = self.params.act_during_update
         if mode == "false" or (mode == "auto" and not self._realtime_sims()):
             return self.optimizer.update(self.agent, batch)
         behaviour = copy.deepcopy(self.agent.policy)

@@ -76,6 +76,23 @@ def ros_session(args: list[str] | None = None) -> Iterator[None]:
 READY_LINE = "[cmaml_ros] ready:"
 
 
+def declare_and_read(node: Node, cls):
+    """Declare a node's parameters from a dataclass's fields (name, default, description in
+    the field's metadata) and return an instance holding their values: one typed object
+    instead of declaring and reading each name by hand. The parameter's type is its default's
+    (rclpy's own rule), so a wrong-typed override is refused by rclpy with the name in it."""
+    import dataclasses
+
+    from rcl_interfaces.msg import ParameterDescriptor
+
+    values = {}
+    for f in dataclasses.fields(cls):
+        default = f.default_factory() if f.default is dataclasses.MISSING else f.default
+        desc = ParameterDescriptor(description=f.metadata.get("description", ""))
+        values[f.name] = node.declare_parameter(f.name, default, desc).value
+    return cls(**values)
+
+
 def node_main(make, argv: list[str] | None = None) -> int:
     """Run a node object (`make()` -> obj with run() and close()) inside a ROS session."""
     with ros_session(argv if argv is not None else sys.argv):
