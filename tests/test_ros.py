@@ -4,11 +4,13 @@ ends every process it starts, and every wait has a timeout."""
 from __future__ import annotations
 
 import itertools
+import json
 import math
 import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -694,6 +696,7 @@ def test_recorder_writes_a_bag_that_rosbags_and_mcap_read(ros, tmp_path):
 
     _, procs = ros
     procs.start("cmaml_ros.sim_node", *SIM)
+    mon = procs.start("cmaml_ros.safety_monitor")  # its status is in the Foxglove layout
     rec = procs.start(
         "cmaml_ros.bags.recorder",
         "--ros-args",
@@ -702,6 +705,7 @@ def test_recorder_writes_a_bag_that_rosbags_and_mcap_read(ros, tmp_path):
         "-p",
         "discover_s:=0.3",
     )
+    procs.wait_ready(mon)
     procs.wait_ready(rec)
     with session():
         env = _env()
@@ -720,3 +724,22 @@ def test_recorder_writes_a_bag_that_rosbags_and_mcap_read(ros, tmp_path):
     with mcap_file.open("rb") as f:
         summary = make_reader(f).get_summary()
     assert summary is not None and summary.statistics.message_count == info["messages"]
+    # The shipped Foxglove layout opens this bag: every topic it names is there, of its type.
+    layout = json.loads((Path(__file__).parents[1] / "config/foxglove/cmaml_ros.json").read_text())
+    named = set()
+    for cfg in layout["configById"].values():
+        named |= set(cfg.get("topics", {}))
+        named |= {p["value"].split(".")[0] for p in cfg.get("paths", [])}
+        if "topicPath" in cfg:
+            named.add(cfg["topicPath"].split(".")[0])
+    want = {
+        "/markers": "visualization_msgs/msg/MarkerArray",
+        "/pose": "geometry_msgs/msg/PoseStamped",
+        "/odom": "nav_msgs/msg/Odometry",
+        "/cost": "sensor_msgs/msg/JointState",
+        "/reward": "sensor_msgs/msg/JointState",
+        "/safety/status": "diagnostic_msgs/msg/DiagnosticArray",
+        "/episode": "diagnostic_msgs/msg/DiagnosticArray",
+    }
+    assert named == set(want), named
+    assert {t: info["topics"][t]["type"] for t in want if t in info["topics"]} == want
