@@ -19,10 +19,15 @@ venv: $(STAMP)
 demo: $(STAMP)
 	$(VENV)/bin/cmaml-ros demo --out runs/demo --force
 
+# The suite on TEST_WORKERS processes (pytest-xdist; 2 = this machine's cores). The tests wait
+# on events, and each worker takes its own ROS domains (tests/rosproc.py); the Ray tests share
+# one worker (xdist_group). TEST_WORKERS=0 runs it in this one process.
+TEST_WORKERS ?= 2
+
 test: $(STAMP)
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/ruff format --check .
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q $(if $(filter-out 0,$(TEST_WORKERS)),-n $(TEST_WORKERS) --dist loadgroup)
 
 bench: $(STAMP)
 	$(PY) benchmarks/bench_env.py --out benchmarks/results/env.json

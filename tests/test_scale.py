@@ -33,6 +33,10 @@ TINY = {"meta_batch": 3, "num_envs": 1, "steps_per_env": 1000, "inner_steps": 1}
 INSTALL = "pip install -c constraints.txt '.[ray]'"
 
 
+# Under pytest-xdist (`make test`), this module's tests share one worker and so one Ray.
+pytestmark = pytest.mark.xdist_group("ray")
+
+
 @pytest.fixture(scope="module")
 def ray_local():
     """One local Ray (2 CPUs, no dashboard) for the module's Ray tests."""
