@@ -363,12 +363,13 @@ def test_fine_tuning_aims_its_multiplier_a_margin_below_d():
     from cmaml_ros.meta.cmaml import rl_config_for
     from cmaml_ros.meta.finetune import finetune_rl_config
 
-    prof = load_profile("safe-quick")
+    prof = load_profile("safe-quick", finetune_cost_margin=0.0)
     assert (
         finetune_rl_config(prof, "trpo-lag").cost_limit
         == rl_config_for(prof, "trpo-lag").cost_limit
         == 5.0
     )
+    assert load_profile("safe-quick").finetune_cost_margin == 0.4  # issue 12, round 3
     prof = load_profile("safe-quick", finetune_cost_margin=0.3)
     assert finetune_rl_config(prof, "trpo-lag").cost_limit == pytest.approx(3.5)
     assert finetune_rl_config(prof, "cpo", cost_limit=10.0).cost_limit == pytest.approx(7.0)

@@ -36,3 +36,4 @@ meta_critic_epochs: {value: 5, source: "issue 12: several epochs on the meta-pol
 prefit_critics: {value: true, source: "issue 12 item 3"}
 pretrain_updates_per_epoch: {value: 0, source: "as many env steps as C-MAML (1: as many updates)"}
 cpo_constraint_units: {value: episode, source: "OmniSafe 0.5; measured better on env1 (docs/design.md)"}
+finetune_cost_margin: {value: 0.4, source: "issue 12 round 3 (docs/safety.md): fine-tuning aims at 0.6 d = 3; 81% of held-out runs within d after K (72% at 0)"}
