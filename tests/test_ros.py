@@ -313,6 +313,31 @@ def test_monitor_raises_and_clears_the_estop_and_the_sim_obeys(ros):
         node.destroy_node()
 
 
+def test_a_reset_frame_that_never_arrives_is_asked_for_again(ros):
+    """A reliable sample reaches only the readers matched when it is written: a reset frame
+    published before our reader matched is gone. Here the first one is dropped on purpose;
+    the env asks the sim again and starts from the second reset's first frame."""
+    from cmaml_ros.ros import vector_env
+
+    class FirstResetFrameLost(vector_env.RosVectorEnv):
+        def _drain(self, timeout_s):
+            super()._drain(timeout_s)
+            if not self.reset_retries:
+                for frames in self._pending:
+                    frames.clear()
+
+    _, procs = ros
+    procs.wait_ready(procs.start("cmaml_ros.sim_node", *SIM))
+    with session():
+        env = FirstResetFrameLost([""], suite="env2", timeout_s=60.0, node_name="lossy_env")
+        obs, info = env.reset()
+        assert env.reset_retries == 1 and info["task"][0] == TASK
+        assert obs.shape == (1, 60) and np.isfinite(obs).all()
+        _, _, term, trunc, _ = env.step(np.zeros((1, 2)))  # and the episode goes on from it
+        assert not (term[0] or trunc[0]) and env.episode_length[0] == 1
+        env.close()
+
+
 def test_the_sim_publishes_its_layout_as_markers_in_the_map_frame(ros):
     import rclpy
     from visualization_msgs.msg import Marker, MarkerArray

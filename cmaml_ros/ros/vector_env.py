@@ -30,6 +30,9 @@ STEP_TYPES = {C.STEP: JointState}  # the hot path: one message per frame (contra
 MAX_PENDING_FRAMES = 64  # per sim: older incomplete frames are dropped (bounded memory)
 
 
+RESET_RETRY_S = 2.0  # a reset frame not here by then is asked for again (the window doubles)
+
+
 class RosEnvTimeout(TimeoutError):
     def __init__(self, namespace: str, missing: list[str], waited_s: float):
         self.namespace, self.missing = namespace, missing
@@ -93,6 +96,7 @@ class RosVectorEnv:
         self.episode_cost = np.zeros(self.num_envs)
         self.episode_length = np.zeros(self.num_envs, dtype=np.int64)
         self.timeouts = 0
+        self.reset_retries = 0  # resets asked again because their first frame never came
         # Episodes that ended terminated (not timed out): the point-goal world never ends one
         # itself, so these are the sims' e-stops (the early-terminated MDP, sim_node).
         self.terminated_episodes = 0
@@ -113,8 +117,11 @@ class RosVectorEnv:
                 return stamp, frames[stamp]
         return None
 
-    def _next_frames(self, envs: list[int], after: np.ndarray) -> dict[int, tuple[int, dict]]:
-        """Wait until every env in `envs` has a complete frame newer than after[i]."""
+    def _next_frames(
+        self, envs: list[int], after: np.ndarray, until: float | None = None
+    ) -> dict[int, tuple[int, dict]]:
+        """Wait until every env in `envs` has a complete frame newer than after[i]; with
+        `until` (a monotonic time), return what has come by then instead of timing out."""
         deadline = time.monotonic() + self.timeout_s
         got: dict[int, tuple[int, dict]] = {}
         while True:
@@ -128,6 +135,8 @@ class RosVectorEnv:
             if len(got) == len(envs):
                 return got
             now = time.monotonic()
+            if until is not None and now >= until and not STOP.requested:
+                return got
             if now >= deadline or STOP.requested:
                 i = next(j for j in envs if j not in got)
                 newest = max(self._pending[i], default=None)
@@ -138,7 +147,7 @@ class RosVectorEnv:
                 raise RosEnvTimeout(
                     self.namespaces[i], sorted(set(STEP_TYPES) - have), self.timeout_s
                 )
-            self._drain(min(0.05, deadline - now))
+            self._drain(max(0.0, min(0.05, deadline - now, (until or deadline) - now)))
 
     @staticmethod
     def _decode(msgs: dict) -> tuple[np.ndarray, dict, dict]:
@@ -156,6 +165,18 @@ class RosVectorEnv:
                     raise RosEnvTimeout(
                         self.namespaces[i], [C.RESET_SRV + " (service)"], self.timeout_s
                     )
+        # Our command writer must have matched each sim's reader before a first command, or
+        # that command is lost (a writer delivers to the readers it has matched).
+        end = time.monotonic() + self.timeout_s
+        for i, pub in enumerate(self.cmd_pubs):
+            while pub.get_subscription_count() < 1:
+                if STOP.requested:
+                    raise StopRequested
+                if time.monotonic() > end:
+                    raise RosEnvTimeout(
+                        self.namespaces[i], [C.CMD_VEL + " (no sim reader)"], self.timeout_s
+                    )
+                self._drain(0.05)
         # Everything already here predates the reset. A restarted sim counts its frames from 0
         # again, so the reset frame is recognised by episode_step == 0, not by a newer stamp.
         self._drain(0.0)
@@ -173,30 +194,52 @@ class RosVectorEnv:
         self.episode_length[:] = 0
         return obs, {"task": self.tasks.copy()}
 
-    def _wait_reset_frames(self, futures, before):
+    def _wait_responses(self, futures: dict[int, object], deadline: float) -> None:
         import rclpy
 
-        deadline = time.monotonic() + self.timeout_s
-        while not all(f.done() for f in futures):
+        while not all(f.done() for f in futures.values()):
             rclpy.spin_once(self.ctl, timeout_sec=0.05)
             self._drain(0.0)
+            if STOP.requested:
+                raise StopRequested
             if time.monotonic() > deadline:
-                i = next(j for j, f in enumerate(futures) if not f.done())
+                i = next(j for j, f in futures.items() if not f.done())
                 raise RosEnvTimeout(
                     self.namespaces[i], [C.RESET_SRV + " (no response)"], self.timeout_s
                 )
+
+    def _wait_reset_frames(self, futures, before):
+        deadline = time.monotonic() + self.timeout_s
+        self._wait_responses(dict(enumerate(futures)), deadline)
         # The first frame of the new episode: episode_step 0 and newer than anything before.
+        # A reliable sample reaches only the readers matched when it is written, so a reset
+        # frame published before this reader had matched the sim's step writer is lost for
+        # good (the service answers through its own, already matched, endpoints): a sim whose
+        # reset frame has not come within RESET_RETRY_S (doubling) is asked again.
         out = {}
         pending = list(range(self.num_envs))
         after = before.copy()
+        window = RESET_RETRY_S
+        retry_at = time.monotonic() + window
         while pending:
-            frames = self._next_frames(pending, after)
+            frames = self._next_frames(pending, after, until=min(retry_at, deadline))
             for i, (stamp, msgs) in frames.items():
                 _, step, _ = decode_step(msgs[C.STEP])
                 if step["episode_step"] == 0:
                     out[i] = (stamp, msgs)
                 after[i] = stamp
             pending = [i for i in pending if i not in out]
+            now = time.monotonic()
+            if pending and now >= retry_at:
+                if now >= deadline:
+                    raise RosEnvTimeout(
+                        self.namespaces[pending[0]], [C.STEP + " (reset frame)"], self.timeout_s
+                    )
+                self.reset_retries += len(pending)
+                again = {i: self.reset_clients[i].call_async(Trigger.Request()) for i in pending}
+                self._wait_responses(again, deadline)
+                window *= 2
+                retry_at = time.monotonic() + window
         return out
 
     def step(self, actions):
