@@ -31,6 +31,7 @@ import numpy as np
 import rclpy
 import torch
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import TwistStamped
 from rclpy.duration import Duration
 from std_msgs.msg import UInt8MultiArray
 
@@ -93,6 +94,12 @@ class LearnerParams:
         "margin, prefit critics), e.g. safe-quick; '' = plain TRPO-Lag settings",
     )
     meta_iterations: int = _param(0, "meta-train: iterations (0 = the profile's)")
+    observe: str = _param(
+        "step",
+        "deploy: the observation from the sim's `step` message (step) or from the standard "
+        "sensor topics imu, velocimeter, magnetometer, lidar/* matched by stamp (sensors)",
+    )
+    sensor_tolerance_s: float = _param(0.005, "observe sensors: stamps within this match")
     act_during_update: str = _param(
         "auto",
         "keep driving the sims while an update runs: auto (when a sim is realtime) | true | false",
@@ -124,6 +131,16 @@ class LearnerNode:
         if self.mode == "meta-train":
             self._prepare_meta_train()
             return
+        if self.params.observe not in ("step", "sensors"):
+            raise SystemExit(
+                f"learner_node: observe must be step or sensors, got {self.params.observe!r}"
+            )
+        if self.params.observe == "sensors":
+            if self.mode != "deploy" or len(self.params.namespaces) != 1:
+                raise SystemExit("learner_node: observe:=sensors is for deploy mode, one robot")
+            self.env = None  # no `step` subscription: the sensors are the observation
+            self._build_agent()
+            return
         self.env = RosVectorEnv(
             list(self.params.namespaces),
             self.params.suite,
@@ -132,6 +149,16 @@ class LearnerNode:
             node_name="learner_env",
         )
         self._build_agent()
+
+    @property
+    def _num_envs(self) -> int:
+        return self.env.num_envs if self.env is not None else 1
+
+    @property
+    def _obs_dim(self) -> int:
+        from cmaml_ros.env import suite_config
+
+        return suite_config(self.params.suite, goal_lidar=self.params.goal_lidar).obs_dim
 
     # --- agent and checkpoints ----------------------------------------------------------------
     def _build_agent(self):
@@ -157,8 +184,8 @@ class LearnerNode:
                 raise SystemExit(f"learner_node: finetune_profile: {e}") from None
             self.cfg = replace(
                 base,
-                num_envs=self.env.num_envs,
-                steps_per_epoch=int(p.steps_per_update) * self.env.num_envs,
+                num_envs=self._num_envs,
+                steps_per_epoch=int(p.steps_per_update) * self._num_envs,
                 seed=int(p.seed),
             )
             self.prefit = prof.prefit_critics
@@ -166,8 +193,8 @@ class LearnerNode:
             self.cfg = RLConfig(
                 algo=p.algo,
                 cost_limit=float(p.cost_limit),
-                num_envs=self.env.num_envs,
-                steps_per_epoch=int(p.steps_per_update) * self.env.num_envs,
+                num_envs=self._num_envs,
+                steps_per_epoch=int(p.steps_per_update) * self._num_envs,
                 seed=int(p.seed),
             )
         self.cfg.validate()
@@ -176,15 +203,15 @@ class LearnerNode:
         ck = self.out / "checkpoint.json"
         if ck.exists():
             state = checkpoint.load(self.out / "checkpoint")
-            self.agent = agent_from_state(state["agent"], obs_dim=self.env.cfg.obs_dim)
+            self.agent = agent_from_state(state["agent"], obs_dim=self._obs_dim)
             self.update, self.env_steps = int(state["update"]), int(state["env_steps"])
             self.log.info(f"resumed from {ck} at update {self.update}")
         else:
             name, init = load_init(p.init)
             if init is None:
-                self.agent = Agent(self.env.cfg.obs_dim, 2, self.cfg)
+                self.agent = Agent(self._obs_dim, 2, self.cfg)
             else:
-                self.agent = agent_from_state(init, obs_dim=self.env.cfg.obs_dim, cfg=self.cfg)
+                self.agent = agent_from_state(init, obs_dim=self._obs_dim, cfg=self.cfg)
                 self.agent.critics.reset(CriticPair.REWARD)
             self.log.info(f"initialised from {name}")
         from cmaml_ros.rl.algos import make_optimizer
@@ -431,7 +458,48 @@ class LearnerNode:
             raise out["error"]
         return out["stats"]
 
+    def deploy_from_sensors(self) -> int:
+        """Act on the observation built from the standard sensor topics (any robot or
+        simulator that publishes them); a sim that offers `reset` (lockstep) is asked for an
+        episode when no frame comes (its first frame may predate our subscriptions)."""
+        from std_srvs.srv import Trigger
+
+        from cmaml_ros.msgs_py.convert import command_message
+        from cmaml_ros.ros.sensors import SensorObserver
+        from cmaml_ros.ros.vector_env import RESET_RETRY_S
+
+        ns = self.params.namespaces[0]
+        prefix = "/" + ns.strip("/") if ns.strip("/") else ""
+        observer = SensorObserver(self.node, ns, self.params.sensor_tolerance_s)
+        cmd = self.node.create_publisher(TwistStamped, f"{prefix}/{C.CMD_VEL}", C.CMD_QOS)
+        reset = self.node.create_client(Trigger, f"{prefix}/{C.RESET_SRV}")
+        inbox = Inbox(self.node)
+        inbox.subscribe("policy", UInt8MultiArray, C.POLICY, C.LATCHED_QOS)
+        last, loaded = -1, 0
+        while not STOP.requested:
+            for _k, msg in inbox.poll():
+                try:
+                    header = load_into(self.agent.policy, msg)
+                    loaded += 1
+                    self.log.info(f"loaded policy update {header['update']} ({loaded} so far)")
+                except PolicyMessageError as e:
+                    self.log.warning(f"rejected a policy message, keeping the current policy: {e}")
+            try:
+                got = observer.frame_after(last, RESET_RETRY_S)
+            except KeyboardInterrupt:
+                break
+            if got is None:
+                if reset.service_is_ready() and cmd.get_subscription_count() > 0:
+                    reset.call_async(Trigger.Request())  # a lockstep sim: start an episode
+                continue
+            last, obs = got
+            a, _, _ = self.agent.policy.act(torch.as_tensor(obs)[None], deterministic=True)
+            cmd.publish(command_message(last, a[0].numpy().astype(np.float64)))
+        return 0
+
     def deploy(self) -> int:
+        if self.env is None:
+            return self.deploy_from_sensors()
         inbox = Inbox(self.node)
         inbox.subscribe("policy", UInt8MultiArray, C.POLICY, C.LATCHED_QOS)
         obs = None
@@ -477,7 +545,7 @@ class LearnerNode:
                 self.log.warning(f"{pub.topic_name}: not every reader acknowledged in 0.5 s")
         if self.mode == "meta-train":
             self.pool.close()
-        else:
+        elif self.env is not None:
             self.env.close()
         self.node.destroy_node()
 

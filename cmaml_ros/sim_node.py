@@ -98,6 +98,14 @@ class SimNode:
             ParameterDescriptor(description="publish the goal lidar (False: latent goal)"),
         )
         p(
+            "publish_step",
+            True,
+            ParameterDescriptor(
+                description="publish the `step` message (False: only the standard topics, as a "
+                "robot without our message would)"
+            ),
+        )
+        p(
             "estop_action",
             "auto",
             ParameterDescriptor(
@@ -251,7 +259,9 @@ class SimNode:
         now = time.monotonic()
         if now - self._listened_at > 0.5:
             self._listened_topics = [
-                t for t, p in self.pubs.items() if p.get_subscription_count() > 0
+                t
+                for t, p in self.pubs.items()
+                if p.get_subscription_count() > 0 and (t != C.STEP or self._param("publish_step"))
             ]
             self._clock_listened = self.clock_pub.get_subscription_count() > 0
             self._listened_at = now

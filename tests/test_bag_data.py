@@ -79,7 +79,9 @@ def test_dataset_from_a_recorded_run_equals_what_the_learner_saw(ros, tmp_path):
     # after that line cannot receive it (volatile), so the frames recorded are ours alone.
     procs.wait_ready(procs.start("cmaml_ros.sim_node", *SIM))
     bag = tmp_path / "bag"
-    rec = _recorder(procs, bag, HOT, "max_bag_duration:=1.0")  # split files mid-episode
+    # Split files mid-episode, by size (a duration in receive time depends on the machine's
+    # speed: idle, the whole run fits in 1 s; the duration split is tested with BagWriter).
+    rec = _recorder(procs, bag, HOT, "max_bag_size:=400000")
     actions = np.random.default_rng(3).uniform(-1.2, 1.2, (1060, 2))  # crosses an episode end
     with session():
         env = _env()
@@ -90,7 +92,7 @@ def test_dataset_from_a_recorded_run_equals_what_the_learner_saw(ros, tmp_path):
         env.close()
     assert procs.stop(rec) == 0, "SIGINT closes the bag cleanly"
     assert ref["truncated"].sum() == 1 and ref["truncated"][999], "one 1000-step episode ended"
-    assert len(list(bag.glob("*.mcap"))) >= 2, "split by duration"
+    assert len(list(bag.glob("*.mcap"))) >= 2, "split by size"
 
     eps = list(iter_episodes(bag, complete_only=False))
     assert [len(e) for e in eps] == [1000, 60] and [e.complete for e in eps] == [True, False]

@@ -523,6 +523,51 @@ def test_finetune_publishes_parameters_that_a_deploy_node_loads(ros, tmp_path):
     assert deploy.returncode == 0
 
 
+def test_deploy_from_the_standard_sensor_topics_acts_as_from_the_step_message(ros, tmp_path):
+    """Two identical lockstep sims: one deployer reads `step`, the other builds its
+    observation from imu, velocimeter, magnetometer and the lidar scans of a sim that does not
+    publish `step` at all. Same policy (its mean), same start: the same commands."""
+    import rclpy
+    from geometry_msgs.msg import TwistStamped
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+
+    from cmaml_ros.demo import MODEL
+    from cmaml_ros.ros.session import Inbox
+
+    _, procs = ros
+    for ns, extra in (("/a", []), ("/b", ["-p", "publish_step:=false"])):
+        procs.start("cmaml_ros.sim_node", "--ros-args", "-r", f"__ns:={ns}", *SIM[1:], *extra)
+    for ns, observe in (("/a", "step"), ("/b", "sensors")):
+        procs.start(
+            "cmaml_ros.learner_node", "--ros-args", "-r", f"__node:=deploy_{ns[1:]}",
+            "-p", "mode:=deploy", "-p", f"namespaces:=['{ns}']", "-p", f"observe:={observe}",
+            "-p", f"init:={MODEL}", "-p", f"out:={tmp_path / ns[1:]}", "-p", "suite:=env2",
+            "-p", "timeout_s:=20.0",
+        )  # fmt: skip
+    n = 150
+    with session():
+        node = rclpy.create_node("cmd_watch")
+        inbox = Inbox(node)
+        deep = QoSProfile(depth=5000, reliability=ReliabilityPolicy.RELIABLE)  # keep every one
+        for ns in ("/a", "/b"):
+            inbox.subscribe(ns, TwistStamped, f"{ns}/{C.CMD_VEL}", deep)
+        got: dict[str, dict[int, tuple[float, float]]] = {"/a": {}, "/b": {}}
+
+        def common() -> list[int]:
+            for k, m in inbox.poll():  # a command names the frame it answers (its stamp)
+                stamp = m.header.stamp.sec * 10**9 + m.header.stamp.nanosec
+                got[k][stamp] = (m.twist.linear.x, m.twist.angular.z)
+            return sorted(set(got["/a"]) & set(got["/b"]))
+
+        assert wait_until(lambda: len(common()) >= n, 180), {k: len(v) for k, v in got.items()}
+        stamps = common()[:n]
+        node.destroy_node()
+    a = np.array([got["/a"][s] for s in stamps])
+    b = np.array([got["/b"][s] for s in stamps])
+    assert np.abs(a).max() > 0.01, "the policy moves the robot"
+    assert np.array_equal(a, b), np.abs(a - b).max()
+
+
 def test_realtime_finetune_keeps_driving_the_robot_while_it_updates(ros, tmp_path):
     import csv
 
