@@ -349,8 +349,10 @@ class SimNode:
                 self.log.info("e-stop cleared")
 
     def _on_reset(self, _req, resp):
+        # The episode this reset starts (requests before it is carried out share it): a client
+        # recognises its reset frame by this number (RosVectorEnv.reset).
         self._reset_requested = True
-        resp.success, resp.message = True, "a new episode starts now"
+        resp.success, resp.message = True, f"episode {self.episode + 1} starts now"
         return resp
 
     def _command(self, msg: TwistStamped) -> np.ndarray:

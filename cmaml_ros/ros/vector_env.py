@@ -208,9 +208,20 @@ class RosVectorEnv:
                     self.namespaces[i], [C.RESET_SRV + " (no response)"], self.timeout_s
                 )
 
+    @staticmethod
+    def _episode_of(future) -> int | None:
+        """The episode a sim's reset response names ('episode N starts now'), if any."""
+        words = str(getattr(future.result(), "message", "")).split()
+        if len(words) >= 2 and words[0] == "episode" and words[1].isdigit():
+            return int(words[1])
+        return None
+
     def _wait_reset_frames(self, futures, before):
         deadline = time.monotonic() + self.timeout_s
         self._wait_responses(dict(enumerate(futures)), deadline)
+        # The reset frame is the first frame of the episode the response names (a frame of
+        # an earlier reset, delivered late by DDS's retransmission, is not it).
+        expected = {i: self._episode_of(f) for i, f in enumerate(futures)}
         # The first frame of the new episode: episode_step 0 and newer than anything before.
         # A reliable sample reaches only the readers matched when it is written, so a reset
         # frame published before this reader had matched the sim's step writer is lost for
@@ -225,7 +236,7 @@ class RosVectorEnv:
             frames = self._next_frames(pending, after, until=min(retry_at, deadline))
             for i, (stamp, msgs) in frames.items():
                 _, step, _ = decode_step(msgs[C.STEP])
-                if step["episode_step"] == 0:
+                if step["episode_step"] == 0 and expected[i] in (None, int(step["episode"])):
                     out[i] = (stamp, msgs)
                 after[i] = stamp
             pending = [i for i in pending if i not in out]
@@ -238,6 +249,7 @@ class RosVectorEnv:
                 self.reset_retries += len(pending)
                 again = {i: self.reset_clients[i].call_async(Trigger.Request()) for i in pending}
                 self._wait_responses(again, deadline)
+                expected.update({i: self._episode_of(f) for i, f in again.items()})
                 window *= 2
                 retry_at = time.monotonic() + window
         return out
