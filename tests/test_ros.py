@@ -205,6 +205,46 @@ def test_bad_commands_are_dropped_or_clamped_counted_and_never_reach_mujoco(ros)
     assert "non-finite command" in out and "clamped" in out
 
 
+@pytest.mark.parametrize(
+    "module, node",
+    [("cmaml_ros.sim_node", "/sim"), ("cmaml_ros.safety_monitor", "/safety_monitor")],
+)
+def test_the_shipped_params_files_load_and_name_every_parameter(ros, tmp_path, module, node):
+    """config/<node>.yaml, given with --params-file, sets what it says (here one value is
+    changed to prove the file is read); its keys are the node's parameters."""
+    import yaml
+
+    from cmaml_ros.ros import clients as tools
+
+    name = module.rsplit(".", 1)[1]
+    spec = yaml.safe_load((Path(__file__).parents[1] / f"config/{name}.yaml").read_text())
+    params = next(iter(spec.values()))["ros__parameters"]
+    changed = {"sim_node": ("task", TASK), "safety_monitor": ("cost_limit", 7.5)}[name]
+    params[changed[0]] = changed[1]
+    f = tmp_path / "params.yaml"
+    f.write_text(yaml.safe_dump(spec))
+    _, procs = ros
+    procs.wait_ready(procs.start(module, "--ros-args", "--params-file", str(f)))
+    for key, want in params.items():
+        assert tools.param_get(node, key, 10.0) == want, key
+
+
+def test_the_learner_params_file_lists_its_dataclass():
+    import dataclasses
+
+    import yaml
+
+    from cmaml_ros.learner_node import LearnerParams
+
+    spec = yaml.safe_load((Path(__file__).parents[1] / "config/learner_node.yaml").read_text())
+    params = spec["/**/learner"]["ros__parameters"]
+    want = {
+        f.name: f.default_factory() if f.default is dataclasses.MISSING else f.default
+        for f in dataclasses.fields(LearnerParams)
+    }
+    assert params == want
+
+
 def test_parameters_out_of_range_are_refused_with_a_reason(ros):
     from cmaml_ros.ros import clients as tools
 

@@ -1,0 +1,12 @@
+# python -m cmaml_ros.sim_node --ros-args --params-file config/sim_node.yaml
+# Every parameter of the sim with its default (descriptions: `cmaml-ros param get /sim NAME`,
+# or the ParameterDescriptor in cmaml_ros/sim_node.py).
+/**/sim:
+  ros__parameters:
+    suite: env2            # env1 | env2
+    task: -1               # a layout seed of the suite; -1: its first held-out task
+    mode: lockstep         # lockstep (one step per command) | realtime (rate_hz)
+    rate_hz: 50.0          # realtime step rate
+    goal_lidar: false      # false: the latent-goal world (the paper's env2)
+    publish_step: true     # false: only the standard sensor topics
+    estop_action: auto     # auto | end-episode | hold
