@@ -94,6 +94,9 @@ class LearnerParams:
         "margin, prefit critics), e.g. safe-quick; '' = plain TRPO-Lag settings",
     )
     meta_iterations: int = _param(0, "meta-train: iterations (0 = the profile's)")
+    discover_s: float = _param(
+        2.0, "namespaces ['*']: how long to look on the graph for nodes named sim"
+    )
     observe: str = _param(
         "step",
         "deploy: the observation from the sim's `step` message (step) or from the standard "
@@ -266,6 +269,7 @@ class LearnerNode:
             p.suite,
             bool(p.goal_lidar),
             float(p.timeout_s),
+            discover_s=float(p.discover_s),
             node_name="learner_meta_env",
             log=self.log,
         )
@@ -489,8 +493,16 @@ class LearnerNode:
             except KeyboardInterrupt:
                 break
             if got is None:
-                if reset.service_is_ready() and cmd.get_subscription_count() > 0:
-                    reset.call_async(Trigger.Request())  # a lockstep sim: start an episode
+                # No frame yet: a lockstep sim waits to be asked for an episode (its first
+                # frame predates our subscriptions). Once frames have come, a pause is the
+                # robot's, never a reason to restart its episode.
+                if last < 0 and reset.service_is_ready() and cmd.get_subscription_count() > 0:
+                    reset.call_async(Trigger.Request())
+                elif last >= 0:
+                    self.log.warning(
+                        f"no complete sensor frame for {RESET_RETRY_S:.0f} s",
+                        throttle_duration_sec=10.0,
+                    )
                 continue
             last, obs = got
             a, _, _ = self.agent.policy.act(torch.as_tensor(obs)[None], deterministic=True)

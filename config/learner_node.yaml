@@ -18,6 +18,7 @@
     profile: "smoke"  # meta-train: profile name or YAML
     finetune_profile: ""  # finetune: adapt by this profile's fine-tuning rule (its multiplier and gains, cost margin, prefit critics), e.g. safe-quick; '' = plain TRPO-Lag settings
     meta_iterations: 0  # meta-train: iterations (0 = the profile's)
+    discover_s: 2.0  # namespaces ['*']: how long to look on the graph for nodes named sim
     observe: "step"  # deploy: the observation from the sim's `step` message (step) or from the standard sensor topics imu, velocimeter, magnetometer, lidar/* matched by stamp (sensors)
     sensor_tolerance_s: 0.005  # observe sensors: stamps within this match
     act_during_update: "auto"  # keep driving the sims while an update runs: auto (when a sim is realtime) | true | false

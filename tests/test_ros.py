@@ -675,6 +675,8 @@ def test_meta_train_through_two_sims_drops_one_that_dies_and_goes_on(ros, tmp_pa
         "steps_per_update:=150",
         "-p",
         "timeout_s:=3.0",
+        "-p",
+        "discover_s:=8.0",  # a fresh process may see the graph's second sim late under load
     )
     rows = out / "metrics.csv"
     assert wait_until(lambda: rows.exists() and len(rows.read_text().splitlines()) >= 2, 150)
