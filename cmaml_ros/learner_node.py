@@ -480,6 +480,7 @@ class LearnerNode:
         inbox = Inbox(self.node)
         inbox.subscribe("policy", UInt8MultiArray, C.POLICY, C.LATCHED_QOS)
         last, loaded = -1, 0
+        retry_s, asked_at = 10.0, None  # a lockstep sim is asked for an episode (see below)
         while not STOP.requested:
             for _k, msg in inbox.poll():
                 try:
@@ -494,10 +495,22 @@ class LearnerNode:
                 break
             if got is None:
                 # No frame yet: a lockstep sim waits to be asked for an episode (its first
-                # frame predates our subscriptions). Once frames have come, a pause is the
-                # robot's, never a reason to restart its episode.
-                if last < 0 and reset.service_is_ready() and cmd.get_subscription_count() > 0:
+                # frame predates our subscriptions). Ask once every sensor topic has matched
+                # a publisher, and again only after a long wait (an answer still on its way
+                # would otherwise start a second episode under the first). Once frames have
+                # come, a pause is the robot's, never a reason to restart its episode.
+                now = time.monotonic()
+                ready = reset.service_is_ready() and cmd.get_subscription_count() > 0
+                if (
+                    last < 0
+                    and ready
+                    and observer.matched()
+                    and (asked_at is None or now - asked_at > retry_s)
+                ):
+                    if asked_at is not None:
+                        retry_s *= 2
                     reset.call_async(Trigger.Request())
+                    asked_at = now
                 elif last >= 0:
                     self.log.warning(
                         f"no complete sensor frame for {RESET_RETRY_S:.0f} s",

@@ -191,6 +191,7 @@ class SimNode:
                 self.env.close()
             self.env = PointGoalEnv(suite, goal_lidar=goal_lidar)
         obs, _ = self.env.reset(seed=self.episode, options={"task": self._task()})
+        self._listened_at = -1.0  # an episode's first frame goes to every reader there is now
         self.ep_return = self.ep_cost = 0.0
         self.ep_len = 0
         zero_cost = dict.fromkeys(C.COST_FIELDS, 0.0)

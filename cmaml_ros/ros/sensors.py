@@ -41,6 +41,10 @@ class SensorObserver:
         self.buf = {t: collections.deque(maxlen=MAX_BUFFERED) for t in SENSOR_TYPES}
         self.bad_frames = 0
 
+    def matched(self) -> bool:
+        """Whether every sensor subscription has matched a publisher."""
+        return all(sub.get_publisher_count() > 0 for sub in self.inbox.subs)
+
     def _take(self, timeout_s: float) -> None:
         for topic, msg in self.inbox.wait(timeout_s):
             self.buf[topic].append((stamp_ns(msg), msg))
