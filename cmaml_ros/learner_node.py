@@ -462,6 +462,25 @@ class LearnerNode:
             raise out["error"]
         return out["stats"]
 
+    def _policy_inbox(self) -> Inbox:
+        """Deploy modes hot-swap the policy published on `policy` (latched)."""
+        inbox = Inbox(self.node)
+        inbox.subscribe("policy", UInt8MultiArray, C.POLICY, C.LATCHED_QOS)
+        self.policies_loaded = 0
+        return inbox
+
+    def _load_policies(self, inbox: Inbox) -> None:
+        """Load every policy message that came; a bad one is rejected, the policy kept."""
+        for _k, msg in inbox.poll():
+            try:
+                header = load_into(self.agent.policy, msg)
+                self.policies_loaded += 1
+                self.log.info(
+                    f"loaded policy update {header['update']} ({self.policies_loaded} so far)"
+                )
+            except PolicyMessageError as e:
+                self.log.warning(f"rejected a policy message, keeping the current policy: {e}")
+
     def deploy_from_sensors(self) -> int:
         """Act on the observation built from the standard sensor topics (any robot or
         simulator that publishes them); a sim that offers `reset` (lockstep) is asked for an
@@ -477,18 +496,11 @@ class LearnerNode:
         observer = SensorObserver(self.node, ns, self.params.sensor_tolerance_s)
         cmd = self.node.create_publisher(TwistStamped, f"{prefix}/{C.CMD_VEL}", C.CMD_QOS)
         reset = self.node.create_client(Trigger, f"{prefix}/{C.RESET_SRV}")
-        inbox = Inbox(self.node)
-        inbox.subscribe("policy", UInt8MultiArray, C.POLICY, C.LATCHED_QOS)
-        last, loaded = -1, 0
+        policies = self._policy_inbox()
+        last = -1
         retry_s, asked_at = 10.0, None  # a lockstep sim is asked for an episode (see below)
         while not STOP.requested:
-            for _k, msg in inbox.poll():
-                try:
-                    header = load_into(self.agent.policy, msg)
-                    loaded += 1
-                    self.log.info(f"loaded policy update {header['update']} ({loaded} so far)")
-                except PolicyMessageError as e:
-                    self.log.warning(f"rejected a policy message, keeping the current policy: {e}")
+            self._load_policies(policies)
             try:
                 got = observer.frame_after(last, RESET_RETRY_S)
             except KeyboardInterrupt:
@@ -525,18 +537,10 @@ class LearnerNode:
     def deploy(self) -> int:
         if self.env is None:
             return self.deploy_from_sensors()
-        inbox = Inbox(self.node)
-        inbox.subscribe("policy", UInt8MultiArray, C.POLICY, C.LATCHED_QOS)
+        policies = self._policy_inbox()
         obs = None
-        loaded = 0
         while not STOP.requested:
-            for _k, msg in inbox.poll():
-                try:
-                    header = load_into(self.agent.policy, msg)
-                    loaded += 1
-                    self.log.info(f"loaded policy update {header['update']} ({loaded} so far)")
-                except PolicyMessageError as e:
-                    self.log.warning(f"rejected a policy message, keeping the current policy: {e}")
+            self._load_policies(policies)
             try:
                 if obs is None:
                     obs, _ = self._reset_until_sims_answer()

@@ -76,3 +76,15 @@ def critic_file(path: str | None) -> str | None:
     if state["target"] != "cost":
         raise CliError(f"--critic-init: {path} is a {state['target']} critic, not a cost critic")
     return path
+
+
+def parse_tasks(text: str, names: tuple[str, ...] = ("heldout", "train")) -> str | list[int]:
+    """`--tasks`: one of `names` (a task set by name), or comma-separated task ids."""
+    if text in names:
+        return text
+    try:
+        return [int(t) for t in text.split(",")]
+    except ValueError:
+        raise CliError(
+            f"--tasks must be {' | '.join(names)} or comma-separated ids, got {text!r}"
+        ) from None

@@ -12,6 +12,7 @@ from cmaml_ros.cli.common import (
     backend_args,
     check_backend,
     critic_file,
+    parse_tasks,
     profile_from_args,
     suite_arg,
     task_arg,
@@ -143,11 +144,7 @@ def cmd_finetune(args) -> int:
     prof = profile_from_args(args)
     if args.suite and args.suite != prof.suite:
         prof = type(prof)(**{**prof.to_dict(), "suite": args.suite})
-    tasks = (
-        args.tasks
-        if args.tasks in ("heldout", "train")
-        else [int(t) for t in args.tasks.split(",")]
-    )
+    tasks = parse_tasks(args.tasks)
     path = finetune(
         args.init,
         prof,
@@ -215,16 +212,9 @@ def cmd_eval(args) -> int:
     from cmaml_ros.env.tasks import task_suite
     from cmaml_ros.meta.evaluate import evaluate
 
-    ts = task_suite(suite_config(args.suite))
-    if args.tasks == "heldout":
-        tasks = list(ts.heldout)
-    else:
-        try:
-            tasks = [int(t) for t in args.tasks.split(",")]
-        except ValueError:
-            raise CliError(
-                f"--tasks must be heldout or comma-separated ids, got {args.tasks!r}"
-            ) from None
+    tasks = parse_tasks(args.tasks, ("heldout",))
+    if tasks == "heldout":
+        tasks = list(task_suite(suite_config(args.suite)).heldout)
     r = evaluate(
         args.policy,
         args.suite,
