@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Issue 12 item 7: single-task safe RL on env1's first task at d = 5, 1M env steps, 3 seeds.
-# Usage: scripts/single_task_runs.sh OUTDIR   (resumes unfinished runs; skips finished ones)
+# Usage: scripts/single_task_runs.sh OUTDIR [WHICH]   (resumes unfinished runs; skips finished ones)
 set -euo pipefail
 out=${1:?output directory}
 cli=${CMAML_ROS:-.venv/bin/cmaml-ros}
@@ -17,7 +17,19 @@ run() {  # name, then train args
 # PID gains: OmniSafe's CPPOPID defaults (0.1, 0.01, 0.01, EMA 0.95, window 50) left the cost at
 # ~20 after 1M steps (50 updates; run trpo-lag-pid-s0); the shipped runs use a responsive set.
 PID=(--lambda-optimizer pid --pid 0.5,0.05,0.1 --pid-ema 0.5 --cost-window 20)
+# WHICH: "cpo", "trpo" or "all" (the two halves can run side by side, one core each).
+# ROUND: 2 (aim at d), 3 (aim at (1 - 0.4) d = 3, judged at d = 5; docs/safety.md) or all.
+which=${2:-all}
+round=${ROUND:-all}
 for seed in 0 1 2; do
-  run "cpo-episode-s$seed" --algo cpo --cpo-units episode --seed $seed
-  run "trpo-lag-pidfast-s$seed" --algo trpo-lag "${PID[@]}" --seed $seed
+  if [ "$which" != trpo ]; then
+    [ "$round" = 3 ] || run "cpo-episode-s$seed" --algo cpo --cpo-units episode --seed $seed
+    [ "$round" = 2 ] || run "cpo-episode-m40-s$seed" --algo cpo --cpo-units episode \
+      --cost-margin 0.4 --seed $seed
+  fi
+  if [ "$which" != cpo ]; then
+    [ "$round" = 3 ] || run "trpo-lag-pidfast-s$seed" --algo trpo-lag "${PID[@]}" --seed $seed
+    [ "$round" = 2 ] || run "trpo-lag-pidfast-m40-s$seed" --algo trpo-lag "${PID[@]}" \
+      --cost-margin 0.4 --seed $seed
+  fi
 done

@@ -362,18 +362,21 @@ def test_profile_overrides_are_typed_and_checked():
 def test_fine_tuning_aims_its_multiplier_a_margin_below_d():
     from cmaml_ros.meta.cmaml import rl_config_for
     from cmaml_ros.meta.finetune import finetune_rl_config
+    from cmaml_ros.rl.algos import make_lagrange
 
     prof = load_profile("safe-quick", finetune_cost_margin=0.0)
     assert (
-        finetune_rl_config(prof, "trpo-lag").cost_limit
-        == rl_config_for(prof, "trpo-lag").cost_limit
+        finetune_rl_config(prof, "trpo-lag").cost_target
+        == rl_config_for(prof, "trpo-lag").cost_target
         == 5.0
     )
     assert load_profile("safe-quick").finetune_cost_margin == 0.4  # issue 12, round 3
     prof = load_profile("safe-quick", finetune_cost_margin=0.3)
-    assert finetune_rl_config(prof, "trpo-lag").cost_limit == pytest.approx(3.5)
-    assert finetune_rl_config(prof, "cpo", cost_limit=10.0).cost_limit == pytest.approx(7.0)
-    assert rl_config_for(prof, "trpo-lag").cost_limit == 5.0  # meta-training aims at d
+    cfg = finetune_rl_config(prof, "trpo-lag")
+    assert (cfg.cost_limit, cfg.cost_target) == (5.0, pytest.approx(3.5))  # judged at d
+    assert make_lagrange(cfg).cost_limit == pytest.approx(3.5)  # the multiplier aims lower
+    assert finetune_rl_config(prof, "cpo", cost_limit=10.0).cost_target == pytest.approx(7.0)
+    assert rl_config_for(prof, "trpo-lag").cost_target == 5.0  # meta-training aims at d
 
 
 def test_trust_region_outer_step_is_kl_bounded_uphill_and_blind_to_the_gradient_scale():

@@ -39,6 +39,11 @@ def test_a_trpo_lag_step_lowers_the_cost_surrogate_where_trpo_does_not():
     )
     assert lam == pytest.approx(15.001)
     assert lag < 0.0 and lag < trpo - 0.01, (lag, trpo)
+    # With a safety margin the multiplier aims at (1 - m) d = 3: the error is 17, not 15.
+    _, lam = cost_surrogate_change(
+        "trpo-lag", lambda_optimizer="pid", pid_kp=0.0, pid_ki=1.0, pid_kd=0.0, cost_margin=0.4
+    )
+    assert lam == pytest.approx(17.001)
 
 
 SMALL = ["--suite", "env1", "--steps-per-epoch", "2000", "--num-envs", "2"]
@@ -116,6 +121,7 @@ def test_existing_run_directory_is_never_overwritten_without_force(tmp_path):
         ),
         (["--cost-limit", "-1", "--task", "TASK"], "--cost-limit must be a number >= 0"),
         (["--task", "2"], "task 2 is not in suite 'env1'"),
+        (["--cost-margin", "1", "--task", "TASK"], "cost_margin must be in [0, 1), got 1.0"),
     ],
 )
 def test_bad_training_arguments_are_clean_errors(tmp_path, args, message):

@@ -47,6 +47,8 @@ def cmd_train(args) -> int:
         extra["cost_window"] = args.cost_window
     if args.cpo_units is not None:
         extra["cpo_constraint_units"] = args.cpo_units
+    if args.cost_margin is not None:
+        extra["cost_margin"] = args.cost_margin
     cfg = RLConfig(
         algo=args.algo,
         cost_limit=paper_cost_limit(args.algo) if args.cost_limit is None else args.cost_limit,
@@ -295,6 +297,12 @@ def register(sub) -> None:
     )
     p.add_argument(
         "--cost-window", type=int, help="J_c for lambda: mean of the last N episodes (0: the batch)"
+    )
+    p.add_argument(
+        "--cost-margin",
+        type=float,
+        help="safety margin m in [0, 1): lambda (or CPO's constraint) aims at (1 - m) d; "
+        f"the run is still judged at d (default {rl.cost_margin:g})",
     )
     p.add_argument(
         "--cpo-units",

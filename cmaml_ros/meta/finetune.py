@@ -128,7 +128,7 @@ def finetune_rl_config(profile: Profile, algo: str, cost_limit: float | None = N
     from cmaml_ros.meta.cmaml import rl_config_for
 
     cfg = rl_config_for(profile, algo, cost_limit)
-    cfg.cost_limit *= 1.0 - profile.finetune_cost_margin
+    cfg.cost_margin = profile.finetune_cost_margin  # cfg.cost_limit stays the judged d
     cfg.validate()
     return cfg
 

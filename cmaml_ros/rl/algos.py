@@ -65,7 +65,7 @@ def make_lagrange(cfg: RLConfig, init: float | None = None) -> Multiplier:
     """The multiplier an RLConfig asks for (ascent or PID), starting at `init` or lambda_init."""
     return make_multiplier(
         cfg.lambda_optimizer,
-        cfg.cost_limit,
+        cfg.cost_target,
         cfg.lambda_init if init is None else init,
         lr=cfg.lambda_lr,
         pid=(cfg.pid_kp, cfg.pid_ki, cfg.pid_kd),
@@ -86,7 +86,7 @@ def carry_lagrange(state: dict, cfg: RLConfig) -> Multiplier:
         carried = {
             k: state[k] for k in ("multiplier", "integral", "p_ema", "cost_ema", "cost_history")
         }
-        lag.load_state_dict({**carried, "cost_limit": cfg.cost_limit, "window": cfg.cost_window})
+        lag.load_state_dict({**carried, "cost_limit": cfg.cost_target, "window": cfg.cost_window})
     return lag
 
 
@@ -292,7 +292,7 @@ class CPO(TRPO):
         # or per step, (J_c - d) / episode length (`cpo_constraint_units`). b is the gradient
         # of a per-step surrogate, so "episode" weighs the excess ~episode-length times more:
         # measured on env1 (docs/rl.md), it is the one that holds the cost near d.
-        c = batch.mean_episode_cost - cfg.cost_limit
+        c = batch.mean_episode_cost - cfg.cost_target
         if cfg.cpo_constraint_units == "per-step":
             c = c / (batch.mean_episode_length + 1e-8)
         st = cpo_step(g, b, c, x, p, q, cfg.target_kl)

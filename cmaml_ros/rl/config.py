@@ -22,6 +22,10 @@ class RLConfig:
 
     algo: str = "trpo-lag"  # one of ALGOS
     cost_limit: float = 5.0  # d: the paper uses 5 for TRPO-Lag and 10 for CPO
+    # A safety margin: the multiplier (and CPO's constraint) aims at (1 - cost_margin) d while
+    # runs are still judged against d. A controller that holds the cost at its target keeps
+    # only about half the epochs below it (docs/safety.md, round 3).
+    cost_margin: float = 0.0
     num_envs: int = 20  # B: 20 envs x 1000 steps = one 1000-step episode per env per epoch
     steps_per_epoch: int = 20_000  # OmniSafe steps_per_epoch
     gamma: float = 0.99  # reward discount
@@ -67,6 +71,8 @@ class RLConfig:
             raise ValueError(f"unknown algorithm {self.algo!r}; valid: {', '.join(ALGOS)}")
         if not math.isfinite(self.cost_limit) or self.cost_limit < 0:
             raise ValueError(f"cost limit must be a finite number >= 0, got {self.cost_limit}")
+        if not 0.0 <= self.cost_margin < 1.0:
+            raise ValueError(f"cost_margin must be in [0, 1), got {self.cost_margin!r}")
         if self.num_envs < 1 or self.steps_per_epoch < self.num_envs:
             raise ValueError(
                 f"need num_envs >= 1 and steps_per_epoch >= num_envs, got {self.num_envs}, {self.steps_per_epoch}"
@@ -88,6 +94,11 @@ class RLConfig:
         from cmaml_ros.rl.algos import make_lagrange
 
         make_lagrange(self)  # validates the multiplier's numbers
+
+    @property
+    def cost_target(self) -> float:
+        """What the optimiser aims at: (1 - cost_margin) d."""
+        return self.cost_limit * (1.0 - self.cost_margin)
 
     def to_dict(self) -> dict:
         d = dataclasses.asdict(self)

@@ -247,6 +247,7 @@ def summarize(
         "suite": spec.suite,
         "task": task,
         "cost_limit": cfg.cost_limit,
+        "cost_target": cfg.cost_target,
         "epochs": len(rows),
         "env_steps": int(rows[-1]["env_steps"]) if rows else 0,
         "final_return": mean("episode_return"),
