@@ -5,7 +5,7 @@ Modes:
             directory or init checkpoint, or `random`) on the sims' current tasks with
             TRPO-Lag or CPO; publishes the new policy parameters after every update.
   deploy    act only (the policy mean), hot-swapping parameters received on `policy`.
-Both drive the sims in `namespaces` through `RosVectorEnv` and publish `cmd_vel`. The
+Both drive the sims in `namespaces` through `RosVectorEnv` (cmd_vel, or cmd_batch to a batched sim). The
 learner publishes its policy (transient-local: late joiners get the latest) and one
 metrics message per update, writes `checkpoint.*` and `updates.csv` in `out`, and on
 Ctrl-C saves and exits 0. A sim that stops answering gives a clear timeout; the learner
@@ -44,6 +44,7 @@ from cmaml_ros.ros.session import (
     declare_and_read,
     exit_now,
     node_main,
+    set_realtime_priority,
 )
 from cmaml_ros.ros.vector_env import RosEnvTimeout, RosVectorEnv
 
@@ -107,6 +108,14 @@ class LearnerParams:
         "auto",
         "keep driving the sims while an update runs: auto (when a sim is realtime) | true | false",
     )
+    realtime_priority: int = _param(
+        0, "SCHED_FIFO priority of the acting loop, 1..99 (0: off; refused: a warning)"
+    )
+    update_in: str = _param(
+        "process",
+        "where an update runs while the sims are driven: process (its own, so it never takes "
+        "the GIL from the acting loop) | thread",
+    )
 
 
 class LearnerNode:
@@ -124,6 +133,11 @@ class LearnerNode:
                 "learner_node: act_during_update must be auto, true or false, got "
                 f"{self.params.act_during_update!r}"
             )
+        if self.params.update_in not in ("process", "thread"):
+            raise SystemExit(
+                f"learner_node: update_in must be process or thread, got {self.params.update_in!r}"
+            )
+        self.updater = None  # the UpdateProcess, started at the first update that needs it
         self.policy_pub = self.node.create_publisher(UInt8MultiArray, C.POLICY, C.LATCHED_QOS)
         self.metrics_pub = self.node.create_publisher(DiagnosticArray, C.METRICS, C.STATUS_QOS)
         # E-stops as counted by the safety monitor (its status carries the running total).
@@ -144,14 +158,15 @@ class LearnerNode:
             self.env = None  # no `step` subscription: the sensors are the observation
             self._build_agent()
             return
+        # The agent is built once the sims have said how many robots they have (run()).
         self.env = RosVectorEnv(
             list(self.params.namespaces),
             self.params.suite,
             self.params.goal_lidar,
             self.params.timeout_s,
             node_name="learner_env",
+            connect=False,
         )
-        self._build_agent()
 
     @property
     def _num_envs(self) -> int:
@@ -247,9 +262,21 @@ class LearnerNode:
 
     # --- modes ---------------------------------------------------------------------------------
     def run(self) -> int:
+        set_realtime_priority(int(self.params.realtime_priority), self.log)
         self.out.mkdir(parents=True, exist_ok=True)
         if self.mode == "meta-train":
             return self.meta_train()
+        if self.env is not None and not self.env.connected:
+            while not self.env.connected:  # the sims' robot counts size the batch
+                if STOP.requested:
+                    return 0
+                try:
+                    self.env.connect()
+                except RosEnvTimeout as e:
+                    self.log.error(f"{e}; retrying")
+                except KeyboardInterrupt:  # StopRequested: Ctrl-C while waiting for the sims
+                    return 0
+            self._build_agent()
         return self.finetune() if self.mode == "finetune" else self.deploy()
 
     # --- meta-train: C-MAML with the inner loops on the sims ------------------------------------
@@ -275,7 +302,7 @@ class LearnerNode:
         )
         # The profile, with one env slot per sim and the rollout length of steps_per_update.
         overrides = {"suite": p.suite, "goal_lidar": bool(p.goal_lidar), "workers": 1}
-        overrides["num_envs"] = len(self.pool.namespaces)
+        overrides["num_envs"] = self.pool.env.num_envs
         overrides["steps_per_env"] = int(p.steps_per_update)
         if int(p.meta_iterations) > 0:
             overrides["meta_iterations"] = int(p.meta_iterations)
@@ -429,16 +456,21 @@ class LearnerNode:
     def _update(self, collector, batch) -> dict:
         """One optimiser update; with realtime sims the robots keep being driven meanwhile.
 
-        The update runs in a thread while this one steps the sims with a frozen copy of the
-        policy that collected the batch (those steps are learned from by no one), so a
-        realtime sim never holds a stale command for the length of an update.
+        While acting, the update runs in a process of its own (`update_in`: process; or a
+        thread) and this thread steps the sims with a frozen copy of the policy that
+        collected the batch (those steps are learned from by no one), so a realtime sim never
+        holds a stale command for the length of an update.
         """
-        if self.prefit and self.update == 0:
+        mode = self.params.act_during_update
+        acting = not (mode == "false" or (mode == "auto" and not self._realtime_sims()))
+        prefit = self.prefit and self.update == 0
+        if acting and self.params.update_in == "process":
+            return self._update_in_process(collector, batch, prefit)
+        if prefit:
             from cmaml_ros.meta.worker import prefit_critics
 
             prefit_critics(self.optimizer, self.agent, batch, self.agent.cfg)
-        mode = self.params.act_during_update
-        if mode == "false" or (mode == "auto" and not self._realtime_sims()):
+        if not acting:
             return self.optimizer.update(self.agent, batch)
         behaviour = copy.deepcopy(self.agent.policy)
         out: dict = {}
@@ -461,6 +493,22 @@ class LearnerNode:
         if "error" in out:
             raise out["error"]
         return out["stats"]
+
+    def _update_in_process(self, collector, batch, prefit: bool) -> dict:
+        from cmaml_ros.rl.algos import agent_from_state, agent_state
+        from cmaml_ros.rl.update_process import UpdateProcess
+
+        if self.updater is None:  # its own copy of the agent; it stays in step with ours
+            self.updater = UpdateProcess(agent_state(self.agent), self.params.algo, prefit)
+        self.updater.start(batch)
+        try:
+            steps = collector.act_while(self.agent.policy, lambda: not self.updater.done())
+            self.acted_during_updates += steps
+        except RosEnvTimeout as e:
+            self.log.error(f"{e} (while updating; the update goes on)")
+        state, stats = self.updater.result()  # never save or publish a half-updated agent
+        self.agent = agent_from_state(state, obs_dim=self._obs_dim)
+        return stats
 
     def _policy_inbox(self) -> Inbox:
         """Deploy modes hot-swap the policy published on `policy` (latched)."""
@@ -572,6 +620,8 @@ class LearnerNode:
         for pub in (self.policy_pub, self.metrics_pub):
             if pub.get_subscription_count() and not pub.wait_for_all_acked(Duration(seconds=0.5)):
                 self.log.warning(f"{pub.topic_name}: not every reader acknowledged in 0.5 s")
+        if self.updater is not None:
+            self.updater.close()
         if self.mode == "meta-train":
             self.pool.close()
         elif self.env is not None:

@@ -1,14 +1,18 @@
-"""ROS 2 node around one point-goal env: `python -m cmaml_ros.sim_node [--ros-args ...]`.
+"""ROS 2 node around B point-goal robots: `python -m cmaml_ros.sim_node [--ros-args ...]`.
 
-Parameters (declared, typed, validated; settable at run time):
-  suite (env1|env2), task (a task id of the suite; applies at the next reset), mode
-  (lockstep|realtime), rate_hz (realtime rate, 1..500), goal_lidar (bool, next reset).
-Publishes every frame, all with the same stamp: lidar/{goal,hazards,vases}, imu,
-velocimeter, magnetometer, reward, cost, pose, odom, episode events, /clock.
-Subscribes cmd_vel (TwistStamped) and estop (Bool, latched); serves `reset` (Trigger).
-Lockstep: one env step per command. Realtime: one step per tick, holding the last command
-when none arrived (counted as late). Episodes restart by themselves: the frame after an
-episode's last is the next episode's first.
+Parameters (declared, typed, validated; settable at run time unless noted):
+  num_envs (B robots in this process, on the in-process VectorEnv; read-only), suite
+  (env1|env2), task (a task id for every robot; applies at the next reset), tasks (one id
+  per robot, overrides task; [] = use task), mode (lockstep|realtime), rate_hz (realtime
+  rate, 1..500), goal_lidar (bool, next reset), publish_step, estop_action.
+Publishes every frame, all with the same stamp: step_batch (every robot in one message),
+and per robot while someone listens: step, lidar/{goal,hazards,vases}, imu, velocimeter,
+magnetometer, reward, cost, pose, odom, episode events, markers (in `robot<i>/` when
+B > 1); /clock. Subscribes cmd_batch (all robots) and, with one robot, cmd_vel
+(TwistStamped); estop (Bool, latched: every robot) and, when B > 1, robot<i>/estop; serves
+`reset` (Trigger: every robot starts a new episode). Lockstep: one env step per command
+message. Realtime: one step per tick, holding the last command when none arrived (counted
+as late). Episodes restart by themselves in the same step (the VectorEnv's auto-reset).
 """
 
 from __future__ import annotations
@@ -34,23 +38,37 @@ from rcl_interfaces.msg import (
     SetParametersResult,
 )
 from rosgraph_msgs.msg import Clock
-from sensor_msgs.msg import Imu, JointState, LaserScan, MagneticField
+from sensor_msgs.msg import Imu, JointState, LaserScan, MagneticField, PointCloud2
 from std_msgs.msg import Bool
 from std_srvs.srv import Trigger
 from visualization_msgs.msg import MarkerArray
 
-from cmaml_ros.env import SUITES, PointGoalEnv, task_suite
+from cmaml_ros.env import SUITES, VectorEnv, task_suite
 from cmaml_ros.msgs_py import contract as C
 from cmaml_ros.msgs_py.convert import (
+    BATCH_ROW,
+    COL_OBS,
+    COL_SLOT,
+    OBS_DIM,
     Frame,
+    MessageError,
     action_from_command,
+    actions_from_command_batch,
     clock_message,
     episode_message,
     frame_messages,
     layout_markers,
     stamp_ns,
+    step_batch_message,
 )
-from cmaml_ros.ros.session import STOP, Inbox, RateLimitedLog, exit_now, node_main
+from cmaml_ros.ros.session import (
+    STOP,
+    Inbox,
+    RateLimitedLog,
+    exit_now,
+    node_main,
+    set_realtime_priority,
+)
 
 MSG_TYPES = {
     C.STEP: JointState,
@@ -67,6 +85,13 @@ MSG_TYPES = {
 }
 
 
+MAX_ROBOTS = 256
+# The per-robot topics of a batched sim are made when a subscriber appears on the graph;
+# the graph is looked at this often (and the subscription counts refreshed).
+LISTEN_REFRESH_S = 0.5
+_F = {n: COL_OBS + OBS_DIM + k for k, n in enumerate((*C.STEP_FIELDS, *C.COST_FIELDS))}
+
+
 class SimNode:
     def __init__(self):
         self.node = rclpy.create_node("sim")
@@ -74,13 +99,32 @@ class SimNode:
         log = self.node.get_logger()
         self.log, self.warn = log, RateLimitedLog(log)
         p = self.node.declare_parameter
+        p(
+            "num_envs",
+            1,
+            ParameterDescriptor(
+                description="robots in this sim (B), stepped together on the in-process "
+                "VectorEnv; B > 1 puts each robot's topics in robot<i>/",
+                read_only=True,
+                integer_range=[IntegerRange(from_value=1, to_value=MAX_ROBOTS, step=1)],
+            ),
+        )
         p("suite", "env2", ParameterDescriptor(description="task suite: env1 | env2"))
         p(
             "task",
             -1,
             ParameterDescriptor(
-                description="task id (layout seed); -1: the suite's first held-out task",
+                description="task id (layout seed) of every robot; -1: the suite's first "
+                "held-out task",
                 integer_range=[IntegerRange(from_value=-1, to_value=10_000, step=1)],
+            ),
+        )
+        p(
+            "tasks",
+            [-1],
+            ParameterDescriptor(
+                description="one task id per robot (num_envs of them); [-1]: every robot "
+                "runs `task`"
             ),
         )
         p("mode", "lockstep", ParameterDescriptor(description="lockstep | realtime"))
@@ -114,34 +158,74 @@ class SimNode:
                 "stands still until cleared), auto (end-episode in lockstep, hold in realtime)"
             ),
         )
+        p(
+            "realtime_priority",
+            0,
+            ParameterDescriptor(
+                description="SCHED_FIFO priority of the stepping loop, 1..99 (0: off; where "
+                "the OS refuses, a warning and normal priority)",
+                read_only=True,
+                integer_range=[IntegerRange(from_value=0, to_value=99, step=1)],
+            ),
+        )
+        self.num_envs = int(self._param("num_envs"))
+        self.env = None
         self.node.add_on_set_parameters_callback(self._check_params)
         self._check_or_die()
-        self.pubs = {
-            t: self.io.create_publisher(MSG_TYPES[t], t, C.STEP_PUB_QOS) for t in MSG_TYPES
-        }
+        b = self.num_envs
+        # Per-robot publishers, (slot, topic) -> publisher (topics: MSG_TYPES, EPISODE,
+        # MARKERS). One robot: all made now, at the sim's namespace (as a robot's driver
+        # would). B robots: made under robot<i>/ once someone subscribes (see _listened).
+        self.pubs: dict[tuple[int, str], object] = {}
+        self._robot_ns = [""] if b == 1 else [C.ROBOT_NS.format(i) + "/" for i in range(b)]
+        self._wanted: dict[str, tuple[int, str]] = {}
+        for i, pre in enumerate(self._robot_ns):
+            for t in (*MSG_TYPES, C.EPISODE, C.MARKERS):
+                self._wanted[self.io.resolve_topic_name(pre + t)] = (i, t)
+        if b == 1:
+            for key in self._wanted.values():
+                self._make_pub(key)
+        self.batch_pub = self.io.create_publisher(PointCloud2, C.STEP_BATCH, C.STEP_PUB_QOS)
         self.clock_pub = self.io.create_publisher(Clock, C.CLOCK, C.STEP_PUB_QOS)
-        self.episode_pub = self.io.create_publisher(DiagnosticArray, C.EPISODE, C.STATUS_QOS)
-        self.markers_pub = self.io.create_publisher(MarkerArray, C.MARKERS, C.LATCHED_QOS)
-        self._markers_at: tuple[np.ndarray, np.ndarray] | None = None  # goal, vases published
+        self._markers_at: list = [None] * b  # per robot: the goal and vases last published
         self.stats_pub = self.node.create_publisher(DiagnosticArray, C.SIM_STATS, C.STATUS_QOS)
         self.published_at: dict[int, float] = {}
-        self._listened_at, self._listened_topics, self._clock_listened = -1.0, [], False
+        self._listened_at = -1.0
+        self._listened_robots: dict[int, list[str]] = {}
+        self._batch_listened = self._clock_listened = False
         self.latencies_ms: collections.deque = collections.deque(maxlen=20_000)
         self.inbox = Inbox(self.io)
-        self.inbox.subscribe("cmd", TwistStamped, C.CMD_VEL, C.CMD_QOS)
+        if b == 1:
+            self.inbox.subscribe("cmd", TwistStamped, C.CMD_VEL, C.CMD_QOS)
+        self.inbox.subscribe("batch", PointCloud2, C.CMD_BATCH, C.CMD_QOS)
+        self.estop_all = False  # `estop`: every robot
+        self.estop_robot = np.zeros(b, dtype=bool)  # robot<i>/estop (B > 1)
         self.node.create_subscription(Bool, C.ESTOP, self._on_estop, C.LATCHED_QOS)
+        if b > 1:
+            for i in range(b):
+                self.node.create_subscription(
+                    Bool,
+                    f"{self._robot_ns[i]}{C.ESTOP}",
+                    lambda m, i=i: self._on_robot_estop(i, m),
+                    C.LATCHED_QOS,
+                )
         self.node.create_service(Trigger, C.RESET_SRV, self._on_reset)
         self.executor = rclpy.executors.SingleThreadedExecutor()
         self.executor.add_node(self.node)
-        self.estop = False
-        # estop_steps: steps held still; estop_ends: episodes an e-stop ended
+        # steps: frames stepped; estop_steps: robot-steps held still; estop_ends: episodes an
+        # e-stop ended
         self.counts = {"steps": 0, "late": 0, "bad_commands": 0, "estop_steps": 0, "estop_ends": 0}
         self.frame = 0
-        self.episode = 0
-        self.env = None
+        self.episodes = np.zeros(b, dtype=np.int64)  # per robot: the episode it is in
+        self.ep_len = np.zeros(b, dtype=np.int64)
+        self.ep_return, self.ep_cost = np.zeros(b), np.zeros(b)
         self._reset_requested = False
         self._new_env_and_reset()
-        self.last_action = np.zeros(2)
+        self.last_action = np.zeros((b, 2))
+
+    @property
+    def estop(self) -> np.ndarray:
+        return self.estop_robot | self.estop_all
 
     # --- parameters -------------------------------------------------------------------------
     def _param(self, name):
@@ -151,14 +235,14 @@ class SimNode:
         res = self._check_params(
             [
                 self.node.get_parameter(n)
-                for n in ("suite", "task", "mode", "rate_hz", "goal_lidar", "estop_action")
+                for n in ("suite", "task", "tasks", "mode", "rate_hz", "goal_lidar", "estop_action")
             ]
         )
         if not res.successful:
             raise SystemExit(f"sim_node: bad parameter: {res.reason}")
 
     def _check_params(self, params) -> SetParametersResult:
-        values = {n: self._param(n) for n in ("suite", "task", "mode")}
+        values = {n: self._param(n) for n in ("suite", "task", "tasks", "mode")}
         values.update({p.name: p.value for p in params})
         if values["suite"] not in SUITES:
             return SetParametersResult(
@@ -171,17 +255,67 @@ class SimNode:
             return SetParametersResult(
                 successful=False, reason="estop_action must be auto, end-episode or hold"
             )
-        task = values["task"]
-        if task != -1:
-            try:
-                task_suite(values["suite"]).check(task)
-            except ValueError as e:
-                return SetParametersResult(successful=False, reason=str(e))
+        tasks = list(values["tasks"])
+        if not all(isinstance(t, int) and not isinstance(t, bool) for t in tasks):
+            return SetParametersResult(successful=False, reason="tasks must be integers")
+        if tasks != [-1] and len(tasks) != self.num_envs:
+            return SetParametersResult(
+                successful=False,
+                reason=f"tasks must name {self.num_envs} task(s), one per robot, or be [-1]; "
+                f"got {len(tasks)}",
+            )
+        for task in [values["task"], *tasks]:
+            if task != -1:
+                try:
+                    task_suite(values["suite"]).check(task)
+                except ValueError as e:
+                    return SetParametersResult(successful=False, reason=str(e))
         return SetParametersResult(successful=True)
 
-    def _task(self) -> int:
+    def _tasks(self) -> list[int]:
+        suite = task_suite(self._param("suite"))
         t = self._param("task")
-        return task_suite(self._param("suite")).heldout[0] if t == -1 else t
+        t = suite.heldout[0] if t == -1 else t
+        tasks = list(self._param("tasks"))
+        tasks = [t] * self.num_envs if tasks == [-1] else tasks
+        return [t if x == -1 else int(x) for x in tasks]
+
+    # --- publishers ---------------------------------------------------------------------------
+    def _make_pub(self, key: tuple[int, str]):
+        i, t = key
+        name = self._robot_ns[i] + t
+        if t == C.EPISODE:
+            pub = self.io.create_publisher(DiagnosticArray, name, C.STATUS_QOS)
+        elif t == C.MARKERS:
+            pub = self.io.create_publisher(MarkerArray, name, C.LATCHED_QOS)
+        else:
+            pub = self.io.create_publisher(MSG_TYPES[t], name, C.STEP_PUB_QOS)
+        self.pubs[key] = pub
+        if t == C.MARKERS and self.env is not None:
+            self._publish_markers(i, force=True)
+        return pub
+
+    def _listened(self) -> dict[int, list[str]]:
+        """Per robot, the frame topics with subscribers (refreshed every LISTEN_REFRESH_S):
+        nobody listening, nothing built. A batched sim makes a robot's publisher when the
+        graph first shows that topic (someone subscribed)."""
+        now = time.monotonic()
+        if now - self._listened_at > LISTEN_REFRESH_S:
+            if self.num_envs > 1:
+                for name, _types in self.io.get_topic_names_and_types():
+                    key = self._wanted.get(name)
+                    if key is not None and key not in self.pubs:
+                        self._make_pub(key)
+            listened: dict[int, list[str]] = {}
+            for (i, t), pub in self.pubs.items():
+                if t in MSG_TYPES and pub.get_subscription_count() > 0:
+                    if t != C.STEP or self._param("publish_step"):
+                        listened.setdefault(i, []).append(t)
+            self._listened_robots = listened
+            self._batch_listened = self.batch_pub.get_subscription_count() > 0
+            self._clock_listened = self.clock_pub.get_subscription_count() > 0
+            self._listened_at = now
+        return self._listened_robots
 
     # --- episodes -----------------------------------------------------------------------------
     def _new_env_and_reset(self):
@@ -189,55 +323,65 @@ class SimNode:
         if self.env is None or self.env.cfg.name != suite or self.env.cfg.goal_lidar != goal_lidar:
             if self.env is not None:
                 self.env.close()
-            self.env = PointGoalEnv(suite, goal_lidar=goal_lidar)
-        obs, _ = self.env.reset(seed=self.episode, options={"task": self._task()})
+            self.env = VectorEnv(suite, self.num_envs, goal_lidar=goal_lidar)
+        obs, _ = self.env.reset(seed=int(self.episodes[0]), options={"task": self._tasks()})
         self._listened_at = -1.0  # an episode's first frame goes to every reader there is now
-        self.ep_return = self.ep_cost = 0.0
-        self.ep_len = 0
-        zero_cost = dict.fromkeys(C.COST_FIELDS, 0.0)
-        self._publish(
-            Frame(
-                obs,
-                0.0,
-                zero_cost,
-                False,
-                False,
-                0,
-                self.episode,
-                self.env.task,
-                False,
-                self._pose(),
-                self._velocity(),
-            )
-        )
-        self.episode_pub.publish(
-            episode_message(
-                self._stamp(), "start", {"episode": self.episode, "task": self.env.task}
-            )
-        )
-        self._publish_markers(force=True)
+        self.ep_return[:] = self.ep_cost[:] = 0.0
+        self.ep_len[:] = 0
+        self._publish_starts(list(range(self.num_envs)), obs)
 
-    def _vases(self) -> np.ndarray:
+    def _start_row(self, i: int, obs: np.ndarray) -> np.ndarray:
+        row = np.zeros(BATCH_ROW)
+        row[COL_SLOT] = i
+        row[COL_OBS : COL_OBS + OBS_DIM] = obs
+        row[_F["episode"]] = self.episodes[i]
+        row[_F["task"]] = self.env.tasks[i]
+        return row
+
+    def _publish_starts(self, slots: list[int], obs: np.ndarray) -> None:
+        """A frame of first observations: the new episodes of `slots` (obs: all robots')."""
+        rows = np.stack([self._start_row(i, obs[i]) for i in slots])
+        w = self.env.world
+        self._publish(
+            rows,
+            {i: tuple(w.robot_pose[i]) for i in slots},
+            {i: tuple(w.qvel[i, 0:3]) for i in slots},
+        )
+        for i in slots:
+            self._episode_event(
+                i, "start", {"episode": int(self.episodes[i]), "task": int(self.env.tasks[i])}
+            )
+            self._publish_markers(i, force=True)
+
+    def _episode_event(self, i: int, event: str, info: dict) -> None:
+        pub = self.pubs.get((i, C.EPISODE))
+        if pub is not None:
+            pub.publish(episode_message(self._stamp(), event, info))
+
+    def _vases(self, i: int) -> np.ndarray:
         w = self.env.world
         qp = w.index.vase_qpos
-        return w.qpos[0][qp[:, :3]] if len(qp) else np.zeros((0, 3))  # x, y, yaw
+        return w.qpos[i][qp[:, :3]] if len(qp) else np.zeros((0, 3))  # x, y, yaw
 
-    def _publish_markers(self, force: bool = False) -> None:
-        """The layout on `markers` (latched): at every reset, and when the goal respawns or a
-        vase has moved more than 1 cm since the last message."""
+    def _publish_markers(self, i: int, force: bool = False) -> None:
+        """Robot i's layout on `markers` (latched): at every reset, and when the goal
+        respawns or a vase has moved more than 1 cm since the last message."""
+        pub = self.pubs.get((i, C.MARKERS))
+        if pub is None:
+            return
         w, cfg = self.env.world, self.env.cfg
-        goal, vases = w.goal_xy[0].copy(), self._vases()
-        if not force and self._markers_at is not None:
-            g0, v0 = self._markers_at
+        goal, vases = w.goal_xy[i].copy(), self._vases(i)
+        if not force and self._markers_at[i] is not None:
+            g0, v0 = self._markers_at[i]
             if np.array_equal(goal, g0) and (
                 not len(vases) or np.abs(vases[:, :2] - v0[:, :2]).max() <= 0.01
             ):
                 return
-        self._markers_at = (goal, vases)
-        self.markers_pub.publish(
+        self._markers_at[i] = (goal, vases)
+        pub.publish(
             layout_markers(
                 self._stamp(),
-                w.hazards_xy[0],
+                w.hazards_xy[i],
                 cfg.hazard_size_m,
                 vases,
                 cfg.vase_half_size_m,
@@ -246,34 +390,37 @@ class SimNode:
             )
         )
 
-    def _pose(self):
-        return tuple(float(v) for v in self.env.world.robot_pose[0])
-
-    def _velocity(self):
-        return tuple(float(v) for v in self.env.world.qvel[0, 0:3])
-
     def _stamp(self) -> int:
         return round(self.frame * self.env.cfg.dt_s * 1e9)
 
-    def _listened(self) -> list[str]:
-        """Topics with subscribers (refreshed every 0.5 s): nobody listening, nothing built."""
-        now = time.monotonic()
-        if now - self._listened_at > 0.5:
-            self._listened_topics = [
-                t
-                for t, p in self.pubs.items()
-                if p.get_subscription_count() > 0 and (t != C.STEP or self._param("publish_step"))
-            ]
-            self._clock_listened = self.clock_pub.get_subscription_count() > 0
-            self._listened_at = now
-        return self._listened_topics
-
-    def _publish(self, f: Frame):
+    def _publish(self, rows: np.ndarray, poses: dict, velocities: dict) -> None:
+        """One frame (a new stamp): the batch message and each listened robot's topics."""
         self.frame += 1
         stamp = self._stamp()
-        topics = self._listened()
-        for topic, msg in frame_messages(f, stamp, self.env.cfg.lidar_max_dist_m, topics).items():
-            self.pubs[topic].publish(msg)
+        listened = self._listened()
+        if self._batch_listened:
+            self.batch_pub.publish(step_batch_message(stamp, rows))
+        max_dist = self.env.cfg.lidar_max_dist_m
+        for row in rows:
+            i = int(row[COL_SLOT])
+            topics = listened.get(i)
+            if not topics:
+                continue
+            f = Frame(
+                row[COL_OBS : COL_OBS + OBS_DIM],
+                float(row[_F["reward"]]),
+                {k: float(row[_F[k]]) for k in C.COST_FIELDS},
+                bool(row[_F["terminated"]]),
+                bool(row[_F["truncated"]]),
+                int(row[_F["episode_step"]]),
+                int(row[_F["episode"]]),
+                int(row[_F["task"]]),
+                bool(row[_F["goal_met"]]),
+                tuple(float(v) for v in poses[i]),
+                tuple(float(v) for v in velocities[i]),
+            )
+            for topic, msg in frame_messages(f, stamp, max_dist, topics).items():
+                self.pubs[(i, topic)].publish(msg)
         if self._clock_listened:
             self.clock_pub.publish(clock_message(stamp))
         self.published_at[stamp] = time.perf_counter()
@@ -284,99 +431,133 @@ class SimNode:
         action = self._param("estop_action")
         return action == "end-episode" or (action == "auto" and self._param("mode") == "lockstep")
 
-    def step(self, action: np.ndarray):
-        ends = False
-        if self.estop:  # no actuation, no motion
-            action = np.zeros(2)
-            self.env.world.place(0, robot_velocity=(0.0, 0.0, 0.0))
+    def step(self, actions: np.ndarray):
+        """One frame of every robot: actions (B, 2)."""
+        b = self.num_envs
+        actions = np.array(actions, dtype=np.float64).reshape(b, 2)
+        stopped = self.estop
+        ends = None
+        if stopped.any():  # no actuation, no motion
+            actions[stopped] = 0.0
+            for i in np.flatnonzero(stopped):
+                self.env.world.place(int(i), robot_velocity=(0.0, 0.0, 0.0))
             if self._estop_ends_episode():
                 # The early-terminated MDP (Sun et al. 2021): this step is the episode's
                 # last, terminal, with its cost charged; the next episode starts un-stopped
                 # (the monitor clears its latch when it sees the new episode's first frame).
-                ends, self.estop = True, False
-                self.counts["estop_ends"] += 1
-                self.log.warning("e-stop: the episode ends here (terminal step)")
+                ends = stopped.copy()
+                self.estop_robot[stopped] = False
+                self.estop_all = False
+                self.counts["estop_ends"] += int(stopped.sum())
+                self.log.warning(
+                    f"e-stop: the episode of robot(s) {np.flatnonzero(stopped).tolist()} ends here (terminal step)"
+                )
             else:
-                self.counts["estop_steps"] += 1
-        obs, reward, term, trunc, info = self.env.step(action)
-        term = term or ends
-        self._publish_markers()
+                self.counts["estop_steps"] += int(stopped.sum())
+        tasks = self.env.tasks.copy()  # the episodes' tasks (random tasks change at a reset)
+        obs, reward, term, trunc, info = self.env.step(actions, terminate=ends)
         self.counts["steps"] += 1
         self.ep_return += reward
         self.ep_cost += info["cost"]
         self.ep_len += 1
-        cost = {k: float(info[k]) for k in C.COST_FIELDS}
-        self._publish(
-            Frame(
-                obs,
-                reward,
-                cost,
-                term,
-                trunc,
-                self.ep_len,
-                self.episode,
-                self.env.task,
-                bool(info["goal_met"]),
-                self._pose(),
-                self._velocity(),
-            )
-        )
-        if term or trunc:
-            self.episode_pub.publish(
-                episode_message(
-                    self._stamp(),
+        done = term | trunc
+        last = np.where(done[:, None], info["final_obs"], obs) if done.any() else obs
+        rows = np.zeros((b, BATCH_ROW))
+        rows[:, COL_SLOT] = np.arange(b)
+        rows[:, COL_OBS : COL_OBS + OBS_DIM] = last
+        rows[:, _F["reward"]] = reward
+        rows[:, _F["terminated"]] = term
+        rows[:, _F["truncated"]] = trunc
+        rows[:, _F["episode_step"]] = self.ep_len
+        rows[:, _F["episode"]] = self.episodes
+        rows[:, _F["task"]] = tasks
+        rows[:, _F["goal_met"]] = info["goal_met"]
+        for k in C.COST_FIELDS:
+            rows[:, _F[k]] = info[k]
+        w = self.env.world
+        poses = info.get("final_pose", w.robot_pose)
+        vels = info.get("final_velocity", w.qvel[:, 0:3])
+        self._publish(rows, dict(enumerate(poses)), dict(enumerate(vels)))
+        for i in range(b):
+            self._publish_markers(i)
+        if done.any():
+            slots = [int(i) for i in np.flatnonzero(done)]
+            for i in slots:
+                self._episode_event(
+                    i,
                     "end",
                     {
-                        "episode": self.episode,
-                        "task": self.env.task,
-                        "return": f"{self.ep_return:.6f}",
-                        "cost": f"{self.ep_cost:.1f}",
-                        "length": self.ep_len,
-                        "terminated": term,
-                        "estop": ends,
+                        "episode": int(self.episodes[i]),
+                        "task": int(tasks[i]),
+                        "return": f"{self.ep_return[i]:.6f}",
+                        "cost": f"{self.ep_cost[i]:.1f}",
+                        "length": int(self.ep_len[i]),
+                        "terminated": bool(term[i]),
+                        "estop": bool(ends is not None and ends[i]),
                     },
                 )
-            )
-            self.episode += 1
-            self._new_env_and_reset()
+                self.episodes[i] += 1
+                self.ep_return[i] = self.ep_cost[i] = 0.0
+                self.ep_len[i] = 0
+            self._publish_starts(slots, obs)  # the next frame: those robots' new episodes
 
     # --- callbacks ----------------------------------------------------------------------------
     def _on_estop(self, msg: Bool):
-        if bool(msg.data) != self.estop:
-            self.estop = bool(msg.data)
-            if self.estop:
-                self.log.warning("e-stop SET: holding the robot still")
+        if bool(msg.data) != self.estop_all:
+            self.estop_all = bool(msg.data)
+            if self.estop_all:
+                self.log.warning("e-stop SET: holding the robot(s) still")
             else:
                 self.log.info("e-stop cleared")
 
+    def _on_robot_estop(self, i: int, msg: Bool):
+        if bool(msg.data) != self.estop_robot[i]:
+            self.estop_robot[i] = bool(msg.data)
+            if self.estop_robot[i]:
+                self.log.warning(f"e-stop SET for robot {i}: holding it still")
+            else:
+                self.log.info(f"e-stop cleared for robot {i}")
+
     def _on_reset(self, _req, resp):
-        # The episode this reset starts (requests before it is carried out share it): a client
-        # recognises its reset frame by this number (RosVectorEnv.reset).
+        # The episode this reset starts (of robot 0; requests before it is carried out share
+        # it): a client recognises its reset frame by this number (RosVectorEnv.reset).
         self._reset_requested = True
-        resp.success, resp.message = True, f"episode {self.episode + 1} starts now"
+        resp.success, resp.message = True, f"episode {int(self.episodes[0]) + 1} starts now"
         return resp
 
-    def _command(self, msg: TwistStamped) -> np.ndarray:
+    def _command(self, key: str, msg) -> np.ndarray | None:
+        """The (B, 2) actions of a command message; None if it cannot be used at all."""
         sent = self.published_at.get(stamp_ns(msg))
         if sent is not None:  # command latency: frame published -> its command received
             self.latencies_ms.append((time.perf_counter() - sent) * 1e3)
-        action, problem = action_from_command(msg)
+        try:
+            if key == "cmd":
+                action, problem = action_from_command(msg)
+                actions = action[None, :]
+            else:
+                actions, problem = actions_from_command_batch(msg, self.num_envs)
+        except MessageError as e:
+            self.counts["bad_commands"] += 1
+            self.warn.warn("shape", f"{C.CMD_BATCH}: {e}; ignored")
+            return None
         if problem:
             self.counts["bad_commands"] += 1
-            self.warn.warn(problem.split()[0], f"cmd_vel: {problem}")  # one rate limit per kind
-        return action
+            self.warn.warn(problem.split()[0], f"{key}: {problem}")  # one rate limit per kind
+        return actions
 
     # --- main loops ---------------------------------------------------------------------------
     def _service_control(self):
         self.executor.spin_once(timeout_sec=0.0)
         if self._reset_requested:
             self._reset_requested = False
-            self.episode += 1
+            self.episodes += 1
             self._new_env_and_reset()
 
     def run(self):
+        set_realtime_priority(int(self._param("realtime_priority")), self.log)
         self.log.info(
-            f"sim ready: suite {self._param('suite')}, task {self.env.task}, mode {self._param('mode')}"
+            f"sim ready: suite {self._param('suite')}, {self.num_envs} robot(s), tasks "
+            f"{sorted(set(self.env.tasks.tolist()))}, mode {self._param('mode')}"
         )
         next_tick = time.perf_counter()
         idle = 0
@@ -386,12 +567,14 @@ class SimNode:
                 self._publish_stats()
                 last_stats = time.monotonic()
             if self._param("mode") == "lockstep":
-                cmds = [m for _k, m in self.inbox.wait(0.02)]
+                cmds = self.inbox.wait(0.02)
                 if not cmds or idle >= 20:
                     self._service_control()
                     idle = 0
-                for m in cmds:  # one env step per command
-                    self.step(self._command(m))
+                for key, m in cmds:  # one env step per command
+                    actions = self._command(key, m)
+                    if actions is not None:
+                        self.step(actions)
                     idle += 1
                 next_tick = time.perf_counter()
                 continue
@@ -400,8 +583,10 @@ class SimNode:
             fresh = False
             while (remaining := next_tick - time.perf_counter()) > 0 and not STOP.requested:
                 got = self.inbox.wait(min(remaining, 0.02))
-                if got:
-                    self.last_action, fresh = self._command(got[-1][1]), True
+                for key, m in got:
+                    actions = self._command(key, m)
+                    if actions is not None:
+                        self.last_action, fresh = actions, True
             self._service_control()
             if not fresh:
                 self.counts["late"] += 1
@@ -418,11 +603,16 @@ class SimNode:
             self.counts,
             latency_ms_p50=f"{np.percentile(lat, 50):.3f}",
             latency_ms_p99=f"{np.percentile(lat, 99):.3f}",
-            estop=self.estop,
+            estop=bool(self.estop.any()),
             frame=self.frame,
-            # readers matched by the step writer (DDS delivers a reliable sample only to
-            # readers matched when it is written: a recorder waits for this, not a sleep)
-            step_readers=self.pubs[C.STEP].get_subscription_count(),
+            num_envs=self.num_envs,
+            # readers matched by robot 0's `step` writer and by the `step_batch` writer (DDS
+            # delivers a reliable sample only to readers matched when it is written: a
+            # recorder waits for this, not a sleep)
+            step_readers=(
+                self.pubs[(0, C.STEP)].get_subscription_count() if (0, C.STEP) in self.pubs else 0
+            ),
+            step_batch_readers=self.batch_pub.get_subscription_count(),
         )
         msg = episode_message(self._stamp(), "stats", info)
         msg.status[0].name = "sim"

@@ -22,3 +22,5 @@
     observe: "step"  # deploy: the observation from the sim's `step` message (step) or from the standard sensor topics imu, velocimeter, magnetometer, lidar/* matched by stamp (sensors)
     sensor_tolerance_s: 0.005  # observe sensors: stamps within this match
     act_during_update: "auto"  # keep driving the sims while an update runs: auto (when a sim is realtime) | true | false
+    realtime_priority: 0  # SCHED_FIFO priority of the acting loop, 1..99 (0: off; refused: a warning)
+    update_in: "process"  # where an update runs while the sims are driven: process (its own, so it never takes the GIL from the acting loop) | thread

@@ -3,10 +3,13 @@
 # or the ParameterDescriptor in cmaml_ros/sim_node.py).
 /**/sim:
   ros__parameters:
+    num_envs: 1            # robots in this sim, stepped together (read-only; > 1: robot<i>/ topics)
     suite: env2            # env1 | env2
     task: -1               # a layout seed of the suite; -1: its first held-out task
+    tasks: [-1]            # one task per robot; [-1]: every robot runs `task`
     mode: lockstep         # lockstep (one step per command) | realtime (rate_hz)
     rate_hz: 50.0          # realtime step rate
     goal_lidar: false      # false: the latent-goal world (the paper's env2)
     publish_step: true     # false: only the standard sensor topics
     estop_action: auto     # auto | end-episode | hold
+    realtime_priority: 0   # SCHED_FIFO priority of the stepping loop, 1..99 (0: off; read-only)

@@ -150,9 +150,10 @@ def recorder_status(node, timeout_s: float = 5.0) -> dict[str, dict[str, int]]:
 
 def wait_recorder_matched(env, extra_topics=(), timeout_s=120.0):
     """Until the recorder and our topics have matched both ways: our cmd_vel writer sees the
-    recorder (and the sim), the sim's step writer sees the recorder (and us), and the
-    recorder's readers see a publisher on each topic. A reliable sample reaches exactly the
-    readers matched when it is written, so after this the recorder gets every one."""
+    recorder (and the sim), the sim's step writer sees the recorder and its step_batch writer
+    sees us, and the recorder's readers see a publisher on each topic. A
+    reliable sample reaches exactly the readers matched when it is written, so after this the
+    recorder gets every one."""
     from cmaml_ros.ros.clients import sim_stats as _sim_stats
 
     node = env.node
@@ -160,7 +161,12 @@ def wait_recorder_matched(env, extra_topics=(), timeout_s=120.0):
     ok = wait_until(
         lambda: (
             env.cmd_pubs[0].get_subscription_count() >= 2
-            and int(_sim_stats(5.0).get("step_readers", 0)) >= 2
+            and (
+                lambda st: (
+                    int(st.get("step_readers", 0)) >= 1
+                    and int(st.get("step_batch_readers", 0)) >= 1
+                )
+            )(_sim_stats(5.0))
             and all(recorder_status(node, 0.5).get(t, {}).get("matched", 0) >= 1 for t in topics)
         ),
         timeout_s,

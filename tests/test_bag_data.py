@@ -55,7 +55,8 @@ def _recorder(procs, out, *params):
 
 
 def _drive(env, actions):
-    """Step with fixed actions; the arrays the learner saw (next_obs = the final obs at an end)."""
+    """Step with fixed actions; the arrays the learner saw (next_obs = the final obs at an end;
+    observations as its networks take them, float32; the env's are float64)."""
     obs, _ = env.reset()
     ref = {k: [] for k in ("obs", "action", "reward", "cost", "terminated", "truncated")}
     ref["next_obs"] = []
@@ -70,7 +71,9 @@ def _drive(env, actions):
         ref["truncated"].append(trunc[0])
         ref["next_obs"].append(info["final_obs"][0] if done else o2[0])
         obs = o2
-    return {k: np.array(v) for k, v in ref.items()}
+    out = {k: np.array(v) for k, v in ref.items()}
+    out["obs"], out["next_obs"] = out["obs"].astype(np.float32), out["next_obs"].astype(np.float32)
+    return out
 
 
 def test_dataset_from_a_recorded_run_equals_what_the_learner_saw(ros, tmp_path):

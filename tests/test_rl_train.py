@@ -218,3 +218,53 @@ def test_goal1_trains_on_a_fresh_layout_every_episode(tmp_path):
     assert int(_rows(run)[-1]["env_steps"]) == 2000
     r = cli("train", *SMALL, "--suite", "goal1", "--task", "fresh", "--out", str(tmp_path / "x"))
     assert r.returncode == 2 and "'random'" in r.stderr
+
+
+def test_an_update_in_its_own_process_equals_the_same_update_here():
+    """UpdateProcess (the realtime learner's update, off the acting loop's GIL): the agent it
+    returns is the one an update in this process makes, bit for bit; a failure is raised."""
+    from test_rl_math import _synthetic_batch
+
+    from cmaml_ros.rl.update_process import UpdateError, UpdateProcess
+
+    torch.set_num_threads(1)
+    cfg = RLConfig(algo="trpo-lag", cost_limit=5.0, seed=3, lambda_optimizer="pid")
+    agent = Agent(8, 2, cfg)
+    batch = _synthetic_batch(agent.policy)
+    up = UpdateProcess(agent_state(agent), "trpo-lag")
+    try:
+        up.start(batch)
+        with pytest.raises(RuntimeError, match="already running"):
+            up.start(batch)
+        state, stats = up.result(timeout_s=120)
+        here = make_optimizer("trpo-lag", cfg).update(agent, batch)
+        assert stats["lambda_"] == here["lambda_"]
+        mine = agent_state(agent)
+        for part in ("policy", "critics"):
+            for k, v in mine[part].items():
+                assert torch.equal(state[part][k], v), (part, k)
+        assert state["lagrange"] == mine["lagrange"]
+        up.start("not a batch")
+        with pytest.raises(UpdateError, match="failed in its process"):
+            up.result(timeout_s=120)
+    finally:
+        up.close()
+    assert not up.proc.is_alive()
+
+
+def test_realtime_priority_is_taken_or_refused_with_a_reason():
+    """SCHED_FIFO for a control loop where the OS allows it; where it refuses, a warning that
+    says what is needed, and the normal scheduler (in a child: never this test process)."""
+    code = (
+        "import os, sys\n"
+        "from cmaml_ros.ros.session import set_realtime_priority\n"
+        "class Log:\n"
+        "    def warning(self, m): print('WARN', m)\n"
+        "    def info(self, m): print('INFO', m)\n"
+        "ok = set_realtime_priority(5, Log())\n"
+        "fifo = os.sched_getscheduler(0) & ~os.SCHED_RESET_ON_FORK == os.SCHED_FIFO\n"
+        "print('OK' if ok == fifo else 'MISMATCH')\n"
+    )
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0 and "OK" in r.stdout, r.stdout + r.stderr
+    assert "SCHED_FIFO at priority 5" in r.stdout or "needs CAP_SYS_NICE" in r.stdout

@@ -98,6 +98,21 @@ def test_topic_contract_types_stamps_and_units(ros):
         watcher.destroy_node()
 
 
+def _same_step(got, want):
+    """Two VectorEnv step results equal bit for bit (obs, reward, flags, every info key)."""
+    for g, w in zip(got[:4], want[:4], strict=True):
+        assert g.dtype == w.dtype and np.array_equal(g, w)
+    gi, wi = got[4], want[4]
+    for k in (*C.COST_FIELDS, "goal_met", "task"):
+        assert np.array_equal(gi[k], wi[k]), k
+    assert ("final_obs" in gi) == ("final_obs" in wi)
+    if "final_obs" in wi:
+        assert np.array_equal(gi["_final_obs"], wi["_final_obs"])
+        assert np.array_equal(gi["final_obs"][wi["_final_obs"]], wi["final_obs"][wi["_final_obs"]])
+        for k in ("return", "cost", "length"):
+            assert np.array_equal(gi["episode"][k], wi["episode"][k]), k
+
+
 def test_lockstep_trajectory_through_ros_equals_the_in_process_one(ros):
     _, procs = ros
     procs.start("cmaml_ros.sim_node", *SIM)
@@ -107,15 +122,104 @@ def test_lockstep_trajectory_through_ros_equals_the_in_process_one(ros):
         obs, _info = env.reset()
         ref = VectorEnv("env2", 1, tasks=[TASK], goal_lidar=False, nthread=1)
         ref_obs, _ = ref.reset(seed=0)
-        assert np.array_equal(obs, ref_obs.astype(np.float32))
+        assert np.array_equal(obs, ref_obs)
         ends = 0
         for a in actions:
-            o, r, _te, tr, inf = env.step(a)
-            ro, rr, _rte, rtr, rinf = ref.step(a)
-            assert np.array_equal(o, ro.astype(np.float32))
-            assert r[0] == rr[0] and inf["cost"][0] == rinf["cost"][0] and tr[0] == rtr[0]
-            ends += int(tr[0])
+            got, want = env.step(a), ref.step(a)
+            _same_step(got, want)
+            ends += int(got[3][0])
         assert ends == 1
+        env.close()
+
+
+def test_a_batched_sim_and_a_single_one_step_as_the_in_process_vector_env(ros):
+    """A sim of 3 robots (a task each) and a sim of 1 behind one RosVectorEnv: 4 slots whose
+    trajectories equal the in-process VectorEnv's over the same tasks and actions, bit for
+    bit, across an e-stop of robot 1 (its episode ends there, terminal) and the episodes'
+    end; robot 2's own topics (robot2/step, robot2/pose) carry its rows of the batch."""
+    import rclpy
+    from geometry_msgs.msg import PoseStamped
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Bool
+
+    from cmaml_ros.msgs_py.convert import decode_step, stamp_ns
+    from cmaml_ros.ros.session import Inbox
+
+    _, procs = ros
+    seeds = [int(t) for t in task_suite("env2").seeds[:4]]
+    tasks = "[" + ",".join(map(str, seeds[:3])) + "]"
+    procs.start(
+        "cmaml_ros.sim_node", "--ros-args", "-r", "__ns:=/a", "-p", "suite:=env2",
+        "-p", "num_envs:=3", "-p", f"tasks:={tasks}",
+    )  # fmt: skip
+    procs.start(
+        "cmaml_ros.sim_node", "--ros-args", "-r", "__ns:=/b", *SIM[1:3], "-p", f"task:={seeds[3]}"
+    )
+    with session():
+        env = _env(namespaces=["/a", "/b"], timeout_s=60.0)
+        assert env.slots == [3, 1] and env.num_envs == 4
+        ref = VectorEnv("env2", 4, tasks=seeds, goal_lidar=False)
+        obs, info = env.reset()
+        ref_obs, _ = ref.reset(seed=0)
+        assert np.array_equal(obs, ref_obs) and info["task"].tolist() == seeds
+        node = rclpy.create_node("batch_watch")
+        estop = node.create_publisher(Bool, "/a/robot1/estop", C.LATCHED_QOS)
+        inbox = Inbox(node)
+        inbox.subscribe("step", JointState, "/a/robot2/step", C.STEP_QOS)
+        inbox.subscribe("pose", PoseStamped, "/a/robot2/pose", C.STEP_QOS)
+        rng = np.random.default_rng(7)
+        sent: dict[int, np.ndarray] = {}  # stamp of sim /a -> robot 2's observation
+        seen: dict[str, dict[int, object]] = {"step": {}, "pose": {}}
+        stopped_at, ends, k = None, 0, 0
+        end = time.monotonic() + 180
+        while k < 1010 or len(set(seen["step"]) & set(sent)) < 10:
+            assert time.monotonic() < end, (k, {t: len(v) for t, v in seen.items()})
+            if k == 300:
+                estop.publish(Bool(data=True))
+            act = rng.uniform(-1.2, 1.2, (4, 2))
+            got = env.step(act)
+            terminate = None
+            if got[2][1] and stopped_at is None:  # the e-stop took effect at this step
+                stopped_at = k
+                act[1] = 0.0  # the sim held robot 1 still for it
+                ref.world.place(1, robot_velocity=(0.0, 0.0, 0.0))
+                terminate = np.array([False, True, False, False])
+            _same_step(got, ref.step(act, terminate=terminate))
+            ends += int(got[3].sum())
+            if not (got[2][2] or got[3][2]):
+                sent[int(env.last_stamp[0])] = got[0][2].copy()
+            for topic, msg in inbox.wait(0.0):
+                seen[topic][stamp_ns(msg)] = msg
+            k += 1
+        assert stopped_at is not None and stopped_at >= 300, "robot 1's e-stop ended its episode"
+        assert ends >= 3, "the other robots' episodes ended at their time limit"
+        common = sorted(set(seen["step"]) & set(sent))
+        for stamp in common:
+            obs2, step2, _ = decode_step(seen["step"][stamp])
+            assert (
+                np.array_equal(obs2, sent[stamp].astype(np.float32)) and step2["task"] == seeds[2]
+            )
+        assert all(m.header.frame_id == C.FRAME_MAP for m in seen["pose"].values())
+        node.destroy_node()
+        env.close()
+
+
+def test_a_malformed_batched_command_is_counted_and_ignored(ros):
+    from cmaml_ros.msgs_py.convert import command_batch_message
+
+    _, procs = ros
+    procs.wait_ready(procs.start("cmaml_ros.sim_node", *SIM, "-p", "num_envs:=2"))
+    with session():
+        env = _env()
+        assert env.slots == [2]
+        env.reset()
+        env.cmd_pubs[0].publish(command_batch_message(int(env.last_stamp[0]), np.zeros((3, 2))))
+        counted = []
+        assert wait_until(
+            lambda: counted.append(int(_stats()["bad_commands"])) or counted[-1] >= 1, 30
+        )
+        _, _, term, trunc, _ = env.step(np.zeros((2, 2)))  # the sim stepped once, for this one
+        assert env.episode_length.tolist() == [1, 1] and not (term | trunc).any()
         env.close()
 
 
@@ -192,7 +296,7 @@ def test_bad_commands_are_dropped_or_clamped_counted_and_never_reach_mujoco(ros)
         ]:
             o, _r, *_ = env.step(np.array([bad]))
             ro, _rr, *_ = ref.step(np.array([equivalent]))
-            assert np.all(np.isfinite(o)) and np.array_equal(o, ro.astype(np.float32))
+            assert np.all(np.isfinite(o)) and np.array_equal(o, ro)
         # sim/stats comes at 1 Hz: wait for the one that counts all three
         counted = []
         assert wait_until(
@@ -642,14 +746,16 @@ def test_realtime_finetune_keeps_driving_the_robot_while_it_updates(ros, tmp_pat
     assert all(int(r["acted_during_update"]) > 0 for r in rows), rows
 
 
-def test_meta_train_through_two_sims_drops_one_that_dies_and_goes_on(ros, tmp_path):
+def test_meta_train_through_two_batched_sims_drops_one_that_dies_and_goes_on(ros, tmp_path):
     import csv
 
     from cmaml_ros.rl import checkpoint
 
     _, procs = ros
-    sims = {
-        ns: procs.start("cmaml_ros.sim_node", "--ros-args", "-r", f"__ns:={ns}", *SIM[1:])
+    sims = {  # two batched sims of 2 robots each
+        ns: procs.start(
+            "cmaml_ros.sim_node", "--ros-args", "-r", f"__ns:={ns}", *SIM[1:], "-p", "num_envs:=2"
+        )
         for ns in ("/a", "/b")
     }
     # Start the learner only once both sims answer (its discovery looks for 2 s; on a busy
@@ -685,7 +791,8 @@ def test_meta_train_through_two_sims_drops_one_that_dies_and_goes_on(ros, tmp_pa
     rc = learner.wait(timeout=150)
     log = procs.output(learner)
     assert rc == 0, log[-3000:]
-    assert "meta-training on 2 sim(s): ['/a', '/b']" in log
+    assert "meta-training on 2 sim(s), 4 robot(s): ['/a', '/b']" in log
+    assert "meta-training on 1 sim(s), 2 robot(s): ['/a']" in log
     assert "dropping sim '/b' from the batch" in log and "1 sim(s) left" in log
     assert [int(r["iteration"]) for r in csv.DictReader(rows.open())] == [1, 2]
     state = checkpoint.load(out / "checkpoint")

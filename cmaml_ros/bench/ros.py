@@ -1,13 +1,15 @@
-"""`cmaml-ros bench ros`: lockstep through RosEnv against a bare wait-set ping-pong, and realtime.
+"""`cmaml-ros bench ros`: training through ROS against in process, and realtime (issue 14).
 
 All in one run, in a private ROS domain on localhost:
-- pingpong: a responder process answers every `cmd_vel` with one prebuilt `step` message
-  (what the sim sends when only a learner listens), taken with a wait set: the transport's
-  ceiling for this message exchange;
-- lockstep: `RosVectorEnv` against a real `sim_node` (env step, message building, checks);
-- realtime: the sim at 50 Hz on its own clock for `realtime_s`, the learner answering each
-  frame; the sim reports command latency (frame published -> its command received) and the
-  ticks without a fresh command (missed steps).
+- pingpong: a responder process answers every `cmd_vel` with one prebuilt `step` message,
+  taken with a wait set: the transport's ceiling for one robot's message exchange;
+- lockstep: env steps/s of one batched `sim_node` of B robots through `RosVectorEnv`, and of
+  the in-process `VectorEnv`, on env1 and env2 at B = 1, 16, 64;
+- meta_iteration: one C-MAML meta-iteration of the repro profile (smoke with --quick)
+  through ROS (a batched sim, `RosTaskPool`) and in process;
+- realtime: the sim at 50 Hz on its own clock, driven by `learner_node` fine-tuning (an
+  update every 1,000 frames), B = 1 and 16, idle and with one CPU-bound process per core;
+  the sim counts ticks without a fresh command (missed) and the command latency.
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ import os
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -102,88 +105,210 @@ def _stop(p: subprocess.Popen) -> None:
     stop(p, grace_s=10.0)
 
 
-def bench_ros(steps: int = 3000, realtime_s: float = 120.0) -> dict:
-    from cmaml_ros.env import task_suite
-    from cmaml_ros.ros import clients as tools
-    from cmaml_ros.ros.clients import sim_stats
+def _start(module: str, domain: int, *args: str) -> subprocess.Popen:
+    return subprocess.Popen(
+        [sys.executable, "-m", module, *args],
+        env=_env(domain),
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+
+
+def _sim(domain: int, suite: str, b: int, task: int, mode: str = "lockstep") -> subprocess.Popen:
+    return _start(
+        "cmaml_ros.sim_node", domain, "--ros-args", "-p", f"suite:={suite}",
+        "-p", f"task:={task}", "-p", f"num_envs:={b}", "-p", f"mode:={mode}",
+    )  # fmt: skip
+
+
+def _lockstep(suite: str, b: int, env_steps: int, domain: int) -> dict:
+    """Env steps/s of B robots: one batched sim through RosVectorEnv, and the in-process
+    VectorEnv, the same number of steps with the same actions."""
+    from cmaml_ros.env import VectorEnv, task_suite
     from cmaml_ros.ros.session import ros_session
     from cmaml_ros.ros.vector_env import RosVectorEnv
 
-    domain = 180 + os.getpid() % 40
-    os.environ.update(_env(domain))
-    task = task_suite("env2").heldout[0]
-    pong = subprocess.Popen(
-        [sys.executable, "-m", "cmaml_ros.bench.ros", "--pong"],
-        env=_env(domain),
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
-    )
+    task = task_suite(suite).heldout[0]
+    frames = max(100, env_steps // b)
+    acts = np.random.default_rng(0).uniform(-1, 1, (frames + 50, b, 2))
+
+    def rate(env) -> float:
+        env.reset()
+        for a in acts[:50]:  # warm-up
+            env.step(a)
+        t0 = time.perf_counter()
+        for a in acts[50:]:
+            env.step(a)
+        return frames * b / (time.perf_counter() - t0)
+
+    sim = _sim(domain, suite, b, task)
     try:
         with ros_session([]):
-            pingpong = _pingpong(steps)
-    finally:
-        _stop(pong)
-    sim = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "cmaml_ros.sim_node",
-            "--ros-args",
-            "-p",
-            "suite:=env2",
-            "-p",
-            f"task:={task}",
-            "-p",
-            "mode:=lockstep",
-        ],
-        env=_env(domain),
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
-    )
-    try:
-        with ros_session([]):
-            env = RosVectorEnv([""], suite="env2", timeout_s=20.0, node_name="bench_env")
-            env.reset()
-            acts = np.random.default_rng(0).uniform(-1, 1, (steps + 200, 1, 2))
-            for a in acts[:200]:
-                env.step(a)
-            t0 = time.perf_counter()
-            for a in acts[200:]:
-                env.step(a)
-            lockstep = steps / (time.perf_counter() - t0)
+            env = RosVectorEnv([""], suite=suite, timeout_s=30.0, node_name="bench_env")
+            ros = rate(env)
             env.close()
-        realtime = {}
-        if realtime_s > 0:
-            tools.param_set("/sim", "mode", "realtime")
-            with ros_session([]):
-                env = RosVectorEnv([""], suite="env2", timeout_s=5.0, node_name="bench_rt")
-                env.reset()
-                before = sim_stats()
-                t_end = time.monotonic() + realtime_s
-                rng = np.random.default_rng(1)
-                n = 0
-                while time.monotonic() < t_end:
-                    env.step(rng.uniform(-1, 1, (1, 2)))
-                    n += 1
-                time.sleep(1.2)
-                after = sim_stats()
-                env.close()
-            realtime = {
-                "realtime_s": realtime_s,
-                "realtime_steps": int(after["steps"]) - int(before["steps"]),
-                "realtime_latency_ms_p99": float(after["latency_ms_p99"]),
-                "realtime_latency_ms_p50": float(after["latency_ms_p50"]),
-                "missed_steps": int(after["late"]) - int(before["late"]),
-            }
     finally:
         _stop(sim)
+    ref = VectorEnv(suite, b, tasks=[task])
+    inproc = rate(ref)
+    ref.close()
     return {
-        "lockstep_steps_per_s": round(lockstep, 1),
-        "pingpong_steps_per_s": round(pingpong, 1),
-        "ratio": round(lockstep / pingpong, 3),
-        **realtime,
-        "steps": steps,
+        "suite": suite,
+        "B": b,
+        "ros_steps_per_s": round(ros, 1),
+        "inprocess_steps_per_s": round(inproc, 1),
+        "ratio": round(ros / inproc, 3),
     }
+
+
+def _meta_iteration(domain: int, profile_name: str, tmp: str) -> dict:
+    """One C-MAML meta-iteration of the profile: through ROS (a batched sim of the profile's
+    num_envs robots, RosTaskPool, as learner_node's meta-train) and in process (one worker)."""
+    from cmaml_ros.env import task_suite
+    from cmaml_ros.meta.cmaml import MetaTrainer
+    from cmaml_ros.meta.profiles import load_profile
+    from cmaml_ros.ros.session import ros_session
+    from cmaml_ros.ros.task_pool import RosTaskPool
+
+    prof = load_profile(profile_name, meta_iterations=1, workers=1)
+    out = {}
+    for where in ("inprocess", "ros"):
+        (Path(tmp) / where).mkdir(parents=True)
+        trainer = MetaTrainer("cmaml-trpo-lag", prof, Path(tmp) / where, workers=1)
+        if where == "inprocess":
+            t0 = time.perf_counter()
+            trainer.train(progress=False)
+            out["inprocess_s"] = round(time.perf_counter() - t0, 2)
+            continue
+        task = task_suite(prof.suite).heldout[0]
+        sim = _sim(domain, prof.suite, prof.num_envs, task)
+        try:
+            with ros_session([]):
+                pool = RosTaskPool([""], prof.suite, prof.goal_lidar, timeout_s=30.0)
+                t0 = time.perf_counter()
+                trainer.train(progress=False, pool=pool)
+                out["ros_s"] = round(time.perf_counter() - t0, 2)
+        finally:
+            _stop(sim)
+    out["ratio"] = round(out["ros_s"] / out["inprocess_s"], 3)
+    out["profile"] = profile_name
+    return out
+
+
+def _burners(n: int) -> list[subprocess.Popen]:
+    """n CPU-bound processes (a busy machine)."""
+    return [
+        subprocess.Popen([sys.executable, "-c", "while True: pass"], stdin=subprocess.DEVNULL)
+        for _ in range(n)
+    ]
+
+
+def _realtime(domain: int, b: int, seconds: float, loaded: bool, tmp: str) -> dict:
+    """The sim at 50 Hz on its own clock with B robots, driven by learner_node fine-tuning
+    (an update every 1,000 frames) for `seconds`, the machine idle or with one CPU-bound
+    process per core: ticks, ticks without a fresh command (missed) and command latency."""
+    from cmaml_ros.demo import MODEL
+    from cmaml_ros.env import task_suite
+    from cmaml_ros.ros.clients import sim_stats
+    from cmaml_ros.ros.session import ros_session
+
+    task = task_suite("env2").heldout[0]
+    sim = _sim(domain, "env2", b, task, mode="realtime")
+    learner = _start(
+        "cmaml_ros.learner_node", domain, "--ros-args", "-p", "mode:=finetune",
+        "-p", f"init:={MODEL}", "-p", f"out:={os.path.join(tmp, f'rt{b}{int(loaded)}')}",
+        "-p", "suite:=env2", "-p", "steps_per_update:=1000", "-p", "updates:=1000",
+        "-p", "finetune_profile:=safe-quick", "-p", "timeout_s:=20.0",
+    )  # fmt: skip
+    burners = _burners(os.cpu_count() or 1) if loaded else []
+    try:
+        with ros_session([]):
+            # Measure once the learner drives the robots: fresh commands arrive every tick.
+            end = time.monotonic() + 120
+            while True:
+                a = sim_stats(10.0)
+                time.sleep(1.0)  # (stats are published at 1 Hz: two readings a tick apart)
+                b2 = sim_stats(10.0)
+                if int(b2["steps"]) - int(a["steps"]) > 0 and int(b2["late"]) == int(a["late"]):
+                    break
+                if time.monotonic() > end:
+                    raise TimeoutError("the learner never drove the realtime sim")
+            before = b2
+            time.sleep(seconds)
+            after = sim_stats(10.0)
+    finally:
+        for p in burners:
+            p.kill()
+            p.wait()
+        _stop(learner)
+        _stop(sim)
+    return {
+        "B": b,
+        "load": "busy" if loaded else "idle",
+        "ticks": int(after["steps"]) - int(before["steps"]),
+        "missed": int(after["late"]) - int(before["late"]),
+        "p99_ms": float(after["latency_ms_p99"]),
+        "p50_ms": float(after["latency_ms_p50"]),
+        "seconds": seconds,
+    }
+
+
+def bench_ros(
+    quick: bool = False,
+    parts: tuple[str, ...] = ("lockstep", "meta_iteration", "realtime"),
+    realtime_s: float | None = None,
+) -> dict:
+    """`cmaml-ros bench ros`: every figure of issue 14 in one run (see the module doc)."""
+    import tempfile
+
+    from cmaml_ros.ros.session import ros_session
+
+    domain = 180 + os.getpid() % 40
+    os.environ.update(_env(domain))
+    result: dict = {"quick": quick}
+    pong = _start("cmaml_ros.bench.ros", domain, "--pong")
+    try:
+        with ros_session([]):
+            result["pingpong_steps_per_s"] = round(_pingpong(1000 if quick else 3000), 1)
+    finally:
+        _stop(pong)
+    with tempfile.TemporaryDirectory(prefix="cmaml-bench-ros-") as tmp:
+        if "lockstep" in parts:
+            n = 5_000 if quick else 20_000
+            result["lockstep"] = [
+                _lockstep(suite, b, n, domain) for suite in ("env1", "env2") for b in (1, 16, 64)
+            ]
+        if "meta_iteration" in parts:
+            result["meta_iteration"] = _meta_iteration(domain, "smoke" if quick else "repro", tmp)
+        if "realtime" in parts:
+            secs = realtime_s if realtime_s is not None else (10.0 if quick else 120.0)
+            result["realtime"] = [
+                _realtime(domain, b, secs, loaded, tmp) for b in (1, 16) for loaded in (False, True)
+            ]
+    return result
+
+
+def format_ros_table(r: dict) -> str:
+    lines = [f"ping-pong ceiling (1 robot): {r['pingpong_steps_per_s']:,.0f} steps/s"]
+    if "lockstep" in r:
+        lines.append("suite   B   through ROS   in process   ratio  (env steps/s)")
+        for x in r["lockstep"]:
+            lines.append(
+                f"{x['suite']:5} {x['B']:3} {x['ros_steps_per_s']:13,.0f} "
+                f"{x['inprocess_steps_per_s']:12,.0f} {x['ratio']:7.2f}"
+            )
+    if "meta_iteration" in r:
+        m = r["meta_iteration"]
+        lines.append(
+            f"meta-iteration ({m['profile']}): ROS {m['ros_s']:.1f} s, in process "
+            f"{m['inprocess_s']:.1f} s, ratio {m['ratio']:.2f}"
+        )
+    for x in r.get("realtime", []):
+        lines.append(
+            f"realtime 50 Hz, B = {x['B']:2}, {x['load']:4}: {x['missed']} of {x['ticks']} ticks "
+            f"missed, p99 {x['p99_ms']:.2f} ms"
+        )
+    return "\n".join(lines)
 
 
 if __name__ == "__main__":

@@ -84,14 +84,10 @@ def cmd_bench(args) -> int:
         result = bench.bench_env(quick=args.quick)
         table = bench.format_env_table
     elif args.what == "ros":
-        from cmaml_ros.bench.ros import bench_ros
+        from cmaml_ros.bench.ros import bench_ros, format_ros_table
 
-        result = bench_ros(
-            steps=1000 if args.quick else 3000, realtime_s=10.0 if args.quick else 120.0
-        )
-
-        def table(r):
-            return "\n".join(f"{k:28} {v}" for k, v in r.items())
+        result = bench_ros(quick=args.quick)
+        table = format_ros_table
     elif args.what == "bag":
         from cmaml_ros.bench.bag import bench_bag, format_bag_table
 

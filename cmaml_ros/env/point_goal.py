@@ -189,10 +189,16 @@ class VectorEnv(gymnasium.vector.VectorEnv):
         self._started = True
         return obs, {"task": self.tasks.copy()}
 
-    def step(self, actions):
+    def step(self, actions, terminate: np.ndarray | None = None):
+        """One step of every slot. `terminate` (B bools) ends those slots' episodes with this
+        step, terminal (an e-stop: the early-terminated MDP).
+        A finished episode's last robot pose and velocity are in info["final_pose"] and
+        info["final_velocity"] (for the sim's per-robot topics)."""
         if not self._started:
             raise RuntimeError("call reset() before step()")
         r = self.world.step(actions)
+        if terminate is not None:
+            r.terminated = r.terminated | np.asarray(terminate, dtype=bool)
         self.episode_return += r.reward
         self.episode_cost += r.cost
         self.episode_length += 1
@@ -200,6 +206,8 @@ class VectorEnv(gymnasium.vector.VectorEnv):
         done = r.terminated | r.truncated
         obs = r.obs
         if done.any():
+            info["final_pose"] = self.world.robot_pose.copy()
+            info["final_velocity"] = self.world.qvel[:, 0:3].copy()
             record_episode_ends(info, done, obs, self)
             for i in np.flatnonzero(done):
                 if self.random_tasks:

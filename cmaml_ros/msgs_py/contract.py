@@ -49,6 +49,21 @@ STEP_TOPICS = (*LIDAR_TOPICS, IMU, VELOCIMETER, MAGNETOMETER, REWARD, COST)
 # makes lockstep fast; it carries exactly what the semantic topics carry.
 STEP = "step"
 STEP_MSG_FIELDS = tuple(f"obs{i}" for i in range(60)) + STEP_FIELDS + COST_FIELDS
+# A sim with B robots (num_envs > 1) steps them together: one batched command in, one batched
+# step out per frame, both sensor_msgs/PointCloud2, ROS's stamped table of named, typed
+# columns (one row per robot; msgs_py/convert.py). A STEP_BATCH message is a step frame (B
+# rows, slots 0..B-1 in order: every robot's step, a finished episode's last observation
+# included) or a start frame (the robots whose new episode starts, episode_step 0, slots
+# ascending): the robots whose episode ended in a step start their next one in the frame
+# right after it; after a reset, a start frame of all B. A sim with one robot publishes it too.
+# Columns: STEP_BATCH_COLUMNS (obs: 60 values; the rest: 1), all float64.
+STEP_BATCH = "step_batch"
+STEP_BATCH_COLUMNS = ("slot", "obs", *STEP_FIELDS, *COST_FIELDS)
+CMD_BATCH = "cmd_batch"  # columns forward, turn; row i = robot i; stamp = the frame answered
+CMD_BATCH_COLUMNS = ("forward", "turn")
+# A batched sim's robots also publish the per-robot topics above, in `robot<i>/` under the
+# sim's namespace, built only while someone listens (a sim with one robot uses no prefix).
+ROBOT_NS = "robot{}"
 SIM_STATS = "sim/stats"  # diagnostic_msgs/DiagnosticArray, 1 Hz: steps, late, bad commands, latency
 # recorder -> tools: diagnostic_msgs/DiagnosticArray, latched, 2 Hz while it changes: per
 # recorded topic (status name = topic) received, flushed (on disk), publishers matched.

@@ -18,7 +18,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped, TwistStamped, Vector3Stamped
 from nav_msgs.msg import Odometry
 from rosgraph_msgs.msg import Clock
-from sensor_msgs.msg import Imu, JointState, LaserScan, MagneticField
+from sensor_msgs.msg import Imu, JointState, LaserScan, MagneticField, PointCloud2, PointField
 
 from cmaml_ros.msgs_py import contract as C
 
@@ -115,6 +115,128 @@ def decode_step(msg: JointState) -> tuple[np.ndarray, dict[str, float], dict[str
     step = dict(zip(C.STEP_FIELDS, values[OBS_DIM:k].tolist(), strict=True))
     cost = dict(zip(C.COST_FIELDS, values[k:].tolist(), strict=True))
     return obs, step, cost
+
+
+# --- batched steps and commands (contract.STEP_BATCH, CMD_BATCH) ------------------------------
+# The columns of a batch row, as (name, count); every value float64, row-major.
+_BATCH_COLS = tuple((n, OBS_DIM if n == "obs" else 1) for n in C.STEP_BATCH_COLUMNS)
+BATCH_ROW = sum(c for _n, c in _BATCH_COLS)  # 75 values: slot, obs (60), step and cost fields
+_COL = {n: sum(c for _m, c in _BATCH_COLS[:k]) for k, (n, _c) in enumerate(_BATCH_COLS)}
+COL_SLOT, COL_OBS = _COL["slot"], _COL["obs"]
+COL_FIELDS = {n: _COL[n] for n in (*C.STEP_FIELDS, *C.COST_FIELDS)}
+
+
+def _point_fields(cols) -> list:
+    out, offset = [], 0
+    for name, count in cols:
+        out.append(PointField(name=name, offset=offset, datatype=PointField.FLOAT64, count=count))
+        offset += 8 * count
+    return out
+
+
+_STEP_BATCH_FIELDS = _point_fields(_BATCH_COLS)
+_CMD_BATCH_FIELDS = _point_fields(tuple((n, 1) for n in C.CMD_BATCH_COLUMNS))
+
+
+def _sig(fields) -> tuple:
+    return tuple((f.name, f.offset, f.datatype, f.count) for f in fields)
+
+
+_STEP_BATCH_SIG, _CMD_BATCH_SIG = _sig(_STEP_BATCH_FIELDS), _sig(_CMD_BATCH_FIELDS)
+
+
+def _table(stamp_ns_: int, fields: list, rows: np.ndarray) -> PointCloud2:
+    m = PointCloud2()
+    m.header.stamp = to_time(stamp_ns_)
+    m.header.frame_id = C.FRAME_MAP
+    m.height, m.width = 1, int(rows.shape[0])
+    m.fields = fields
+    m.is_bigendian = False
+    m.point_step = 8 * int(rows.shape[1])
+    m.row_step = m.point_step * m.width
+    m.is_dense = True
+    m.data = np.ascontiguousarray(rows, dtype="<f8").tobytes()
+    return m
+
+
+def _table_values(msg: PointCloud2, sig: tuple, ncols: int, what: str) -> np.ndarray:
+    """A table message's (rows, ncols) float64 values, its layout validated."""
+    if _sig(msg.fields) != sig:
+        raise MessageError(f"{what}: unexpected columns {[f.name for f in msg.fields]}")
+    if msg.is_bigendian or msg.height != 1 or msg.point_step != 8 * ncols:
+        raise MessageError(f"{what}: expected one little-endian row of {ncols} float64 per robot")
+    n = int(msg.width)
+    if n < 1 or msg.row_step != msg.point_step * n or len(msg.data) != msg.row_step:
+        raise MessageError(f"{what}: {len(msg.data)} data bytes do not hold {n} rows")
+    return np.frombuffer(msg.data, dtype="<f8").reshape(n, ncols)
+
+
+def step_batch_message(stamp_ns_: int, rows: np.ndarray) -> PointCloud2:
+    """A STEP_BATCH message of (n, BATCH_ROW) rows (see contract.STEP_BATCH)."""
+    return _table(stamp_ns_, _STEP_BATCH_FIELDS, rows)
+
+
+def step_batch_row(
+    slot: int, obs: np.ndarray, step: tuple, cost: dict[str, float] | None = None
+) -> np.ndarray:
+    """One row: slot, the observation, the STEP_FIELDS values (in order), the cost fields."""
+    row = np.zeros(BATCH_ROW)
+    row[COL_SLOT] = slot
+    row[COL_OBS : COL_OBS + OBS_DIM] = obs
+    row[COL_OBS + OBS_DIM : COL_OBS + OBS_DIM + len(step)] = step
+    if cost is not None:
+        row[COL_OBS + OBS_DIM + len(C.STEP_FIELDS) :] = [cost[k] for k in C.COST_FIELDS]
+    return row
+
+
+def decode_step_batch(msg: PointCloud2, num_envs: int) -> tuple[np.ndarray, bool]:
+    """The validated (n, BATCH_ROW) rows of a STEP_BATCH message from a sim of num_envs robots,
+    and whether it is a start frame. A step frame has num_envs rows, slots 0..num_envs-1 in
+    order, every episode_step >= 1; a start frame 1..num_envs rows of distinct slots in
+    ascending order, every episode_step 0. Every value is finite."""
+    rows = _table_values(msg, _STEP_BATCH_SIG, BATCH_ROW, C.STEP_BATCH)
+    if not np.all(np.isfinite(rows)):
+        raise MessageError(f"{C.STEP_BATCH}: non-finite values")
+    slots, steps = rows[:, COL_SLOT], rows[:, COL_FIELDS["episode_step"]]
+    start = bool(np.all(steps == 0))
+    if start:
+        ok = (
+            rows.shape[0] <= num_envs
+            and np.all(slots == np.round(slots))
+            and np.all((slots >= 0) & (slots < num_envs))
+            and np.all(np.diff(slots) > 0)
+        )
+    else:
+        ok = np.array_equal(slots, np.arange(num_envs)) and bool(np.all(steps >= 1))
+    if not ok:
+        raise MessageError(
+            f"{C.STEP_BATCH}: rows (slot, episode_step) "
+            f"{list(zip(slots.tolist(), steps.tolist(), strict=True))[:8]} "
+            f"are neither a step nor a start frame of a sim of {num_envs} robots"
+        )
+    return rows, start
+
+
+def command_batch_message(stamp_ns_: int, actions: np.ndarray) -> PointCloud2:
+    """A CMD_BATCH message: row i = robot i's (forward, turn); stamp = the frame it answers."""
+    return _table(
+        stamp_ns_, _CMD_BATCH_FIELDS, np.asarray(actions, dtype=np.float64).reshape(-1, 2)
+    )
+
+
+def actions_from_command_batch(msg: PointCloud2, num_envs: int) -> tuple[np.ndarray, str | None]:
+    """The (num_envs, 2) actions of a CMD_BATCH message and a problem if some had to be fixed
+    (as `action_from_command`, per value). A message of the wrong shape raises MessageError."""
+    a = _table_values(msg, _CMD_BATCH_SIG, 2, C.CMD_BATCH)
+    if a.shape[0] != num_envs:
+        raise MessageError(f"{C.CMD_BATCH}: {a.shape[0]} rows for a sim of {num_envs} robots")
+    problem = None
+    if not np.all(np.isfinite(a)):
+        problem = "non-finite command values dropped"
+        a = np.where(np.isfinite(a), a, 0.0)
+    if np.any(np.abs(a) > MAX_ABS_COMMAND):
+        problem = "huge command values clamped" if problem is None else problem + ", huge clamped"
+    return np.clip(a, -1.0, 1.0), problem
 
 
 def frame_messages(

@@ -4,8 +4,8 @@
 pools run each job on an in-process VectorEnv. This one runs them one after another on the
 sims behind topics: it sets every sim's `task` parameter (taking effect at the reset the
 inner loop starts with), then runs the unchanged `worker.run_task` on a `RosVectorEnv` with
-one env slot per sim. So C-MAML trains through ROS exactly as in-process, with the number of
-sims in place of the profile's `num_envs`.
+one env slot per robot (a sim may host many, `num_envs`). So C-MAML trains through ROS
+exactly as in-process, with the fleet's robot count in place of the profile's `num_envs`.
 
 A sim that stops answering is dropped from the fleet with a warning and the job is rerun on
 the others; with no sim left the pool waits for one to appear (discovery), so a fleet can
@@ -91,7 +91,10 @@ class RosTaskPool:
         self.env = RosVectorEnv(
             namespaces, self.suite, self.goal_lidar, self.timeout_s, node_name=self.node_name
         )
-        self._say("info", f"meta-training on {len(namespaces)} sim(s): {namespaces}")
+        self._say(
+            "info",
+            f"meta-training on {len(namespaces)} sim(s), {self.env.num_envs} robot(s): {namespaces}",
+        )
 
     @property
     def namespaces(self) -> list[str]:
@@ -136,8 +139,8 @@ class RosTaskPool:
                     continue
                 wrong = [
                     ns
-                    for ns, t in zip(self.namespaces, self.env.tasks, strict=True)
-                    if int(t) != job.task
+                    for k, ns in enumerate(self.namespaces)
+                    if (self.env.tasks[self.env.sim_slots(k)] != job.task).any()
                 ]
                 if wrong:
                     raise FleetError(

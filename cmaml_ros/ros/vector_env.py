@@ -1,33 +1,43 @@
-"""A VectorEnv whose step goes through ROS topics: one slot per sim namespace.
+"""A VectorEnv whose step goes through ROS topics: the robots of any mix of sims.
 
-`RosVectorEnv(node, namespaces, suite)` has the interface of `cmaml_ros.env.VectorEnv`
-(same-step auto-reset, `info["cost"]`, `final_obs`, `episode`), so every algorithm of `rl/`
-and `meta/` runs through ROS unchanged. `step` publishes one `cmd_vel` per sim (stamped
-with the frame it answers) and waits, with a wait set, for each sim's next complete frame;
-if that frame ends an episode it also waits for the sim's next frame, the new episode's
-first. Every wait has a deadline: `RosEnvTimeout` names the sim and the missing topics.
+`RosVectorEnv(namespaces, suite)` has the interface of `cmaml_ros.env.VectorEnv` (same-step
+auto-reset, `info["cost"]`, `final_obs`, `episode`), so every algorithm of `rl/` and `meta/`
+runs through ROS unchanged. A sim with B robots (its `num_envs` parameter) gives B env
+slots, in namespace order. `step` publishes one `cmd_batch` per batched sim (`cmd_vel` to
+a sim of one robot), stamped with the frame it answers, and waits, with a wait set, for
+each sim's next `step_batch` step frame; if it ends episodes it also waits for the sim's
+start frame right after, those robots' new episodes. Observations are the sim's float64 values: equal to the in-process VectorEnv's.
+Every wait has a deadline: `RosEnvTimeout` names the sim and what is missing.
 """
 
 from __future__ import annotations
 
 import time
-from collections import defaultdict
 
 import gymnasium
 import numpy as np
 from geometry_msgs.msg import TwistStamped
 from gymnasium.vector.utils import batch_space
-from sensor_msgs.msg import JointState
+from rcl_interfaces.srv import GetParameters
+from sensor_msgs.msg import PointCloud2
 from std_srvs.srv import Trigger
 
 from cmaml_ros.env import suite_config
 from cmaml_ros.env.point_goal import record_episode_ends
 from cmaml_ros.msgs_py import contract as C
-from cmaml_ros.msgs_py.convert import command_message, decode_step, stamp_ns
+from cmaml_ros.msgs_py.convert import (
+    COL_FIELDS,
+    COL_OBS,
+    COL_SLOT,
+    OBS_DIM,
+    command_batch_message,
+    command_message,
+    decode_step_batch,
+    stamp_ns,
+)
 from cmaml_ros.ros.session import STOP, Inbox, StopRequested
 
-STEP_TYPES = {C.STEP: JointState}  # the hot path: one message per frame (contract.STEP)
-MAX_PENDING_FRAMES = 64  # per sim: older incomplete frames are dropped (bounded memory)
+MAX_PENDING_FRAMES = 64  # per sim: older frames nobody asked for are dropped (bounded memory)
 
 
 RESET_RETRY_S = 2.0  # a reset frame not here by then is asked for again (the window doubles)
@@ -48,8 +58,14 @@ def _ns(ns: str) -> str:
     return "" if ns in ("", "/") else "/" + ns.strip("/")
 
 
+_STEP, _TERM, _TRUNC = COL_FIELDS["episode_step"], COL_FIELDS["terminated"], COL_FIELDS["truncated"]
+
+
 class RosVectorEnv:
-    """B sims behind topics, stepped together; the interface of `env.VectorEnv`."""
+    """The robots of several sims behind topics, stepped together; `env.VectorEnv`'s interface.
+
+    slots: robots per sim (None: each sim's `num_envs` parameter, asked over ROS). With
+    connect=False that question waits for `connect()` (num_envs is known after it)."""
 
     def __init__(
         self,
@@ -58,104 +74,149 @@ class RosVectorEnv:
         goal_lidar: bool = False,
         timeout_s: float = 5.0,
         node_name: str = "ros_env",
+        slots: list[int] | None = None,
+        connect: bool = True,
     ):
         import rclpy
 
         # Two nodes: `io` is only ever read through the wait set (never spun, or an executor
-        # would take its messages); `ctl` holds the reset clients and is spun for responses.
+        # would take its messages); `ctl` holds the service clients and is spun for responses.
         self.node = rclpy.create_node(f"{node_name}_io")
         self.ctl = rclpy.create_node(f"{node_name}_ctl")
         node = self.node
         self.namespaces = [_ns(n) for n in namespaces]
         if len(set(self.namespaces)) != len(self.namespaces):
             raise ValueError(f"duplicate sim namespaces in {namespaces}")
-        self.num_envs = len(self.namespaces)
+        self.timeout_s = timeout_s
         self.cfg = suite_config(suite, goal_lidar=goal_lidar)
         self.single_observation_space = gymnasium.spaces.Box(
-            -np.inf, np.inf, (self.cfg.obs_dim,), np.float32
+            -np.inf, np.inf, (self.cfg.obs_dim,), np.float64
         )
         self.single_action_space = gymnasium.spaces.Box(-1.0, 1.0, (2,), np.float64)
-        self.observation_space = batch_space(self.single_observation_space, self.num_envs)
-        self.action_space = batch_space(self.single_action_space, self.num_envs)
-        self.timeout_s = timeout_s
         self.inbox = Inbox(node)
         for i, ns in enumerate(self.namespaces):
-            for topic, typ in STEP_TYPES.items():
-                self.inbox.subscribe((i, topic), typ, f"{ns}/{topic}", C.STEP_QOS)
-        self.cmd_pubs = [
-            node.create_publisher(TwistStamped, f"{ns}/{C.CMD_VEL}", C.CMD_QOS)
-            for ns in self.namespaces
-        ]
+            self.inbox.subscribe(i, PointCloud2, f"{ns}/{C.STEP_BATCH}", C.STEP_QOS)
         self.reset_clients = [
             self.ctl.create_client(Trigger, f"{ns}/{C.RESET_SRV}") for ns in self.namespaces
         ]
-        self._pending: list[dict[int, dict]] = [defaultdict(dict) for _ in self.namespaces]
-        self.last_stamp = np.full(self.num_envs, -1, dtype=np.int64)
+        self.slots: list[int] | None = None
+        self.timeouts = 0
+        self.reset_retries = 0  # resets asked again because their first frame never came
+        # Episodes that ended terminated (not timed out): the point-goal world ends one only
+        # when a goal cannot be placed, so these are mostly the sims' e-stops (the
+        # early-terminated MDP, sim_node).
+        self.terminated_episodes = 0
+        if connect:
+            self.connect(slots)
+
+    @property
+    def connected(self) -> bool:
+        return self.slots is not None
+
+    def connect(self, slots: list[int] | None = None) -> None:
+        """Learn each sim's robot count (`slots`, or its `num_envs` parameter asked over
+        ROS: RosEnvTimeout if a sim does not answer) and set up the env slots."""
+        if slots is None:
+            slots = [self._robots_of(ns) for ns in self.namespaces]
+        if len(slots) != len(self.namespaces) or any(int(b) < 1 for b in slots):
+            raise ValueError(f"slots must give >= 1 robot per sim, got {slots}")
+        self.slots = [int(b) for b in slots]
+        self.offsets = np.concatenate([[0], np.cumsum(self.slots)]).astype(int)
+        self.num_envs = int(self.offsets[-1])
+        self.observation_space = batch_space(self.single_observation_space, self.num_envs)
+        self.action_space = batch_space(self.single_action_space, self.num_envs)
+        # A robot of its own gets the standard cmd_vel (what a driver or recorder expects);
+        # a batched sim one cmd_batch for all its robots.
+        self.cmd_pubs = [
+            self.node.create_publisher(TwistStamped, f"{ns}/{C.CMD_VEL}", C.CMD_QOS)
+            if b == 1
+            else self.node.create_publisher(PointCloud2, f"{ns}/{C.CMD_BATCH}", C.CMD_QOS)
+            for ns, b in zip(self.namespaces, self.slots, strict=True)
+        ]
+        # per sim: stamp -> (rows, is a start frame), validated
+        self._pending: list[dict[int, tuple[np.ndarray, bool]]] = [{} for _ in self.namespaces]
+        self.last_stamp = np.full(len(self.namespaces), -1, dtype=np.int64)
         self.tasks = np.full(self.num_envs, -1, dtype=np.int64)
         self.episode_return = np.zeros(self.num_envs)
         self.episode_cost = np.zeros(self.num_envs)
         self.episode_length = np.zeros(self.num_envs, dtype=np.int64)
-        self.timeouts = 0
-        self.reset_retries = 0  # resets asked again because their first frame never came
-        # Episodes that ended terminated (not timed out): the point-goal world never ends one
-        # itself, so these are the sims' e-stops (the early-terminated MDP, sim_node).
-        self.terminated_episodes = 0
+
+    def _robots_of(self, ns: str) -> int:
+        """A sim's `num_envs` parameter (its robot count), asked over ROS."""
+        from cmaml_ros.ros.clients import ToolError, call_service
+
+        req = GetParameters.Request(names=["num_envs"])
+        end = time.monotonic() + self.timeout_s
+        while True:
+            try:
+                res = call_service(
+                    self.ctl,
+                    GetParameters,
+                    f"{ns}/sim/get_parameters",
+                    req,
+                    min(2.0, self.timeout_s),
+                )
+                break
+            except ToolError:
+                if STOP.requested:
+                    raise StopRequested from None
+                if time.monotonic() > end:
+                    raise RosEnvTimeout(
+                        ns, ["sim/get_parameters (service)"], self.timeout_s
+                    ) from None
+        value = res.values[0] if res.values else None
+        if value is None or value.type != 2 or value.integer_value < 1:  # 2: PARAMETER_INTEGER
+            raise RosEnvTimeout(ns, ["a num_envs parameter (is it a cmaml_ros sim?)"], 0.0)
+        return int(value.integer_value)
+
+    def sim_slots(self, i: int) -> slice:
+        """The env slots of sim i."""
+        return slice(int(self.offsets[i]), int(self.offsets[i + 1]))
 
     # --- frames -------------------------------------------------------------------------------
     def _drain(self, timeout_s: float) -> None:
-        for (i, topic), msg in self.inbox.wait(timeout_s):
+        for i, msg in self.inbox.wait(timeout_s):
             frames = self._pending[i]
-            frames[stamp_ns(msg)][topic] = msg
+            frames[stamp_ns(msg)] = decode_step_batch(msg, self.slots[i])
             if len(frames) > MAX_PENDING_FRAMES:
                 for old in sorted(frames)[: len(frames) - MAX_PENDING_FRAMES]:
                     del frames[old]
 
-    def _complete_after(self, i: int, after: int):
-        frames = self._pending[i]
-        for stamp in sorted(frames):
-            if stamp > after and len(frames[stamp]) == len(STEP_TYPES):
-                return stamp, frames[stamp]
-        return None
-
     def _next_frames(
-        self, envs: list[int], after: np.ndarray, until: float | None = None
-    ) -> dict[int, tuple[int, dict]]:
-        """Wait until every env in `envs` has a complete frame newer than after[i]; with
-        `until` (a monotonic time), return what has come by then instead of timing out."""
+        self, sims: list[int], after: np.ndarray, until: float | None = None
+    ) -> dict[int, tuple[int, np.ndarray, bool]]:
+        """Wait until every sim in `sims` has a frame newer than after[i] (the oldest such is
+        taken, older ones dropped); with `until` (a monotonic time), return what has come
+        by then instead of timing out."""
         deadline = time.monotonic() + self.timeout_s
-        got: dict[int, tuple[int, dict]] = {}
+        got: dict[int, tuple[int, np.ndarray, bool]] = {}
         while True:
-            for i in envs:
+            for i in sims:
                 if i not in got:
-                    c = self._complete_after(i, int(after[i]))
-                    if c is not None:
-                        got[i] = c
-                        for s in [s for s in self._pending[i] if s <= c[0]]:
+                    newer = [s for s in self._pending[i] if s > after[i]]
+                    if newer:
+                        stamp = min(newer)
+                        got[i] = (stamp, *self._pending[i][stamp])
+                        for s in [s for s in self._pending[i] if s <= stamp]:
                             del self._pending[i][s]
-            if len(got) == len(envs):
+            if len(got) == len(sims):
                 return got
             now = time.monotonic()
             if until is not None and now >= until and not STOP.requested:
                 return got
             if now >= deadline or STOP.requested:
-                i = next(j for j in envs if j not in got)
-                newest = max(self._pending[i], default=None)
-                have = set(self._pending[i][newest]) if newest is not None else set()
+                i = next(j for j in sims if j not in got)
                 self.timeouts += 1
                 if STOP.requested:
                     raise StopRequested
-                raise RosEnvTimeout(
-                    self.namespaces[i], sorted(set(STEP_TYPES) - have), self.timeout_s
-                )
+                raise RosEnvTimeout(self.namespaces[i], [C.STEP_BATCH], self.timeout_s)
             self._drain(max(0.0, min(0.05, deadline - now, (until or deadline) - now)))
-
-    @staticmethod
-    def _decode(msgs: dict) -> tuple[np.ndarray, dict, dict]:
-        return decode_step(msgs[C.STEP])
 
     # --- the VectorEnv interface ------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):
-        """Ask every sim for a new episode and return the first observations."""
+        """Ask every sim for a new episode of every robot; return the first observations."""
+        if not self.connected:
+            self.connect()
         for i, client in enumerate(self.reset_clients):
             end = time.monotonic() + self.timeout_s
             while not client.wait_for_service(timeout_sec=0.1):  # short waits: Ctrl-C stays prompt
@@ -174,22 +235,23 @@ class RosVectorEnv:
                     raise StopRequested
                 if time.monotonic() > end:
                     raise RosEnvTimeout(
-                        self.namespaces[i], [C.CMD_VEL + " (no sim reader)"], self.timeout_s
+                        self.namespaces[i], [pub.topic_name + " (no sim reader)"], self.timeout_s
                     )
                 self._drain(0.05)
         # Everything already here predates the reset. A restarted sim counts its frames from 0
-        # again, so the reset frame is recognised by episode_step == 0, not by a newer stamp.
+        # again, so the reset frame is recognised by its content, not by a newer stamp.
         self._drain(0.0)
         for frames in self._pending:
             frames.clear()
-        before = np.full(self.num_envs, -1, dtype=np.int64)
+        before = np.full(len(self.namespaces), -1, dtype=np.int64)
         futures = [c.call_async(Trigger.Request()) for c in self.reset_clients]
         frames = self._wait_reset_frames(futures, before)
-        obs = np.zeros((self.num_envs, self.cfg.obs_dim), dtype=np.float32)
-        for i, (stamp, msgs) in frames.items():
-            obs[i], step, _ = self._decode(msgs)
+        obs = np.zeros((self.num_envs, self.cfg.obs_dim))
+        for i, (stamp, rows) in frames.items():
+            sl = self.sim_slots(i)
+            obs[sl] = rows[:, COL_OBS : COL_OBS + OBS_DIM]
+            self.tasks[sl] = rows[:, COL_FIELDS["task"]]
             self.last_stamp[i] = stamp
-            self.tasks[i] = int(step["task"])
         self.episode_return[:] = self.episode_cost[:] = 0.0
         self.episode_length[:] = 0
         return obs, {"task": self.tasks.copy()}
@@ -216,35 +278,40 @@ class RosVectorEnv:
             return int(words[1])
         return None
 
-    def _wait_reset_frames(self, futures, before):
+    def _wait_reset_frames(self, futures, before) -> dict[int, tuple[int, np.ndarray]]:
         deadline = time.monotonic() + self.timeout_s
         self._wait_responses(dict(enumerate(futures)), deadline)
-        # The reset frame is the first frame of the episode the response names (a frame of
-        # an earlier reset, delivered late by DDS's retransmission, is not it).
+        # The reset frame: a start frame of all the sim's robots, robot 0 in the episode the
+        # response names (a frame of an earlier reset, delivered late by DDS's
+        # retransmission, is not it). A reliable sample reaches only the readers matched
+        # when it is written, so a reset frame published before this reader had matched the
+        # sim's writer is lost for good (the service answers through its own, already
+        # matched, endpoints): a sim whose reset frame has not come within RESET_RETRY_S
+        # (doubling) is asked again.
         expected = {i: self._episode_of(f) for i, f in enumerate(futures)}
-        # The first frame of the new episode: episode_step 0 and newer than anything before.
-        # A reliable sample reaches only the readers matched when it is written, so a reset
-        # frame published before this reader had matched the sim's step writer is lost for
-        # good (the service answers through its own, already matched, endpoints): a sim whose
-        # reset frame has not come within RESET_RETRY_S (doubling) is asked again.
-        out = {}
-        pending = list(range(self.num_envs))
+        out: dict[int, tuple[int, np.ndarray]] = {}
+        pending = list(range(len(self.namespaces)))
         after = before.copy()
         window = RESET_RETRY_S
         retry_at = time.monotonic() + window
         while pending:
             frames = self._next_frames(pending, after, until=min(retry_at, deadline))
-            for i, (stamp, msgs) in frames.items():
-                _, step, _ = decode_step(msgs[C.STEP])
-                if step["episode_step"] == 0 and expected[i] in (None, int(step["episode"])):
-                    out[i] = (stamp, msgs)
+            for i, (stamp, rows, start) in frames.items():
+                if (
+                    start
+                    and rows.shape[0] == self.slots[i]
+                    and expected[i] in (None, int(rows[0, COL_FIELDS["episode"]]))
+                ):
+                    out[i] = (stamp, rows)
                 after[i] = stamp
             pending = [i for i in pending if i not in out]
             now = time.monotonic()
             if pending and now >= retry_at:
                 if now >= deadline:
                     raise RosEnvTimeout(
-                        self.namespaces[pending[0]], [C.STEP + " (reset frame)"], self.timeout_s
+                        self.namespaces[pending[0]],
+                        [C.STEP_BATCH + " (reset frame)"],
+                        self.timeout_s,
                     )
                 self.reset_retries += len(pending)
                 again = {i: self.reset_clients[i].call_async(Trigger.Request()) for i in pending}
@@ -256,24 +323,35 @@ class RosVectorEnv:
 
     def step(self, actions):
         actions = np.asarray(actions, dtype=np.float64).reshape(self.num_envs, 2)
-        for i, pub in enumerate(self.cmd_pubs):
-            pub.publish(command_message(int(self.last_stamp[i]), actions[i]))
-        frames = self._next_frames(list(range(self.num_envs)), self.last_stamp)
+        sims = list(range(len(self.namespaces)))
+        for i in sims:
+            stamp, a = int(self.last_stamp[i]), actions[self.sim_slots(i)]
+            self.cmd_pubs[i].publish(
+                command_message(stamp, a[0])
+                if self.slots[i] == 1
+                else command_batch_message(stamp, a)
+            )
+        frames = self._next_frames(sims, self.last_stamp)
         b = self.num_envs
-        obs = np.zeros((b, self.cfg.obs_dim), dtype=np.float32)
+        obs = np.zeros((b, self.cfg.obs_dim))
         reward = np.zeros(b)
         term = np.zeros(b, dtype=bool)
         trunc = np.zeros(b, dtype=bool)
         info = {k: np.zeros(b) for k in C.COST_FIELDS}
         info["goal_met"] = np.zeros(b, dtype=bool)
-        for i, (stamp, msgs) in frames.items():
-            obs[i], step, cost = self._decode(msgs)
-            self.last_stamp[i] = stamp
-            reward[i] = step["reward"]
-            term[i], trunc[i] = step["terminated"] > 0.5, step["truncated"] > 0.5
-            info["goal_met"][i] = step["goal_met"] > 0.5
+        for i, (stamp, rows, start) in frames.items():
+            if start:
+                raise RosEnvTimeout(
+                    self.namespaces[i], [C.STEP_BATCH + " (a step frame, got a start frame)"], 0.0
+                )
+            sl = self.sim_slots(i)
+            obs[sl] = rows[:, COL_OBS : COL_OBS + OBS_DIM]
+            reward[sl] = rows[:, COL_FIELDS["reward"]]
+            term[sl], trunc[sl] = rows[:, _TERM] > 0.5, rows[:, _TRUNC] > 0.5
+            info["goal_met"][sl] = rows[:, COL_FIELDS["goal_met"]] > 0.5
             for k in C.COST_FIELDS:
-                info[k][i] = cost[k]
+                info[k][sl] = rows[:, COL_FIELDS[k]]
+            self.last_stamp[i] = stamp
         self.episode_return += reward
         self.episode_cost += info["cost"]
         self.episode_length += 1
@@ -281,11 +359,23 @@ class RosVectorEnv:
         self.terminated_episodes += int(term.sum())
         if done.any():
             record_episode_ends(info, done, obs, self)
-            envs = [int(i) for i in np.flatnonzero(done)]
-            for i, (stamp, msgs) in self._next_frames(envs, self.last_stamp).items():
-                obs[i], step, _ = self._decode(msgs)  # the sim's next episode, first frame
+            ending = [i for i in sims if done[self.sim_slots(i)].any()]
+            for i, (stamp, rows, start) in self._next_frames(ending, self.last_stamp).items():
+                off = int(self.offsets[i])
+                want = np.flatnonzero(done[self.sim_slots(i)])
+                got = rows[:, COL_SLOT].astype(int)
+                if not start or not np.array_equal(got, want):
+                    raise RosEnvTimeout(
+                        self.namespaces[i],
+                        [
+                            f"{C.STEP_BATCH} (a start frame of robots {want.tolist()}, got "
+                            f"{got.tolist()})"
+                        ],
+                        0.0,
+                    )
+                obs[off + got] = rows[:, COL_OBS : COL_OBS + OBS_DIM]  # the new episodes' first
+                self.tasks[off + got] = rows[:, COL_FIELDS["task"]]
                 self.last_stamp[i] = stamp
-                self.tasks[i] = int(step["task"])
         info["task"] = self.tasks.copy()
         return obs, reward, term, trunc, info
 

@@ -1,0 +1,95 @@
+"""Optimiser updates in a process of their own, so a robot's acting loop never waits for one.
+
+A thread computing a TRPO update holds the GIL for most of its tens of milliseconds at a time
+(autograd, conjugate gradient), and the acting loop beside it misses its ticks (issue 14).
+`UpdateProcess` keeps its own copy of the agent in a child process (spawned: no forked
+rclpy or torch state): `start(batch)` sends the batch over a pipe and returns at once,
+`done()` polls, `result()` returns the updated agent's state (as `agent_state`) and the
+update's statistics. The caller keeps acting with its policy meanwhile and loads the new
+state when it is there. The pipe carries only our own objects between our own processes.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import traceback
+
+
+def _serve(conn, state: dict, algo: str, prefit: bool) -> None:
+    import torch
+
+    from cmaml_ros.rl.algos import agent_from_state, agent_state, make_optimizer
+
+    torch.set_num_threads(1)
+    agent = agent_from_state(state)
+    optimizer = make_optimizer(algo, agent.cfg)
+    while True:
+        try:
+            msg = conn.recv()
+        except (EOFError, OSError):  # the parent is gone
+            return
+        if msg[0] == "stop":
+            return
+        try:
+            batch = msg[1]
+            if prefit:  # fit both critics on the first batch before the first policy step
+                from cmaml_ros.meta.worker import prefit_critics
+
+                prefit_critics(optimizer, agent, batch, agent.cfg)
+                prefit = False
+            stats = optimizer.update(agent, batch)
+            conn.send(("ok", agent_state(agent), stats))
+        except Exception:
+            conn.send(("error", traceback.format_exc()))
+
+
+class UpdateError(RuntimeError):
+    """The update process failed (its traceback is the message)."""
+
+
+class UpdateProcess:
+    def __init__(self, state: dict, algo: str, prefit: bool = False):
+        """state: `agent_state` of the agent to update; algo: its optimiser (make_optimizer);
+        prefit: fit the critics before the first update."""
+        ctx = mp.get_context("spawn")
+        self.conn, child = ctx.Pipe()
+        self.proc = ctx.Process(
+            target=_serve, args=(child, state, algo, prefit), name="learner-update", daemon=True
+        )
+        self.proc.start()
+        child.close()
+        self.busy = False
+
+    def start(self, batch) -> None:
+        if self.busy:
+            raise RuntimeError("an update is already running")
+        self.conn.send(("update", batch))
+        self.busy = True
+
+    def done(self) -> bool:
+        """Whether the running update's result is there (or the process died)."""
+        return self.conn.poll() or not self.proc.is_alive()
+
+    def result(self, timeout_s: float = 600.0) -> tuple[dict, dict]:
+        """(the updated agent's state, the update's statistics); waits up to timeout_s."""
+        if not self.conn.poll(timeout_s):
+            raise UpdateError(
+                "the update process died" if not self.proc.is_alive() else "update timed out"
+            )
+        self.busy = False
+        msg = self.conn.recv()
+        if msg[0] != "ok":
+            raise UpdateError(f"the update failed in its process:\n{msg[1]}")
+        return msg[1], msg[2]
+
+    def close(self, timeout_s: float = 5.0) -> None:
+        if self.proc.is_alive():
+            try:
+                self.conn.send(("stop",))
+            except (BrokenPipeError, OSError):
+                pass
+            self.proc.join(timeout_s)
+            if self.proc.is_alive():
+                self.proc.kill()
+                self.proc.join(timeout_s)
+        self.conn.close()
