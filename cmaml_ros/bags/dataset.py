@@ -20,8 +20,6 @@ yields partial ones (every transition whose two frames and command were recorded
 
 from __future__ import annotations
 
-import functools
-import struct
 import warnings
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -37,24 +35,6 @@ TWIST_STAMPED = "geometry_msgs/msg/TwistStamped"
 LAG_FRAMES = 3  # an episode closes this many frames of a newer one after its last frame
 MAX_PENDING_COMMANDS = 100_000  # per namespace; commands no recorded frame claims are dropped
 
-_II = struct.Struct("<iI")
-_U32 = struct.Struct("<I")
-_D2 = struct.Struct("<d32xd")  # twist.linear.x ... twist.angular.z
-
-
-def _names_block(names) -> bytes:
-    """A string sequence as CDR serializes it from a 4-aligned offset (without end padding)."""
-    out = bytearray(_U32.pack(len(names)))
-    for i, n in enumerate(names):
-        b = n.encode() + b"\0"
-        out += _U32.pack(len(b)) + b
-        if i < len(names) - 1:
-            out += b"\0" * (-len(out) % 4)
-    return bytes(out)
-
-
-_STEP_NAMES = _names_block(C.STEP_MSG_FIELDS)
-
 
 @dataclass
 class JointStateView:
@@ -65,80 +45,37 @@ class JointStateView:
     position: np.ndarray
 
 
-@functools.cache
-def _typestore():
-    from rosbags.typesys import Stores, get_typestore
+def _deserialize(raw: bytes, msg_type):
+    """rclpy's CDR deserializer (the one the nodes use; faster than rosbags' and than our old
+    hand parser for JointState); MessageError for bytes that are not a `msg_type`."""
+    from rclpy.serialization import deserialize_message
 
-    return get_typestore(Stores.ROS2_JAZZY)
+    try:
+        return deserialize_message(bytes(raw), msg_type)
+    except Exception as e:  # rclpy raises RMWError (or a TypeError) on bytes that do not fit
+        raise MessageError(
+            f"not a valid {msg_type.__name__} (CDR): {type(e).__name__}: {e}"
+        ) from None
+
+
+def _stamp(m) -> int:
+    return int(m.header.stamp.sec) * 1_000_000_000 + int(m.header.stamp.nanosec)
 
 
 def parse_joint_state(raw: bytes) -> JointStateView:
-    """Deserialize a sensor_msgs/JointState (CDR) up to its positions. Little-endian CDR is
-    parsed here (~20x faster than a generic deserializer; tested equal to rosbags'); anything
-    else goes through the rosbags Jazzy typestore."""
-    if raw[:2] != b"\x00\x01":
-        return _joint_state_rosbags(raw)
-    try:
-        b = memoryview(raw)[4:]
-        sec, nsec = _II.unpack_from(b, 0)
-        (n,) = _U32.unpack_from(b, 8)
-        pos = 12 + n
-        pos += -pos % 4
-        if b[pos : pos + len(_STEP_NAMES)] == _STEP_NAMES:
-            names = C.STEP_MSG_FIELDS  # shared (a tuple): callers can test `is`
-            pos += len(_STEP_NAMES)
-        else:
-            (count,) = _U32.unpack_from(b, pos)
-            pos += 4
-            names = []
-            for _ in range(count):
-                pos += -pos % 4
-                (n,) = _U32.unpack_from(b, pos)
-                names.append(bytes(b[pos + 4 : pos + 3 + n]).decode())
-                pos += 4 + n
-        pos += -pos % 4
-        (m,) = _U32.unpack_from(b, pos)
-        pos += 4
-        if m:
-            pos += -pos % 8
-        if pos + 8 * m > len(b):
-            raise ValueError("positions run past the message")
-        position = np.frombuffer(b, dtype="<f8", count=m, offset=pos).astype(np.float64)
-        return JointStateView(int(sec) * 1_000_000_000 + int(nsec), names, position)
-    except (struct.error, ValueError, UnicodeDecodeError):
-        return _joint_state_rosbags(raw)
+    """A serialized sensor_msgs/JointState's stamp, names and positions."""
+    from sensor_msgs.msg import JointState
 
-
-def _deserialize(raw: bytes, msgtype: str):
-    """rosbags' CDR deserializer; MessageError for bytes that are not a `msgtype`."""
-    try:
-        return _typestore().deserialize_cdr(bytes(raw), msgtype)
-    except Exception as e:  # rosbags raises SerdeError, struct/index/unicode errors on bad bytes
-        raise MessageError(f"not a valid {msgtype} (CDR): {type(e).__name__}: {e}") from None
-
-
-def _joint_state_rosbags(raw: bytes) -> JointStateView:
-    m = _deserialize(raw, JOINT_STATE)
-    stamp = int(m.header.stamp.sec) * 1_000_000_000 + int(m.header.stamp.nanosec)
-    return JointStateView(stamp, list(m.name), np.asarray(m.position, dtype=np.float64))
+    m = _deserialize(raw, JointState)
+    return JointStateView(_stamp(m), m.name, np.frombuffer(m.position, dtype=np.float64).copy())
 
 
 def parse_twist_stamped(raw: bytes) -> tuple[int, np.ndarray]:
-    """(stamp ns, [linear.x, angular.z]) of a geometry_msgs/TwistStamped (CDR)."""
-    if raw[:2] == b"\x00\x01":
-        try:
-            b = memoryview(raw)[4:]
-            sec, nsec = _II.unpack_from(b, 0)
-            (n,) = _U32.unpack_from(b, 8)
-            pos = 12 + n
-            pos += -pos % 8
-            lx, az = _D2.unpack_from(b, pos)
-            return int(sec) * 1_000_000_000 + int(nsec), np.array([lx, az], dtype=np.float64)
-        except struct.error:
-            pass
-    m = _deserialize(raw, TWIST_STAMPED)
-    stamp = int(m.header.stamp.sec) * 1_000_000_000 + int(m.header.stamp.nanosec)
-    return stamp, np.array([m.twist.linear.x, m.twist.angular.z], dtype=np.float64)
+    """(stamp ns, [linear.x, angular.z]) of a serialized geometry_msgs/TwistStamped."""
+    from geometry_msgs.msg import TwistStamped
+
+    m = _deserialize(raw, TwistStamped)
+    return _stamp(m), np.array([m.twist.linear.x, m.twist.angular.z], dtype=np.float64)
 
 
 @dataclass
