@@ -814,6 +814,7 @@ def test_every_node_exits_0_within_2_s_of_sigint_20_times_out_of_20(tmp_path):
             "-p",
             "timeout_s:=1.0",
         ],
+        "deploy": ["cmaml_ros.deploy_node"],
     }
     for name, argv in modules.items():
         failures = []
@@ -962,3 +963,66 @@ def test_recorder_writes_a_bag_that_rosbags_and_mcap_read(ros, tmp_path):
     }
     assert named == set(want), named
     assert {t: info["topics"][t]["type"] for t in want if t in info["topics"]} == want
+
+
+def test_the_deploy_node_is_a_lifecycle_node_that_stops_the_robot_when_deactivated(ros):
+    """configure loads the policy (a bad one fails the transition, the node stays
+    unconfigured), nothing is commanded while inactive, activate drives the lockstep sim,
+    deactivate sends one zero command and then nothing: the sim stops stepping."""
+    import rclpy
+    from geometry_msgs.msg import TwistStamped
+
+    from cmaml_ros.demo import MODEL
+    from cmaml_ros.ros.session import Inbox
+
+    _, procs = ros
+    procs.wait_ready(procs.start("cmaml_ros.sim_node", *SIM))
+    good = procs.start("cmaml_ros.deploy_node", "--ros-args", "-p", f"policy:={MODEL}")
+    bad = procs.start(
+        "cmaml_ros.deploy_node", "--ros-args", "-r", "__node:=deploy_bad",
+        "-p", "policy:=/nonexistent/policy",
+    )  # fmt: skip
+    procs.wait_ready(good)
+    procs.wait_ready(bad)
+
+    def lifecycle(*args):
+        return subprocess.run(
+            [sys.executable, "-m", "cmaml_ros.cli", "lifecycle", *args],
+            env=procs.env, capture_output=True, text=True, timeout=120,
+        )  # fmt: skip
+
+    assert lifecycle("get", "/deploy").stdout.strip() == "unconfigured"
+    r = lifecycle("set", "/deploy", "activate")
+    assert r.returncode == 2 and "not allowed from 'unconfigured'" in r.stderr, r.stderr
+    r = lifecycle("set", "/deploy_bad", "configure")
+    assert r.returncode == 2 and "now 'unconfigured'" in r.stderr, r.stderr
+    procs.stop(bad)
+    assert "configure failed: cannot deploy policy '/nonexistent/policy'" in procs.output(bad)
+    r = lifecycle("set", "/deploy", "configure")
+    assert r.returncode == 0 and "unconfigured -> inactive" in r.stdout, r.stderr
+    with session():
+        node = rclpy.create_node("cmd_watch")
+        inbox = Inbox(node)
+        inbox.subscribe("cmd", TwistStamped, "/" + C.CMD_VEL, C.CMD_QOS)
+        assert int(_stats()["steps"]) == 0, "nothing commanded while unconfigured or inactive"
+        assert lifecycle("set", "/deploy", "activate").returncode == 0
+        assert wait_until(lambda: int(_stats()["steps"]) > 50, 60), "active: the robot is driven"
+        assert lifecycle("set", "/deploy", "deactivate").returncode == 0
+        cmds: list = []
+        assert wait_until(
+            lambda: (
+                cmds.extend(m for _k, m in inbox.poll())
+                or (cmds and cmds[-1].twist.linear.x == 0.0 and cmds[-1].twist.angular.z == 0.0)
+            ),
+            30,
+        ), "deactivate ends with a zero command"
+        first = int(_stats()["steps"])
+        stats_seen = []
+        assert wait_until(
+            lambda: stats_seen.append(int(_stats()["steps"])) or len(stats_seen) >= 2, 30
+        )
+        assert stats_seen == [first, first], "inactive: the sim is no longer stepped"
+        cmds.extend(m for _k, m in inbox.poll())
+        assert cmds[-1].twist.linear.x == 0.0 and cmds[-1].twist.angular.z == 0.0
+        node.destroy_node()
+    assert procs.stop(good) == 0

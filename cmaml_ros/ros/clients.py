@@ -259,3 +259,43 @@ def sim_stats(timeout_s: float = 5.0) -> dict:
     finally:
         node.destroy_node()
     raise TimeoutError("no sim/stats from the sim")
+
+
+LIFECYCLE_TRANSITIONS = ("configure", "activate", "deactivate", "cleanup", "shutdown")
+
+
+def lifecycle_get(node_name: str, timeout_s: float = 5.0) -> str:
+    """A managed node's state label (`ros2 lifecycle get`): unconfigured, inactive, ..."""
+    from lifecycle_msgs.srv import GetState
+
+    with ros_session():
+        node = rclpy.create_node("cmaml_ros_lifecycle")
+        res = call_service(node, GetState, f"{node_name}/get_state", GetState.Request(), timeout_s)
+        node.destroy_node()
+    return str(res.current_state.label)
+
+
+def lifecycle_set(node_name: str, transition: str, timeout_s: float = 10.0) -> str:
+    """Trigger a transition by its label (`ros2 lifecycle set`); ToolError if the node
+    refuses it or the transition fails (the node's log says why)."""
+    from lifecycle_msgs.msg import Transition
+    from lifecycle_msgs.srv import ChangeState
+
+    if transition not in LIFECYCLE_TRANSITIONS:
+        raise ToolError(
+            f"unknown transition {transition!r}; valid: {', '.join(LIFECYCLE_TRANSITIONS)}"
+        )
+    before = lifecycle_get(node_name, timeout_s)
+    with ros_session():
+        node = rclpy.create_node("cmaml_ros_lifecycle")
+        # The label names the transition; ChangeState takes it (with id 0) or an id.
+        req = ChangeState.Request(transition=Transition(label=transition))
+        res = call_service(node, ChangeState, f"{node_name}/change_state", req, timeout_s)
+        node.destroy_node()
+    after = lifecycle_get(node_name, timeout_s)
+    if not res.success:
+        raise ToolError(
+            f"{node_name}: transition {transition!r} failed or is not allowed from {before!r} "
+            f"(now {after!r}; the node's log says why)"
+        )
+    return f"{node_name}: {before} -> {after}"
