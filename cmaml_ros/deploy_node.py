@@ -92,9 +92,7 @@ class DeployNode(LifecycleNode):
         self.reset_client = self.create_client(Trigger, C.RESET_SRV)
         self._deploy_subs = [
             self.create_subscription(JointState, C.STEP, self._on_step, C.STEP_QOS),
-            self.create_subscription(
-                UInt8MultiArray, C.POLICY, self._on_policy, C.LATCHED_QOS
-            ),
+            self.create_subscription(UInt8MultiArray, C.POLICY, self._on_policy, C.LATCHED_QOS),
         ]
         self.log.info(f"configured: policy {name} from {path}")
         return TransitionCallbackReturn.SUCCESS
