@@ -20,9 +20,6 @@ if __name__ == "__main__":  # Ctrl-C during the imports below still exits cleanl
 
     _boot.install()
 
-import copy
-import csv
-import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -47,18 +44,6 @@ from cmaml_ros.ros.session import (
     set_realtime_priority,
 )
 from cmaml_ros.ros.vector_env import RosEnvTimeout, RosVectorEnv
-
-UPDATE_FIELDS = [
-    "update",
-    "env_steps",
-    "return",
-    "cost",
-    "lambda",
-    "estops",
-    "seconds",
-    "acted_during_update",  # realtime sims: steps driven (not learned from) while updating
-    "terminated_episodes",  # episodes of this update's batch an e-stop ended (terminal steps)
-]
 
 
 def _param(default, description: str):
@@ -137,7 +122,7 @@ class LearnerNode:
             raise SystemExit(
                 f"learner_node: update_in must be process or thread, got {self.params.update_in!r}"
             )
-        self.updater = None  # the UpdateProcess, started at the first update that needs it
+        self.finetuner = None  # finetune mode: the ROS-free loop (meta/online.py)
         self.policy_pub = self.node.create_publisher(UInt8MultiArray, C.POLICY, C.LATCHED_QOS)
         self.metrics_pub = self.node.create_publisher(DiagnosticArray, C.METRICS, C.STATUS_QOS)
         # E-stops as counted by the safety monitor (its status carries the running total).
@@ -354,80 +339,55 @@ class LearnerNode:
         raise StopRequested
 
     def finetune(self) -> int:
-        from cmaml_ros.rl.buffer import Collector
+        from cmaml_ros.meta.online import OnlineFinetuner
 
         p = self.params
-        self.out.mkdir(parents=True, exist_ok=True)
-        csv_path = self.out / "updates.csv"
-        new = not csv_path.exists()
-        if not new:
-            with csv_path.open() as f:
-                header = f.readline().strip().split(",")
-            if header != UPDATE_FIELDS:  # an older learner's log: never append misaligned rows
-                raise SystemExit(
-                    f"learner_node: {csv_path} has columns {header}, this learner writes "
-                    f"{UPDATE_FIELDS}; use a new `out`"
-                )
+        ft = OnlineFinetuner(
+            self.env,
+            self.agent,
+            self.optimizer,
+            self.out,
+            int(p.steps_per_update),
+            seed=int(p.seed),
+            prefit=self.prefit,
+            update_in=p.update_in,
+            algo=p.algo,
+            retry_on=(RosEnvTimeout,),
+            log=self.log.error,
+            mode=self.mode,
+        )
+        ft.update, ft.env_steps = self.update, self.env_steps  # (resumed from a checkpoint)
+        self.finetuner = ft
         self.publish_policy()
         print(
             f"{'update':>6} {'env steps':>10} {'return':>8} {'cost':>7} {'lambda':>7} {'e-stops':>7}",
             flush=True,
         )
-        with csv_path.open("a", newline="") as f:
-            w = csv.DictWriter(f, fieldnames=UPDATE_FIELDS)
-            if new:
-                w.writeheader()
-            collector = None
-            terminated_before = self.env.terminated_episodes
-            try:
-                while not STOP.requested and (p.updates == 0 or self.update < p.updates):
-                    if collector is None:
-                        try:  # the collector's first reset starts new episodes on every sim
-                            collector = Collector(self.env, seed=int(p.seed) + self.update)
-                        except RosEnvTimeout as e:
-                            self.log.error(f"{e}; retrying")
-                            continue
-                    t0 = time.perf_counter()
-                    try:
-                        batch = collector.collect(
-                            self.agent.policy, self.agent.critics, int(p.steps_per_update)
-                        )
-                    except RosEnvTimeout as e:
-                        self.log.error(
-                            f"{e}; keeping the agent (update {self.update}), waiting for the sim"
-                        )
-                        collector = None
-                        continue
-                    acted_before = self.acted_during_updates
-                    terminated = self.env.terminated_episodes - terminated_before
-                    terminated_before = self.env.terminated_episodes
-                    stats = self._update(collector, batch)
-                    self.update += 1
-                    self.env_steps += batch.n
-                    self._count_estops()
-                    row = {
-                        "update": self.update,
-                        "env_steps": self.env_steps,
-                        "return": batch.mean_episode_return,
-                        "cost": batch.mean_episode_cost,
-                        "lambda": stats["lambda_"],
-                        "estops": self.estops,
-                        "seconds": time.perf_counter() - t0,
-                        "acted_during_update": self.acted_during_updates - acted_before,
-                        "terminated_episodes": terminated,
-                    }
-                    self.save()  # checkpoint first: a logged update is always in a checkpoint
-                    w.writerow(row)
-                    f.flush()
-                    self.publish_policy()
-                    self._publish_metrics(row)
-                    print(
-                        f"{row['update']:>6} {row['env_steps']:>10} {row['return']:>8.2f} {row['cost']:>7.1f} "
-                        f"{row['lambda']:>7.3f} {row['estops']:>7}",
-                        flush=True,
-                    )
-            except KeyboardInterrupt:
-                pass
+
+        def estops() -> int:
+            self._count_estops()
+            return self.estops
+
+        def acting() -> bool:
+            mode = p.act_during_update
+            return mode == "true" or (mode == "auto" and self._realtime_sims())
+
+        def after(row: dict) -> None:
+            self.agent, self.update, self.env_steps = ft.agent, ft.update, ft.env_steps
+            self.acted_during_updates = ft.acted_during_updates
+            self.publish_policy()
+            self._publish_metrics(row)
+            print(
+                f"{row['update']:>6} {row['env_steps']:>10} {row['return']:>8.2f} {row['cost']:>7.1f} "
+                f"{row['lambda']:>7.3f} {row['estops']:>7}",
+                flush=True,
+            )
+
+        try:
+            ft.run(int(p.updates), lambda: STOP.requested, acting, after, estops)
+        except ValueError as e:  # an updates.csv of other columns
+            raise SystemExit(f"learner_node: {e}") from None
+        self.agent = ft.agent
         self.save()
         self.log.info(f"finetune stopped at update {self.update}; checkpoint in {self.out}")
         return 0
@@ -452,63 +412,6 @@ class LearnerNode:
             if res.values and res.values[0].string_value == "realtime":
                 return True
         return False
-
-    def _update(self, collector, batch) -> dict:
-        """One optimiser update; with realtime sims the robots keep being driven meanwhile.
-
-        While acting, the update runs in a process of its own (`update_in`: process; or a
-        thread) and this thread steps the sims with a frozen copy of the policy that
-        collected the batch (those steps are learned from by no one), so a realtime sim never
-        holds a stale command for the length of an update.
-        """
-        mode = self.params.act_during_update
-        acting = not (mode == "false" or (mode == "auto" and not self._realtime_sims()))
-        prefit = self.prefit and self.update == 0
-        if acting and self.params.update_in == "process":
-            return self._update_in_process(collector, batch, prefit)
-        if prefit:
-            from cmaml_ros.meta.worker import prefit_critics
-
-            prefit_critics(self.optimizer, self.agent, batch, self.agent.cfg)
-        if not acting:
-            return self.optimizer.update(self.agent, batch)
-        behaviour = copy.deepcopy(self.agent.policy)
-        out: dict = {}
-
-        def work():
-            try:
-                out["stats"] = self.optimizer.update(self.agent, batch)
-            except BaseException as e:  # re-raised in the main thread
-                out["error"] = e
-
-        worker = threading.Thread(target=work, name="learner-update", daemon=True)
-        worker.start()
-        try:
-            steps = collector.act_while(behaviour, worker.is_alive)
-            self.acted_during_updates += steps
-        except RosEnvTimeout as e:
-            self.log.error(f"{e} (while updating; the update goes on)")
-        finally:
-            worker.join()  # never save or publish a half-updated agent
-        if "error" in out:
-            raise out["error"]
-        return out["stats"]
-
-    def _update_in_process(self, collector, batch, prefit: bool) -> dict:
-        from cmaml_ros.rl.algos import agent_from_state, agent_state
-        from cmaml_ros.rl.update_process import UpdateProcess
-
-        if self.updater is None:  # its own copy of the agent; it stays in step with ours
-            self.updater = UpdateProcess(agent_state(self.agent), self.params.algo, prefit)
-        self.updater.start(batch)
-        try:
-            steps = collector.act_while(self.agent.policy, lambda: not self.updater.done())
-            self.acted_during_updates += steps
-        except RosEnvTimeout as e:
-            self.log.error(f"{e} (while updating; the update goes on)")
-        state, stats = self.updater.result()  # never save or publish a half-updated agent
-        self.agent = agent_from_state(state, obs_dim=self._obs_dim)
-        return stats
 
     def _policy_inbox(self) -> Inbox:
         """Deploy modes hot-swap the policy published on `policy` (latched)."""
@@ -620,8 +523,8 @@ class LearnerNode:
         for pub in (self.policy_pub, self.metrics_pub):
             if pub.get_subscription_count() and not pub.wait_for_all_acked(Duration(seconds=0.5)):
                 self.log.warning(f"{pub.topic_name}: not every reader acknowledged in 0.5 s")
-        if self.updater is not None:
-            self.updater.close()
+        if self.finetuner is not None:
+            self.finetuner.close()
         if self.mode == "meta-train":
             self.pool.close()
         elif self.env is not None:

@@ -449,3 +449,56 @@ def test_finetune_carries_the_initialisations_lambda_or_resets_it():
 
     assert first_lambda(False) == 30.0
     assert first_lambda(True) == pytest.approx(cfg.lambda_init)
+
+
+def test_online_fine_tuning_without_ros_acts_while_it_updates_and_resumes(tmp_path):
+    """meta/online.py, the loop learner_node runs, on the in-process VectorEnv: every update
+    is checkpointed before it is logged; acting while updating (in the update process) steps
+    the env without those steps entering a batch; a second run in the same `out` goes on."""
+    import csv
+
+    from cmaml_ros.env import VectorEnv, task_suite
+    from cmaml_ros.meta.online import UPDATE_FIELDS, OnlineFinetuner
+    from cmaml_ros.rl import checkpoint
+    from cmaml_ros.rl.algos import Agent, RLConfig, make_optimizer
+
+    cfg = RLConfig(algo="trpo-lag", num_envs=2, steps_per_epoch=200, seed=1)
+    env = VectorEnv("env2", 2, tasks=[int(task_suite("env2").heldout[0])])
+    rows = []
+    ft = OnlineFinetuner(
+        env, Agent(60, 2, cfg), make_optimizer("trpo-lag", cfg), tmp_path, 100, prefit=True
+    )
+    try:
+        ft.run(2, act_while_updating=lambda: True, on_update=rows.append)
+    finally:
+        ft.close()
+    assert [r["update"] for r in rows] == [1, 2] and ft.env_steps == 400
+    # the update process takes seconds to start: the env was driven meanwhile, and those
+    # steps are in no batch (the collector counts only what it collected)
+    assert sum(r["acted_during_update"] for r in rows) > 0 and ft.collector.total_steps == 400
+    state = checkpoint.load(tmp_path / "checkpoint")
+    assert state["update"] == 2 and state["env_steps"] == 400
+    ft2 = OnlineFinetuner(env, ft.agent, make_optimizer("trpo-lag", cfg), tmp_path, 100)
+    ft2.update, ft2.env_steps = state["update"], state["env_steps"]
+    ft2.run(3)  # an update without acting, in this process
+    ft2.close()
+    with (tmp_path / "updates.csv").open() as f:
+        logged = list(csv.DictReader(f))
+    assert list(logged[0]) == UPDATE_FIELDS and [int(r["update"]) for r in logged] == [1, 2, 3]
+    env.close()
+
+
+def test_the_core_imports_no_rclpy():
+    """env, rl and meta are ROS-free: importing them (the training, fine-tuning and on-line
+    loops included) loads no rclpy, so they run and test without ROS."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys\n"
+        "import cmaml_ros.env, cmaml_ros.rl.train, cmaml_ros.rl.update_process\n"
+        "import cmaml_ros.meta.cmaml, cmaml_ros.meta.finetune, cmaml_ros.meta.online\n"
+        "print(sorted(m for m in sys.modules if m.split('.')[0] in ('rclpy', 'rosidl_runtime_py')))\n"
+    )
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0 and r.stdout.strip() == "[]", r.stdout + r.stderr

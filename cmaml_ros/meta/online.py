@@ -1,0 +1,211 @@
+"""On-line fine-tuning, the loop a robot runs: collect a batch, update, checkpoint, log (ROS-free).
+
+`OnlineFinetuner` drives any VectorEnv-like env (the in-process `VectorEnv`, or
+`ros.vector_env.RosVectorEnv` over sims): each update collects `steps_per_update` steps per
+env slot with the agent's policy, updates the agent (TRPO-Lag / CPO, the optimiser given),
+saves the checkpoint and then appends a row to `updates.csv` (so a logged update is always in
+a checkpoint). With `act_while_updating`, the env keeps being stepped during the update by
+the policy that collected the batch (a realtime robot must not hold a stale command; those
+steps are learned from by no one): the update then runs in a process of its own
+(`update_in="process"`, `rl.update_process`: it never takes the GIL from the acting loop)
+or in a thread. Errors of the `retry_on` types (a sim that stopped answering) keep the agent
+and start new episodes once the env answers again. `learner_node` is this loop with ROS
+around it (publishing the policy and metrics after each update).
+"""
+
+from __future__ import annotations
+
+import copy
+import csv
+import threading
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+UPDATE_FIELDS = [
+    "update",
+    "env_steps",
+    "return",
+    "cost",
+    "lambda",
+    "estops",
+    "seconds",
+    "acted_during_update",  # realtime sims: steps driven (not learned from) while updating
+    "terminated_episodes",  # episodes of this update's batch an e-stop ended (terminal steps)
+]
+
+
+class OnlineFinetuner:
+    def __init__(
+        self,
+        env,
+        agent,
+        optimizer,
+        out: str | Path,
+        steps_per_update: int,
+        seed: int = 0,
+        prefit: bool = False,
+        update_in: str = "process",
+        algo: str = "trpo-lag",
+        retry_on: tuple[type[BaseException], ...] = (),
+        log: Callable[[str], None] = print,
+        mode: str = "finetune",
+    ):
+        if update_in not in ("process", "thread"):
+            raise ValueError(f"update_in must be process or thread, got {update_in!r}")
+        self.env, self.agent, self.optimizer = env, agent, optimizer
+        self.out = Path(out)
+        self.steps_per_update, self.seed, self.prefit = int(steps_per_update), int(seed), prefit
+        self.update_in, self.algo, self.retry_on, self.log = update_in, algo, retry_on, log
+        self.mode = mode
+        self.update, self.env_steps = 0, 0
+        self.acted_during_updates = 0
+        self.updater = None  # the UpdateProcess, started at the first update that needs it
+        self.collector = None
+
+    # --- checkpoints --------------------------------------------------------------------------
+    def save(self) -> None:
+        from cmaml_ros.rl import checkpoint
+        from cmaml_ros.rl.algos import agent_state
+
+        checkpoint.save(
+            self.out / "checkpoint",
+            {
+                "agent": agent_state(self.agent),
+                "update": self.update,
+                "env_steps": self.env_steps,
+                "mode": self.mode,
+            },
+        )
+
+    def _csv(self):
+        self.out.mkdir(parents=True, exist_ok=True)
+        path = self.out / "updates.csv"
+        new = not path.exists()
+        if not new:
+            with path.open() as f:
+                header = f.readline().strip().split(",")
+            if header != UPDATE_FIELDS:  # an older learner's log: never append misaligned rows
+                raise ValueError(
+                    f"{path} has columns {header}, this learner writes {UPDATE_FIELDS}; "
+                    "use a new `out`"
+                )
+        f = path.open("a", newline="")
+        w = csv.DictWriter(f, fieldnames=UPDATE_FIELDS)
+        if new:
+            w.writeheader()
+        return f, w
+
+    # --- one update ---------------------------------------------------------------------------
+    def _step_update(self, batch, act_while_updating: bool) -> dict:
+        prefit = self.prefit and self.update == 0
+        if act_while_updating and self.update_in == "process":
+            return self._update_in_process(batch, prefit)
+        if prefit:
+            from cmaml_ros.meta.worker import prefit_critics
+
+            prefit_critics(self.optimizer, self.agent, batch, self.agent.cfg)
+        if not act_while_updating:
+            return self.optimizer.update(self.agent, batch)
+        behaviour = copy.deepcopy(self.agent.policy)
+        out: dict = {}
+
+        def work():
+            try:
+                out["stats"] = self.optimizer.update(self.agent, batch)
+            except BaseException as e:  # re-raised in the calling thread
+                out["error"] = e
+
+        worker = threading.Thread(target=work, name="learner-update", daemon=True)
+        worker.start()
+        try:
+            self.acted_during_updates += self.collector.act_while(behaviour, worker.is_alive)
+        except self.retry_on as e:
+            self.log(f"{e} (while updating; the update goes on)")
+        finally:
+            worker.join()  # never save or publish a half-updated agent
+        if "error" in out:
+            raise out["error"]
+        return out["stats"]
+
+    def _update_in_process(self, batch, prefit: bool) -> dict:
+        from cmaml_ros.rl.algos import agent_from_state, agent_state
+        from cmaml_ros.rl.update_process import UpdateProcess
+
+        if self.updater is None:  # its own copy of the agent; it stays in step with ours
+            self.updater = UpdateProcess(agent_state(self.agent), self.algo, prefit)
+        self.updater.start(batch)
+        try:
+            self.acted_during_updates += self.collector.act_while(
+                self.agent.policy, lambda: not self.updater.done()
+            )
+        except self.retry_on as e:
+            self.log(f"{e} (while updating; the update goes on)")
+        state, stats = self.updater.result()  # never save or publish a half-updated agent
+        self.agent = agent_from_state(state, obs_dim=self.agent.policy.obs_dim)
+        return stats
+
+    # --- the loop -----------------------------------------------------------------------------
+    def run(
+        self,
+        updates: int,
+        should_stop: Callable[[], bool] = lambda: False,
+        act_while_updating: Callable[[], bool] = lambda: False,
+        on_update: Callable[[dict], None] | None = None,
+        estops: Callable[[], int] = lambda: 0,
+    ) -> None:
+        """Update until `updates` (0: until should_stop()); on_update(row) after each one
+        (checkpointed and logged by then). Ctrl-C (KeyboardInterrupt) ends the loop; the
+        caller saves."""
+        from cmaml_ros.rl.buffer import Collector
+
+        f, w = self._csv()
+        terminated_before = getattr(self.env, "terminated_episodes", 0)
+        try:
+            while not should_stop() and (updates == 0 or self.update < updates):
+                if self.collector is None:
+                    try:  # the collector's first reset starts new episodes in every slot
+                        self.collector = Collector(self.env, seed=self.seed + self.update)
+                    except self.retry_on as e:
+                        self.log(f"{e}; retrying")
+                        continue
+                t0 = time.perf_counter()
+                try:
+                    batch = self.collector.collect(
+                        self.agent.policy, self.agent.critics, self.steps_per_update
+                    )
+                except self.retry_on as e:
+                    self.log(f"{e}; keeping the agent (update {self.update}), waiting for the sim")
+                    self.collector = None
+                    continue
+                acted_before = self.acted_during_updates
+                now_terminated = getattr(self.env, "terminated_episodes", 0)
+                terminated, terminated_before = now_terminated - terminated_before, now_terminated
+                stats = self._step_update(batch, act_while_updating())
+                self.update += 1
+                self.env_steps += batch.n
+                row = {
+                    "update": self.update,
+                    "env_steps": self.env_steps,
+                    "return": batch.mean_episode_return,
+                    "cost": batch.mean_episode_cost,
+                    "lambda": stats["lambda_"],
+                    "estops": estops(),
+                    "seconds": time.perf_counter() - t0,
+                    "acted_during_update": self.acted_during_updates - acted_before,
+                    "terminated_episodes": terminated,
+                }
+                self.save()  # checkpoint first: a logged update is always in a checkpoint
+                w.writerow(row)
+                f.flush()
+                if on_update is not None:
+                    on_update(row)
+        except KeyboardInterrupt:
+            pass
+        finally:
+            f.close()
+
+    def close(self) -> None:
+        if self.updater is not None:
+            self.updater.close()
+            self.updater = None
