@@ -8,7 +8,8 @@ All in one run, in a private ROS domain on localhost:
 - meta_iteration: one C-MAML meta-iteration of the repro profile (smoke with --quick)
   through ROS (a batched sim, `RosTaskPool`) and in process;
 - realtime: the sim at 50 Hz on its own clock, driven by `learner_node` fine-tuning (an
-  update every 1,000 frames), B = 1 and 16, idle and with one CPU-bound process per core;
+  update every 1,000 frames), B = 1 and 16, idle and with one CPU-bound process per core
+  (also with the sim's and learner's loops at SCHED_FIFO priority 50, `realtime_priority`);
   the sim counts ticks without a fresh command (missed) and the command latency.
 """
 
@@ -114,10 +115,13 @@ def _start(module: str, domain: int, *args: str) -> subprocess.Popen:
     )
 
 
-def _sim(domain: int, suite: str, b: int, task: int, mode: str = "lockstep") -> subprocess.Popen:
+def _sim(
+    domain: int, suite: str, b: int, task: int, mode: str = "lockstep", priority: int = 0
+) -> subprocess.Popen:
     return _start(
         "cmaml_ros.sim_node", domain, "--ros-args", "-p", f"suite:={suite}",
         "-p", f"task:={task}", "-p", f"num_envs:={b}", "-p", f"mode:={mode}",
+        "-p", f"realtime_priority:={priority}",
     )  # fmt: skip
 
 
@@ -203,22 +207,26 @@ def _burners(n: int) -> list[subprocess.Popen]:
     ]
 
 
-def _realtime(domain: int, b: int, seconds: float, loaded: bool, tmp: str) -> dict:
+def _realtime(
+    domain: int, b: int, seconds: float, loaded: bool, tmp: str, priority: int = 0
+) -> dict:
     """The sim at 50 Hz on its own clock with B robots, driven by learner_node fine-tuning
     (an update every 1,000 frames) for `seconds`, the machine idle or with one CPU-bound
-    process per core: ticks, ticks without a fresh command (missed) and command latency."""
+    process per core, the sim's and the learner's loops at a SCHED_FIFO `priority` (0: the
+    normal scheduler): ticks, ticks without a fresh command (missed), command latency."""
     from cmaml_ros.demo import MODEL
     from cmaml_ros.env import task_suite
     from cmaml_ros.ros.clients import sim_stats
     from cmaml_ros.ros.session import ros_session
 
     task = task_suite("env2").heldout[0]
-    sim = _sim(domain, "env2", b, task, mode="realtime")
+    sim = _sim(domain, "env2", b, task, mode="realtime", priority=priority)
     learner = _start(
         "cmaml_ros.learner_node", domain, "--ros-args", "-p", "mode:=finetune",
         "-p", f"init:={MODEL}", "-p", f"out:={os.path.join(tmp, f'rt{b}{int(loaded)}')}",
         "-p", "suite:=env2", "-p", "steps_per_update:=1000", "-p", "updates:=1000",
         "-p", "finetune_profile:=safe-quick", "-p", "timeout_s:=20.0",
+        "-p", f"realtime_priority:={priority}",
     )  # fmt: skip
     burners = _burners(os.cpu_count() or 1) if loaded else []
     try:
@@ -245,12 +253,16 @@ def _realtime(domain: int, b: int, seconds: float, loaded: bool, tmp: str) -> di
     return {
         "B": b,
         "load": "busy" if loaded else "idle",
+        "priority": priority,
         "ticks": int(after["steps"]) - int(before["steps"]),
         "missed": int(after["late"]) - int(before["late"]),
         "p99_ms": float(after["latency_ms_p99"]),
         "p50_ms": float(after["latency_ms_p50"]),
         "seconds": seconds,
     }
+
+
+RT_PRIORITY = 50  # the busy machine once more, with the sim's and learner's loops at SCHED_FIFO
 
 
 def bench_ros(
@@ -272,18 +284,27 @@ def bench_ros(
             result["pingpong_steps_per_s"] = round(_pingpong(1000 if quick else 3000), 1)
     finally:
         _stop(pong)
+
+    def say(text: str) -> None:  # progress on stderr (the JSON goes to stdout)
+        print(f"bench ros: {text}", file=sys.stderr, flush=True)
+
     with tempfile.TemporaryDirectory(prefix="cmaml-bench-ros-") as tmp:
         if "lockstep" in parts:
+            say("lockstep, env1 and env2 at B = 1, 16, 64")
             n = 5_000 if quick else 20_000
             result["lockstep"] = [
                 _lockstep(suite, b, n, domain) for suite in ("env1", "env2") for b in (1, 16, 64)
             ]
         if "meta_iteration" in parts:
+            say("a meta-iteration through ROS and in process")
             result["meta_iteration"] = _meta_iteration(domain, "smoke" if quick else "repro", tmp)
         if "realtime" in parts:
             secs = realtime_s if realtime_s is not None else (10.0 if quick else 120.0)
+            say(f"realtime at 50 Hz, 6 runs of {secs:.0f} s")
             result["realtime"] = [
-                _realtime(domain, b, secs, loaded, tmp) for b in (1, 16) for loaded in (False, True)
+                _realtime(domain, b, secs, loaded, tmp, prio)
+                for b in (1, 16)
+                for loaded, prio in ((False, 0), (True, 0), (True, RT_PRIORITY))
             ]
     return result
 
@@ -305,8 +326,8 @@ def format_ros_table(r: dict) -> str:
         )
     for x in r.get("realtime", []):
         lines.append(
-            f"realtime 50 Hz, B = {x['B']:2}, {x['load']:4}: {x['missed']} of {x['ticks']} ticks "
-            f"missed, p99 {x['p99_ms']:.2f} ms"
+            f"realtime 50 Hz, B = {x['B']:2}, {x['load']:4}, priority {x['priority']:2}: "
+            f"{x['missed']} of {x['ticks']} ticks missed, p99 {x['p99_ms']:.2f} ms"
         )
     return "\n".join(lines)
 

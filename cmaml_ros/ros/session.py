@@ -188,8 +188,8 @@ class RateLimitedLog:
 
 
 def set_realtime_priority(priority: int, log) -> bool:
-    """Run this thread (a control loop) under SCHED_FIFO at `priority` (1..99; 0: leave the
-    normal scheduler), as robot control loops commonly do. Children forked afterwards (the
+    """Run this process's threads (a control loop and its DDS threads) under SCHED_FIFO at
+    `priority` (1..99; 0: leave the normal scheduler), as robot control loops commonly do. Children forked afterwards (the
     update process) get the normal scheduler back (SCHED_RESET_ON_FORK). Where the OS
     refuses, say why and go on at normal priority. Returns whether it is in effect."""
     import os
@@ -199,7 +199,12 @@ def set_realtime_priority(priority: int, log) -> bool:
     if not 1 <= priority <= 99:
         raise SystemExit(f"realtime_priority must be 0 (off) or 1..99, got {priority}")
     try:
-        os.sched_setscheduler(0, os.SCHED_FIFO | os.SCHED_RESET_ON_FORK, os.sched_param(priority))
+        # Every thread of this process: the loop and the DDS threads that receive for it
+        # (created at rclpy's init); not the processes started later (the update process).
+        for tid in [0] + [int(t) for t in os.listdir("/proc/self/task")]:
+            os.sched_setscheduler(
+                tid, os.SCHED_FIFO | os.SCHED_RESET_ON_FORK, os.sched_param(priority)
+            )
     except (PermissionError, OSError) as e:
         log.warning(
             f"realtime priority {priority} refused ({e}): needs CAP_SYS_NICE or an rtprio "
