@@ -5,7 +5,8 @@
 Starts sim_node (realtime, 50 Hz), safety_monitor, the recorder and learner_node (finetune,
 until stopped) in a private ROS domain; samples every process's RSS every 10 s; at the end
 reads the sim's missed ticks, stops everything with SIGINT and reports the RSS growth after
-a 2-minute warm-up, the missed-step fraction and every exit code.
+a 2-minute warm-up (a process with its children: the learner's update process), the
+missed-step fraction and every exit code.
 """
 
 from __future__ import annotations
@@ -29,6 +30,20 @@ def rss_mb(pid: int) -> float:
     except OSError:
         pass
     return float("nan")
+
+
+def tree_rss_mb(pid: int) -> float:
+    """RSS of a process and its children (the learner's update process), MB."""
+    total, todo = 0.0, [pid]
+    while todo:
+        p = todo.pop()
+        total += rss_mb(p)
+        try:
+            for task in Path(f"/proc/{p}/task").iterdir():
+                todo += [int(c) for c in (task / "children").read_text().split()]
+        except OSError:
+            pass
+    return total
 
 
 def main() -> int:
@@ -90,7 +105,7 @@ def main() -> int:
     warm_stats = None
     while time.monotonic() - t0 < args.minutes * 60:
         for n, p in procs.items():
-            samples[n].append((time.monotonic() - t0, rss_mb(p.pid)))
+            samples[n].append((time.monotonic() - t0, tree_rss_mb(p.pid)))
         if warm_stats is None and time.monotonic() - t0 >= args.warmup_minutes * 60:
             warm_stats = _stats()
         if any(p.poll() is not None for p in procs.values()):
