@@ -357,6 +357,8 @@ class LearnerNode:
             mode=self.mode,
         )
         ft.update, ft.env_steps = self.update, self.env_steps  # (resumed from a checkpoint)
+        if p.act_during_update == "auto":
+            self._realtime_sims()  # its clients discover the sims while the first batch comes
         self.finetuner = ft
         self.publish_policy()
         print(
@@ -393,24 +395,31 @@ class LearnerNode:
         return 0
 
     def _realtime_sims(self) -> bool:
-        """Whether any sim steps on its own clock (asked through its parameter service)."""
+        """Whether any sim steps on its own clock (asked through its parameter service).
+
+        Asked between collecting and updating, where a realtime robot is not being driven:
+        so through clients made once (a new client's discovery can take longer than a tick),
+        with a short deadline; a sim that does not answer in time counts as not realtime."""
         from rcl_interfaces.srv import GetParameters
 
-        from cmaml_ros.ros.clients import ToolError, call_service
-
-        for ns in self.env.namespaces:
-            try:
-                res = call_service(
-                    self.env.ctl,
-                    GetParameters,
-                    f"{ns}/sim/get_parameters",
-                    GetParameters.Request(names=["mode"]),
-                    1.0,
-                )
-            except ToolError:
-                continue
-            if res.values and res.values[0].string_value == "realtime":
-                return True
+        if not hasattr(self, "_mode_clients"):
+            self._mode_clients = {
+                ns: self.env.ctl.create_client(GetParameters, f"{ns}/sim/get_parameters")
+                for ns in self.env.namespaces
+            }
+        futures = [
+            c.call_async(GetParameters.Request(names=["mode"]))
+            for c in self._mode_clients.values()
+            if c.service_is_ready()
+        ]
+        end = time.monotonic() + 0.2
+        while not all(f.done() for f in futures) and time.monotonic() < end:
+            rclpy.spin_once(self.env.ctl, timeout_sec=0.005)
+        for f in futures:
+            if f.done() and f.result() is not None:
+                values = f.result().values
+                if values and values[0].string_value == "realtime":
+                    return True
         return False
 
     def _policy_inbox(self) -> Inbox:
