@@ -473,6 +473,9 @@ def test_online_fine_tuning_without_ros_acts_while_it_updates_and_resumes(tmp_pa
     finally:
         ft.close()
     assert [r["update"] for r in rows] == [1, 2] and ft.env_steps == 400
+    # (acting, the GAE is done in the update process: the updated agent is finite)
+    assert all(np.isfinite(r["lambda"]) for r in rows)
+    assert all(torch.isfinite(p).all() for p in ft.agent.policy.parameters())
     # the update process takes seconds to start: the env was driven meanwhile, and those
     # steps are in no batch (the collector counts only what it collected)
     assert sum(r["acted_during_update"] for r in rows) > 0 and ft.collector.total_steps == 400

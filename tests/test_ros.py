@@ -985,29 +985,27 @@ def test_the_deploy_node_is_a_lifecycle_node_that_stops_the_robot_when_deactivat
     procs.wait_ready(good)
     procs.wait_ready(bad)
 
-    def lifecycle(*args):
-        return subprocess.run(
-            [sys.executable, "-m", "cmaml_ros.cli", "lifecycle", *args],
-            env=procs.env, capture_output=True, text=True, timeout=120,
-        )  # fmt: skip
+    from cmaml_ros.ros import clients
 
-    assert lifecycle("get", "/deploy").stdout.strip() == "unconfigured"
-    r = lifecycle("set", "/deploy", "activate")
+    assert clients.lifecycle_get("/deploy") == "unconfigured"
+    r = subprocess.run(  # the verb as a user types it: a refused transition is exit status 2
+        [sys.executable, "-m", "cmaml_ros.cli", "lifecycle", "set", "/deploy", "activate"],
+        env=procs.env, capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
     assert r.returncode == 2 and "not allowed from 'unconfigured'" in r.stderr, r.stderr
-    r = lifecycle("set", "/deploy_bad", "configure")
-    assert r.returncode == 2 and "now 'unconfigured'" in r.stderr, r.stderr
+    with pytest.raises(clients.ToolError, match="now 'unconfigured'"):
+        clients.lifecycle_set("/deploy_bad", "configure")
     procs.stop(bad)
     assert "configure failed: cannot deploy policy '/nonexistent/policy'" in procs.output(bad)
-    r = lifecycle("set", "/deploy", "configure")
-    assert r.returncode == 0 and "unconfigured -> inactive" in r.stdout, r.stderr
+    assert clients.lifecycle_set("/deploy", "configure") == "/deploy: unconfigured -> inactive"
     with session():
+        assert int(_stats()["steps"]) == 0, "nothing commanded while unconfigured or inactive"
         node = rclpy.create_node("cmd_watch")
         inbox = Inbox(node)
         inbox.subscribe("cmd", TwistStamped, "/" + C.CMD_VEL, C.CMD_QOS)
-        assert int(_stats()["steps"]) == 0, "nothing commanded while unconfigured or inactive"
-        assert lifecycle("set", "/deploy", "activate").returncode == 0
+        assert clients.lifecycle_set("/deploy", "activate") == "/deploy: inactive -> active"
         assert wait_until(lambda: int(_stats()["steps"]) > 50, 60), "active: the robot is driven"
-        assert lifecycle("set", "/deploy", "deactivate").returncode == 0
+        assert clients.lifecycle_set("/deploy", "deactivate") == "/deploy: active -> inactive"
         cmds: list = []
         assert wait_until(
             lambda: (
@@ -1016,12 +1014,10 @@ def test_the_deploy_node_is_a_lifecycle_node_that_stops_the_robot_when_deactivat
             ),
             30,
         ), "deactivate ends with a zero command"
-        first = int(_stats()["steps"])
-        stats_seen = []
-        assert wait_until(
-            lambda: stats_seen.append(int(_stats()["steps"])) or len(stats_seen) >= 2, 30
-        )
-        assert stats_seen == [first, first], "inactive: the sim is no longer stepped"
+        # The sim stops: wait for two sim/stats (1 Hz) that agree, then no step after them.
+        seen = [int(_stats()["steps"])]
+        assert wait_until(lambda: seen.append(int(_stats()["steps"])) or seen[-1] == seen[-2], 30)
+        assert int(_stats()["steps"]) == seen[-1], "inactive: the sim is no longer stepped"
         cmds.extend(m for _k, m in inbox.poll())
         assert cmds[-1].twist.linear.x == 0.0 and cmds[-1].twist.angular.z == 0.0
         node.destroy_node()

@@ -134,7 +134,7 @@ class OnlineFinetuner:
 
         if self.updater is None:  # its own copy of the agent; it stays in step with ours
             self.updater = UpdateProcess(agent_state(self.agent), self.algo, prefit)
-        self.updater.start(batch)
+        self.updater.start(batch, advantages_here=True)
         try:
             self.acted_during_updates += self.collector.act_while(
                 self.agent.policy, lambda: not self.updater.done()
@@ -170,9 +170,18 @@ class OnlineFinetuner:
                         self.log(f"{e}; retrying")
                         continue
                 t0 = time.perf_counter()
-                try:
+                acting = act_while_updating()
+                in_process = acting and self.update_in == "process"
+                cfg = self.agent.cfg
+                try:  # in the update process, GAE is done there: the robot is driven meanwhile
                     batch = self.collector.collect(
-                        self.agent.policy, self.agent.critics, self.steps_per_update
+                        self.agent.policy,
+                        self.agent.critics,
+                        self.steps_per_update,
+                        cfg.gamma,
+                        cfg.lam,
+                        cfg.lam_c,
+                        advantages=not in_process,
                     )
                 except self.retry_on as e:
                     self.log(f"{e}; keeping the agent (update {self.update}), waiting for the sim")
@@ -181,7 +190,7 @@ class OnlineFinetuner:
                 acted_before = self.acted_during_updates
                 now_terminated = getattr(self.env, "terminated_episodes", 0)
                 terminated, terminated_before = now_terminated - terminated_before, now_terminated
-                stats = self._step_update(batch, act_while_updating())
+                stats = self._step_update(batch, acting)
                 self.update += 1
                 self.env_steps += batch.n
                 row = {

@@ -171,7 +171,12 @@ class Collector:
         gamma: float = 0.99,
         lam: float = 0.95,
         lam_c: float = 0.95,
+        advantages: bool = True,
     ) -> Batch:
+        """steps_per_env steps of every env slot with `policy`. advantages=False leaves the
+        advantages and value targets empty (NaN) for whoever updates to fill in with
+        `Batch.refresh_advantages` (the learner's update process: a realtime robot is driven
+        meanwhile instead of waiting for GAE here)."""
         env = self.env
         b, t_len = env.num_envs, steps_per_env
         obs_dim = env.single_observation_space.shape[0]
@@ -227,7 +232,10 @@ class Collector:
             cost=cost,
             done=done,
         )
-        adv_r, adv_c, ret_r, ret_c = inputs.advantages(critics, gamma, lam, lam_c)
+        if advantages:
+            adv_r, adv_c, ret_r, ret_c = inputs.advantages(critics, gamma, lam, lam_c)
+        else:
+            adv_r = adv_c = ret_r = ret_c = torch.full((t_len * b,), float("nan"))
         t_gae = time.perf_counter() - t0
         return Batch(
             obs_norm=obs_n.reshape(-1, obs_dim),

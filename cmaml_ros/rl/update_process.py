@@ -3,7 +3,8 @@
 A thread computing a TRPO update holds the GIL for most of its tens of milliseconds at a time
 (autograd, conjugate gradient), and the acting loop beside it misses its ticks (issue 14).
 `UpdateProcess` keeps its own copy of the agent in a child process (spawned: no forked
-rclpy or torch state): `start(batch)` sends the batch over a pipe and returns at once,
+rclpy or torch state): `start(batch)` sends the batch over a pipe (its GAE too, if the
+caller left it out) and returns at once,
 `done()` polls, `result()` returns the updated agent's state (as `agent_state`) and the
 update's statistics. The caller keeps acting with its policy meanwhile and loads the new
 state when it is there. The pipe carries only our own objects between our own processes.
@@ -32,6 +33,9 @@ def _serve(conn, state: dict, algo: str, prefit: bool) -> None:
             return
         try:
             batch = msg[1]
+            cfg = agent.cfg
+            if msg[2]:  # collected without advantages: GAE here, with the same critics
+                batch.refresh_advantages(agent.critics, cfg.gamma, cfg.lam, cfg.lam_c)
             if prefit:  # fit both critics on the first batch before the first policy step
                 from cmaml_ros.meta.worker import prefit_critics
 
@@ -60,10 +64,13 @@ class UpdateProcess:
         child.close()
         self.busy = False
 
-    def start(self, batch) -> None:
+    def start(self, batch, advantages_here: bool = False) -> None:
+        """Send a batch to update on; advantages_here: it was collected without advantages
+        (`Collector.collect(advantages=False)`): compute them there, with the critics the
+        process holds (the caller's, as of the last result)."""
         if self.busy:
             raise RuntimeError("an update is already running")
-        self.conn.send(("update", batch))
+        self.conn.send(("update", batch, advantages_here))
         self.busy = True
 
     def done(self) -> bool:

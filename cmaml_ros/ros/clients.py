@@ -264,11 +264,18 @@ def sim_stats(timeout_s: float = 5.0) -> dict:
 LIFECYCLE_TRANSITIONS = ("configure", "activate", "deactivate", "cleanup", "shutdown")
 
 
+def _own_session():
+    """A ROS session for a one-shot client, unless the caller already has one running."""
+    import contextlib
+
+    return contextlib.nullcontext() if rclpy.ok() else ros_session()
+
+
 def lifecycle_get(node_name: str, timeout_s: float = 5.0) -> str:
     """A managed node's state label (`ros2 lifecycle get`): unconfigured, inactive, ..."""
     from lifecycle_msgs.srv import GetState
 
-    with ros_session():
+    with _own_session():
         node = rclpy.create_node("cmaml_ros_lifecycle")
         res = call_service(node, GetState, f"{node_name}/get_state", GetState.Request(), timeout_s)
         node.destroy_node()
@@ -286,7 +293,7 @@ def lifecycle_set(node_name: str, transition: str, timeout_s: float = 10.0) -> s
             f"unknown transition {transition!r}; valid: {', '.join(LIFECYCLE_TRANSITIONS)}"
         )
     before = lifecycle_get(node_name, timeout_s)
-    with ros_session():
+    with _own_session():
         node = rclpy.create_node("cmaml_ros_lifecycle")
         # The label names the transition; ChangeState takes it (with id 0) or an id.
         req = ChangeState.Request(transition=Transition(label=transition))
