@@ -16,8 +16,17 @@ import multiprocessing as mp
 import traceback
 
 
+# The update yields the CPU to the acting loop and the sim: on a machine with fewer cores than
+# busy processes, a nice 0 update shares time slices with them and delays their wake-ups.
+UPDATE_NICE = 10
+
+
 def _serve(conn, state: dict, algo: str, prefit: bool) -> None:
+    import os
+
     import torch
+
+    os.nice(UPDATE_NICE)
 
     from cmaml_ros.rl.algos import agent_from_state, agent_state, make_optimizer
 
