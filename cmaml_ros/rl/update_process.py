@@ -15,7 +15,6 @@ from __future__ import annotations
 import multiprocessing as mp
 import traceback
 
-
 # The update yields the CPU to the acting loop and the sim: on a machine with fewer cores than
 # busy processes, a nice 0 update shares time slices with them and delays their wake-ups.
 UPDATE_NICE = 10
