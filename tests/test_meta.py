@@ -6,8 +6,8 @@ import json
 import numpy as np
 import pytest
 import torch
+from batches import synthetic_batch
 from clirun import cli
-from test_rl_math import _synthetic_batch
 
 from cmaml_ros.meta.cmaml import (
     MetaTrainer,
@@ -41,7 +41,7 @@ def _objective(policy, batch, lam):
 
 def test_first_order_meta_gradient_is_the_lagrangian_policy_gradient_at_the_adapted_policy():
     agent = Agent(8, 2, RLConfig(algo="trpo-lag", seed=3))
-    batch = _synthetic_batch(agent.policy)
+    batch = synthetic_batch(agent.policy)
     adapted = agent.copy()
     make_optimizer("trpo-lag", adapted.cfg).policy_step(adapted, batch)  # one adaptation step
     lam = 0.7
@@ -117,7 +117,7 @@ def test_multipliers_stay_non_negative_and_move_the_right_way(name):
 
 def test_cost_critic_gradient_touches_only_the_cost_critic():
     agent = Agent(8, 2, RLConfig())
-    batch = _synthetic_batch(agent.policy)
+    batch = synthetic_batch(agent.policy)
     grads = cost_critic_gradient(agent.critics, batch)
     params = list(agent.critics.parameters())
     assert [g.shape for g in grads] == [p[CriticPair.COST].shape for p in params]

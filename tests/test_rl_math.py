@@ -7,9 +7,10 @@ import math
 import numpy as np
 import pytest
 import torch
+from batches import synthetic_batch
 
 from cmaml_ros.rl.algos import Agent, RLConfig, agent_from_state, agent_state, make_optimizer
-from cmaml_ros.rl.buffer import Batch, gae
+from cmaml_ros.rl.buffer import gae
 from cmaml_ros.rl.lagrange import Lagrange, PIDLagrange
 from cmaml_ros.rl.nets import CriticPair, GaussianPolicy, RunningNorm, diag_gaussian_kl
 from cmaml_ros.rl.trpo import (
@@ -50,35 +51,11 @@ def test_fisher_vector_product_equals_autograd_hessian_of_kl():
     torch.testing.assert_close(damped(v), fvp(v) + 0.1 * v)
 
 
-def _synthetic_batch(policy: GaussianPolicy, n: int = 2000, seed: int = 0) -> Batch:
-    g = torch.Generator().manual_seed(seed)
-    obs = torch.randn(n, policy.obs_dim, generator=g)
-    a, logp, obs_n = policy.act(obs, generator=g)
-    adv_r = torch.randn(n, generator=g) + 2.0 * a[:, 0]  # rewards favour a forward action
-    adv_c = torch.randn(n, generator=g) + 1.5 * a[:, 1]  # costs grow with turning left
-    adv_r = (adv_r - adv_r.mean()) / adv_r.std()
-    return Batch(
-        obs_norm=obs_n.clone(),
-        act=a.clone(),
-        logp=logp.clone(),
-        adv_r=adv_r,
-        adv_c=adv_c - adv_c.mean(),
-        ret_r=torch.randn(n, generator=g),
-        ret_c=torch.rand(n, generator=g),
-        raw_obs=obs,
-        episode_returns=np.array([1.0]),
-        episode_costs=np.array([20.0]),
-        episode_lengths=np.array([1000.0]),
-        cost_rate=0.02,
-        max_episode_steps=1000,
-    )
-
-
 @pytest.mark.parametrize("algo", ["trpo", "trpo-lag", "cpo"])
 def test_accepted_trust_region_step_keeps_kl_within_target(algo):
     cfg = RLConfig(algo=algo, target_kl=0.01, seed=1)
     agent = Agent(8, 2, cfg)
-    batch = _synthetic_batch(agent.policy)
+    batch = synthetic_batch(agent.policy)
     m0, l0 = agent.policy.snapshot(batch.obs_norm)
     before = [p.detach().clone() for p in policy_params(agent.policy)]
     stats = make_optimizer(algo, cfg).policy_step(agent, batch)
@@ -96,7 +73,7 @@ def test_accepted_trust_region_step_keeps_kl_within_target(algo):
 def test_trpo_step_improves_the_surrogate():
     cfg = RLConfig(algo="trpo", seed=2)
     agent = Agent(8, 2, cfg)
-    batch = _synthetic_batch(agent.policy, seed=3)
+    batch = synthetic_batch(agent.policy, seed=3)
 
     def surrogate():
         with torch.no_grad():
@@ -328,10 +305,10 @@ def test_agent_copy_is_independent_and_checkpoint_round_trips(tmp_path):
     from cmaml_ros.rl import checkpoint
 
     agent = Agent(8, 2, RLConfig(algo="trpo-lag", seed=4))
-    batch = _synthetic_batch(agent.policy)
+    batch = synthetic_batch(agent.policy)
     make_optimizer("trpo-lag", agent.cfg).update(agent, batch)
     clone = agent.copy()
-    make_optimizer("trpo-lag", clone.cfg).update(clone, _synthetic_batch(clone.policy, seed=9))
+    make_optimizer("trpo-lag", clone.cfg).update(clone, synthetic_batch(clone.policy, seed=9))
     assert not torch.equal(clone.policy.log_std, agent.policy.log_std)
     checkpoint.save(tmp_path / "ck", {"agent": agent_state(agent), "epoch": 1})
     back = agent_from_state(checkpoint.load(tmp_path / "ck")["agent"], obs_dim=8)

@@ -22,12 +22,12 @@ def test_a_trpo_lag_step_lowers_the_cost_surrogate_where_trpo_does_not():
     forward; J_c = 20 > d = 5): with the PID's lambda (15 after one update at Ki = 1) the
     TRPO-Lag step moves down the cost surrogate; TRPO's step ignores it. (A learning run on
     the real world is `scripts/single_task_runs.sh`; see the README.)"""
-    from test_rl_math import _synthetic_batch
+    from batches import synthetic_batch
 
     def cost_surrogate_change(algo, **kw):
         cfg = RLConfig(algo=algo, cost_limit=5.0, seed=3, **kw)
         agent = Agent(8, 2, cfg)
-        batch = _synthetic_batch(agent.policy)
+        batch = synthetic_batch(agent.policy)
         stats = make_optimizer(algo, cfg).update(agent, batch)
         with torch.no_grad():
             ratio = torch.exp(agent.policy.log_prob(batch.obs_norm, batch.act) - batch.logp)
@@ -223,14 +223,14 @@ def test_goal1_trains_on_a_fresh_layout_every_episode(tmp_path):
 def test_an_update_in_its_own_process_equals_the_same_update_here():
     """UpdateProcess (the realtime learner's update, off the acting loop's GIL): the agent it
     returns is the one an update in this process makes, bit for bit; a failure is raised."""
-    from test_rl_math import _synthetic_batch
+    from batches import synthetic_batch
 
     from cmaml_ros.rl.update_process import UpdateError, UpdateProcess
 
     torch.set_num_threads(1)
     cfg = RLConfig(algo="trpo-lag", cost_limit=5.0, seed=3, lambda_optimizer="pid")
     agent = Agent(8, 2, cfg)
-    batch = _synthetic_batch(agent.policy)
+    batch = synthetic_batch(agent.policy)
     up = UpdateProcess(agent_state(agent), "trpo-lag")
     try:
         up.start(batch)
