@@ -221,20 +221,6 @@ class LearnerNode:
 
         self.optimizer = make_optimizer(p.algo, self.agent.cfg)
 
-    def save(self):
-        from cmaml_ros.rl import checkpoint
-        from cmaml_ros.rl.algos import agent_state
-
-        checkpoint.save(
-            self.out / "checkpoint",
-            {
-                "agent": agent_state(self.agent),
-                "update": self.update,
-                "env_steps": self.env_steps,
-                "mode": self.mode,
-            },
-        )
-
     def publish_policy(self):
         self.policy_pub.publish(encode(self.agent.policy, self.update))
 
@@ -390,7 +376,7 @@ class LearnerNode:
         except ValueError as e:  # an updates.csv of other columns
             raise SystemExit(f"learner_node: {e}") from None
         self.agent = ft.agent
-        self.save()
+        ft.save()
         self.log.info(f"finetune stopped at update {self.update}; checkpoint in {self.out}")
         return 0
 
