@@ -5,9 +5,9 @@ Modes:
             directory or init checkpoint, or `random`) on the sims' current tasks with
             TRPO-Lag or CPO; publishes the new policy parameters after every update.
   deploy    act only (the policy mean), hot-swapping parameters received on `policy`.
-Both drive the sims in `namespaces` through `RosVectorEnv` (cmd_vel, or cmd_batch to a batched sim). The
-learner publishes its policy (transient-local: late joiners get the latest) and one
-metrics message per update, writes `checkpoint.*` and `updates.csv` in `out`, and on
+Both drive the sims in `namespaces` through `RosVectorEnv` (cmd_vel, or cmd_batch to a
+batched sim). The learner publishes its policy (transient-local: late joiners get the
+latest) and one metrics message per update, writes `checkpoint.*` and `updates.csv` in `out`, and on
 Ctrl-C saves and exits 0. A sim that stops answering gives a clear timeout; the learner
 keeps its state and continues (with a new episode) once a sim answers again. Restarted
 with the same `out`, it resumes from its last checkpoint.
@@ -123,13 +123,14 @@ class LearnerNode:
                 f"learner_node: update_in must be process or thread, got {self.params.update_in!r}"
             )
         self.finetuner = None  # finetune mode: the ROS-free loop (meta/online.py)
+        self._mode_clients = None  # per sim: a client of its parameters (_realtime_sims)
         self.policy_pub = self.node.create_publisher(UInt8MultiArray, C.POLICY, C.LATCHED_QOS)
         self.metrics_pub = self.node.create_publisher(DiagnosticArray, C.METRICS, C.STATUS_QOS)
         # E-stops as counted by the safety monitor (its status carries the running total).
         self.estops = 0
         self.safety_inbox = Inbox(self.node)
         self.safety_inbox.subscribe("safety", DiagnosticArray, C.SAFETY_STATUS, C.STATUS_QOS)
-        self.update, self.env_steps, self.acted_during_updates = 0, 0, 0
+        self.update, self.env_steps = 0, 0
         if self.mode == "meta-train":
             self._prepare_meta_train()
             return
@@ -202,7 +203,6 @@ class LearnerNode:
             )
         self.cfg.validate()
         self.update, self.env_steps = 0, 0
-        self.acted_during_updates = 0
         ck = self.out / "checkpoint.json"
         if ck.exists():
             state = checkpoint.load(self.out / "checkpoint")
@@ -362,7 +362,6 @@ class LearnerNode:
 
         def after(row: dict) -> None:
             self.agent, self.update, self.env_steps = ft.agent, ft.update, ft.env_steps
-            self.acted_during_updates = ft.acted_during_updates
             self.publish_policy()
             self._publish_metrics(row)
             print(
@@ -388,7 +387,7 @@ class LearnerNode:
         with a short deadline; a sim that does not answer in time counts as not realtime."""
         from rcl_interfaces.srv import GetParameters
 
-        if not hasattr(self, "_mode_clients"):
+        if self._mode_clients is None:
             self._mode_clients = {
                 ns: self.env.ctl.create_client(GetParameters, f"{ns}/sim/get_parameters")
                 for ns in self.env.namespaces

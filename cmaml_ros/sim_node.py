@@ -47,6 +47,7 @@ from cmaml_ros.env import SUITES, VectorEnv, task_suite
 from cmaml_ros.msgs_py import contract as C
 from cmaml_ros.msgs_py.convert import (
     BATCH_ROW,
+    COL_FIELDS,
     COL_OBS,
     COL_SLOT,
     OBS_DIM,
@@ -89,7 +90,7 @@ MAX_ROBOTS = 256
 # The per-robot topics of a batched sim are made when a subscriber appears on the graph;
 # the graph is looked at this often (and the subscription counts refreshed).
 LISTEN_REFRESH_S = 0.5
-_F = {n: COL_OBS + OBS_DIM + k for k, n in enumerate((*C.STEP_FIELDS, *C.COST_FIELDS))}
+_F = COL_FIELDS  # column of each step and cost field in a batch row
 
 
 class SimNode:

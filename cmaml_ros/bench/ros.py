@@ -175,25 +175,22 @@ def _meta_iteration(domain: int, profile_name: str, tmp: str) -> dict:
     from cmaml_ros.ros.task_pool import RosTaskPool
 
     prof = load_profile(profile_name, meta_iterations=1, workers=1)
-    out = {}
-    for where in ("inprocess", "ros"):
+
+    def timed(where: str, pool=None) -> float:
         (Path(tmp) / where).mkdir(parents=True)
         trainer = MetaTrainer("cmaml-trpo-lag", prof, Path(tmp) / where, workers=1)
-        if where == "inprocess":
-            t0 = time.perf_counter()
-            trainer.train(progress=False)
-            out["inprocess_s"] = round(time.perf_counter() - t0, 2)
-            continue
-        task = task_suite(prof.suite).heldout[0]
-        sim = _sim(domain, prof.suite, prof.num_envs, task)
-        try:
-            with ros_session([]):
-                pool = RosTaskPool([""], prof.suite, prof.goal_lidar, timeout_s=30.0)
-                t0 = time.perf_counter()
-                trainer.train(progress=False, pool=pool)
-                out["ros_s"] = round(time.perf_counter() - t0, 2)
-        finally:
-            _stop(sim)
+        t0 = time.perf_counter()
+        trainer.train(progress=False, pool=pool)
+        return round(time.perf_counter() - t0, 2)
+
+    out = {"inprocess_s": timed("inprocess")}
+    sim = _sim(domain, prof.suite, prof.num_envs, task_suite(prof.suite).heldout[0])
+    try:
+        with ros_session([]):
+            pool = RosTaskPool([""], prof.suite, prof.goal_lidar, timeout_s=30.0)
+            out["ros_s"] = timed("ros", pool)
+    finally:
+        _stop(sim)
     out["ratio"] = round(out["ros_s"] / out["inprocess_s"], 3)
     out["profile"] = profile_name
     return out

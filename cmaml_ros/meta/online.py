@@ -101,6 +101,9 @@ class OnlineFinetuner:
         prefit = self.prefit and self.update == 0
         if act_while_updating and self.update_in == "process":
             return self._update_in_process(batch, prefit)
+        if self.updater is not None:  # its copy of the agent would go stale: a new one next time
+            self.updater.close()
+            self.updater = None
         if prefit:
             from cmaml_ros.meta.worker import prefit_critics
 

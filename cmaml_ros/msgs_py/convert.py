@@ -176,19 +176,6 @@ def step_batch_message(stamp_ns_: int, rows: np.ndarray) -> PointCloud2:
     return _table(stamp_ns_, _STEP_BATCH_FIELDS, rows)
 
 
-def step_batch_row(
-    slot: int, obs: np.ndarray, step: tuple, cost: dict[str, float] | None = None
-) -> np.ndarray:
-    """One row: slot, the observation, the STEP_FIELDS values (in order), the cost fields."""
-    row = np.zeros(BATCH_ROW)
-    row[COL_SLOT] = slot
-    row[COL_OBS : COL_OBS + OBS_DIM] = obs
-    row[COL_OBS + OBS_DIM : COL_OBS + OBS_DIM + len(step)] = step
-    if cost is not None:
-        row[COL_OBS + OBS_DIM + len(C.STEP_FIELDS) :] = [cost[k] for k in C.COST_FIELDS]
-    return row
-
-
 def decode_step_batch(msg: PointCloud2, num_envs: int) -> tuple[np.ndarray, bool]:
     """The validated (n, BATCH_ROW) rows of a STEP_BATCH message from a sim of num_envs robots,
     and whether it is a start frame. A step frame has num_envs rows, slots 0..num_envs-1 in

@@ -169,18 +169,23 @@ def _param_value(v: ParameterValue):
 
 
 def call_service(node, srv_type, name: str, request, timeout_s: float):
+    """One call through a client of its own, destroyed afterwards (a long-lived node that
+    calls often, e.g. a retry loop, would otherwise collect clients)."""
     client = node.create_client(srv_type, name)
-    if not client.wait_for_service(timeout_sec=timeout_s):
-        raise ToolError(
-            f"service {name} not available within {timeout_s:.0f} s (is the node running?)"
-        )
-    fut = client.call_async(request)
-    end = time.monotonic() + timeout_s
-    while not fut.done():
-        rclpy.spin_once(node, timeout_sec=0.05)
-        if time.monotonic() > end or STOP.requested:
-            raise ToolError(f"no answer from {name} within {timeout_s:.0f} s")
-    return fut.result()
+    try:
+        if not client.wait_for_service(timeout_sec=timeout_s):
+            raise ToolError(
+                f"service {name} not available within {timeout_s:.0f} s (is the node running?)"
+            )
+        fut = client.call_async(request)
+        end = time.monotonic() + timeout_s
+        while not fut.done():
+            rclpy.spin_once(node, timeout_sec=0.05)
+            if time.monotonic() > end or STOP.requested:
+                raise ToolError(f"no answer from {name} within {timeout_s:.0f} s")
+        return fut.result()
+    finally:
+        node.destroy_client(client)
 
 
 def param_get(node_name: str, name: str, timeout_s: float = 5.0):

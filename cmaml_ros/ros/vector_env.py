@@ -6,8 +6,8 @@ runs through ROS unchanged. A sim with B robots (its `num_envs` parameter) gives
 slots, in namespace order. `step` publishes one `cmd_batch` per batched sim (`cmd_vel` to
 a sim of one robot), stamped with the frame it answers, and waits, with a wait set, for
 each sim's next `step_batch` step frame; if it ends episodes it also waits for the sim's
-start frame right after, those robots' new episodes. Observations are the sim's float64 values: equal to the in-process VectorEnv's.
-Every wait has a deadline: `RosEnvTimeout` names the sim and what is missing.
+start frame right after, those robots' new episodes. Observations are the sim's float64
+values: equal to the in-process VectorEnv's. Every wait has a deadline: `RosEnvTimeout` names the sim and what is missing.
 """
 
 from __future__ import annotations
@@ -58,7 +58,7 @@ def _ns(ns: str) -> str:
     return "" if ns in ("", "/") else "/" + ns.strip("/")
 
 
-_STEP, _TERM, _TRUNC = COL_FIELDS["episode_step"], COL_FIELDS["terminated"], COL_FIELDS["truncated"]
+_TERM, _TRUNC = COL_FIELDS["terminated"], COL_FIELDS["truncated"]
 
 
 class RosVectorEnv:
