@@ -131,6 +131,9 @@ class LearnerNode:
         self.safety_inbox = Inbox(self.node)
         self.safety_inbox.subscribe("safety", DiagnosticArray, C.SAFETY_STATUS, C.STATUS_QOS)
         self.update, self.env_steps = 0, 0
+        # Deploy modes subscribe to `policy` before the readiness line: the latched policy of
+        # a learner that is about to exit is received even if the sims are slow to answer.
+        self.policies = self._policy_inbox() if self.mode == "deploy" else None
         if self.mode == "meta-train":
             self._prepare_meta_train()
             return
@@ -441,7 +444,7 @@ class LearnerNode:
         observer = SensorObserver(self.node, ns, self.params.sensor_tolerance_s)
         cmd = self.node.create_publisher(TwistStamped, f"{prefix}/{C.CMD_VEL}", C.CMD_QOS)
         reset = self.node.create_client(Trigger, f"{prefix}/{C.RESET_SRV}")
-        policies = self._policy_inbox()
+        policies = self.policies
         last = -1
         retry_s, asked_at = 10.0, None  # a lockstep sim is asked for an episode (see below)
         while not STOP.requested:
@@ -482,7 +485,7 @@ class LearnerNode:
     def deploy(self) -> int:
         if self.env is None:
             return self.deploy_from_sensors()
-        policies = self._policy_inbox()
+        policies = self.policies
         obs = None
         while not STOP.requested:
             self._load_policies(policies)

@@ -624,6 +624,9 @@ def test_finetune_publishes_parameters_that_a_deploy_node_loads(ros, tmp_path):
         "-p",
         "suite:=env2",
     )
+    # The deployer subscribes to `policy` before its readiness line: once it is ready, the
+    # fine-tuner's latched policy reaches it, however short the fine-tuner's life.
+    procs.wait_ready(deploy)
     # From the shipped meta-policy, by the fine-tuning protocol's rule (as `make demo`).
     from cmaml_ros.demo import MODEL
 
