@@ -49,6 +49,10 @@ def cmd_train(args) -> int:
         extra["cpo_constraint_units"] = args.cpo_units
     if args.cost_margin is not None:
         extra["cost_margin"] = args.cost_margin
+    if args.log_std_init is not None:
+        extra["log_std_init"] = args.log_std_init
+    if args.target_kl is not None:
+        extra["target_kl"] = args.target_kl
     cfg = RLConfig(
         algo=args.algo,
         cost_limit=paper_cost_limit(args.algo) if args.cost_limit is None else args.cost_limit,
@@ -308,6 +312,16 @@ def register(sub) -> None:
         "--cpo-units",
         choices=["per-step", "episode"],
         help="CPO constraint c: J_c - d (default, OmniSafe 0.5) or (J_c - d) / episode length",
+    )
+    p.add_argument(
+        "--log-std-init",
+        type=float,
+        help=f"the policy's initial log-std (default {rl.log_std_init:g}: std 1)",
+    )
+    p.add_argument(
+        "--target-kl",
+        type=float,
+        help=f"TRPO/CPO trust-region radius (default {rl.target_kl:g})",
     )
     p.add_argument(
         "--torch-threads", type=int, default=1, help="torch CPU threads (MuJoCo has its own)"

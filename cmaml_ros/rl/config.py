@@ -81,7 +81,9 @@ class RLConfig:
             v = getattr(self, name)
             if not 0.0 <= v <= 1.0:
                 raise ValueError(f"{name} must be in [0, 1], got {v}")
-        if self.target_kl <= 0:
+        if not math.isfinite(self.log_std_init):
+            raise ValueError(f"log_std_init must be finite, got {self.log_std_init}")
+        if not self.target_kl > 0:
             raise ValueError(f"target_kl must be > 0, got {self.target_kl}")
         if self.lambda_optimizer not in ("adam", "sgd", "pid"):
             raise ValueError(
