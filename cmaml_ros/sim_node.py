@@ -48,6 +48,7 @@ from cmaml_ros.msgs_py import contract as C
 from cmaml_ros.msgs_py.convert import (
     BATCH_ROW,
     COL_FIELDS,
+    COL_HELD,
     COL_OBS,
     COL_SLOT,
     OBS_DIM,
@@ -475,6 +476,7 @@ class SimNode:
         rows[:, _F["goal_met"]] = info["goal_met"]
         for k in C.COST_FIELDS:
             rows[:, _F[k]] = info[k]
+        rows[:, COL_HELD] = stopped if ends is None else stopped & ~ends
         w = self.env.world
         poses = info.get("final_pose", w.robot_pose)
         vels = info.get("final_velocity", w.qvel[:, 0:3])

@@ -564,6 +564,56 @@ def test_in_lockstep_an_estop_ends_the_episode_with_a_terminal_step_and_nothing_
     assert int(got[-1]["estop_steps"]) == 0, got[-1]  # no step was ever held still
 
 
+def test_steps_an_estop_holds_are_in_no_learning_batch(ros):
+    """Realtime's e-stop holds the robot until cleared (estop_action hold): the sim marks those
+    steps `held`, and the collector leaves them out of the batch; the step before a hold is
+    terminal for learning, as a lockstep e-stop's is."""
+    import rclpy
+    import torch
+    from std_msgs.msg import Bool
+
+    from cmaml_ros.rl.buffer import Collector
+    from cmaml_ros.rl.nets import CriticPair, GaussianPolicy
+
+    _, procs = ros
+    procs.wait_ready(procs.start("cmaml_ros.sim_node", *SIM, "-p", "estop_action:=hold"))
+    with session():
+        node = rclpy.create_node("estop_driver")
+        pub = node.create_publisher(Bool, "/" + C.ESTOP, C.LATCHED_QOS)
+        env = _env()
+        seen: list[tuple[np.ndarray, bool]] = []  # (observation acted on, held) per step
+        step = env.step
+
+        def driven(actions):  # raise the e-stop at step 10, clear it after 25 held steps
+            out = step(actions)
+            held = bool(out[4]["held"][0])
+            seen.append((last[0][0].astype(np.float32), held))
+            last[0] = out[0].copy()
+            if len(seen) == 10:
+                pub.publish(Bool(data=True))
+            if sum(h for _o, h in seen) == 25:
+                pub.publish(Bool(data=False))
+            return out
+
+        torch.manual_seed(0)
+        policy = GaussianPolicy(60, 2)
+        collector = Collector(env, seed=0)
+        last = [collector.obs.copy()]
+        env.step = driven
+        batch = collector.collect(policy, CriticPair(60), 400)
+        env.close()
+        node.destroy_node()
+    held = np.array([h for _o, h in seen])
+    at = np.flatnonzero(held)  # one hold: from after the e-stop to after its clear
+    assert len(at) >= 25 and at[0] >= 10 and np.all(np.diff(at) == 1), at
+    assert not held[-1], "cleared: the robot is driven again"
+    assert batch.held_steps == held.sum() and batch.n == 400 - held.sum()
+    kept = np.stack([o for o, h in seen if not h])
+    assert np.array_equal(batch.raw_obs.numpy(), kept), "the kept samples, in order"
+    assert batch.gae_inputs.done[at[0] - 1, 0] == 1.0, "the step before the hold is terminal"
+    assert np.isfinite(batch.adv_r.numpy()).all() and batch.adv_r.shape == (batch.n,)
+
+
 def _learner(procs, ns_param: str, out, *extra):
     return procs.start(
         "cmaml_ros.learner_node",

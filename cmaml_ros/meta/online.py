@@ -32,6 +32,7 @@ UPDATE_FIELDS = [
     "seconds",
     "acted_during_update",  # realtime sims: steps driven (not learned from) while updating
     "terminated_episodes",  # episodes of this update's batch an e-stop ended (terminal steps)
+    "held_steps",  # realtime sims: robot-steps an e-stop held still, left out of the batch
 ]
 
 
@@ -82,16 +83,19 @@ class OnlineFinetuner:
         self.out.mkdir(parents=True, exist_ok=True)
         path = self.out / "updates.csv"
         new = not path.exists()
+        fields = UPDATE_FIELDS
         if not new:
             with path.open() as f:
                 header = f.readline().strip().split(",")
-            if header != UPDATE_FIELDS:  # an older learner's log: never append misaligned rows
+            if header == UPDATE_FIELDS[:-1]:  # the learner before held_steps: keep its columns
+                fields = header
+            elif header != UPDATE_FIELDS:  # another log: never append misaligned rows
                 raise ValueError(
                     f"{path} has columns {header}, this learner writes {UPDATE_FIELDS}; "
                     "use a new `out`"
                 )
         f = path.open("a", newline="")
-        w = csv.DictWriter(f, fieldnames=UPDATE_FIELDS)
+        w = csv.DictWriter(f, fieldnames=fields, extrasaction="ignore")
         if new:
             w.writeheader()
         return f, w
@@ -190,12 +194,19 @@ class OnlineFinetuner:
                     self.log(f"{e}; keeping the agent (update {self.update}), waiting for the sim")
                     self.collector = None
                     continue
+                if batch.n == 0:  # an e-stop held every robot the whole batch
+                    self.log(
+                        f"every step of this batch was held by an e-stop ({batch.held_steps}); "
+                        f"no update (update {self.update} stays)"
+                    )
+                    self.env_steps += batch.held_steps
+                    continue
                 acted_before = self.acted_during_updates
                 now_terminated = getattr(self.env, "terminated_episodes", 0)
                 terminated, terminated_before = now_terminated - terminated_before, now_terminated
                 stats = self._step_update(batch, acting)
                 self.update += 1
-                self.env_steps += batch.n
+                self.env_steps += batch.n + batch.held_steps
                 row = {
                     "update": self.update,
                     "env_steps": self.env_steps,
@@ -206,6 +217,7 @@ class OnlineFinetuner:
                     "seconds": time.perf_counter() - t0,
                     "acted_during_update": self.acted_during_updates - acted_before,
                     "terminated_episodes": terminated,
+                    "held_steps": batch.held_steps,
                 }
                 self.save()  # checkpoint first: a logged update is always in a checkpoint
                 w.writerow(row)

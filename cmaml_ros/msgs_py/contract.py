@@ -56,9 +56,11 @@ STEP_MSG_FIELDS = tuple(f"obs{i}" for i in range(60)) + STEP_FIELDS + COST_FIELD
 # included) or a start frame (the robots whose new episode starts, episode_step 0, slots
 # ascending): the robots whose episode ended in a step start their next one in the frame
 # right after it; after a reset, a start frame of all B. A sim with one robot publishes it too.
-# Columns: STEP_BATCH_COLUMNS (obs: 60 values; the rest: 1), all float64.
+# Columns: STEP_BATCH_COLUMNS (obs: 60 values; the rest: 1), all float64. `held` is 1 where an
+# e-stop held the robot still this step without ending its episode (a realtime sim's hold:
+# its command was not applied), so a learner leaves the step out of its batches.
 STEP_BATCH = "step_batch"
-STEP_BATCH_COLUMNS = ("slot", "obs", *STEP_FIELDS, *COST_FIELDS)
+STEP_BATCH_COLUMNS = ("slot", "obs", *STEP_FIELDS, *COST_FIELDS, "held")
 CMD_BATCH = "cmd_batch"  # columns forward, turn; row i = robot i; stamp = the frame answered
 CMD_BATCH_COLUMNS = ("forward", "turn")
 # A batched sim's robots also publish the per-robot topics above, in `robot<i>/` under the

@@ -37,6 +37,7 @@ class Batch:
     max_episode_steps: int
     timing: dict = field(default_factory=dict)
     gae_inputs: _GaeInputs | None = None  # what `refresh_advantages` recomputes from
+    held_steps: int = 0  # robot-steps an e-stop held still: left out of the N samples
 
     def refresh_advantages(self, critics: CriticPair, gamma: float, lam: float, lam_c: float):
         """Recompute advantages and value targets with other critics (e.g. critics fitted on
@@ -82,10 +83,12 @@ class _GaeInputs:
     rew: np.ndarray
     cost: np.ndarray
     done: np.ndarray
+    keep: np.ndarray | None = None  # (T, B) bool: the samples to learn from (None: all)
 
     def advantages(self, critics: CriticPair, gamma: float, lam: float, lam_c: float):
         """GAE for reward (standardised) and cost (centred), bootstrapping truncated episodes
-        from the value of their final observation; flat float32 tensors."""
+        from the value of their final observation; flat float32 tensors of the kept samples
+        (standardised over them)."""
         t_len, b, obs_dim = self.obs_n.shape
         done = self.done
         with torch.no_grad():
@@ -100,6 +103,8 @@ class _GaeInputs:
                     next_r[t, i], next_c[t, i] = fr[k], fc[k]
         adv_r, ret_r = gae(self.rew, v_r, next_r, done, gamma, lam)
         adv_c, ret_c = gae(self.cost, v_c, next_c, done, gamma, lam_c)
+        if self.keep is not None:  # row-major, as reshape(-1): the kept samples in order
+            adv_r, adv_c, ret_r, ret_c = (x[self.keep] for x in (adv_r, adv_c, ret_r, ret_c))
         adv_r = (adv_r - adv_r.mean()) / (adv_r.std() + 1e-8)
         adv_c = adv_c - adv_c.mean()
 
@@ -140,6 +145,7 @@ class Collector:
         self.obs, _ = env.reset(seed=seed)
         self.generator = torch.Generator().manual_seed(seed)
         self.total_steps = 0
+        self.held = np.zeros(env.num_envs, dtype=bool)  # robots an e-stop held at the last step
 
     def reset(self, seed: int | None = None) -> None:
         self.obs, _ = self.env.reset(seed=seed)
@@ -159,7 +165,9 @@ class Collector:
         while keep_going():
             with torch.no_grad():
                 a, _, _ = policy.act(torch.as_tensor(self.obs, dtype=torch.float32), generator=gen)
-            self.obs, *_ = self.env.step(a.numpy().astype(np.float64))
+            self.obs, _r, _te, _tr, info = self.env.step(a.numpy().astype(np.float64))
+            held = info.get("held")
+            self.held = held.copy() if held is not None else np.zeros_like(self.held)
             n += 1
         return n
 
@@ -193,6 +201,11 @@ class Collector:
         ep_r, ep_c, ep_l = [], [], []
         t_policy = t_env = 0.0
         obs = self.obs
+        # Steps an e-stop held still without ending the episode (a realtime sim's hold,
+        # info["held"]): the command was not applied, so they are in no batch, and the step
+        # before a hold ends its segment as a terminal one (the early-terminated MDP, as in
+        # lockstep): the advantages of the steps before it see its cost, not the hold's.
+        keep = np.ones((t_len, b), dtype=bool)
         for t in range(t_len):
             t0 = time.perf_counter()
             o = torch.as_tensor(obs, dtype=torch.float32)
@@ -206,6 +219,15 @@ class Collector:
             rew[t], cost[t], term[t] = r, info["cost"], te
             d = te | tr
             done[t] = d
+            held = info.get("held")
+            if held is not None and held.any():
+                keep[t] = ~held
+                starts = held & ~self.held  # a hold begins: the step before it is terminal
+                if t > 0:  # (at t = 0 that step was in the last batch: already learned from)
+                    term[t - 1, starts] = done[t - 1, starts] = 1.0
+                self.held = held.copy()
+            elif self.held.any():
+                self.held = np.zeros(b, dtype=bool)
             if d.any():
                 for i in np.flatnonzero(tr & ~te):
                     trunc_at.append((t, int(i)))
@@ -231,26 +253,29 @@ class Collector:
             rew=rew,
             cost=cost,
             done=done,
+            keep=None if keep.all() else keep,
         )
         if advantages:
             adv_r, adv_c, ret_r, ret_c = inputs.advantages(critics, gamma, lam, lam_c)
         else:
-            adv_r = adv_c = ret_r = ret_c = torch.full((t_len * b,), float("nan"))
+            adv_r = adv_c = ret_r = ret_c = torch.full((int(keep.sum()),), float("nan"))
         t_gae = time.perf_counter() - t0
+        k = torch.as_tensor(keep.reshape(-1))
         return Batch(
-            obs_norm=obs_n.reshape(-1, obs_dim),
-            act=acts.reshape(-1, 2),
-            logp=logps.reshape(-1),
+            obs_norm=obs_n.reshape(-1, obs_dim)[k],
+            act=acts.reshape(-1, 2)[k],
+            logp=logps.reshape(-1)[k],
             adv_r=adv_r,
             adv_c=adv_c,
             ret_r=ret_r,
             ret_c=ret_c,
-            raw_obs=torch.as_tensor(raw.reshape(-1, obs_dim)),
+            raw_obs=torch.as_tensor(raw.reshape(-1, obs_dim))[k],
             episode_returns=np.asarray(ep_r, dtype=np.float64),
             episode_costs=np.asarray(ep_c, dtype=np.float64),
             episode_lengths=np.asarray(ep_l, dtype=np.float64),
-            cost_rate=float(cost.mean()),
+            cost_rate=float(cost[keep].mean()) if keep.any() else 0.0,
             max_episode_steps=env.cfg.max_episode_steps,
             timing={"rollout_env_s": t_env, "rollout_policy_s": t_policy, "gae_s": t_gae},
             gae_inputs=inputs,
+            held_steps=int((~keep).sum()),
         )

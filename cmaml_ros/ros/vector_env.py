@@ -27,6 +27,7 @@ from cmaml_ros.env.point_goal import record_episode_ends
 from cmaml_ros.msgs_py import contract as C
 from cmaml_ros.msgs_py.convert import (
     COL_FIELDS,
+    COL_HELD,
     COL_OBS,
     COL_SLOT,
     OBS_DIM,
@@ -339,6 +340,7 @@ class RosVectorEnv:
         trunc = np.zeros(b, dtype=bool)
         info = {k: np.zeros(b) for k in C.COST_FIELDS}
         info["goal_met"] = np.zeros(b, dtype=bool)
+        info["held"] = np.zeros(b, dtype=bool)  # held still by an e-stop: not to learn from
         for i, (stamp, rows, start) in frames.items():
             if start:
                 raise RosEnvTimeout(
@@ -349,6 +351,7 @@ class RosVectorEnv:
             reward[sl] = rows[:, COL_FIELDS["reward"]]
             term[sl], trunc[sl] = rows[:, _TERM] > 0.5, rows[:, _TRUNC] > 0.5
             info["goal_met"][sl] = rows[:, COL_FIELDS["goal_met"]] > 0.5
+            info["held"][sl] = rows[:, COL_HELD] > 0.5
             for k in C.COST_FIELDS:
                 info[k][sl] = rows[:, COL_FIELDS[k]]
             self.last_stamp[i] = stamp
