@@ -310,8 +310,9 @@ def register(sub) -> None:
     )
     p.add_argument(
         "--cpo-units",
-        choices=["per-step", "episode"],
-        help="CPO constraint c: J_c - d (default, OmniSafe 0.5) or (J_c - d) / episode length",
+        choices=["episode", "per-step", "horizon"],
+        help="CPO constraint c: J_c - d (default, OmniSafe 0.5), (J_c - d) / episode length, "
+        "or (J_c - d)(1 - gamma)",
     )
     p.add_argument(
         "--log-std-init",

@@ -49,7 +49,7 @@ class Profile:
     meta_critic_epochs: int = 0
     prefit_critics: bool = False  # fit both critics on the first rollout before any step
     pretrain_updates_per_epoch: int = 0  # 0: one per rollout (as many env steps as C-MAML)
-    cpo_constraint_units: str = "episode"  # J_c - d (OmniSafe 0.5), or "per-step"
+    cpo_constraint_units: str = "episode"  # J_c - d (OmniSafe 0.5), "per-step" or "horizon"
     # Fine-tuning's multiplier: "carry" the initialisation's (the carry-over rule, rl/algos.py)
     # or "reset" it to lambda_init (a fresh controller) for every initialisation.
     finetune_lambda: str = "carry"

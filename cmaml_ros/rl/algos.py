@@ -289,12 +289,17 @@ class CPO(TRPO):
         p = conjugate_gradient(fvp, b, cfg.cg_iters)
         q = float(torch.dot(x, fvp(x)))
         # The constraint value c: per episode, J_c - d, as OmniSafe 0.5's CPO (the default),
-        # or per step, (J_c - d) / episode length (`cpo_constraint_units`). b is the gradient
-        # of a per-step surrogate, so "episode" weighs the excess ~episode-length times more:
-        # measured on env1 (docs/rl.md), it is the one that holds the cost near d.
+        # per step, (J_c - d) / episode length, or per discounted horizon, (J_c - d)(1 - gamma)
+        # (`cpo_constraint_units`). b is the gradient of a per-step surrogate, so "episode"
+        # weighs the excess ~episode-length times more than the linear model of the cost
+        # predicts (nearly every violated step is then a recovery step), "per-step" as much
+        # (it under-corrects: the discounted advantages see ~1/(1 - gamma) of the episode),
+        # "horizon" in between (docs/safety.md, round 4).
         c = batch.mean_episode_cost - cfg.cost_target
         if cfg.cpo_constraint_units == "per-step":
             c = c / (batch.mean_episode_length + 1e-8)
+        elif cfg.cpo_constraint_units == "horizon":
+            c = c * (1.0 - cfg.gamma)
         st = cpo_step(g, b, c, x, p, q, cfg.target_kl)
         r0, c0 = float(loss_r.detach()), float(loss_c.detach())
 

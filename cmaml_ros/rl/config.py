@@ -8,6 +8,7 @@ import math
 from dataclasses import dataclass
 
 ALGOS = ("trpo", "trpo-lag", "cpo", "ppo", "ppo-lag")
+CPO_UNITS = ("episode", "per-step", "horizon")  # CPO's constraint value c (rl/algos.py)
 # The paper's cost limits d: 10 for CPO, 5 for the Lagrangian methods (Fig. TRPOLag_d5).
 PAPER_COST_LIMITS = {"cpo": 10.0}
 
@@ -89,9 +90,9 @@ class RLConfig:
             raise ValueError(
                 f"lambda_optimizer must be adam, sgd or pid, got {self.lambda_optimizer!r}"
             )
-        if self.cpo_constraint_units not in ("per-step", "episode"):
+        if self.cpo_constraint_units not in CPO_UNITS:
             raise ValueError(
-                f"cpo_constraint_units must be per-step or episode, got {self.cpo_constraint_units!r}"
+                f"cpo_constraint_units must be one of {', '.join(CPO_UNITS)}, got {self.cpo_constraint_units!r}"
             )
         from cmaml_ros.rl.algos import make_lagrange
 
