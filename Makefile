@@ -8,10 +8,13 @@ export ROS_AUTOMATIC_DISCOVERY_RANGE ?= LOCALHOST
 
 .PHONY: demo test bench repro lint format clean venv
 
-$(STAMP): pyproject.toml constraints.txt
+# The project's own ROS interfaces (the Finetune action) are generated and compiled into the
+# venv by scripts/build_interfaces.py (the rosidl generators come with the ROS wheels).
+$(STAMP): pyproject.toml constraints.txt scripts/build_interfaces.py $(wildcard interfaces/*/*/*.idl)
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
 	$(PY) -m pip install --quiet -c constraints.txt -e '.[dev,ray]'
+	$(PY) scripts/build_interfaces.py
 	@touch $(STAMP)
 
 venv: $(STAMP)

@@ -66,6 +66,11 @@ class LearnerParams:
     cost_limit: float = _param(5.0, "d")
     steps_per_update: int = _param(2000, "env steps per sim per update")
     updates: int = _param(5, "number of updates; 0 = until Ctrl-C")
+    action: bool = _param(
+        False,
+        "finetune: serve goals of the Finetune action on `finetune` (task, updates; feedback "
+        "per update; cancel saves) instead of making `updates` updates at start",
+    )
     out: str = _param("runs/learner", "checkpoints and logs")
     timeout_s: float = _param(5.0, "how long to wait for a sim frame")
     seed: int = _param(0, "sampling seed")
@@ -169,10 +174,8 @@ class LearnerNode:
 
     # --- agent and checkpoints ----------------------------------------------------------------
     def _build_agent(self):
-        from cmaml_ros.meta.finetune import load_init
         from cmaml_ros.rl import checkpoint
-        from cmaml_ros.rl.algos import Agent, RLConfig, agent_from_state
-        from cmaml_ros.rl.nets import CriticPair
+        from cmaml_ros.rl.algos import RLConfig, agent_from_state
 
         torch.set_num_threads(1)
         p = self.params
@@ -213,16 +216,25 @@ class LearnerNode:
             self.update, self.env_steps = int(state["update"]), int(state["env_steps"])
             self.log.info(f"resumed from {ck} at update {self.update}")
         else:
-            name, init = load_init(p.init)
-            if init is None:
-                self.agent = Agent(self._obs_dim, 2, self.cfg)
-            else:
-                self.agent = agent_from_state(init, obs_dim=self._obs_dim, cfg=self.cfg)
-                self.agent.critics.reset(CriticPair.REWARD)
-            self.log.info(f"initialised from {name}")
+            self.agent = self._initial_agent()
         from cmaml_ros.rl.algos import make_optimizer
 
         self.optimizer = make_optimizer(p.algo, self.agent.cfg)
+
+    def _initial_agent(self):
+        """The agent of `init` (a fresh reward critic: a new task) with this node's config."""
+        from cmaml_ros.meta.finetune import load_init
+        from cmaml_ros.rl.algos import Agent, agent_from_state
+        from cmaml_ros.rl.nets import CriticPair
+
+        name, init = load_init(self.params.init)
+        if init is None:
+            agent = Agent(self._obs_dim, 2, self.cfg)
+        else:
+            agent = agent_from_state(init, obs_dim=self._obs_dim, cfg=self.cfg)
+            agent.critics.reset(CriticPair.REWARD)
+        self.log.info(f"initialised from {name}")
+        return agent
 
     def publish_policy(self):
         self.policy_pub.publish(encode(self.agent.policy, self.update))
@@ -374,13 +386,78 @@ class LearnerNode:
             )
 
         try:
-            ft.run(int(p.updates), lambda: STOP.requested, acting, after, estops)
+            if p.action:
+                self._serve_goals(ft, acting, after, estops)
+            else:
+                ft.run(int(p.updates), lambda: STOP.requested, acting, after, estops)
         except ValueError as e:  # an updates.csv of other columns
             raise SystemExit(f"learner_node: {e}") from None
         self.agent = ft.agent
         ft.save()
         self.log.info(f"finetune stopped at update {self.update}; checkpoint in {self.out}")
         return 0
+
+    def _serve_goals(self, ft, acting, after, estops) -> None:
+        """Fine-tuning as an action (ros/finetune_action.py): one goal at a time, until Ctrl-C."""
+        from cmaml_ros.env import task_suite
+        from cmaml_ros.rl.algos import make_optimizer
+        from cmaml_ros.ros.finetune_action import FinetuneActionServer
+        from cmaml_ros.ros.task_pool import FleetError, set_sims_task
+
+        node = rclpy.create_node("learner_action", namespace=self.node.get_namespace())
+        server = FinetuneActionServer(node, task_suite(self.params.suite).check, self.log)
+        name = f"{node.get_namespace().rstrip('/')}/{C.FINETUNE_ACTION}"
+        self.log.info(f"serving {name} goals (cmaml_ros_interfaces/action/Finetune)")
+        checkpoint = str(self.out / "checkpoint.json")
+        try:
+            while not STOP.requested:
+                goal = server.next_goal(0.1)
+                if goal is None:
+                    continue
+                self.log.info(
+                    f"goal: {goal.updates} update(s) on task "
+                    f"{'as the sims run' if goal.task == -1 else goal.task}"
+                    f"{', from the initialisation' if goal.from_init else ''}"
+                )
+                if goal.from_init:
+                    agent = self._initial_agent()
+                    ft.restart_from(agent, make_optimizer(self.params.algo, agent.cfg))
+                if goal.task != -1:
+                    try:
+                        set_sims_task(self.env.ctl, self.env.namespaces, goal.task)
+                    except (RosEnvTimeout, FleetError) as e:
+                        self.log.error(f"goal aborted: {e}")
+                        server.finish(goal, checkpoint, 0, None, "abort")
+                        continue
+                    ft.collector = None  # new episodes, on the new task
+                start, last = ft.update, []
+
+                def on_update(row, goal=goal, last=last):
+                    last.append(row)
+                    after(row)
+                    server.feedback(goal, row, self.cfg.cost_limit)
+
+                ft.run(
+                    start + goal.updates,
+                    lambda goal=goal: STOP.requested or goal.cancel_requested,
+                    acting,
+                    on_update,
+                    estops,
+                )
+                self.agent = ft.agent
+                ft.save()
+                how = (
+                    "abort"
+                    if STOP.requested
+                    else "canceled"
+                    if goal.cancel_requested
+                    else "succeed"
+                )
+                server.finish(goal, checkpoint, ft.update - start, last[-1] if last else None, how)
+                self.log.info(f"goal {how} after {ft.update - start} update(s); {checkpoint}")
+        finally:
+            server.close()
+            node.destroy_node()
 
     def _realtime_sims(self) -> bool:
         """Whether any sim steps on its own clock (asked through its parameter service).

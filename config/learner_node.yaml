@@ -11,6 +11,7 @@
     cost_limit: 5.0  # d
     steps_per_update: 2000  # env steps per sim per update
     updates: 5  # number of updates; 0 = until Ctrl-C
+    action: false  # finetune: serve goals of the Finetune action on `finetune` (task, updates; feedback per update; cancel saves) instead of making `updates` updates at start
     out: "runs/learner"  # checkpoints and logs
     timeout_s: 5.0  # how long to wait for a sim frame
     seed: 0  # sampling seed

@@ -799,6 +799,48 @@ def test_realtime_finetune_keeps_driving_the_robot_while_it_updates(ros, tmp_pat
     assert all(int(r["acted_during_update"]) > 0 for r in rows), rows
 
 
+def test_finetune_as_an_action_gives_feedback_a_result_and_saves_on_cancel(ros, tmp_path):
+    """learner_node action:=true serves cmaml_ros_interfaces/action/Finetune: a goal sets the
+    sims' task and makes its updates with feedback per update; a cancel ends the update in
+    progress, saves and says canceled; a bad goal is rejected; Ctrl-C exits 0."""
+    from cmaml_ros.rl import checkpoint
+    from cmaml_ros.ros import clients as tools
+
+    _, procs = ros
+    procs.start("cmaml_ros.sim_node", *SIM)
+    out = tmp_path / "ft"
+    learner = _learner(
+        procs, "['']", out, "-p", "action:=true", "-p", "steps_per_update:=200",
+        "-p", "timeout_s:=20.0",
+    )  # fmt: skip
+    procs.wait_ready(learner)
+
+    def send(*args, timeout=300):
+        r = subprocess.run(
+            [sys.executable, "-m", "cmaml_ros.cli", "action", "send-goal", "/finetune", *args,
+             "--timeout", "120"],
+            env=procs.env, capture_output=True, text=True, timeout=timeout,
+        )  # fmt: skip
+        return r.returncode, r.stdout + r.stderr
+
+    other = task_suite("env2").heldout[1]
+    rc, log = send("--task", str(other), "--updates", "2")
+    assert rc == 0, log
+    assert "update 1: env steps 200" in log and "update 2: env steps 400" in log, log
+    assert f"succeeded: 2 update(s); checkpoint {out / 'checkpoint.json'}" in log, log
+    assert tools.param_get("/sim", "task", 10.0) == other
+    assert checkpoint.load(out / "checkpoint")["update"] == 2
+    rc, log = send("--updates", "50", "--cancel-after", "1", "--from-init")
+    assert rc == 0 and "canceled: " in log, log
+    done = int(log.split("canceled: ")[1].split(" update")[0])
+    assert 1 <= done < 50 and checkpoint.load(out / "checkpoint")["update"] == 2 + done, log
+    rc, log = send("--task", "100000", "--updates", "1")
+    assert rc == 2 and "goal rejected" in log, log  # (a CLI error)
+    learner.send_signal(signal.SIGINT)
+    assert learner.wait(timeout=60) == 0, procs.output(learner)[-2000:]
+    assert "rejected: task 100000 is not in suite" in procs.output(learner)
+
+
 def test_meta_train_through_two_batched_sims_drops_one_that_dies_and_goes_on(ros, tmp_path):
     import csv
 

@@ -60,6 +60,7 @@ class OnlineFinetuner:
         self.update_in, self.algo, self.retry_on, self.log = update_in, algo, retry_on, log
         self.mode = mode
         self.update, self.env_steps = 0, 0
+        self.fresh_at = 0  # the update count when the agent was (re)initialised
         self.acted_during_updates = 0
         self.updater = None  # the UpdateProcess, started at the first update that needs it
         self.collector = None
@@ -100,9 +101,17 @@ class OnlineFinetuner:
             w.writeheader()
         return f, w
 
+    def restart_from(self, agent, optimizer) -> None:
+        """Adapt from `agent` again (e.g. the initialisation, on a new task): its critics are
+        prefitted at the next update if the rule says so; the update count goes on."""
+        if self.updater is not None:  # its copy of the agent would be another agent's
+            self.updater.close()
+            self.updater = None
+        self.agent, self.optimizer, self.fresh_at = agent, optimizer, self.update
+
     # --- one update ---------------------------------------------------------------------------
     def _step_update(self, batch, act_while_updating: bool) -> dict:
-        prefit = self.prefit and self.update == 0
+        prefit = self.prefit and self.update == self.fresh_at
         if act_while_updating and self.update_in == "process":
             return self._update_in_process(batch, prefit)
         if self.updater is not None:  # its copy of the agent would go stale: a new one next time

@@ -70,6 +70,9 @@ SIM_STATS = "sim/stats"  # diagnostic_msgs/DiagnosticArray, 1 Hz: steps, late, b
 # recorder -> tools: diagnostic_msgs/DiagnosticArray, latched, 2 Hz while it changes: per
 # recorded topic (status name = topic) received, flushed (on disk), publishers matched.
 RECORDER_STATUS = "recorder/status"
+# learner (finetune, action:=true): cmaml_ros_interfaces/action/Finetune, one goal at a time
+# (ros/finetune_action.py; the type is built by scripts/build_interfaces.py)
+FINETUNE_ACTION = "finetune"
 
 # --- learner -> sim ----------------------------------------------------------------------
 CMD_VEL = "cmd_vel"  # geometry_msgs/TwistStamped: linear.x -> forward actuator, angular.z -> turn

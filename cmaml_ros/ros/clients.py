@@ -311,3 +311,79 @@ def lifecycle_set(node_name: str, transition: str, timeout_s: float = 10.0) -> s
             f"(now {after!r}; the node's log says why)"
         )
     return f"{node_name}: {before} -> {after}"
+
+
+def finetune_goal(
+    action: str,
+    task: int,
+    updates: int,
+    from_init: bool = False,
+    cancel_after: int | None = None,
+    timeout_s: float = 10.0,
+    out=print,
+) -> tuple[str, object]:
+    """Send a Finetune goal (`ros2 action send_goal --feedback`): prints a line per update's
+    feedback, cancels after `cancel_after` updates (or on Ctrl-C) and waits for the result.
+    Returns (status: succeeded | canceled | aborted, the result); ToolError if no server
+    answers within timeout_s or the goal is rejected."""
+    from action_msgs.msg import GoalStatus
+    from rclpy.action import ActionClient
+
+    from cmaml_ros.ros.finetune_action import action_type
+
+    Finetune = action_type()
+    with _own_session():
+        node = rclpy.create_node("cmaml_ros_action")
+        client = ActionClient(node, Finetune, action)
+        try:
+            if not client.wait_for_server(timeout_sec=timeout_s):
+                raise ToolError(f"no Finetune action server on {action} within {timeout_s:g} s")
+            seen = []
+
+            def on_feedback(msg):
+                fb = msg.feedback
+                seen.append(fb.update)
+                out(
+                    f"update {fb.update}: env steps {fb.env_steps}, return "
+                    f"{fb.episode_return:.3f}, cost {fb.episode_cost:.2f} (d = "
+                    f"{fb.cost_limit:g}), lambda {fb.lagrange_multiplier:.3f}, e-stops "
+                    f"{fb.estops}, held steps {fb.held_steps}"
+                )
+
+            goal = Finetune.Goal(task=int(task), updates=int(updates), from_init=bool(from_init))
+            sent = client.send_goal_async(goal, feedback_callback=on_feedback)
+            _spin_until(node, sent, timeout_s)
+            handle = sent.result()
+            if handle is None or not handle.accepted:
+                raise ToolError(f"{action}: goal rejected (the server's log says why)")
+            result = handle.get_result_async()
+            canceling = False
+            while not result.done():
+                rclpy.spin_once(node, timeout_sec=0.1)
+                wants = STOP.requested or (cancel_after is not None and len(seen) >= cancel_after)
+                if wants and not canceling:
+                    out("canceling: the update in progress ends, then the server saves")
+                    handle.cancel_goal_async()
+                    canceling = True
+            res = result.result()
+        finally:
+            client.destroy()
+            node.destroy_node()
+    status = {
+        GoalStatus.STATUS_SUCCEEDED: "succeeded",
+        GoalStatus.STATUS_CANCELED: "canceled",
+        GoalStatus.STATUS_ABORTED: "aborted",
+    }.get(res.status, f"status {res.status}")
+    r = res.result
+    out(f"{status}: {r.updates_done} update(s); checkpoint {r.checkpoint or '-'}")
+    return status, r
+
+
+def _spin_until(node, future, timeout_s: float) -> None:
+    end = time.monotonic() + timeout_s
+    while not future.done():
+        if time.monotonic() > end:
+            raise ToolError(f"no answer within {timeout_s:g} s")
+        if STOP.requested:
+            raise KeyboardInterrupt
+        rclpy.spin_once(node, timeout_sec=0.1)

@@ -30,6 +30,20 @@ class FleetError(RuntimeError):
     """No sim to run on, or a sim refused a task."""
 
 
+def set_sims_task(node, namespaces: list[str], task: int, timeout_s: float = 5.0) -> None:
+    """Set the `task` parameter of the sims in `namespaces` (each takes it at its next
+    reset). RosEnvTimeout for a sim that does not answer, FleetError for one that refuses."""
+    value = ParameterValue(type=ParameterType.PARAMETER_INTEGER, integer_value=int(task))
+    req = SetParameters.Request(parameters=[Parameter(name="task", value=value)])
+    for ns in namespaces:
+        try:
+            res = call_service(node, SetParameters, f"{ns}/sim/set_parameters", req, timeout_s)
+        except ToolError as e:
+            raise RosEnvTimeout(ns, ["sim/set_parameters (service)"], timeout_s) from e
+        if not res.results[0].successful:
+            raise FleetError(f"sim '{ns or '/'}' refused task {task}: {res.results[0].reason}")
+
+
 def discover_sims(node, wait_s: float = 2.0) -> list[str]:
     """Namespaces of the sims (nodes named `sim`) on the graph, sorted."""
     end = time.monotonic() + wait_s
@@ -111,17 +125,7 @@ class RosTaskPool:
 
     def set_task(self, task: int) -> None:
         """Every sim's `task` parameter; takes effect at its next reset."""
-        value = ParameterValue(type=ParameterType.PARAMETER_INTEGER, integer_value=int(task))
-        req = SetParameters.Request(parameters=[Parameter(name="task", value=value)])
-        for ns in self.namespaces:
-            try:
-                res = call_service(
-                    self.env.ctl, SetParameters, f"{ns}/sim/set_parameters", req, 5.0
-                )
-            except ToolError as e:
-                raise RosEnvTimeout(ns, ["sim/set_parameters (service)"], 5.0) from e
-            if not res.results[0].successful:
-                raise FleetError(f"sim '{ns or '/'}' refused task {task}: {res.results[0].reason}")
+        set_sims_task(self.env.ctl, self.namespaces, task)
 
     # --- the pool interface -------------------------------------------------------------------
     def map(self, jobs: list[TaskJob]) -> list[TaskResult]:

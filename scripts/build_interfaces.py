@@ -1,0 +1,223 @@
+"""Build the project's own ROS 2 interface package (`cmaml_ros_interfaces`: the Finetune
+action) into the virtual environment, the way colcon + rosidl_generate_interfaces would.
+
+Why by hand: the PyPI ROS wheels carry the rosidl generators and the runtime libraries but
+no ament_cmake and no action type that fits fine-tuning, and no `colcon`; so this runs the
+rosidl generators through their Python API (rosidl_cli's extensions; the CLI itself refuses
+the wheels' duplicated entry points) and compiles what they write with the system compiler.
+Layout as a ROS install: libraries in <venv>/lib (on the wheels' LD_LIBRARY_PATH), headers
+in <venv>/include/cmaml_ros_interfaces, the Python package in site-packages, the ament index
+marker in <venv>/share. The interface is an .idl file (rosidl's own format), so no catkin_pkg
+is needed to translate a .action file.
+
+Usage: python scripts/build_interfaces.py [--check]   (--check: only say if it is built)
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import os
+import pathlib
+import shutil
+import subprocess
+import sys
+import sysconfig
+import tempfile
+
+PKG = "cmaml_ros_interfaces"
+ROOT = pathlib.Path(__file__).resolve().parent.parent
+IDL = sorted((ROOT / "interfaces" / PKG).glob("*/*.idl"))
+DEPS = ("action_msgs", "builtin_interfaces", "unique_identifier_msgs", "service_msgs")
+PREFIX = pathlib.Path(sys.prefix)
+SITE = pathlib.Path(sysconfig.get_paths()["purelib"])
+STAMP = SITE / PKG / ".built-from"
+LIB_DIRS: list[pathlib.Path] = []  # where this package's libraries are while it builds
+
+
+def _digest() -> str:
+    h = hashlib.sha256()
+    for p in [*IDL, pathlib.Path(__file__)]:
+        h.update(p.read_bytes())
+    return h.hexdigest()
+
+
+def _generate(out: pathlib.Path) -> None:
+    os.environ.setdefault("AMENT_PREFIX_PATH", str(PREFIX))
+    from rosidl_generator_c.cli import GenerateC
+    from rosidl_generator_py.cli import GeneratePython
+    from rosidl_typesupport_c.cli import GenerateCTypesupport
+    from rosidl_typesupport_fastrtps_c.cli import GenerateFastRTPSCTypesupport
+    from rosidl_typesupport_introspection_c.cli import GenerateIntrospectionCTypesupport
+
+    files = [f"{ROOT / 'interfaces' / PKG}:{p.relative_to(ROOT / 'interfaces' / PKG)}" for p in IDL]
+    inc = [str(PREFIX / "share" / d) for d in DEPS]
+    # rmw_fastrtps_cpp serialises with the fastrtps typesupport and registers the type's
+    # description with the introspection one: rosidl_typesupport_c dispatches to both.
+    impls = ["rosidl_typesupport_fastrtps_c", "rosidl_typesupport_introspection_c"]
+    for name, ext in (
+        ("c", GenerateC("c")),
+        ("fastrtps_c", GenerateFastRTPSCTypesupport("fastrtps_c")),
+        ("introspection_c", GenerateIntrospectionCTypesupport("introspection_c")),
+        ("typesupport_c", GenerateCTypesupport("c", typesupport_implementations=impls)),
+        ("py", GeneratePython("py", typesupport_implementations=["rosidl_typesupport_c"])),
+    ):
+        ext.generate(PKG, files, inc, output_path=out / name)
+
+
+def _cc(sources, target: pathlib.Path, includes, libs, cxx=False) -> None:
+    """Compile and link one shared object (this package's own libraries are next to it)."""
+    cmd = [
+        "g++" if cxx else "gcc",
+        *(f"-L{d}" for d in LIB_DIRS),
+        "-shared",
+        "-fPIC",
+        "-O2",
+        *(["-std=c++17"] if cxx else []),
+        *(f"-I{i}" for i in includes),
+        *map(str, sources),
+        "-o",
+        str(target),
+        f"-L{target.parent}",
+        f"-L{PREFIX / 'lib'}",
+        *(f"-l{lib}" for lib in libs),
+        "-Wl,-rpath,$ORIGIN",
+    ]
+    subprocess.run(cmd, check=True)
+
+
+def build() -> None:
+    lib, include = PREFIX / "lib", PREFIX / "include" / PKG
+    with tempfile.TemporaryDirectory() as tmp:
+        gen = pathlib.Path(tmp) / "gen"
+        _generate(gen)
+        # headers as an install has them: include/<pkg>/<pkg>/action/...
+        hdr = pathlib.Path(tmp) / "include" / PKG
+        for part in ("c", "fastrtps_c", "introspection_c"):
+            shutil.copytree(gen / part, hdr, dirs_exist_ok=True)
+        # every installed package's headers (an install has include/<pkg>/<pkg>/...)
+        includes = [
+            pathlib.Path(tmp) / "include",
+            *sorted((PREFIX / "include").iterdir()),
+            PREFIX / "include",  # (fastcdr's headers are include/fastcdr/)
+        ]
+        dep = lambda kind: [f"{d}__{kind}" for d in DEPS]  # noqa: E731
+        out = pathlib.Path(tmp) / "lib"
+        out.mkdir()
+        LIB_DIRS.append(out)
+        g_c = f"{PKG}__rosidl_generator_c"
+        _cc(
+            sorted(gen.glob("c/*/detail/*.c")),
+            out / f"lib{g_c}.so",
+            includes,
+            [*dep("rosidl_generator_c"), "rosidl_runtime_c", "rcutils"],
+        )
+        ts_f = f"{PKG}__rosidl_typesupport_fastrtps_c"
+        _cc(
+            sorted(gen.glob("fastrtps_c/*/detail/*.cpp")),
+            out / f"lib{ts_f}.so",
+            includes,
+            [
+                g_c,
+                *dep("rosidl_typesupport_fastrtps_c"),
+                *dep("rosidl_generator_c"),
+                "rosidl_typesupport_fastrtps_c",
+                "rosidl_typesupport_fastrtps_cpp",
+                "rosidl_runtime_c",
+                "fastcdr",
+                "rmw",
+                "rcutils",
+            ],
+            cxx=True,
+        )
+        ts_i = f"{PKG}__rosidl_typesupport_introspection_c"
+        _cc(
+            sorted(gen.glob("introspection_c/*/detail/*.c")),
+            out / f"lib{ts_i}.so",
+            includes,
+            [
+                g_c,
+                *dep("rosidl_typesupport_introspection_c"),
+                *dep("rosidl_generator_c"),
+                "rosidl_typesupport_introspection_c",
+                "rosidl_runtime_c",
+                "rcutils",
+            ],
+        )
+        ts_c = f"{PKG}__rosidl_typesupport_c"  # loads the two above by name at run time
+        _cc(
+            sorted(gen.glob("typesupport_c/*/*.cpp")),
+            out / f"lib{ts_c}.so",
+            includes,
+            [
+                g_c,
+                *dep("rosidl_typesupport_c"),
+                "rosidl_typesupport_c",
+                "rcpputils",
+                "rosidl_runtime_c",
+                "rcutils",
+            ],
+            cxx=True,
+        )
+        g_py = f"{PKG}__rosidl_generator_py"
+        py_inc = [sysconfig.get_paths()["include"], *_numpy_include()]
+        _cc(
+            sorted(gen.glob("py/*/_*_s.c")),
+            out / f"lib{g_py}.so",
+            [*includes, *py_inc],
+            [
+                g_c,
+                ts_c,
+                *dep("rosidl_generator_py"),
+                *dep("rosidl_generator_c"),
+                *dep("rosidl_typesupport_c"),
+                "rosidl_runtime_c",
+                "rcutils",
+            ],
+        )
+        ext = sysconfig.get_config_var("EXT_SUFFIX")
+        pkg_dir = pathlib.Path(tmp) / "py" / PKG
+        shutil.copytree(gen / "py", pkg_dir, ignore=shutil.ignore_patterns("*.c"))
+        (pkg_dir / "__init__.py").touch()
+        _cc(
+            [gen / "py" / f"_{PKG}_s.ep.rosidl_typesupport_c.c"],
+            pkg_dir / f"{PKG}_s__rosidl_typesupport_c{ext}",
+            [*includes, *py_inc],
+            [g_py, ts_c, g_c, "rosidl_runtime_c", "rcutils", "rmw"],
+        )
+        # install
+        for so in out.iterdir():
+            shutil.copy2(so, lib / so.name)
+        shutil.rmtree(include, ignore_errors=True)
+        shutil.copytree(pathlib.Path(tmp) / "include", include)
+        shutil.rmtree(SITE / PKG, ignore_errors=True)
+        shutil.copytree(pkg_dir, SITE / PKG)
+        index = PREFIX / "share" / "ament_index" / "resource_index" / "packages"
+        index.mkdir(parents=True, exist_ok=True)
+        (index / PKG).touch()
+        STAMP.write_text(_digest() + "\n")
+
+
+def _numpy_include() -> list[str]:
+    import numpy
+
+    return [numpy.get_include()]
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--check", action="store_true", help="exit 1 unless built from these files")
+    args = ap.parse_args()
+    current = STAMP.exists() and STAMP.read_text().strip() == _digest()
+    if args.check:
+        return 0 if current else 1
+    if current:
+        print(f"{PKG}: up to date")
+        return 0
+    build()
+    print(f"{PKG}: built into {PREFIX}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
