@@ -3,7 +3,9 @@
 # K steps on a task set. Resumable: finished steps are skipped, interrupted ones resumed.
 # Usage: scripts/protocol.sh PROFILE OUTDIR TASKS INIT... [-- EXTRA --set ARGS]
 #   TASKS: heldout | train | all ;  INIT: random | cmaml-trpo-lag | cmaml-trpo-lag-noeta |
-#   maml-trpo | pretrain-trpo-lag | pretrain-trpo-lag-matched | cmaml-cpo
+#   maml-trpo | pretrain-trpo-lag | pretrain-trpo-lag-matched | cmaml-cpo | random-cpo
+#   (cmaml-cpo and random-cpo: CPO at d = 10, the paper's CPO limit, in meta-training and
+#   fine-tuning)
 set -euo pipefail
 profile=${1:?profile}; out=${2:?output directory}; tasks=${3:?tasks}; shift 3
 inits=(); while [ $# -gt 0 ] && [ "$1" != -- ]; do inits+=("$1"); shift; done
@@ -19,7 +21,7 @@ for init in "${inits[@]}"; do
     pretrain-trpo-lag-matched) algo=pretrain-trpo-lag; more=(--set pretrain_updates_per_epoch=1) ;;
     cmaml-cpo) more=(--cost-limit 10) ;;
   esac
-  if [ "$init" != random ]; then
+  if [ "$init" != random ] && [ "$init" != random-cpo ]; then
     m="$out/meta-$init"
     if ! { [ -f "$m/summary.json" ] && grep -q '"finished"' "$m/summary.json"; }; then
       if [ -f "$m/checkpoint.json" ]; then mode=--resume; else mode=--force; fi
@@ -30,8 +32,8 @@ for init in "${inits[@]}"; do
   f="$out/ft-$init"
   [ -f "$f/.done" ] && { echo "== finetune $init: done"; continue; }
   if [ -f "$f/finetune.csv" ]; then mode=--resume; else mode=--force; fi
-  src=$([ "$init" = random ] && echo random || echo "$out/meta-$init")
-  ft_more=(); [ "$init" = cmaml-cpo ] && ft_more=(--algo cpo --cost-limit 10)
+  case $init in random|random-cpo) src=random ;; *) src="$out/meta-$init" ;; esac
+  ft_more=(); case $init in cmaml-cpo|random-cpo) ft_more=(--algo cpo --cost-limit 10) ;; esac
   echo "== finetune $init"
   $cli finetune --init "$src" --profile "$profile" "${extra[@]}" "${ft_more[@]}" --tasks "$tasks" --out "$f" $mode
   touch "$f/.done"
