@@ -144,6 +144,7 @@ def rl_config_for(profile: Profile, inner_algo: str, cost_limit: float | None = 
         pid_ema_d=profile.pid_ema,
         cost_window=profile.cost_window,
         cpo_constraint_units=profile.cpo_constraint_units,
+        log_std_init=profile.log_std_init,
         seed=profile.seed,
     )
     cfg.validate()

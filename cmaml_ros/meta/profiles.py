@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -59,6 +60,9 @@ class Profile:
     finetune_cost_margin: float = 0.0
     # outer_optimizer trust-region: the outer step's KL bound on the meta-policy's rollouts.
     outer_kl: float = 0.01
+    # The policy's initial log-std (0: std 1, OmniSafe's); a random initialisation's and the
+    # meta-policy's starting noise (a loaded initialisation brings its own).
+    log_std_init: float = 0.0
     # The meta lambda's and eta's upper bound (None: 100 for a PID, unbounded for ascent); a
     # PID's integral is clamped there too (anti-windup), so lambda falls as soon as J_c < d.
     meta_multiplier_max: float | None = None
@@ -159,6 +163,9 @@ def load_profile(name_or_path: str | Path, **overrides) -> Profile:
         )
     if not (isinstance(prof.outer_kl, int | float) and 0 < prof.outer_kl < 1):
         raise ValueError(f"profile {path}: outer_kl must be in (0, 1), got {prof.outer_kl!r}")
+    std = prof.log_std_init
+    if not (isinstance(std, int | float) and not isinstance(std, bool) and math.isfinite(std)):
+        raise ValueError(f"profile {path}: log_std_init must be a finite number, got {std!r}")
     m = prof.meta_multiplier_max
     if m is not None and not (isinstance(m, int | float) and not isinstance(m, bool) and m > 0):
         raise ValueError(f"profile {path}: meta_multiplier_max must be > 0 or null, got {m!r}")
