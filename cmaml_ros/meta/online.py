@@ -4,11 +4,12 @@
 `ros.vector_env.RosVectorEnv` over sims): each update collects `steps_per_update` steps per
 env slot with the agent's policy, updates the agent (TRPO-Lag / CPO, the optimiser given),
 saves the checkpoint and then appends a row to `updates.csv` (so a logged update is always in
-a checkpoint). With `act_while_updating`, the env keeps being stepped during the update by
-the policy that collected the batch (a realtime robot must not hold a stale command; those
-steps are learned from by no one): the update then runs in a process of its own
-(`update_in="process"`, `rl.update_process`: it never takes the GIL from the acting loop)
-or in a thread. Errors of the `retry_on` types (a sim that stopped answering) keep the agent
+a checkpoint). With `act_while_updating`, the env keeps being stepped by the policy that
+collected the batch from the end of one collection to the start of the next (a realtime
+robot must not hold a stale command; those steps are learned from by no one): the update
+runs in a process of its own (`update_in="process"`, `rl.update_process`: it never takes the
+GIL from the acting loop) or in a thread, and the checkpoint, the log and the callbacks in a
+thread beside the acting loop. Errors of the `retry_on` types (a sim that stopped answering) keep the agent
 and start new episodes once the env answers again. `learner_node` is this loop with ROS
 around it (publishing the policy and metrics after each update).
 """
@@ -61,7 +62,7 @@ class OnlineFinetuner:
         self.mode = mode
         self.update, self.env_steps = 0, 0
         self.fresh_at = 0  # the update count when the agent was (re)initialised
-        self.acted_during_updates = 0
+        self._acted_before = 0  # acted_during_updates of collectors replaced after a timeout
         self.updater = None  # the UpdateProcess, started at the first update that needs it
         self.collector = None
 
@@ -110,10 +111,20 @@ class OnlineFinetuner:
         self.agent, self.optimizer, self.fresh_at = agent, optimizer, self.update
 
     # --- one update ---------------------------------------------------------------------------
-    def _step_update(self, batch, act_while_updating: bool) -> dict:
+    def _update(self, batch, acting: bool) -> dict:
+        """Update the agent on `batch`: here, or (acting, update_in "process") in the update
+        process, waiting for it (the caller's acting loop drives the robot meanwhile)."""
         prefit = self.prefit and self.update == self.fresh_at
-        if act_while_updating and self.update_in == "process":
-            return self._update_in_process(batch, prefit)
+        if acting and self.update_in == "process":
+            from cmaml_ros.rl.algos import agent_from_state, agent_state
+            from cmaml_ros.rl.update_process import UpdateProcess
+
+            if self.updater is None:  # its own copy of the agent; it stays in step with ours
+                self.updater = UpdateProcess(agent_state(self.agent), self.algo, prefit)
+            self.updater.start(batch, advantages_here=True)
+            state, stats = self.updater.result()  # never save or publish a half-updated agent
+            self.agent = agent_from_state(state, obs_dim=self.agent.policy.obs_dim)
+            return stats
         if self.updater is not None:  # its copy of the agent would go stale: a new one next time
             self.updater.close()
             self.updater = None
@@ -121,45 +132,36 @@ class OnlineFinetuner:
             from cmaml_ros.meta.worker import prefit_critics
 
             prefit_critics(self.optimizer, self.agent, batch, self.agent.cfg)
-        if not act_while_updating:
-            return self.optimizer.update(self.agent, batch)
-        behaviour = copy.deepcopy(self.agent.policy)
+        return self.optimizer.update(self.agent, batch)
+
+    def _beside_acting(self, work: Callable[[], None], policy) -> None:
+        """Run work() in a thread while this thread keeps stepping the env with `policy`
+        (learning nothing from those steps): a realtime robot is answered every frame
+        through the update, the checkpoint, the log and the callbacks, not only the update.
+        The acting loop waits on its wait set most of the time, so the work gets the GIL."""
         out: dict = {}
 
-        def work():
+        def run():
             try:
-                out["stats"] = self.optimizer.update(self.agent, batch)
+                work()
             except BaseException as e:  # re-raised in the calling thread
                 out["error"] = e
 
-        worker = threading.Thread(target=work, name="learner-update", daemon=True)
+        worker = threading.Thread(target=run, name="learner-update", daemon=True)
         worker.start()
         try:
-            self.acted_during_updates += self.collector.act_while(behaviour, worker.is_alive)
+            self.collector.act_while(policy, worker.is_alive)
         except self.retry_on as e:
             self.log(f"{e} (while updating; the update goes on)")
         finally:
             worker.join()  # never save or publish a half-updated agent
         if "error" in out:
             raise out["error"]
-        return out["stats"]
 
-    def _update_in_process(self, batch, prefit: bool) -> dict:
-        from cmaml_ros.rl.algos import agent_from_state, agent_state
-        from cmaml_ros.rl.update_process import UpdateProcess
-
-        if self.updater is None:  # its own copy of the agent; it stays in step with ours
-            self.updater = UpdateProcess(agent_state(self.agent), self.algo, prefit)
-        self.updater.start(batch, advantages_here=True)
-        try:
-            self.acted_during_updates += self.collector.act_while(
-                self.agent.policy, lambda: not self.updater.done()
-            )
-        except self.retry_on as e:
-            self.log(f"{e} (while updating; the update goes on)")
-        state, stats = self.updater.result()  # never save or publish a half-updated agent
-        self.agent = agent_from_state(state, obs_dim=self.agent.policy.obs_dim)
-        return stats
+    @property
+    def acted_during_updates(self) -> int:
+        """Env steps driven (and learned from by no one) while updating, in all."""
+        return self.collector.acted_steps if self.collector is not None else self._acted_before
 
     # --- the loop -----------------------------------------------------------------------------
     def run(
@@ -172,21 +174,24 @@ class OnlineFinetuner:
     ) -> None:
         """Update until `updates` (0: until should_stop()); on_update(row) after each one
         (checkpointed and logged by then). Ctrl-C (KeyboardInterrupt) ends the loop; the
-        caller saves."""
+        caller saves. With act_while_updating() true, everything between two collections (the
+        update, the checkpoint, the log, on_update, asking act_while_updating again) runs
+        beside the acting loop."""
         from cmaml_ros.rl.buffer import Collector
 
         f, w = self._csv()
         terminated_before = getattr(self.env, "terminated_episodes", 0)
+        acting = act_while_updating()
         try:
             while not should_stop() and (updates == 0 or self.update < updates):
                 if self.collector is None:
                     try:  # the collector's first reset starts new episodes in every slot
                         self.collector = Collector(self.env, seed=self.seed + self.update)
+                        self.collector.acted_steps = self._acted_before
                     except self.retry_on as e:
                         self.log(f"{e}; retrying")
                         continue
                 t0 = time.perf_counter()
-                acting = act_while_updating()
                 in_process = acting and self.update_in == "process"
                 cfg = self.agent.cfg
                 try:  # in the update process, GAE is done there: the robot is driven meanwhile
@@ -201,6 +206,7 @@ class OnlineFinetuner:
                     )
                 except self.retry_on as e:
                     self.log(f"{e}; keeping the agent (update {self.update}), waiting for the sim")
+                    self._acted_before = self.acted_during_updates
                     self.collector = None
                     continue
                 if batch.n == 0:  # an e-stop held every robot the whole batch
@@ -213,26 +219,39 @@ class OnlineFinetuner:
                 acted_before = self.acted_during_updates
                 now_terminated = getattr(self.env, "terminated_episodes", 0)
                 terminated, terminated_before = now_terminated - terminated_before, now_terminated
-                stats = self._step_update(batch, acting)
-                self.update += 1
-                self.env_steps += batch.n + batch.held_steps
-                row = {
-                    "update": self.update,
-                    "env_steps": self.env_steps,
-                    "return": batch.mean_episode_return,
-                    "cost": batch.mean_episode_cost,
-                    "lambda": stats["lambda_"],
-                    "estops": estops(),
-                    "seconds": time.perf_counter() - t0,
-                    "acted_during_update": self.acted_during_updates - acted_before,
-                    "terminated_episodes": terminated,
-                    "held_steps": batch.held_steps,
-                }
-                self.save()  # checkpoint first: a logged update is always in a checkpoint
-                w.writerow(row)
-                f.flush()
-                if on_update is not None:
-                    on_update(row)
+                next_acting = [acting]
+
+                def finish(batch=batch, acting=acting, t0=t0, acted_before=acted_before,
+                           terminated=terminated, next_acting=next_acting):  # fmt: skip
+                    stats = self._update(batch, acting)
+                    acted = self.acted_during_updates - acted_before  # while it updated
+                    self.update += 1
+                    self.env_steps += batch.n + batch.held_steps
+                    row = {
+                        "update": self.update,
+                        "env_steps": self.env_steps,
+                        "return": batch.mean_episode_return,
+                        "cost": batch.mean_episode_cost,
+                        "lambda": stats["lambda_"],
+                        "estops": estops(),
+                        "seconds": time.perf_counter() - t0,
+                        "acted_during_update": acted,
+                        "terminated_episodes": terminated,
+                        "held_steps": batch.held_steps,
+                    }
+                    self.save()  # checkpoint first: a logged update is always in a checkpoint
+                    w.writerow(row)
+                    f.flush()
+                    if on_update is not None:
+                        on_update(row)
+                    next_acting[0] = act_while_updating()
+
+                if acting:  # the robot is driven by the policy that collected the batch
+                    policy = self.agent.policy if in_process else copy.deepcopy(self.agent.policy)
+                    self._beside_acting(finish, policy)
+                else:
+                    finish()
+                acting = next_acting[0]
         except KeyboardInterrupt:
             pass
         finally:

@@ -145,6 +145,7 @@ class Collector:
         self.obs, _ = env.reset(seed=seed)
         self.generator = torch.Generator().manual_seed(seed)
         self.total_steps = 0
+        self.acted_steps = 0  # steps act_while took (in no batch)
         self.held = np.zeros(env.num_envs, dtype=bool)  # robots an e-stop held at the last step
 
     def reset(self, seed: int | None = None) -> None:
@@ -169,6 +170,7 @@ class Collector:
             held = info.get("held")
             self.held = held.copy() if held is not None else np.zeros_like(self.held)
             n += 1
+            self.acted_steps += 1
         return n
 
     def collect(
