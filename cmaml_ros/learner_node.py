@@ -409,6 +409,7 @@ class LearnerNode:
         name = f"{node.get_namespace().rstrip('/')}/{C.FINETUNE_ACTION}"
         self.log.info(f"serving {name} goals (cmaml_ros_interfaces/action/Finetune)")
         checkpoint = str(self.out / "checkpoint.json")
+        task_clients: dict = {}
         try:
             while not STOP.requested:
                 goal = server.next_goal(0.1)
@@ -424,7 +425,9 @@ class LearnerNode:
                     ft.restart_from(agent, make_optimizer(self.params.algo, agent.cfg))
                 if goal.task != -1:
                     try:
-                        set_sims_task(self.env.ctl, self.env.namespaces, goal.task)
+                        set_sims_task(
+                            self.env.ctl, self.env.namespaces, goal.task, clients=task_clients
+                        )
                     except (RosEnvTimeout, FleetError) as e:
                         self.log.error(f"goal aborted: {e}")
                         server.finish(goal, checkpoint, 0, None, "abort")

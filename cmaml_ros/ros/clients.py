@@ -173,19 +173,26 @@ def call_service(node, srv_type, name: str, request, timeout_s: float):
     calls often, e.g. a retry loop, would otherwise collect clients)."""
     client = node.create_client(srv_type, name)
     try:
-        if not client.wait_for_service(timeout_sec=timeout_s):
-            raise ToolError(
-                f"service {name} not available within {timeout_s:.0f} s (is the node running?)"
-            )
-        fut = client.call_async(request)
-        end = time.monotonic() + timeout_s
-        while not fut.done():
-            rclpy.spin_once(node, timeout_sec=0.05)
-            if time.monotonic() > end or STOP.requested:
-                raise ToolError(f"no answer from {name} within {timeout_s:.0f} s")
-        return fut.result()
+        return call_client(node, client, request, timeout_s)
     finally:
         node.destroy_client(client)
+
+
+def call_client(node, client, request, timeout_s: float):
+    """One call through an existing client of `node` (one kept between calls answers at
+    once; a new one must first discover the service)."""
+    name = client.srv_name
+    if not client.wait_for_service(timeout_sec=timeout_s):
+        raise ToolError(
+            f"service {name} not available within {timeout_s:.0f} s (is the node running?)"
+        )
+    fut = client.call_async(request)
+    end = time.monotonic() + timeout_s
+    while not fut.done():
+        rclpy.spin_once(node, timeout_sec=0.05)
+        if time.monotonic() > end or STOP.requested:
+            raise ToolError(f"no answer from {name} within {timeout_s:.0f} s")
+    return fut.result()
 
 
 def param_get(node_name: str, name: str, timeout_s: float = 5.0):

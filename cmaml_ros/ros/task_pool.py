@@ -21,7 +21,7 @@ from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
 from rcl_interfaces.srv import SetParameters
 
 from cmaml_ros.meta.worker import TaskJob, TaskResult, run_task
-from cmaml_ros.ros.clients import ToolError, call_service
+from cmaml_ros.ros.clients import ToolError, call_client, call_service
 from cmaml_ros.ros.session import STOP, StopRequested
 from cmaml_ros.ros.vector_env import RosEnvTimeout, RosVectorEnv
 
@@ -30,14 +30,24 @@ class FleetError(RuntimeError):
     """No sim to run on, or a sim refused a task."""
 
 
-def set_sims_task(node, namespaces: list[str], task: int, timeout_s: float = 5.0) -> None:
+def set_sims_task(
+    node, namespaces: list[str], task: int, timeout_s: float = 5.0, clients: dict | None = None
+) -> None:
     """Set the `task` parameter of the sims in `namespaces` (each takes it at its next
-    reset). RosEnvTimeout for a sim that does not answer, FleetError for one that refuses."""
+    reset). RosEnvTimeout for a sim that does not answer, FleetError for one that refuses.
+    clients: where to keep a client per sim between calls (a new one first discovers the
+    service); None: a client for this call only."""
     value = ParameterValue(type=ParameterType.PARAMETER_INTEGER, integer_value=int(task))
     req = SetParameters.Request(parameters=[Parameter(name="task", value=value)])
     for ns in namespaces:
+        name = f"{ns}/sim/set_parameters"
         try:
-            res = call_service(node, SetParameters, f"{ns}/sim/set_parameters", req, timeout_s)
+            if clients is None:
+                res = call_service(node, SetParameters, name, req, timeout_s)
+            else:
+                if ns not in clients:
+                    clients[ns] = node.create_client(SetParameters, name)
+                res = call_client(node, clients[ns], req, timeout_s)
         except ToolError as e:
             raise RosEnvTimeout(ns, ["sim/set_parameters (service)"], timeout_s) from e
         if not res.results[0].successful:
@@ -105,6 +115,7 @@ class RosTaskPool:
         self.env = RosVectorEnv(
             namespaces, self.suite, self.goal_lidar, self.timeout_s, node_name=self.node_name
         )
+        self._task_clients: dict = {}  # per sim, on env.ctl: kept between jobs
         self._say(
             "info",
             f"meta-training on {len(namespaces)} sim(s), {self.env.num_envs} robot(s): {namespaces}",
@@ -125,7 +136,7 @@ class RosTaskPool:
 
     def set_task(self, task: int) -> None:
         """Every sim's `task` parameter; takes effect at its next reset."""
-        set_sims_task(self.env.ctl, self.namespaces, task)
+        set_sims_task(self.env.ctl, self.namespaces, task, clients=self._task_clients)
 
     # --- the pool interface -------------------------------------------------------------------
     def map(self, jobs: list[TaskJob]) -> list[TaskResult]:
