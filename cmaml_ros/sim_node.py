@@ -55,13 +55,13 @@ from cmaml_ros.msgs_py.convert import (
     Frame,
     MessageError,
     action_from_command,
-    actions_from_command_batch,
+    actions_from_command_batch_cdr,
     clock_message,
     episode_message,
     frame_messages,
     layout_markers,
     stamp_ns,
-    step_batch_message,
+    step_batch_cdr,
 )
 from cmaml_ros.ros.session import (
     STOP,
@@ -199,7 +199,7 @@ class SimNode:
         self.inbox = Inbox(self.io)
         if b == 1:
             self.inbox.subscribe("cmd", TwistStamped, C.CMD_VEL, C.CMD_QOS)
-        self.inbox.subscribe("batch", PointCloud2, C.CMD_BATCH, C.CMD_QOS)
+        self.inbox.subscribe("batch", PointCloud2, C.CMD_BATCH, C.CMD_QOS, raw=True)
         self.estop_all = False  # `estop`: every robot
         self.estop_robot = np.zeros(b, dtype=bool)  # robot<i>/estop (B > 1)
         self.node.create_subscription(Bool, C.ESTOP, self._on_estop, C.LATCHED_QOS)
@@ -401,7 +401,7 @@ class SimNode:
         stamp = self._stamp()
         listened = self._listened()
         if self._batch_listened:
-            self.batch_pub.publish(step_batch_message(stamp, rows))
+            self.batch_pub.publish(step_batch_cdr(stamp, rows))  # serialized (convert.py)
         max_dist = self.env.cfg.lidar_max_dist_m
         for row in rows:
             i = int(row[COL_SLOT])
@@ -529,20 +529,22 @@ class SimNode:
         return resp
 
     def _command(self, key: str, msg) -> np.ndarray | None:
-        """The (B, 2) actions of a command message; None if it cannot be used at all."""
-        sent = self.published_at.get(stamp_ns(msg))
-        if sent is not None:  # command latency: frame published -> its command received
-            self.latencies_ms.append((time.perf_counter() - sent) * 1e3)
+        """The (B, 2) actions of a command message (cmd_batch: its serialized bytes); None
+        if it cannot be used at all."""
         try:
             if key == "cmd":
+                stamp = stamp_ns(msg)
                 action, problem = action_from_command(msg)
                 actions = action[None, :]
             else:
-                actions, problem = actions_from_command_batch(msg, self.num_envs)
+                stamp, actions, problem = actions_from_command_batch_cdr(msg, self.num_envs)
         except MessageError as e:
             self.counts["bad_commands"] += 1
             self.warn.warn("shape", f"{C.CMD_BATCH}: {e}; ignored")
             return None
+        sent = self.published_at.get(stamp)
+        if sent is not None:  # command latency: frame published -> its command received
+            self.latencies_ms.append((time.perf_counter() - sent) * 1e3)
         if problem:
             self.counts["bad_commands"] += 1
             self.warn.warn(problem.split()[0], f"{key}: {problem}")  # one rate limit per kind

@@ -81,6 +81,67 @@ def test_cdr_step_and_command_parsers_survive_bad_bytes():
     assert outcomes["rejected"] > 0 and sum(outcomes.values()) == 2 * CASES, outcomes
 
 
+def _table_rows(n: int, rng) -> np.ndarray:
+    from cmaml_ros.msgs_py.convert import BATCH_ROW, COL_FIELDS, COL_SLOT
+
+    rows = rng.normal(size=(n, BATCH_ROW))
+    rows[:, COL_SLOT] = np.arange(n)
+    rows[:, COL_FIELDS["episode_step"]] = 3
+    return rows
+
+
+def test_the_table_cdr_codec_is_rclpys_serialization():
+    """The lockstep hot path writes and reads step_batch / cmd_batch CDR itself: the bytes it
+    writes deserialize (rclpy) to the very message, and it reads what rclpy writes."""
+    from rclpy.serialization import deserialize_message, serialize_message
+    from sensor_msgs.msg import PointCloud2
+
+    from cmaml_ros.msgs_py import convert as cv
+
+    rng = np.random.default_rng(1)
+    for n in (1, 2, 3, 7, 16, 64):
+        stamp = int(rng.integers(0, 2**60))  # (sec fits an int32)
+        rows, acts = _table_rows(n, rng), rng.uniform(-1, 1, (n, 2))
+        msg, cmd = cv.step_batch_message(stamp, rows), cv.command_batch_message(stamp, acts)
+        assert deserialize_message(cv.step_batch_cdr(stamp, rows), PointCloud2) == msg
+        assert deserialize_message(cv.command_batch_cdr(stamp, acts), PointCloud2) == cmd
+        got_stamp, got, start = cv.decode_step_batch_cdr(serialize_message(msg), n)
+        assert got_stamp == stamp and np.array_equal(got, rows) and not start
+        got_stamp, a, problem = cv.actions_from_command_batch_cdr(serialize_message(cmd), n)
+        assert got_stamp == stamp and np.array_equal(a, acts) and problem is None
+    # another table's bytes, another robot count, big-endian rows: clear errors
+    data = cv.command_batch_cdr(5, acts)
+    with pytest.raises(MessageError, match="unexpected columns"):
+        cv.decode_step_batch_cdr(data, n)
+    with pytest.raises(MessageError, match="rows for a sim of"):
+        cv.actions_from_command_batch_cdr(data, n + 1)
+    msg.is_bigendian = True
+    with pytest.raises(MessageError):
+        cv.decode_step_batch_cdr(serialize_message(msg), n)
+
+
+def test_table_cdr_readers_survive_bad_bytes():
+    from cmaml_ros.msgs_py import convert as cv
+
+    rng = np.random.default_rng(2)
+    raws = [cv.step_batch_cdr(9, _table_rows(4, rng)), cv.command_batch_cdr(9, np.zeros((4, 2)))]
+    outcomes = {"parsed": 0, "rejected": 0}
+    for k in range(2 * CASES):
+        raw = mutate(raws[k % 2], rng)
+        try:
+            if k % 2 == 0:
+                _s, rows, _start = cv.decode_step_batch_cdr(raw, 4)
+                assert rows.shape[1] == cv.BATCH_ROW and np.isfinite(rows).all()
+            else:
+                _s, a, _p = cv.actions_from_command_batch_cdr(raw, 4)
+                assert a.shape == (4, 2) and np.all(np.abs(a) <= 1.0)
+            outcomes["parsed"] += 1
+        except MessageError as e:
+            assert str(e)
+            outcomes["rejected"] += 1
+    assert outcomes["rejected"] > CASES // 2 and sum(outcomes.values()) == 2 * CASES, outcomes
+
+
 def test_step_messages_with_bad_contents_are_rejected_not_crashed():
     from sensor_msgs.msg import JointState
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import array
 import math
+import struct
 from dataclasses import dataclass
 
 import numpy as np
@@ -181,7 +182,10 @@ def decode_step_batch(msg: PointCloud2, num_envs: int) -> tuple[np.ndarray, bool
     and whether it is a start frame. A step frame has num_envs rows, slots 0..num_envs-1 in
     order, every episode_step >= 1; a start frame 1..num_envs rows of distinct slots in
     ascending order, every episode_step 0. Every value is finite."""
-    rows = _table_values(msg, _STEP_BATCH_SIG, BATCH_ROW, C.STEP_BATCH)
+    return _check_step_rows(_table_values(msg, _STEP_BATCH_SIG, BATCH_ROW, C.STEP_BATCH), num_envs)
+
+
+def _check_step_rows(rows: np.ndarray, num_envs: int) -> tuple[np.ndarray, bool]:
     if not np.all(np.isfinite(rows)):
         raise MessageError(f"{C.STEP_BATCH}: non-finite values")
     slots, steps = rows[:, COL_SLOT], rows[:, COL_FIELDS["episode_step"]]
@@ -214,7 +218,10 @@ def command_batch_message(stamp_ns_: int, actions: np.ndarray) -> PointCloud2:
 def actions_from_command_batch(msg: PointCloud2, num_envs: int) -> tuple[np.ndarray, str | None]:
     """The (num_envs, 2) actions of a CMD_BATCH message and a problem if some had to be fixed
     (as `action_from_command`, per value). A message of the wrong shape raises MessageError."""
-    a = _table_values(msg, _CMD_BATCH_SIG, 2, C.CMD_BATCH)
+    return _check_actions(_table_values(msg, _CMD_BATCH_SIG, 2, C.CMD_BATCH), num_envs)
+
+
+def _check_actions(a: np.ndarray, num_envs: int) -> tuple[np.ndarray, str | None]:
     if a.shape[0] != num_envs:
         raise MessageError(f"{C.CMD_BATCH}: {a.shape[0]} rows for a sim of {num_envs} robots")
     problem = None
@@ -224,6 +231,110 @@ def actions_from_command_batch(msg: PointCloud2, num_envs: int) -> tuple[np.ndar
     if np.any(np.abs(a) > MAX_ABS_COMMAND):
         problem = "huge command values clamped" if problem is None else problem + ", huge clamped"
     return np.clip(a, -1.0, 1.0), problem
+
+
+# --- the two tables as serialized CDR, for the lockstep hot path ----------------------------
+# rclpy's serializer converts the whole Python message per call: ~100 us for a 16-robot
+# step_batch here (its field list and 10 kB of data), against ~10 us to publish the bytes.
+# A table's layout is fixed (contract.STEP_BATCH_COLUMNS), so its CDR is written and read
+# here with struct and numpy: the sim publishes and the env takes serialized bytes. The bytes
+# are exactly rclpy's (tests/test_msgs compare them for every row count), so any other reader
+# (a recorder, `cmaml-ros topic echo`, a C++ node) sees a normal PointCloud2.
+_CDR_LE = b"\x00\x01"  # encapsulation: plain CDR, little endian (then 2 option bytes)
+
+
+def _cdr_fields(fields: list) -> tuple[bytes, np.ndarray]:
+    """The constant part of a table's CDR from `fields` through `is_bigendian` (it starts
+    4-aligned), and the mask of its meaningful bytes (padding is left out: rclpy's
+    serializer leaves it uninitialised)."""
+    out, mask = bytearray(), []
+
+    def put(b: bytes, meaningful: bool = True):
+        out.extend(b)
+        mask.extend([meaningful] * len(b))
+
+    put(struct.pack("<I", len(fields)))
+    for f in fields:
+        name = f.name.encode() + b"\x00"
+        put(struct.pack("<I", len(name)) + name)
+        put(b"\x00" * (-len(out) % 4), False)
+        put(struct.pack("<IB", f.offset, f.datatype))
+        put(b"\x00" * 3, False)
+        put(struct.pack("<I", f.count))
+    put(b"\x00")  # is_bigendian false (little-endian rows)
+    return bytes(out), np.array(mask)
+
+
+_FRAME = struct.pack("<I", len(C.FRAME_MAP) + 1) + C.FRAME_MAP.encode() + b"\x00"
+assert len(_FRAME) % 4 == 0  # no padding after header.frame_id ("map")
+_STEP_BATCH_CDR = _cdr_fields(_STEP_BATCH_FIELDS)
+_CMD_BATCH_CDR = _cdr_fields(_CMD_BATCH_FIELDS)
+
+
+def _table_cdr(stamp_ns_: int, fields_cdr: tuple[bytes, np.ndarray], rows: np.ndarray) -> bytes:
+    fields_cdr = fields_cdr[0]
+    rows = np.ascontiguousarray(rows, dtype="<f8")
+    n, point = int(rows.shape[0]), 8 * int(rows.shape[1])
+    head = struct.pack("<iI", int(stamp_ns_ // 1_000_000_000), int(stamp_ns_ % 1_000_000_000))
+    mid = struct.pack("<II", 1, n)  # height, width
+    body = head + _FRAME + mid + fields_cdr
+    body += b"\x00" * (-len(body) % 4)  # is_bigendian's padding to point_step
+    data = rows.tobytes()
+    body += struct.pack("<III", point, point * n, len(data)) + data + b"\x01"  # is_dense
+    return _CDR_LE + b"\x00\x00" + body
+
+
+def _table_from_cdr(data: bytes, fields: tuple[bytes, np.ndarray], ncols: int, what: str):
+    """(stamp ns, (rows, ncols) float64) of a table's CDR bytes, its layout validated."""
+    fields_cdr, mask = fields
+    view = memoryview(data)
+    k = 12 + len(_FRAME)  # encapsulation, stamp, frame_id
+    if len(data) < k + 8 + len(fields_cdr) + 16 or bytes(view[:2]) != _CDR_LE:
+        raise MessageError(f"{what}: not a little-endian CDR table")
+    sec, nsec = struct.unpack_from("<iI", data, 4)
+    if bytes(view[12:k]) != _FRAME:
+        raise MessageError(f"{what}: frame_id is not {C.FRAME_MAP!r}")
+    height, width = struct.unpack_from("<II", data, k)
+    at = k + 8
+    got = np.frombuffer(data, dtype=np.uint8, count=len(fields_cdr), offset=at)
+    if not np.array_equal(got[mask], np.frombuffer(fields_cdr, dtype=np.uint8)[mask]):
+        raise MessageError(f"{what}: unexpected columns (or big-endian rows)")
+    at += len(fields_cdr)
+    at += -(at - 4) % 4
+    point, row, size = struct.unpack_from("<III", data, at)
+    at += 12
+    if height != 1 or point != 8 * ncols or width < 1 or row != point * width or size != row:
+        raise MessageError(f"{what}: expected one row of {ncols} float64 per robot")
+    if not 0 <= len(data) - (at + size + 1) <= 3:  # is_dense; DDS pads the payload to 4
+        raise MessageError(f"{what}: {len(data) - at - 1} data bytes do not hold {width} rows")
+    rows = np.frombuffer(data, dtype="<f8", count=width * ncols, offset=at).reshape(width, ncols)
+    return sec * 1_000_000_000 + nsec, rows
+
+
+def step_batch_cdr(stamp_ns_: int, rows: np.ndarray) -> bytes:
+    """`step_batch_message(stamp, rows)` serialized, as rclpy would, without the message."""
+    return _table_cdr(stamp_ns_, _STEP_BATCH_CDR, rows)
+
+
+def command_batch_cdr(stamp_ns_: int, actions: np.ndarray) -> bytes:
+    """`command_batch_message(stamp, actions)` serialized, as rclpy would."""
+    return _table_cdr(
+        stamp_ns_, _CMD_BATCH_CDR, np.asarray(actions, dtype=np.float64).reshape(-1, 2)
+    )
+
+
+def decode_step_batch_cdr(data: bytes, num_envs: int) -> tuple[int, np.ndarray, bool]:
+    """(stamp ns, rows, start frame?) of a serialized STEP_BATCH: as `decode_step_batch`."""
+    stamp, rows = _table_from_cdr(data, _STEP_BATCH_CDR, BATCH_ROW, C.STEP_BATCH)
+    return (stamp, *_check_step_rows(rows, num_envs))
+
+
+def actions_from_command_batch_cdr(
+    data: bytes, num_envs: int
+) -> tuple[int, np.ndarray, str | None]:
+    """(stamp ns, actions, problem) of a serialized CMD_BATCH: as `actions_from_command_batch`."""
+    stamp, a = _table_from_cdr(data, _CMD_BATCH_CDR, 2, C.CMD_BATCH)
+    return (stamp, *_check_actions(a, num_envs))
 
 
 def frame_messages(

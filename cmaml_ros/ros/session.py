@@ -129,8 +129,9 @@ class Inbox:
         self.keys: list = []
         self._ws = None
 
-    def subscribe(self, key, msg_type, topic: str, qos) -> None:
-        sub = self.node.create_subscription(msg_type, topic, lambda _m: None, qos)
+    def subscribe(self, key, msg_type, topic: str, qos, raw: bool = False) -> None:
+        """raw: take the serialized bytes instead of a message (for a reader of its own)."""
+        sub = self.node.create_subscription(msg_type, topic, lambda _m: None, qos, raw=raw)
         self.subs.append(sub)
         self.keys.append(key)
         self._ws = None

@@ -31,10 +31,9 @@ from cmaml_ros.msgs_py.convert import (
     COL_OBS,
     COL_SLOT,
     OBS_DIM,
-    command_batch_message,
+    command_batch_cdr,
     command_message,
-    decode_step_batch,
-    stamp_ns,
+    decode_step_batch_cdr,
 )
 from cmaml_ros.ros.session import STOP, Inbox, StopRequested
 
@@ -96,7 +95,8 @@ class RosVectorEnv:
         self.single_action_space = gymnasium.spaces.Box(-1.0, 1.0, (2,), np.float64)
         self.inbox = Inbox(node)
         for i, ns in enumerate(self.namespaces):
-            self.inbox.subscribe(i, PointCloud2, f"{ns}/{C.STEP_BATCH}", C.STEP_QOS)
+            # taken serialized and read by convert.decode_step_batch_cdr (the hot path)
+            self.inbox.subscribe(i, PointCloud2, f"{ns}/{C.STEP_BATCH}", C.STEP_QOS, raw=True)
         self.reset_clients = [
             self.ctl.create_client(Trigger, f"{ns}/{C.RESET_SRV}") for ns in self.namespaces
         ]
@@ -176,9 +176,10 @@ class RosVectorEnv:
 
     # --- frames -------------------------------------------------------------------------------
     def _drain(self, timeout_s: float) -> None:
-        for i, msg in self.inbox.wait(timeout_s):
+        for i, data in self.inbox.wait(timeout_s):
             frames = self._pending[i]
-            frames[stamp_ns(msg)] = decode_step_batch(msg, self.slots[i])
+            stamp, rows, start = decode_step_batch_cdr(data, self.slots[i])
+            frames[stamp] = (rows, start)
             if len(frames) > MAX_PENDING_FRAMES:
                 for old in sorted(frames)[: len(frames) - MAX_PENDING_FRAMES]:
                     del frames[old]
@@ -328,9 +329,7 @@ class RosVectorEnv:
         for i in sims:
             stamp, a = int(self.last_stamp[i]), actions[self.sim_slots(i)]
             self.cmd_pubs[i].publish(
-                command_message(stamp, a[0])
-                if self.slots[i] == 1
-                else command_batch_message(stamp, a)
+                command_message(stamp, a[0]) if self.slots[i] == 1 else command_batch_cdr(stamp, a)
             )
         frames = self._next_frames(sims, self.last_stamp)
         b = self.num_envs
