@@ -101,80 +101,67 @@ def build() -> None:
             *sorted((PREFIX / "include").iterdir()),
             PREFIX / "include",  # (fastcdr's headers are include/fastcdr/)
         ]
-        dep = lambda kind: [f"{d}__{kind}" for d in DEPS]  # noqa: E731
         out = pathlib.Path(tmp) / "lib"
         out.mkdir()
         LIB_DIRS.append(out)
-        g_c = f"{PKG}__rosidl_generator_c"
-        _cc(
-            sorted(gen.glob("c/*/detail/*.c")),
-            out / f"lib{g_c}.so",
-            includes,
-            [*dep("rosidl_generator_c"), "rosidl_runtime_c", "rcutils"],
-        )
-        ts_f = f"{PKG}__rosidl_typesupport_fastrtps_c"
-        _cc(
-            sorted(gen.glob("fastrtps_c/*/detail/*.cpp")),
-            out / f"lib{ts_f}.so",
-            includes,
-            [
-                g_c,
-                *dep("rosidl_typesupport_fastrtps_c"),
-                *dep("rosidl_generator_c"),
-                "rosidl_typesupport_fastrtps_c",
-                "rosidl_typesupport_fastrtps_cpp",
-                "rosidl_runtime_c",
-                "fastcdr",
-                "rmw",
-                "rcutils",
-            ],
-            cxx=True,
-        )
-        ts_i = f"{PKG}__rosidl_typesupport_introspection_c"
-        _cc(
-            sorted(gen.glob("introspection_c/*/detail/*.c")),
-            out / f"lib{ts_i}.so",
-            includes,
-            [
-                g_c,
-                *dep("rosidl_typesupport_introspection_c"),
-                *dep("rosidl_generator_c"),
-                "rosidl_typesupport_introspection_c",
-                "rosidl_runtime_c",
-                "rcutils",
-            ],
-        )
-        ts_c = f"{PKG}__rosidl_typesupport_c"  # loads the two above by name at run time
-        _cc(
-            sorted(gen.glob("typesupport_c/*/*.cpp")),
-            out / f"lib{ts_c}.so",
-            includes,
-            [
-                g_c,
-                *dep("rosidl_typesupport_c"),
-                "rosidl_typesupport_c",
-                "rcpputils",
-                "rosidl_runtime_c",
-                "rcutils",
-            ],
-            cxx=True,
-        )
-        g_py = f"{PKG}__rosidl_generator_py"
         py_inc = [sysconfig.get_paths()["include"], *_numpy_include()]
-        _cc(
-            sorted(gen.glob("py/*/_*_s.c")),
-            out / f"lib{g_py}.so",
-            [*includes, *py_inc],
-            [
-                g_c,
-                ts_c,
-                *dep("rosidl_generator_py"),
-                *dep("rosidl_generator_c"),
-                *dep("rosidl_typesupport_c"),
-                "rosidl_runtime_c",
-                "rcutils",
-            ],
-        )
+        lib_of = lambda kind: f"{PKG}__{kind}"  # noqa: E731
+        # (library, its sources, what it links: this package's libraries, each dependency's
+        # library of the kinds named, the runtime's libraries; C++ or C), in build order
+        steps = [
+            ("rosidl_generator_c", "c/*/detail/*.c", [], ["rosidl_generator_c"], [], False),
+            (
+                "rosidl_typesupport_fastrtps_c",
+                "fastrtps_c/*/detail/*.cpp",
+                ["rosidl_generator_c"],
+                ["rosidl_typesupport_fastrtps_c", "rosidl_generator_c"],
+                [
+                    "rosidl_typesupport_fastrtps_c",
+                    "rosidl_typesupport_fastrtps_cpp",
+                    "fastcdr",
+                    "rmw",
+                ],
+                True,
+            ),
+            (
+                "rosidl_typesupport_introspection_c",
+                "introspection_c/*/detail/*.c",
+                ["rosidl_generator_c"],
+                ["rosidl_typesupport_introspection_c", "rosidl_generator_c"],
+                ["rosidl_typesupport_introspection_c"],
+                False,
+            ),
+            (  # dispatches to the two above, loaded by name at run time
+                "rosidl_typesupport_c",
+                "typesupport_c/*/*.cpp",
+                ["rosidl_generator_c"],
+                ["rosidl_typesupport_c"],
+                ["rosidl_typesupport_c", "rcpputils"],
+                True,
+            ),
+            (
+                "rosidl_generator_py",
+                "py/*/_*_s.c",
+                ["rosidl_generator_c", "rosidl_typesupport_c"],
+                ["rosidl_generator_py", "rosidl_generator_c", "rosidl_typesupport_c"],
+                [],
+                False,
+            ),
+        ]
+        for kind, sources, own, deps, runtime, cxx in steps:
+            _cc(
+                sorted(gen.glob(sources)),
+                out / f"lib{lib_of(kind)}.so",
+                [*includes, *py_inc] if kind == "rosidl_generator_py" else includes,
+                [
+                    *map(lib_of, own),
+                    *(f"{d}__{k}" for k in deps for d in DEPS),
+                    *runtime,
+                    "rosidl_runtime_c",
+                    "rcutils",
+                ],
+                cxx=cxx,
+            )
         ext = sysconfig.get_config_var("EXT_SUFFIX")
         pkg_dir = pathlib.Path(tmp) / "py" / PKG
         shutil.copytree(gen / "py", pkg_dir, ignore=shutil.ignore_patterns("*.c"))
@@ -183,7 +170,12 @@ def build() -> None:
             [gen / "py" / f"_{PKG}_s.ep.rosidl_typesupport_c.c"],
             pkg_dir / f"{PKG}_s__rosidl_typesupport_c{ext}",
             [*includes, *py_inc],
-            [g_py, ts_c, g_c, "rosidl_runtime_c", "rcutils", "rmw"],
+            [
+                *map(lib_of, ("rosidl_generator_py", "rosidl_typesupport_c", "rosidl_generator_c")),
+                "rosidl_runtime_c",
+                "rcutils",
+                "rmw",
+            ],
         )
         # install
         for so in out.iterdir():
