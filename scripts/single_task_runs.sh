@@ -20,18 +20,20 @@ PID=(--lambda-optimizer pid --pid 0.5,0.05,0.1 --pid-ema 0.5 --cost-window 20)
 # WHICH: "cpo", "trpo" or "all" (the two halves can run side by side, one core each).
 # ROUND: 2 (aim at d), 3 (aim at (1 - 0.4) d = 3, judged at d = 5; docs/safety.md), 4 (round 3
 # with a less noisy initial policy: --log-std-init $STD, default -0.5, std 0.61; CPO's units
-# $UNITS, default episode) or all.
+# $UNITS, default episode; the margin $MARGIN, default 0.4) or all.
 which=${2:-all}
 round=${ROUND:-all}
 std=${STD:--0.5}
 tag=std${std#-}  # e.g. std0.5 for -0.5
+margin=${MARGIN:-0.4}  # round 4: the cost margin (0.4: aim at 3)
+mtag=m$(python3 -c "print(round(100 * $margin))")
 for seed in 0 1 2; do
   if [ "$round" = 4 ]; then
     units=${UNITS:-episode}
-    [ "$which" = trpo ] || run "cpo-$units-m40-$tag-s$seed" --algo cpo --cpo-units "$units" \
-      --cost-margin 0.4 --log-std-init "$std" --seed $seed
-    [ "$which" = cpo ] || run "trpo-lag-pidfast-m40-$tag-s$seed" --algo trpo-lag "${PID[@]}" \
-      --cost-margin 0.4 --log-std-init "$std" --seed $seed
+    [ "$which" = trpo ] || run "cpo-$units-$mtag-$tag-s$seed" --algo cpo --cpo-units "$units" \
+      --cost-margin "$margin" --log-std-init "$std" --seed $seed
+    [ "$which" = cpo ] || run "trpo-lag-pidfast-$mtag-$tag-s$seed" --algo trpo-lag "${PID[@]}" \
+      --cost-margin "$margin" --log-std-init "$std" --seed $seed
     continue
   fi
   if [ "$which" != trpo ]; then
