@@ -92,20 +92,23 @@ def outer(root: Path) -> None:
         )
 
 
-def protocol(root: Path, figure: str | None = None) -> None:
+def protocol(root: Path, figure: str | None = None, cost_limit: str = "5") -> None:
     """Initialisations are named by their directory (ft-NAME): two runs of one algorithm
-    (e.g. pretrain and its matched-updates row) stay apart."""
+    (e.g. pretrain and its matched-updates row) stay apart. random-cpo is the random row of
+    the CPO runs (d = 10: pass cost_limit 10). figure '-': none."""
+    d = float(cost_limit)
     rows = []
     runs = [(p, p.parent.name) for p in root.glob("ft-*/finetune.csv")]
     runs += [(p, p.stem) for p in root.glob("ft-*.csv")]  # committed results: ft-NAME.csv
     for path, name in sorted(runs):
+        init = name.removeprefix("ft-")
         for r in read_finetune([path]):
-            rows.append({**r, "init": name.removeprefix("ft-")})
-    print(summary_table(finetune_stats(rows, 5.0), 5.0, rows))
-    if figure:
+            rows.append({**r, "init": "random" if init == "random-cpo" else init})
+    print(summary_table(finetune_stats(rows, d), d, rows))
+    if figure and figure != "-":
         from cmaml_ros.meta.plots import plot_finetune
 
-        print(f"wrote {plot_finetune(rows, 5.0, Path(figure))}")
+        print(f"wrote {plot_finetune(rows, d, Path(figure))}")
 
 
 if __name__ == "__main__":
