@@ -4,9 +4,11 @@ All in one run, in a private ROS domain on localhost:
 - pingpong: a responder process answers every `cmd_vel` with one prebuilt `step` message,
   taken with a wait set: the transport's ceiling for one robot's message exchange;
 - lockstep: env steps/s of one batched `sim_node` of B robots through `RosVectorEnv`, and of
-  the in-process `VectorEnv`, on env1 and env2 at B = 1, 16, 64;
+  the in-process `VectorEnv`, on env1 and env2 at B = 1, 16, 64; and of two sims of B / 2
+  robots (`sims: 2`, stepping side by side on two cores) at B = 16, 64;
 - meta_iteration: one C-MAML meta-iteration of the repro profile (smoke with --quick)
-  through ROS (a batched sim, `RosTaskPool`) and in process;
+  through ROS (a batched sim, `RosTaskPool`) and in process (one worker); and on two cores:
+  two sims of half the robots against two in-process workers;
 - realtime: the sim at 50 Hz on its own clock, driven by `learner_node` fine-tuning (an
   update every 1,000 frames), B = 1 and 16, idle and with one CPU-bound process per core
   (also with the sim's and learner's loops at SCHED_FIFO priority 50, `realtime_priority`);
@@ -116,18 +118,31 @@ def _start(module: str, domain: int, *args: str) -> subprocess.Popen:
 
 
 def _sim(
-    domain: int, suite: str, b: int, task: int, mode: str = "lockstep", priority: int = 0
+    domain: int,
+    suite: str,
+    b: int,
+    task: int,
+    mode: str = "lockstep",
+    priority: int = 0,
+    ns: str = "",
 ) -> subprocess.Popen:
     return _start(
         "cmaml_ros.sim_node", domain, "--ros-args", "-p", f"suite:={suite}",
         "-p", f"task:={task}", "-p", f"num_envs:={b}", "-p", f"mode:={mode}",
-        "-p", f"realtime_priority:={priority}",
+        "-p", f"realtime_priority:={priority}", *(("-r", f"__ns:={ns}") if ns else ()),
     )  # fmt: skip
 
 
-def _lockstep(suite: str, b: int, env_steps: int, domain: int) -> dict:
-    """Env steps/s of B robots: one batched sim through RosVectorEnv, and the in-process
-    VectorEnv, the same number of steps with the same actions."""
+def _sims(domain: int, suite: str, b: int, task: int, n: int) -> tuple[list, list[str]]:
+    """n lockstep sims of b / n robots each (one: the root namespace, else /s0, /s1, ...)."""
+    names = [""] if n == 1 else [f"/s{k}" for k in range(n)]
+    return [_sim(domain, suite, b // n, task, ns=ns) for ns in names], names
+
+
+def _lockstep(suite: str, b: int, env_steps: int, domain: int, sims: int = 1) -> dict:
+    """Env steps/s of B robots: `sims` batched sims (B / sims robots each, stepping side by
+    side) through RosVectorEnv, and the in-process VectorEnv (one process), the same number
+    of steps with the same actions."""
     from cmaml_ros.env import VectorEnv, task_suite
     from cmaml_ros.ros.session import ros_session
     from cmaml_ros.ros.vector_env import RosVectorEnv
@@ -145,20 +160,22 @@ def _lockstep(suite: str, b: int, env_steps: int, domain: int) -> dict:
             env.step(a)
         return frames * b / (time.perf_counter() - t0)
 
-    sim = _sim(domain, suite, b, task)
+    procs, names = _sims(domain, suite, b, task, sims)
     try:
         with ros_session([]):
-            env = RosVectorEnv([""], suite=suite, timeout_s=30.0, node_name="bench_env")
+            env = RosVectorEnv(names, suite=suite, timeout_s=30.0, node_name="bench_env")
             ros = rate(env)
             env.close()
     finally:
-        _stop(sim)
+        for p in procs:
+            _stop(p)
     ref = VectorEnv(suite, b, tasks=[task])
     inproc = rate(ref)
     ref.close()
     return {
         "suite": suite,
         "B": b,
+        "sims": sims,
         "ros_steps_per_s": round(ros, 1),
         "inprocess_steps_per_s": round(inproc, 1),
         "ratio": round(ros / inproc, 3),
@@ -176,22 +193,35 @@ def _meta_iteration(domain: int, profile_name: str, tmp: str) -> dict:
 
     prof = load_profile(profile_name, meta_iterations=1, workers=1)
 
-    def timed(where: str, pool=None) -> float:
+    def timed(where: str, pool=None, workers: int = 1) -> float:
         (Path(tmp) / where).mkdir(parents=True)
-        trainer = MetaTrainer("cmaml-trpo-lag", prof, Path(tmp) / where, workers=1)
+        trainer = MetaTrainer("cmaml-trpo-lag", prof, Path(tmp) / where, workers=workers)
         t0 = time.perf_counter()
         trainer.train(progress=False, pool=pool)
         return round(time.perf_counter() - t0, 2)
 
-    out = {"inprocess_s": timed("inprocess")}
-    sim = _sim(domain, prof.suite, prof.num_envs, task_suite(prof.suite).heldout[0])
-    try:
-        with ros_session([]):
-            pool = RosTaskPool([""], prof.suite, prof.goal_lidar, timeout_s=30.0)
-            out["ros_s"] = timed("ros", pool)
-    finally:
-        _stop(sim)
+    def through_ros(where: str, n: int) -> float:
+        procs, names = _sims(
+            domain, prof.suite, prof.num_envs, task_suite(prof.suite).heldout[0], n
+        )
+        try:
+            with ros_session([]):
+                pool = RosTaskPool(names, prof.suite, prof.goal_lidar, timeout_s=30.0)
+                try:
+                    return timed(where, pool)
+                finally:
+                    pool.close()
+        finally:
+            for p in procs:
+                _stop(p)
+
+    out = {"inprocess_s": timed("inprocess"), "ros_s": through_ros("ros", 1)}
     out["ratio"] = round(out["ros_s"] / out["inprocess_s"], 3)
+    # Two cores each: two sims of half the robots (a task's frames stepped side by side)
+    # against two in-process workers (two tasks side by side).
+    out["inprocess_two_workers_s"] = timed("inprocess2", workers=2)
+    out["ros_two_sims_s"] = through_ros("ros2", 2)
+    out["ratio_two"] = round(out["ros_two_sims_s"] / out["inprocess_two_workers_s"], 3)
     out["profile"] = profile_name
     return out
 
@@ -292,6 +322,12 @@ def bench_ros(
             result["lockstep"] = [
                 _lockstep(suite, b, n, domain) for suite in ("env1", "env2") for b in (1, 16, 64)
             ]
+            say("lockstep, two sims of B / 2 robots, B = 16, 64")
+            result["lockstep"] += [
+                _lockstep(suite, b, n, domain, sims=2)
+                for suite in ("env1", "env2")
+                for b in (16, 64)
+            ]
         if "meta_iteration" in parts:
             say("a meta-iteration through ROS and in process")
             result["meta_iteration"] = _meta_iteration(domain, "smoke" if quick else "repro", tmp)
@@ -309,10 +345,10 @@ def bench_ros(
 def format_ros_table(r: dict) -> str:
     lines = [f"ping-pong ceiling (1 robot): {r['pingpong_steps_per_s']:,.0f} steps/s"]
     if "lockstep" in r:
-        lines.append("suite   B   through ROS   in process   ratio  (env steps/s)")
+        lines.append("suite   B  sims  through ROS   in process   ratio  (env steps/s)")
         for x in r["lockstep"]:
             lines.append(
-                f"{x['suite']:5} {x['B']:3} {x['ros_steps_per_s']:13,.0f} "
+                f"{x['suite']:5} {x['B']:3} {x.get('sims', 1):5} {x['ros_steps_per_s']:12,.0f} "
                 f"{x['inprocess_steps_per_s']:12,.0f} {x['ratio']:7.2f}"
             )
     if "meta_iteration" in r:
@@ -321,6 +357,11 @@ def format_ros_table(r: dict) -> str:
             f"meta-iteration ({m['profile']}): ROS {m['ros_s']:.1f} s, in process "
             f"{m['inprocess_s']:.1f} s, ratio {m['ratio']:.2f}"
         )
+        if "ros_two_sims_s" in m:
+            lines.append(
+                f"  on two cores: two sims {m['ros_two_sims_s']:.1f} s, two in-process workers "
+                f"{m['inprocess_two_workers_s']:.1f} s, ratio {m['ratio_two']:.2f}"
+            )
     for x in r.get("realtime", []):
         lines.append(
             f"realtime 50 Hz, B = {x['B']:2}, {x['load']:4}, priority {x['priority']:2}: "
