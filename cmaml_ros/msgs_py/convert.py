@@ -139,13 +139,6 @@ _STEP_BATCH_FIELDS = _point_fields(_BATCH_COLS)
 _CMD_BATCH_FIELDS = _point_fields(tuple((n, 1) for n in C.CMD_BATCH_COLUMNS))
 
 
-def _sig(fields) -> tuple:
-    return tuple((f.name, f.offset, f.datatype, f.count) for f in fields)
-
-
-_STEP_BATCH_SIG, _CMD_BATCH_SIG = _sig(_STEP_BATCH_FIELDS), _sig(_CMD_BATCH_FIELDS)
-
-
 def _table(stamp_ns_: int, fields: list, rows: np.ndarray) -> PointCloud2:
     m = PointCloud2()
     m.header.stamp = to_time(stamp_ns_)
@@ -160,32 +153,16 @@ def _table(stamp_ns_: int, fields: list, rows: np.ndarray) -> PointCloud2:
     return m
 
 
-def _table_values(msg: PointCloud2, sig: tuple, ncols: int, what: str) -> np.ndarray:
-    """A table message's (rows, ncols) float64 values, its layout validated."""
-    if _sig(msg.fields) != sig:
-        raise MessageError(f"{what}: unexpected columns {[f.name for f in msg.fields]}")
-    if msg.is_bigendian or msg.height != 1 or msg.point_step != 8 * ncols:
-        raise MessageError(f"{what}: expected one little-endian row of {ncols} float64 per robot")
-    n = int(msg.width)
-    if n < 1 or msg.row_step != msg.point_step * n or len(msg.data) != msg.row_step:
-        raise MessageError(f"{what}: {len(msg.data)} data bytes do not hold {n} rows")
-    return np.frombuffer(msg.data, dtype="<f8").reshape(n, ncols)
-
-
 def step_batch_message(stamp_ns_: int, rows: np.ndarray) -> PointCloud2:
     """A STEP_BATCH message of (n, BATCH_ROW) rows (see contract.STEP_BATCH)."""
     return _table(stamp_ns_, _STEP_BATCH_FIELDS, rows)
 
 
-def decode_step_batch(msg: PointCloud2, num_envs: int) -> tuple[np.ndarray, bool]:
-    """The validated (n, BATCH_ROW) rows of a STEP_BATCH message from a sim of num_envs robots,
-    and whether it is a start frame. A step frame has num_envs rows, slots 0..num_envs-1 in
+def _check_step_rows(rows: np.ndarray, num_envs: int) -> tuple[np.ndarray, bool]:
+    """The (n, BATCH_ROW) rows of a STEP_BATCH from a sim of num_envs robots, checked, and
+    whether it is a start frame. A step frame has num_envs rows, slots 0..num_envs-1 in
     order, every episode_step >= 1; a start frame 1..num_envs rows of distinct slots in
     ascending order, every episode_step 0. Every value is finite."""
-    return _check_step_rows(_table_values(msg, _STEP_BATCH_SIG, BATCH_ROW, C.STEP_BATCH), num_envs)
-
-
-def _check_step_rows(rows: np.ndarray, num_envs: int) -> tuple[np.ndarray, bool]:
     if not np.all(np.isfinite(rows)):
         raise MessageError(f"{C.STEP_BATCH}: non-finite values")
     slots, steps = rows[:, COL_SLOT], rows[:, COL_FIELDS["episode_step"]]
@@ -215,13 +192,9 @@ def command_batch_message(stamp_ns_: int, actions: np.ndarray) -> PointCloud2:
     )
 
 
-def actions_from_command_batch(msg: PointCloud2, num_envs: int) -> tuple[np.ndarray, str | None]:
-    """The (num_envs, 2) actions of a CMD_BATCH message and a problem if some had to be fixed
-    (as `action_from_command`, per value). A message of the wrong shape raises MessageError."""
-    return _check_actions(_table_values(msg, _CMD_BATCH_SIG, 2, C.CMD_BATCH), num_envs)
-
-
 def _check_actions(a: np.ndarray, num_envs: int) -> tuple[np.ndarray, str | None]:
+    """The (num_envs, 2) actions of a CMD_BATCH and a problem if some had to be fixed (as
+    `action_from_command`, per value); the wrong number of rows raises MessageError."""
     if a.shape[0] != num_envs:
         raise MessageError(f"{C.CMD_BATCH}: {a.shape[0]} rows for a sim of {num_envs} robots")
     problem = None
@@ -237,9 +210,10 @@ def _check_actions(a: np.ndarray, num_envs: int) -> tuple[np.ndarray, str | None
 # rclpy's serializer converts the whole Python message per call: ~100 us for a 16-robot
 # step_batch here (its field list and 10 kB of data), against ~10 us to publish the bytes.
 # A table's layout is fixed (contract.STEP_BATCH_COLUMNS), so its CDR is written and read
-# here with struct and numpy: the sim publishes and the env takes serialized bytes. The bytes
-# are exactly rclpy's (tests/test_msgs compare them for every row count), so any other reader
-# (a recorder, `cmaml-ros topic echo`, a C++ node) sees a normal PointCloud2.
+# here with struct and numpy: the sim publishes and the env takes serialized bytes. They
+# deserialize to exactly the message rclpy would have sent, and rclpy's bytes read back
+# (tests/test_fuzz.py, every row count), so any other reader (a recorder, `cmaml-ros topic
+# echo`, a C++ node) sees a normal PointCloud2.
 _CDR_LE = b"\x00\x01"  # encapsulation: plain CDR, little endian (then 2 option bytes)
 
 
@@ -271,8 +245,8 @@ _STEP_BATCH_CDR = _cdr_fields(_STEP_BATCH_FIELDS)
 _CMD_BATCH_CDR = _cdr_fields(_CMD_BATCH_FIELDS)
 
 
-def _table_cdr(stamp_ns_: int, fields_cdr: tuple[bytes, np.ndarray], rows: np.ndarray) -> bytes:
-    fields_cdr = fields_cdr[0]
+def _table_cdr(stamp_ns_: int, fields: tuple[bytes, np.ndarray], rows: np.ndarray) -> bytes:
+    fields_cdr = fields[0]
     rows = np.ascontiguousarray(rows, dtype="<f8")
     n, point = int(rows.shape[0]), 8 * int(rows.shape[1])
     head = struct.pack("<iI", int(stamp_ns_ // 1_000_000_000), int(stamp_ns_ % 1_000_000_000))
@@ -324,7 +298,7 @@ def command_batch_cdr(stamp_ns_: int, actions: np.ndarray) -> bytes:
 
 
 def decode_step_batch_cdr(data: bytes, num_envs: int) -> tuple[int, np.ndarray, bool]:
-    """(stamp ns, rows, start frame?) of a serialized STEP_BATCH: as `decode_step_batch`."""
+    """(stamp ns, rows, start frame?) of a serialized STEP_BATCH (`_check_step_rows`)."""
     stamp, rows = _table_from_cdr(data, _STEP_BATCH_CDR, BATCH_ROW, C.STEP_BATCH)
     return (stamp, *_check_step_rows(rows, num_envs))
 
@@ -332,7 +306,7 @@ def decode_step_batch_cdr(data: bytes, num_envs: int) -> tuple[int, np.ndarray, 
 def actions_from_command_batch_cdr(
     data: bytes, num_envs: int
 ) -> tuple[int, np.ndarray, str | None]:
-    """(stamp ns, actions, problem) of a serialized CMD_BATCH: as `actions_from_command_batch`."""
+    """(stamp ns, actions, problem) of a serialized CMD_BATCH (`_check_actions`)."""
     stamp, a = _table_from_cdr(data, _CMD_BATCH_CDR, 2, C.CMD_BATCH)
     return (stamp, *_check_actions(a, num_envs))
 

@@ -67,7 +67,6 @@ class FinetuneActionServer:
         self.node, self.check_task, self.log = node, check_task, log
         self._goals: queue.Queue[Goal] = queue.Queue(maxsize=1)
         self._busy = threading.Lock()  # held from a goal's acceptance to its end
-        self._active: Goal | None = None
         self._closing = threading.Event()
         group = ReentrantCallbackGroup()
         self.server = ActionServer(
@@ -125,10 +124,9 @@ class FinetuneActionServer:
     # --- the learner's main thread ------------------------------------------------------------
     def next_goal(self, timeout_s: float) -> Goal | None:
         try:
-            self._active = self._goals.get(timeout=timeout_s)
+            return self._goals.get(timeout=timeout_s)
         except queue.Empty:
             return None
-        return self._active
 
     def feedback(self, goal: Goal, row: dict, cost_limit: float) -> None:
         fb = self.Finetune.Feedback(
@@ -152,7 +150,6 @@ class FinetuneActionServer:
             episode_cost=float(last["cost"]) if last else float("nan"),
         )
         getattr(goal.handle, how)()
-        self._active = None
         goal.done.set()
 
     def close(self) -> None:
