@@ -20,7 +20,8 @@ PID=(--lambda-optimizer pid --pid 0.5,0.05,0.1 --pid-ema 0.5 --cost-window 20)
 # WHICH: "cpo", "trpo" or "all" (the two halves can run side by side, one core each).
 # ROUND: 2 (aim at d), 3 (aim at (1 - 0.4) d = 3, judged at d = 5; docs/safety.md), 4 (round 3
 # with a less noisy initial policy: --log-std-init $STD, default -0.5, std 0.61; CPO's units
-# $UNITS, default episode; the margin $MARGIN, default 0.4) or all.
+# $UNITS, default episode; the margin $MARGIN, default 0.4; CPO's J_c window $WINDOW and
+# trust region $KL, default off and 0.01) or all.
 which=${2:-all}
 round=${ROUND:-all}
 std=${STD:--0.5}
@@ -30,8 +31,11 @@ mtag=m$(python3 -c "print(round(100 * $margin))")
 for seed in 0 1 2; do
   if [ "$round" = 4 ]; then
     units=${UNITS:-episode}
-    [ "$which" = trpo ] || run "cpo-$units-$mtag-$tag-s$seed" --algo cpo --cpo-units "$units" \
-      --cost-margin "$margin" --log-std-init "$std" --seed $seed
+    extra=() xtag=""  # CPO: its J_c over the last $WINDOW episodes, a trust region of $KL
+    [ -z "${WINDOW:-}" ] || { extra+=(--cost-window "$WINDOW"); xtag+="-w$WINDOW"; }
+    [ -z "${KL:-}" ] || { extra+=(--target-kl "$KL"); xtag+="-kl$KL"; }
+    [ "$which" = trpo ] || run "cpo-$units-$mtag-$tag$xtag-s$seed" --algo cpo --cpo-units "$units" \
+      --cost-margin "$margin" --log-std-init "$std" "${extra[@]}" --seed $seed
     [ "$which" = cpo ] || run "trpo-lag-pidfast-$mtag-$tag-s$seed" --algo trpo-lag "${PID[@]}" \
       --cost-margin "$margin" --log-std-init "$std" --seed $seed
     continue

@@ -219,6 +219,17 @@ def test_multiplier_windows_average_the_last_episodes_and_states_round_trip():
     assert back.update(8.0) == asc.update(8.0)
 
 
+def test_observing_episodes_fills_the_window_and_leaves_the_multiplier():
+    """CPO's J_c comes from the window (observe_episodes) and never moves its multiplier."""
+    pid = PIDLagrange(5.0, init=0.3, kp=1.0, ki=1.0, kd=0.0, window=3)
+    assert pid.observe_episodes([10.0, 20.0], fallback=99.0) == 15.0
+    assert pid.observe_episodes([30.0, 40.0], fallback=99.0) == pytest.approx(30.0)
+    assert pid.value == 0.3 and pid.integral == 0.3, "the multiplier has not moved"
+    off = Lagrange(5.0, init=0.2, lr=0.05, window=0)
+    before = off.value
+    assert off.observe_episodes([10.0], fallback=7.0) == 7.0 and off.value == before
+
+
 def test_fine_tuning_carries_the_pid_state_of_its_initialisation(tmp_path):
     from cmaml_ros.rl import checkpoint
 

@@ -300,7 +300,9 @@ def register(sub) -> None:
         help=f"PID error and cost EMA factor in [0, 1) (default {rl.pid_ema_p:g})",
     )
     p.add_argument(
-        "--cost-window", type=int, help="J_c for lambda: mean of the last N episodes (0: the batch)"
+        "--cost-window",
+        type=int,
+        help="J_c for lambda (CPO: its constraint): mean of the last N episodes (0: the batch)",
     )
     p.add_argument(
         "--cost-margin",

@@ -295,7 +295,10 @@ class CPO(TRPO):
         # predicts (nearly every violated step is then a recovery step), "per-step" as much
         # (it under-corrects: the discounted advantages see ~1/(1 - gamma) of the episode),
         # "horizon" in between (docs/safety.md, round 4).
-        c = batch.mean_episode_cost - cfg.cost_target
+        # J_c: this batch's episodes, or (cost_window > 0) the last cost_window episodes,
+        # kept in the agent's (unused) multiplier so a checkpoint carries them.
+        j_c = agent.lagrange.observe_episodes(batch.episode_costs, batch.mean_episode_cost)
+        c = j_c - cfg.cost_target
         if cfg.cpo_constraint_units == "per-step":
             c = c / (batch.mean_episode_length + 1e-8)
         elif cfg.cpo_constraint_units == "horizon":
@@ -330,6 +333,7 @@ class CPO(TRPO):
             "line_search_step": k,
             "step_fraction": frac,
             "cpo_case": st.case,
+            "cpo_jc": j_c,
             "cpo_lambda": st.lambda_star,
             "cpo_nu": st.nu_star,
             "xHx": q,

@@ -46,16 +46,21 @@ class _Windowed:
         self.window = window
         self.recent: collections.deque[float] = collections.deque(maxlen=max(window, 1))
 
-    def update_from_episodes(self, episode_costs, fallback: float) -> float:
-        """Update on the mean cost of the last `window` episodes (these appended first), or
-        on `fallback` (the batch's J_c) when the window is off or has no episode yet."""
+    def observe_episodes(self, episode_costs, fallback: float) -> float:
+        """J_c: the mean cost of the last `window` episodes (these appended first), or
+        `fallback` (the batch's J_c) when the window is off or has no episode yet. The
+        multiplier does not move (CPO takes its J_c from here)."""
         if self.window:
             self.recent.extend(float(c) for c in episode_costs)
         j_c = (
             float(sum(self.recent) / len(self.recent)) if self.window and self.recent else fallback
         )
         self.last_jc = j_c
-        return self.update(j_c)
+        return j_c
+
+    def update_from_episodes(self, episode_costs, fallback: float) -> float:
+        """Update on observe_episodes' J_c."""
+        return self.update(self.observe_episodes(episode_costs, fallback))
 
     def _window_state(self) -> dict:
         return {"window": self.window, "recent": list(self.recent)}
