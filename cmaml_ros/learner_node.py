@@ -43,6 +43,7 @@ from cmaml_ros.ros.session import (
     node_main,
     set_realtime_priority,
 )
+from cmaml_ros.ros.trace import open_trace
 from cmaml_ros.ros.vector_env import RosEnvTimeout, RosVectorEnv
 
 
@@ -100,6 +101,9 @@ class LearnerParams:
     )
     realtime_priority: int = _param(
         0, "SCHED_FIFO priority of the acting loop, 1..99 (0: off; refused: a warning)"
+    )
+    trace: str = _param(
+        "", "write a per-tick trace (frames taken, commands sent, the update) to this CSV"
     )
     update_in: str = _param(
         "process",
@@ -161,6 +165,7 @@ class LearnerNode:
             node_name="learner_env",
             connect=False,
         )
+        self.env.trace = open_trace(self.params.trace, "learner")
 
     @property
     def _num_envs(self) -> int:

@@ -71,6 +71,7 @@ from cmaml_ros.ros.session import (
     node_main,
     set_realtime_priority,
 )
+from cmaml_ros.ros.trace import open_trace
 
 MSG_TYPES = {
     C.STEP: JointState,
@@ -170,7 +171,16 @@ class SimNode:
                 integer_range=[IntegerRange(from_value=0, to_value=99, step=1)],
             ),
         )
+        p(
+            "trace",
+            "",
+            ParameterDescriptor(
+                description="realtime: write a per-tick trace to this CSV (ros/trace.py; '': off)",
+                read_only=True,
+            ),
+        )
         self.num_envs = int(self._param("num_envs"))
+        self.trace = open_trace(str(self._param("trace")), "sim")
         self.env = None
         self.node.add_on_set_parameters_callback(self._check_params)
         self._check_or_die()
@@ -426,6 +436,8 @@ class SimNode:
         if self._clock_listened:
             self.clock_pub.publish(clock_message(stamp))
         self.published_at[stamp] = time.perf_counter()
+        if self.trace is not None:
+            self.trace.row("pub", stamp, self.published_at[stamp])
         if len(self.published_at) > 256:
             self.published_at.pop(next(iter(self.published_at)))
 
@@ -543,8 +555,11 @@ class SimNode:
             self.warn.warn("shape", f"{C.CMD_BATCH}: {e}; ignored")
             return None
         sent = self.published_at.get(stamp)
+        now = time.perf_counter()
         if sent is not None:  # command latency: frame published -> its command received
-            self.latencies_ms.append((time.perf_counter() - sent) * 1e3)
+            self.latencies_ms.append((now - sent) * 1e3)
+        if self.trace is not None:
+            self.trace.row("cmd_in", stamp, now, (now - sent) * 1e3 if sent is not None else -1)
         if problem:
             self.counts["bad_commands"] += 1
             self.warn.warn(problem.split()[0], f"{key}: {problem}")  # one rate limit per kind
@@ -570,6 +585,8 @@ class SimNode:
         while not STOP.requested and rclpy.ok():
             if time.monotonic() - last_stats >= 1.0:
                 self._publish_stats()
+                if self.trace is not None:
+                    self.trace.flush()
                 last_stats = time.monotonic()
             if self._param("mode") == "lockstep":
                 cmds = self.inbox.wait(0.02)
@@ -595,7 +612,10 @@ class SimNode:
             self._service_control()
             if not fresh:
                 self.counts["late"] += 1
+            started = time.perf_counter()
             self.step(self.last_action)
+            if self.trace is not None:  # stamp: the last frame this tick published
+                self.trace.row("tick", self._stamp(), next_tick, started, fresh)
             next_tick += period
             if time.perf_counter() - next_tick > 5 * period:  # far behind: resynchronise, no burst
                 next_tick = time.perf_counter() + period
@@ -624,6 +644,8 @@ class SimNode:
         self.stats_pub.publish(msg)
 
     def close(self):
+        if self.trace is not None:
+            self.trace.close()
         self.executor.remove_node(self.node)
         self.env.close()
         self.io.destroy_node()

@@ -125,11 +125,13 @@ def _sim(
     mode: str = "lockstep",
     priority: int = 0,
     ns: str = "",
+    trace: str = "",
 ) -> subprocess.Popen:
     return _start(
         "cmaml_ros.sim_node", domain, "--ros-args", "-p", f"suite:={suite}",
         "-p", f"task:={task}", "-p", f"num_envs:={b}", "-p", f"mode:={mode}",
         "-p", f"realtime_priority:={priority}", *(("-r", f"__ns:={ns}") if ns else ()),
+        *(("-p", f"trace:={trace}") if trace else ()),
     )  # fmt: skip
 
 
@@ -235,25 +237,38 @@ def _burners(n: int) -> list[subprocess.Popen]:
 
 
 def _realtime(
-    domain: int, b: int, seconds: float, loaded: bool, tmp: str, priority: int = 0
+    domain: int,
+    b: int,
+    seconds: float,
+    loaded: bool,
+    tmp: str,
+    priority: int = 0,
+    trace_dir: str = "",
 ) -> dict:
     """The sim at 50 Hz on its own clock with B robots, driven by learner_node fine-tuning
     (an update every 1,000 frames) for `seconds`, the machine idle or with one CPU-bound
     process per core, the sim's and the learner's loops at a SCHED_FIFO `priority` (0: the
-    normal scheduler): ticks, ticks without a fresh command (missed), command latency."""
+    normal scheduler): ticks, ticks without a fresh command (missed), command latency.
+    trace_dir: both nodes write their per-tick trace there (sim.csv, learner.csv)."""
+    traces = (
+        (os.path.join(trace_dir, "sim.csv"), os.path.join(trace_dir, "learner.csv"))
+        if trace_dir
+        else ("", "")
+    )
     from cmaml_ros.demo import MODEL
     from cmaml_ros.env import task_suite
     from cmaml_ros.ros.clients import sim_stats
     from cmaml_ros.ros.session import ros_session
 
     task = task_suite("env2").heldout[0]
-    sim = _sim(domain, "env2", b, task, mode="realtime", priority=priority)
+    sim = _sim(domain, "env2", b, task, mode="realtime", priority=priority, trace=traces[0])
     learner = _start(
         "cmaml_ros.learner_node", domain, "--ros-args", "-p", "mode:=finetune",
         "-p", f"init:={MODEL}", "-p", f"out:={os.path.join(tmp, f'rt{b}{int(loaded)}')}",
         "-p", "suite:=env2", "-p", "steps_per_update:=1000", "-p", "updates:=1000",
         "-p", "finetune_profile:=safe-quick", "-p", "timeout_s:=20.0",
         "-p", f"realtime_priority:={priority}",
+        *(("-p", f"trace:={traces[1]}") if trace_dir else ()),
     )  # fmt: skip
     burners = _burners(os.cpu_count() or 1) if loaded else []
     try:
@@ -269,8 +284,10 @@ def _realtime(
                 if time.monotonic() > end:
                     raise TimeoutError("the learner never drove the realtime sim")
             before = b2
+            t_from = time.perf_counter()
             time.sleep(seconds)
             after = sim_stats(10.0)
+            t_to = time.perf_counter()
     finally:
         for p in burners:
             p.kill()
@@ -278,6 +295,8 @@ def _realtime(
         _stop(learner)
         _stop(sim)
     return {
+        # the measured window on the machine's monotonic clock (that of the traces' rows)
+        **({"window_t": [t_from, t_to]} if trace_dir else {}),
         "B": b,
         "load": "busy" if loaded else "idle",
         "priority": priority,

@@ -101,6 +101,7 @@ class RosVectorEnv:
             self.ctl.create_client(Trigger, f"{ns}/{C.RESET_SRV}") for ns in self.namespaces
         ]
         self.slots: list[int] | None = None
+        self.trace = None  # a ros.trace.TickTrace: frames taken, commands sent (learner_node)
         self.timeouts = 0
         self.reset_retries = 0  # resets asked again because their first frame never came
         # Episodes that ended terminated (not timed out): the point-goal world ends one only
@@ -180,6 +181,8 @@ class RosVectorEnv:
             frames = self._pending[i]
             stamp, rows, start = decode_step_batch_cdr(data, self.slots[i])
             frames[stamp] = (rows, start)
+            if self.trace is not None:
+                self.trace.row("frame", stamp, time.perf_counter())
             if len(frames) > MAX_PENDING_FRAMES:
                 for old in sorted(frames)[: len(frames) - MAX_PENDING_FRAMES]:
                     del frames[old]
@@ -331,6 +334,9 @@ class RosVectorEnv:
             self.cmd_pubs[i].publish(
                 command_message(stamp, a[0]) if self.slots[i] == 1 else command_batch_cdr(stamp, a)
             )
+        if self.trace is not None:
+            self.trace.row("cmd_out", int(self.last_stamp[0]), time.perf_counter())
+            self.trace.maybe_flush()
         frames = self._next_frames(sims, self.last_stamp)
         b = self.num_envs
         obs = np.zeros((b, self.cfg.obs_dim))
@@ -382,5 +388,7 @@ class RosVectorEnv:
         return obs, reward, term, trunc, info
 
     def close(self) -> None:
+        if self.trace is not None:
+            self.trace.close()
         self.ctl.destroy_node()
         self.node.destroy_node()

@@ -1,0 +1,154 @@
+"""A per-tick trace of a realtime loop: where a missed tick's time went (issue 14).
+
+Each row is (process, kind, stamp, t, a, b): `t` is time.perf_counter(), which on Linux is
+CLOCK_MONOTONIC, one clock for every process on the machine, so the sim's and the learner's
+rows can be joined on the frame stamp. The sim writes per tick `tick` (t: the tick's
+scheduled time, a: when its step started, b: 1 if a fresh command came in its window) and
+`pub` (t: the frame published), and per command `cmd_in` (t: received, a: its latency in
+ms); the learner writes `frame` (t: the frame taken from DDS), `cmd_out` (t: its command
+published) and `mark` (stamp: 0, a: a label's code, see MARKS) around its update.
+`analyse` (and `scripts/trace_misses.py`) says, for each missed tick, which leg was late.
+
+Rows are kept in memory for at most FLUSH_S seconds, then written (a line-buffered CSV would
+write in the loop itself): the buffer is bounded by the rate, and a crash loses at most that.
+"""
+
+from __future__ import annotations
+
+import bisect
+import csv
+import time
+from collections import Counter
+from pathlib import Path
+
+FLUSH_S = 1.0
+MAX_ROWS = 100_000  # a flush is forced beyond this: the buffer stays bounded at any rate
+MARKS = {"update_start": 1, "update_end": 2, "loaded": 3, "saved": 4, "published": 5}
+FIELDS = ("process", "kind", "stamp", "t", "a", "b")
+
+
+class TickTrace:
+    def __init__(self, path: str | Path, process: str):
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.process = process
+        self._f = open(self.path, "w", newline="")
+        self._w = csv.writer(self._f)
+        self._w.writerow(FIELDS)
+        self._rows: list[tuple] = []
+        self._flushed = time.monotonic()
+
+    def row(self, kind: str, stamp: int, t: float, a: float = 0.0, b: float = 0.0) -> None:
+        self._rows.append((self.process, kind, stamp, f"{t:.6f}", f"{a:.6f}", f"{b:.6f}"))
+        if len(self._rows) >= MAX_ROWS:
+            self.flush()
+
+    def mark(self, label: str) -> None:
+        self.row("mark", 0, time.perf_counter(), MARKS[label])
+
+    def maybe_flush(self) -> None:
+        """Write the rows kept, at most every FLUSH_S (call it where the loop has time)."""
+        if time.monotonic() - self._flushed >= FLUSH_S:
+            self.flush()
+
+    def flush(self) -> None:
+        rows, self._rows = self._rows, []  # (rows appended by another thread meanwhile stay)
+        self._w.writerows(rows)
+        self._f.flush()
+        self._flushed = time.monotonic()
+
+    def close(self) -> None:
+        if not self._f.closed:
+            self.flush()
+            self._f.close()
+
+
+def open_trace(path: str, process: str) -> TickTrace | None:
+    """A trace at `path`, or None for '' (off)."""
+    return TickTrace(path, process) if path else None
+
+
+PHASES = {  # the learner's phase after each mark
+    MARKS["update_start"]: "update process",
+    MARKS["loaded"]: "loading / checkpoint",
+    MARKS["saved"]: "callbacks (policy, metrics)",
+    MARKS["published"]: "asking the sims' mode",
+    MARKS["update_end"]: "collecting",
+}
+
+
+def _read(path: Path) -> list[tuple[str, int, float, float, float]]:
+    with open(path, newline="") as f:
+        r = csv.DictReader(f)
+        return [
+            (x["kind"], int(x["stamp"]), float(x["t"]), float(x["a"]), float(x["b"])) for x in r
+        ]
+
+
+def analyse(out: Path, window: tuple[float, float] | None = None) -> dict:
+    """The missed ticks of out/sim.csv and out/learner.csv (ticks scheduled in `window`, if
+    given): for each, the legs of the frame the tick before published (sim: it went out
+    after the tick it was due for; out: published -> taken by the learner; learner: taken ->
+    its command published; back: published -> received by the sim), the worst of them
+    ('lost': its command never reached the sim) and the learner's phase when it took that frame."""
+    sim, learner = _read(out / "sim.csv"), _read(out / "learner.csv")
+    ticks = sorted((t, stamp, a, b) for k, stamp, t, a, b in sim if k == "tick")
+    pub = {stamp: t for k, stamp, t, _a, _b in sim if k == "pub"}
+    cmd_in: dict[int, float] = {}
+    for k, stamp, t, _a, _b in sim:
+        if k == "cmd_in":
+            cmd_in.setdefault(stamp, t)
+    frame: dict[int, float] = {}
+    cmd_out: dict[int, float] = {}
+    for k, stamp, t, _a, _b in learner:
+        if k == "frame":
+            frame.setdefault(stamp, t)
+        elif k == "cmd_out":
+            cmd_out.setdefault(stamp, t)
+    marks = sorted((t, int(a)) for k, _s, t, a, _b in learner if k == "mark")
+    mark_t = [t for t, _ in marks]
+
+    def phase(t: float) -> str:
+        i = bisect.bisect_right(mark_t, t) - 1
+        return "collecting" if i < 0 else PHASES[marks[i][1]]
+
+    def ms(x: float | None) -> float | None:
+        return None if x is None else round(1e3 * x, 3)
+
+    misses = []
+    n_ticks = 0
+    for j in range(1, len(ticks)):
+        t_sched, _stamp, started, fresh = ticks[j]
+        if window is not None and not window[0] <= t_sched <= window[1]:
+            continue
+        n_ticks += 1
+        if fresh > 0.5:
+            continue
+        prev = ticks[j - 1][1]  # the frame the tick before published: its command was due
+        p = pub.get(prev)
+        f, c, i = frame.get(prev), cmd_out.get(prev), cmd_in.get(prev)
+        legs = {
+            "sim": ms(p - t_sched + 0.0) if p is not None and p > t_sched else 0.0,
+            "out": ms(f - p) if f is not None and p is not None else None,
+            "learner": ms(c - f) if c is not None and f is not None else None,
+            "back": ms(i - c) if i is not None and c is not None else None,
+        }
+        known = {k: v for k, v in legs.items() if v is not None}
+        misses.append(
+            {
+                "t": round(t_sched, 6),
+                "stamp": prev,
+                "legs_ms": legs,
+                "late_by_ms": ms(i - t_sched) if i is not None else None,
+                "step_started_late_ms": ms(started - t_sched),
+                "worst": max(known, key=known.get) if i is not None else "lost",
+                "learner_phase": phase(f if f is not None else t_sched),
+            }
+        )
+    return {
+        "ticks": n_ticks,
+        "missed": len(misses),
+        "by_leg": dict(Counter(m["worst"] for m in misses)),
+        "by_phase": dict(Counter(m["learner_phase"] for m in misses)),
+        "misses": misses,
+    }

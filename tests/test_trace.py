@@ -1,0 +1,63 @@
+"""The per-tick trace of a realtime loop and its reading (ros/trace.py): real CSV files."""
+
+from __future__ import annotations
+
+from cmaml_ros.ros.trace import MARKS, TickTrace, analyse
+
+PERIOD = 0.02
+
+
+def _write(tmp_path, back_late_at: int, sim_late_at: int, lost_at: int):
+    """Ten ticks 20 ms apart; a command 2 ms after each frame, except: the one for the frame
+    of tick back_late_at comes back 25 ms late, the frame of tick sim_late_at goes out 22 ms
+    after its tick (the sim overran), and the command for lost_at's frame never comes."""
+    sim, learner = (
+        TickTrace(tmp_path / "sim.csv", "sim"),
+        TickTrace(tmp_path / "learner.csv", "learner"),
+    )
+    fresh_next = True
+    learner.row("mark", 0, 99.0, MARKS["update_start"])  # before every row: in its update
+    for k in range(10):
+        t = 100.0 + k * PERIOD
+        stamp = (k + 1) * 1000
+        sim.row("tick", stamp, t, t + 0.0001, 1.0 if fresh_next else 0.0)
+        p = t + (0.022 if k == sim_late_at else 0.0005)
+        sim.row("pub", stamp, p)
+        learner.row("frame", stamp, p + 0.0005)
+        learner.row("cmd_out", stamp, p + 0.001)
+        back = 0.025 if k == back_late_at else 0.001
+        if k != lost_at:
+            sim.row("cmd_in", stamp, p + 0.001 + back, 1e3 * (0.001 + back))
+        arrival = p + 0.001 + back
+        fresh_next = k != lost_at and arrival <= t + PERIOD
+    sim.close()
+    learner.close()
+
+
+def test_each_missed_tick_is_put_on_the_leg_that_was_late(tmp_path):
+    _write(tmp_path, back_late_at=2, sim_late_at=5, lost_at=7)
+    rep = analyse(tmp_path)
+    tr = TickTrace(tmp_path / "m.csv", "learner")
+    tr.mark("saved")  # (a mark is a row at the time it is made)
+    tr.close()
+    assert ",mark,0," in (tmp_path / "m.csv").read_text()
+    assert rep["ticks"] == 9  # (the first tick has no tick before it)
+    assert rep["missed"] == 3
+    worst = {m["stamp"]: m["worst"] for m in rep["misses"]}
+    assert worst == {3000: "back", 6000: "sim", 8000: "lost"}
+    lost = next(m for m in rep["misses"] if m["stamp"] == 8000)
+    assert lost["legs_ms"]["back"] is None and lost["late_by_ms"] is None
+    assert rep["by_phase"] == {"update process": 3}
+    # a window leaves the ticks outside it out
+    assert analyse(tmp_path, (100.0 + 3.5 * PERIOD, 200.0))["missed"] == 2
+
+
+def test_the_buffer_is_written_every_flush_and_at_close(tmp_path):
+    tr = TickTrace(tmp_path / "x.csv", "sim")
+    tr.row("tick", 1, 1.0)
+    assert "tick" not in (tmp_path / "x.csv").read_text(), "kept in memory until a flush"
+    tr.flush()
+    tr.row("tick", 2, 2.0)
+    tr.close()
+    lines = (tmp_path / "x.csv").read_text().splitlines()
+    assert lines[0] == "process,kind,stamp,t,a,b" and len(lines) == 3
