@@ -131,6 +131,7 @@ def main() -> int:
     w = warm_stats or {"steps": "0", "late": "0"}
     steps = int(end_stats["steps"]) - int(w["steps"])
     late = int(end_stats["late"]) - int(w["late"])
+    overruns = int(end_stats.get("overruns", 0)) - int(w.get("overruns", 0))
     result = {
         "minutes": round((time.monotonic() - t0) / 60, 2),
         "rss_growth_after_warmup_mb": growth,
@@ -138,6 +139,7 @@ def main() -> int:
         "steps_after_warmup": steps,
         "missed_steps_after_warmup": late,
         "missed_fraction": round(late / max(steps, 1), 5),
+        "overruns_after_warmup": overruns,  # slots the sim skipped: its own step overran
         "latency_ms_p99": float(end_stats["latency_ms_p99"]),
         "exit_codes": codes,
         "work_dir": str(work),

@@ -12,7 +12,7 @@ B > 1); /clock. Subscribes cmd_batch (all robots) and, with one robot, cmd_vel
 (TwistStamped); estop (Bool, latched: every robot) and, when B > 1, robot<i>/estop; serves
 `reset` (Trigger: every robot starts a new episode). Lockstep: one env step per command
 message. Realtime: one step per tick, holding the last command when none arrived (counted
-as late). Episodes restart by themselves in the same step (the VectorEnv's auto-reset).
+as late); a step that runs past its period skips the slots it took (counted as overruns). Episodes restart by themselves in the same step (the VectorEnv's auto-reset).
 """
 
 from __future__ import annotations
@@ -93,6 +93,18 @@ MAX_ROBOTS = 256
 # the graph is looked at this often (and the subscription counts refreshed).
 LISTEN_REFRESH_S = 0.5
 _F = COL_FIELDS  # column of each step and cost field in a batch row
+
+
+def next_slot(tick: float, now: float, period: float) -> tuple[float, int]:
+    """The realtime loop's next tick after the one at `tick`, and the slots skipped: when a
+    step ran past its period, the slots it took are skipped (overruns) rather than stepped
+    back to back on a command that cannot be fresh yet; the sim's time then falls behind
+    the wall clock by as many periods."""
+    nxt = tick + period
+    if now <= nxt:
+        return nxt, 0
+    skipped = int((now - nxt) // period) + 1
+    return nxt + skipped * period, skipped
 
 
 class SimNode:
@@ -226,7 +238,14 @@ class SimNode:
         self.executor.add_node(self.node)
         # steps: frames stepped; estop_steps: robot-steps held still; estop_ends: episodes an
         # e-stop ended
-        self.counts = {"steps": 0, "late": 0, "bad_commands": 0, "estop_steps": 0, "estop_ends": 0}
+        self.counts = {
+            "steps": 0,
+            "late": 0,  # realtime: ticks without a fresh command
+            "overruns": 0,  # realtime: slots skipped because a step ran past its period
+            "bad_commands": 0,
+            "estop_steps": 0,
+            "estop_ends": 0,
+        }
         self.frame = 0
         self.episodes = np.zeros(b, dtype=np.int64)  # per robot: the episode it is in
         self.ep_len = np.zeros(b, dtype=np.int64)
@@ -410,6 +429,7 @@ class SimNode:
         self.frame += 1
         stamp = self._stamp()
         listened = self._listened()
+        published = time.perf_counter()  # (the command latency counts from here)
         if self._batch_listened:
             self.batch_pub.publish(step_batch_cdr(stamp, rows))  # serialized (convert.py)
         max_dist = self.env.cfg.lidar_max_dist_m
@@ -435,9 +455,9 @@ class SimNode:
                 self.pubs[(i, topic)].publish(msg)
         if self._clock_listened:
             self.clock_pub.publish(clock_message(stamp))
-        self.published_at[stamp] = time.perf_counter()
+        self.published_at[stamp] = published
         if self.trace is not None:
-            self.trace.row("pub", stamp, self.published_at[stamp])
+            self.trace.row("pub", stamp, published)
         if len(self.published_at) > 256:
             self.published_at.pop(next(iter(self.published_at)))
 
@@ -616,9 +636,8 @@ class SimNode:
             self.step(self.last_action)
             if self.trace is not None:  # stamp: the last frame this tick published
                 self.trace.row("tick", self._stamp(), next_tick, started, fresh)
-            next_tick += period
-            if time.perf_counter() - next_tick > 5 * period:  # far behind: resynchronise, no burst
-                next_tick = time.perf_counter() + period
+            next_tick, skipped = next_slot(next_tick, time.perf_counter(), period)
+            self.counts["overruns"] += skipped
         self._publish_stats()
         self.log.info(f"sim stopping: {self.counts}")
 

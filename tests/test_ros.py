@@ -780,6 +780,8 @@ def test_realtime_finetune_keeps_driving_the_robot_while_it_updates(ros, tmp_pat
         "mode:=realtime",
         "-p",
         "rate_hz:=100.0",
+        "-p",
+        f"trace:={tmp_path / 'sim.csv'}",
     )
     ft = _learner(
         procs,
@@ -791,12 +793,31 @@ def test_realtime_finetune_keeps_driving_the_robot_while_it_updates(ros, tmp_pat
         "steps_per_update:=200",
         "-p",
         "timeout_s:=20.0",
+        "-p",
+        f"trace:={tmp_path / 'learner.csv'}",
     )
     assert ft.wait(timeout=180) == 0
     rows = list(csv.DictReader((tmp_path / "ft" / "updates.csv").open()))
     assert [int(r["update"]) for r in rows] == [1, 2]
     # Every update took frames' worth of time, and the sim was answered meanwhile.
     assert all(int(r["acted_during_update"]) > 0 for r in rows), rows
+    # The traces (ros/trace.py) of both processes are on one clock: every frame the learner
+    # took was published before, every command the sim received was sent before.
+    procs.stop_all()
+    sim = list(csv.DictReader((tmp_path / "sim.csv").open()))
+    learner = list(csv.DictReader((tmp_path / "learner.csv").open()))
+    pub = {r["stamp"]: float(r["t"]) for r in sim if r["kind"] == "pub"}
+    took = {r["stamp"]: float(r["t"]) for r in learner if r["kind"] == "frame"}
+    sent = {r["stamp"]: float(r["t"]) for r in learner if r["kind"] == "cmd_out"}
+    got = {r["stamp"]: float(r["t"]) for r in sim if r["kind"] == "cmd_in"}
+    assert len(took) > 400 and set(took) <= set(pub)
+    assert all(pub[s] <= t for s, t in took.items())
+    both = set(sent) & set(got)
+    assert len(both) > 400 and all(sent[s] <= got[s] for s in both)
+    from cmaml_ros.ros.trace import MARKS
+
+    marks = [int(float(r["a"])) for r in learner if r["kind"] == "mark"]
+    assert marks.count(MARKS["update_start"]) == 2 and marks.count(MARKS["update_end"]) == 2
 
 
 def test_finetune_as_an_action_gives_feedback_a_result_and_saves_on_cancel(ros, tmp_path):

@@ -61,3 +61,14 @@ def test_the_buffer_is_written_every_flush_and_at_close(tmp_path):
     tr.close()
     lines = (tmp_path / "x.csv").read_text().splitlines()
     assert lines[0] == "process,kind,stamp,t,a,b" and len(lines) == 3
+
+
+def test_a_step_that_overran_skips_the_slots_it_took():
+    from cmaml_ros.sim_node import next_slot
+
+    assert next_slot(1.0, 1.005, 0.02) == (1.02, 0)  # on time: the next slot
+    assert next_slot(1.0, 1.02, 0.02) == (1.02, 0)  # (just in time)
+    nxt, skipped = next_slot(1.0, 1.021, 0.02)  # ran 1 ms into the next slot: skip it
+    assert skipped == 1 and abs(nxt - 1.04) < 1e-12
+    nxt, skipped = next_slot(1.0, 1.075, 0.02)  # three slots taken
+    assert skipped == 3 and abs(nxt - 1.08) < 1e-12

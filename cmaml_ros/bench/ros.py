@@ -302,6 +302,8 @@ def _realtime(
         "priority": priority,
         "ticks": int(after["steps"]) - int(before["steps"]),
         "missed": int(after["late"]) - int(before["late"]),
+        # slots the sim skipped because its own step ran past the period (not the learner's)
+        "overruns": int(after.get("overruns", 0)) - int(before.get("overruns", 0)),
         "p99_ms": float(after["latency_ms_p99"]),
         "p50_ms": float(after["latency_ms_p50"]),
         "seconds": seconds,
@@ -384,7 +386,8 @@ def format_ros_table(r: dict) -> str:
     for x in r.get("realtime", []):
         lines.append(
             f"realtime 50 Hz, B = {x['B']:2}, {x['load']:4}, priority {x['priority']:2}: "
-            f"{x['missed']} of {x['ticks']} ticks missed, p99 {x['p99_ms']:.2f} ms"
+            f"{x['missed']} of {x['ticks']} ticks missed, {x.get('overruns', 0)} slots "
+            f"skipped (the sim's step overran), p99 {x['p99_ms']:.2f} ms"
         )
     return "\n".join(lines)
 

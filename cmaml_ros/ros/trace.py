@@ -6,7 +6,8 @@ rows can be joined on the frame stamp. The sim writes per tick `tick` (t: the ti
 scheduled time, a: when its step started, b: 1 if a fresh command came in its window) and
 `pub` (t: the frame published), and per command `cmd_in` (t: received, a: its latency in
 ms); the learner writes `frame` (t: the frame taken from DDS), `cmd_out` (t: its command
-published) and `mark` (stamp: 0, a: a label's code, see MARKS) around its update.
+published) and `mark` (stamp: 0, a: a label's code, see MARKS) around its update; both write
+`gc` for a garbage collection of GC_MIN_MS or more.
 `analyse` (and `scripts/trace_misses.py`) says, for each missed tick, which leg was late.
 
 Rows are kept in memory for at most FLUSH_S seconds, then written (a line-buffered CSV would
@@ -17,12 +18,14 @@ from __future__ import annotations
 
 import bisect
 import csv
+import gc
 import time
 from collections import Counter
 from pathlib import Path
 
 FLUSH_S = 1.0
 MAX_ROWS = 100_000  # a flush is forced beyond this: the buffer stays bounded at any rate
+GC_MIN_MS = 0.5
 MARKS = {"update_start": 1, "update_end": 2, "loaded": 3, "saved": 4, "published": 5}
 FIELDS = ("process", "kind", "stamp", "t", "a", "b")
 
@@ -64,8 +67,21 @@ class TickTrace:
 
 
 def open_trace(path: str, process: str) -> TickTrace | None:
-    """A trace at `path`, or None for '' (off)."""
-    return TickTrace(path, process) if path else None
+    """A trace at `path`, or None for '' (off). Garbage collections of this process longer
+    than GC_MIN_MS are traced too (`gc`: stamp = generation, t = start, a = ms)."""
+    if not path:
+        return None
+    trace = TickTrace(path, process)
+    started: list[float] = [0.0]
+
+    def on_gc(phase: str, info: dict) -> None:
+        if phase == "start":
+            started[0] = time.perf_counter()
+        elif (ms := 1e3 * (time.perf_counter() - started[0])) >= GC_MIN_MS:
+            trace.row("gc", int(info["generation"]), started[0], ms)
+
+    gc.callbacks.append(on_gc)
+    return trace
 
 
 PHASES = {  # the learner's phase after each mark

@@ -329,13 +329,14 @@ class RosVectorEnv:
     def step(self, actions):
         actions = np.asarray(actions, dtype=np.float64).reshape(self.num_envs, 2)
         sims = list(range(len(self.namespaces)))
+        sending = time.perf_counter()
         for i in sims:
             stamp, a = int(self.last_stamp[i]), actions[self.sim_slots(i)]
             self.cmd_pubs[i].publish(
                 command_message(stamp, a[0]) if self.slots[i] == 1 else command_batch_cdr(stamp, a)
             )
         if self.trace is not None:
-            self.trace.row("cmd_out", int(self.last_stamp[0]), time.perf_counter())
+            self.trace.row("cmd_out", int(self.last_stamp[0]), sending)
             self.trace.maybe_flush()
         frames = self._next_frames(sims, self.last_stamp)
         b = self.num_envs
