@@ -274,8 +274,15 @@ def plot_curves(rows: list[dict], cost_limit: float, path: Path, title: str) -> 
     axes[1].axhline(cost_limit, color="k", ls="--", lw=1, label=f"d = {cost_limit:g}")
     axes[1].set_title("mean episode cost")
     axes[1].legend()
-    axes[2].plot(steps, [r["lambda"] for r in rows], color="tab:purple")
-    axes[2].set_title("Lagrange multiplier λ")
+    cases = [r.get("cpo_case") for r in rows]
+    cases = [float("nan") if c in (None, "") else float(c) for c in cases]
+    if cases and all(math.isfinite(c) for c in cases):  # CPO has no multiplier: its cases
+        axes[2].plot(steps, cases, "o", ms=3, color="tab:purple")
+        axes[2].set_yticks([0, 1, 2, 3, 4])
+        axes[2].set_title("CPO step (0: infeasible recovery, 3-4: reward)")
+    else:
+        axes[2].plot(steps, [r["lambda"] for r in rows], color="tab:purple")
+        axes[2].set_title("Lagrange multiplier λ")
     for ax in axes:
         ax.set_xlabel("env steps")
         ax.grid(alpha=0.3)
