@@ -18,10 +18,13 @@ from __future__ import annotations
 
 import copy
 import csv
+import sys
 import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
+
+ACTING_SWITCH_S = 0.001  # the GIL switch interval while acting beside an update
 
 UPDATE_FIELDS = [
     "update",
@@ -148,6 +151,10 @@ class OnlineFinetuner:
                 out["error"] = e
 
         worker = threading.Thread(target=run, name="learner-update", daemon=True)
+        # The acting thread wakes for every frame and needs the GIL at once: a worker in
+        # pure Python keeps it up to the switch interval (5 ms by default) before handing over.
+        switch = sys.getswitchinterval()
+        sys.setswitchinterval(ACTING_SWITCH_S)
         worker.start()
         try:
             self.collector.act_while(policy, worker.is_alive)
@@ -155,6 +162,7 @@ class OnlineFinetuner:
             self.log(f"{e} (while updating; the update goes on)")
         finally:
             worker.join()  # never save or publish a half-updated agent
+            sys.setswitchinterval(switch)
         if "error" in out:
             raise out["error"]
 

@@ -262,16 +262,26 @@ class Collector:
         else:
             adv_r = adv_c = ret_r = ret_c = torch.full((int(keep.sum()),), float("nan"))
         t_gae = time.perf_counter() - t0
-        k = torch.as_tensor(keep.reshape(-1))
+        if keep.all():  # views, no copies: a realtime learner acts again sooner (issue 14)
+
+            def kept(x: torch.Tensor) -> torch.Tensor:
+                return x
+
+        else:
+            k = torch.as_tensor(keep.reshape(-1))
+
+            def kept(x: torch.Tensor) -> torch.Tensor:
+                return x[k]
+
         return Batch(
-            obs_norm=obs_n.reshape(-1, obs_dim)[k],
-            act=acts.reshape(-1, 2)[k],
-            logp=logps.reshape(-1)[k],
+            obs_norm=kept(obs_n.reshape(-1, obs_dim)),
+            act=kept(acts.reshape(-1, 2)),
+            logp=kept(logps.reshape(-1)),
             adv_r=adv_r,
             adv_c=adv_c,
             ret_r=ret_r,
             ret_c=ret_c,
-            raw_obs=torch.as_tensor(raw.reshape(-1, obs_dim))[k],
+            raw_obs=kept(torch.as_tensor(raw.reshape(-1, obs_dim))),
             episode_returns=np.asarray(ep_r, dtype=np.float64),
             episode_costs=np.asarray(ep_c, dtype=np.float64),
             episode_lengths=np.asarray(ep_l, dtype=np.float64),
