@@ -86,7 +86,13 @@ def cmd_bench(args) -> int:
     elif args.what == "ros":
         from cmaml_ros.bench.ros import bench_ros, format_ros_table
 
-        result = bench_ros(quick=args.quick)
+        parts = tuple(x for x in (args.parts or "lockstep,meta_iteration,realtime").split(","))
+        unknown = set(parts) - {"lockstep", "meta_iteration", "realtime"}
+        if unknown:
+            raise SystemExit(
+                f"bench ros --parts: unknown {sorted(unknown)} (lockstep, meta_iteration, realtime)"
+            )
+        result = bench_ros(quick=args.quick, parts=parts)
         table = format_ros_table
     elif args.what == "bag":
         from cmaml_ros.bench.bag import bench_bag, format_bag_table
@@ -152,6 +158,9 @@ def register(sub) -> None:
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--quick", action="store_true", help="shorter timing runs (noisier)")
     p.add_argument("--out", help="also write the JSON result to this file")
+    p.add_argument(
+        "--parts", help="ros: comma-separated lockstep,meta_iteration,realtime (default: all)"
+    )
     p.add_argument("--profile", default="repro", help="scale: the profile whose iteration is timed")
     p.add_argument("--iterations", type=int, help="scale: timed meta-iterations (default 2)")
     p.add_argument("--warmup", type=int, default=1, help="scale: untimed first iterations")
