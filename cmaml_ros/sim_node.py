@@ -4,7 +4,8 @@ Parameters (declared, typed, validated; settable at run time unless noted):
   num_envs (B robots in this process, on the in-process VectorEnv; read-only), suite
   (env1|env2), task (a task id for every robot; applies at the next reset), tasks (one id
   per robot, overrides task; [] = use task), mode (lockstep|realtime), rate_hz (realtime
-  rate, 1..500), goal_lidar (bool, next reset), publish_step, estop_action.
+  rate, 1..500), goal_lidar (bool, next reset), publish_step, estop_action, realtime_priority,
+  trace (realtime: a per-tick CSV, ros/trace.py; read-only).
 Publishes every frame, all with the same stamp: step_batch (every robot in one message),
 and per robot while someone listens: step, lidar/{goal,hazards,vases}, imu, velocimeter,
 magnetometer, reward, cost, pose, odom, episode events, markers (in `robot<i>/` when
