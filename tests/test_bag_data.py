@@ -474,3 +474,32 @@ def test_bag_info_counts_frames_missing_from_a_step_stream_and_dds_losses(tmp_pa
     assert info["topics"]["/step"]["missing_frames"] == 4
     assert info["topics"]["/step"]["dds_lost"] == 3
     assert "4 frames missing, 3 lost (DDS)" in format_info(info)
+
+
+def test_a_command_logged_many_frames_after_its_frame_is_not_lost():
+    """The recorder drains one topic's queue, then the next: a command can be logged after
+    several frames of the next episode. The episode waits for a command newer than its
+    frames (one learner's commands arrive in order), so it stays complete."""
+    from cmaml_ros.bags.dataset import _Namespace
+    from cmaml_ros.msgs_py.convert import OBS_DIM
+
+    ns = _Namespace("", complete_only=True)
+    obs, cost = np.zeros(OBS_DIM, np.float32), {"cost": 0.0}
+
+    def frame(ep, k, stamp, trunc=False):
+        step = {"episode": ep, "episode_step": k, "task": 1, "reward": 0.1,
+                "terminated": 0.0, "truncated": 1.0 if trunc else 0.0}  # fmt: skip
+        return ns.frame(obs, step, cost, stamp)
+
+    out = []
+    for k in range(4):  # episode 0: frames 0..3, truncated at 3; commands for 0, 1 in time
+        out += frame(0, k, 10 + k, trunc=k == 3)
+        if k < 2:
+            ns.command(10 + k, np.array([0.5, 0.5]))
+    for k in range(8):  # episode 1: 8 frames before the late command for frame 2 comes
+        out += frame(1, k, 20 + k)
+    assert out == [], "episode 0 must wait for its last command"
+    ns.command(12, np.array([0.5, 0.5]))
+    ns.command(20, np.array([0.5, 0.5]))  # (newer than every frame of episode 0)
+    out += frame(1, 8, 28)
+    assert len(out) == 1 and out[0].complete and len(out[0]) == 3

@@ -32,7 +32,13 @@ from cmaml_ros.msgs_py.convert import OBS_DIM, MessageError, decode_step
 
 JOINT_STATE = "sensor_msgs/msg/JointState"
 TWIST_STAMPED = "geometry_msgs/msg/TwistStamped"
-LAG_FRAMES = 3  # an episode closes this many frames of a newer one after its last frame
+# An episode closes once LAG_FRAMES frames of a newer one have come and a command for a frame
+# newer than its own has been read: one learner's commands reach the recorder in order, so
+# every command of the episode is in by then, however the recorder batched its reads (it
+# drains one topic's queue, then the next: a command can be logged many frames after its
+# frame). MAX_LAG_FRAMES bounds the wait where no such command ever comes (no learner).
+LAG_FRAMES = 3
+MAX_LAG_FRAMES = 2_000
 MAX_PENDING_COMMANDS = 100_000  # per namespace; commands no recorded frame claims are dropped
 
 
@@ -110,13 +116,14 @@ class _Frame:
 
 
 class _EpisodeBuf:
-    __slots__ = ("episode", "final", "frames", "idle", "task")
+    __slots__ = ("episode", "final", "frames", "idle", "newest", "task")
 
     def __init__(self, episode: int, task: int):
         self.episode, self.task = episode, task
         self.frames: dict[int, _Frame] = {}
         self.final: int | None = None
         self.idle = 0
+        self.newest = -1  # the newest frame stamp
 
 
 class _Namespace:
@@ -126,9 +133,11 @@ class _Namespace:
         self.namespace, self.complete_only = namespace, complete_only
         self.open: dict[int, _EpisodeBuf] = {}
         self.cmds: dict[int, np.ndarray] = {}
+        self.newest_cmd = -1  # the newest stamp a command answered
 
     def command(self, stamp: int, action: np.ndarray) -> None:
         self.cmds[stamp] = action
+        self.newest_cmd = max(self.newest_cmd, stamp)
         if len(self.cmds) > MAX_PENDING_COMMANDS:
             del self.cmds[next(iter(self.cmds))]
 
@@ -143,13 +152,15 @@ class _Namespace:
             buf = self.open[ep] = _EpisodeBuf(ep, int(step["task"]))
         term, trunc = step["terminated"] > 0.5, step["truncated"] > 0.5
         buf.frames[k] = _Frame(stamp, obs, step["reward"], cost["cost"], term, trunc)
+        buf.newest = max(buf.newest, stamp)
         buf.idle = 0
         if term or trunc:
             buf.final = k if buf.final is None else min(buf.final, k)
         for other in list(self.open.values()):
             if other is not buf:
                 other.idle += 1
-                if other.idle > LAG_FRAMES:
+                answered = self.newest_cmd > other.newest
+                if (other.idle > LAG_FRAMES and answered) or other.idle > MAX_LAG_FRAMES:
                     out.append(self._close(self.open.pop(other.episode)))
         return [e for e in out if e is not None]
 
