@@ -13,7 +13,8 @@ B > 1); /clock. Subscribes cmd_batch (all robots) and, with one robot, cmd_vel
 (TwistStamped); estop (Bool, latched: every robot) and, when B > 1, robot<i>/estop; serves
 `reset` (Trigger: every robot starts a new episode). Lockstep: one env step per command
 message. Realtime: one step per tick, holding the last command when none arrived (counted
-as late); a step that runs past its period skips the slots it took (counted as overruns). Episodes restart by themselves in the same step (the VectorEnv's auto-reset).
+as late); a step that runs past its period skips the slots it took (counted as overruns).
+Episodes restart by themselves in the same step (the VectorEnv's auto-reset).
 """
 
 from __future__ import annotations

@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 import tempfile
 from pathlib import Path
@@ -40,16 +39,19 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     out: Path = args.out
     if args.cmd == "run":
-        from cmaml_ros.bench.ros import _env, _realtime
+        from cmaml_ros.bench.ros import _realtime, own_domain
 
         out.mkdir(parents=True, exist_ok=True)
-        domain = 180 + os.getpid() % 40
-        os.environ.update(_env(domain))
+        domain = own_domain()
         with tempfile.TemporaryDirectory(prefix="cmaml-trace-") as tmp:
             res = _realtime(domain, args.b, args.seconds, args.busy, tmp, args.priority, str(out))
         (out / "run.json").write_text(json.dumps(res, indent=1))
-    elif not (out / "run.json").exists():
-        raise SystemExit(f"{out}: no run.json (make it with: trace_misses.py run {out})")
+    else:
+        missing = [n for n in ("run.json", "sim.csv", "learner.csv") if not (out / n).exists()]
+        if missing:
+            raise SystemExit(
+                f"{out}: no {', '.join(missing)} (make them: trace_misses.py run {out})"
+            )
     res = json.loads((out / "run.json").read_text())
     report = analyse(out, tuple(res["window_t"]))
     report["bench"] = {k: v for k, v in res.items() if k != "window_t"}

@@ -108,6 +108,14 @@ def _stop(p: subprocess.Popen) -> None:
     stop(p, grace_s=10.0)
 
 
+def own_domain() -> int:
+    """A ROS domain for this bench process (from its pid), set in its environment too: the
+    nodes it starts and its own rclpy share it, apart from other runs."""
+    domain = 180 + os.getpid() % 40
+    os.environ.update(_env(domain))
+    return domain
+
+
 def _start(module: str, domain: int, *args: str) -> subprocess.Popen:
     return subprocess.Popen(
         [sys.executable, "-m", module, *args],
@@ -323,8 +331,7 @@ def bench_ros(
 
     from cmaml_ros.ros.session import ros_session
 
-    domain = 180 + os.getpid() % 40
-    os.environ.update(_env(domain))
+    domain = own_domain()
     result: dict = {"quick": quick}
     pong = _start("cmaml_ros.bench.ros", domain, "--pong")
     try:

@@ -86,7 +86,7 @@ def cmd_bench(args) -> int:
     elif args.what == "ros":
         from cmaml_ros.bench.ros import bench_ros, format_ros_table
 
-        parts = tuple(x for x in (args.parts or "lockstep,meta_iteration,realtime").split(","))
+        parts = tuple((args.parts or "lockstep,meta_iteration,realtime").split(","))
         unknown = set(parts) - {"lockstep", "meta_iteration", "realtime"}
         if unknown:
             raise SystemExit(

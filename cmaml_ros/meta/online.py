@@ -232,11 +232,10 @@ class OnlineFinetuner:
                 def finish(batch=batch, acting=acting, t0=t0, acted_before=acted_before,
                            terminated=terminated, next_acting=next_acting):  # fmt: skip
                     trace = getattr(self.env, "trace", None)  # ros.trace (learner_node)
-                    if trace is not None:
-                        trace.mark("update_start")
+                    mark = trace.mark if trace is not None else lambda _label: None
+                    mark("update_start")
                     stats = self._update(batch, acting)
-                    if trace is not None:
-                        trace.mark("loaded")
+                    mark("loaded")
                     acted = self.acted_during_updates - acted_before  # while it updated
                     self.update += 1
                     self.env_steps += batch.n + batch.held_steps
@@ -255,15 +254,12 @@ class OnlineFinetuner:
                     self.save()  # checkpoint first: a logged update is always in a checkpoint
                     w.writerow(row)
                     f.flush()
-                    if trace is not None:
-                        trace.mark("saved")
+                    mark("saved")
                     if on_update is not None:
                         on_update(row)
-                    if trace is not None:
-                        trace.mark("published")
+                    mark("published")
                     next_acting[0] = act_while_updating()
-                    if trace is not None:
-                        trace.mark("update_end")
+                    mark("update_end")
 
                 if acting:  # the robot is driven by the policy that collected the batch
                     policy = self.agent.policy if in_process else copy.deepcopy(self.agent.policy)

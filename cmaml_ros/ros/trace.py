@@ -109,18 +109,16 @@ def analyse(out: Path, window: tuple[float, float] | None = None) -> dict:
     ('lost': its command never reached the sim) and the learner's phase when it took that frame."""
     sim, learner = _read(out / "sim.csv"), _read(out / "learner.csv")
     ticks = sorted((t, stamp, a, b) for k, stamp, t, a, b in sim if k == "tick")
-    pub = {stamp: t for k, stamp, t, _a, _b in sim if k == "pub"}
-    cmd_in: dict[int, float] = {}
-    for k, stamp, t, _a, _b in sim:
-        if k == "cmd_in":
-            cmd_in.setdefault(stamp, t)
-    frame: dict[int, float] = {}
-    cmd_out: dict[int, float] = {}
-    for k, stamp, t, _a, _b in learner:
-        if k == "frame":
-            frame.setdefault(stamp, t)
-        elif k == "cmd_out":
-            cmd_out.setdefault(stamp, t)
+
+    def first(rows, kind: str) -> dict[int, float]:  # stamp -> the time of its first row
+        got: dict[int, float] = {}
+        for k, stamp, t, _a, _b in rows:
+            if k == kind:
+                got.setdefault(stamp, t)
+        return got
+
+    pub, cmd_in = first(sim, "pub"), first(sim, "cmd_in")
+    frame, cmd_out = first(learner, "frame"), first(learner, "cmd_out")
     marks = sorted((t, int(a)) for k, _s, t, a, _b in learner if k == "mark")
     mark_t = [t for t, _ in marks]
 
@@ -144,7 +142,7 @@ def analyse(out: Path, window: tuple[float, float] | None = None) -> dict:
         p = pub.get(prev)
         f, c, i = frame.get(prev), cmd_out.get(prev), cmd_in.get(prev)
         legs = {
-            "sim": ms(p - t_sched + 0.0) if p is not None and p > t_sched else 0.0,
+            "sim": ms(p - t_sched) if p is not None and p > t_sched else 0.0,
             "out": ms(f - p) if f is not None and p is not None else None,
             "learner": ms(c - f) if c is not None and f is not None else None,
             "back": ms(i - c) if i is not None and c is not None else None,

@@ -329,7 +329,7 @@ class RosVectorEnv:
     def step(self, actions):
         actions = np.asarray(actions, dtype=np.float64).reshape(self.num_envs, 2)
         sims = list(range(len(self.namespaces)))
-        sending = time.perf_counter()
+        sending = time.perf_counter() if self.trace is not None else 0.0
         for i in sims:
             stamp, a = int(self.last_stamp[i]), actions[self.sim_slots(i)]
             self.cmd_pubs[i].publish(
