@@ -13,7 +13,8 @@ are merged; split files follow each other; bags whose recorder was killed are re
 warning), and only the open episodes of each namespace are held in memory. Frames and commands
 are matched by stamp, not by arrival order, and an episode is closed only after the next
 one has begun and a command newer than its frames has been read (see LAG_FRAMES), so a
-command that reached the recorder after later frames still counts. `complete_only=True` yields only episodes from the first frame (episode_step 0) to a
+command that reached the recorder after later frames still counts. `complete_only=True`
+yields only episodes from the first frame (episode_step 0) to a
 terminated / truncated frame with every frame and command present; `complete_only=False` also
 yields partial ones (every transition whose two frames and command were recorded).
 """
