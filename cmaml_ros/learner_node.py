@@ -41,10 +41,10 @@ from cmaml_ros.ros.session import (
     declare_and_read,
     exit_now,
     node_main,
-    set_realtime_priority,
 )
 from cmaml_ros.ros.trace import open_trace
 from cmaml_ros.ros.vector_env import RosEnvTimeout, RosVectorEnv
+from cmaml_ros.sched import TIME_SLICE_US, set_realtime_priority, set_time_slice
 
 
 def _param(default, description: str):
@@ -101,6 +101,12 @@ class LearnerParams:
     )
     realtime_priority: int = _param(
         0, "SCHED_FIFO priority of the acting loop, 1..99 (0: off; refused: a warning)"
+    )
+    time_slice_us: int = _param(
+        TIME_SLICE_US,
+        "the acting loop's fair-scheduler time slice in us, 100..100000 (Linux >= 6.12, no "
+        "privilege needed; the update process keeps the kernel's): the loop preempts "
+        "CPU-bound work when it wakes; 0: the kernel's",
     )
     trace: str = _param(
         "", "write a per-tick trace (frames taken, commands sent, the update) to this CSV"
@@ -253,7 +259,8 @@ class LearnerNode:
 
     # --- modes ---------------------------------------------------------------------------------
     def run(self) -> int:
-        set_realtime_priority(int(self.params.realtime_priority), self.log)
+        if not set_realtime_priority(int(self.params.realtime_priority), self.log):
+            set_time_slice(int(self.params.time_slice_us), self.log)
         self.out.mkdir(parents=True, exist_ok=True)
         if self.mode == "meta-train":
             return self.meta_train()

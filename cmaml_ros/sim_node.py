@@ -5,7 +5,7 @@ Parameters (declared, typed, validated; settable at run time unless noted):
   (env1|env2), task (a task id for every robot; applies at the next reset), tasks (one id
   per robot, overrides task; [] = use task), mode (lockstep|realtime), rate_hz (realtime
   rate, 1..500), goal_lidar (bool, next reset), publish_step, estop_action, realtime_priority,
-  trace (realtime: a per-tick CSV, ros/trace.py; read-only).
+  time_slice_us, trace (realtime: a per-tick CSV, ros/trace.py; read-only).
 Publishes every frame, all with the same stamp: step_batch (every robot in one message),
 and per robot while someone listens: step, lidar/{goal,hazards,vases}, imu, velocimeter,
 magnetometer, reward, cost, pose, odom, episode events, markers (in `robot<i>/` when
@@ -71,9 +71,9 @@ from cmaml_ros.ros.session import (
     RateLimitedLog,
     exit_now,
     node_main,
-    set_realtime_priority,
 )
 from cmaml_ros.ros.trace import open_trace
+from cmaml_ros.sched import SLICE_RANGE_US, TIME_SLICE_US, set_realtime_priority, set_time_slice
 
 MSG_TYPES = {
     C.STEP: JointState,
@@ -183,6 +183,18 @@ class SimNode:
                 "the OS refuses, a warning and normal priority)",
                 read_only=True,
                 integer_range=[IntegerRange(from_value=0, to_value=99, step=1)],
+            ),
+        )
+        p(
+            "time_slice_us",
+            TIME_SLICE_US,
+            ParameterDescriptor(
+                description="the stepping loop's fair-scheduler time slice in us (Linux >= "
+                "6.12, no privilege needed): a short one lets the loop preempt CPU-bound work "
+                "when it wakes, so a busy machine delays its ticks less (sched.py); 0: the "
+                "kernel's",
+                read_only=True,
+                integer_range=[IntegerRange(from_value=0, to_value=SLICE_RANGE_US[1], step=1)],
             ),
         )
         p(
@@ -596,7 +608,8 @@ class SimNode:
             self._new_env_and_reset()
 
     def run(self):
-        set_realtime_priority(int(self._param("realtime_priority")), self.log)
+        if not set_realtime_priority(int(self._param("realtime_priority")), self.log):
+            set_time_slice(int(self._param("time_slice_us")), self.log)
         self.log.info(
             f"sim ready: suite {self._param('suite')}, {self.num_envs} robot(s), tasks "
             f"{sorted(set(self.env.tasks.tolist()))}, mode {self._param('mode')}"

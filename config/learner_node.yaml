@@ -24,5 +24,6 @@
     sensor_tolerance_s: 0.005  # observe sensors: stamps within this match
     act_during_update: "auto"  # keep driving the sims while an update runs: auto (when a sim is realtime) | true | false
     realtime_priority: 0  # SCHED_FIFO priority of the acting loop, 1..99 (0: off; refused: a warning)
+    time_slice_us: 0  # the acting loop's fair-scheduler slice in us, 100..100000 (0: the kernel's; sched.py)
     trace: ""  # write a per-tick trace (frames taken, commands sent, the update) to this CSV
     update_in: "process"  # where an update runs while the sims are driven: process (its own, so it never takes the GIL from the acting loop) | thread

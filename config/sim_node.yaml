@@ -13,4 +13,5 @@
     publish_step: true     # false: only the standard sensor topics
     estop_action: auto     # auto | end-episode | hold
     realtime_priority: 0   # SCHED_FIFO priority of the stepping loop, 1..99 (0: off; read-only)
+    time_slice_us: 0       # the stepping loop's fair-scheduler slice in us, 100..100000 (0: the kernel's; read-only)
     trace: ""              # realtime: a per-tick trace CSV (ros/trace.py; '': off; read-only)

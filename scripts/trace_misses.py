@@ -34,6 +34,9 @@ def main(argv: list[str] | None = None) -> int:
     r.add_argument("--seconds", type=float, default=120.0)
     r.add_argument("--busy", action="store_true", help="one CPU-bound process per core")
     r.add_argument("--priority", type=int, default=0, help="SCHED_FIFO of sim and learner")
+    r.add_argument(
+        "--slice-us", type=int, default=None, help="time_slice_us of sim and learner (sched.py)"
+    )
     rd = sub.add_parser("read")
     rd.add_argument("out", type=Path)
     args = ap.parse_args(argv)
@@ -44,7 +47,10 @@ def main(argv: list[str] | None = None) -> int:
         out.mkdir(parents=True, exist_ok=True)
         domain = own_domain()
         with tempfile.TemporaryDirectory(prefix="cmaml-trace-") as tmp:
-            res = _realtime(domain, args.b, args.seconds, args.busy, tmp, args.priority, str(out))
+            res = _realtime(
+                domain, args.b, args.seconds, args.busy, tmp, args.priority, str(out),
+                args.slice_us,
+            )  # fmt: skip
         (out / "run.json").write_text(json.dumps(res, indent=1))
     else:
         missing = [n for n in ("run.json", "sim.csv", "learner.csv") if not (out / n).exists()]

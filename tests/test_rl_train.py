@@ -257,7 +257,7 @@ def test_realtime_priority_is_taken_or_refused_with_a_reason():
     says what is needed, and the normal scheduler (in a child: never this test process)."""
     code = (
         "import os, sys\n"
-        "from cmaml_ros.ros.session import set_realtime_priority\n"
+        "from cmaml_ros.sched import set_realtime_priority\n"
         "class Log:\n"
         "    def warning(self, m): print('WARN', m)\n"
         "    def info(self, m): print('INFO', m)\n"
@@ -268,3 +268,48 @@ def test_realtime_priority_is_taken_or_refused_with_a_reason():
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert r.returncode == 0 and "OK" in r.stdout, r.stdout + r.stderr
     assert "SCHED_FIFO at priority 5" in r.stdout or "needs CAP_SYS_NICE" in r.stdout
+
+
+def test_time_slice_is_set_on_every_thread_and_not_inherited_by_the_update_process():
+    """A short fair-scheduler slice for a loop (sched.py): every thread of the process has it,
+    a thread started later inherits it; the update process forked from there runs at the
+    kernel's slice (and nice 10). Where the kernel lacks custom slices, a warning that says
+    so and False (in a child: never this test process)."""
+    code = (
+        "import os, threading, torch\n"
+        "from batches import synthetic_batch\n"
+        "from cmaml_ros.rl.algos import Agent, RLConfig, agent_state\n"
+        "from cmaml_ros.rl.update_process import UpdateProcess\n"
+        "from cmaml_ros.sched import set_time_slice, time_slice_ns\n"
+        "class Log:\n"
+        "    def warning(self, m): print('WARN', m)\n"
+        "    def info(self, m): print('INFO', m)\n"
+        "ok = set_time_slice(300, Log())\n"
+        "if ok:\n"
+        "    tids = [int(t) for t in os.listdir('/proc/self/task')]\n"
+        "    assert all(time_slice_ns(t) == 300_000 for t in tids), tids\n"
+        "    got = []\n"
+        "    t = threading.Thread(target=lambda: got.append(time_slice_ns(threading.get_native_id())))\n"
+        "    t.start(); t.join()\n"
+        "    assert got == [300_000], got\n"
+        "    agent = Agent(8, 2, RLConfig(algo='trpo-lag', cost_limit=5.0, seed=3))\n"
+        "    up = UpdateProcess(agent_state(agent), 'trpo-lag')\n"
+        "    try:\n"
+        "        up.start(synthetic_batch(agent.policy)); up.result(timeout_s=120)\n"
+        "        child, kernels = time_slice_ns(up.proc.pid), time_slice_ns(os.getppid())\n"
+        "        assert child == kernels != 300_000, (child, kernels)\n"
+        "        assert os.getpriority(os.PRIO_PROCESS, up.proc.pid) == 10\n"
+        "    finally:\n"
+        "        up.close()\n"
+        "print('OK' if ok else 'OFF')\n"
+    )
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([os.path.dirname(__file__), *sys.path])}
+    r = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=180, env=env
+    )
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "OK" in r.stdout or ("OFF" in r.stdout and "Linux >= 6.12" in r.stdout), r.stdout
+    with pytest.raises(SystemExit, match=r"100\.\.100000"):
+        from cmaml_ros.sched import set_time_slice
+
+        set_time_slice(50, None)

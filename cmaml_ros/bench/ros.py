@@ -134,11 +134,13 @@ def _sim(
     priority: int = 0,
     ns: str = "",
     trace: str = "",
+    slice_us: int | None = None,
 ) -> subprocess.Popen:
     return _start(
         "cmaml_ros.sim_node", domain, "--ros-args", "-p", f"suite:={suite}",
         "-p", f"task:={task}", "-p", f"num_envs:={b}", "-p", f"mode:={mode}",
         "-p", f"realtime_priority:={priority}", *(("-r", f"__ns:={ns}") if ns else ()),
+        *(("-p", f"time_slice_us:={slice_us}") if slice_us is not None else ()),
         *(("-p", f"trace:={trace}") if trace else ()),
     )  # fmt: skip
 
@@ -252,6 +254,7 @@ def _realtime(
     tmp: str,
     priority: int = 0,
     trace_dir: str = "",
+    slice_us: int | None = None,
 ) -> dict:
     """The sim at 50 Hz on its own clock with B robots, driven by learner_node fine-tuning
     (an update every 1,000 frames) for `seconds`, the machine idle or with one CPU-bound
@@ -269,7 +272,10 @@ def _realtime(
     from cmaml_ros.ros.session import ros_session
 
     task = task_suite("env2").heldout[0]
-    sim = _sim(domain, "env2", b, task, mode="realtime", priority=priority, trace=traces[0])
+    sim = _sim(
+        domain, "env2", b, task, mode="realtime", priority=priority, trace=traces[0],
+        slice_us=slice_us,
+    )  # fmt: skip
     learner = _start(
         "cmaml_ros.learner_node", domain, "--ros-args", "-p", "mode:=finetune",
         "-p", f"init:={MODEL}", "-p", f"out:={os.path.join(tmp, f'rt{b}{int(loaded)}')}",
@@ -277,6 +283,7 @@ def _realtime(
         "-p", "finetune_profile:=safe-quick", "-p", "timeout_s:=20.0",
         "-p", f"realtime_priority:={priority}",
         *(("-p", f"trace:={traces[1]}") if trace_dir else ()),
+        *(("-p", f"time_slice_us:={slice_us}") if slice_us is not None else ()),
     )  # fmt: skip
     burners = _burners(os.cpu_count() or 1) if loaded else []
     try:
@@ -308,6 +315,7 @@ def _realtime(
         "B": b,
         "load": "busy" if loaded else "idle",
         "priority": priority,
+        **({"time_slice_us": slice_us} if slice_us is not None else {}),
         "ticks": int(after["steps"]) - int(before["steps"]),
         "missed": int(after["late"]) - int(before["late"]),
         # slots the sim skipped because its own step ran past the period (not the learner's)

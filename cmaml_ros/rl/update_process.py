@@ -25,6 +25,9 @@ def _serve(conn, state: dict, algo: str, prefit: bool) -> None:
 
     import torch
 
+    from cmaml_ros.sched import reset_time_slice
+
+    reset_time_slice()  # the acting loop's short slice, inherited, is not for an update
     os.nice(UPDATE_NICE)
 
     from cmaml_ros.rl.algos import agent_from_state, agent_state, make_optimizer

@@ -186,32 +186,3 @@ class RateLimitedLog:
             self.logger.warning(f"{text} ({n} time{'s' if n > 1 else ''} since the last warning)")
             self._last[key] = now
             self._count[key] = 0
-
-
-def set_realtime_priority(priority: int, log) -> bool:
-    """Run this process's threads (a control loop and its DDS threads) under SCHED_FIFO at
-    `priority` (1..99; 0: leave the normal scheduler), as robot control loops commonly do. Children forked afterwards (the
-    update process) get the normal scheduler back (SCHED_RESET_ON_FORK). Where the OS
-    refuses, say why and go on at normal priority. Returns whether it is in effect."""
-    import os
-
-    if priority <= 0:
-        return False
-    if not 1 <= priority <= 99:
-        raise SystemExit(f"realtime_priority must be 0 (off) or 1..99, got {priority}")
-    try:
-        # Every thread of this process: the loop and the DDS threads that receive for it
-        # (created at rclpy's init); not the processes started later (the update process).
-        for tid in [0] + [int(t) for t in os.listdir("/proc/self/task")]:
-            os.sched_setscheduler(
-                tid, os.SCHED_FIFO | os.SCHED_RESET_ON_FORK, os.sched_param(priority)
-            )
-    except (PermissionError, OSError) as e:
-        log.warning(
-            f"realtime priority {priority} refused ({e}): needs CAP_SYS_NICE or an rtprio "
-            "limit for this user (e.g. '@ros - rtprio 90' in /etc/security/limits.conf); "
-            "running at normal priority"
-        )
-        return False
-    log.info(f"running under SCHED_FIFO at priority {priority}")
-    return True
