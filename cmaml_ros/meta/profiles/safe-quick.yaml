@@ -13,7 +13,7 @@ num_envs: {value: 5, source: "ours (reduced): 5 episodes per rollout"}
 steps_per_env: {value: 1000, source: "Safety-Gymnasium num_steps"}
 outer_optimizer: {value: trust-region, source: "issue 12 sweep_outer.sh: the KL-bounded outer step (Adam before)"}
 outer_kl: {value: 0.01, source: "issue 12 sweep_outer.sh (TRPO's inner radius)"}
-meta_multiplier_max: {value: 10.0, source: "issue 12 sweep_outer.sh: the meta lambda and eta capped, anti-windup"}
+meta_multiplier_max: {value: 5.0, source: "issue 12 round 5 (docs/safety.md): capped at 5 (10 in round 2, sweep_outer.sh: the outer step then learns to avoid cost, not reach goals); anti-windup"}
 outer_lr: {value: 0.001, source: "issue 12 sweep (scripts/sweep_quick.sh; docs/safety.md); unused by trust-region"}
 critic_lr: {value: 0.001, source: "OmniSafe critic lr"}
 lambda_lr: {value: 0.035, source: "OmniSafe (unused with PID multipliers)"}
