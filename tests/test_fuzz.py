@@ -120,6 +120,27 @@ def test_the_table_cdr_codec_is_rclpys_serialization():
         cv.decode_step_batch_cdr(serialize_message(msg), n)
 
 
+def test_table_readers_tell_huge_finite_values_from_non_finite_ones():
+    """The readers' finiteness check takes the sum first: values whose sum overflows are
+    still finite (huge commands clamped, not dropped); a NaN or an infinity is not."""
+    from cmaml_ros.msgs_py import convert as cv
+
+    huge = np.full((4, 2), 1e308)
+    _s, a, problem = cv.actions_from_command_batch_cdr(cv.command_batch_cdr(1, huge), 4)
+    assert np.array_equal(a, np.ones((4, 2))) and problem == "huge command values clamped"
+    for bad in (np.nan, np.inf, -np.inf):
+        acts = huge.copy()
+        acts[2, 1] = bad
+        _s, a, problem = cv.actions_from_command_batch_cdr(cv.command_batch_cdr(1, acts), 4)
+        assert a[2, 1] == 0.0 and problem.startswith("non-finite command values dropped")
+    rows = _table_rows(3, np.random.default_rng(3))
+    rows[:, cv.COL_OBS] = 1e308
+    assert np.array_equal(cv.decode_step_batch_cdr(cv.step_batch_cdr(1, rows), 3)[1], rows)
+    rows[1, cv.COL_OBS + 1] = np.nan
+    with pytest.raises(MessageError, match="non-finite"):
+        cv.decode_step_batch_cdr(cv.step_batch_cdr(1, rows), 3)
+
+
 def test_table_cdr_readers_survive_bad_bytes():
     from cmaml_ros.msgs_py import convert as cv
 

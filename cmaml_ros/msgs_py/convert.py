@@ -158,15 +158,34 @@ def step_batch_message(stamp_ns_: int, rows: np.ndarray) -> PointCloud2:
     return _table(stamp_ns_, _STEP_BATCH_FIELDS, rows)
 
 
+def _all_finite(a: np.ndarray) -> bool:
+    """Whether every value is finite. The sum is finite only if every value is (a NaN or an
+    infinity makes it NaN or infinite), so a finite sum answers with one pass and no
+    temporary (the lockstep hot path); a non-finite one is checked value by value (the sum
+    of large finite values can overflow)."""
+    return math.isfinite(a.sum()) or bool(np.isfinite(a).all())
+
+
+_SLOTS: dict[int, np.ndarray] = {}
+
+
+def _slots(n: int) -> np.ndarray:
+    """0..n-1 as float64, made once per n (a step frame's slot column)."""
+    got = _SLOTS.get(n)
+    if got is None:
+        got = _SLOTS[n] = np.arange(n, dtype=np.float64)
+    return got
+
+
 def _check_step_rows(rows: np.ndarray, num_envs: int) -> tuple[np.ndarray, bool]:
     """The (n, BATCH_ROW) rows of a STEP_BATCH from a sim of num_envs robots, checked, and
     whether it is a start frame. A step frame has num_envs rows, slots 0..num_envs-1 in
     order, every episode_step >= 1; a start frame 1..num_envs rows of distinct slots in
     ascending order, every episode_step 0. Every value is finite."""
-    if not np.all(np.isfinite(rows)):
+    if not _all_finite(rows):
         raise MessageError(f"{C.STEP_BATCH}: non-finite values")
     slots, steps = rows[:, COL_SLOT], rows[:, COL_FIELDS["episode_step"]]
-    start = bool(np.all(steps == 0))
+    start = not steps.any()
     if start:
         ok = (
             rows.shape[0] <= num_envs
@@ -175,7 +194,7 @@ def _check_step_rows(rows: np.ndarray, num_envs: int) -> tuple[np.ndarray, bool]
             and np.all(np.diff(slots) > 0)
         )
     else:
-        ok = np.array_equal(slots, np.arange(num_envs)) and bool(np.all(steps >= 1))
+        ok = np.array_equal(slots, _slots(num_envs)) and steps.min() >= 1
     if not ok:
         raise MessageError(
             f"{C.STEP_BATCH}: rows (slot, episode_step) "
@@ -198,10 +217,10 @@ def _check_actions(a: np.ndarray, num_envs: int) -> tuple[np.ndarray, str | None
     if a.shape[0] != num_envs:
         raise MessageError(f"{C.CMD_BATCH}: {a.shape[0]} rows for a sim of {num_envs} robots")
     problem = None
-    if not np.all(np.isfinite(a)):
+    if not _all_finite(a):
         problem = "non-finite command values dropped"
         a = np.where(np.isfinite(a), a, 0.0)
-    if np.any(np.abs(a) > MAX_ABS_COMMAND):
+    if np.abs(a).max() > MAX_ABS_COMMAND:
         problem = "huge command values clamped" if problem is None else problem + ", huge clamped"
     return np.clip(a, -1.0, 1.0), problem
 
@@ -261,18 +280,20 @@ def _table_cdr(stamp_ns_: int, fields: tuple[bytes, np.ndarray], rows: np.ndarra
 def _table_from_cdr(data: bytes, fields: tuple[bytes, np.ndarray], ncols: int, what: str):
     """(stamp ns, (rows, ncols) float64) of a table's CDR bytes, its layout validated."""
     fields_cdr, mask = fields
-    view = memoryview(data)
     k = 12 + len(_FRAME)  # encapsulation, stamp, frame_id
-    if len(data) < k + 8 + len(fields_cdr) + 16 or bytes(view[:2]) != _CDR_LE:
+    if len(data) < k + 8 + len(fields_cdr) + 16 or data[:2] != _CDR_LE:
         raise MessageError(f"{what}: not a little-endian CDR table")
     sec, nsec = struct.unpack_from("<iI", data, 4)
-    if bytes(view[12:k]) != _FRAME:
+    if data[12:k] != _FRAME:
         raise MessageError(f"{what}: frame_id is not {C.FRAME_MAP!r}")
     height, width = struct.unpack_from("<II", data, k)
     at = k + 8
-    got = np.frombuffer(data, dtype=np.uint8, count=len(fields_cdr), offset=at)
-    if not np.array_equal(got[mask], np.frombuffer(fields_cdr, dtype=np.uint8)[mask]):
-        raise MessageError(f"{what}: unexpected columns (or big-endian rows)")
+    # Our writers leave the padding zero, so the bytes equal ours; others' (rclpy's) padding
+    # is uninitialised: then the meaningful bytes are compared.
+    if data[at : at + len(fields_cdr)] != fields_cdr:
+        got = np.frombuffer(data, dtype=np.uint8, count=len(fields_cdr), offset=at)
+        if not np.array_equal(got[mask], np.frombuffer(fields_cdr, dtype=np.uint8)[mask]):
+            raise MessageError(f"{what}: unexpected columns (or big-endian rows)")
     at += len(fields_cdr)
     at += -(at - 4) % 4
     point, row, size = struct.unpack_from("<III", data, at)
