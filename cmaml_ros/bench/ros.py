@@ -153,37 +153,45 @@ def _sims(domain: int, suite: str, b: int, task: int, n: int) -> tuple[list, lis
 
 def _lockstep(suite: str, b: int, env_steps: int, domain: int, sims: int = 1) -> dict:
     """Env steps/s of B robots: `sims` batched sims (B / sims robots each, stepping side by
-    side) through RosVectorEnv, and the in-process VectorEnv (one process), the same number
-    of steps with the same actions."""
+    side) through RosVectorEnv, and the in-process VectorEnv (in this process), the same
+    steps with the same actions. The two alternate in blocks (ROS, in process, ROS, ...), so
+    a drift in the machine's speed during the run (here, in-process rates of the same setup
+    have differed by 15% a few seconds apart) weighs on both alike."""
     from cmaml_ros.env import VectorEnv, task_suite
     from cmaml_ros.ros.session import ros_session
     from cmaml_ros.ros.vector_env import RosVectorEnv
 
     task = task_suite(suite).heldout[0]
-    frames = max(100, env_steps // b)
-    acts = np.random.default_rng(0).uniform(-1, 1, (frames + 50, b, 2))
+    blocks = 10
+    per_block = max(10, env_steps // b // blocks)
+    acts = np.random.default_rng(0).uniform(-1, 1, (blocks, per_block, b, 2))
+    warm = np.random.default_rng(1).uniform(-1, 1, (50, b, 2))
 
-    def rate(env) -> float:
-        env.reset()
-        for a in acts[:50]:  # warm-up
-            env.step(a)
+    def block(env, a) -> float:
         t0 = time.perf_counter()
-        for a in acts[50:]:
-            env.step(a)
-        return frames * b / (time.perf_counter() - t0)
+        for x in a:
+            env.step(x)
+        return time.perf_counter() - t0
 
     procs, names = _sims(domain, suite, b, task, sims)
+    ref = VectorEnv(suite, b, tasks=[task])
     try:
         with ros_session([]):
             env = RosVectorEnv(names, suite=suite, timeout_s=30.0, node_name="bench_env")
-            ros = rate(env)
+            for e in (env, ref):
+                e.reset()
+                block(e, warm)
+            ros_s = inproc_s = 0.0
+            for a in acts:
+                ros_s += block(env, a)
+                inproc_s += block(ref, a)
             env.close()
     finally:
+        ref.close()
         for p in procs:
             _stop(p)
-    ref = VectorEnv(suite, b, tasks=[task])
-    inproc = rate(ref)
-    ref.close()
+    steps = blocks * per_block * b
+    ros, inproc = steps / ros_s, steps / inproc_s
     return {
         "suite": suite,
         "B": b,
