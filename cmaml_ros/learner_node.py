@@ -105,8 +105,8 @@ class LearnerParams:
     time_slice_us: int = _param(
         TIME_SLICE_US,
         "the acting loop's fair-scheduler time slice in us, 100..100000 (Linux >= 6.12, no "
-        "privilege needed; the update process keeps the kernel's): the loop preempts "
-        "CPU-bound work when it wakes; 0: the kernel's",
+        "privilege needed; the update process keeps the kernel's): the loop may preempt "
+        "CPU-bound work when it wakes (no effect measured here: docs/ros.md); 0: the kernel's",
     )
     trace: str = _param(
         "", "write a per-tick trace (frames taken, commands sent, the update) to this CSV"

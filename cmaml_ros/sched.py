@@ -8,7 +8,8 @@
   that sleeps most of the time and works well under a millisecond when it wakes then gets the
   CPU at once, not after a CPU-bound process's slice (0.7-3 ms per turn, and several turns
   when two of them share a core: the 5-25 ms wake-ups of issue 14's busy traces). It does
-  not change the loop's share of the CPU, only when it runs.
+  not change the loop's share of the CPU, only when it runs. Measured on this project's
+  realtime bench (docs/ros.md): no effect shown, so the nodes leave it off by default.
 - `reset_time_slice()`: the kernel's slice again (the update process: a child inherits its
   parent's scheduling attributes, and a CPU-bound update must not preempt the loop).
 

@@ -189,10 +189,10 @@ class SimNode:
             "time_slice_us",
             TIME_SLICE_US,
             ParameterDescriptor(
-                description="the stepping loop's fair-scheduler time slice in us (Linux >= "
-                "6.12, no privilege needed): a short one lets the loop preempt CPU-bound work "
-                "when it wakes, so a busy machine delays its ticks less (sched.py); 0: the "
-                "kernel's",
+                description="the stepping loop's fair-scheduler time slice in us, 100..100000 "
+                "(Linux >= 6.12, no privilege needed; sched.py): a short one lets the loop "
+                "preempt CPU-bound work when it wakes (no effect measured here: docs/ros.md); "
+                "0: the kernel's",
                 read_only=True,
                 integer_range=[IntegerRange(from_value=0, to_value=SLICE_RANGE_US[1], step=1)],
             ),
