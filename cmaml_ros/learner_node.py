@@ -44,7 +44,7 @@ from cmaml_ros.ros.session import (
 )
 from cmaml_ros.ros.trace import open_trace
 from cmaml_ros.ros.vector_env import RosEnvTimeout, RosVectorEnv
-from cmaml_ros.sched import TIME_SLICE_US, set_realtime_priority, set_time_slice
+from cmaml_ros.sched import TIME_SLICE_US, schedule_loop
 
 
 def _param(default, description: str):
@@ -259,8 +259,7 @@ class LearnerNode:
 
     # --- modes ---------------------------------------------------------------------------------
     def run(self) -> int:
-        if not set_realtime_priority(int(self.params.realtime_priority), self.log):
-            set_time_slice(int(self.params.time_slice_us), self.log)
+        schedule_loop(int(self.params.realtime_priority), int(self.params.time_slice_us), self.log)
         self.out.mkdir(parents=True, exist_ok=True)
         if self.mode == "meta-train":
             return self.meta_train()

@@ -10,6 +10,8 @@
   when two of them share a core: the 5-25 ms wake-ups of issue 14's busy traces). It does
   not change the loop's share of the CPU, only when it runs. Measured on this project's
   realtime bench (docs/ros.md): no effect shown, so the nodes leave it off by default.
+- `schedule_loop(priority, slice_us)`: what a node's loop asks for, SCHED_FIFO first and the
+  slice where FIFO is off or refused (the one rule both nodes follow).
 - `reset_time_slice()`: the kernel's slice again (the update process: a child inherits its
   parent's scheduling attributes, and a CPU-bound update must not preempt the loop).
 
@@ -20,6 +22,7 @@ made through libc's syscall() with the kernel's struct sched_attr, written here.
 from __future__ import annotations
 
 import ctypes
+import functools
 import os
 import platform
 import struct
@@ -38,6 +41,7 @@ def _threads() -> list[int]:
     return [int(t) for t in os.listdir("/proc/self/task")]
 
 
+@functools.cache  # one libc handle for every call (each thread of a node, at start-up)
 def _libc():
     if platform.system() != "Linux" or platform.machine() not in _SYSCALLS:
         raise OSError(f"sched_setattr is not available on {platform.system()} {platform.machine()}")
@@ -93,7 +97,7 @@ def set_time_slice(slice_us: int, log) -> bool:
             "slice needs Linux >= 6.12 (EEVDF); the kernel's slice stays"
         )
         return False
-    log.info(f"threads at a {slice_us} us time slice (they preempt CPU-bound work on waking)")
+    log.info(f"threads at a {slice_us} us time slice (sched.py)")
     return True
 
 
@@ -132,3 +136,10 @@ def set_realtime_priority(priority: int, log) -> bool:
         return False
     log.info(f"running under SCHED_FIFO at priority {priority}")
     return True
+
+
+def schedule_loop(priority: int, slice_us: int, log) -> None:
+    """A node's loop: SCHED_FIFO at `priority` where asked and allowed, else the time slice
+    `slice_us` (0: the kernel's). Both nodes' `realtime_priority` and `time_slice_us`."""
+    if not set_realtime_priority(priority, log):
+        set_time_slice(slice_us, log)

@@ -73,7 +73,7 @@ from cmaml_ros.ros.session import (
     node_main,
 )
 from cmaml_ros.ros.trace import open_trace
-from cmaml_ros.sched import SLICE_RANGE_US, TIME_SLICE_US, set_realtime_priority, set_time_slice
+from cmaml_ros.sched import SLICE_RANGE_US, TIME_SLICE_US, schedule_loop
 
 MSG_TYPES = {
     C.STEP: JointState,
@@ -608,8 +608,9 @@ class SimNode:
             self._new_env_and_reset()
 
     def run(self):
-        if not set_realtime_priority(int(self._param("realtime_priority")), self.log):
-            set_time_slice(int(self._param("time_slice_us")), self.log)
+        schedule_loop(
+            int(self._param("realtime_priority")), int(self._param("time_slice_us")), self.log
+        )
         self.log.info(
             f"sim ready: suite {self._param('suite')}, {self.num_envs} robot(s), tasks "
             f"{sorted(set(self.env.tasks.tolist()))}, mode {self._param('mode')}"

@@ -9,6 +9,7 @@ the lidar activations travel as float32 intensities, so the result equals
 from __future__ import annotations
 
 import array
+import functools
 import math
 import struct
 from dataclasses import dataclass
@@ -166,15 +167,10 @@ def _all_finite(a: np.ndarray) -> bool:
     return math.isfinite(a.sum()) or bool(np.isfinite(a).all())
 
 
-_SLOTS: dict[int, np.ndarray] = {}
-
-
+@functools.lru_cache(maxsize=64)
 def _slots(n: int) -> np.ndarray:
-    """0..n-1 as float64, made once per n (a step frame's slot column)."""
-    got = _SLOTS.get(n)
-    if got is None:
-        got = _SLOTS[n] = np.arange(n, dtype=np.float64)
-    return got
+    """0..n-1 as float64, made once per n (a step frame's slot column; only compared)."""
+    return np.arange(n, dtype=np.float64)
 
 
 def _check_step_rows(rows: np.ndarray, num_envs: int) -> tuple[np.ndarray, bool]:
