@@ -14,6 +14,8 @@
   slice where FIFO is off or refused (the one rule both nodes follow).
 - `reset_time_slice()`: the kernel's slice again (the update process: a child inherits its
   parent's scheduling attributes, and a CPU-bound update must not preempt the loop).
+- `steal_ms()`: the time a hypervisor has kept this machine's CPUs from it (steal time), so
+  far: a stall it causes is outside anything a process here can ask for (issue 14's traces).
 
 Python's `os` has no sched_setattr (the only call that sets a fair-class slice), so it is
 made through libc's syscall() with the kernel's struct sched_attr, written here.
@@ -35,6 +37,19 @@ _ATTR = struct.Struct("IIQiIQQQII")
 SLICE_RANGE_US = (100, 100_000)  # what the kernel accepts (it clamps to this range)
 # The nodes' default for their loops (time_slice_us): 0, the kernel's
 TIME_SLICE_US = 0
+
+
+def steal_ms() -> float | None:
+    """Steal time of all CPUs since boot in ms (Linux /proc/stat, in clock ticks of 10 ms
+    here), or None where the kernel does not report it."""
+    try:
+        with open("/proc/stat", "rb") as f:
+            head = f.readline().split()
+    except OSError:
+        return None
+    if len(head) < 9 or head[0] != b"cpu":
+        return None
+    return int(head[8]) * 1e3 / os.sysconf("SC_CLK_TCK")
 
 
 def _threads() -> list[int]:

@@ -652,6 +652,7 @@ class SimNode:
             self.step(self.last_action)
             if self.trace is not None:  # stamp: the last frame this tick published
                 self.trace.row("tick", self._stamp(), next_tick, started, fresh)
+                self.trace.steal()
             next_tick, skipped = next_slot(next_tick, time.perf_counter(), period)
             self.counts["overruns"] += skipped
         self._publish_stats()

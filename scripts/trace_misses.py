@@ -68,10 +68,19 @@ def main(argv: list[str] | None = None) -> int:
         f"{report['ticks']} ticks"
     )
     print(f"worst leg: {report['by_leg']}; learner phase: {report['by_phase']}")
+    print(
+        f"steal time (the hypervisor kept the CPUs): {report['steal_ms']} ms in "
+        f"{report['steal_events']} events; {report['missed_with_steal']} of the misses had some "
+        "around them"
+    )
+    for m in report["late_starts"][:20]:
+        print(
+            f"  a step started {m['started_late_ms']} ms after its tick, steal {m['steal_ms']} ms"
+        )
     for m in report["misses"][:40]:
         print(
             f"  t {m['t']:.3f} legs {m['legs_ms']} late by {m['late_by_ms']} ms, "
-            f"{m['learner_phase']}"
+            f"{m['learner_phase']}, steal {m['steal_ms']} ms"
         )
     return 0
 

@@ -72,3 +72,38 @@ def test_a_step_that_overran_skips_the_slots_it_took():
     assert skipped == 1 and abs(nxt - 1.04) < 1e-12
     nxt, skipped = next_slot(1.0, 1.075, 0.02)  # three slots taken
     assert skipped == 3 and abs(nxt - 1.08) < 1e-12
+
+
+def test_steal_time_is_put_on_the_misses_and_late_steps_it_was_near(tmp_path):
+    _write(tmp_path, back_late_at=2, sim_late_at=5, lost_at=7)
+    # a hypervisor stall seen 10 ms after tick 6 (the tick the sim's overrun made miss): put
+    # on that miss, not on tick 8's (two periods on) nor tick 3's
+    rows = (tmp_path / "sim.csv").read_text()
+    (tmp_path / "sim.csv").write_text(rows + f"sim,steal,0,{100.0 + 6 * PERIOD + 0.01},20.0,0\n")
+    rep = analyse(tmp_path)
+    steal = {m["stamp"]: m["steal_ms"] for m in rep["misses"]}
+    assert steal == {3000: 0.0, 6000: 20.0, 8000: 0.0}, "only the miss it was near"
+    assert rep["missed_with_steal"] == 1 and rep["steal_ms"] == 20.0 and rep["steal_events"] == 1
+    assert rep["late_starts"] == [], "every step started on its tick"
+
+
+def test_a_steal_row_is_written_only_when_the_machines_steal_time_grew(tmp_path, monkeypatch):
+    import cmaml_ros.ros.trace as trace
+
+    clock = iter([100.0, 100.0, 130.0])
+    monkeypatch.setattr(trace, "steal_ms", lambda: next(clock))
+    tr = TickTrace(tmp_path / "s.csv", "sim")  # reads 100
+    tr.steal()  # 100: no row
+    tr.steal()  # 130: a row of 30 ms
+    tr.close()
+    rows = [r for r in (tmp_path / "s.csv").read_text().splitlines() if ",steal," in r]
+    assert len(rows) == 1 and rows[0].split(",")[4] == "30.000000"
+
+
+def test_steal_ms_reads_this_machines_counter():
+    from cmaml_ros.sched import steal_ms
+
+    a = steal_ms()
+    assert a is None or a >= 0.0
+    b = steal_ms()
+    assert a is None or b >= a

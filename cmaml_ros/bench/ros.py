@@ -28,6 +28,7 @@ import numpy as np
 
 from cmaml_ros.ros.procs import ros_env_vars as _env
 from cmaml_ros.ros.procs import stop
+from cmaml_ros.sched import steal_ms
 
 
 def pong_main() -> int:
@@ -307,10 +308,10 @@ def _realtime(
                 if time.monotonic() > end:
                     raise TimeoutError("the learner never drove the realtime sim")
             before = b2
-            t_from = time.perf_counter()
+            t_from, steal_from = time.perf_counter(), steal_ms()
             time.sleep(seconds)
             after = sim_stats(10.0)
-            t_to = time.perf_counter()
+            t_to, steal_to = time.perf_counter(), steal_ms()
     finally:
         for p in burners:
             p.kill()
@@ -330,6 +331,8 @@ def _realtime(
         "overruns": int(after.get("overruns", 0)) - int(before.get("overruns", 0)),
         "p99_ms": float(after["latency_ms_p99"]),
         "p50_ms": float(after["latency_ms_p50"]),
+        # time the hypervisor kept this machine's CPUs during the window (None: not reported)
+        "steal_ms": None if steal_from is None or steal_to is None else steal_to - steal_from,
         "seconds": seconds,
     }
 

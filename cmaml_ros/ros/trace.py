@@ -7,7 +7,9 @@ scheduled time, a: when its step started, b: 1 if a fresh command came in its wi
 `pub` (t: the frame published), and per command `cmd_in` (t: received, a: its latency in
 ms); the learner writes `frame` (t: the frame taken from DDS), `cmd_out` (t: its command
 published) and `mark` (stamp: 0, a: a label's code, see MARKS) around its update; both write
-`gc` for a garbage collection of GC_MIN_MS or more.
+`gc` for a garbage collection of GC_MIN_MS or more. The sim also writes `steal` (t: when it
+saw the machine's steal time grow, a: by how many ms; sched.steal_ms) where the kernel
+reports it: time a hypervisor kept this machine's CPUs, which no process here can prevent.
 `analyse` (and `scripts/trace_misses.py`) says, for each missed tick, which leg was late.
 
 Rows are kept in memory for at most FLUSH_S seconds, then written (a line-buffered CSV would
@@ -19,13 +21,21 @@ from __future__ import annotations
 import bisect
 import csv
 import gc
+import itertools
+import statistics
 import time
 from collections import Counter
 from pathlib import Path
 
+from cmaml_ros.sched import steal_ms
+
 FLUSH_S = 1.0
 MAX_ROWS = 100_000  # a flush is forced beyond this: the buffer stays bounded at any rate
 GC_MIN_MS = 0.5
+# A stall the hypervisor causes between two ticks is accounted at the guest's next scheduler
+# tick and seen by the sim when it has stepped at its next tick (or the one after): steal
+# seen from one period before a missed tick to STEAL_AFTER periods after it is put on it.
+STEAL_AFTER = 1.25
 MARKS = {"update_start": 1, "update_end": 2, "loaded": 3, "saved": 4, "published": 5}
 FIELDS = ("process", "kind", "stamp", "t", "a", "b")
 
@@ -40,11 +50,19 @@ class TickTrace:
         self._w.writerow(FIELDS)
         self._rows: list[tuple] = []
         self._flushed = time.monotonic()
+        self._steal = steal_ms()
 
     def row(self, kind: str, stamp: int, t: float, a: float = 0.0, b: float = 0.0) -> None:
         self._rows.append((self.process, kind, stamp, f"{t:.6f}", f"{a:.6f}", f"{b:.6f}"))
         if len(self._rows) >= MAX_ROWS:
             self.flush()
+
+    def steal(self) -> None:
+        """A `steal` row if the machine's steal time grew since the last call (~7 us)."""
+        now = steal_ms()
+        if now is not None and self._steal is not None and now > self._steal:
+            self.row("steal", 0, time.perf_counter(), now - self._steal)
+        self._steal = now
 
     def mark(self, label: str) -> None:
         self.row("mark", 0, time.perf_counter(), MARKS[label])
@@ -106,7 +124,9 @@ def analyse(out: Path, window: tuple[float, float] | None = None) -> dict:
     given): for each, the legs of the frame the tick before published (sim: it went out
     after the tick it was due for; out: published -> taken by the learner; learner: taken ->
     its command published; back: published -> received by the sim), the worst of them
-    ('lost': its command never reached the sim) and the learner's phase when it took that frame."""
+    ('lost': its command never reached the sim), the learner's phase when it took that frame
+    and the steal time the sim saw around it (STEAL_AFTER); the steps that started half a
+    period late or more (the sim's own stalls) with theirs."""
     sim, learner = _read(out / "sim.csv"), _read(out / "learner.csv")
     ticks = sorted((t, stamp, a, b) for k, stamp, t, a, b in sim if k == "tick")
 
@@ -120,6 +140,17 @@ def analyse(out: Path, window: tuple[float, float] | None = None) -> dict:
     pub, cmd_in = first(sim, "pub"), first(sim, "cmd_in")
     frame, cmd_out = first(learner, "frame"), first(learner, "cmd_out")
     marks = sorted((t, int(a)) for k, _s, t, a, _b in learner if k == "mark")
+    steals = sorted((t, a) for k, _s, t, a, _b in sim if k == "steal")
+    steal_t = [t for t, _ in steals]
+
+    gaps = sorted(b[0] - a[0] for a, b in itertools.pairwise(ticks))
+    period = statistics.median(gaps) if gaps else 0.0
+
+    def steal_near(t: float) -> float:
+        lo = bisect.bisect_left(steal_t, t - period)
+        hi = bisect.bisect_right(steal_t, t + STEAL_AFTER * period)
+        return round(sum(a for _t, a in steals[lo:hi]), 1)
+
     mark_t = [t for t, _ in marks]
 
     def phase(t: float) -> str:
@@ -157,12 +188,27 @@ def analyse(out: Path, window: tuple[float, float] | None = None) -> dict:
                 "step_started_late_ms": ms(started - t_sched),
                 "worst": max(known, key=known.get) if i is not None else "lost",
                 "learner_phase": phase(f if f is not None else t_sched),
+                "steal_ms": steal_near(t_sched),
             }
         )
+    # Steps that started half a period or more after their tick (the sim's own stalls: an
+    # overrun skips the slots such a step takes), with the steal time around them.
+    late_starts = [
+        {"t": round(t, 6), "started_late_ms": ms(a - t), "steal_ms": steal_near(t)}
+        for t, _stamp, a, _b in ticks
+        if period > 0 and a - t >= period / 2 and (window is None or window[0] <= t <= window[1])
+    ]
+    in_window = [
+        a for t, a in steals if window is None or window[0] - period <= t <= window[1] + period
+    ]
     return {
         "ticks": n_ticks,
         "missed": len(misses),
+        "missed_with_steal": sum(m["steal_ms"] > 0 for m in misses),
+        "steal_ms": round(sum(in_window), 1),
+        "steal_events": len(in_window),
         "by_leg": dict(Counter(m["worst"] for m in misses)),
         "by_phase": dict(Counter(m["learner_phase"] for m in misses)),
         "misses": misses,
+        "late_starts": late_starts,
     }
