@@ -619,11 +619,13 @@ class SimNode:
         idle = 0
         last_stats = time.monotonic()
         while not STOP.requested and rclpy.ok():
+            top = time.perf_counter()
             if time.monotonic() - last_stats >= 1.0:
                 self._publish_stats()
                 if self.trace is not None:
                     self.trace.flush()
                 last_stats = time.monotonic()
+            top_done = time.perf_counter()
             if self._param("mode") == "lockstep":
                 cmds = self.inbox.wait(0.02)
                 if not cmds or idle >= 20:
@@ -645,6 +647,7 @@ class SimNode:
                     actions = self._command(key, m)
                     if actions is not None:
                         self.last_action, fresh = actions, True
+            waited = time.perf_counter()
             self._service_control()
             if not fresh:
                 self.counts["late"] += 1
@@ -653,6 +656,15 @@ class SimNode:
             if self.trace is not None:  # stamp: the last frame this tick published
                 self.trace.row("tick", self._stamp(), next_tick, started, fresh)
                 self.trace.steal()
+                if started - next_tick >= period / 2:  # late: where its loop's time went
+                    self.trace.row(
+                        "late",
+                        self._stamp(),
+                        top,
+                        1e3 * (top_done - top),
+                        1e3 * (waited - next_tick),
+                    )
+                    self.trace.row("late_service", self._stamp(), waited, 1e3 * (started - waited))
             next_tick, skipped = next_slot(next_tick, time.perf_counter(), period)
             self.counts["overruns"] += skipped
         self._publish_stats()

@@ -193,9 +193,31 @@ def analyse(out: Path, window: tuple[float, float] | None = None) -> dict:
         )
     # Steps that started half a period or more after their tick (the sim's own stalls: an
     # overrun skips the slots such a step takes), with the steal time around them.
+    late = {stamp: (t, a, b) for k, stamp, t, a, b in sim if k == "late"}
+    service = {stamp: a for k, stamp, _t, a, _b in sim if k == "late_service"}
+
+    def where(t_sched: float, stamp: int) -> dict:
+        """The sim's loop before a late step (its `late` rows, with the tick's stamp):
+        when it came round after the previous step, its 1 Hz stats, how far past the tick
+        its wait returned, its services."""
+        if stamp not in late:
+            return {}
+        top, top_ms, wait_ms = late[stamp]
+        return {
+            "loop_top_after_tick_ms": ms(top - t_sched),
+            "stats_ms": round(top_ms, 3),
+            "wait_returned_after_tick_ms": round(wait_ms, 3),
+            "service_ms": round(service.get(stamp, 0.0), 3),
+        }
+
     late_starts = [
-        {"t": round(t, 6), "started_late_ms": ms(a - t), "steal_ms": steal_near(t)}
-        for t, _stamp, a, _b in ticks
+        {
+            "t": round(t, 6),
+            "started_late_ms": ms(a - t),
+            "steal_ms": steal_near(t),
+            **where(t, stamp),
+        }
+        for t, stamp, a, _b in ticks
         if period > 0 and a - t >= period / 2 and (window is None or window[0] <= t <= window[1])
     ]
     in_window = [
