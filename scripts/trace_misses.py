@@ -74,8 +74,10 @@ def main(argv: list[str] | None = None) -> int:
         "around them"
     )
     for m in report["late_starts"][:20]:
+        where = {k: v for k, v in m.items() if k not in ("t", "started_late_ms", "steal_ms")}
         print(
-            f"  a step started {m['started_late_ms']} ms after its tick, steal {m['steal_ms']} ms"
+            f"  a step started {m['started_late_ms']} ms after its tick, steal {m['steal_ms']} "
+            f"ms, {where}"
         )
     for m in report["misses"][:40]:
         print(
