@@ -628,14 +628,16 @@ class SimNode:
             top_done = time.perf_counter()
             if self._param("mode") == "lockstep":
                 cmds = self.inbox.wait(0.02)
-                if not cmds or idle >= 20:
-                    self._service_control()
-                    idle = 0
                 for key, m in cmds:  # one env step per command
                     actions = self._command(key, m)
                     if actions is not None:
                         self.step(actions)
                     idle += 1
+                # Services and parameters (~0.3 ms at B = 16) after the steps, while the
+                # client works on the frame: at most every 20 commands, or when none came.
+                if not cmds or idle >= 20:
+                    self._service_control()
+                    idle = 0
                 next_tick = time.perf_counter()
                 continue
             # Realtime: step on the clock with the newest command; none new = late, hold the last.
@@ -648,23 +650,24 @@ class SimNode:
                     if actions is not None:
                         self.last_action, fresh = actions, True
             waited = time.perf_counter()
-            self._service_control()
             if not fresh:
                 self.counts["late"] += 1
             started = time.perf_counter()
             self.step(self.last_action)
-            if self.trace is not None:  # stamp: the last frame this tick published
-                self.trace.row("tick", self._stamp(), next_tick, started, fresh)
+            stamp, serviced = self._stamp(), time.perf_counter()
+            # Services and parameters after the step, in the tick's idle time (not between
+            # the tick and its step); a reset asked for now applies before the next tick.
+            self._service_control()
+            if self.trace is not None:  # stamp: the last frame this tick's step published
+                done = time.perf_counter()
+                self.trace.row("tick", stamp, next_tick, started, fresh)
                 self.trace.steal()
                 if started - next_tick >= period / 2:  # late: where its loop's time went
                     self.trace.row(
-                        "late",
-                        self._stamp(),
-                        top,
-                        1e3 * (top_done - top),
-                        1e3 * (waited - next_tick),
+                        "late", stamp, top, 1e3 * (top_done - top), 1e3 * (waited - next_tick)
                     )
-                    self.trace.row("late_service", self._stamp(), waited, 1e3 * (started - waited))
+                if done - serviced >= 1e-3:  # a long service call (a late loop's cause)
+                    self.trace.row("service", stamp, serviced, 1e3 * (done - serviced))
             next_tick, skipped = next_slot(next_tick, time.perf_counter(), period)
             self.counts["overruns"] += skipped
         self._publish_stats()

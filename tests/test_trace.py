@@ -110,21 +110,23 @@ def test_steal_ms_reads_this_machines_counter():
 
 
 def test_a_late_step_says_where_its_loop_was(tmp_path):
-    """Ticks 20 ms apart; the step of tick 3 starts 15 ms late: its wait came back 1 ms
-    after the tick and the services took 14 ms (the `late` rows the sim writes)."""
+    """Ticks 20 ms apart; the step of tick 3 starts 15 ms late: the services after tick
+    2's step took 30 ms, so its loop came round 12 ms after its tick and its wait returned
+    at once (the `service` and `late` rows the sim writes)."""
     sim = TickTrace(tmp_path / "sim.csv", "sim")
     for k in range(6):
         t, stamp = 100.0 + k * PERIOD, (k + 1) * 1000
         late = k == 3
         sim.row("tick", stamp, t, t + (0.015 if late else 0.0001), 1.0)
+        if k == 2:
+            sim.row("service", stamp, t + 0.0005, 30.0)
         if late:
-            sim.row("late", stamp, t - 0.018, 0.2, 1.0)
-            sim.row("late_service", stamp, t + 0.001, 14.0)
+            sim.row("late", stamp, t + 0.012, 0.2, 14.0)
     sim.close()
     TickTrace(tmp_path / "learner.csv", "learner").close()
     rep = analyse(tmp_path)
     assert rep["missed"] == 0
     (ls,) = rep["late_starts"]
     assert ls["started_late_ms"] == 15.0 and ls["steal_ms"] == 0
-    assert ls["loop_top_after_tick_ms"] == -18.0 and ls["stats_ms"] == 0.2
-    assert ls["wait_returned_after_tick_ms"] == 1.0 and ls["service_ms"] == 14.0
+    assert ls["loop_top_after_tick_ms"] == 12.0 and ls["stats_ms"] == 0.2
+    assert ls["wait_returned_after_tick_ms"] == 14.0 and ls["previous_service_ms"] == 30.0

@@ -7,7 +7,10 @@ scheduled time, a: when its step started, b: 1 if a fresh command came in its wi
 `pub` (t: the frame published), and per command `cmd_in` (t: received, a: its latency in
 ms); the learner writes `frame` (t: the frame taken from DDS), `cmd_out` (t: its command
 published) and `mark` (stamp: 0, a: a label's code, see MARKS) around its update; both write
-`gc` for a garbage collection of GC_MIN_MS or more. The sim also writes `steal` (t: when it
+`gc` for a garbage collection of GC_MIN_MS or more. The sim also writes `late` for a step
+that started half a period or more after its tick (t: when its loop came round, a: its 1 Hz
+stats in ms, b: how far past the tick its wait returned, ms), `service` for services and
+parameters of 1 ms or more after a step (t: start, a: ms), and `steal` (t: when it
 saw the machine's steal time grow, a: by how many ms; sched.steal_ms) where the kernel
 reports it: time a hypervisor kept this machine's CPUs, which no process here can prevent.
 `analyse` (and `scripts/trace_misses.py`) says, for each missed tick, which leg was late.
@@ -194,12 +197,12 @@ def analyse(out: Path, window: tuple[float, float] | None = None) -> dict:
     # Steps that started half a period or more after their tick (the sim's own stalls: an
     # overrun skips the slots such a step takes), with the steal time around them.
     late = {stamp: (t, a, b) for k, stamp, t, a, b in sim if k == "late"}
-    service = {stamp: a for k, stamp, _t, a, _b in sim if k == "late_service"}
+    service = {stamp: a for k, stamp, _t, a, _b in sim if k == "service"}
 
-    def where(t_sched: float, stamp: int) -> dict:
-        """The sim's loop before a late step (its `late` rows, with the tick's stamp):
-        when it came round after the previous step, its 1 Hz stats, how far past the tick
-        its wait returned, its services."""
+    def where(t_sched: float, stamp: int, prev: int) -> dict:
+        """The sim's loop before a late step (its `late` row, with the tick's stamp): when
+        it came round after the previous step, its 1 Hz stats, how far past the tick its
+        wait returned, and the services after the previous step (if 1 ms or more)."""
         if stamp not in late:
             return {}
         top, top_ms, wait_ms = late[stamp]
@@ -207,7 +210,7 @@ def analyse(out: Path, window: tuple[float, float] | None = None) -> dict:
             "loop_top_after_tick_ms": ms(top - t_sched),
             "stats_ms": round(top_ms, 3),
             "wait_returned_after_tick_ms": round(wait_ms, 3),
-            "service_ms": round(service.get(stamp, 0.0), 3),
+            "previous_service_ms": round(service.get(prev, 0.0), 3),
         }
 
     late_starts = [
@@ -215,9 +218,9 @@ def analyse(out: Path, window: tuple[float, float] | None = None) -> dict:
             "t": round(t, 6),
             "started_late_ms": ms(a - t),
             "steal_ms": steal_near(t),
-            **where(t, stamp),
+            **where(t, stamp, prev[1]),
         }
-        for t, stamp, a, _b in ticks
+        for prev, (t, stamp, a, _b) in itertools.pairwise(ticks)
         if period > 0 and a - t >= period / 2 and (window is None or window[0] <= t <= window[1])
     ]
     in_window = [
