@@ -387,11 +387,7 @@ class SimNode:
         """A frame of first observations: the new episodes of `slots` (obs: all robots')."""
         rows = np.stack([self._start_row(i, obs[i]) for i in slots])
         w = self.env.world
-        self._publish(
-            rows,
-            {i: tuple(w.robot_pose[i]) for i in slots},
-            {i: tuple(w.qvel[i, 0:3]) for i in slots},
-        )
+        self._publish(rows, lambda: w.robot_pose, lambda: w.qvel[:, 0:3])
         for i in slots:
             self._episode_event(
                 i, "start", {"episode": int(self.episodes[i]), "task": int(self.env.tasks[i])}
@@ -438,8 +434,10 @@ class SimNode:
     def _stamp(self) -> int:
         return round(self.frame * self.env.cfg.dt_s * 1e9)
 
-    def _publish(self, rows: np.ndarray, poses: dict, velocities: dict) -> None:
-        """One frame (a new stamp): the batch message and each listened robot's topics."""
+    def _publish(self, rows: np.ndarray, poses, velocities) -> None:
+        """One frame (a new stamp): the batch message and each listened robot's topics.
+        poses, velocities: functions giving every robot's (B, 3) pose (x, y, yaw) and
+        velocity, called only when some robot's topics are listened to."""
         self.frame += 1
         stamp = self._stamp()
         listened = self._listened()
@@ -447,26 +445,28 @@ class SimNode:
         if self._batch_listened:
             self.batch_pub.publish(step_batch_cdr(stamp, rows))  # serialized (convert.py)
         max_dist = self.env.cfg.lidar_max_dist_m
-        for row in rows:
-            i = int(row[COL_SLOT])
-            topics = listened.get(i)
-            if not topics:
-                continue
-            f = Frame(
-                row[COL_OBS : COL_OBS + OBS_DIM],
-                float(row[_F["reward"]]),
-                {k: float(row[_F[k]]) for k in C.COST_FIELDS},
-                bool(row[_F["terminated"]]),
-                bool(row[_F["truncated"]]),
-                int(row[_F["episode_step"]]),
-                int(row[_F["episode"]]),
-                int(row[_F["task"]]),
-                bool(row[_F["goal_met"]]),
-                tuple(float(v) for v in poses[i]),
-                tuple(float(v) for v in velocities[i]),
-            )
-            for topic, msg in frame_messages(f, stamp, max_dist, topics).items():
-                self.pubs[(i, topic)].publish(msg)
+        if listened:
+            poses, velocities = poses(), velocities()
+            for row in rows:
+                i = int(row[COL_SLOT])
+                topics = listened.get(i)
+                if not topics:
+                    continue
+                f = Frame(
+                    row[COL_OBS : COL_OBS + OBS_DIM],
+                    float(row[_F["reward"]]),
+                    {k: float(row[_F[k]]) for k in C.COST_FIELDS},
+                    bool(row[_F["terminated"]]),
+                    bool(row[_F["truncated"]]),
+                    int(row[_F["episode_step"]]),
+                    int(row[_F["episode"]]),
+                    int(row[_F["task"]]),
+                    bool(row[_F["goal_met"]]),
+                    tuple(float(v) for v in poses[i]),
+                    tuple(float(v) for v in velocities[i]),
+                )
+                for topic, msg in frame_messages(f, stamp, max_dist, topics).items():
+                    self.pubs[(i, topic)].publish(msg)
         if self._clock_listened:
             self.clock_pub.publish(clock_message(stamp))
         self.published_at[stamp] = published
@@ -524,9 +524,11 @@ class SimNode:
             rows[:, _F[k]] = info[k]
         rows[:, COL_HELD] = stopped if ends is None else stopped & ~ends
         w = self.env.world
-        poses = info.get("final_pose", w.robot_pose)
-        vels = info.get("final_velocity", w.qvel[:, 0:3])
-        self._publish(rows, dict(enumerate(poses)), dict(enumerate(vels)))
+        self._publish(  # (the poses and velocities are read only for robots listened to)
+            rows,
+            lambda: info.get("final_pose", w.robot_pose),
+            lambda: info.get("final_velocity", w.qvel[:, 0:3]),
+        )
         for i in range(b):
             self._publish_markers(i)
         if done.any():

@@ -339,28 +339,22 @@ class RosVectorEnv:
             self.trace.row("cmd_out", int(self.last_stamp[0]), sending)
             self.trace.maybe_flush()
         frames = self._next_frames(sims, self.last_stamp)
-        b = self.num_envs
-        obs = np.zeros((b, self.cfg.obs_dim))
-        reward = np.zeros(b)
-        term = np.zeros(b, dtype=bool)
-        trunc = np.zeros(b, dtype=bool)
-        info = {k: np.zeros(b) for k in C.COST_FIELDS}
-        info["goal_met"] = np.zeros(b, dtype=bool)
-        info["held"] = np.zeros(b, dtype=bool)  # held still by an e-stop: not to learn from
-        for i, (stamp, rows, start) in frames.items():
+        for i, (stamp, _rows, start) in frames.items():
             if start:
                 raise RosEnvTimeout(
                     self.namespaces[i], [C.STEP_BATCH + " (a step frame, got a start frame)"], 0.0
                 )
-            sl = self.sim_slots(i)
-            obs[sl] = rows[:, COL_OBS : COL_OBS + OBS_DIM]
-            reward[sl] = rows[:, COL_FIELDS["reward"]]
-            term[sl], trunc[sl] = rows[:, _TERM] > 0.5, rows[:, _TRUNC] > 0.5
-            info["goal_met"][sl] = rows[:, COL_FIELDS["goal_met"]] > 0.5
-            info["held"][sl] = rows[:, COL_HELD] > 0.5
-            for k in C.COST_FIELDS:
-                info[k][sl] = rows[:, COL_FIELDS[k]]
             self.last_stamp[i] = stamp
+        # Every sim's step frame has one row per slot in slot order, so the env's rows are
+        # the sims' rows one after another, and each output is one column read (a copy:
+        # the frames' rows are read-only views on the received bytes).
+        rows = frames[0][1] if len(sims) == 1 else np.concatenate([frames[i][1] for i in sims])
+        obs = rows[:, COL_OBS : COL_OBS + OBS_DIM].copy()
+        reward = rows[:, COL_FIELDS["reward"]].copy()
+        term, trunc = rows[:, _TERM] > 0.5, rows[:, _TRUNC] > 0.5
+        info = {k: rows[:, COL_FIELDS[k]].copy() for k in C.COST_FIELDS}
+        info["goal_met"] = rows[:, COL_FIELDS["goal_met"]] > 0.5
+        info["held"] = rows[:, COL_HELD] > 0.5  # held still by an e-stop: not to learn from
         self.episode_return += reward
         self.episode_cost += info["cost"]
         self.episode_length += 1
