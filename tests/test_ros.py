@@ -353,19 +353,23 @@ def test_parameters_out_of_range_are_refused_with_a_reason(ros):
     from cmaml_ros.ros import clients as tools
 
     _, procs = ros
+    # Each call makes a client that must find the sim's services first: on a busy machine
+    # that has taken more than the tools' 5 s default (a CI run under load), so the test
+    # gives every call 30 s; a refusal still comes back at once.
+    T = 30.0
     procs.start("cmaml_ros.sim_node", *SIM)
     assert wait_until(lambda: _try(lambda: tools.param_get("/sim", "task", 2.0)) == TASK, 20)
     with pytest.raises(tools.ToolError, match="task 2 is not in suite 'env2'"):
-        tools.param_set("/sim", "task", "2")
+        tools.param_set("/sim", "task", "2", T)
     with pytest.raises(tools.ToolError, match="mode must be lockstep or realtime"):
-        tools.param_set("/sim", "mode", "fast")
+        tools.param_set("/sim", "mode", "fast", T)
     with pytest.raises(tools.ToolError, match="refused rate_hz"):
-        tools.param_set("/sim", "rate_hz", "5000")
+        tools.param_set("/sim", "rate_hz", "5000", T)
     with pytest.raises(tools.ToolError, match="is not a int"):
-        tools.param_set("/sim", "task", "seven")
+        tools.param_set("/sim", "task", "seven", T)
     other = task_suite("env2").seeds[3]
-    assert "set /sim task" in tools.param_set("/sim", "task", str(other))
-    assert tools.param_get("/sim", "task") == other
+    assert "set /sim task" in tools.param_set("/sim", "task", str(other), T)
+    assert tools.param_get("/sim", "task", T) == other
 
 
 def _try(fn):
