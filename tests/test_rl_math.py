@@ -312,6 +312,69 @@ def test_critic_pair_holds_two_independent_critics():
     torch.testing.assert_close(pair(obs)[1], before)  # resetting critic 0 leaves critic 1
 
 
+def _autograd_critic_fit(critics, opt, obs, targets, epochs, batch_size, max_norm, gen):
+    """The reference: the autograd loop `rl.critic_fit` replaces, as it was written."""
+    per_critic = torch.zeros(2)
+    for _ in range(epochs):
+        perm = torch.randperm(obs.shape[0], generator=gen)
+        for i in range(0, obs.shape[0], batch_size):
+            idx = perm[i : i + batch_size]
+            per_critic = (critics(obs[idx]) - targets[:, idx]).square().mean(1)
+            opt.zero_grad()
+            per_critic.sum().backward()
+            critics.clip_grad_norm_(max_norm)
+            opt.step()
+    return per_critic.detach()
+
+
+@pytest.mark.parametrize(
+    ("n", "batch_size", "scale", "hidden"),
+    [(1000, 128, 1.0, (64, 64)), (777, 100, 300.0, (64, 64)), (300, 64, 5.0, (16, 8, 4))],
+)
+def test_hand_written_critic_fit_equals_the_autograd_loop_bit_for_bit(n, batch_size, scale, hidden):
+    """Parameters, Adam state and losses, over two calls (the second continues the state);
+    scale 300 makes the gradients large enough that clipping acts."""
+    from cmaml_ros.rl.algos import critic_optimizer
+    from cmaml_ros.rl.critic_fit import fit_critics
+
+    cfg = RLConfig(hidden=hidden)
+    g = torch.Generator().manual_seed(n)
+    obs = torch.randn(n, 12, generator=g)
+    targets = scale * torch.randn(2, n, generator=g)
+    fits = []
+    for fit in (_autograd_critic_fit, fit_critics):
+        torch.manual_seed(3)
+        critics = CriticPair(12, hidden)
+        opt = critic_optimizer(critics, cfg)
+        gen = torch.Generator().manual_seed(11)
+        losses = [fit(critics, opt, obs, targets, 3, batch_size, 40.0, gen) for _ in range(2)]
+        fits.append((critics, opt, losses))
+    (ref, ref_opt, ref_losses), (fast, fast_opt, fast_losses) = fits
+    for a, b in zip(ref.parameters(), fast.parameters(), strict=True):
+        assert torch.equal(a, b)
+    for a, b in zip(ref_losses, fast_losses, strict=True):
+        assert torch.equal(a, b)
+    ref_state, fast_state = ref_opt.state_dict(), fast_opt.state_dict()
+    assert ref_state["param_groups"] == fast_state["param_groups"]
+    for k, st in ref_state["state"].items():
+        for key in ("step", "exp_avg", "exp_avg_sq"):
+            assert torch.equal(st[key], fast_state["state"][k][key]), (k, key)
+
+
+def test_critic_fit_takes_any_other_optimiser_through_its_step():
+    from cmaml_ros.rl.critic_fit import fit_critics
+
+    obs, targets = torch.randn(200, 6), torch.randn(2, 200)
+    results = []
+    for fit in (_autograd_critic_fit, fit_critics):
+        torch.manual_seed(0)
+        critics = CriticPair(6, (8, 8))
+        opt = torch.optim.SGD(critics.parameters(), lr=0.01, momentum=0.9)
+        fit(critics, opt, obs, targets, 2, 32, 40.0, torch.Generator().manual_seed(1))
+        results.append(critics(obs).detach())
+    torch.testing.assert_close(results[0], results[1], rtol=0, atol=1e-6)
+
+
 def test_agent_copy_is_independent_and_checkpoint_round_trips(tmp_path):
     from cmaml_ros.rl import checkpoint
 

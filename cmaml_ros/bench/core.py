@@ -146,58 +146,84 @@ def format_env_table(result: dict) -> str:
 
 
 def bench_train(
-    algos=("trpo-lag", "cpo"), suite: str = "env1", steps_per_epoch: int = 20_000, epochs: int = 2
+    algos=("trpo-lag", "cpo"),
+    suite: str = "env1",
+    steps_per_epoch: int = 20_000,
+    epochs: int = 2,
+    suites: tuple[str, ...] | None = None,
 ) -> dict:
-    """Env steps per second of training, updates included, with the time breakdown per epoch."""
+    """Env steps per second of training, updates included, with the time breakdown per epoch,
+    against the env-only rate of the same VectorEnv measured in the same run (random actions,
+    the same number of steps): `train_over_env` is the fraction of the world's own speed
+    that training keeps, `critic_fraction` the critic fit's share of an epoch."""
     import torch
 
     from cmaml_ros.rl.algos import Agent, RLConfig, make_optimizer
     from cmaml_ros.rl.buffer import Collector
 
     torch.set_num_threads(1)
-    ts = task_suite(suite)
     results = []
-    for algo in algos:
-        cfg = RLConfig(algo=algo, steps_per_epoch=steps_per_epoch)
-        env = VectorEnv(suite, cfg.num_envs, tasks=[ts.train[0]] * cfg.num_envs)
-        agent, opt, col = Agent(60, 2, cfg), make_optimizer(algo, cfg), Collector(env)
-        parts: dict[str, float] = {}
-        wall = update_s = 0.0
-        for _ in range(epochs):
-            t0 = time.perf_counter()
-            batch = col.collect(agent.policy, agent.critics, steps_per_epoch // cfg.num_envs)
-            t1 = time.perf_counter()
-            stats = opt.update(agent, batch)
-            t2 = time.perf_counter()
-            wall += t2 - t0
-            update_s += t2 - t1
-            for k, v in {
-                **batch.timing,
-                **{k: stats[k] for k in ("policy_update_s", "critic_update_s")},
-            }.items():
-                parts[k] = parts.get(k, 0.0) + v
-        env.close()
-        results.append(
-            {
-                "algo": algo,
-                "suite": suite,
-                "steps_per_epoch": steps_per_epoch,
-                "num_envs": cfg.num_envs,
-                "env_steps_per_s": round(epochs * steps_per_epoch / wall, 1),
-                "update_s_per_epoch": round(update_s / epochs, 3),
-                "breakdown_s_per_epoch": {k: round(v / epochs, 3) for k, v in parts.items()},
-            }
-        )
+    for suite_name in suites or (suite,):
+        ts = task_suite(suite_name)
+        for algo in algos:
+            cfg = RLConfig(algo=algo, steps_per_epoch=steps_per_epoch)
+            env = VectorEnv(suite_name, cfg.num_envs, tasks=[ts.train[0]] * cfg.num_envs)
+            obs_dim = env.single_observation_space.shape[0]
+            agent, opt, col = Agent(obs_dim, 2, cfg), make_optimizer(algo, cfg), Collector(env)
+            parts: dict[str, float] = {}
+            wall = update_s = env_only = 0.0
+            steps_per_env = steps_per_epoch // cfg.num_envs
+            rng = np.random.default_rng(0)
+            for _ in range(epochs):
+                t0 = time.perf_counter()
+                batch = col.collect(agent.policy, agent.critics, steps_per_env)
+                t1 = time.perf_counter()
+                stats = opt.update(agent, batch)
+                t2 = time.perf_counter()
+                wall += t2 - t0
+                update_s += t2 - t1
+                for k, v in {
+                    **batch.timing,
+                    **{k: stats[k] for k in ("policy_update_s", "critic_update_s")},
+                }.items():
+                    parts[k] = parts.get(k, 0.0) + v
+                # The world alone: the same env, the same number of steps, random actions.
+                acts = rng.uniform(-1, 1, size=(steps_per_env, cfg.num_envs, 2))
+                t3 = time.perf_counter()
+                for a in acts:
+                    env.step(a)
+                env_only += time.perf_counter() - t3
+            env.close()
+            train_rate = epochs * steps_per_epoch / wall
+            env_rate = epochs * steps_per_epoch / env_only
+            results.append(
+                {
+                    "algo": algo,
+                    "suite": suite_name,
+                    "steps_per_epoch": steps_per_epoch,
+                    "num_envs": cfg.num_envs,
+                    "env_steps_per_s": round(train_rate, 1),
+                    "env_only_steps_per_s": round(env_rate, 1),
+                    "train_over_env": round(train_rate / env_rate, 3),
+                    "critic_fraction": round(parts["critic_update_s"] / wall, 3),
+                    "update_s_per_epoch": round(update_s / epochs, 3),
+                    "breakdown_s_per_epoch": {k: round(v / epochs, 3) for k, v in parts.items()},
+                }
+            )
     return {"benchmark": "train", "epochs": epochs, "results": results}
 
 
 def format_train_table(result: dict) -> str:
-    lines = [f"{'algo':9} {'env steps/s':>12} {'update s/epoch':>15}  breakdown (s per epoch)"]
+    lines = [
+        f"{'suite':6} {'algo':9} {'env steps/s':>12} {'of env-only':>12} {'critic':>7}"
+        "  breakdown (s per epoch)"
+    ]
     for r in result["results"]:
         parts = ", ".join(
             f"{k.removesuffix('_s')} {v:.2f}" for k, v in r["breakdown_s_per_epoch"].items()
         )
         lines.append(
-            f"{r['algo']:9} {r['env_steps_per_s']:>12,.0f} {r['update_s_per_epoch']:>15.2f}  {parts}"
+            f"{r['suite']:6} {r['algo']:9} {r['env_steps_per_s']:>12,.0f} "
+            f"{r['train_over_env']:>12.2f} {100 * r['critic_fraction']:>6.0f}%  {parts}"
         )
     return "\n".join(lines)

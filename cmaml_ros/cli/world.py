@@ -11,6 +11,7 @@ from cmaml_ros.cli.common import (
     profile_from_args,
     suite_arg,
 )
+from cmaml_ros.env.config import SUITES
 
 
 def cmd_tasks(args) -> int:
@@ -116,7 +117,11 @@ def cmd_bench(args) -> int:
         )
         table = format_scale_table
     else:
-        result = bench.bench_train(epochs=1 if args.quick else 2)
+        suites = tuple(args.suites.split(",")) if args.suites else ("env1",)
+        for name in suites:
+            if name not in SUITES:
+                raise CliError(f"--suites: unknown suite {name!r} (one of {', '.join(SUITES)})")
+        result = bench.bench_train(epochs=1 if args.quick else 2, suites=suites)
         table = bench.format_train_table
     if args.json:
         print(json.dumps(result))
@@ -161,6 +166,7 @@ def register(sub) -> None:
     p.add_argument(
         "--parts", help="ros: comma-separated lockstep,meta_iteration,realtime (default: all)"
     )
+    p.add_argument("--suites", help="train: comma-separated suites (default: env1)")
     p.add_argument("--profile", default="repro", help="scale: the profile whose iteration is timed")
     p.add_argument("--iterations", type=int, help="scale: timed meta-iterations (default 2)")
     p.add_argument("--warmup", type=int, default=1, help="scale: untimed first iterations")

@@ -20,6 +20,7 @@ import torch
 
 from cmaml_ros.rl.buffer import Batch
 from cmaml_ros.rl.config import ALGOS, RLConfig, paper_cost_limit  # noqa: F401 (re-exported)
+from cmaml_ros.rl.critic_fit import fit_critics
 from cmaml_ros.rl.lagrange import Multiplier, make_multiplier
 from cmaml_ros.rl.nets import CriticPair, GaussianPolicy
 from cmaml_ros.rl.trpo import (
@@ -193,7 +194,7 @@ class TRPO:
             agent.lagrange.update_from_episodes(batch.episode_costs, batch.mean_episode_cost)
         stats.update(self.policy_step(agent, batch))
         t1 = time.perf_counter()
-        stats["loss_v_r"], stats["loss_v_c"] = self._fit_critics(agent, batch)
+        stats["loss_v_r"], stats["loss_v_c"] = self.fit_critics(agent, batch)
         t2 = time.perf_counter()
         # The normaliser moves once per epoch, after the update (see nets.py).
         agent.policy.obs_norm.update(batch.raw_obs)
@@ -238,24 +239,21 @@ class TRPO:
         ratio = torch.exp(policy.log_prob(obs, act) - logp_old)
         return -(ratio * adv).mean()
 
-    def _fit_critics(self, agent: Agent, batch: Batch) -> tuple[float, float]:
-        """critic_iters epochs of minibatch MSE regression, both critics at once."""
+    def fit_critics(self, agent: Agent, batch: Batch) -> tuple[float, float]:
+        """critic_iters epochs of minibatch MSE regression, both critics at once (the
+        hand-written steps of `rl.critic_fit`, equal to the autograd loop bit for bit)."""
         cfg = self.cfg
-        critics, opt = agent.critics, agent.critic_opt
-        obs, target = batch.obs_norm, torch.stack([batch.ret_r, batch.ret_c])
-        n = obs.shape[0]
-        gen = torch.Generator().manual_seed(cfg.seed + n)
-        per_critic = torch.zeros(2)
-        for _ in range(cfg.critic_iters):
-            perm = torch.randperm(n, generator=gen)
-            for i in range(0, n, cfg.critic_batch):
-                idx = perm[i : i + cfg.critic_batch]
-                per_critic = (critics(obs[idx]) - target[:, idx]).square().mean(1)
-                opt.zero_grad()
-                per_critic.sum().backward()
-                critics.clip_grad_norm_(cfg.max_grad_norm)
-                opt.step()
-        last = per_critic.detach()
+        n = batch.obs_norm.shape[0]
+        last = fit_critics(
+            agent.critics,
+            agent.critic_opt,
+            batch.obs_norm,
+            torch.stack([batch.ret_r, batch.ret_c]),
+            cfg.critic_iters,
+            cfg.critic_batch,
+            cfg.max_grad_norm,
+            torch.Generator().manual_seed(cfg.seed + n),
+        )
         return float(last[0]), float(last[1])
 
 
