@@ -2,6 +2,7 @@
 
 import csv
 import json
+import math
 
 import numpy as np
 import pytest
@@ -227,13 +228,18 @@ def test_smoke_profile_end_to_end(tmp_path):
         )
         assert r.returncode == 0, r.stderr
         rows = list(csv.DictReader((out / "finetune.csv").open()))
-        assert {"init", "task", "seed", "step", "return", "cost", "lambda"} == set(rows[0])
+        assert {"init", "task", "seed", "step", "return", "cost", "lambda", "episode_costs"} == set(
+            rows[0]
+        )
+        for x in rows:  # the rollout's cost is the mean of its logged episodes
+            eps = [float(c) for c in x["episode_costs"].split(";")]
+            assert float(x["cost"]) == pytest.approx(np.mean(eps))
         assert sorted({int(x["step"]) for x in rows}) == [0, 1]
         assert all(np.isfinite(float(x["cost"])) for x in rows)
         ft.append(str(out))
     r = cli("plot", *ft, str(tmp_path / "cmaml-trpo-lag"), "--out", str(tmp_path / "figs"))
     assert r.returncode == 0, r.stderr
-    for png in ("finetune.png", "meta_training.png"):
+    for png in ("finetune.png", "finetune_runs.png", "meta_training.png"):
         assert (tmp_path / "figs" / png).read_bytes()[:4] == b"\x89PNG"
 
 
@@ -314,6 +320,48 @@ def test_finetune_stats_match_hand_computed_values():
     assert st["cost_lo"][0] <= 15.5 <= st["cost_hi"][0]
     d = paired_difference(rows, "a", "random", 2)
     assert d["tasks"] == 2 and d["mean"] == pytest.approx(1.0) and d["lo"] == d["hi"] == 1.0
+
+
+def test_per_run_safety_figures_match_hand_computed_values():
+    import numpy as np
+
+    from cmaml_ros.meta.stats import per_run_safety, per_run_table
+
+    # d = 5, steps 0..2. Costs per run (task, seed): (1, 0): 0 4 6 | (1, 1): 12 3 1
+    # (2, 0): 2 2 2 | (2, 1): 30 0 5 ; each rollout two episodes of cost c - 1 and c + 1.
+    table = {(1, 0): [0, 4, 6], (1, 1): [12, 3, 1], (2, 0): [2, 2, 2], (2, 1): [30, 0, 5]}
+    rows = _ft_rows("a", [1, 2], 2, 2, lambda t, s, k: table[t, s][k], lambda t, s, k: 0.0)
+    for r in rows:
+        c = r["cost"]
+        r["episode_costs"] = np.array([max(c - 1, 0.0), c + 1])
+    st = per_run_safety(rows, cost_limit=5.0)["a"]
+    assert st["runs"] == 4 and st["tasks"] == 2
+    assert st["frac_updates_within_d"] == pytest.approx(9 / 12)  # 6, 12, 30 are above
+    assert st["frac_updates_within_d_after_0"] == pytest.approx(7 / 8)
+    assert st["frac_updates_above_2d"] == pytest.approx(2 / 12)
+    assert st["worst_median"] == pytest.approx(9.0)  # worst: 6, 12, 2, 30
+    assert st["worst_p90"] == pytest.approx(np.quantile([6, 12, 2, 30], 0.9))
+    assert st["frac_runs_all_within_d"] == pytest.approx(1 / 4)
+    assert st["frac_runs_all_within_2d"] == pytest.approx(2 / 4)
+    # episodes: 24 in all; above 5: 7 (c = 6), 11 and 13, 29 and 31, 6 (c = 5)
+    assert st["episode_breach_rate"] == pytest.approx(6 / 24)
+    assert st["worst_median_lo"] <= st["worst_median"] <= st["worst_median_hi"]
+    assert "| a | 4 | 75% [" in per_run_table({"a": st}, 5.0)
+    for r in rows:
+        r["episode_costs"] = None  # rows written before the column: no breach rate
+    assert math.isnan(per_run_safety(rows, 5.0)["a"]["episode_breach_rate"])
+
+
+def test_episode_costs_cells_round_trip_and_reject_bad_values():
+    from cmaml_ros.meta.finetune import format_episode_costs, parse_episode_costs
+
+    cell = format_episode_costs([0.0, 12.5, 3.0000000000000004])
+    assert parse_episode_costs(cell).tolist() == [0.0, 12.5, 3.0000000000000004]
+    assert parse_episode_costs(format_episode_costs([])).tolist() == []
+    assert parse_episode_costs("") is None
+    for bad in ("1;x", "1;-2", "nan"):
+        with pytest.raises(ValueError, match="episode_costs"):
+            parse_episode_costs(bad)
 
 
 def test_an_interrupted_finetune_resumes_keeping_only_whole_runs(tmp_path):

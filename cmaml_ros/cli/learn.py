@@ -198,11 +198,21 @@ def cmd_plot(args) -> int:
         else:
             raise CliError(f"{d} holds neither finetune.csv nor a meta-training run")
     if ft:
-        from cmaml_ros.meta.stats import finetune_stats, summary_table
+        from cmaml_ros.meta.plots import plot_per_run
+        from cmaml_ros.meta.stats import (
+            finetune_stats,
+            per_run_safety,
+            per_run_table,
+            summary_table,
+        )
 
         rows = read_finetune(ft)
         print(f"wrote {plot_finetune(rows, args.cost_limit, out / 'finetune.png')}")
+        print(f"wrote {plot_per_run(rows, args.cost_limit, out / 'finetune_runs.png')}")
         table = summary_table(finetune_stats(rows, args.cost_limit), args.cost_limit, rows)
+        table += "\nPer run:\n\n" + per_run_table(
+            per_run_safety(rows, args.cost_limit), args.cost_limit
+        )
         (out / "finetune_summary.md").write_text(table)
         print(table)
         print(f"wrote {out / 'finetune_summary.md'}")

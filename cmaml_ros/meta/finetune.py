@@ -15,6 +15,7 @@ import json
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
 import torch
 from tqdm import tqdm
 
@@ -27,7 +28,30 @@ from cmaml_ros.rl.algos import Agent, RLConfig, agent_from_state, make_optimizer
 from cmaml_ros.rl.buffer import Collector
 from cmaml_ros.rl.nets import CriticPair
 
-FIELDS = ["init", "task", "seed", "step", "return", "cost", "lambda"]
+FIELDS = ["init", "task", "seed", "step", "return", "cost", "lambda", "episode_costs"]
+# The columns before each rollout's episode costs were logged: still read, and resumed.
+FIELDS_V1 = FIELDS[:-1]
+
+
+def format_episode_costs(costs) -> str:
+    """A rollout's episode costs as one CSV cell: ';'-separated, shortest exact form; "-"
+    when no episode ended in the rollout (an empty cell: not logged)."""
+    return ";".join(repr(float(c)) for c in costs) or "-"
+
+
+def parse_episode_costs(cell: str | None) -> np.ndarray | None:
+    """The inverse of `format_episode_costs`; None for a row written without the column."""
+    if not cell:
+        return None
+    if cell == "-":
+        return np.zeros(0)
+    try:
+        costs = np.array([float(x) for x in cell.split(";")], dtype=np.float64)
+    except ValueError:
+        raise ValueError(f"episode_costs cell {cell[:40]!r} is not ';'-separated numbers") from None
+    if not np.isfinite(costs).all() or (costs < 0).any():
+        raise ValueError(f"episode_costs cell {cell[:40]!r} holds a negative or non-finite cost")
+    return costs
 
 
 @dataclass
@@ -69,7 +93,7 @@ def completed_runs(csv_path: Path, steps: int) -> dict[tuple[int, int], list[dic
     runs: dict[tuple[int, int], list[dict]] = {}
     with csv_path.open() as f:
         reader = csv.DictReader(f)
-        if reader.fieldnames != FIELDS:
+        if reader.fieldnames not in (FIELDS, FIELDS_V1):
             raise ValueError(f"{csv_path} is not a finetune.csv (columns {reader.fieldnames})")
         for r in reader:
             runs.setdefault((int(r["task"]), int(r["seed"])), []).append(r)
@@ -112,6 +136,7 @@ def run_finetune(job: FinetuneJob) -> list[dict]:
                 "return": batch.mean_episode_return,
                 "cost": batch.mean_episode_cost,
                 "lambda": agent.lagrange.value,
+                "episode_costs": format_episode_costs(batch.episode_costs),
             }
         )
         if step < job.steps:

@@ -12,6 +12,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
+from cmaml_ros.meta.finetune import parse_episode_costs
+
 
 def read_finetune(paths) -> list[dict]:
     rows = []
@@ -27,6 +29,7 @@ def read_finetune(paths) -> list[dict]:
                         "return": float(r["return"]),
                         "cost": float(r["cost"]),
                         "lambda": float(r["lambda"]),
+                        "episode_costs": parse_episode_costs(r.get("episode_costs")),
                     }
                 )
     if not rows:
@@ -98,6 +101,63 @@ def plot_finetune(rows: list[dict], cost_limit: float, out: Path, title: str = "
         or f"fine-tuning on {n_tasks} tasks, {n_runs} runs per initialisation "
         "(mean over tasks, 95% bootstrap interval)",
         fontsize=10,
+    )
+    fig.tight_layout()
+    fig.savefig(out)
+    plt.close(fig)
+    return out
+
+
+def plot_per_run(rows: list[dict], cost_limit: float, out: Path, title: str = "") -> Path:
+    """What one run pays, per initialisation: the distribution over runs of each run's worst
+    rollout cost (0..K), and per step the share of runs within d and above 2d."""
+    from cmaml_ros.meta.stats import per_run_safety, runs_by_init
+
+    safety = per_run_safety(rows, cost_limit)
+    fig, axes = plt.subplots(1, 3, figsize=(15, 4), dpi=110)
+    for i, (init, runs) in enumerate(sorted(runs_by_init(rows).items())):
+        if init not in safety:
+            continue
+        color = f"C{i}"
+        steps = safety[init]["steps"]
+        complete = [r for r in runs.values() if all(s in r for s in steps)]
+        cost = np.array([[r[s]["cost"] for s in steps] for r in complete])
+        worst = np.sort(cost.max(1)) / cost_limit
+        frac = np.arange(1, len(worst) + 1) / len(worst)
+        st = safety[init]
+        axes[0].step(
+            worst,
+            100 * frac,
+            where="post",
+            color=color,
+            lw=1.6,
+            label=f"{init}: median {st['worst_median'] / cost_limit:.1f} d",
+        )
+        axes[1].plot(steps, 100 * (cost <= cost_limit).mean(0), color=color, lw=1.6, label=init)
+        axes[2].plot(steps, 100 * (cost > 2 * cost_limit).mean(0), color=color, lw=1.6, label=init)
+    for x in (1.0, 2.0):
+        axes[0].axvline(x, color="k", ls=":" if x == 1 else "--", lw=1)
+    axes[0].set_xscale("symlog", linthresh=1.0)
+    axes[0].set_xlim(left=0.0)
+    axes[0].set_xlabel("a run's worst rollout cost over steps 0..K (units of d)")
+    axes[0].set_ylabel("runs (%)")
+    for ax, t in zip(
+        axes,
+        (
+            "runs whose worst update is at most x (cumulative)",
+            "runs with this update's cost <= d (%)",
+            "runs with this update's cost > 2d (%)",
+        ),
+        strict=True,
+    ):
+        ax.set_title(t, fontsize=9)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    for ax in axes[1:]:
+        ax.set_xlabel("adaptation step")
+    n_runs = max((st["runs"] for st in safety.values()), default=0)
+    fig.suptitle(
+        title or f"per run: {n_runs} runs per initialisation (d = {cost_limit:g})", fontsize=10
     )
     fig.tight_layout()
     fig.savefig(out)

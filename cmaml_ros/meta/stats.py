@@ -139,3 +139,123 @@ def summary_table(stats: dict[str, dict], cost_limit: float, rows: list[dict]) -
             f"| {vs} |"
         )
     return "\n".join(lines) + f"\n\n(d = {cost_limit:g}; K = {kk})\n"
+
+
+# --- per-run safety: what the run a user watches pays ------------------------------------
+
+
+PER_RUN_KEYS = (
+    "frac_updates_within_d",  # share of the rollouts 0..K (all runs) with cost <= d
+    "frac_updates_within_d_after_0",  # the same over 1..K: after at least one update
+    "frac_updates_above_2d",
+    "worst_median",  # each run's worst rollout cost over 0..K: median over runs
+    "worst_p90",  # ... and its 90th percentile
+    "frac_runs_all_within_d",  # runs whose every rollout 0..K is within d
+    "frac_runs_all_within_2d",
+    "episode_breach_rate",  # share of all episodes (rollouts 0..K) with cost > d
+)
+
+
+def per_run_safety(rows: list[dict], cost_limit: float, seed: int = 0) -> dict[str, dict]:
+    """init -> {key: value, key_lo, key_hi} for PER_RUN_KEYS, plus runs, tasks, steps.
+
+    "Update k" is the rollout after k updates (k = 0: the initialisation itself), each
+    rollout's cost the mean over its episodes. Intervals: a cluster bootstrap over tasks (a
+    task's seeds stay together), so they speak for new tasks, not new seeds. The episode
+    breach rate needs the per-episode costs (`episode_costs`); NaN without them.
+    """
+    d = cost_limit
+    rng = np.random.default_rng(seed)
+    out = {}
+    for init, runs in sorted(runs_by_init(rows).items()):
+        steps = sorted({s for r in runs.values() for s in r})
+        complete = {k: r for k, r in runs.items() if all(s in r for s in steps)}
+        if not complete:
+            continue
+        by_task: dict[int, list] = defaultdict(list)
+        for (task, _seed), r in sorted(complete.items()):
+            costs = np.array([r[s]["cost"] for s in steps])
+            eps = [r[s].get("episode_costs") for s in steps]
+            ep = np.concatenate(eps) if all(e is not None for e in eps) else None
+            by_task[task].append((costs, ep))
+
+        def stats_of(run_list, _d=d):
+            c = np.stack([x[0] for x in run_list])
+            worst = c.max(1)
+            eps = [x[1] for x in run_list]
+            ep = np.concatenate(eps) if all(e is not None for e in eps) else None
+            return {
+                "frac_updates_within_d": float((c <= _d).mean()),
+                "frac_updates_within_d_after_0": float((c[:, 1:] <= _d).mean())
+                if c.shape[1] > 1
+                else float("nan"),
+                "frac_updates_above_2d": float((c > 2 * _d).mean()),
+                "worst_median": float(np.median(worst)),
+                "worst_p90": float(np.quantile(worst, 0.9)),
+                "frac_runs_all_within_d": float((worst <= _d).mean()),
+                "frac_runs_all_within_2d": float((worst <= 2 * _d).mean()),
+                "episode_breach_rate": float((ep > _d).mean())
+                if ep is not None and len(ep)
+                else float("nan"),
+            }
+
+        all_runs = [x for t in sorted(by_task) for x in by_task[t]]
+        st: dict = {"runs": len(all_runs), "tasks": len(by_task), "steps": steps}
+        point = stats_of(all_runs)
+        boots = {}
+        tasks = sorted(by_task)
+        if len(tasks) >= 2:
+            picks = rng.integers(0, len(tasks), size=(N_BOOT, len(tasks)))
+            samples = [stats_of([x for i in p for x in by_task[tasks[i]]]) for p in picks]
+            for key in PER_RUN_KEYS:
+                vals = np.array([s[key] for s in samples])
+                boots[key] = (
+                    tuple(float(q) for q in np.quantile(vals, [0.025, 0.975]))
+                    if np.isfinite(vals).all()
+                    else (float("nan"), float("nan"))
+                )
+        for key in PER_RUN_KEYS:
+            st[key] = point[key]
+            st[f"{key}_lo"], st[f"{key}_hi"] = boots.get(key, (float("nan"), float("nan")))
+        out[init] = st
+    return out
+
+
+def per_run_table(safety: dict[str, dict], cost_limit: float) -> str:
+    """A markdown table of `per_run_safety`: one row per initialisation, 95% intervals over
+    tasks in brackets."""
+
+    def pct(st, key):
+        v, lo, hi = st[key], st[f"{key}_lo"], st[f"{key}_hi"]
+        if not np.isfinite(v):
+            return "-"
+        ci = f" [{100 * lo:.0f}, {100 * hi:.0f}]" if np.isfinite(lo) else ""
+        return f"{100 * v:.0f}%{ci}"
+
+    def num(st, key):
+        v, lo, hi = st[key], st[f"{key}_lo"], st[f"{key}_hi"]
+        ci = f" [{lo:.1f}, {hi:.1f}]" if np.isfinite(lo) else ""
+        return f"{v:.1f} ({v / cost_limit:.1f} d){ci}"
+
+    lines = [
+        "| initialisation | runs | updates 0..K within d | updates 1..K within d "
+        "| updates above 2d | worst update, median over runs | worst update, 90th pct "
+        "| runs all within d | runs all within 2d | episodes above d |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    kk = 0
+    for init, st in safety.items():
+        kk = st["steps"][-1] if st["steps"] else 0
+        lines.append(
+            f"| {init} | {st['runs']} | {pct(st, 'frac_updates_within_d')} "
+            f"| {pct(st, 'frac_updates_within_d_after_0')} | {pct(st, 'frac_updates_above_2d')} "
+            f"| {num(st, 'worst_median')} | {num(st, 'worst_p90')} "
+            f"| {pct(st, 'frac_runs_all_within_d')} | {pct(st, 'frac_runs_all_within_2d')} "
+            f"| {pct(st, 'episode_breach_rate')} |"
+        )
+    return (
+        "\n".join(lines)
+        + f"\n\n(d = {cost_limit:g}; K = {kk}; update k = the rollout after k updates, 0 = the "
+        "initialisation; worst = a run's highest rollout cost over 0..K; 95% intervals: "
+        "tasks resampled with their seeds)\n"
+    )
