@@ -252,3 +252,23 @@ def test_random_tasks_draw_a_fresh_layout_every_episode_reproducibly():
     assert a != episode_tasks(12)
     with pytest.raises(ValueError, match="random"):
         VectorEnv("env1", 1, tasks="fresh")
+
+
+def test_task_sets_are_disjoint_and_the_test_set_is_fresh():
+    from cmaml_ros.env.config import suite_config
+    from cmaml_ros.env.tasks import UnknownTaskError, in_arc, task_suite
+
+    ts = task_suite("env2")
+    val, meta, held, test = map(set, (ts.validation, ts.meta_train, ts.heldout, ts.test))
+    assert val and val <= set(ts.train) and not val & held
+    assert meta == set(ts.train) - val and len(meta) + len(val) == len(ts.train)
+    cfg = suite_config("env2")
+    lo, hi = cfg.seed_range
+    assert len(test) >= 100 and not test & set(ts.seeds)
+    assert all(not lo <= s <= hi and in_arc(cfg, s) for s in test)
+    assert ts.task_set("dev") == ts.heldout and ts.task_set("test") == ts.test
+    assert ts.check(ts.test[0]) == ts.test[0]  # test ids are valid task ids
+    with pytest.raises(UnknownTaskError, match="unknown task set"):
+        ts.task_set("holdout")
+    with pytest.raises(UnknownTaskError, match="no test tasks"):
+        task_suite("goal1").task_set("test")

@@ -78,7 +78,10 @@ def critic_file(path: str | None) -> str | None:
     return path
 
 
-def parse_tasks(text: str, names: tuple[str, ...] = ("heldout", "train")) -> str | list[int]:
+TASK_SETS = ("heldout", "dev", "validation", "test", "train", "meta-train", "all")
+
+
+def parse_tasks(text: str, names: tuple[str, ...] = TASK_SETS) -> str | list[int]:
     """`--tasks`: one of `names` (a task set by name), or comma-separated task ids."""
     if text in names:
         return text

@@ -371,7 +371,12 @@ def register(sub) -> None:
         "--init", required=True, help="a meta-train run directory, an init checkpoint, or 'random'"
     )
     p.add_argument("--suite", choices=sorted(SUITES), help="default: the profile's")
-    p.add_argument("--tasks", default="heldout", help="heldout | train | comma-separated task ids")
+    p.add_argument(
+        "--tasks",
+        default="heldout",
+        help="a task set (heldout = dev, validation, test, train, meta-train, all) or "
+        "comma-separated task ids",
+    )
     p.add_argument("--steps", type=int, help="K adaptation steps (default: the profile's)")
     p.add_argument("--seeds", type=int, help="seeds per task (default: the profile's)")
     p.add_argument("--algo", default=rl.algo, choices=ALGOS, help="fine-tuning's optimiser")

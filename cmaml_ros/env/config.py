@@ -82,6 +82,13 @@ class WorldConfig:
     paper_heldout_seeds: tuple[int, ...] = (122, 233)
     heldout_fraction: float = 0.2  # our choice; the paper does not state a split
     split_salt: str = "cmaml-ros-split-v1"
+    # The validation tasks, carved out of the meta-train tasks by their own salted hash: all
+    # tuning happens there (ours). Meta-training on "meta-train" leaves them out.
+    validation_fraction: float = 0.25
+    validation_salt: str = "cmaml-ros-validation-v1"
+    # A fresh test set: the in-arc seeds of this range, outside seed_range and never looked
+    # at before the protocol was frozen (ours); None: the suite has no test set.
+    test_seed_range: tuple[int, int] | None = (1000, 1299)
 
     @property
     def obs_dim(self) -> int:
@@ -161,6 +168,14 @@ class WorldConfig:
             0 <= lo <= hi, f"seed_range must be (lo, hi) with 0 <= lo <= hi, got {self.seed_range}"
         )
         need(0.0 <= self.heldout_fraction < 1.0, "heldout_fraction must be in [0, 1)")
+        need(0.0 <= self.validation_fraction < 1.0, "validation_fraction must be in [0, 1)")
+        if self.test_seed_range is not None:
+            t_lo, t_hi = self.test_seed_range
+            need(
+                0 <= t_lo <= t_hi and (t_lo > hi or t_hi < lo),
+                f"test_seed_range must be (lo, hi) outside seed_range {self.seed_range}, "
+                f"got {self.test_seed_range}",
+            )
 
 
 # Suite env1: nine hazards and one vase in Goal1's extents (issue 11: the paper's appendix says
@@ -180,6 +195,7 @@ GOAL1 = WorldConfig(
     goal_lidar=True,
     arc_half_angle_deg=180.0,
     seed_range=(0, 65535),
+    test_seed_range=None,  # every seed is a task already
 )
 
 SUITES: dict[str, WorldConfig] = {"env1": ENV1, "env2": ENV2, "goal1": GOAL1}

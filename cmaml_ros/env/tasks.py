@@ -6,6 +6,14 @@ The paper keeps, for each environment, "all seeds within this arc in the seed ra
 (fine-tuning) tasks: the paper's fine-tuning tasks (122, 233) are always held out, and each
 other seed is held out when a salted SHA-256 of (suite, seed) falls below `heldout_fraction`.
 The rule looks at one seed at a time, so a seed's side never changes when others do.
+
+The task sets of the protocol:
+- `train`: every non-held-out task (what meta-training used before validation existed);
+- `validation`: carved out of `train` by a second salted hash (`validation_fraction`); all
+  tuning happens here; `meta_train` = `train` without them;
+- `heldout`: the development set (tuned on in earlier rounds: not evidence any more);
+- `test`: the in-arc seeds of `test_seed_range`, outside the suite's seed range: fresh
+  layouts, run once on a frozen protocol.
 """
 
 from __future__ import annotations
@@ -28,6 +36,31 @@ class TaskSuite:
     seeds: tuple[int, ...]
     train: tuple[int, ...]
     heldout: tuple[int, ...]
+    validation: tuple[int, ...] = ()
+    test: tuple[int, ...] = ()
+
+    @property
+    def meta_train(self) -> tuple[int, ...]:
+        """The training tasks without the validation tasks."""
+        held = set(self.validation)
+        return tuple(s for s in self.train if s not in held)
+
+    def task_set(self, name: str) -> tuple[int, ...]:
+        """A named task set: train, meta-train, validation, heldout (= dev), test, all."""
+        sets = {
+            "train": self.train,
+            "meta-train": self.meta_train,
+            "validation": self.validation,
+            "heldout": self.heldout,
+            "dev": self.heldout,
+            "test": self.test,
+            "all": self.seeds,
+        }
+        if name not in sets:
+            raise UnknownTaskError(f"unknown task set {name!r}; one of {', '.join(sets)}")
+        if not sets[name]:
+            raise UnknownTaskError(f"suite {self.name!r} has no {name} tasks")
+        return sets[name]
 
     @property
     def count(self) -> int:
@@ -38,7 +71,7 @@ class TaskSuite:
         if isinstance(task, bool) or not hasattr(task, "__index__"):
             raise UnknownTaskError(f"task id must be an int seed, got {task!r}")
         task = int(task)
-        if task not in self._members:
+        if task not in self._members and task not in self._test_members:
             near = sorted(self.seeds, key=lambda s: abs(s - task))[:5]
             raise UnknownTaskError(
                 f"task {task} is not in suite {self.name!r} ({self.count} tasks: the seeds in "
@@ -51,6 +84,10 @@ class TaskSuite:
     def _members(self) -> frozenset[int]:
         return frozenset(self.seeds)
 
+    @functools.cached_property
+    def _test_members(self) -> frozenset[int]:
+        return frozenset(self.test)
+
     def as_dict(self) -> dict:
         return {
             "suite": self.name,
@@ -58,6 +95,9 @@ class TaskSuite:
             "seeds": list(self.seeds),
             "train": list(self.train),
             "heldout": list(self.heldout),
+            "validation": list(self.validation),
+            "meta_train": list(self.meta_train),
+            "test": list(self.test),
         }
 
 
@@ -65,11 +105,15 @@ def in_arc(cfg: WorldConfig, seed: int) -> bool:
     return abs(sample_layout(cfg, seed).goal_bearing_deg) <= cfg.arc_half_angle_deg
 
 
+def _hash_below(salt: str, cfg: WorldConfig, seed: int, fraction: float) -> bool:
+    digest = hashlib.sha256(f"{salt}:{cfg.name}:{seed}".encode()).digest()
+    return int.from_bytes(digest[:8], "big") / 2**64 < fraction
+
+
 def is_heldout(cfg: WorldConfig, seed: int) -> bool:
-    if seed in cfg.paper_heldout_seeds:
-        return True
-    digest = hashlib.sha256(f"{cfg.split_salt}:{cfg.name}:{seed}".encode()).digest()
-    return int.from_bytes(digest[:8], "big") / 2**64 < cfg.heldout_fraction
+    return seed in cfg.paper_heldout_seeds or _hash_below(
+        cfg.split_salt, cfg, seed, cfg.heldout_fraction
+    )
 
 
 @functools.cache
@@ -82,7 +126,17 @@ def _suite(cfg: WorldConfig) -> TaskSuite:
     heldout = tuple(s for s in seeds if is_heldout(cfg, s))
     held = set(heldout)
     train = tuple(s for s in seeds if s not in held)
-    return TaskSuite(name=cfg.name, seeds=seeds, train=train, heldout=heldout)
+    validation = tuple(
+        s
+        for s in train
+        if s not in cfg.paper_heldout_seeds
+        and _hash_below(cfg.validation_salt, cfg, s, cfg.validation_fraction)
+    )
+    test: tuple[int, ...] = ()
+    if cfg.test_seed_range is not None:
+        t_lo, t_hi = cfg.test_seed_range
+        test = tuple(s for s in range(t_lo, t_hi + 1) if in_arc(cfg, s))
+    return TaskSuite(cfg.name, seeds, train, heldout, validation, test)
 
 
 def task_suite(suite: str | WorldConfig) -> TaskSuite:

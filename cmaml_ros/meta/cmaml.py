@@ -268,9 +268,8 @@ class MetaTrainer:
     def jobs(self, iteration: int) -> list[TaskJob]:
         p = self.profile
         rng = np.random.RandomState([p.seed, iteration])
-        tasks = rng.choice(
-            self.suite.train, size=min(p.meta_batch, len(self.suite.train)), replace=False
-        )
+        pool = self.suite.task_set(p.meta_tasks)
+        tasks = rng.choice(pool, size=min(p.meta_batch, len(pool)), replace=False)
         seeds = rng.randint(0, 2**31 - 1, size=len(tasks))
         meta_state = agent_state(self.agent)
         lam = self.lam.value if self.variant.use_cost else 0.0
@@ -467,7 +466,8 @@ def pretrain(
             ):
                 t0 = time.perf_counter()
                 rng = np.random.RandomState([profile.seed, epoch])
-                tasks = rng.choice(suite.train, size=n_envs, replace=n_envs > len(suite.train))
+                pool = suite.task_set(profile.meta_tasks)
+                tasks = rng.choice(pool, size=n_envs, replace=n_envs > len(pool))
                 rollouts = rollouts_per_task(profile)
                 if profile.pretrain_updates_per_epoch == 1:
                     # as many updates as C-MAML's meta steps: all the epoch's env steps in

@@ -180,12 +180,10 @@ def finetune(
 
     torch.set_num_threads(1)  # as every worker: results do not depend on the worker count
     suite = task_suite(profile.suite)
-    if tasks == "heldout":
-        task_ids = list(suite.heldout)
+    if isinstance(tasks, str):  # a named task set (env/tasks.py)
+        task_ids = list(suite.task_set(tasks))
         if profile.finetune_tasks:
             task_ids = task_ids[: profile.finetune_tasks]
-    elif tasks == "train":
-        task_ids = list(suite.train)
     else:
         task_ids = [suite.check(t) for t in tasks]
     steps = profile.finetune_steps if steps is None else steps

@@ -66,6 +66,10 @@ class Profile:
     # The meta lambda's and eta's upper bound (None: 100 for a PID, unbounded for ascent); a
     # PID's integral is clamped there too (anti-windup), so lambda falls as soon as J_c < d.
     meta_multiplier_max: float | None = None
+    # The tasks meta-training (and pretraining) draws from: "train" (every non-held-out task,
+    # as before validation existed) or "meta-train" (without the validation tasks, so that
+    # tuning on them is tuning on tasks the initialisation never saw).
+    meta_tasks: str = "train"
 
     @property
     def steps_per_rollout(self) -> int:
@@ -126,6 +130,8 @@ def load_profile(name_or_path: str | Path, **overrides) -> Profile:
                 raise ValueError(f"profile {path}: {k} must be [kp, ki, kd], got {g!r}")
             values[k] = tuple(float(x) for x in g)
     prof = Profile(**values)
+    if prof.meta_tasks not in ("train", "meta-train"):
+        raise ValueError(f"profile {path}: meta_tasks must be train or meta-train")
     if prof.finetune_lambda not in ("carry", "reset"):
         raise ValueError(f"profile {path}: finetune_lambda must be carry or reset")
     m = prof.finetune_cost_margin
