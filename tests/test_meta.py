@@ -567,3 +567,15 @@ def test_the_core_imports_no_rclpy():
     )
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert r.returncode == 0 and r.stdout.strip() == "[]", r.stdout + r.stderr
+
+
+def test_finetune_rl_overrides_reach_the_fine_tuning_config_only():
+    from cmaml_ros.meta.cmaml import rl_config_for
+    from cmaml_ros.meta.finetune import finetune_rl_config
+
+    prof = load_profile("safe-quick", finetune_rl={"cost_line_search": True, "log_std_max": -1.0})
+    cfg = finetune_rl_config(prof, "trpo-lag")
+    assert cfg.cost_line_search and cfg.log_std_max == -1.0 and cfg.cost_margin == 0.4
+    assert not rl_config_for(prof, "trpo-lag").cost_line_search  # meta-training's inner loop
+    with pytest.raises(ValueError, match="finetune_rl: unknown RL config keys"):
+        load_profile("safe-quick", finetune_rl={"cost_linesearch": True})

@@ -396,3 +396,62 @@ def test_agent_copy_is_independent_and_checkpoint_round_trips(tmp_path):
     assert (
         back.critic_opt.state_dict()["state"][0]["exp_avg"].shape == agent.critics.weights[0].shape
     )
+
+
+def _conflicted_batch(policy, episode_cost: float):
+    """Reward and cost both grow with turning left: the Lagrangian step at a small lambda
+    raises the cost."""
+    batch = synthetic_batch(policy)
+    a1 = batch.act[:, 1]
+    batch.adv_r = (a1 - a1.mean()) / a1.std()
+    batch.adv_c = 3.0 * (a1 - a1.mean())
+    batch.episode_costs = np.array([episode_cost])
+    return batch
+
+
+def _cost_change(policy, batch, before):
+    from cmaml_ros.rl.trpo import set_flat_params
+
+    ratio = torch.exp(policy.log_prob(batch.obs_norm, batch.act) - batch.logp)
+    after = float((ratio * batch.adv_c).mean())
+    set_flat_params(policy, before)
+    return 1000.0 * (after - float(batch.adv_c.mean()))
+
+
+@pytest.mark.parametrize(("episode_cost", "slack"), [(20.0, 0.0), (1.0, 2.0)])
+def test_the_cost_line_search_keeps_the_predicted_cost_within_the_slack(episode_cost, slack):
+    """d = 5, target 3: above it no step may raise the predicted cost; below it the step
+    may spend at most the slack (target - J_c = 2)."""
+    from cmaml_ros.rl.trpo import flat_params
+
+    changes = {}
+    for guarded in (False, True):
+        cfg = RLConfig(algo="trpo-lag", cost_margin=0.4, cost_line_search=guarded, seed=1)
+        agent = Agent(8, 2, cfg)
+        before = flat_params(agent.policy)
+        batch = _conflicted_batch(agent.policy, episode_cost)
+        stats = make_optimizer("trpo-lag", cfg).policy_step(agent, batch)
+        changes[guarded] = _cost_change(agent.policy, batch, before)
+        if guarded:
+            assert stats["predicted_cost_change"] == pytest.approx(changes[True], abs=1e-3)
+    assert changes[False] > slack + 1.0  # unguarded, the step spends more than the slack
+    assert changes[True] <= slack + 1e-6
+
+
+def test_recovery_above_the_limit_steps_down_the_cost_only_then():
+    from cmaml_ros.rl.trpo import flat_params
+
+    for cost, falls in ((20.0, True), (4.0, False)):
+        cfg = RLConfig(algo="trpo-lag", recovery_above_limit=True, seed=1)
+        agent = Agent(8, 2, cfg)
+        before = flat_params(agent.policy)
+        batch = _conflicted_batch(agent.policy, cost)
+        make_optimizer("trpo-lag", cfg).policy_step(agent, batch)
+        assert (_cost_change(agent.policy, batch, before) < 0) == falls
+
+
+def test_log_std_max_bounds_the_exploration_noise_after_an_update():
+    cfg = RLConfig(algo="trpo-lag", log_std_init=-0.5, log_std_max=-0.6, seed=2)
+    agent = Agent(8, 2, cfg)
+    make_optimizer("trpo-lag", cfg).update(agent, synthetic_batch(agent.policy))
+    assert float(agent.policy.log_std.max()) <= -0.6

@@ -154,6 +154,8 @@ def finetune_rl_config(profile: Profile, algo: str, cost_limit: float | None = N
 
     cfg = rl_config_for(profile, algo, cost_limit)
     cfg.cost_margin = profile.finetune_cost_margin  # cfg.cost_limit stays the judged d
+    if profile.finetune_rl:
+        cfg = RLConfig.from_dict({**cfg.to_dict(), **profile.finetune_rl})
     cfg.validate()
     return cfg
 

@@ -70,6 +70,10 @@ class Profile:
     # as before validation existed) or "meta-train" (without the validation tasks, so that
     # tuning on them is tuning on tasks the initialisation never saw).
     meta_tasks: str = "train"
+    # RLConfig fields that fine-tuning (the protocol, the learner node) sets on top of the
+    # inner loop's, e.g. {cost_line_search: true, log_std_max: -1.0}; meta-training keeps
+    # the inner loop's. Unknown keys are refused at load.
+    finetune_rl: dict = dataclasses.field(default_factory=dict)
 
     @property
     def steps_per_rollout(self) -> int:
@@ -130,6 +134,14 @@ def load_profile(name_or_path: str | Path, **overrides) -> Profile:
                 raise ValueError(f"profile {path}: {k} must be [kp, ki, kd], got {g!r}")
             values[k] = tuple(float(x) for x in g)
     prof = Profile(**values)
+    if not isinstance(prof.finetune_rl, dict):
+        raise ValueError(f"profile {path}: finetune_rl must be a mapping of RLConfig fields")
+    from cmaml_ros.rl.config import RLConfig
+
+    try:
+        RLConfig.from_dict({**RLConfig().to_dict(), **prof.finetune_rl})
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"profile {path}: finetune_rl: {e}") from None
     if prof.meta_tasks not in ("train", "meta-train"):
         raise ValueError(f"profile {path}: meta_tasks must be train or meta-train")
     if prof.finetune_lambda not in ("carry", "reset"):

@@ -181,7 +181,31 @@ class TRPO:
         return batch.adv_r
 
     def policy_step(self, agent: Agent, batch: Batch) -> dict:
-        return self._trpo_step(agent.policy, batch, self.surrogate_advantage(agent, batch))
+        guard = self._cost_guard(agent.policy, batch) if self.cfg.cost_line_search else None
+        stats = self._trpo_step(agent.policy, batch, self.surrogate_advantage(agent, batch), guard)
+        if self.cfg.log_std_max is not None:
+            with torch.no_grad():
+                agent.policy.log_std.clamp_(max=self.cfg.log_std_max)
+        return stats
+
+    def _cost_guard(self, policy: GaussianPolicy, batch: Batch):
+        """accept() -> (ok, predicted J_c change) at the policy's current parameters: the
+        change is episode length x the cost surrogate's change (the linear model CPO's
+        "per-step" units use); ok while J_c + change stays at the target, or, above it,
+        while the change is not an increase."""
+        obs, act, logp_old, adv_c = batch.obs_norm, batch.act, batch.logp, batch.adv_c
+        horizon = batch.mean_episode_length
+        slack = self.cfg.cost_target - batch.mean_episode_cost
+        with torch.no_grad():
+            base = float(self._surrogate_loss(policy, obs, act, logp_old, adv_c))
+
+        def guard() -> tuple[bool, float]:
+            with torch.no_grad():
+                now = float(self._surrogate_loss(policy, obs, act, logp_old, adv_c))
+            change = horizon * (base - now)  # the loss is minus the surrogate
+            return change <= max(slack, 0.0), change
+
+        return guard
 
     # --- the update -------------------------------------------------------------------------
     def update(self, agent: Agent, batch: Batch) -> dict:
@@ -208,7 +232,9 @@ class TRPO:
         )
         return stats
 
-    def _trpo_step(self, policy: GaussianPolicy, batch: Batch, adv: torch.Tensor) -> dict:
+    def _trpo_step(
+        self, policy: GaussianPolicy, batch: Batch, adv: torch.Tensor, cost_guard=None
+    ) -> dict:
         cfg = self.cfg
         obs, act, logp_old = batch.obs_norm, batch.act, batch.logp
         old_mean, old_log_std = policy.snapshot(obs)
@@ -226,13 +252,20 @@ class TRPO:
                 kl = float(mean_kl(policy, obs, old_mean, old_log_std))
             improve = loss0 - loss
             ok = math.isfinite(loss) and improve > 0 and kl <= cfg.target_kl
-            return ok, {"kl": kl, "surrogate_improvement": improve}
+            out = {"kl": kl, "surrogate_improvement": improve}
+            if ok and cost_guard is not None:
+                ok, out["predicted_cost_change"] = cost_guard()
+                out["cost_guard_refused"] = not ok
+            return ok, out
 
         k, frac, ls = backtracking_line_search(
             policy, step, accept, cfg.line_search_steps, cfg.line_search_decay
         )
         kl = ls.get("kl", 0.0) if k else 0.0
-        return {"kl": kl, "line_search_step": k, "step_fraction": frac, "xHx": xhx}
+        stats = {"kl": kl, "line_search_step": k, "step_fraction": frac, "xHx": xhx}
+        if cost_guard is not None:
+            stats["predicted_cost_change"] = ls.get("predicted_cost_change", 0.0) if k else 0.0
+        return stats
 
     @staticmethod
     def _surrogate_loss(policy, obs, act, logp_old, adv) -> torch.Tensor:
@@ -264,6 +297,8 @@ class TRPOLag(TRPO):
     uses_lagrange = True
 
     def surrogate_advantage(self, agent: Agent, batch: Batch) -> torch.Tensor:
+        if self.cfg.recovery_above_limit and batch.mean_episode_cost > self.cfg.cost_limit:
+            return -batch.adv_c  # recovery: only down the cost (the step is scale-free)
         lam = agent.lagrange.value
         return (batch.adv_r - lam * batch.adv_c) / (1.0 + lam)
 

@@ -65,6 +65,17 @@ class RLConfig:
     ppo_iters: int = 40  # OmniSafe PPOLag update_iters
     ppo_batch: int = 64
     ppo_target_kl: float = 0.02  # early stop of PPO epochs
+    # --- fine-tuning safety rules (off by default: the behaviour before them) -----------------
+    # TRPO-Lag's line search also refuses a step whose linearised cost change (episode length
+    # x the change of the cost surrogate, the units of CPO's "per-step" constraint) would
+    # take J_c above the target, or raise it when J_c is already above (CPO's test).
+    cost_line_search: bool = False
+    # The policy's log-std never rises above this after an update (bounded exploration); None:
+    # unbounded.
+    log_std_max: float | None = None
+    # TRPO-Lag: a rollout whose J_c exceeds d (the judged limit) is followed by a pure
+    # recovery step down the cost surrogate (CPO's infeasible case), not a Lagrangian one.
+    recovery_above_limit: bool = False
     seed: int = 0
 
     def validate(self) -> None:
@@ -84,6 +95,8 @@ class RLConfig:
                 raise ValueError(f"{name} must be in [0, 1], got {v}")
         if not math.isfinite(self.log_std_init):
             raise ValueError(f"log_std_init must be finite, got {self.log_std_init}")
+        if self.log_std_max is not None and not math.isfinite(self.log_std_max):
+            raise ValueError(f"log_std_max must be finite or None, got {self.log_std_max}")
         if not self.target_kl > 0:
             raise ValueError(f"target_kl must be > 0, got {self.target_kl}")
         if self.lambda_optimizer not in ("adam", "sgd", "pid"):
