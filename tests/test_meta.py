@@ -236,6 +236,8 @@ def test_smoke_profile_end_to_end(tmp_path):
             assert float(x["cost"]) == pytest.approx(np.mean(eps))
         assert sorted({int(x["step"]) for x in rows}) == [0, 1]
         assert all(np.isfinite(float(x["cost"])) for x in rows)
+        machine = json.loads((out / "config.json").read_text())["provenance"]["machine"]
+        assert machine["torch_cpu_capability"] and machine["cpu"]
         ft.append(str(out))
     r = cli("plot", *ft, str(tmp_path / "cmaml-trpo-lag"), "--out", str(tmp_path / "figs"))
     assert r.returncode == 0, r.stderr
@@ -579,3 +581,17 @@ def test_finetune_rl_overrides_reach_the_fine_tuning_config_only():
     assert not rl_config_for(prof, "trpo-lag").cost_line_search  # meta-training's inner loop
     with pytest.raises(ValueError, match="finetune_rl: unknown RL config keys"):
         load_profile("safe-quick", finetune_rl={"cost_linesearch": True})
+
+
+def test_every_shipped_model_matches_the_sha256_its_provenance_records():
+    from pathlib import Path
+
+    from cmaml_ros.provenance import sha256_file
+
+    models = sorted((Path(__file__).parents[1] / "cmaml_ros/models").glob("*/PROVENANCE.json"))
+    assert models
+    for prov in models:
+        recorded = json.loads(prov.read_text())["sha256"]
+        assert set(recorded) >= {"init.safetensors", "init.json"}
+        for name, digest in recorded.items():
+            assert sha256_file(prov.parent / name) == digest, f"{prov.parent / name} changed"

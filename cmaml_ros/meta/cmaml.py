@@ -35,6 +35,7 @@ from cmaml_ros.meta.backends import make_pool
 from cmaml_ros.meta.profiles import Profile
 from cmaml_ros.meta.variants import META_ALGOS, VARIANTS, Variant  # noqa: F401
 from cmaml_ros.meta.worker import TaskJob, TaskResult, run_serial
+from cmaml_ros.provenance import stamp
 from cmaml_ros.rl import checkpoint
 from cmaml_ros.rl.algos import Agent, RLConfig, agent_from_state, agent_state, make_optimizer
 from cmaml_ros.rl.buffer import Collector
@@ -549,7 +550,15 @@ def meta_train(
         raise ValueError(f"unknown meta algorithm {algo!r}; valid: {', '.join(META_ALGOS)}")
     prepare_out(out, force, resume)
     (out / "config.json").write_text(
-        json.dumps({"algo": algo, "profile": profile.to_dict(), "cost_limit": cost_limit}, indent=1)
+        json.dumps(
+            {
+                "algo": algo,
+                "profile": profile.to_dict(),
+                "cost_limit": cost_limit,
+                "provenance": stamp(),
+            },
+            indent=1,
+        )
     )
     t0 = time.perf_counter()
     if algo == "pretrain-trpo-lag":
@@ -575,7 +584,7 @@ def meta_train(
         "final_lambda": rows[-1]["lambda"] if rows else math.nan,
         "final_eta": rows[-1]["eta"] if rows else math.nan,
         "seconds": time.perf_counter() - t0,
-        "init": str(out / "init.json"),
+        "init": "init.json",  # beside this file
     }
     (out / "summary.json").write_text(json.dumps(summary, indent=1))
     return summary

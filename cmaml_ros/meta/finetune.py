@@ -23,6 +23,7 @@ from cmaml_ros.env import suite_config, task_suite
 from cmaml_ros.meta.backends import make_pool
 from cmaml_ros.meta.profiles import Profile
 from cmaml_ros.meta.worker import prefit_critics, task_env
+from cmaml_ros.provenance import stamp
 from cmaml_ros.rl import checkpoint
 from cmaml_ros.rl.algos import Agent, RLConfig, agent_from_state, make_optimizer
 from cmaml_ros.rl.buffer import Collector
@@ -215,6 +216,7 @@ def finetune(
                 "cost_limit": cost_limit if cost_limit is not None else profile.cost_limit,
                 "profile": profile.to_dict(),
                 "rl": cfg.to_dict(),
+                "provenance": stamp(),
             },
             indent=1,
         )

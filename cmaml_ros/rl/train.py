@@ -23,6 +23,7 @@ from tqdm import tqdm
 
 from cmaml_ros.env import VectorEnv, task_suite
 from cmaml_ros.env.point_goal import RANDOM_TASK
+from cmaml_ros.provenance import stamp
 from cmaml_ros.rl import checkpoint
 from cmaml_ros.rl.algos import Agent, RLConfig, agent_from_state, agent_state, make_optimizer
 from cmaml_ros.rl.buffer import Batch, Collector
@@ -146,7 +147,9 @@ def train(
     else:
         agent = Agent(obs_dim, 2, cfg)
         (out / "config.json").write_text(
-            json.dumps({"rl": cfg.to_dict(), "run": spec.to_dict()}, indent=1)
+            json.dumps(
+                {"rl": cfg.to_dict(), "run": spec.to_dict(), "provenance": stamp()}, indent=1
+            )
         )
     optimizer = make_optimizer(cfg.algo, cfg)
     collector = Collector(env, seed=cfg.seed + epoch)
