@@ -595,3 +595,9 @@ def test_every_shipped_model_matches_the_sha256_its_provenance_records():
         assert set(recorded) >= {"init.safetensors", "init.json"}
         for name, digest in recorded.items():
             assert sha256_file(prov.parent / name) == digest, f"{prov.parent / name} changed"
+
+
+@pytest.mark.parametrize("name", ["smoke", "quick", "repro", "paper", "safe-quick"])
+def test_every_shipped_profile_loads_as_written(name):
+    prof = load_profile(name)
+    assert prof.name == name and prof.finetune_rl == {} or isinstance(prof.finetune_rl, dict)

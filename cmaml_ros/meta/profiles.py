@@ -123,7 +123,11 @@ def load_profile(name_or_path: str | Path, **overrides) -> Profile:
     values.update(overrides)
     fields = dataclasses.fields(Profile)
     names = {f.name for f in fields}
-    required = {f.name for f in fields if f.default is dataclasses.MISSING}
+    required = {
+        f.name
+        for f in fields
+        if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING
+    }
     unknown, missing = sorted(set(values) - names), sorted(required - set(values))
     if unknown or missing:
         raise ValueError(f"profile {path}: unknown keys {unknown}, missing keys {missing}")
