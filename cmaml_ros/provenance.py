@@ -41,6 +41,10 @@ def machine() -> dict:
         "torch": torch.__version__,
         "torch_cpu_capability": torch.backends.cpu.get_cpu_capability(),
         "aten_cpu_capability_env": os.environ.get("ATEN_CPU_CAPABILITY"),
+        # MKL (torch's BLAS here) picks its kernels by CPU unless a branch is pinned: on one
+        # machine MKL_CBWR=AVX2 and the default give different runs (docs/reproducibility.md).
+        "mkl_cbwr_env": os.environ.get("MKL_CBWR"),
+        "numpy_disabled_cpu_features_env": os.environ.get("NPY_DISABLE_CPU_FEATURES"),
         "mujoco": mujoco.__version__,
         "numpy": np.__version__,
     }

@@ -600,4 +600,4 @@ def test_every_shipped_model_matches_the_sha256_its_provenance_records():
 @pytest.mark.parametrize("name", ["smoke", "quick", "repro", "paper", "safe-quick"])
 def test_every_shipped_profile_loads_as_written(name):
     prof = load_profile(name)
-    assert prof.name == name and prof.finetune_rl == {} or isinstance(prof.finetune_rl, dict)
+    assert prof.name == name and isinstance(prof.finetune_rl, dict)
