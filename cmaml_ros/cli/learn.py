@@ -267,6 +267,47 @@ def cmd_eval(args) -> int:
     return 0
 
 
+def cmd_experiment(args) -> int:
+    from cmaml_ros.meta.study import (
+        env_mismatch,
+        export_study,
+        load_study,
+        reexec_with_env,
+        run_study,
+        study_dict,
+        study_report,
+    )
+
+    study = load_study(args.file)
+    out = Path(args.out or f"runs/{study.name}")
+    if args.action == "show":
+        print(json.dumps(study_dict(study), indent=1))
+        return 0
+    if args.action == "run":
+        if env_mismatch(study):
+            reexec_with_env(study)  # does not return
+        only = args.only.split(",") if args.only else None
+        if only:
+            keys = {s.key for s in study.inits}
+            bad = sorted(set(only) - keys)
+            if bad:
+                raise CliError(f"--only: {bad} are not inits of {study.name} ({sorted(keys)})")
+        try:
+            run_study(study, out, workers=args.workers, only=only)
+        except KeyboardInterrupt:
+            print(f"interrupted: saved; `cmaml-ros experiment run {args.file}` resumes")
+            return 130
+    if args.action == "export":
+        if not args.to:
+            raise CliError("export needs --to DIR (e.g. results/<study>)")
+        dest = export_study(study, out, args.to)
+        print(f"exported {study.name} to {dest} (REPORT.md, figures, gzipped CSVs)")
+        return 0
+    print(study_report(study, out))
+    print(f"wrote {out / 'REPORT.md'}")
+    return 0
+
+
 def register(sub) -> None:
     from cmaml_ros.meta.variants import META_ALGOS
     from cmaml_ros.rl.config import ALGOS, PAPER_COST_LIMITS, RLConfig
@@ -427,6 +468,19 @@ def register(sub) -> None:
     p.add_argument("--out", help="also write the rows as CSV")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_eval)
+
+    p = sub.add_parser(
+        "experiment",
+        help="studies as data: run a study file's jobs (resumable), report its tables and "
+        "verdicts, export its results",
+    )
+    p.add_argument("action", choices=["run", "report", "export", "show"])
+    p.add_argument("file", help="the study file (YAML; see cmaml_ros/meta/study.py)")
+    p.add_argument("--out", help="the study's run directory (default: runs/<study name>)")
+    p.add_argument("--workers", type=int, help="run: parallel workers (default: the study's)")
+    p.add_argument("--only", help="run: comma-separated init keys to run (default: all)")
+    p.add_argument("--to", help="export: the results folder to write (e.g. results/<study>)")
+    p.set_defaults(func=cmd_experiment)
 
     p = sub.add_parser("plot", help="figures from fine-tuning and meta-training directories")
     p.add_argument("dirs", nargs="+")

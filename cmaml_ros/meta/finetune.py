@@ -177,8 +177,10 @@ def finetune(
     ray_address: str | None = None,
     critic_init: str | None = None,
     resume: bool = False,
+    name: str | None = None,
 ) -> Path:
-    """critic_init: a critic from `cmaml-ros train-critic` as every run's initial cost critic."""
+    """critic_init: a critic from `cmaml-ros train-critic` as every run's initial cost critic;
+    name: the rows' `init` column (default: the initialisation's algorithm, or random)."""
     from cmaml_ros.meta.cmaml import prepare_out
 
     torch.set_num_threads(1)  # as every worker: results do not depend on the worker count
@@ -193,7 +195,8 @@ def finetune(
     seeds = profile.finetune_seeds if seeds is None else seeds
     if steps < 0 or seeds < 1:
         raise ValueError(f"--steps must be >= 0 and --seeds >= 1, got {steps}, {seeds}")
-    name, state = load_init(init)
+    loaded_name, state = load_init(init)
+    name = name or loaded_name
     critic = None
     if critic_init:
         from cmaml_ros.rl.offline import load_critic

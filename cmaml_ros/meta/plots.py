@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import gzip
 from collections import defaultdict
 from pathlib import Path
 
@@ -18,7 +19,9 @@ from cmaml_ros.meta.finetune import parse_episode_costs
 def read_finetune(paths) -> list[dict]:
     rows = []
     for p in paths:
-        with Path(p).open() as f:
+        p = Path(p)
+        opener = gzip.open if p.suffix == ".gz" else open
+        with opener(p, "rt", newline="") as f:
             for r in csv.DictReader(f):
                 rows.append(
                     {

@@ -1,0 +1,584 @@
+"""Studies as data: a YAML file names a question, the settings, the initialisations, the task
+set, the seeds and the targets; `run_study` makes every output and `study_report` every table
+and verdict from them.
+
+A study file (`results/<study>/study.yaml`):
+
+    name: protocol-validation
+    question: Which fine-tuning rule keeps every update near d on the validation tasks?
+    profile: safe-quick            # the base profile
+    set: {finetune_seeds: 1}       # profile overrides for every initialisation
+    env: {MKL_CBWR: AVX2}          # environment pinned for the whole run (reproducibility.md)
+    tasks: validation              # a task set (env/tasks.py) or a list of ids
+    steps: 20                      # K
+    seeds: 1
+    cost_limit: 5.0                # d (default: the profile's)
+    inits:
+      cmaml-trpo-lag: {meta_train: cmaml-trpo-lag}          # meta-trained here
+      shipped: {init: cmaml_ros/models/cmaml-trpo-lag-safe-quick}  # a given initialisation
+      random: {}                                            # a random initialisation
+      pretrain: {meta_train: pretrain-trpo-lag, set: {finetune_lambda: reset}}
+    targets:
+      - {init: cmaml-trpo-lag, stat: frac_updates_within_d, op: ">=", value: 0.95}
+      - {init: cmaml-trpo-lag, stat: return_vs, vs: random, op: ">", value: 0}
+
+Each init may carry its own `set` (on top of the study's), `algo` (the fine-tuning
+optimiser), `cost_limit` and `name` (the CSV's init column; default: its key). Outputs go
+to `OUT/<init>/meta` (meta-training) and `OUT/<init>/finetune.csv`; both resume. `OUT/STAMP.json`
+records the commit, the study file's sha256 and the machine.
+
+Targets are judged by their 95% interval, never the point estimate: ">=" / ">" is met when
+the interval's lower end clears the value, missed when its upper end does not reach it, and
+inconclusive between; "<=" / "<" mirror that.
+Statistics: every key of `stats.PER_RUN_KEYS`; `return_after_k`, `cost_after_k`,
+`spent` (mean over tasks, with its interval); `return_vs` / `spent_vs` (the paired
+difference against the init named by `vs`, over shared tasks); `meta_cost_second_half`
+(the mean episode cost of the meta-training rollouts, meta and adapted, over the second half
+of the iterations; a bootstrap over iterations, which ignores their autocorrelation).
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import gzip
+import hashlib
+import json
+import math
+import os
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from cmaml_ros.meta import stats as fstats
+
+TOP_KEYS = {
+    "name",
+    "question",
+    "profile",
+    "set",
+    "env",
+    "tasks",
+    "steps",
+    "seeds",
+    "cost_limit",
+    "inits",
+    "targets",
+    "workers",
+}
+INIT_KEYS = {"meta_train", "init", "set", "algo", "cost_limit", "name"}
+TARGET_KEYS = {"init", "stat", "op", "value", "vs", "note"}
+OPS = {">=", ">", "<=", "<"}
+EXTRA_STATS = {
+    "return_after_k",
+    "cost_after_k",
+    "spent",
+    "return_vs",
+    "spent_vs",
+    "meta_cost_second_half",
+}
+MAX_STUDY_BYTES = 1 << 20
+
+
+class StudyError(ValueError):
+    """A study file that cannot be run as written."""
+
+
+@dataclass(frozen=True)
+class InitSpec:
+    key: str
+    meta_train: str | None = None  # a meta-training algorithm to run here
+    init: str | None = None  # or a given initialisation (run directory / checkpoint)
+    set: dict = field(default_factory=dict)
+    algo: str = "trpo-lag"
+    cost_limit: float | None = None
+    name: str | None = None
+
+    @property
+    def label(self) -> str:
+        return self.name or self.key
+
+
+@dataclass(frozen=True)
+class Target:
+    init: str
+    stat: str
+    op: str
+    value: float
+    vs: str | None = None
+    note: str = ""
+
+
+@dataclass(frozen=True)
+class Study:
+    name: str
+    question: str
+    profile: str
+    set: dict
+    env: dict
+    tasks: str | tuple[int, ...]
+    steps: int
+    seeds: int
+    cost_limit: float | None
+    inits: tuple[InitSpec, ...]
+    targets: tuple[Target, ...]
+    workers: int | None = None
+    path: str = ""
+    sha256: str = ""
+
+
+def _need(ok: bool, path, what: str) -> None:
+    if not ok:
+        raise StudyError(f"study {path}: {what}")
+
+
+def load_study(path: str | Path) -> Study:
+    """Read and check a study file; every error names the file and the key."""
+    from cmaml_ros.meta.profiles import load_profile
+    from cmaml_ros.meta.variants import META_ALGOS
+    from cmaml_ros.rl.config import ALGOS
+
+    path = Path(path)
+    _need(path.is_file(), path, "no such file")
+    raw_bytes = path.read_bytes()
+    _need(len(raw_bytes) <= MAX_STUDY_BYTES, path, f"larger than {MAX_STUDY_BYTES} bytes")
+    try:
+        raw = yaml.safe_load(raw_bytes)
+    except yaml.YAMLError as e:
+        raise StudyError(f"study {path}: not valid YAML: {e}") from None
+    _need(isinstance(raw, dict), path, "must be a mapping")
+    unknown = sorted(set(raw) - TOP_KEYS)
+    _need(not unknown, path, f"unknown keys {unknown}; valid: {sorted(TOP_KEYS)}")
+    for k in ("name", "profile", "inits"):
+        _need(k in raw, path, f"missing key {k!r}")
+    name = raw["name"]
+    _need(
+        isinstance(name, str) and name.replace("-", "").replace("_", "").isalnum(),
+        path,
+        f"name must be letters, digits, - and _, got {name!r}",
+    )
+    sets = raw.get("set") or {}
+    env = raw.get("env") or {}
+    _need(isinstance(sets, dict), path, "set must be a mapping of profile fields")
+    _need(
+        isinstance(env, dict) and all(isinstance(v, str | int) for v in env.values()),
+        path,
+        "env must map names to strings",
+    )
+    tasks = raw.get("tasks", "heldout")
+    if isinstance(tasks, list):
+        _need(all(isinstance(t, int) for t in tasks) and tasks, path, "tasks: a list of ints")
+        tasks = tuple(tasks)
+    else:
+        _need(isinstance(tasks, str), path, "tasks must be a task set name or a list of ids")
+    steps, seeds = raw.get("steps", 20), raw.get("seeds", 1)
+    for k, v in (("steps", steps), ("seeds", seeds)):
+        _need(isinstance(v, int) and not isinstance(v, bool) and v >= 1, path, f"{k} >= 1")
+    d = raw.get("cost_limit")
+    _need(
+        d is None or (isinstance(d, int | float) and math.isfinite(d) and d >= 0),
+        path,
+        "cost_limit must be a number >= 0",
+    )
+    try:
+        load_profile(raw["profile"], **sets)
+    except (ValueError, TypeError) as e:
+        raise StudyError(f"study {path}: profile with set: {e}") from None
+    inits_raw = raw["inits"]
+    _need(isinstance(inits_raw, dict) and inits_raw, path, "inits must be a non-empty mapping")
+    inits = []
+    for key, spec in inits_raw.items():
+        spec = spec or {}
+        _need(isinstance(spec, dict), path, f"init {key!r} must be a mapping")
+        bad = sorted(set(spec) - INIT_KEYS)
+        _need(not bad, path, f"init {key!r}: unknown keys {bad}; valid: {sorted(INIT_KEYS)}")
+        _need(
+            not (spec.get("meta_train") and spec.get("init")),
+            path,
+            f"init {key!r}: meta_train or init, not both",
+        )
+        if spec.get("meta_train"):
+            _need(
+                spec["meta_train"] in META_ALGOS,
+                path,
+                f"init {key!r}: meta_train must be one of {', '.join(META_ALGOS)}",
+            )
+        algo = spec.get("algo", "trpo-lag")
+        _need(algo in ALGOS, path, f"init {key!r}: algo must be one of {', '.join(ALGOS)}")
+        own = spec.get("set") or {}
+        _need(isinstance(own, dict), path, f"init {key!r}: set must be a mapping")
+        try:
+            load_profile(raw["profile"], **{**sets, **own})
+        except (ValueError, TypeError) as e:
+            raise StudyError(f"study {path}: init {key!r}: {e}") from None
+        inits.append(
+            InitSpec(
+                key=str(key),
+                meta_train=spec.get("meta_train"),
+                init=spec.get("init"),
+                set=own,
+                algo=algo,
+                cost_limit=spec.get("cost_limit"),
+                name=spec.get("name"),
+            )
+        )
+    labels = [i.label for i in inits]
+    _need(len(set(labels)) == len(labels), path, f"init names must differ, got {labels}")
+    targets = []
+    for t in raw.get("targets") or []:
+        _need(isinstance(t, dict), path, "each target must be a mapping")
+        bad = sorted(set(t) - TARGET_KEYS)
+        _need(not bad, path, f"target {t}: unknown keys {bad}")
+        _need(t.get("init") in labels, path, f"target {t}: init must be one of {labels}")
+        stat = t.get("stat")
+        _need(
+            stat in fstats.PER_RUN_KEYS or stat in EXTRA_STATS,
+            path,
+            f"target {t}: unknown stat {stat!r}",
+        )
+        _need(t.get("op") in OPS, path, f"target {t}: op must be one of {sorted(OPS)}")
+        _need(isinstance(t.get("value"), int | float), path, f"target {t}: value must be a number")
+        if stat in ("return_vs", "spent_vs"):
+            vs = t.get("vs")
+            _need(vs in labels or vs == "each", path, f"target {t}: vs must be an init or each")
+        targets.append(
+            Target(t["init"], stat, t["op"], float(t["value"]), t.get("vs"), t.get("note", ""))
+        )
+    workers = raw.get("workers")
+    _need(workers is None or (isinstance(workers, int) and workers >= 1), path, "workers >= 1")
+    return Study(
+        name=name,
+        question=str(raw.get("question", "")),
+        profile=raw["profile"],
+        set=sets,
+        env={k: str(v) for k, v in env.items()},
+        tasks=tasks,
+        steps=steps,
+        seeds=seeds,
+        cost_limit=None if d is None else float(d),
+        inits=tuple(inits),
+        targets=tuple(targets),
+        workers=workers,
+        path=str(path),
+        sha256=hashlib.sha256(raw_bytes).hexdigest(),
+    )
+
+
+def env_mismatch(study: Study) -> dict:
+    """The study's pinned environment variables that this process lacks (they must be set
+    before torch loads its BLAS: the runner re-executes itself with them)."""
+    return {k: v for k, v in study.env.items() if os.environ.get(k) != v}
+
+
+def _profile(study: Study, spec: InitSpec):
+    from cmaml_ros.meta.profiles import load_profile
+
+    return load_profile(study.profile, **{**study.set, **spec.set})
+
+
+def _cost_limit(study: Study, spec: InitSpec) -> float:
+    if spec.cost_limit is not None:
+        return float(spec.cost_limit)
+    if study.cost_limit is not None:
+        return study.cost_limit
+    return float(_profile(study, spec).cost_limit)
+
+
+def run_study(
+    study: Study,
+    out: str | Path,
+    workers: int | None = None,
+    progress: bool = True,
+    only: list[str] | None = None,
+) -> Path:
+    """Meta-train (where asked) and fine-tune every initialisation; resumes what exists."""
+    from cmaml_ros.meta.cmaml import meta_train
+    from cmaml_ros.meta.finetune import finetune
+    from cmaml_ros.provenance import stamp
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    stamp_path = out / "STAMP.json"
+    runs = json.loads(stamp_path.read_text()).get("runs", []) if stamp_path.exists() else []
+    runs.append({**stamp(), "study_sha256": study.sha256, "env": study.env})
+    stamp_path.write_text(json.dumps({"study": study.name, "runs": runs}, indent=1) + "\n")
+    workers = workers or study.workers
+    for spec in study.inits:
+        if only and spec.key not in only:
+            continue
+        prof = _profile(study, spec)
+        d = _cost_limit(study, spec)
+        src = spec.init or "random"
+        if spec.meta_train:
+            m = out / spec.key / "meta"
+            summary = m / "summary.json"
+            if not (summary.exists() and json.loads(summary.read_text())["status"] == "finished"):
+                if progress:
+                    print(f"== {spec.key}: meta-train {spec.meta_train}", flush=True)
+                s = meta_train(
+                    spec.meta_train,
+                    prof,
+                    m,
+                    force=not (m / "checkpoint.json").exists(),
+                    resume=(m / "checkpoint.json").exists(),
+                    cost_limit=d,
+                    workers=workers,
+                    progress=progress,
+                )
+                if s["status"] != "finished":
+                    raise KeyboardInterrupt  # interrupted: saved, resumes next time
+            src = str(m)
+        ft = out / spec.key
+        done = ft / ".done"
+        if done.exists():
+            continue
+        if progress:
+            print(f"== {spec.key}: finetune ({spec.algo}, d = {d:g})", flush=True)
+        finetune(
+            src,
+            prof,
+            ft,
+            algo=spec.algo,
+            tasks=list(study.tasks) if isinstance(study.tasks, tuple) else study.tasks,
+            steps=study.steps,
+            seeds=study.seeds,
+            cost_limit=d,
+            workers=workers,
+            force=not (ft / "finetune.csv").exists(),
+            resume=(ft / "finetune.csv").exists(),
+            progress=progress,
+            name=spec.label,
+        )
+        done.touch()
+    return out
+
+
+# --- the report --------------------------------------------------------------------------
+
+
+def _rows(out: Path, study: Study) -> list[dict]:
+    from cmaml_ros.meta.plots import read_finetune
+
+    present = []
+    for s in study.inits:
+        for name in ("finetune.csv", "finetune.csv.gz"):
+            if (out / s.key / name).exists():
+                present.append(out / s.key / name)
+                break
+    return read_finetune(present) if present else []
+
+
+def _spent_rows(rows: list[dict]) -> list[dict]:
+    """Rows whose `spent` is the run's cost summed over steps 0..step."""
+    out = []
+    for _init, runs in fstats.runs_by_init(rows).items():
+        for run in runs.values():
+            total = 0.0
+            for s in sorted(run):
+                total += run[s]["cost"]
+                out.append({**run[s], "spent": total})
+    return out
+
+
+def _meta_second_half(path: Path) -> dict | None:
+    if not path.exists() and Path(f"{path}.gz").exists():
+        path = Path(f"{path}.gz")
+    if not path.exists():
+        return None
+    opener = gzip.open if path.suffix == ".gz" else open
+    with opener(path, "rt", newline="") as f:
+        rows = list(csv.DictReader(f))
+    if len(rows) < 2:
+        return None
+    half = rows[len(rows) // 2 :]
+    vals = [
+        float(r[k])
+        for r in half
+        for k in ("meta_cost", "adapted_cost")
+        if r.get(k) not in (None, "", "nan")
+    ]
+    if not vals:
+        return None
+    v = np.array(vals)
+    rng = np.random.default_rng(0)
+    boots = v[rng.integers(0, len(v), size=(fstats.N_BOOT, len(v)))].mean(1)
+    lo, hi = np.quantile(boots, [0.025, 0.975])
+    return {"value": float(v.mean()), "lo": float(lo), "hi": float(hi), "iterations": len(half)}
+
+
+def judge(op: str, target: float, lo: float, hi: float) -> str:
+    """met / missed / inconclusive, by the 95% interval [lo, hi]."""
+    if not (math.isfinite(lo) and math.isfinite(hi)):
+        return "no interval"
+    strict = op in (">", "<")
+    if op in (">=", ">"):
+        if lo > target or (lo == target and not strict):
+            return "met"
+        return "missed" if hi < target or (hi == target and strict) else "inconclusive"
+    if hi < target or (hi == target and not strict):
+        return "met"
+    return "missed" if lo > target or (lo == target and strict) else "inconclusive"
+
+
+def evaluate_target(t: Target, study: Study, out: Path, rows, safety, fstat) -> list[dict]:
+    """One row per comparison: value, interval and verdict."""
+    spec = next(s for s in study.inits if s.label == t.init)
+    d = _cost_limit(study, spec)
+    results = []
+
+    def add(label, value, lo, hi):
+        results.append(
+            {
+                "target": f"{t.init}: {label} {t.op} {t.value:g}",
+                "value": value,
+                "lo": lo,
+                "hi": hi,
+                "verdict": judge(t.op, t.value, lo, hi),
+                "note": t.note,
+            }
+        )
+
+    if t.stat in fstats.PER_RUN_KEYS:
+        st = safety.get(t.init)
+        if st is None:
+            add(t.stat, math.nan, math.nan, math.nan)
+        else:
+            add(t.stat, st[t.stat], st[f"{t.stat}_lo"], st[f"{t.stat}_hi"])
+    elif t.stat in ("return_after_k", "cost_after_k", "spent"):
+        st = fstat.get(t.init)
+        key = {"return_after_k": "return", "cost_after_k": "cost", "spent": "spent"}[t.stat]
+        if st is None:
+            add(t.stat, math.nan, math.nan, math.nan)
+        else:
+            add(t.stat, st[f"{key}_mean"][-1], st[f"{key}_lo"][-1], st[f"{key}_hi"][-1])
+    elif t.stat in ("return_vs", "spent_vs"):
+        key = "return" if t.stat == "return_vs" else "spent"
+        src = rows if key == "return" else _spent_rows(rows)
+        others = [s.label for s in study.inits if s.label != t.init] if t.vs == "each" else [t.vs]
+        for other in others:
+            diff = fstats.paired_difference(src, t.init, other, study.steps, key=key)
+            add(f"{key} minus {other}'s", diff["mean"], diff["lo"], diff["hi"])
+    elif t.stat == "meta_cost_second_half":
+        m = _meta_second_half(out / spec.key / "meta" / "metrics.csv")
+        label = f"meta-training cost, second half (d = {d:g})"
+        if m is None:
+            add(label, math.nan, math.nan, math.nan)
+        else:
+            add(label, m["value"], m["lo"], m["hi"])
+    return results
+
+
+def study_report(study: Study, out: str | Path, figures: bool = True) -> str:
+    """The study's tables and verdicts as markdown (also written to OUT/REPORT.md), and its
+    figures (OUT/finetune.png, OUT/finetune_runs.png)."""
+    out = Path(out)
+    rows = _rows(out, study)
+    if not rows:
+        raise StudyError(f"{out} holds no fine-tuning results of study {study.name!r} yet")
+    d = study.cost_limit if study.cost_limit is not None else _cost_limit(study, study.inits[0])
+    fstat = fstats.finetune_stats(rows, d)
+    safety = fstats.per_run_safety(rows, d)
+    lines = [f"# Study {study.name}", ""]
+    if study.question:
+        lines += [study.question, ""]
+    tasks = study.tasks if isinstance(study.tasks, str) else f"{len(study.tasks)} listed tasks"
+    lines += [
+        f"Study file sha256 {study.sha256[:12]}; profile {study.profile}; tasks: {tasks}; "
+        f"K = {study.steps}; {study.seeds} seed(s) per task; d = {d:g}.",
+        "",
+        "## Per run",
+        "",
+        fstats.per_run_table(safety, d),
+        "## Means over tasks",
+        "",
+        fstats.summary_table(fstat, d, rows),
+    ]
+    meta = []
+    for spec in study.inits:
+        m = _meta_second_half(out / spec.key / "meta" / "metrics.csv")
+        if m is not None:
+            meta.append(
+                f"| {spec.label} | {m['value']:.1f} ({m['value'] / d:.2f} d) "
+                f"[{m['lo']:.1f}, {m['hi']:.1f}] | {m['iterations']} |"
+            )
+    if meta:
+        lines += [
+            "## Meta-training rollouts, second half",
+            "",
+            "| initialisation | mean episode cost (meta and adapted) [95% CI] | iterations |",
+            "|---|---|---|",
+            *meta,
+            "",
+        ]
+    if study.targets:
+        lines += [
+            "## Targets (judged by the 95% interval)",
+            "",
+            "| target | value | 95% CI | verdict |",
+            "|---|---|---|---|",
+        ]
+        for t in study.targets:
+            for r in evaluate_target(t, study, out, rows, safety, fstat):
+                lines.append(
+                    f"| {r['target']} | {r['value']:.3g} | [{r['lo']:.3g}, {r['hi']:.3g}] "
+                    f"| {r['verdict']} |"
+                )
+        lines.append("")
+    if figures:
+        from cmaml_ros.meta.plots import plot_finetune, plot_per_run
+
+        plot_finetune(rows, d, out / "finetune.png", f"study {study.name}")
+        plot_per_run(rows, d, out / "finetune_runs.png", f"study {study.name}: per run")
+        lines += ["![means](finetune.png)", "", "![per run](finetune_runs.png)", ""]
+    text = "\n".join(lines)
+    (out / "REPORT.md").write_text(text)
+    return text
+
+
+def study_dict(study: Study) -> dict:
+    """The study as loaded (for the stamp and for tests)."""
+    d = dataclasses.asdict(study)
+    d["inits"] = [dataclasses.asdict(i) for i in study.inits]
+    d["targets"] = [dataclasses.asdict(t) for t in study.targets]
+    return d
+
+
+def reexec_with_env(study: Study) -> None:
+    """Replace this process by itself with the study's environment pinned (MKL reads
+    MKL_CBWR when it loads, so it cannot be changed in a running process)."""
+    env = {**os.environ, **study.env}
+    os.execvpe(sys.executable, [sys.executable, "-m", "cmaml_ros.cli", *sys.argv[1:]], env)
+
+
+def export_study(study: Study, out: str | Path, dest: str | Path) -> Path:
+    """Copy a study's results into `dest` (a results/<study>/ folder): every finetune.csv and
+    meta-training metrics.csv gzip-compressed, STAMP.json, and the report with its figures
+    made there from the copies."""
+    import shutil
+
+    out, dest = Path(out), Path(dest)
+    dest.mkdir(parents=True, exist_ok=True)
+    for spec in study.inits:
+        for rel in ("finetune.csv", "meta/metrics.csv", "meta/config.json", "config.json"):
+            src = out / spec.key / rel
+            if not src.exists():
+                continue
+            target = dest / spec.key / rel
+            target.parent.mkdir(parents=True, exist_ok=True)
+            if rel.endswith(".csv"):
+                # mtime 0: the same CSV gives the same bytes (no spurious diffs in git)
+                with (
+                    src.open("rb") as f,
+                    open(f"{target}.gz", "wb") as raw,
+                    gzip.GzipFile(fileobj=raw, mode="wb", mtime=0) as g,
+                ):
+                    shutil.copyfileobj(f, g)
+            else:
+                shutil.copyfile(src, target)
+    if (out / "STAMP.json").exists():
+        shutil.copyfile(out / "STAMP.json", dest / "STAMP.json")
+    study_report(study, dest)
+    return dest

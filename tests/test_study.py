@@ -1,0 +1,97 @@
+"""Studies as data: a study file runs, resumes, reports and exports; bad files are clean errors."""
+
+import gzip
+import json
+
+import pytest
+from clirun import cli, cli_process
+
+from cmaml_ros.meta.study import StudyError, judge, load_study
+
+STUDY = """
+name: tiny
+question: Does a random initialisation stay within d after one update?
+profile: smoke
+set: {num_envs: 1, steps_per_env: 300}
+env: {MKL_CBWR: AVX2}
+tasks: [26, 35]
+steps: 1
+seeds: 1
+cost_limit: 5.0
+workers: 1
+inits:
+  random: {}
+  random-cpo: {algo: cpo, name: random-cpo, cost_limit: 10.0}
+targets:
+  - {init: random, stat: frac_updates_within_d, op: ">=", value: 0.95}
+  - {init: random, stat: worst_median, op: "<=", value: 7.5}
+  - {init: random-cpo, stat: return_vs, vs: random, op: ">", value: 0}
+"""
+
+
+@pytest.mark.parametrize(
+    ("op", "lo", "hi", "verdict"),
+    [
+        (">=", 0.96, 0.99, "met"),
+        (">=", 0.90, 0.99, "inconclusive"),
+        (">=", 0.80, 0.94, "missed"),
+        (">", 0.0, 1.0, "inconclusive"),
+        (">", 0.01, 1.0, "met"),
+        ("<=", 1.0, 7.0, "met"),
+        ("<=", 1.0, 9.0, "inconclusive"),
+        ("<", 8.0, 9.0, "missed"),
+    ],
+)
+def test_a_target_is_judged_by_its_interval_not_its_point(op, lo, hi, verdict):
+    value = {">=": 0.95, ">": 0.0, "<=": 7.5, "<": 7.5}[op]
+    assert judge(op, value, lo, hi) == verdict
+
+
+def test_a_study_runs_resumes_reports_and_exports(tmp_path):
+    path = tmp_path / "study.yaml"
+    path.write_text(STUDY)
+    out, dest = tmp_path / "runs", tmp_path / "results"
+    r = cli_process("experiment", "run", path, "--out", out, timeout=600)
+    assert r.returncode == 0, r.stderr
+    stamp = json.loads((out / "STAMP.json").read_text())
+    assert stamp["runs"][0]["machine"]["mkl_cbwr_env"] == "AVX2"  # the pinned environment
+    assert stamp["runs"][0]["study_sha256"] == load_study(path).sha256
+    rows = (out / "random" / "finetune.csv").read_text().splitlines()
+    assert len(rows) == 1 + 2 * 2 and all(line.startswith("random,") for line in rows[1:])
+    assert (out / "random-cpo" / "finetune.csv").read_text().count("random-cpo,") == 4
+    report = (out / "REPORT.md").read_text()
+    assert "## Per run" in report and "## Targets (judged by the 95% interval)" in report
+    assert "random: frac_updates_within_d >= 0.95" in report
+    # A second run finds everything done: nothing is redone, the rows stay.
+    before = (out / "random" / "finetune.csv").read_bytes()
+    r = cli_process("experiment", "run", path, "--out", out, timeout=600)
+    assert r.returncode == 0, r.stderr
+    assert (out / "random" / "finetune.csv").read_bytes() == before
+    assert len(json.loads((out / "STAMP.json").read_text())["runs"]) == 2
+    r = cli("experiment", "export", str(path), "--out", str(out), "--to", str(dest))
+    assert r.returncode == 0, r.stderr
+    with gzip.open(dest / "random" / "finetune.csv.gz", "rb") as f:
+        assert f.read() == before
+    assert (dest / "REPORT.md").read_text().split("![means]")[0] == report.split("![means]")[0]
+    assert (dest / "finetune_runs.png").read_bytes()[:4] == b"\x89PNG"
+
+
+@pytest.mark.parametrize(
+    ("edit", "message"),
+    [
+        (("tasks: [26, 35]", "taskz: [26, 35]"), "unknown keys \\['taskz'\\]"),
+        (("random: {}", "random: {meta_train: maml-ppo}"), "meta_train must be one of"),
+        (("stat: worst_median", "stat: worst_mean"), "unknown stat 'worst_mean'"),
+        (('op: "<="', 'op: "=<"'), "op must be one of"),
+        (("vs: random", "vs: nobody"), "vs must be an init or each"),
+        (("set: {num_envs: 1, steps_per_env: 300}", "set: {num_env: 1}"), "unknown keys"),
+        (("name: tiny", "name: ../tiny"), "name must be letters"),
+    ],
+)
+def test_bad_study_files_are_refused_with_the_reason(tmp_path, edit, message):
+    path = tmp_path / "study.yaml"
+    path.write_text(STUDY.replace(*edit))
+    with pytest.raises(StudyError, match=message):
+        load_study(path)
+    r = cli("experiment", "show", str(path))
+    assert r.returncode == 2 and "error: study" in r.stderr
