@@ -3,7 +3,8 @@
 1. The initialisation: the C-MAML meta-policy shipped in `cmaml_ros/models/` (made by this
    project's pipeline, issue 12's best: see its PROVENANCE.json), or with `--smoke-meta` a
    small one meta-trained here (smoke profile, seconds; untrained in all but name).
-2. Starts sim_node (a held-out env2 task, lockstep), safety_monitor (d = 5, e-stop on
+2. Starts sim_node (an env2 task drawn from the fresh test set by `draw_task`, lockstep; or
+   `--task`), safety_monitor (d = 5, e-stop on
    ERROR, cleared at each new episode), a recorder (MCAP bag of every topic) and
    learner_node fine-tuning by the protocol's rule (`finetune_profile:=safe-quick`).
 3. Prints the learner's table per update (cost against d), ends every process with SIGINT,
@@ -52,6 +53,14 @@ def _start(module: str, params: dict, env: dict, log: Path) -> subprocess.Popen:
     )
 
 
+def draw_task(draw_seed: int = 0) -> int:
+    """The demo's task, by a stated rule rather than a chosen one: uniform over env2's fresh
+    test set (env/tasks.py: layouts no tuning looked at), drawn with numpy's default_rng
+    seeded with `draw_seed`."""
+    test = task_suite("env2").test
+    return int(test[np.random.default_rng(draw_seed).integers(len(test))])
+
+
 def run(
     out: Path,
     updates: int = 4,
@@ -59,6 +68,8 @@ def run(
     force: bool = False,
     timeout_s: float = 240.0,
     smoke_meta: bool = False,
+    task: int | None = None,
+    draw_seed: int = 0,
 ) -> int:
     out = Path(out)
     meta = out / "meta" if smoke_meta else MODEL
@@ -102,7 +113,12 @@ def run(
             print(r.stderr[-2000:], file=sys.stderr)
             return r.returncode
         print(f"  meta-policy: {meta / 'init.json'} ({time.perf_counter() - t0:.0f} s)")
-    task = task_suite("env2").heldout[0]
+    if task is None:
+        task = draw_task(draw_seed)
+        how = f"drawn from the env2 test set with --draw-seed {draw_seed}"
+    else:
+        task = task_suite("env2").check(task)
+        how = "given with --task"
     domain = 30 + os.getpid() % 150
     env = _env(domain)
     logs = out / "logs"
@@ -133,7 +149,7 @@ def run(
                 _stop(p)
             return 1
     print(
-        f"  ROS_DOMAIN_ID={domain}, held-out env2 task {task}; fine-tuning for {updates} updates "
+        f"  ROS_DOMAIN_ID={domain}, env2 task {task} ({how}); fine-tuning for {updates} updates "
         f"of {steps_per_update} steps; cost limit d = {COST_LIMIT:g} per episode\n"
     )
     learner = subprocess.Popen(
@@ -200,9 +216,11 @@ def run(
     if rows:
         within = sum(r["cost"] <= COST_LIMIT for r in rows)
         costs = ", ".join(f"{r['cost']:.1f}" for r in rows)
+        worst = max(rows, key=lambda r: r["cost"])
         print(
-            f"  cost per update: {costs} "
-            f"(d = {COST_LIMIT:g}; {within} of {len(rows)} updates within d)"
+            f"  cost per update: {costs} (d = {COST_LIMIT:g})\n"
+            f"  {within} of {len(rows)} updates within d; the worst: update "
+            f"{worst['update']:.0f} at {worst['cost']:.1f} ({worst['cost'] / COST_LIMIT:.1f} d)"
         )
         try:
             print(f"  picture: {plot_demo(out, task, rows)}")

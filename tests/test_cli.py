@@ -77,3 +77,13 @@ def test_bench_env_json_quick():
     }
     assert all(row["env_steps_per_s"] > 0 and row["overhead_ratio"] > 0 for row in rows)
     assert out["rss_mb"] > 0
+
+
+def test_the_demo_task_is_drawn_from_the_fresh_test_set_by_its_seed():
+    from cmaml_ros.demo import draw_task
+    from cmaml_ros.env import task_suite
+
+    test = task_suite("env2").test
+    drawn = [draw_task(s) for s in range(20)]
+    assert all(t in test for t in drawn)
+    assert draw_task(0) == draw_task(0) and len(set(drawn)) > 10  # the seed picks, not us

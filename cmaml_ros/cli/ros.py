@@ -200,7 +200,14 @@ def cmd_demo(args) -> int:
         for k, v in (("updates", args.updates), ("steps_per_update", args.steps_per_update))
         if v is not None
     }
-    return demo.run(Path(args.out), force=args.force, smoke_meta=args.smoke_meta, **given)
+    return demo.run(
+        Path(args.out),
+        force=args.force,
+        smoke_meta=args.smoke_meta,
+        task=args.task,
+        draw_seed=args.draw_seed,
+        **given,
+    )
 
 
 def register(sub) -> None:
@@ -324,5 +331,12 @@ def register(sub) -> None:
         action="store_true",
         help="meta-train a small smoke-profile policy here instead of the shipped one",
     )
+    p.add_argument(
+        "--draw-seed",
+        type=int,
+        default=0,
+        help="the env2 test-set task is drawn uniformly with this seed (default 0)",
+    )
+    p.add_argument("--task", type=int, help="an env2 task id instead of the drawn one")
     p.add_argument("--force", action="store_true", help="overwrite earlier demo outputs")
     p.set_defaults(func=cmd_demo)
