@@ -601,3 +601,16 @@ def test_every_shipped_model_matches_the_sha256_its_provenance_records():
 def test_every_shipped_profile_loads_as_written(name):
     prof = load_profile(name)
     assert prof.name == name and isinstance(prof.finetune_rl, dict)
+
+
+def test_meta_cost_margin_moves_meta_trainings_targets_not_fine_tunings(tmp_path):
+    from cmaml_ros.meta.finetune import finetune_rl_config
+
+    prof = load_profile("smoke", meta_cost_margin=0.4, finetune_cost_margin=0.2)
+    trainer = MetaTrainer("cmaml-trpo-lag", prof, tmp_path, cost_limit=5.0, workers=1)
+    assert trainer.cfg.cost_target == pytest.approx(3.0)  # the inner loop while meta-training
+    assert trainer.lam.cost_limit == pytest.approx(3.0)
+    assert trainer.eta.cost_limit == pytest.approx(3.0)
+    assert finetune_rl_config(prof, "trpo-lag", 5.0).cost_target == pytest.approx(4.0)
+    plain = MetaTrainer("cmaml-trpo-lag", load_profile("smoke"), tmp_path, 5.0, workers=1)
+    assert plain.lam.cost_limit == 5.0 and plain.cfg.cost_margin == 0.0

@@ -133,6 +133,7 @@ def rl_config_for(profile: Profile, inner_algo: str, cost_limit: float | None = 
     cfg = RLConfig(
         algo=inner_algo,
         cost_limit=profile.cost_limit if cost_limit is None else cost_limit,
+        cost_margin=profile.meta_cost_margin,  # fine-tuning sets its own (finetune.py)
         num_envs=profile.num_envs,
         steps_per_epoch=profile.steps_per_rollout,
         lambda_init=profile.lambda_init,
@@ -223,9 +224,10 @@ class MetaTrainer:
         )
         self.critic_opt = torch.optim.Adam(self.agent.critics.parameters(), lr=profile.critic_lr)
         lam0 = profile.lambda_init if self.variant.use_cost else 0.0
-        self.lam = meta_multiplier(profile, self.cfg.cost_limit, lam0, profile.lambda_lr)
+        # The meta multipliers aim where the inner loop does: (1 - meta_cost_margin) d.
+        self.lam = meta_multiplier(profile, self.cfg.cost_target, lam0, profile.lambda_lr)
         eta0 = profile.eta_init if self.variant.learn_eta else 0.0
-        self.eta = meta_multiplier(profile, self.cfg.cost_limit, eta0, profile.eta_lr)
+        self.eta = meta_multiplier(profile, self.cfg.cost_target, eta0, profile.eta_lr)
         self.iteration = 0
         self.env_steps = 0
 

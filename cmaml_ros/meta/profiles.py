@@ -70,6 +70,10 @@ class Profile:
     # as before validation existed) or "meta-train" (without the validation tasks, so that
     # tuning on them is tuning on tasks the initialisation never saw).
     meta_tasks: str = "train"
+    # Meta-training's safety margin: C-MAML's meta lambda, eta and inner-loop multiplier (and
+    # the pretrain baseline's) aim at (1 - margin) d, so that meta-training's own rollouts,
+    # not only fine-tuning's, stay near d. 0: they aim at d (before this field).
+    meta_cost_margin: float = 0.0
     # RLConfig fields that fine-tuning (the protocol, the learner node) sets on top of the
     # inner loop's, e.g. {cost_line_search: true, log_std_max: -1.0}; meta-training keeps
     # the inner loop's. Unknown keys are refused at load.
@@ -150,9 +154,10 @@ def load_profile(name_or_path: str | Path, **overrides) -> Profile:
         raise ValueError(f"profile {path}: meta_tasks must be train or meta-train")
     if prof.finetune_lambda not in ("carry", "reset"):
         raise ValueError(f"profile {path}: finetune_lambda must be carry or reset")
-    m = prof.finetune_cost_margin
-    if not (isinstance(m, int | float) and not isinstance(m, bool) and 0 <= m < 1):
-        raise ValueError(f"profile {path}: finetune_cost_margin must be in [0, 1), got {m!r}")
+    for key in ("finetune_cost_margin", "meta_cost_margin"):
+        m = getattr(prof, key)
+        if not (isinstance(m, int | float) and not isinstance(m, bool) and 0 <= m < 1):
+            raise ValueError(f"profile {path}: {key} must be in [0, 1), got {m!r}")
     if prof.pretrain_updates_per_epoch not in (0, 1):
         raise ValueError(
             f"profile {path}: pretrain_updates_per_epoch must be 0 (one update per rollout) "
