@@ -450,8 +450,15 @@ def test_recovery_above_the_limit_steps_down_the_cost_only_then():
         assert (_cost_change(agent.policy, batch, before) < 0) == falls
 
 
-def test_log_std_max_bounds_the_exploration_noise_after_an_update():
+def test_log_std_max_bounds_the_exploration_noise_from_the_start_and_after_updates():
     cfg = RLConfig(algo="trpo-lag", log_std_init=-0.5, log_std_max=-0.6, seed=2)
     agent = Agent(8, 2, cfg)
-    make_optimizer("trpo-lag", cfg).update(agent, synthetic_batch(agent.policy))
-    assert float(agent.policy.log_std.max()) <= -0.6
+    assert float(agent.policy.log_std.max()) == pytest.approx(-0.6)
+    with torch.no_grad():
+        agent.policy.log_std.fill_(0.3)  # e.g. a meta-policy with std 1.35
+    loaded = agent_from_state(agent_state(agent), cfg=cfg)  # a fine-tuning run's start
+    assert float(loaded.policy.log_std.max()) == pytest.approx(-0.6)
+    make_optimizer("trpo-lag", cfg).update(loaded, synthetic_batch(loaded.policy))
+    assert float(loaded.policy.log_std.max()) <= -0.6
+    free = agent_from_state(agent_state(agent), cfg=RLConfig(algo="trpo-lag"))
+    assert float(free.policy.log_std.max()) == pytest.approx(0.3)

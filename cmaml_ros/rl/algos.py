@@ -42,6 +42,7 @@ class Agent:
         self.policy = GaussianPolicy(obs_dim, act_dim, cfg.hidden, cfg.log_std_init)
         self.critics = CriticPair(obs_dim, cfg.hidden)  # reward critic 0, cost critic 1
         self.lagrange: Multiplier = make_lagrange(cfg)
+        bound_log_std(self.policy, cfg)
         self.reset_optimizers()
 
     def reset_optimizers(self) -> None:
@@ -60,6 +61,14 @@ class Agent:
         new.lagrange = carry_lagrange(self.lagrange.state_dict(), self.cfg)
         new.reset_optimizers()
         return new
+
+
+@torch.no_grad()
+def bound_log_std(policy: GaussianPolicy, cfg: RLConfig) -> None:
+    """cfg.log_std_max, where set, bounds the policy's exploration noise from its first
+    rollout on (a loaded initialisation's too) and after every update."""
+    if cfg.log_std_max is not None:
+        policy.log_std.clamp_(max=cfg.log_std_max)
 
 
 def make_lagrange(cfg: RLConfig, init: float | None = None) -> Multiplier:
@@ -157,6 +166,7 @@ def agent_from_state(state: dict, obs_dim: int | None = None, cfg: RLConfig | No
             agent.lagrange.load_state_dict(lag)
         else:
             agent.lagrange = carry_lagrange(state["lagrange"], use_cfg)
+            bound_log_std(agent.policy, use_cfg)
     except (KeyError, RuntimeError, ValueError, TypeError) as e:
         raise CheckpointError(f"checkpoint tensors do not fit the agent: {e}") from None
     return agent
@@ -183,9 +193,7 @@ class TRPO:
     def policy_step(self, agent: Agent, batch: Batch) -> dict:
         guard = self._cost_guard(agent.policy, batch) if self.cfg.cost_line_search else None
         stats = self._trpo_step(agent.policy, batch, self.surrogate_advantage(agent, batch), guard)
-        if self.cfg.log_std_max is not None:
-            with torch.no_grad():
-                agent.policy.log_std.clamp_(max=self.cfg.log_std_max)
+        bound_log_std(agent.policy, self.cfg)
         return stats
 
     def _cost_guard(self, policy: GaussianPolicy, batch: Batch):

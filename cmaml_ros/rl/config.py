@@ -70,8 +70,8 @@ class RLConfig:
     # x the change of the cost surrogate, the units of CPO's "per-step" constraint) would
     # take J_c above the target, or raise it when J_c is already above (CPO's test).
     cost_line_search: bool = False
-    # The policy's log-std never rises above this after an update (bounded exploration); None:
-    # unbounded.
+    # The policy's log-std never exceeds this (bounded exploration): a loaded initialisation's
+    # is clamped before its first rollout, and every update's after it; None: unbounded.
     log_std_max: float | None = None
     # TRPO-Lag: a rollout whose J_c exceeds d (the judged limit) is followed by a pure
     # recovery step down the cost surrogate (CPO's infeasible case), not a Lagrangian one.
