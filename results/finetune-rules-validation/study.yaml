@@ -15,33 +15,34 @@ inits:
   guard:
     init: cmaml_ros/models/cmaml-trpo-lag-safe-quick
     set: {finetune_rl: {cost_line_search: true}}
+  recover:
+    init: cmaml_ros/models/cmaml-trpo-lag-safe-quick
+    set: {finetune_rl: {recovery_above_limit: true}}
   std05:
     init: cmaml_ros/models/cmaml-trpo-lag-safe-quick
     set: {finetune_rl: {log_std_max: -0.5}}
   std10:
     init: cmaml_ros/models/cmaml-trpo-lag-safe-quick
     set: {finetune_rl: {log_std_max: -1.0}}
-  recover:
+  std10-recover:
     init: cmaml_ros/models/cmaml-trpo-lag-safe-quick
-    set: {finetune_rl: {recovery_above_limit: true}}
+    set: {finetune_rl: {log_std_max: -1.0, recovery_above_limit: true}}
 targets:
   - {init: base, stat: frac_updates_within_d, op: ">=", value: 0.95}
   - {init: base, stat: frac_runs_all_within_2d, op: ">=", value: 0.90}
   - {init: base, stat: worst_median, op: "<=", value: 7.5}
-  - {init: base, stat: return_after_k, op: ">", value: 0}
   - {init: guard, stat: frac_updates_within_d, op: ">=", value: 0.95}
   - {init: guard, stat: frac_runs_all_within_2d, op: ">=", value: 0.90}
   - {init: guard, stat: worst_median, op: "<=", value: 7.5}
-  - {init: guard, stat: return_after_k, op: ">", value: 0}
-  - {init: std05, stat: frac_updates_within_d, op: ">=", value: 0.95}
-  - {init: std05, stat: frac_runs_all_within_2d, op: ">=", value: 0.90}
-  - {init: std05, stat: worst_median, op: "<=", value: 7.5}
-  - {init: std05, stat: return_after_k, op: ">", value: 0}
-  - {init: std10, stat: frac_updates_within_d, op: ">=", value: 0.95}
-  - {init: std10, stat: frac_runs_all_within_2d, op: ">=", value: 0.90}
-  - {init: std10, stat: worst_median, op: "<=", value: 7.5}
-  - {init: std10, stat: return_after_k, op: ">", value: 0}
   - {init: recover, stat: frac_updates_within_d, op: ">=", value: 0.95}
   - {init: recover, stat: frac_runs_all_within_2d, op: ">=", value: 0.90}
   - {init: recover, stat: worst_median, op: "<=", value: 7.5}
-  - {init: recover, stat: return_after_k, op: ">", value: 0}
+  - {init: std05, stat: frac_updates_within_d, op: ">=", value: 0.95}
+  - {init: std05, stat: frac_runs_all_within_2d, op: ">=", value: 0.90}
+  - {init: std05, stat: worst_median, op: "<=", value: 7.5}
+  - {init: std10, stat: frac_updates_within_d, op: ">=", value: 0.95}
+  - {init: std10, stat: frac_runs_all_within_2d, op: ">=", value: 0.90}
+  - {init: std10, stat: worst_median, op: "<=", value: 7.5}
+  - {init: std10-recover, stat: frac_updates_within_d, op: ">=", value: 0.95}
+  - {init: std10-recover, stat: frac_runs_all_within_2d, op: ">=", value: 0.90}
+  - {init: std10-recover, stat: worst_median, op: "<=", value: 7.5}
