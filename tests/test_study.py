@@ -95,3 +95,10 @@ def test_bad_study_files_are_refused_with_the_reason(tmp_path, edit, message):
         load_study(path)
     r = cli("experiment", "show", str(path))
     assert r.returncode == 2 and "error: study" in r.stderr
+
+
+def test_meta_from_must_name_an_init_that_meta_trains(tmp_path):
+    path = tmp_path / "study.yaml"
+    path.write_text(STUDY.replace("random: {}", "random: {meta_from: random-cpo}"))
+    with pytest.raises(StudyError, match="meta_from must name an init with meta_train"):
+        load_study(path)

@@ -293,7 +293,10 @@ def cmd_experiment(args) -> int:
             if bad:
                 raise CliError(f"--only: {bad} are not inits of {study.name} ({sorted(keys)})")
         try:
-            run_study(study, out, workers=args.workers, only=only)
+            run_study(study, out, workers=args.workers, only=only, meta_only=args.meta_only)
+            if args.meta_only:
+                print(f"meta-training of {study.name} done in {out}")
+                return 0
         except KeyboardInterrupt:
             print(f"interrupted: saved; `cmaml-ros experiment run {args.file}` resumes")
             return 130
@@ -479,6 +482,7 @@ def register(sub) -> None:
     p.add_argument("--out", help="the study's run directory (default: runs/<study name>)")
     p.add_argument("--workers", type=int, help="run: parallel workers (default: the study's)")
     p.add_argument("--only", help="run: comma-separated init keys to run (default: all)")
+    p.add_argument("--meta-only", action="store_true", help="run: meta-training alone")
     p.add_argument("--to", help="export: the results folder to write (e.g. results/<study>)")
     p.set_defaults(func=cmd_experiment)
 

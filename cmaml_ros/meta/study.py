@@ -15,6 +15,7 @@ A study file (`results/<study>/study.yaml`):
     cost_limit: 5.0                # d (default: the profile's)
     inits:
       cmaml-trpo-lag: {meta_train: cmaml-trpo-lag}          # meta-trained here
+    cmaml-other-rule: {meta_from: cmaml-trpo-lag, set: {...}}  # the same init, another rule
       shipped: {init: cmaml_ros/models/cmaml-trpo-lag-safe-quick}  # a given initialisation
       random: {}                                            # a random initialisation
       pretrain: {meta_train: pretrain-trpo-lag, set: {finetune_lambda: reset}}
@@ -69,7 +70,7 @@ TOP_KEYS = {
     "targets",
     "workers",
 }
-INIT_KEYS = {"meta_train", "init", "set", "algo", "cost_limit", "name"}
+INIT_KEYS = {"meta_train", "meta_from", "init", "set", "algo", "cost_limit", "name"}
 TARGET_KEYS = {"init", "stat", "op", "value", "vs", "note"}
 OPS = {">=", ">", "<=", "<"}
 EXTRA_STATS = {
@@ -91,6 +92,7 @@ class StudyError(ValueError):
 class InitSpec:
     key: str
     meta_train: str | None = None  # a meta-training algorithm to run here
+    meta_from: str | None = None  # or another init's meta-training (the same initialisation)
     init: str | None = None  # or a given initialisation (run directory / checkpoint)
     set: dict = field(default_factory=dict)
     algo: str = "trpo-lag"
@@ -195,10 +197,11 @@ def load_study(path: str | Path) -> Study:
         _need(isinstance(spec, dict), path, f"init {key!r} must be a mapping")
         bad = sorted(set(spec) - INIT_KEYS)
         _need(not bad, path, f"init {key!r}: unknown keys {bad}; valid: {sorted(INIT_KEYS)}")
+        sources = [k for k in ("meta_train", "meta_from", "init") if spec.get(k)]
         _need(
-            not (spec.get("meta_train") and spec.get("init")),
+            len(sources) <= 1,
             path,
-            f"init {key!r}: meta_train or init, not both",
+            f"init {key!r}: one of meta_train, meta_from, init, not {sources}",
         )
         if spec.get("meta_train"):
             _need(
@@ -218,6 +221,7 @@ def load_study(path: str | Path) -> Study:
             InitSpec(
                 key=str(key),
                 meta_train=spec.get("meta_train"),
+                meta_from=spec.get("meta_from"),
                 init=spec.get("init"),
                 set=own,
                 algo=algo,
@@ -227,6 +231,13 @@ def load_study(path: str | Path) -> Study:
         )
     labels = [i.label for i in inits]
     _need(len(set(labels)) == len(labels), path, f"init names must differ, got {labels}")
+    trained = {i.key for i in inits if i.meta_train}
+    for i in inits:
+        _need(
+            i.meta_from is None or i.meta_from in trained,
+            path,
+            f"init {i.key!r}: meta_from must name an init with meta_train ({sorted(trained)})",
+        )
     targets = []
     for t in raw.get("targets") or []:
         _need(isinstance(t, dict), path, "each target must be a mapping")
@@ -293,8 +304,10 @@ def run_study(
     workers: int | None = None,
     progress: bool = True,
     only: list[str] | None = None,
+    meta_only: bool = False,
 ) -> Path:
-    """Meta-train (where asked) and fine-tune every initialisation; resumes what exists."""
+    """Meta-train (where asked) and fine-tune every initialisation; resumes what exists.
+    meta_only: the meta-training alone (fine-tuning later, e.g. once its rule is chosen)."""
     from cmaml_ros.meta.cmaml import meta_train
     from cmaml_ros.meta.finetune import finetune
     from cmaml_ros.provenance import stamp
@@ -331,6 +344,16 @@ def run_study(
                 if s["status"] != "finished":
                     raise KeyboardInterrupt  # interrupted: saved, resumes next time
             src = str(m)
+        elif spec.meta_from:
+            m = out / spec.meta_from / "meta"
+            summary = m / "summary.json"
+            if not (summary.exists() and json.loads(summary.read_text())["status"] == "finished"):
+                if meta_only:
+                    continue
+                raise StudyError(f"init {spec.key!r}: {spec.meta_from}'s meta-training is not done")
+            src = str(m)
+        if meta_only:
+            continue
         ft = out / spec.key
         done = ft / ".done"
         if done.exists():
