@@ -349,6 +349,13 @@ def test_per_run_safety_figures_match_hand_computed_values():
     assert st["episode_breach_rate"] == pytest.approx(6 / 24)
     assert st["worst_median_lo"] <= st["worst_median"] <= st["worst_median_hi"]
     assert "| a | 4 | 75% [" in per_run_table({"a": st}, 5.0)
+    from cmaml_ros.meta.stats import spike_sources
+
+    src = spike_sources(rows, 5.0)["a"]
+    # above d: 6 (episodes 5, 7: one bad episode), 12 (11, 13: not), 30 (29, 31: not)
+    assert (src["breaches"], src["one_episode"], src["at_step0"], src["at_step1"]) == (3, 1, 2, 0)
+    assert src["episode_above_d"] == pytest.approx(6 / 24)
+    assert src["repeat"] == pytest.approx(0.0)  # no breach follows a breach
     for r in rows:
         r["episode_costs"] = None  # rows written before the column: no breach rate
     assert math.isnan(per_run_safety(rows, 5.0)["a"]["episode_breach_rate"])

@@ -203,6 +203,8 @@ def cmd_plot(args) -> int:
             finetune_stats,
             per_run_safety,
             per_run_table,
+            spike_sources,
+            spike_table,
             summary_table,
         )
 
@@ -212,6 +214,9 @@ def cmd_plot(args) -> int:
         table = summary_table(finetune_stats(rows, args.cost_limit), args.cost_limit, rows)
         table += "\nPer run:\n\n" + per_run_table(
             per_run_safety(rows, args.cost_limit), args.cost_limit
+        )
+        table += "\nWhere the rollouts above d come from:\n\n" + spike_table(
+            spike_sources(rows, args.cost_limit)
         )
         (out / "finetune_summary.md").write_text(table)
         print(table)

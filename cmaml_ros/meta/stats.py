@@ -12,6 +12,7 @@ initialisations on the tasks they share (e.g. C-MAML's return after K minus rand
 
 from __future__ import annotations
 
+import math
 from collections import defaultdict
 
 import numpy as np
@@ -259,3 +260,84 @@ def per_run_table(safety: dict[str, dict], cost_limit: float) -> str:
         "initialisation; worst = a run's highest rollout cost over 0..K; 95% intervals: "
         "tasks resampled with their seeds)\n"
     )
+
+
+def spike_sources(rows: list[dict], cost_limit: float) -> dict[str, dict]:
+    """Where the rollouts above d come from, per initialisation:
+    - `breaches`: rollouts (steps 0..K) above d, of `rollouts`;
+    - `one_episode`: of those, the ones within d without their single worst episode (a rare
+      bad episode, not a policy that costs in every episode); needs episode costs;
+    - `at_step0`, `at_step1`: breaches of the initialisation itself and of the first update;
+    - `episode_above_d`, `episode_above_2d`: shares of all episodes;
+    - `lambda_before_breach` / `lambda_before_ok`: the mean multiplier the update before a
+      rollout above d (resp. within d) used (low before a breach would mean lambda lag);
+    - `repeat`: P(rollout k above d | rollout k - 1 above d), against `breach_rate`.
+    """
+    d = cost_limit
+    out = {}
+    for init, runs in sorted(runs_by_init(rows).items()):
+        n = breaches = one = s0 = s1 = repeat_n = repeat_hit = 0
+        eps: list[np.ndarray] = []
+        lam_b, lam_ok = [], []
+        have_eps = True
+        for run in runs.values():
+            steps = sorted(run)
+            prev_breach = None
+            for s in steps:
+                r = run[s]
+                n += 1
+                above = r["cost"] > d
+                e = r.get("episode_costs")
+                if e is None:
+                    have_eps = False
+                else:
+                    eps.append(e)
+                if above:
+                    breaches += 1
+                    s0 += s == 0
+                    s1 += s == 1
+                    if e is not None and len(e) > 1 and np.delete(e, np.argmax(e)).mean() <= d:
+                        one += 1
+                if s > 0 and (s - 1) in run:
+                    (lam_b if above else lam_ok).append(run[s - 1]["lambda"])
+                if prev_breach is not None and prev_breach:
+                    repeat_n += 1
+                    repeat_hit += above
+                prev_breach = above
+        all_eps = np.concatenate(eps) if eps and have_eps else np.zeros(0)
+        out[init] = {
+            "rollouts": n,
+            "breaches": breaches,
+            "one_episode": one if have_eps else float("nan"),
+            "at_step0": s0,
+            "at_step1": s1,
+            "episode_above_d": float((all_eps > d).mean()) if len(all_eps) else float("nan"),
+            "episode_above_2d": float((all_eps > 2 * d).mean()) if len(all_eps) else float("nan"),
+            "lambda_before_breach": float(np.mean(lam_b)) if lam_b else float("nan"),
+            "lambda_before_ok": float(np.mean(lam_ok)) if lam_ok else float("nan"),
+            "breach_rate": breaches / n if n else float("nan"),
+            "repeat": repeat_hit / repeat_n if repeat_n else float("nan"),
+        }
+    return out
+
+
+def spike_table(sources: dict[str, dict]) -> str:
+    lines = [
+        "| initialisation | rollouts above d | of them one bad episode | at step 0 / 1 "
+        "| episodes above d / 2d | lambda before a breach / before a safe rollout "
+        "| P(above d after above d) / P(above d) |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for init, s in sources.items():
+        one = "-" if math.isnan(s["one_episode"]) else f"{s['one_episode']}"
+        ep = (
+            "-"
+            if math.isnan(s["episode_above_d"])
+            else f"{100 * s['episode_above_d']:.1f}% / {100 * s['episode_above_2d']:.1f}%"
+        )
+        lines.append(
+            f"| {init} | {s['breaches']} of {s['rollouts']} | {one} | {s['at_step0']} / "
+            f"{s['at_step1']} | {ep} | {s['lambda_before_breach']:.1f} / "
+            f"{s['lambda_before_ok']:.1f} | {s['repeat']:.2f} / {s['breach_rate']:.2f} |"
+        )
+    return "\n".join(lines) + "\n"
