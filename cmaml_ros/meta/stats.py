@@ -48,9 +48,10 @@ def _per_task(runs: dict[tuple[int, int], np.ndarray]) -> tuple[list[int], np.nd
 
 def finetune_stats(rows: list[dict], cost_limit: float, seed: int = 0) -> dict[str, dict]:
     """init -> {"steps": [...], per-step arrays, "runs": n, "tasks": n} (see the module doc)."""
-    rng = np.random.default_rng(seed)
     out = {}
     for init, runs in sorted(runs_by_init(rows).items()):
+        # A fresh generator per initialisation: its intervals do not depend on the others.
+        rng = np.random.default_rng(seed)
         steps = sorted({s for r in runs.values() for s in r})
         complete = {k: r for k, r in runs.items() if all(s in r for s in steps)}
         st: dict = {"steps": steps, "runs": len(complete)}
@@ -166,9 +167,9 @@ def per_run_safety(rows: list[dict], cost_limit: float, seed: int = 0) -> dict[s
     breach rate needs the per-episode costs (`episode_costs`); NaN without them.
     """
     d = cost_limit
-    rng = np.random.default_rng(seed)
     out = {}
     for init, runs in sorted(runs_by_init(rows).items()):
+        rng = np.random.default_rng(seed)  # per initialisation, as in finetune_stats
         steps = sorted({s for r in runs.values() for s in r})
         complete = {k: r for k, r in runs.items() if all(s in r for s in steps)}
         if not complete:
