@@ -14,10 +14,20 @@ def test_tasks_json(suite):
     r = cli("tasks", "--suite", suite, "--json")
     assert r.returncode == 0, r.stderr
     out = json.loads(r.stdout)
-    assert set(out) == {"suite", "count", "seeds", "train", "heldout"}
+    assert set(out) == {
+        "suite",
+        "count",
+        "seeds",
+        "train",
+        "heldout",
+        "validation",
+        "meta_train",
+        "test",
+    }
     ts = task_suite(suite)
     assert out["suite"] == suite and out["count"] == ts.count == len(out["seeds"])
     assert sorted(out["train"] + out["heldout"]) == out["seeds"]
+    assert sorted(out["meta_train"] + out["validation"]) == sorted(out["train"])
 
 
 def test_render_one_task_and_the_whole_suite(tmp_path):
