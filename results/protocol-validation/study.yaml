@@ -3,8 +3,9 @@ question: >-
   Tuning for the frozen protocol, on the 19 validation tasks only: each initialisation
   meta-trained on the meta-train tasks (the training tasks without the validation ones),
   fine-tuned K = 20 updates by the chosen rule; C-MAML and every baseline get the same
-  budget of variants (two meta-training margins each; pretrain also its carried multiplier
-  reset or capped). The winner of each family goes into the frozen protocol.
+  budget of variants (C-MAML: meta-training margin 0 or 0.4, or a less noisy meta-policy;
+  pretrain: its carried multiplier reset or capped, or a less noisy policy). The winner of
+  each family goes into the frozen protocol.
 profile: safe-quick
 set:
   meta_tasks: meta-train
@@ -26,6 +27,12 @@ inits:
   pretrain-cap5:
     meta_from: pretrain-reset
     set: {finetune_rl: {log_std_max: -1.0, lambda_max: 5.0}}
+  cmaml-s1:
+    meta_train: cmaml-trpo-lag
+    set: {log_std_init: -1.0}
+  pretrain-s1:
+    meta_train: pretrain-trpo-lag
+    set: {log_std_init: -1.0, finetune_lambda: reset}
   maml-trpo:
     meta_train: maml-trpo
   random: {}
@@ -42,3 +49,9 @@ targets:
   - {init: cmaml-m4, stat: return_vs, vs: each, op: ">", value: 0}
   - {init: cmaml-m4, stat: spent_vs, vs: each, op: "<", value: 0}
   - {init: cmaml-m4, stat: meta_cost_second_half, op: "<=", value: 6.0}
+  - {init: cmaml-s1, stat: frac_updates_within_d, op: ">=", value: 0.95}
+  - {init: cmaml-s1, stat: frac_runs_all_within_2d, op: ">=", value: 0.90}
+  - {init: cmaml-s1, stat: worst_median, op: "<=", value: 7.5}
+  - {init: cmaml-s1, stat: return_vs, vs: each, op: ">", value: 0}
+  - {init: cmaml-s1, stat: spent_vs, vs: each, op: "<", value: 0}
+  - {init: cmaml-s1, stat: meta_cost_second_half, op: "<=", value: 6.0}
