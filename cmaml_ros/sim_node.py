@@ -390,7 +390,13 @@ class SimNode:
         self._publish(rows, lambda: w.robot_pose, lambda: w.qvel[:, 0:3])
         for i in slots:
             self._episode_event(
-                i, "start", {"episode": int(self.episodes[i]), "task": int(self.env.tasks[i])}
+                i,
+                "start",
+                {
+                    "episode": int(self.episodes[i]),
+                    "task": int(self.env.tasks[i]),
+                    "suite": self.env.cfg.name,  # what a bag's reader draws (render --bag)
+                },
             )
             self._publish_markers(i, force=True)
 

@@ -43,29 +43,38 @@ def test_eval_rolls_the_shipped_policy_out_deterministically():
         evaluate("random", "env2", [TASK])
 
 
-def test_render_bag_animates_a_recorded_episode_with_its_moving_goal(tmp_path):
+def _write_bag(path, lay, events: bool):
+    """Two 21-frame episodes of TASK on env2; with events, the sim's episode start events
+    (which name the suite)."""
     from geometry_msgs.msg import PoseStamped
     from rclpy.serialization import serialize_message
 
-    from cmaml_ros.bags.info import BagError
     from cmaml_ros.bags.mcap_io import BagWriter
-    from cmaml_ros.bags.render import episode_frames, render_episode
     from cmaml_ros.msgs_py import contract as C
-    from cmaml_ros.msgs_py.convert import Frame, layout_markers, step_message, to_time
+    from cmaml_ros.msgs_py.convert import (
+        Frame,
+        episode_message,
+        layout_markers,
+        step_message,
+        to_time,
+    )
 
-    cfg = suite_config("env2")
-    lay = sample_layout(cfg, TASK)
-    w = BagWriter(tmp_path / "bag")
+    w = BagWriter(path)
     ids = {
         t: w.add_topic("/" + t, typ, [])
         for t, typ in (
             (C.STEP, "sensor_msgs/msg/JointState"),
             (C.POSE, "geometry_msgs/msg/PoseStamped"),
             (C.MARKERS, "visualization_msgs/msg/MarkerArray"),
+            (C.EPISODE, "diagnostic_msgs/msg/DiagnosticArray"),
         )
     }
     vases = np.column_stack([lay.vases_xy, lay.vases_yaw])
     for episode in (0, 1):
+        if events:
+            stamp = (episode * 100 + 1) * 20_000_000
+            info = {"episode": episode, "task": TASK, "suite": "env2"}
+            w.write(ids[C.EPISODE], stamp, serialize_message(episode_message(stamp, "start", info)))
         for k in range(21):
             stamp = (episode * 100 + k + 1) * 20_000_000
             cost = dict.fromkeys(C.COST_FIELDS, 0.0) | {"cost": 1.0}
@@ -92,6 +101,15 @@ def test_render_bag_animates_a_recorded_episode_with_its_moving_goal(tmp_path):
                 m = layout_markers(stamp, lay.hazards_xy, 0.2, vases, 0.1, goal, 0.3)
                 w.write(ids[C.MARKERS], stamp, serialize_message(m))
     w.close()
+
+
+def test_render_bag_animates_a_recorded_episode_with_its_moving_goal(tmp_path):
+    from cmaml_ros.bags.info import BagError
+    from cmaml_ros.bags.render import episode_frames, render_episode
+
+    cfg = suite_config("env2")
+    lay = sample_layout(cfg, TASK)
+    _write_bag(tmp_path / "bag", lay, events=False)
     task, frames = episode_frames(tmp_path / "bag", 1)
     assert task == TASK and len(frames) == 21
     assert [f.pose[0] for f in frames] == pytest.approx([0.01 * k for k in range(21)])
@@ -102,4 +120,18 @@ def test_render_bag_animates_a_recorded_episode_with_its_moving_goal(tmp_path):
     with Image.open(out) as im:
         assert im.n_frames == 5  # 21 frames: 0, 5, 10, 15, 20
     with pytest.raises(BagError, match=r"no frames of episode 7 .*episodes there: \[0, 1\]"):
-        render_episode(tmp_path / "bag", 7, tmp_path / "none.gif")
+        render_episode(tmp_path / "bag", 7, tmp_path / "none.gif", suite="env2")
+    with pytest.raises(BagError, match=r"names the suite of episode 1 .*pass --suite"):
+        render_episode(tmp_path / "bag", 1, tmp_path / "guess.gif")  # no guess
+
+
+def test_render_bag_takes_the_suite_from_the_bag_and_refuses_another(tmp_path):
+    from cmaml_ros.bags.info import BagError
+    from cmaml_ros.bags.render import bag_suite, render_episode
+
+    _write_bag(tmp_path / "bag", sample_layout(suite_config("env2"), TASK), events=True)
+    assert bag_suite(tmp_path / "bag", 1) == "env2"
+    out = render_episode(tmp_path / "bag", 1, tmp_path / "ep.gif")
+    assert out.exists()
+    with pytest.raises(BagError, match="ran on suite env2, not --suite env1"):
+        render_episode(tmp_path / "bag", 1, tmp_path / "wrong.gif", suite="env1")

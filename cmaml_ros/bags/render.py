@@ -29,14 +29,47 @@ def _stamp(header) -> int:
     return header.stamp.sec * 1_000_000_000 + header.stamp.nanosec
 
 
+def bag_suite(bag: str | Path, episode: int, namespace: str = "") -> str | None:
+    """The suite the sim named in the `episode` start event of `episode` (None: the bag holds
+    no such event, e.g. one recorded before sims named their suite, or without that topic)."""
+    from diagnostic_msgs.msg import DiagnosticArray
+    from rclpy.serialization import deserialize_message
+
+    ns = "/" + namespace.strip("/") if namespace.strip("/") else ""
+    topic = f"{ns}/{C.EPISODE}"
+    found = None
+    for _ch, _t, _pt, raw in iter_messages(bag, lambda ch: ch.topic == topic):
+        try:
+            msg = deserialize_message(raw, DiagnosticArray)
+        except Exception:  # a torn or foreign message: skipped, as bag info does
+            continue
+        for st in msg.status:
+            values = {kv.key: kv.value for kv in st.values}
+            if st.message == "start" and values.get("episode") == str(episode):
+                found = values.get("suite", found)
+    return found
+
+
 def render_episode(
     bag: str | Path,
     episode: int,
     out: str | Path,
     namespace: str = "",
-    suite: str = "env2",
+    suite: str | None = None,
     cost_limit: float | None = 5.0,
 ) -> Path:
+    """suite: None takes it from the bag (the sim's episode event); given, it must agree with
+    the bag's. A bag that names no suite needs it given: the hazards are drawn from the suite's
+    layout of the task, so a guess would draw another world."""
+    recorded = bag_suite(bag, episode, namespace)
+    if recorded is not None and suite is not None and recorded != suite:
+        raise BagError(f"{bag}: episode {episode} ran on suite {recorded}, not --suite {suite}")
+    if recorded is None and suite is None:
+        raise BagError(
+            f"{bag}: no episode event names the suite of episode {episode} (a bag recorded "
+            "before sims named it, or without the episode topic); pass --suite"
+        )
+    suite = recorded or suite
     cfg = suite_config(suite)
     task, frames = episode_frames(bag, episode, namespace, suite)
     return animate(

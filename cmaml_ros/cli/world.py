@@ -57,7 +57,7 @@ def cmd_render(args) -> int:
             raise CliError(str(e)) from None
         print(f"wrote {out}")
         return 0
-    cfg = suite_config(args.suite)
+    cfg = suite_config(args.suite or "env1")
     ts = task_suite(cfg)
     if args.all:
         out = render_suite(cfg, ts.seeds, args.out or "task.png")
@@ -146,7 +146,7 @@ def register(sub) -> None:
     p.set_defaults(func=cmd_tasks)
 
     p = sub.add_parser("render", help="draw a task's layout (or every task of a suite) to PNG")
-    suite_arg(p)
+    suite_arg(p, default=None)  # --bag: the bag's own; else env1
     p.add_argument("--task", type=int, help="task id (a layout seed of the suite)")
     p.add_argument("--all", action="store_true", help="a grid of every task in the suite")
     p.add_argument("--bag", help="animate a recorded episode of this bag (with --episode)")
