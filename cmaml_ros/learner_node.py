@@ -10,7 +10,9 @@ batched sim). The learner publishes its policy (transient-local: late joiners ge
 latest) and one metrics message per update, writes `checkpoint.*` and `updates.csv` in `out`, and on
 Ctrl-C saves and exits 0. A sim that stops answering gives a clear timeout; the learner
 keeps its state and continues (with a new episode) once a sim answers again. Restarted
-with the same `out`, it resumes from its last checkpoint.
+with the same `out` and `resume:=true`, it resumes from its last checkpoint; without it, an
+`out` that holds a checkpoint is refused (a run is never continued by accident). A bad
+`init` is a one-line error and exit code 2, before any sim is waited for.
 """
 
 from __future__ import annotations
@@ -37,6 +39,7 @@ from cmaml_ros.msgs_py.policy_msg import PolicyMessageError, encode, load_into
 from cmaml_ros.ros.session import (
     STOP,
     Inbox,
+    NodeConfigError,
     StopRequested,
     declare_and_read,
     exit_now,
@@ -73,6 +76,11 @@ class LearnerParams:
         "per update; cancel saves) instead of making `updates` updates at start",
     )
     out: str = _param("runs/learner", "checkpoints and logs")
+    resume: bool = _param(
+        False,
+        "continue the run whose checkpoint is in `out` (false: such an `out` is refused; "
+        "true without a checkpoint: a fresh run)",
+    )
     timeout_s: float = _param(5.0, "how long to wait for a sim frame")
     seed: int = _param(0, "sampling seed")
     meta_algo: str = _param(
@@ -137,6 +145,7 @@ class LearnerNode:
             raise SystemExit(
                 f"learner_node: update_in must be process or thread, got {self.params.update_in!r}"
             )
+        self._check_start()
         self.finetuner = None  # finetune mode: the ROS-free loop (meta/online.py)
         self._mode_clients = None  # per sim: a client of its parameters (_realtime_sims)
         self.policy_pub = self.node.create_publisher(UInt8MultiArray, C.POLICY, C.LATCHED_QOS)
@@ -172,6 +181,30 @@ class LearnerNode:
             connect=False,
         )
         self.env.trace = open_trace(self.params.trace, "learner")
+
+    def _check_start(self) -> None:
+        """Refuse, before waiting for any sim, what would go wrong later or silently: an `out`
+        holding an earlier run without resume:=true, and an `init` that does not load."""
+        from cmaml_ros.meta.finetune import load_init
+        from cmaml_ros.rl.checkpoint import CheckpointError
+
+        p = self.params
+        ck = self.out / "checkpoint.json"
+        resuming = False
+        if self.mode in ("finetune", "meta-train") and ck.exists():
+            if not p.resume:
+                raise NodeConfigError(
+                    f"out:={self.out} holds the checkpoint of an earlier run; pass "
+                    "resume:=true to continue it, or give another out:="
+                )
+            resuming = True
+            self.log.info(f"resume:=true: continuing the run in {self.out}")
+        if self.mode == "meta-train" or resuming or p.init == "random":
+            return
+        try:
+            load_init(p.init)
+        except (CheckpointError, OSError, ValueError) as e:
+            raise NodeConfigError(f"init:={p.init} does not load: {e}") from None
 
     @property
     def _num_envs(self) -> int:

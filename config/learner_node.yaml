@@ -13,6 +13,7 @@
     updates: 5  # number of updates; 0 = until Ctrl-C
     action: false  # finetune: serve goals of the Finetune action on `finetune` (task, updates; feedback per update; cancel saves) instead of making `updates` updates at start
     out: "runs/learner"  # checkpoints and logs
+    resume: false  # continue the run whose checkpoint is in `out` (false: such an `out` is refused; true without a checkpoint: a fresh run)
     timeout_s: 5.0  # how long to wait for a sim frame
     seed: 0  # sampling seed
     meta_algo: "cmaml-trpo-lag"  # meta-train: cmaml-trpo-lag | cmaml-cpo | cmaml-trpo-lag-noeta | maml-trpo

@@ -1018,7 +1018,7 @@ def test_kill9_of_the_learner_and_a_restart_resume_from_its_checkpoint(ros, tmp_
     learner.kill()
     learner.wait()
     done = [int(r["update"]) for r in csv.DictReader(rows.open())]
-    again = _learner(procs, "['']", tmp_path / "ft", *args)
+    again = _learner(procs, "['']", tmp_path / "ft", *args, "-p", "resume:=true")
     assert again.wait(timeout=180) == 0
     log = procs.output(again)
     assert (
@@ -1027,6 +1027,22 @@ def test_kill9_of_the_learner_and_a_restart_resume_from_its_checkpoint(ros, tmp_
     )
     updates = [int(r["update"]) for r in csv.DictReader(rows.open())]
     assert updates[-1] == 3 and updates[: len(done)] == done
+
+
+def test_the_learner_refuses_a_bad_init_and_an_unasked_resume_in_one_line(ros, tmp_path):
+    """Both before any sim is waited for (none runs here): exit 2, one line, no traceback."""
+    _, procs = ros
+    bad = _learner(procs, "['']", tmp_path / "ft", "-p", "init:=/nonexistent")
+    assert bad.wait(timeout=60) == 2
+    log = procs.output(bad)
+    assert "error: init:=/nonexistent does not load" in log and "Traceback" not in log
+    (tmp_path / "old").mkdir()
+    (tmp_path / "old" / "checkpoint.json").write_text("{}")  # an earlier run's
+    again = _learner(procs, "['']", tmp_path / "old", "-p", "init:=/nonexistent")
+    assert again.wait(timeout=60) == 2
+    log = procs.output(again)
+    assert "holds the checkpoint of an earlier run; pass resume:=true" in log
+    assert "resumed" not in log and "Traceback" not in log
 
 
 def test_recorder_writes_a_bag_that_rosbags_and_mcap_read(ros, tmp_path):

@@ -93,12 +93,21 @@ def declare_and_read(node: Node, cls):
     return cls(**values)
 
 
+class NodeConfigError(Exception):
+    """A node's parameters cannot work as given: `node_main` prints it as one line and the
+    process exits 2 (a usage error, as the CLI's), without a traceback."""
+
+
 def node_main(make, argv: list[str] | None = None) -> int:
     """Run a node object (`make()` -> obj with run() and close()) inside a ROS session."""
     with ros_session(argv if argv is not None else sys.argv):
         if STOP.requested:  # Ctrl-C arrived while starting
             return 0
-        node = make()
+        try:
+            node = make()
+        except NodeConfigError as e:
+            print(f"error: {e}", file=sys.stderr, flush=True)
+            return 2
         # The readiness line (on stderr, as ROS logs are): the node is built, its topics and
         # services exist and Ctrl-C now shuts it down cleanly. Tests and launchers wait for it.
         print(f"{READY_LINE} {type(node).__name__}", file=sys.stderr, flush=True)
