@@ -1045,6 +1045,21 @@ def test_the_learner_refuses_a_bad_init_and_an_unasked_resume_in_one_line(ros, t
     assert "resumed" not in log and "Traceback" not in log
 
 
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_bag_record_closes_its_bag_and_exits_0_on_a_signal_to_its_pid(ros, tmp_path, sig):
+    """What launch tools, systemd and scripts send: the signal to the CLI's own PID."""
+    from mcap.reader import make_reader
+
+    _, procs = ros
+    rec = procs.start("cmaml_ros.cli", "bag", "record", "-o", str(tmp_path / "bag"))
+    procs.wait_ready(rec)
+    rec.send_signal(sig)
+    assert rec.wait(timeout=60) == 0, procs.output(rec)[-2000:]
+    assert (tmp_path / "bag" / "metadata.yaml").exists()
+    with next((tmp_path / "bag").glob("*.mcap")).open("rb") as f:
+        assert make_reader(f).get_summary() is not None  # the footer was written
+
+
 def test_recorder_writes_a_bag_that_rosbags_and_mcap_read(ros, tmp_path):
     from mcap.reader import make_reader
 

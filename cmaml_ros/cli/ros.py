@@ -138,8 +138,11 @@ def cmd_bag_repair(args) -> int:
 
 
 def cmd_bag_record(args) -> int:
-    """The recorder node, in this process's ROS domain."""
-    import subprocess
+    """The recorder node, in this process's ROS domain: this process becomes the recorder
+    (exec), so SIGINT or SIGTERM to its PID, as launch tools, systemd and scripts send, reach
+    the recorder itself, which closes the bag (footer, metadata.yaml) and exits 0. (A child
+    behind subprocess.call was SIGKILLed on Ctrl-C, leaving a torn bag.)"""
+    import os
 
     params = ["-p", f"out:={args.out}"]
     if args.topics and args.all:
@@ -152,7 +155,10 @@ def cmd_bag_record(args) -> int:
         params += ["-p", f"max_bag_duration:={float(args.max_bag_duration)}"]
     if args.compression:
         params += ["-p", f"compression:={args.compression}"]
-    return subprocess.call([sys.executable, "-m", "cmaml_ros.bags.recorder", "--ros-args", *params])
+    sys.stdout.flush()
+    sys.stderr.flush()
+    argv = [sys.executable, "-m", "cmaml_ros.bags.recorder", "--ros-args", *params]
+    os.execv(sys.executable, argv)  # does not return
 
 
 def _bag_play(args) -> int:
