@@ -3,6 +3,8 @@ use as the initial cost critic (rebased exactly onto another agent's normaliser)
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 import torch
@@ -176,3 +178,11 @@ def test_train_critic_cli_and_meta_train_critic_init(bag, tmp_path):
     # One meta-iteration later the meta cost critic is the loaded one plus one Adam step.
     assert float((got - want).abs().max()) < 5e-3
     assert float((got - init["agent"]["critics"]["weights.0"][0]).abs().max()) > 0.05
+
+
+def test_a_critic_worse_than_the_mean_on_held_out_episodes_is_refused():
+    from cmaml_ros.rl.offline import poor_fit_reason
+
+    assert poor_fit_reason({"explained_variance_heldout": 0.31}) is None
+    assert "-0.200 < 0" in poor_fit_reason({"explained_variance_heldout": -0.2})
+    assert "could not be computed" in poor_fit_reason({"explained_variance_heldout": math.nan})

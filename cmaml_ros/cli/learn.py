@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -104,7 +105,13 @@ def cmd_meta_train(args) -> int:
 def cmd_train_critic(args) -> int:
     from cmaml_ros.bags.dataset import iter_episodes
     from cmaml_ros.bags.mcap_io import BagError
-    from cmaml_ros.rl.offline import CriticConfig, OfflineError, save_critic, train_critic
+    from cmaml_ros.rl.offline import (
+        CriticConfig,
+        OfflineError,
+        poor_fit_reason,
+        save_critic,
+        train_critic,
+    )
 
     cfg = CriticConfig(
         target=args.target,
@@ -129,6 +136,11 @@ def cmd_train_critic(args) -> int:
         state, report = train_critic(iter_episodes(args.bags), cfg, progress)
     except (BagError, OfflineError) as e:
         raise CliError(str(e)) from None
+    reason = poor_fit_reason(report)
+    if reason and not args.force:
+        raise CliError(f"not written: {reason} (--force writes it anyway)")
+    if reason:
+        print(f"warning: {reason}; written because of --force", file=sys.stderr)
     path = save_critic(out, state)
     print(
         f"{args.target} critic ({args.method}) from {report['episodes_train']} episodes "
@@ -460,7 +472,12 @@ def register(sub) -> None:
     p.add_argument("--max-steps", type=int, default=2_000_000, help="transitions kept in memory")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", required=True, help="critic file (critic.safetensors + critic.json)")
-    p.add_argument("--force", action="store_true")
+    p.add_argument(
+        "--force",
+        action="store_true",
+        help="overwrite an existing critic file; write a critic whose held-out explained "
+        "variance is below 0",
+    )
     p.add_argument("--json", action="store_true", help="also print the report as JSON")
     p.set_defaults(func=cmd_train_critic)
 

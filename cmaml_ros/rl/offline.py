@@ -308,3 +308,17 @@ def apply_critic_init(agent, state: dict, target: str | None = None) -> str:
     w0 *= scale[:, None]
     agent.critics.copy_from(src, k)
     return f"{target} critic loaded, rebased onto the agent's observation normaliser"
+
+
+def poor_fit_reason(report: dict) -> str | None:
+    """Why a fitted critic should not be used as an initial critic, or None: its held-out
+    explained variance below 0 means it predicts held-out returns worse than their mean."""
+    ev = report.get("explained_variance_heldout", float("nan"))
+    if not math.isfinite(ev):
+        return "its held-out explained variance could not be computed (no held-out episodes?)"
+    if ev < 0:
+        return (
+            f"its held-out explained variance is {ev:.3f} < 0: it predicts the held-out "
+            "episodes' returns worse than their mean"
+        )
+    return None
