@@ -415,11 +415,33 @@ class LearnerNode:
             self._count_estops()
             return self.estops
 
+        seen = {"tasks": None, "realtime": None}
+
         def acting() -> bool:
             mode = p.act_during_update
-            return mode == "true" or (mode == "auto" and self._realtime_sims())
+            if mode != "auto":
+                return mode == "true"
+            realtime = self._realtime_sims()
+            if seen["realtime"] is not None and realtime != seen["realtime"]:
+                self.log.info(
+                    "a sim switched to realtime: the robot is driven by the last policy while "
+                    "each update runs"
+                    if realtime
+                    else "the sims are in lockstep again: they wait while each update runs"
+                )
+            seen["realtime"] = realtime
+            return realtime
 
         def after(row: dict) -> None:
+            tasks = [int(t) for t in self.env.tasks] if self.env is not None else []
+            if seen["tasks"] is not None and tasks != seen["tasks"]:
+                self.log.info(
+                    f"the sims' tasks changed {seen['tasks']} -> {tasks} during update "
+                    f"{row['update']}: fine-tuning goes on from the current policy, critics "
+                    "and multiplier on the new task (start another run, out:=..., for a "
+                    "fresh start)"
+                )
+            seen["tasks"] = tasks
             self.agent, self.update, self.env_steps = ft.agent, ft.update, ft.env_steps
             self.publish_policy()
             self._publish_metrics(row)

@@ -209,6 +209,7 @@ class SimNode:
         self.trace = open_trace(str(self._param("trace")), "sim")
         self.env = None
         self.node.add_on_set_parameters_callback(self._check_params)
+        self.node.add_post_set_parameters_callback(self._log_changes)
         self._check_or_die()
         b = self.num_envs
         # Per-robot publishers, (slot, topic) -> publisher (topics: MSG_TYPES, EPISODE,
@@ -285,6 +286,28 @@ class SimNode:
         )
         if not res.successful:
             raise SystemExit(f"sim_node: bad parameter: {res.reason}")
+
+    # What a change means, said where an operator steering the sim reads it.
+    _CHANGE_NOTES = {
+        "task": "each robot starts it at its next episode",
+        "tasks": "each robot starts its task at its next episode",
+        "suite": "the world is rebuilt at the next reset",
+        "mode": None,
+    }
+
+    def _log_changes(self, params) -> None:
+        for prm in params:
+            if prm.name == "mode":
+                note = (
+                    "stepping on its own clock at rate_hz; a late command holds the last one"
+                    if prm.value == "realtime"
+                    else "one step per command"
+                )
+            else:
+                note = self._CHANGE_NOTES.get(prm.name)
+            self.log.info(
+                f"parameter {prm.name} set to {prm.value!r}" + (f": {note}" if note else "")
+            )
 
     def _check_params(self, params) -> SetParametersResult:
         values = {n: self._param(n) for n in ("suite", "task", "tasks", "mode")}

@@ -357,7 +357,7 @@ def test_parameters_out_of_range_are_refused_with_a_reason(ros):
     # that has taken more than the tools' 5 s default (a CI run under load), so the test
     # gives every call 30 s; a refusal still comes back at once.
     T = 30.0
-    procs.start("cmaml_ros.sim_node", *SIM)
+    sim = procs.start("cmaml_ros.sim_node", *SIM)
     assert wait_until(lambda: _try(lambda: tools.param_get("/sim", "task", 2.0)) == TASK, 20)
     with pytest.raises(tools.ToolError, match="task 2 is not in suite 'env2'"):
         tools.param_set("/sim", "task", "2", T)
@@ -370,6 +370,10 @@ def test_parameters_out_of_range_are_refused_with_a_reason(ros):
     other = task_suite("env2").seeds[3]
     assert "set /sim task" in tools.param_set("/sim", "task", str(other), T)
     assert tools.param_get("/sim", "task", T) == other
+    # Steering is visible where the operator reads the sim: the change and what it means.
+    said = f"parameter task set to {other}: each robot starts it at its next episode"
+    assert procs.outputs[sim.pid].wait_for(said, 30)
+    assert "parameter mode set" not in procs.output(sim)  # refused changes are not logged
 
 
 def _try(fn):
