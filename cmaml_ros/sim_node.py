@@ -649,6 +649,7 @@ class SimNode:
         next_tick = time.perf_counter()
         idle = 0
         last_stats = time.monotonic()
+        window = (last_stats, dict(self.counts))
         while not STOP.requested and rclpy.ok():
             top = time.perf_counter()
             if time.monotonic() - last_stats >= 1.0:
@@ -656,6 +657,7 @@ class SimNode:
                 if self.trace is not None:
                     self.trace.flush()
                 last_stats = time.monotonic()
+                window = self._warn_if_behind(window, last_stats)
             top_done = time.perf_counter()
             if self._param("mode") == "lockstep":
                 cmds = self.inbox.wait(0.02)
@@ -703,6 +705,29 @@ class SimNode:
             self.counts["overruns"] += skipped
         self._publish_stats()
         self.log.info(f"sim stopping: {self.counts}")
+
+    def _warn_if_behind(self, window, now: float):
+        """Realtime, once a second: warn (throttled) when the loop kept less than 95% of
+        rate_hz, skipped slots, or more than 10% of its ticks brought no fresh command; with
+        the figures of the last window. Returns the next window's start."""
+        t0, c0 = window
+        if self._param("mode") == "realtime" and now > t0:
+            rate, hz = (
+                (self.counts["steps"] - c0["steps"]) / (now - t0),
+                float(self._param("rate_hz")),
+            )
+            ticks = max(1, self.counts["steps"] - c0["steps"])
+            late = self.counts["late"] - c0["late"]
+            skipped = self.counts["overruns"] - c0["overruns"]
+            commanded = late < ticks  # late ticks matter when someone commands at all
+            if rate < 0.95 * hz or skipped or (commanded and late > 0.1 * ticks):
+                self.warn.warn(
+                    "realtime-behind",
+                    f"realtime: {rate:.1f} Hz of {hz:g} over the last {now - t0:.1f} s, "
+                    f"{skipped} slot(s) skipped by overruns, {late} of {ticks} ticks without a "
+                    "fresh command",
+                )
+        return now, dict(self.counts)
 
     def _publish_stats(self):
         lat = np.array(self.latencies_ms) if self.latencies_ms else np.zeros(1)

@@ -1177,3 +1177,23 @@ def test_the_deploy_node_is_a_lifecycle_node_that_stops_the_robot_when_deactivat
         assert cmds[-1].twist.linear.x == 0.0 and cmds[-1].twist.angular.z == 0.0
         node.destroy_node()
     assert procs.stop(good) == 0
+
+
+def test_a_realtime_sim_that_cannot_keep_its_rate_warns_with_its_figures(ros):
+    """128 env2 robots at 500 Hz ask for 64,000 robot-steps/s; this machine's batched world
+    does about half of that, so the loop falls behind and says so (throttled)."""
+    _, procs = ros
+    sim = procs.start(
+        "cmaml_ros.sim_node",
+        *SIM,
+        "-p",
+        "mode:=realtime",
+        "-p",
+        "rate_hz:=500.0",
+        "-p",
+        "num_envs:=128",
+    )
+    procs.wait_ready(sim)
+    assert procs.outputs[sim.pid].wait_for("realtime: ", 60), procs.output(sim)[-2000:]
+    line = next(x for x in procs.output(sim).splitlines() if "realtime: " in x)
+    assert "Hz of 500 over the last" in line and "slot(s) skipped by overruns" in line
