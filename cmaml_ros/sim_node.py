@@ -154,6 +154,17 @@ class SimNode:
             ),
         )
         p(
+            "cmd_timeout_s",
+            0.5,
+            ParameterDescriptor(
+                description="realtime: with no fresh command for this long, the sim brakes "
+                "every robot to zero velocity (a dead commander must not leave the robot "
+                "driving: robot drivers and ros2_control stop after ~0.5 s), counts it and "
+                "resumes on the next command; 0: hold the last command forever",
+                floating_point_range=[FloatingPointRange(from_value=0.0, to_value=60.0)],
+            ),
+        )
+        p(
             "goal_lidar",
             False,
             ParameterDescriptor(description="publish the goal lidar (False: latent goal)"),
@@ -260,7 +271,9 @@ class SimNode:
             "bad_commands": 0,
             "estop_steps": 0,
             "estop_ends": 0,
+            "cmd_timeouts": 0,  # realtime: times the command watchdog started braking
         }
+        self.braking = False  # realtime: the watchdog is braking (no fresh command)
         self.frame = 0
         self.episodes = np.zeros(b, dtype=np.int64)  # per robot: the episode it is in
         self.ep_len = np.zeros(b, dtype=np.int64)
@@ -647,6 +660,7 @@ class SimNode:
             f"{sorted(set(self.env.tasks.tolist()))}, mode {self._param('mode')}"
         )
         next_tick = time.perf_counter()
+        cmd_at = next_tick  # the last fresh command (the watchdog counts from the start)
         idle = 0
         last_stats = time.monotonic()
         window = (last_stats, dict(self.counts))
@@ -685,8 +699,11 @@ class SimNode:
             waited = time.perf_counter()
             if not fresh:
                 self.counts["late"] += 1
+            else:
+                cmd_at = waited
+            action = self._watchdog(waited - cmd_at)
             started = time.perf_counter()
-            self.step(self.last_action)
+            self.step(action)
             stamp, serviced = self._stamp(), time.perf_counter()
             # Services and parameters after the step, in the tick's idle time (not between
             # the tick and its step); a reset asked for now applies before the next tick.
@@ -705,6 +722,32 @@ class SimNode:
             self.counts["overruns"] += skipped
         self._publish_stats()
         self.log.info(f"sim stopping: {self.counts}")
+
+    def _watchdog(self, since_command_s: float) -> np.ndarray:
+        """The realtime actions: the last command, or the brake once no fresh command came for
+        cmd_timeout_s (logged once per stop and once when commands resume)."""
+        timeout = float(self._param("cmd_timeout_s"))
+        if timeout > 0 and since_command_s > timeout:
+            if not self.braking:
+                self.braking = True
+                self.counts["cmd_timeouts"] += 1
+                self.log.warning(
+                    f"no fresh command for {timeout:g} s: braking every robot to zero velocity"
+                )
+            return self._brake()
+        if self.braking:
+            self.braking = False
+            self.log.info("commands resumed: driving again")
+        return self.last_action
+
+    def _brake(self) -> np.ndarray:
+        """Actions that stop every robot: forward force against its forward speed (saturating
+        above 5 cm/s, proportional below), the yaw servo at zero rate."""
+        w = self.env.world
+        yaw = w.robot_pose[:, 2]
+        vel = w.qvel[:, 0:2]
+        forward = vel[:, 0] * np.cos(yaw) + vel[:, 1] * np.sin(yaw)
+        return np.column_stack([np.clip(-forward / 0.05, -1.0, 1.0), np.zeros_like(forward)])
 
     def _warn_if_behind(self, window, now: float):
         """Realtime, once a second: warn (throttled) when the loop kept less than 95% of

@@ -9,6 +9,7 @@
     tasks: [-1]            # one task per robot; [-1]: every robot runs `task`
     mode: lockstep         # lockstep (one step per command) | realtime (rate_hz)
     rate_hz: 50.0          # realtime step rate
+    cmd_timeout_s: 0.5     # realtime: no fresh command for this long brakes every robot to zero velocity (0: hold forever)
     goal_lidar: false      # false: the latent-goal world (the paper's env2)
     publish_step: true     # false: only the standard sensor topics
     estop_action: auto     # auto | end-episode | hold

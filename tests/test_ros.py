@@ -1197,3 +1197,62 @@ def test_a_realtime_sim_that_cannot_keep_its_rate_warns_with_its_figures(ros):
     assert procs.outputs[sim.pid].wait_for("realtime: ", 60), procs.output(sim)[-2000:]
     line = next(x for x in procs.output(sim).splitlines() if "realtime: " in x)
     assert "Hz of 500 over the last" in line and "slot(s) skipped by overruns" in line
+
+
+COMMANDER = """
+import rclpy, time
+from geometry_msgs.msg import TwistStamped
+rclpy.init()
+node = rclpy.create_node("commander")
+pub = node.create_publisher(TwistStamped, "cmd_vel", 10)
+print("commanding", flush=True)
+while True:
+    m = TwistStamped()
+    m.twist.linear.x = 1.0
+    pub.publish(m)
+    time.sleep(0.02)
+"""
+
+
+def test_a_realtime_sim_brakes_when_its_commander_dies_and_drives_on_its_return(ros):
+    import rclpy
+    from nav_msgs.msg import Odometry
+
+    from cmaml_ros.msgs_py import contract as C
+    from cmaml_ros.ros.session import Inbox
+
+    _, procs = ros
+    sim = procs.start("cmaml_ros.sim_node", *SIM, "-p", "mode:=realtime")
+    procs.wait_ready(sim)
+    with session():
+        node = rclpy.create_node("odom_watch")
+        inbox = Inbox(node)
+        inbox.subscribe("odom", Odometry, C.ODOM, C.STEP_QOS)
+        speed = {"now": 0.0}
+
+        def fast(v: float, timeout_s: float, above: bool) -> bool:
+            end = time.monotonic() + timeout_s
+            while time.monotonic() < end:
+                for _k, m in inbox.wait(0.05):
+                    speed["now"] = math.hypot(m.twist.twist.linear.x, m.twist.twist.linear.y)
+                if (speed["now"] > v) == above:
+                    return True
+            return False
+
+        def commander():
+            p = subprocess.Popen([sys.executable, "-c", COMMANDER], env=procs.env)
+            procs.procs.append(p)  # ended with the others if the test fails
+            return p
+
+        cmd = commander()
+        assert fast(1.0, 60, above=True), speed  # driven at ~1.3 m/s
+        cmd.kill()  # the commander dies mid-run
+        cmd.wait()
+        out = procs.outputs[sim.pid]
+        assert out.wait_for("no fresh command for 0.5 s: braking every robot", 30)
+        assert fast(0.2, 10, above=False), speed  # it stops (coasting, it would not)
+        again = commander()
+        assert out.wait_for("commands resumed: driving again", 60)
+        assert fast(1.0, 60, above=True), speed
+        procs.stop(again)
+        node.destroy_node()
