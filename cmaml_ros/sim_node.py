@@ -13,7 +13,9 @@ B > 1); /clock. Subscribes cmd_batch (all robots) and, with one robot, cmd_vel
 (TwistStamped); estop (Bool, latched: every robot) and, when B > 1, robot<i>/estop; serves
 `reset` (Trigger: every robot starts a new episode). Lockstep: one env step per command
 message. Realtime: one step per tick, holding the last command when none arrived (counted
-as late); a step that runs past its period skips the slots it took (counted as overruns).
+as late) up to `cmd_timeout_s`, then braking every robot to zero velocity until a command
+comes (counted as cmd_timeouts); a step that runs past its period skips the slots it took
+(counted as overruns).
 Episodes restart by themselves in the same step (the VectorEnv's auto-reset).
 """
 
