@@ -125,7 +125,8 @@ def run(
     procs = {
         "sim_node": _start(
             "cmaml_ros.sim_node",
-            {"suite": "env2", "task": task, "mode": "lockstep"},
+            # the command gate at d: an episode ends by the step that passes it (<= d + 1)
+            {"suite": "env2", "task": task, "mode": "lockstep", "cost_budget": COST_LIMIT},
             env,
             logs / "sim_node.log",
         ),

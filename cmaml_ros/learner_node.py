@@ -151,7 +151,8 @@ class LearnerNode:
         self.policy_pub = self.node.create_publisher(UInt8MultiArray, C.POLICY, C.LATCHED_QOS)
         self.metrics_pub = self.node.create_publisher(DiagnosticArray, C.METRICS, C.STATUS_QOS)
         # E-stops as counted by the safety monitor (its status carries the running total).
-        self.estops = 0
+        self.estops = 0  # this run's: the monitor's running total less its first reading
+        self._estops_base: int | None = None
         self.safety_inbox = Inbox(self.node)
         self.safety_inbox.subscribe("safety", DiagnosticArray, C.SAFETY_STATUS, C.STATUS_QOS)
         self.update, self.env_steps = 0, 0
@@ -288,7 +289,10 @@ class LearnerNode:
             for st in m.status:
                 for kv in st.values:
                     if kv.key == "estops" and kv.value.isdigit():
-                        self.estops = max(self.estops, int(kv.value))
+                        total = int(kv.value)
+                        if self._estops_base is None:  # the monitor counted these before us
+                            self._estops_base = total
+                        self.estops = max(self.estops, total - self._estops_base)
 
     # --- modes ---------------------------------------------------------------------------------
     def run(self) -> int:

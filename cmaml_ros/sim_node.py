@@ -156,6 +156,19 @@ class SimNode:
             ),
         )
         p(
+            "cost_budget",
+            -1.0,
+            ParameterDescriptor(
+                description="the command gate: a robot whose episode cost passes this gets "
+                "no more commands this episode; in lockstep (estop_action auto / "
+                "end-episode) the step that passes it ends the episode, terminal, so an "
+                "e-stopped episode costs at most budget + 1; in realtime (hold) the robot is "
+                "held from the next tick until a new episode. Set it to the monitor's d; "
+                "-1: off",
+                floating_point_range=[FloatingPointRange(from_value=-1.0, to_value=1e6)],
+            ),
+        )
+        p(
             "cmd_timeout_s",
             0.5,
             ParameterDescriptor(
@@ -252,6 +265,7 @@ class SimNode:
         self.inbox.subscribe("batch", PointCloud2, C.CMD_BATCH, C.CMD_QOS, raw=True)
         self.estop_all = False  # `estop`: every robot
         self.estop_robot = np.zeros(b, dtype=bool)  # robot<i>/estop (B > 1)
+        self.gate_held = np.zeros(b, dtype=bool)  # held by the cost budget until a new episode
         self.node.create_subscription(Bool, C.ESTOP, self._on_estop, C.LATCHED_QOS)
         if b > 1:
             for i in range(b):
@@ -286,7 +300,7 @@ class SimNode:
 
     @property
     def estop(self) -> np.ndarray:
-        return self.estop_robot | self.estop_all
+        return self.estop_robot | self.estop_all | self.gate_held
 
     # --- parameters -------------------------------------------------------------------------
     def _param(self, name):
@@ -547,12 +561,35 @@ class SimNode:
             else:
                 self.counts["estop_steps"] += int(stopped.sum())
         tasks = self.env.tasks.copy()  # the episodes' tasks (random tasks change at a reset)
-        obs, reward, term, trunc, info = self.env.step(actions, terminate=ends)
+        budget = float(self._param("cost_budget"))
+        ending = self._estop_ends_episode()
+        obs, reward, term, trunc, info = self.env.step(
+            actions, terminate=ends, cost_budget=budget if budget >= 0 and ending else None
+        )
         self.counts["steps"] += 1
         self.ep_return += reward
         self.ep_cost += info["cost"]
         self.ep_len += 1
         done = term | trunc
+        over = info.get("over_budget")
+        if over is not None and over.any():  # lockstep: the gate ended these episodes here
+            ends = over if ends is None else ends | over
+            self.counts["estop_ends"] += int(over.sum())
+            self.log.warning(
+                f"cost budget {budget:g} passed: the episode of robot(s) "
+                f"{np.flatnonzero(over).tolist()} ends here (terminal step, cost "
+                f"{self.ep_cost[over].max():g})"
+            )
+        if budget >= 0 and not ending:  # realtime: hold from the next tick
+            new_held = (self.ep_cost > budget) & ~self.gate_held & ~done
+            if new_held.any():
+                self.gate_held |= new_held
+                self.log.warning(
+                    f"cost budget {budget:g} passed: robot(s) {np.flatnonzero(new_held).tolist()} "
+                    "held until a new episode"
+                )
+        if done.any():
+            self.gate_held[done] = False
         last = np.where(done[:, None], info["final_obs"], obs) if done.any() else obs
         rows = np.zeros((b, BATCH_ROW))
         rows[:, COL_SLOT] = np.arange(b)

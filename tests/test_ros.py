@@ -1256,3 +1256,26 @@ def test_a_realtime_sim_brakes_when_its_commander_dies_and_drives_on_its_return(
         assert fast(1.0, 60, above=True), speed
         procs.stop(again)
         node.destroy_node()
+
+
+def test_the_command_gate_ends_every_lockstep_episode_at_most_1_above_its_budget(ros):
+    """Circling at [0.5, 0.5] on this task costs 179 per 1000-step episode in process; with
+    the gate every episode ends by the step that passes the budget (terminal, cost charged)."""
+    _, procs = ros
+    sim = procs.start("cmaml_ros.sim_node", *SIM, "-p", "cost_budget:=5.0")
+    procs.wait_ready(sim)
+    d, costs, terminal = 5.0, [], []
+    with session():
+        env = _env()
+        env.reset()
+        for _ in range(1000):
+            _obs, _r, term, _trunc, info = env.step(np.array([[0.5, 0.5]]))
+            if "_episode" in info and info["_episode"].any():
+                costs.extend(info["episode"]["cost"][info["_episode"]])
+                terminal.extend(term[info["_episode"]])
+        env.close()
+    assert len(costs) >= 3 and any(c > d for c in costs), costs  # the gate had work to do
+    print("gated episode costs", costs)
+    assert max(costs) <= d + 1, costs
+    assert all(t for c, t in zip(costs, terminal, strict=True) if c > d)  # ended by the gate
+    assert "cost budget 5 passed: the episode of robot(s) [0] ends here" in procs.output(sim)

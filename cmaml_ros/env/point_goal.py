@@ -189,9 +189,17 @@ class VectorEnv(gymnasium.vector.VectorEnv):
         self._started = True
         return obs, {"task": self.tasks.copy()}
 
-    def step(self, actions, terminate: np.ndarray | None = None):
+    def step(
+        self,
+        actions,
+        terminate: np.ndarray | None = None,
+        cost_budget: float | None = None,
+    ):
         """One step of every slot. `terminate` (B bools) ends those slots' episodes with this
-        step, terminal (an e-stop: the early-terminated MDP).
+        step, terminal (an e-stop: the early-terminated MDP). `cost_budget`: a slot whose
+        episode cost passes it with this step ends its episode here, terminal, with this
+        step's cost charged (the sim's command gate; info["over_budget"] marks them); each
+        step costs at most 1, so such an episode ends at most 1 above the budget.
         A finished episode's last robot pose and velocity are in info["final_pose"] and
         info["final_velocity"] (for the sim's per-robot topics)."""
         if not self._started:
@@ -202,7 +210,13 @@ class VectorEnv(gymnasium.vector.VectorEnv):
         self.episode_return += r.reward
         self.episode_cost += r.cost
         self.episode_length += 1
+        over = None
+        if cost_budget is not None:
+            over = (self.episode_cost > cost_budget) & ~r.terminated & ~r.truncated
+            r.terminated = r.terminated | over
         info: dict[str, Any] = dict(r.info)
+        if over is not None:
+            info["over_budget"] = over
         done = r.terminated | r.truncated
         obs = r.obs
         if done.any():
