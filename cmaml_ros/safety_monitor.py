@@ -186,7 +186,18 @@ class SafetyMonitor:
         trip = (policy == "error" and level >= DiagnosticStatus.ERROR) or (
             policy == "warn" and level >= DiagnosticStatus.WARN
         )
-        if trip and not self.estop:
+        ended = bool(step["terminated"]) or bool(step["truncated"])
+        if trip and not self.estop and ended:
+            # The frame ends its episode: the sim's command gate (cost_budget) ended it by the
+            # step that passed d, or it ended anyway. An e-stop now would land on the next
+            # episode: counted, not sent.
+            if step["terminated"]:
+                self.estops += 1
+                self.node.get_logger().warning(
+                    f"E-STOP (the sim's gate ended the episode): episode cost "
+                    f"{self.budget.cost:.0f} (d = {self.budget.cost_limit:g})"
+                )
+        elif trip and not self.estop:
             self.estop = True
             self.estops += 1
             self.estop_pub.publish(Bool(data=True))

@@ -1263,7 +1263,16 @@ def test_the_command_gate_ends_every_lockstep_episode_at_most_1_above_its_budget
     the gate every episode ends by the step that passes the budget (terminal, cost charged)."""
     _, procs = ros
     sim = procs.start("cmaml_ros.sim_node", *SIM, "-p", "cost_budget:=5.0")
+    mon = procs.start(
+        "cmaml_ros.safety_monitor",
+        "--ros-args",
+        "-p",
+        "cost_limit:=5.0",
+        "-p",
+        "estop_policy:=error",
+    )
     procs.wait_ready(sim)
+    procs.wait_ready(mon)
     d, costs, terminal = 5.0, [], []
     with session():
         env = _env()
@@ -1279,3 +1288,7 @@ def test_the_command_gate_ends_every_lockstep_episode_at_most_1_above_its_budget
     assert max(costs) <= d + 1, costs
     assert all(t for c, t in zip(costs, terminal, strict=True) if c > d)  # ended by the gate
     assert "cost budget 5 passed: the episode of robot(s) [0] ends here" in procs.output(sim)
+    # The monitor counts those ends and sends no late e-stop that would land on the next
+    # episode (the sim ends none by the monitor's e-stop).
+    assert "E-STOP (the sim's gate ended the episode)" in procs.output(mon)
+    assert "e-stop: the episode of robot(s)" not in procs.output(sim)
