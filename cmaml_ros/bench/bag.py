@@ -195,6 +195,13 @@ def loop_rates(
                     bag = tmp / f"{phase}{r}"
                     hot = any(x.startswith("topics:=") for x in extra or [])
                     if extra is not None:
+                        # The readers there before this recorder (the env reads step_batch,
+                        # not step, since it reads the sims' rows): wait for one more of each.
+                        base = (
+                            env.node.count_subscribers("/step"),
+                            env.cmd_pubs[0].get_subscription_count(),
+                            env.node.count_subscribers("/lidar/goal"),
+                        )
                         args = ["-p", f"out:={bag}", "-p", "discover_s:=0.3"]
                         args += [a for x in extra for a in ("-p", x)]
                         cmd = ["cmaml_ros.bags.recorder", "--ros-args", *args]
@@ -208,9 +215,9 @@ def loop_rates(
                         )
                         end = time.monotonic() + 30
                         while not (
-                            env.node.count_subscribers("/step") >= 2
-                            and env.cmd_pubs[0].get_subscription_count() >= 2
-                            and (hot or env.node.count_subscribers("/lidar/goal") >= 1)
+                            env.node.count_subscribers("/step") > base[0]
+                            and env.cmd_pubs[0].get_subscription_count() > base[1]
+                            and (hot or env.node.count_subscribers("/lidar/goal") > base[2])
                         ):
                             if time.monotonic() > end or rec.poll() is not None:
                                 raise RuntimeError("the recorder did not subscribe within 30 s")
