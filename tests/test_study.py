@@ -62,10 +62,12 @@ def test_a_study_runs_resumes_reports_and_exports(tmp_path):
     report = (out / "REPORT.md").read_text()
     assert "## Per run" in report and "## Targets (judged by the 95% interval)" in report
     assert "random: frac_updates_within_d >= 0.95" in report
-    # A second run finds everything done: nothing is redone, the rows stay.
+    # A second run finds everything done: nothing is redone, the rows stay (run here, not
+    # through the CLI, which would re-execute this test process with the pinned environment).
+    from cmaml_ros.meta.study import run_study
+
     before = (out / "random" / "finetune.csv").read_bytes()
-    r = cli_process("experiment", "run", path, "--out", out, timeout=600)
-    assert r.returncode == 0, r.stderr
+    run_study(load_study(path), out, progress=False)
     assert (out / "random" / "finetune.csv").read_bytes() == before
     assert len(json.loads((out / "STAMP.json").read_text())["runs"]) == 2
     r = cli("experiment", "export", str(path), "--out", str(out), "--to", str(dest))
