@@ -1292,3 +1292,48 @@ def test_the_command_gate_ends_every_lockstep_episode_at_most_1_above_its_budget
     # episode (the sim ends none by the monitor's e-stop).
     assert "E-STOP (the sim's gate ended the episode)" in procs.output(mon)
     assert "e-stop: the episode of robot(s)" not in procs.output(sim)
+
+
+CIRCLER = COMMANDER.replace(
+    "m.twist.linear.x = 1.0", "m.twist.linear.x = 0.5\n    m.twist.angular.z = 0.5"
+)
+
+
+def test_the_command_gate_holds_a_realtime_robot_from_the_tick_after_it_passes_d(ros):
+    """The overshoot in steps: frames after the one whose episode cost passed d in which the
+    robot still moved (its velocimeter is not zero): 0, as it is held from the next tick."""
+    import rclpy
+    from sensor_msgs.msg import JointState
+
+    from cmaml_ros.msgs_py import contract as C
+    from cmaml_ros.ros.session import Inbox
+
+    _, procs = ros
+    sim = procs.start("cmaml_ros.sim_node", *SIM, "-p", "mode:=realtime", "-p", "cost_budget:=5.0")
+    procs.wait_ready(sim)
+    fields = C.STEP_MSG_FIELDS
+    cost_at, ep_at = fields.index("cost"), fields.index("episode")
+    with session():
+        node = rclpy.create_node("step_watch")
+        inbox = Inbox(node)
+        inbox.subscribe("step", JointState, C.STEP, C.STEP_QOS)
+        cmd = subprocess.Popen([sys.executable, "-c", CIRCLER], env=procs.env)
+        procs.procs.append(cmd)
+        episode_cost, passed_at, moved_after, frames = 0.0, None, 0, 0
+        end = time.monotonic() + 90
+        while time.monotonic() < end and frames < 100:
+            for _k, m in inbox.wait(0.05):
+                p = m.position
+                if passed_at is None and int(p[ep_at]) == 0:
+                    episode_cost += p[cost_at]
+                    if episode_cost > 5.0:
+                        passed_at = int(p[ep_at])
+                elif passed_at is not None and int(p[ep_at]) == passed_at:
+                    frames += 1
+                    moved_after += bool(np.abs(np.asarray(p[3:6])).max() > 1e-9)
+        procs.stop(cmd)
+        node.destroy_node()
+    print("realtime gate: frames after passing d", frames, "moved in", moved_after)
+    assert passed_at is not None and frames >= 50, (episode_cost, frames)
+    assert moved_after == 0
+    assert "cost budget 5 passed: robot(s) [0] held until a new episode" in procs.output(sim)
