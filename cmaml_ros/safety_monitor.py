@@ -108,7 +108,7 @@ class SafetyMonitor:
             raise SystemExit("safety_monitor: estop_policy must be error, warn or never")
         self.budget = CostBudget(float(g("cost_limit")), int(g("horizon")))
         ns = g("sim_namespace").rstrip("/")
-        self.io = rclpy.create_node("safety_monitor_io", namespace=self.node.get_namespace())
+        self.io = rclpy.create_node("_safety_monitor_io", namespace=self.node.get_namespace())
         self.inbox = Inbox(self.io)
         self.inbox.subscribe("step", JointState, f"{ns}/{C.STEP}" if ns else C.STEP, C.STEP_QOS)
         self.status_pub = self.node.create_publisher(DiagnosticArray, C.SAFETY_STATUS, C.STATUS_QOS)

@@ -114,7 +114,7 @@ def next_slot(tick: float, now: float, period: float) -> tuple[float, int]:
 class SimNode:
     def __init__(self):
         self.node = rclpy.create_node("sim")
-        self.io = rclpy.create_node("sim_io", namespace=self.node.get_namespace())
+        self.io = rclpy.create_node("_sim_io", namespace=self.node.get_namespace())
         log = self.node.get_logger()
         self.log, self.warn = log, RateLimitedLog(log)
         p = self.node.declare_parameter

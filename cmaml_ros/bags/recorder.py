@@ -234,7 +234,7 @@ def _cls(msgtype: str):
 
 def main(argv: list[str] | None = None) -> int:
     with ros_session(argv if argv is not None else sys.argv):
-        node = rclpy.create_node("recorder_params")
+        node = rclpy.create_node("_recorder_params")
         d = node.declare_parameter
         d("out", "runs/bag", ParameterDescriptor(description="bag directory (new)"))
         d("topics", [""], ParameterDescriptor(description="topics; [''] = all"))

@@ -18,6 +18,13 @@ def build_parser() -> argparse.ArgumentParser:
         prog="cmaml-ros",
         description="C-MAML on ROS 2: the point-goal world, safe RL and meta-RL tools.",
     )
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        v = version("cmaml_ros")
+    except PackageNotFoundError:  # run from a source tree that was never installed
+        v = "unknown (not installed)"
+    parser.add_argument("--version", action="version", version=f"cmaml-ros {v}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for group in (world, learn, ros):
         group.register(sub)

@@ -64,7 +64,7 @@ def cmd_topic_hz(args) -> int:
 def cmd_node_list(args) -> int:
     from cmaml_ros.ros import clients
 
-    print("\n".join(clients.node_list(args.wait)))
+    print("\n".join(clients.node_list(args.wait, show_hidden=args.all)))
     return 0
 
 
@@ -228,7 +228,12 @@ def register(sub) -> None:
     p = sub.add_parser("topic", help="ROS topics: list | echo TOPIC | hz TOPIC")
     tsub = p.add_subparsers(dest="action", required=True, metavar="ACTION")
     q = tsub.add_parser("list", help="topics on the graph, with their types")
-    q.add_argument("--wait", type=float, default=1.5, help="discovery time (s)")
+    q.add_argument(
+        "--wait",
+        type=float,
+        default=10.0,
+        help="the most discovery may take (s); it ends once the graph has not changed for 1 s",
+    )
     q.set_defaults(func=cmd_topic_list)
     q = tsub.add_parser("echo", help="print messages of a topic")
     q.add_argument("topic")
@@ -244,7 +249,15 @@ def register(sub) -> None:
     p = sub.add_parser("node", help="ROS nodes: list")
     nsub = p.add_subparsers(dest="action", required=True, metavar="ACTION")
     q = nsub.add_parser("list", help="nodes on the graph")
-    q.add_argument("--wait", type=float, default=1.5, help="discovery time (s)")
+    q.add_argument(
+        "--wait",
+        type=float,
+        default=10.0,
+        help="the most discovery may take (s); it ends once the graph has not changed for 1 s",
+    )
+    q.add_argument(
+        "-a", "--all", action="store_true", help="also helper nodes (names starting with _)"
+    )
     q.set_defaults(func=cmd_node_list)
 
     p = sub.add_parser("param", help="ROS parameters: get NODE NAME | set NODE NAME VALUE")

@@ -1,12 +1,31 @@
 """ROS-free MuJoCo point-goal world (Safety-Gymnasium Point + Goal semantics), task suites."""
 
+import importlib
+
 import gymnasium
 
 from cmaml_ros.env.config import ENV1, ENV2, SUITES, ConfigError, WorldConfig, suite_config
-from cmaml_ros.env.layout import Layout, sample_layout
-from cmaml_ros.env.point_goal import PointGoalEnv, VectorEnv
-from cmaml_ros.env.tasks import TaskSuite, UnknownTaskError, task_suite
-from cmaml_ros.env.world import ActionError, BatchWorld
+
+# The world's modules (MuJoCo: ~0.5 s to import) load on first use, so that what only needs
+# the configs (the CLI's parser, `cmaml-ros node list`) starts fast (PEP 562).
+_LAZY = {
+    "Layout": "layout",
+    "sample_layout": "layout",
+    "PointGoalEnv": "point_goal",
+    "VectorEnv": "point_goal",
+    "TaskSuite": "tasks",
+    "UnknownTaskError": "tasks",
+    "task_suite": "tasks",
+    "ActionError": "world",
+    "BatchWorld": "world",
+}
+
+
+def __getattr__(name: str):
+    if name in _LAZY:
+        return getattr(importlib.import_module(f"cmaml_ros.env.{_LAZY[name]}"), name)
+    raise AttributeError(f"module 'cmaml_ros.env' has no attribute {name!r}")
+
 
 __all__ = [
     "ENV1",

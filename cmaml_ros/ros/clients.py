@@ -59,18 +59,36 @@ def _yaml(obj, indent: int = 0) -> str:
     return f"{pad}{obj}"
 
 
+SETTLE_S = 1.0  # the graph counts as discovered once it has not changed for this long
+
+
+def _graph(node) -> tuple:
+    return (
+        tuple(sorted(node.get_node_names_and_namespaces())),
+        tuple(sorted((n, tuple(t)) for n, t in node.get_topic_names_and_types())),
+    )
+
+
 def _discover(node, seconds: float) -> list[tuple[str, list[str]]]:
+    """The topics once discovery settles: the graph (nodes and topics) unchanged for
+    SETTLE_S after the first other node appeared, or at most `seconds`. A fixed wait
+    either returns a partial graph on a busy machine or wastes time on an idle one."""
     end = time.monotonic() + seconds
-    topics = []
+    last, stable_since = None, time.monotonic()
     while time.monotonic() < end and not STOP.requested:
-        rclpy.spin_once(node, timeout_sec=0.1)
-        topics = node.get_topic_names_and_types()
-    return sorted(topics)
+        rclpy.spin_once(node, timeout_sec=0.05)
+        now_graph, now = _graph(node), time.monotonic()
+        if now_graph != last:
+            last, stable_since = now_graph, now
+        others = [n for n, _ns in now_graph[0] if n != node.get_name()]
+        if others and now - stable_since >= SETTLE_S:
+            break
+    return sorted(node.get_topic_names_and_types())
 
 
-def topic_list(wait_s: float = 1.5, show_types: bool = True) -> list[str]:
+def topic_list(wait_s: float = 10.0, show_types: bool = True) -> list[str]:
     with ros_session():
-        node = rclpy.create_node("cmaml_ros_topic_list")
+        node = rclpy.create_node("_cmaml_ros_topic_list")
         rows = [f"{n} [{', '.join(t)}]" if show_types else n for n, t in _discover(node, wait_s)]
         node.destroy_node()
     return rows
@@ -91,7 +109,7 @@ def _resolve_type(node, topic: str, wait_s: float) -> str:
 def _subscribe(topic: str, wait_s: float):
     from cmaml_ros.msgs_py import contract as C
 
-    node = rclpy.create_node("cmaml_ros_topic_tool")
+    node = rclpy.create_node("_cmaml_ros_topic_tool")
     cls = message_class(_resolve_type(node, topic, wait_s))
     inbox = Inbox(node)
     qos = C.LATCHED_QOS if topic.rsplit("/", 1)[-1] in ("estop", "policy") else C.STATUS_QOS
@@ -141,14 +159,16 @@ def topic_hz(topic: str, window_s: float = 3.0, timeout_s: float = 10.0) -> dict
     }
 
 
-def node_list(wait_s: float = 1.5) -> list[str]:
+def node_list(wait_s: float = 10.0, show_hidden: bool = False) -> list[str]:
+    """The nodes on the graph once discovery settled (at most wait_s); helper nodes, whose
+    names start with an underscore (ROS 2's convention), only with show_hidden."""
     with ros_session():
-        node = rclpy.create_node("cmaml_ros_node_list")
+        node = rclpy.create_node("_cmaml_ros_node_list")
         _discover(node, wait_s)
         names = sorted(
             f"{ns.rstrip('/')}/{n}"
             for n, ns in node.get_node_names_and_namespaces()
-            if n != "cmaml_ros_node_list"
+            if n != node.get_name() and (show_hidden or not n.startswith("_"))
         )
         node.destroy_node()
     return names
@@ -197,7 +217,7 @@ def call_client(node, client, request, timeout_s: float):
 
 def param_get(node_name: str, name: str, timeout_s: float = 5.0):
     with ros_session():
-        node = rclpy.create_node("cmaml_ros_param")
+        node = rclpy.create_node("_cmaml_ros_param")
         res = call_service(
             node,
             GetParameters,
@@ -241,7 +261,7 @@ def param_set(node_name: str, name: str, text: str, timeout_s: float = 5.0) -> s
     else:
         pv.type, pv.string_value = ParameterType.PARAMETER_STRING, value
     with ros_session():
-        node = rclpy.create_node("cmaml_ros_param")
+        node = rclpy.create_node("_cmaml_ros_param")
         req = SetParameters.Request(parameters=[Parameter(name=name, value=pv)])
         res = call_service(node, SetParameters, f"{node_name}/set_parameters", req, timeout_s)
         node.destroy_node()
@@ -288,7 +308,7 @@ def lifecycle_get(node_name: str, timeout_s: float = 5.0) -> str:
     from lifecycle_msgs.srv import GetState
 
     with _own_session():
-        node = rclpy.create_node("cmaml_ros_lifecycle")
+        node = rclpy.create_node("_cmaml_ros_lifecycle")
         res = call_service(node, GetState, f"{node_name}/get_state", GetState.Request(), timeout_s)
         node.destroy_node()
     return str(res.current_state.label)
@@ -306,7 +326,7 @@ def lifecycle_set(node_name: str, transition: str, timeout_s: float = 10.0) -> s
         )
     before = lifecycle_get(node_name, timeout_s)
     with _own_session():
-        node = rclpy.create_node("cmaml_ros_lifecycle")
+        node = rclpy.create_node("_cmaml_ros_lifecycle")
         # The label names the transition; ChangeState takes it (with id 0) or an id.
         req = ChangeState.Request(transition=Transition(label=transition))
         res = call_service(node, ChangeState, f"{node_name}/change_state", req, timeout_s)
@@ -340,7 +360,7 @@ def finetune_goal(
 
     Finetune = action_type()
     with _own_session():
-        node = rclpy.create_node("cmaml_ros_action")
+        node = rclpy.create_node("_cmaml_ros_action")
         client = ActionClient(node, Finetune, action)
         try:
             if not client.wait_for_server(timeout_sec=timeout_s):

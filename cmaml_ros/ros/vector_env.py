@@ -81,8 +81,9 @@ class RosVectorEnv:
 
         # Two nodes: `io` is only ever read through the wait set (never spun, or an executor
         # would take its messages); `ctl` holds the service clients and is spun for responses.
-        self.node = rclpy.create_node(f"{node_name}_io")
-        self.ctl = rclpy.create_node(f"{node_name}_ctl")
+        # Helper nodes: a leading underscore hides them from `node list`, as ROS 2 does.
+        self.node = rclpy.create_node(f"_{node_name}_io")
+        self.ctl = rclpy.create_node(f"_{node_name}_ctl")
         node = self.node
         self.namespaces = [_ns(n) for n in namespaces]
         if len(set(self.namespaces)) != len(self.namespaces):
