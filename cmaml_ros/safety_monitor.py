@@ -102,6 +102,17 @@ class SafetyMonitor:
             True,
             ParameterDescriptor(description="clear the e-stop when a new episode starts"),
         )
+        p(
+            "allow_runtime_changes",
+            False,
+            ParameterDescriptor(
+                description="let the safety settings (cost_limit, estop_policy, "
+                "clear_on_episode, sim_namespace) change at runtime; false: they are set by "
+                "the params file or command line at start and refused afterwards (anyone on "
+                "the DDS domain can call set_parameters)",
+                read_only=True,
+            ),
+        )
         self.node.add_on_set_parameters_callback(self._check)
         g = lambda n: self.node.get_parameter(n).value  # noqa: E731
         if g("estop_policy") not in ("error", "warn", "never"):
@@ -123,7 +134,18 @@ class SafetyMonitor:
         self.level = DiagnosticStatus.OK
         self.estop_pub.publish(Bool(data=False))
 
+    SAFETY_PARAMS = ("cost_limit", "estop_policy", "clear_on_episode", "sim_namespace")
+
     def _check(self, params) -> SetParametersResult:
+        if not self.node.get_parameter("allow_runtime_changes").value:
+            for prm in params:
+                if prm.name in self.SAFETY_PARAMS:
+                    return SetParametersResult(
+                        successful=False,
+                        reason=f"{prm.name} is a safety setting, read-only at runtime: set it "
+                        "in the params file, or start the monitor with "
+                        "allow_runtime_changes:=true",
+                    )
         for prm in params:
             if prm.name == "estop_policy" and prm.value not in ("error", "warn", "never"):
                 return SetParametersResult(

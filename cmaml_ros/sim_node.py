@@ -156,6 +156,16 @@ class SimNode:
             ),
         )
         p(
+            "allow_runtime_changes",
+            False,
+            ParameterDescriptor(
+                description="let the safety settings (cost_budget, cmd_timeout_s, "
+                "estop_action) change at runtime; false: set at start only (anyone on the "
+                "DDS domain can call set_parameters)",
+                read_only=True,
+            ),
+        )
+        p(
             "cost_budget",
             -1.0,
             ParameterDescriptor(
@@ -234,9 +244,11 @@ class SimNode:
         self.num_envs = int(self._param("num_envs"))
         self.trace = open_trace(str(self._param("trace")), "sim")
         self.env = None
+        self._started = False  # parameters given at start are not runtime changes
         self.node.add_on_set_parameters_callback(self._check_params)
         self.node.add_post_set_parameters_callback(self._log_changes)
         self._check_or_die()
+        self._started = True
         b = self.num_envs
         # Per-robot publishers, (slot, topic) -> publisher (topics: MSG_TYPES, EPISODE,
         # MARKERS). One robot: all made now, at the sim's namespace (as a robot's driver
@@ -338,7 +350,17 @@ class SimNode:
                 f"parameter {prm.name} set to {prm.value!r}" + (f": {note}" if note else "")
             )
 
+    SAFETY_PARAMS = ("cost_budget", "cmd_timeout_s", "estop_action")
+
     def _check_params(self, params) -> SetParametersResult:
+        if self._started and not self._param("allow_runtime_changes"):
+            for prm in params:
+                if prm.name in self.SAFETY_PARAMS:
+                    return SetParametersResult(
+                        successful=False,
+                        reason=f"{prm.name} is a safety setting, read-only at runtime: set it "
+                        "in the params file, or start the sim with allow_runtime_changes:=true",
+                    )
         values = {n: self._param(n) for n in ("suite", "task", "tasks", "mode")}
         values.update({p.name: p.value for p in params})
         if values["suite"] not in SUITES:

@@ -6,3 +6,4 @@
     horizon: 1000          # episode length for the projection and the forecast
     clear_on_episode: true # a new episode clears the e-stop
     sim_namespace: ""      # the sim to watch
+    allow_runtime_changes: false  # let the safety settings above change at runtime (read-only)

@@ -13,6 +13,7 @@
     goal_lidar: false      # false: the latent-goal world (the paper's env2)
     publish_step: true     # false: only the standard sensor topics
     estop_action: auto     # auto | end-episode | hold
+    allow_runtime_changes: false  # let cost_budget, cmd_timeout_s, estop_action change at runtime (read-only)
     cost_budget: -1.0      # the command gate: an episode passing this cost ends (lockstep) or is held (realtime); set it to d; -1: off
     realtime_priority: 0   # SCHED_FIFO priority of the stepping loop, 1..99 (0: off; read-only)
     time_slice_us: 0       # the stepping loop's fair-scheduler slice in us, 100..100000 (0: the kernel's; read-only)

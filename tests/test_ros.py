@@ -6,6 +6,7 @@ from __future__ import annotations
 import itertools
 import json
 import math
+import os
 import signal
 import subprocess
 import sys
@@ -367,6 +368,14 @@ def test_parameters_out_of_range_are_refused_with_a_reason(ros):
         tools.param_set("/sim", "rate_hz", "5000", T)
     with pytest.raises(tools.ToolError, match="is not a int"):
         tools.param_set("/sim", "task", "seven", T)
+    # Safety settings are read-only at runtime by default, with the reason.
+    mon = procs.start("cmaml_ros.safety_monitor")
+    procs.wait_ready(mon)
+    with pytest.raises(tools.ToolError, match="cost_budget is a safety setting, read-only"):
+        tools.param_set("/sim", "cost_budget", "100.0", T)
+    with pytest.raises(tools.ToolError, match="cost_limit is a safety setting, read-only"):
+        tools.param_set("/safety_monitor", "cost_limit", "100.0", T)
+    assert tools.param_get("/safety_monitor", "cost_limit", T) == 5.0
     other = task_suite("env2").seeds[3]
     assert "set /sim task" in tools.param_set("/sim", "task", str(other), T)
     assert tools.param_get("/sim", "task", T) == other
@@ -418,6 +427,8 @@ def test_monitor_raises_and_clears_the_estop_and_the_sim_obeys(ros):
         "estop_policy:=error",
         "-p",
         "clear_on_episode:=false",
+        "-p",
+        "allow_runtime_changes:=true",  # this test raises d at runtime
     )
     with session():
         node = rclpy.create_node("estop_watch")
@@ -1337,3 +1348,20 @@ def test_the_command_gate_holds_a_realtime_robot_from_the_tick_after_it_passes_d
     assert passed_at is not None and frames >= 50, (episode_cost, frames)
     assert moved_after == 0
     assert "cost budget 5 passed: robot(s) [0] held until a new episode" in procs.output(sim)
+
+
+def test_nodes_keep_discovery_on_localhost_unless_told_otherwise():
+    probe = (
+        "import os\n"
+        "from cmaml_ros.ros.session import ros_session\n"
+        "with ros_session([]):\n"
+        "    print(os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'])\n"
+    )
+    bare = {k: v for k, v in os.environ.items() if k != "ROS_AUTOMATIC_DISCOVERY_RANGE"}
+    bare["ROS_DOMAIN_ID"] = str(next_domain())
+    for given, want in ((None, "LOCALHOST"), ("SUBNET", "SUBNET")):
+        env = dict(bare) if given is None else {**bare, "ROS_AUTOMATIC_DISCOVERY_RANGE": given}
+        r = subprocess.run(
+            [sys.executable, "-c", probe], env=env, capture_output=True, text=True, timeout=60
+        )
+        assert r.returncode == 0 and r.stdout.split()[-1] == want, r.stderr[-1000:]

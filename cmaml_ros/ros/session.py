@@ -10,6 +10,7 @@
 from __future__ import annotations
 
 import contextlib
+import os
 import signal
 import sys
 import threading
@@ -59,9 +60,17 @@ def _on_signal(signum, _frame):
     STOP.set(signum)
 
 
+DEFAULT_DISCOVERY_RANGE = "LOCALHOST"
+
+
 @contextlib.contextmanager
 def ros_session(args: list[str] | None = None) -> Iterator[None]:
+    """rclpy.init with our signal handling. Discovery stays on this machine unless asked:
+    ROS 2's default range (SUBNET) multicasts to the network, and nothing on the DDS domain
+    is authenticated (docs/trust.md), so a node started without ROS_AUTOMATIC_DISCOVERY_RANGE
+    gets LOCALHOST; set the variable (e.g. SUBNET) to reach other hosts."""
     STOP.clear()
+    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", DEFAULT_DISCOVERY_RANGE)
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     old = {s: signal.signal(s, _on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
