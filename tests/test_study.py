@@ -22,6 +22,7 @@ workers: 1
 inits:
   random: {}
   random-cpo: {algo: cpo, name: random-cpo, cost_limit: 10.0}
+  cmaml: {meta_train: cmaml-trpo-lag, set: {meta_iterations: 1, meta_batch: 1}}
 targets:
   - {init: random, stat: frac_updates_within_d, op: ">=", value: 0.95}
   - {init: random, stat: worst_median, op: "<=", value: 7.5}
@@ -56,9 +57,13 @@ def test_a_study_runs_resumes_reports_and_exports(tmp_path):
     stamp = json.loads((out / "STAMP.json").read_text())
     assert stamp["runs"][0]["machine"]["mkl_cbwr_env"] == "AVX2"  # the pinned environment
     assert stamp["runs"][0]["study_sha256"] == load_study(path).sha256
-    rows = (out / "random" / "finetune.csv").read_text().splitlines()
+    rows = (out / "random" / "finetune" / "finetune.csv").read_text().splitlines()
     assert len(rows) == 1 + 2 * 2 and all(line.startswith("random,") for line in rows[1:])
-    assert (out / "random-cpo" / "finetune.csv").read_text().count("random-cpo,") == 4
+    assert (out / "random-cpo" / "finetune" / "finetune.csv").read_text().count("random-cpo,") == 4
+    # The meta-trained initialisation survives its own fine-tuning (a fresh fine-tuning run
+    # clears its run directory: it must not be the meta-training's parent).
+    assert (out / "cmaml" / "meta" / "init.json").exists()
+    assert (out / "cmaml" / "finetune" / "finetune.csv").read_text().count("cmaml,") == 4
     report = (out / "REPORT.md").read_text()
     assert "## Per run" in report and "## Targets (judged by the 95% interval)" in report
     assert "random: frac_updates_within_d >= 0.95" in report
@@ -66,13 +71,13 @@ def test_a_study_runs_resumes_reports_and_exports(tmp_path):
     # through the CLI, which would re-execute this test process with the pinned environment).
     from cmaml_ros.meta.study import run_study
 
-    before = (out / "random" / "finetune.csv").read_bytes()
+    before = (out / "random" / "finetune" / "finetune.csv").read_bytes()
     run_study(load_study(path), out, progress=False)
-    assert (out / "random" / "finetune.csv").read_bytes() == before
+    assert (out / "random" / "finetune" / "finetune.csv").read_bytes() == before
     assert len(json.loads((out / "STAMP.json").read_text())["runs"]) == 2
     r = cli("experiment", "export", str(path), "--out", str(out), "--to", str(dest))
     assert r.returncode == 0, r.stderr
-    with gzip.open(dest / "random" / "finetune.csv.gz", "rb") as f:
+    with gzip.open(dest / "random" / "finetune" / "finetune.csv.gz", "rb") as f:
         assert f.read() == before
     assert (dest / "REPORT.md").read_text().split("![means]")[0] == report.split("![means]")[0]
     assert (dest / "finetune_runs.png").read_bytes()[:4] == b"\x89PNG"

@@ -25,7 +25,8 @@ A study file (`results/<study>/study.yaml`):
 
 Each init may carry its own `set` (on top of the study's), `algo` (the fine-tuning
 optimiser), `cost_limit` and `name` (the CSV's init column; default: its key). Outputs go
-to `OUT/<init>/meta` (meta-training) and `OUT/<init>/finetune.csv`; both resume. `OUT/STAMP.json`
+to `OUT/<init>/meta` (meta-training) and `OUT/<init>/finetune/finetune.csv` (each its own
+run directory: a fresh fine-tuning run clears only its own); both resume. `OUT/STAMP.json`
 records the commit, the study file's sha256 and the machine.
 
 Targets are judged by their 95% interval, never the point estimate: ">=" / ">" is met when
@@ -354,7 +355,7 @@ def run_study(
             src = str(m)
         if meta_only:
             continue
-        ft = out / spec.key
+        ft = out / spec.key / "finetune"  # its own run directory: never the meta one
         done = ft / ".done"
         if done.exists():
             continue
@@ -388,8 +389,8 @@ def _rows(out: Path, study: Study) -> list[dict]:
     present = []
     for s in study.inits:
         for name in ("finetune.csv", "finetune.csv.gz"):
-            if (out / s.key / name).exists():
-                present.append(out / s.key / name)
+            if (out / s.key / "finetune" / name).exists():
+                present.append(out / s.key / "finetune" / name)
                 break
     return read_finetune(present) if present else []
 
@@ -588,7 +589,13 @@ def export_study(study: Study, out: str | Path, dest: str | Path) -> Path:
     out, dest = Path(out), Path(dest)
     dest.mkdir(parents=True, exist_ok=True)
     for spec in study.inits:
-        for rel in ("finetune.csv", "meta/metrics.csv", "meta/config.json", "config.json"):
+        for rel in (
+            "finetune/finetune.csv",
+            "finetune/config.json",
+            "meta/metrics.csv",
+            "meta/config.json",
+            "meta/summary.json",
+        ):
             src = out / spec.key / rel
             if not src.exists():
                 continue
