@@ -109,3 +109,22 @@ def test_meta_from_must_name_an_init_that_meta_trains(tmp_path):
     path.write_text(STUDY.replace("random: {}", "random: {meta_from: random-cpo}"))
     with pytest.raises(StudyError, match="meta_from must name an init with meta_train"):
         load_study(path)
+
+
+def test_every_committed_study_report_recomputes_from_its_csvs(tmp_path):
+    """The tables of each results/<study>/REPORT.md are what its committed CSVs give."""
+    import shutil
+    from pathlib import Path
+
+    from cmaml_ros.meta.study import study_report
+
+    studies = sorted((Path(__file__).parents[1] / "results").glob("*/study.yaml"))
+    reports = [s for s in studies if (s.parent / "REPORT.md").exists()]
+    assert reports
+    for path in reports:
+        copy = tmp_path / path.parent.name
+        shutil.copytree(path.parent, copy)
+        fresh = study_report(load_study(copy / "study.yaml"), copy, figures=False)
+        committed = (path.parent / "REPORT.md").read_text()
+        # the study file's path is part of nothing in the report; figures are links only
+        assert fresh.split("![means]")[0].strip() == committed.split("![means]")[0].strip(), path
