@@ -128,3 +128,23 @@ def test_every_committed_study_report_recomputes_from_its_csvs(tmp_path):
         committed = (path.parent / "REPORT.md").read_text()
         # the study file's path is part of nothing in the report; figures are links only
         assert fresh.split("![means]")[0].strip() == committed.split("![means]")[0].strip(), path
+
+
+def test_the_test_set_runs_only_from_a_committed_unchanged_study_file(tmp_path):
+    import subprocess
+
+    from cmaml_ros.meta.study import require_frozen
+
+    path = tmp_path / "study.yaml"
+    path.write_text(STUDY.replace("tasks: [26, 35]", "tasks: test"))
+    with pytest.raises(StudyError, match="runs the test set: commit it first"):
+        require_frozen(load_study(path))  # not in a repository
+    git = ["git", "-C", str(tmp_path), "-c", "user.email=t@t", "-c", "user.name=t"]
+    subprocess.run([*git, "init", "-q"], check=True)
+    subprocess.run([*git, "add", "study.yaml"], check=True)
+    subprocess.run([*git, "commit", "-qm", "freeze"], check=True)
+    commit = require_frozen(load_study(path))
+    assert len(commit) == 40
+    path.write_text(path.read_text() + "\n# edited after the freeze\n")
+    with pytest.raises(StudyError, match="commit it first, unchanged"):
+        require_frozen(load_study(path))

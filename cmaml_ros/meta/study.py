@@ -279,6 +279,41 @@ def load_study(path: str | Path) -> Study:
     )
 
 
+def require_frozen(study: Study) -> str:
+    """The commit that freezes a study file: it must be tracked by git and unchanged there
+    (the test set is run once, on a configuration committed before the run)."""
+    import subprocess
+
+    path = Path(study.path).resolve()
+    try:
+        tracked = subprocess.run(
+            ["git", "-C", str(path.parent), "ls-files", "--error-unmatch", path.name],
+            capture_output=True,
+            timeout=10,
+        )
+        clean = subprocess.run(
+            ["git", "-C", str(path.parent), "diff", "--quiet", "HEAD", "--", path.name],
+            capture_output=True,
+            timeout=10,
+        )
+        head = subprocess.run(
+            ["git", "-C", str(path.parent), "log", "-1", "--format=%H", "--", path.name],
+            capture_output=True,
+            text=True,
+            timeout=10,
+        ).stdout.strip()
+    except (OSError, subprocess.SubprocessError) as e:
+        raise StudyError(
+            f"study {study.path}: cannot ask git whether it is committed: {e}"
+        ) from None
+    if tracked.returncode != 0 or clean.returncode != 0 or not head:
+        raise StudyError(
+            f"study {study.path} runs the test set: commit it first, unchanged (its commit is "
+            "the freeze the results are stamped with)"
+        )
+    return head
+
+
 def env_mismatch(study: Study) -> dict:
     """The study's pinned environment variables that this process lacks (they must be set
     before torch loads its BLAS: the runner re-executes itself with them)."""
@@ -314,10 +349,13 @@ def run_study(
     from cmaml_ros.provenance import stamp
 
     out = Path(out)
+    frozen = require_frozen(study) if study.tasks == "test" else None
     out.mkdir(parents=True, exist_ok=True)
     stamp_path = out / "STAMP.json"
     runs = json.loads(stamp_path.read_text()).get("runs", []) if stamp_path.exists() else []
-    runs.append({**stamp(), "study_sha256": study.sha256, "env": study.env})
+    runs.append(
+        {**stamp(), "study_sha256": study.sha256, "env": study.env, "frozen_commit": frozen}
+    )
     stamp_path.write_text(json.dumps({"study": study.name, "runs": runs}, indent=1) + "\n")
     workers = workers or study.workers
     for spec in study.inits:
