@@ -56,6 +56,17 @@ class DeployNode(LifecycleNode):
         n.declare_parameter(
             "goal_lidar", False, ParameterDescriptor(description="the policy sees the goal")
         )
+        n.declare_parameter(
+            "trusted_keys",
+            "",
+            ParameterDescriptor(
+                description="a file of trusted Ed25519 public keys (cmaml-ros keys new): only "
+                "policies one of them signed, newer than the last accepted, are hot-swapped in "
+                "(refused ones are counted and logged); '': any valid policy on the domain",
+                read_only=True,
+            ),
+        )
+        self.guard = None
         self.log = n.get_logger()
         self.policy = None
         self.latest: tuple[int, np.ndarray] | None = None  # newest frame: stamp, observation
@@ -88,6 +99,20 @@ class DeployNode(LifecycleNode):
         except (CheckpointError, OSError, ValueError, KeyError) as e:
             self.log.error(f"configure failed: cannot deploy policy {path!r}: {e}")
             return TransitionCallbackReturn.FAILURE
+        from cmaml_ros.msgs_py.policy_msg import PolicyGuard
+        from cmaml_ros.signing import SignatureError, load_trusted
+
+        keys = str(p("trusted_keys").value)
+        try:
+            self.guard = PolicyGuard(load_trusted(keys) if keys else None)
+        except SignatureError as e:
+            self.log.error(f"configure failed: trusted_keys: {e}")
+            return TransitionCallbackReturn.FAILURE
+        if not keys:
+            self.log.warning(
+                "trusted_keys is not set: any well-formed policy published on this DDS domain "
+                "is loaded (docs/trust.md)"
+            )
         self.obs_dim = obs_dim
         self.reset_client = self.create_client(Trigger, C.RESET_SRV)
         self._deploy_subs = [
@@ -149,10 +174,14 @@ class DeployNode(LifecycleNode):
 
     def _on_policy(self, msg: UInt8MultiArray) -> None:
         try:
-            header = load_into(self.policy, msg)
+            header = load_into(self.policy, msg, self.guard)
             self.log.info(f"loaded policy update {header['update']}")
         except PolicyMessageError as e:
-            self.log.warning(f"rejected a policy message, keeping the current policy: {e}")
+            refused = self.guard.refused if self.guard is not None else 0
+            self.log.warning(
+                f"rejected a policy message, keeping the current policy: {e} "
+                f"({refused} refused so far)"
+            )
 
     # --- the node's life ----------------------------------------------------------------------
     def _kick(self) -> None:

@@ -75,6 +75,14 @@ class LearnerParams:
         "finetune: serve goals of the Finetune action on `finetune` (task, updates; feedback "
         "per update; cancel saves) instead of making `updates` updates at start",
     )
+    signing_key: str = _param(
+        "", "an Ed25519 private key (cmaml-ros keys new) to sign every published policy with"
+    )
+    trusted_keys: str = _param(
+        "",
+        "deploy: a file of trusted public keys; only policies they signed, newer than the "
+        "last accepted, are loaded ('': any valid policy)",
+    )
     out: str = _param("runs/learner", "checkpoints and logs")
     resume: bool = _param(
         False,
@@ -146,6 +154,7 @@ class LearnerNode:
                 f"learner_node: update_in must be process or thread, got {self.params.update_in!r}"
             )
         self._check_start()
+        self._load_keys()
         self.finetuner = None  # finetune mode: the ROS-free loop (meta/online.py)
         self._mode_clients = None  # per sim: a client of its parameters (_realtime_sims)
         self.policy_pub = self.node.create_publisher(UInt8MultiArray, C.POLICY, C.LATCHED_QOS)
@@ -182,6 +191,23 @@ class LearnerNode:
             connect=False,
         )
         self.env.trace = open_trace(self.params.trace, "learner")
+
+    def _load_keys(self) -> None:
+        from cmaml_ros.msgs_py.policy_msg import PolicyGuard
+        from cmaml_ros.signing import SignatureError, load_signing_key, load_trusted
+
+        p = self.params
+        try:
+            self.signer = load_signing_key(p.signing_key) if p.signing_key else None
+            trusted = load_trusted(p.trusted_keys) if p.trusted_keys else None
+        except SignatureError as e:
+            raise NodeConfigError(str(e)) from None
+        self.guard = PolicyGuard(trusted)
+        if self.mode == "deploy" and trusted is None:
+            self.log.warning(
+                "trusted_keys is not set: any well-formed policy published on this DDS domain "
+                "is loaded (docs/trust.md)"
+            )
 
     def _check_start(self) -> None:
         """Refuse, before waiting for any sim, what would go wrong later or silently: an `out`
@@ -282,7 +308,7 @@ class LearnerNode:
         return agent
 
     def publish_policy(self):
-        self.policy_pub.publish(encode(self.agent.policy, self.update))
+        self.policy_pub.publish(encode(self.agent.policy, self.update, signer=self.signer))
 
     def _count_estops(self):
         for _k, m in self.safety_inbox.poll():
@@ -571,13 +597,16 @@ class LearnerNode:
         """Load every policy message that came; a bad one is rejected, the policy kept."""
         for _k, msg in inbox.poll():
             try:
-                header = load_into(self.agent.policy, msg)
+                header = load_into(self.agent.policy, msg, self.guard)
                 self.policies_loaded += 1
                 self.log.info(
                     f"loaded policy update {header['update']} ({self.policies_loaded} so far)"
                 )
             except PolicyMessageError as e:
-                self.log.warning(f"rejected a policy message, keeping the current policy: {e}")
+                self.log.warning(
+                    f"rejected a policy message, keeping the current policy: {e} "
+                    f"({self.guard.refused} refused so far)"
+                )
 
     def deploy_from_sensors(self) -> int:
         """Act on the observation built from the standard sensor topics (any robot or

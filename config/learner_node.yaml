@@ -12,6 +12,8 @@
     steps_per_update: 2000  # env steps per sim per update
     updates: 5  # number of updates; 0 = until Ctrl-C
     action: false  # finetune: serve goals of the Finetune action on `finetune` (task, updates; feedback per update; cancel saves) instead of making `updates` updates at start
+    signing_key: ""  # an Ed25519 private key (cmaml-ros keys new) to sign every published policy with
+    trusted_keys: ""  # deploy: a file of trusted public keys; only policies they signed, newer than the last accepted, load ('': any valid policy)
     out: "runs/learner"  # checkpoints and logs
     resume: false  # continue the run whose checkpoint is in `out` (false: such an `out` is refused; true without a checkpoint: a fresh run)
     timeout_s: 5.0  # how long to wait for a sim frame

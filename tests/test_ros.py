@@ -1365,3 +1365,63 @@ def test_nodes_keep_discovery_on_localhost_unless_told_otherwise():
             [sys.executable, "-c", probe], env=env, capture_output=True, text=True, timeout=60
         )
         assert r.returncode == 0 and r.stdout.split()[-1] == want, r.stderr[-1000:]
+
+
+def test_a_deployer_with_trusted_keys_loads_signed_policies_and_refuses_the_rest(ros, tmp_path):
+    """The learner signs what it publishes; a deployer trusting its key loads those and
+    refuses a forged one (another key), a replayed one (an earlier message again) and a
+    bit-flipped one, keeping the last trusted policy."""
+    import rclpy
+    from std_msgs.msg import UInt8MultiArray
+
+    from cmaml_ros.demo import MODEL
+    from cmaml_ros.msgs_py.policy_msg import encode
+    from cmaml_ros.rl.nets import GaussianPolicy
+    from cmaml_ros.ros.session import Inbox
+    from cmaml_ros.signing import load_signing_key, new_keypair
+
+    _, procs = ros
+    key, pub_file = new_keypair(tmp_path / "learner")
+    stranger, _ = new_keypair(tmp_path / "stranger")
+    procs.start("cmaml_ros.sim_node", "--ros-args", "-r", "__ns:=/a", *SIM[1:])
+    procs.start("cmaml_ros.sim_node", "--ros-args", "-r", "__ns:=/b", *SIM[1:])
+    deploy = procs.start(
+        "cmaml_ros.learner_node", "--ros-args", "-r", "__node:=deployer", "-r", "__ns:=/b",
+        "-r", "policy:=/policy", "-p", "mode:=deploy", "-p", "namespaces:=['/b']",
+        "-p", f"out:={tmp_path / 'deploy'}", "-p", "suite:=env2", "-p", f"init:={MODEL}",
+        "-p", f"trusted_keys:={pub_file}",
+    )  # fmt: skip
+    procs.wait_ready(deploy)
+    with session():
+        node = rclpy.create_node("policy_tap")
+        inbox = Inbox(node)  # every policy the learner publishes, from the first
+        inbox.subscribe("p", UInt8MultiArray, "/" + C.POLICY, C.LATCHED_QOS)
+        ft = _learner(
+            procs, "['/a']", tmp_path / "ft", "-p", "updates:=2", "-p", "steps_per_update:=300",
+            "-p", "timeout_s:=20.0", "-p", f"init:={MODEL}", "-p", f"signing_key:={key}",
+        )  # fmt: skip
+        seen = []
+        assert wait_until(
+            lambda: bool(seen.extend(m for _k, m in inbox.poll())) or len(seen) >= 3, 180
+        )
+        assert ft.wait(timeout=180) == 0
+        out = procs.outputs[deploy.pid]
+        assert out.wait_for("loaded policy update 2", 60), procs.output(deploy)[-2000:]
+        pub = node.create_publisher(UInt8MultiArray, "/" + C.POLICY, C.LATCHED_QOS)
+        assert wait_until(lambda: pub.get_subscription_count() >= 1, 60)
+        flipped = UInt8MultiArray()
+        data = bytearray(seen[-1].data)
+        data[-5] ^= 0x01
+        flipped.data = bytes(data)
+        bad = {
+            "not trusted": encode(GaussianPolicy(60, 2), 9, signer=load_signing_key(stranger)),
+            "replayed": seen[0],
+            "SHA-256 mismatch": flipped,
+        }
+        for why, msg in bad.items():
+            pub.publish(msg)
+            assert wait_until(lambda why=why: why in procs.output(deploy), 60), why
+        node.destroy_node()
+    procs.stop(deploy)
+    log = procs.output(deploy)
+    assert "loaded policy update 9" not in log and "(2 refused so far)" in log  # + 1 corrupt

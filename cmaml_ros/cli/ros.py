@@ -198,6 +198,20 @@ def _bag_play(args) -> int:
     return 0
 
 
+def cmd_keys_new(args) -> int:
+    from cmaml_ros.signing import SignatureError, new_keypair
+
+    try:
+        key, pub = new_keypair(args.out, args.comment or "")
+    except SignatureError as e:
+        raise CliError(str(e)) from None
+    print(
+        f"wrote {key} (private: give it to the learner, signing_key:={key}; keep it secret)\n"
+        f"wrote {pub} (public: add its line to the deployers' trusted_keys file)"
+    )
+    return 0
+
+
 def cmd_demo(args) -> int:
     from cmaml_ros import demo
 
@@ -338,6 +352,13 @@ def register(sub) -> None:
         help="wait up to S s for a subscriber on each topic before its first message",
     )
     q.set_defaults(func=_bag_play)
+
+    p = sub.add_parser("keys", help="Ed25519 keys that sign policies (docs/trust.md)")
+    ksub = p.add_subparsers(dest="keys_command", required=True, metavar="ACTION")
+    q = ksub.add_parser("new", help="make a key pair: OUT.key (private, 0600) and OUT.pub")
+    q.add_argument("--out", required=True, help="the path without suffix, e.g. keys/learner")
+    q.add_argument("--comment", help="a name for the public key's line")
+    q.set_defaults(func=cmd_keys_new)
 
     p = sub.add_parser(
         "demo", help="the main job (make demo): the ROS 2 node stack fine-tuning a meta-policy"

@@ -5,6 +5,13 @@ bytes. The header holds the format version, the observation and action sizes, th
 sizes, an update counter and the SHA-256 of the safetensors bytes. A receiver checks all of
 it, and that every tensor fits its policy and is finite, before it swaps anything in;
 safetensors never unpickles.
+
+Signed messages (version 2, `encode(..., signer=KEY)`) add the learner's run id, the time
+they were issued, the signer's key id and an Ed25519 signature over the header (which holds
+the parameters' SHA-256, so the signature covers them; `cmaml_ros/signing.py`). A
+`PolicyGuard` with trusted keys refuses unsigned, wrongly signed and replayed messages: one
+of the same run whose update is not newer than the last accepted, or of another run issued
+before it.
 """
 
 from __future__ import annotations
@@ -12,6 +19,8 @@ from __future__ import annotations
 import hashlib
 import json
 import struct
+import time
+import uuid
 
 import torch
 from safetensors import SafetensorError
@@ -22,7 +31,9 @@ from std_msgs.msg import UInt8MultiArray
 from cmaml_ros.rl.nets import GaussianPolicy
 
 MAGIC = b"CMAMLPOL"
-VERSION = 1
+VERSION = 1  # unsigned
+SIGNED_VERSION = 2
+RUN_ID = uuid.uuid4().hex  # this process's run: signed messages carry it
 MAX_BYTES = 16 * 1024 * 1024  # refuse anything larger than any policy we make
 
 
@@ -30,19 +41,24 @@ class PolicyMessageError(ValueError):
     """A policy message that must not be loaded (the old policy is kept)."""
 
 
-def encode(policy: GaussianPolicy, update: int = 0) -> UInt8MultiArray:
+def encode(policy: GaussianPolicy, update: int = 0, signer=None) -> UInt8MultiArray:
+    """signer: an Ed25519 private key (signing.load_signing_key) to sign the message with."""
     tensors = {k: v.detach().contiguous().clone() for k, v in policy.state_dict().items()}
     blob = st_save(tensors)
-    header = json.dumps(
-        {
-            "version": VERSION,
-            "obs_dim": policy.obs_dim,
-            "act_dim": policy.act_dim,
-            "hidden": list(policy.hidden),
-            "update": int(update),
-            "sha256": hashlib.sha256(blob).hexdigest(),
-        }
-    ).encode()
+    fields = {
+        "version": VERSION,
+        "obs_dim": policy.obs_dim,
+        "act_dim": policy.act_dim,
+        "hidden": list(policy.hidden),
+        "update": int(update),
+        "sha256": hashlib.sha256(blob).hexdigest(),
+    }
+    if signer is not None:
+        from cmaml_ros.signing import sign_header
+
+        fields.update(version=SIGNED_VERSION, run_id=RUN_ID, issued_ns=time.time_ns())
+        fields = sign_header(signer, fields)
+    header = json.dumps(fields).encode()
     msg = UInt8MultiArray()
     msg.data = MAGIC + struct.pack(">I", len(header)) + header + blob
     return msg
@@ -63,7 +79,7 @@ def decode(msg: UInt8MultiArray, obs_dim: int, act_dim: int = 2) -> tuple[dict, 
         header = json.loads(data[start : start + n])
     except (UnicodeDecodeError, json.JSONDecodeError) as e:
         raise PolicyMessageError(f"unreadable header: {e}") from None
-    if not isinstance(header, dict) or header.get("version") != VERSION:
+    if not isinstance(header, dict) or header.get("version") not in (VERSION, SIGNED_VERSION):
         raise PolicyMessageError(
             f"unsupported policy message version {header.get('version') if isinstance(header, dict) else header!r}"
         )
@@ -84,9 +100,57 @@ def decode(msg: UInt8MultiArray, obs_dim: int, act_dim: int = 2) -> tuple[dict, 
     return header, state
 
 
-def load_into(policy: GaussianPolicy, msg: UInt8MultiArray) -> dict:
-    """Validate and load a policy message into `policy`; on any problem raise and keep it."""
+class PolicyGuard:
+    """Which policy messages a deployer may load. Without trusted keys, any valid one (the
+    behaviour before signing); with them, only signed by a trusted key and newer than the
+    last accepted (by run id and update, or by issue time across runs)."""
+
+    def __init__(self, trusted: dict | None = None):
+        self.trusted = trusted
+        self.last: dict | None = None  # run_id, update, issued_ns of the last accepted
+        self.refused = 0
+
+    def check(self, header: dict) -> None:
+        if self.trusted is None:
+            return
+        from cmaml_ros.signing import SignatureError, verify_header
+
+        try:
+            verify_header(self.trusted, header)
+        except SignatureError as e:
+            raise PolicyMessageError(f"refused: {e}") from None
+        run, update, issued = header.get("run_id"), header.get("update"), header.get("issued_ns")
+        if not isinstance(run, str) or not isinstance(update, int) or not isinstance(issued, int):
+            raise PolicyMessageError("refused: a signed header without run_id, update, issued_ns")
+        last = self.last
+        if last is not None:
+            if run == last["run_id"] and update <= last["update"]:
+                raise PolicyMessageError(
+                    f"refused: replayed (update {update} of run {run[:8]}, not newer than the "
+                    f"accepted {last['update']})"
+                )
+            if run != last["run_id"] and issued <= last["issued_ns"]:
+                raise PolicyMessageError(
+                    f"refused: replayed (run {run[:8]} issued before the accepted policy)"
+                )
+
+    def accept(self, header: dict) -> None:
+        if self.trusted is not None:
+            self.last = {k: header[k] for k in ("run_id", "update", "issued_ns")}
+
+
+def load_into(
+    policy: GaussianPolicy, msg: UInt8MultiArray, guard: PolicyGuard | None = None
+) -> dict:
+    """Validate and load a policy message into `policy`; on any problem raise and keep it.
+    guard: which messages may be loaded at all (signatures, replays); counts refusals."""
     header, state = decode(msg, policy.obs_dim, policy.act_dim)
+    if guard is not None:
+        try:
+            guard.check(header)
+        except PolicyMessageError:
+            guard.refused += 1
+            raise
     if tuple(header.get("hidden", ())) != tuple(policy.hidden):
         raise PolicyMessageError(
             f"policy hidden sizes {header.get('hidden')} != {list(policy.hidden)}"
@@ -100,4 +164,6 @@ def load_into(policy: GaussianPolicy, msg: UInt8MultiArray) -> dict:
                 f"tensor {k}: {v.dtype}{tuple(v.shape)} != {own[k].dtype}{tuple(own[k].shape)}"
             )
     policy.load_state_dict(state)
+    if guard is not None:
+        guard.accept(header)
     return header
