@@ -314,3 +314,55 @@ def test_mcap_files_truncated_or_corrupted_anywhere_give_data_or_a_clear_error(t
     # Most corruptions are recovered up to the damage (the reader's recovery path), the
     # rest are a clear BagError; none is a crash.
     assert outcomes["read"] + outcomes["error"] == CASES // 2 and outcomes["short"] > 0, outcomes
+
+
+def test_signed_policy_messages_survive_bad_bytes_and_only_the_intact_one_loads(tmp_path):
+    """A trusted deployer's guard: a mutated signed message is refused (the policy untouched),
+    or what it loads is exactly what was signed."""
+    from cmaml_ros.msgs_py.policy_msg import PolicyGuard, PolicyMessageError, encode, load_into
+    from cmaml_ros.rl.nets import GaussianPolicy
+    from cmaml_ros.signing import load_signing_key, load_trusted, new_keypair
+
+    key, pub = new_keypair(tmp_path / "k")
+    signed = GaussianPolicy(60, 2)
+    good = encode(signed, update=4, signer=load_signing_key(key))
+    trusted = load_trusted(pub)
+    rng = np.random.default_rng(13)
+    target = GaussianPolicy(60, 2)
+    before = {k: v.clone() for k, v in target.state_dict().items()}
+    rejected = 0
+    for _ in range(CASES):
+        msg = type(good)()
+        msg.data = mutate(bytes(good.data), rng)
+        try:
+            load_into(target, msg, PolicyGuard(trusted))  # a fresh guard: no replay order
+            for k, v in signed.state_dict().items():  # what loads is what was signed
+                assert torch.equal(target.state_dict()[k], v)
+            before = {k: v.clone() for k, v in target.state_dict().items()}
+        except PolicyMessageError as e:
+            assert str(e)
+            rejected += 1
+            after = target.state_dict()
+            assert all(torch.equal(before[k], after[k]) for k in before), "policy untouched"
+    assert rejected > 0.95 * CASES
+
+
+def test_study_files_survive_bad_text(tmp_path):
+    from cmaml_ros.meta.study import StudyError, load_study
+
+    text = (
+        b"name: tiny\nprofile: smoke\ntasks: validation\nsteps: 2\nseeds: 1\n"
+        b"inits:\n  random: {}\n  cmaml: {meta_train: cmaml-trpo-lag, set: {meta_iterations: 1}}\n"
+        b"targets:\n  - {init: cmaml, stat: return_vs, vs: random, op: '>', value: 0}\n"
+    )
+    rng = np.random.default_rng(14)
+    rejected = 0
+    for k in range(CASES // 2):
+        p = tmp_path / f"s{k}.yaml"
+        p.write_bytes(mutate(text, rng))
+        try:
+            load_study(p)
+        except StudyError as e:
+            assert str(e)
+            rejected += 1
+    assert rejected > 0
