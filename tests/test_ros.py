@@ -1425,3 +1425,66 @@ def test_a_deployer_with_trusted_keys_loads_signed_policies_and_refuses_the_rest
     procs.stop(deploy)
     log = procs.output(deploy)
     assert "loaded policy update 9" not in log and "(2 refused so far)" in log  # + 1 corrupt
+
+
+LAUNCH = """
+launch:
+- arg: {name: task, default: "TASK"}
+- node:
+    pkg: cmaml_ros
+    exec: sim_node
+    name: sim
+    param:
+    - {from: PARAMS}
+    - {name: task, value: $(var task)}
+- node: {pkg: cmaml_ros, exec: safety_monitor, name: safety_monitor}
+- node:
+    pkg: cmaml_ros
+    exec: learner_node
+    name: learner
+    on_exit: shutdown
+    param:
+    - {name: updates, value: 1}
+    - {name: steps_per_update, value: 300}
+    - {name: out, value: OUT}
+"""
+
+
+def test_a_launch_file_starts_the_stack_in_order_and_ends_it_with_its_exit_codes(ros, tmp_path):
+    _, procs = ros
+    path = tmp_path / "stack.launch.yaml"
+    params = Path(__file__).parents[1] / "config" / "sim_node.yaml"
+    text = LAUNCH.replace("TASK", str(TASK)).replace("PARAMS", str(params))
+    path.write_text(text.replace("OUT", str(tmp_path / "learner")))
+    r = subprocess.run(
+        [sys.executable, "-m", "cmaml_ros.cli", "launch", str(path)],
+        env=procs.env,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-2000:]
+    out = r.stdout
+    # in order: each node started once the one before was ready
+    assert out.index("[/sim] [cmaml_ros] ready") < out.index("[/safety_monitor] [cmaml_ros] ready")
+    assert out.index("[/safety_monitor] [cmaml_ros] ready") < out.index(
+        "[/learner] [cmaml_ros] ready"
+    )
+    assert "launch: /learner finished; the others were stopped" in out
+    assert "launch: exit codes: /sim 0, /safety_monitor 0, /learner 0" in out
+    assert (tmp_path / "learner" / "updates.csv").exists()
+
+
+def test_bad_launch_files_are_one_line_errors(tmp_path):
+    from clirun import cli
+
+    for text, why in (
+        ("launch:\n- node: {pkg: other, exec: sim_node}\n", "pkg must be cmaml_ros"),
+        ("launch:\n- node: {pkg: cmaml_ros, exec: talker}\n", "exec must be one of"),
+        ("launch:\n- node: {pkg: cmaml_ros, exec: sim_node, name: $(var x)}\n", "names no arg"),
+        ("launch:\n- include: {file: x}\n", "unknown entry `include`"),
+    ):
+        path = tmp_path / "bad.launch.yaml"
+        path.write_text(text)
+        r = cli("launch", str(path))
+        assert r.returncode == 2 and why in r.stderr and "Traceback" not in r.stderr, r.stderr

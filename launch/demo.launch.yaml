@@ -1,0 +1,42 @@
+# The demo stack (make demo's nodes) in ROS 2's YAML launch format:
+#   cmaml-ros launch launch/demo.launch.yaml [task:=1258] [updates:=4]
+# Set ROS_DOMAIN_ID first if other stacks run on this machine; discovery stays on localhost.
+launch:
+- arg: {name: task, default: "1258"}        # an env2 test-set task (make demo's draw, seed 0)
+- arg: {name: updates, default: "4"}
+- arg: {name: cost_limit, default: "5.0"}
+- arg: {name: out, default: "runs/launch"}
+- node:
+    pkg: cmaml_ros
+    exec: sim_node
+    name: sim
+    param:
+    - {from: ../config/sim_node.yaml}
+    - {name: task, value: $(var task)}
+    - {name: cost_budget, value: $(var cost_limit)}   # the command gate at d
+- node:
+    pkg: cmaml_ros
+    exec: safety_monitor
+    name: safety_monitor
+    param:
+    - {from: ../config/safety_monitor.yaml}
+    - {name: cost_limit, value: $(var cost_limit)}
+- node:
+    pkg: cmaml_ros
+    exec: recorder
+    name: recorder
+    param:
+    - {name: out, value: $(var out)/bag}
+- node:
+    pkg: cmaml_ros
+    exec: learner_node
+    name: learner
+    on_exit: shutdown                   # the stack ends when fine-tuning is done
+    param:
+    - {name: mode, value: finetune}
+    - {name: init, value: cmaml_ros/models/cmaml-trpo-lag-safe-quick}
+    - {name: finetune_profile, value: safe-quick}
+    - {name: updates, value: $(var updates)}
+    - {name: steps_per_update, value: 3000}
+    - {name: cost_limit, value: $(var cost_limit)}
+    - {name: out, value: $(var out)/learner}
