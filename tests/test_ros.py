@@ -10,6 +10,7 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -1488,3 +1489,39 @@ def test_bad_launch_files_are_one_line_errors(tmp_path):
         path.write_text(text)
         r = cli("launch", str(path))
         assert r.returncode == 2 and why in r.stderr and "Traceback" not in r.stderr, r.stderr
+
+
+def test_param_describe_and_topic_echo_stream_as_ros_users_expect(ros):
+    _, procs = ros
+    sim = procs.start("cmaml_ros.sim_node", *SIM)
+    procs.wait_ready(sim)
+
+    def tool(*args):
+        return subprocess.run(
+            [sys.executable, "-m", "cmaml_ros.cli", *args],
+            env=procs.env,
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
+
+    r = tool("param", "describe", "/sim", "cost_budget", "--timeout", "30")
+    assert r.returncode == 0, r.stderr
+    assert "type: double" in r.stdout and "the command gate" in r.stdout
+    assert "range: -1.0..1000000.0" in r.stdout and "read-only: no" in r.stdout
+    r = tool("param", "list", "/sim", "--timeout", "30")
+    assert r.returncode == 0 and "  cmd_timeout_s (double): 0.5" in r.stdout, r.stderr
+    echo = subprocess.Popen(
+        [sys.executable, "-m", "cmaml_ros.cli", "topic", "echo", "/sim/stats"],
+        env=procs.env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
+    procs.procs.append(echo)
+    seen: list[str] = []
+    threading.Thread(target=lambda: seen.extend(echo.stdout), daemon=True).start()
+    # it streams (stats come at 1 Hz) until Ctrl-C: two messages, and it is still running
+    assert wait_until(lambda: sum(x.strip() == "---" for x in list(seen)) >= 2, 60), seen[-20:]
+    assert echo.poll() is None
+    assert procs.stop(echo) == 0

@@ -49,7 +49,7 @@ def cmd_topic_list(args) -> int:
 def cmd_topic_echo(args) -> int:
     from cmaml_ros.ros import clients
 
-    clients.topic_echo(args.topic, count=args.count, timeout_s=args.timeout)
+    clients.topic_echo(args.topic, count=1 if args.once else args.count, timeout_s=args.timeout)
     return 0
 
 
@@ -72,6 +72,28 @@ def cmd_param_get(args) -> int:
     from cmaml_ros.ros import clients
 
     print(clients.param_get(args.node, args.name, args.timeout))
+    return 0
+
+
+def cmd_param_list(args) -> int:
+    from cmaml_ros.ros import clients
+
+    for name, typ, value, *_ in clients.param_describe(args.node, None, args.timeout):
+        print(f"  {name} ({typ}): {value!r}")
+    return 0
+
+
+def cmd_param_describe(args) -> int:
+    from cmaml_ros.ros import clients
+
+    names = [args.name] if args.name else None
+    for name, typ, value, description, ranges, read_only in clients.param_describe(
+        args.node, names, args.timeout
+    ):
+        print(f"{name}:\n  type: {typ}\n  value: {value!r}\n  description: {description}")
+        if ranges:
+            print(f"  range: {ranges}")
+        print(f"  read-only: {'yes' if read_only else 'no'}")
     return 0
 
 
@@ -265,10 +287,13 @@ def register(sub) -> None:
         help="the most discovery may take (s); it ends once the graph has not changed for 1 s",
     )
     q.set_defaults(func=cmd_topic_list)
-    q = tsub.add_parser("echo", help="print messages of a topic")
+    q = tsub.add_parser("echo", help="print a topic's messages in YAML until Ctrl-C")
     q.add_argument("topic")
-    q.add_argument("--count", type=int, default=1, help="messages to print (0 = until Ctrl-C)")
-    q.add_argument("--timeout", type=float, default=10.0)
+    q.add_argument("--once", action="store_true", help="print one message and exit")
+    q.add_argument("--count", type=int, default=0, help="exit after this many (0: until Ctrl-C)")
+    q.add_argument(
+        "--timeout", type=float, default=10.0, help="with --once / --count: how long to wait"
+    )
     q.set_defaults(func=cmd_topic_echo)
     q = tsub.add_parser("hz", help="a topic's message rate")
     q.add_argument("topic")
@@ -290,7 +315,9 @@ def register(sub) -> None:
     )
     q.set_defaults(func=cmd_node_list)
 
-    p = sub.add_parser("param", help="ROS parameters: get NODE NAME | set NODE NAME VALUE")
+    p = sub.add_parser(
+        "param", help="ROS parameters: list | describe NODE [NAME] | get NODE NAME | set ..."
+    )
     psub = p.add_subparsers(dest="action", required=True, metavar="ACTION")
     for action, func in (("get", cmd_param_get), ("set", cmd_param_set)):
         q = psub.add_parser(action, help=f"{action} a node's parameter")
@@ -300,6 +327,17 @@ def register(sub) -> None:
             q.add_argument("value", help="parsed as the parameter's current type")
         q.add_argument("--timeout", type=float, default=5.0)
         q.set_defaults(func=func)
+    q = psub.add_parser("list", help="a node's parameters with their values")
+    q.add_argument("node", help="full node name, e.g. /sim")
+    q.add_argument("--timeout", type=float, default=5.0)
+    q.set_defaults(func=cmd_param_list)
+    q = psub.add_parser(
+        "describe", help="a node's parameters: type, value, description, range, read-only"
+    )
+    q.add_argument("node", help="full node name, e.g. /sim")
+    q.add_argument("name", nargs="?", help="one parameter (default: all)")
+    q.add_argument("--timeout", type=float, default=5.0)
+    q.set_defaults(func=cmd_param_describe)
 
     p = sub.add_parser(
         "lifecycle", help="managed nodes (the deploy node): get NODE | set NODE TRANSITION"

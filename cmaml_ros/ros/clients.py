@@ -232,6 +232,60 @@ def param_get(node_name: str, name: str, timeout_s: float = 5.0):
     return value
 
 
+def param_describe(node_name: str, names: list[str] | None = None, timeout_s: float = 5.0):
+    """[(name, type, value, description, ranges, read_only)] of the node's parameters (all of
+    them when names is None), from its list / describe / get services."""
+    from rcl_interfaces.srv import DescribeParameters, ListParameters
+
+    with ros_session():
+        node = rclpy.create_node("_cmaml_ros_param")
+        if names is None:
+            res = call_service(
+                node,
+                ListParameters,
+                f"{node_name}/list_parameters",
+                ListParameters.Request(),
+                timeout_s,
+            )
+            names = sorted(res.result.names)
+        desc = call_service(
+            node,
+            DescribeParameters,
+            f"{node_name}/describe_parameters",
+            DescribeParameters.Request(names=names),
+            timeout_s,
+        ).descriptors
+        values = call_service(
+            node,
+            GetParameters,
+            f"{node_name}/get_parameters",
+            GetParameters.Request(names=names),
+            timeout_s,
+        ).values
+        node.destroy_node()
+    types = {
+        v: k.removeprefix("PARAMETER_").lower()
+        for k, v in vars(ParameterType).items()
+        if k.startswith("PARAMETER_")
+    }
+    out = []
+    for d, v in zip(desc, values, strict=True):
+        ranges = [
+            f"{r.from_value}..{r.to_value}" for r in (*d.integer_range, *d.floating_point_range)
+        ]
+        out.append(
+            (
+                d.name,
+                types.get(d.type, str(d.type)),
+                _param_value(v),
+                d.description,
+                ", ".join(ranges),
+                d.read_only,
+            )
+        )
+    return out
+
+
 def parse_value(text: str, current):
     """A command-line string as the parameter's current type."""
     try:
