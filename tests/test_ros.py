@@ -1525,3 +1525,30 @@ def test_param_describe_and_topic_echo_stream_as_ros_users_expect(ros):
     assert wait_until(lambda: sum(x.strip() == "---" for x in list(seen)) >= 2, 60), seen[-20:]
     assert echo.poll() is None
     assert procs.stop(echo) == 0
+
+
+def test_topic_pub_service_call_and_interface_show_reach_a_real_sim(ros):
+    _, procs = ros
+    sim = procs.start("cmaml_ros.sim_node", *SIM)
+    procs.wait_ready(sim)
+
+    def tool(*args):
+        return subprocess.run(
+            [sys.executable, "-m", "cmaml_ros.cli", *args],
+            env=procs.env,
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
+
+    r = tool("service", "call", "/" + C.RESET_SRV, "std_srvs/srv/Trigger", "--timeout", "30")
+    assert r.returncode == 0 and "success: True" in r.stdout, r.stdout + r.stderr
+    twist = "{twist: {linear: {x: 0.5}}}"
+    r = tool("topic", "pub", "/" + C.CMD_VEL, "geometry_msgs/msg/TwistStamped", twist)
+    assert r.returncode == 0 and "published 1 message(s)" in r.stdout, r.stderr
+    with session():  # the lockstep sim stepped on that command
+        assert wait_until(lambda: int(_stats().get("steps", 0)) >= 1, 30)
+    r = tool("topic", "pub", "/" + C.CMD_VEL, "geometry_msgs/msg/TwistStamped", "{twst: {}}")
+    assert r.returncode == 2 and "has no field 'twst'" in r.stderr
+    r = tool("interface", "show", "geometry_msgs/msg/TwistStamped")
+    assert r.returncode == 0 and "geometry_msgs/Twist twist" in r.stdout and "double x" in r.stdout

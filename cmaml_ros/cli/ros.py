@@ -53,6 +53,41 @@ def cmd_topic_echo(args) -> int:
     return 0
 
 
+def _yaml_arg(text: str | None):
+    import yaml
+
+    if not text:
+        return None
+    try:
+        return yaml.safe_load(text)
+    except yaml.YAMLError as e:
+        raise CliError(f"not YAML: {text!r}: {e}") from None
+
+
+def cmd_topic_pub(args) -> int:
+    from cmaml_ros.ros import clients
+
+    times = 1 if args.once else args.times
+    n = clients.topic_pub(args.topic, args.type, _yaml_arg(args.values), times, args.rate)
+    print(f"published {n} message(s) on {args.topic}")
+    return 0
+
+
+def cmd_service_call(args) -> int:
+    from cmaml_ros.ros import clients
+
+    res = clients.service_call(args.service, args.type, _yaml_arg(args.values), args.timeout)
+    print(clients._yaml(res))
+    return 0
+
+
+def cmd_interface_show(args) -> int:
+    from cmaml_ros.ros import clients
+
+    print(clients.interface_show(args.type))
+    return 0
+
+
 def cmd_topic_hz(args) -> int:
     from cmaml_ros.ros import clients
 
@@ -295,6 +330,14 @@ def register(sub) -> None:
         "--timeout", type=float, default=10.0, help="with --once / --count: how long to wait"
     )
     q.set_defaults(func=cmd_topic_echo)
+    q = tsub.add_parser("pub", help="publish a message: TOPIC TYPE '{field: value}'")
+    q.add_argument("topic")
+    q.add_argument("type", help="e.g. std_msgs/msg/Bool")
+    q.add_argument("values", nargs="?", help="the fields, in YAML, e.g. '{data: true}'")
+    q.add_argument("--once", action="store_true", help="publish once (the default)")
+    q.add_argument("--times", type=int, default=1, help="how many (0: until Ctrl-C)")
+    q.add_argument("--rate", type=float, default=1.0, help="messages per second")
+    q.set_defaults(func=cmd_topic_pub)
     q = tsub.add_parser("hz", help="a topic's message rate")
     q.add_argument("topic")
     q.add_argument("--window", type=float, default=3.0, help="seconds to measure")
@@ -406,6 +449,20 @@ def register(sub) -> None:
         help="wait up to S s for a subscriber on each topic before its first message",
     )
     q.set_defaults(func=_bag_play)
+
+    p = sub.add_parser("service", help="call a service: call NAME TYPE ['{field: value}']")
+    ssub = p.add_subparsers(dest="action", required=True, metavar="ACTION")
+    q = ssub.add_parser("call", help="call a service and print its response")
+    q.add_argument("service", help="e.g. /reset")
+    q.add_argument("type", help="e.g. std_srvs/srv/Trigger")
+    q.add_argument("values", nargs="?", help="the request's fields, in YAML")
+    q.add_argument("--timeout", type=float, default=10.0)
+    q.set_defaults(func=cmd_service_call)
+    p = sub.add_parser("interface", help="show a message, service or action type")
+    isub = p.add_subparsers(dest="action", required=True, metavar="ACTION")
+    q = isub.add_parser("show", help="the fields of TYPE, e.g. geometry_msgs/msg/TwistStamped")
+    q.add_argument("type")
+    q.set_defaults(func=cmd_interface_show)
 
     p = sub.add_parser("launch", help="start a stack from a ROS 2 YAML launch file (launch/)")
     p.add_argument("file", help="the launch file, e.g. launch/demo.launch.yaml")

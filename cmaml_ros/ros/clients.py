@@ -46,6 +46,100 @@ def to_plain(msg, max_items: int = 64):
     return msg
 
 
+def interface_class(type_name: str):
+    """'std_srvs/srv/Trigger' or 'std_msgs/msg/Bool' -> the class (installed packages)."""
+    parts = type_name.split("/")
+    if len(parts) != 3 or parts[1] not in ("msg", "srv", "action"):
+        raise ToolError(f"not an interface type name (pkg/msg|srv|action/Name): {type_name!r}")
+    try:
+        return getattr(importlib.import_module(f"{parts[0]}.{parts[1]}"), parts[2])
+    except (ImportError, AttributeError):
+        raise ToolError(f"interface {type_name} is not installed here") from None
+
+
+def from_plain(cls, values):
+    """A message of `cls` with the fields of a (YAML-parsed) mapping set; unknown fields
+    and values of the wrong type are clear errors."""
+    msg = cls()
+    if values is None:
+        return msg
+    if not isinstance(values, dict):
+        raise ToolError(f"{cls.__name__}: expected a mapping of fields, got {values!r}")
+    fields = msg.get_fields_and_field_types()
+    for name, value in values.items():
+        if name not in fields:
+            raise ToolError(f"{cls.__name__} has no field {name!r} (fields: {', '.join(fields)})")
+        current = getattr(msg, name)
+        try:
+            if hasattr(current, "get_fields_and_field_types"):
+                value = from_plain(type(current), value)
+            setattr(msg, name, value)
+        except (AssertionError, TypeError, ValueError) as e:
+            raise ToolError(f"{cls.__name__}.{name} = {value!r}: {e}") from None
+    return msg
+
+
+def interface_show(type_name: str) -> str:
+    """The fields of a message, service or action type, nested messages expanded."""
+    cls = interface_class(type_name)
+
+    def fields(c, indent):
+        out = []
+        for name, typ in c.get_fields_and_field_types().items():
+            out.append(f"{'  ' * indent}{typ} {name}")
+            sub = getattr(c(), name)
+            if hasattr(sub, "get_fields_and_field_types"):
+                out.extend(fields(type(sub), indent + 1))
+        return out
+
+    if type_name.split("/")[1] == "msg":
+        return "\n".join(fields(cls, 0))
+    parts = (
+        [("Request", cls.Request), ("Response", cls.Response)] if hasattr(cls, "Request") else []
+    )
+    if hasattr(cls, "Goal"):
+        parts = [("Goal", cls.Goal), ("Result", cls.Result), ("Feedback", cls.Feedback)]
+    return "\n---\n".join("\n".join(fields(c, 0)) or f"# (empty {n})" for n, c in parts)
+
+
+def topic_pub(
+    topic: str, type_name: str, values, times: int = 1, rate_hz: float = 1.0, wait_s: float = 10.0
+) -> int:
+    """Publish a message `times` times (0: until Ctrl-C) at rate_hz, once a subscriber matched
+    (or after wait_s without one); returns how many were published."""
+    from cmaml_ros.msgs_py import contract as C
+
+    cls = message_class(type_name)
+    msg = from_plain(cls, values)
+    with ros_session():
+        node = rclpy.create_node("_cmaml_ros_topic_pub")
+        qos = C.LATCHED_QOS if topic.rsplit("/", 1)[-1] in ("estop", "policy") else C.CMD_QOS
+        pub = node.create_publisher(cls, topic, qos)
+        end = time.monotonic() + wait_s
+        while pub.get_subscription_count() == 0 and time.monotonic() < end and not STOP.requested:
+            rclpy.spin_once(node, timeout_sec=0.05)
+        n = 0
+        while not STOP.requested and (times == 0 or n < times):
+            pub.publish(msg)
+            n += 1
+            if times == 0 or n < times:
+                time.sleep(1.0 / rate_hz)  # the publishing rate asked for, not a synchronisation
+        node.destroy_node()
+    return n
+
+
+def service_call(name: str, type_name: str, values, timeout_s: float = 10.0):
+    cls = interface_class(type_name)
+    if not hasattr(cls, "Request"):
+        raise ToolError(f"{type_name} is not a service type")
+    req = from_plain(cls.Request, values)
+    with ros_session():
+        node = rclpy.create_node("_cmaml_ros_service_call")
+        res = call_service(node, cls, name, req, timeout_s)
+        node.destroy_node()
+    return to_plain(res)
+
+
 def _yaml(obj, indent: int = 0) -> str:
     pad = "  " * indent
     if isinstance(obj, dict):
