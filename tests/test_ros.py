@@ -331,8 +331,8 @@ def test_the_shipped_params_files_load_and_name_every_parameter(ros, tmp_path, m
     f.write_text(yaml.safe_dump(spec))
     _, procs = ros
     procs.wait_ready(procs.start(module, "--ros-args", "--params-file", str(f)))
-    for key, want in params.items():
-        assert tools.param_get(node, key, 10.0) == want, key
+    got = {name: value for name, _t, value, *_ in tools.param_describe(node, list(params), 30.0)}
+    assert got == params  # one call for all (a client per parameter took ~1 s each)
 
 
 def test_the_learner_params_file_lists_its_dataclass():

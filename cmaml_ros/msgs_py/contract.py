@@ -99,8 +99,10 @@ STEP_QOS = QoSProfile(
 STEP_PUB_QOS = QoSProfile(
     depth=1000, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST
 )
+# Command writers too: at depth 10 a recorder that lagged 10 commands behind on a busy
+# machine lost them (41 of 300 in a full-suite run); 1000 commands are 20 s at 50 Hz.
 CMD_QOS = QoSProfile(
-    depth=10, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST
+    depth=1000, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST
 )
 LATCHED_QOS = QoSProfile(
     depth=1,
