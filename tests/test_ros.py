@@ -1491,26 +1491,31 @@ def test_bad_launch_files_are_one_line_errors(tmp_path):
         assert r.returncode == 2 and why in r.stderr and "Traceback" not in r.stderr, r.stderr
 
 
-def test_param_describe_and_topic_echo_stream_as_ros_users_expect(ros):
+def test_the_ros_tools_describe_call_publish_and_stream_against_a_real_sim(ros):
+    """param list / describe, service call, topic pub and interface show (in this process,
+    as the CLI calls them), and topic echo streaming until Ctrl-C (its own process)."""
+    from cmaml_ros.ros import clients as tools
+
     _, procs = ros
     sim = procs.start("cmaml_ros.sim_node", *SIM)
     procs.wait_ready(sim)
+    rows = {row[0]: row for row in tools.param_describe("/sim", None, 30.0)}
+    _name, typ, value, description, ranges, read_only = rows["cost_budget"]
+    assert (typ, value, ranges, read_only) == ("double", -1.0, "-1.0..1000000.0", False)
+    assert "the command gate" in description and rows["cmd_timeout_s"][2] == 0.5
+    assert tools.service_call("/" + C.RESET_SRV, "std_srvs/srv/Trigger", None, 30.0)["success"]
+    twist = {"twist": {"linear": {"x": 0.5}}}
+    assert tools.topic_pub("/" + C.CMD_VEL, "geometry_msgs/msg/TwistStamped", twist) == 1
+    with session():  # the lockstep sim stepped on that command
+        assert wait_until(lambda: int(_stats().get("steps", 0)) >= 1, 30)
+    with pytest.raises(tools.ToolError, match="has no field 'twst'"):
+        tools.topic_pub("/" + C.CMD_VEL, "geometry_msgs/msg/TwistStamped", {"twst": {}})
+    shown = tools.interface_show("geometry_msgs/msg/TwistStamped")
+    assert "geometry_msgs/Twist twist" in shown and "double x" in shown
+    from clirun import cli
 
-    def tool(*args):
-        return subprocess.run(
-            [sys.executable, "-m", "cmaml_ros.cli", *args],
-            env=procs.env,
-            capture_output=True,
-            text=True,
-            timeout=120,
-        )
-
-    r = tool("param", "describe", "/sim", "cost_budget", "--timeout", "30")
-    assert r.returncode == 0, r.stderr
-    assert "type: double" in r.stdout and "the command gate" in r.stdout
-    assert "range: -1.0..1000000.0" in r.stdout and "read-only: no" in r.stdout
-    r = tool("param", "list", "/sim", "--timeout", "30")
-    assert r.returncode == 0 and "  cmd_timeout_s (double): 0.5" in r.stdout, r.stderr
+    r = cli("interface", "show", "std_srvs/srv/Trigger")  # the CLI's wiring, in process
+    assert r.returncode == 0 and "boolean success" in r.stdout
     echo = subprocess.Popen(
         [sys.executable, "-m", "cmaml_ros.cli", "topic", "echo", "/sim/stats"],
         env=procs.env,
@@ -1525,30 +1530,3 @@ def test_param_describe_and_topic_echo_stream_as_ros_users_expect(ros):
     assert wait_until(lambda: sum(x.strip() == "---" for x in list(seen)) >= 2, 60), seen[-20:]
     assert echo.poll() is None
     assert procs.stop(echo) == 0
-
-
-def test_topic_pub_service_call_and_interface_show_reach_a_real_sim(ros):
-    _, procs = ros
-    sim = procs.start("cmaml_ros.sim_node", *SIM)
-    procs.wait_ready(sim)
-
-    def tool(*args):
-        return subprocess.run(
-            [sys.executable, "-m", "cmaml_ros.cli", *args],
-            env=procs.env,
-            capture_output=True,
-            text=True,
-            timeout=120,
-        )
-
-    r = tool("service", "call", "/" + C.RESET_SRV, "std_srvs/srv/Trigger", "--timeout", "30")
-    assert r.returncode == 0 and "success: True" in r.stdout, r.stdout + r.stderr
-    twist = "{twist: {linear: {x: 0.5}}}"
-    r = tool("topic", "pub", "/" + C.CMD_VEL, "geometry_msgs/msg/TwistStamped", twist)
-    assert r.returncode == 0 and "published 1 message(s)" in r.stdout, r.stderr
-    with session():  # the lockstep sim stepped on that command
-        assert wait_until(lambda: int(_stats().get("steps", 0)) >= 1, 30)
-    r = tool("topic", "pub", "/" + C.CMD_VEL, "geometry_msgs/msg/TwistStamped", "{twst: {}}")
-    assert r.returncode == 2 and "has no field 'twst'" in r.stderr
-    r = tool("interface", "show", "geometry_msgs/msg/TwistStamped")
-    assert r.returncode == 0 and "geometry_msgs/Twist twist" in r.stdout and "double x" in r.stdout
