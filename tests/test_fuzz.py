@@ -202,12 +202,13 @@ def test_commands_of_any_value_give_a_bounded_finite_action():
         assert a.shape == (2,) and np.all(np.isfinite(a)) and np.all(np.abs(a) <= 1.0)
 
 
-def test_policy_messages_survive_bad_bytes_and_leave_the_policy_as_it_was():
-    from cmaml_ros.msgs_py.policy_msg import PolicyMessageError, encode, load_into
+def _fuzz_policy_loads(good, load, rng, accepted_check=None) -> int:
+    """Feed CASES mutations of the policy message `good` to `load(target, msg)`: each is
+    rejected with a message and the policy untouched, or loads (then `accepted_check`
+    runs on the target). Returns how many were rejected."""
+    from cmaml_ros.msgs_py.policy_msg import PolicyMessageError
     from cmaml_ros.rl.nets import GaussianPolicy
 
-    rng = np.random.default_rng(3)
-    good = encode(GaussianPolicy(60, 2), update=4)
     target = GaussianPolicy(60, 2)
     before = {k: v.clone() for k, v in target.state_dict().items()}
     rejected = 0
@@ -215,14 +216,25 @@ def test_policy_messages_survive_bad_bytes_and_leave_the_policy_as_it_was():
         msg = type(good)()
         msg.data = mutate(bytes(good.data), rng)
         try:
-            load_into(target, msg)  # a mutation that kept the message valid (e.g. a no-op cut)
+            load(target, msg)  # a mutation that kept the message valid (e.g. a no-op cut)
+            if accepted_check is not None:
+                accepted_check(target)
             before = {k: v.clone() for k, v in target.state_dict().items()}
         except PolicyMessageError as e:
             assert str(e)
             rejected += 1
             after = target.state_dict()
             assert all(torch.equal(before[k], after[k]) for k in before), "policy untouched"
-    assert rejected > 0.9 * CASES
+    return rejected
+
+
+def test_policy_messages_survive_bad_bytes_and_leave_the_policy_as_it_was():
+    from cmaml_ros.msgs_py.policy_msg import encode, load_into
+    from cmaml_ros.rl.nets import GaussianPolicy
+
+    rng = np.random.default_rng(3)
+    good = encode(GaussianPolicy(60, 2), update=4)
+    assert _fuzz_policy_loads(good, load_into, rng) > 0.9 * CASES
 
 
 def test_checkpoints_survive_bad_bytes(tmp_path):
@@ -319,7 +331,7 @@ def test_mcap_files_truncated_or_corrupted_anywhere_give_data_or_a_clear_error(t
 def test_signed_policy_messages_survive_bad_bytes_and_only_the_intact_one_loads(tmp_path):
     """A trusted deployer's guard: a mutated signed message is refused (the policy untouched),
     or what it loads is exactly what was signed."""
-    from cmaml_ros.msgs_py.policy_msg import PolicyGuard, PolicyMessageError, encode, load_into
+    from cmaml_ros.msgs_py.policy_msg import PolicyGuard, encode, load_into
     from cmaml_ros.rl.nets import GaussianPolicy
     from cmaml_ros.signing import load_signing_key, load_trusted, new_keypair
 
@@ -327,23 +339,17 @@ def test_signed_policy_messages_survive_bad_bytes_and_only_the_intact_one_loads(
     signed = GaussianPolicy(60, 2)
     good = encode(signed, update=4, signer=load_signing_key(key))
     trusted = load_trusted(pub)
-    rng = np.random.default_rng(13)
-    target = GaussianPolicy(60, 2)
-    before = {k: v.clone() for k, v in target.state_dict().items()}
-    rejected = 0
-    for _ in range(CASES):
-        msg = type(good)()
-        msg.data = mutate(bytes(good.data), rng)
-        try:
-            load_into(target, msg, PolicyGuard(trusted))  # a fresh guard: no replay order
-            for k, v in signed.state_dict().items():  # what loads is what was signed
-                assert torch.equal(target.state_dict()[k], v)
-            before = {k: v.clone() for k, v in target.state_dict().items()}
-        except PolicyMessageError as e:
-            assert str(e)
-            rejected += 1
-            after = target.state_dict()
-            assert all(torch.equal(before[k], after[k]) for k in before), "policy untouched"
+
+    def same_as_signed(target):  # what loads is what was signed
+        for k, v in signed.state_dict().items():
+            assert torch.equal(target.state_dict()[k], v)
+
+    rejected = _fuzz_policy_loads(
+        good,
+        lambda target, msg: load_into(target, msg, PolicyGuard(trusted)),  # no replay order
+        np.random.default_rng(13),
+        same_as_signed,
+    )
     assert rejected > 0.95 * CASES
 
 
