@@ -13,6 +13,7 @@ import time
 import rclpy
 from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
 from rcl_interfaces.srv import GetParameters, SetParameters
+from rclpy.duration import Duration
 
 from cmaml_ros.ros.session import STOP, Inbox, ros_session
 
@@ -124,6 +125,9 @@ def topic_pub(
             n += 1
             if times == 0 or n < times:
                 time.sleep(1.0 / rate_hz)  # the publishing rate asked for, not a synchronisation
+        # A reliable sample is not delivered if its writer is destroyed first: wait for the
+        # matched readers to acknowledge it (bounded).
+        pub.wait_for_all_acked(Duration(seconds=wait_s))
         node.destroy_node()
     return n
 
