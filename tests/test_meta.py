@@ -487,6 +487,30 @@ def test_meta_training_with_the_trust_region_step_and_capped_multipliers(tmp_pat
     assert not torch.equal(flat_params(tr.agent.policy), theta)
 
 
+def test_cpo_pretraining_is_a_cpo_agent_that_fine_tunes_with_cpo(tmp_path):
+    """CPO-pretrain (the CPO family's pretraining baseline): its init is named pretrain-cpo, is a
+    CPO agent, and fine-tunes with CPO; its metrics log no lambda (CPO has none)."""
+    from cmaml_ros.env import task_suite
+    from cmaml_ros.meta.cmaml import meta_train
+    from cmaml_ros.meta.finetune import FinetuneJob, run_finetune
+
+    prof = load_profile("smoke", **TINY, pretrain_epochs=1)
+    summary = meta_train("pretrain-cpo", prof, tmp_path / "m", progress=False, cost_limit=10.0)
+    assert summary["status"] == "finished"
+    state = checkpoint.load(tmp_path / "m" / "init")
+    assert state["algo"] == "pretrain-cpo" and state["agent"]["config"]["algo"] == "cpo"
+    (row,) = list(csv.DictReader((tmp_path / "m" / "metrics.csv").open()))
+    assert math.isnan(float(row["lambda"])) and math.isfinite(float(row["meta_cost"]))
+    cfg = RLConfig(num_envs=1, steps_per_epoch=50, cost_limit=10.0)
+    job = FinetuneJob(
+        "pretrain-cpo", state["agent"], "cpo", cfg.to_dict(), "env2", False,
+        task_suite("env2").heldout[0], 0, steps=1, num_envs=1, steps_per_env=50,
+    )  # fmt: skip
+    rows = run_finetune(job)
+    assert [r["step"] for r in rows] == [0, 1]
+    assert all(math.isfinite(float(r["cost"])) for r in rows)
+
+
 def test_finetune_carries_the_initialisations_lambda_or_resets_it():
     from cmaml_ros.env import task_suite
     from cmaml_ros.meta.finetune import FinetuneJob, run_finetune

@@ -79,7 +79,7 @@ def cmd_meta_train(args) -> int:
 
     if args.cost_limit is not None and not args.cost_limit >= 0:
         raise CliError(f"--cost-limit must be a number >= 0, got {args.cost_limit}")
-    check_backend(args, uses_pool=args.algo != "pretrain-trpo-lag")
+    check_backend(args, uses_pool=not args.algo.startswith("pretrain-"))
     s = meta_train(
         args.algo,
         profile_from_args(args),

@@ -15,7 +15,8 @@ uninterrupted one):
 
 Variants: `cmaml-trpo-lag`, `cmaml-cpo`, `cmaml-trpo-lag-noeta` (eta fixed at 0, the
 ablation), `maml-trpo` (unconstrained TRPO inner loop, reward-only meta-gradient).
-`pretrain-trpo-lag` is not a meta-learner: one TRPO-Lag agent on tasks mixed per epoch.
+`pretrain-trpo-lag` and `pretrain-cpo` are not meta-learners: one TRPO-Lag (or CPO) agent on
+tasks mixed per epoch.
 """
 
 from __future__ import annotations
@@ -33,7 +34,7 @@ from tqdm import tqdm
 from cmaml_ros.env import VectorEnv, suite_config, task_suite
 from cmaml_ros.meta.backends import make_pool
 from cmaml_ros.meta.profiles import Profile
-from cmaml_ros.meta.variants import META_ALGOS, VARIANTS, Variant  # noqa: F401
+from cmaml_ros.meta.variants import META_ALGOS, PRETRAIN, VARIANTS, Variant  # noqa: F401
 from cmaml_ros.meta.worker import TaskJob, TaskResult, run_serial
 from cmaml_ros.provenance import stamp
 from cmaml_ros.rl import checkpoint
@@ -444,16 +445,22 @@ class MetaTrainer:
 
 
 def pretrain(
-    profile: Profile, out: Path, progress: bool = True, cost_limit: float | None = None
+    profile: Profile,
+    out: Path,
+    progress: bool = True,
+    cost_limit: float | None = None,
+    algo: str = "pretrain-trpo-lag",
 ) -> str:
-    """Baseline: one TRPO-Lag agent trained over the meta-train tasks, tasks mixed per epoch.
+    """Baseline: one agent of `algo`'s inner optimiser (TRPO-Lag or CPO) trained over the
+    meta-train tasks, tasks mixed per epoch.
 
     Each epoch uses as many env steps as one meta-iteration (B tasks x their rollouts)."""
     torch.set_num_threads(1)
-    cfg = rl_config_for(profile, "trpo-lag", cost_limit)
+    inner = PRETRAIN[algo]
+    cfg = rl_config_for(profile, inner, cost_limit)
     suite = task_suite(profile.suite)
     n_envs = profile.num_envs * profile.meta_batch
-    agent, opt = Agent(suite_config(profile.suite).obs_dim, 2, cfg), make_optimizer("trpo-lag", cfg)
+    agent, opt = Agent(suite_config(profile.suite).obs_dim, 2, cfg), make_optimizer(inner, cfg)
     csv_path = out / "metrics.csv"
     status = "finished"
     env_steps = 0
@@ -463,7 +470,7 @@ def pretrain(
         try:
             for epoch in tqdm(
                 range(profile.pretrain_epochs),
-                desc="pretrain-trpo-lag",
+                desc=algo,
                 unit="epoch",
                 disable=not progress,
             ):
@@ -501,7 +508,8 @@ def pretrain(
                         "meta_cost": batch.mean_episode_cost,
                         "adapted_return": batch.mean_episode_return,
                         "adapted_cost": batch.mean_episode_cost,
-                        "lambda": stats["lambda_"],
+                        # CPO carries no multiplier (its dual is solved per update)
+                        "lambda": float("nan") if inner == "cpo" else stats["lambda_"],
                         "eta": 0.0,
                         "policy_grad_norm": float("nan"),
                         "eta_grad_norm": float("nan"),
@@ -516,7 +524,7 @@ def pretrain(
                         "agent": agent_state(agent),
                         # the init's name in fine-tuning CSVs and plots: the matched-updates
                         # row must not merge with the default one
-                        "algo": "pretrain-trpo-lag"
+                        "algo": algo
                         + ("-matched" if profile.pretrain_updates_per_epoch == 1 else ""),
                         "iteration": epoch + 1,
                     },
@@ -563,8 +571,8 @@ def meta_train(
         )
     )
     t0 = time.perf_counter()
-    if algo == "pretrain-trpo-lag":
-        status = pretrain(profile, out, progress, cost_limit)
+    if algo in PRETRAIN:
+        status = pretrain(profile, out, progress, cost_limit, algo)
     else:
         trainer = MetaTrainer(algo, profile, out, cost_limit, workers, backend, ray_address)
         if resume and (out / "checkpoint.json").exists():

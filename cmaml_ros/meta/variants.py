@@ -18,4 +18,7 @@ VARIANTS = {
     "cmaml-trpo-lag-noeta": Variant("trpo-lag", True, False),
     "maml-trpo": Variant("trpo", False, False),
 }
-META_ALGOS = (*VARIANTS, "pretrain-trpo-lag")
+# Pretraining baselines (not meta-learners): one agent of this inner optimiser over the
+# meta-train tasks, tasks mixed per epoch. CPO-pretrain is the CPO family's like-for-like one.
+PRETRAIN = {"pretrain-trpo-lag": "trpo-lag", "pretrain-cpo": "cpo"}
+META_ALGOS = (*VARIANTS, *PRETRAIN)
