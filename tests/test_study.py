@@ -148,3 +148,40 @@ def test_the_test_set_runs_only_from_a_committed_unchanged_study_file(tmp_path):
     path.write_text(path.read_text() + "\n# edited after the freeze\n")
     with pytest.raises(StudyError, match="commit it first, unchanged"):
         require_frozen(load_study(path))
+
+
+def test_a_meta_training_found_in_place_must_be_the_one_the_init_asks_for(tmp_path):
+    """A copied-in or resumed meta-training directory is reused only when its algorithm, d and
+    every setting meta-training reads agree; fine-tuning settings and the worker count may
+    differ."""
+    from cmaml_ros.meta.study import _cost_limit, _profile, check_meta_matches
+
+    path = tmp_path / "study.yaml"
+    path.write_text(STUDY)
+    study = load_study(path)
+    (spec,) = [s for s in study.inits if s.key == "cmaml"]
+    prof, d = _profile(study, spec), _cost_limit(study, spec)
+    m = tmp_path / "meta"
+    m.mkdir()
+
+    def there(**edit):
+        cfg = {"algo": "cmaml-trpo-lag", "profile": prof.to_dict(), "cost_limit": d}
+        for k, v in edit.items():
+            (cfg if k in cfg else cfg["profile"])[k] = v
+        (m / "config.json").write_text(json.dumps(cfg))
+
+    there()
+    check_meta_matches(m, spec, prof, d)
+    there(finetune_rl={"log_std_max": -2.0}, workers=7)
+    check_meta_matches(m, spec, prof, d)
+    for edit, message in [
+        ({"meta_iterations": 2}, "differs from the study's in meta_iterations"),
+        ({"algo": "maml-trpo"}, "algo \\(maml-trpo there, cmaml-trpo-lag asked\\)"),
+        ({"cost_limit": 10.0}, "cost_limit \\(10.0 there, 5 asked\\)"),
+    ]:
+        there(**edit)
+        with pytest.raises(StudyError, match=message):
+            check_meta_matches(m, spec, prof, d)
+    (m / "config.json").write_text("{not json")
+    with pytest.raises(StudyError, match="unreadable"):
+        check_meta_matches(m, spec, prof, d)

@@ -334,6 +334,38 @@ def _cost_limit(study: Study, spec: InitSpec) -> float:
     return float(_profile(study, spec).cost_limit)
 
 
+# Profile keys that do not change what meta-training computes: fine-tuning's, and the
+# worker count (runs are equal across worker counts on one machine: reproducibility.md).
+_NOT_META = ("finetune_", "workers")
+
+
+def check_meta_matches(m: Path, spec: InitSpec, prof, d: float) -> None:
+    """A meta-training directory already there (resumed, or copied in from an earlier study)
+    must be the one this init asks for: its algorithm, d and every profile setting that
+    meta-training reads. A mismatch is an error naming the settings, never a silent reuse."""
+    try:
+        cfg = json.loads((m / "config.json").read_text())
+    except (OSError, ValueError) as e:
+        raise StudyError(f"init {spec.key!r}: {m / 'config.json'} unreadable: {e}") from e
+    want = prof.to_dict()
+    diff = [
+        k
+        for k in sorted(set(cfg.get("profile", {})) | set(want))
+        if not k.startswith(_NOT_META)
+        and json.dumps(cfg.get("profile", {}).get(k)) != json.dumps(want.get(k))
+    ]
+    if cfg.get("algo") != spec.meta_train:
+        diff.insert(0, f"algo ({cfg.get('algo')} there, {spec.meta_train} asked)")
+    if cfg.get("cost_limit") != d:
+        diff.insert(0, f"cost_limit ({cfg.get('cost_limit')} there, {d:g} asked)")
+    if diff:
+        raise StudyError(
+            f"init {spec.key!r}: the meta-training in {m} differs from the study's in "
+            + ", ".join(diff)
+            + "; remove it to meta-train afresh"
+        )
+
+
 def run_study(
     study: Study,
     out: str | Path,
@@ -367,7 +399,10 @@ def run_study(
         if spec.meta_train:
             m = out / spec.key / "meta"
             summary = m / "summary.json"
-            if not (summary.exists() and json.loads(summary.read_text())["status"] == "finished"):
+            finished = summary.exists() and json.loads(summary.read_text())["status"] == "finished"
+            if finished or (m / "config.json").exists():
+                check_meta_matches(m, spec, prof, d)
+            if not finished:
                 if progress:
                     print(f"== {spec.key}: meta-train {spec.meta_train}", flush=True)
                 s = meta_train(
