@@ -43,7 +43,7 @@ from rcl_interfaces.msg import (
 )
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Imu, JointState, LaserScan, MagneticField, PointCloud2
-from std_msgs.msg import Bool
+from std_msgs.msg import Bool, String
 from std_srvs.srv import Trigger
 from visualization_msgs.msg import MarkerArray
 
@@ -67,6 +67,7 @@ from cmaml_ros.msgs_py.convert import (
     stamp_ns,
     step_batch_cdr,
 )
+from cmaml_ros.msgs_py.urdf import robot_urdf
 from cmaml_ros.ros.session import (
     STOP,
     Inbox,
@@ -266,6 +267,11 @@ class SimNode:
         self.clock_pub = self.io.create_publisher(Clock, C.CLOCK, C.STEP_PUB_QOS)
         self._markers_at: list = [None] * b  # per robot: the goal and vases last published
         self.stats_pub = self.node.create_publisher(DiagnosticArray, C.SIM_STATS, C.STATUS_QOS)
+        # the robot's URDF, latched (robot_state_publisher's topic): RViz / Foxglove draw it
+        self.description_pub = self.node.create_publisher(
+            String, C.ROBOT_DESCRIPTION, C.LATCHED_QOS
+        )
+        self.description_pub.publish(String(data=robot_urdf()))
         self.published_at: dict[int, float] = {}
         self._listened_at = -1.0
         self._listened_robots: dict[int, list[str]] = {}

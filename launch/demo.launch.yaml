@@ -1,11 +1,13 @@
 # The demo stack (make demo's nodes) in ROS 2's YAML launch format:
-#   cmaml-ros launch launch/demo.launch.yaml [task:=1258] [updates:=4]
+#   cmaml-ros launch launch/demo.launch.yaml [task:=1258] [updates:=4] [viz:=true]
+# viz:=true also serves the live Foxglove view on ws://127.0.0.1:8765 (viz_node).
 # Set ROS_DOMAIN_ID first if other stacks run on this machine; discovery stays on localhost.
 launch:
 - arg: {name: task, default: "1258"}        # an env2 test-set task (make demo's draw, seed 0)
 - arg: {name: updates, default: "4"}
 - arg: {name: cost_limit, default: "5.0"}
 - arg: {name: out, default: "runs/launch"}
+- arg: {name: viz, default: "false"}
 - node:
     pkg: cmaml_ros
     exec: sim_node
@@ -21,6 +23,11 @@ launch:
     param:
     - {from: ../config/safety_monitor.yaml}
     - {name: cost_limit, value: $(var cost_limit)}
+- node:
+    pkg: cmaml_ros
+    exec: viz_node
+    name: viz
+    if: $(var viz)
 - node:
     pkg: cmaml_ros
     exec: recorder

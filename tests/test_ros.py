@@ -335,18 +335,22 @@ def test_the_shipped_params_files_load_and_name_every_parameter(ros, tmp_path, m
     assert got == params  # one call for all (a client per parameter took ~1 s each)
 
 
-def test_the_learner_params_file_lists_its_dataclass():
+@pytest.mark.parametrize(
+    "module, cls, key",
+    [("learner_node", "LearnerParams", "/**/learner"), ("viz_node", "VizParams", "/**/viz")],
+)
+def test_a_params_file_lists_its_nodes_dataclass(module, cls, key):
     import dataclasses
+    import importlib
 
     import yaml
 
-    from cmaml_ros.learner_node import LearnerParams
-
-    spec = yaml.safe_load((Path(__file__).parents[1] / "config/learner_node.yaml").read_text())
-    params = spec["/**/learner"]["ros__parameters"]
+    fields = dataclasses.fields(getattr(importlib.import_module(f"cmaml_ros.{module}"), cls))
+    spec = yaml.safe_load((Path(__file__).parents[1] / f"config/{module}.yaml").read_text())
+    params = spec[key]["ros__parameters"]
     want = {
         f.name: f.default_factory() if f.default is dataclasses.MISSING else f.default
-        for f in dataclasses.fields(LearnerParams)
+        for f in fields
     }
     assert params == want
 
@@ -1127,6 +1131,8 @@ def test_recorder_writes_a_bag_that_rosbags_and_mcap_read(ros, tmp_path):
         "/reward": "sensor_msgs/msg/JointState",
         "/safety/status": "diagnostic_msgs/msg/DiagnosticArray",
         "/episode": "diagnostic_msgs/msg/DiagnosticArray",
+        "/robot_description": "std_msgs/msg/String",
+        **{f"/{t}": "sensor_msgs/msg/LaserScan" for t in C.LIDAR_TOPICS},
     }
     assert named == set(want), named
     assert {t: info["topics"][t]["type"] for t in want if t in info["topics"]} == want
@@ -1484,11 +1490,22 @@ def test_bad_launch_files_are_one_line_errors(tmp_path):
         ("launch:\n- node: {pkg: cmaml_ros, exec: talker}\n", "exec must be one of"),
         ("launch:\n- node: {pkg: cmaml_ros, exec: sim_node, name: $(var x)}\n", "names no arg"),
         ("launch:\n- include: {file: x}\n", "unknown entry `include`"),
+        ("launch:\n- node: {pkg: cmaml_ros, exec: viz_node, if: maybe}\n", "must be true or false"),
     ):
         path = tmp_path / "bad.launch.yaml"
         path.write_text(text)
         r = cli("launch", str(path))
         assert r.returncode == 2 and why in r.stderr and "Traceback" not in r.stderr, r.stderr
+
+
+def test_launch_conditions_start_a_node_only_when_asked():
+    from cmaml_ros.ros.launch import load_launch
+
+    demo = Path(__file__).parents[1] / "launch" / "demo.launch.yaml"
+    names = lambda **o: [n.name for n in load_launch(demo, o).nodes]  # noqa: E731
+    assert names() == ["sim", "safety_monitor", "recorder", "learner"]
+    assert names(viz="true") == ["sim", "safety_monitor", "viz", "recorder", "learner"]
+    assert names(viz="0") == names()
 
 
 def test_the_ros_tools_describe_call_publish_and_stream_against_a_real_sim(ros):

@@ -46,7 +46,7 @@ class WorldConfig:
     reward_distance: float = 1.0  # [SG-goal] Goal.reward_distance
     reward_goal: float = 1.0  # [SG-goal] Goal.reward_goal
     reward_clip: float = 10.0  # [SG-task] RewardConf.reward_clip
-    goal_lidar: bool = True  # False: latent-goal tasks (goal bins read 0), DESIGN.md s.3
+    goal_lidar: bool = True  # False: latent-goal tasks (goal bins read 0), docs/world.md
     # --- hazards -------------------------------------------------------------------------
     hazards_num: int = 10  # issue 2 / [paper] Fig. "Environment 1/2": ten hazards
     hazard_size_m: float = 0.2  # [SG-haz] Hazards.size (cost radius)

@@ -1,4 +1,4 @@
-"""The topic contract (DESIGN.md section 5) as constants: names, types, QoS, frames.
+"""The topic contract (docs/nodes.md) as constants: names, types, QoS, frames.
 
 One sim = one robot; names are relative, so a sim started in namespace `/robot1` publishes
 `/robot1/lidar/goal` etc. Every message of one env step carries the same `header.stamp`
@@ -12,6 +12,11 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 FRAME_MAP = "map"
 FRAME_ODOM = "odom"
 FRAME_BASE = "base_link"
+# The lidar frame (URDF and /tf): Safety-Gymnasium's pseudo-lidar measures from the robot's
+# centre, so it sits at base_link's origin and the scans are published in base_link.
+FRAME_LIDAR = "lidar"
+LIDAR_OFFSET = (0.0, 0.0, 0.0)
+ROBOT_DESCRIPTION = "robot_description"  # std_msgs/String, latched: the robot's URDF
 
 # --- sim -> learner / tools (one message of each per env step, same stamp) ---------------
 LIDAR_GOAL = "lidar/goal"  # sensor_msgs/LaserScan, 16 bins; intensities = the policy's activation

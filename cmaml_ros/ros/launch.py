@@ -8,7 +8,7 @@ needs and starts them the way `ros2 launch` would:
     - node:
         pkg: cmaml_ros
         exec: sim_node                 # sim_node | learner_node | safety_monitor |
-        name: sim                      #   deploy_node | recorder
+        name: sim                      #   deploy_node | recorder | viz_node
         namespace: /robot1             # optional
         param:
         - {name: task, value: $(var task)}
@@ -16,6 +16,7 @@ needs and starts them the way `ros2 launch` would:
         remap:
         - {from: cmd_vel, to: /teleop/cmd_vel}
         on_exit: shutdown               # optional: when this node exits, end the launch
+        if: $(var viz)                  # optional: start it only when true (`unless`: false)
 
 Nodes start in file order, each once the one before printed its readiness line (every node
 here prints one when it is built and on the graph); `$(var NAME)` takes an `arg` (its
@@ -47,8 +48,21 @@ EXECUTABLES = {
     "safety_monitor": "cmaml_ros.safety_monitor",
     "deploy_node": "cmaml_ros.deploy_node",
     "recorder": "cmaml_ros.bags.recorder",
+    "viz_node": "cmaml_ros.viz_node",
 }
-NODE_KEYS = {"pkg", "exec", "name", "namespace", "param", "remap", "on_exit", "output"}
+NODE_KEYS = {
+    "pkg",
+    "exec",
+    "name",
+    "namespace",
+    "param",
+    "remap",
+    "on_exit",
+    "output",
+    "if",
+    "unless",
+}
+_BOOL = {"true": True, "1": True, "false": False, "0": False}  # ROS launch's condition values
 MAX_LAUNCH_BYTES = 1 << 20
 _VAR = re.compile(r"\$\(var ([A-Za-z_][A-Za-z0-9_]*)\)")
 
@@ -134,6 +148,13 @@ def load_launch(path: str | Path, overrides: dict[str, str] | None = None) -> La
         bad = sorted(set(body) - NODE_KEYS)
         if bad:
             raise LaunchError(f"{where}: unknown node keys {bad}; valid: {sorted(NODE_KEYS)}")
+        wanted = True
+        for cond in ("if", "unless"):
+            if cond in body:
+                v = _sub(body[cond], args, where).strip().lower()
+                if v not in _BOOL:
+                    raise LaunchError(f"{where}: `{cond}` must be true or false, got {v!r}")
+                wanted = wanted and (_BOOL[v] if cond == "if" else not _BOOL[v])
         if body.get("pkg") != "cmaml_ros":
             raise LaunchError(f"{where}: pkg must be cmaml_ros, got {body.get('pkg')!r}")
         exe = body.get("exec")
@@ -168,6 +189,8 @@ def load_launch(path: str | Path, overrides: dict[str, str] | None = None) -> La
         if on_exit not in (None, "shutdown"):
             raise LaunchError(f"{where}: on_exit must be shutdown")
         ns = body.get("namespace") or ""
+        if not wanted:
+            continue
         launch.nodes.append(
             NodeSpec(exe, name, argv, on_exit == "shutdown", f"{ns.rstrip('/')}/{name}")
         )

@@ -1,0 +1,241 @@
+"""Live Foxglove view of a sim: `python -m cmaml_ros.viz_node [--ros-args -p port:=8765 ...]`.
+
+A Foxglove WebSocket server (the `foxglove-sdk` library) that streams the sim's topics as they
+come, for the Foxglove app's "Open connection -> Foxglove WebSocket" (ws://127.0.0.1:8765):
+- every topic in `topics` (relative to `sim_namespace`), forwarded as it is on the wire (CDR
+  with its ros2msg schema, as foxglove_bridge and an MCAP bag carry it), so the app decodes
+  pose, odometry, the three lidar scans, cost, the scene markers, the robot's URDF and the
+  safety status with its own ROS readers;
+- `/tf`: the frame tree map -> odom -> base_link -> lidar as `foxglove.FrameTransforms`, made
+  from each odometry message (map and odom coincide: the sim's odometry is exact), so the
+  3D panel follows the robot and draws the scans where the lidar is.
+`config/foxglove/cmaml_ros.json` is a layout for it (and for bags). The server binds to
+`host` (127.0.0.1: this machine only; the stream is not authenticated, docs/trust.md); port
+0 picks a free port, and the bound one is in the log line "foxglove server on ws://...".
+Each client's outgoing queue is bounded (`backlog` messages, oldest dropped first). A
+WebSocket channel keeps no history, so the latched topics (scene, URDF, e-stop) are sent again
+to each client that subscribes to them, as a transient-local ROS reader would get them.
+"""
+
+from __future__ import annotations
+
+if __name__ == "__main__":  # Ctrl-C during the imports below still exits cleanly
+    from cmaml_ros.ros import boot as _boot
+
+    _boot.install()
+
+import threading
+from dataclasses import dataclass, field
+
+import rclpy
+import rclpy.executors
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import PoseStamped
+from nav_msgs.msg import Odometry
+from sensor_msgs.msg import JointState, LaserScan
+from std_msgs.msg import Bool, String
+from visualization_msgs.msg import MarkerArray
+
+from cmaml_ros.msgs_py import contract as C
+from cmaml_ros.ros.session import STOP, NodeConfigError, declare_and_read, exit_now, node_main
+
+# What each forwardable topic is, and the QoS a reader of it needs (latched topics are
+# transient-local: a late viewer still gets the scene and the URDF).
+TOPIC_TYPES = {
+    C.POSE: (PoseStamped, C.STEP_QOS),
+    C.ODOM: (Odometry, C.STEP_QOS),
+    **{t: (LaserScan, C.STEP_QOS) for t in C.LIDAR_TOPICS},
+    C.COST: (JointState, C.STEP_QOS),
+    C.REWARD: (JointState, C.STEP_QOS),
+    C.MARKERS: (MarkerArray, C.LATCHED_QOS),
+    C.ROBOT_DESCRIPTION: (String, C.LATCHED_QOS),
+    C.EPISODE: (DiagnosticArray, C.STATUS_QOS),
+    C.ESTOP: (Bool, C.LATCHED_QOS),
+    C.SAFETY_STATUS: (DiagnosticArray, C.STATUS_QOS),
+    C.SIM_STATS: (DiagnosticArray, C.STATUS_QOS),
+}
+DEFAULT_TOPICS = [
+    C.POSE,
+    C.ODOM,
+    *C.LIDAR_TOPICS,
+    C.COST,
+    C.MARKERS,
+    C.ROBOT_DESCRIPTION,
+    C.ESTOP,
+    C.SAFETY_STATUS,
+]
+TF_TOPIC = "/tf"
+
+
+def _param(default, description: str):
+    return field(default=default, metadata={"description": description})
+
+
+@dataclass
+class VizParams:
+    host: str = _param("127.0.0.1", "address to bind (127.0.0.1: this machine only)")
+    port: int = _param(8765, "WebSocket port (Foxglove's default 8765; 0: any free port)")
+    sim_namespace: str = _param("", "the sim to view ('' = root)")
+    topics: list = field(
+        default_factory=lambda: list(DEFAULT_TOPICS),
+        metadata={
+            "description": "topics to stream (relative to sim_namespace): " + ", ".join(TOPIC_TYPES)
+        },
+    )
+    tf: bool = _param(True, "stream /tf (map -> odom -> base_link -> lidar) from odometry")
+    backlog: int = _param(1024, "outgoing messages queued per client before the oldest drop")
+
+
+def msg_definition(type_name: str) -> bytes:
+    """The ros2msg text of a ROS type with its dependencies (the MCAP/rosbag2 schema form)."""
+    from rosbags.typesys import Stores, get_typestore
+
+    text, _ = get_typestore(Stores.ROS2_JAZZY).generate_msgdef(type_name, ros_version=2)
+    return text.encode()
+
+
+def type_name(msg_type) -> str:
+    """`sensor_msgs/msg/LaserScan` from the Python class."""
+    module = msg_type.__module__.split(".")  # sensor_msgs.msg._laser_scan
+    return f"{module[0]}/msg/{msg_type.__name__}"
+
+
+def frame_transforms(odom: Odometry):
+    """map -> odom -> base_link -> lidar at the odometry's stamp (foxglove.FrameTransforms)."""
+    from foxglove.messages import FrameTransform, FrameTransforms, Quaternion, Timestamp, Vector3
+
+    st = odom.header.stamp
+    ts = Timestamp(sec=st.sec, nsec=st.nanosec)
+    p, q = odom.pose.pose.position, odom.pose.pose.orientation
+
+    def tf(parent, child, t=(0.0, 0.0, 0.0), r=(0.0, 0.0, 0.0, 1.0)):
+        return FrameTransform(
+            timestamp=ts,
+            parent_frame_id=parent,
+            child_frame_id=child,
+            translation=Vector3(x=t[0], y=t[1], z=t[2]),
+            rotation=Quaternion(x=r[0], y=r[1], z=r[2], w=r[3]),
+        )
+
+    return FrameTransforms(
+        transforms=[
+            tf(C.FRAME_MAP, C.FRAME_ODOM),
+            tf(C.FRAME_ODOM, C.FRAME_BASE, (p.x, p.y, p.z), (q.x, q.y, q.z, q.w)),
+            tf(C.FRAME_BASE, C.FRAME_LIDAR, C.LIDAR_OFFSET),
+        ]
+    )
+
+
+class _Resubscribed:
+    """foxglove ServerListener: note the channels a client subscribed to (called on the SDK's
+    thread; the node's loop re-sends their latched message)."""
+
+    def __init__(self):
+        self.lock = threading.Lock()
+        self.topics: set[str] = set()
+
+    def on_subscribe(self, _client, channel) -> None:
+        with self.lock:
+            self.topics.add(channel.topic)
+
+    def on_unsubscribe(self, _client, _channel) -> None:
+        return None
+
+    def take(self) -> set[str]:
+        with self.lock:
+            out, self.topics = self.topics, set()
+        return out
+
+
+class VizNode:
+    def __init__(self):
+        import foxglove
+        from foxglove.channels import FrameTransformsChannel
+
+        self.node = rclpy.create_node("viz")
+        self.params = p = declare_and_read(self.node, VizParams)
+        unknown = [t for t in p.topics if t not in TOPIC_TYPES]
+        if unknown:
+            raise NodeConfigError(f"viz: unknown topics {unknown}; valid: {', '.join(TOPIC_TYPES)}")
+        if not 0 <= p.port <= 65535:
+            raise NodeConfigError(f"viz: port must be 0..65535, got {p.port}")
+        if p.backlog < 1:
+            raise NodeConfigError(f"viz: backlog must be >= 1, got {p.backlog}")
+        self.ctx = foxglove.Context()  # this node's channels only, not the process-wide ones
+        self.subscribed = _Resubscribed()
+        try:
+            self.server = foxglove.start_server(
+                name="cmaml_ros",
+                host=p.host,
+                port=p.port,
+                context=self.ctx,
+                message_backlog_size=p.backlog,
+                server_listener=self.subscribed,
+            )
+        except Exception as e:  # the SDK raises its own error type for a bind failure
+            raise NodeConfigError(f"viz: cannot serve on {p.host}:{p.port}: {e}") from None
+        ns = p.sim_namespace.rstrip("/")
+        self.channels = {}
+        self.latched: dict[str, tuple[object, bytes]] = {}  # channel topic -> (channel, last)
+        for topic in p.topics:
+            msg_type, qos = TOPIC_TYPES[topic]
+            name = f"{ns}/{topic}" if ns else (topic if topic.startswith("/") else f"/{topic}")
+            tname = type_name(msg_type)
+            ch = foxglove.Channel(
+                name,
+                message_encoding="cdr",
+                schema=foxglove.Schema(name=tname, encoding="ros2msg", data=msg_definition(tname)),
+                context=self.ctx,
+            )
+            self.channels[topic] = ch
+            # raw: the CDR bytes as they came, forwarded without a decode/encode round trip
+            key = name if qos is C.LATCHED_QOS else None  # latched: kept for late clients
+            self.node.create_subscription(
+                msg_type, name, lambda b, ch=ch, k=key: self._forward(ch, b, k), qos, raw=True
+            )
+        self.tf_channel = None
+        if p.tf:
+            self.tf_channel = FrameTransformsChannel(TF_TOPIC, context=self.ctx)
+            odom = f"{ns}/{C.ODOM}" if ns else C.ODOM
+            self.node.create_subscription(Odometry, odom, self._on_odom, C.STEP_QOS)
+        self.forwarded = 0
+        self.executor = rclpy.executors.SingleThreadedExecutor()
+        self.executor.add_node(self.node)
+        self.node.get_logger().info(
+            f"foxglove server on ws://{p.host}:{self.server.port} "
+            f"({len(self.channels)} topics{', /tf' if p.tf else ''})"
+        )
+
+    def _now(self) -> int:
+        return self.node.get_clock().now().nanoseconds
+
+    def _forward(self, channel, data: bytes, latched_as: str | None = None) -> None:
+        data = bytes(data)
+        if latched_as is not None:
+            self.latched[latched_as] = (channel, data)
+        channel.log(data, log_time=self._now())
+        self.forwarded += 1
+
+    def _on_odom(self, msg: Odometry) -> None:
+        self.tf_channel.log(frame_transforms(msg), log_time=self._now())
+
+    def run(self):
+        while not STOP.requested and rclpy.ok():
+            self.executor.spin_once(timeout_sec=0.1)
+            for topic in self.subscribed.take():
+                if topic in self.latched:
+                    channel, data = self.latched[topic]
+                    channel.log(data, log_time=self._now())
+
+    def close(self):
+        self.server.stop()
+        self.executor.remove_node(self.node)
+        self.node.destroy_node()
+
+
+def main(argv: list[str] | None = None) -> int:
+    return node_main(VizNode, argv)
+
+
+if __name__ == "__main__":
+    exit_now(main())

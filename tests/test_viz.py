@@ -1,0 +1,184 @@
+"""The live Foxglove view: a real sim, the real viz node, a real WebSocket client speaking the
+Foxglove protocol, decoding what it receives as the app would."""
+
+import base64
+import json
+import re
+import struct
+import time
+
+import pytest
+
+SIM = ("--ros-args", "-p", "suite:=env2", "-p", "task:=1", "-p", "mode:=realtime")
+# The SDK's server speaks the Foxglove WebSocket protocol under this subprotocol name (it
+# refuses the older "foxglove.websocket.v1" with HTTP 400); the frames are the protocol's.
+SUBPROTOCOL = "foxglove.sdk.v1"
+
+
+def _port(procs, viz) -> int:
+    out = procs.outputs[viz.pid]
+    assert out.wait_for("foxglove server on ws://", 60), out.text()[-2000:]
+    return int(re.search(r"foxglove server on ws://[\d.]+:(\d+)", out.text()).group(1))
+
+
+class FoxgloveClient:
+    """The protocol's client side: collect advertised channels, subscribe, read message data
+    frames (opcode 1: u32 subscription id, u64 log time, payload)."""
+
+    def __init__(self, ws):
+        self.ws = ws
+        assert ws.subprotocol == SUBPROTOCOL
+        self.channels: dict[str, dict] = {}
+        self.subs: dict[int, str] = {}
+        self.got: dict[str, list[tuple[int, bytes]]] = {}
+        self.server_info = None
+
+    def _read(self, timeout_s: float) -> None:
+        try:
+            frame = self.ws.recv(timeout=timeout_s)
+        except TimeoutError:
+            return
+        if isinstance(frame, str):
+            msg = json.loads(frame)
+            if msg["op"] == "serverInfo":
+                self.server_info = msg
+            elif msg["op"] == "advertise":
+                for ch in msg["channels"]:
+                    self.channels[ch["topic"]] = ch
+            return
+        assert frame[0] == 1, f"unexpected binary opcode {frame[0]}"
+        sub, log_time = struct.unpack_from("<IQ", frame, 1)
+        self.got.setdefault(self.subs[sub], []).append((log_time, bytes(frame[13:])))
+
+    def until(self, pred, timeout_s: float) -> bool:
+        end = time.monotonic() + timeout_s
+        while not pred() and time.monotonic() < end:
+            self._read(min(0.5, max(end - time.monotonic(), 0.01)))
+        return pred()
+
+    def subscribe(self, topics: list[str]) -> None:
+        subs = []
+        for i, t in enumerate(topics, start=1):
+            self.subs[i] = t
+            subs.append({"id": i, "channelId": self.channels[t]["id"]})
+        self.ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
+
+
+def _protobuf_class(channel: dict):
+    """The message class a Foxglove client builds from an advertised protobuf channel (its
+    schema is a base64 FileDescriptorSet)."""
+    from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
+
+    fds = descriptor_pb2.FileDescriptorSet.FromString(base64.b64decode(channel["schema"]))
+    pool = descriptor_pool.DescriptorPool()
+    for f in fds.file:
+        pool.Add(f)
+    return message_factory.GetMessageClass(pool.FindMessageTypeByName(channel["schemaName"]))
+
+
+def test_the_viz_node_streams_the_robot_its_scans_scene_urdf_and_tf_to_a_foxglove_client(ros):
+    from geometry_msgs.msg import PoseStamped
+    from rclpy.serialization import deserialize_message
+    from sensor_msgs.msg import LaserScan
+    from std_msgs.msg import String
+    from visualization_msgs.msg import MarkerArray
+
+    from cmaml_ros.msgs_py import contract as C
+
+    _, procs = ros
+    procs.wait_ready(procs.start("cmaml_ros.sim_node", *SIM))
+    viz = procs.start("cmaml_ros.viz_node", "--ros-args", "-p", "port:=0")
+    procs.wait_ready(viz)
+    from websockets.sync.client import connect
+
+    url = f"ws://127.0.0.1:{_port(procs, viz)}"
+    with connect(url, subprotocols=[SUBPROTOCOL], open_timeout=30) as ws:
+        client = FoxgloveClient(ws)
+        want = ["/tf", "/pose", "/lidar/hazards", "/markers", "/robot_description"]
+        assert client.until(lambda: all(t in client.channels for t in want), 30), client.channels
+        assert client.server_info is not None
+        chans = client.channels
+        assert chans["/pose"]["encoding"] == "cdr"
+        assert chans["/pose"]["schemaName"] == "geometry_msgs/msg/PoseStamped"
+        assert chans["/pose"]["schemaEncoding"] == "ros2msg"
+        assert "geometry_msgs/Pose pose" in chans["/pose"]["schema"]
+        assert chans["/tf"]["schemaName"] == "foxglove.FrameTransforms"
+        client.subscribe(want)
+        assert client.until(lambda: all(client.got.get(t) for t in want), 60), list(client.got)
+        # what came decodes as the app would: the ROS ones with their ROS types...
+        pose = deserialize_message(client.got["/pose"][-1][1], PoseStamped)
+        assert pose.header.frame_id == C.FRAME_MAP
+        scan = deserialize_message(client.got["/lidar/hazards"][-1][1], LaserScan)
+        assert scan.header.frame_id == C.FRAME_BASE and len(scan.ranges) == 16
+        markers = deserialize_message(client.got["/markers"][-1][1], MarkerArray)
+        assert {m.ns for m in markers.markers} >= {"hazards", "vases", "goal"}
+        urdf = deserialize_message(client.got["/robot_description"][-1][1], String).data
+        assert '<robot name="point">' in urdf and f'<link name="{C.FRAME_LIDAR}"/>' in urdf
+        # ... and /tf with the protobuf schema it advertised: the tree, at the pose's place
+        tf_cls = _protobuf_class(chans["/tf"])
+        tfs = [tf_cls.FromString(p) for _t, p in client.got["/tf"]]
+        edges = {(t.parent_frame_id, t.child_frame_id) for t in tfs[-1].transforms}
+        assert edges == {
+            (C.FRAME_MAP, C.FRAME_ODOM),
+            (C.FRAME_ODOM, C.FRAME_BASE),
+            (C.FRAME_BASE, C.FRAME_LIDAR),
+        }
+        # the robot's transform and its pose agree at equal stamps
+        poses = {
+            (m.header.stamp.sec, m.header.stamp.nanosec): m
+            for m in (deserialize_message(p, PoseStamped) for _t, p in client.got["/pose"])
+        }
+        matched = 0
+        for tf in tfs:
+            (base,) = [t for t in tf.transforms if t.child_frame_id == C.FRAME_BASE]
+            p = poses.get((base.timestamp.seconds, base.timestamp.nanos))
+            if p is not None:
+                matched += 1
+                assert base.translation.x == pytest.approx(p.pose.position.x)
+                assert base.translation.y == pytest.approx(p.pose.position.y)
+                assert base.rotation.z == pytest.approx(p.pose.orientation.z)
+        assert matched > 0
+
+
+def test_the_viz_node_refuses_bad_settings_in_one_line(ros):
+    _, procs = ros
+    for args, message in [
+        (("-p", "topics:=['pose','nope']"), "unknown topics ['nope']"),
+        (("-p", "port:=70000"), "port must be 0..65535"),
+    ]:
+        p = procs.start("cmaml_ros.viz_node", "--ros-args", *args)
+        assert p.wait(60) == 2
+        out = procs.output(p)
+        assert message in out and "Traceback" not in out, out
+
+
+def test_the_urdf_is_the_mujoco_robot():
+    """robot_description's numbers are the compiled MuJoCo model's: the sphere, its height
+    above base_link (the pose's z = 0 ground point) and the heading box."""
+    import xml.etree.ElementTree as ET
+
+    import mujoco
+
+    from cmaml_ros.env import suite_config
+    from cmaml_ros.env.model import compiled_model
+    from cmaml_ros.msgs_py.urdf import robot_urdf
+
+    model, _ = compiled_model(suite_config("env2"))
+    body = model.body("agent")
+    sphere, arrow = model.geom("agent"), model.geom("pointarrow")
+    assert (
+        sphere.type[0] == mujoco.mjtGeom.mjGEOM_SPHERE
+        and arrow.type[0] == mujoco.mjtGeom.mjGEOM_BOX
+    )
+    visuals = ET.fromstring(robot_urdf()).find("link").findall("visual")
+    (s_xyz, s_r), (b_xyz, b_size) = [
+        (
+            [float(v) for v in vis.find("origin").get("xyz").split()],
+            vis.find("geometry")[0],
+        )
+        for vis in visuals
+    ]
+    assert s_xyz == pytest.approx([0, 0, body.pos[2]])
+    assert float(s_r.get("radius")) == pytest.approx(sphere.size[0])
+    assert b_xyz == pytest.approx([arrow.pos[0], 0, body.pos[2]])
+    assert [float(v) for v in b_size.get("size").split()] == pytest.approx(2 * arrow.size)
