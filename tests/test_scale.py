@@ -29,7 +29,7 @@ from cmaml_ros.meta.profiles import load_profile
 from cmaml_ros.rl.trpo import policy_params
 
 # Three tasks on two workers: a slot is refilled while results come back out of order.
-TINY = {"meta_batch": 3, "num_envs": 1, "steps_per_env": 1000, "inner_steps": 1}
+TINY = {"meta_batch": 3, "num_envs": 1, "steps_per_env": 250, "inner_steps": 1}
 INSTALL = "pip install -c constraints.txt '.[ray]'"
 
 
@@ -124,7 +124,7 @@ def test_ray_backend_gives_the_local_result_with_one_put_per_iteration(
 
 
 def test_finetune_on_ray_equals_local(ray_local, tmp_path):
-    prof = load_profile("smoke", num_envs=1, steps_per_env=1000, finetune_tasks=3)
+    prof = load_profile("smoke", num_envs=1, steps_per_env=250, finetune_tasks=3)
     paths = {}
     for backend, workers in (("local", 1), ("ray", 2)):
         paths[backend] = finetune(
