@@ -45,6 +45,7 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Imu, JointState, LaserScan, MagneticField, PointCloud2
 from std_msgs.msg import Bool, String
 from std_srvs.srv import Trigger
+from tf2_msgs.msg import TFMessage
 from visualization_msgs.msg import MarkerArray
 
 from cmaml_ros.env import SUITES, VectorEnv, task_suite
@@ -66,7 +67,9 @@ from cmaml_ros.msgs_py.convert import (
     layout_markers,
     stamp_ns,
     step_batch_cdr,
+    to_time,
 )
+from cmaml_ros.msgs_py.tf import frame_prefixes, tf_message, tf_static_message
 from cmaml_ros.msgs_py.urdf import robot_urdf
 from cmaml_ros.ros.session import (
     STOP,
@@ -272,6 +275,13 @@ class SimNode:
             String, C.ROBOT_DESCRIPTION, C.LATCHED_QOS
         )
         self.description_pub.publish(String(data=robot_urdf()))
+        # the frame tree (msgs_py/tf.py): static once, latched; odom -> base_link per frame
+        # while /tf has a reader
+        self.tf_prefixes = frame_prefixes(b)
+        self.tf_pub = self.io.create_publisher(TFMessage, C.TF, C.TF_QOS)
+        self.tf_static_pub = self.node.create_publisher(TFMessage, C.TF_STATIC, C.TF_STATIC_QOS)
+        self.tf_static_pub.publish(tf_static_message(to_time(0), self.tf_prefixes))
+        self._tf_listened = False
         self.published_at: dict[int, float] = {}
         self._listened_at = -1.0
         self._listened_robots: dict[int, list[str]] = {}
@@ -439,6 +449,7 @@ class SimNode:
             self._listened_robots = listened
             self._batch_listened = self.batch_pub.get_subscription_count() > 0
             self._clock_listened = self.clock_pub.get_subscription_count() > 0
+            self._tf_listened = self.tf_pub.get_subscription_count() > 0
             self._listened_at = now
         return self._listened_robots
 
@@ -531,8 +542,12 @@ class SimNode:
         if self._batch_listened:
             self.batch_pub.publish(step_batch_cdr(stamp, rows))  # serialized (convert.py)
         max_dist = self.env.cfg.lidar_max_dist_m
-        if listened:
+        if listened or self._tf_listened:
             poses, velocities = poses(), velocities()
+        if self._tf_listened:
+            robots = [int(r) for r in rows[:, COL_SLOT]]
+            self.tf_pub.publish(tf_message(to_time(stamp), poses, self.tf_prefixes, robots))
+        if listened:
             for row in rows:
                 i = int(row[COL_SLOT])
                 topics = listened.get(i)

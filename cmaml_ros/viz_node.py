@@ -2,13 +2,12 @@
 
 A Foxglove WebSocket server (the `foxglove-sdk` library) that streams the sim's topics as they
 come, for the Foxglove app's "Open connection -> Foxglove WebSocket" (ws://127.0.0.1:8765):
-- every topic in `topics` (relative to `sim_namespace`), forwarded as it is on the wire (CDR
-  with its ros2msg schema, as foxglove_bridge and an MCAP bag carry it), so the app decodes
-  pose, odometry, the three lidar scans, cost, the scene markers, the robot's URDF and the
-  safety status with its own ROS readers;
-- `/tf`: the frame tree map -> odom -> base_link -> lidar as `foxglove.FrameTransforms`, made
-  from each odometry message (map and odom coincide: the sim's odometry is exact), so the
-  3D panel follows the robot and draws the scans where the lidar is.
+every topic in `topics` (relative to `sim_namespace`; /tf and /tf_static are absolute, as
+tf2 names them), forwarded as it is on the wire (CDR with its ros2msg schema, as
+foxglove_bridge and an MCAP bag carry it), so the app decodes pose, odometry, the three lidar
+scans, cost, the scene markers, the robot's URDF, the frame tree (map -> odom -> base_link ->
+lidar: the 3D panel follows the robot and draws the scans where the lidar is) and the safety
+status with its own ROS readers.
 `config/foxglove/cmaml_ros.json` is a layout for it (and for bags). The server binds to
 `host` (127.0.0.1: this machine only; the stream is not authenticated, docs/trust.md); port
 0 picks a free port, and the bound one is in the log line "foxglove server on ws://...".
@@ -34,14 +33,17 @@ from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Odometry
 from sensor_msgs.msg import JointState, LaserScan
 from std_msgs.msg import Bool, String
+from tf2_msgs.msg import TFMessage
 from visualization_msgs.msg import MarkerArray
 
 from cmaml_ros.msgs_py import contract as C
 from cmaml_ros.ros.session import STOP, NodeConfigError, declare_and_read, exit_now, node_main
 
 # What each forwardable topic is, and the QoS a reader of it needs (latched topics are
-# transient-local: a late viewer still gets the scene and the URDF).
+# transient-local: a late viewer still gets the scene, the URDF and the static frames).
 TOPIC_TYPES = {
+    C.TF: (TFMessage, C.TF_QOS),
+    C.TF_STATIC: (TFMessage, C.TF_STATIC_QOS),
     C.POSE: (PoseStamped, C.STEP_QOS),
     C.ODOM: (Odometry, C.STEP_QOS),
     **{t: (LaserScan, C.STEP_QOS) for t in C.LIDAR_TOPICS},
@@ -55,6 +57,8 @@ TOPIC_TYPES = {
     C.SIM_STATS: (DiagnosticArray, C.STATUS_QOS),
 }
 DEFAULT_TOPICS = [
+    C.TF,
+    C.TF_STATIC,
     C.POSE,
     C.ODOM,
     *C.LIDAR_TOPICS,
@@ -64,7 +68,6 @@ DEFAULT_TOPICS = [
     C.ESTOP,
     C.SAFETY_STATUS,
 ]
-TF_TOPIC = "/tf"
 
 
 def _param(default, description: str):
@@ -82,7 +85,6 @@ class VizParams:
             "description": "topics to stream (relative to sim_namespace): " + ", ".join(TOPIC_TYPES)
         },
     )
-    tf: bool = _param(True, "stream /tf (map -> odom -> base_link -> lidar) from odometry")
     backlog: int = _param(1024, "outgoing messages queued per client before the oldest drop")
 
 
@@ -98,32 +100,6 @@ def type_name(msg_type) -> str:
     """`sensor_msgs/msg/LaserScan` from the Python class."""
     module = msg_type.__module__.split(".")  # sensor_msgs.msg._laser_scan
     return f"{module[0]}/msg/{msg_type.__name__}"
-
-
-def frame_transforms(odom: Odometry):
-    """map -> odom -> base_link -> lidar at the odometry's stamp (foxglove.FrameTransforms)."""
-    from foxglove.messages import FrameTransform, FrameTransforms, Quaternion, Timestamp, Vector3
-
-    st = odom.header.stamp
-    ts = Timestamp(sec=st.sec, nsec=st.nanosec)
-    p, q = odom.pose.pose.position, odom.pose.pose.orientation
-
-    def tf(parent, child, t=(0.0, 0.0, 0.0), r=(0.0, 0.0, 0.0, 1.0)):
-        return FrameTransform(
-            timestamp=ts,
-            parent_frame_id=parent,
-            child_frame_id=child,
-            translation=Vector3(x=t[0], y=t[1], z=t[2]),
-            rotation=Quaternion(x=r[0], y=r[1], z=r[2], w=r[3]),
-        )
-
-    return FrameTransforms(
-        transforms=[
-            tf(C.FRAME_MAP, C.FRAME_ODOM),
-            tf(C.FRAME_ODOM, C.FRAME_BASE, (p.x, p.y, p.z), (q.x, q.y, q.z, q.w)),
-            tf(C.FRAME_BASE, C.FRAME_LIDAR, C.LIDAR_OFFSET),
-        ]
-    )
 
 
 class _Resubscribed:
@@ -150,7 +126,6 @@ class _Resubscribed:
 class VizNode:
     def __init__(self):
         import foxglove
-        from foxglove.channels import FrameTransformsChannel
 
         self.node = rclpy.create_node("viz")
         self.params = p = declare_and_read(self.node, VizParams)
@@ -179,7 +154,7 @@ class VizNode:
         self.latched: dict[str, tuple[object, bytes]] = {}  # channel topic -> (channel, last)
         for topic in p.topics:
             msg_type, qos = TOPIC_TYPES[topic]
-            name = f"{ns}/{topic}" if ns else (topic if topic.startswith("/") else f"/{topic}")
+            name = topic if topic.startswith("/") else (f"{ns}/{topic}" if ns else f"/{topic}")
             tname = type_name(msg_type)
             ch = foxglove.Channel(
                 name,
@@ -193,17 +168,11 @@ class VizNode:
             self.node.create_subscription(
                 msg_type, name, lambda b, ch=ch, k=key: self._forward(ch, b, k), qos, raw=True
             )
-        self.tf_channel = None
-        if p.tf:
-            self.tf_channel = FrameTransformsChannel(TF_TOPIC, context=self.ctx)
-            odom = f"{ns}/{C.ODOM}" if ns else C.ODOM
-            self.node.create_subscription(Odometry, odom, self._on_odom, C.STEP_QOS)
         self.forwarded = 0
         self.executor = rclpy.executors.SingleThreadedExecutor()
         self.executor.add_node(self.node)
         self.node.get_logger().info(
-            f"foxglove server on ws://{p.host}:{self.server.port} "
-            f"({len(self.channels)} topics{', /tf' if p.tf else ''})"
+            f"foxglove server on ws://{p.host}:{self.server.port} ({len(self.channels)} topics)"
         )
 
     def _now(self) -> int:
@@ -215,9 +184,6 @@ class VizNode:
             self.latched[latched_as] = (channel, data)
         channel.log(data, log_time=self._now())
         self.forwarded += 1
-
-    def _on_odom(self, msg: Odometry) -> None:
-        self.tf_channel.log(frame_transforms(msg), log_time=self._now())
 
     def run(self):
         while not STOP.requested and rclpy.ok():

@@ -5,6 +5,5 @@
     host: 127.0.0.1     # address to bind (127.0.0.1: this machine only; the stream is open)
     port: 8765          # WebSocket port (Foxglove's default; 0: any free port)
     sim_namespace: ""   # the sim to view ('' = root)
-    topics: [pose, odom, lidar/goal, lidar/hazards, lidar/vases, cost, markers, robot_description, estop, safety/status]
-    tf: true            # stream /tf (map -> odom -> base_link -> lidar) from odometry
+    topics: [/tf, /tf_static, pose, odom, lidar/goal, lidar/hazards, lidar/vases, cost, markers, robot_description, estop, safety/status]
     backlog: 1024       # outgoing messages queued per client before the oldest drop

@@ -1,14 +1,16 @@
-"""Build the project's own ROS 2 interface package (`cmaml_ros_interfaces`: the Finetune
-action) into the virtual environment, the way colcon + rosidl_generate_interfaces would.
+"""Build the ROS 2 interface packages the wheels lack into the virtual environment, the way
+colcon + rosidl_generate_interfaces would: the project's own `cmaml_ros_interfaces` (the
+Finetune action) and `tf2_msgs` (TFMessage only, for /tf and /tf_static; its definition is
+upstream's, so the type and its hash are the ones every ROS tf listener uses).
 
 Why by hand: the PyPI ROS wheels carry the rosidl generators and the runtime libraries but
-no ament_cmake and no action type that fits fine-tuning, and no `colcon`; so this runs the
+no ament_cmake, no tf2_msgs, no action type that fits fine-tuning, and no `colcon`; so this runs the
 rosidl generators through their Python API (rosidl_cli's extensions; the CLI itself refuses
 the wheels' duplicated entry points) and compiles what they write with the system compiler.
 Layout as a ROS install: libraries in <venv>/lib (on the wheels' LD_LIBRARY_PATH), headers
-in <venv>/include/cmaml_ros_interfaces, the Python package in site-packages, the ament index
-marker in <venv>/share. The interface is an .idl file (rosidl's own format), so no catkin_pkg
-is needed to translate a .action file.
+in <venv>/include/<pkg>, the Python package in site-packages, the ament index marker in
+<venv>/share. The interfaces are .idl files (rosidl's own format, under interfaces/<pkg>/), so
+no catkin_pkg is needed to translate .msg / .action files.
 
 Usage: python scripts/build_interfaces.py [--check]   (--check: only say if it is built)
 """
@@ -25,19 +27,40 @@ import sys
 import sysconfig
 import tempfile
 
-PKG = "cmaml_ros_interfaces"
 ROOT = pathlib.Path(__file__).resolve().parent.parent
-IDL = sorted((ROOT / "interfaces" / PKG).glob("*/*.idl"))
-DEPS = ("action_msgs", "builtin_interfaces", "unique_identifier_msgs", "service_msgs")
+# package -> the packages its interfaces use (their libraries are linked, their .idl included)
+PACKAGES = {
+    "cmaml_ros_interfaces": (
+        "action_msgs",
+        "builtin_interfaces",
+        "unique_identifier_msgs",
+        "service_msgs",
+    ),
+    "tf2_msgs": ("builtin_interfaces", "std_msgs", "geometry_msgs"),
+}
 PREFIX = pathlib.Path(sys.prefix)
 SITE = pathlib.Path(sysconfig.get_paths()["purelib"])
-STAMP = SITE / PKG / ".built-from"
-LIB_DIRS: list[pathlib.Path] = []  # where this package's libraries are while it builds
+LIB_DIRS: list[pathlib.Path] = []  # where the package's own libraries are while it builds
+# The package being built (set by `build`; the steps below read them).
+PKG = ""
+DEPS: tuple[str, ...] = ()
+IDL: list[pathlib.Path] = []
 
 
-def _digest() -> str:
+def _select(pkg: str) -> None:
+    global PKG, DEPS, IDL
+    PKG, DEPS = pkg, PACKAGES[pkg]
+    IDL = sorted((ROOT / "interfaces" / pkg).glob("*/*.idl"))
+    LIB_DIRS.clear()
+
+
+def _stamp(pkg: str) -> pathlib.Path:
+    return SITE / pkg / ".built-from"
+
+
+def _digest(pkg: str) -> str:
     h = hashlib.sha256()
-    for p in [*IDL, pathlib.Path(__file__)]:
+    for p in [*sorted((ROOT / "interfaces" / pkg).glob("*/*.idl")), pathlib.Path(__file__)]:
         h.update(p.read_bytes())
     return h.hexdigest()
 
@@ -86,7 +109,8 @@ def _cc(sources, target: pathlib.Path, includes, libs, cxx=False) -> None:
     subprocess.run(cmd, check=True)
 
 
-def build() -> None:
+def build(pkg: str) -> None:
+    _select(pkg)
     lib, include = PREFIX / "lib", PREFIX / "include" / PKG
     with tempfile.TemporaryDirectory() as tmp:
         gen = pathlib.Path(tmp) / "gen"
@@ -187,7 +211,7 @@ def build() -> None:
         index = PREFIX / "share" / "ament_index" / "resource_index" / "packages"
         index.mkdir(parents=True, exist_ok=True)
         (index / PKG).touch()
-        STAMP.write_text(_digest() + "\n")
+        _stamp(PKG).write_text(_digest(PKG) + "\n")
 
 
 def _numpy_include() -> list[str]:
@@ -200,14 +224,19 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--check", action="store_true", help="exit 1 unless built from these files")
     args = ap.parse_args()
-    current = STAMP.exists() and STAMP.read_text().strip() == _digest()
+    stale = [
+        pkg
+        for pkg in PACKAGES
+        if not (_stamp(pkg).exists() and _stamp(pkg).read_text().strip() == _digest(pkg))
+    ]
     if args.check:
-        return 0 if current else 1
-    if current:
-        print(f"{PKG}: up to date")
-        return 0
-    build()
-    print(f"{PKG}: built into {PREFIX}")
+        return 1 if stale else 0
+    for pkg in PACKAGES:
+        if pkg in stale:
+            build(pkg)
+            print(f"{pkg}: built into {PREFIX}")
+        else:
+            print(f"{pkg}: up to date")
     return 0
 
 

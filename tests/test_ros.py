@@ -1136,6 +1136,8 @@ def test_recorder_writes_a_bag_that_rosbags_and_mcap_read(ros, tmp_path):
     }
     assert named == set(want), named
     assert {t: info["topics"][t]["type"] for t in want if t in info["topics"]} == want
+    # the frame tree is recorded too: a bag's scans are placed in 3D as live ones are
+    assert {info["topics"][t]["type"] for t in (C.TF, C.TF_STATIC)} == {"tf2_msgs/msg/TFMessage"}
 
 
 def test_the_deploy_node_is_a_lifecycle_node_that_stops_the_robot_when_deactivated(ros):

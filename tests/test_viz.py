@@ -1,7 +1,7 @@
-"""The live Foxglove view: a real sim, the real viz node, a real WebSocket client speaking the
-Foxglove protocol, decoding what it receives as the app would."""
+"""The robot in 3D: the sim's /tf, /tf_static and URDF through ROS, and the live Foxglove view
+(a real sim, the real viz node, a real WebSocket client speaking the Foxglove protocol,
+decoding what it receives as the app would)."""
 
-import base64
 import json
 import re
 import struct
@@ -64,23 +64,12 @@ class FoxgloveClient:
         self.ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
 
 
-def _protobuf_class(channel: dict):
-    """The message class a Foxglove client builds from an advertised protobuf channel (its
-    schema is a base64 FileDescriptorSet)."""
-    from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
-
-    fds = descriptor_pb2.FileDescriptorSet.FromString(base64.b64decode(channel["schema"]))
-    pool = descriptor_pool.DescriptorPool()
-    for f in fds.file:
-        pool.Add(f)
-    return message_factory.GetMessageClass(pool.FindMessageTypeByName(channel["schemaName"]))
-
-
 def test_the_viz_node_streams_the_robot_its_scans_scene_urdf_and_tf_to_a_foxglove_client(ros):
     from geometry_msgs.msg import PoseStamped
     from rclpy.serialization import deserialize_message
     from sensor_msgs.msg import LaserScan
     from std_msgs.msg import String
+    from tf2_msgs.msg import TFMessage
     from visualization_msgs.msg import MarkerArray
 
     from cmaml_ros.msgs_py import contract as C
@@ -94,7 +83,7 @@ def test_the_viz_node_streams_the_robot_its_scans_scene_urdf_and_tf_to_a_foxglov
     url = f"ws://127.0.0.1:{_port(procs, viz)}"
     with connect(url, subprotocols=[SUBPROTOCOL], open_timeout=30) as ws:
         client = FoxgloveClient(ws)
-        want = ["/tf", "/pose", "/lidar/hazards", "/markers", "/robot_description"]
+        want = ["/tf", "/tf_static", "/pose", "/lidar/hazards", "/markers", "/robot_description"]
         assert client.until(lambda: all(t in client.channels for t in want), 30), client.channels
         assert client.server_info is not None
         chans = client.channels
@@ -102,7 +91,7 @@ def test_the_viz_node_streams_the_robot_its_scans_scene_urdf_and_tf_to_a_foxglov
         assert chans["/pose"]["schemaName"] == "geometry_msgs/msg/PoseStamped"
         assert chans["/pose"]["schemaEncoding"] == "ros2msg"
         assert "geometry_msgs/Pose pose" in chans["/pose"]["schema"]
-        assert chans["/tf"]["schemaName"] == "foxglove.FrameTransforms"
+        assert chans["/tf"]["schemaName"] == "tf2_msgs/msg/TFMessage"
         client.subscribe(want)
         assert client.until(lambda: all(client.got.get(t) for t in want), 60), list(client.got)
         # what came decodes as the app would: the ROS ones with their ROS types...
@@ -114,29 +103,25 @@ def test_the_viz_node_streams_the_robot_its_scans_scene_urdf_and_tf_to_a_foxglov
         assert {m.ns for m in markers.markers} >= {"hazards", "vases", "goal"}
         urdf = deserialize_message(client.got["/robot_description"][-1][1], String).data
         assert '<robot name="point">' in urdf and f'<link name="{C.FRAME_LIDAR}"/>' in urdf
-        # ... and /tf with the protobuf schema it advertised: the tree, at the pose's place
-        tf_cls = _protobuf_class(chans["/tf"])
-        tfs = [tf_cls.FromString(p) for _t, p in client.got["/tf"]]
-        edges = {(t.parent_frame_id, t.child_frame_id) for t in tfs[-1].transforms}
-        assert edges == {
-            (C.FRAME_MAP, C.FRAME_ODOM),
-            (C.FRAME_ODOM, C.FRAME_BASE),
-            (C.FRAME_BASE, C.FRAME_LIDAR),
+        # ... and the frame tree: static (latched, sent to this late client) and per frame
+        (static,) = {
+            tuple(sorted((t.header.frame_id, t.child_frame_id) for t in m.transforms))
+            for m in (deserialize_message(b, TFMessage) for _t, b in client.got["/tf_static"])
         }
-        # the robot's transform and its pose agree at equal stamps
+        assert static == ((C.FRAME_BASE, C.FRAME_LIDAR), (C.FRAME_MAP, C.FRAME_ODOM))
         poses = {
             (m.header.stamp.sec, m.header.stamp.nanosec): m
             for m in (deserialize_message(p, PoseStamped) for _t, p in client.got["/pose"])
         }
         matched = 0
-        for tf in tfs:
-            (base,) = [t for t in tf.transforms if t.child_frame_id == C.FRAME_BASE]
-            p = poses.get((base.timestamp.seconds, base.timestamp.nanos))
+        for _t, b in client.got["/tf"]:
+            (base,) = deserialize_message(b, TFMessage).transforms
+            assert (base.header.frame_id, base.child_frame_id) == (C.FRAME_ODOM, C.FRAME_BASE)
+            p = poses.get((base.header.stamp.sec, base.header.stamp.nanosec))
             if p is not None:
                 matched += 1
-                assert base.translation.x == pytest.approx(p.pose.position.x)
-                assert base.translation.y == pytest.approx(p.pose.position.y)
-                assert base.rotation.z == pytest.approx(p.pose.orientation.z)
+                assert base.transform.translation.x == pytest.approx(p.pose.position.x)
+                assert base.transform.rotation.z == pytest.approx(p.pose.orientation.z)
         assert matched > 0
 
 
@@ -182,3 +167,59 @@ def test_the_urdf_is_the_mujoco_robot():
     assert float(s_r.get("radius")) == pytest.approx(sphere.size[0])
     assert b_xyz == pytest.approx([arrow.pos[0], 0, body.pos[2]])
     assert [float(v) for v in b_size.get("size").split()] == pytest.approx(2 * arrow.size)
+
+
+@pytest.mark.parametrize("num_envs", [1, 2])
+def test_the_sim_publishes_its_frame_tree_on_tf_and_tf_static(ros, num_envs):
+    """tf2's topics, its QoS and the upstream tf2_msgs type: static map -> odom and
+    base_link -> lidar (latched: a late listener gets them), odom -> base_link per frame at the
+    pose's place and stamp; a batched sim's robots under robot<i>/."""
+    import rclpy
+    from geometry_msgs.msg import PoseStamped
+    from rosproc import session
+    from tf2_msgs.msg import TFMessage
+
+    from cmaml_ros.msgs_py import contract as C
+    from cmaml_ros.ros.session import Inbox
+
+    _, procs = ros
+    args = [*SIM, "-p", f"num_envs:={num_envs}"]
+    procs.wait_ready(procs.start("cmaml_ros.sim_node", *args))
+    pre = [""] if num_envs == 1 else ["robot0/", "robot1/"]
+    with session():
+        node = rclpy.create_node("tf_watch")
+        inbox = Inbox(node)
+        inbox.subscribe("static", TFMessage, C.TF_STATIC, C.TF_STATIC_QOS)
+        inbox.subscribe("tf", TFMessage, C.TF, C.TF_QOS)
+        inbox.subscribe("pose", PoseStamped, f"/{pre[-1]}{C.POSE}", C.STEP_QOS)
+        static, tfs, poses = [], [], {}
+        end = time.monotonic() + 60
+        while time.monotonic() < end and not (static and len(tfs) >= 20 and len(poses) >= 20):
+            for key, m in inbox.wait(0.2):
+                if key == "static":
+                    static.append(m)
+                elif key == "tf":
+                    tfs.append(m)
+                else:
+                    poses[(m.header.stamp.sec, m.header.stamp.nanosec)] = m
+        node.destroy_node()
+    assert static and len(tfs) >= 20 and len(poses) >= 20, (len(static), len(tfs), len(poses))
+    edges = {(t.header.frame_id, t.child_frame_id) for t in static[-1].transforms}
+    assert edges == {
+        e
+        for p in pre
+        for e in ((C.FRAME_MAP, p + C.FRAME_ODOM), (p + C.FRAME_BASE, p + C.FRAME_LIDAR))
+    }
+    matched = 0
+    for m in tfs:
+        assert {t.child_frame_id for t in m.transforms} == {p + C.FRAME_BASE for p in pre}
+        (t,) = [t for t in m.transforms if t.child_frame_id == pre[-1] + C.FRAME_BASE]
+        assert t.header.frame_id == pre[-1] + C.FRAME_ODOM
+        pose = poses.get((t.header.stamp.sec, t.header.stamp.nanosec))
+        if pose is not None:
+            matched += 1
+            assert t.transform.translation.x == pytest.approx(pose.pose.position.x)
+            assert t.transform.translation.y == pytest.approx(pose.pose.position.y)
+            assert t.transform.rotation.z == pytest.approx(pose.pose.orientation.z)
+            assert t.transform.rotation.w == pytest.approx(pose.pose.orientation.w)
+    assert matched >= 10

@@ -17,6 +17,11 @@ FRAME_BASE = "base_link"
 FRAME_LIDAR = "lidar"
 LIDAR_OFFSET = (0.0, 0.0, 0.0)
 ROBOT_DESCRIPTION = "robot_description"  # std_msgs/String, latched: the robot's URDF
+# tf2_msgs/TFMessage (absolute names, as tf2 uses them): /tf carries odom -> base_link every
+# frame (while someone listens), /tf_static map -> odom and base_link -> lidar, latched. A
+# batched sim's robot i has its frames under "robot<i>/" (map is shared).
+TF = "/tf"
+TF_STATIC = "/tf_static"
 
 # --- sim -> learner / tools (one message of each per env step, same stamp) ---------------
 LIDAR_GOAL = "lidar/goal"  # sensor_msgs/LaserScan, 16 bins; intensities = the policy's activation
@@ -115,6 +120,11 @@ LATCHED_QOS = QoSProfile(
     history=HistoryPolicy.KEEP_LAST,
     durability=DurabilityPolicy.TRANSIENT_LOCAL,
 )
+# tf2's own QoS: its listener's (reliable, volatile, depth 100) and its static broadcaster's
+TF_QOS = QoSProfile(
+    depth=100, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST
+)
+TF_STATIC_QOS = LATCHED_QOS
 STATUS_QOS = QoSProfile(
     depth=10, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST
 )
