@@ -6,7 +6,7 @@
 2. Starts sim_node (an env2 task drawn from the fresh test set by `draw_task`, lockstep; or
    `--task`), safety_monitor (d = 5, e-stop on
    ERROR, cleared at each new episode), a recorder (MCAP bag of every topic) and
-   learner_node fine-tuning by the protocol's rule (`finetune_profile:=safe-quick`).
+   learner_node fine-tuning by the frozen protocol's rule (`finetune_profile:=protocol`).
 3. Prints the learner's table per update (cost against d), ends every process with SIGINT,
    reports exit codes, and draws `OUT/demo.png`: the robot's paths on the task's layout per
    episode, and cost and return per update against d. Everything runs in its own ROS domain
@@ -30,7 +30,7 @@ from cmaml_ros.ros.procs import ros_env_vars as _env
 from cmaml_ros.ros.procs import stop as _stop
 from cmaml_ros.ros.session import READY_LINE
 
-MODEL = Path(__file__).parent / "models" / "cmaml-trpo-lag-safe-quick"
+MODEL = Path(__file__).parent / "models" / "cmaml-trpo-lag-protocol"
 COST_LIMIT = 5.0  # d, the paper's TRPO-Lag limit (the safety monitor's and the learner's)
 
 
@@ -86,7 +86,7 @@ def run(
         "cmaml-ros demo: sim_node + learner_node (finetune) + safety_monitor + recorder over ROS 2\n"
     )
     if not smoke_meta:
-        print(f"  meta-policy: {meta} (C-MAML-TRPO-Lag, safe-quick; PROVENANCE.json)")
+        print(f"  meta-policy: {meta} (C-MAML-TRPO-Lag, the frozen protocol's; PROVENANCE.json)")
     elif not (meta / "init.json").exists():
         print(
             "  --smoke-meta: meta-training a small C-MAML-TRPO-Lag policy (smoke profile) ...",
@@ -176,7 +176,7 @@ def run(
             "-p",
             f"cost_limit:={COST_LIMIT}",
             "-p",
-            "finetune_profile:=safe-quick",
+            "finetune_profile:=protocol",
         ],
         env=env,
         stdout=subprocess.PIPE,

@@ -41,8 +41,8 @@ launch:
     on_exit: shutdown                   # the stack ends when fine-tuning is done
     param:
     - {name: mode, value: finetune}
-    - {name: init, value: cmaml_ros/models/cmaml-trpo-lag-safe-quick}
-    - {name: finetune_profile, value: safe-quick}
+    - {name: init, value: cmaml_ros/models/cmaml-trpo-lag-protocol}
+    - {name: finetune_profile, value: protocol}
     - {name: updates, value: $(var updates)}
     - {name: steps_per_update, value: 3000}
     - {name: cost_limit, value: $(var cost_limit)}

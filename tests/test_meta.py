@@ -628,10 +628,24 @@ def test_every_shipped_model_matches_the_sha256_its_provenance_records():
             assert sha256_file(prov.parent / name) == digest, f"{prov.parent / name} changed"
 
 
-@pytest.mark.parametrize("name", ["smoke", "quick", "repro", "paper", "safe-quick"])
+@pytest.mark.parametrize("name", ["smoke", "quick", "repro", "paper", "safe-quick", "protocol"])
 def test_every_shipped_profile_loads_as_written(name):
     prof = load_profile(name)
     assert prof.name == name and isinstance(prof.finetune_rl, dict)
+
+
+def test_a_profile_on_a_base_takes_the_bases_values_and_changes_its_own(tmp_path):
+    base = load_profile("safe-quick").to_dict()
+    (tmp_path / "derived.yaml").write_text("base: safe-quick\nname: derived\nmeta_batch: 2\n")
+    got = load_profile(tmp_path / "derived.yaml").to_dict()
+    assert got == {**base, "name": "derived", "meta_batch": 2}
+    (tmp_path / "a.yaml").write_text(f"base: {tmp_path / 'b.yaml'}\nname: a\n")
+    (tmp_path / "b.yaml").write_text(f"base: {tmp_path / 'a.yaml'}\nname: b\n")
+    with pytest.raises(ValueError, match="base must name another profile"):
+        load_profile(tmp_path / "a.yaml")
+    with pytest.raises(ValueError, match="unknown profile 'nope'"):
+        (tmp_path / "c.yaml").write_text("base: nope\nname: c\n")
+        load_profile(tmp_path / "c.yaml")
 
 
 def test_meta_cost_margin_moves_meta_trainings_targets_not_fine_tunings(tmp_path):

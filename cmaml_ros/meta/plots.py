@@ -183,7 +183,13 @@ def plot_meta_training(runs: dict[str, list[dict]], cost_limit: float, out: Path
         ax.set_xlabel("meta-iteration")
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7)
-    fig.suptitle("meta-training cost with and without eta (ablation)", fontsize=10)
+    ablation = any(n.endswith("-noeta") for n in runs) and len(runs) > 1
+    fig.suptitle(
+        "meta-training cost with and without eta (ablation)"
+        if ablation
+        else "meta-training rollouts' episode cost, per meta-iteration",
+        fontsize=10,
+    )
     fig.tight_layout()
     fig.savefig(out)
     plt.close(fig)

@@ -108,6 +108,9 @@ def parse_overrides(items: list[str] | None) -> dict:
     return out
 
 
+_loading: set[str] = set()  # the bases being loaded (a cycle is an error)
+
+
 def load_profile(name_or_path: str | Path, **overrides) -> Profile:
     """A profile by name (smoke, repro, paper) or YAML path; unknown or missing keys are errors."""
     path = Path(name_or_path)
@@ -121,9 +124,21 @@ def load_profile(name_or_path: str | Path, **overrides) -> Profile:
         raise ValueError(f"profile {path} is not valid YAML: {e}") from None
     if not isinstance(raw, dict):
         raise ValueError(f"profile {path} must be a mapping")
-    values = {
-        k: (v["value"] if isinstance(v, dict) and "value" in v else v) for k, v in raw.items()
-    }
+    values = {}
+    base = raw.pop("base", None)
+    if base is not None:
+        # `base: NAME`: that profile's values, then this file's on top (one source for
+        # what a derived profile does not change); a chain, never a cycle
+        if not isinstance(base, str) or base in _loading:
+            raise ValueError(f"profile {path}: base must name another profile, got {base!r}")
+        _loading.add(base)
+        try:
+            values = load_profile(base).to_dict()
+        finally:
+            _loading.discard(base)
+    values.update(
+        {k: (v["value"] if isinstance(v, dict) and "value" in v else v) for k, v in raw.items()}
+    )
     values.update(overrides)
     fields = dataclasses.fields(Profile)
     names = {f.name for f in fields}

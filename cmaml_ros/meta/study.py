@@ -16,7 +16,7 @@ A study file (`results/<study>/study.yaml`):
     inits:
       cmaml-trpo-lag: {meta_train: cmaml-trpo-lag}          # meta-trained here
     cmaml-other-rule: {meta_from: cmaml-trpo-lag, set: {...}}  # the same init, another rule
-      shipped: {init: cmaml_ros/models/cmaml-trpo-lag-safe-quick}  # a given initialisation
+      shipped: {init: cmaml_ros/models/cmaml-trpo-lag-protocol}  # a given initialisation
       random: {}                                            # a random initialisation
       pretrain: {meta_train: pretrain-trpo-lag, set: {finetune_lambda: reset}}
     targets:
