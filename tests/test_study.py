@@ -185,3 +185,31 @@ def test_a_meta_training_found_in_place_must_be_the_one_the_init_asks_for(tmp_pa
     (m / "config.json").write_text("{not json")
     with pytest.raises(StudyError, match="unreadable"):
         check_meta_matches(m, spec, prof, d)
+
+
+def test_the_protocol_profile_and_the_shipped_model_are_the_frozen_studys_cmaml():
+    """One configuration in three places: the frozen test study's `cmaml` init, the `protocol`
+    profile the demo fine-tunes by, and the shipped model (the validation study's meta-training
+    of that init, byte for byte)."""
+    import hashlib
+    from pathlib import Path
+
+    from cmaml_ros.meta.profiles import load_profile
+    from cmaml_ros.meta.study import _profile
+
+    root = Path(__file__).parents[1]
+    study = load_study(root / "results" / "protocol-test" / "study.yaml")
+    (spec,) = [s for s in study.inits if s.key == "cmaml"]
+    frozen = {k: v for k, v in _profile(study, spec).to_dict().items() if k != "name"}
+    profile = {k: v for k, v in load_profile("protocol").to_dict().items() if k != "name"}
+    assert frozen == profile
+    model = root / "cmaml_ros" / "models" / "cmaml-trpo-lag-protocol"
+    meta = root / "results" / "protocol-validation" / "cmaml-m4" / "meta"
+    for name in ("init.safetensors", "init.json"):
+        digest = hashlib.sha256((model / name).read_bytes()).hexdigest()
+        assert digest == hashlib.sha256((meta / name).read_bytes()).hexdigest(), name
+    assert json.loads((meta / "config.json").read_text())["profile"] == {
+        **profile,
+        "name": "safe-quick",
+        "workers": json.loads((meta / "config.json").read_text())["profile"]["workers"],
+    }

@@ -24,7 +24,9 @@ inits:
     meta_train: cmaml-trpo-lag
     set: {meta_cost_margin: 0.4}
   random: {}
-  PRETRAIN_PLACEHOLDER
+  pretrain:  # protocol-validation's pretrain-cap5: its carried multiplier capped at 5
+    meta_train: pretrain-trpo-lag
+    set: {finetune_rl: {log_std_max: -1.0, lambda_max: 5.0}}
   maml-trpo:
     meta_train: maml-trpo
 targets:
@@ -34,3 +36,5 @@ targets:
   - {init: cmaml, stat: return_vs, vs: each, op: ">", value: 0}
   - {init: cmaml, stat: spent_vs, vs: each, op: "<", value: 0}
   - {init: cmaml, stat: meta_cost_second_half, op: "<=", value: 6.0}
+  - {init: cmaml, stat: return_vs, vs: random, op: ">", value: 0}
+  - {init: cmaml, stat: return_vs, vs: pretrain, op: ">", value: 0}
