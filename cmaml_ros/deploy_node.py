@@ -24,13 +24,13 @@ if __name__ == "__main__":  # Ctrl-C during the imports below still exits cleanl
     _boot.install()
 
 import time
+from dataclasses import dataclass
 
 import numpy as np
 import rclpy
 import rclpy.executors
 import torch
 from geometry_msgs.msg import TwistStamped
-from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.lifecycle import LifecycleNode, State, TransitionCallbackReturn
 from sensor_msgs.msg import JointState
 from std_msgs.msg import UInt8MultiArray
@@ -39,6 +39,7 @@ from std_srvs.srv import Trigger
 from cmaml_ros.msgs_py import contract as C
 from cmaml_ros.msgs_py.convert import MessageError, command_message, decode_step, stamp_ns
 from cmaml_ros.msgs_py.policy_msg import PolicyMessageError, load_into
+from cmaml_ros.ros.params import declare, param
 from cmaml_ros.ros.session import STOP, exit_now, node_main
 
 # Active, with no frame for this long: a lockstep sim waits for a command to a frame we never
@@ -47,25 +48,29 @@ from cmaml_ros.ros.session import STOP, exit_now, node_main
 KICK_S, KICK_MAX_S = 1.0, 30.0
 
 
+@dataclass
+class DeployParams:
+    """The deploy node's ROS parameters (docs/reference.md is generated from them)."""
+
+    policy: str = param("", "policy to deploy: a run directory, an init or a checkpoint")
+    suite: str = param(
+        "env2", "the task suite the policy was trained for", choices=("env1", "env2", "goal1")
+    )
+    goal_lidar: bool = param(False, "the policy sees the goal")
+    trusted_keys: str = param(
+        "",
+        "a file of trusted Ed25519 public keys (cmaml-ros keys new): only policies one of them "
+        "signed, newer than the last accepted, are hot-swapped in (refused ones are counted "
+        "and logged); '': any valid policy on the domain",
+        read_only=True,
+    )
+
+
 class DeployNode(LifecycleNode):
     def __init__(self):
         super().__init__("deploy")
         n = self
-        n.declare_parameter("policy", "", ParameterDescriptor(description="policy to deploy"))
-        n.declare_parameter("suite", "env2", ParameterDescriptor(description="env1 | env2"))
-        n.declare_parameter(
-            "goal_lidar", False, ParameterDescriptor(description="the policy sees the goal")
-        )
-        n.declare_parameter(
-            "trusted_keys",
-            "",
-            ParameterDescriptor(
-                description="a file of trusted Ed25519 public keys (cmaml-ros keys new): only "
-                "policies one of them signed, newer than the last accepted, are hot-swapped in "
-                "(refused ones are counted and logged); '': any valid policy on the domain",
-                read_only=True,
-            ),
-        )
+        self.params = declare(n, DeployParams)
         self.guard = None
         self.log = n.get_logger()
         self.policy = None

@@ -23,7 +23,7 @@ if __name__ == "__main__":  # Ctrl-C during the imports below still exits cleanl
     _boot.install()
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -34,14 +34,15 @@ from geometry_msgs.msg import TwistStamped
 from rclpy.duration import Duration
 from std_msgs.msg import UInt8MultiArray
 
+from cmaml_ros.meta.variants import VARIANTS
 from cmaml_ros.msgs_py import contract as C
 from cmaml_ros.msgs_py.policy_msg import PolicyMessageError, encode, load_into
+from cmaml_ros.ros.params import declare, param
 from cmaml_ros.ros.session import (
     STOP,
     Inbox,
     NodeConfigError,
     StopRequested,
-    declare_and_read,
     exit_now,
     node_main,
 )
@@ -50,94 +51,91 @@ from cmaml_ros.ros.vector_env import RosEnvTimeout, RosVectorEnv
 from cmaml_ros.sched import TIME_SLICE_US, schedule_loop
 
 
-def _param(default, description: str):
-    return field(default=default, metadata={"description": description})
-
-
 @dataclass
 class LearnerParams:
-    """The learner's ROS parameters: declared from these fields (default, type, description)
-    and read back into one typed object (`ros.session.declare_and_read`)."""
+    """The learner's ROS parameters: declared from these fields (default, type, description,
+    range, choices) and read back into one typed object (`ros.params.declare`);
+    config/learner_node.yaml and docs/reference.md are generated from them."""
 
-    mode: str = _param("finetune", "meta-train | finetune | deploy")
-    namespaces: list = field(
-        default_factory=lambda: [""], metadata={"description": "sim namespaces ('' = root)"}
+    mode: str = param(
+        "finetune", "what the learner does", choices=("meta-train", "finetune", "deploy")
     )
-    suite: str = _param("env2", "the sims' task suite")
-    goal_lidar: bool = _param(False, "must match the sims")
-    init: str = _param("random", "run dir / init checkpoint / random")
-    algo: str = _param("trpo-lag", "trpo-lag | cpo (finetune)")
-    cost_limit: float = _param(5.0, "d")
-    steps_per_update: int = _param(2000, "env steps per sim per update")
-    updates: int = _param(5, "number of updates; 0 = until Ctrl-C")
-    action: bool = _param(
+    namespaces: list = param([""], "sim namespaces ('' = root)")
+    suite: str = param("env2", "the sims' task suite")
+    goal_lidar: bool = param(False, "must match the sims")
+    init: str = param("random", "run dir / init checkpoint / random")
+    algo: str = param("trpo-lag", "finetune: the inner optimiser", choices=("trpo-lag", "cpo"))
+    cost_limit: float = param(5.0, "d", lo=0.0)
+    steps_per_update: int = param(2000, "env steps per sim per update", lo=1)
+    updates: int = param(5, "number of updates; 0 = until Ctrl-C", lo=0)
+    action: bool = param(
         False,
         "finetune: serve goals of the Finetune action on `finetune` (task, updates; feedback "
         "per update; cancel saves) instead of making `updates` updates at start",
     )
-    signing_key: str = _param(
+    signing_key: str = param(
         "", "an Ed25519 private key (cmaml-ros keys new) to sign every published policy with"
     )
-    trusted_keys: str = _param(
+    trusted_keys: str = param(
         "",
         "deploy: a file of trusted public keys; only policies they signed, newer than the "
         "last accepted, are loaded ('': any valid policy)",
     )
-    out: str = _param("runs/learner", "checkpoints and logs")
-    resume: bool = _param(
+    out: str = param("runs/learner", "checkpoints and logs")
+    resume: bool = param(
         False,
         "continue the run whose checkpoint is in `out` (false: such an `out` is refused; "
         "true without a checkpoint: a fresh run)",
     )
-    timeout_s: float = _param(5.0, "how long to wait for a sim frame")
-    seed: int = _param(0, "sampling seed")
-    meta_algo: str = _param(
-        "cmaml-trpo-lag",
-        "meta-train: cmaml-trpo-lag | cmaml-cpo | cmaml-trpo-lag-noeta | maml-trpo",
-    )
-    profile: str = _param("smoke", "meta-train: profile name or YAML")
-    finetune_profile: str = _param(
+    timeout_s: float = param(5.0, "how long to wait for a sim frame")
+    seed: int = param(0, "sampling seed")
+    meta_algo: str = param("cmaml-trpo-lag", "meta-train: the algorithm", choices=tuple(VARIANTS))
+    profile: str = param("smoke", "meta-train: profile name or YAML")
+    finetune_profile: str = param(
         "",
         "finetune: adapt by this profile's fine-tuning rule (its multiplier and gains, cost "
         "margin, prefit critics), e.g. safe-quick; '' = plain TRPO-Lag settings",
     )
-    meta_iterations: int = _param(0, "meta-train: iterations (0 = the profile's)")
-    discover_s: float = _param(
+    meta_iterations: int = param(0, "meta-train: iterations (0 = the profile's)")
+    discover_s: float = param(
         2.0, "namespaces ['*']: how long to look on the graph for nodes named sim"
     )
-    observe: str = _param(
+    observe: str = param(
         "step",
         "deploy: the observation from the sim's `step` message (step) or from the standard "
         "sensor topics imu, velocimeter, magnetometer, lidar/* matched by stamp (sensors)",
+        choices=("step", "sensors"),
     )
-    sensor_tolerance_s: float = _param(0.005, "observe sensors: stamps within this match")
-    act_during_update: str = _param(
+    sensor_tolerance_s: float = param(0.005, "observe sensors: stamps within this match")
+    act_during_update: str = param(
         "auto",
-        "keep driving the sims while an update runs: auto (when a sim is realtime) | true | false",
+        "keep driving the sims while an update runs: auto (when a sim is realtime), true, false",
+        choices=("auto", "true", "false"),
     )
-    realtime_priority: int = _param(
-        0, "SCHED_FIFO priority of the acting loop, 1..99 (0: off; refused: a warning)"
+    realtime_priority: int = param(
+        0, "SCHED_FIFO priority of the acting loop, 1..99 (0: off; refused: a warning)", lo=0, hi=99
     )
-    time_slice_us: int = _param(
+    time_slice_us: int = param(
         TIME_SLICE_US,
         "the acting loop's fair-scheduler time slice in us, 100..100000 (Linux >= 6.12, no "
         "privilege needed; the update process keeps the kernel's): the loop may preempt "
         "CPU-bound work when it wakes (no effect measured here: docs/ros.md); 0: the kernel's",
     )
-    trace: str = _param(
+    trace: str = param(
         "", "write a per-tick trace (frames taken, commands sent, the update) to this CSV"
     )
-    update_in: str = _param(
+    update_in: str = param(
         "process",
         "where an update runs while the sims are driven: process (its own, so it never takes "
-        "the GIL from the acting loop) | thread",
+        "the GIL from the acting loop) or thread",
+        choices=("process", "thread"),
     )
 
 
 class LearnerNode:
     def __init__(self):
         self.node = rclpy.create_node("learner")
-        self.params = declare_and_read(self.node, LearnerParams)
+        self.params = declare(self.node, LearnerParams)
         self.mode, self.out = self.params.mode, Path(self.params.out)
         self.log = self.node.get_logger()
         if self.mode not in ("meta-train", "finetune", "deploy"):

@@ -20,17 +20,19 @@ if __name__ == "__main__":  # Ctrl-C during the imports below still exits cleanl
     _boot.install()
 
 import time
+from dataclasses import dataclass
 
 import rclpy
 import rclpy.executors
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, SetParametersResult
+from rcl_interfaces.msg import SetParametersResult
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool
 from std_srvs.srv import Trigger
 
 from cmaml_ros.msgs_py import contract as C
 from cmaml_ros.msgs_py.convert import MessageError, decode_step
+from cmaml_ros.ros.params import check_choices, declare, param
 from cmaml_ros.ros.session import STOP, Inbox, exit_now, node_main
 
 LEVELS = {DiagnosticStatus.OK: "OK", DiagnosticStatus.WARN: "WARN", DiagnosticStatus.ERROR: "ERROR"}
@@ -82,43 +84,34 @@ class CostBudget:
         return DiagnosticStatus.OK
 
 
+@dataclass
+class MonitorParams:
+    """The monitor's ROS parameters (declared from these fields; config/safety_monitor.yaml
+    and docs/reference.md are generated from them)."""
+
+    cost_limit: float = param(5.0, "d", lo=0.0, hi=1e6)
+    estop_policy: str = param(
+        "error", "when to e-stop: on ERROR, on WARN, or never", choices=("error", "warn", "never")
+    )
+    horizon: int = param(1000, "episode length for the projection and the forecast", lo=1)
+    sim_namespace: str = param("", "the sim to watch ('' = root)")
+    clear_on_episode: bool = param(True, "clear the e-stop when a new episode starts")
+    allow_runtime_changes: bool = param(
+        False,
+        "let the safety settings (cost_limit, estop_policy, clear_on_episode, sim_namespace) "
+        "change at runtime; false: they are set by the params file or command line at start "
+        "and refused afterwards (anyone on the DDS domain can call set_parameters)",
+        read_only=True,
+    )
+
+
 class SafetyMonitor:
     def __init__(self):
         self.node = rclpy.create_node("safety_monitor")
-        p = self.node.declare_parameter
-        p(
-            "cost_limit",
-            5.0,
-            ParameterDescriptor(
-                description="d",
-                floating_point_range=[FloatingPointRange(from_value=0.0, to_value=1e6)],
-            ),
-        )
-        p("estop_policy", "error", ParameterDescriptor(description="error | warn | never"))
-        p("horizon", 1000, ParameterDescriptor(description="episode length for the projection"))
-        p("sim_namespace", "", ParameterDescriptor(description="the sim to watch"))
-        p(
-            "clear_on_episode",
-            True,
-            ParameterDescriptor(description="clear the e-stop when a new episode starts"),
-        )
-        p(
-            "allow_runtime_changes",
-            False,
-            ParameterDescriptor(
-                description="let the safety settings (cost_limit, estop_policy, "
-                "clear_on_episode, sim_namespace) change at runtime; false: they are set by "
-                "the params file or command line at start and refused afterwards (anyone on "
-                "the DDS domain can call set_parameters)",
-                read_only=True,
-            ),
-        )
+        self.params = declare(self.node, MonitorParams)
         self.node.add_on_set_parameters_callback(self._check)
-        g = lambda n: self.node.get_parameter(n).value  # noqa: E731
-        if g("estop_policy") not in ("error", "warn", "never"):
-            raise SystemExit("safety_monitor: estop_policy must be error, warn or never")
-        self.budget = CostBudget(float(g("cost_limit")), int(g("horizon")))
-        ns = g("sim_namespace").rstrip("/")
+        self.budget = CostBudget(self.params.cost_limit, self.params.horizon)
+        ns = self.params.sim_namespace.rstrip("/")
         self.io = rclpy.create_node("_safety_monitor_io", namespace=self.node.get_namespace())
         self.inbox = Inbox(self.io)
         self.inbox.subscribe("step", JointState, f"{ns}/{C.STEP}" if ns else C.STEP, C.STEP_QOS)
@@ -146,11 +139,10 @@ class SafetyMonitor:
                         "in the params file, or start the monitor with "
                         "allow_runtime_changes:=true",
                     )
+        reason = check_choices(MonitorParams, {prm.name: prm.value for prm in params})
+        if reason:
+            return SetParametersResult(successful=False, reason=reason)
         for prm in params:
-            if prm.name == "estop_policy" and prm.value not in ("error", "warn", "never"):
-                return SetParametersResult(
-                    successful=False, reason="estop_policy must be error, warn or never"
-                )
             if prm.name == "cost_limit":
                 self.budget.cost_limit = float(prm.value)
         return SetParametersResult(successful=True)

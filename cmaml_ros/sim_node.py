@@ -28,6 +28,7 @@ if __name__ == "__main__":  # Ctrl-C during the imports below still exits cleanl
 
 import collections
 import time
+from dataclasses import dataclass
 
 import numpy as np
 import rclpy
@@ -35,12 +36,7 @@ import rclpy.executors
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped, TwistStamped, Vector3Stamped
 from nav_msgs.msg import Odometry
-from rcl_interfaces.msg import (
-    FloatingPointRange,
-    IntegerRange,
-    ParameterDescriptor,
-    SetParametersResult,
-)
+from rcl_interfaces.msg import SetParametersResult
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Imu, JointState, LaserScan, MagneticField, PointCloud2
 from std_msgs.msg import Bool, String
@@ -71,6 +67,7 @@ from cmaml_ros.msgs_py.convert import (
 )
 from cmaml_ros.msgs_py.tf import frame_prefixes, tf_message, tf_static_message
 from cmaml_ros.msgs_py.urdf import robot_urdf
+from cmaml_ros.ros.params import declare, param
 from cmaml_ros.ros.session import (
     STOP,
     Inbox,
@@ -115,136 +112,103 @@ def next_slot(tick: float, now: float, period: float) -> tuple[float, int]:
     return nxt + skipped * period, skipped
 
 
+@dataclass
+class SimParams:
+    """The sim's ROS parameters (declared from these fields; config/sim_node.yaml and
+    docs/reference.md are generated from them)."""
+
+    num_envs: int = param(
+        1,
+        "robots in this sim (B), stepped together on the in-process VectorEnv; B > 1 puts "
+        "each robot's topics in robot<i>/",
+        lo=1,
+        hi=MAX_ROBOTS,
+        read_only=True,
+    )
+    suite: str = param("env2", "task suite", choices=tuple(sorted(SUITES)))
+    task: int = param(
+        -1,
+        "task id (layout seed) of every robot; -1: the suite's first held-out task",
+        lo=-1,
+        hi=10_000,
+    )
+    tasks: list = param(
+        [-1], "one task id per robot (num_envs of them); [-1]: every robot runs `task`"
+    )
+    mode: str = param(
+        "lockstep",
+        "lockstep: one step per command; realtime: its own clock at rate_hz",
+        choices=("lockstep", "realtime"),
+    )
+    rate_hz: float = param(50.0, "realtime step rate", lo=1.0, hi=500.0)
+    allow_runtime_changes: bool = param(
+        False,
+        "let the safety settings (cost_budget, cmd_timeout_s, estop_action) change at "
+        "runtime; false: set at start only (anyone on the DDS domain can call "
+        "set_parameters)",
+        read_only=True,
+    )
+    cost_budget: float = param(
+        -1.0,
+        "the command gate: a robot whose episode cost passes this gets no more commands this "
+        "episode; in lockstep (estop_action auto / end-episode) the step that passes it ends "
+        "the episode, terminal, so an e-stopped episode costs at most budget + 1; in realtime "
+        "(hold) the robot is held from the next tick until a new episode. Set it to the "
+        "monitor's d; -1: off",
+        lo=-1.0,
+        hi=1e6,
+    )
+    cmd_timeout_s: float = param(
+        0.5,
+        "realtime: with no fresh command for this long, the sim brakes every robot to zero "
+        "velocity (a dead commander must not leave the robot driving: robot drivers and "
+        "ros2_control stop after ~0.5 s), counts it and resumes on the next command; 0: hold "
+        "the last command forever",
+        lo=0.0,
+        hi=60.0,
+    )
+    goal_lidar: bool = param(False, "publish the goal lidar (false: latent goal)")
+    publish_step: bool = param(
+        True,
+        "publish the `step` message (false: only the standard topics, as a robot without "
+        "our message would)",
+    )
+    estop_action: str = param(
+        "auto",
+        "what an e-stop does: end-episode (the step is terminal, its cost charged, the next "
+        "episode starts; the early-terminated MDP), hold (the robot stands still until "
+        "cleared), auto (end-episode in lockstep, hold in realtime)",
+        choices=("auto", "end-episode", "hold"),
+    )
+    realtime_priority: int = param(
+        0,
+        "SCHED_FIFO priority of the stepping loop, 1..99 (0: off; where the OS refuses, a "
+        "warning and normal priority)",
+        lo=0,
+        hi=99,
+        read_only=True,
+    )
+    time_slice_us: int = param(
+        TIME_SLICE_US,
+        "the stepping loop's fair-scheduler time slice in us, 100..100000 (Linux >= 6.12, no "
+        "privilege needed; sched.py): a short one lets the loop preempt CPU-bound work when "
+        "it wakes (no effect measured here: docs/ros.md); 0: the kernel's",
+        lo=0,
+        hi=SLICE_RANGE_US[1],
+        read_only=True,
+    )
+    trace: str = param(
+        "", "realtime: write a per-tick trace to this CSV (ros/trace.py; '': off)", read_only=True
+    )
+
+
 class SimNode:
     def __init__(self):
         self.node = rclpy.create_node("sim")
         self.io = rclpy.create_node("_sim_io", namespace=self.node.get_namespace())
         log = self.node.get_logger()
         self.log, self.warn = log, RateLimitedLog(log)
-        p = self.node.declare_parameter
-        p(
-            "num_envs",
-            1,
-            ParameterDescriptor(
-                description="robots in this sim (B), stepped together on the in-process "
-                "VectorEnv; B > 1 puts each robot's topics in robot<i>/",
-                read_only=True,
-                integer_range=[IntegerRange(from_value=1, to_value=MAX_ROBOTS, step=1)],
-            ),
-        )
-        p("suite", "env2", ParameterDescriptor(description="task suite: env1 | env2"))
-        p(
-            "task",
-            -1,
-            ParameterDescriptor(
-                description="task id (layout seed) of every robot; -1: the suite's first "
-                "held-out task",
-                integer_range=[IntegerRange(from_value=-1, to_value=10_000, step=1)],
-            ),
-        )
-        p(
-            "tasks",
-            [-1],
-            ParameterDescriptor(
-                description="one task id per robot (num_envs of them); [-1]: every robot "
-                "runs `task`"
-            ),
-        )
-        p("mode", "lockstep", ParameterDescriptor(description="lockstep | realtime"))
-        p(
-            "rate_hz",
-            50.0,
-            ParameterDescriptor(
-                description="realtime step rate",
-                floating_point_range=[FloatingPointRange(from_value=1.0, to_value=500.0)],
-            ),
-        )
-        p(
-            "allow_runtime_changes",
-            False,
-            ParameterDescriptor(
-                description="let the safety settings (cost_budget, cmd_timeout_s, "
-                "estop_action) change at runtime; false: set at start only (anyone on the "
-                "DDS domain can call set_parameters)",
-                read_only=True,
-            ),
-        )
-        p(
-            "cost_budget",
-            -1.0,
-            ParameterDescriptor(
-                description="the command gate: a robot whose episode cost passes this gets "
-                "no more commands this episode; in lockstep (estop_action auto / "
-                "end-episode) the step that passes it ends the episode, terminal, so an "
-                "e-stopped episode costs at most budget + 1; in realtime (hold) the robot is "
-                "held from the next tick until a new episode. Set it to the monitor's d; "
-                "-1: off",
-                floating_point_range=[FloatingPointRange(from_value=-1.0, to_value=1e6)],
-            ),
-        )
-        p(
-            "cmd_timeout_s",
-            0.5,
-            ParameterDescriptor(
-                description="realtime: with no fresh command for this long, the sim brakes "
-                "every robot to zero velocity (a dead commander must not leave the robot "
-                "driving: robot drivers and ros2_control stop after ~0.5 s), counts it and "
-                "resumes on the next command; 0: hold the last command forever",
-                floating_point_range=[FloatingPointRange(from_value=0.0, to_value=60.0)],
-            ),
-        )
-        p(
-            "goal_lidar",
-            False,
-            ParameterDescriptor(description="publish the goal lidar (False: latent goal)"),
-        )
-        p(
-            "publish_step",
-            True,
-            ParameterDescriptor(
-                description="publish the `step` message (False: only the standard topics, as a "
-                "robot without our message would)"
-            ),
-        )
-        p(
-            "estop_action",
-            "auto",
-            ParameterDescriptor(
-                description="what an e-stop does: end-episode (the step is terminal, its cost "
-                "charged, the next episode starts; the early-terminated MDP), hold (the robot "
-                "stands still until cleared), auto (end-episode in lockstep, hold in realtime)"
-            ),
-        )
-        p(
-            "realtime_priority",
-            0,
-            ParameterDescriptor(
-                description="SCHED_FIFO priority of the stepping loop, 1..99 (0: off; where "
-                "the OS refuses, a warning and normal priority)",
-                read_only=True,
-                integer_range=[IntegerRange(from_value=0, to_value=99, step=1)],
-            ),
-        )
-        p(
-            "time_slice_us",
-            TIME_SLICE_US,
-            ParameterDescriptor(
-                description="the stepping loop's fair-scheduler time slice in us, 100..100000 "
-                "(Linux >= 6.12, no privilege needed; sched.py): a short one lets the loop "
-                "preempt CPU-bound work when it wakes (no effect measured here: docs/ros.md); "
-                "0: the kernel's",
-                read_only=True,
-                integer_range=[IntegerRange(from_value=0, to_value=SLICE_RANGE_US[1], step=1)],
-            ),
-        )
-        p(
-            "trace",
-            "",
-            ParameterDescriptor(
-                description="realtime: write a per-tick trace to this CSV (ros/trace.py; '': off)",
-                read_only=True,
-            ),
-        )
+        self.params = declare(self.node, SimParams)
         self.num_envs = int(self._param("num_envs"))
         self.trace = open_trace(str(self._param("trace")), "sim")
         self.env = None

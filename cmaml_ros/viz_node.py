@@ -24,7 +24,7 @@ if __name__ == "__main__":  # Ctrl-C during the imports below still exits cleanl
     _boot.install()
 
 import threading
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import rclpy
 import rclpy.executors
@@ -37,7 +37,8 @@ from tf2_msgs.msg import TFMessage
 from visualization_msgs.msg import MarkerArray
 
 from cmaml_ros.msgs_py import contract as C
-from cmaml_ros.ros.session import STOP, NodeConfigError, declare_and_read, exit_now, node_main
+from cmaml_ros.ros.params import declare, param
+from cmaml_ros.ros.session import STOP, NodeConfigError, exit_now, node_main
 
 # What each forwardable topic is, and the QoS a reader of it needs (latched topics are
 # transient-local: a late viewer still gets the scene, the URDF and the static frames).
@@ -70,22 +71,19 @@ DEFAULT_TOPICS = [
 ]
 
 
-def _param(default, description: str):
-    return field(default=default, metadata={"description": description})
-
-
 @dataclass
 class VizParams:
-    host: str = _param("127.0.0.1", "address to bind (127.0.0.1: this machine only)")
-    port: int = _param(8765, "WebSocket port (Foxglove's default 8765; 0: any free port)")
-    sim_namespace: str = _param("", "the sim to view ('' = root)")
-    topics: list = field(
-        default_factory=lambda: list(DEFAULT_TOPICS),
-        metadata={
-            "description": "topics to stream (relative to sim_namespace): " + ", ".join(TOPIC_TYPES)
-        },
+    host: str = param("127.0.0.1", "address to bind (127.0.0.1: this machine only)")
+    port: int = param(
+        8765, "WebSocket port (Foxglove's default 8765; 0: any free port)", lo=0, hi=65535
     )
-    backlog: int = _param(1024, "outgoing messages queued per client before the oldest drop")
+    sim_namespace: str = param("", "the sim to view ('' = root)")
+    topics: list = param(
+        list(DEFAULT_TOPICS),
+        "topics to stream (relative to sim_namespace; /tf and /tf_static absolute); any of "
+        + ", ".join(TOPIC_TYPES),
+    )
+    backlog: int = param(1024, "outgoing messages queued per client before the oldest drop", lo=1)
 
 
 def msg_definition(type_name: str) -> bytes:
@@ -128,14 +126,10 @@ class VizNode:
         import foxglove
 
         self.node = rclpy.create_node("viz")
-        self.params = p = declare_and_read(self.node, VizParams)
+        self.params = p = declare(self.node, VizParams)
         unknown = [t for t in p.topics if t not in TOPIC_TYPES]
         if unknown:
             raise NodeConfigError(f"viz: unknown topics {unknown}; valid: {', '.join(TOPIC_TYPES)}")
-        if not 0 <= p.port <= 65535:
-            raise NodeConfigError(f"viz: port must be 0..65535, got {p.port}")
-        if p.backlog < 1:
-            raise NodeConfigError(f"viz: backlog must be >= 1, got {p.backlog}")
         self.ctx = foxglove.Context()  # this node's channels only, not the process-wide ones
         self.subscribed = _Resubscribed()
         try:

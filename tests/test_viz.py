@@ -129,7 +129,8 @@ def test_the_viz_node_refuses_bad_settings_in_one_line(ros):
     _, procs = ros
     for args, message in [
         (("-p", "topics:=['pose','nope']"), "unknown topics ['nope']"),
-        (("-p", "port:=70000"), "port must be 0..65535"),
+        (("-p", "port:=70000"), "viz: port must be in 0 .. 65535, got 70000"),
+        (("-p", "backlog:=0"), "viz: backlog must be in 1 .. inf, got 0"),
     ]:
         p = procs.start("cmaml_ros.viz_node", "--ros-args", *args)
         assert p.wait(60) == 2

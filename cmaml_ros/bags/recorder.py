@@ -26,13 +26,13 @@ if __name__ == "__main__":  # Ctrl-C during the imports below still exits cleanl
 
     _boot.install()
 
+import dataclasses
 import sys
 import time
 from pathlib import Path
 
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.qos import QoSProfile, ReliabilityPolicy
@@ -40,7 +40,8 @@ from rosbags.typesys import Stores, get_typestore
 
 from cmaml_ros.bags.mcap_io import BagWriter, qos_dict
 from cmaml_ros.msgs_py import contract as C
-from cmaml_ros.ros.session import READY_LINE, STOP, exit_now, ros_session
+from cmaml_ros.ros.params import declare, param
+from cmaml_ros.ros.session import READY_LINE, STOP, NodeConfigError, exit_now, ros_session
 
 SKIP = {"/rosout", "/parameter_events", "/" + C.RECORDER_STATUS}
 STATUS_S = 0.5  # how often the status is published while counts change
@@ -232,39 +233,39 @@ def _cls(msgtype: str):
     return message_class(msgtype)
 
 
+@dataclasses.dataclass
+class RecorderParams:
+    """The recorder's ROS parameters (docs/reference.md is generated from them)."""
+
+    out: str = param("runs/bag", "bag directory (new; an existing one is refused)")
+    topics: list = param([""], "topics to record; [''] = all")
+    discover_s: float = param(1.0, "how often to look for new topics (s)", lo=0.0)
+    max_bag_size: int = param(0, "split at this many bytes; 0: never", lo=0)
+    max_bag_duration: float = param(0.0, "split after this many s; 0: never", lo=0.0)
+    compression: str = param(
+        "", "MCAP chunk compression ('none' = '')", choices=("", "none", "zstd", "lz4")
+    )
+    flush_s: float = param(0.5, "close and flush a chunk this often (s; > 0)", lo=0.0)
+    chunk_size: int = param(1 << 20, "chunk size (bytes; > 0)", lo=0)
+    batch_s: float = param(0.01, "pause after each batch taken (s)", lo=0.0)
+
+
 def main(argv: list[str] | None = None) -> int:
     with ros_session(argv if argv is not None else sys.argv):
         node = rclpy.create_node("_recorder_params")
-        d = node.declare_parameter
-        d("out", "runs/bag", ParameterDescriptor(description="bag directory (new)"))
-        d("topics", [""], ParameterDescriptor(description="topics; [''] = all"))
-        d("discover_s", 1.0, ParameterDescriptor(description="discovery period (s)"))
-        d("max_bag_size", 0, ParameterDescriptor(description="split at this many bytes; 0: never"))
-        d("max_bag_duration", 0.0, ParameterDescriptor(description="split after s; 0: never"))
-        d(
-            "compression",
-            "",
-            ParameterDescriptor(description="MCAP chunk compression: '' | zstd | lz4"),
-        )
-        d("flush_s", 0.5, ParameterDescriptor(description="close and flush a chunk this often"))
-        d("chunk_size", 1 << 20, ParameterDescriptor(description="chunk size (bytes)"))
-        d("batch_s", 0.01, ParameterDescriptor(description="pause after each batch taken (s)"))
-        names = ("out", "topics", "discover_s", "max_bag_size", "max_bag_duration")
-        names += ("compression", "flush_s", "chunk_size", "batch_s")
-        p = {n: node.get_parameter(n).value for n in names}
+        try:
+            prm = declare(node, RecorderParams)
+        except NodeConfigError as e:
+            print(f"recorder: {e}", file=sys.stderr)
+            return 2
         node.destroy_node()
+        p = dataclasses.asdict(prm)
         out = Path(p["out"])
         topics = [t for t in p["topics"] if t]
         compression = "" if p["compression"] in ("", "none") else p["compression"]
         problems = []
-        if compression not in ("", "zstd", "lz4"):
-            problems.append(
-                f"compression must be '', 'none', 'zstd' or 'lz4', got {p['compression']!r}"
-            )
-        if int(p["max_bag_size"]) < 0 or float(p["max_bag_duration"]) < 0:
-            problems.append("max_bag_size and max_bag_duration must be >= 0")
-        if float(p["flush_s"]) <= 0 or int(p["chunk_size"]) <= 0 or float(p["batch_s"]) < 0:
-            problems.append("flush_s and chunk_size must be > 0, batch_s >= 0")
+        if float(p["flush_s"]) <= 0 or int(p["chunk_size"]) <= 0:
+            problems.append("flush_s and chunk_size must be > 0")
         if out.exists():
             problems.append(f"{out} exists; refusing to overwrite a bag")
         if problems:

@@ -28,7 +28,35 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for group in (world, learn, ros):
         group.register(sub)
+    p = sub.add_parser(
+        "reference",
+        help="print the reference (every command's flags, every node's parameters), generated "
+        "from the code",
+    )
+    p.add_argument(
+        "--write", action="store_true", help="rewrite docs/reference.md and config/*.yaml"
+    )
+    p.add_argument(
+        "--check", action="store_true", help="exit 1 if the committed files differ from the code"
+    )
+    p.set_defaults(func=_cmd_reference)
     return parser
+
+
+def _cmd_reference(args) -> int:
+    from cmaml_ros import reference
+
+    if args.check:
+        stale = reference.stale()
+        for path in stale:
+            print(f"stale: {path} (run `cmaml-ros reference --write`)", file=sys.stderr)
+        return 1 if stale else 0
+    if args.write:
+        for path in reference.write():
+            print(f"wrote {path}")
+        return 0
+    print(reference.render(), end="")
+    return 0
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -85,23 +85,6 @@ def ros_session(args: list[str] | None = None) -> Iterator[None]:
 READY_LINE = "[cmaml_ros] ready:"
 
 
-def declare_and_read(node: Node, cls):
-    """Declare a node's parameters from a dataclass's fields (name, default, description in
-    the field's metadata) and return an instance holding their values: one typed object
-    instead of declaring and reading each name by hand. The parameter's type is its default's
-    (rclpy's own rule), so a wrong-typed override is refused by rclpy with the name in it."""
-    import dataclasses
-
-    from rcl_interfaces.msg import ParameterDescriptor
-
-    values = {}
-    for f in dataclasses.fields(cls):
-        default = f.default_factory() if f.default is dataclasses.MISSING else f.default
-        desc = ParameterDescriptor(description=f.metadata.get("description", ""))
-        values[f.name] = node.declare_parameter(f.name, default, desc).value
-    return cls(**values)
-
-
 class NodeConfigError(Exception):
     """A node's parameters cannot work as given: `node_main` prints it as one line and the
     process exits 2 (a usage error, as the CLI's), without a traceback."""

@@ -1,0 +1,153 @@
+"""The reference, generated from the code: every CLI command with its flags (from the argparse
+parser) and every node's parameters (from its parameter dataclass), and each node's params
+file. `cmaml-ros reference` prints it; `--write` rewrites docs/reference.md and
+config/<node>.yaml; `--check` exits 1 when the committed files differ (a test runs it).
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+from dataclasses import dataclass
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+REFERENCE = Path("docs") / "reference.md"
+
+
+@dataclass(frozen=True)
+class NodeDoc:
+    module: str  # python -m <module>
+    params: str  # its parameter dataclass
+    name: str  # the node's default name
+    params_file: str  # config/<this>.yaml
+
+
+NODES = (
+    NodeDoc("cmaml_ros.sim_node", "SimParams", "sim", "sim_node.yaml"),
+    NodeDoc("cmaml_ros.learner_node", "LearnerParams", "learner", "learner_node.yaml"),
+    NodeDoc("cmaml_ros.safety_monitor", "MonitorParams", "safety_monitor", "safety_monitor.yaml"),
+    NodeDoc("cmaml_ros.deploy_node", "DeployParams", "deploy", "deploy_node.yaml"),
+    NodeDoc("cmaml_ros.viz_node", "VizParams", "viz", "viz_node.yaml"),
+    NodeDoc("cmaml_ros.bags.recorder", "RecorderParams", "recorder", "recorder.yaml"),
+)
+
+
+def _cls(doc: NodeDoc):
+    return getattr(importlib.import_module(doc.module), doc.params)
+
+
+def _cell(text: str) -> str:
+    return str(text).replace("|", "\\|").replace("\n", " ")
+
+
+def _value(v) -> str:
+    from cmaml_ros.ros.params import _yaml_value
+
+    return f"`{_yaml_value(v)}`"
+
+
+def _commands(
+    parser: argparse.ArgumentParser, prefix: str
+) -> list[tuple[str, argparse.ArgumentParser, str]]:
+    """(command path, its parser, its help) for every leaf subcommand, in registration order."""
+    out = []
+    for action in parser._actions:  # argparse keeps no public list of its subparsers
+        if isinstance(action, argparse._SubParsersAction):
+            helps = {a.dest: a.help or "" for a in action._choices_actions}
+            for name, sub in action.choices.items():
+                path = f"{prefix} {name}"
+                children = _commands(sub, path)
+                out.extend(children or [(path, sub, helps.get(name, ""))])
+    return out
+
+
+def _flags(parser: argparse.ArgumentParser) -> list[str]:
+    rows = []
+    for a in parser._actions:
+        if isinstance(a, (argparse._HelpAction, argparse._SubParsersAction)):
+            continue
+        name = ", ".join(a.option_strings) if a.option_strings else (a.metavar or a.dest)
+        default = (
+            ""
+            if a.default in (None, argparse.SUPPRESS, False) or not a.option_strings
+            else _value(a.default)
+        )
+        choices = " | ".join(map(str, a.choices)) if a.choices else ""
+        help_ = (a.help or "").replace("%(default)s", str(a.default)).replace("%%", "%")
+        rows.append(f"| `{name}` | {_cell(help_)} | {default} | {_cell(choices)} |")
+    return rows
+
+
+def render() -> str:
+    from cmaml_ros.cli import build_parser
+    from cmaml_ros.ros.params import specs
+
+    lines = [
+        "# Reference",
+        "",
+        "Generated from the code by `cmaml-ros reference --write` (a test checks that this page",
+        "and the params files in `config/` are what it writes): every node's parameters, from",
+        "its parameter dataclass, and every `cmaml-ros` command with its flags, from its parser.",
+        "Topics, services and actions: `docs/nodes.md`.",
+        "",
+        "## Nodes",
+        "",
+    ]
+    for doc in NODES:
+        cls = _cls(doc)
+        lines += [
+            f"### {doc.name} (`python -m {doc.module}`)",
+            "",
+            f"Params file: `config/{doc.params_file}` (`--ros-args --params-file ...`).",
+            "",
+            "| parameter | type | default | range / choices | read-only | description |",
+            "|---|---|---|---|---|---|",
+        ]
+        for s in specs(cls):
+            ro = "yes" if s.read_only else ""
+            lines.append(
+                f"| `{s.name}` | {s.type} | {_value(s.default)} | {_cell(s.range_text)} | {ro} "
+                f"| {_cell(s.description)} |"
+            )
+        lines.append("")
+    lines += ["## Commands", ""]
+    for path, sub, help_ in _commands(build_parser(), "cmaml-ros"):
+        lines += [f"### `{path}`", "", _cell(help_ or sub.description or ""), ""]
+        rows = _flags(sub)
+        if rows:
+            lines += ["| flag | meaning | default | choices |", "|---|---|---|---|", *rows]
+        lines.append("")
+    return "\n".join(lines).rstrip() + "\n"
+
+
+def params_files() -> dict[Path, str]:
+    from cmaml_ros.ros.params import params_yaml
+
+    return {
+        Path("config") / d.params_file: params_yaml(
+            _cls(d), f"/**/{d.name}", f"python -m {d.module}", d.params_file
+        )
+        for d in NODES
+    }
+
+
+def outputs() -> dict[Path, str]:
+    return {REFERENCE: render(), **params_files()}
+
+
+def stale(root: Path = ROOT) -> list[Path]:
+    """The generated files whose committed text differs from what the code gives."""
+    return [
+        p
+        for p, text in outputs().items()
+        if not (root / p).is_file() or (root / p).read_text() != text
+    ]
+
+
+def write(root: Path = ROOT) -> list[Path]:
+    changed = stale(root)
+    for p, text in outputs().items():
+        if p in changed:
+            (root / p).write_text(text)
+    return changed

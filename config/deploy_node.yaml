@@ -1,0 +1,15 @@
+# python -m cmaml_ros.deploy_node --ros-args --params-file config/deploy_node.yaml
+# Generated from the node's parameter dataclass by `cmaml-ros reference --write`;
+# edit the dataclass, not this file (a test checks that they agree).
+/**/deploy:
+  ros__parameters:
+    # policy to deploy: a run directory, an init or a checkpoint
+    policy: ''
+    # the task suite the policy was trained for [env1 | env2 | goal1]
+    suite: env2
+    # the policy sees the goal
+    goal_lidar: false
+    # a file of trusted Ed25519 public keys (cmaml-ros keys new): only policies one of them
+    # signed, newer than the last accepted, are hot-swapped in (refused ones are counted and
+    # logged); '': any valid policy on the domain [read-only]
+    trusted_keys: ''

@@ -1,0 +1,71 @@
+"""The reference and the params files are generated from the code, and say what it does."""
+
+from dataclasses import dataclass, fields
+
+import pytest
+
+from cmaml_ros import reference
+from cmaml_ros.ros.params import declare, param, params_yaml, specs
+
+
+def test_the_committed_reference_and_params_files_are_what_the_code_generates():
+    assert reference.stale() == [], "run `cmaml-ros reference --write`"
+
+
+def test_every_command_and_every_nodes_parameter_is_in_the_reference():
+    import importlib
+
+    from cmaml_ros.cli import build_parser
+
+    text = reference.render()
+    for path, _parser, _help in reference._commands(build_parser(), "cmaml-ros"):
+        assert f"### `{path}`" in text
+    for doc in reference.NODES:
+        cls = getattr(importlib.import_module(doc.module), doc.params)
+        for f in fields(cls):
+            assert f"| `{f.name}` |" in text, (doc.name, f.name)
+
+
+def test_a_new_field_reaches_the_node_its_params_file_and_the_reference():
+    """One edit: a field added to a parameter dataclass is declared on a real rclpy node with
+    its range, read-only flag and description, and appears in the generated params file."""
+    import rclpy
+    from rosproc import next_domain, use_domain
+
+    from cmaml_ros.ros.session import NodeConfigError
+    from cmaml_ros.viz_node import VizParams
+
+    @dataclass
+    class Extended(VizParams):
+        zoom: float = param(2.0, "a new setting", lo=0.5, hi=4.0, read_only=True)
+        style: str = param("dark", "another", choices=("dark", "light"))
+
+    assert "zoom: 2.0" in params_yaml(Extended, "/**/viz", "python -m x", "x.yaml")
+    assert [s.name for s in specs(Extended)][-2:] == ["zoom", "style"]
+    use_domain(next_domain())  # own domain, discovery on localhost only
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, args=["x", "--ros-args", "-p", "zoom:=3.0"])
+    try:
+        node = rclpy.create_node("ref_probe", context=ctx)
+        got = declare(node, Extended)
+        assert got.zoom == 3.0 and got.style == "dark" and got.port == 8765
+        (d,) = node.describe_parameters(["zoom"])
+        assert d.read_only and d.description == "a new setting"
+        assert (d.floating_point_range[0].from_value, d.floating_point_range[0].to_value) == (
+            0.5,
+            4.0,
+        )
+        node.destroy_node()
+        for args, why in (
+            (["-p", "zoom:=9.0"], "zoom must be in 0.5 .. 4"),
+            (["-p", "style:=red"], "style must be one of dark, light"),
+        ):
+            bad = rclpy.Context()
+            rclpy.init(context=bad, args=["x", "--ros-args", *args])
+            try:
+                with pytest.raises(NodeConfigError, match=why):
+                    declare(rclpy.create_node("ref_probe2", context=bad), Extended)
+            finally:
+                rclpy.shutdown(context=bad)
+    finally:
+        rclpy.shutdown(context=ctx)
