@@ -125,6 +125,30 @@ def test_the_viz_node_streams_the_robot_its_scans_scene_urdf_and_tf_to_a_foxglov
         assert matched > 0
 
 
+def test_the_installed_node_executables_start_as_python_m_does(ros, tmp_path):
+    """`viz_node` etc. in the environment's bin (what a ROS user runs) are the same entry
+    points: a bad value is the same one-line refusal, exit 2."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    _, procs = ros
+    for exe, args, message in [
+        ("viz_node", ["-p", "topics:=['nope']"], "unknown topics ['nope']"),
+        ("safety_monitor", ["-p", "estop_policy:=sometimes"], "estop_policy must be one of"),
+        ("cmaml_recorder", ["-p", "compression:=rar"], "compression must be one of"),
+    ]:
+        path = Path(sys.executable).parent / exe
+        r = subprocess.run(
+            [str(path), "--ros-args", *args], env=procs.env, capture_output=True, text=True,
+            timeout=60, cwd=tmp_path,
+        )  # fmt: skip
+        assert r.returncode == 2 and message in r.stderr and "Traceback" not in r.stderr, (
+            exe,
+            r.stderr[-1500:],
+        )
+
+
 def test_the_viz_node_refuses_bad_settings_in_one_line(ros):
     _, procs = ros
     for args, message in [

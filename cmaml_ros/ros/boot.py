@@ -13,3 +13,39 @@ def _exit_now(_signum, _frame):
 def install() -> None:
     for s in (signal.SIGINT, signal.SIGTERM):
         signal.signal(s, _exit_now)
+
+
+def _run(module: str) -> None:
+    """An installed node executable (`ros2 run cmaml_ros sim_node`, or `sim_node` in the venv):
+    the same as `python -m <module>`, the early signal handler included."""
+    import importlib
+
+    install()
+    mod = importlib.import_module(module)
+    from cmaml_ros.ros.session import exit_now
+
+    exit_now(mod.main())
+
+
+def sim_node() -> None:
+    _run("cmaml_ros.sim_node")
+
+
+def learner_node() -> None:
+    _run("cmaml_ros.learner_node")
+
+
+def safety_monitor() -> None:
+    _run("cmaml_ros.safety_monitor")
+
+
+def deploy_node() -> None:
+    _run("cmaml_ros.deploy_node")
+
+
+def viz_node() -> None:
+    _run("cmaml_ros.viz_node")
+
+
+def recorder() -> None:
+    _run("cmaml_ros.bags.recorder")
