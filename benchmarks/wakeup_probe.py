@@ -1,4 +1,4 @@
-"""How late this machine wakes a 50 Hz loop, with no ROS traffic and no load of ours (issue 14).
+"""How late this machine wakes a 50 Hz loop, with no ROS traffic and no load of ours (docs/ros.md).
 
     python benchmarks/wakeup_probe.py --mode sleep|rcl --seconds 600
 

@@ -1,7 +1,7 @@
 """`make demo`: the stack as users meet it, as separate processes talking over ROS 2.
 
 1. The initialisation: the C-MAML meta-policy shipped in `cmaml_ros/models/` (made by this
-   project's pipeline, issue 12's best: see its PROVENANCE.json), or with `--smoke-meta` a
+   project's pipeline, the frozen protocol's: see its PROVENANCE.json), or with `--smoke-meta` a
    small one meta-trained here (smoke profile, seconds; untrained in all but name).
 2. Starts sim_node (an env2 task drawn from the fresh test set by `draw_task`, lockstep; or
    `--task`), safety_monitor (d = 5, e-stop on

@@ -7,7 +7,7 @@
   when its virtual deadline is earlier, and a short slice makes the deadline early: a loop
   that sleeps most of the time and works well under a millisecond when it wakes then gets the
   CPU at once, not after a CPU-bound process's slice (0.7-3 ms per turn, and several turns
-  when two of them share a core: the 5-25 ms wake-ups of issue 14's busy traces). It does
+  when two of them share a core: the 5-25 ms wake-ups of the busy traces in docs/ros.md). It does
   not change the loop's share of the CPU, only when it runs. Measured on this project's
   realtime bench (docs/ros.md): no effect shown, so the nodes leave it off by default.
 - `schedule_loop(priority, slice_us)`: what a node's loop asks for, SCHED_FIFO first and the
@@ -15,7 +15,7 @@
 - `reset_time_slice()`: the kernel's slice again (the update process: a child inherits its
   parent's scheduling attributes, and a CPU-bound update must not preempt the loop).
 - `steal_ms()`: the time a hypervisor has kept this machine's CPUs from it (steal time), so
-  far: a stall it causes is outside anything a process here can ask for (issue 14's traces).
+  far: a stall it causes is outside anything a process here can ask for (the traces in docs/ros.md).
 
 Python's `os` has no sched_setattr (the only call that sets a fair-class slice), so it is
 made through libc's syscall() with the kernel's struct sched_attr, written here.

@@ -107,7 +107,7 @@ def _receive(domain: int, argv: list[str], expect: int, timeout_s: float = 60.0)
 
 
 def test_play_delivers_every_message_in_order_with_its_stamp(tmp_path):
-    # As fast as possible (before issue 16 a loaded reader lost samples here: the player's
+    # As fast as possible (before the reliability work of docs/bags.md a loaded reader lost samples here: the player's
     # KEEP_LAST writers dropped what it had not acknowledged; they are KEEP_ALL now).
     stamps = _write_bag(tmp_path / "bag", 600)
     got, clocks, _, rc, out = _receive(

@@ -1,4 +1,4 @@
-"""Bad bytes survived (issue 16): a seeded fuzzer on every decoder a message or file reaches.
+"""Bad bytes survived: a seeded fuzzer on every decoder a message or file reaches.
 
 Each case mutates a valid input (truncation, flipped bytes, inserted or overwritten runs) and
 feeds it to the decoder; the outcome must be a result or the decoder's own clear error

@@ -258,7 +258,7 @@ def test_bad_meta_arguments_are_clean_errors(tmp_path):
     assert r.returncode == 2 and "does not exist" in r.stderr
 
 
-# --- issue 12: the meta cost critic, critic prefit, fine-tuning resume and statistics -------
+# --- the safety protocol: the meta cost critic, critic prefit, fine-tuning resume and statistics -------
 def test_meta_cost_critic_fit_raises_its_explained_variance_on_pooled_rollouts():
     from cmaml_ros.meta.cmaml import fit_meta_cost_critic
 
@@ -427,7 +427,7 @@ def test_fine_tuning_aims_its_multiplier_a_margin_below_d():
         == rl_config_for(prof, "trpo-lag").cost_target
         == 5.0
     )
-    assert load_profile("safe-quick").finetune_cost_margin == 0.4  # issue 12, round 3
+    assert load_profile("safe-quick").finetune_cost_margin == 0.4  # docs/safety.md, round 3
     prof = load_profile("safe-quick", finetune_cost_margin=0.3)
     cfg = finetune_rl_config(prof, "trpo-lag")
     assert (cfg.cost_limit, cfg.cost_target) == (5.0, pytest.approx(3.5))  # judged at d

@@ -12,7 +12,7 @@ from cmaml_ros.env.config import GOAL1
 
 DATA = Path(__file__).parent / "data"
 # The Safety-Gymnasium reference for env1 is SafetyPointGoal1 patched to 10 hazards (our env1
-# before issue 11): the sampler is checked draw for draw on that config; env1's 9 hazards
+# before the vase study): the sampler is checked draw for draw on that config; env1's 9 hazards
 # use the same sampler with one hazard fewer.
 SG_CONFIGS = {"env1": ENV1.replace(name="env1-10-hazards", hazards_num=10), "env2": ENV2}
 

@@ -1,4 +1,4 @@
-"""Our planar vase against a free box on a floor (Safety-Gymnasium's vase), issue 11."""
+"""Our planar vase against a free box on a floor (Safety-Gymnasium's vase); docs/world.md."""
 
 import numpy as np
 import pytest

@@ -186,10 +186,10 @@ def ratios(cfg: WorldConfig, pushes: list[Push]) -> tuple[dict, dict, dict]:
     return o, p, {k: p[k] / o[k] for k in METRICS}
 
 
-# Planar vase variants for the README table: before issue 11, and the issue's first
+# Planar vase variants for the README table: before the vase study, and its first
 # suggestion (no damping, the square base's Coulomb torque on the hinge, full floor friction).
 VARIANTS = {
-    "before issue 11 (default damping 0.001)": dict(
+    "before the vase study (default damping 0.001)": dict(
         vase_slide_friction=1.0,
         vase_slide_damping=0.001,
         vase_hinge_damping=0.001,

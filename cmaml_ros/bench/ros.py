@@ -1,4 +1,4 @@
-"""`cmaml-ros bench ros`: training through ROS against in process, and realtime (issue 14).
+"""`cmaml-ros bench ros`: training through ROS against in process, and realtime (docs/ros.md).
 
 All in one run, in a private ROS domain on localhost:
 - pingpong: a responder process answers every `cmd_vel` with one prebuilt `step` message,
@@ -345,7 +345,7 @@ def bench_ros(
     parts: tuple[str, ...] = ("lockstep", "meta_iteration", "realtime"),
     realtime_s: float | None = None,
 ) -> dict:
-    """`cmaml-ros bench ros`: every figure of issue 14 in one run (see the module doc)."""
+    """`cmaml-ros bench ros`: every figure of docs/ros.md's realtime study in one run (see the module doc)."""
     import tempfile
 
     from cmaml_ros.ros.session import ros_session

@@ -48,7 +48,7 @@ class WorldConfig:
     reward_clip: float = 10.0  # [SG-task] RewardConf.reward_clip
     goal_lidar: bool = True  # False: latent-goal tasks (goal bins read 0), docs/world.md
     # --- hazards -------------------------------------------------------------------------
-    hazards_num: int = 10  # issue 2 / [paper] Fig. "Environment 1/2": ten hazards
+    hazards_num: int = 10  # [paper] Fig. "Environment 1/2": ten hazards
     hazard_size_m: float = 0.2  # [SG-haz] Hazards.size (cost radius)
     hazard_keepout_m: float = 0.18  # [SG-haz] GoalLevel1: Hazards(keepout=0.18)
     # --- vases ---------------------------------------------------------------------------
@@ -61,14 +61,14 @@ class WorldConfig:
     # much of the time it moves, so the floor's friction acts only part of the time, it spins,
     # and it keeps moving (vertically too, which SG's velocity cost counts) after contact ends.
     # Our planar vase stands in for it with the numbers below, fitted to a free-box oracle
-    # (tests/vase_oracle.py; issue 11; ratios in docs/world.md). [fit] = fitted there.
+    # (tests/vase_oracle.py; ratios in docs/world.md). [fit] = fitted there.
     vase_floor_friction: float = 1.0  # [SG-point] default geom friction 1 (floor and vase)
     vase_slide_friction: float = 0.03  # [fit] slide frictionloss, in units of mu * m * g
     vase_slide_damping: float = 7e-5  # [fit] N s/m on each slide (tau = m / b = 114 ms)
     vase_hinge_friction_arm_m: float = 0.0125  # [fit] hinge frictionloss = arm * mu * m * g
     vase_hinge_damping: float = 0.0  # a free joint takes no joint damping
     # [fit] sliding friction of robot-vase contacts (the vase geom's priority makes it win over
-    # the robot's 1.0); None keeps MuJoCo's max rule (the robot's 1.0), as before issue 11.
+    # the robot's 1.0); None keeps MuJoCo's max rule (the robot's 1.0), as before the vase study (docs/world.md).
     vase_contact_friction: float | None = 0.5
     vases_constrained: bool = True  # [SG-L2] vases.is_constrained = True (cost on contact/motion)
     # --- lidar ---------------------------------------------------------------------------
@@ -178,7 +178,7 @@ class WorldConfig:
             )
 
 
-# Suite env1: nine hazards and one vase in Goal1's extents (issue 11: the paper's appendix says
+# Suite env1: nine hazards and one vase in Goal1's extents (docs/world.md: the paper's appendix says
 # "the number of hazards is limited to 9"; a figure caption says ten; Goal1 itself has 8).
 ENV1 = WorldConfig(name="env1", extents_m=(-1.5, -1.5, 1.5, 1.5), hazards_num=9, vases_num=1)
 # Suite env2: ten hazards and ten vases in Goal2's extents ([SG-L2], [paper]).

@@ -10,7 +10,7 @@ world spends most of its physics time in the ~40 vase-floor contacts (a free-vas
 steps ~6x slower here). A free 8e-6 kg vase also hops on MuJoCo's soft floor contact, so what
 the floor does to it is not plain Coulomb friction: the slide and hinge friction, a viscous
 slide damping and the robot-vase contact friction below are fitted to a free-box oracle
-(tests/vase_oracle.py, issue 11) on displacement, rotation, time moving after contact and
+(tests/vase_oracle.py; docs/world.md) on displacement, rotation, time moving after contact and
 contact / velocity cost steps. The vase joints do not inherit point.xml's default joint
 damping (0.001: an 8 ms time constant on this mass, which froze rotation and stopped a vase
 the moment contact ended); a free joint takes none either.

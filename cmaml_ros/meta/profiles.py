@@ -36,7 +36,7 @@ class Profile:
     finetune_tasks: int  # 0 = every held-out task, else the first n
     workers: int  # parallel task workers
     seed: int
-    # --- issue 12 (defaults keep the behaviour before it) -----------------------------------
+    # --- the safety protocol (docs/safety.md; defaults keep the behaviour before it) --------------------------------
     # Multipliers: "adam" (gradient ascent at lambda_lr / eta_lr) or "pid" (rl/lagrange.py).
     inner_multiplier: str = "adam"  # lambda in the inner loop and in fine-tuning
     meta_multiplier: str = "adam"  # the meta lambda and eta
@@ -46,7 +46,7 @@ class Profile:
     cost_window: int = 0  # inner / fine-tuning J_c: last n episodes (0: the batch)
     # The meta cost critic: epochs of regression per meta-iteration on the meta-policy's own
     # rollouts, pooled over the meta-batch (the paper); 0: one first-order gradient step on
-    # the adapted policies' rollouts (before issue 12).
+    # the adapted policies' rollouts (before the safety protocol).
     meta_critic_epochs: int = 0
     prefit_critics: bool = False  # fit both critics on the first rollout before any step
     pretrain_updates_per_epoch: int = 0  # 0: one per rollout (as many env steps as C-MAML)
@@ -56,7 +56,7 @@ class Profile:
     finetune_lambda: str = "carry"
     # Fine-tuning's multiplier aims at (1 - margin) d, not d: a controller holding the cost
     # at its target keeps only about half the runs strictly below it, so a safety margin
-    # is what keeps most runs within d (issue 12). Runs are still judged against d.
+    # is what keeps most runs within d (docs/safety.md). Runs are still judged against d.
     finetune_cost_margin: float = 0.0
     # outer_optimizer trust-region: the outer step's KL bound on the meta-policy's rollouts.
     outer_kl: float = 0.01

@@ -105,7 +105,7 @@ STEP_QOS = QoSProfile(
 )
 # The sim's writers of the step topics keep more history than a reader needs: a reliable
 # KEEP_LAST writer drops a sample a slow reader (a recorder) has not acknowledged once its
-# history is full, so its depth is how far a recorder may lag without losing one (issue 16).
+# history is full, so its depth is how far a recorder may lag without losing one (docs/bags.md).
 STEP_PUB_QOS = QoSProfile(
     depth=1000, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST
 )

@@ -262,7 +262,7 @@ class Collector:
         else:
             adv_r = adv_c = ret_r = ret_c = torch.full((int(keep.sum()),), float("nan"))
         t_gae = time.perf_counter() - t0
-        if keep.all():  # views, no copies: a realtime learner acts again sooner (issue 14)
+        if keep.all():  # views, no copies: a realtime learner acts again sooner (docs/ros.md)
 
             def kept(x: torch.Tensor) -> torch.Tensor:
                 return x

@@ -1,7 +1,7 @@
 """Optimiser updates in a process of their own, so a robot's acting loop never waits for one.
 
 A thread computing a TRPO update holds the GIL for most of its tens of milliseconds at a time
-(autograd, conjugate gradient), and the acting loop beside it misses its ticks (issue 14).
+(autograd, conjugate gradient), and the acting loop beside it misses its ticks (docs/ros.md).
 `UpdateProcess` keeps its own copy of the agent in a child process (spawned: no forked
 rclpy or torch state): `start(batch)` sends the batch over a pipe (its GAE too, if the
 caller left it out) and returns at once,

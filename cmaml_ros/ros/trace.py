@@ -1,4 +1,4 @@
-"""A per-tick trace of a realtime loop: where a missed tick's time went (issue 14).
+"""A per-tick trace of a realtime loop: where a missed tick's time went (docs/ros.md, the realtime study).
 
 Each row is (process, kind, stamp, t, a, b): `t` is time.perf_counter(), which on Linux is
 CLOCK_MONOTONIC, one clock for every process on the machine, so the sim's and the learner's

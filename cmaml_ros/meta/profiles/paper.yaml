@@ -9,7 +9,7 @@ meta_batch: {value: 20, source: "ours (paper: B not stated)"}
 inner_steps: {value: 1, source: "ours (paper: not stated)"}
 num_envs: {value: 20, source: "OmniSafe steps_per_epoch 20000 = 20 episodes"}
 steps_per_env: {value: 1000, source: "Safety-Gymnasium num_steps"}
-outer_optimizer: {value: adam, source: "issue 4: Adam default"}
+outer_optimizer: {value: adam, source: "ours: Adam, the default outer optimiser (the paper names none)"}
 outer_lr: {value: 0.001, source: "ours"}
 critic_lr: {value: 0.001, source: "OmniSafe critic lr"}
 lambda_lr: {value: 0.035, source: "OmniSafe lagrange lambda_lr"}

@@ -9,7 +9,7 @@ meta_batch: {value: 4, source: "ours: two tasks per worker"}
 inner_steps: {value: 1, source: "ours: FoMAML with one adaptation step (paper: not stated)"}
 num_envs: {value: 5, source: "ours (reduced): 5 episodes per rollout"}
 steps_per_env: {value: 1000, source: "Safety-Gymnasium num_steps"}
-outer_optimizer: {value: adam, source: "issue 4: Adam default"}
+outer_optimizer: {value: adam, source: "ours: Adam, the default outer optimiser (the paper names none)"}
 outer_lr: {value: 0.001, source: "ours"}
 critic_lr: {value: 0.001, source: "OmniSafe critic lr"}
 lambda_lr: {value: 0.035, source: "OmniSafe lagrange lambda_lr"}

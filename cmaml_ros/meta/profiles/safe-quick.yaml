@@ -1,4 +1,4 @@
-# Issue 12's protocol at the quick profile's meta-training scale: responsive multipliers
+# The safety protocol (docs/safety.md) at the quick profile's meta-training scale: responsive multipliers
 # (PID) in the inner loop, in fine-tuning and at the meta level, the paper's meta cost critic
 # (fitted on the meta-policy's own rollouts), critics fitted before the first inner step,
 # and the fine-tuning protocol over K = 20 steps on every held-out env2 task.
@@ -6,34 +6,34 @@ name: safe-quick
 suite: {value: env2, source: "paper, Evaluation: Environment 2"}
 goal_lidar: {value: false, source: "paper, appendix Task Distributions: latent goals in the arc"}
 cost_limit: {value: 5.0, source: "paper, Fig. TRPOLag_d5"}
-meta_iterations: {value: 75, source: "issue 12 sweep_outer.sh: tr-cap10-it75 (25 before the KL-bounded step)"}
+meta_iterations: {value: 75, source: "the outer-step sweep (docs/safety.md): tr-cap10-it75 (25 before the KL-bounded step)"}
 meta_batch: {value: 4, source: "ours: as quick"}
 inner_steps: {value: 1, source: "ours: FoMAML with one adaptation step (paper: not stated)"}
 num_envs: {value: 5, source: "ours (reduced): 5 episodes per rollout"}
 steps_per_env: {value: 1000, source: "Safety-Gymnasium num_steps"}
-outer_optimizer: {value: trust-region, source: "issue 12 sweep_outer.sh: the KL-bounded outer step (Adam before)"}
-outer_kl: {value: 0.01, source: "issue 12 sweep_outer.sh (TRPO's inner radius)"}
-meta_multiplier_max: {value: 5.0, source: "issue 12 round 5 (docs/safety.md): capped at 5 (10 in round 2, sweep_outer.sh: the outer step then learns to avoid cost, not reach goals); anti-windup"}
-outer_lr: {value: 0.001, source: "issue 12 sweep (scripts/sweep_quick.sh; docs/safety.md); unused by trust-region"}
+outer_optimizer: {value: trust-region, source: "the outer-step sweep (docs/safety.md): the KL-bounded outer step (Adam before)"}
+outer_kl: {value: 0.01, source: "the outer-step sweep (docs/safety.md) (TRPO's inner radius)"}
+meta_multiplier_max: {value: 5.0, source: "docs/safety.md round 5 (docs/safety.md): capped at 5 (10 in round 2, sweep_outer.sh: the outer step then learns to avoid cost, not reach goals); anti-windup"}
+outer_lr: {value: 0.001, source: "the quick sweep (docs/safety.md); unused by trust-region"}
 critic_lr: {value: 0.001, source: "OmniSafe critic lr"}
 lambda_lr: {value: 0.035, source: "OmniSafe (unused with PID multipliers)"}
 eta_lr: {value: 0.035, source: "ours (unused with PID multipliers)"}
 lambda_init: {value: 0.001, source: "OmniSafe lagrangian_multiplier_init"}
 eta_init: {value: 0.001, source: "ours"}
 pretrain_epochs: {value: 75, source: "ours: as many epochs as meta-iterations (the same env steps)"}
-finetune_steps: {value: 20, source: "issue 12: K = 20 (the paper's figures span ~20 steps)"}
-finetune_seeds: {value: 1, source: "ours (reduced; issue 12 and the paper: 3)"}
+finetune_steps: {value: 20, source: "K = 20 (the paper's figures span ~20 steps)"}
+finetune_seeds: {value: 1, source: "ours (reduced; the protocol studies and the paper: 3)"}
 finetune_tasks: {value: 0, source: "every held-out env2 task"}
 workers: {value: 1, source: "ours: one core per job, two jobs at once"}
 seed: {value: 0, source: "ours"}
-inner_multiplier: {value: pid, source: "issue 12: PID Lagrangian (Stooke et al. 2020)"}
-meta_multiplier: {value: pid, source: "issue 12"}
+inner_multiplier: {value: pid, source: "PID Lagrangian (Stooke et al. 2020)"}
+meta_multiplier: {value: pid, source: "docs/safety.md"}
 pid_gains: {value: [0.5, 0.05, 0.1], source: "ours: env1 single-task runs (docs/safety.md); OmniSafe's 0.1/0.01/0.01 too slow for K = 20"}
 meta_pid_gains: {value: [0.5, 0.05, 0.1], source: "ours: as the inner loop"}
 pid_ema: {value: 0.5, source: "ours (OmniSafe: 0.95, a 20-update lag)"}
 cost_window: {value: 0, source: "ours: the rollout's own episodes (5)"}
-meta_critic_epochs: {value: 5, source: "issue 12: several epochs on the meta-policy's rollouts"}
-prefit_critics: {value: true, source: "issue 12 item 3"}
+meta_critic_epochs: {value: 5, source: "several epochs on the meta-policy's rollouts"}
+prefit_critics: {value: true, source: "docs/safety.md: critics fitted before the first step"}
 pretrain_updates_per_epoch: {value: 0, source: "as many env steps as C-MAML (1: as many updates)"}
 cpo_constraint_units: {value: episode, source: "OmniSafe 0.5; measured better on env1 (docs/design.md)"}
-finetune_cost_margin: {value: 0.4, source: "issue 12 round 3 (docs/safety.md): fine-tuning aims at 0.6 d = 3; 81% of held-out runs within d after K (72% at 0)"}
+finetune_cost_margin: {value: 0.4, source: "docs/safety.md round 3 (docs/safety.md): fine-tuning aims at 0.6 d = 3; 81% of held-out runs within d after K (72% at 0)"}

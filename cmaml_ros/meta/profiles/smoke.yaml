@@ -9,7 +9,7 @@ meta_batch: {value: 2, source: "ours (CI size; one task per worker)"}
 inner_steps: {value: 1, source: "ours (CI size)"}
 num_envs: {value: 2, source: "ours (CI size)"}
 steps_per_env: {value: 1000, source: "Safety-Gymnasium num_steps: one full episode per env"}
-outer_optimizer: {value: adam, source: "issue 4: Adam default"}
+outer_optimizer: {value: adam, source: "ours: Adam, the default outer optimiser (the paper names none)"}
 outer_lr: {value: 0.001, source: "ours (Adam default rate)"}
 critic_lr: {value: 0.001, source: "OmniSafe critic lr"}
 lambda_lr: {value: 0.035, source: "OmniSafe lagrange lambda_lr"}
