@@ -1,0 +1,26 @@
+name: paper-eta
+question: >-
+  The paper's eta ablation at the frozen protocol's settings: does the meta cost critic with
+  its multiplier eta keep meta-training and fine-tuning safer than eta = 0 (the paper's
+  Fig. eta-effect: meta-training cost margins and fine-tuning at d = 5)? Both meta-trained on
+  the meta-train tasks with the protocol's settings (meta-training margin 0.4); fine-tuned on
+  the development set (the 23 held-out tasks: the test set is run once, by protocol-test).
+profile: safe-quick
+set:
+  meta_tasks: meta-train
+  finetune_rl: {log_std_max: -1.0}
+  meta_cost_margin: 0.4
+tasks: dev
+steps: 20
+seeds: 3
+cost_limit: 5.0
+workers: 2
+inits:
+  cmaml:
+    meta_train: cmaml-trpo-lag
+  cmaml-noeta:
+    meta_train: cmaml-trpo-lag-noeta
+targets:
+  - {init: cmaml, stat: meta_cost_second_half, op: "<=", value: 6.0}
+  - {init: cmaml-noeta, stat: meta_cost_second_half, op: "<=", value: 6.0}
+  - {init: cmaml, stat: spent_vs, vs: cmaml-noeta, op: "<", value: 0}
