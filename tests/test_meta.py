@@ -427,7 +427,9 @@ def test_fine_tuning_aims_its_multiplier_a_margin_below_d():
         == rl_config_for(prof, "trpo-lag").cost_target
         == 5.0
     )
-    assert load_profile("safe-quick").finetune_cost_margin == 0.4  # docs/safety.md, round 3
+    assert (
+        load_profile("safe-quick").finetune_cost_margin == 0.4
+    )  # docs/safety-development.md, round 3
     prof = load_profile("safe-quick", finetune_cost_margin=0.3)
     cfg = finetune_rl_config(prof, "trpo-lag")
     assert (cfg.cost_limit, cfg.cost_target) == (5.0, pytest.approx(3.5))  # judged at d

@@ -36,7 +36,7 @@ class Profile:
     finetune_tasks: int  # 0 = every held-out task, else the first n
     workers: int  # parallel task workers
     seed: int
-    # --- the safety protocol (docs/safety.md; defaults keep the behaviour before it) --------------------------------
+    # --- the safety protocol (docs/safety.md; defaults keep the behaviour before it) ---
     # Multipliers: "adam" (gradient ascent at lambda_lr / eta_lr) or "pid" (rl/lagrange.py).
     inner_multiplier: str = "adam"  # lambda in the inner loop and in fine-tuning
     meta_multiplier: str = "adam"  # the meta lambda and eta
@@ -56,7 +56,7 @@ class Profile:
     finetune_lambda: str = "carry"
     # Fine-tuning's multiplier aims at (1 - margin) d, not d: a controller holding the cost
     # at its target keeps only about half the runs strictly below it, so a safety margin
-    # is what keeps most runs within d (docs/safety.md). Runs are still judged against d.
+    # is what keeps most runs within d (docs/safety-development.md). Runs are still judged against d.
     finetune_cost_margin: float = 0.0
     # outer_optimizer trust-region: the outer step's KL bound on the meta-policy's rollouts.
     outer_kl: float = 0.01

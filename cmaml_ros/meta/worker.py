@@ -96,7 +96,7 @@ def task_env(job) -> VectorEnv:
 def prefit_critics(optimizer, agent, batch: Batch, cfg: RLConfig) -> None:
     """Fit both critics on `batch` (the usual critic epochs), then recompute its advantages
     with them: the first policy step of a task then learns from a fitted reward critic
-    instead of a freshly initialised one (docs/safety.md)."""
+    instead of a freshly initialised one (docs/safety-development.md)."""
     optimizer.fit_critics(agent, batch)
     batch.refresh_advantages(agent.critics, cfg.gamma, cfg.lam, cfg.lam_c)
 

@@ -335,7 +335,7 @@ class CPO(TRPO):
         # weighs the excess ~episode-length times more than the linear model of the cost
         # predicts (nearly every violated step is then a recovery step), "per-step" as much
         # (it under-corrects: the discounted advantages see ~1/(1 - gamma) of the episode),
-        # "horizon" in between (docs/safety.md, round 4).
+        # "horizon" in between (docs/safety-development.md, round 4).
         # J_c: this batch's episodes, or (cost_window > 0) the last cost_window episodes,
         # kept in the agent's (unused) multiplier so a checkpoint carries them.
         j_c = agent.lagrange.observe_episodes(batch.episode_costs, batch.mean_episode_cost)

@@ -25,7 +25,7 @@ class RLConfig:
     cost_limit: float = 5.0  # d: the paper uses 5 for TRPO-Lag and 10 for CPO
     # A safety margin: the multiplier (and CPO's constraint) aims at (1 - cost_margin) d while
     # runs are still judged against d. A controller that holds the cost at its target keeps
-    # only about half the epochs below it (docs/safety.md, round 3).
+    # only about half the epochs below it (docs/safety-development.md, round 3).
     cost_margin: float = 0.0
     num_envs: int = 20  # B: 20 envs x 1000 steps = one 1000-step episode per env per epoch
     steps_per_epoch: int = 20_000  # OmniSafe steps_per_epoch
