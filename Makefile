@@ -41,12 +41,12 @@ test: $(STAMP)
 	$(PY) -m pytest -q $(if $(filter-out 0,$(TEST_WORKERS)),-n $(TEST_WORKERS) --dist loadgroup)
 
 bench: $(STAMP)
-	$(PY) benchmarks/bench_env.py --out benchmarks/results/env.json
+	$(VENV)/bin/cmaml-ros bench env --out benchmarks/results/env.json
 	$(VENV)/bin/cmaml-ros bench train --out benchmarks/results/train.json
 	$(VENV)/bin/cmaml-ros bench scale --out benchmarks/results/scale.json
 
 repro: $(STAMP)  # the paper's experiment at the repro profile (a few hours on 2 cores)
-	scripts/meta_pipeline.sh repro runs/repro
+	$(VENV)/bin/cmaml-ros experiment run results/repro/study.yaml --out runs/repro
 
 format: $(STAMP)
 	$(VENV)/bin/ruff format .

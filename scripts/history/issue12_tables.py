@@ -1,5 +1,5 @@
 """The README's issue-12 tables from result directories (single-task runs, the sweep, the
-fine-tuning protocol). Usage: python scripts/issue12_tables.py single|sweep|outer|protocol DIR"""
+fine-tuning protocol). Usage: python scripts/history/issue12_tables.py single|sweep|outer|protocol DIR"""
 
 from __future__ import annotations
 
@@ -64,7 +64,7 @@ def sweep(root: Path) -> None:
 
 
 def outer(root: Path) -> None:
-    """The outer-step sweep (scripts/sweep_outer.sh): each setting's fine-tuning on the first
+    """The outer-step sweep (scripts/history/sweep_outer.sh): each setting's fine-tuning on the first
     10 held-out tasks, K = 10, against the held-out protocol's random and PID C-MAML runs on
     the same tasks and steps (ROOT/../protocol-heldout)."""
     rows, tasks = [], None
