@@ -372,3 +372,80 @@ def test_study_files_survive_bad_text(tmp_path):
             assert str(e)
             rejected += 1
     assert rejected > 0
+
+
+def test_launch_files_survive_bad_text(tmp_path):
+    """A mutated launch file is a LaunchError with its reason, or a launch that loads (never
+    another exception); a loaded one names only this project's executables."""
+    from cmaml_ros.ros.launch import EXECUTABLES, LaunchError, load_launch
+
+    (tmp_path / "p.yaml").write_text("/**/sim:\n  ros__parameters: {task: 3}\n")
+    text = (
+        b"launch:\n- arg: {name: task, default: '5'}\n- arg: {name: viz, default: 'false'}\n"
+        b"- node:\n    pkg: cmaml_ros\n    exec: sim_node\n    name: sim\n    param:\n"
+        b"    - {from: p.yaml}\n    - {name: task, value: $(var task)}\n"
+        b"- node: {pkg: cmaml_ros, exec: viz_node, name: viz, if: $(var viz)}\n"
+        b"- node:\n    pkg: cmaml_ros\n    exec: learner_node\n    remap:\n"
+        b"    - {from: cmd_vel, to: /x/cmd_vel}\n    on_exit: shutdown\n"
+    )
+    rng = np.random.default_rng(15)
+    rejected = loaded = 0
+    for k in range(CASES // 2):
+        p = tmp_path / f"l{k}.launch.yaml"
+        p.write_bytes(mutate(text, rng))
+        try:
+            launch = load_launch(p)
+        except LaunchError as e:
+            assert str(e)
+            rejected += 1
+            continue
+        loaded += 1
+        assert all(n.exec in EXECUTABLES for n in launch.nodes)
+    assert rejected > 0 and loaded > 0
+
+
+def test_the_foxglove_server_survives_bad_client_messages(ros):
+    """Garbage text and binary frames, and malformed protocol messages, from a WebSocket client:
+    the viz node keeps serving (a fresh client still subscribes and receives)."""
+    import json
+    import re
+
+    from websockets.exceptions import ConnectionClosed
+    from websockets.sync.client import connect
+
+    _, procs = ros
+    procs.wait_ready(
+        procs.start("cmaml_ros.sim_node", "--ros-args", "-p", "task:=1", "-p", "mode:=realtime")
+    )
+    viz = procs.start("cmaml_ros.viz_node", "--ros-args", "-p", "port:=0", "-p", "topics:=['pose']")
+    procs.wait_ready(viz)
+    out = procs.outputs[viz.pid]
+    assert out.wait_for("foxglove server on ws://", 60)
+    port = int(re.search(r"ws://[\d.]+:(\d+)", out.text()).group(1))
+    url, proto = f"ws://127.0.0.1:{port}", ["foxglove.sdk.v1"]
+    rng = np.random.default_rng(16)
+    good = json.dumps({"op": "subscribe", "subscriptions": [{"id": 1, "channelId": 1}]}).encode()
+    for k in range(60):
+        try:
+            with connect(url, subprotocols=proto, open_timeout=30, close_timeout=2) as ws:
+                bad = mutate(good, rng)
+                ws.send(bad if k % 2 else bad.decode("utf-8", "replace"))
+                ws.send(bytes(rng.integers(0, 256, size=int(rng.integers(1, 64)), dtype=np.uint8)))
+        except (ConnectionClosed, OSError):
+            pass  # the server may close a connection that breaks the protocol
+        assert viz.poll() is None, out.text()[-2000:]
+    with connect(url, subprotocols=proto, open_timeout=30) as ws:
+        channels = {}
+        while "/pose" not in channels:
+            msg = json.loads(ws.recv(timeout=30))
+            if msg["op"] == "advertise":
+                channels.update({c["topic"]: c["id"] for c in msg["channels"]})
+        ws.send(
+            json.dumps(
+                {"op": "subscribe", "subscriptions": [{"id": 7, "channelId": channels["/pose"]}]}
+            )
+        )
+        frame = ws.recv(timeout=60)
+        while isinstance(frame, str):
+            frame = ws.recv(timeout=60)
+        assert frame[0] == 1 and int.from_bytes(frame[1:5], "little") == 7
