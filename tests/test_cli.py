@@ -97,3 +97,24 @@ def test_the_demo_task_is_drawn_from_the_fresh_test_set_by_its_seed():
     drawn = [draw_task(s) for s in range(20)]
     assert all(t in test for t in drawn)
     assert draw_task(0) == draw_task(0) and len(set(drawn)) > 10  # the seed picks, not us
+
+
+def test_version_and_help_import_no_torch_mujoco_or_rclpy():
+    """The CLI's start-up: `--version` and `--help` answer without the heavy imports (torch
+    alone took ~2.3 s of a 2.9 s `--version`); the usage errors are looked up lazily."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys\n"
+        "from cmaml_ros.cli import main\n"
+        "for argv in (['--version'], ['--help'], ['experiment', '--help']):\n"
+        "    try:\n"
+        "        main(argv)\n"
+        "    except SystemExit:\n"
+        "        pass\n"
+        "print(sorted(m for m in ('torch', 'mujoco', 'rclpy') if m in sys.modules))\n"
+    )
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip().splitlines()[-1] == "[]"

@@ -59,6 +59,28 @@ def _cmd_reference(args) -> int:
     return 0
 
 
+# The errors that are the user's (a bad argument, file or task): one line and exit 2. Looked
+# up only in modules already imported (an error raised from a module means it was), so
+# `--version`, `--help` and the graph tools do not pay for importing torch, MuJoCo or rclpy.
+_USAGE_ERRORS = (
+    ("cmaml_ros.env.config", "ConfigError"),
+    ("cmaml_ros.env.tasks", "UnknownTaskError"),
+    ("cmaml_ros.env.world", "ActionError"),
+    ("cmaml_ros.rl.checkpoint", "CheckpointError"),
+    ("cmaml_ros.ros.clients", "ToolError"),
+)
+
+
+def _usage_error(e: BaseException) -> bool:
+    if isinstance(e, (CliError, FileExistsError, TimeoutError, ValueError)):
+        return True
+    for module, name in _USAGE_ERRORS:
+        m = sys.modules.get(module)
+        if m is not None and isinstance(e, getattr(m, name)):
+            return True
+    return False
+
+
 def main(argv: list[str] | None = None) -> int:
     import signal
 
@@ -66,32 +88,12 @@ def main(argv: list[str] | None = None) -> int:
     # was started with SIGINT ignored (e.g. `cmd &` from a script): restore Python's handler.
     if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
         signal.signal(signal.SIGINT, signal.default_int_handler)
-    from cmaml_ros.env.config import ConfigError
-    from cmaml_ros.env.tasks import UnknownTaskError
-    from cmaml_ros.env.world import ActionError
-    from cmaml_ros.rl.checkpoint import CheckpointError
-
-    try:
-        from cmaml_ros.ros.clients import ToolError
-    except ImportError:  # rclpy missing: the ROS-free commands still work
-
-        class ToolError(Exception):
-            pass
-
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
-    except (
-        CliError,
-        ConfigError,
-        UnknownTaskError,
-        ActionError,
-        CheckpointError,
-        FileExistsError,
-        ToolError,
-        TimeoutError,
-        ValueError,
-    ) as e:
+    except Exception as e:
+        if not _usage_error(e):
+            raise
         print(f"cmaml-ros {args.command}: error: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
