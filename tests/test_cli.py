@@ -118,3 +118,42 @@ def test_version_and_help_import_no_torch_mujoco_or_rclpy():
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
     assert r.stdout.strip().splitlines()[-1] == "[]"
+
+
+def test_train_takes_any_rl_setting_by_set_and_refuses_unknown_ones():
+    """A setting needs no flag of its own: every RLConfig field goes through `train --set`,
+    typed as YAML, after the named flags; an unknown key is a one-line error naming the
+    valid ones."""
+    import dataclasses
+
+    import yaml
+
+    from cmaml_ros.cli import build_parser
+    from cmaml_ros.cli.common import CliError
+    from cmaml_ros.cli.learn import train_config
+    from cmaml_ros.rl.config import RLConfig
+
+    parser = build_parser()
+    base = ["train", "--task", "0", "--out", "x"]
+    plain = train_config(parser.parse_args(base))
+    for f in dataclasses.fields(RLConfig):
+        value = plain.to_dict()[f.name]
+        args = parser.parse_args(
+            [
+                *base,
+                "--set",
+                f"{f.name}={yaml.safe_dump(value, default_flow_style=True).strip().removesuffix('...').strip()}",
+            ]
+        )
+        assert train_config(args) == plain, f.name
+    cfg = train_config(
+        parser.parse_args(
+            [*base, "--cost-margin", "0.2", "--set", "critic_iters=5", "--set", "hidden=[32, 32]",
+             "--set", "cost_margin=0.3"]
+        )
+    )  # fmt: skip
+    assert (cfg.critic_iters, cfg.hidden, cfg.cost_margin) == (5, (32, 32), 0.3)
+    with pytest.raises(CliError, match="unknown RL settings \\['critic_iterz'\\]; valid: "):
+        train_config(parser.parse_args([*base, "--set", "critic_iterz=5"]))
+    with pytest.raises(CliError, match="cost_margin"):
+        train_config(parser.parse_args([*base, "--set", "cost_margin=2.0"]))

@@ -21,18 +21,17 @@ from cmaml_ros.cli.common import (
 from cmaml_ros.env.config import SUITES
 
 
-def cmd_train(args) -> int:
-    import torch
+def train_config(args):
+    """The RLConfig a `train` command line asks for: the named flags, then every `--set
+    KEY=VALUE` (any RLConfig field, typed as YAML: a new field needs no new flag)."""
+    import dataclasses
 
+    from cmaml_ros.meta.profiles import parse_overrides
     from cmaml_ros.rl.algos import RLConfig
     from cmaml_ros.rl.config import paper_cost_limit
-    from cmaml_ros.rl.train import RunSpec, format_summary, train
 
     if args.cost_limit is not None and (args.cost_limit < 0 or args.cost_limit != args.cost_limit):
         raise CliError(f"--cost-limit must be a number >= 0, got {args.cost_limit}")
-    if args.steps < 1:
-        raise CliError(f"--steps must be >= 1, got {args.steps}")
-    torch.set_num_threads(args.torch_threads)
     extra = {}
     if args.lambda_optimizer is not None:
         extra["lambda_optimizer"] = args.lambda_optimizer
@@ -44,28 +43,44 @@ def cmd_train(args) -> int:
         extra.update(pid_kp=kp, pid_ki=ki, pid_kd=kd)
     if args.pid_ema is not None:
         extra.update(pid_ema_p=args.pid_ema, pid_ema_d=args.pid_ema)
-    if args.cost_window is not None:
-        extra["cost_window"] = args.cost_window
-    if args.cpo_units is not None:
-        extra["cpo_constraint_units"] = args.cpo_units
-    if args.cost_margin is not None:
-        extra["cost_margin"] = args.cost_margin
-    if args.log_std_init is not None:
-        extra["log_std_init"] = args.log_std_init
-    if args.target_kl is not None:
-        extra["target_kl"] = args.target_kl
-    cfg = RLConfig(
-        algo=args.algo,
-        cost_limit=paper_cost_limit(args.algo) if args.cost_limit is None else args.cost_limit,
-        num_envs=args.num_envs,
-        steps_per_epoch=args.steps_per_epoch,
-        seed=args.seed,
-        **extra,
-    )
+    named = {
+        "cost_window": args.cost_window,
+        "cpo_constraint_units": args.cpo_units,
+        "cost_margin": args.cost_margin,
+        "log_std_init": args.log_std_init,
+        "target_kl": args.target_kl,
+    }
+    extra.update({k: v for k, v in named.items() if v is not None})
+    base = {
+        "algo": args.algo,
+        "cost_limit": paper_cost_limit(args.algo) if args.cost_limit is None else args.cost_limit,
+        "num_envs": args.num_envs,
+        "steps_per_epoch": args.steps_per_epoch,
+        "seed": args.seed,
+    }
     try:
-        cfg.validate()
+        sets = parse_overrides(args.set)
     except ValueError as e:
         raise CliError(str(e)) from None
+    fields = {f.name for f in dataclasses.fields(RLConfig)}
+    unknown = sorted(set(sets) - fields)
+    if unknown:
+        raise CliError(f"--set: unknown RL settings {unknown}; valid: {', '.join(sorted(fields))}")
+    try:
+        return RLConfig.from_dict({**RLConfig().to_dict(), **base, **extra, **sets})
+    except (TypeError, ValueError) as e:
+        raise CliError(str(e)) from None
+
+
+def cmd_train(args) -> int:
+    import torch
+
+    from cmaml_ros.rl.train import RunSpec, format_summary, train
+
+    if args.steps < 1:
+        raise CliError(f"--steps must be >= 1, got {args.steps}")
+    torch.set_num_threads(args.torch_threads)
+    cfg = train_config(args)
     spec = RunSpec(
         suite=args.suite, task=args.task, total_steps=args.steps, goal_lidar=not args.no_goal_lidar
     )
@@ -396,6 +411,13 @@ def register(sub) -> None:
         "--target-kl",
         type=float,
         help=f"TRPO/CPO trust-region radius (default {rl.target_kl:g})",
+    )
+    p.add_argument(
+        "--set",
+        action="append",
+        metavar="KEY=VALUE",
+        help="any RL setting (an RLConfig field, repeatable; after the flags above), e.g. "
+        "--set critic_iters=5 --set lambda_max=5",
     )
     p.add_argument(
         "--torch-threads", type=int, default=1, help="torch CPU threads (MuJoCo has its own)"
