@@ -26,11 +26,12 @@ from pathlib import Path
 import numpy as np
 
 from cmaml_ros.env import task_suite
+from cmaml_ros.models import SHIPPED
 from cmaml_ros.ros.procs import ros_env_vars as _env
 from cmaml_ros.ros.procs import stop as _stop
 from cmaml_ros.ros.session import READY_LINE
 
-MODEL = Path(__file__).parent / "models" / "cmaml-trpo-lag-protocol"
+MODEL = SHIPPED
 COST_LIMIT = 5.0  # d, the paper's TRPO-Lag limit (the safety monitor's and the learner's)
 
 

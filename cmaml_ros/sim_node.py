@@ -34,11 +34,10 @@ import numpy as np
 import rclpy
 import rclpy.executors
 from diagnostic_msgs.msg import DiagnosticArray
-from geometry_msgs.msg import PoseStamped, TwistStamped, Vector3Stamped
-from nav_msgs.msg import Odometry
+from geometry_msgs.msg import TwistStamped
 from rcl_interfaces.msg import SetParametersResult
 from rosgraph_msgs.msg import Clock
-from sensor_msgs.msg import Imu, JointState, LaserScan, MagneticField, PointCloud2
+from sensor_msgs.msg import PointCloud2
 from std_msgs.msg import Bool, String
 from std_srvs.srv import Trigger
 from tf2_msgs.msg import TFMessage
@@ -65,6 +64,7 @@ from cmaml_ros.msgs_py.convert import (
     step_batch_cdr,
     to_time,
 )
+from cmaml_ros.msgs_py.convert import FRAME_TOPIC_TYPES as MSG_TYPES
 from cmaml_ros.msgs_py.tf import frame_prefixes, tf_message, tf_static_message
 from cmaml_ros.msgs_py.urdf import robot_urdf
 from cmaml_ros.ros.params import declare, param
@@ -77,21 +77,6 @@ from cmaml_ros.ros.session import (
 )
 from cmaml_ros.ros.trace import open_trace
 from cmaml_ros.sched import SLICE_RANGE_US, TIME_SLICE_US, schedule_loop
-
-MSG_TYPES = {
-    C.STEP: JointState,
-    C.LIDAR_GOAL: LaserScan,
-    C.LIDAR_HAZARDS: LaserScan,
-    C.LIDAR_VASES: LaserScan,
-    C.IMU: Imu,
-    C.VELOCIMETER: Vector3Stamped,
-    C.MAGNETOMETER: MagneticField,
-    C.REWARD: JointState,
-    C.COST: JointState,
-    C.POSE: PoseStamped,
-    C.ODOM: Odometry,
-}
-
 
 MAX_ROBOTS = 256
 # The per-robot topics of a batched sim are made when a subscriber appears on the graph;

@@ -31,8 +31,8 @@ def test_an_animation_has_every_fifth_frame_and_the_last(tmp_path):
 
 
 def test_eval_rolls_the_shipped_policy_out_deterministically():
-    from cmaml_ros.demo import MODEL
     from cmaml_ros.meta.evaluate import evaluate
+    from cmaml_ros.models import SHIPPED as MODEL
 
     a = evaluate(str(MODEL), "env2", [TASK], episodes=1)
     b = evaluate(str(MODEL), "env2", [TASK], episodes=1)

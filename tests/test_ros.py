@@ -702,7 +702,7 @@ def test_finetune_publishes_parameters_that_a_deploy_node_loads(ros, tmp_path):
     # fine-tuner's latched policy reaches it, however short the fine-tuner's life.
     procs.wait_ready(deploy)
     # From the shipped meta-policy, by the fine-tuning protocol's rule (as `make demo`).
-    from cmaml_ros.demo import MODEL
+    from cmaml_ros.models import SHIPPED as MODEL
 
     ft = _learner(
         procs,
@@ -752,7 +752,7 @@ def test_deploy_from_the_standard_sensor_topics_acts_as_from_the_step_message(ro
     from geometry_msgs.msg import TwistStamped
     from rclpy.qos import QoSProfile, ReliabilityPolicy
 
-    from cmaml_ros.demo import MODEL
+    from cmaml_ros.models import SHIPPED as MODEL
     from cmaml_ros.ros.session import Inbox
 
     _, procs = ros
@@ -1147,7 +1147,7 @@ def test_the_deploy_node_is_a_lifecycle_node_that_stops_the_robot_when_deactivat
     import rclpy
     from geometry_msgs.msg import TwistStamped
 
-    from cmaml_ros.demo import MODEL
+    from cmaml_ros.models import SHIPPED as MODEL
     from cmaml_ros.ros.session import Inbox
 
     _, procs = ros
@@ -1383,7 +1383,7 @@ def test_a_deployer_with_trusted_keys_loads_signed_policies_and_refuses_the_rest
     import rclpy
     from std_msgs.msg import UInt8MultiArray
 
-    from cmaml_ros.demo import MODEL
+    from cmaml_ros.models import SHIPPED as MODEL
     from cmaml_ros.msgs_py.policy_msg import encode
     from cmaml_ros.rl.nets import GaussianPolicy
     from cmaml_ros.ros.session import Inbox

@@ -121,8 +121,8 @@ def sink_main() -> int:
     from rosgraph_msgs.msg import Clock
 
     from cmaml_ros.msgs_py import contract as C
+    from cmaml_ros.msgs_py.convert import FRAME_TOPIC_TYPES as MSG_TYPES
     from cmaml_ros.ros.session import STOP, ros_session
-    from cmaml_ros.sim_node import MSG_TYPES
 
     types = {"/" + t: typ for t, typ in MSG_TYPES.items()}
     types |= {C.CLOCK: Clock, "/" + C.EPISODE: DiagnosticArray, "/" + C.SIM_STATS: DiagnosticArray}

@@ -35,7 +35,9 @@ def bare_physics_steps_per_s(suite: str, seconds: float) -> float:
     data = mujoco.MjData(model)
     layout_env = PointGoalEnv(cfg)
     layout_env.reset(options={"task": task_suite(cfg).seeds[0]})
-    mujoco.mj_setState(model, data, layout_env.world._state[0], mujoco.mjtState.mjSTATE_FULLPHYSICS)
+    mujoco.mj_setState(
+        model, data, layout_env.world.full_state(0), mujoco.mjtState.mjSTATE_FULLPHYSICS
+    )
     data.ctrl[:] = [0.6, 0.2]
     n_sub = cfg.substeps
     steps = 0

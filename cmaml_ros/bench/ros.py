@@ -275,8 +275,8 @@ def _realtime(
         if trace_dir
         else ("", "")
     )
-    from cmaml_ros.demo import MODEL
     from cmaml_ros.env import task_suite
+    from cmaml_ros.models import SHIPPED as MODEL
     from cmaml_ros.ros.clients import sim_stats
     from cmaml_ros.ros.session import ros_session
 

@@ -141,6 +141,11 @@ class BatchWorld:
         self.ready = np.zeros(b, dtype=bool)
 
     # --- views onto the physics state --------------------------------------------------------
+    def full_state(self, i: int) -> np.ndarray:
+        """Robot i's world as MuJoCo's mjSTATE_FULLPHYSICS vector (a copy): e.g. for
+        mj_setState on another MjData of the same model."""
+        return self._state[i].copy()
+
     @property
     def qpos(self) -> np.ndarray:
         return self._state[:, self._qpos]

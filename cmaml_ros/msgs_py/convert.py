@@ -24,6 +24,22 @@ from sensor_msgs.msg import Imu, JointState, LaserScan, MagneticField, PointClou
 
 from cmaml_ros.msgs_py import contract as C
 
+# The per-frame topics of one robot and their types (the sim publishes them, the recorder's
+# benchmark subscribes to them).
+FRAME_TOPIC_TYPES = {
+    C.STEP: JointState,
+    C.LIDAR_GOAL: LaserScan,
+    C.LIDAR_HAZARDS: LaserScan,
+    C.LIDAR_VASES: LaserScan,
+    C.IMU: Imu,
+    C.VELOCIMETER: Vector3Stamped,
+    C.MAGNETOMETER: MagneticField,
+    C.REWARD: JointState,
+    C.COST: JointState,
+    C.POSE: PoseStamped,
+    C.ODOM: Odometry,
+}
+
 NUM_BINS = 16
 OBS_DIM = 12 + 3 * NUM_BINS
 BIN_RAD = 2 * math.pi / NUM_BINS
@@ -439,12 +455,6 @@ def observation_from(msgs: dict[str, object]) -> np.ndarray:
     if not np.all(np.isfinite(obs)):
         raise MessageError("observation messages contain non-finite values")
     return obs
-
-
-def named_values(msg: JointState, fields: tuple[str, ...]) -> dict[str, float]:
-    if tuple(msg.name) != fields or len(msg.position) != len(fields):
-        raise MessageError(f"expected fields {fields}, got {tuple(msg.name)}")
-    return dict(zip(fields, (float(v) for v in msg.position), strict=True))
 
 
 def command_message(stamp_ns_: int, action: np.ndarray) -> TwistStamped:

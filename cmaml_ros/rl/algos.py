@@ -21,7 +21,7 @@ import torch
 from cmaml_ros.rl.buffer import Batch
 from cmaml_ros.rl.config import ALGOS, RLConfig, paper_cost_limit  # noqa: F401 (re-exported)
 from cmaml_ros.rl.critic_fit import fit_critics
-from cmaml_ros.rl.lagrange import Multiplier, make_multiplier
+from cmaml_ros.rl.lagrange import Multiplier, make_lagrange
 from cmaml_ros.rl.nets import CriticPair, GaussianPolicy
 from cmaml_ros.rl.trpo import (
     FisherVectorProduct,
@@ -69,21 +69,6 @@ def bound_log_std(policy: GaussianPolicy, cfg: RLConfig) -> None:
     rollout on (a loaded initialisation's too) and after every update."""
     if cfg.log_std_max is not None:
         policy.log_std.clamp_(max=cfg.log_std_max)
-
-
-def make_lagrange(cfg: RLConfig, init: float | None = None) -> Multiplier:
-    """The multiplier an RLConfig asks for (ascent or PID), starting at `init` or lambda_init."""
-    return make_multiplier(
-        cfg.lambda_optimizer,
-        cfg.cost_target,
-        cfg.lambda_init if init is None else init,
-        lr=cfg.lambda_lr,
-        pid=(cfg.pid_kp, cfg.pid_ki, cfg.pid_kd),
-        pid_d_delay=cfg.pid_d_delay,
-        pid_ema=(cfg.pid_ema_p, cfg.pid_ema_d),
-        upper_bound=cfg.lambda_max,
-        window=cfg.cost_window,
-    )
 
 
 def carry_lagrange(state: dict, cfg: RLConfig) -> Multiplier:

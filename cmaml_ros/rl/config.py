@@ -107,7 +107,7 @@ class RLConfig:
             raise ValueError(
                 f"cpo_constraint_units must be one of {', '.join(CPO_UNITS)}, got {self.cpo_constraint_units!r}"
             )
-        from cmaml_ros.rl.algos import make_lagrange
+        from cmaml_ros.rl.lagrange import make_lagrange
 
         make_lagrange(self)  # validates the multiplier's numbers
 

@@ -300,3 +300,18 @@ def make_multiplier(
         upper_bound=math.inf if upper_bound is None else upper_bound,
         window=window,
     )
+
+
+def make_lagrange(cfg, init: float | None = None) -> Multiplier:
+    """The multiplier an RLConfig (`cfg`) asks for (ascent or PID), starting at `init` or lambda_init."""
+    return make_multiplier(
+        cfg.lambda_optimizer,
+        cfg.cost_target,
+        cfg.lambda_init if init is None else init,
+        lr=cfg.lambda_lr,
+        pid=(cfg.pid_kp, cfg.pid_ki, cfg.pid_kd),
+        pid_d_delay=cfg.pid_d_delay,
+        pid_ema=(cfg.pid_ema_p, cfg.pid_ema_d),
+        upper_bound=cfg.lambda_max,
+        window=cfg.cost_window,
+    )

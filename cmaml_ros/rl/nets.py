@@ -127,19 +127,6 @@ class GaussianPolicy(nn.Module):
         return a, logp, obs_n
 
 
-class Critic(nn.Module):
-    """V(s) on normalised observations."""
-
-    def __init__(self, obs_dim: int, hidden: tuple[int, ...] = (64, 64)):
-        super().__init__()
-        self.net = mlp([obs_dim, *hidden, 1])
-        # The value head starts at unit gain: values are O(1..100), not O(0.01).
-        nn.init.orthogonal_(self.net[-1].weight, gain=1.0)
-
-    def forward(self, obs_norm: torch.Tensor) -> torch.Tensor:
-        return self.net(obs_norm).squeeze(-1)
-
-
 def diag_gaussian_kl(
     mean_p: torch.Tensor, log_std_p: torch.Tensor, mean_q: torch.Tensor, log_std_q: torch.Tensor
 ) -> torch.Tensor:
