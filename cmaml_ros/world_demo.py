@@ -1,4 +1,5 @@
-"""`make demo` until the ROS node stack lands: the world end to end, from seeds to scores.
+"""`cmaml-ros world-demo`: the world alone, end to end, from seeds to scores (no ROS, no
+learning: `make demo` is the full stack).
 
 1. Builds both task suites (layout seeds in the arc) and draws every task.
 2. Runs scripted reference policies on every held-out env2 task in one VectorEnv, with the
