@@ -216,14 +216,21 @@ def cmd_plot(args) -> int:
     out.mkdir(parents=True, exist_ok=True)
     ft, meta = [], {}
     for d in map(Path, args.dirs):
-        if (d / "finetune.csv").exists():
+        if d.is_file() and d.name.endswith((".csv", ".csv.gz")):
+            ft.append(d)  # a fine-tuning CSV itself (e.g. one of a results folder, gzipped)
+        elif (d / "finetune.csv").exists():
             ft.append(d / "finetune.csv")
+        elif (d / "finetune.csv.gz").exists():
+            ft.append(d / "finetune.csv.gz")
         elif (d / "metrics.csv").exists() and (d / "config.json").exists():
             meta[_json.loads((d / "config.json").read_text()).get("algo", d.name)] = read_rows(
                 d / "metrics.csv"
             )
         else:
-            raise CliError(f"{d} holds neither finetune.csv nor a meta-training run")
+            raise CliError(
+                f"{d} is neither a fine-tuning CSV nor a directory holding finetune.csv(.gz) or "
+                "a meta-training run"
+            )
     if ft:
         from cmaml_ros.meta.plots import plot_per_run
         from cmaml_ros.meta.stats import (
