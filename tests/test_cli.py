@@ -157,3 +157,28 @@ def test_train_takes_any_rl_setting_by_set_and_refuses_unknown_ones():
         train_config(parser.parse_args([*base, "--set", "critic_iterz=5"]))
     with pytest.raises(CliError, match="cost_margin"):
         train_config(parser.parse_args([*base, "--set", "cost_margin=2.0"]))
+
+
+def test_plot_takes_a_fine_tuning_csv_plain_or_gzipped(tmp_path, capsys):
+    """A results folder's CSV is plotted as it is committed (the README's development-set
+    figures come from such files)."""
+    import gzip
+    import shutil
+    from pathlib import Path
+
+    from cmaml_ros.cli import main
+
+    src = Path(__file__).parents[1] / "docs/results/issue12/protocol-cap5/ft-random.csv"
+    gz = tmp_path / "ft-random.csv.gz"
+    with src.open("rb") as f, gzip.open(gz, "wb") as g:
+        shutil.copyfileobj(f, g)
+    tables = []
+    for path in (src, gz):
+        out = tmp_path / path.name.replace(".", "_")
+        assert main(["plot", str(path), "--out", str(out)]) == 0
+        assert (out / "finetune_runs.png").read_bytes()[:4] == b"\x89PNG"
+        tables.append(
+            [line for line in capsys.readouterr().out.splitlines() if line.startswith("|")]
+        )
+    assert tables[0] == tables[1] and any(line.startswith("| random | 69 |") for line in tables[0])
+    assert main(["plot", str(tmp_path / "nope.txt"), "--out", str(tmp_path / "x")]) == 2
