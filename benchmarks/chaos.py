@@ -330,11 +330,12 @@ def _fault(name: str, procs: dict, watch: Watch, work: Path, activate_deployer) 
         rec["moved_after_commander_died_s"] = None if stopped is None else round(stopped, 3)
         sim = procs["sim" if name == "learner" else "sim_d"]
         rec["watchdog_braked_after_s"] = _braked_after(sim.log, t_kill_wall)
-    if name == "recorder":
-        rec["bag_gap_s"] = _bag_gap(work / f"bag_{p.n}", t_kill_wall)
+    killed_bag = work / f"bag_{p.n}"
     p.start()
     rec["recovered"] = p.ready(180)
     rec["recovery_s"] = round(time.monotonic() - t_kill, 2)
+    if name == "recorder":  # repaired after the respawn (the new recorder is not held up)
+        rec["bag_gap_s"] = _bag_gap(killed_bag, t_kill_wall)
     if name == "deployer" and rec["recovered"]:
         rec["recovered"] = activate_deployer()
     if name == "learner":
