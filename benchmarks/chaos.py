@@ -184,7 +184,26 @@ def main() -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", default="benchmarks/results/chaos.json")
     ap.add_argument("--work", default="", help="keep logs and bags here (default: a temp dir)")
+    ap.add_argument(
+        "--resummarize",
+        metavar="JSON",
+        help="recompute a result's figures from its per-fault records",
+    )
     args = ap.parse_args()
+    if args.resummarize:
+        old = json.loads(Path(args.resummarize).read_text())
+        new = _summary(
+            old["per_fault"],
+            old["rss_growth_mb_after_warmup"],
+            old["exit_codes"],
+            old["minutes"] * 60,
+            old["untrusted_policies_sent"],
+            old["untrusted_policies_accepted"],
+            old["work_dir"],
+        )
+        Path(args.out).write_text(json.dumps(new, indent=1) + "\n")
+        print(json.dumps({k: v for k, v in new.items() if k != "per_fault"}, indent=1))
+        return 0 if new["ok"] else 1
     minutes = 2.0 if args.quick else args.minutes
     gap = (8.0, 15.0) if args.quick else (30.0, 90.0)
     warmup_s = 20.0 if args.quick else 120.0
@@ -300,7 +319,8 @@ def main() -> int:
         codes = {name: p.stop() for name, p in procs.items()}
         accepted_rogue = _rogue_accepted(work)
         watch.close()
-    result = _summary(faults, procs, codes, elapsed, warmup_s, watch.sent, accepted_rogue, work)
+    rss = _rss_growth(procs, warmup_s)
+    result = _summary(faults, rss, codes, elapsed, watch.sent, accepted_rogue, work)
     print(json.dumps(result, indent=1))
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(json.dumps(result, indent=1) + "\n")
@@ -391,19 +411,26 @@ def _rogue_accepted(work: Path) -> int:
     return n
 
 
-def _summary(faults, procs, codes, elapsed, warmup_s, sent, accepted, work) -> dict:
-    kills = [f for f in faults if "recovered" in f]
-    moved = [f["moved_after_commander_died_s"] for f in kills
-             if f.get("speed_at_kill", 0) >= MOVING and "moved_after_commander_died_s" in f]  # fmt: skip
-    lost = [f["updates_lost"] for f in kills if "updates_lost" in f]
-    gaps = [f["bag_gap_s"] for f in kills if "bag_gap_s" in f]
+def _rss_growth(procs, warmup_s) -> dict:
     rss = {}
     for name, p in procs.items():
         s = [r for t, r in p.longest if t >= warmup_s]
         rss[name] = round(s[-1] - s[0], 1) if len(s) >= 2 else None
+    return rss
+
+
+def _summary(faults, rss, codes, elapsed, sent, accepted, work) -> dict:
+    """The figures from the per-fault records (also `--resummarize`: an old JSON again)."""
+    kills = [f for f in faults if "recovered" in f]
+    # a commander killed while its robot moved: the robot must brake and stop (one already
+    # standing, e.g. held by the gate or never commanded since a respawn, is not counted)
+    driven = [f for f in kills if f.get("speed_at_kill", 0) >= MOVING]
+    moved = [f.get("moved_after_commander_died_s") for f in driven]
+    lost = [f["updates_lost"] for f in kills if "updates_lost" in f]
+    gaps = [f["bag_gap_s"] for f in kills if "bag_gap_s" in f]
     never_stopped = sum(m is None for m in moved)
     worst_moved = max((m for m in moved if m is not None), default=None)
-    braked = [f.get("watchdog_braked_after_s") for f in kills if "speed_at_kill" in f]
+    braked = [f.get("watchdog_braked_after_s") for f in driven]
     worst_brake = max((b for b in braked if b is not None), default=None)
     result = {
         "minutes": round(elapsed / 60, 2),
@@ -416,7 +443,7 @@ def _summary(faults, procs, codes, elapsed, warmup_s, sent, accepted, work) -> d
         "recorder_kills": len(gaps),
         "bag_gap_s_max": max((g for g in gaps if g is not None), default=None),
         "bags_unreadable": sum(g is None for g in gaps),
-        "commander_kills_while_moving": len(moved),
+        "commander_kills_while_moving": len(driven),
         "moved_after_commander_died_s_max": worst_moved,
         "watchdog_braked_after_s_max": worst_brake,
         "watchdog_never_braked": sum(b is None for b in braked),
