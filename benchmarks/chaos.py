@@ -422,15 +422,17 @@ def _rss_growth(procs, warmup_s) -> dict:
 def _summary(faults, rss, codes, elapsed, sent, accepted, work) -> dict:
     """The figures from the per-fault records (also `--resummarize`: an old JSON again)."""
     kills = [f for f in faults if "recovered" in f]
-    # a commander killed while its robot moved: the robot must brake and stop (one already
-    # standing, e.g. held by the gate or never commanded since a respawn, is not counted)
-    driven = [f for f in kills if f.get("speed_at_kill", 0) >= MOVING]
+    # Every commander kill: the sim's watchdog must brake within cmd_timeout_s + a tick,
+    # unless it was braking already (no command came before the kill: no new brake line;
+    # counted apart, with the robot standing). A robot moving at the kill must stop.
+    commander = [f for f in kills if "speed_at_kill" in f]
+    driven = [f for f in commander if f["speed_at_kill"] >= MOVING]
     moved = [f.get("moved_after_commander_died_s") for f in driven]
     lost = [f["updates_lost"] for f in kills if "updates_lost" in f]
     gaps = [f["bag_gap_s"] for f in kills if "bag_gap_s" in f]
     never_stopped = sum(m is None for m in moved)
     worst_moved = max((m for m in moved if m is not None), default=None)
-    braked = [f.get("watchdog_braked_after_s") for f in driven]
+    braked = [f.get("watchdog_braked_after_s") for f in commander]
     worst_brake = max((b for b in braked if b is not None), default=None)
     result = {
         "minutes": round(elapsed / 60, 2),
@@ -443,10 +445,17 @@ def _summary(faults, rss, codes, elapsed, sent, accepted, work) -> dict:
         "recorder_kills": len(gaps),
         "bag_gap_s_max": max((g for g in gaps if g is not None), default=None),
         "bags_unreadable": sum(g is None for g in gaps),
+        "commander_kills": len(commander),
         "commander_kills_while_moving": len(driven),
         "moved_after_commander_died_s_max": worst_moved,
         "watchdog_braked_after_s_max": worst_brake,
-        "watchdog_never_braked": sum(b is None for b in braked),
+        # no brake line after the kill: the sim was braking already (robot standing) or the
+        # watchdog failed (robot moving): the second is a failure
+        "watchdog_no_brake_robot_standing": sum(
+            f.get("watchdog_braked_after_s") is None and f["speed_at_kill"] < MOVING
+            for f in commander
+        ),
+        "watchdog_never_braked": sum(f.get("watchdog_braked_after_s") is None for f in driven),
         "robot_never_stopped": never_stopped,
         "cmd_timeout_s": CMD_TIMEOUT_S,
         "untrusted_policies_sent": sent,
