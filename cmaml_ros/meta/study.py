@@ -666,6 +666,7 @@ def export_study(study: Study, out: str | Path, dest: str | Path) -> Path:
             "finetune/finetune.csv",
             "finetune/config.json",
             "meta/metrics.csv",
+            "meta/metrics.csv.gz",  # a meta-training copied in from an earlier study's export
             "meta/config.json",
             "meta/summary.json",
         ):
