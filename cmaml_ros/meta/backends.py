@@ -251,9 +251,14 @@ class RayPool:
             self._cancel(in_flight)
 
     def _cancel(self, refs) -> None:
+        # Not force=True: a forced cancel kills the task's worker process, and in two CI runs
+        # here Ray 2.61's driver then hit a fatal check in task_manager.cc ("an unexpected
+        # system state") and aborted (the pytest worker died in the next Ray test). A plain
+        # cancel interrupts the running task with SIGINT (its worker keeps Python's
+        # handler: _init_ray_worker) and drops the pending ones.
         for ref in list(refs):
             try:
-                self._ray.cancel(ref, force=True)
+                self._ray.cancel(ref, force=False)
             except Exception:  # already finished, or its worker is gone
                 pass
         refs.clear()
