@@ -38,21 +38,14 @@ import threading
 import time
 from pathlib import Path
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from soak import rss_mb  # the soak's reader of /proc/<pid>/status
+
 ROOT = Path(__file__).resolve().parents[1]
 MODEL = ROOT / "cmaml_ros" / "models" / "cmaml-trpo-lag-protocol"
 ROGUE_UPDATE = 900_000
 CMD_TIMEOUT_S = 0.5
 MOVING = 0.05  # m/s: a robot slower than this has stopped
-
-
-def rss_mb(pid: int) -> float:
-    try:
-        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
-            if line.startswith("VmRSS:"):
-                return int(line.split()[1]) / 1024.0
-    except OSError:
-        pass
-    return float("nan")
 
 
 class Proc:
