@@ -42,9 +42,9 @@ def _cell(text: str) -> str:
 
 
 def _value(v) -> str:
-    from cmaml_ros.ros.params import _yaml_value
+    from cmaml_ros.ros.params import yaml_value
 
-    return f"`{_yaml_value(v)}`"
+    return f"`{yaml_value(v)}`"
 
 
 def _commands(

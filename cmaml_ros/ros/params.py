@@ -146,7 +146,7 @@ def declare(node, cls):
     return cls(**values)
 
 
-def _yaml_value(v) -> str:
+def yaml_value(v) -> str:
     import yaml
 
     return (
@@ -170,5 +170,5 @@ def params_yaml(cls, node_key: str, command: str, filename: str) -> str:
         text = s.description + (f" [{'; '.join(extra)}]" if extra else "")
         for line in textwrap.wrap(text, 90):
             lines.append(f"    # {line}")
-        lines.append(f"    {s.name}: {_yaml_value(s.default)}")
+        lines.append(f"    {s.name}: {yaml_value(s.default)}")
     return "\n".join(lines) + "\n"
