@@ -207,9 +207,12 @@ def main() -> int:
     work = Path(args.work) if args.work else Path(tempfile.mkdtemp(prefix="cmaml_chaos_"))
     work.mkdir(parents=True, exist_ok=True)
 
+    from cmaml_ros.models import RELEASE_KEYS
     from cmaml_ros.signing import new_keypair
 
-    priv, pub = new_keypair(work / "learner_key", "chaos learner")
+    priv, learner_pub = new_keypair(work / "learner_key", "chaos learner")
+    pub = work / "trusted.pub"  # the learner's key and the release key (the shipped model's)
+    pub.write_text(learner_pub.read_text() + RELEASE_KEYS.read_text())
     rt = ["-p", "mode:=realtime", "-p", "rate_hz:=50.0", "-p", f"cmd_timeout_s:={CMD_TIMEOUT_S}"]
     procs = {
         "sim": Proc(

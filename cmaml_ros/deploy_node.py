@@ -2,7 +2,8 @@
 
 What a robot developer expects of a node that drives a robot (REP 2002, rclpy's lifecycle):
 - unconfigured -> **configure**: loads the policy (`policy`: a run directory, an init or a
-  checkpoint, as `finetune --init`), validates it against the suite's observation size, and
+  checkpoint, as `finetune --init`; with `trusted_keys`, only one a trusted key signed),
+  validates it against the suite's observation size, and
   subscribes to the robot's `step` frames; a policy that cannot be loaded fails the transition
   with the reason in the log, and the node stays unconfigured;
 - inactive -> **activate**: answers every frame with the policy's mean action on `cmd_vel`
@@ -59,9 +60,10 @@ class DeployParams:
     goal_lidar: bool = param(False, "the policy sees the goal")
     trusted_keys: str = param(
         "",
-        "a file of trusted Ed25519 public keys (cmaml-ros keys new): only policies one of them "
-        "signed, newer than the last accepted, are hot-swapped in (refused ones are counted "
-        "and logged); '': any valid policy on the domain",
+        "a file of trusted Ed25519 public keys (cmaml-ros keys new): the `policy` checkpoint "
+        "must carry a signature by one of them (cmaml-ros keys sign), and only policy messages "
+        "one of them signed, newer than the last accepted, are hot-swapped in (refused ones "
+        "are counted and logged); '': any valid policy on the domain",
         read_only=True,
     )
 
@@ -89,30 +91,30 @@ class DeployNode(LifecycleNode):
     def on_configure(self, state: State) -> TransitionCallbackReturn:
         from cmaml_ros.env import suite_config
         from cmaml_ros.meta.finetune import load_init
+        from cmaml_ros.msgs_py.policy_msg import PolicyGuard
         from cmaml_ros.rl.algos import agent_from_state
         from cmaml_ros.rl.checkpoint import CheckpointError
+        from cmaml_ros.signing import SignatureError, load_trusted
 
         p = self.get_parameter
-        path = str(p("policy").value)
+        path, keys = str(p("policy").value), str(p("trusted_keys").value)
+        try:
+            trusted = load_trusted(keys) if keys else None
+        except SignatureError as e:
+            self.log.error(f"configure failed: trusted_keys: {e}")
+            return TransitionCallbackReturn.FAILURE
         try:
             obs_dim = suite_config(str(p("suite").value), goal_lidar=bool(p("goal_lidar").value))
             obs_dim = obs_dim.obs_dim
             if not path or path == "random":
                 raise CheckpointError("the `policy` parameter names no trained policy")
-            name, init = load_init(path)
+            # With trusted keys, the policy file itself must carry a trusted signature too.
+            name, init = load_init(path, trusted=trusted)
             self.policy = agent_from_state(init, obs_dim=obs_dim).policy
         except (CheckpointError, OSError, ValueError, KeyError) as e:
             self.log.error(f"configure failed: cannot deploy policy {path!r}: {e}")
             return TransitionCallbackReturn.FAILURE
-        from cmaml_ros.msgs_py.policy_msg import PolicyGuard
-        from cmaml_ros.signing import SignatureError, load_trusted
-
-        keys = str(p("trusted_keys").value)
-        try:
-            self.guard = PolicyGuard(load_trusted(keys) if keys else None)
-        except SignatureError as e:
-            self.log.error(f"configure failed: trusted_keys: {e}")
-            return TransitionCallbackReturn.FAILURE
+        self.guard = PolicyGuard(trusted)
         if not keys:
             self.log.warning(
                 "trusted_keys is not set: any well-formed policy published on this DDS domain "

@@ -74,11 +74,14 @@ class LearnerParams:
         "per update; cancel saves) instead of making `updates` updates at start",
     )
     signing_key: str = param(
-        "", "an Ed25519 private key (cmaml-ros keys new) to sign every published policy with"
+        "",
+        "an Ed25519 private key (cmaml-ros keys new) to sign every published policy and every "
+        "checkpoint written with",
     )
     trusted_keys: str = param(
         "",
-        "deploy: a file of trusted public keys; only policies they signed, newer than the "
+        "a file of trusted public keys: `init` must carry a signature by one of them, and in "
+        "deploy mode only policy messages they signed, newer than the "
         "last accepted, are loaded ('': any valid policy)",
     )
     out: str = param("runs/learner", "checkpoints and logs")
@@ -151,8 +154,8 @@ class LearnerNode:
             raise SystemExit(
                 f"learner_node: update_in must be process or thread, got {self.params.update_in!r}"
             )
-        self._check_start()
         self._load_keys()
+        self._check_start()
         self.finetuner = None  # finetune mode: the ROS-free loop (meta/online.py)
         self._mode_clients = None  # per sim: a client of its parameters (_realtime_sims)
         self.policy_pub = self.node.create_publisher(UInt8MultiArray, C.POLICY, C.LATCHED_QOS)
@@ -200,6 +203,7 @@ class LearnerNode:
             trusted = load_trusted(p.trusted_keys) if p.trusted_keys else None
         except SignatureError as e:
             raise NodeConfigError(str(e)) from None
+        self.trusted = trusted  # also what `init` must be signed by
         self.guard = PolicyGuard(trusted)
         if self.mode == "deploy" and trusted is None:
             self.log.warning(
@@ -227,7 +231,7 @@ class LearnerNode:
         if self.mode == "meta-train" or resuming or p.init == "random":
             return
         try:
-            load_init(p.init)
+            load_init(p.init, trusted=self.trusted)
         except (CheckpointError, OSError, ValueError) as e:
             raise NodeConfigError(f"init:={p.init} does not load: {e}") from None
 
@@ -296,7 +300,7 @@ class LearnerNode:
         from cmaml_ros.rl.algos import Agent, agent_from_state
         from cmaml_ros.rl.nets import CriticPair
 
-        name, init = load_init(self.params.init)
+        name, init = load_init(self.params.init, trusted=self.trusted)
         if init is None:
             agent = Agent(self._obs_dim, 2, self.cfg)
         else:
@@ -371,6 +375,7 @@ class LearnerNode:
             raise SystemExit(f"learner_node: profile {p['profile']!r}: {e}") from None
         self.out.mkdir(parents=True, exist_ok=True)
         self.trainer = MetaTrainer(p.meta_algo, profile, self.out, float(p.cost_limit), workers=1)
+        self.trainer.signer = self.signer  # the init it writes is signed with signing_key
         if (self.out / "checkpoint.json").exists():
             self.trainer.load(checkpoint.load(self.out / "checkpoint"))
             self.log.info(f"resumed meta-training at iteration {self.trainer.iteration}")
@@ -428,6 +433,7 @@ class LearnerNode:
             retry_on=(RosEnvTimeout,),
             log=self.log.error,
             mode=self.mode,
+            signer=self.signer,
         )
         ft.update, ft.env_steps = self.update, self.env_steps  # (resumed from a checkpoint)
         if p.act_during_update == "auto":

@@ -9,7 +9,8 @@
     suite: env2
     # the policy sees the goal
     goal_lidar: false
-    # a file of trusted Ed25519 public keys (cmaml-ros keys new): only policies one of them
-    # signed, newer than the last accepted, are hot-swapped in (refused ones are counted and
-    # logged); '': any valid policy on the domain [read-only]
+    # a file of trusted Ed25519 public keys (cmaml-ros keys new): the `policy` checkpoint must
+    # carry a signature by one of them (cmaml-ros keys sign), and only policy messages one of
+    # them signed, newer than the last accepted, are hot-swapped in (refused ones are counted
+    # and logged); '': any valid policy on the domain [read-only]
     trusted_keys: ''

@@ -24,10 +24,12 @@
     # finetune: serve goals of the Finetune action on `finetune` (task, updates; feedback per
     # update; cancel saves) instead of making `updates` updates at start
     action: false
-    # an Ed25519 private key (cmaml-ros keys new) to sign every published policy with
+    # an Ed25519 private key (cmaml-ros keys new) to sign every published policy and every
+    # checkpoint written with
     signing_key: ''
-    # deploy: a file of trusted public keys; only policies they signed, newer than the last
-    # accepted, are loaded ('': any valid policy)
+    # a file of trusted public keys: `init` must carry a signature by one of them, and in deploy
+    # mode only policy messages they signed, newer than the last accepted, are loaded ('': any
+    # valid policy)
     trusted_keys: ''
     # checkpoints and logs
     out: runs/learner

@@ -940,7 +940,7 @@ def test_meta_train_through_two_batched_sims_drops_one_that_dies_and_goes_on(ros
     assert (out / "init.json").exists()
 
 
-def test_every_node_exits_0_within_2_s_of_sigint_20_times_out_of_20(tmp_path):
+def test_every_node_exits_0_within_2_s_of_sigint_8_times_out_of_8(tmp_path):
     from rosproc import READY_LINE, Output, ros_env_vars
 
     modules = {
@@ -958,7 +958,9 @@ def test_every_node_exits_0_within_2_s_of_sigint_20_times_out_of_20(tmp_path):
     }
     for name, argv in modules.items():
         failures = []
-        for batch in range(5):  # 4 processes at a time, each in its own domain
+        # 4 processes at a time, each in its own domain. Two batches (8 exits per node, 32
+        # starts) keep it to ~35 s of the suite; the chaos soak adds hundreds of restarts.
+        for batch in range(2):
             procs = []
             for k in range(4):
                 cwd = tmp_path / f"{name}{batch}{k}"
@@ -1063,6 +1065,17 @@ def test_the_learner_refuses_a_bad_init_and_an_unasked_resume_in_one_line(ros, t
     log = procs.output(again)
     assert "holds the checkpoint of an earlier run; pass resume:=true" in log
     assert "resumed" not in log and "Traceback" not in log
+    # With trusted keys, an init no trusted key signed (the shipped model, not this key's).
+    from cmaml_ros.models import SHIPPED
+    from cmaml_ros.signing import new_keypair
+
+    _, pub = new_keypair(tmp_path / "ours")
+    untrusted = _learner(
+        procs, "['']", tmp_path / "ft2", "-p", f"init:={SHIPPED}", "-p", f"trusted_keys:={pub}"
+    )
+    assert untrusted.wait(timeout=60) == 2
+    log = procs.output(untrusted)
+    assert "does not load" in log and "which is not trusted" in log and "Traceback" not in log
 
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
@@ -1140,22 +1153,28 @@ def test_recorder_writes_a_bag_that_rosbags_and_mcap_read(ros, tmp_path):
     assert {info["topics"][t]["type"] for t in (C.TF, C.TF_STATIC)} == {"tf2_msgs/msg/TFMessage"}
 
 
-def test_the_deploy_node_is_a_lifecycle_node_that_stops_the_robot_when_deactivated(ros):
-    """configure loads the policy (a bad one fails the transition, the node stays
-    unconfigured), nothing is commanded while inactive, activate drives the lockstep sim,
+def test_the_deploy_node_is_a_lifecycle_node_that_stops_the_robot_when_deactivated(ros, tmp_path):
+    """configure loads the policy (one not signed by a trusted key fails the transition, the
+    node stays unconfigured), nothing is commanded while inactive, activate drives the lockstep sim,
     deactivate sends one zero command and then nothing: the sim stops stepping."""
     import rclpy
     from geometry_msgs.msg import TwistStamped
 
+    from cmaml_ros.models import RELEASE_KEYS
     from cmaml_ros.models import SHIPPED as MODEL
     from cmaml_ros.ros.session import Inbox
+    from cmaml_ros.signing import new_keypair
 
     _, procs = ros
+    _, stranger = new_keypair(tmp_path / "stranger")
     procs.wait_ready(procs.start("cmaml_ros.sim_node", *SIM))
-    good = procs.start("cmaml_ros.deploy_node", "--ros-args", "-p", f"policy:={MODEL}")
-    bad = procs.start(
+    good = procs.start(
+        "cmaml_ros.deploy_node", "--ros-args", "-p", f"policy:={MODEL}",
+        "-p", f"trusted_keys:={RELEASE_KEYS}",
+    )  # fmt: skip
+    bad = procs.start(  # the shipped model, but trusting only a key that did not sign it
         "cmaml_ros.deploy_node", "--ros-args", "-r", "__node:=deploy_bad",
-        "-p", "policy:=/nonexistent/policy",
+        "-p", f"policy:={MODEL}", "-p", f"trusted_keys:={stranger}",
     )  # fmt: skip
     procs.wait_ready(good)
     procs.wait_ready(bad)
@@ -1171,7 +1190,8 @@ def test_the_deploy_node_is_a_lifecycle_node_that_stops_the_robot_when_deactivat
     with pytest.raises(clients.ToolError, match="now 'unconfigured'"):
         clients.lifecycle_set("/deploy_bad", "configure")
     procs.stop(bad)
-    assert "configure failed: cannot deploy policy '/nonexistent/policy'" in procs.output(bad)
+    assert f"configure failed: cannot deploy policy '{MODEL}'" in procs.output(bad)
+    assert "which is not trusted" in procs.output(bad)
     assert clients.lifecycle_set("/deploy", "configure") == "/deploy: unconfigured -> inactive"
     with session():
         assert int(_stats()["steps"]) == 0, "nothing commanded while unconfigured or inactive"
@@ -1383,6 +1403,7 @@ def test_a_deployer_with_trusted_keys_loads_signed_policies_and_refuses_the_rest
     import rclpy
     from std_msgs.msg import UInt8MultiArray
 
+    from cmaml_ros.models import RELEASE_KEYS
     from cmaml_ros.models import SHIPPED as MODEL
     from cmaml_ros.msgs_py.policy_msg import encode
     from cmaml_ros.rl.nets import GaussianPolicy
@@ -1390,7 +1411,9 @@ def test_a_deployer_with_trusted_keys_loads_signed_policies_and_refuses_the_rest
     from cmaml_ros.signing import load_signing_key, new_keypair
 
     _, procs = ros
-    key, pub_file = new_keypair(tmp_path / "learner")
+    key, learner_pub = new_keypair(tmp_path / "learner")
+    pub_file = tmp_path / "trusted.pub"  # the learner's key, and the release key of its init
+    pub_file.write_text(learner_pub.read_text() + RELEASE_KEYS.read_text())
     stranger, _ = new_keypair(tmp_path / "stranger")
     procs.start("cmaml_ros.sim_node", "--ros-args", "-r", "__ns:=/a", *SIM[1:])
     procs.start("cmaml_ros.sim_node", "--ros-args", "-r", "__ns:=/b", *SIM[1:])

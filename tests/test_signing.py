@@ -107,3 +107,88 @@ def test_bad_key_files_are_clean_errors(tmp_path):
     new_keypair(tmp_path / "a")
     with pytest.raises(SignatureError, match="refusing to overwrite"):
         new_keypair(tmp_path / "a")
+
+
+def test_a_signed_checkpoint_loads_only_for_its_key_and_only_unaltered(keys, tmp_path):
+    import torch
+
+    from cmaml_ros.rl import checkpoint
+
+    ours, trusted, stranger = keys
+    state = {"agent": {"w": torch.arange(6.0)}, "algo": "x"}
+    checkpoint.save(tmp_path / "init", state)
+    with pytest.raises(checkpoint.CheckpointError, match="unsigned"):
+        checkpoint.load(tmp_path / "init", trusted=trusted)
+    assert torch.equal(checkpoint.load(tmp_path / "init")["agent"]["w"], torch.arange(6.0))
+    checkpoint.sign(tmp_path / "init", ours)
+    assert torch.equal(
+        checkpoint.load(tmp_path / "init.json", trusted=trusted)["agent"]["w"], torch.arange(6.0)
+    )
+    # Another key's signature over the same files.
+    checkpoint.save(tmp_path / "theirs", state, signer=stranger)
+    with pytest.raises(checkpoint.CheckpointError, match="not trusted"):
+        checkpoint.load(tmp_path / "theirs", trusted=trusted)
+    # One bit of the weights, or of the JSON, changed after signing.
+    for name in ("init.safetensors", "init.json"):
+        checkpoint.save(tmp_path / "init", state, signer=ours)
+        data = bytearray((tmp_path / name).read_bytes())
+        data[-2] ^= 0x01
+        (tmp_path / name).write_bytes(bytes(data))
+        with pytest.raises(checkpoint.CheckpointError, match="altered after it was signed"):
+            checkpoint.load(tmp_path / "init", trusted=trusted)
+    # A signature whose header was edited (its digests swapped for the altered files').
+    checkpoint.save(tmp_path / "init", state, signer=ours)
+    sig = json.loads((tmp_path / "init.sig").read_text())
+    sig["sha256"]["init.json"] = "0" * 64
+    (tmp_path / "init.sig").write_text(json.dumps(sig))
+    with pytest.raises(checkpoint.CheckpointError, match="does not verify"):
+        checkpoint.load(tmp_path / "init", trusted=trusted)
+    # Saving unsigned over a signed checkpoint drops the stale signature.
+    checkpoint.save(tmp_path / "init", state)
+    assert not (tmp_path / "init.sig").exists()
+    (tmp_path / "init.sig").write_text("not json")
+    with pytest.raises(checkpoint.CheckpointError, match="not a signature file"):
+        checkpoint.load(tmp_path / "init", trusted=trusted)
+
+
+def test_the_shipped_model_is_signed_by_the_committed_release_key():
+    from cmaml_ros.meta.finetune import load_init
+    from cmaml_ros.models import RELEASE_KEYS, SHIPPED
+
+    name, agent = load_init(str(SHIPPED), trusted=load_trusted(RELEASE_KEYS))
+    assert agent is not None and name == "cmaml-trpo-lag"
+    prov = json.loads((SHIPPED / "PROVENANCE.json").read_text())
+    assert prov["signature"]["file"] == "init.sig"
+    assert json.loads((SHIPPED / "init.sig").read_text())["sha256"] == {
+        k: prov["sha256"][k] for k in ("init.safetensors", "init.json")
+    }
+
+
+def test_keys_sign_and_verify_from_the_command_line(tmp_path):
+    import subprocess
+    import sys
+
+    import torch
+
+    from cmaml_ros.rl import checkpoint
+
+    key, pub = new_keypair(tmp_path / "k")
+    run = tmp_path / "run"
+    checkpoint.save(run / "init", {"agent": {"w": torch.ones(2)}})
+
+    def cli(*a):
+        return subprocess.run(
+            [sys.executable, "-m", "cmaml_ros.cli", "keys", *a],
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
+
+    r = cli("verify", str(run), "--trusted", str(pub))
+    assert r.returncode == 1 and "unsigned" in r.stderr, r.stderr
+    r = cli("sign", str(run), "--key", str(key))
+    assert r.returncode == 0 and "init.sig" in r.stdout, r.stderr
+    r = cli("verify", str(run), "--trusted", str(pub))
+    assert r.returncode == 0 and "unaltered" in r.stdout, r.stderr
+    r = cli("sign", str(tmp_path / "nothing"), "--key", str(key))
+    assert r.returncode == 2 and "does not exist" in r.stderr and "Traceback" not in r.stderr

@@ -285,6 +285,44 @@ def cmd_keys_new(args) -> int:
     return 0
 
 
+def _checkpoint_base(path: str) -> Path:
+    """A run directory (its init), or a checkpoint given by NAME, NAME.json or NAME.safetensors."""
+    p = Path(path)
+    return p / "init" if p.is_dir() else p
+
+
+def cmd_keys_sign(args) -> int:
+    from cmaml_ros.rl import checkpoint
+    from cmaml_ros.signing import SignatureError, load_signing_key
+
+    base = _checkpoint_base(args.checkpoint)
+    try:
+        key = load_signing_key(args.key)
+        checkpoint.load(base)  # sign only what loads
+        sig = checkpoint.sign(base, key)
+    except (SignatureError, checkpoint.CheckpointError) as e:
+        raise CliError(str(e)) from None
+    print(f"wrote {sig}")
+    return 0
+
+
+def cmd_keys_verify(args) -> int:
+    from cmaml_ros.rl import checkpoint
+    from cmaml_ros.signing import SignatureError, load_trusted
+
+    base = _checkpoint_base(args.checkpoint)
+    try:
+        trusted = load_trusted(args.trusted)
+        checkpoint.load(base, trusted=trusted)
+    except SignatureError as e:
+        raise CliError(str(e)) from None
+    except checkpoint.CheckpointError as e:
+        print(f"NOT trusted: {e}", file=sys.stderr)
+        return 1
+    print(f"{base}: signed by a trusted key, files unaltered")
+    return 0
+
+
 def cmd_demo(args) -> int:
     from cmaml_ros import demo
 
@@ -478,6 +516,16 @@ def register(sub) -> None:
     q.add_argument("--out", required=True, help="the path without suffix, e.g. keys/learner")
     q.add_argument("--comment", help="a name for the public key's line")
     q.set_defaults(func=cmd_keys_new)
+    q = ksub.add_parser("sign", help="sign a checkpoint (writes NAME.sig beside it)")
+    q.add_argument("checkpoint", help="a run directory (its init) or a checkpoint NAME[.json]")
+    q.add_argument("--key", required=True, help="the private key (cmaml-ros keys new)")
+    q.set_defaults(func=cmd_keys_sign)
+    q = ksub.add_parser(
+        "verify", help="exit 0 if a checkpoint is signed by a trusted key and unaltered, else 1"
+    )
+    q.add_argument("checkpoint", help="a run directory (its init) or a checkpoint NAME[.json]")
+    q.add_argument("--trusted", required=True, help="a trusted-keys file")
+    q.set_defaults(func=cmd_keys_verify)
 
     p = sub.add_parser(
         "demo", help="the main job (make demo): the ROS 2 node stack fine-tuning a meta-policy"

@@ -211,6 +211,7 @@ class MetaTrainer:
         # differently with other thread counts, and serial must equal parallel bit for bit.
         torch.set_num_threads(1)
         self.algo, self.variant, self.profile, self.out = algo, VARIANTS[algo], profile, Path(out)
+        self.signer = None  # an Ed25519 private key: `init` is then signed (checkpoint.sign)
         self.workers = profile.workers if workers is None else workers
         self.backend, self.ray_address = backend, ray_address  # see meta/backends.py
         self.cfg = rl_config_for(profile, self.variant.inner_algo, cost_limit)
@@ -440,7 +441,9 @@ class MetaTrainer:
         init = agent_state(self.agent)
         init["lagrange"] = self.lam.state_dict()
         checkpoint.save(
-            self.out / "init", {"agent": init, "algo": self.algo, "iteration": self.iteration}
+            self.out / "init",
+            {"agent": init, "algo": self.algo, "iteration": self.iteration},
+            signer=self.signer,
         )
 
 

@@ -74,13 +74,14 @@ class FinetuneJob:
     reset_lambda: bool = False  # start from lambda_init instead of the initialisation's
 
 
-def load_init(init: str) -> tuple[str, dict | None]:
-    """('random', None) or (name, agent state) from a run directory or checkpoint path."""
+def load_init(init: str, trusted: dict | None = None) -> tuple[str, dict | None]:
+    """('random', None) or (name, agent state) from a run directory or checkpoint path; with
+    `trusted` keys, only a checkpoint one of them signed (checkpoint.load)."""
     if init == "random":
         return "random", None
     path = Path(init)
     base = path / "init" if path.is_dir() else path
-    state = checkpoint.load(base)
+    state = checkpoint.load(base, trusted=trusted)
     if "agent" not in state:
         raise checkpoint.CheckpointError(f"{base} holds no agent")
     return str(state.get("algo", path.name)), state["agent"]

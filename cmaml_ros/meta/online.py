@@ -55,14 +55,16 @@ class OnlineFinetuner:
         retry_on: tuple[type[BaseException], ...] = (),
         log: Callable[[str], None] = print,
         mode: str = "finetune",
+        signer=None,
     ):
+        """signer: an Ed25519 private key; every checkpoint is then signed (NAME.sig)."""
         if update_in not in ("process", "thread"):
             raise ValueError(f"update_in must be process or thread, got {update_in!r}")
         self.env, self.agent, self.optimizer = env, agent, optimizer
         self.out = Path(out)
         self.steps_per_update, self.seed, self.prefit = int(steps_per_update), int(seed), prefit
         self.update_in, self.algo, self.retry_on, self.log = update_in, algo, retry_on, log
-        self.mode = mode
+        self.mode, self.signer = mode, signer
         self.update, self.env_steps = 0, 0
         self.fresh_at = 0  # the update count when the agent was (re)initialised
         self._acted_before = 0  # acted_during_updates of collectors replaced after a timeout
@@ -82,6 +84,7 @@ class OnlineFinetuner:
                 "env_steps": self.env_steps,
                 "mode": self.mode,
             },
+            signer=self.signer,
         )
 
     def _csv(self):
