@@ -6,7 +6,7 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 export ROS_AUTOMATIC_DISCOVERY_RANGE ?= LOCALHOST
 
-.PHONY: demo test bench repro lint format clean venv
+.PHONY: demo test test-bench bench repro lint format clean venv
 
 # The project's own ROS interfaces (the Finetune action) are generated and compiled into the
 # venv by scripts/build_interfaces.py (the rosidl generators come with the ROS wheels).
@@ -39,6 +39,11 @@ test: $(STAMP)
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/ruff format --check .
 	$(PY) -m pytest -q $(if $(filter-out 0,$(TEST_WORKERS)),-n $(TEST_WORKERS) --dist loadgroup)
+
+# Every benchmark at its shortest (tests/test_benchmarks.py, marker `bench`): minutes of ROS
+# stacks, one at a time (each takes a ROS domain from its pid). CI runs it after `make test`.
+test-bench: $(STAMP)
+	$(PY) -m pytest -q -m bench tests/test_benchmarks.py
 
 bench: $(STAMP)
 	$(VENV)/bin/cmaml-ros bench env --out benchmarks/results/env.json

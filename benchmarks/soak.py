@@ -1,4 +1,4 @@
-"""Soak test (not in CI): realtime fine-tuning with the monitor and a recorder for N minutes.
+"""Soak test: realtime fine-tuning with the monitor and a recorder for N minutes.
 
     .venv/bin/python benchmarks/soak.py --minutes 20 --out benchmarks/results/soak.json
 
@@ -84,7 +84,17 @@ def main() -> int:
             "recorder", "cmaml_ros.bags.recorder", "--ros-args", "-p", f"out:={work / 'bag'}"
         ),
     }
-    time.sleep(3)
+    # The learner starts once the others are up (its first batch would otherwise wait on a sim
+    # still importing): each prints the ready line when built, on the graph and signalled.
+    from cmaml_ros.ros.session import READY_LINE
+
+    deadline = time.monotonic() + 180
+    for name in ("sim", "monitor", "recorder"):
+        log = work / f"{name}.log"
+        while READY_LINE not in log.read_text(errors="replace"):
+            if time.monotonic() > deadline or any(p.poll() is not None for p in procs.values()):
+                raise SystemExit(f"soak: {name} never ready: {log.read_text()[-2000:]}")
+            time.sleep(0.1)  # polling a log file for an event, not a fixed wait
     procs["learner_node"] = start(
         "learner",
         "cmaml_ros.learner_node",

@@ -68,8 +68,8 @@ def test_demo_refuses_to_overwrite_without_force(tmp_path):
     assert (tmp_path / "keep.txt").read_text() == "results"
 
 
-def test_bench_env_json_quick():
-    r = cli("bench", "env", "--json", "--quick")
+def test_bench_env_json_smoke():
+    r = cli("bench", "env", "--json", "--smoke")
     assert r.returncode == 0, r.stderr
     out = json.loads(r.stdout)
     rows = out["results"]

@@ -449,3 +449,35 @@ def test_the_foxglove_server_survives_bad_client_messages(ros):
         while isinstance(frame, str):
             frame = ws.recv(timeout=60)
         assert frame[0] == 1 and int.from_bytes(frame[1:5], "little") == 7
+
+
+def test_signed_checkpoints_load_only_intact_under_bad_bytes(tmp_path):
+    """Any change to either file or to the signature: refused with a reason, never loaded."""
+    from cmaml_ros.rl import checkpoint
+    from cmaml_ros.signing import load_signing_key, load_trusted, new_keypair
+
+    rng = np.random.default_rng(5)
+    key, pub = new_keypair(tmp_path / "k")
+    trusted = load_trusted(pub)
+    base = tmp_path / "good" / "init"
+    checkpoint.save(base, {"agent": {"w": torch.arange(6.0)}}, signer=load_signing_key(key))
+    names = [p.name for p in (*checkpoint.paths(base), checkpoint.sig_path(base))]
+    files = {n: (base.parent / n).read_bytes() for n in names}
+    loaded = 0
+    for k in range(CASES // 2):
+        d = tmp_path / f"c{k}"
+        d.mkdir()
+        which = names[k % 3]
+        for n in names:
+            data = mutate(files[n], rng) if n == which else files[n]
+            (d / n).write_bytes(data)
+        changed = (d / which).read_bytes() != files[which]
+        try:
+            checkpoint.load(d / "init", trusted=trusted)
+            loaded += 1
+            # Only a signature file changed where the signed JSON does not look (whitespace)
+            # may still load; the signed files themselves never load changed.
+            assert not changed or which.endswith(".sig"), which
+        except checkpoint.CheckpointError as e:
+            assert str(e)
+    assert loaded < CASES // 2

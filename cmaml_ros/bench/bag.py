@@ -323,9 +323,10 @@ def replay_into_slow_reader(
     }
 
 
-def bench_bag(quick: bool = False, loop_s: float | None = None) -> dict:
-    msgs = sim_messages(100 if quick else 200)
-    n = 100_000 if quick else 300_000
+def bench_bag(quick: bool = False, loop_s: float | None = None, smoke: bool = False) -> dict:
+    """smoke: the smallest sizes, to check that every part runs (the figures mean nothing)."""
+    msgs = sim_messages(20 if smoke else 100 if quick else 200)
+    n = 2_000 if smoke else 100_000 if quick else 300_000
     with tempfile.TemporaryDirectory(prefix="bench_bag_") as d:
         d = Path(d)
         write_rate, size = _write(d / "plain", msgs, n)
@@ -333,8 +334,9 @@ def bench_bag(quick: bool = False, loop_s: float | None = None) -> dict:
         zstd_rate, zsize = _write(d / "zstd", msgs, n, "zstd")
         zread_rate, _ = _read(d / "zstd")
         assert n_read == n, (n_read, n)
-        loops = loop_rates(loop_s or 3.0, rounds=2 if quick else 4, tmp=d / "loops")
-        replay = replay_into_slow_reader(20_000 if quick else 100_000, d)
+        loop_s = loop_s or (0.5 if smoke else 3.0)
+        loops = loop_rates(loop_s, rounds=1 if smoke else 2 if quick else 4, tmp=d / "loops")
+        replay = replay_into_slow_reader(1_000 if smoke else 20_000 if quick else 100_000, d)
     mean = {k: float(np.mean(v)) for k, v in loops["rates"].items()}
     return {
         "write_msgs_per_s": round(write_rate),

@@ -64,8 +64,8 @@ def _time_steps(step, actions: np.ndarray, batch: int, seconds: float) -> float:
             return n / dt
 
 
-def bench_env(quick: bool = False) -> dict:
-    seconds = 0.5 if quick else 2.0
+def bench_env(quick: bool = False, seconds: float | None = None) -> dict:
+    seconds = seconds or (0.5 if quick else 2.0)
     rng = np.random.default_rng(0)
     results = []
     for suite in ("env1", "env2"):

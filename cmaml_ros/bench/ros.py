@@ -344,8 +344,11 @@ def bench_ros(
     quick: bool = False,
     parts: tuple[str, ...] = ("lockstep", "meta_iteration", "realtime"),
     realtime_s: float | None = None,
+    smoke: bool = False,
 ) -> dict:
-    """`cmaml-ros bench ros`: every figure of docs/ros.md's realtime study in one run (see the module doc)."""
+    """`cmaml-ros bench ros`: every figure of docs/ros.md's realtime study in one run (see the
+    module doc). smoke: one setup of each kind at the smallest sizes, to check that every part
+    runs (the figures mean nothing)."""
     import tempfile
 
     from cmaml_ros.ros.session import ros_session
@@ -355,7 +358,8 @@ def bench_ros(
     pong = _start("cmaml_ros.bench.ros", domain, "--pong")
     try:
         with ros_session([]):
-            result["pingpong_steps_per_s"] = round(_pingpong(1000 if quick else 3000), 1)
+            steps = 100 if smoke else 1000 if quick else 3000
+            result["pingpong_steps_per_s"] = round(_pingpong(steps), 1)
     finally:
         _stop(pong)
 
@@ -364,27 +368,32 @@ def bench_ros(
 
     with tempfile.TemporaryDirectory(prefix="cmaml-bench-ros-") as tmp:
         if "lockstep" in parts:
-            say("lockstep, env1 and env2 at B = 1, 16, 64")
-            n = 5_000 if quick else 20_000
+            suites, sizes = (("env2",), (16,)) if smoke else (("env1", "env2"), (16, 64))
+            say(f"lockstep, {' and '.join(suites)} at B = 1, {', '.join(map(str, sizes))}")
+            n = 320 if smoke else 5_000 if quick else 20_000
             result["lockstep"] = [
-                _lockstep(suite, b, n, domain) for suite in ("env1", "env2") for b in (1, 16, 64)
+                _lockstep(suite, b, n, domain) for suite in suites for b in (1, *sizes)
             ]
-            say("lockstep, two sims of B / 2 robots, B = 16, 64")
+            say(f"lockstep, two sims of B / 2 robots, B = {', '.join(map(str, sizes))}")
             result["lockstep"] += [
-                _lockstep(suite, b, n, domain, sims=2)
-                for suite in ("env1", "env2")
-                for b in (16, 64)
+                _lockstep(suite, b, n, domain, sims=2) for suite in suites for b in sizes
             ]
         if "meta_iteration" in parts:
             say("a meta-iteration through ROS and in process")
-            result["meta_iteration"] = _meta_iteration(domain, "smoke" if quick else "repro", tmp)
+            result["meta_iteration"] = _meta_iteration(
+                domain, "smoke" if quick or smoke else "repro", tmp
+            )
         if "realtime" in parts:
-            secs = realtime_s if realtime_s is not None else (10.0 if quick else 120.0)
-            say(f"realtime at 50 Hz, 6 runs of {secs:.0f} s")
-            result["realtime"] = [
-                _realtime(domain, b, secs, loaded, tmp, prio)
-                for b in (1, 16)
+            secs = realtime_s or (3.0 if smoke else 10.0 if quick else 120.0)
+            setups = [
+                (b, loaded, prio)
+                for b in ((1,) if smoke else (1, 16))
                 for loaded, prio in ((False, 0), (True, 0), (True, RT_PRIORITY))
+                if not smoke or not loaded
+            ]
+            say(f"realtime at 50 Hz, {len(setups)} runs of {secs:.0f} s")
+            result["realtime"] = [
+                _realtime(domain, b, secs, loaded, tmp, prio) for b, loaded, prio in setups
             ]
     return result
 

@@ -81,8 +81,9 @@ def cmd_render(args) -> int:
 def cmd_bench(args) -> int:
     from cmaml_ros.bench import core as bench
 
+    smoke = args.smoke
     if args.what == "env":
-        result = bench.bench_env(quick=args.quick)
+        result = bench.bench_env(quick=args.quick, seconds=0.05 if smoke else None)
         table = bench.format_env_table
     elif args.what == "ros":
         from cmaml_ros.bench.ros import bench_ros, format_ros_table
@@ -93,12 +94,12 @@ def cmd_bench(args) -> int:
             raise SystemExit(
                 f"bench ros --parts: unknown {sorted(unknown)} (lockstep, meta_iteration, realtime)"
             )
-        result = bench_ros(quick=args.quick, parts=parts)
+        result = bench_ros(quick=args.quick, parts=parts, smoke=smoke)
         table = format_ros_table
     elif args.what == "bag":
         from cmaml_ros.bench.bag import bench_bag, format_bag_table
 
-        result = bench_bag(quick=args.quick)
+        result = bench_bag(quick=args.quick, smoke=smoke)
         table = format_bag_table
     elif args.what == "scale":
         from cmaml_ros.bench.scale import bench_scale, format_scale_table
@@ -110,7 +111,7 @@ def cmd_bench(args) -> int:
             raise CliError(str(e)) from None
         result = bench_scale(
             profile=profile_from_args(args),
-            iterations=args.iterations or (1 if args.quick else 2),
+            iterations=args.iterations or (1 if args.quick or smoke else 2),
             warmup=args.warmup,
             ray_address=args.ray_address,
             progress=not args.json,
@@ -121,8 +122,14 @@ def cmd_bench(args) -> int:
         for name in suites:
             if name not in SUITES:
                 raise CliError(f"--suites: unknown suite {name!r} (one of {', '.join(SUITES)})")
-        result = bench.bench_train(epochs=1 if args.quick else 2, suites=suites)
+        result = bench.bench_train(
+            epochs=1 if args.quick or smoke else 2,
+            suites=suites,
+            steps_per_epoch=2_000 if smoke else 20_000,
+        )
         table = bench.format_train_table
+    if smoke:  # so that no one quotes its figures
+        result = {"size": "smoke (the figures mean nothing)", **result}
     if args.json:
         print(json.dumps(result))
     else:
@@ -162,6 +169,12 @@ def register(sub) -> None:
     p.add_argument("what", choices=["env", "train", "ros", "scale", "bag"])
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--quick", action="store_true", help="shorter timing runs (noisier)")
+    p.add_argument(
+        "--smoke",
+        action="store_true",
+        help="the smallest sizes: checks that the benchmark runs and reports every figure "
+        "(the figures mean nothing; the test suite runs this)",
+    )
     p.add_argument("--out", help="also write the JSON result to this file")
     p.add_argument(
         "--parts", help="ros: comma-separated lockstep,meta_iteration,realtime (default: all)"

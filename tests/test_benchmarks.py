@@ -1,0 +1,138 @@
+"""Every benchmark runs: each `cmaml-ros bench` verb at its smoke size, and each script under
+`benchmarks/` at its shortest, completes and reports every figure. No speed is asserted (speed
+is what the benchmarks themselves measure, as ratios).
+
+`bench env` and `bench train` are cheap and run in the default suite (`make test`); `bench
+scale` is tests/test_scale.py's. The ones that start ROS stacks for minutes are marked `bench`
+and run by `make test-bench` (CI runs it after `make test`), one at a time: each picks its own
+ROS domain from its pid, and two side by side could meet in one.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from clirun import cli, cli_process
+
+ROOT = Path(__file__).parents[1]
+
+
+def _script(name: str, *args: str, timeout: float) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, str(ROOT / "benchmarks" / name), *args],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        cwd=ROOT,
+    )
+
+
+def test_bench_train_smoke_reports_the_breakdown():
+    r = cli("bench", "train", "--smoke", "--json", "--suites", "env1,env2")
+    assert r.returncode == 0, r.stderr
+    out = json.loads(r.stdout)
+    assert out["size"].startswith("smoke")
+    assert {(x["suite"], x["algo"]) for x in out["results"]} == {
+        (s, a) for s in ("env1", "env2") for a in ("trpo-lag", "cpo")
+    }
+    for x in out["results"]:
+        assert set(x["breakdown_s_per_epoch"]) == {
+            "rollout_env_s",
+            "rollout_policy_s",
+            "gae_s",
+            "policy_update_s",
+            "critic_update_s",
+        }
+        assert 0 < x["critic_fraction"] < 1 and x["train_over_env"] > 0
+
+
+@pytest.mark.bench
+def test_bench_bag_smoke_reports_every_figure(tmp_path):
+    r = cli_process("bench", "bag", "--smoke", "--json", "--out", tmp_path / "bag.json")
+    assert r.returncode == 0, r.stderr[-3000:]
+    out = json.loads((tmp_path / "bag.json").read_text())
+    assert json.loads(r.stdout) == out
+    for k in (
+        "write_msgs_per_s",
+        "read_msgs_per_s",
+        "write_msgs_per_s_zstd",
+        "loop_slowdown",
+        "loop_slowdown_hot_path",
+        "lockstep_steps_per_s_recording_all",
+        "bag_bytes",
+    ):
+        assert out[k] > 0 or k.startswith("loop_slowdown"), k
+    replay = out["replay_slow_reader"]
+    assert replay["lost"] == 0 and replay["in_order"] and replay["player_exit"] == 0
+
+
+@pytest.mark.bench
+def test_bench_ros_smoke_reports_every_part():
+    r = cli_process("bench", "ros", "--smoke", "--json", timeout=900)
+    assert r.returncode == 0, r.stderr[-3000:]
+    out = json.loads(r.stdout)
+    assert out["pingpong_steps_per_s"] > 0
+    assert {(x["B"], x["sims"]) for x in out["lockstep"]} == {(1, 1), (16, 1), (16, 2)}
+    assert all(x["ros_steps_per_s"] > 0 and x["ratio"] > 0 for x in out["lockstep"])
+    mi = out["meta_iteration"]
+    assert mi["profile"] == "smoke" and mi["ratio"] > 0 and mi["ratio_two"] > 0
+    (rt,) = out["realtime"]
+    assert rt["ticks"] > 0 and {"missed", "overruns", "p99_ms"} <= set(rt)
+
+
+@pytest.mark.bench
+def test_chaos_quick_recovers_from_every_fault_and_accepts_no_untrusted_policy(tmp_path):
+    """The 2-minute soak under the fault injector. Asserted: what must hold however loaded the
+    machine is (recoveries, nothing died by itself, no untrusted policy loaded, bags readable,
+    at most one update lost per learner kill); the timing bounds are the JSON's `ok`, reported
+    by the script, and not asserted here (a CI machine's load is not ours to bound)."""
+    out_file = tmp_path / "chaos.json"
+    r = _script(
+        "chaos.py", "--quick", "--out", str(out_file), "--work", str(tmp_path / "w"), timeout=900
+    )
+    assert out_file.exists(), r.stdout[-3000:] + r.stderr[-3000:]
+    out = json.loads(out_file.read_text())
+    assert out["faults"] >= 3 and out["recoveries"] == out["faults"], out["per_fault"]
+    assert out["died_by_itself"] == [] and out["bags_unreadable"] == 0
+    assert out["untrusted_policies_sent"] > 0 and out["untrusted_policies_accepted"] == 0
+    assert (out["learner_updates_lost_max"] or 0) <= 1
+    assert out["robot_never_stopped"] == 0
+    assert set(out["exit_codes"]) >= {"sim", "monitor", "recorder", "learner", "deployer"}
+
+
+@pytest.mark.bench
+def test_soak_half_a_minute_reports_rss_and_exit_codes(tmp_path):
+    out_file = tmp_path / "soak.json"
+    r = _script(
+        "soak.py", "--minutes", "0.5", "--warmup-minutes", "0", "--out", str(out_file),
+        timeout=600,
+    )  # fmt: skip
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    out = json.loads(out_file.read_text())
+    assert set(out["exit_codes"]) == {"sim_node", "safety_monitor", "recorder", "learner_node"}
+    assert all(c == 0 for c in out["exit_codes"].values()), out["exit_codes"]
+    assert out["steps_after_warmup"] > 0 and set(out["rss_growth_after_warmup_mb"]) == set(
+        out["exit_codes"]
+    )
+
+
+@pytest.mark.bench
+def test_graph_tools_benchmark_lists_the_stack(tmp_path):
+    out_file = tmp_path / "graph.json"
+    r = _script("graph_tools.py", "--runs", "2", "--out", str(out_file), timeout=600)
+    assert out_file.exists(), r.stdout[-3000:] + r.stderr[-3000:]
+    out = json.loads(out_file.read_text())
+    assert out["runs"] == 2, out
+
+
+@pytest.mark.bench
+@pytest.mark.parametrize("mode", ["sleep", "rcl"])
+def test_wakeup_probe_reports_its_late_wakeups(mode):
+    r = _script("wakeup_probe.py", "--mode", mode, "--seconds", "2", timeout=120)
+    assert r.returncode == 0, r.stderr[-3000:]
+    out = json.loads(r.stdout.strip().splitlines()[-1])
+    assert out["mode"] == mode and out["periods"] > 0 and isinstance(out["late_over_5ms"], list)
