@@ -24,6 +24,8 @@ from cryptography.exceptions import InvalidSignature
 from cryptography.hazmat.primitives import serialization
 from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey, Ed25519PublicKey
 
+from cmaml_ros.files import TooLarge, read_bounded
+
 MAX_KEY_FILE_BYTES = 1 << 16
 
 
@@ -66,10 +68,10 @@ def _read_small(path: str | Path, what: str) -> bytes:
     path = Path(path)
     if not path.is_file():
         raise SignatureError(f"{what} {path} does not exist")
-    data = path.read_bytes()
-    if len(data) > MAX_KEY_FILE_BYTES:
-        raise SignatureError(f"{what} {path} is larger than {MAX_KEY_FILE_BYTES} bytes")
-    return data
+    try:
+        return read_bounded(path, MAX_KEY_FILE_BYTES, what)
+    except (TooLarge, OSError) as e:
+        raise SignatureError(str(e)) from None
 
 
 def load_signing_key(path: str | Path) -> Ed25519PrivateKey:

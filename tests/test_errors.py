@@ -107,3 +107,44 @@ def test_step_before_reset_is_refused():
         PointGoalEnv("env1").step(np.zeros(2))
     with pytest.raises(RuntimeError, match="reset"):
         VectorEnv("env1", 2).step(np.zeros((2, 2)))
+
+
+def test_every_user_file_reader_refuses_an_oversized_file_before_reading_it(tmp_path, monkeypatch):
+    """Launch, study, profile, key and checkpoint files and bag metadata: the size is checked
+    first (a sparse 2 GB file costs nothing to make and would cost 2 GB to read)."""
+    from pathlib import Path
+
+    from cmaml_ros import files
+    from cmaml_ros.bags.mcap_io import BagError, open_bag
+    from cmaml_ros.meta.profiles import load_profile
+    from cmaml_ros.meta.study import StudyError, load_study
+    from cmaml_ros.rl import checkpoint
+    from cmaml_ros.ros.launch import LaunchError, load_launch
+    from cmaml_ros.signing import SignatureError, load_trusted
+
+    def huge(name: str) -> Path:
+        p = tmp_path / name
+        p.parent.mkdir(parents=True, exist_ok=True)
+        with open(p, "wb") as f:  # (not Path.open: those calls are the ones counted)
+            f.truncate(2 << 30)  # sparse: no disk used
+        return p
+
+    reads = []
+    real_open = Path.open
+    monkeypatch.setattr(
+        Path, "open", lambda self, *a, **k: reads.append(self) or real_open(self, *a, **k)
+    )
+    cases = [
+        (LaunchError, lambda: load_launch(huge("a.launch.yaml"))),
+        (StudyError, lambda: load_study(huge("s.yaml"))),
+        (ValueError, lambda: load_profile(huge("p.yaml"))),
+        (SignatureError, lambda: load_trusted(huge("k.pub"))),
+        (checkpoint.CheckpointError, lambda: checkpoint.load(huge("c/init.json"))),
+        (BagError, lambda: open_bag(huge("bag/metadata.yaml").parent)),
+    ]
+    for err, call in cases:
+        with pytest.raises(err, match="more than its bound"):
+            call()
+    assert not [p for p in reads if p.stat().st_size > 1 << 30], "a huge file was opened"
+    with pytest.raises(files.TooLarge, match="not a regular file"):
+        files.read_bounded(tmp_path, 10)

@@ -41,11 +41,14 @@ from mcap.opcode import Opcode
 from mcap.stream_reader import breakup_chunk
 from mcap.writer import CompressionType, Writer
 
+from cmaml_ros.files import read_bounded
+
 MAGIC = b"\x89MCAP0\r\n"
 PROFILE = "ros2"
 LIBRARY = "cmaml_ros-mcap_io"
 COMPRESSIONS = {"": CompressionType.NONE, "zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4}
 MAX_CHUNK_BYTES = 1 << 30  # a chunk that says it inflates to more is refused, not allocated
+MAX_METADATA_BYTES = 1 << 24  # metadata.yaml: a few KB per file and topic
 _REC = struct.Struct("<BQ")  # a record's opcode and length
 
 
@@ -654,7 +657,7 @@ def open_bag(path: str | Path) -> Bag:
             raise BagError(f"{p} is not a rosbag2 directory (no metadata.yaml and no .mcap files)")
         return Bag(p, files, None)
     try:
-        meta = yaml.safe_load(meta_path.read_text())
+        meta = yaml.safe_load(read_bounded(meta_path, MAX_METADATA_BYTES, "bag metadata"))
         info = meta["rosbag2_bagfile_information"]
         version = info["version"]
         if not isinstance(version, int) or version > 9:

@@ -9,7 +9,10 @@ from pathlib import Path
 
 import yaml
 
+from cmaml_ros.files import read_bounded
+
 PROFILE_DIR = Path(__file__).parent / "profiles"
+MAX_PROFILE_BYTES = 1 << 20  # a profile is a page of YAML
 
 
 @dataclass(frozen=True)
@@ -119,7 +122,7 @@ def load_profile(name_or_path: str | Path, **overrides) -> Profile:
     if not path.is_file():
         raise ValueError(f"unknown profile {name_or_path!r}; available: {', '.join(available())}")
     try:
-        raw = yaml.safe_load(path.read_text())
+        raw = yaml.safe_load(read_bounded(path, MAX_PROFILE_BYTES, "profile"))
     except yaml.YAMLError as e:
         raise ValueError(f"profile {path} is not valid YAML: {e}") from None
     if not isinstance(raw, dict):

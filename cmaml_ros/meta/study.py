@@ -55,6 +55,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from cmaml_ros.files import TooLarge, read_bounded
 from cmaml_ros.meta import stats as fstats
 
 TOP_KEYS = {
@@ -146,8 +147,10 @@ def load_study(path: str | Path) -> Study:
 
     path = Path(path)
     _need(path.is_file(), path, "no such file")
-    raw_bytes = path.read_bytes()
-    _need(len(raw_bytes) <= MAX_STUDY_BYTES, path, f"larger than {MAX_STUDY_BYTES} bytes")
+    try:
+        raw_bytes = read_bounded(path, MAX_STUDY_BYTES, "study")
+    except (TooLarge, OSError) as e:
+        raise StudyError(str(e)) from None
     try:
         raw = yaml.safe_load(raw_bytes)
     except yaml.YAMLError as e:

@@ -24,6 +24,8 @@ from safetensors import SafetensorError
 from safetensors.torch import load as load_bytes
 from safetensors.torch import save_file
 
+from cmaml_ros.files import TooLarge, read_bounded
+
 FORMAT = "cmaml-ros-agent"
 VERSION = 1
 SIG_FORMAT = "cmaml-ros-checkpoint-signature"
@@ -92,14 +94,10 @@ def _digests(st_bytes: bytes, js_bytes: bytes, st_path: Path, js_path: Path) -> 
 def _read(path: Path) -> bytes:
     if not path.is_file():
         raise CheckpointError(f"checkpoint file {path} does not exist")
-    size = path.stat().st_size
-    if size > MAX_BYTES:
-        raise CheckpointError(f"{path} is {size} bytes, more than a checkpoint's {MAX_BYTES}")
-    with path.open("rb") as f:
-        data = f.read(MAX_BYTES + 1)
-    if len(data) > MAX_BYTES:
-        raise CheckpointError(f"{path} grew past {MAX_BYTES} bytes while it was read")
-    return data
+    try:
+        return read_bounded(path, MAX_BYTES, "checkpoint file")
+    except (TooLarge, OSError) as e:
+        raise CheckpointError(str(e)) from None
 
 
 def sign(base: str | Path, key) -> Path:

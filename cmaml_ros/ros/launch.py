@@ -39,6 +39,7 @@ from pathlib import Path
 
 import yaml
 
+from cmaml_ros.files import TooLarge, read_bounded
 from cmaml_ros.ros.procs import stop
 from cmaml_ros.ros.session import READY_LINE
 
@@ -113,9 +114,10 @@ def load_launch(path: str | Path, overrides: dict[str, str] | None = None) -> La
     path = Path(path)
     if not path.is_file():
         raise LaunchError(f"{path}: no such launch file")
-    raw_bytes = path.read_bytes()
-    if len(raw_bytes) > MAX_LAUNCH_BYTES:
-        raise LaunchError(f"{path}: larger than {MAX_LAUNCH_BYTES} bytes")
+    try:
+        raw_bytes = read_bounded(path, MAX_LAUNCH_BYTES, "launch file")
+    except (TooLarge, OSError) as e:
+        raise LaunchError(str(e)) from None
     try:
         raw = yaml.safe_load(raw_bytes)
     except yaml.YAMLError as e:
