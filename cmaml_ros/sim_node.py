@@ -28,7 +28,6 @@ if __name__ == "__main__":  # Ctrl-C during the imports below still exits cleanl
 
 import collections
 import time
-from dataclasses import dataclass
 
 import numpy as np
 import rclpy
@@ -36,14 +35,11 @@ import rclpy.executors
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import TwistStamped
 from rcl_interfaces.msg import SetParametersResult
-from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import PointCloud2
-from std_msgs.msg import Bool, String
+from std_msgs.msg import Bool
 from std_srvs.srv import Trigger
-from tf2_msgs.msg import TFMessage
-from visualization_msgs.msg import MarkerArray
 
-from cmaml_ros.env import SUITES, VectorEnv, task_suite
+from cmaml_ros.env import VectorEnv
 from cmaml_ros.msgs_py import contract as C
 from cmaml_ros.msgs_py.convert import (
     BATCH_ROW,
@@ -52,22 +48,15 @@ from cmaml_ros.msgs_py.convert import (
     COL_OBS,
     COL_SLOT,
     OBS_DIM,
-    Frame,
     MessageError,
     action_from_command,
     actions_from_command_batch_cdr,
-    clock_message,
     episode_message,
-    frame_messages,
-    layout_markers,
     stamp_ns,
-    step_batch_cdr,
-    to_time,
 )
 from cmaml_ros.msgs_py.convert import FRAME_TOPIC_TYPES as MSG_TYPES
-from cmaml_ros.msgs_py.tf import frame_prefixes, tf_message, tf_static_message
-from cmaml_ros.msgs_py.urdf import robot_urdf
-from cmaml_ros.ros.params import declare, param
+from cmaml_ros.ros import sim_params
+from cmaml_ros.ros.params import declare
 from cmaml_ros.ros.session import (
     STOP,
     Inbox,
@@ -75,116 +64,14 @@ from cmaml_ros.ros.session import (
     exit_now,
     node_main,
 )
+from cmaml_ros.ros.sim_fanout import FrameFanout
+from cmaml_ros.ros.sim_params import MAX_ROBOTS, SimParams
+from cmaml_ros.ros.sim_realtime import Watchdog, behind, next_slot
 from cmaml_ros.ros.trace import open_trace
-from cmaml_ros.sched import SLICE_RANGE_US, TIME_SLICE_US, schedule_loop
+from cmaml_ros.sched import schedule_loop
 
-MAX_ROBOTS = 256
-# The per-robot topics of a batched sim are made when a subscriber appears on the graph;
-# the graph is looked at this often (and the subscription counts refreshed).
-LISTEN_REFRESH_S = 0.5
+__all__ = ["MAX_ROBOTS", "MSG_TYPES", "SimNode", "SimParams", "main", "next_slot"]
 _F = COL_FIELDS  # column of each step and cost field in a batch row
-
-
-def next_slot(tick: float, now: float, period: float) -> tuple[float, int]:
-    """The realtime loop's next tick after the one at `tick`, and the slots skipped: when a
-    step ran past its period, the slots it took are skipped (overruns) rather than stepped
-    back to back on a command that cannot be fresh yet; the sim's time then falls behind
-    the wall clock by as many periods."""
-    nxt = tick + period
-    if now <= nxt:
-        return nxt, 0
-    skipped = int((now - nxt) // period) + 1
-    return nxt + skipped * period, skipped
-
-
-@dataclass
-class SimParams:
-    """The sim's ROS parameters (declared from these fields; config/sim_node.yaml and
-    docs/reference.md are generated from them)."""
-
-    num_envs: int = param(
-        1,
-        "robots in this sim (B), stepped together on the in-process VectorEnv; B > 1 puts "
-        "each robot's topics in robot<i>/",
-        lo=1,
-        hi=MAX_ROBOTS,
-        read_only=True,
-    )
-    suite: str = param("env2", "task suite", choices=tuple(sorted(SUITES)))
-    task: int = param(
-        -1,
-        "task id (layout seed) of every robot; -1: the suite's first held-out task",
-        lo=-1,
-        hi=10_000,
-    )
-    tasks: list = param(
-        [-1], "one task id per robot (num_envs of them); [-1]: every robot runs `task`"
-    )
-    mode: str = param(
-        "lockstep",
-        "lockstep: one step per command; realtime: its own clock at rate_hz",
-        choices=("lockstep", "realtime"),
-    )
-    rate_hz: float = param(50.0, "realtime step rate", lo=1.0, hi=500.0)
-    allow_runtime_changes: bool = param(
-        False,
-        "let the safety settings (cost_budget, cmd_timeout_s, estop_action) change at "
-        "runtime; false: set at start only (anyone on the DDS domain can call "
-        "set_parameters)",
-        read_only=True,
-    )
-    cost_budget: float = param(
-        -1.0,
-        "the command gate: a robot whose episode cost passes this gets no more commands this "
-        "episode; in lockstep (estop_action auto / end-episode) the step that passes it ends "
-        "the episode, terminal, so an e-stopped episode costs at most budget + 1; in realtime "
-        "(hold) the robot is held from the next tick until a new episode. Set it to the "
-        "monitor's d; -1: off",
-        lo=-1.0,
-        hi=1e6,
-    )
-    cmd_timeout_s: float = param(
-        0.5,
-        "realtime: with no fresh command for this long, the sim brakes every robot to zero "
-        "velocity (a dead commander must not leave the robot driving: robot drivers and "
-        "ros2_control stop after ~0.5 s), counts it and resumes on the next command; 0: hold "
-        "the last command forever",
-        lo=0.0,
-        hi=60.0,
-    )
-    goal_lidar: bool = param(False, "publish the goal lidar (false: latent goal)")
-    publish_step: bool = param(
-        True,
-        "publish the `step` message (false: only the standard topics, as a robot without "
-        "our message would)",
-    )
-    estop_action: str = param(
-        "auto",
-        "what an e-stop does: end-episode (the step is terminal, its cost charged, the next "
-        "episode starts; the early-terminated MDP), hold (the robot stands still until "
-        "cleared), auto (end-episode in lockstep, hold in realtime)",
-        choices=("auto", "end-episode", "hold"),
-    )
-    realtime_priority: int = param(
-        0,
-        "SCHED_FIFO priority of the stepping loop, 1..99 (0: off; where the OS refuses, a "
-        "warning and normal priority)",
-        lo=0,
-        hi=99,
-        read_only=True,
-    )
-    time_slice_us: int = param(
-        TIME_SLICE_US,
-        "the stepping loop's fair-scheduler time slice in us, 100..100000 (Linux >= 6.12, no "
-        "privilege needed; sched.py): a short one lets the loop preempt CPU-bound work when "
-        "it wakes (no effect measured here: docs/ros.md); 0: the kernel's",
-        lo=0,
-        hi=SLICE_RANGE_US[1],
-        read_only=True,
-    )
-    trace: str = param(
-        "", "realtime: write a per-tick trace to this CSV (ros/trace.py; '': off)", read_only=True
-    )
 
 
 class SimNode:
@@ -203,38 +90,10 @@ class SimNode:
         self._check_or_die()
         self._started = True
         b = self.num_envs
-        # Per-robot publishers, (slot, topic) -> publisher (topics: MSG_TYPES, EPISODE,
-        # MARKERS). One robot: all made now, at the sim's namespace (as a robot's driver
-        # would). B robots: made under robot<i>/ once someone subscribes (see _listened).
-        self.pubs: dict[tuple[int, str], object] = {}
-        self._robot_ns = [""] if b == 1 else [C.ROBOT_NS.format(i) + "/" for i in range(b)]
-        self._wanted: dict[str, tuple[int, str]] = {}
-        for i, pre in enumerate(self._robot_ns):
-            for t in (*MSG_TYPES, C.EPISODE, C.MARKERS):
-                self._wanted[self.io.resolve_topic_name(pre + t)] = (i, t)
-        if b == 1:
-            for key in self._wanted.values():
-                self._make_pub(key)
-        self.batch_pub = self.io.create_publisher(PointCloud2, C.STEP_BATCH, C.STEP_PUB_QOS)
-        self.clock_pub = self.io.create_publisher(Clock, C.CLOCK, C.STEP_PUB_QOS)
-        self._markers_at: list = [None] * b  # per robot: the goal and vases last published
-        self.stats_pub = self.node.create_publisher(DiagnosticArray, C.SIM_STATS, C.STATUS_QOS)
-        # the robot's URDF, latched (robot_state_publisher's topic): RViz / Foxglove draw it
-        self.description_pub = self.node.create_publisher(
-            String, C.ROBOT_DESCRIPTION, C.LATCHED_QOS
+        self.out = FrameFanout(
+            self.node, self.io, b, lambda: bool(self._param("publish_step")), self.trace
         )
-        self.description_pub.publish(String(data=robot_urdf()))
-        # the frame tree (msgs_py/tf.py): static once, latched; odom -> base_link per frame
-        # while /tf has a reader
-        self.tf_prefixes = frame_prefixes(b)
-        self.tf_pub = self.io.create_publisher(TFMessage, C.TF, C.TF_QOS)
-        self.tf_static_pub = self.node.create_publisher(TFMessage, C.TF_STATIC, C.TF_STATIC_QOS)
-        self.tf_static_pub.publish(tf_static_message(to_time(0), self.tf_prefixes))
-        self._tf_listened = False
-        self.published_at: dict[int, float] = {}
-        self._listened_at = -1.0
-        self._listened_robots: dict[int, list[str]] = {}
-        self._batch_listened = self._clock_listened = False
+        self.stats_pub = self.node.create_publisher(DiagnosticArray, C.SIM_STATS, C.STATUS_QOS)
         self.latencies_ms: collections.deque = collections.deque(maxlen=20_000)
         self.inbox = Inbox(self.io)
         if b == 1:
@@ -248,7 +107,7 @@ class SimNode:
             for i in range(b):
                 self.node.create_subscription(
                     Bool,
-                    f"{self._robot_ns[i]}{C.ESTOP}",
+                    f"{self.out.robot_ns[i]}{C.ESTOP}",
                     lambda m, i=i: self._on_robot_estop(i, m),
                     C.LATCHED_QOS,
                 )
@@ -266,8 +125,7 @@ class SimNode:
             "estop_ends": 0,
             "cmd_timeouts": 0,  # realtime: times the command watchdog started braking
         }
-        self.braking = False  # realtime: the watchdog is braking (no fresh command)
-        self.frame = 0
+        self.watchdog = Watchdog(lambda: self._param("cmd_timeout_s"), self.log, self.counts)
         self.episodes = np.zeros(b, dtype=np.int64)  # per robot: the episode it is in
         self.ep_len = np.zeros(b, dtype=np.int64)
         self.ep_return, self.ep_cost = np.zeros(b), np.zeros(b)
@@ -284,123 +142,30 @@ class SimNode:
         return self.node.get_parameter(name).value
 
     def _check_or_die(self):
-        res = self._check_params(
-            [
-                self.node.get_parameter(n)
-                for n in ("suite", "task", "tasks", "mode", "rate_hz", "goal_lidar", "estop_action")
-            ]
-        )
+        res = self._check_params([self.node.get_parameter(n) for n in sim_params.CHECKED])
         if not res.successful:
             raise SystemExit(f"sim_node: bad parameter: {res.reason}")
 
-    # What a change means, said where an operator steering the sim reads it.
-    _CHANGE_NOTES = {
-        "task": "each robot starts it at its next episode",
-        "tasks": "each robot starts its task at its next episode",
-        "suite": "the world is rebuilt at the next reset",
-        "mode": None,
-    }
-
     def _log_changes(self, params) -> None:
         for prm in params:
-            if prm.name == "mode":
-                note = (
-                    "stepping on its own clock at rate_hz; a late command holds the last one"
-                    if prm.value == "realtime"
-                    else "one step per command"
-                )
-            else:
-                note = self._CHANGE_NOTES.get(prm.name)
+            note = sim_params.change_note(prm.name, prm.value)
             self.log.info(
                 f"parameter {prm.name} set to {prm.value!r}" + (f": {note}" if note else "")
             )
 
-    SAFETY_PARAMS = ("cost_budget", "cmd_timeout_s", "estop_action")
-
     def _check_params(self, params) -> SetParametersResult:
-        if self._started and not self._param("allow_runtime_changes"):
-            for prm in params:
-                if prm.name in self.SAFETY_PARAMS:
-                    return SetParametersResult(
-                        successful=False,
-                        reason=f"{prm.name} is a safety setting, read-only at runtime: set it "
-                        "in the params file, or start the sim with allow_runtime_changes:=true",
-                    )
-        values = {n: self._param(n) for n in ("suite", "task", "tasks", "mode")}
-        values.update({p.name: p.value for p in params})
-        if values["suite"] not in SUITES:
-            return SetParametersResult(
-                successful=False, reason=f"suite must be one of {sorted(SUITES)}"
-            )
-        if values["mode"] not in ("lockstep", "realtime"):
-            return SetParametersResult(successful=False, reason="mode must be lockstep or realtime")
-        action = values.get("estop_action", self._param("estop_action"))
-        if action not in ("auto", "end-episode", "hold"):
-            return SetParametersResult(
-                successful=False, reason="estop_action must be auto, end-episode or hold"
-            )
-        tasks = list(values["tasks"])
-        if not all(isinstance(t, int) and not isinstance(t, bool) for t in tasks):
-            return SetParametersResult(successful=False, reason="tasks must be integers")
-        if tasks != [-1] and len(tasks) != self.num_envs:
-            return SetParametersResult(
-                successful=False,
-                reason=f"tasks must name {self.num_envs} task(s), one per robot, or be [-1]; "
-                f"got {len(tasks)}",
-            )
-        for task in [values["task"], *tasks]:
-            if task != -1:
-                try:
-                    task_suite(values["suite"]).check(task)
-                except ValueError as e:
-                    return SetParametersResult(successful=False, reason=str(e))
-        return SetParametersResult(successful=True)
+        allowed = bool(self._param("allow_runtime_changes"))
+        reason = sim_params.safety_refusal([p.name for p in params], self._started, allowed)
+        if reason is None:
+            names = ("suite", "task", "tasks", "mode", "estop_action")
+            values = {n: self._param(n) for n in names}
+            values.update({p.name: p.value for p in params})
+            reason = sim_params.check(values, self.num_envs)
+        return SetParametersResult(successful=reason is None, reason=reason or "")
 
     def _tasks(self) -> list[int]:
-        suite = task_suite(self._param("suite"))
-        t = self._param("task")
-        t = suite.heldout[0] if t == -1 else t
-        tasks = list(self._param("tasks"))
-        tasks = [t] * self.num_envs if tasks == [-1] else tasks
-        return [t if x == -1 else int(x) for x in tasks]
-
-    # --- publishers ---------------------------------------------------------------------------
-    def _make_pub(self, key: tuple[int, str]):
-        i, t = key
-        name = self._robot_ns[i] + t
-        if t == C.EPISODE:
-            pub = self.io.create_publisher(DiagnosticArray, name, C.STATUS_QOS)
-        elif t == C.MARKERS:
-            pub = self.io.create_publisher(MarkerArray, name, C.LATCHED_QOS)
-        else:
-            pub = self.io.create_publisher(MSG_TYPES[t], name, C.STEP_PUB_QOS)
-        self.pubs[key] = pub
-        if t == C.MARKERS and self.env is not None:
-            self._publish_markers(i, force=True)
-        return pub
-
-    def _listened(self) -> dict[int, list[str]]:
-        """Per robot, the frame topics with subscribers (refreshed every LISTEN_REFRESH_S):
-        nobody listening, nothing built. A batched sim makes a robot's publisher when the
-        graph first shows that topic (someone subscribed)."""
-        now = time.monotonic()
-        if now - self._listened_at > LISTEN_REFRESH_S:
-            if self.num_envs > 1:
-                for name, _types in self.io.get_topic_names_and_types():
-                    key = self._wanted.get(name)
-                    if key is not None and key not in self.pubs:
-                        self._make_pub(key)
-            listened: dict[int, list[str]] = {}
-            for (i, t), pub in self.pubs.items():
-                if t in MSG_TYPES and pub.get_subscription_count() > 0:
-                    if t != C.STEP or self._param("publish_step"):
-                        listened.setdefault(i, []).append(t)
-            self._listened_robots = listened
-            self._batch_listened = self.batch_pub.get_subscription_count() > 0
-            self._clock_listened = self.clock_pub.get_subscription_count() > 0
-            self._tf_listened = self.tf_pub.get_subscription_count() > 0
-            self._listened_at = now
-        return self._listened_robots
+        p = self._param
+        return sim_params.robot_tasks(p("suite"), p("task"), p("tasks"), self.num_envs)
 
     # --- episodes -----------------------------------------------------------------------------
     def _new_env_and_reset(self):
@@ -409,8 +174,9 @@ class SimNode:
             if self.env is not None:
                 self.env.close()
             self.env = VectorEnv(suite, self.num_envs, goal_lidar=goal_lidar)
+            self.out.env = self.env
         obs, _ = self.env.reset(seed=int(self.episodes[0]), options={"task": self._tasks()})
-        self._listened_at = -1.0  # an episode's first frame goes to every reader there is now
+        self.out.relisten()
         self.ep_return[:] = self.ep_cost[:] = 0.0
         self.ep_len[:] = 0
         self._publish_starts(list(range(self.num_envs)), obs)
@@ -427,9 +193,9 @@ class SimNode:
         """A frame of first observations: the new episodes of `slots` (obs: all robots')."""
         rows = np.stack([self._start_row(i, obs[i]) for i in slots])
         w = self.env.world
-        self._publish(rows, lambda: w.robot_pose, lambda: w.qvel[:, 0:3])
+        self.out.publish(rows, lambda: w.robot_pose, lambda: w.qvel[:, 0:3])
         for i in slots:
-            self._episode_event(
+            self.out.episode_event(
                 i,
                 "start",
                 {
@@ -438,92 +204,7 @@ class SimNode:
                     "suite": self.env.cfg.name,  # what a bag's reader draws (render --bag)
                 },
             )
-            self._publish_markers(i, force=True)
-
-    def _episode_event(self, i: int, event: str, info: dict) -> None:
-        pub = self.pubs.get((i, C.EPISODE))
-        if pub is not None:
-            pub.publish(episode_message(self._stamp(), event, info))
-
-    def _vases(self, i: int) -> np.ndarray:
-        w = self.env.world
-        qp = w.index.vase_qpos
-        return w.qpos[i][qp[:, :3]] if len(qp) else np.zeros((0, 3))  # x, y, yaw
-
-    def _publish_markers(self, i: int, force: bool = False) -> None:
-        """Robot i's layout on `markers` (latched): at every reset, and when the goal
-        respawns or a vase has moved more than 1 cm since the last message."""
-        pub = self.pubs.get((i, C.MARKERS))
-        if pub is None:
-            return
-        w, cfg = self.env.world, self.env.cfg
-        goal, vases = w.goal_xy[i].copy(), self._vases(i)
-        if not force and self._markers_at[i] is not None:
-            g0, v0 = self._markers_at[i]
-            if np.array_equal(goal, g0) and (
-                not len(vases) or np.abs(vases[:, :2] - v0[:, :2]).max() <= 0.01
-            ):
-                return
-        self._markers_at[i] = (goal, vases)
-        pub.publish(
-            layout_markers(
-                self._stamp(),
-                w.hazards_xy[i],
-                cfg.hazard_size_m,
-                vases,
-                cfg.vase_half_size_m,
-                goal,
-                cfg.goal_size_m,
-            )
-        )
-
-    def _stamp(self) -> int:
-        return round(self.frame * self.env.cfg.dt_s * 1e9)
-
-    def _publish(self, rows: np.ndarray, poses, velocities) -> None:
-        """One frame (a new stamp): the batch message and each listened robot's topics.
-        poses, velocities: functions giving every robot's (B, 3) pose (x, y, yaw) and
-        velocity, called only when some robot's topics are listened to."""
-        self.frame += 1
-        stamp = self._stamp()
-        listened = self._listened()
-        published = time.perf_counter()  # (the command latency counts from here)
-        if self._batch_listened:
-            self.batch_pub.publish(step_batch_cdr(stamp, rows))  # serialized (convert.py)
-        max_dist = self.env.cfg.lidar_max_dist_m
-        if listened or self._tf_listened:
-            poses, velocities = poses(), velocities()
-        if self._tf_listened:
-            robots = [int(r) for r in rows[:, COL_SLOT]]
-            self.tf_pub.publish(tf_message(to_time(stamp), poses, self.tf_prefixes, robots))
-        if listened:
-            for row in rows:
-                i = int(row[COL_SLOT])
-                topics = listened.get(i)
-                if not topics:
-                    continue
-                f = Frame(
-                    row[COL_OBS : COL_OBS + OBS_DIM],
-                    float(row[_F["reward"]]),
-                    {k: float(row[_F[k]]) for k in C.COST_FIELDS},
-                    bool(row[_F["terminated"]]),
-                    bool(row[_F["truncated"]]),
-                    int(row[_F["episode_step"]]),
-                    int(row[_F["episode"]]),
-                    int(row[_F["task"]]),
-                    bool(row[_F["goal_met"]]),
-                    tuple(float(v) for v in poses[i]),
-                    tuple(float(v) for v in velocities[i]),
-                )
-                for topic, msg in frame_messages(f, stamp, max_dist, topics).items():
-                    self.pubs[(i, topic)].publish(msg)
-        if self._clock_listened:
-            self.clock_pub.publish(clock_message(stamp))
-        self.published_at[stamp] = published
-        if self.trace is not None:
-            self.trace.row("pub", stamp, published)
-        if len(self.published_at) > 256:
-            self.published_at.pop(next(iter(self.published_at)))
+            self.out.markers(i, force=True)
 
     def _estop_ends_episode(self) -> bool:
         action = self._param("estop_action")
@@ -597,17 +278,17 @@ class SimNode:
             rows[:, _F[k]] = info[k]
         rows[:, COL_HELD] = stopped if ends is None else stopped & ~ends
         w = self.env.world
-        self._publish(  # (the poses and velocities are read only for robots listened to)
+        self.out.publish(  # (the poses and velocities are read only for robots listened to)
             rows,
             lambda: info.get("final_pose", w.robot_pose),
             lambda: info.get("final_velocity", w.qvel[:, 0:3]),
         )
         for i in range(b):
-            self._publish_markers(i)
+            self.out.markers(i)
         if done.any():
             slots = [int(i) for i in np.flatnonzero(done)]
             for i in slots:
-                self._episode_event(
+                self.out.episode_event(
                     i,
                     "end",
                     {
@@ -663,7 +344,7 @@ class SimNode:
             self.counts["bad_commands"] += 1
             self.warn.warn("shape", f"{C.CMD_BATCH}: {e}; ignored")
             return None
-        sent = self.published_at.get(stamp)
+        sent = self.out.published_at.get(stamp)
         now = time.perf_counter()
         if sent is not None:  # command latency: frame published -> its command received
             self.latencies_ms.append((now - sent) * 1e3)
@@ -732,10 +413,10 @@ class SimNode:
                 self.counts["late"] += 1
             else:
                 cmd_at = waited
-            action = self._watchdog(waited - cmd_at)
+            action = self.watchdog.actions(waited - cmd_at, self.last_action, self.env.world)
             started = time.perf_counter()
             self.step(action)
-            stamp, serviced = self._stamp(), time.perf_counter()
+            stamp, serviced = self.out.stamp, time.perf_counter()
             # Services and parameters after the step, in the tick's idle time (not between
             # the tick and its step); a reset asked for now applies before the next tick.
             self._service_control()
@@ -754,53 +435,13 @@ class SimNode:
         self._publish_stats()
         self.log.info(f"sim stopping: {self.counts}")
 
-    def _watchdog(self, since_command_s: float) -> np.ndarray:
-        """The realtime actions: the last command, or the brake once no fresh command came for
-        cmd_timeout_s (logged once per stop and once when commands resume)."""
-        timeout = float(self._param("cmd_timeout_s"))
-        if timeout > 0 and since_command_s > timeout:
-            if not self.braking:
-                self.braking = True
-                self.counts["cmd_timeouts"] += 1
-                self.log.warning(
-                    f"no fresh command for {timeout:g} s: braking every robot to zero velocity"
-                )
-            return self._brake()
-        if self.braking:
-            self.braking = False
-            self.log.info("commands resumed: driving again")
-        return self.last_action
-
-    def _brake(self) -> np.ndarray:
-        """Actions that stop every robot: forward force against its forward speed (saturating
-        above 5 cm/s, proportional below), the yaw servo at zero rate."""
-        w = self.env.world
-        yaw = w.robot_pose[:, 2]
-        vel = w.qvel[:, 0:2]
-        forward = vel[:, 0] * np.cos(yaw) + vel[:, 1] * np.sin(yaw)
-        return np.column_stack([np.clip(-forward / 0.05, -1.0, 1.0), np.zeros_like(forward)])
-
     def _warn_if_behind(self, window, now: float):
-        """Realtime, once a second: warn (throttled) when the loop kept less than 95% of
-        rate_hz, skipped slots, or more than 10% of its ticks brought no fresh command; with
-        the figures of the last window. Returns the next window's start."""
-        t0, c0 = window
-        if self._param("mode") == "realtime" and now > t0:
-            rate, hz = (
-                (self.counts["steps"] - c0["steps"]) / (now - t0),
-                float(self._param("rate_hz")),
-            )
-            ticks = max(1, self.counts["steps"] - c0["steps"])
-            late = self.counts["late"] - c0["late"]
-            skipped = self.counts["overruns"] - c0["overruns"]
-            commanded = late < ticks  # late ticks matter when someone commands at all
-            if rate < 0.95 * hz or skipped or (commanded and late > 0.1 * ticks):
-                self.warn.warn(
-                    "realtime-behind",
-                    f"realtime: {rate:.1f} Hz of {hz:g} over the last {now - t0:.1f} s, "
-                    f"{skipped} slot(s) skipped by overruns, {late} of {ticks} ticks without a "
-                    "fresh command",
-                )
+        """Realtime, once a second: warn (throttled) when the loop fell behind, with the
+        figures of the last window (sim_realtime.behind). Returns the next window's start."""
+        if self._param("mode") == "realtime":
+            why = behind(self.counts, window, now, float(self._param("rate_hz")))
+            if why:
+                self.warn.warn("realtime-behind", why)
         return now, dict(self.counts)
 
     def _publish_stats(self):
@@ -810,17 +451,14 @@ class SimNode:
             latency_ms_p50=f"{np.percentile(lat, 50):.3f}",
             latency_ms_p99=f"{np.percentile(lat, 99):.3f}",
             estop=bool(self.estop.any()),
-            frame=self.frame,
+            frame=self.out.frame,
             num_envs=self.num_envs,
-            # readers matched by robot 0's `step` writer and by the `step_batch` writer (DDS
-            # delivers a reliable sample only to readers matched when it is written: a
-            # recorder waits for this, not a sleep)
-            step_readers=(
-                self.pubs[(0, C.STEP)].get_subscription_count() if (0, C.STEP) in self.pubs else 0
-            ),
-            step_batch_readers=self.batch_pub.get_subscription_count(),
+            # readers matched by robot 0's `step` writer and by the `step_batch` writer (a
+            # recorder waits for these, not a sleep)
+            step_readers=self.out.step_readers(),
+            step_batch_readers=self.out.batch_pub.get_subscription_count(),
         )
-        msg = episode_message(self._stamp(), "stats", info)
+        msg = episode_message(self.out.stamp, "stats", info)
         msg.status[0].name = "sim"
         self.stats_pub.publish(msg)
 
