@@ -41,7 +41,7 @@ from cmaml_ros.msgs_py import contract as C
 from cmaml_ros.msgs_py.convert import MessageError, command_message, decode_step, stamp_ns
 from cmaml_ros.msgs_py.policy_msg import PolicyMessageError, load_into
 from cmaml_ros.ros.params import declare, param
-from cmaml_ros.ros.session import STOP, exit_now, node_main
+from cmaml_ros.ros.session import STOP, NodeConfigError, exit_now, node_main
 
 # Active, with no frame for this long: a lockstep sim waits for a command to a frame we never
 # got (published before our subscription matched), so it is asked for an episode (`reset`);
@@ -66,6 +66,24 @@ class DeployParams:
         "are counted and logged); '': any valid policy on the domain",
         read_only=True,
     )
+    observe: str = param(
+        "step",
+        "what the policy observes: the sim's `step` message (step), or the standard sensor "
+        "topics imu, velocimeter, magnetometer and lidar/* matched by stamp (sensors), as a "
+        "robot without our message publishes them",
+        choices=("step", "sensors"),
+        read_only=True,
+    )
+    sensor_tolerance_s: float = param(
+        0.005, "observe:=sensors: a frame's stamps match within this", lo=0.0, hi=0.999,
+        read_only=True,
+    )  # fmt: skip
+    autostart: bool = param(
+        False,
+        "configure and activate at start (as nav2's lifecycle manager autostart does); a "
+        "policy that does not load then ends the node with exit status 2",
+        read_only=True,
+    )
 
 
 class DeployNode(LifecycleNode):
@@ -84,8 +102,18 @@ class DeployNode(LifecycleNode):
         self._kick_after = KICK_S
         self.cmd_pub = n.create_lifecycle_publisher(TwistStamped, C.CMD_VEL, C.CMD_QOS)
         self._deploy_subs = []
+        # observe:=sensors: the sensor topics are read with a wait set of their own, on a
+        # helper node this executor does not spin (it would take their messages first).
+        self._sensor_node, self.observer = None, None
         self._exec = rclpy.executors.SingleThreadedExecutor()
         self._exec.add_node(n)
+        if bool(self.get_parameter("autostart").value):
+            for step in ("configure", "activate"):
+                if getattr(self, f"trigger_{step}")() != TransitionCallbackReturn.SUCCESS:
+                    raise NodeConfigError(
+                        f"autostart: {step} failed (the reason is logged above); the node "
+                        "ends rather than stand unconfigured"
+                    )
 
     # --- transitions --------------------------------------------------------------------------
     def on_configure(self, state: State) -> TransitionCallbackReturn:
@@ -123,9 +151,19 @@ class DeployNode(LifecycleNode):
         self.obs_dim = obs_dim
         self.reset_client = self.create_client(Trigger, C.RESET_SRV)
         self._deploy_subs = [
-            self.create_subscription(JointState, C.STEP, self._on_step, C.STEP_QOS),
-            self.create_subscription(UInt8MultiArray, C.POLICY, self._on_policy, C.LATCHED_QOS),
+            self.create_subscription(UInt8MultiArray, C.POLICY, self._on_policy, C.LATCHED_QOS)
         ]
+        if str(p("observe").value) == "sensors":
+            from cmaml_ros.ros.sensors import SensorObserver
+
+            self._sensor_node = rclpy.create_node("_deploy_sensors", namespace=self.get_namespace())
+            tol = float(p("sensor_tolerance_s").value)
+            self.observer = SensorObserver(self._sensor_node, self.get_namespace(), tol)
+            self._sensor_last = -1
+        else:
+            self._deploy_subs.append(
+                self.create_subscription(JointState, C.STEP, self._on_step, C.STEP_QOS)
+            )
         self.log.info(f"configured: policy {name} from {path}")
         return TransitionCallbackReturn.SUCCESS
 
@@ -149,6 +187,9 @@ class DeployNode(LifecycleNode):
             self.destroy_subscription(sub)
         self.destroy_client(self.reset_client)
         self._deploy_subs, self.policy, self.latest = [], None, None
+        if self._sensor_node is not None:
+            self._sensor_node.destroy_node()
+            self._sensor_node, self.observer = None, None
         self.log.info("cleaned up: no policy")
         return TransitionCallbackReturn.SUCCESS
 
@@ -204,9 +245,31 @@ class DeployNode(LifecycleNode):
         self._last_frame_at = time.monotonic()
         self._kick_after = min(2 * self._kick_after, KICK_MAX_S)
 
+    def _sense(self) -> None:
+        """observe:=sensors: answer each complete sensor frame (oldest first) while active."""
+        from cmaml_ros.ros.session import StopRequested
+
+        try:
+            got = self.observer.frame_after(self._sensor_last, 0.02)
+        except StopRequested:
+            return
+        if got is None:
+            return
+        self._sensor_last, obs = got
+        if obs.shape[0] != self.obs_dim:
+            self.log.warning(f"ignored a sensor frame of {obs.shape[0]} values")
+            return
+        self.latest = (self._sensor_last, obs)
+        self._last_frame_at, self._kick_after = time.monotonic(), KICK_S
+        self._answer(*self.latest)
+
     def run(self) -> int:
         while not STOP.requested and rclpy.ok():
-            self._exec.spin_once(timeout_sec=0.1)
+            if self.observer is not None and self.cmd_pub.is_activated:
+                self._exec.spin_once(timeout_sec=0.0)
+                self._sense()
+            else:
+                self._exec.spin_once(timeout_sec=0.1)
             self._kick()
         return 0
 
@@ -214,6 +277,8 @@ class DeployNode(LifecycleNode):
         if self.cmd_pub.is_activated and self.latest is not None:  # Ctrl-C while active
             self.cmd_pub.publish(command_message(self.latest[0], np.zeros(2)))
         self._exec.remove_node(self)
+        if self._sensor_node is not None:
+            self._sensor_node.destroy_node()
         self.destroy_node()
 
 

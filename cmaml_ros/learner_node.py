@@ -4,9 +4,10 @@ Modes:
   finetune  on-line adaptation from an initialisation (`init`: a meta-train / pretrain run
             directory or init checkpoint, or `random`) on the sims' current tasks with
             TRPO-Lag or CPO; publishes the new policy parameters after every update.
-  deploy    act only (the policy mean), hot-swapping parameters received on `policy`.
+  meta-train  C-MAML with the inner loops on the sims (a fleet of batched sims).
 Both drive the sims in `namespaces` through `RosVectorEnv` (cmd_vel, or cmd_batch to a
-batched sim). The learner publishes its policy (transient-local: late joiners get the
+batched sim). Deploying a policy (act only, hot-swapping what arrives on `policy`) is the
+deploy node's (`deploy_node.py`). The learner publishes its policy (transient-local: late joiners get the
 latest) and one metrics message per update, writes `checkpoint.*` and `updates.csv` in `out`, and on
 Ctrl-C saves and exits 0. A sim that stops answering gives a clear timeout; the learner
 keeps its state and continues (with a new episode) once a sim answers again. Restarted
@@ -26,17 +27,15 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-import numpy as np
 import rclpy
 import torch
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from geometry_msgs.msg import TwistStamped
 from rclpy.duration import Duration
 from std_msgs.msg import UInt8MultiArray
 
 from cmaml_ros.meta.variants import VARIANTS
 from cmaml_ros.msgs_py import contract as C
-from cmaml_ros.msgs_py.policy_msg import PolicyMessageError, encode, load_into
+from cmaml_ros.msgs_py.policy_msg import encode
 from cmaml_ros.ros.params import declare, param
 from cmaml_ros.ros.session import (
     STOP,
@@ -58,7 +57,9 @@ class LearnerParams:
     config/learner_node.yaml and docs/reference.md are generated from them."""
 
     mode: str = param(
-        "finetune", "what the learner does", choices=("meta-train", "finetune", "deploy")
+        "finetune",
+        "what the learner does (deploying a policy is the deploy node's: deploy_node)",
+        choices=("meta-train", "finetune"),
     )
     namespaces: list = param([""], "sim namespaces ('' = root)")
     suite: str = param("env2", "the sims' task suite")
@@ -80,9 +81,8 @@ class LearnerParams:
     )
     trusted_keys: str = param(
         "",
-        "a file of trusted public keys: `init` must carry a signature by one of them, and in "
-        "deploy mode only policy messages they signed, newer than the "
-        "last accepted, are loaded ('': any valid policy)",
+        "a file of trusted public keys: `init` must carry a signature by one of them ('': "
+        "any valid checkpoint)",
     )
     out: str = param("runs/learner", "checkpoints and logs")
     resume: bool = param(
@@ -103,13 +103,6 @@ class LearnerParams:
     discover_s: float = param(
         2.0, "namespaces ['*']: how long to look on the graph for nodes named sim"
     )
-    observe: str = param(
-        "step",
-        "deploy: the observation from the sim's `step` message (step) or from the standard "
-        "sensor topics imu, velocimeter, magnetometer, lidar/* matched by stamp (sensors)",
-        choices=("step", "sensors"),
-    )
-    sensor_tolerance_s: float = param(0.005, "observe sensors: stamps within this match")
     act_during_update: str = param(
         "auto",
         "keep driving the sims while an update runs: auto (when a sim is realtime), true, false",
@@ -135,16 +128,24 @@ class LearnerParams:
     )
 
 
+DEPLOY_MOVED = (
+    "mode:=deploy is the deploy node's now: python -m cmaml_ros.deploy_node --ros-args "
+    "-p policy:=PATH -p autostart:=true (observe:=sensors and trusted_keys:= as before; "
+    "docs/nodes.md)"
+)
+
+
 class LearnerNode:
     def __init__(self):
         self.node = rclpy.create_node("learner")
-        self.params = declare(self.node, LearnerParams)
+        try:
+            self.params = declare(self.node, LearnerParams)
+        except NodeConfigError as e:
+            if "mode must be one of" in str(e) and str(e).endswith("got 'deploy'"):
+                raise NodeConfigError(DEPLOY_MOVED) from None  # where the former mode went
+            raise
         self.mode, self.out = self.params.mode, Path(self.params.out)
         self.log = self.node.get_logger()
-        if self.mode not in ("meta-train", "finetune", "deploy"):
-            raise SystemExit(
-                f"learner_node: mode must be meta-train, finetune or deploy, got {self.mode!r}"
-            )
         if self.params.act_during_update not in ("auto", "true", "false"):
             raise SystemExit(
                 "learner_node: act_during_update must be auto, true or false, got "
@@ -166,21 +167,8 @@ class LearnerNode:
         self.safety_inbox = Inbox(self.node)
         self.safety_inbox.subscribe("safety", DiagnosticArray, C.SAFETY_STATUS, C.STATUS_QOS)
         self.update, self.env_steps = 0, 0
-        # Deploy modes subscribe to `policy` before the readiness line: the latched policy of
-        # a learner that is about to exit is received even if the sims are slow to answer.
-        self.policies = self._policy_inbox() if self.mode == "deploy" else None
         if self.mode == "meta-train":
             self._prepare_meta_train()
-            return
-        if self.params.observe not in ("step", "sensors"):
-            raise SystemExit(
-                f"learner_node: observe must be step or sensors, got {self.params.observe!r}"
-            )
-        if self.params.observe == "sensors":
-            if self.mode != "deploy" or len(self.params.namespaces) != 1:
-                raise SystemExit("learner_node: observe:=sensors is for deploy mode, one robot")
-            self.env = None  # no `step` subscription: the sensors are the observation
-            self._build_agent()
             return
         # The agent is built once the sims have said how many robots they have (run()).
         self.env = RosVectorEnv(
@@ -194,7 +182,6 @@ class LearnerNode:
         self.env.trace = open_trace(self.params.trace, "learner")
 
     def _load_keys(self) -> None:
-        from cmaml_ros.msgs_py.policy_msg import PolicyGuard
         from cmaml_ros.signing import SignatureError, load_signing_key, load_trusted
 
         p = self.params
@@ -203,13 +190,7 @@ class LearnerNode:
             trusted = load_trusted(p.trusted_keys) if p.trusted_keys else None
         except SignatureError as e:
             raise NodeConfigError(str(e)) from None
-        self.trusted = trusted  # also what `init` must be signed by
-        self.guard = PolicyGuard(trusted)
-        if self.mode == "deploy" and trusted is None:
-            self.log.warning(
-                "trusted_keys is not set: any well-formed policy published on this DDS domain "
-                "is loaded (docs/trust.md)"
-            )
+        self.trusted = trusted  # what `init` must be signed by
 
     def _check_start(self) -> None:
         """Refuse, before waiting for any sim, what would go wrong later or silently: an `out`
@@ -339,7 +320,7 @@ class LearnerNode:
                 except KeyboardInterrupt:  # StopRequested: Ctrl-C while waiting for the sims
                     return 0
             self._build_agent()
-        return self.finetune() if self.mode == "finetune" else self.deploy()
+        return self.finetune()
 
     # --- meta-train: C-MAML with the inner loops on the sims ------------------------------------
     def _prepare_meta_train(self):
@@ -589,100 +570,6 @@ class LearnerNode:
                 if values and values[0].string_value == "realtime":
                     return True
         return False
-
-    def _policy_inbox(self) -> Inbox:
-        """Deploy modes hot-swap the policy published on `policy` (latched)."""
-        inbox = Inbox(self.node)
-        inbox.subscribe("policy", UInt8MultiArray, C.POLICY, C.LATCHED_QOS)
-        self.policies_loaded = 0
-        return inbox
-
-    def _load_policies(self, inbox: Inbox) -> None:
-        """Load every policy message that came; a bad one is rejected, the policy kept."""
-        for _k, msg in inbox.poll():
-            try:
-                header = load_into(self.agent.policy, msg, self.guard)
-                self.policies_loaded += 1
-                self.log.info(
-                    f"loaded policy update {header['update']} ({self.policies_loaded} so far)"
-                )
-            except PolicyMessageError as e:
-                self.log.warning(
-                    f"rejected a policy message, keeping the current policy: {e} "
-                    f"({self.guard.refused} refused so far)"
-                )
-
-    def deploy_from_sensors(self) -> int:
-        """Act on the observation built from the standard sensor topics (any robot or
-        simulator that publishes them); a sim that offers `reset` (lockstep) is asked for an
-        episode when no frame comes (its first frame may predate our subscriptions)."""
-        from std_srvs.srv import Trigger
-
-        from cmaml_ros.msgs_py.convert import command_message
-        from cmaml_ros.ros.sensors import SensorObserver
-        from cmaml_ros.ros.vector_env import RESET_RETRY_S
-
-        ns = self.params.namespaces[0]
-        prefix = "/" + ns.strip("/") if ns.strip("/") else ""
-        observer = SensorObserver(self.node, ns, self.params.sensor_tolerance_s)
-        cmd = self.node.create_publisher(TwistStamped, f"{prefix}/{C.CMD_VEL}", C.CMD_QOS)
-        reset = self.node.create_client(Trigger, f"{prefix}/{C.RESET_SRV}")
-        policies = self.policies
-        last = -1
-        retry_s, asked_at = 10.0, None  # a lockstep sim is asked for an episode (see below)
-        while not STOP.requested:
-            self._load_policies(policies)
-            try:
-                got = observer.frame_after(last, RESET_RETRY_S)
-            except KeyboardInterrupt:
-                break
-            if got is None:
-                # No frame yet: a lockstep sim waits to be asked for an episode (its first
-                # frame predates our subscriptions). Ask once every sensor topic has matched
-                # a publisher, and again only after a long wait (an answer still on its way
-                # would otherwise start a second episode under the first). Once frames have
-                # come, a pause is the robot's, never a reason to restart its episode.
-                now = time.monotonic()
-                ready = reset.service_is_ready() and cmd.get_subscription_count() > 0
-                if (
-                    last < 0
-                    and ready
-                    and observer.matched()
-                    and (asked_at is None or now - asked_at > retry_s)
-                ):
-                    if asked_at is not None:
-                        retry_s *= 2
-                    reset.call_async(Trigger.Request())
-                    asked_at = now
-                elif last >= 0:
-                    self.log.warning(
-                        f"no complete sensor frame for {RESET_RETRY_S:.0f} s",
-                        throttle_duration_sec=10.0,
-                    )
-                continue
-            last, obs = got
-            a, _, _ = self.agent.policy.act(torch.as_tensor(obs)[None], deterministic=True)
-            cmd.publish(command_message(last, a[0].numpy().astype(np.float64)))
-        return 0
-
-    def deploy(self) -> int:
-        if self.env is None:
-            return self.deploy_from_sensors()
-        policies = self.policies
-        obs = None
-        while not STOP.requested:
-            self._load_policies(policies)
-            try:
-                if obs is None:
-                    obs, _ = self._reset_until_sims_answer()
-                a, _, _ = self.agent.policy.act(torch.as_tensor(obs), deterministic=True)
-                obs, *_ = self.env.step(a.numpy().astype(np.float64))
-            except RosEnvTimeout as e:
-                self.log.error(f"{e}; waiting for the sim")
-                obs = None
-            except KeyboardInterrupt:
-                break
-        return 0
 
     def _publish_metrics(self, row: dict):
         arr = DiagnosticArray()

@@ -14,3 +14,12 @@
     # them signed, newer than the last accepted, are hot-swapped in (refused ones are counted
     # and logged); '': any valid policy on the domain [read-only]
     trusted_keys: ''
+    # what the policy observes: the sim's `step` message (step), or the standard sensor topics
+    # imu, velocimeter, magnetometer and lidar/* matched by stamp (sensors), as a robot without
+    # our message publishes them [step | sensors; read-only]
+    observe: step
+    # observe:=sensors: a frame's stamps match within this [0 .. 0.999; read-only]
+    sensor_tolerance_s: 0.005
+    # configure and activate at start (as nav2's lifecycle manager autostart does); a policy
+    # that does not load then ends the node with exit status 2 [read-only]
+    autostart: false

@@ -3,7 +3,8 @@
 # edit the dataclass, not this file (a test checks that they agree).
 /**/learner:
   ros__parameters:
-    # what the learner does [meta-train | finetune | deploy]
+    # what the learner does (deploying a policy is the deploy node's: deploy_node) [meta-train |
+    # finetune]
     mode: finetune
     # sim namespaces ('' = root)
     namespaces: ['']
@@ -27,9 +28,8 @@
     # an Ed25519 private key (cmaml-ros keys new) to sign every published policy and every
     # checkpoint written with
     signing_key: ''
-    # a file of trusted public keys: `init` must carry a signature by one of them, and in deploy
-    # mode only policy messages they signed, newer than the last accepted, are loaded ('': any
-    # valid policy)
+    # a file of trusted public keys: `init` must carry a signature by one of them ('': any valid
+    # checkpoint)
     trusted_keys: ''
     # checkpoints and logs
     out: runs/learner
@@ -51,11 +51,6 @@
     meta_iterations: 0
     # namespaces ['*']: how long to look on the graph for nodes named sim
     discover_s: 2.0
-    # deploy: the observation from the sim's `step` message (step) or from the standard sensor
-    # topics imu, velocimeter, magnetometer, lidar/* matched by stamp (sensors) [step | sensors]
-    observe: step
-    # observe sensors: stamps within this match
-    sensor_tolerance_s: 0.005
     # keep driving the sims while an update runs: auto (when a sim is realtime), true, false
     # [auto | true | false]
     act_during_update: auto

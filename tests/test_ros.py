@@ -680,29 +680,17 @@ def test_finetune_publishes_parameters_that_a_deploy_node_loads(ros, tmp_path):
         "-p",
         f"task:={TASK}",
     )
+    from cmaml_ros.models import SHIPPED as MODEL
+
     deploy = procs.start(
-        "cmaml_ros.learner_node",
-        "--ros-args",
-        "-r",
-        "__node:=deployer",
-        "-r",
-        "__ns:=/b",
-        "-r",
-        "policy:=/policy",
-        "-p",
-        "mode:=deploy",
-        "-p",
-        "namespaces:=['/b']",
-        "-p",
-        f"out:={tmp_path / 'deploy'}",
-        "-p",
-        "suite:=env2",
-    )
-    # The deployer subscribes to `policy` before its readiness line: once it is ready, the
-    # fine-tuner's latched policy reaches it, however short the fine-tuner's life.
+        "cmaml_ros.deploy_node", "--ros-args", "-r", "__node:=deployer", "-r", "__ns:=/b",
+        "-r", "policy:=/policy", "-p", f"policy:={MODEL}", "-p", "autostart:=true",
+    )  # fmt: skip
+    # With autostart the deployer is configured (subscribed to `policy`) and active before
+    # its readiness line: once it is ready, the fine-tuner's latched policy reaches it,
+    # however short the fine-tuner's life.
     procs.wait_ready(deploy)
     # From the shipped meta-policy, by the fine-tuning protocol's rule (as `make demo`).
-    from cmaml_ros.models import SHIPPED as MODEL
 
     ft = _learner(
         procs,
@@ -760,10 +748,8 @@ def test_deploy_from_the_standard_sensor_topics_acts_as_from_the_step_message(ro
         procs.start("cmaml_ros.sim_node", "--ros-args", "-r", f"__ns:={ns}", *SIM[1:], *extra)
     for ns, observe in (("/a", "step"), ("/b", "sensors")):
         procs.start(
-            "cmaml_ros.learner_node", "--ros-args", "-r", f"__node:=deploy_{ns[1:]}",
-            "-p", "mode:=deploy", "-p", f"namespaces:=['{ns}']", "-p", f"observe:={observe}",
-            "-p", f"init:={MODEL}", "-p", f"out:={tmp_path / ns[1:]}", "-p", "suite:=env2",
-            "-p", "timeout_s:=20.0",
+            "cmaml_ros.deploy_node", "--ros-args", "-r", f"__ns:={ns}",
+            "-p", f"observe:={observe}", "-p", f"policy:={MODEL}", "-p", "autostart:=true",
         )  # fmt: skip
     n = 150
     with session():
@@ -946,14 +932,8 @@ def test_every_node_exits_0_within_2_s_of_sigint_8_times_out_of_8(tmp_path):
     modules = {
         "sim": ["cmaml_ros.sim_node", *SIM],
         "monitor": ["cmaml_ros.safety_monitor"],
-        "learner": [
-            "cmaml_ros.learner_node",
-            "--ros-args",
-            "-p",
-            "mode:=deploy",
-            "-p",
-            "timeout_s:=1.0",
-        ],
+        # (finetune, waiting for a sim that never comes: Ctrl-C while it waits)
+        "learner": ["cmaml_ros.learner_node", "--ros-args", "-p", "timeout_s:=1.0"],
         "deploy": ["cmaml_ros.deploy_node"],
     }
     for name, argv in modules.items():
@@ -1076,6 +1056,16 @@ def test_the_learner_refuses_a_bad_init_and_an_unasked_resume_in_one_line(ros, t
     assert untrusted.wait(timeout=60) == 2
     log = procs.output(untrusted)
     assert "does not load" in log and "which is not trusted" in log and "Traceback" not in log
+    # Deploying is the deploy node's; with autostart a policy that does not load ends it.
+    moved = _learner(procs, "['']", tmp_path / "ft3", "-p", "mode:=deploy")
+    assert moved.wait(timeout=60) == 2 and "python -m cmaml_ros.deploy_node" in procs.output(moved)
+    dead = procs.start(
+        "cmaml_ros.deploy_node", "--ros-args", "-p", "policy:=/nonexistent", "-p", "autostart:=true"
+    )  # fmt: skip
+    assert dead.wait(timeout=60) == 2
+    log = procs.output(dead)
+    assert "cannot deploy policy '/nonexistent'" in log and "autostart: configure failed" in log
+    assert "Traceback" not in log
 
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
@@ -1418,9 +1408,8 @@ def test_a_deployer_with_trusted_keys_loads_signed_policies_and_refuses_the_rest
     procs.start("cmaml_ros.sim_node", "--ros-args", "-r", "__ns:=/a", *SIM[1:])
     procs.start("cmaml_ros.sim_node", "--ros-args", "-r", "__ns:=/b", *SIM[1:])
     deploy = procs.start(
-        "cmaml_ros.learner_node", "--ros-args", "-r", "__node:=deployer", "-r", "__ns:=/b",
-        "-r", "policy:=/policy", "-p", "mode:=deploy", "-p", "namespaces:=['/b']",
-        "-p", f"out:={tmp_path / 'deploy'}", "-p", "suite:=env2", "-p", f"init:={MODEL}",
+        "cmaml_ros.deploy_node", "--ros-args", "-r", "__node:=deployer", "-r", "__ns:=/b",
+        "-r", "policy:=/policy", "-p", f"policy:={MODEL}", "-p", "autostart:=true",
         "-p", f"trusted_keys:={pub_file}",
     )  # fmt: skip
     procs.wait_ready(deploy)

@@ -174,6 +174,11 @@ def test_bench_scale_reports_every_figure(ray_local, tmp_path, capsys):
     assert r["payload_bytes"] > 10_000 and r["payload_put_get_ms"] > 0
     assert r["per_task_bytes"] < 1_000
     assert set(r["targets"]) >= {"local_efficiency_met", "ray_efficiency_met", "ray_vs_local_met"}
+    parts = r["breakdown_s_per_iteration_1_worker"]
+    assert {"rollout_env_s", "rollout_policy_s", "gae_s", "policy_update_s", "critic_update_s",
+            "meta_gradients_s", "outer_update_s", "other_s"} <= set(parts)  # fmt: skip
+    # The parts add up to the 1-worker iteration (the rest is its own part).
+    assert sum(parts.values()) == pytest.approx(r["local"]["iteration_s_1_worker"], abs=0.01)
 
 
 def test_without_ray_the_local_backend_works_and_ray_says_how_to_install(tmp_path):

@@ -82,6 +82,20 @@ def transfer_cost(jobs: list, repeat: int = 20) -> dict:
     }
 
 
+def add_breakdown(parts: dict, results, outer_s: float, iteration_s: float) -> None:
+    """Add one meta-iteration's seconds by part to `parts`: each task's work (summed over
+    the meta-batch: rollouts' env, policy and GAE, inner policy and critic updates, the
+    meta-gradients), the outer update (`apply`), and the rest (building and passing jobs)."""
+    tasks_s = 0.0
+    for r in results:
+        for k, v in r.timing.items():
+            parts[k] = parts.get(k, 0.0) + v
+            tasks_s += v
+    parts["outer_update_s"] = parts.get("outer_update_s", 0.0) + outer_s
+    rest = iteration_s - tasks_s - outer_s
+    parts["other_s"] = parts.get("other_s", 0.0) + rest
+
+
 def bench_scale(
     profile: str | Profile = "repro",
     iterations: int = 2,
@@ -101,6 +115,7 @@ def bench_scale(
     load_before = os.getloadavg()
     t_start = time.perf_counter()
     trainers, pools, times = {}, {}, {c: [] for c in configs}
+    parts: dict[str, float] = {}  # the 1-worker in-process iterations, by part (timed ones)
     try:
         with tempfile.TemporaryDirectory() as tmp:
             for c in configs:
@@ -114,10 +129,14 @@ def bench_scale(
                     jobs = tr.jobs(i)
                     for j in jobs:
                         j.nthread = 1  # one physics thread per task, the 1-worker run too
-                    tr.apply(pool.map(jobs) if pool else run_serial(jobs))
+                    results = pool.map(jobs) if pool else run_serial(jobs)
+                    t1 = time.perf_counter()
+                    tr.apply(results)
                     dt = time.perf_counter() - t0
                     if i >= warmup:
                         times[c].append(dt)
+                        if c == ("local", 1):
+                            add_breakdown(parts, results, time.perf_counter() - t1, dt)
                     if progress:
                         print(f"iteration {i} {c[0]} x{c[1]}: {dt:.2f} s", flush=True)
             transfer = transfer_cost(trainers[configs[0]].jobs(warmup + iterations))
@@ -167,6 +186,9 @@ def bench_scale(
             "times_s_1_worker": times[(backend, 1)],
             f"times_s_{workers}_workers": times[(backend, workers)],
         }
+    result["breakdown_s_per_iteration_1_worker"] = {
+        k: round(v / iterations, 3) for k, v in parts.items()
+    }
     result[f"ray_vs_local_{workers}_workers"] = mean[("ray", workers)] / mean[("local", workers)]
     result["ray_vs_local_1_worker"] = mean[("ray", 1)] / mean[("local", 1)]
     result.update(transfer)
@@ -203,4 +225,14 @@ def format_scale_table(r: dict) -> str:
         f"(empty {r['task_roundtrip_empty_ms']:.2f} ms)",
         f"identical results: {r['identical_results']}",
     ]
+    parts = r.get("breakdown_s_per_iteration_1_worker")
+    if parts:
+        total = sum(parts.values())
+        lines.append(
+            "a 1-worker iteration by part (s): "
+            + ", ".join(
+                f"{k.removesuffix('_s')} {v:.2f} ({100 * v / total:.0f}%)"
+                for k, v in sorted(parts.items(), key=lambda kv: -kv[1])
+            )
+        )
     return "\n".join(lines)

@@ -9,6 +9,7 @@ distributed runs give identical results.
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -57,6 +58,8 @@ class TaskResult:
     inner: list[dict] = field(default_factory=list)
     meta_obs: torch.Tensor | None = None  # the meta-policy's rollout: normalised observations
     meta_ret_c: torch.Tensor | None = None  # ... and its cost value targets
+    # seconds of this task's work by part (bench scale's breakdown; no result depends on it)
+    timing: dict = field(default_factory=dict)
 
 
 def lagrangian_policy_gradient(
@@ -105,6 +108,12 @@ def run_task(job: TaskJob, env=None) -> TaskResult:
     """One task's inner loop. `env`: a VectorEnv-like env already on the task (e.g. sims
     over ROS, `ros.task_pool.RosTaskPool`); by default one is built from the job and closed."""
     torch.set_num_threads(1)
+    timing: dict[str, float] = {}
+
+    def add(part: str, seconds: float) -> None:
+        timing[part] = timing.get(part, 0.0) + seconds
+
+    t0 = time.perf_counter()
     cfg = RLConfig.from_dict(job.rl_cfg)
     agent = agent_from_state(job.meta_state, cfg=cfg)
     agent.critics.reset(CriticPair.REWARD)  # a fresh reward critic for every task
@@ -113,23 +122,35 @@ def run_task(job: TaskJob, env=None) -> TaskResult:
     env = task_env(job) if own_env else env
     collector = Collector(env, seed=job.seed)
     optimizer = make_optimizer(job.inner_algo, cfg)
-    first = collector.collect(
-        agent.policy, agent.critics, job.steps_per_env, cfg.gamma, cfg.lam, cfg.lam_c
-    )
+    add("setup_s", time.perf_counter() - t0)
+
+    def collect():
+        batch = collector.collect(
+            agent.policy, agent.critics, job.steps_per_env, cfg.gamma, cfg.lam, cfg.lam_c
+        )
+        for part, seconds in batch.timing.items():
+            add(part, seconds)
+        return batch
+
+    first = collect()
+    t0 = time.perf_counter()
     eta_grad = meta_cost_gradient(agent.policy, first)
     norm_stats = agent.policy.obs_norm.batch_stats(first.raw_obs)
     meta_obs = first.obs_norm if job.meta_critic_data else None
     meta_ret_c = first.ret_c.clone() if job.meta_critic_data else None
+    add("meta_gradients_s", time.perf_counter() - t0)
     if job.prefit_critics:
+        t0 = time.perf_counter()
         prefit_critics(optimizer, agent, first, cfg)
+        add("critic_prefit_s", time.perf_counter() - t0)
     inner = []
     batch = first
     for k in range(job.inner_steps):
         if k > 0:
-            batch = collector.collect(
-                agent.policy, agent.critics, job.steps_per_env, cfg.gamma, cfg.lam, cfg.lam_c
-            )
+            batch = collect()
         stats = optimizer.update(agent, batch)
+        add("policy_update_s", stats["policy_update_s"])
+        add("critic_update_s", stats["critic_update_s"])
         inner.append(
             {
                 "return": batch.mean_episode_return,
@@ -137,16 +158,18 @@ def run_task(job: TaskJob, env=None) -> TaskResult:
                 "lambda": stats["lambda_"],
             }
         )
-    post = collector.collect(
-        agent.policy, agent.critics, job.steps_per_env, cfg.gamma, cfg.lam, cfg.lam_c
-    )
+    post = collect()
     if own_env:
         env.close()
+    t0 = time.perf_counter()
+    policy_grad = lagrangian_policy_gradient(agent.policy, post, job.meta_lambda, job.use_cost)
+    critic_grad = cost_critic_gradient(agent.critics, post)
+    add("meta_gradients_s", time.perf_counter() - t0)
     return TaskResult(
         task=job.task,
-        policy_grad=lagrangian_policy_gradient(agent.policy, post, job.meta_lambda, job.use_cost),
+        policy_grad=policy_grad,
         eta_grad=eta_grad,
-        critic_grad=cost_critic_gradient(agent.critics, post),
+        critic_grad=critic_grad,
         adapted_flat=flat_params(agent.policy),
         norm_stats=norm_stats,
         meta_return=first.mean_episode_return,
@@ -156,6 +179,7 @@ def run_task(job: TaskJob, env=None) -> TaskResult:
         inner=inner,
         meta_obs=meta_obs,
         meta_ret_c=meta_ret_c,
+        timing=timing,
     )
 
 
