@@ -157,7 +157,9 @@ def _yaml(obj, indent: int = 0) -> str:
     return f"{pad}{obj}"
 
 
-SETTLE_S = 1.0  # the graph counts as discovered once it has not changed for this long
+# The graph counts as discovered once it has not changed for this long: 1.5 of the period at
+# which every participant of ours re-announces itself (ros/fastdds_profile.xml, 0.5 s).
+SETTLE_S = 0.75
 
 
 def _graph(node) -> tuple:

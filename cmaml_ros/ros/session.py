@@ -16,6 +16,7 @@ import sys
 import threading
 import time
 from collections.abc import Iterator
+from pathlib import Path
 
 import rclpy
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
@@ -63,6 +64,22 @@ def _on_signal(signum, _frame):
 DEFAULT_DISCOVERY_RANGE = "LOCALHOST"
 
 
+FASTDDS_PROFILE = Path(__file__).with_name("fastdds_profile.xml")
+
+
+def use_fastdds_profile() -> None:
+    """Fast DDS participants announce themselves every 0.5 s (ros/fastdds_profile.xml), so
+    the graph a newcomer sees settles in about a second; unless the user gave a profile file
+    of their own or another RMW."""
+    if os.environ.get("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp") != "rmw_fastrtps_cpp":
+        return
+    if os.environ.get("FASTRTPS_DEFAULT_PROFILES_FILE") or os.environ.get(
+        "FASTDDS_DEFAULT_PROFILES_FILE"
+    ):
+        return
+    os.environ["FASTRTPS_DEFAULT_PROFILES_FILE"] = str(FASTDDS_PROFILE)
+
+
 @contextlib.contextmanager
 def ros_session(args: list[str] | None = None) -> Iterator[None]:
     """rclpy.init with our signal handling. Discovery stays on this machine unless asked:
@@ -71,6 +88,7 @@ def ros_session(args: list[str] | None = None) -> Iterator[None]:
     gets LOCALHOST; set the variable (e.g. SUBNET) to reach other hosts."""
     STOP.clear()
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", DEFAULT_DISCOVERY_RANGE)
+    use_fastdds_profile()
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     old = {s: signal.signal(s, _on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
