@@ -141,7 +141,7 @@ def cmd_bench(args) -> int:
 
 
 def cmd_world_demo(args) -> int:
-    from cmaml_ros import world_demo
+    from cmaml_ros.cli import world_demo
 
     return world_demo.run(Path(args.out), episodes=args.episodes, force=args.force)
 
