@@ -128,7 +128,9 @@ def main() -> int:
             p.send_signal(signal.SIGINT)
     for n, p in procs.items():
         try:
-            codes[n] = p.wait(timeout=20)
+            # Generous: a learner stopped mid-update finishes or abandons it first (its
+            # update process gets 5 s, then is killed), and a loaded machine slows that.
+            codes[n] = p.wait(timeout=60)
         except subprocess.TimeoutExpired:
             p.kill()
             codes[n] = "killed"
