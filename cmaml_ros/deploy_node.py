@@ -205,10 +205,15 @@ class DeployNode(LifecycleNode):
         except MessageError as e:
             self.log.warning(f"ignored a bad {C.STEP} message: {e}")
             return
+        self._frame(stamp_ns(msg), obs, f"{C.STEP} frame")
+
+    def _frame(self, stamp: int, obs: np.ndarray, what: str) -> None:
+        """A frame from the robot (its `step` message or its sensors): kept as the newest,
+        answered while active."""
         if obs.shape[0] != self.obs_dim:
-            self.log.warning(f"ignored a {C.STEP} frame of {obs.shape[0]} values")
+            self.log.warning(f"ignored a {what} of {obs.shape[0]} values")
             return
-        self.latest = (stamp_ns(msg), obs)
+        self.latest = (stamp, obs)
         self._last_frame_at, self._kick_after = time.monotonic(), KICK_S
         if self.cmd_pub.is_activated:
             self._answer(*self.latest)
@@ -256,12 +261,7 @@ class DeployNode(LifecycleNode):
         if got is None:
             return
         self._sensor_last, obs = got
-        if obs.shape[0] != self.obs_dim:
-            self.log.warning(f"ignored a sensor frame of {obs.shape[0]} values")
-            return
-        self.latest = (self._sensor_last, obs)
-        self._last_frame_at, self._kick_after = time.monotonic(), KICK_S
-        self._answer(*self.latest)
+        self._frame(self._sensor_last, obs, "sensor frame")
 
     def run(self) -> int:
         while not STOP.requested and rclpy.ok():
