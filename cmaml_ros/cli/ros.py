@@ -285,17 +285,12 @@ def cmd_keys_new(args) -> int:
     return 0
 
 
-def _checkpoint_base(path: str) -> Path:
-    """A run directory (its init), or a checkpoint given by NAME, NAME.json or NAME.safetensors."""
-    p = Path(path)
-    return p / "init" if p.is_dir() else p
-
-
 def cmd_keys_sign(args) -> int:
+    from cmaml_ros.meta.finetune import init_base
     from cmaml_ros.rl import checkpoint
     from cmaml_ros.signing import SignatureError, load_signing_key
 
-    base = _checkpoint_base(args.checkpoint)
+    base = init_base(args.checkpoint)
     try:
         key = load_signing_key(args.key)
         checkpoint.load(base)  # sign only what loads
@@ -307,10 +302,11 @@ def cmd_keys_sign(args) -> int:
 
 
 def cmd_keys_verify(args) -> int:
+    from cmaml_ros.meta.finetune import init_base
     from cmaml_ros.rl import checkpoint
     from cmaml_ros.signing import SignatureError, load_trusted
 
-    base = _checkpoint_base(args.checkpoint)
+    base = init_base(args.checkpoint)
     try:
         trusted = load_trusted(args.trusted)
         checkpoint.load(base, trusted=trusted)

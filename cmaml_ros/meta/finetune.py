@@ -74,13 +74,19 @@ class FinetuneJob:
     reset_lambda: bool = False  # start from lambda_init instead of the initialisation's
 
 
+def init_base(init: str | Path) -> Path:
+    """The checkpoint an init names: a run directory's `init`, or the path itself."""
+    path = Path(init)
+    return path / "init" if path.is_dir() else path
+
+
 def load_init(init: str, trusted: dict | None = None) -> tuple[str, dict | None]:
     """('random', None) or (name, agent state) from a run directory or checkpoint path; with
     `trusted` keys, only a checkpoint one of them signed (checkpoint.load)."""
     if init == "random":
         return "random", None
     path = Path(init)
-    base = path / "init" if path.is_dir() else path
+    base = init_base(init)
     state = checkpoint.load(base, trusted=trusted)
     if "agent" not in state:
         raise checkpoint.CheckpointError(f"{base} holds no agent")
