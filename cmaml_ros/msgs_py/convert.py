@@ -428,6 +428,18 @@ def episode_message(stamp_ns_: int, event: str, info: dict) -> DiagnosticArray:
     return arr
 
 
+def metrics_message(stamp, row: dict) -> DiagnosticArray:
+    """A learner's metrics of one update (or meta-iteration): every column of its row as a
+    key-value; stamp: a builtin_interfaces Time."""
+    arr = DiagnosticArray()
+    arr.header.stamp = stamp
+    which = row.get("update", row.get("iteration"))
+    st = DiagnosticStatus(level=DiagnosticStatus.OK, name="learner", message=f"update {which}")
+    st.values = [KeyValue(key=str(k), value=f"{v}") for k, v in row.items()]
+    arr.status = [st]
+    return arr
+
+
 def observation_from(msgs: dict[str, object]) -> np.ndarray:
     """The (60,) float32 observation from one step's messages (validated)."""
     obs = np.empty(OBS_DIM, dtype=np.float32)

@@ -18,13 +18,19 @@ from __future__ import annotations
 
 import queue
 import threading
+from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 
+import rclpy
 from rclpy.action import ActionServer, CancelResponse, GoalResponse
 from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.executors import MultiThreadedExecutor
 
 from cmaml_ros.msgs_py import contract as C
+from cmaml_ros.ros.session import STOP
+from cmaml_ros.ros.task_pool import FleetError, set_sims_task
+from cmaml_ros.ros.vector_env import RosEnvTimeout
 
 MAX_UPDATES_PER_GOAL = 100_000
 
@@ -157,3 +163,64 @@ class FinetuneActionServer:
         self._thread.join(timeout=5.0)
         self.server.destroy()
         self.executor.shutdown(timeout_sec=1.0)
+
+
+def serve_goals(
+    namespace: str,
+    ft,
+    env,
+    out: Path,
+    cost_limit: float,
+    check_task: Callable[[int], None],
+    restart: Callable[[], tuple],
+    acting: Callable[[], bool],
+    after: Callable[[dict], None],
+    estops: Callable[[], int],
+    log,
+) -> None:
+    """The learner's action mode: serve `finetune` goals one at a time until Ctrl-C, running
+    each goal's updates with the OnlineFinetuner `ft` on `env` (a RosVectorEnv).
+
+    restart() -> (agent, optimizer): the initialisation again (a goal's from_init); after(row)
+    runs after each update (the learner publishes), then the goal's feedback goes out."""
+    node = rclpy.create_node("learner_action", namespace=namespace)
+    server = FinetuneActionServer(node, check_task, log)
+    log.info(
+        f"serving {namespace.rstrip('/')}/{C.FINETUNE_ACTION} goals (cmaml_ros_interfaces/action/Finetune)"
+    )
+    checkpoint = str(Path(out) / "checkpoint.json")
+    task_clients: dict = {}
+    try:
+        while not STOP.requested:
+            goal = server.next_goal(0.1)
+            if goal is None:
+                continue
+            on = "as the sims run" if goal.task == -1 else goal.task
+            again = ", from the initialisation" if goal.from_init else ""
+            log.info(f"goal: {goal.updates} update(s) on task {on}{again}")
+            if goal.from_init:
+                ft.restart_from(*restart())
+            if goal.task != -1:
+                try:
+                    set_sims_task(env.ctl, env.namespaces, goal.task, clients=task_clients)
+                except (RosEnvTimeout, FleetError) as e:
+                    log.error(f"goal aborted: {e}")
+                    server.finish(goal, checkpoint, 0, None, "abort")
+                    continue
+                ft.collector = None  # new episodes, on the new task
+            start, last = ft.update, []
+
+            def on_update(row, goal=goal, last=last):
+                last.append(row)
+                after(row)
+                server.feedback(goal, row, cost_limit)
+
+            stop = lambda goal=goal: STOP.requested or goal.cancel_requested  # noqa: E731
+            ft.run(start + goal.updates, stop, acting, on_update, estops)
+            ft.save()
+            how = "abort" if STOP.requested else "canceled" if goal.cancel_requested else "succeed"
+            server.finish(goal, checkpoint, ft.update - start, last[-1] if last else None, how)
+            log.info(f"goal {how} after {ft.update - start} update(s); {checkpoint}")
+    finally:
+        server.close()
+        node.destroy_node()

@@ -17,8 +17,9 @@ from __future__ import annotations
 import time
 from dataclasses import replace
 
+import rclpy
 from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
-from rcl_interfaces.srv import SetParameters
+from rcl_interfaces.srv import GetParameters, SetParameters
 
 from cmaml_ros.meta.worker import TaskJob, TaskResult, run_task
 from cmaml_ros.ros.clients import ToolError, call_client, call_service
@@ -172,3 +173,29 @@ class RosTaskPool:
             self.env = None
 
     terminate = close
+
+
+class RealtimeProbe:
+    """Whether any of the sims steps on its own clock (asked through its parameter service).
+
+    Asked between collecting and updating, where a realtime robot is not being driven: so
+    through clients made once (a new client's discovery can take longer than a tick), with a
+    short deadline; a sim that does not answer in time counts as not realtime."""
+
+    def __init__(self, node, namespaces: list[str], deadline_s: float = 0.2):
+        self.node, self.deadline_s = node, deadline_s
+        self.clients = [
+            node.create_client(GetParameters, f"{ns}/sim/get_parameters") for ns in namespaces
+        ]
+
+    def any_realtime(self) -> bool:
+        req = GetParameters.Request(names=["mode"])
+        futures = [c.call_async(req) for c in self.clients if c.service_is_ready()]
+        end = time.monotonic() + self.deadline_s
+        while not all(f.done() for f in futures) and time.monotonic() < end:
+            rclpy.spin_once(self.node, timeout_sec=0.005)
+        for f in futures:
+            values = f.result().values if f.done() and f.result() is not None else None
+            if values and values[0].string_value == "realtime":
+                return True
+        return False
