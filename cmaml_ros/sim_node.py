@@ -39,39 +39,27 @@ from sensor_msgs.msg import PointCloud2
 from std_msgs.msg import Bool
 from std_srvs.srv import Trigger
 
-from cmaml_ros.env import VectorEnv
 from cmaml_ros.msgs_py import contract as C
+from cmaml_ros.msgs_py.convert import FRAME_TOPIC_TYPES as MSG_TYPES
 from cmaml_ros.msgs_py.convert import (
-    BATCH_ROW,
-    COL_FIELDS,
-    COL_HELD,
-    COL_OBS,
-    COL_SLOT,
-    OBS_DIM,
     MessageError,
     action_from_command,
     actions_from_command_batch_cdr,
     episode_message,
     stamp_ns,
 )
-from cmaml_ros.msgs_py.convert import FRAME_TOPIC_TYPES as MSG_TYPES
 from cmaml_ros.ros import sim_params
 from cmaml_ros.ros.params import declare
-from cmaml_ros.ros.session import (
-    STOP,
-    Inbox,
-    RateLimitedLog,
-    exit_now,
-    node_main,
-)
+from cmaml_ros.ros.session import Inbox, RateLimitedLog, exit_now, node_main
 from cmaml_ros.ros.sim_fanout import FrameFanout
+from cmaml_ros.ros.sim_fleet import Fleet, Frame
+from cmaml_ros.ros.sim_loop import run_loop
 from cmaml_ros.ros.sim_params import MAX_ROBOTS, SimParams
 from cmaml_ros.ros.sim_realtime import Watchdog, behind, next_slot
 from cmaml_ros.ros.trace import open_trace
 from cmaml_ros.sched import schedule_loop
 
 __all__ = ["MAX_ROBOTS", "MSG_TYPES", "SimNode", "SimParams", "main", "next_slot"]
-_F = COL_FIELDS  # column of each step and cost field in a batch row
 
 
 class SimNode:
@@ -81,15 +69,15 @@ class SimNode:
         log = self.node.get_logger()
         self.log, self.warn = log, RateLimitedLog(log)
         self.params = declare(self.node, SimParams)
-        self.num_envs = int(self._param("num_envs"))
+        self.num_envs = b = int(self._param("num_envs"))
         self.trace = open_trace(str(self._param("trace")), "sim")
-        self.env = None
         self._started = False  # parameters given at start are not runtime changes
         self.node.add_on_set_parameters_callback(self._check_params)
         self.node.add_post_set_parameters_callback(self._log_changes)
-        self._check_or_die()
+        res = self._check_params([self.node.get_parameter(n) for n in sim_params.CHECKED])
+        if not res.successful:
+            raise SystemExit(f"sim_node: bad parameter: {res.reason}")
         self._started = True
-        b = self.num_envs
         self.out = FrameFanout(
             self.node, self.io, b, lambda: bool(self._param("publish_step")), self.trace
         )
@@ -99,21 +87,6 @@ class SimNode:
         if b == 1:
             self.inbox.subscribe("cmd", TwistStamped, C.CMD_VEL, C.CMD_QOS)
         self.inbox.subscribe("batch", PointCloud2, C.CMD_BATCH, C.CMD_QOS, raw=True)
-        self.estop_all = False  # `estop`: every robot
-        self.estop_robot = np.zeros(b, dtype=bool)  # robot<i>/estop (B > 1)
-        self.gate_held = np.zeros(b, dtype=bool)  # held by the cost budget until a new episode
-        self.node.create_subscription(Bool, C.ESTOP, self._on_estop, C.LATCHED_QOS)
-        if b > 1:
-            for i in range(b):
-                self.node.create_subscription(
-                    Bool,
-                    f"{self.out.robot_ns[i]}{C.ESTOP}",
-                    lambda m, i=i: self._on_robot_estop(i, m),
-                    C.LATCHED_QOS,
-                )
-        self.node.create_service(Trigger, C.RESET_SRV, self._on_reset)
-        self.executor = rclpy.executors.SingleThreadedExecutor()
-        self.executor.add_node(self.node)
         # steps: frames stepped; estop_steps: robot-steps held still; estop_ends: episodes an
         # e-stop ended
         self.counts = {
@@ -125,26 +98,34 @@ class SimNode:
             "estop_ends": 0,
             "cmd_timeouts": 0,  # realtime: times the command watchdog started braking
         }
+        self.fleet = Fleet(b, self.log, self.counts)
+        self.node.create_subscription(
+            Bool, C.ESTOP, lambda m: self.fleet.set_estop(m.data), C.LATCHED_QOS
+        )
+        for i in range(b if b > 1 else 0):
+            topic = f"{self.out.robot_ns[i]}{C.ESTOP}"
+            cb = lambda m, i=i: self.fleet.set_estop(m.data, robot=i)  # noqa: E731
+            self.node.create_subscription(Bool, topic, cb, C.LATCHED_QOS)
+        self.node.create_service(Trigger, C.RESET_SRV, self._on_reset)
+        self.executor = rclpy.executors.SingleThreadedExecutor()
+        self.executor.add_node(self.node)
         self.watchdog = Watchdog(lambda: self._param("cmd_timeout_s"), self.log, self.counts)
-        self.episodes = np.zeros(b, dtype=np.int64)  # per robot: the episode it is in
-        self.ep_len = np.zeros(b, dtype=np.int64)
-        self.ep_return, self.ep_cost = np.zeros(b), np.zeros(b)
         self._reset_requested = False
         self._new_env_and_reset()
-        self.last_action = np.zeros((b, 2))
 
     @property
-    def estop(self) -> np.ndarray:
-        return self.estop_robot | self.estop_all | self.gate_held
+    def env(self):
+        return self.fleet.env
 
     # --- parameters -------------------------------------------------------------------------
     def _param(self, name):
         return self.node.get_parameter(name).value
 
-    def _check_or_die(self):
-        res = self._check_params([self.node.get_parameter(n) for n in sim_params.CHECKED])
-        if not res.successful:
-            raise SystemExit(f"sim_node: bad parameter: {res.reason}")
+    def mode(self) -> str:
+        return self._param("mode")
+
+    def rate_hz(self) -> float:
+        return float(self._param("rate_hz"))
 
     def _log_changes(self, params) -> None:
         for prm in params:
@@ -163,182 +144,61 @@ class SimNode:
             reason = sim_params.check(values, self.num_envs)
         return SetParametersResult(successful=reason is None, reason=reason or "")
 
-    def _tasks(self) -> list[int]:
-        p = self._param
-        return sim_params.robot_tasks(p("suite"), p("task"), p("tasks"), self.num_envs)
-
-    # --- episodes -----------------------------------------------------------------------------
+    # --- frames -------------------------------------------------------------------------------
     def _new_env_and_reset(self):
-        suite, goal_lidar = self._param("suite"), self._param("goal_lidar")
-        if self.env is None or self.env.cfg.name != suite or self.env.cfg.goal_lidar != goal_lidar:
-            if self.env is not None:
-                self.env.close()
-            self.env = VectorEnv(suite, self.num_envs, goal_lidar=goal_lidar)
-            self.out.env = self.env
-        obs, _ = self.env.reset(seed=int(self.episodes[0]), options={"task": self._tasks()})
+        p = self._param
+        tasks = sim_params.robot_tasks(p("suite"), p("task"), p("tasks"), self.num_envs)
+        frame = self.fleet.reset(p("suite"), p("goal_lidar"), tasks)
+        self.out.env = self.fleet.env
         self.out.relisten()
-        self.ep_return[:] = self.ep_cost[:] = 0.0
-        self.ep_len[:] = 0
-        self._publish_starts(list(range(self.num_envs)), obs)
+        self._publish(frame)
 
-    def _start_row(self, i: int, obs: np.ndarray) -> np.ndarray:
-        row = np.zeros(BATCH_ROW)
-        row[COL_SLOT] = i
-        row[COL_OBS : COL_OBS + OBS_DIM] = obs
-        row[_F["episode"]] = self.episodes[i]
-        row[_F["task"]] = self.env.tasks[i]
-        return row
-
-    def _publish_starts(self, slots: list[int], obs: np.ndarray) -> None:
-        """A frame of first observations: the new episodes of `slots` (obs: all robots')."""
-        rows = np.stack([self._start_row(i, obs[i]) for i in slots])
-        w = self.env.world
-        self.out.publish(rows, lambda: w.robot_pose, lambda: w.qvel[:, 0:3])
-        for i in slots:
-            self.out.episode_event(
-                i,
-                "start",
-                {
-                    "episode": int(self.episodes[i]),
-                    "task": int(self.env.tasks[i]),
-                    "suite": self.env.cfg.name,  # what a bag's reader draws (render --bag)
-                },
-            )
+    def _publish(self, frame: Frame) -> None:
+        """A frame out: its rows, then its episode ends and the next frame of new starts."""
+        self.out.publish(frame.rows, frame.poses, frame.velocities)
+        for i in range(self.num_envs) if frame.obs is not None else ():
+            self.out.markers(i)
+        for i, info in frame.ended:
+            self.out.episode_event(i, "end", info)
+        if frame.obs is not None and frame.started:  # the next frame: those robots' new episodes
+            frame = self.fleet.starts(frame.started, frame.obs)
+            self.out.publish(frame.rows, frame.poses, frame.velocities)
+        for i in frame.started:
+            self.out.episode_event(i, "start", self.fleet.start_info(i))
             self.out.markers(i, force=True)
 
-    def _estop_ends_episode(self) -> bool:
-        action = self._param("estop_action")
-        return action == "end-episode" or (action == "auto" and self._param("mode") == "lockstep")
-
-    def step(self, actions: np.ndarray):
+    def step(self, actions: np.ndarray) -> None:
         """One frame of every robot: actions (B, 2)."""
-        b = self.num_envs
-        actions = np.array(actions, dtype=np.float64).reshape(b, 2)
-        stopped = self.estop
-        ends = None
-        if stopped.any():  # no actuation, no motion
-            actions[stopped] = 0.0
-            for i in np.flatnonzero(stopped):
-                self.env.world.place(int(i), robot_velocity=(0.0, 0.0, 0.0))
-            if self._estop_ends_episode():
-                # The early-terminated MDP (Sun et al. 2021): this step is the episode's
-                # last, terminal, with its cost charged; the next episode starts un-stopped
-                # (the monitor clears its latch when it sees the new episode's first frame).
-                ends = stopped.copy()
-                self.estop_robot[stopped] = False
-                self.estop_all = False
-                self.counts["estop_ends"] += int(stopped.sum())
-                self.log.warning(
-                    f"e-stop: the episode of robot(s) {np.flatnonzero(stopped).tolist()} ends here (terminal step)"
-                )
-            else:
-                self.counts["estop_steps"] += int(stopped.sum())
-        tasks = self.env.tasks.copy()  # the episodes' tasks (random tasks change at a reset)
-        budget = float(self._param("cost_budget"))
-        ending = self._estop_ends_episode()
-        obs, reward, term, trunc, info = self.env.step(
-            actions, terminate=ends, cost_budget=budget if budget >= 0 and ending else None
-        )
-        self.counts["steps"] += 1
-        self.ep_return += reward
-        self.ep_cost += info["cost"]
-        self.ep_len += 1
-        done = term | trunc
-        over = info.get("over_budget")
-        if over is not None and over.any():  # lockstep: the gate ended these episodes here
-            ends = over if ends is None else ends | over
-            self.counts["estop_ends"] += int(over.sum())
-            self.log.warning(
-                f"cost budget {budget:g} passed: the episode of robot(s) "
-                f"{np.flatnonzero(over).tolist()} ends here (terminal step, cost "
-                f"{self.ep_cost[over].max():g})"
-            )
-        if budget >= 0 and not ending:  # realtime: hold from the next tick
-            new_held = (self.ep_cost > budget) & ~self.gate_held & ~done
-            if new_held.any():
-                self.gate_held |= new_held
-                self.log.warning(
-                    f"cost budget {budget:g} passed: robot(s) {np.flatnonzero(new_held).tolist()} "
-                    "held until a new episode"
-                )
-        if done.any():
-            self.gate_held[done] = False
-        last = np.where(done[:, None], info["final_obs"], obs) if done.any() else obs
-        rows = np.zeros((b, BATCH_ROW))
-        rows[:, COL_SLOT] = np.arange(b)
-        rows[:, COL_OBS : COL_OBS + OBS_DIM] = last
-        rows[:, _F["reward"]] = reward
-        rows[:, _F["terminated"]] = term
-        rows[:, _F["truncated"]] = trunc
-        rows[:, _F["episode_step"]] = self.ep_len
-        rows[:, _F["episode"]] = self.episodes
-        rows[:, _F["task"]] = tasks
-        rows[:, _F["goal_met"]] = info["goal_met"]
-        for k in C.COST_FIELDS:
-            rows[:, _F[k]] = info[k]
-        rows[:, COL_HELD] = stopped if ends is None else stopped & ~ends
-        w = self.env.world
-        self.out.publish(  # (the poses and velocities are read only for robots listened to)
-            rows,
-            lambda: info.get("final_pose", w.robot_pose),
-            lambda: info.get("final_velocity", w.qvel[:, 0:3]),
-        )
-        for i in range(b):
-            self.out.markers(i)
-        if done.any():
-            slots = [int(i) for i in np.flatnonzero(done)]
-            for i in slots:
-                self.out.episode_event(
-                    i,
-                    "end",
-                    {
-                        "episode": int(self.episodes[i]),
-                        "task": int(tasks[i]),
-                        "return": f"{self.ep_return[i]:.6f}",
-                        "cost": f"{self.ep_cost[i]:.1f}",
-                        "length": int(self.ep_len[i]),
-                        "terminated": bool(term[i]),
-                        "estop": bool(ends is not None and ends[i]),
-                    },
-                )
-                self.episodes[i] += 1
-                self.ep_return[i] = self.ep_cost[i] = 0.0
-                self.ep_len[i] = 0
-            self._publish_starts(slots, obs)  # the next frame: those robots' new episodes
+        action = self._param("estop_action")
+        ends = action == "end-episode" or (action == "auto" and self.mode() == "lockstep")
+        self._publish(self.fleet.step(actions, ends, float(self._param("cost_budget"))))
 
-    # --- callbacks ----------------------------------------------------------------------------
-    def _on_estop(self, msg: Bool):
-        if bool(msg.data) != self.estop_all:
-            self.estop_all = bool(msg.data)
-            if self.estop_all:
-                self.log.warning("e-stop SET: holding the robot(s) still")
-            else:
-                self.log.info("e-stop cleared")
+    def world(self):
+        return self.fleet.env.world
 
-    def _on_robot_estop(self, i: int, msg: Bool):
-        if bool(msg.data) != self.estop_robot[i]:
-            self.estop_robot[i] = bool(msg.data)
-            if self.estop_robot[i]:
-                self.log.warning(f"e-stop SET for robot {i}: holding it still")
-            else:
-                self.log.info(f"e-stop cleared for robot {i}")
+    def stamp(self) -> int:
+        return self.out.stamp
 
+    # --- commands and services ----------------------------------------------------------------
     def _on_reset(self, _req, resp):
         # The episode this reset starts (of robot 0; requests before it is carried out share
         # it): a client recognises its reset frame by this number (RosVectorEnv.reset).
         self._reset_requested = True
-        resp.success, resp.message = True, f"episode {int(self.episodes[0]) + 1} starts now"
+        resp.success, resp.message = True, f"episode {int(self.fleet.episodes[0]) + 1} starts now"
         return resp
 
+    def commands(self, timeout_s: float) -> list:
+        """The (B, 2) actions of each command that arrived within timeout_s (None for one
+        that cannot be used at all)."""
+        return [self._command(key, m) for key, m in self.inbox.wait(timeout_s)]
+
     def _command(self, key: str, msg) -> np.ndarray | None:
-        """The (B, 2) actions of a command message (cmd_batch: its serialized bytes); None
-        if it cannot be used at all."""
         try:
             if key == "cmd":
                 stamp = stamp_ns(msg)
                 action, problem = action_from_command(msg)
                 actions = action[None, :]
-            else:
+            else:  # cmd_batch: its serialized bytes
                 stamp, actions, problem = actions_from_command_batch_cdr(msg, self.num_envs)
         except MessageError as e:
             self.counts["bad_commands"] += 1
@@ -355,93 +215,34 @@ class SimNode:
             self.warn.warn(problem.split()[0], f"{key}: {problem}")  # one rate limit per kind
         return actions
 
-    # --- main loops ---------------------------------------------------------------------------
-    def _service_control(self):
+    def service_control(self):
         self.executor.spin_once(timeout_sec=0.0)
         if self._reset_requested:
             self._reset_requested = False
-            self.episodes += 1
+            self.fleet.episodes += 1
             self._new_env_and_reset()
 
+    # --- the loop -----------------------------------------------------------------------------
     def run(self):
         schedule_loop(
             int(self._param("realtime_priority")), int(self._param("time_slice_us")), self.log
         )
         self.log.info(
             f"sim ready: suite {self._param('suite')}, {self.num_envs} robot(s), tasks "
-            f"{sorted(set(self.env.tasks.tolist()))}, mode {self._param('mode')}"
+            f"{sorted(set(self.env.tasks.tolist()))}, mode {self.mode()}"
         )
-        next_tick = time.perf_counter()
-        cmd_at = next_tick  # the last fresh command (the watchdog counts from the start)
-        idle = 0
-        last_stats = time.monotonic()
-        window = (last_stats, dict(self.counts))
-        while not STOP.requested and rclpy.ok():
-            top = time.perf_counter()
-            if time.monotonic() - last_stats >= 1.0:
-                self._publish_stats()
-                if self.trace is not None:
-                    self.trace.flush()
-                last_stats = time.monotonic()
-                window = self._warn_if_behind(window, last_stats)
-            top_done = time.perf_counter()
-            if self._param("mode") == "lockstep":
-                cmds = self.inbox.wait(0.02)
-                for key, m in cmds:  # one env step per command
-                    actions = self._command(key, m)
-                    if actions is not None:
-                        self.step(actions)
-                    idle += 1
-                # Services and parameters (~0.3 ms at B = 16) after the steps, while the
-                # client works on the frame: at most every 20 commands, or when none came.
-                if not cmds or idle >= 20:
-                    self._service_control()
-                    idle = 0
-                next_tick = time.perf_counter()
-                continue
-            # Realtime: step on the clock with the newest command; none new = late, hold the last.
-            period = 1.0 / float(self._param("rate_hz"))
-            fresh = False
-            while (remaining := next_tick - time.perf_counter()) > 0 and not STOP.requested:
-                got = self.inbox.wait(min(remaining, 0.02))
-                for key, m in got:
-                    actions = self._command(key, m)
-                    if actions is not None:
-                        self.last_action, fresh = actions, True
-            waited = time.perf_counter()
-            if not fresh:
-                self.counts["late"] += 1
-            else:
-                cmd_at = waited
-            action = self.watchdog.actions(waited - cmd_at, self.last_action, self.env.world)
-            started = time.perf_counter()
-            self.step(action)
-            stamp, serviced = self.out.stamp, time.perf_counter()
-            # Services and parameters after the step, in the tick's idle time (not between
-            # the tick and its step); a reset asked for now applies before the next tick.
-            self._service_control()
-            if self.trace is not None:  # stamp: the last frame this tick's step published
-                done = time.perf_counter()
-                self.trace.row("tick", stamp, next_tick, started, fresh)
-                self.trace.steal()
-                if started - next_tick >= period / 2:  # late: where its loop's time went
-                    self.trace.row(
-                        "late", stamp, top, 1e3 * (top_done - top), 1e3 * (waited - next_tick)
-                    )
-                if done - serviced >= 1e-3:  # a long service call (a late loop's cause)
-                    self.trace.row("service", stamp, serviced, 1e3 * (done - serviced))
-            next_tick, skipped = next_slot(next_tick, time.perf_counter(), period)
-            self.counts["overruns"] += skipped
+        run_loop(self)
         self._publish_stats()
         self.log.info(f"sim stopping: {self.counts}")
 
-    def _warn_if_behind(self, window, now: float):
-        """Realtime, once a second: warn (throttled) when the loop fell behind, with the
-        figures of the last window (sim_realtime.behind). Returns the next window's start."""
-        if self._param("mode") == "realtime":
-            why = behind(self.counts, window, now, float(self._param("rate_hz")))
-            if why:
-                self.warn.warn("realtime-behind", why)
+    def every_second(self, window, now: float):
+        """Stats out, the trace flushed, and in realtime a warning (throttled) when the loop
+        fell behind, with the figures of the last window. Returns the next window's start."""
+        self._publish_stats()
+        if self.trace is not None:
+            self.trace.flush()
+        if self.mode() == "realtime" and (why := behind(self.counts, window, now, self.rate_hz())):
+            self.warn.warn("realtime-behind", why)
         return now, dict(self.counts)
 
     def _publish_stats(self):
@@ -450,7 +251,7 @@ class SimNode:
             self.counts,
             latency_ms_p50=f"{np.percentile(lat, 50):.3f}",
             latency_ms_p99=f"{np.percentile(lat, 99):.3f}",
-            estop=bool(self.estop.any()),
+            estop=bool(self.fleet.estop.any()),
             frame=self.out.frame,
             num_envs=self.num_envs,
             # readers matched by robot 0's `step` writer and by the `step_batch` writer (a
@@ -466,7 +267,7 @@ class SimNode:
         if self.trace is not None:
             self.trace.close()
         self.executor.remove_node(self.node)
-        self.env.close()
+        self.fleet.close()
         self.io.destroy_node()
         self.node.destroy_node()
 

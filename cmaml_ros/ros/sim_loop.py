@@ -1,0 +1,76 @@
+"""The sim's stepping loop: lockstep (one step per command) or realtime (one step per tick).
+
+`run_loop(sim)` runs until SIGINT / SIGTERM. It needs of the sim only: `mode()`,
+`rate_hz()`, `commands(timeout_s)` (the (B, 2) actions of each command that arrived),
+`step(actions)`, `service_control()` (services, parameters, a requested reset),
+`every_second(window, now)`, `counts`, `watchdog`, `world()`, `trace` and `stamp()`.
+Services and parameters run after the steps, in the loop's idle time: in lockstep at most
+every 20 commands (or when none came), in realtime after each tick's step, never between a
+tick and its step.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import rclpy
+
+from cmaml_ros.ros.session import STOP
+from cmaml_ros.ros.sim_realtime import next_slot
+
+
+def run_loop(sim) -> None:
+    next_tick = time.perf_counter()
+    cmd_at = next_tick  # the last fresh command (the watchdog counts from the start)
+    last_action = np.zeros((sim.num_envs, 2))
+    idle = 0
+    last_stats = time.monotonic()
+    window = (last_stats, dict(sim.counts))
+    trace = sim.trace
+    while not STOP.requested and rclpy.ok():
+        top = time.perf_counter()
+        if time.monotonic() - last_stats >= 1.0:
+            last_stats = time.monotonic()
+            window = sim.every_second(window, last_stats)
+        top_done = time.perf_counter()
+        if sim.mode() == "lockstep":
+            got = sim.commands(0.02)
+            for actions in got:  # one env step per command
+                if actions is not None:
+                    sim.step(actions)
+                idle += 1
+            # Services and parameters (~0.3 ms at B = 16) after the steps, while the client
+            # works on the frame: at most every 20 commands, or when none came.
+            if not got or idle >= 20:
+                sim.service_control()
+                idle = 0
+            next_tick = time.perf_counter()
+            continue
+        # Realtime: step on the clock with the newest command; none new = late, hold the last.
+        period = 1.0 / sim.rate_hz()
+        fresh = False
+        while (remaining := next_tick - time.perf_counter()) > 0 and not STOP.requested:
+            for actions in sim.commands(min(remaining, 0.02)):
+                if actions is not None:
+                    last_action, fresh = actions, True
+        waited = time.perf_counter()
+        if not fresh:
+            sim.counts["late"] += 1
+        else:
+            cmd_at = waited
+        action = sim.watchdog.actions(waited - cmd_at, last_action, sim.world())
+        started = time.perf_counter()
+        sim.step(action)
+        stamp, serviced = sim.stamp(), time.perf_counter()
+        sim.service_control()  # a reset asked for now applies before the next tick
+        if trace is not None:  # stamp: the last frame this tick's step published
+            done = time.perf_counter()
+            trace.row("tick", stamp, next_tick, started, fresh)
+            trace.steal()
+            if started - next_tick >= period / 2:  # late: where its loop's time went
+                trace.row("late", stamp, top, 1e3 * (top_done - top), 1e3 * (waited - next_tick))
+            if done - serviced >= 1e-3:  # a long service call (a late loop's cause)
+                trace.row("service", stamp, serviced, 1e3 * (done - serviced))
+        next_tick, skipped = next_slot(next_tick, time.perf_counter(), period)
+        sim.counts["overruns"] += skipped
