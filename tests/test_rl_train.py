@@ -249,7 +249,9 @@ def test_an_update_in_its_own_process_equals_the_same_update_here():
             up.result(timeout_s=120)
     finally:
         up.close()
-    assert not up.proc.is_alive()
+    # it left when asked (exit code 0), not killed after close()'s timeout (-9): a learner's
+    # Ctrl-C after an update once waited that timeout out every time
+    assert not up.proc.is_alive() and up.proc.exitcode == 0
 
 
 def test_realtime_priority_is_taken_or_refused_with_a_reason():

@@ -39,9 +39,12 @@ def _serve(conn, state: dict, algo: str, prefit: bool) -> None:
         try:
             msg = conn.recv()
         except (EOFError, OSError):  # the parent is gone
-            return
+            os._exit(0)
         if msg[0] == "stop":
-            return
+            # Leave at once: this process holds a copy of the parent's agent and nothing to
+            # save, and a normal interpreter exit here took the parent's whole join timeout
+            # (5 s, every time: a learner's Ctrl-C after an update waited for it).
+            os._exit(0)
         try:
             batch = msg[1]
             cfg = agent.cfg
@@ -100,7 +103,7 @@ class UpdateProcess:
             raise UpdateError(f"the update failed in its process:\n{msg[1]}")
         return msg[1], msg[2]
 
-    def close(self, timeout_s: float = 5.0) -> None:
+    def close(self, timeout_s: float = 2.0) -> None:
         if self.proc.is_alive():
             try:
                 self.conn.send(("stop",))
