@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Issue 16: CI on a busy machine. Clones the repository (HEAD, committed state only) into a
+# CI on a busy machine. Clones the repository (HEAD, committed state only) into a
 # fresh directory and runs `.ci/run` there (a new .venv, the README's test command) with one
 # CPU-bound process per core at the same priority. Prints the wall time and exit status of
 # each run; RUNS=3 for three consecutive runs.

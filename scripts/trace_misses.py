@@ -1,4 +1,4 @@
-"""Where the realtime sim's missed ticks come from (issue 14): a traced realtime run, or the
+"""Where the realtime sim's missed ticks come from: a traced realtime run, or the
 traces of one, read back.
 
     python scripts/trace_misses.py run OUT [--b 1] [--seconds 120] [--busy] [--priority 0]

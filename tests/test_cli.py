@@ -168,10 +168,10 @@ def test_plot_takes_a_fine_tuning_csv_plain_or_gzipped(tmp_path, capsys):
 
     from cmaml_ros.cli import main
 
-    src = Path(__file__).parents[1] / "docs/results/issue12/protocol-cap5/ft-random.csv"
-    gz = tmp_path / "ft-random.csv.gz"
-    with src.open("rb") as f, gzip.open(gz, "wb") as g:
-        shutil.copyfileobj(f, g)
+    gz = Path(__file__).parents[1] / "results/development-rounds/protocol-cap5/ft-random.csv.gz"
+    src = tmp_path / "ft-random.csv"
+    with gzip.open(gz, "rb") as g, src.open("wb") as f:
+        shutil.copyfileobj(g, f)
     tables = []
     for path in (src, gz):
         out = tmp_path / path.name.replace(".", "_")

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Issue 4's contrast runs at the quick profile: C-MAML with the goal lidar on, and C-MAML-CPO
+# The contrast runs at the quick profile: C-MAML with the goal lidar on, and C-MAML-CPO
 # (fine-tuned with CPO); each fine-tuned from its meta-policy and from a random init.
 # Usage: scripts/history/contrast_runs.sh OUTDIR
 set -euo pipefail

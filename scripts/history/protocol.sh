@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Issue 12 item 6: meta-train each initialisation, then fine-tune it (and a random one) over
+# Meta-train each initialisation, then fine-tune it (and a random one) over
 # K steps on a task set. Resumable: finished steps are skipped, interrupted ones resumed.
 # Usage: scripts/history/protocol.sh PROFILE OUTDIR TASKS INIT... [-- EXTRA --set ARGS]
 #   TASKS: heldout | train | all ;  INIT: random | cmaml-trpo-lag | cmaml-trpo-lag-noeta |

@@ -1,9 +1,12 @@
-"""The README's issue-12 tables from result directories (single-task runs, the sweep, the
-fine-tuning protocol). Usage: python scripts/history/issue12_tables.py single|sweep|outer|protocol DIR"""
+"""The development rounds' tables (docs/safety-development.md) from result directories
+(single-task runs, the sweep, the outer step, the fine-tuning protocol), plain or as committed
+under results/development-rounds (CSVs gzipped: X.csv is read from X.csv.gz when only that is
+there). Usage: python scripts/history/rounds_tables.py single|sweep|outer|protocol DIR"""
 
 from __future__ import annotations
 
 import csv
+import gzip
 import json
 import math
 import sys
@@ -13,8 +16,19 @@ from cmaml_ros.meta.plots import read_finetune
 from cmaml_ros.meta.stats import finetune_stats, paired_difference, summary_table
 
 
+def _csv(path: Path) -> Path:
+    """path, or its gzipped copy where only that is there."""
+    gz = path.with_name(path.name + ".gz")
+    return gz if not path.exists() and gz.exists() else path
+
+
+def _has(path: Path) -> bool:
+    return _csv(path).exists()
+
+
 def _rows(path: Path) -> list[dict]:
-    with path.open() as f:
+    path = _csv(path)
+    with (gzip.open if path.suffix == ".gz" else open)(path, "rt", newline="") as f:
         return list(csv.DictReader(f))
 
 
@@ -26,7 +40,7 @@ def _mean(xs):
 def single(root: Path) -> None:
     print("| run | seed | epochs | return (last 5) | episode cost (last 5) | <= 1.2d | lambda |")
     print("|---|---|---|---|---|---|---|")
-    for d in sorted(p for p in root.iterdir() if (p / "metrics.csv").exists()):
+    for d in sorted(p for p in root.iterdir() if _has(p / "metrics.csv")):
         rows = _rows(d / "metrics.csv")
         last = rows[-5:]
         cost = _mean(r["episode_cost"] for r in last)
@@ -47,7 +61,9 @@ def sweep(root: Path) -> None:
     print("|---|---|---|---|---|---|---|---|---|---|")
     for d in sorted(p for p in root.iterdir() if (p / "ft-random" / ".done").exists()):
         m = _rows(d / "meta" / "metrics.csv")[-5:]
-        rows = read_finetune([d / "ft-meta" / "finetune.csv", d / "ft-random" / "finetune.csv"])
+        rows = read_finetune(
+            [_csv(d / "ft-meta" / "finetune.csv"), _csv(d / "ft-random" / "finetune.csv")]
+        )
         st = finetune_stats(rows, 5.0)
         meta_name = next(k for k in st if k != "random")
         a, r = st[meta_name], st["random"]
@@ -68,8 +84,8 @@ def outer(root: Path) -> None:
     10 held-out tasks, K = 10, against the held-out protocol's random and PID C-MAML runs on
     the same tasks and steps (ROOT/../protocol-heldout)."""
     rows, tasks = [], None
-    for d in sorted(p for p in root.iterdir() if (p / "finetune.csv").exists()):
-        rs = read_finetune([d / "finetune.csv"])
+    for d in sorted(p for p in root.iterdir() if _has(p / "finetune.csv")):
+        rs = read_finetune([_csv(d / "finetune.csv")])
         tasks = {int(r["task"]) for r in rs} if tasks is None else tasks
         rows += [{**r, "init": d.name} for r in rs]
     k = max(int(r["step"]) for r in rows)
@@ -77,13 +93,13 @@ def outer(root: Path) -> None:
     for name, f in (("pid (round 1)", "ft-cmaml-trpo-lag.csv"), ("random", "ft-random.csv")):
         rows += [
             {**r, "init": name}
-            for r in read_finetune([ref / f])
+            for r in read_finetune([_csv(ref / f)])
             if int(r["task"]) in tasks and int(r["step"]) <= k
         ]
     print(summary_table(finetune_stats(rows, 5.0), 5.0, rows))
     print("| setting | meta cost, last 5 it. | lambda / eta at the end | outer KL per step |")
     print("|---|---|---|---|")
-    for d in sorted(p for p in root.iterdir() if (p / "meta-metrics.csv").exists()):
+    for d in sorted(p for p in root.iterdir() if _has(p / "meta-metrics.csv")):
         m = _rows(d / "meta-metrics.csv")
         print(
             f"| {d.name} | {_mean(x['meta_cost'] for x in m[-5:]):.1f} "
@@ -98,8 +114,9 @@ def protocol(root: Path, figure: str | None = None, cost_limit: str = "5") -> No
     the CPO runs (d = 10: pass cost_limit 10). figure '-': none."""
     d = float(cost_limit)
     rows = []
-    runs = [(p, p.parent.name) for p in root.glob("ft-*/finetune.csv")]
-    runs += [(p, p.stem) for p in root.glob("ft-*.csv")]  # committed results: ft-NAME.csv
+    runs = [(p, p.parent.name) for p in root.glob("ft-*/finetune.csv*")]
+    # committed results: ft-NAME.csv(.gz)
+    runs += [(p, p.name.split(".")[0]) for p in root.glob("ft-*.csv*")]
     for path, name in sorted(runs):
         init = name.removeprefix("ft-")
         for r in read_finetune([path]):

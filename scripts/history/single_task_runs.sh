@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Issue 12 item 7: single-task safe RL on env1's first task at d = 5, 1M env steps, 3 seeds.
+# Single-task safe RL on env1's first task at d = 5, 1M env steps, 3 seeds.
 # Usage: scripts/history/single_task_runs.sh OUTDIR [WHICH]   (resumes unfinished runs; skips finished ones)
 set -euo pipefail
 out=${1:?output directory}

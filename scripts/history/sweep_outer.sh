@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Issue 12 item 4, second round: the meta level. Each setting meta-trains C-MAML-TRPO-Lag at
+# The outer-step round: the meta level. Each setting meta-trains C-MAML-TRPO-Lag at
 # the safe-quick profile (PID multipliers, the paper's meta cost critic, prefit critics) with
 # one change to its outer step or meta multipliers, then fine-tunes it on the first 10
 # held-out env2 tasks, K = 10, one seed. A random initialisation is fine-tuned once under the

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Issue 12 item 4: a sweep of the few settings that matter, at the quick profile. Each setting
+# A sweep of the few settings that matter, at the quick profile. Each setting
 # meta-trains C-MAML-TRPO-Lag and fine-tunes it (and a random initialisation under the same
 # inner-loop settings) on the first 10 held-out env2 tasks, K = 5, one seed; scored by the
 # step-0 fine-tuning cost and the return after K. Resumable: finished steps are skipped.
