@@ -3,7 +3,9 @@
 Starts, in a ROS domain of its own on localhost: two sims (/sim, /r2/sim), the safety
 monitor, the recorder and a deploy node; waits for each one's readiness line; then times N
 calls of `cmaml-ros node list` (a fresh process each, as a user types it) and checks that
-each lists all five. Prints one JSON object: times, median, complete count.
+each lists all five: first N asking the graph daemon (the first call starts it, in a runtime
+directory of this run's own; it is stopped at the end), then N with `--no-daemon` (each
+discovers by itself). Prints one JSON object: per mode, the times, median, complete count.
 
     python benchmarks/graph_tools.py [--runs 10] [--out FILE]
 """
@@ -58,38 +60,45 @@ def main() -> int:
             if time.monotonic() > end or any(p.poll() is not None for p in procs):
                 raise SystemExit(f"a node did not start (logs in {tmp})")
             time.sleep(0.1)
-        times, complete = [], 0
-        for _ in range(args.runs):
-            t0 = time.perf_counter()
-            r = subprocess.run(
-                [sys.executable, "-m", "cmaml_ros.cli", "node", "list"],
-                env=env,
-                capture_output=True,
-                text=True,
-                timeout=120,
-            )
-            times.append(round(time.perf_counter() - t0, 3))
-            listed = set(r.stdout.split())
-            if os.environ.get("GRAPH_DEBUG"):
-                print(sorted(listed), r.stderr[-300:], file=sys.stderr)
-            complete += EXPECTED <= listed and not any(
-                n.split("/")[-1].startswith("_") for n in listed
-            )
-        result = {
-            "benchmark": "graph_tools",
-            "nodes": sorted(EXPECTED),
-            "runs": args.runs,
-            "complete": complete,
-            "seconds": times,
-            "median_s": statistics.median(times),
-        }
+        env.pop("CMAML_ROS_NO_DAEMON", None)
+        env["XDG_RUNTIME_DIR"] = str(tmp)  # this run's daemon, apart from any other
+        result = {"benchmark": "graph_tools", "nodes": sorted(EXPECTED), "runs": args.runs}
+        for mode, extra in (("daemon", []), ("no_daemon", ["--no-daemon"])):
+            result[mode] = _calls(args.runs, env, extra)
     finally:
+        subprocess.run(
+            [sys.executable, "-m", "cmaml_ros.cli", "daemon", "stop"], env=env, timeout=60
+        )
         for p in procs:
             stop(p)
     print(json.dumps(result))
     if args.out:
         Path(args.out).write_text(json.dumps(result, indent=1) + "\n")
-    return 0 if complete == args.runs else 1
+    return 0 if result["daemon"]["complete"] == args.runs else 1
+
+
+def _calls(runs: int, env: dict, extra: list[str]) -> dict:
+    times, complete = [], 0
+    for _ in range(runs):
+        t0 = time.perf_counter()
+        r = subprocess.run(
+            [sys.executable, "-m", "cmaml_ros.cli", "node", "list", *extra],
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
+        times.append(round(time.perf_counter() - t0, 3))
+        listed = set(r.stdout.split())
+        if os.environ.get("GRAPH_DEBUG"):
+            print(sorted(listed), r.stderr[-300:], file=sys.stderr)
+        complete += EXPECTED <= listed and not any(n.split("/")[-1].startswith("_") for n in listed)
+    return {
+        "complete": complete,
+        "seconds": times,
+        "median_s": statistics.median(times),
+        "median_after_first_s": statistics.median(times[1:]) if runs > 1 else None,
+    }
 
 
 if __name__ == "__main__":

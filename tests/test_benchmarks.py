@@ -126,7 +126,8 @@ def test_graph_tools_benchmark_lists_the_stack(tmp_path):
     r = _script("graph_tools.py", "--runs", "2", "--out", str(out_file), timeout=600)
     assert out_file.exists(), r.stdout[-3000:] + r.stderr[-3000:]
     out = json.loads(out_file.read_text())
-    assert out["runs"] == 2, out
+    assert out["runs"] == 2 and out["daemon"]["complete"] == 2, out  # the daemon's: complete
+    assert len(out["no_daemon"]["seconds"]) == 2, out
 
 
 @pytest.mark.bench

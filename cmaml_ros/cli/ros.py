@@ -40,9 +40,9 @@ def cmd_discovery_server(args) -> int:
 
 
 def cmd_topic_list(args) -> int:
-    from cmaml_ros.ros import clients
+    from cmaml_ros.ros.graph_daemon import listing
 
-    print("\n".join(clients.topic_list(args.wait)))
+    print("\n".join(listing("topic", args.wait, not args.no_daemon, show=True)))
     return 0
 
 
@@ -97,9 +97,25 @@ def cmd_topic_hz(args) -> int:
 
 
 def cmd_node_list(args) -> int:
-    from cmaml_ros.ros import clients
+    from cmaml_ros.ros.graph_daemon import listing
 
-    print("\n".join(clients.node_list(args.wait, show_hidden=args.all)))
+    print("\n".join(listing("node", args.wait, not args.no_daemon, show=args.all)))
+    return 0
+
+
+def cmd_daemon(args) -> int:
+    from cmaml_ros.ros import graph_daemon as d
+
+    if args.action == "stop":
+        print("stopped" if d.stop_daemon() else "no daemon was running")
+        return 0
+    if args.action == "start":
+        d.graph(wait_s=args.wait)  # starts one if none runs, returns once it has settled
+    st = d.status()
+    if st is None:
+        print(f"no daemon is running for this environment ({d.socket_path()})")
+        return 0 if args.action == "status" else 1
+    print(f"daemon pid {st['pid']}, up {st['age_s']:.1f} s, {d.socket_path()}")
     return 0
 
 
@@ -353,7 +369,14 @@ def register(sub) -> None:
         "--wait",
         type=float,
         default=10.0,
-        help="the most discovery may take (s); it ends once the graph has not changed for 1 s",
+        help="the most discovery may take (s): the graph daemon answers at once once it has "
+        "settled; without it discovery ends when the graph has not changed for 0.75 s",
+    )
+    q.add_argument(
+        "--no-daemon",
+        action="store_true",
+        help="discover in this process instead of asking the graph daemon (also "
+        "CMAML_ROS_NO_DAEMON=1)",
     )
     q.set_defaults(func=cmd_topic_list)
     q = tsub.add_parser("echo", help="print a topic's messages in YAML until Ctrl-C")
@@ -378,6 +401,14 @@ def register(sub) -> None:
     q.add_argument("--timeout", type=float, default=10.0)
     q.set_defaults(func=cmd_topic_hz)
 
+    p = sub.add_parser(
+        "daemon",
+        help="the graph daemon that node list / topic list ask: start | stop | status",
+    )
+    p.add_argument("action", choices=("start", "stop", "status"))
+    p.add_argument("--wait", type=float, default=10.0, help="start: how long to wait for it")
+    p.set_defaults(func=cmd_daemon)
+
     p = sub.add_parser("node", help="ROS nodes: list")
     nsub = p.add_subparsers(dest="action", required=True, metavar="ACTION")
     q = nsub.add_parser("list", help="nodes on the graph")
@@ -385,7 +416,14 @@ def register(sub) -> None:
         "--wait",
         type=float,
         default=10.0,
-        help="the most discovery may take (s); it ends once the graph has not changed for 1 s",
+        help="the most discovery may take (s): the graph daemon answers at once once it has "
+        "settled; without it discovery ends when the graph has not changed for 0.75 s",
+    )
+    q.add_argument(
+        "--no-daemon",
+        action="store_true",
+        help="discover in this process instead of asking the graph daemon (also "
+        "CMAML_ROS_NO_DAEMON=1)",
     )
     q.add_argument(
         "-a", "--all", action="store_true", help="also helper nodes (names starting with _)"

@@ -169,9 +169,9 @@ def _graph(node) -> tuple:
     )
 
 
-def _discover(node, seconds: float) -> list[tuple[str, list[str]]]:
+def discover(node, seconds: float, settle_s: float = SETTLE_S) -> list[tuple[str, list[str]]]:
     """The topics once discovery settles: the graph (nodes and topics) unchanged for
-    SETTLE_S after the first other node appeared, or at most `seconds`. A fixed wait
+    settle_s after the first other node appeared, or at most `seconds`. A fixed wait
     either returns a partial graph on a busy machine or wastes time on an idle one."""
     end = time.monotonic() + seconds
     last, stable_since = None, time.monotonic()
@@ -181,17 +181,20 @@ def _discover(node, seconds: float) -> list[tuple[str, list[str]]]:
         if now_graph != last:
             last, stable_since = now_graph, now
         others = [n for n, _ns in now_graph[0] if n != node.get_name()]
-        if others and now - stable_since >= SETTLE_S:
+        if others and now - stable_since >= settle_s:
             break
     return sorted(node.get_topic_names_and_types())
 
 
 def topic_list(wait_s: float = 10.0, show_types: bool = True) -> list[str]:
+    """The topics once discovery settled here (the CLI asks the graph daemon first)."""
+    from cmaml_ros.ros.graph_daemon import topic_rows
+
     with ros_session():
         node = rclpy.create_node("_cmaml_ros_topic_list")
-        rows = [f"{n} [{', '.join(t)}]" if show_types else n for n, t in _discover(node, wait_s)]
+        topics = discover(node, wait_s)
         node.destroy_node()
-    return rows
+    return topic_rows(topics, show_types)
 
 
 def _resolve_type(node, topic: str, wait_s: float) -> str:
@@ -260,18 +263,17 @@ def topic_hz(topic: str, window_s: float = 3.0, timeout_s: float = 10.0) -> dict
 
 
 def node_list(wait_s: float = 10.0, show_hidden: bool = False) -> list[str]:
-    """The nodes on the graph once discovery settled (at most wait_s); helper nodes, whose
-    names start with an underscore (ROS 2's convention), only with show_hidden."""
+    """The nodes on the graph once discovery settled here (at most wait_s; the CLI asks the
+    graph daemon first); helper nodes, whose names start with an underscore (ROS 2's
+    convention), only with show_hidden."""
+    from cmaml_ros.ros.graph_daemon import node_names
+
     with ros_session():
         node = rclpy.create_node("_cmaml_ros_node_list")
-        _discover(node, wait_s)
-        names = sorted(
-            f"{ns.rstrip('/')}/{n}"
-            for n, ns in node.get_node_names_and_namespaces()
-            if n != node.get_name() and (show_hidden or not n.startswith("_"))
-        )
+        discover(node, wait_s)
+        pairs, me = node.get_node_names_and_namespaces(), node.get_name()
         node.destroy_node()
-    return names
+    return node_names([(n, ns) for n, ns in pairs if n != me], show_hidden)
 
 
 def _param_value(v: ParameterValue):

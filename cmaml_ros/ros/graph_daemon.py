@@ -1,0 +1,285 @@
+"""The graph daemon: one long-lived process that keeps discovering, so `node list` and `topic
+list` answer at once and complete (what `ros2 daemon` does for ros2cli).
+
+A fresh process has to discover the graph before it can list it: a second or two, and a graph
+that settled early can still miss a participant that answers late (measured in
+benchmarks/results/graph_tools.json). The daemon joins the graph once, waits until it has
+settled, and from then on holds the graph as DDS keeps it up to date; the tools ask it over a
+Unix socket. The first call starts it (`python -m cmaml_ros.ros.graph_daemon`, detached) and
+waits for its first settled answer; it leaves after `IDLE_S` without a request, or on
+`cmaml-ros daemon stop`. `--no-daemon` (or CMAML_ROS_NO_DAEMON=1) discovers in the calling
+process instead, as before.
+
+One daemon per user and per discovery setting (ROS_DOMAIN_ID, the discovery range, static
+peers, discovery server, RMW, DDS profile files): the socket's name is a hash of them, in a
+directory only this user can open. Requests and answers are single JSON lines, bounded in
+size; a request that is not one of ours gets an error line and the connection closes.
+Written here because no PyPI package provides a ROS 2 graph daemon (ros2cli's is not on PyPI).
+"""
+
+from __future__ import annotations
+
+if __name__ == "__main__":  # Ctrl-C during the imports below still exits cleanly
+    from cmaml_ros.ros import boot as _boot
+
+    _boot.install()
+
+import contextlib
+import fcntl
+import hashlib
+import json
+import os
+import socket
+import stat
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+IDLE_S = 3600.0  # a daemon with no request for this long leaves
+MAX_LINE = 1 << 16  # a request line; an answer is bounded by MAX_ANSWER
+MAX_ANSWER = 16 << 20
+SETTLE_S = 1.5  # the daemon's first discovery: the graph unchanged for this long
+FIRST_WAIT_S = 10.0  # ... or at most this long
+NODE_NAME = "_cmaml_ros_daemon"
+ENV_KEYS = (
+    "ROS_DOMAIN_ID",
+    "ROS_AUTOMATIC_DISCOVERY_RANGE",
+    "ROS_STATIC_PEERS",
+    "ROS_LOCALHOST_ONLY",
+    "ROS_DISCOVERY_SERVER",
+    "ROS_SUPER_CLIENT",
+    "RMW_IMPLEMENTATION",
+    "FASTRTPS_DEFAULT_PROFILES_FILE",
+    "FASTDDS_DEFAULT_PROFILES_FILE",
+)
+
+
+class DaemonUnavailable(RuntimeError):
+    """No daemon answered (the caller discovers by itself)."""
+
+
+def disabled() -> bool:
+    return os.environ.get("CMAML_ROS_NO_DAEMON", "") not in ("", "0")
+
+
+def runtime_dir(env: dict | None = None) -> Path:
+    """A directory only this user can open (created 0700; refused if anyone else could)."""
+    base = (os.environ if env is None else env).get("XDG_RUNTIME_DIR") or "/tmp"
+    d = Path(base) / f"cmaml_ros-{os.getuid()}"
+    d.mkdir(mode=0o700, exist_ok=True)
+    st = d.lstat()
+    if not stat.S_ISDIR(st.st_mode) or st.st_uid != os.getuid() or st.st_mode & 0o077:
+        raise DaemonUnavailable(f"{d} is not a private directory of this user")
+    return d
+
+
+def socket_path(env: dict | None = None) -> Path:
+    env = os.environ if env is None else env
+    key = "\0".join(f"{k}={env.get(k, '')}" for k in ENV_KEYS)
+    return runtime_dir(env) / f"graph-{hashlib.sha256(key.encode()).hexdigest()[:16]}.sock"
+
+
+# --- the client side -------------------------------------------------------------------------
+def node_names(pairs, show_hidden: bool = False) -> list[str]:
+    """'/ns/name' of (name, namespace) pairs, sorted; helper nodes (a leading underscore,
+    ROS 2's convention) only with show_hidden."""
+    return sorted(
+        f"{ns.rstrip('/')}/{n}" for n, ns in pairs if show_hidden or not n.startswith("_")
+    )
+
+
+def topic_rows(topics, show_types: bool = True) -> list[str]:
+    rows = sorted((n, list(t)) for n, t in topics)
+    return [f"{n} [{', '.join(t)}]" if show_types else n for n, t in rows]
+
+
+def listing(kind: str, wait_s: float, use_daemon: bool = True, show: bool = False) -> list[str]:
+    """`node list` (show: helper nodes too) or `topic list` (show: the types): from this
+    environment's daemon, started if none runs; discovered in this process when the daemon
+    is off (use_daemon False, CMAML_ROS_NO_DAEMON) or does not answer. rclpy is imported
+    only then: asking the daemon needs no ROS in this process."""
+    if use_daemon and not disabled():
+        try:
+            got = graph(wait_s)
+            return (
+                node_names(got["nodes"], show)
+                if kind == "node"
+                else topic_rows(got["topics"], show)
+            )
+        except DaemonUnavailable:
+            pass
+    from cmaml_ros.ros import clients
+
+    if kind == "node":
+        return clients.node_list(wait_s, show_hidden=show)
+    return clients.topic_list(wait_s, show_types=show)
+
+
+def _ask(path: Path, request: dict, timeout_s: float) -> dict:
+    with socket.socket(socket.AF_UNIX, socket.SOCK_STREAM) as s:
+        s.settimeout(timeout_s)
+        s.connect(str(path))
+        s.sendall(json.dumps(request).encode() + b"\n")
+        buf = bytearray()
+        while not buf.endswith(b"\n"):
+            chunk = s.recv(1 << 16)
+            if not chunk:
+                break
+            buf += chunk
+            if len(buf) > MAX_ANSWER:
+                raise DaemonUnavailable("the daemon's answer is too long")
+    try:
+        answer = json.loads(buf)
+    except ValueError:
+        raise DaemonUnavailable("the daemon's answer is not JSON") from None
+    if not isinstance(answer, dict) or "error" in answer:
+        raise DaemonUnavailable(
+            f"the daemon refused: {answer.get('error') if isinstance(answer, dict) else answer}"
+        )
+    return answer
+
+
+def start() -> None:
+    """Start a daemon for this environment, detached (a second one started meanwhile leaves)."""
+    subprocess.Popen(
+        [sys.executable, "-m", "cmaml_ros.ros.graph_daemon"],
+        stdin=subprocess.DEVNULL,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        start_new_session=True,  # a Ctrl-C to the tool does not reach it
+        close_fds=True,
+    )
+
+
+def graph(wait_s: float = 10.0, spawn: bool = True) -> dict:
+    """{'nodes': [[name, namespace], ...], 'topics': [[name, [types]], ...]} from the daemon,
+    starting one if none answers (spawn); DaemonUnavailable if none answers in wait_s."""
+    path = socket_path()
+    end = time.monotonic() + wait_s
+    started = False
+    while True:
+        try:
+            return _ask(
+                path, {"op": "graph", "wait_s": max(0.1, end - time.monotonic())}, wait_s + 5
+            )
+        except (FileNotFoundError, ConnectionRefusedError):
+            if not spawn:
+                raise DaemonUnavailable("no daemon is running") from None
+            if not started:
+                start()
+                started = True
+        except (OSError, TimeoutError) as e:
+            raise DaemonUnavailable(f"the daemon did not answer: {e}") from None
+        if time.monotonic() >= end:
+            raise DaemonUnavailable(f"no daemon answered within {wait_s:g} s")
+        time.sleep(0.05)  # polling for the new daemon's socket to accept
+
+
+def stop_daemon(timeout_s: float = 5.0) -> bool:
+    """Ask this environment's daemon to leave; False if none was running."""
+    try:
+        _ask(socket_path(), {"op": "stop"}, timeout_s)
+    except (FileNotFoundError, ConnectionRefusedError, DaemonUnavailable):
+        return False
+    return True
+
+
+def status(timeout_s: float = 5.0) -> dict | None:
+    try:
+        return _ask(socket_path(), {"op": "status"}, timeout_s)
+    except (FileNotFoundError, ConnectionRefusedError, DaemonUnavailable, OSError):
+        return None
+
+
+# --- the daemon ------------------------------------------------------------------------------
+def _read_request(conn: socket.socket) -> dict:
+    buf = bytearray()
+    while not buf.endswith(b"\n"):
+        chunk = conn.recv(4096)
+        if not chunk:
+            break
+        buf += chunk
+        if len(buf) > MAX_LINE:
+            raise ValueError("request too long")
+    req = json.loads(buf)
+    if not isinstance(req, dict) or req.get("op") not in ("graph", "status", "stop"):
+        raise ValueError("not a request of ours")
+    return req
+
+
+def serve(idle_s: float = IDLE_S) -> int:
+    # ROS here only: a tool asking the daemon imports none of it (its start-up stays short)
+    import rclpy
+
+    from cmaml_ros.ros.clients import discover
+    from cmaml_ros.ros.session import STOP, ros_session
+
+    path = socket_path()
+    lock = open(path.with_suffix(".lock"), "w")  # held for the daemon's life: one per socket
+    try:
+        fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        return 0  # another daemon serves this environment
+    with contextlib.suppress(FileNotFoundError):
+        path.unlink()  # a socket left by a daemon that died (we hold the lock: none runs)
+    server = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    server.bind(str(path))
+    os.chmod(path, 0o600)
+    server.listen(16)
+    server.settimeout(0.2)
+    t0 = time.monotonic()
+    with ros_session([]):
+        node = rclpy.create_node(NODE_NAME)
+        settled = False
+        last_request = time.monotonic()
+        try:
+            while not STOP.requested and time.monotonic() - last_request < idle_s:
+                try:
+                    conn, _ = server.accept()
+                except TimeoutError:
+                    continue
+                last_request = time.monotonic()
+                with conn:
+                    conn.settimeout(5.0)
+                    try:
+                        req = _read_request(conn)
+                    except (ValueError, OSError) as e:
+                        with contextlib.suppress(OSError):
+                            conn.sendall(json.dumps({"error": str(e)}).encode() + b"\n")
+                        continue
+                    if req["op"] == "stop":
+                        conn.sendall(b'{"stopping": true}\n')
+                        break
+                    if req["op"] == "graph" and not settled:  # the first answer waits for discovery
+                        wait = min(FIRST_WAIT_S, float(req.get("wait_s", FIRST_WAIT_S)))
+                        discover(node, wait, settle_s=SETTLE_S)
+                        settled = True
+                    answer = {
+                        "pid": os.getpid(),
+                        "age_s": round(time.monotonic() - t0, 3),
+                        "settled": settled,
+                    }
+                    if req["op"] == "graph":
+                        answer["nodes"] = [
+                            [n, ns]
+                            for n, ns in node.get_node_names_and_namespaces()
+                            if n != NODE_NAME
+                        ]
+                        answer["topics"] = [
+                            [n, list(t)] for n, t in node.get_topic_names_and_types()
+                        ]
+                    with contextlib.suppress(OSError):
+                        conn.sendall(json.dumps(answer).encode() + b"\n")
+        finally:
+            server.close()
+            with contextlib.suppress(FileNotFoundError):
+                path.unlink()
+            node.destroy_node()
+    return 0
+
+
+if __name__ == "__main__":
+    from cmaml_ros.ros.session import exit_now
+
+    exit_now(serve())
