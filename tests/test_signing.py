@@ -149,6 +149,12 @@ def test_a_signed_checkpoint_loads_only_for_its_key_and_only_unaltered(keys, tmp
     (tmp_path / "init.sig").write_text("not json")
     with pytest.raises(checkpoint.CheckpointError, match="not a signature file"):
         checkpoint.load(tmp_path / "init", trusted=trusted)
+    # What does not load is never signed.
+    (tmp_path / "init.sig").unlink()
+    (tmp_path / "init.safetensors").write_bytes(b"not weights")
+    with pytest.raises(checkpoint.CheckpointError, match="corrupt"):
+        checkpoint.sign(tmp_path / "init", ours)
+    assert not (tmp_path / "init.sig").exists()
 
 
 def test_the_shipped_model_is_signed_by_the_committed_release_key():

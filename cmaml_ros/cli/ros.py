@@ -309,8 +309,7 @@ def cmd_keys_sign(args) -> int:
     base = init_base(args.checkpoint)
     try:
         key = load_signing_key(args.key)
-        checkpoint.load(base)  # sign only what loads
-        sig = checkpoint.sign(base, key)
+        sig = checkpoint.sign(base, key)  # only what loads, its files read once
     except (SignatureError, checkpoint.CheckpointError) as e:
         raise CliError(str(e)) from None
     print(f"wrote {sig}")

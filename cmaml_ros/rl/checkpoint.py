@@ -101,11 +101,14 @@ def _read(path: Path) -> bytes:
 
 
 def sign(base: str | Path, key) -> Path:
-    """Sign the checkpoint at `base` with an Ed25519 private key: writes NAME.sig."""
+    """Sign the checkpoint at `base` with an Ed25519 private key: writes NAME.sig. Only a
+    checkpoint that loads is signed, and the signature covers the very bytes that were read
+    and parsed (each file is read once: a file replaced meanwhile cannot be signed unseen)."""
     from cmaml_ros.signing import sign_header
 
     st_path, js_path = paths(base)
     st, js = _read(st_path), _read(js_path)
+    _parse(base, st, js)
     header = {"format": SIG_FORMAT, "version": 1, "sha256": _digests(st, js, st_path, js_path)}
     out = sig_path(base)
     tmp = out.with_name(out.name + ".tmp")
@@ -166,6 +169,11 @@ def load(base: str | Path, trusted: dict | None = None) -> dict:
     js_bytes, st_bytes = _read(js_path), _read(st_path)
     if trusted is not None:
         _verify(base, trusted, st_bytes, js_bytes)
+    return _parse(base, st_bytes, js_bytes)
+
+
+def _parse(base: str | Path, st_bytes: bytes, js_bytes: bytes) -> dict:
+    st_path, js_path = paths(base)
     try:
         meta = json.loads(js_bytes)
     except (UnicodeDecodeError, json.JSONDecodeError) as e:
