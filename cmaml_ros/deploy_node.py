@@ -187,11 +187,15 @@ class DeployNode(LifecycleNode):
             self.destroy_subscription(sub)
         self.destroy_client(self.reset_client)
         self._deploy_subs, self.policy, self.latest = [], None, None
+        self._drop_sensors()
+        self.log.info("cleaned up: no policy")
+        return TransitionCallbackReturn.SUCCESS
+
+    def _drop_sensors(self) -> None:
+        """observe:=sensors: its node and observer go (cleanup, or the process ending)."""
         if self._sensor_node is not None:
             self._sensor_node.destroy_node()
             self._sensor_node, self.observer = None, None
-        self.log.info("cleaned up: no policy")
-        return TransitionCallbackReturn.SUCCESS
 
     def on_shutdown(self, state: State) -> TransitionCallbackReturn:
         if state.label == "active" and self.latest is not None:
@@ -277,8 +281,7 @@ class DeployNode(LifecycleNode):
         if self.cmd_pub.is_activated and self.latest is not None:  # Ctrl-C while active
             self.cmd_pub.publish(command_message(self.latest[0], np.zeros(2)))
         self._exec.remove_node(self)
-        if self._sensor_node is not None:
-            self._sensor_node.destroy_node()
+        self._drop_sensors()
         self.destroy_node()
 
 
