@@ -122,10 +122,21 @@ def cmd_bench(args) -> int:
         for name in suites:
             if name not in SUITES:
                 raise CliError(f"--suites: unknown suite {name!r} (one of {', '.join(SUITES)})")
+        critic = []
+        for item in (args.critic or "").split(","):
+            if item:
+                try:
+                    mb, lr = item.split(":")
+                    critic.append((int(mb), float(lr)))
+                except ValueError:
+                    raise CliError(
+                        f"--critic: {item!r} is not MINIBATCH:LR, e.g. 1024:3e-3"
+                    ) from None
         result = bench.bench_train(
             epochs=1 if args.quick or smoke else 2,
             suites=suites,
             steps_per_epoch=2_000 if smoke else 20_000,
+            critic=tuple(critic),
         )
         table = bench.format_train_table
     if smoke:  # so that no one quotes its figures
@@ -180,6 +191,11 @@ def register(sub) -> None:
         "--parts", help="ros: comma-separated lockstep,meta_iteration,realtime (default: all)"
     )
     p.add_argument("--suites", help="train: comma-separated suites (default: env1)")
+    p.add_argument(
+        "--critic",
+        help="train: critic settings to time beside the default (128:1e-3), comma-separated "
+        "MINIBATCH:LR, e.g. 1024:3e-3; each is a row of the same run",
+    )
     p.add_argument("--profile", default="repro", help="scale: the profile whose iteration is timed")
     p.add_argument("--iterations", type=int, help="scale: timed meta-iterations (default 2)")
     p.add_argument("--warmup", type=int, default=1, help="scale: untimed first iterations")
