@@ -69,3 +69,22 @@ def test_a_new_field_reaches_the_node_its_params_file_and_the_reference():
                 rclpy.shutdown(context=bad)
     finally:
         rclpy.shutdown(context=ctx)
+
+
+def test_the_readme_is_a_short_manual_whose_links_resolve_in_a_clone():
+    """README at most 120 lines; the README and docs link only to what a clone has, and name
+    no issue numbers (the issues are not in the repository)."""
+    import re
+    from pathlib import Path
+
+    root = Path(__file__).parents[1]
+    readme = (root / "README.md").read_text()
+    assert len(readme.splitlines()) <= 120
+    pages = [root / "README.md", *sorted((root / "docs").glob("*.md"))]
+    for page in pages:
+        text = page.read_text()
+        assert "../shared" not in text, page
+        assert not re.search(r"\bissues? ?#?\d+", text, re.IGNORECASE), page
+        for target in re.findall(r"\]\(([^)#\s]+)\)", text):
+            if "://" not in target:
+                assert (page.parent / target).exists(), (page.name, target)
