@@ -14,6 +14,9 @@
   reports the frames missing from its `/step` stream and the samples DDS reported lost.
 - replay_slow_reader: `bag play --as-fast-as-possible` of 100,000 messages into a KEEP_ALL
   Python reader slower than the player: messages lost (0 expected) and in order.
+
+Imports inside the functions, on purpose: `cmaml-ros bench` loads a benchmark's stack (rclpy,
+the nodes' parts) only when that benchmark runs.
 """
 
 from __future__ import annotations

@@ -13,6 +13,9 @@ All in one run, in a private ROS domain on localhost:
   update every 1,000 frames), B = 1 and 16, idle and with one CPU-bound process per core
   (also with the sim's and learner's loops at SCHED_FIFO priority 50, `realtime_priority`);
   the sim counts ticks without a fresh command (missed) and the command latency.
+
+Imports inside the functions, on purpose: `cmaml-ros bench` loads a benchmark's stack (rclpy,
+the nodes' parts) only when that benchmark runs.
 """
 
 from __future__ import annotations

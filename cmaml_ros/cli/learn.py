@@ -1,4 +1,7 @@
-"""Learning: single-task safe RL, meta-training, the fine-tuning protocol, offline critics, plots."""
+"""Learning: single-task safe RL, meta-training, the fine-tuning protocol, offline critics, plots.
+
+Each verb imports what it uses when it runs (imports inside the functions, on purpose): a
+tool call or `--version` must not pay for torch, MuJoCo or rclpy it does not need."""
 
 from __future__ import annotations
 

@@ -1,5 +1,8 @@
 """ROS 2: the `ros2`-like tools this project provides (topic, node, param, bag), the discovery
-server and the node-stack demo."""
+server and the node-stack demo.
+
+Each verb imports what it uses when it runs (imports inside the functions, on purpose): a
+tool call or `--version` must not pay for torch, MuJoCo or rclpy it does not need."""
 
 from __future__ import annotations
 

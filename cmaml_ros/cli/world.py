@@ -1,4 +1,7 @@
-"""The world: task suites, layouts, the benchmarks, the world demo."""
+"""The world: task suites, layouts, the benchmarks, the world demo.
+
+Each verb imports what it uses when it runs (imports inside the functions, on purpose): a
+tool call or `--version` must not pay for torch, MuJoCo or rclpy it does not need."""
 
 from __future__ import annotations
 

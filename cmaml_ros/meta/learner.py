@@ -13,6 +13,14 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 from pathlib import Path
 
+from cmaml_ros.meta.finetune import finetune_rl_config, load_init
+from cmaml_ros.meta.profiles import load_profile
+from cmaml_ros.rl import checkpoint
+from cmaml_ros.rl.algos import Agent, agent_from_state, make_optimizer
+from cmaml_ros.rl.checkpoint import CheckpointError
+from cmaml_ros.rl.config import RLConfig
+from cmaml_ros.rl.nets import CriticPair
+
 
 class StartError(ValueError):
     """A learner that must not start: the reason is one line, for the exit-2 message."""
@@ -22,8 +30,6 @@ def check_start(out: Path, mode: str, resume: bool, init: str, trusted: dict | N
     """Refuse what would go wrong later or silently, and say whether the run resumes: an `out`
     holding an earlier run's checkpoint without `resume`, and an `init` that does not load
     (fine-tuning, when not resuming). Returns True when the run continues one in `out`."""
-    from cmaml_ros.meta.finetune import load_init
-    from cmaml_ros.rl.checkpoint import CheckpointError
 
     resuming = (Path(out) / "checkpoint.json").exists()
     if resuming and not resume:
@@ -51,15 +57,11 @@ def finetune_config(
     """(RLConfig, prefit): plain TRPO-Lag / CPO settings, or a profile's fine-tuning rule
     (meta/finetune.py: its multiplier and gains, cost margin, prefit critics), on this
     fleet's batch (num_envs slots x steps_per_update steps)."""
-    from cmaml_ros.rl.config import RLConfig
 
     batch = {"num_envs": num_envs, "steps_per_epoch": steps_per_update * num_envs, "seed": seed}
     if not finetune_profile:
         cfg, prefit = RLConfig(algo=algo, cost_limit=float(cost_limit), **batch), False
     else:
-        from cmaml_ros.meta.finetune import finetune_rl_config
-        from cmaml_ros.meta.profiles import load_profile
-
         try:
             prof = load_profile(finetune_profile)
             cfg = replace(finetune_rl_config(prof, algo, float(cost_limit)), **batch)
@@ -76,9 +78,6 @@ def finetune_config(
 def initial_agent(init: str, obs_dim: int, cfg, trusted: dict | None = None):
     """(agent, name): the agent of `init` with a fresh reward critic (a new task) and `cfg`,
     or a random one."""
-    from cmaml_ros.meta.finetune import load_init
-    from cmaml_ros.rl.algos import Agent, agent_from_state
-    from cmaml_ros.rl.nets import CriticPair
 
     name, state = load_init(init, trusted=trusted)
     if state is None:
@@ -100,8 +99,6 @@ class FinetuneStart:
 def finetune_start(out: Path, init: str, cfg, obs_dim: int, trusted=None) -> FinetuneStart:
     """The agent a fine-tuning run starts with: the checkpoint in `out` (resuming; its
     update count goes on) or `init`'s agent."""
-    from cmaml_ros.rl import checkpoint
-    from cmaml_ros.rl.algos import agent_from_state, make_optimizer
 
     ck = Path(out) / "checkpoint"
     if ck.with_suffix(".json").exists():
@@ -125,7 +122,6 @@ def meta_train_profile(
 ):
     """The meta-training profile on a fleet: one env slot per sim robot, the rollout length
     of steps_per_update, in one worker (the sims are the parallelism)."""
-    from cmaml_ros.meta.profiles import load_profile
 
     overrides = {"suite": suite, "goal_lidar": bool(goal_lidar), "workers": 1}
     overrides.update(num_envs=int(num_envs), steps_per_env=int(steps_per_update))
