@@ -208,7 +208,9 @@ def test_the_protocol_profile_and_the_shipped_model_are_the_frozen_studys_cmaml(
     for name in ("init.safetensors", "init.json"):
         digest = hashlib.sha256((model / name).read_bytes()).hexdigest()
         assert digest == hashlib.sha256((meta / name).read_bytes()).hexdigest(), name
-    assert json.loads((meta / "config.json").read_text())["profile"] == {
+    from cmaml_ros.meta.study import with_defaults
+
+    assert with_defaults(json.loads((meta / "config.json").read_text())["profile"]) == {
         **profile,
         "name": "safe-quick",
         "workers": json.loads((meta / "config.json").read_text())["profile"]["workers"],

@@ -150,6 +150,8 @@ def rl_config_for(profile: Profile, inner_algo: str, cost_limit: float | None = 
         log_std_init=profile.log_std_init,
         seed=profile.seed,
     )
+    if profile.rl:  # the nested inner-loop settings (any other RLConfig field)
+        cfg = RLConfig.from_dict({**cfg.to_dict(), **profile.rl})
     cfg.validate()
     return cfg
 

@@ -13,6 +13,9 @@ from cmaml_ros.files import read_bounded
 
 PROFILE_DIR = Path(__file__).parent / "profiles"
 MAX_PROFILE_BYTES = 1 << 20  # a profile is a page of YAML
+# RLConfig fields a profile sets from its own keys (suite, d, num_envs x steps_per_env, seed);
+# its nested `rl` may set every other one.
+PROFILE_OWNED_RL = frozenset({"algo", "cost_limit", "num_envs", "steps_per_epoch", "seed"})
 
 
 @dataclass(frozen=True)
@@ -81,6 +84,11 @@ class Profile:
     # inner loop's, e.g. {cost_line_search: true, log_std_max: -1.0}; meta-training keeps
     # the inner loop's. Unknown keys are refused at load.
     finetune_rl: dict = dataclasses.field(default_factory=dict)
+    # The inner loop's own RLConfig, nested: any RLConfig field, set on top of what the named
+    # knobs above give it (meta-training's inner loop and pretraining; fine-tuning starts from
+    # it, then finetune_rl). A new RLConfig field is settable here with no edit to this file.
+    # The fields a profile owns itself (the algorithm, d, the batch shape, the seed) are refused.
+    rl: dict = dataclasses.field(default_factory=dict)
 
     @property
     def steps_per_rollout(self) -> int:
@@ -168,6 +176,15 @@ def load_profile(name_or_path: str | Path, **overrides) -> Profile:
         RLConfig.from_dict({**RLConfig().to_dict(), **prof.finetune_rl})
     except (TypeError, ValueError) as e:
         raise ValueError(f"profile {path}: finetune_rl: {e}") from None
+    if not isinstance(prof.rl, dict):
+        raise ValueError(f"profile {path}: rl must be a mapping of RLConfig fields")
+    owned = sorted(set(prof.rl) & PROFILE_OWNED_RL)
+    if owned:
+        raise ValueError(f"profile {path}: rl: {owned} are the profile's own settings, not rl's")
+    try:
+        RLConfig.from_dict({**RLConfig().to_dict(), **prof.rl}).validate()
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"profile {path}: rl: {e}") from None
     if prof.meta_tasks not in ("train", "meta-train"):
         raise ValueError(f"profile {path}: meta_tasks must be train or meta-train")
     if prof.finetune_lambda not in ("carry", "reset"):

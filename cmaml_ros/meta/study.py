@@ -57,6 +57,7 @@ import yaml
 
 from cmaml_ros.files import TooLarge, read_bounded
 from cmaml_ros.meta import stats as fstats
+from cmaml_ros.meta.profiles import Profile, load_profile
 
 TOP_KEYS = {
     "name",
@@ -141,7 +142,6 @@ def _need(ok: bool, path, what: str) -> None:
 
 def load_study(path: str | Path) -> Study:
     """Read and check a study file; every error names the file and the key."""
-    from cmaml_ros.meta.profiles import load_profile
     from cmaml_ros.meta.variants import META_ALGOS
     from cmaml_ros.rl.config import ALGOS
 
@@ -324,7 +324,6 @@ def env_mismatch(study: Study) -> dict:
 
 
 def _profile(study: Study, spec: InitSpec):
-    from cmaml_ros.meta.profiles import load_profile
 
     return load_profile(study.profile, **{**study.set, **spec.set})
 
@@ -342,6 +341,18 @@ def _cost_limit(study: Study, spec: InitSpec) -> float:
 _NOT_META = ("finetune_", "workers")
 
 
+def with_defaults(recorded: dict) -> dict:
+    """A profile as a meta-training recorded it, with every setting newer than the record at
+    its default (a new field's default keeps the behaviour from before it)."""
+    out = dict(recorded)
+    for f in dataclasses.fields(Profile):
+        if f.name not in out and f.default is not dataclasses.MISSING:
+            out[f.name] = f.default
+        elif f.name not in out and f.default_factory is not dataclasses.MISSING:
+            out[f.name] = f.default_factory()
+    return out
+
+
 def check_meta_matches(m: Path, spec: InitSpec, prof, d: float) -> None:
     """A meta-training directory already there (resumed, or copied in from an earlier study)
     must be the one this init asks for: its algorithm, d and every profile setting that
@@ -350,12 +361,11 @@ def check_meta_matches(m: Path, spec: InitSpec, prof, d: float) -> None:
         cfg = json.loads((m / "config.json").read_text())
     except (OSError, ValueError) as e:
         raise StudyError(f"init {spec.key!r}: {m / 'config.json'} unreadable: {e}") from e
-    want = prof.to_dict()
+    want, there = prof.to_dict(), with_defaults(cfg.get("profile", {}))
     diff = [
         k
-        for k in sorted(set(cfg.get("profile", {})) | set(want))
-        if not k.startswith(_NOT_META)
-        and json.dumps(cfg.get("profile", {}).get(k)) != json.dumps(want.get(k))
+        for k in sorted(set(there) | set(want))
+        if not k.startswith(_NOT_META) and json.dumps(there.get(k)) != json.dumps(want.get(k))
     ]
     if cfg.get("algo") != spec.meta_train:
         diff.insert(0, f"algo ({cfg.get('algo')} there, {spec.meta_train} asked)")
