@@ -36,17 +36,34 @@ def _alive(pid: int) -> bool:
         return f.read().split(") ")[1][0] != "Z"
 
 
+def _daemons_of(runtime_dir) -> list[int]:
+    """The pids of graph daemons whose runtime directory is this test's (never another's)."""
+    pids = []
+    for d in os.listdir("/proc"):
+        if not d.isdigit():
+            continue
+        try:
+            with open(f"/proc/{d}/cmdline", "rb") as f:
+                if b"cmaml_ros.ros.graph_daemon" not in f.read():
+                    continue
+            with open(f"/proc/{d}/environ", "rb") as f:
+                if f"XDG_RUNTIME_DIR={runtime_dir}".encode() in f.read().split(b"\0"):
+                    pids.append(int(d))
+        except OSError:
+            continue
+    return pids
+
+
 def test_node_list_asks_a_daemon_that_follows_the_graph_and_leaves_when_told(ros, tmp_path):
     _domain, procs = ros
     env = {k: v for k, v in procs.env.items() if k != "CMAML_ROS_NO_DAEMON"}
     env["XDG_RUNTIME_DIR"] = str(tmp_path)  # this test's daemon, apart from any other
     procs.wait_ready(procs.start("cmaml_ros.safety_monitor"))
-    pid = None
     try:
         assert _cli(env, "node", "list").split() == ["/safety_monitor"]  # starts the daemon
         status = _cli(env, "daemon", "status")
         pid = int(status.split()[2].rstrip(","))
-        assert _alive(pid) and str(tmp_path) in status
+        assert _alive(pid) and str(tmp_path) in status and _daemons_of(tmp_path) == [pid]
         procs.wait_ready(procs.start("cmaml_ros.deploy_node"))
         # a node that joined after the daemon settled shows up (DDS keeps its graph current)
         assert wait_until(lambda: "/deploy" in _cli(env, "node", "list").split(), 30)
@@ -62,10 +79,11 @@ def test_node_list_asks_a_daemon_that_follows_the_graph_and_leaves_when_told(ros
             assert "error" in json.loads(s.makefile().readline())
         assert _cli(env, "daemon", "stop").strip() == "stopped"
         assert wait_until(lambda: not _alive(pid), 30) and not path.exists()
+        assert _daemons_of(tmp_path) == []
         assert "no daemon is running" in _cli(env, "daemon", "status")
     finally:
-        if pid is not None and _alive(pid):
-            os.kill(pid, 9)
+        for left in _daemons_of(tmp_path):  # whatever failed above, no daemon outlives the test
+            os.kill(left, 9)
 
 
 def test_a_socket_directory_others_could_open_is_refused(tmp_path, monkeypatch):

@@ -110,11 +110,17 @@ def cmd_daemon(args) -> int:
     from cmaml_ros.ros import graph_daemon as d
 
     if args.action == "stop":
-        print("stopped" if d.stop_daemon() else "no daemon was running")
+        try:
+            print("stopped" if d.stop_daemon() else "no daemon was running")
+        except d.DaemonUnavailable as e:
+            raise CliError(str(e)) from None
         return 0
-    if args.action == "start":
-        d.graph(wait_s=args.wait)  # starts one if none runs, returns once it has settled
-    st = d.status()
+    try:
+        if args.action == "start":
+            d.graph(wait_s=args.wait)  # starts one if none runs, returns once it has settled
+        st = d.status()
+    except d.DaemonUnavailable as e:
+        raise CliError(str(e)) from None
     if st is None:
         print(f"no daemon is running for this environment ({d.socket_path()})")
         return 0 if args.action == "status" else 1

@@ -158,11 +158,12 @@ def graph(wait_s: float = 10.0, spawn: bool = True) -> dict:
     path = socket_path()
     end = time.monotonic() + wait_s
     started = False
+    # A settled daemon answers at once; its first answer waits for its start-up and its first
+    # discovery (FIRST_WAIT_S at most), which a loaded machine stretches: a generous bound.
+    answer_s = max(wait_s, FIRST_WAIT_S) + 30.0
     while True:
         try:
-            return _ask(
-                path, {"op": "graph", "wait_s": max(0.1, end - time.monotonic())}, wait_s + 5
-            )
+            return _ask(path, {"op": "graph"}, answer_s)
         except (FileNotFoundError, ConnectionRefusedError):
             if not spawn:
                 raise DaemonUnavailable("no daemon is running") from None
@@ -176,20 +177,29 @@ def graph(wait_s: float = 10.0, spawn: bool = True) -> dict:
         time.sleep(0.05)  # polling for the new daemon's socket to accept
 
 
-def stop_daemon(timeout_s: float = 5.0) -> bool:
-    """Ask this environment's daemon to leave; False if none was running."""
+def stop_daemon(timeout_s: float = FIRST_WAIT_S + 10.0) -> bool:
+    """Ask this environment's daemon to leave (it may first finish its first discovery);
+    False if none was running, DaemonUnavailable if one did not answer."""
     try:
         _ask(socket_path(), {"op": "stop"}, timeout_s)
-    except (FileNotFoundError, ConnectionRefusedError, DaemonUnavailable):
+    except (FileNotFoundError, ConnectionRefusedError):
         return False
+    except (OSError, TimeoutError) as e:
+        raise DaemonUnavailable(f"the daemon did not answer: {e}") from None
     return True
 
 
 def status(timeout_s: float = 5.0) -> dict | None:
+    """The daemon's pid and age; None if none runs; DaemonUnavailable if one is there but does
+    not answer in timeout_s (busy with its first discovery, or stuck)."""
     try:
         return _ask(socket_path(), {"op": "status"}, timeout_s)
-    except (FileNotFoundError, ConnectionRefusedError, DaemonUnavailable, OSError):
+    except (FileNotFoundError, ConnectionRefusedError):
         return None
+    except (OSError, TimeoutError) as e:
+        raise DaemonUnavailable(
+            f"a daemon is there but did not answer in {timeout_s:g} s: {e}"
+        ) from None
 
 
 # --- the daemon ------------------------------------------------------------------------------
@@ -209,12 +219,6 @@ def _read_request(conn: socket.socket) -> dict:
 
 
 def serve(idle_s: float = IDLE_S) -> int:
-    # ROS here only: a tool asking the daemon imports none of it (its start-up stays short)
-    import rclpy
-
-    from cmaml_ros.ros.clients import discover
-    from cmaml_ros.ros.session import STOP, ros_session
-
     path = socket_path()
     lock = open(path.with_suffix(".lock"), "w")  # held for the daemon's life: one per socket
     try:
@@ -223,11 +227,19 @@ def serve(idle_s: float = IDLE_S) -> int:
         return 0  # another daemon serves this environment
     with contextlib.suppress(FileNotFoundError):
         path.unlink()  # a socket left by a daemon that died (we hold the lock: none runs)
+    # The socket first, ROS after: a tool that started this daemon connects at once and waits
+    # in the backlog while rclpy loads (seconds on a busy machine), instead of giving up.
     server = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
     server.bind(str(path))
     os.chmod(path, 0o600)
     server.listen(16)
     server.settimeout(0.2)
+    # ROS here only: a tool asking the daemon imports none of it (its start-up stays short)
+    import rclpy
+
+    from cmaml_ros.ros.clients import discover
+    from cmaml_ros.ros.session import STOP, ros_session
+
     t0 = time.monotonic()
     with ros_session([]):
         node = rclpy.create_node(NODE_NAME)
@@ -252,8 +264,7 @@ def serve(idle_s: float = IDLE_S) -> int:
                         conn.sendall(b'{"stopping": true}\n')
                         break
                     if req["op"] == "graph" and not settled:  # the first answer waits for discovery
-                        wait = min(FIRST_WAIT_S, float(req.get("wait_s", FIRST_WAIT_S)))
-                        discover(node, wait, settle_s=SETTLE_S)
+                        discover(node, FIRST_WAIT_S, settle_s=SETTLE_S)
                         settled = True
                     answer = {
                         "pid": os.getpid(),
