@@ -25,7 +25,8 @@ from cmaml_ros.meta.worker import (
     meta_cost_gradient,
 )
 from cmaml_ros.rl import checkpoint
-from cmaml_ros.rl.algos import Agent, RLConfig, make_optimizer
+from cmaml_ros.rl.algos import Agent, make_optimizer
+from cmaml_ros.rl.config import RLConfig
 from cmaml_ros.rl.lagrange import Lagrange
 from cmaml_ros.rl.nets import CriticPair
 from cmaml_ros.rl.trpo import flat_params, policy_params, set_flat_params
@@ -276,7 +277,7 @@ def test_meta_cost_critic_fit_raises_its_explained_variance_on_pooled_rollouts()
 
 def test_prefit_critics_makes_the_first_step_learn_from_a_fitted_reward_critic():
     from cmaml_ros.env import VectorEnv, task_suite
-    from cmaml_ros.meta.worker import prefit_critics
+    from cmaml_ros.rl.algos import prefit_critics
     from cmaml_ros.rl.buffer import Collector
 
     env = VectorEnv("env1", 4, tasks=[task_suite("env1").train[0]] * 4)
@@ -543,7 +544,8 @@ def test_online_fine_tuning_without_ros_acts_while_it_updates_and_resumes(tmp_pa
     from cmaml_ros.env import VectorEnv, task_suite
     from cmaml_ros.meta.online import UPDATE_FIELDS, OnlineFinetuner
     from cmaml_ros.rl import checkpoint
-    from cmaml_ros.rl.algos import Agent, RLConfig, make_optimizer
+    from cmaml_ros.rl.algos import Agent, make_optimizer
+    from cmaml_ros.rl.config import RLConfig
 
     cfg = RLConfig(algo="trpo-lag", num_envs=2, steps_per_epoch=200, seed=1)
     env = VectorEnv("env2", 2, tasks=[int(task_suite("env2").heldout[0])])
@@ -602,6 +604,37 @@ def test_the_core_imports_no_rclpy():
     )
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert r.returncode == 0 and r.stdout.strip() == "[]", r.stdout + r.stderr
+
+
+def test_the_layers_import_only_downward():
+    """env <- rl <- meta <- (ros, cli, bench, nodes): env and rl import nothing from meta or
+    above, meta nothing from ros or above, at module level or inside a function (ast: every
+    import statement); and meta/learner.py, the learner's decisions, is in the ROS-free core."""
+    import ast
+    from pathlib import Path
+
+    pkg = Path(__file__).parents[1] / "cmaml_ros"
+    above = {
+        "env": ("meta", "ros", "cli", "bench", "bags", "msgs_py", "rl"),
+        "rl": ("meta", "ros", "cli", "bench", "bags", "msgs_py"),
+        "meta": ("ros", "cli", "bench", "bags", "msgs_py"),
+    }
+    bad = []
+    for layer, forbidden in above.items():
+        for path in sorted((pkg / layer).rglob("*.py")):
+            for node in ast.walk(ast.parse(path.read_text())):
+                names = []
+                if isinstance(node, ast.ImportFrom) and node.module:
+                    names = [node.module]
+                elif isinstance(node, ast.Import):
+                    names = [a.name for a in node.names]
+                for name in names:
+                    parts = name.split(".")
+                    if parts[0] == "rclpy" or (
+                        parts[0] == "cmaml_ros" and len(parts) > 1 and parts[1] in forbidden
+                    ):
+                        bad.append(f"{path.relative_to(pkg)}:{node.lineno} imports {name}")
+    assert bad == []
 
 
 def test_finetune_rl_overrides_reach_the_fine_tuning_config_only():

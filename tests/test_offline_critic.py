@@ -131,7 +131,8 @@ def test_a_critic_trained_from_a_bag_explains_held_out_episodes(bag):
 
 def test_the_critic_file_loads_as_the_cost_critic_of_fresh_and_trained_agents(bag, tmp_path):
     from cmaml_ros.bags.dataset import iter_episodes, transitions
-    from cmaml_ros.rl.algos import Agent, RLConfig
+    from cmaml_ros.rl.algos import Agent
+    from cmaml_ros.rl.config import RLConfig
     from cmaml_ros.rl.nets import CriticPair
 
     state, _ = train_critic(iter_episodes([bag]), CriticConfig(target="cost", epochs=5))

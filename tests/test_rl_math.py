@@ -9,8 +9,9 @@ import pytest
 import torch
 from batches import synthetic_batch
 
-from cmaml_ros.rl.algos import Agent, RLConfig, agent_from_state, agent_state, make_optimizer
+from cmaml_ros.rl.algos import Agent, agent_from_state, agent_state, make_optimizer
 from cmaml_ros.rl.buffer import gae
+from cmaml_ros.rl.config import RLConfig
 from cmaml_ros.rl.lagrange import Lagrange, PIDLagrange
 from cmaml_ros.rl.nets import CriticPair, GaussianPolicy, RunningNorm, diag_gaussian_kl
 from cmaml_ros.rl.trpo import (

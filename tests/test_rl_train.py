@@ -14,7 +14,8 @@ from clirun import cli
 
 from cmaml_ros.env import task_suite
 from cmaml_ros.rl import checkpoint
-from cmaml_ros.rl.algos import Agent, RLConfig, agent_state, make_optimizer
+from cmaml_ros.rl.algos import Agent, agent_state, make_optimizer
+from cmaml_ros.rl.config import RLConfig
 
 
 def test_a_trpo_lag_step_lowers_the_cost_surrogate_where_trpo_does_not():
@@ -280,7 +281,8 @@ def test_time_slice_is_set_on_every_thread_and_not_inherited_by_the_update_proce
     code = (
         "import os, threading, torch\n"
         "from batches import synthetic_batch\n"
-        "from cmaml_ros.rl.algos import Agent, RLConfig, agent_state\n"
+        "from cmaml_ros.rl.algos import Agent, agent_state\n"
+        "from cmaml_ros.rl.config import RLConfig\n"
         "from cmaml_ros.rl.update_process import UpdateProcess\n"
         "from cmaml_ros.sched import set_time_slice, time_slice_ns\n"
         "class Log:\n"

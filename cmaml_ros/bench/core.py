@@ -163,8 +163,9 @@ def bench_train(
     the same run (the default's row first, as the baseline)."""
     import torch
 
-    from cmaml_ros.rl.algos import Agent, RLConfig, make_optimizer
+    from cmaml_ros.rl.algos import Agent, make_optimizer
     from cmaml_ros.rl.buffer import Collector
+    from cmaml_ros.rl.config import RLConfig
 
     torch.set_num_threads(1)
     results = []

@@ -30,8 +30,7 @@ def train_config(args):
     import dataclasses
 
     from cmaml_ros.meta.profiles import parse_overrides
-    from cmaml_ros.rl.algos import RLConfig
-    from cmaml_ros.rl.config import paper_cost_limit
+    from cmaml_ros.rl.config import RLConfig, paper_cost_limit
 
     if args.cost_limit is not None and (args.cost_limit < 0 or args.cost_limit != args.cost_limit):
         raise CliError(f"--cost-limit must be a number >= 0, got {args.cost_limit}")

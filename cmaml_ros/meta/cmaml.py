@@ -38,8 +38,9 @@ from cmaml_ros.meta.variants import META_ALGOS, PRETRAIN, VARIANTS, Variant  # n
 from cmaml_ros.meta.worker import TaskJob, TaskResult, run_serial
 from cmaml_ros.provenance import stamp
 from cmaml_ros.rl import checkpoint
-from cmaml_ros.rl.algos import Agent, RLConfig, agent_from_state, agent_state, make_optimizer
+from cmaml_ros.rl.algos import Agent, agent_from_state, agent_state, make_optimizer
 from cmaml_ros.rl.buffer import Collector
+from cmaml_ros.rl.config import RLConfig
 from cmaml_ros.rl.lagrange import Multiplier, make_multiplier
 from cmaml_ros.rl.nets import CriticPair
 from cmaml_ros.rl.trpo import (

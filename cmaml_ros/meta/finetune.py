@@ -22,11 +22,12 @@ from tqdm import tqdm
 from cmaml_ros.env import suite_config, task_suite
 from cmaml_ros.meta.backends import make_pool
 from cmaml_ros.meta.profiles import Profile
-from cmaml_ros.meta.worker import prefit_critics, task_env
+from cmaml_ros.meta.worker import task_env
 from cmaml_ros.provenance import stamp
 from cmaml_ros.rl import checkpoint
-from cmaml_ros.rl.algos import Agent, RLConfig, agent_from_state, make_optimizer
+from cmaml_ros.rl.algos import Agent, agent_from_state, make_optimizer, prefit_critics
 from cmaml_ros.rl.buffer import Collector
+from cmaml_ros.rl.config import RLConfig
 from cmaml_ros.rl.nets import CriticPair
 
 FIELDS = ["init", "task", "seed", "step", "return", "cost", "lambda", "episode_costs"]

@@ -135,7 +135,7 @@ class OnlineFinetuner:
             self.updater.close()
             self.updater = None
         if prefit:
-            from cmaml_ros.meta.worker import prefit_critics
+            from cmaml_ros.rl.algos import prefit_critics
 
             prefit_critics(self.optimizer, self.agent, batch, self.agent.cfg)
         return self.optimizer.update(self.agent, batch)

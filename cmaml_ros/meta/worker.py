@@ -16,8 +16,9 @@ import numpy as np
 import torch
 
 from cmaml_ros.env import VectorEnv
-from cmaml_ros.rl.algos import RLConfig, agent_from_state, make_optimizer
+from cmaml_ros.rl.algos import agent_from_state, make_optimizer, prefit_critics
 from cmaml_ros.rl.buffer import Batch, Collector
+from cmaml_ros.rl.config import RLConfig
 from cmaml_ros.rl.nets import CriticPair, GaussianPolicy
 from cmaml_ros.rl.trpo import flat_grad, flat_params
 
@@ -94,14 +95,6 @@ def task_env(job) -> VectorEnv:
         goal_lidar=job.goal_lidar,
         nthread=job.nthread,
     )
-
-
-def prefit_critics(optimizer, agent, batch: Batch, cfg: RLConfig) -> None:
-    """Fit both critics on `batch` (the usual critic epochs), then recompute its advantages
-    with them: the first policy step of a task then learns from a fitted reward critic
-    instead of a freshly initialised one (docs/safety-development.md)."""
-    optimizer.fit_critics(agent, batch)
-    batch.refresh_advantages(agent.critics, cfg.gamma, cfg.lam, cfg.lam_c)
 
 
 def run_task(job: TaskJob, env=None) -> TaskResult:

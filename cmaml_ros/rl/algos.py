@@ -19,7 +19,7 @@ import time
 import torch
 
 from cmaml_ros.rl.buffer import Batch
-from cmaml_ros.rl.config import ALGOS, RLConfig, paper_cost_limit  # noqa: F401 (re-exported)
+from cmaml_ros.rl.config import RLConfig
 from cmaml_ros.rl.critic_fit import fit_critics
 from cmaml_ros.rl.lagrange import Multiplier, make_lagrange
 from cmaml_ros.rl.nets import CriticPair, GaussianPolicy
@@ -409,6 +409,14 @@ class PPOLag(PPO):
 
 
 OPTIMIZERS = {cls.name: cls for cls in (TRPO, TRPOLag, CPO, PPO, PPOLag)}
+
+
+def prefit_critics(optimizer, agent, batch: Batch, cfg: RLConfig) -> None:
+    """Fit both critics on `batch` (the usual critic epochs), then recompute its advantages
+    with them: the first policy step of a task then learns from a fitted reward critic
+    instead of a freshly initialised one (docs/safety-development.md)."""
+    optimizer.fit_critics(agent, batch)
+    batch.refresh_advantages(agent.critics, cfg.gamma, cfg.lam, cfg.lam_c)
 
 
 def make_optimizer(algo: str, cfg: RLConfig) -> TRPO:

@@ -25,8 +25,9 @@ from cmaml_ros.env import VectorEnv, task_suite
 from cmaml_ros.env.point_goal import RANDOM_TASK
 from cmaml_ros.provenance import stamp
 from cmaml_ros.rl import checkpoint
-from cmaml_ros.rl.algos import Agent, RLConfig, agent_from_state, agent_state, make_optimizer
+from cmaml_ros.rl.algos import Agent, agent_from_state, agent_state, make_optimizer
 from cmaml_ros.rl.buffer import Batch, Collector
+from cmaml_ros.rl.config import RLConfig
 
 METRICS = [
     "epoch",

@@ -51,7 +51,7 @@ def _serve(conn, state: dict, algo: str, prefit: bool) -> None:
             if msg[2]:  # collected without advantages: GAE here, with the same critics
                 batch.refresh_advantages(agent.critics, cfg.gamma, cfg.lam, cfg.lam_c)
             if prefit:  # fit both critics on the first batch before the first policy step
-                from cmaml_ros.meta.worker import prefit_critics
+                from cmaml_ros.rl.algos import prefit_critics
 
                 prefit_critics(optimizer, agent, batch, agent.cfg)
                 prefit = False
