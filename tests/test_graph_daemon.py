@@ -63,7 +63,8 @@ def test_node_list_asks_a_daemon_that_follows_the_graph_and_leaves_when_told(ros
         assert _cli(env, "node", "list").split() == ["/safety_monitor"]  # starts the daemon
         status = _cli(env, "daemon", "status")
         pid = int(status.split()[2].rstrip(","))
-        assert _alive(pid) and str(tmp_path) in status and _daemons_of(tmp_path) == [pid]
+        path = graph_daemon.socket_path(env)  # (pytest's tmp_path is too long: under /tmp)
+        assert _alive(pid) and str(path) in status and _daemons_of(tmp_path) == [pid]
         procs.wait_ready(procs.start("cmaml_ros.deploy_node"))
         # a node that joined after the daemon settled shows up (DDS keeps its graph current)
         assert wait_until(lambda: "/deploy" in _cli(env, "node", "list").split(), 30)
@@ -71,7 +72,6 @@ def test_node_list_asks_a_daemon_that_follows_the_graph_and_leaves_when_told(ros
         assert "/safety_monitor [" not in _cli(env, "topic", "list")
         assert _cli(env, "node", "list", "--no-daemon").split() == ["/deploy", "/safety_monitor"]
         # something that is not a request of ours gets an error line, and the daemon goes on
-        path = graph_daemon.socket_path(env)
         with socket.socket(socket.AF_UNIX) as s:
             s.settimeout(10)
             s.connect(str(path))
@@ -87,6 +87,8 @@ def test_node_list_asks_a_daemon_that_follows_the_graph_and_leaves_when_told(ros
 
 
 def test_a_socket_directory_others_could_open_is_refused(tmp_path, monkeypatch):
+    tmp_path = tmp_path.parent / "s"  # short enough to hold the socket (else /tmp is used)
+    tmp_path.mkdir(exist_ok=True)
     d = tmp_path / f"cmaml_ros-{os.getuid()}"
     d.mkdir(mode=0o755)
     d.chmod(0o755)

@@ -52,6 +52,7 @@ ENV_KEYS = (
     "RMW_IMPLEMENTATION",
     "FASTRTPS_DEFAULT_PROFILES_FILE",
     "FASTDDS_DEFAULT_PROFILES_FILE",
+    "XDG_RUNTIME_DIR",  # (also in the name: a long one puts the socket under /tmp)
 )
 
 
@@ -63,9 +64,17 @@ def disabled() -> bool:
     return os.environ.get("CMAML_ROS_NO_DAEMON", "") not in ("", "0")
 
 
+# A Unix socket's path is at most 107 bytes (sun_path): a runtime directory longer than this
+# leaves no room for the socket's name, and /tmp (with the directory in the name's hash) is used.
+MAX_BASE = 64
+
+
 def runtime_dir(env: dict | None = None) -> Path:
-    """A directory only this user can open (created 0700; refused if anyone else could)."""
+    """A directory only this user can open (created 0700; refused if anyone else could):
+    under XDG_RUNTIME_DIR, or /tmp when that is unset or too long for a socket path."""
     base = (os.environ if env is None else env).get("XDG_RUNTIME_DIR") or "/tmp"
+    if len(base) > MAX_BASE:
+        base = "/tmp"
     d = Path(base) / f"cmaml_ros-{os.getuid()}"
     d.mkdir(mode=0o700, exist_ok=True)
     st = d.lstat()
