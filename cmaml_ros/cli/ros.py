@@ -106,6 +106,23 @@ def cmd_node_list(args) -> int:
     return 0
 
 
+def _graph_listing_args(q) -> None:
+    """--wait and --no-daemon of `node list` and `topic list`."""
+    q.add_argument(
+        "--wait",
+        type=float,
+        default=10.0,
+        help="the most discovery may take (s): the graph daemon answers at once once it has "
+        "settled; without it discovery ends when the graph has not changed for 0.75 s",
+    )
+    q.add_argument(
+        "--no-daemon",
+        action="store_true",
+        help="discover in this process instead of asking the graph daemon (also "
+        "CMAML_ROS_NO_DAEMON=1)",
+    )
+
+
 def cmd_daemon(args) -> int:
     from cmaml_ros.ros import graph_daemon as d
 
@@ -373,19 +390,7 @@ def register(sub) -> None:
     p = sub.add_parser("topic", help="ROS topics: list | echo TOPIC | hz TOPIC")
     tsub = p.add_subparsers(dest="action", required=True, metavar="ACTION")
     q = tsub.add_parser("list", help="topics on the graph, with their types")
-    q.add_argument(
-        "--wait",
-        type=float,
-        default=10.0,
-        help="the most discovery may take (s): the graph daemon answers at once once it has "
-        "settled; without it discovery ends when the graph has not changed for 0.75 s",
-    )
-    q.add_argument(
-        "--no-daemon",
-        action="store_true",
-        help="discover in this process instead of asking the graph daemon (also "
-        "CMAML_ROS_NO_DAEMON=1)",
-    )
+    _graph_listing_args(q)
     q.set_defaults(func=cmd_topic_list)
     q = tsub.add_parser("echo", help="print a topic's messages in YAML until Ctrl-C")
     q.add_argument("topic")
@@ -420,19 +425,7 @@ def register(sub) -> None:
     p = sub.add_parser("node", help="ROS nodes: list")
     nsub = p.add_subparsers(dest="action", required=True, metavar="ACTION")
     q = nsub.add_parser("list", help="nodes on the graph")
-    q.add_argument(
-        "--wait",
-        type=float,
-        default=10.0,
-        help="the most discovery may take (s): the graph daemon answers at once once it has "
-        "settled; without it discovery ends when the graph has not changed for 0.75 s",
-    )
-    q.add_argument(
-        "--no-daemon",
-        action="store_true",
-        help="discover in this process instead of asking the graph daemon (also "
-        "CMAML_ROS_NO_DAEMON=1)",
-    )
+    _graph_listing_args(q)
     q.add_argument(
         "-a", "--all", action="store_true", help="also helper nodes (names starting with _)"
     )
