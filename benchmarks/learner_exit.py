@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import signal
 import subprocess
 import sys
@@ -20,6 +19,7 @@ import tempfile
 import time
 from pathlib import Path
 
+from cmaml_ros.ros.procs import ros_env_vars, stop
 from cmaml_ros.ros.session import READY_LINE
 
 ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -28,12 +28,7 @@ ap.add_argument("--json", default="")
 ap.add_argument("--domain", type=int, default=77)
 args = ap.parse_args()
 n = args.runs
-env = dict(
-    os.environ,
-    ROS_DOMAIN_ID=str(args.domain),
-    ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
-    PYTHONUNBUFFERED="1",
-)
+env = ros_env_vars(args.domain)  # its own domain, discovery on localhost
 py = sys.executable
 work = Path(tempfile.mkdtemp(prefix="exitprobe_"))
 
@@ -43,10 +38,10 @@ def start(name, *argv):
     return subprocess.Popen([py, "-m", *argv], env=env, stdout=log, stderr=subprocess.STDOUT)
 
 
-def wait_for(path, text, timeout=300, start_at=0):
+def wait_for(path, text, timeout=300):
     end = time.monotonic() + timeout
     while True:
-        t = path.read_text(errors="replace")[start_at:] if path.exists() else ""
+        t = path.read_text(errors="replace") if path.exists() else ""
         if text in t:
             return
         if time.monotonic() > end:
@@ -95,10 +90,8 @@ try:
         codes.append(code)
         print(f"run {k}: exit {code} after {dt:.2f} s", flush=True)
 finally:
-    if p.poll() is None:
-        p.kill()
-    sim.send_signal(signal.SIGINT)
-    sim.wait(30)
+    stop(p)  # (a learner still running after an error; the sim last)
+    stop(sim)
 out = {"runs": n, "exit_s": times, "exit_codes": codes}
 print(json.dumps(out))
 if args.json:

@@ -39,7 +39,6 @@ from cmaml_ros.msgs_py import contract as C
 from cmaml_ros.msgs_py.convert import metrics_message
 from cmaml_ros.msgs_py.policy_msg import encode
 from cmaml_ros.rl import checkpoint
-from cmaml_ros.rl.algos import make_optimizer
 from cmaml_ros.ros.finetune_action import serve_goals
 from cmaml_ros.ros.learner_params import LearnerParams
 from cmaml_ros.ros.params import declare
@@ -222,9 +221,11 @@ class LearnerNode:
             print(core.FINETUNE_TABLE.row(row), flush=True)
 
         def restart():
-            agent, name = core.initial_agent(p.init, self.obs_dim, cfg, self.trusted)
-            self.log.info(f"initialised from {name}")
-            return agent, make_optimizer(p.algo, agent.cfg)
+            again = core.finetune_start(
+                self.out, p.init, cfg, self.obs_dim, self.trusted, resume=False
+            )
+            self.log.info(again.note)
+            return again.agent, again.optimizer
 
         try:
             if p.action:

@@ -238,7 +238,7 @@ def format_train_table(result: dict) -> str:
             f"{k.removesuffix('_s')} {v:.2f}" for k, v in r["breakdown_s_per_epoch"].items()
         )
         lines.append(
-            f"{r['suite']:6} {r['algo']:9} {r.get('critic_batch', 128):>9} {r['env_steps_per_s']:>12,.0f} "
+            f"{r['suite']:6} {r['algo']:9} {r['critic_batch']:>9} {r['env_steps_per_s']:>12,.0f} "
             f"{r['train_over_env']:>12.2f} {100 * r['critic_fraction']:>6.0f}%  {parts}"
         )
     return "\n".join(lines)

@@ -78,7 +78,6 @@ def finetune_config(
 def initial_agent(init: str, obs_dim: int, cfg, trusted: dict | None = None):
     """(agent, name): the agent of `init` with a fresh reward critic (a new task) and `cfg`,
     or a random one."""
-
     name, state = load_init(init, trusted=trusted)
     if state is None:
         return Agent(obs_dim, 2, cfg), name
@@ -96,12 +95,14 @@ class FinetuneStart:
     note: str  # where it started from, for the log
 
 
-def finetune_start(out: Path, init: str, cfg, obs_dim: int, trusted=None) -> FinetuneStart:
+def finetune_start(
+    out: Path, init: str, cfg, obs_dim: int, trusted=None, resume: bool = True
+) -> FinetuneStart:
     """The agent a fine-tuning run starts with: the checkpoint in `out` (resuming; its
-    update count goes on) or `init`'s agent."""
-
+    update count goes on) or `init`'s agent (also with resume False: starting over, e.g. an
+    action goal's from_init)."""
     ck = Path(out) / "checkpoint"
-    if ck.with_suffix(".json").exists():
+    if resume and ck.with_suffix(".json").exists():
         state = checkpoint.load(ck)
         agent = agent_from_state(state["agent"], obs_dim=obs_dim)
         update, steps = int(state["update"]), int(state["env_steps"])

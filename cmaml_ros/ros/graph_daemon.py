@@ -125,28 +125,51 @@ def listing(kind: str, wait_s: float, use_daemon: bool = True, show: bool = Fals
     return clients.topic_list(wait_s, show_types=show)
 
 
+def _line(obj) -> bytes:
+    return json.dumps(obj).encode() + b"\n"
+
+
+def _read_line(sock: socket.socket, limit: int) -> bytes:
+    """One newline-ended message (or what came before the peer closed), at most `limit`
+    bytes: the requests and the answers both (ValueError beyond it)."""
+    buf = bytearray()
+    while not buf.endswith(b"\n"):
+        chunk = sock.recv(1 << 16)
+        if not chunk:
+            break
+        buf += chunk
+        if len(buf) > limit:
+            raise ValueError(f"a message over {limit} bytes")
+    return bytes(buf)
+
+
 def _ask(path: Path, request: dict, timeout_s: float) -> dict:
     with socket.socket(socket.AF_UNIX, socket.SOCK_STREAM) as s:
         s.settimeout(timeout_s)
         s.connect(str(path))
-        s.sendall(json.dumps(request).encode() + b"\n")
-        buf = bytearray()
-        while not buf.endswith(b"\n"):
-            chunk = s.recv(1 << 16)
-            if not chunk:
-                break
-            buf += chunk
-            if len(buf) > MAX_ANSWER:
-                raise DaemonUnavailable("the daemon's answer is too long")
-    try:
-        answer = json.loads(buf)
-    except ValueError:
-        raise DaemonUnavailable("the daemon's answer is not JSON") from None
+        s.sendall(_line(request))
+        try:
+            answer = json.loads(_read_line(s, MAX_ANSWER))
+        except ValueError as e:
+            raise DaemonUnavailable(f"the daemon's answer is not usable: {e}") from None
     if not isinstance(answer, dict) or "error" in answer:
         raise DaemonUnavailable(
             f"the daemon refused: {answer.get('error') if isinstance(answer, dict) else answer}"
         )
     return answer
+
+
+def _send(request: dict, timeout_s: float) -> dict | None:
+    """This environment's daemon's answer; None when none runs; DaemonUnavailable when one
+    is there but does not answer in timeout_s (busy with its first discovery, or stuck)."""
+    try:
+        return _ask(socket_path(), request, timeout_s)
+    except (FileNotFoundError, ConnectionRefusedError):
+        return None
+    except (OSError, TimeoutError) as e:
+        raise DaemonUnavailable(
+            f"a daemon is there but did not answer in {timeout_s:g} s: {e}"
+        ) from None
 
 
 def start() -> None:
@@ -164,64 +187,38 @@ def start() -> None:
 def graph(wait_s: float = 10.0, spawn: bool = True) -> dict:
     """{'nodes': [[name, namespace], ...], 'topics': [[name, [types]], ...]} from the daemon,
     starting one if none answers (spawn); DaemonUnavailable if none answers in wait_s."""
-    path = socket_path()
     end = time.monotonic() + wait_s
     started = False
     # A settled daemon answers at once; its first answer waits for its start-up and its first
     # discovery (FIRST_WAIT_S at most), which a loaded machine stretches: a generous bound.
     answer_s = max(wait_s, FIRST_WAIT_S) + 30.0
-    while True:
-        try:
-            return _ask(path, {"op": "graph"}, answer_s)
-        except (FileNotFoundError, ConnectionRefusedError):
-            if not spawn:
-                raise DaemonUnavailable("no daemon is running") from None
-            if not started:
-                start()
-                started = True
-        except (OSError, TimeoutError) as e:
-            raise DaemonUnavailable(f"the daemon did not answer: {e}") from None
+    while (got := _send({"op": "graph"}, answer_s)) is None:
+        if not spawn:
+            raise DaemonUnavailable("no daemon is running")
+        if not started:
+            start()
+            started = True
         if time.monotonic() >= end:
             raise DaemonUnavailable(f"no daemon answered within {wait_s:g} s")
         time.sleep(0.05)  # polling for the new daemon's socket to accept
+    return got
 
 
 def stop_daemon(timeout_s: float = FIRST_WAIT_S + 10.0) -> bool:
     """Ask this environment's daemon to leave (it may first finish its first discovery);
     False if none was running, DaemonUnavailable if one did not answer."""
-    try:
-        _ask(socket_path(), {"op": "stop"}, timeout_s)
-    except (FileNotFoundError, ConnectionRefusedError):
-        return False
-    except (OSError, TimeoutError) as e:
-        raise DaemonUnavailable(f"the daemon did not answer: {e}") from None
-    return True
+    return _send({"op": "stop"}, timeout_s) is not None
 
 
 def status(timeout_s: float = 5.0) -> dict | None:
     """The daemon's pid and age; None if none runs; DaemonUnavailable if one is there but does
     not answer in timeout_s (busy with its first discovery, or stuck)."""
-    try:
-        return _ask(socket_path(), {"op": "status"}, timeout_s)
-    except (FileNotFoundError, ConnectionRefusedError):
-        return None
-    except (OSError, TimeoutError) as e:
-        raise DaemonUnavailable(
-            f"a daemon is there but did not answer in {timeout_s:g} s: {e}"
-        ) from None
+    return _send({"op": "status"}, timeout_s)
 
 
 # --- the daemon ------------------------------------------------------------------------------
 def _read_request(conn: socket.socket) -> dict:
-    buf = bytearray()
-    while not buf.endswith(b"\n"):
-        chunk = conn.recv(4096)
-        if not chunk:
-            break
-        buf += chunk
-        if len(buf) > MAX_LINE:
-            raise ValueError("request too long")
-    req = json.loads(buf)
+    req = json.loads(_read_line(conn, MAX_LINE))
     if not isinstance(req, dict) or req.get("op") not in ("graph", "status", "stop"):
         raise ValueError("not a request of ours")
     return req
@@ -267,10 +264,10 @@ def serve(idle_s: float = IDLE_S) -> int:
                         req = _read_request(conn)
                     except (ValueError, OSError) as e:
                         with contextlib.suppress(OSError):
-                            conn.sendall(json.dumps({"error": str(e)}).encode() + b"\n")
+                            conn.sendall(_line({"error": str(e)}))
                         continue
                     if req["op"] == "stop":
-                        conn.sendall(b'{"stopping": true}\n')
+                        conn.sendall(_line({"stopping": True}))
                         break
                     if req["op"] == "graph" and not settled:  # the first answer waits for discovery
                         discover(node, FIRST_WAIT_S, settle_s=SETTLE_S)
@@ -290,7 +287,7 @@ def serve(idle_s: float = IDLE_S) -> int:
                             [n, list(t)] for n, t in node.get_topic_names_and_types()
                         ]
                     with contextlib.suppress(OSError):
-                        conn.sendall(json.dumps(answer).encode() + b"\n")
+                        conn.sendall(_line(answer))
         finally:
             server.close()
             with contextlib.suppress(FileNotFoundError):
