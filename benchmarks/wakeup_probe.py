@@ -20,7 +20,7 @@ import time
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 
-from cmaml_ros.sched import steal_ms
+from cmaml_ros.ros.sched import steal_ms
 
 PERIOD_S = 0.02
 LATE_S = 0.005

@@ -46,7 +46,7 @@ from cmaml_ros.ros.session import STOP, Inbox, NodeConfigError, exit_now, node_m
 from cmaml_ros.ros.task_pool import RealtimeProbe, RosTaskPool
 from cmaml_ros.ros.trace import open_trace
 from cmaml_ros.ros.vector_env import RosEnvTimeout, RosVectorEnv
-from cmaml_ros.sched import schedule_loop
+from cmaml_ros.ros.sched import reset_time_slice, schedule_loop
 from cmaml_ros.signing import SignatureError, load_signing_key, load_trusted
 
 DEPLOY_MOVED = (
@@ -196,6 +196,7 @@ class LearnerNode:
             log=self.log.error,
             mode=self.mode,
             signer=self.signer,
+            update_child_init=reset_time_slice,  # the loop's short slice is not the update's
         )
         ft.update, ft.env_steps = start.update, start.env_steps  # (resumed from a checkpoint)
         if (

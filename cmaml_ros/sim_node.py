@@ -57,7 +57,7 @@ from cmaml_ros.ros.sim_loop import run_loop
 from cmaml_ros.ros.sim_params import MAX_ROBOTS, SimParams
 from cmaml_ros.ros.sim_realtime import Watchdog, behind, next_slot
 from cmaml_ros.ros.trace import open_trace
-from cmaml_ros.sched import schedule_loop
+from cmaml_ros.ros.sched import schedule_loop
 
 __all__ = ["MAX_ROBOTS", "MSG_TYPES", "SimNode", "SimParams", "main", "next_slot"]
 

@@ -43,7 +43,7 @@
     # and normal priority) [0 .. 99; read-only]
     realtime_priority: 0
     # the stepping loop's fair-scheduler time slice in us, 100..100000 (Linux >= 6.12, no
-    # privilege needed; sched.py): a short one lets the loop preempt CPU-bound work when it
+    # privilege needed; ros/sched.py): a short one lets the loop preempt CPU-bound work when it
     # wakes (no effect measured here: docs/ros.md); 0: the kernel's [0 .. 100000; read-only]
     time_slice_us: 0
     # realtime: write a per-tick trace to this CSV (ros/trace.py; '': off) [read-only]

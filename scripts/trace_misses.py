@@ -35,7 +35,7 @@ def main(argv: list[str] | None = None) -> int:
     r.add_argument("--busy", action="store_true", help="one CPU-bound process per core")
     r.add_argument("--priority", type=int, default=0, help="SCHED_FIFO of sim and learner")
     r.add_argument(
-        "--slice-us", type=int, default=None, help="time_slice_us of sim and learner (sched.py)"
+        "--slice-us", type=int, default=None, help="time_slice_us of sim and learner (ros/sched.py)"
     )
     rd = sub.add_parser("read")
     rd.add_argument("out", type=Path)

@@ -260,7 +260,7 @@ def test_realtime_priority_is_taken_or_refused_with_a_reason():
     says what is needed, and the normal scheduler (in a child: never this test process)."""
     code = (
         "import os, sys\n"
-        "from cmaml_ros.sched import set_realtime_priority\n"
+        "from cmaml_ros.ros.sched import set_realtime_priority\n"
         "class Log:\n"
         "    def warning(self, m): print('WARN', m)\n"
         "    def info(self, m): print('INFO', m)\n"
@@ -274,9 +274,10 @@ def test_realtime_priority_is_taken_or_refused_with_a_reason():
 
 
 def test_time_slice_is_set_on_every_thread_and_not_inherited_by_the_update_process():
-    """A short fair-scheduler slice for a loop (sched.py): every thread of the process has it,
-    a thread started later inherits it; the update process forked from there runs at the
-    kernel's slice (and nice 10). Where the kernel lacks custom slices, a warning that says
+    """A short fair-scheduler slice for a loop (ros/sched.py): every thread of the process has it,
+    a thread started later inherits it; the update process started from there inherits it too,
+    unless given `reset_time_slice` as its child_init (as the learner node does): then it runs
+    at the kernel's slice (and nice 10). Where the kernel lacks custom slices, a warning that says
     so and False (in a child: never this test process)."""
     code = (
         "import os, threading, torch\n"
@@ -284,7 +285,7 @@ def test_time_slice_is_set_on_every_thread_and_not_inherited_by_the_update_proce
         "from cmaml_ros.rl.algos import Agent, agent_state\n"
         "from cmaml_ros.rl.config import RLConfig\n"
         "from cmaml_ros.rl.update_process import UpdateProcess\n"
-        "from cmaml_ros.sched import set_time_slice, time_slice_ns\n"
+        "from cmaml_ros.ros.sched import reset_time_slice, set_time_slice, time_slice_ns\n"
         "class Log:\n"
         "    def warning(self, m): print('WARN', m)\n"
         "    def info(self, m): print('INFO', m)\n"
@@ -297,14 +298,16 @@ def test_time_slice_is_set_on_every_thread_and_not_inherited_by_the_update_proce
         "    t.start(); t.join()\n"
         "    assert got == [300_000], got\n"
         "    agent = Agent(8, 2, RLConfig(algo='trpo-lag', cost_limit=5.0, seed=3))\n"
-        "    up = UpdateProcess(agent_state(agent), 'trpo-lag')\n"
-        "    try:\n"
-        "        up.start(synthetic_batch(agent.policy)); up.result(timeout_s=120)\n"
-        "        child, kernels = time_slice_ns(up.proc.pid), time_slice_ns(os.getppid())\n"
-        "        assert child == kernels != 300_000, (child, kernels)\n"
-        "        assert os.getpriority(os.PRIO_PROCESS, up.proc.pid) == 10\n"
-        "    finally:\n"
-        "        up.close()\n"
+        "    kernels = time_slice_ns(os.getppid())\n"
+        "    for init, want in ((None, 300_000), (reset_time_slice, kernels)):\n"
+        "        up = UpdateProcess(agent_state(agent), 'trpo-lag', child_init=init)\n"
+        "        try:\n"
+        "            up.start(synthetic_batch(agent.policy)); up.result(timeout_s=120)\n"
+        "            child = time_slice_ns(up.proc.pid)\n"
+        "            assert child == want and kernels != 300_000, (init, child, kernels)\n"
+        "            assert os.getpriority(os.PRIO_PROCESS, up.proc.pid) == 10\n"
+        "        finally:\n"
+        "            up.close()\n"
         "print('OK' if ok else 'OFF')\n"
     )
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([os.path.dirname(__file__), *sys.path])}
@@ -314,6 +317,6 @@ def test_time_slice_is_set_on_every_thread_and_not_inherited_by_the_update_proce
     assert r.returncode == 0, r.stdout + r.stderr
     assert "OK" in r.stdout or ("OFF" in r.stdout and "Linux >= 6.12" in r.stdout), r.stdout
     with pytest.raises(SystemExit, match=r"100\.\.100000"):
-        from cmaml_ros.sched import set_time_slice
+        from cmaml_ros.ros.sched import set_time_slice
 
         set_time_slice(50, None)

@@ -101,7 +101,7 @@ def test_a_steal_row_is_written_only_when_the_machines_steal_time_grew(tmp_path,
 
 
 def test_steal_ms_reads_this_machines_counter():
-    from cmaml_ros.sched import steal_ms
+    from cmaml_ros.ros.sched import steal_ms
 
     a = steal_ms()
     assert a is None or a >= 0.0

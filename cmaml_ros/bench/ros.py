@@ -31,7 +31,7 @@ import numpy as np
 
 from cmaml_ros.ros.procs import ros_env_vars as _env
 from cmaml_ros.ros.procs import stop
-from cmaml_ros.sched import steal_ms
+from cmaml_ros.ros.sched import steal_ms
 
 
 def pong_main() -> int:

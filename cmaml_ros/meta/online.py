@@ -56,15 +56,17 @@ class OnlineFinetuner:
         log: Callable[[str], None] = print,
         mode: str = "finetune",
         signer=None,
+        update_child_init=None,
     ):
-        """signer: an Ed25519 private key; every checkpoint is then signed (NAME.sig)."""
+        """signer: an Ed25519 private key; every checkpoint is then signed (NAME.sig).
+        update_child_init: what the update process calls first (`UpdateProcess`'s child_init)."""
         if update_in not in ("process", "thread"):
             raise ValueError(f"update_in must be process or thread, got {update_in!r}")
         self.env, self.agent, self.optimizer = env, agent, optimizer
         self.out = Path(out)
         self.steps_per_update, self.seed, self.prefit = int(steps_per_update), int(seed), prefit
         self.update_in, self.algo, self.retry_on, self.log = update_in, algo, retry_on, log
-        self.mode, self.signer = mode, signer
+        self.mode, self.signer, self.update_child_init = mode, signer, update_child_init
         self.update, self.env_steps = 0, 0
         self.fresh_at = 0  # the update count when the agent was (re)initialised
         self._acted_before = 0  # acted_during_updates of collectors replaced after a timeout
@@ -126,7 +128,9 @@ class OnlineFinetuner:
             from cmaml_ros.rl.update_process import UpdateProcess
 
             if self.updater is None:  # its own copy of the agent; it stays in step with ours
-                self.updater = UpdateProcess(agent_state(self.agent), self.algo, prefit)
+                self.updater = UpdateProcess(
+                    agent_state(self.agent), self.algo, prefit, self.update_child_init
+                )
             self.updater.start(batch, advantages_here=True)
             state, stats = self.updater.result()  # never save or publish a half-updated agent
             self.agent = agent_from_state(state, obs_dim=self.agent.policy.obs_dim)

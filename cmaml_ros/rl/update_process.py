@@ -20,14 +20,13 @@ import traceback
 UPDATE_NICE = 10
 
 
-def _serve(conn, state: dict, algo: str, prefit: bool) -> None:
+def _serve(conn, state: dict, algo: str, prefit: bool, child_init) -> None:
     import os
 
     import torch
 
-    from cmaml_ros.sched import reset_time_slice
-
-    reset_time_slice()  # the acting loop's short slice, inherited, is not for an update
+    if child_init is not None:  # e.g. the node's: drop the acting loop's inherited time slice
+        child_init()
     os.nice(UPDATE_NICE)
 
     from cmaml_ros.rl.algos import agent_from_state, agent_state, make_optimizer
@@ -66,13 +65,18 @@ class UpdateError(RuntimeError):
 
 
 class UpdateProcess:
-    def __init__(self, state: dict, algo: str, prefit: bool = False):
+    def __init__(self, state: dict, algo: str, prefit: bool = False, child_init=None):
         """state: `agent_state` of the agent to update; algo: its optimiser (make_optimizer);
-        prefit: fit the critics before the first update."""
+        prefit: fit the critics before the first update; child_init: a module-level function
+        (it is pickled by name) the child calls first. The learner node passes
+        `ros.sched.reset_time_slice`: a child inherits its parent's scheduling attributes,
+        and a CPU-bound update must not preempt the acting loop. It is passed in, not
+        imported here, so that this ROS-free module needs nothing from `ros/`."""
         ctx = mp.get_context("spawn")
         self.conn, child = ctx.Pipe()
         self.proc = ctx.Process(
-            target=_serve, args=(child, state, algo, prefit), name="learner-update", daemon=True
+            target=_serve,
+            args=(child, state, algo, prefit, child_init), name="learner-update", daemon=True
         )
         self.proc.start()
         child.close()

@@ -8,7 +8,7 @@ from dataclasses import dataclass
 
 from cmaml_ros.meta.variants import VARIANTS
 from cmaml_ros.ros.params import param
-from cmaml_ros.sched import TIME_SLICE_US
+from cmaml_ros.ros.sched import TIME_SLICE_US
 
 
 @dataclass

@@ -9,7 +9,7 @@ from dataclasses import dataclass
 
 from cmaml_ros.env import SUITES, task_suite
 from cmaml_ros.ros.params import param
-from cmaml_ros.sched import SLICE_RANGE_US, TIME_SLICE_US
+from cmaml_ros.ros.sched import SLICE_RANGE_US, TIME_SLICE_US
 
 MAX_ROBOTS = 256
 # Checked at start, and on every change (the others are checked by their declared ranges).
@@ -103,7 +103,7 @@ class SimParams:
     time_slice_us: int = param(
         TIME_SLICE_US,
         "the stepping loop's fair-scheduler time slice in us, 100..100000 (Linux >= 6.12, no "
-        "privilege needed; sched.py): a short one lets the loop preempt CPU-bound work when "
+        "privilege needed; ros/sched.py): a short one lets the loop preempt CPU-bound work when "
         "it wakes (no effect measured here: docs/ros.md); 0: the kernel's",
         lo=0,
         hi=SLICE_RANGE_US[1],

@@ -30,7 +30,7 @@ import time
 from collections import Counter
 from pathlib import Path
 
-from cmaml_ros.sched import steal_ms
+from cmaml_ros.ros.sched import steal_ms
 
 FLUSH_S = 1.0
 MAX_ROWS = 100_000  # a flush is forced beyond this: the buffer stays bounded at any rate

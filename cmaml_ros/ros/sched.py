@@ -112,7 +112,7 @@ def set_time_slice(slice_us: int, log) -> bool:
             "slice needs Linux >= 6.12 (EEVDF); the kernel's slice stays"
         )
         return False
-    log.info(f"threads at a {slice_us} us time slice (sched.py)")
+    log.info(f"threads at a {slice_us} us time slice (ros/sched.py)")
     return True
 
 
