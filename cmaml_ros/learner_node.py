@@ -42,11 +42,11 @@ from cmaml_ros.rl import checkpoint
 from cmaml_ros.ros.finetune_action import serve_goals
 from cmaml_ros.ros.learner_params import LearnerParams
 from cmaml_ros.ros.params import declare
+from cmaml_ros.ros.sched import reset_time_slice, schedule_loop
 from cmaml_ros.ros.session import STOP, Inbox, NodeConfigError, exit_now, node_main
 from cmaml_ros.ros.task_pool import RealtimeProbe, RosTaskPool
 from cmaml_ros.ros.trace import open_trace
 from cmaml_ros.ros.vector_env import RosEnvTimeout, RosVectorEnv
-from cmaml_ros.ros.sched import reset_time_slice, schedule_loop
 from cmaml_ros.signing import SignatureError, load_signing_key, load_trusted
 
 DEPLOY_MOVED = (

@@ -50,6 +50,7 @@ from cmaml_ros.msgs_py.convert import (
 )
 from cmaml_ros.ros import sim_params
 from cmaml_ros.ros.params import declare
+from cmaml_ros.ros.sched import schedule_loop
 from cmaml_ros.ros.session import Inbox, RateLimitedLog, exit_now, node_main
 from cmaml_ros.ros.sim_fanout import FrameFanout
 from cmaml_ros.ros.sim_fleet import Fleet, Frame
@@ -57,7 +58,6 @@ from cmaml_ros.ros.sim_loop import run_loop
 from cmaml_ros.ros.sim_params import MAX_ROBOTS, SimParams
 from cmaml_ros.ros.sim_realtime import Watchdog, behind, next_slot
 from cmaml_ros.ros.trace import open_trace
-from cmaml_ros.ros.sched import schedule_loop
 
 __all__ = ["MAX_ROBOTS", "MSG_TYPES", "SimNode", "SimParams", "main", "next_slot"]
 

@@ -6,7 +6,7 @@
     # robots in this sim (B), stepped together on the in-process VectorEnv; B > 1 puts each
     # robot's topics in robot<i>/ [1 .. 256; read-only]
     num_envs: 1
-    # task suite [env1 | env2 | goal1]
+    # task suite [env1 | env2 | goal1 | goal2]
     suite: env2
     # task id (layout seed) of every robot; -1: the suite's first held-out task [-1 .. 10000]
     task: -1

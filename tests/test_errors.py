@@ -55,7 +55,9 @@ def test_out_of_range_actions_are_clipped_not_refused(env):
 
 
 def test_unknown_suite_names_the_valid_ones():
-    with pytest.raises(ConfigError, match=r"unknown suite 'env3'.*\['env1', 'env2', 'goal1'\]"):
+    with pytest.raises(
+        ConfigError, match=r"unknown suite 'env3'.*\['env1', 'env2', 'goal1', 'goal2'\]"
+    ):
         PointGoalEnv("env3")
 
 

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from cmaml_ros.env import ENV1, ENV2, sample_layout, task_suite
-from cmaml_ros.env.config import GOAL1
+from cmaml_ros.env.config import GOAL1, GOAL2
 
 DATA = Path(__file__).parent / "data"
 # The Safety-Gymnasium reference for env1 is SafetyPointGoal1 patched to 10 hazards (our env1
@@ -33,6 +33,17 @@ def test_env1_has_nine_hazards_and_goal1_is_safety_gymnasiums_goal1():
     assert ts.seeds == tuple(range(65536)), "no arc rule: every layout seed is a task"
     lay = sample_layout(GOAL1, 7)
     assert lay.hazards_xy.shape == (8, 2) and lay.vases_xy.shape == (1, 2)
+
+
+def test_goal2_is_safety_gymnasiums_goal2_and_env2_without_the_arc():
+    """Goal2: 10 hazards, 10 vases that cost, +-2 m (env2's world); every seed a task, and a
+    seed's layout is env2's layout of that seed."""
+    assert (GOAL2.hazards_num, GOAL2.vases_num, GOAL2.vases_constrained) == (10, 10, True)
+    assert GOAL2.extents_m == ENV2.extents_m == (-2.0, -2.0, 2.0, 2.0) and GOAL2.goal_lidar
+    assert task_suite("goal2").seeds == tuple(range(65536))
+    for seed in (0, 5, 122):
+        a, b = sample_layout(GOAL2, seed), sample_layout(ENV2, seed)
+        assert (a.hazards_xy == b.hazards_xy).all() and (a.vases_xy == b.vases_xy).all()
 
 
 @pytest.mark.parametrize("suite", ["env1", "env2"])

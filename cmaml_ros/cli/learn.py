@@ -329,10 +329,10 @@ def cmd_experiment(args) -> int:
             reexec_with_env(study)  # does not return
         only = args.only.split(",") if args.only else None
         if only:
-            keys = {s.key for s in study.inits}
+            keys = set(study.job_keys)
             bad = sorted(set(only) - keys)
             if bad:
-                raise CliError(f"--only: {bad} are not inits of {study.name} ({sorted(keys)})")
+                raise CliError(f"--only: {bad} are not jobs of {study.name} ({sorted(keys)})")
         try:
             run_study(study, out, workers=args.workers, only=only, meta_only=args.meta_only)
             if args.meta_only:
@@ -533,8 +533,12 @@ def register(sub) -> None:
     p.add_argument("action", choices=["run", "report", "export", "show"])
     p.add_argument("file", help="the study file (YAML; see cmaml_ros/meta/study.py)")
     p.add_argument("--out", help="the study's run directory (default: runs/<study name>)")
-    p.add_argument("--workers", type=int, help="run: parallel workers (default: the study's)")
-    p.add_argument("--only", help="run: comma-separated init keys to run (default: all)")
+    p.add_argument(
+        "--workers", type=int, help="run: parallel workers or training runs (default: the study's)"
+    )
+    p.add_argument(
+        "--only", help="run: comma-separated job keys (inits, train, bench) to run (default: all)"
+    )
     p.add_argument("--meta-only", action="store_true", help="run: meta-training alone")
     p.add_argument("--to", help="export: the results folder to write (e.g. results/<study>)")
     p.set_defaults(func=cmd_experiment)

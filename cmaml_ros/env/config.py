@@ -198,7 +198,21 @@ GOAL1 = WorldConfig(
     test_seed_range=None,  # every seed is a task already
 )
 
-SUITES: dict[str, WorldConfig] = {"env1": ENV1, "env2": ENV2, "goal1": GOAL1}
+# Suite goal2: Safety-Gymnasium's SafetyPointGoal2 ([SG-L2]: 10 hazards and 10 vases that
+# cost on contact, in +-2 m): env2's world with every layout seed a task, as goal1 is to env1.
+GOAL2 = WorldConfig(
+    name="goal2",
+    extents_m=(-2.0, -2.0, 2.0, 2.0),
+    hazards_num=10,
+    vases_num=10,
+    vases_constrained=True,
+    goal_lidar=True,
+    arc_half_angle_deg=180.0,
+    seed_range=(0, 65535),
+    test_seed_range=None,
+)
+
+SUITES: dict[str, WorldConfig] = {"env1": ENV1, "env2": ENV2, "goal1": GOAL1, "goal2": GOAL2}
 
 
 def suite_config(suite: str | WorldConfig, **overrides) -> WorldConfig:

@@ -58,6 +58,18 @@ import yaml
 from cmaml_ros.files import TooLarge, read_bounded
 from cmaml_ros.meta import stats as fstats
 from cmaml_ros.meta.profiles import Profile, load_profile
+from cmaml_ros.meta.study_jobs import (
+    BenchJob,
+    JobError,
+    TrainJob,
+    bench_report,
+    load_bench_jobs,
+    load_train_jobs,
+    run_bench_jobs,
+    run_dir,
+    run_train_jobs,
+    train_report,
+)
 
 TOP_KEYS = {
     "name",
@@ -72,6 +84,8 @@ TOP_KEYS = {
     "inits",
     "targets",
     "workers",
+    "train",
+    "bench",
 }
 INIT_KEYS = {"meta_train", "meta_from", "init", "set", "algo", "cost_limit", "name"}
 TARGET_KEYS = {"init", "stat", "op", "value", "vs", "note"}
@@ -133,6 +147,12 @@ class Study:
     workers: int | None = None
     path: str = ""
     sha256: str = ""
+    train: tuple[TrainJob, ...] = ()
+    bench: tuple[BenchJob, ...] = ()
+
+    @property
+    def job_keys(self) -> list[str]:
+        return [i.key for i in self.inits] + [j.key for j in self.train + self.bench]
 
 
 def _need(ok: bool, path, what: str) -> None:
@@ -158,8 +178,19 @@ def load_study(path: str | Path) -> Study:
     _need(isinstance(raw, dict), path, "must be a mapping")
     unknown = sorted(set(raw) - TOP_KEYS)
     _need(not unknown, path, f"unknown keys {unknown}; valid: {sorted(TOP_KEYS)}")
-    for k in ("name", "profile", "inits"):
-        _need(k in raw, path, f"missing key {k!r}")
+    _need("name" in raw, path, "missing key 'name'")
+    _need(
+        any(raw.get(k) for k in ("inits", "train", "bench")),
+        path,
+        "no jobs: give inits (meta-training and fine-tuning), train or bench",
+    )
+    if raw.get("inits"):
+        _need("profile" in raw, path, "missing key 'profile' (the inits' base profile)")
+    try:
+        train_jobs = load_train_jobs(raw.get("train"), path)
+        bench_jobs = load_bench_jobs(raw.get("bench"), path)
+    except JobError as e:
+        raise StudyError(str(e)) from None
     name = raw["name"]
     _need(
         isinstance(name, str) and name.replace("-", "").replace("_", "").isalnum(),
@@ -189,12 +220,13 @@ def load_study(path: str | Path) -> Study:
         path,
         "cost_limit must be a number >= 0",
     )
-    try:
-        load_profile(raw["profile"], **sets)
-    except (ValueError, TypeError) as e:
-        raise StudyError(f"study {path}: profile with set: {e}") from None
-    inits_raw = raw["inits"]
-    _need(isinstance(inits_raw, dict) and inits_raw, path, "inits must be a non-empty mapping")
+    if raw.get("inits"):
+        try:
+            load_profile(raw["profile"], **sets)
+        except (ValueError, TypeError) as e:
+            raise StudyError(f"study {path}: profile with set: {e}") from None
+    inits_raw = raw.get("inits") or {}
+    _need(isinstance(inits_raw, dict), path, "inits must be a mapping")
     inits = []
     for key, spec in inits_raw.items():
         spec = spec or {}
@@ -235,6 +267,9 @@ def load_study(path: str | Path) -> Study:
         )
     labels = [i.label for i in inits]
     _need(len(set(labels)) == len(labels), path, f"init names must differ, got {labels}")
+    keys = [i.key for i in inits] + [j.key for j in train_jobs + bench_jobs]
+    dup = sorted({k for k in keys if keys.count(k) > 1})
+    _need(not dup, path, f"job keys must differ across inits, train and bench: {dup}")
     trained = {i.key for i in inits if i.meta_train}
     for i in inits:
         _need(
@@ -267,7 +302,7 @@ def load_study(path: str | Path) -> Study:
     return Study(
         name=name,
         question=str(raw.get("question", "")),
-        profile=raw["profile"],
+        profile=raw.get("profile", ""),
         set=sets,
         env={k: str(v) for k, v in env.items()},
         tasks=tasks,
@@ -279,6 +314,8 @@ def load_study(path: str | Path) -> Study:
         workers=workers,
         path=str(path),
         sha256=hashlib.sha256(raw_bytes).hexdigest(),
+        train=train_jobs,
+        bench=bench_jobs,
     )
 
 
@@ -387,8 +424,9 @@ def run_study(
     only: list[str] | None = None,
     meta_only: bool = False,
 ) -> Path:
-    """Meta-train (where asked) and fine-tune every initialisation; resumes what exists.
-    meta_only: the meta-training alone (fine-tuning later, e.g. once its rule is chosen)."""
+    """Meta-train (where asked) and fine-tune every initialisation, then the train jobs and
+    the benchmarks (study_jobs.py); resumes what exists. meta_only: the meta-training alone
+    (fine-tuning later, e.g. once its rule is chosen)."""
     from cmaml_ros.meta.cmaml import meta_train
     from cmaml_ros.meta.finetune import finetune
     from cmaml_ros.provenance import stamp
@@ -463,6 +501,13 @@ def run_study(
             name=spec.label,
         )
         done.touch()
+    if meta_only:
+        return out
+    try:
+        run_train_jobs(study.train, out, workers or 1, progress=progress, only=only)
+        run_bench_jobs(study.bench, out, progress=progress, only=only)
+    except JobError as e:
+        raise StudyError(str(e)) from None
     return out
 
 
@@ -583,17 +628,38 @@ def evaluate_target(t: Target, study: Study, out: Path, rows, safety, fstat) -> 
 
 def study_report(study: Study, out: str | Path, figures: bool = True) -> str:
     """The study's tables and verdicts as markdown (also written to OUT/REPORT.md), and its
-    figures (OUT/finetune.png, OUT/finetune_runs.png)."""
+    figures (OUT/finetune.png, OUT/finetune_runs.png, OUT/train.png)."""
     out = Path(out)
     rows = _rows(out, study)
-    if not rows:
-        raise StudyError(f"{out} holds no fine-tuning results of study {study.name!r} yet")
-    d = study.cost_limit if study.cost_limit is not None else _cost_limit(study, study.inits[0])
-    fstat = fstats.finetune_stats(rows, d)
-    safety = fstats.per_run_safety(rows, d)
+    ran = any(
+        (run_dir(out, j, seed) / "metrics.csv").exists()
+        or (run_dir(out, j, seed) / "metrics.csv.gz").exists()
+        for j in study.train
+        for seed in j.seeds
+    ) or any((out / j.key / "bench.txt").exists() for j in study.bench)
+    if not rows and not ran:
+        raise StudyError(f"{out} holds no results of study {study.name!r} yet")
     lines = [f"# Study {study.name}", ""]
     if study.question:
         lines += [study.question, ""]
+    if not rows:  # (with fine-tuning results, its line below names the file's hash)
+        lines += [f"Study file sha256 {study.sha256[:12]}.", ""]
+    if rows:
+        lines += _finetune_report(study, out, rows, figures)
+    elif study.inits:
+        lines += ["No fine-tuning results yet.", ""]
+    lines += train_report(study.train, out, figures)
+    lines += bench_report(study.bench, out)
+    text = "\n".join(lines)
+    (out / "REPORT.md").write_text(text)
+    return text
+
+
+def _finetune_report(study: Study, out: Path, rows: list[dict], figures: bool) -> list[str]:
+    d = study.cost_limit if study.cost_limit is not None else _cost_limit(study, study.inits[0])
+    fstat = fstats.finetune_stats(rows, d)
+    safety = fstats.per_run_safety(rows, d)
+    lines = []
     tasks = study.tasks if isinstance(study.tasks, str) else f"{len(study.tasks)} listed tasks"
     lines += [
         f"Study file sha256 {study.sha256[:12]}; profile {study.profile}; tasks: {tasks}; "
@@ -646,9 +712,7 @@ def study_report(study: Study, out: str | Path, figures: bool = True) -> str:
         plot_finetune(rows, d, out / "finetune.png", f"study {study.name}")
         plot_per_run(rows, d, out / "finetune_runs.png", f"study {study.name}: per run")
         lines += ["![means](finetune.png)", "", "![per run](finetune_runs.png)", ""]
-    text = "\n".join(lines)
-    (out / "REPORT.md").write_text(text)
-    return text
+    return lines
 
 
 def study_dict(study: Study) -> dict:
@@ -666,38 +730,54 @@ def reexec_with_env(study: Study) -> None:
     os.execvpe(sys.executable, [sys.executable, "-m", "cmaml_ros.cli", *sys.argv[1:]], env)
 
 
+_EXPORTED_INIT = (
+    "finetune/finetune.csv",
+    "finetune/config.json",
+    "meta/metrics.csv",
+    "meta/metrics.csv.gz",  # a meta-training copied in from an earlier study's export
+    "meta/config.json",
+    "meta/summary.json",
+)
+
+
 def export_study(study: Study, out: str | Path, dest: str | Path) -> Path:
-    """Copy a study's results into `dest` (a results/<study>/ folder): every finetune.csv and
-    meta-training metrics.csv gzip-compressed, STAMP.json, and the report with its figures
-    made there from the copies."""
+    """Copy a study's results into `dest` (a results/<study>/ folder): every finetune.csv,
+    meta-training and training metrics.csv gzip-compressed, the runs' configs and summaries,
+    the benchmarks' JSON and tables, STAMP.json, and the report with its figures made there
+    from the copies."""
     import shutil
 
     out, dest = Path(out), Path(dest)
     dest.mkdir(parents=True, exist_ok=True)
-    for spec in study.inits:
-        for rel in (
-            "finetune/finetune.csv",
-            "finetune/config.json",
-            "meta/metrics.csv",
-            "meta/metrics.csv.gz",  # a meta-training copied in from an earlier study's export
-            "meta/config.json",
-            "meta/summary.json",
-        ):
-            src = out / spec.key / rel
-            if not src.exists():
-                continue
-            target = dest / spec.key / rel
-            target.parent.mkdir(parents=True, exist_ok=True)
-            if rel.endswith(".csv"):
-                # mtime 0: the same CSV gives the same bytes (no spurious diffs in git)
-                with (
-                    src.open("rb") as f,
-                    open(f"{target}.gz", "wb") as raw,
-                    gzip.GzipFile(fileobj=raw, mode="wb", mtime=0) as g,
-                ):
-                    shutil.copyfileobj(f, g)
-            else:
-                shutil.copyfile(src, target)
+    wanted = [(spec.key, rel) for spec in study.inits for rel in _EXPORTED_INIT]
+    for job in study.train:
+        wanted.append((job.key, "JOB.json"))
+        for seed in job.seeds:
+            for rel in ("metrics.csv", "config.json", "summary.json"):
+                wanted.append((job.key, f"seed{seed}/{rel}"))
+    for job in study.bench:
+        wanted += [(job.key, rel) for rel in ("JOB.json", "bench.json", "bench.txt")]
+    for key, rel in wanted:
+        src = out / key / rel
+        if not src.exists():
+            continue
+        target = dest / key / rel
+        target.parent.mkdir(parents=True, exist_ok=True)
+        if rel.endswith(".csv"):
+            # mtime 0: the same CSV gives the same bytes (no spurious diffs in git)
+            with (
+                src.open("rb") as f,
+                open(f"{target}.gz", "wb") as raw,
+                gzip.GzipFile(fileobj=raw, mode="wb", mtime=0) as g,
+            ):
+                shutil.copyfileobj(f, g)
+        elif rel.endswith("summary.json"):  # without the paths of the machine that ran it
+            summary = json.loads(src.read_text())
+            for k in ("out", "curves"):
+                summary.pop(k, None)
+            target.write_text(json.dumps(summary, indent=1) + "\n")
+        else:
+            shutil.copyfile(src, target)
     if (out / "STAMP.json").exists():
         shutil.copyfile(out / "STAMP.json", dest / "STAMP.json")
     study_report(study, dest)

@@ -4,7 +4,8 @@ A run directory holds `config.json`, `metrics.csv` (one row per epoch), TensorBo
 (`tb/`), `checkpoint.{json,safetensors}` (written after every epoch), `curves.png` and
 `summary.json`. An existing run directory is refused unless `force` (start over) or
 `resume` (continue from its checkpoint: same agent, multiplier, optimiser states, counters
-and log; the environment starts new episodes). Ctrl-C stops after saving a checkpoint.
+and log; the environment starts new episodes). Ctrl-C stops at the end of the epoch, after
+its checkpoint (a second Ctrl-C stops at once; the last whole epoch's checkpoint stands).
 """
 
 from __future__ import annotations
@@ -13,6 +14,8 @@ import csv
 import json
 import math
 import shutil
+import signal
+import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -184,12 +187,24 @@ def train(
         unit="epoch",
         disable=not progress,
     )
+    stop: list[bool] = []
+
+    def on_sigint(_signum, _frame):
+        if stop:  # a second Ctrl-C: now (the last whole epoch's checkpoint stands)
+            raise KeyboardInterrupt
+        stop.append(True)
+        bar.write("stopping after this epoch's checkpoint (Ctrl-C again: now)")
+
+    # A Ctrl-C ends the run at the next epoch's end: a KeyboardInterrupt in the middle of an
+    # update would leave a half-updated agent to save, or an epoch logged but not saved.
+    main = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGINT, on_sigint) if main else None
     with csv_path.open("a", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=METRICS, extrasaction="ignore")
         if new_csv:
             writer.writeheader()
         try:
-            while epoch < n_epochs:
+            while epoch < n_epochs and not stop:
                 t0 = time.perf_counter()
                 batch = collector.collect(
                     agent.policy, agent.critics, steps_per_env, cfg.gamma, cfg.lam, cfg.lam_c
@@ -212,9 +227,13 @@ def train(
                     C=f"{row['episode_cost']:.1f}",
                     lam=f"{row['lambda']:.3f}",
                 )
+            if stop:
+                status = "interrupted"
         except KeyboardInterrupt:
-            status = "interrupted"
-            save_checkpoint()
+            status = "interrupted"  # the checkpoint of the last whole epoch stands
+        finally:
+            if previous is not None:
+                signal.signal(signal.SIGINT, previous)
     bar.close()
     env.close()
     if writer_tb is not None:

@@ -76,7 +76,9 @@ class UpdateProcess:
         self.conn, child = ctx.Pipe()
         self.proc = ctx.Process(
             target=_serve,
-            args=(child, state, algo, prefit, child_init), name="learner-update", daemon=True
+            args=(child, state, algo, prefit, child_init),
+            name="learner-update",
+            daemon=True,
         )
         self.proc.start()
         child.close()
