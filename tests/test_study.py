@@ -208,10 +208,12 @@ def test_the_protocol_profile_and_the_shipped_model_are_the_frozen_studys_cmaml(
     for name in ("init.safetensors", "init.json"):
         digest = hashlib.sha256((model / name).read_bytes()).hexdigest()
         assert digest == hashlib.sha256((meta / name).read_bytes()).hexdigest(), name
-    from cmaml_ros.meta.study import with_defaults
+    from cmaml_ros.meta.study import comparable
 
-    assert with_defaults(json.loads((meta / "config.json").read_text())["profile"]) == {
-        **profile,
-        "name": "safe-quick",
-        "workers": json.loads((meta / "config.json").read_text())["profile"]["workers"],
-    }
+    # the shipped model's meta-training recorded the profile's inner-loop keys by their old
+    # names (before `rl:`): read as rl entries, they are this profile's settings
+    recorded = json.loads((meta / "config.json").read_text())["profile"]
+    assert "pid_gains" in recorded and "rl" not in recorded
+    assert comparable(recorded) == comparable(
+        {**profile, "name": "safe-quick", "workers": recorded["workers"]}
+    )

@@ -131,7 +131,9 @@ def rollouts_per_task(profile: Profile) -> int:
 
 
 def rl_config_for(profile: Profile, inner_algo: str, cost_limit: float | None = None) -> RLConfig:
-    kp, ki, kd = profile.pid_gains
+    """The inner loop's RLConfig: what the profile owns (the algorithm, d and its
+    meta-training margin, the batch shape, the multiplier's start and step, the seed), then
+    its nested `rl` (every other RLConfig field)."""
     cfg = RLConfig(
         algo=inner_algo,
         cost_limit=profile.cost_limit if cost_limit is None else cost_limit,
@@ -140,18 +142,9 @@ def rl_config_for(profile: Profile, inner_algo: str, cost_limit: float | None = 
         steps_per_epoch=profile.steps_per_rollout,
         lambda_init=profile.lambda_init,
         lambda_lr=profile.lambda_lr,
-        lambda_optimizer=profile.inner_multiplier,
-        pid_kp=kp,
-        pid_ki=ki,
-        pid_kd=kd,
-        pid_ema_p=profile.pid_ema,
-        pid_ema_d=profile.pid_ema,
-        cost_window=profile.cost_window,
-        cpo_constraint_units=profile.cpo_constraint_units,
-        log_std_init=profile.log_std_init,
         seed=profile.seed,
     )
-    if profile.rl:  # the nested inner-loop settings (any other RLConfig field)
+    if profile.rl:
         cfg = RLConfig.from_dict({**cfg.to_dict(), **profile.rl})
     cfg.validate()
     return cfg
@@ -165,7 +158,7 @@ def meta_multiplier(profile: Profile, cost_limit: float, init: float, lr: float)
         init,
         lr=lr,
         pid=profile.meta_pid_gains,
-        pid_ema=(profile.pid_ema, profile.pid_ema),
+        pid_ema=(profile.meta_pid_ema, profile.meta_pid_ema),
         upper_bound=profile.meta_multiplier_max,
     )
 

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import dataclasses
-import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -44,19 +43,16 @@ class Profile:
     seed: int
     # --- the safety protocol (docs/safety.md; defaults keep the behaviour before it) ---
     # Multipliers: "adam" (gradient ascent at lambda_lr / eta_lr) or "pid" (rl/lagrange.py).
-    inner_multiplier: str = "adam"  # lambda in the inner loop and in fine-tuning
+    # (the inner loop's and fine-tuning's multiplier is an RLConfig setting: rl.lambda_optimizer)
     meta_multiplier: str = "adam"  # the meta lambda and eta
-    pid_gains: tuple[float, float, float] = (0.1, 0.01, 0.01)  # inner / fine-tuning Kp, Ki, Kd
     meta_pid_gains: tuple[float, float, float] = (0.1, 0.01, 0.01)  # meta lambda and eta
-    pid_ema: float = 0.95  # the PID's error and cost EMAs (OmniSafe: 0.95)
-    cost_window: int = 0  # inner / fine-tuning J_c: last n episodes (0: the batch)
+    meta_pid_ema: float = 0.95  # the meta PID's error and cost EMAs (OmniSafe: 0.95)
     # The meta cost critic: epochs of regression per meta-iteration on the meta-policy's own
     # rollouts, pooled over the meta-batch (the paper); 0: one first-order gradient step on
     # the adapted policies' rollouts (before the safety protocol).
     meta_critic_epochs: int = 0
     prefit_critics: bool = False  # fit both critics on the first rollout before any step
     pretrain_updates_per_epoch: int = 0  # 0: one per rollout (as many env steps as C-MAML)
-    cpo_constraint_units: str = "episode"  # J_c - d (OmniSafe 0.5), "per-step" or "horizon"
     # Fine-tuning's multiplier: "carry" the initialisation's (the carry-over rule, rl/algos.py)
     # or "reset" it to lambda_init (a fresh controller) for every initialisation.
     finetune_lambda: str = "carry"
@@ -66,9 +62,6 @@ class Profile:
     finetune_cost_margin: float = 0.0
     # outer_optimizer trust-region: the outer step's KL bound on the meta-policy's rollouts.
     outer_kl: float = 0.01
-    # The policy's initial log-std (0: std 1, OmniSafe's); a random initialisation's and the
-    # meta-policy's starting noise (a loaded initialisation brings its own).
-    log_std_init: float = 0.0
     # The meta lambda's and eta's upper bound (None: 100 for a PID, unbounded for ascent); a
     # PID's integral is clamped there too (anti-windup), so lambda falls as soon as J_c < d.
     meta_multiplier_max: float | None = None
@@ -84,10 +77,12 @@ class Profile:
     # inner loop's, e.g. {cost_line_search: true, log_std_max: -1.0}; meta-training keeps
     # the inner loop's. Unknown keys are refused at load.
     finetune_rl: dict = dataclasses.field(default_factory=dict)
-    # The inner loop's own RLConfig, nested: any RLConfig field, set on top of what the named
-    # knobs above give it (meta-training's inner loop and pretraining; fine-tuning starts from
-    # it, then finetune_rl). A new RLConfig field is settable here with no edit to this file.
-    # The fields a profile owns itself (the algorithm, d, the batch shape, the seed) are refused.
+    # The inner loop's own RLConfig, nested: any RLConfig field (meta-training's inner loop,
+    # pretraining, and a random initialisation's and the meta-policy's starting noise,
+    # rl.log_std_init; fine-tuning starts from it, then finetune_rl). A new RLConfig field is
+    # settable here with no edit to this file. The fields a profile owns itself (the
+    # algorithm, d, the batch shape, the seed) are refused. In a profile file each entry
+    # may carry its source: `rl: {pid_kp: {value: 0.5, source: "..."}}`.
     rl: dict = dataclasses.field(default_factory=dict)
 
     @property
@@ -96,9 +91,65 @@ class Profile:
 
     def to_dict(self) -> dict:
         d = dataclasses.asdict(self)
-        for k in ("pid_gains", "meta_pid_gains"):
-            d[k] = list(d[k])
+        d["meta_pid_gains"] = list(d["meta_pid_gains"])
         return d
+
+
+# The inner-loop keys profiles named before `rl:` nested the RLConfig, as the rl entries
+# they set then (rl_config_for copied them in). Older profile files, study files (the frozen
+# protocol's `set: {log_std_init: -1.0}`) and meta-training records still name them: they
+# are read as these entries, never kept as keys of their own.
+LEGACY_RL_KEYS = (
+    "inner_multiplier",
+    "pid_gains",
+    "pid_ema",
+    "cost_window",
+    "cpo_constraint_units",
+    "log_std_init",
+)
+
+
+def migrate_legacy(values: dict) -> dict:
+    """`values` (one layer: a profile file, overrides, a record) with its legacy inner-loop keys
+    moved into its `rl` (the layer's own rl entries win, as they went on top before).
+    pid_ema also set the meta PID's EMAs: it becomes meta_pid_ema too, unless given."""
+    values = dict(values)
+    legacy = {k: values.pop(k) for k in LEGACY_RL_KEYS if k in values}
+    if not legacy:
+        return values
+    rl = {}
+    if "inner_multiplier" in legacy:
+        rl["lambda_optimizer"] = legacy["inner_multiplier"]
+    if "pid_gains" in legacy:
+        g = legacy["pid_gains"]
+        if not isinstance(g, list | tuple) or len(g) != 3:
+            raise ValueError(f"pid_gains must be [kp, ki, kd], got {g!r}")
+        rl.update(pid_kp=float(g[0]), pid_ki=float(g[1]), pid_kd=float(g[2]))
+    if "pid_ema" in legacy:
+        rl.update(pid_ema_p=legacy["pid_ema"], pid_ema_d=legacy["pid_ema"])
+        values.setdefault("meta_pid_ema", legacy["pid_ema"])
+    for k in ("cost_window", "cpo_constraint_units", "log_std_init"):
+        if k in legacy:
+            rl[k] = legacy[k]
+    own = values.get("rl") or {}
+    values["rl"] = {**rl, **own} if isinstance(own, dict) else own
+    return values
+
+
+def _unwrap(v):
+    return v["value"] if isinstance(v, dict) and "value" in v else v
+
+
+def _merge_layer(values: dict, layer: dict) -> None:
+    """A layer (a file's keys, or overrides) on top of `values`; its rl entries merge into
+    the rl below (the other keys replace)."""
+    layer = migrate_legacy(layer)
+    rl = layer.pop("rl", None)
+    values.update(layer)
+    if rl is not None:
+        if not isinstance(rl, dict):
+            raise ValueError(f"rl must be a mapping of RLConfig fields, got {rl!r}")
+        values["rl"] = {**(values.get("rl") or {}), **{k: _unwrap(v) for k, v in rl.items()}}
 
 
 def available() -> list[str]:
@@ -147,10 +198,11 @@ def load_profile(name_or_path: str | Path, **overrides) -> Profile:
             values = load_profile(base).to_dict()
         finally:
             _loading.discard(base)
-    values.update(
-        {k: (v["value"] if isinstance(v, dict) and "value" in v else v) for k, v in raw.items()}
-    )
-    values.update(overrides)
+    try:
+        _merge_layer(values, {k: _unwrap(v) for k, v in raw.items()})
+        _merge_layer(values, overrides)
+    except ValueError as e:
+        raise ValueError(f"profile {path}: {e}") from None
     fields = dataclasses.fields(Profile)
     names = {f.name for f in fields}
     required = {
@@ -161,12 +213,11 @@ def load_profile(name_or_path: str | Path, **overrides) -> Profile:
     unknown, missing = sorted(set(values) - names), sorted(required - set(values))
     if unknown or missing:
         raise ValueError(f"profile {path}: unknown keys {unknown}, missing keys {missing}")
-    for k in ("pid_gains", "meta_pid_gains"):
-        if k in values:
-            g = values[k]
-            if not isinstance(g, list | tuple) or len(g) != 3:
-                raise ValueError(f"profile {path}: {k} must be [kp, ki, kd], got {g!r}")
-            values[k] = tuple(float(x) for x in g)
+    if "meta_pid_gains" in values:
+        g = values["meta_pid_gains"]
+        if not isinstance(g, list | tuple) or len(g) != 3:
+            raise ValueError(f"profile {path}: meta_pid_gains must be [kp, ki, kd], got {g!r}")
+        values["meta_pid_gains"] = tuple(float(x) for x in g)
     prof = Profile(**values)
     if not isinstance(prof.finetune_rl, dict):
         raise ValueError(f"profile {path}: finetune_rl must be a mapping of RLConfig fields")
@@ -198,10 +249,12 @@ def load_profile(name_or_path: str | Path, **overrides) -> Profile:
             f"profile {path}: pretrain_updates_per_epoch must be 0 (one update per rollout) "
             f"or 1 (one per epoch), got {prof.pretrain_updates_per_epoch!r}"
         )
-    for k in ("inner_multiplier", "meta_multiplier"):
-        if getattr(prof, k) not in ("adam", "sgd", "pid"):
-            raise ValueError(f"profile {path}: {k} must be adam, sgd or pid")
-    for k in ("meta_critic_epochs", "cost_window", "pretrain_updates_per_epoch"):
+    if prof.meta_multiplier not in ("adam", "sgd", "pid"):
+        raise ValueError(f"profile {path}: meta_multiplier must be adam, sgd or pid")
+    e = prof.meta_pid_ema
+    if not (isinstance(e, int | float) and not isinstance(e, bool) and 0 <= e < 1):
+        raise ValueError(f"profile {path}: meta_pid_ema must be in [0, 1), got {e!r}")
+    for k in ("meta_critic_epochs", "pretrain_updates_per_epoch"):
         v = getattr(prof, k)
         if not isinstance(v, int) or isinstance(v, bool) or v < 0:
             raise ValueError(f"profile {path}: {k} must be an int >= 0, got {v!r}")
@@ -225,9 +278,6 @@ def load_profile(name_or_path: str | Path, **overrides) -> Profile:
         )
     if not (isinstance(prof.outer_kl, int | float) and 0 < prof.outer_kl < 1):
         raise ValueError(f"profile {path}: outer_kl must be in (0, 1), got {prof.outer_kl!r}")
-    std = prof.log_std_init
-    if not (isinstance(std, int | float) and not isinstance(std, bool) and math.isfinite(std)):
-        raise ValueError(f"profile {path}: log_std_init must be a finite number, got {std!r}")
     m = prof.meta_multiplier_max
     if m is not None and not (isinstance(m, int | float) and not isinstance(m, bool) and m > 0):
         raise ValueError(f"profile {path}: meta_multiplier_max must be > 0 or null, got {m!r}")

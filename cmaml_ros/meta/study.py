@@ -57,7 +57,7 @@ import yaml
 
 from cmaml_ros.files import TooLarge, read_bounded
 from cmaml_ros.meta import stats as fstats
-from cmaml_ros.meta.profiles import Profile, load_profile
+from cmaml_ros.meta.profiles import Profile, load_profile, migrate_legacy
 from cmaml_ros.meta.study_jobs import (
     BenchJob,
     JobError,
@@ -70,6 +70,7 @@ from cmaml_ros.meta.study_jobs import (
     run_train_jobs,
     train_report,
 )
+from cmaml_ros.rl.config import RLConfig
 
 TOP_KEYS = {
     "name",
@@ -381,12 +382,21 @@ _NOT_META = ("finetune_", "workers")
 def with_defaults(recorded: dict) -> dict:
     """A profile as a meta-training recorded it, with every setting newer than the record at
     its default (a new field's default keeps the behaviour from before it)."""
-    out = dict(recorded)
+    out = migrate_legacy(recorded)  # inner-loop keys recorded before `rl:` (profiles.py)
     for f in dataclasses.fields(Profile):
         if f.name not in out and f.default is not dataclasses.MISSING:
             out[f.name] = f.default
         elif f.name not in out and f.default_factory is not dataclasses.MISSING:
             out[f.name] = f.default_factory()
+    return out
+
+
+def comparable(profile: dict) -> dict:
+    """A profile's settings as a recorded or a loaded profile compare: legacy keys migrated,
+    newer settings at their defaults, and rl as the full RLConfig it gives (an entry at its
+    default is the same setting as no entry)."""
+    out = with_defaults(profile)
+    out["rl"] = {**RLConfig().to_dict(), **(out.get("rl") or {})}
     return out
 
 
@@ -398,11 +408,12 @@ def check_meta_matches(m: Path, spec: InitSpec, prof, d: float) -> None:
         cfg = json.loads((m / "config.json").read_text())
     except (OSError, ValueError) as e:
         raise StudyError(f"init {spec.key!r}: {m / 'config.json'} unreadable: {e}") from e
-    want, there = prof.to_dict(), with_defaults(cfg.get("profile", {}))
+    want, there = comparable(prof.to_dict()), comparable(cfg.get("profile", {}))
     diff = [
         k
         for k in sorted(set(there) | set(want))
-        if not k.startswith(_NOT_META) and json.dumps(there.get(k)) != json.dumps(want.get(k))
+        if not k.startswith(_NOT_META)
+        and json.dumps(there.get(k), sort_keys=True) != json.dumps(want.get(k), sort_keys=True)
     ]
     if cfg.get("algo") != spec.meta_train:
         diff.insert(0, f"algo ({cfg.get('algo')} there, {spec.meta_train} asked)")

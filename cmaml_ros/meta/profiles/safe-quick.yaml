@@ -26,14 +26,21 @@ finetune_seeds: {value: 1, source: "ours (reduced; the protocol studies and the 
 finetune_tasks: {value: 0, source: "every held-out env2 task"}
 workers: {value: 1, source: "ours: one core per job, two jobs at once"}
 seed: {value: 0, source: "ours"}
-inner_multiplier: {value: pid, source: "PID Lagrangian (Stooke et al. 2020)"}
 meta_multiplier: {value: pid, source: "docs/safety-development.md, round 1"}
-pid_gains: {value: [0.5, 0.05, 0.1], source: "ours: env1 single-task runs (docs/safety-development.md); OmniSafe's 0.1/0.01/0.01 too slow for K = 20"}
 meta_pid_gains: {value: [0.5, 0.05, 0.1], source: "ours: as the inner loop"}
-pid_ema: {value: 0.5, source: "ours (OmniSafe: 0.95, a 20-update lag)"}
-cost_window: {value: 0, source: "ours: the rollout's own episodes (5)"}
+meta_pid_ema: {value: 0.5, source: "ours: as the inner loop (OmniSafe: 0.95, a 20-update lag)"}
 meta_critic_epochs: {value: 5, source: "several epochs on the meta-policy's rollouts"}
 prefit_critics: {value: true, source: "docs/safety-development.md, round 1: critics fitted before the first step"}
 pretrain_updates_per_epoch: {value: 0, source: "as many env steps as C-MAML (1: as many updates)"}
-cpo_constraint_units: {value: episode, source: "OmniSafe 0.5; measured better on env1 (docs/design.md)"}
 finetune_cost_margin: {value: 0.4, source: "docs/safety-development.md, round 3: fine-tuning aims at 0.6 d = 3; 81% of held-out runs within d after K (72% at 0)"}
+# The inner loop's RLConfig (and fine-tuning's, before finetune_rl): every field not set here
+# is rl/config.py's default.
+rl:
+  lambda_optimizer: {value: pid, source: "PID Lagrangian (Stooke et al. 2020)"}
+  pid_kp: {value: 0.5, source: "ours: env1 single-task runs (docs/safety-development.md); OmniSafe's 0.1/0.01/0.01 too slow for K = 20"}
+  pid_ki: {value: 0.05, source: "as pid_kp"}
+  pid_kd: {value: 0.1, source: "as pid_kp"}
+  pid_ema_p: {value: 0.5, source: "ours (OmniSafe: 0.95, a 20-update lag)"}
+  pid_ema_d: {value: 0.5, source: "as pid_ema_p"}
+  cost_window: {value: 0, source: "ours: the rollout's own episodes (5)"}
+  cpo_constraint_units: {value: episode, source: "OmniSafe 0.5; measured better on env1 (docs/design.md)"}
