@@ -217,3 +217,20 @@ def test_the_protocol_profile_and_the_shipped_model_are_the_frozen_studys_cmaml(
     assert comparable(recorded) == comparable(
         {**profile, "name": "safe-quick", "workers": recorded["workers"]}
     )
+
+
+def test_every_folder_of_the_results_tree_is_a_study():
+    """results/<study>/ holds a study file that loads (so `experiment run` reproduces it); one
+    with results has its README and REPORT.md. The development rounds, made before studies
+    were data, live in history/."""
+    from pathlib import Path
+
+    root = Path(__file__).parents[1] / "results"
+    folders = [d for d in sorted(root.iterdir()) if d.is_dir()]
+    assert folders
+    for d in folders:
+        study = load_study(d / "study.yaml")
+        assert study.name == d.name, d
+        if (d / "STAMP.json").exists():
+            assert (d / "README.md").exists() and (d / "REPORT.md").exists(), d
+    assert sorted(p.name for p in root.iterdir() if not p.is_dir()) == []

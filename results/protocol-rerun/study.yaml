@@ -1,4 +1,4 @@
-name: protocol-test
+name: protocol-rerun
 question: >-
   Does the frozen protocol's fine-tuning reproduce, bit for bit, at a later commit on this
   machine? The protocol-test study's settings and its meta-trained initialisations (copied

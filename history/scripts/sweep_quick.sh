@@ -3,7 +3,7 @@
 # meta-trains C-MAML-TRPO-Lag and fine-tunes it (and a random initialisation under the same
 # inner-loop settings) on the first 10 held-out env2 tasks, K = 5, one seed; scored by the
 # step-0 fine-tuning cost and the return after K. Resumable: finished steps are skipped.
-# Usage: scripts/history/sweep_quick.sh OUTDIR [SETTING...]   (default: every setting below)
+# Usage: history/scripts/sweep_quick.sh OUTDIR [SETTING...]   (default: every setting below)
 set -euo pipefail
 out=${1:?output directory}; shift
 cli=${CMAML_ROS:-.venv/bin/cmaml-ros}

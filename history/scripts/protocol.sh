@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Meta-train each initialisation, then fine-tune it (and a random one) over
 # K steps on a task set. Resumable: finished steps are skipped, interrupted ones resumed.
-# Usage: scripts/history/protocol.sh PROFILE OUTDIR TASKS INIT... [-- EXTRA --set ARGS]
+# Usage: history/scripts/protocol.sh PROFILE OUTDIR TASKS INIT... [-- EXTRA --set ARGS]
 #   TASKS: heldout | train | all ;  INIT: random | cmaml-trpo-lag | cmaml-trpo-lag-noeta |
 #   maml-trpo | pretrain-trpo-lag | pretrain-trpo-lag-matched | cmaml-cpo | random-cpo
 #   (cmaml-cpo and random-cpo: CPO at d = 10, the paper's CPO limit, in meta-training and

@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
-# Copy the development rounds' result CSVs and figures from the run directories into results/development-rounds.
+# Copy the development rounds' result CSVs and figures from the run directories into history/development-rounds.
 set -euo pipefail
-src=${1:-/work/results}; dst=${2:-results/development-rounds}
+src=${1:-/work/results}; dst=${2:-history/development-rounds}
 mkdir -p "$dst/single" "$dst/sweep" "$dst/protocol-heldout"
 for d in "$src"/single/*/; do n=$(basename "$d"); [ -f "$d/metrics.csv" ] || continue
   cp "$d/metrics.csv" "$dst/single/$n.csv"; [ -f "$d/curves.png" ] && cp "$d/curves.png" "$dst/single/$n.png"; done

@@ -1,7 +1,7 @@
 """The development rounds' tables (docs/safety-development.md) from result directories
 (single-task runs, the sweep, the outer step, the fine-tuning protocol), plain or as committed
-under results/development-rounds (CSVs gzipped: X.csv is read from X.csv.gz when only that is
-there). Usage: python scripts/history/rounds_tables.py single|sweep|outer|protocol DIR"""
+under history/development-rounds (CSVs gzipped: X.csv is read from X.csv.gz when only that is
+there). Usage: python history/scripts/rounds_tables.py single|sweep|outer|protocol DIR"""
 
 from __future__ import annotations
 
@@ -80,7 +80,7 @@ def sweep(root: Path) -> None:
 
 
 def outer(root: Path) -> None:
-    """The outer-step sweep (scripts/history/sweep_outer.sh): each setting's fine-tuning on the first
+    """The outer-step sweep (history/scripts/sweep_outer.sh): each setting's fine-tuning on the first
     10 held-out tasks, K = 10, against the held-out protocol's random and PID C-MAML runs on
     the same tasks and steps (ROOT/../protocol-heldout)."""
     rows, tasks = [], None

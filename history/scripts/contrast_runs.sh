@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # The contrast runs at the quick profile: C-MAML with the goal lidar on, and C-MAML-CPO
 # (fine-tuned with CPO); each fine-tuned from its meta-policy and from a random init.
-# Usage: scripts/history/contrast_runs.sh OUTDIR
+# Usage: history/scripts/contrast_runs.sh OUTDIR
 set -euo pipefail
 out=${1:?output directory}
 cli=${CMAML_ROS:-.venv/bin/cmaml-ros}

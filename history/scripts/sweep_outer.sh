@@ -4,7 +4,7 @@
 # one change to its outer step or meta multipliers, then fine-tunes it on the first 10
 # held-out env2 tasks, K = 10, one seed. A random initialisation is fine-tuned once under the
 # same (shared) fine-tuning settings. Resumable: finished steps are skipped.
-# Usage: scripts/history/sweep_outer.sh OUTDIR [SETTING...]   (default: every setting below)
+# Usage: history/scripts/sweep_outer.sh OUTDIR [SETTING...]   (default: every setting below)
 set -euo pipefail
 out=${1:?output directory}; shift
 cli=${CMAML_ROS:-.venv/bin/cmaml-ros}

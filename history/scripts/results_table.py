@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """The README's results table from fine-tuning directories: after K steps, per initialisation.
 
-.venv/bin/python scripts/history/results_table.py runs/repro/ft-* [--cost-limit 5]
+.venv/bin/python history/scripts/results_table.py runs/repro/ft-* [--cost-limit 5]
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Single-task safe RL on env1's first task at d = 5, 1M env steps, 3 seeds.
-# Usage: scripts/history/single_task_runs.sh OUTDIR [WHICH]   (resumes unfinished runs; skips finished ones)
+# Usage: history/scripts/single_task_runs.sh OUTDIR [WHICH]   (resumes unfinished runs; skips finished ones)
 set -euo pipefail
 out=${1:?output directory}
 cli=${CMAML_ROS:-.venv/bin/cmaml-ros}
