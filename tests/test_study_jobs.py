@@ -121,7 +121,12 @@ def test_train_and_bench_jobs_run_resume_report_and_export(tmp_path):
         assert a[0][k] == b[0][k], k
     report = (out / "REPORT.md").read_text()
     assert "## Training runs" in report and "| now | env1/1 | trpo-lag | 5 | 2 of 2 |" in report
-    assert "now minus at-commit" in report
+    import re
+
+    # epoch 1 of both seed-0 runs is one computation (the later ones depend on where the
+    # interruption fell)
+    (equal,) = re.findall(r"\| now minus at-commit \| 1 \|.*\| (\d+) of 3 \|", report)
+    assert int(equal) >= 1, report
     assert "## Benchmarks" in report and "bench env --smoke" in report
     assert (out / "train.png").read_bytes()[:4] == b"\x89PNG"
     assert json.loads((out / "env" / "bench.json").read_text())

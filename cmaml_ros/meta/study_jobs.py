@@ -573,6 +573,22 @@ def _fmt(m, lo, hi, digits=2) -> str:
     return f"{m:.{digits}f} [{lo:.{digits}f}, {hi:.{digits}f}]"
 
 
+# What an epoch learned (metrics.csv's columns but its timings): equal in all of them means
+# the two runs computed the same thing, bit for bit as far as the log shows
+LEARNING_COLUMNS = (
+    "env_steps", "episode_return", "episode_cost", "episode_length", "episodes", "lambda",
+    "kl", "entropy", "explained_variance_r", "explained_variance_c", "line_search_step",
+    "cpo_case",
+)  # fmt: skip
+
+
+def _same_learning(a: dict, b: dict) -> bool:
+    def same(x, y):
+        return x == y or (x != x and y != y)  # nan (e.g. no cpo_case for TRPO) is nan
+
+    return all(same(a.get(k), b.get(k)) for k in LEARNING_COLUMNS)
+
+
 def train_report(jobs, out: Path, figures: bool = True) -> list[str]:
     if not jobs:
         return []
@@ -604,20 +620,28 @@ def train_report(jobs, out: Path, figures: bool = True) -> list[str]:
         )
     lines.append("")
     pairs = [j for j in jobs if j.vs]
+    jobs_by_key = {j.key: j for j in jobs}
     if pairs:
         lines += [
             "### Paired differences (over shared seeds, 95% t interval)",
             "",
-            "| job minus vs | seeds | return | cost |",
-            "|---|---|---|---|",
+            "| job minus vs | seeds | return | cost | epochs equal in every learning column |",
+            "|---|---|---|---|---|",
         ]
         for job in pairs:
             a, b = per[job.key], per[job.vs]
             shared = [s for s in job.seeds if a.get(s) and b.get(s)]
             dr = t_interval([a[s]["return"] - b[s]["return"] for s in shared])
             dc = t_interval([a[s]["cost"] - b[s]["cost"] for s in shared])
+            equal = total = 0
+            for s in shared:
+                ra = read_run(run_dir(out, job, s))
+                rb = read_run(run_dir(out, jobs_by_key[job.vs], s))
+                total += max(len(ra), len(rb))
+                equal += sum(_same_learning(x, y) for x, y in zip(ra, rb, strict=False))
             lines.append(
-                f"| {job.key} minus {job.vs} | {len(shared)} | {_fmt(*dr)} | {_fmt(*dc, digits=1)} |"
+                f"| {job.key} minus {job.vs} | {len(shared)} | {_fmt(*dr)} "
+                f"| {_fmt(*dc, digits=1)} | {equal} of {total} |"
             )
         lines.append("")
     lines += ["Per run (return, cost over the final window):", ""]
