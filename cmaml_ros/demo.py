@@ -15,6 +15,7 @@
 
 from __future__ import annotations
 
+import csv
 import os
 import shutil
 import subprocess
@@ -24,9 +25,15 @@ import time
 from pathlib import Path
 
 import numpy as np
+from geometry_msgs.msg import PoseStamped
+from rclpy.serialization import deserialize_message
 
-from cmaml_ros.env import task_suite
+from cmaml_ros.bags.dataset import parse_joint_state
+from cmaml_ros.bags.mcap_io import iter_messages
+from cmaml_ros.env import suite_config, task_suite
+from cmaml_ros.env.layout import sample_layout
 from cmaml_ros.models import SHIPPED
+from cmaml_ros.msgs_py import contract as C
 from cmaml_ros.ros.procs import ros_env_vars as _env
 from cmaml_ros.ros.procs import stop as _stop
 from cmaml_ros.ros.session import READY_LINE
@@ -235,8 +242,6 @@ def run(
 
 
 def _updates(path: Path) -> list[dict]:
-    import csv
-
     if not path.exists():
         return []
     with path.open() as f:
@@ -248,12 +253,6 @@ def _updates(path: Path) -> list[dict]:
 
 def _paths(bag: Path) -> dict[int, np.ndarray]:
     """The robot's (x, y) per sim episode, from the bag's /pose and /step (joined by stamp)."""
-    from geometry_msgs.msg import PoseStamped
-    from rclpy.serialization import deserialize_message
-
-    from cmaml_ros.bags.dataset import parse_joint_state
-    from cmaml_ros.bags.mcap_io import iter_messages
-    from cmaml_ros.msgs_py import contract as C
 
     ep_at = C.STEP_MSG_FIELDS.index("episode")
     episode: dict[int, int] = {}
@@ -276,13 +275,14 @@ def _paths(bag: Path) -> dict[int, np.ndarray]:
 
 def plot_demo(out: Path, task: int, rows: list[dict]) -> Path:
     """OUT/demo.png: the paths per episode on the task's layout; cost and return per update."""
+    # matplotlib loads only when a figure is drawn
     import matplotlib
 
     matplotlib.use("Agg")
+    # matplotlib loads only when a figure is drawn
     import matplotlib.pyplot as plt
 
-    from cmaml_ros.env import suite_config
-    from cmaml_ros.env.layout import sample_layout
+    # matplotlib loads only when this runs (the module imports without it)
     from cmaml_ros.env.render import draw_layout
 
     cfg = suite_config("env2")

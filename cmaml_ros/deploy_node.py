@@ -37,11 +37,16 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import UInt8MultiArray
 from std_srvs.srv import Trigger
 
+from cmaml_ros.env import suite_config
 from cmaml_ros.msgs_py import contract as C
 from cmaml_ros.msgs_py.convert import MessageError, command_message, decode_step, stamp_ns
-from cmaml_ros.msgs_py.policy_msg import PolicyMessageError, load_into
+from cmaml_ros.msgs_py.policy_msg import PolicyGuard, PolicyMessageError, load_into
+from cmaml_ros.rl.algos import agent_from_state
+from cmaml_ros.rl.checkpoint import CheckpointError
 from cmaml_ros.ros.params import declare, param
-from cmaml_ros.ros.session import STOP, NodeConfigError, exit_now, node_main
+from cmaml_ros.ros.sensors import SensorObserver
+from cmaml_ros.ros.session import STOP, NodeConfigError, StopRequested, exit_now, node_main
+from cmaml_ros.signing import SignatureError, load_trusted
 
 # Active, with no frame for this long: a lockstep sim waits for a command to a frame we never
 # got (published before our subscription matched), so it is asked for an episode (`reset`);
@@ -117,12 +122,8 @@ class DeployNode(LifecycleNode):
 
     # --- transitions --------------------------------------------------------------------------
     def on_configure(self, state: State) -> TransitionCallbackReturn:
-        from cmaml_ros.env import suite_config
+        # MuJoCo loads only when this runs (the module imports without it)
         from cmaml_ros.meta.finetune import load_init
-        from cmaml_ros.msgs_py.policy_msg import PolicyGuard
-        from cmaml_ros.rl.algos import agent_from_state
-        from cmaml_ros.rl.checkpoint import CheckpointError
-        from cmaml_ros.signing import SignatureError, load_trusted
 
         p = self.get_parameter
         path, keys = str(p("policy").value), str(p("trusted_keys").value)
@@ -154,8 +155,6 @@ class DeployNode(LifecycleNode):
             self.create_subscription(UInt8MultiArray, C.POLICY, self._on_policy, C.LATCHED_QOS)
         ]
         if str(p("observe").value) == "sensors":
-            from cmaml_ros.ros.sensors import SensorObserver
-
             self._sensor_node = rclpy.create_node("_deploy_sensors", namespace=self.get_namespace())
             tol = float(p("sensor_tolerance_s").value)
             self.observer = SensorObserver(self._sensor_node, self.get_namespace(), tol)
@@ -256,8 +255,6 @@ class DeployNode(LifecycleNode):
 
     def _sense(self) -> None:
         """observe:=sensors: answer each complete sensor frame (oldest first) while active."""
-        from cmaml_ros.ros.session import StopRequested
-
         try:
             got = self.observer.frame_after(self._sensor_last, 0.02)
         except StopRequested:

@@ -16,6 +16,8 @@ import platform
 import subprocess
 from pathlib import Path
 
+import numpy as np
+
 
 def cpu_model() -> str:
     try:
@@ -29,8 +31,10 @@ def cpu_model() -> str:
 
 def machine() -> dict:
     """The facts a bitwise comparison of two runs depends on."""
+    # MuJoCo loads only when this runs (the module imports without it)
     import mujoco
-    import numpy as np
+
+    # torch loads only when this runs (the module imports without it)
     import torch
 
     return {

@@ -11,6 +11,9 @@ import importlib
 from dataclasses import dataclass
 from pathlib import Path
 
+from cmaml_ros.cli import build_parser
+from cmaml_ros.ros.params import params_yaml, specs, yaml_value
+
 ROOT = Path(__file__).resolve().parent.parent
 REFERENCE = Path("docs") / "reference.md"
 
@@ -42,8 +45,6 @@ def _cell(text: str) -> str:
 
 
 def _value(v) -> str:
-    from cmaml_ros.ros.params import yaml_value
-
     return f"`{yaml_value(v)}`"
 
 
@@ -80,9 +81,6 @@ def _flags(parser: argparse.ArgumentParser) -> list[str]:
 
 
 def render() -> str:
-    from cmaml_ros.cli import build_parser
-    from cmaml_ros.ros.params import specs
-
     lines = [
         "# Reference",
         "",
@@ -122,8 +120,6 @@ def render() -> str:
 
 
 def params_files() -> dict[Path, str]:
-    from cmaml_ros.ros.params import params_yaml
-
     return {
         Path("config") / d.params_file: params_yaml(
             _cls(d), f"/**/{d.name}", f"python -m {d.module}", d.params_file

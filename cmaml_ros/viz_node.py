@@ -88,7 +88,7 @@ class VizParams:
 
 def msg_definition(type_name: str) -> bytes:
     """The ros2msg text of a ROS type with its dependencies (the MCAP/rosbag2 schema form)."""
-    from rosbags.typesys import Stores, get_typestore
+    from rosbags.typesys import Stores, get_typestore  # its type store loads when first asked
 
     text, _ = get_typestore(Stores.ROS2_JAZZY).generate_msgdef(type_name, ros_version=2)
     return text.encode()
@@ -123,7 +123,7 @@ class _Resubscribed:
 
 class VizNode:
     def __init__(self):
-        import foxglove
+        import foxglove  # the Foxglove SDK loads only when the viz node is made
 
         self.node = rclpy.create_node("viz")
         self.params = p = declare(self.node, VizParams)

@@ -637,6 +637,44 @@ def test_the_layers_import_only_downward():
     assert bad == []
 
 
+def test_every_import_inside_a_function_says_why():
+    """Imports sit at module top unless a comment says why: on the import's line, on the line
+    above it (or above the group of imports it opens), or in the module docstring ("Imports
+    inside the functions, on purpose: ...", the CLI verbs and benchmarks)."""
+    import ast
+    import re
+    from pathlib import Path
+
+    pkg = Path(__file__).parents[1] / "cmaml_ros"
+    bad = []
+    for path in sorted(pkg.rglob("*.py")):
+        src = path.read_text()
+        tree = ast.parse(src)
+        if re.search(r"imports inside the functions", ast.get_docstring(tree) or "", re.I):
+            continue
+        lines = src.splitlines()
+        for fn in ast.walk(tree):
+            if not isinstance(fn, ast.FunctionDef | ast.AsyncFunctionDef):
+                continue
+            for node in ast.walk(fn):
+                if not isinstance(node, ast.Import | ast.ImportFrom):
+                    continue
+                i = node.lineno - 1
+                while True:  # this line, or up through the import group to a comment
+                    if "#" in lines[i]:
+                        break
+                    i -= 1
+                    while i >= 0 and not lines[i].strip():
+                        i -= 1
+                    text = lines[i].strip() if i >= 0 else ""
+                    if text.startswith("#"):
+                        break
+                    if not text.startswith(("from ", "import ")) and not text.endswith(")"):
+                        bad.append(f"{path.relative_to(pkg)}:{node.lineno}")
+                        break
+    assert bad == []
+
+
 def test_finetune_rl_overrides_reach_the_fine_tuning_config_only():
     from cmaml_ros.meta.cmaml import rl_config_for
     from cmaml_ros.meta.finetune import finetune_rl_config

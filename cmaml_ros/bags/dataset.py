@@ -26,6 +26,9 @@ from collections.abc import Iterator
 from dataclasses import dataclass
 
 import numpy as np
+from geometry_msgs.msg import TwistStamped
+from rclpy.serialization import deserialize_message
+from sensor_msgs.msg import JointState
 
 from cmaml_ros.bags.mcap_io import Channel, iter_messages
 from cmaml_ros.msgs_py import contract as C
@@ -55,8 +58,6 @@ class JointStateView:
 def _deserialize(raw: bytes, msg_type):
     """rclpy's CDR deserializer (the one the nodes use; faster than rosbags' and than our old
     hand parser for JointState); MessageError for bytes that are not a `msg_type`."""
-    from rclpy.serialization import deserialize_message
-
     try:
         return deserialize_message(bytes(raw), msg_type)
     except Exception as e:  # rclpy raises RMWError (or a TypeError) on bytes that do not fit
@@ -71,16 +72,12 @@ def _stamp(m) -> int:
 
 def parse_joint_state(raw: bytes) -> JointStateView:
     """A serialized sensor_msgs/JointState's stamp, names and positions."""
-    from sensor_msgs.msg import JointState
-
     m = _deserialize(raw, JointState)
     return JointStateView(_stamp(m), m.name, np.frombuffer(m.position, dtype=np.float64).copy())
 
 
 def parse_twist_stamped(raw: bytes) -> tuple[int, np.ndarray]:
     """(stamp ns, [linear.x, angular.z]) of a serialized geometry_msgs/TwistStamped."""
-    from geometry_msgs.msg import TwistStamped
-
     m = _deserialize(raw, TwistStamped)
     return _stamp(m), np.array([m.twist.linear.x, m.twist.angular.z], dtype=np.float64)
 

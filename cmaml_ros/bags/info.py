@@ -17,6 +17,7 @@ __all__ = ["BagError", "BagRecoveryWarning", "bag_info", "format_info"]
 def bag_info(path: str | Path) -> dict:
     """Topics, types, counts, duration, size; episodes and tasks from the sims' `step` topics;
     `complete` (closed cleanly) and, for a recovered bag, what was recovered per file."""
+    # rclpy loads only when this runs (the module imports without it)
     from cmaml_ros.bags.dataset import JOINT_STATE, parse_joint_state
     from cmaml_ros.msgs_py.convert import MessageError
 

@@ -287,7 +287,7 @@ class BagWriter:
     @property
     def typestore(self):
         if self._typestore is None:
-            from rosbags.typesys import Stores, get_typestore
+            from rosbags.typesys import Stores, get_typestore  # loaded once, when first asked
 
             self._typestore = get_typestore(Stores.ROS2_JAZZY)
         return self._typestore

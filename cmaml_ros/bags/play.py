@@ -14,9 +14,14 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
+import rclpy
+import yaml
+from rclpy._rclpy_pybind11 import RCLError
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rosgraph_msgs.msg import Clock
 
-from cmaml_ros.bags.mcap_io import BagError, Channel, iter_messages
+from cmaml_ros.bags.mcap_io import BagError, Channel, iter_messages, open_bag
+from cmaml_ros.ros.clients import message_class
 from cmaml_ros.ros.session import STOP
 
 CLOCK = "/clock"
@@ -49,8 +54,6 @@ def publish_blocking(pub, data: bytes) -> int:
     """Publish, waiting while a KEEP_ALL writer's history is full of unacknowledged samples
     (DDS answers such a write with a timeout after its max blocking time; we try again until
     it goes or Ctrl-C). Returns how many times the write had to wait."""
-    from rclpy._rclpy_pybind11 import RCLError
-
     waits = 0
     while True:
         try:
@@ -73,10 +76,6 @@ def play(
     progress=None,
 ) -> dict:
     """Publish the bags' messages (inside a ROS session). Returns counts per topic."""
-    import rclpy
-    from rosgraph_msgs.msg import Clock
-
-    from cmaml_ros.ros.clients import message_class
 
     if not as_fast_as_possible and not rate > 0:
         raise BagError(f"rate must be > 0, got {rate}")
@@ -162,9 +161,6 @@ def play(
 
 def _listed_topics(paths) -> list[tuple[str, str, list[dict]]]:
     """(topic, type, offered QoS) of every topic in the bags' metadata.yaml files."""
-    import yaml
-
-    from cmaml_ros.bags.mcap_io import open_bag
 
     out = []
     for p in paths:

@@ -40,6 +40,7 @@ from rosbags.typesys import Stores, get_typestore
 
 from cmaml_ros.bags.mcap_io import BagWriter, qos_dict
 from cmaml_ros.msgs_py import contract as C
+from cmaml_ros.ros.clients import message_class
 from cmaml_ros.ros.params import declare, param
 from cmaml_ros.ros.session import READY_LINE, STOP, NodeConfigError, exit_now, ros_session
 
@@ -228,8 +229,6 @@ def record(
 
 
 def _cls(msgtype: str):
-    from cmaml_ros.ros.clients import message_class
-
     return message_class(msgtype)
 
 

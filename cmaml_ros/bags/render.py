@@ -10,6 +10,10 @@ import math
 from pathlib import Path
 
 import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import PoseStamped
+from rclpy.serialization import deserialize_message
+from visualization_msgs.msg import MarkerArray
 
 from cmaml_ros.bags.dataset import parse_joint_state
 from cmaml_ros.bags.info import BagError
@@ -32,9 +36,6 @@ def _stamp(header) -> int:
 def bag_suite(bag: str | Path, episode: int, namespace: str = "") -> str | None:
     """The suite the sim named in the `episode` start event of `episode` (None: the bag holds
     no such event, e.g. one recorded before sims named their suite, or without that topic)."""
-    from diagnostic_msgs.msg import DiagnosticArray
-    from rclpy.serialization import deserialize_message
-
     ns = "/" + namespace.strip("/") if namespace.strip("/") else ""
     topic = f"{ns}/{C.EPISODE}"
     found = None
@@ -81,10 +82,6 @@ def episode_frames(
     bag: str | Path, episode: int, namespace: str = "", suite: str = "env2"
 ) -> tuple[int, list[Snapshot]]:
     """(task, one Snapshot per recorded frame of the episode)."""
-    from geometry_msgs.msg import PoseStamped
-    from rclpy.serialization import deserialize_message
-    from visualization_msgs.msg import MarkerArray
-
     ns = "/" + namespace.strip("/") if namespace.strip("/") else ""
     topic = {k: f"{ns}/{k}" for k in (C.STEP, C.POSE, C.MARKERS)}
     cost_at: dict[int, float] = {}

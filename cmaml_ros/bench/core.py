@@ -22,6 +22,7 @@ from cmaml_ros.env.config import suite_config
 from cmaml_ros.env.model import compiled_model
 from cmaml_ros.env.point_goal import PointGoalEnv, VectorEnv
 from cmaml_ros.env.tasks import task_suite
+from cmaml_ros.rl.config import RLConfig
 
 
 def _rss_mb() -> float:
@@ -161,11 +162,13 @@ def bench_train(
     that training keeps, `critic_fraction` the critic fit's share of an epoch. critic:
     (critic_batch, critic_lr) settings to time besides the default, each a row of its own in
     the same run (the default's row first, as the baseline)."""
+    # torch loads only when this runs (the module imports without it)
     import torch
 
     from cmaml_ros.rl.algos import Agent, make_optimizer
+
+    # torch loads only when this runs (the module imports without it)
     from cmaml_ros.rl.buffer import Collector
-    from cmaml_ros.rl.config import RLConfig
 
     torch.set_num_threads(1)
     results = []

@@ -61,6 +61,7 @@ def _median_ms(fn, repeat: int) -> float:
 
 def transfer_cost(jobs: list, repeat: int = 20) -> dict:
     """Object-store figures of the shared part of a meta-batch's jobs (Ray must be up)."""
+    # Ray loads only for the Ray backend
     import ray
 
     shared, per_task = split_jobs(jobs)
@@ -145,6 +146,7 @@ def bench_scale(
             if p is not None:
                 p.close()
         if owns_ray:
+            # Ray loads only for the Ray backend
             import ray
 
             ray.shutdown()

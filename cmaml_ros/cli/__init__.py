@@ -1,5 +1,7 @@
 """`cmaml-ros` command line: one entry point, one subcommand per job, grouped by layer
-(`world`, `learn`, `ros`); each module registers its own subcommands."""
+(`world`, `learn`, `ros`); each module registers its own subcommands.
+
+Imports inside the functions, on purpose: `--version` and `--help` load no subcommand."""
 
 from __future__ import annotations
 

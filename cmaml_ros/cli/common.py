@@ -1,4 +1,7 @@
-"""What the subcommands share: the user-error type and the common arguments."""
+"""What the subcommands share: the user-error type and the common arguments.
+
+Imports inside the functions, on purpose: building the parser loads no profile, backend or
+checkpoint code (the subcommands' own modules say the same)."""
 
 from __future__ import annotations
 

@@ -107,6 +107,7 @@ class PointGoalEnv(gymnasium.Env):
         return r.obs[0], float(r.reward[0]), terminated, truncated, info
 
     def render(self):
+        # matplotlib loads only when this runs (the module imports without it)
         from cmaml_ros.env.render import render_state
 
         return render_state(self.world, 0)

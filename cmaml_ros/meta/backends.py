@@ -25,6 +25,9 @@ import socket
 import struct
 from collections.abc import Callable, Iterable, Iterator
 
+import numpy as np
+import torch
+
 from cmaml_ros.meta.worker import ProcessPool, run_task
 
 BACKENDS = ("local", "ray")
@@ -40,6 +43,7 @@ class BackendError(ValueError):
 def import_ray():
     """The `ray` module, or a BackendError saying how to install it."""
     try:
+        # guarded: a missing package is a clear error here
         import ray
     except ImportError as e:
         raise BackendError(
@@ -159,9 +163,6 @@ def join_job(shared: dict, per_task: dict):
 # --- Ray -----------------------------------------------------------------------------------
 def _init_ray_worker() -> None:
     """As `worker._init_worker`, less its SIGINT handler (Ray cancels tasks with SIGINT)."""
-    import numpy as np
-    import torch
-
     torch.set_num_threads(1)  # torch's CPU kernels round differently with other thread counts
     np.seterr(all="ignore")
 

@@ -38,11 +38,20 @@ from cmaml_ros.meta.variants import META_ALGOS, PRETRAIN, VARIANTS, Variant  # n
 from cmaml_ros.meta.worker import TaskJob, TaskResult, run_serial
 from cmaml_ros.provenance import stamp
 from cmaml_ros.rl import checkpoint
-from cmaml_ros.rl.algos import Agent, agent_from_state, agent_state, make_optimizer
+from cmaml_ros.rl.algos import (
+    Agent,
+    agent_from_state,
+    agent_state,
+    explained_variance,
+    make_optimizer,
+    optim_state_from_json,
+)
 from cmaml_ros.rl.buffer import Collector
 from cmaml_ros.rl.config import RLConfig
 from cmaml_ros.rl.lagrange import Multiplier, make_multiplier
 from cmaml_ros.rl.nets import CriticPair
+from cmaml_ros.rl.offline import apply_critic_init, load_critic
+from cmaml_ros.rl.train import prepare_run_dir
 from cmaml_ros.rl.trpo import (
     FisherVectorProduct,
     backtracking_line_search,
@@ -169,7 +178,6 @@ def fit_meta_cost_critic(
     """Regress the meta cost critic on the meta-policy's own rollouts, pooled over the
     meta-batch, for `epochs` epochs of minibatch MSE. Returns its explained variance on
     these rollouts before (fresh data: out of sample) and after the fit."""
-    from cmaml_ros.rl.algos import explained_variance
 
     def ev() -> float:
         with torch.no_grad():
@@ -244,8 +252,6 @@ class MetaTrainer:
         }
 
     def load(self, state: dict) -> None:
-        from cmaml_ros.rl.algos import optim_state_from_json
-
         if state.get("algo") != self.algo:
             raise checkpoint.CheckpointError(
                 f"checkpoint is a {state.get('algo')} run, not {self.algo}"
@@ -535,8 +541,6 @@ def pretrain(
 
 def prepare_out(out: Path, force: bool, resume: bool) -> None:
     """The same rules as single-task runs: never overwrite without --force."""
-    from cmaml_ros.rl.train import prepare_run_dir
-
     prepare_run_dir(out, force, resume)
 
 
@@ -577,8 +581,6 @@ def meta_train(
         if resume and (out / "checkpoint.json").exists():
             trainer.load(checkpoint.load(out / "checkpoint"))
         elif critic_init:
-            from cmaml_ros.rl.offline import apply_critic_init, load_critic
-
             print(apply_critic_init(trainer.agent, load_critic(critic_init), "cost"))
         status = trainer.train(progress)
     rows = read_rows(out / "metrics.csv")

@@ -21,14 +21,22 @@ from tqdm import tqdm
 
 from cmaml_ros.env import suite_config, task_suite
 from cmaml_ros.meta.backends import make_pool
+from cmaml_ros.meta.cmaml import prepare_out, rl_config_for
 from cmaml_ros.meta.profiles import Profile
 from cmaml_ros.meta.worker import task_env
 from cmaml_ros.provenance import stamp
 from cmaml_ros.rl import checkpoint
-from cmaml_ros.rl.algos import Agent, agent_from_state, make_optimizer, prefit_critics
+from cmaml_ros.rl.algos import (
+    Agent,
+    agent_from_state,
+    make_lagrange,
+    make_optimizer,
+    prefit_critics,
+)
 from cmaml_ros.rl.buffer import Collector
 from cmaml_ros.rl.config import RLConfig
 from cmaml_ros.rl.nets import CriticPair
+from cmaml_ros.rl.offline import apply_critic_init, load_critic
 
 FIELDS = ["init", "task", "seed", "step", "return", "cost", "lambda", "episode_costs"]
 # The columns before each rollout's episode costs were logged: still read, and resumed.
@@ -121,12 +129,8 @@ def run_finetune(job: FinetuneJob) -> list[dict]:
         agent = agent_from_state(job.init_state, obs_dim=obs_dim, cfg=cfg)
         agent.critics.reset(CriticPair.REWARD)
     if job.reset_lambda:
-        from cmaml_ros.rl.algos import make_lagrange
-
         agent.lagrange = make_lagrange(cfg)
     if job.critic_init is not None:
-        from cmaml_ros.rl.offline import apply_critic_init
-
         apply_critic_init(agent, job.critic_init)
     env = task_env(job)
     col = Collector(env, seed=job.seed)
@@ -159,8 +163,6 @@ def run_finetune(job: FinetuneJob) -> list[dict]:
 def finetune_rl_config(profile: Profile, algo: str, cost_limit: float | None = None) -> RLConfig:
     """The fine-tuning agent's config: the profile's inner loop, its multiplier aiming at
     (1 - finetune_cost_margin) d (d: cost_limit, or the profile's)."""
-    from cmaml_ros.meta.cmaml import rl_config_for
-
     cfg = rl_config_for(profile, algo, cost_limit)
     cfg.cost_margin = profile.finetune_cost_margin  # cfg.cost_limit stays the judged d
     if profile.finetune_rl:
@@ -189,8 +191,6 @@ def finetune(
 ) -> Path:
     """critic_init: a critic from `cmaml-ros train-critic` as every run's initial cost critic;
     name: the rows' `init` column (default: the initialisation's algorithm, or random)."""
-    from cmaml_ros.meta.cmaml import prepare_out
-
     torch.set_num_threads(1)  # as every worker: results do not depend on the worker count
     suite = task_suite(profile.suite)
     if isinstance(tasks, str):  # a named task set (env/tasks.py)
@@ -207,8 +207,6 @@ def finetune(
     name = name or loaded_name
     critic = None
     if critic_init:
-        from cmaml_ros.rl.offline import load_critic
-
         critic = load_critic(critic_init)
         if critic["target"] != "cost":
             raise ValueError(f"{critic_init} is a {critic['target']} critic, not a cost critic")

@@ -24,6 +24,8 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
+from cmaml_ros.rl.update_process import UpdateProcess
+
 ACTING_SWITCH_S = 0.001  # the GIL switch interval while acting beside an update
 
 UPDATE_FIELDS = [
@@ -75,6 +77,7 @@ class OnlineFinetuner:
 
     # --- checkpoints --------------------------------------------------------------------------
     def save(self) -> None:
+        # torch loads only when this runs (the module imports without it)
         from cmaml_ros.rl import checkpoint
         from cmaml_ros.rl.algos import agent_state
 
@@ -124,8 +127,8 @@ class OnlineFinetuner:
         process, waiting for it (the caller's acting loop drives the robot meanwhile)."""
         prefit = self.prefit and self.update == self.fresh_at
         if acting and self.update_in == "process":
+            # torch loads only when this runs (the module imports without it)
             from cmaml_ros.rl.algos import agent_from_state, agent_state
-            from cmaml_ros.rl.update_process import UpdateProcess
 
             if self.updater is None:  # its own copy of the agent; it stays in step with ours
                 self.updater = UpdateProcess(
@@ -139,6 +142,7 @@ class OnlineFinetuner:
             self.updater.close()
             self.updater = None
         if prefit:
+            # torch loads only when this runs (the module imports without it)
             from cmaml_ros.rl.algos import prefit_critics
 
             prefit_critics(self.optimizer, self.agent, batch, self.agent.cfg)
@@ -192,6 +196,7 @@ class OnlineFinetuner:
         caller saves. With act_while_updating() true, everything between two collections (the
         update, the checkpoint, the log, on_update, asking act_while_updating again) runs
         beside the acting loop."""
+        # torch loads only when this runs (the module imports without it)
         from cmaml_ros.rl.buffer import Collector
 
         f, w = self._csv()

@@ -14,6 +14,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from cmaml_ros.meta.finetune import parse_episode_costs
+from cmaml_ros.meta.stats import finetune_stats, per_run_safety, runs_by_init
 
 
 def read_finetune(paths) -> list[dict]:
@@ -69,8 +70,6 @@ def plot_finetune(rows: list[dict], cost_limit: float, out: Path, title: str = "
     """Four panels per initialisation over adaptation steps: return and cost (mean over tasks
     with its 95% bootstrap interval; cost median dashed), the fraction of runs within d, and
     the cost spent while adapting (cumulative)."""
-    from cmaml_ros.meta.stats import finetune_stats
-
     stats = finetune_stats(rows, cost_limit)
     fig, axes = plt.subplots(1, 4, figsize=(17, 4), dpi=110)
     for i, (init, st) in enumerate(stats.items()):
@@ -114,8 +113,6 @@ def plot_finetune(rows: list[dict], cost_limit: float, out: Path, title: str = "
 def plot_per_run(rows: list[dict], cost_limit: float, out: Path, title: str = "") -> Path:
     """What one run pays, per initialisation: the distribution over runs of each run's worst
     rollout cost (0..K), and per step the share of runs within d and above 2d."""
-    from cmaml_ros.meta.stats import per_run_safety, runs_by_init
-
     safety = per_run_safety(rows, cost_limit)
     fig, axes = plt.subplots(1, 3, figsize=(15, 4), dpi=110)
     for i, (init, runs) in enumerate(sorted(runs_by_init(rows).items())):

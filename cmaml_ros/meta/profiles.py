@@ -9,6 +9,7 @@ from pathlib import Path
 import yaml
 
 from cmaml_ros.files import read_bounded
+from cmaml_ros.rl.config import RLConfig
 
 PROFILE_DIR = Path(__file__).parent / "profiles"
 MAX_PROFILE_BYTES = 1 << 20  # a profile is a page of YAML
@@ -221,7 +222,6 @@ def load_profile(name_or_path: str | Path, **overrides) -> Profile:
     prof = Profile(**values)
     if not isinstance(prof.finetune_rl, dict):
         raise ValueError(f"profile {path}: finetune_rl must be a mapping of RLConfig fields")
-    from cmaml_ros.rl.config import RLConfig
 
     try:
         RLConfig.from_dict({**RLConfig().to_dict(), **prof.finetune_rl})

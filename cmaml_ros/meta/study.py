@@ -48,6 +48,8 @@ import hashlib
 import json
 import math
 import os
+import shutil
+import subprocess
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -70,7 +72,9 @@ from cmaml_ros.meta.study_jobs import (
     run_train_jobs,
     train_report,
 )
-from cmaml_ros.rl.config import RLConfig
+from cmaml_ros.meta.variants import META_ALGOS
+from cmaml_ros.provenance import stamp
+from cmaml_ros.rl.config import ALGOS, RLConfig
 
 TOP_KEYS = {
     "name",
@@ -163,9 +167,6 @@ def _need(ok: bool, path, what: str) -> None:
 
 def load_study(path: str | Path) -> Study:
     """Read and check a study file; every error names the file and the key."""
-    from cmaml_ros.meta.variants import META_ALGOS
-    from cmaml_ros.rl.config import ALGOS
-
     path = Path(path)
     _need(path.is_file(), path, "no such file")
     try:
@@ -323,8 +324,6 @@ def load_study(path: str | Path) -> Study:
 def require_frozen(study: Study) -> str:
     """The commit that freezes a study file: it must be tracked by git and unchanged there
     (the test set is run once, on a configuration committed before the run)."""
-    import subprocess
-
     path = Path(study.path).resolve()
     try:
         tracked = subprocess.run(
@@ -438,9 +437,9 @@ def run_study(
     """Meta-train (where asked) and fine-tune every initialisation, then the train jobs and
     the benchmarks (study_jobs.py); resumes what exists. meta_only: the meta-training alone
     (fine-tuning later, e.g. once its rule is chosen)."""
+    # MuJoCo and torch load only when this runs (the module imports without them)
     from cmaml_ros.meta.cmaml import meta_train
     from cmaml_ros.meta.finetune import finetune
-    from cmaml_ros.provenance import stamp
 
     out = Path(out)
     frozen = require_frozen(study) if study.tasks == "test" else None
@@ -526,6 +525,7 @@ def run_study(
 
 
 def _rows(out: Path, study: Study) -> list[dict]:
+    # matplotlib and MuJoCo and torch load only when this runs (the module imports without them)
     from cmaml_ros.meta.plots import read_finetune
 
     present = []
@@ -718,6 +718,7 @@ def _finetune_report(study: Study, out: Path, rows: list[dict], figures: bool) -
                 )
         lines.append("")
     if figures:
+        # matplotlib and MuJoCo and torch load only when this runs (the module imports without them)
         from cmaml_ros.meta.plots import plot_finetune, plot_per_run
 
         plot_finetune(rows, d, out / "finetune.png", f"study {study.name}")
@@ -756,8 +757,6 @@ def export_study(study: Study, out: str | Path, dest: str | Path) -> Path:
     meta-training and training metrics.csv gzip-compressed, the runs' configs and summaries,
     the benchmarks' JSON and tables, STAMP.json, and the report with its figures made there
     from the copies."""
-    import shutil
-
     out, dest = Path(out), Path(dest)
     dest.mkdir(parents=True, exist_ok=True)
     wanted = [(spec.key, rel) for spec in study.inits for rel in _EXPORTED_INIT]

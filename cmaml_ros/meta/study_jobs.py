@@ -34,10 +34,12 @@ interval; a figure of the curves (OUT/train.png); each benchmark's table as it p
 from __future__ import annotations
 
 import csv
+import gzip
 import json
 import math
 import os
 import re
+import shutil
 import signal
 import subprocess
 import sys
@@ -46,6 +48,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+from tqdm import tqdm
+
+from cmaml_ros.env import task_suite
+from cmaml_ros.env.config import SUITES
+from cmaml_ros.provenance import stamp
+from cmaml_ros.rl.config import ALGOS, RLConfig, paper_cost_limit
 
 TRAIN_KEYS = {"suite", "task", "algo", "steps", "seeds", "set", "commit", "window", "vs"}
 BENCH_KEYS = {"what", "args", "commit"}
@@ -80,8 +88,6 @@ class TrainJob:
 
     def config(self, seed: int):
         """The RLConfig this job's run with `seed` trains with (the current code's)."""
-        from cmaml_ros.rl.config import RLConfig, paper_cost_limit
-
         base = {
             **RLConfig().to_dict(),
             "algo": self.algo,
@@ -114,10 +120,6 @@ def _is_int(v) -> bool:
 
 
 def load_train_jobs(raw, path) -> tuple[TrainJob, ...]:
-    from cmaml_ros.env import task_suite
-    from cmaml_ros.env.config import SUITES
-    from cmaml_ros.rl.config import ALGOS, RLConfig
-
     if raw is None:
         return ()
     _need(isinstance(raw, dict) and raw, path, "train must be a non-empty mapping of jobs")
@@ -245,8 +247,6 @@ def _package_root() -> Path:
 def code_root(commit: str | None, out: Path) -> tuple[Path, str]:
     """(the directory to put on PYTHONPATH, the full commit id) for a job's code: this
     checkout's for None; else that commit's tree, extracted once under OUT/.code/."""
-    from cmaml_ros.provenance import stamp
-
     if commit is None:
         return _package_root(), stamp().get("commit") or "unknown"
     repo = _package_root()
@@ -266,8 +266,6 @@ def code_root(commit: str | None, out: Path) -> tuple[Path, str]:
     if not (dest / ".complete").exists():
         tmp = out / ".code" / f"{sha}.tmp"
         if tmp.exists():
-            import shutil
-
             shutil.rmtree(tmp)
         tmp.mkdir(parents=True)
         # git archive, not a worktree: nothing registered in the repository, and the tree is
@@ -283,8 +281,6 @@ def code_root(commit: str | None, out: Path) -> tuple[Path, str]:
                 raise JobError(f"git archive {sha} failed")
         (tmp / ".complete").write_text(sha + "\n")
         if dest.exists():
-            import shutil
-
             shutil.rmtree(dest)
         tmp.rename(dest)
     return dest, sha
@@ -369,8 +365,6 @@ def run_train_jobs(jobs, out: Path, workers: int, progress: bool = True, only=No
     """Every unfinished (job, seed) run, `workers` at a time, each `cmaml-ros train` in its
     own process (its own session: a Ctrl-C reaches it once, from here, so it saves and
     stops). Raises KeyboardInterrupt once the children have saved."""
-    from tqdm import tqdm
-
     out = out.resolve()  # the children run elsewhere (child_env)
     pending = []
     for job in jobs:
@@ -491,8 +485,6 @@ def run_bench_jobs(jobs, out: Path, progress: bool = True, only=None) -> None:
 def read_run(d: Path) -> list[dict]:
     """A run's epochs (metrics.csv or .csv.gz), one row per epoch (a row written again after
     a resume replaces the earlier one)."""
-    import gzip
-
     path = d / "metrics.csv"
     opener = open
     if not path.exists():
@@ -665,9 +657,11 @@ def _job_commit(out: Path, key: str) -> str:
 
 
 def plot_train_jobs(jobs, out: Path, path: Path) -> Path:
+    # matplotlib loads only when a figure is drawn
     import matplotlib
 
     matplotlib.use("Agg")
+    # matplotlib loads only when a figure is drawn
     import matplotlib.pyplot as plt
 
     fig, (ax_r, ax_c) = plt.subplots(1, 2, figsize=(12, 4.5))

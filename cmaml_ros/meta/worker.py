@@ -9,6 +9,8 @@ distributed runs give identical results.
 
 from __future__ import annotations
 
+import multiprocessing as mp
+import signal
 import time
 from dataclasses import dataclass, field
 
@@ -184,8 +186,6 @@ class ProcessPool:
     """A persistent pool of worker processes (spawned: no inherited threads or locks)."""
 
     def __init__(self, workers: int, fn=run_task):
-        import multiprocessing as mp
-
         self.workers, self.fn = workers, fn  # fn: a module-level function of one job
         self._pool = mp.get_context("spawn").Pool(workers, initializer=_init_worker)
 
@@ -206,8 +206,6 @@ class ProcessPool:
 
 
 def _init_worker() -> None:
-    import signal
-
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C and ends the pool
     torch.set_num_threads(1)
     np.seterr(all="ignore")

@@ -21,6 +21,7 @@ from geometry_msgs.msg import PoseStamped, TwistStamped, Vector3Stamped
 from nav_msgs.msg import Odometry
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Imu, JointState, LaserScan, MagneticField, PointCloud2, PointField
+from visualization_msgs.msg import Marker, MarkerArray
 
 from cmaml_ros.msgs_py import contract as C
 
@@ -518,8 +519,6 @@ def layout_markers(
 ):
     """The world's objects as a visualization_msgs/MarkerArray in the map frame: hazards and
     the goal as flat discs of their radii, vases as boxes at their poses (x, y, yaw)."""
-    from visualization_msgs.msg import Marker, MarkerArray
-
     stamp = to_time(stamp_ns_)
     out = MarkerArray()
 

@@ -29,6 +29,7 @@ from safetensors.torch import save as st_save
 from std_msgs.msg import UInt8MultiArray
 
 from cmaml_ros.rl.nets import GaussianPolicy
+from cmaml_ros.signing import SignatureError, sign_header, verify_header
 
 MAGIC = b"CMAMLPOL"
 VERSION = 1  # unsigned
@@ -54,8 +55,6 @@ def encode(policy: GaussianPolicy, update: int = 0, signer=None) -> UInt8MultiAr
         "sha256": hashlib.sha256(blob).hexdigest(),
     }
     if signer is not None:
-        from cmaml_ros.signing import sign_header
-
         fields.update(version=SIGNED_VERSION, run_id=RUN_ID, issued_ns=time.time_ns())
         fields = sign_header(signer, fields)
     header = json.dumps(fields).encode()
@@ -113,7 +112,6 @@ class PolicyGuard:
     def check(self, header: dict) -> None:
         if self.trusted is None:
             return
-        from cmaml_ros.signing import SignatureError, verify_header
 
         try:
             verify_header(self.trusted, header)

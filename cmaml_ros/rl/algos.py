@@ -19,6 +19,7 @@ import time
 import torch
 
 from cmaml_ros.rl.buffer import Batch
+from cmaml_ros.rl.checkpoint import CheckpointError
 from cmaml_ros.rl.config import RLConfig
 from cmaml_ros.rl.critic_fit import fit_critics
 from cmaml_ros.rl.lagrange import Multiplier, make_lagrange
@@ -122,8 +123,6 @@ def agent_from_state(state: dict, obs_dim: int | None = None, cfg: RLConfig | No
     With `cfg`, the stored networks are loaded into an agent of that (compatible) config,
     with fresh optimisers (e.g. fine-tuning with another algorithm or cost limit).
     """
-    from cmaml_ros.rl.checkpoint import CheckpointError
-
     try:
         saved_obs, act_dim = int(state["obs_dim"]), int(state["act_dim"])
         saved_cfg = RLConfig.from_dict(state["config"])

@@ -13,6 +13,7 @@ or altered checkpoint with the reason.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 import os
@@ -25,6 +26,7 @@ from safetensors.torch import load as load_bytes
 from safetensors.torch import save_file
 
 from cmaml_ros.files import TooLarge, read_bounded
+from cmaml_ros.signing import SignatureError, sign_header, verify_header
 
 FORMAT = "cmaml-ros-agent"
 VERSION = 1
@@ -83,8 +85,6 @@ def sig_path(base: str | Path) -> Path:
 
 
 def _digests(st_bytes: bytes, js_bytes: bytes, st_path: Path, js_path: Path) -> dict:
-    import hashlib
-
     return {
         st_path.name: hashlib.sha256(st_bytes).hexdigest(),
         js_path.name: hashlib.sha256(js_bytes).hexdigest(),
@@ -104,8 +104,6 @@ def sign(base: str | Path, key) -> Path:
     """Sign the checkpoint at `base` with an Ed25519 private key: writes NAME.sig. Only a
     checkpoint that loads is signed, and the signature covers the very bytes that were read
     and parsed (each file is read once: a file replaced meanwhile cannot be signed unseen)."""
-    from cmaml_ros.signing import sign_header
-
     st_path, js_path = paths(base)
     st, js = _read(st_path), _read(js_path)
     _parse(base, st, js)
@@ -119,8 +117,6 @@ def sign(base: str | Path, key) -> Path:
 
 def _verify(base: str | Path, trusted: dict, st: bytes, js: bytes) -> str:
     """The signer's key id, or CheckpointError saying why the checkpoint is not trusted."""
-    from cmaml_ros.signing import SignatureError, verify_header
-
     st_path, js_path = paths(base)
     path = sig_path(base)
     if not path.is_file():

@@ -107,6 +107,7 @@ class RLConfig:
             raise ValueError(
                 f"cpo_constraint_units must be one of {', '.join(CPO_UNITS)}, got {self.cpo_constraint_units!r}"
             )
+        # torch loads only when this runs (the module imports without it)
         from cmaml_ros.rl.lagrange import make_lagrange
 
         make_lagrange(self)  # validates the multiplier's numbers

@@ -163,6 +163,7 @@ def train(
     new_csv = not csv_path.exists()
     writer_tb = None
     if tensorboard:
+        # only when TensorBoard events are written
         from tensorboardX import SummaryWriter
 
         writer_tb = SummaryWriter(str(out / "tb"))
@@ -284,9 +285,11 @@ def summarize(
 
 
 def plot_curves(rows: list[dict], cost_limit: float, path: Path, title: str) -> Path:
+    # matplotlib loads only when a figure is drawn
     import matplotlib
 
     matplotlib.use("Agg")
+    # matplotlib loads only when a figure is drawn
     import matplotlib.pyplot as plt
 
     steps = [r["env_steps"] for r in rows]

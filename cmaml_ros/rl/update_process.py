@@ -13,6 +13,7 @@ state when it is there. The pipe carries only our own objects between our own pr
 from __future__ import annotations
 
 import multiprocessing as mp
+import os
 import traceback
 
 # The update yields the CPU to the acting loop and the sim: on a machine with fewer cores than
@@ -21,15 +22,15 @@ UPDATE_NICE = 10
 
 
 def _serve(conn, state: dict, algo: str, prefit: bool, child_init) -> None:
-    import os
-
+    # torch loads only when this runs (the module imports without it)
     import torch
 
     if child_init is not None:  # e.g. the node's: drop the acting loop's inherited time slice
         child_init()
     os.nice(UPDATE_NICE)
 
-    from cmaml_ros.rl.algos import agent_from_state, agent_state, make_optimizer
+    # torch loads only when this runs (the module imports without it)
+    from cmaml_ros.rl.algos import agent_from_state, agent_state, make_optimizer, prefit_critics
 
     torch.set_num_threads(1)
     agent = agent_from_state(state)
@@ -50,8 +51,6 @@ def _serve(conn, state: dict, algo: str, prefit: bool, child_init) -> None:
             if msg[2]:  # collected without advantages: GAE here, with the same critics
                 batch.refresh_advantages(agent.critics, cfg.gamma, cfg.lam, cfg.lam_c)
             if prefit:  # fit both critics on the first batch before the first policy step
-                from cmaml_ros.rl.algos import prefit_critics
-
                 prefit_critics(optimizer, agent, batch, agent.cfg)
                 prefit = False
             stats = optimizer.update(agent, batch)

@@ -2,6 +2,7 @@
 while the process is still starting exits it at once with status 0 (it holds nothing yet).
 `ros.session.ros_session` replaces this with a handler that lets the node shut down cleanly."""
 
+import importlib
 import os
 import signal
 
@@ -18,10 +19,9 @@ def install() -> None:
 def _run(module: str) -> None:
     """An installed node executable (`ros2 run cmaml_ros sim_node`, or `sim_node` in the venv):
     the same as `python -m <module>`, the early signal handler included."""
-    import importlib
-
     install()
     mod = importlib.import_module(module)
+    # rclpy loads only when this runs (the module imports without it)
     from cmaml_ros.ros.session import exit_now
 
     exit_now(mod.main())

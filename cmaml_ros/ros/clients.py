@@ -6,15 +6,23 @@ command has a timeout (discovery, waiting for messages, service calls) and exits
 
 from __future__ import annotations
 
+import contextlib
 import importlib
 import math
 import time
 
 import rclpy
+from action_msgs.msg import GoalStatus
+from diagnostic_msgs.msg import DiagnosticArray
+from lifecycle_msgs.msg import Transition
+from lifecycle_msgs.srv import ChangeState, GetState
 from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
-from rcl_interfaces.srv import GetParameters, SetParameters
+from rcl_interfaces.srv import DescribeParameters, GetParameters, ListParameters, SetParameters
+from rclpy.action import ActionClient
 from rclpy.duration import Duration
 
+from cmaml_ros.msgs_py import contract as C
+from cmaml_ros.ros.graph_daemon import node_names, topic_rows
 from cmaml_ros.ros.session import STOP, Inbox, ros_session
 
 
@@ -108,8 +116,6 @@ def topic_pub(
 ) -> int:
     """Publish a message `times` times (0: until Ctrl-C) at rate_hz, once a subscriber matched
     (or after wait_s without one); returns how many were published."""
-    from cmaml_ros.msgs_py import contract as C
-
     cls = message_class(type_name)
     msg = from_plain(cls, values)
     with ros_session():
@@ -188,8 +194,6 @@ def discover(node, seconds: float, settle_s: float = SETTLE_S) -> list[tuple[str
 
 def topic_list(wait_s: float = 10.0, show_types: bool = True) -> list[str]:
     """The topics once discovery settled here (the CLI asks the graph daemon first)."""
-    from cmaml_ros.ros.graph_daemon import topic_rows
-
     with ros_session():
         node = rclpy.create_node("_cmaml_ros_topic_list")
         topics = discover(node, wait_s)
@@ -210,8 +214,6 @@ def _resolve_type(node, topic: str, wait_s: float) -> str:
 
 
 def _subscribe(topic: str, wait_s: float):
-    from cmaml_ros.msgs_py import contract as C
-
     node = rclpy.create_node("_cmaml_ros_topic_tool")
     cls = message_class(_resolve_type(node, topic, wait_s))
     inbox = Inbox(node)
@@ -266,8 +268,6 @@ def node_list(wait_s: float = 10.0, show_hidden: bool = False) -> list[str]:
     """The nodes on the graph once discovery settled here (at most wait_s; the CLI asks the
     graph daemon first); helper nodes, whose names start with an underscore (ROS 2's
     convention), only with show_hidden."""
-    from cmaml_ros.ros.graph_daemon import node_names
-
     with ros_session():
         node = rclpy.create_node("_cmaml_ros_node_list")
         discover(node, wait_s)
@@ -337,8 +337,6 @@ def param_get(node_name: str, name: str, timeout_s: float = 5.0):
 def param_describe(node_name: str, names: list[str] | None = None, timeout_s: float = 5.0):
     """[(name, type, value, description, ranges, read_only)] of the node's parameters (all of
     them when names is None), from its list / describe / get services."""
-    from rcl_interfaces.srv import DescribeParameters, ListParameters
-
     with ros_session():
         node = rclpy.create_node("_cmaml_ros_param")
         if names is None:
@@ -429,11 +427,6 @@ def param_set(node_name: str, name: str, text: str, timeout_s: float = 5.0) -> s
 
 def sim_stats(timeout_s: float = 5.0) -> dict:
     """The latest `sim/stats` of the sim in this domain (its key-value pairs)."""
-    import rclpy
-    from diagnostic_msgs.msg import DiagnosticArray
-
-    from cmaml_ros.msgs_py import contract as C
-    from cmaml_ros.ros.session import Inbox
 
     node = rclpy.create_node("sim_stats_client")
     inbox = Inbox(node)
@@ -454,15 +447,11 @@ LIFECYCLE_TRANSITIONS = ("configure", "activate", "deactivate", "cleanup", "shut
 
 def _own_session():
     """A ROS session for a one-shot client, unless the caller already has one running."""
-    import contextlib
-
     return contextlib.nullcontext() if rclpy.ok() else ros_session()
 
 
 def lifecycle_get(node_name: str, timeout_s: float = 5.0) -> str:
     """A managed node's state label (`ros2 lifecycle get`): unconfigured, inactive, ..."""
-    from lifecycle_msgs.srv import GetState
-
     with _own_session():
         node = rclpy.create_node("_cmaml_ros_lifecycle")
         res = call_service(node, GetState, f"{node_name}/get_state", GetState.Request(), timeout_s)
@@ -473,9 +462,6 @@ def lifecycle_get(node_name: str, timeout_s: float = 5.0) -> str:
 def lifecycle_set(node_name: str, transition: str, timeout_s: float = 10.0) -> str:
     """Trigger a transition by its label (`ros2 lifecycle set`); ToolError if the node
     refuses it or the transition fails (the node's log says why)."""
-    from lifecycle_msgs.msg import Transition
-    from lifecycle_msgs.srv import ChangeState
-
     if transition not in LIFECYCLE_TRANSITIONS:
         raise ToolError(
             f"unknown transition {transition!r}; valid: {', '.join(LIFECYCLE_TRANSITIONS)}"
@@ -509,9 +495,7 @@ def finetune_goal(
     feedback, cancels after `cancel_after` updates (or on Ctrl-C) and waits for the result.
     Returns (status: succeeded | canceled | aborted, the result); ToolError if no server
     answers within timeout_s or the goal is rejected."""
-    from action_msgs.msg import GoalStatus
-    from rclpy.action import ActionClient
-
+    # MuJoCo and torch load only when this runs (the module imports without them)
     from cmaml_ros.ros.finetune_action import action_type
 
     Finetune = action_type()

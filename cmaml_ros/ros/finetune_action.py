@@ -38,6 +38,7 @@ MAX_UPDATES_PER_GOAL = 100_000
 def action_type():
     """The Finetune action class, or a SystemExit saying how to build it."""
     try:
+        # guarded: a missing package is a clear error here
         from cmaml_ros_interfaces.action import Finetune
     except ImportError as e:
         raise SystemExit(

@@ -118,6 +118,7 @@ def listing(kind: str, wait_s: float, use_daemon: bool = True, show: bool = Fals
             )
         except DaemonUnavailable:
             pass
+    # rclpy loads only when this runs (the module imports without it)
     from cmaml_ros.ros import clients
 
     if kind == "node":
@@ -243,6 +244,7 @@ def serve(idle_s: float = IDLE_S) -> int:
     # ROS here only: a tool asking the daemon imports none of it (its start-up stays short)
     import rclpy
 
+    # rclpy loads only when this runs (the module imports without it)
     from cmaml_ros.ros.clients import discover
     from cmaml_ros.ros.session import STOP, ros_session
 

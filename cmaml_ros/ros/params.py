@@ -18,7 +18,10 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import textwrap
 from dataclasses import field
+
+import yaml
 
 
 def param(
@@ -93,6 +96,7 @@ def specs(cls) -> list[ParamSpec]:
 
 
 def descriptor(spec: ParamSpec):
+    # ROS loads only on this path (the module imports without rclpy)
     from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 
     text = spec.description
@@ -123,6 +127,7 @@ def check_choices(cls, values: dict) -> str | None:
 
 def declare(node, cls):
     """Declare every field of `cls` on `node` and return their values as a `cls`."""
+    # ROS loads only on this path (the module imports without rclpy)
     from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 
     from cmaml_ros.ros.session import NodeConfigError  # one line, exit 2 (node_main)
@@ -147,8 +152,6 @@ def declare(node, cls):
 
 
 def yaml_value(v) -> str:
-    import yaml
-
     return (
         yaml.safe_dump(v, default_flow_style=True, width=1000).strip().removesuffix("...").strip()
     )
@@ -156,8 +159,6 @@ def yaml_value(v) -> str:
 
 def params_yaml(cls, node_key: str, command: str, filename: str) -> str:
     """The params file of a node: every parameter with its default, its description above."""
-    import textwrap
-
     lines = [
         f"# {command} --ros-args --params-file config/{filename}",
         "# Generated from the node's parameter dataclass by `cmaml-ros reference --write`;",

@@ -131,9 +131,6 @@ def node_main(make, argv: list[str] | None = None) -> int:
 def exit_now(code: int) -> None:
     """Leave a node process once everything is closed and saved, skipping the interpreter's
     slow teardown (torch, DDS)."""
-    import os
-    import sys
-
     sys.stdout.flush()
     sys.stderr.flush()
     os._exit(code)

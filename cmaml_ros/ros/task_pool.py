@@ -98,8 +98,6 @@ class RosTaskPool:
             self.log.error(text)
 
     def _open(self, namespaces: list[str] | None) -> None:
-        import rclpy
-
         if self.env is not None:
             self.env.close()
             self.env = None

@@ -16,6 +16,7 @@ import time
 
 import gymnasium
 import numpy as np
+import rclpy
 from geometry_msgs.msg import TwistStamped
 from gymnasium.vector.utils import batch_space
 from rcl_interfaces.srv import GetParameters
@@ -35,6 +36,7 @@ from cmaml_ros.msgs_py.convert import (
     command_message,
     decode_step_batch_cdr,
 )
+from cmaml_ros.ros.clients import ToolError, call_service
 from cmaml_ros.ros.session import STOP, Inbox, StopRequested
 
 MAX_PENDING_FRAMES = 64  # per sim: older frames nobody asked for are dropped (bounded memory)
@@ -77,8 +79,6 @@ class RosVectorEnv:
         slots: list[int] | None = None,
         connect: bool = True,
     ):
-        import rclpy
-
         # Two nodes: `io` is only ever read through the wait set (never spun, or an executor
         # would take its messages); `ctl` holds the service clients and is spun for responses.
         # Helper nodes: a leading underscore hides them from `node list`, as ROS 2 does.
@@ -146,8 +146,6 @@ class RosVectorEnv:
 
     def _robots_of(self, ns: str) -> int:
         """A sim's `num_envs` parameter (its robot count), asked over ROS."""
-        from cmaml_ros.ros.clients import ToolError, call_service
-
         req = GetParameters.Request(names=["num_envs"])
         end = time.monotonic() + self.timeout_s
         while True:
@@ -263,8 +261,6 @@ class RosVectorEnv:
         return obs, {"task": self.tasks.copy()}
 
     def _wait_responses(self, futures: dict[int, object], deadline: float) -> None:
-        import rclpy
-
         while not all(f.done() for f in futures.values()):
             rclpy.spin_once(self.ctl, timeout_sec=0.05)
             self._drain(0.0)
