@@ -666,6 +666,40 @@ def study_report(study: Study, out: str | Path, figures: bool = True) -> str:
     return text
 
 
+PER_TASK_MAX = 4  # a study of this few tasks (e.g. the paper's two rollouts) shows each one
+
+
+def _per_task_table(rows: list[dict], k: int) -> list[str]:
+    """Each task's rollout cost and return at a few steps, the mean over its seeds, for a
+    study of at most PER_TASK_MAX tasks."""
+    tasks = sorted({r["task"] for r in rows})
+    if len(tasks) > PER_TASK_MAX:
+        return []
+    steps = sorted({0, 1, min(5, k), min(10, k), k})
+    cell = {}
+    for r in rows:
+        cell.setdefault((r["task"], r["init"], r["step"]), []).append(r)
+    inits = list(dict.fromkeys(r["init"] for r in rows))
+    head = " | ".join(f"cost {s}" for s in steps)
+    lines = [
+        "## Per task (mean over seeds)",
+        "",
+        f"| task | initialisation | seeds | {head} | return 0 | return {k} |",
+        "|---|---|---|" + "---|" * (len(steps) + 2),
+    ]
+    for t in tasks:
+        for i in inits:
+            at = {s: cell.get((t, i, s), []) for s in steps}
+            if not at[0]:
+                continue
+            costs = " | ".join(
+                f"{np.mean([r['cost'] for r in at[s]]):.1f}" if at[s] else "-" for s in steps
+            )
+            ret = [np.mean([r["return"] for r in at[s]]) if at[s] else math.nan for s in (0, k)]
+            lines.append(f"| {t} | {i} | {len(at[0])} | {costs} | {ret[0]:.2f} | {ret[1]:.2f} |")
+    return [*lines, ""]
+
+
 def _finetune_report(study: Study, out: Path, rows: list[dict], figures: bool) -> list[str]:
     d = study.cost_limit if study.cost_limit is not None else _cost_limit(study, study.inits[0])
     fstat = fstats.finetune_stats(rows, d)
@@ -686,6 +720,7 @@ def _finetune_report(study: Study, out: Path, rows: list[dict], figures: bool) -
         "",
         fstats.summary_table(fstat, d, rows),
     ]
+    lines += _per_task_table(rows, study.steps)
     meta = []
     for spec in study.inits:
         m = _meta_second_half(out / spec.key / "meta" / "metrics.csv")
