@@ -126,8 +126,12 @@ def test_every_committed_study_report_recomputes_from_its_csvs(tmp_path):
         shutil.copytree(path.parent, copy)
         fresh = study_report(load_study(copy / "study.yaml"), copy, figures=False)
         committed = (path.parent / "REPORT.md").read_text()
+
         # the study file's path is part of nothing in the report; figures are links only
-        assert fresh.split("![means]")[0].strip() == committed.split("![means]")[0].strip(), path
+        def text(report):
+            return "\n".join(x for x in report.splitlines() if not x.startswith("![")).strip()
+
+        assert text(fresh) == text(committed), path
 
 
 def test_the_test_set_runs_only_from_a_committed_unchanged_study_file(tmp_path):
