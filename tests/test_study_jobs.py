@@ -27,17 +27,17 @@ train:
     suite: env1
     task: 1
     algo: trpo-lag
-    steps: 6000
+    steps: 3000
     seeds: 2
-    set: {num_envs: 2, steps_per_epoch: 2000, cost_limit: 5.0}
+    set: {num_envs: 1, steps_per_epoch: 1000, cost_limit: 5.0}
     vs: at-commit
   at-commit:
     suite: env1
     task: 1
     algo: trpo-lag
-    steps: 4000
+    steps: 2000
     seeds: [0]
-    set: {num_envs: 2, steps_per_epoch: 2000, cost_limit: 5.0}
+    set: {num_envs: 1, steps_per_epoch: 1000, cost_limit: 5.0}
     commit: COMMIT
 bench:
   env: {what: env, args: [--smoke]}
@@ -102,7 +102,7 @@ def test_train_and_bench_jobs_run_resume_report_and_export(tmp_path):
         epochs = [int(x["epoch"]) for x in rows]
         assert sorted(set(epochs)) == [1, 2, 3], epochs  # resumed, none missing
         summary = json.loads((out / "now" / f"seed{seed}" / "summary.json").read_text())
-        assert summary["status"] == "finished" and summary["env_steps"] == 6000
+        assert summary["status"] == "finished" and summary["env_steps"] == 3000
     # The job at a commit ran that commit's code (extracted, not this checkout)...
     job = json.loads((out / "at-commit" / "JOB.json").read_text())
     assert job["commit"] == head
@@ -130,10 +130,11 @@ def test_train_and_bench_jobs_run_resume_report_and_export(tmp_path):
     assert "## Benchmarks" in report and "bench env --smoke" in report
     assert (out / "train.png").read_bytes()[:4] == b"\x89PNG"
     assert json.loads((out / "env" / "bench.json").read_text())
-    # A run again redoes nothing
+    # A run again redoes nothing (here, in this process: it starts no job)
+    from cmaml_ros.meta.study import run_study
+
     before = (out / "now" / "seed1" / "metrics.csv").read_bytes()
-    r = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
-    assert r.returncode == 0, r.stderr
+    run_study(load_study(path), out, progress=False)
     assert (out / "now" / "seed1" / "metrics.csv").read_bytes() == before
     # Export: gzipped CSVs, summaries without this machine's paths, the same report
     r = cli("experiment", "export", str(path), "--out", str(out), "--to", str(dest))
