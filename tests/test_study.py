@@ -238,3 +238,28 @@ def test_every_folder_of_the_results_tree_is_a_study():
         if (d / "STAMP.json").exists():
             assert (d / "README.md").exists() and (d / "REPORT.md").exists(), d
     assert sorted(p.name for p in root.iterdir() if not p.is_dir()) == []
+
+
+def test_a_reproduction_counts_the_rows_equal_to_the_studys_it_reproduces(tmp_path):
+    """protocol-rerun's rows equal protocol-test's in every column; a row changed in one
+    column is counted as not equal."""
+    import shutil
+    from pathlib import Path
+
+    from cmaml_ros.meta.study import study_report
+
+    src = Path(__file__).parents[1] / "results" / "protocol-rerun"
+    copy = tmp_path / "protocol-rerun"
+    shutil.copytree(src, copy)
+    report = study_report(load_study(copy / "study.yaml"), copy, figures=False)
+    assert "| cmaml | 63 | 63 | 0 |" in report and "| random | 63 | 63 | 0 |" in report
+    path = copy / "cmaml" / "finetune" / "finetune.csv.gz"
+    with gzip.open(path, "rt") as f:
+        lines = f.read().splitlines()
+    cells = lines[5].split(",")
+    cells[4] = str(float(cells[4]) + 1e-12)  # one return, in its last digits
+    lines[5] = ",".join(cells)
+    with gzip.open(path, "wt") as f:
+        f.write("\n".join(lines) + "\n")
+    report = study_report(load_study(copy / "study.yaml"), copy, figures=False)
+    assert "| cmaml | 63 | 62 | 0 |" in report

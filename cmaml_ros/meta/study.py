@@ -91,6 +91,7 @@ TOP_KEYS = {
     "workers",
     "train",
     "bench",
+    "reproduces",
 }
 INIT_KEYS = {"meta_train", "meta_from", "init", "set", "algo", "cost_limit", "name"}
 TARGET_KEYS = {"init", "stat", "op", "value", "vs", "note"}
@@ -154,6 +155,7 @@ class Study:
     sha256: str = ""
     train: tuple[TrainJob, ...] = ()
     bench: tuple[BenchJob, ...] = ()
+    reproduces: str | None = None  # a results folder whose rows this study's should equal
 
     @property
     def job_keys(self) -> list[str]:
@@ -301,6 +303,12 @@ def load_study(path: str | Path) -> Study:
         )
     workers = raw.get("workers")
     _need(workers is None or (isinstance(workers, int) and workers >= 1), path, "workers >= 1")
+    reproduces = raw.get("reproduces")
+    _need(
+        reproduces is None or (isinstance(reproduces, str) and ".." not in Path(reproduces).parts),
+        path,
+        "reproduces must be a results folder (e.g. results/protocol-test)",
+    )
     return Study(
         name=name,
         question=str(raw.get("question", "")),
@@ -318,6 +326,7 @@ def load_study(path: str | Path) -> Study:
         sha256=hashlib.sha256(raw_bytes).hexdigest(),
         train=train_jobs,
         bench=bench_jobs,
+        reproduces=reproduces,
     )
 
 
@@ -666,6 +675,44 @@ def study_report(study: Study, out: str | Path, figures: bool = True) -> str:
     return text
 
 
+def _reproduction(study: Study, out: Path, rows: list[dict]) -> list[str]:
+    """How many of this study's fine-tuning rows equal, in every column, the row of the same
+    (initialisation, task, seed, step) in the study it reproduces."""
+    root = Path(__file__).resolve().parents[2]
+    other = root / study.reproduces
+    try:
+        theirs = _rows(other, load_study(other / "study.yaml"))
+    except (StudyError, OSError) as e:
+        return [f"## Reproduces {study.reproduces}", "", f"Cannot read it: {e}", ""]
+
+    def key(r):
+        return (r["init"], r["task"], r["seed"], r["step"])
+
+    def same(a, b):
+        return (
+            b is not None
+            and a.keys() == b.keys()
+            and all(
+                np.array_equal(a[k], b[k]) if isinstance(a[k], np.ndarray) else a[k] == b[k]
+                for k in a
+            )
+        )
+
+    index = {key(r): r for r in theirs}
+    lines = [
+        f"## Reproduces {study.reproduces}",
+        "",
+        "| initialisation | rows | equal in every column | absent there |",
+        "|---|---|---|---|",
+    ]
+    for init in dict.fromkeys(r["init"] for r in rows):
+        mine = [r for r in rows if r["init"] == init]
+        equal = sum(same(r, index.get(key(r))) for r in mine)
+        absent = sum(key(r) not in index for r in mine)
+        lines.append(f"| {init} | {len(mine)} | {equal} | {absent} |")
+    return [*lines, ""]
+
+
 PER_TASK_MAX = 4  # a study of this few tasks (e.g. the paper's two rollouts) shows each one
 
 
@@ -721,6 +768,8 @@ def _finetune_report(study: Study, out: Path, rows: list[dict], figures: bool) -
         fstats.summary_table(fstat, d, rows),
     ]
     lines += _per_task_table(rows, study.steps)
+    if study.reproduces:
+        lines += _reproduction(study, out, rows)
     meta = []
     for spec in study.inits:
         m = _meta_second_half(out / spec.key / "meta" / "metrics.csv")

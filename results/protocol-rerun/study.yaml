@@ -24,3 +24,4 @@ inits:
     set: {finetune_rl: {log_std_max: -1.0, lambda_max: 5.0}}
   maml-trpo:
     meta_train: maml-trpo
+reproduces: results/protocol-test
