@@ -88,3 +88,57 @@ def test_the_frozen_protocols_meta_trainings_match_their_study_inits():
             check_meta_matches(meta, spec, _profile(study, spec), _cost_limit(study, spec))
             checked += 1
     assert checked >= 3
+
+
+def test_one_edit_a_new_rl_field_reaches_the_cli_the_profile_a_study_and_the_learner(tmp_path):
+    """The field added to RLConfig in a copy of the package, and nothing else: `cmaml-ros
+    train` has its flag (type, default, help), a profile's rl: and a study's set: take it into
+    the inner loop's config, and the learner node's fine-tuning config from a profile has it."""
+    import shutil
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    src = Path(__file__).parents[1] / "cmaml_ros"
+    pkg = tmp_path / "cmaml_ros"
+    shutil.copytree(src, pkg, ignore=shutil.ignore_patterns("__pycache__", "models"))
+    config = pkg / "rl" / "config.py"
+    text = config.read_text()
+    anchor = '    seed: int = setting(0, "the run\'s seed")\n'
+    assert anchor in text
+    config.write_text(
+        text.replace(anchor, anchor + '    zoom_level: float = setting(2.0, "a new setting")\n')
+    )
+    (tmp_path / "zoom.yaml").write_text("base: smoke\nname: zoom\nrl: {zoom_level: 4.0}\n")
+    study = tmp_path / "study.yaml"
+    study.write_text("name: z\nprofile: smoke\nset: {rl: {zoom_level: 5.0}}\ninits: {random: {}}\n")
+    code = f"""
+from cmaml_ros.cli import build_parser
+from cmaml_ros.cli.learn import train_config
+from cmaml_ros.meta.cmaml import rl_config_for
+from cmaml_ros.meta.learner import finetune_config
+from cmaml_ros.meta.profiles import load_profile
+from cmaml_ros.meta.study import _profile, load_study
+
+parser = build_parser()
+help_text = parser._subparsers._group_actions[0].choices["train"].format_help()
+assert "--zoom-level ZOOM_LEVEL" in help_text and "a new setting (default 2.0)" in help_text
+args = parser.parse_args(["train", "--task", "1", "--out", "x", "--zoom-level", "3"])
+assert train_config(args).zoom_level == 3.0
+assert train_config(parser.parse_args(["train", "--task", "1", "--out", "x"])).zoom_level == 2.0
+assert rl_config_for(load_profile("{tmp_path / "zoom.yaml"}"), "trpo-lag").zoom_level == 4.0
+s = load_study("{study}")
+assert rl_config_for(_profile(s, s.inits[0]), "cpo").zoom_level == 5.0
+cfg, _ = finetune_config("trpo-lag", 5.0, 2, 100, 0, finetune_profile="{tmp_path / "zoom.yaml"}")
+assert cfg.zoom_level == 4.0
+print("OK")
+"""
+    r = subprocess.run(
+        [sys.executable, "-c", code],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        cwd=tmp_path,
+        env={**__import__("os").environ, "PYTHONPATH": str(tmp_path)},
+    )
+    assert r.returncode == 0 and "OK" in r.stdout, r.stdout + r.stderr

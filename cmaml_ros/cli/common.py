@@ -94,3 +94,51 @@ def parse_tasks(text: str, names: tuple[str, ...] = TASK_SETS) -> str | list[int
         raise CliError(
             f"--tasks must be {' | '.join(names)} or comma-separated ids, got {text!r}"
         ) from None
+
+
+def _none_or(cast):
+    def parse(text: str):
+        return None if text.lower() in ("none", "null") else cast(text)
+
+    parse.__name__ = cast.__name__  # argparse names the type in its errors
+    return parse
+
+
+def add_config_flags(p: argparse.ArgumentParser, cls, title: str, aliases=None, help_extra=None):
+    """A flag per field of the dataclass `cls` (`--critic-iters N` for critic_iters), its type,
+    choices and help from the field (`rl.config.setting`). Every flag defaults to None, "not
+    given": the caller puts the given ones over its own defaults (`given_config`). aliases:
+    field -> more flag names; help_extra: field -> text appended to its help."""
+    import dataclasses
+
+    group = p.add_argument_group(title)
+    aliases, help_extra = aliases or {}, help_extra or {}
+    for f in dataclasses.fields(cls):
+        kind, meta = str(f.type).replace(" ", ""), f.metadata
+        names = [f"--{f.name.replace('_', '-')}", *aliases.get(f.name, [])]
+        default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
+        text = f"{meta.get('help', '')} (default {default if default is not None else 'none'})"
+        text += help_extra.get(f.name, "")
+        kw = {"dest": f.name, "default": None, "help": text}
+        if kind == "bool":
+            kw["action"] = argparse.BooleanOptionalAction
+        elif kind.startswith("tuple["):
+            kw.update(type=int if "int" in kind else float, nargs="+", metavar="N")
+        else:
+            cast = {"int": int, "float": float, "str": str}[kind.split("|")[0]]
+            kw["type"] = _none_or(cast) if "None" in kind else cast
+            if meta.get("choices"):
+                kw["choices"] = meta["choices"]
+        group.add_argument(*names, **kw)
+
+
+def given_config(args, cls) -> dict:
+    """The fields of `cls` whose flags `add_config_flags` made and the command line gave."""
+    import dataclasses
+
+    out = {}
+    for f in dataclasses.fields(cls):
+        v = getattr(args, f.name, None)
+        if v is not None:
+            out[f.name] = tuple(v) if str(f.type).startswith("tuple[") else v
+    return out

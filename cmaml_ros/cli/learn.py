@@ -6,6 +6,7 @@ tool call or `--version` must not pay for torch, MuJoCo or rclpy it does not nee
 from __future__ import annotations
 
 import json
+import math
 import sys
 from pathlib import Path
 
@@ -13,9 +14,11 @@ import numpy as np
 
 from cmaml_ros.cli.common import (
     CliError,
+    add_config_flags,
     backend_args,
     check_backend,
     critic_file,
+    given_config,
     parse_tasks,
     profile_from_args,
     suite_arg,
@@ -25,18 +28,17 @@ from cmaml_ros.env.config import SUITES
 
 
 def train_config(args):
-    """The RLConfig a `train` command line asks for: the named flags, then every `--set
-    KEY=VALUE` (any RLConfig field, typed as YAML: a new field needs no new flag)."""
+    """The RLConfig a `train` command line asks for: its defaults, the paper's d for the
+    algorithm, the flags given (one per RLConfig field, generated), the shorthands --pid and
+    --pid-ema, then every `--set KEY=VALUE` (typed as YAML)."""
     import dataclasses
 
     from cmaml_ros.meta.profiles import parse_overrides
     from cmaml_ros.rl.config import RLConfig, paper_cost_limit
 
-    if args.cost_limit is not None and (args.cost_limit < 0 or args.cost_limit != args.cost_limit):
-        raise CliError(f"--cost-limit must be a number >= 0, got {args.cost_limit}")
+    given = given_config(args, RLConfig)
+    algo = given.get("algo", RLConfig.algo)
     extra = {}
-    if args.lambda_optimizer is not None:
-        extra["lambda_optimizer"] = args.lambda_optimizer
     if args.pid is not None:
         try:
             kp, ki, kd = (float(x) for x in args.pid.split(","))
@@ -45,21 +47,6 @@ def train_config(args):
         extra.update(pid_kp=kp, pid_ki=ki, pid_kd=kd)
     if args.pid_ema is not None:
         extra.update(pid_ema_p=args.pid_ema, pid_ema_d=args.pid_ema)
-    named = {
-        "cost_window": args.cost_window,
-        "cpo_constraint_units": args.cpo_units,
-        "cost_margin": args.cost_margin,
-        "log_std_init": args.log_std_init,
-        "target_kl": args.target_kl,
-    }
-    extra.update({k: v for k, v in named.items() if v is not None})
-    base = {
-        "algo": args.algo,
-        "cost_limit": paper_cost_limit(args.algo) if args.cost_limit is None else args.cost_limit,
-        "num_envs": args.num_envs,
-        "steps_per_epoch": args.steps_per_epoch,
-        "seed": args.seed,
-    }
     try:
         sets = parse_overrides(args.set)
     except ValueError as e:
@@ -68,10 +55,16 @@ def train_config(args):
     unknown = sorted(set(sets) - fields)
     if unknown:
         raise CliError(f"--set: unknown RL settings {unknown}; valid: {', '.join(sorted(fields))}")
+    d = given.get("cost_limit")
+    if d is not None and not (d >= 0 and math.isfinite(d)):
+        raise CliError(f"--cost-limit must be a number >= 0, got {d}")
+    base = {**RLConfig().to_dict(), "algo": algo, "cost_limit": paper_cost_limit(algo)}
     try:
-        return RLConfig.from_dict({**RLConfig().to_dict(), **base, **extra, **sets})
+        cfg = RLConfig.from_dict({**base, **given, **extra, **sets})
+        cfg.validate()
     except (TypeError, ValueError) as e:
         raise CliError(str(e)) from None
+    return cfg
 
 
 def cmd_train(args) -> int:
@@ -359,7 +352,6 @@ def register(sub) -> None:
     rl = RLConfig()  # the defaults live in the dataclass; the CLI only names them
 
     p = sub.add_parser("train", help="train a safe RL agent on one task")
-    p.add_argument("--algo", default=rl.algo, choices=ALGOS)
     suite_arg(p)
     p.add_argument(
         "--task",
@@ -368,58 +360,18 @@ def register(sub) -> None:
         help="task id (a layout seed of the suite), or 'random': a fresh layout every episode",
     )
     p.add_argument("--steps", type=int, default=1_000_000, help="total env steps")
-    p.add_argument(
-        "--cost-limit",
-        type=float,
-        help=f"cost limit d (default: the paper's, {rl.cost_limit:g}; "
-        + ", ".join(f"{a} {d:g}" for a, d in PAPER_COST_LIMITS.items())
-        + ")",
-    )
-    p.add_argument("--steps-per-epoch", type=int, default=rl.steps_per_epoch)
-    p.add_argument("--num-envs", type=int, default=rl.num_envs)
-    p.add_argument("--seed", type=int, default=rl.seed)
     p.add_argument("--no-goal-lidar", action="store_true", help="latent goal: goal lidar reads 0")
-    p.add_argument(
-        "--lambda-optimizer",
-        choices=["adam", "sgd", "pid"],
-        help="lambda's update: gradient ascent (adam, the default; sgd) or the PID Lagrangian",
-    )
-    p.add_argument(
-        "--pid",
-        metavar="KP,KI,KD",
-        help=f"PID Lagrangian gains (default {rl.pid_kp:g},{rl.pid_ki:g},{rl.pid_kd:g})",
-    )
-    p.add_argument(
-        "--pid-ema",
-        type=float,
-        help=f"PID error and cost EMA factor in [0, 1) (default {rl.pid_ema_p:g})",
-    )
-    p.add_argument(
-        "--cost-window",
-        type=int,
-        help="J_c for lambda (CPO: its constraint): mean of the last N episodes (0: the batch)",
-    )
-    p.add_argument(
-        "--cost-margin",
-        type=float,
-        help="safety margin m in [0, 1): lambda (or CPO's constraint) aims at (1 - m) d; "
-        f"the run is still judged at d (default {rl.cost_margin:g})",
-    )
-    p.add_argument(
-        "--cpo-units",
-        choices=["episode", "per-step", "horizon"],
-        help="CPO constraint c: J_c - d (default, OmniSafe 0.5), (J_c - d) / episode length, "
-        "or (J_c - d)(1 - gamma)",
-    )
-    p.add_argument(
-        "--log-std-init",
-        type=float,
-        help=f"the policy's initial log-std (default {rl.log_std_init:g}: std 1)",
-    )
-    p.add_argument(
-        "--target-kl",
-        type=float,
-        help=f"TRPO/CPO trust-region radius (default {rl.target_kl:g})",
+    p.add_argument("--pid", metavar="KP,KI,KD", help="shorthand: --pid-kp, --pid-ki, --pid-kd")
+    p.add_argument("--pid-ema", type=float, help="shorthand: --pid-ema-p and --pid-ema-d")
+    add_config_flags(
+        p,
+        RLConfig,
+        "RL settings (one flag per field of rl/config.py's RLConfig)",
+        aliases={"cpo_constraint_units": ["--cpo-units"]},
+        help_extra={
+            "cost_limit": "; when not given, the paper's for the algorithm: "
+            + ", ".join(f"{a} {d:g}" for a, d in PAPER_COST_LIMITS.items())
+        },
     )
     p.add_argument(
         "--set",

@@ -17,66 +17,98 @@ def paper_cost_limit(algo: str) -> float:
     return PAPER_COST_LIMITS.get(algo, RLConfig.cost_limit)
 
 
+def setting(default, help: str, choices: tuple | None = None):
+    """An RLConfig field with its help (and choices) as metadata: the `cmaml-ros train` flags
+    are generated from them (`cli/common.add_config_flags`), so a new field is one edit."""
+    return dataclasses.field(default=default, metadata={"help": help, "choices": choices})
+
+
 @dataclass
 class RLConfig:
     """Hyper-parameters; defaults follow OmniSafe 0.5's TRPOLag / CPO / PPOLag configs."""
 
-    algo: str = "trpo-lag"  # one of ALGOS
-    cost_limit: float = 5.0  # d: the paper uses 5 for TRPO-Lag and 10 for CPO
+    algo: str = setting("trpo-lag", "the safe RL algorithm", ALGOS)
+    cost_limit: float = setting(5.0, "d, the cost limit (the paper: 5 for TRPO-Lag, 10 for CPO)")
     # A safety margin: the multiplier (and CPO's constraint) aims at (1 - cost_margin) d while
     # runs are still judged against d. A controller that holds the cost at its target keeps
     # only about half the epochs below it (docs/safety-development.md, round 3).
-    cost_margin: float = 0.0
-    num_envs: int = 20  # B: 20 envs x 1000 steps = one 1000-step episode per env per epoch
-    steps_per_epoch: int = 20_000  # OmniSafe steps_per_epoch
-    gamma: float = 0.99  # reward discount
-    lam: float = 0.95  # GAE lambda, reward
-    lam_c: float = 0.95  # GAE lambda, cost
-    hidden: tuple[int, ...] = (64, 64)  # actor and critic MLPs, tanh
-    log_std_init: float = 0.0  # state-independent log-std (OmniSafe GaussianLearningActor)
-    target_kl: float = 0.01  # TRPO/CPO trust region
-    cg_iters: int = 15  # conjugate gradient iterations
-    cg_damping: float = 0.1  # F + damping * I
-    fvp_subsample: int = 4  # every k-th sample in Fisher products (OmniSafe: 4 in CPO, 1 in TRPO)
-    line_search_steps: int = 15  # TRPO backtracking tries (CPO: 20)
-    line_search_decay: float = 0.8
-    critic_lr: float = 1e-3  # Adam
-    critic_iters: int = 10  # epochs over the batch per update
-    critic_batch: int = 128  # minibatch size
-    critic_l2: float = 0.001  # OmniSafe critic_norm_coef
-    max_grad_norm: float = 40.0
-    lambda_init: float = 0.001  # Lagrange multiplier (OmniSafe lagrange_cfgs)
-    lambda_lr: float = 0.035
-    lambda_optimizer: str = "adam"  # adam | sgd (gradient ascent) | pid (rl/lagrange.py)
+    cost_margin: float = setting(
+        0.0, "safety margin m in [0, 1): lambda (or CPO's constraint) aims at (1 - m) d"
+    )
+    num_envs: int = setting(20, "B envs per rollout (20 x 1000 steps: one episode each)")
+    steps_per_epoch: int = setting(20_000, "env steps per epoch (OmniSafe steps_per_epoch)")
+    gamma: float = setting(0.99, "reward discount")
+    lam: float = setting(0.95, "GAE lambda, reward")
+    lam_c: float = setting(0.95, "GAE lambda, cost")
+    hidden: tuple[int, ...] = setting(
+        (64, 64), "hidden layer sizes of the actor and critic MLPs (tanh)"
+    )
+    log_std_init: float = setting(
+        0.0, "the policy's initial state-independent log-std (0: std 1, OmniSafe's)"
+    )
+    target_kl: float = setting(0.01, "TRPO/CPO trust-region radius")
+    cg_iters: int = setting(15, "conjugate gradient iterations")
+    cg_damping: float = setting(0.1, "Fisher damping: F + damping * I")
+    fvp_subsample: int = setting(
+        4, "every k-th sample in Fisher products (OmniSafe: 4 in CPO, 1 in TRPO)"
+    )
+    line_search_steps: int = setting(15, "TRPO backtracking line-search tries (CPO: 20)")
+    line_search_decay: float = setting(0.8, "the line search's step shrink factor")
+    critic_lr: float = setting(1e-3, "critics' Adam learning rate")
+    critic_iters: int = setting(10, "critic epochs over the batch per update")
+    critic_batch: int = setting(128, "critic minibatch size")
+    critic_l2: float = setting(0.001, "critic weight L2 coefficient (OmniSafe critic_norm_coef)")
+    max_grad_norm: float = setting(40.0, "gradient norm clip (PPO and the critics)")
+    lambda_init: float = setting(0.001, "the Lagrange multiplier's start (OmniSafe)")
+    lambda_lr: float = setting(0.035, "the multiplier's gradient-ascent step size")
+    lambda_optimizer: str = setting(
+        "adam",
+        "lambda's update: gradient ascent (adam, sgd) or the PID Lagrangian (rl/lagrange.py)",
+        ("adam", "sgd", "pid"),
+    )
     # PID Lagrangian gains (OmniSafe 0.5 CPPOPID defaults; Stooke et al. 2020)
-    pid_kp: float = 0.1
-    pid_ki: float = 0.01
-    pid_kd: float = 0.01
-    pid_d_delay: int = 10
-    pid_ema_p: float = 0.95
-    pid_ema_d: float = 0.95
-    lambda_max: float | None = None  # None: unbounded for ascent, 100 for pid (OmniSafe)
-    cost_window: int = 0  # J_c over the last n episodes (OmniSafe: a window); 0: this batch
+    pid_kp: float = setting(0.1, "PID Lagrangian: proportional gain")
+    pid_ki: float = setting(0.01, "PID Lagrangian: integral gain")
+    pid_kd: float = setting(0.01, "PID Lagrangian: derivative gain")
+    pid_d_delay: int = setting(10, "PID Lagrangian: the derivative's delay in updates")
+    pid_ema_p: float = setting(0.95, "PID Lagrangian: EMA factor of the error, in [0, 1)")
+    pid_ema_d: float = setting(0.95, "PID Lagrangian: EMA factor of the cost, in [0, 1)")
+    lambda_max: float | None = setting(
+        None, "the multiplier's upper bound (none: unbounded for ascent, 100 for pid)"
+    )
+    cost_window: int = setting(
+        0, "J_c for lambda (CPO: its constraint): mean of the last N episodes (0: the batch)"
+    )
     # CPO's constraint value c: "episode" J_c - d (OmniSafe 0.5's CPO; the default: on env1 at
     # d = 5 it kept the cost 4x lower than "per-step", (J_c - d) / episode length); docs/design.md.
-    cpo_constraint_units: str = "episode"
-    ppo_clip: float = 0.2  # PPO(-Lag)
-    ppo_lr: float = 3e-4
-    ppo_iters: int = 40  # OmniSafe PPOLag update_iters
-    ppo_batch: int = 64
-    ppo_target_kl: float = 0.02  # early stop of PPO epochs
+    cpo_constraint_units: str = setting(
+        "episode",
+        "CPO's constraint c: J_c - d (OmniSafe 0.5), (J_c - d) / episode length, or (J_c - d)(1 - gamma)",
+        CPO_UNITS,
+    )
+    ppo_clip: float = setting(0.2, "PPO(-Lag) clip range")
+    ppo_lr: float = setting(3e-4, "PPO(-Lag) actor learning rate")
+    ppo_iters: int = setting(40, "PPO(-Lag) epochs per update (OmniSafe update_iters)")
+    ppo_batch: int = setting(64, "PPO(-Lag) minibatch size")
+    ppo_target_kl: float = setting(0.02, "PPO(-Lag): early stop of the epochs at this KL")
     # --- fine-tuning safety rules (off by default: the behaviour before them) -----------------
     # TRPO-Lag's line search also refuses a step whose linearised cost change (episode length
     # x the change of the cost surrogate, the units of CPO's "per-step" constraint) would
     # take J_c above the target, or raise it when J_c is already above (CPO's test).
-    cost_line_search: bool = False
+    cost_line_search: bool = setting(
+        False, "TRPO-Lag's line search also refuses steps whose linearised cost passes the target"
+    )
     # The policy's log-std never exceeds this (bounded exploration): a loaded initialisation's
     # is clamped before its first rollout, and every update's after it; None: unbounded.
-    log_std_max: float | None = None
+    log_std_max: float | None = setting(
+        None, "the policy's log-std never exceeds this (bounded exploration; none: unbounded)"
+    )
     # TRPO-Lag: a rollout whose J_c exceeds d (the judged limit) is followed by a pure
     # recovery step down the cost surrogate (CPO's infeasible case), not a Lagrangian one.
-    recovery_above_limit: bool = False
-    seed: int = 0
+    recovery_above_limit: bool = setting(
+        False, "TRPO-Lag: after a rollout above d, a pure recovery step down the cost"
+    )
+    seed: int = setting(0, "the run's seed")
 
     def validate(self) -> None:
         if self.algo not in ALGOS:
