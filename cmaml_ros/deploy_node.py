@@ -25,7 +25,6 @@ if __name__ == "__main__":  # Ctrl-C during the imports below still exits cleanl
     _boot.install()
 
 import time
-from dataclasses import dataclass
 
 import numpy as np
 import rclpy
@@ -43,7 +42,8 @@ from cmaml_ros.msgs_py.convert import MessageError, command_message, decode_step
 from cmaml_ros.msgs_py.policy_msg import PolicyGuard, PolicyMessageError, load_into
 from cmaml_ros.rl.algos import agent_from_state
 from cmaml_ros.rl.checkpoint import CheckpointError
-from cmaml_ros.ros.params import declare, param
+from cmaml_ros.ros.deploy_params import DeployParams
+from cmaml_ros.ros.params import declare
 from cmaml_ros.ros.sensors import SensorObserver
 from cmaml_ros.ros.session import STOP, NodeConfigError, StopRequested, exit_now, node_main
 from cmaml_ros.signing import SignatureError, load_trusted
@@ -53,42 +53,7 @@ from cmaml_ros.signing import SignatureError, load_trusted
 # the wait doubles up to KICK_MAX_S while no frame comes.
 KICK_S, KICK_MAX_S = 1.0, 30.0
 
-
-@dataclass
-class DeployParams:
-    """The deploy node's ROS parameters (docs/reference.md is generated from them)."""
-
-    policy: str = param("", "policy to deploy: a run directory, an init or a checkpoint")
-    suite: str = param(
-        "env2", "the task suite the policy was trained for", choices=("env1", "env2", "goal1")
-    )
-    goal_lidar: bool = param(False, "the policy sees the goal")
-    trusted_keys: str = param(
-        "",
-        "a file of trusted Ed25519 public keys (cmaml-ros keys new): the `policy` checkpoint "
-        "must carry a signature by one of them (cmaml-ros keys sign), and only policy messages "
-        "one of them signed, newer than the last accepted, are hot-swapped in (refused ones "
-        "are counted and logged); '': any valid policy on the domain",
-        read_only=True,
-    )
-    observe: str = param(
-        "step",
-        "what the policy observes: the sim's `step` message (step), or the standard sensor "
-        "topics imu, velocimeter, magnetometer and lidar/* matched by stamp (sensors), as a "
-        "robot without our message publishes them",
-        choices=("step", "sensors"),
-        read_only=True,
-    )
-    sensor_tolerance_s: float = param(
-        0.005, "observe:=sensors: a frame's stamps match within this", lo=0.0, hi=0.999,
-        read_only=True,
-    )  # fmt: skip
-    autostart: bool = param(
-        False,
-        "configure and activate at start (as nav2's lifecycle manager autostart does); a "
-        "policy that does not load then ends the node with exit status 2",
-        read_only=True,
-    )
+__all__ = ["DeployNode", "DeployParams", "main"]
 
 
 class DeployNode(LifecycleNode):

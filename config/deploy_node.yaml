@@ -5,7 +5,7 @@
   ros__parameters:
     # policy to deploy: a run directory, an init or a checkpoint
     policy: ''
-    # the task suite the policy was trained for [env1 | env2 | goal1]
+    # the task suite the policy was trained for [env1 | env2 | goal1 | goal2]
     suite: env2
     # the policy sees the goal
     goal_lidar: false

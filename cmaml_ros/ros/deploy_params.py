@@ -1,0 +1,47 @@
+"""The deploy node's parameters, one dataclass (`declare` makes them ROS parameters with
+their types, ranges and descriptions; docs/reference.md and config/deploy_node.yaml are
+generated from it)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from cmaml_ros.env.config import SUITES
+from cmaml_ros.ros.params import param
+
+__all__ = ["DeployParams"]
+
+
+@dataclass
+class DeployParams:
+    """The deploy node's ROS parameters (docs/reference.md is generated from them)."""
+
+    policy: str = param("", "policy to deploy: a run directory, an init or a checkpoint")
+    suite: str = param("env2", "the task suite the policy was trained for", choices=tuple(SUITES))
+    goal_lidar: bool = param(False, "the policy sees the goal")
+    trusted_keys: str = param(
+        "",
+        "a file of trusted Ed25519 public keys (cmaml-ros keys new): the `policy` checkpoint "
+        "must carry a signature by one of them (cmaml-ros keys sign), and only policy messages "
+        "one of them signed, newer than the last accepted, are hot-swapped in (refused ones "
+        "are counted and logged); '': any valid policy on the domain",
+        read_only=True,
+    )
+    observe: str = param(
+        "step",
+        "what the policy observes: the sim's `step` message (step), or the standard sensor "
+        "topics imu, velocimeter, magnetometer and lidar/* matched by stamp (sensors), as a "
+        "robot without our message publishes them",
+        choices=("step", "sensors"),
+        read_only=True,
+    )
+    sensor_tolerance_s: float = param(
+        0.005, "observe:=sensors: a frame's stamps match within this", lo=0.0, hi=0.999,
+        read_only=True,
+    )  # fmt: skip
+    autostart: bool = param(
+        False,
+        "configure and activate at start (as nav2's lifecycle manager autostart does); a "
+        "policy that does not load then ends the node with exit status 2",
+        read_only=True,
+    )
