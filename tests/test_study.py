@@ -67,6 +67,10 @@ def test_a_study_runs_resumes_reports_and_exports(tmp_path):
     report = (out / "REPORT.md").read_text()
     assert "## Per run" in report and "## Targets (judged by the 95% interval)" in report
     assert "random: frac_updates_within_d >= 0.95" in report
+    r = cli("experiment", "status", str(path), "--out", str(out))
+    assert r.returncode == 0, r.stderr
+    assert "random: finetune 4/4 rows (done)" in r.stdout, r.stdout
+    assert "cmaml: meta-train 1/1, finetune 4/4 rows (done)" in r.stdout, r.stdout
     # A second run finds everything done: nothing is redone, the rows stay (run here, not
     # through the CLI, which would re-execute this test process with the pinned environment).
     from cmaml_ros.meta.study import run_study

@@ -130,6 +130,12 @@ def test_train_and_bench_jobs_run_resume_report_and_export(tmp_path):
     assert "## Benchmarks" in report and "bench env --smoke" in report
     assert (out / "train.png").read_bytes()[:4] == b"\x89PNG"
     assert json.loads((out / "env" / "bench.json").read_text())
+    r = cli("experiment", "status", str(path), "--out", str(out))
+    assert r.returncode == 0, r.stderr
+    assert "now (train): epochs seed 0 3/3, seed 1 3/3" in r.stdout, r.stdout
+    assert (
+        "at-commit (train): epochs seed 0 2/2" in r.stdout and "env (bench env): done" in r.stdout
+    )
     # A run again redoes nothing (here, in this process: it starts no job)
     from cmaml_ros.meta.study import run_study
 

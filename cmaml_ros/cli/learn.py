@@ -310,12 +310,16 @@ def cmd_experiment(args) -> int:
         run_study,
         study_dict,
         study_report,
+        study_status,
     )
 
     study = load_study(args.file)
     out = Path(args.out or f"runs/{study.name}")
     if args.action == "show":
         print(json.dumps(study_dict(study), indent=1))
+        return 0
+    if args.action == "status":
+        print(study_status(study, out))
         return 0
     if args.action == "run":
         if env_mismatch(study):
@@ -482,7 +486,11 @@ def register(sub) -> None:
         help="studies as data: run a study file's jobs (resumable), report its tables and "
         "verdicts, export its results",
     )
-    p.add_argument("action", choices=["run", "report", "export", "show"])
+    p.add_argument(
+        "action",
+        choices=["run", "report", "export", "show", "status"],
+        help="status: what of the run directory is done (a run resumes from there)",
+    )
     p.add_argument("file", help="the study file (YAML; see cmaml_ros/meta/study.py)")
     p.add_argument("--out", help="the study's run directory (default: runs/<study name>)")
     p.add_argument(

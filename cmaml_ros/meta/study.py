@@ -811,6 +811,56 @@ def _finetune_report(study: Study, out: Path, rows: list[dict], figures: bool) -
     return lines
 
 
+def _lines(path: Path) -> int:
+    """Data rows of a CSV (or its .gz), 0 when absent."""
+    for p, opener in ((path, open), (Path(f"{path}.gz"), gzip.open)):
+        if p.exists():
+            with opener(p, "rt", newline="") as f:
+                return max(0, sum(1 for _ in f) - 1)
+    return 0
+
+
+def study_status(study: Study, out: str | Path) -> str:
+    """What of a study's run directory is done: each init's meta-training iterations and
+    fine-tuning rows, each training run's epochs, each benchmark (a run resumes from here)."""
+    from cmaml_ros.env import task_suite
+
+    out = Path(out)
+    lines = [f"study {study.name} in {out}:"]
+    for spec in study.inits:
+        prof = _profile(study, spec)
+        parts = []
+        if spec.meta_train:
+            total = (
+                prof.pretrain_epochs
+                if spec.meta_train.startswith("pretrain-")
+                else (prof.meta_iterations)
+            )
+            parts.append(f"meta-train {_lines(out / spec.key / 'meta' / 'metrics.csv')}/{total}")
+        suite = task_suite(prof.suite)
+        if isinstance(study.tasks, tuple):
+            n_tasks = len(study.tasks)
+        else:
+            n_tasks = len(suite.task_set(study.tasks))
+            n_tasks = min(n_tasks, prof.finetune_tasks) if prof.finetune_tasks else n_tasks
+        rows = _lines(out / spec.key / "finetune" / "finetune.csv")
+        total = n_tasks * study.seeds * (study.steps + 1)
+        done = (out / spec.key / "finetune" / ".done").exists()
+        parts.append(f"finetune {rows}/{total} rows" + (" (done)" if done else ""))
+        lines.append(f"  {spec.key}: " + ", ".join(parts))
+    for job in study.train:
+        epochs = math.ceil(job.steps / job.config(job.seeds[0]).steps_per_epoch)
+        cells = [
+            f"seed {seed} {_lines(run_dir(out, job, seed) / 'metrics.csv')}/{epochs}"
+            for seed in job.seeds
+        ]
+        lines.append(f"  {job.key} (train): epochs " + ", ".join(cells))
+    for job in study.bench:
+        state = "done" if (out / job.key / "bench.json").exists() else "not run"
+        lines.append(f"  {job.key} (bench {job.what}): {state}")
+    return "\n".join(lines)
+
+
 def study_dict(study: Study) -> dict:
     """The study as loaded (for the stamp and for tests)."""
     d = dataclasses.asdict(study)
