@@ -732,3 +732,39 @@ def test_meta_cost_margin_moves_meta_trainings_targets_not_fine_tunings(tmp_path
     assert finetune_rl_config(prof, "trpo-lag", 5.0).cost_target == pytest.approx(4.0)
     plain = MetaTrainer("cmaml-trpo-lag", load_profile("smoke"), tmp_path, 5.0, workers=1)
     assert plain.lam.cost_limit == 5.0 and plain.cfg.cost_margin == 0.0
+
+
+def test_no_module_uses_another_modules_private_names():
+    """`from cmaml_ros.x import _name` (but a module imported under a private alias) and
+    `module._name(...)` across modules of the package: none (ast)."""
+    import ast
+    from pathlib import Path
+
+    pkg = Path(__file__).parents[1] / "cmaml_ros"
+    bad = []
+    for path in sorted(pkg.rglob("*.py")):
+        tree = ast.parse(path.read_text())
+        modules = set()  # names bound to cmaml_ros modules here
+        for node in ast.walk(tree):
+            if isinstance(node, ast.ImportFrom) and (node.module or "").startswith("cmaml_ros"):
+                for a in node.names:
+                    if a.name.startswith("_") and a.name != "__version__":
+                        bad.append(f"{path.relative_to(pkg)}:{node.lineno} imports {a.name}")
+                    modules.add(a.asname or a.name)
+            elif isinstance(node, ast.Import):
+                modules |= {
+                    a.asname or a.name for a in node.names if a.name.startswith("cmaml_ros")
+                }
+        for node in ast.walk(tree):
+            if (
+                isinstance(node, ast.Attribute)
+                and node.attr.startswith("_")
+                and not node.attr.startswith("__")
+                and isinstance(node.value, ast.Name)
+                and node.value.id in modules
+                and node.value.id not in ("self", "cls")
+            ):
+                bad.append(
+                    f"{path.relative_to(pkg)}:{node.lineno} uses {node.value.id}.{node.attr}"
+                )
+    assert bad == []

@@ -80,7 +80,7 @@ def cmd_service_call(args) -> int:
     from cmaml_ros.ros import clients
 
     res = clients.service_call(args.service, args.type, _yaml_arg(args.values), args.timeout)
-    print(clients._yaml(res))
+    print(clients.as_yaml(res))
     return 0
 
 

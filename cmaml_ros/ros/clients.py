@@ -150,13 +150,13 @@ def service_call(name: str, type_name: str, values, timeout_s: float = 10.0):
     return to_plain(res)
 
 
-def _yaml(obj, indent: int = 0) -> str:
+def as_yaml(obj, indent: int = 0) -> str:
     pad = "  " * indent
     if isinstance(obj, dict):
         lines = []
         for k, v in obj.items():
             if isinstance(v, dict):
-                lines.append(f"{pad}{k}:\n{_yaml(v, indent + 1)}")
+                lines.append(f"{pad}{k}:\n{as_yaml(v, indent + 1)}")
             else:
                 lines.append(f"{pad}{k}: {v}")
         return "\n".join(lines)
@@ -232,7 +232,7 @@ def topic_echo(topic: str, count: int = 1, timeout_s: float = 10.0, out=print) -
             if count and time.monotonic() > end:
                 break
             for _k, msg in inbox.wait(0.1):
-                out(_yaml(to_plain(msg)) + "\n---")
+                out(as_yaml(to_plain(msg)) + "\n---")
                 got += 1
                 if count and got >= count:
                     break
