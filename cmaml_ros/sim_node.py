@@ -43,17 +43,15 @@ from cmaml_ros.msgs_py import contract as C
 from cmaml_ros.msgs_py.convert import FRAME_TOPIC_TYPES as MSG_TYPES
 from cmaml_ros.msgs_py.convert import (
     MessageError,
-    action_from_command,
-    actions_from_command_batch_cdr,
-    episode_message,
-    stamp_ns,
+    decode_command,
+    sim_stats_message,
 )
 from cmaml_ros.ros import sim_params
 from cmaml_ros.ros.params import declare
 from cmaml_ros.ros.sched import schedule_loop
 from cmaml_ros.ros.session import Inbox, RateLimitedLog, exit_now, node_main
 from cmaml_ros.ros.sim_fanout import FrameFanout
-from cmaml_ros.ros.sim_fleet import Fleet, Frame
+from cmaml_ros.ros.sim_fleet import Fleet, Frame, new_counts
 from cmaml_ros.ros.sim_loop import run_loop
 from cmaml_ros.ros.sim_params import MAX_ROBOTS, SimParams
 from cmaml_ros.ros.sim_realtime import Watchdog, behind, next_slot
@@ -87,17 +85,7 @@ class SimNode:
         if b == 1:
             self.inbox.subscribe("cmd", TwistStamped, C.CMD_VEL, C.CMD_QOS)
         self.inbox.subscribe("batch", PointCloud2, C.CMD_BATCH, C.CMD_QOS, raw=True)
-        # steps: frames stepped; estop_steps: robot-steps held still; estop_ends: episodes an
-        # e-stop ended
-        self.counts = {
-            "steps": 0,
-            "late": 0,  # realtime: ticks without a fresh command
-            "overruns": 0,  # realtime: slots skipped because a step ran past its period
-            "bad_commands": 0,
-            "estop_steps": 0,
-            "estop_ends": 0,
-            "cmd_timeouts": 0,  # realtime: times the command watchdog started braking
-        }
+        self.counts = new_counts()
         self.fleet = Fleet(b, self.log, self.counts)
         self.node.create_subscription(
             Bool, C.ESTOP, lambda m: self.fleet.set_estop(m.data), C.LATCHED_QOS
@@ -135,13 +123,9 @@ class SimNode:
             )
 
     def _check_params(self, params) -> SetParametersResult:
-        allowed = bool(self._param("allow_runtime_changes"))
-        reason = sim_params.safety_refusal([p.name for p in params], self._started, allowed)
-        if reason is None:
-            names = ("suite", "task", "tasks", "mode", "estop_action")
-            values = {n: self._param(n) for n in names}
-            values.update({p.name: p.value for p in params})
-            reason = sim_params.check(values, self.num_envs)
+        reason = sim_params.check_update(
+            {p.name: p.value for p in params}, self._param, self._started, self.num_envs
+        )
         return SetParametersResult(successful=reason is None, reason=reason or "")
 
     # --- frames -------------------------------------------------------------------------------
@@ -194,12 +178,7 @@ class SimNode:
 
     def _command(self, key: str, msg) -> np.ndarray | None:
         try:
-            if key == "cmd":
-                stamp = stamp_ns(msg)
-                action, problem = action_from_command(msg)
-                actions = action[None, :]
-            else:  # cmd_batch: its serialized bytes
-                stamp, actions, problem = actions_from_command_batch_cdr(msg, self.num_envs)
+            stamp, actions, problem = decode_command(key == "batch", msg, self.num_envs)
         except MessageError as e:
             self.counts["bad_commands"] += 1
             self.warn.warn("shape", f"{C.CMD_BATCH}: {e}; ignored")
@@ -246,11 +225,10 @@ class SimNode:
         return now, dict(self.counts)
 
     def _publish_stats(self):
-        lat = np.array(self.latencies_ms) if self.latencies_ms else np.zeros(1)
-        info = dict(
+        msg = sim_stats_message(
+            self.out.stamp,
             self.counts,
-            latency_ms_p50=f"{np.percentile(lat, 50):.3f}",
-            latency_ms_p99=f"{np.percentile(lat, 99):.3f}",
+            self.latencies_ms,
             estop=bool(self.fleet.estop.any()),
             frame=self.out.frame,
             num_envs=self.num_envs,
@@ -259,8 +237,6 @@ class SimNode:
             step_readers=self.out.step_readers(),
             step_batch_readers=self.out.batch_pub.get_subscription_count(),
         )
-        msg = episode_message(self.out.stamp, "stats", info)
-        msg.status[0].name = "sim"
         self.stats_pub.publish(msg)
 
     def close(self):

@@ -429,6 +429,21 @@ def episode_message(stamp_ns_: int, event: str, info: dict) -> DiagnosticArray:
     return arr
 
 
+def sim_stats_message(stamp_ns_: int, counts: dict, latencies_ms, **info) -> DiagnosticArray:
+    """A sim's once-a-second stats (`stats` topic): its counters, the command latency's p50 and
+    p99 in ms over `latencies_ms`, and `info` (e-stop, frame, readers matched, ...)."""
+    lat = np.asarray(latencies_ms, dtype=float) if len(latencies_ms) else np.zeros(1)
+    values = dict(
+        counts,
+        latency_ms_p50=f"{np.percentile(lat, 50):.3f}",
+        latency_ms_p99=f"{np.percentile(lat, 99):.3f}",
+        **info,
+    )
+    msg = episode_message(stamp_ns_, "stats", values)
+    msg.status[0].name = "sim"
+    return msg
+
+
 def metrics_message(stamp, row: dict) -> DiagnosticArray:
     """A learner's metrics of one update (or meta-iteration): every column of its row as a
     key-value; stamp: a builtin_interfaces Time."""
@@ -477,6 +492,15 @@ def command_message(stamp_ns_: int, action: np.ndarray) -> TwistStamped:
     m.twist.linear.x = float(action[0])
     m.twist.angular.z = float(action[1])
     return m
+
+
+def decode_command(batch: bool, msg, num_envs: int) -> tuple[int, np.ndarray, str | None]:
+    """(stamp, (B, 2) actions, problem or None) of a sim's command: a TwistStamped for its one
+    robot, or (batch) the serialized PointCloud2 of cmd_batch. MessageError: unusable."""
+    if batch:
+        return actions_from_command_batch_cdr(msg, num_envs)
+    action, problem = action_from_command(msg)
+    return stamp_ns(msg), action[None, :], problem
 
 
 def action_from_command(msg: TwistStamped) -> tuple[np.ndarray, str | None]:

@@ -43,6 +43,19 @@ class Frame:
     obs: np.ndarray | None = None  # every robot's observation after the step (resets applied)
 
 
+def new_counts() -> dict:
+    """The sim's counters (published on `stats` every second)."""
+    return {
+        "steps": 0,  # frames stepped
+        "late": 0,  # realtime: ticks without a fresh command
+        "overruns": 0,  # realtime: slots skipped because a step ran past its period
+        "bad_commands": 0,
+        "estop_steps": 0,  # robot-steps an e-stop held still
+        "estop_ends": 0,  # episodes an e-stop ended
+        "cmd_timeouts": 0,  # realtime: times the command watchdog started braking
+    }
+
+
 class Fleet:
     def __init__(self, num_envs: int, log, counts: dict):
         """counts: the sim's counters (estop_steps, estop_ends are kept here)."""

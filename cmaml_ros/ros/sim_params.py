@@ -134,6 +134,18 @@ def safety_refusal(names, started: bool, allow_runtime_changes: bool) -> str | N
     return None
 
 
+def check_update(changes: dict, current, started: bool, num_envs: int) -> str | None:
+    """Why a set of parameter changes is refused (None: accepted): a safety setting changed
+    after start without allow_runtime_changes, or the values it leaves (`current(name)`: a
+    parameter's value now) that `check` refuses."""
+    allowed = bool(current("allow_runtime_changes"))
+    reason = safety_refusal(list(changes), started, allowed)
+    if reason is None:
+        values = {n: current(n) for n in ("suite", "task", "tasks", "mode", "estop_action")}
+        reason = check({**values, **changes}, num_envs)
+    return reason
+
+
 def check(values: dict, num_envs: int) -> str | None:
     """Why these values (suite, task, tasks, mode, estop_action) are refused, or None."""
     if values["suite"] not in SUITES:
