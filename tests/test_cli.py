@@ -182,3 +182,19 @@ def test_plot_takes_a_fine_tuning_csv_plain_or_gzipped(tmp_path, capsys):
         )
     assert tables[0] == tables[1] and any(line.startswith("| random | 69 |") for line in tables[0])
     assert main(["plot", str(tmp_path / "nope.txt"), "--out", str(tmp_path / "x")]) == 2
+
+
+def test_a_reader_that_goes_away_is_no_error():
+    """`cmaml-ros tasks | head -0`: the pipe is closed before the command writes; it exits 0
+    without a traceback (the reader had what it wanted)."""
+    import subprocess
+    import sys
+
+    p = subprocess.Popen(
+        [sys.executable, "-m", "cmaml_ros.cli", "tasks", "--suite", "env1"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+    )
+    p.stdout.close()  # before anything is written: its first write meets a closed pipe
+    _, err = p.communicate(timeout=120)
+    assert p.returncode == 0 and b"Traceback" not in err, err.decode()

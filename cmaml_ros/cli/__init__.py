@@ -93,6 +93,13 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
+    except BrokenPipeError:
+        # the reader went away (`cmaml-ros ... | head`): not an error of ours. Python's own
+        # advice: point stdout at devnull so the interpreter's final flush does not fail too.
+        import os
+
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
     except Exception as e:
         if not _usage_error(e):
             raise
