@@ -584,14 +584,18 @@ def _same_learning(a: dict, b: dict) -> bool:
 def train_report(jobs, out: Path, figures: bool = True) -> list[str]:
     if not jobs:
         return []
-    per = {}
+    per = {}  # finished runs only: a run still going has no final window yet
     for job in jobs:
-        per[job.key] = {s: run_figures(job, read_run(run_dir(out, job, s))) for s in job.seeds}
+        per[job.key] = {
+            s: run_figures(job, read_run(run_dir(out, job, s)))
+            for s in job.seeds
+            if train_done(run_dir(out, job, s), job)
+        }
     lines = [
         "## Training runs",
         "",
-        "Final window: the mean over its epochs, per run; the table gives the mean over seeds "
-        "with its 95% t interval. Wall time: a run's epochs (rollout and update), per run.",
+        "Final window: the mean over its epochs, per finished run; the table gives the mean "
+        "over seeds with its 95% t interval. Wall time: a run's epochs (rollout and update).",
         "",
         "| job | task | algo | d | seeds done | final window | return | cost | wall per run | env steps/s | code |",
         "|---|---|---|---|---|---|---|---|---|---|---|",
@@ -608,7 +612,7 @@ def train_report(jobs, out: Path, figures: bool = True) -> list[str]:
         lines.append(
             f"| {job.key} | {job.suite}/{job.task} | {job.algo} | {d:g} | {done} of {len(job.seeds)} "
             f"| {job.final_window:,} steps | {_fmt(*r)} | {_fmt(*c, digits=1)} "
-            f"| {_duration(wall)} | {sps:,.0f} | {code} |"
+            f"| {_duration(wall)} | {sps:,.0f} | {code} |".replace("| nan |", "| - |")
         )
     lines.append("")
     pairs = [j for j in jobs if j.vs]
