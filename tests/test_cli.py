@@ -198,3 +198,25 @@ def test_a_reader_that_goes_away_is_no_error():
     p.stdout.close()  # before anything is written: its first write meets a closed pipe
     _, err = p.communicate(timeout=120)
     assert p.returncode == 0 and b"Traceback" not in err, err.decode()
+
+
+def test_a_broken_pipe_that_is_not_stdout_is_an_error():
+    """A BrokenPipeError from another pipe (a worker's, a child's) is not a reader that went
+    away: it propagates (here: stdout is pytest's capture, never redirected)."""
+    import pytest
+
+    from cmaml_ros import cli
+
+    def boom(_args):
+        raise BrokenPipeError("a worker's pipe")
+
+    parser = cli.build_parser()
+    args = parser.parse_args(["tasks"])
+    args.func = boom
+    original = cli.build_parser
+    try:
+        cli.build_parser = lambda: type("P", (), {"parse_args": lambda self, argv: args})()
+        with pytest.raises(BrokenPipeError):
+            cli.main(["tasks"])
+    finally:
+        cli.build_parser = original

@@ -83,6 +83,20 @@ def _usage_error(e: BaseException) -> bool:
     return False
 
 
+def _stdout_gone() -> bool:
+    """Whether this process's own stdout is the pipe whose reader went away."""
+    if sys.stdout is not sys.__stdout__ or sys.__stdout__ is None:
+        return False  # captured (a test, an embedding program): not ours to redirect
+    import select
+
+    try:
+        poll = select.poll()  # a pipe's write end polls POLLERR once its reader is gone
+        poll.register(sys.__stdout__.fileno(), select.POLLOUT)
+        return any(ev & select.POLLERR for _, ev in poll.poll(0))
+    except (OSError, ValueError):
+        return False
+
+
 def main(argv: list[str] | None = None) -> int:
     import signal
 
@@ -94,11 +108,13 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return args.func(args)
     except BrokenPipeError:
+        if not _stdout_gone():
+            raise  # another pipe (a worker's, a child's): a real error
         # the reader went away (`cmaml-ros ... | head`): not an error of ours. Python's own
         # advice: point stdout at devnull so the interpreter's final flush does not fail too.
         import os
 
-        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.__stdout__.fileno())
         return 0
     except Exception as e:
         if not _usage_error(e):

@@ -57,6 +57,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from cmaml_ros.env import task_suite
 from cmaml_ros.files import TooLarge, read_bounded
 from cmaml_ros.meta import stats as fstats
 from cmaml_ros.meta.profiles import Profile, load_profile, migrate_legacy
@@ -823,7 +824,6 @@ def _lines(path: Path) -> int:
 def study_status(study: Study, out: str | Path) -> str:
     """What of a study's run directory is done: each init's meta-training iterations and
     fine-tuning rows, each training run's epochs, each benchmark (a run resumes from here)."""
-    from cmaml_ros.env import task_suite
 
     out = Path(out)
     lines = [f"study {study.name} in {out}:"]
