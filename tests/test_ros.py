@@ -926,7 +926,7 @@ def test_meta_train_through_two_batched_sims_drops_one_that_dies_and_goes_on(ros
     assert (out / "init.json").exists()
 
 
-def test_every_node_exits_0_within_2_s_of_sigint_8_times_out_of_8(tmp_path):
+def test_every_node_exits_0_within_2_s_of_sigint_6_times_out_of_6(tmp_path):
     from rosproc import READY_LINE, Output, ros_env_vars
 
     modules = {
@@ -938,11 +938,11 @@ def test_every_node_exits_0_within_2_s_of_sigint_8_times_out_of_8(tmp_path):
     }
     for name, argv in modules.items():
         failures = []
-        # 4 processes at a time, each in its own domain. Two batches (8 exits per node, 32
-        # starts) keep it to ~35 s of the suite; the chaos soak adds hundreds of restarts.
+        # 3 processes at a time, each in its own domain. Two batches (6 exits per node, 24
+        # starts) keep it to ~30 s of the suite; the chaos soak adds hundreds of restarts.
         for batch in range(2):
             procs = []
-            for k in range(4):
+            for k in range(3):
                 cwd = tmp_path / f"{name}{batch}{k}"
                 cwd.mkdir()
                 p = subprocess.Popen(

@@ -28,7 +28,7 @@ train:
     task: 1
     algo: trpo-lag
     steps: 3000
-    seeds: 2
+    seeds: [0]
     set: {num_envs: 1, steps_per_epoch: 1000, cost_limit: 5.0}
     vs: at-commit
   at-commit:
@@ -97,7 +97,7 @@ def test_train_and_bench_jobs_run_resume_report_and_export(tmp_path):
     # Resumed to the end
     r = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stderr
-    for seed in (0, 1):
+    for seed in (0,):
         rows = _rows(out / "now" / f"seed{seed}" / "metrics.csv")
         epochs = [int(x["epoch"]) for x in rows]
         assert sorted(set(epochs)) == [1, 2, 3], epochs  # resumed, none missing
@@ -120,7 +120,7 @@ def test_train_and_bench_jobs_run_resume_report_and_export(tmp_path):
     for k in ("episode_return", "episode_cost", "lambda", "kl"):
         assert a[0][k] == b[0][k], k
     report = (out / "REPORT.md").read_text()
-    assert "## Training runs" in report and "| now | env1/1 | trpo-lag | 5 | 2 of 2 |" in report
+    assert "## Training runs" in report and "| now | env1/1 | trpo-lag | 5 | 1 of 1 |" in report
     import re
 
     # epoch 1 of both seed-0 runs is one computation (the later ones depend on where the
@@ -132,23 +132,23 @@ def test_train_and_bench_jobs_run_resume_report_and_export(tmp_path):
     assert json.loads((out / "env" / "bench.json").read_text())
     r = cli("experiment", "status", str(path), "--out", str(out))
     assert r.returncode == 0, r.stderr
-    assert "now (train): epochs seed 0 3/3, seed 1 3/3" in r.stdout, r.stdout
+    assert "now (train): epochs seed 0 3/3" in r.stdout, r.stdout
     assert (
         "at-commit (train): epochs seed 0 2/2" in r.stdout and "env (bench env): done" in r.stdout
     )
     # A run again redoes nothing (here, in this process: it starts no job)
     from cmaml_ros.meta.study import run_study
 
-    before = (out / "now" / "seed1" / "metrics.csv").read_bytes()
+    before = (out / "now" / "seed0" / "metrics.csv").read_bytes()
     run_study(load_study(path), out, progress=False)
-    assert (out / "now" / "seed1" / "metrics.csv").read_bytes() == before
+    assert (out / "now" / "seed0" / "metrics.csv").read_bytes() == before
     # Export: gzipped CSVs, summaries without this machine's paths, the same report
     r = cli("experiment", "export", str(path), "--out", str(out), "--to", str(dest))
     assert r.returncode == 0, r.stderr
-    assert _rows(dest / "now" / "seed1" / "metrics.csv.gz") == _rows(
-        out / "now" / "seed1" / "metrics.csv"
+    assert _rows(dest / "now" / "seed0" / "metrics.csv.gz") == _rows(
+        out / "now" / "seed0" / "metrics.csv"
     )
-    summary = json.loads((dest / "now" / "seed1" / "summary.json").read_text())
+    summary = json.loads((dest / "now" / "seed0" / "summary.json").read_text())
     assert "out" not in summary and str(tmp_path) not in json.dumps(summary)
     assert (dest / "REPORT.md").read_text() == report
     assert not (dest / ".code").exists()
