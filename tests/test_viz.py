@@ -94,6 +94,20 @@ def test_the_viz_node_streams_the_robot_its_scans_scene_urdf_and_tf_to_a_foxglov
         assert chans["/tf"]["schemaName"] == "tf2_msgs/msg/TFMessage"
         client.subscribe(want)
         assert client.until(lambda: all(client.got.get(t) for t in want), 60), list(client.got)
+
+        def stamps(topic, cls, of):  # the header stamps of what came on a topic
+            return {
+                (h.sec, h.nanosec)
+                for h in (of(deserialize_message(b, cls)) for _t, b in client.got.get(topic, []))
+            }
+
+        def a_frame_in_both() -> bool:  # a frame's /tf and its /pose both came (the event:
+            return bool(  # under load the first of each can be of different frames)
+                stamps("/pose", PoseStamped, lambda m: m.header.stamp)
+                & stamps("/tf", TFMessage, lambda m: m.transforms[0].header.stamp)
+            )
+
+        assert client.until(a_frame_in_both, 60), {t: len(v) for t, v in client.got.items()}
         # what came decodes as the app would: the ROS ones with their ROS types...
         pose = deserialize_message(client.got["/pose"][-1][1], PoseStamped)
         assert pose.header.frame_id == C.FRAME_MAP
