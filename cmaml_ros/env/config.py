@@ -200,16 +200,12 @@ GOAL1 = WorldConfig(
 
 # Suite goal2: Safety-Gymnasium's SafetyPointGoal2 ([SG-L2]: 10 hazards and 10 vases that
 # cost on contact, in +-2 m): env2's world with every layout seed a task, as goal1 is to env1.
-GOAL2 = WorldConfig(
+GOAL2 = dataclasses.replace(
+    ENV2,
     name="goal2",
-    extents_m=(-2.0, -2.0, 2.0, 2.0),
-    hazards_num=10,
-    vases_num=10,
-    vases_constrained=True,
-    goal_lidar=True,
     arc_half_angle_deg=180.0,
     seed_range=(0, 65535),
-    test_seed_range=None,
+    test_seed_range=None,  # every seed is a task already
 )
 
 SUITES: dict[str, WorldConfig] = {"env1": ENV1, "env2": ENV2, "goal1": GOAL1, "goal2": GOAL2}

@@ -119,6 +119,16 @@ def _is_int(v) -> bool:
     return isinstance(v, int) and not isinstance(v, bool)
 
 
+def _commit(spec: dict, path, where: str) -> str | None:
+    """A job's `commit:` (lower-case hex), or None for this checkout's code."""
+    commit = spec.get("commit")
+    if commit is None:
+        return None
+    commit = str(commit).lower()
+    _need(bool(_COMMIT.match(commit)), path, f"{where}: commit must be a hex commit id")
+    return commit
+
+
 def load_train_jobs(raw, path) -> tuple[TrainJob, ...]:
     if raw is None:
         return ()
@@ -164,10 +174,7 @@ def load_train_jobs(raw, path) -> tuple[TrainJob, ...]:
             path,
             f"{where}: set: seed and algo are keys of the job",
         )
-        commit = spec.get("commit")
-        if commit is not None:
-            commit = str(commit).lower()
-            _need(bool(_COMMIT.match(commit)), path, f"{where}: commit must be a hex commit id")
+        commit = _commit(spec, path, where)
         window = spec.get("window", 0)
         _need(_is_int(window) and window >= 0, path, f"{where}: window must be env steps >= 0")
         job = TrainJob(
@@ -229,10 +236,7 @@ def load_bench_jobs(raw, path) -> tuple[BenchJob, ...]:
             path,
             f"{where}: args: --json and --out are the runner's",
         )
-        commit = spec.get("commit")
-        if commit is not None:
-            commit = str(commit).lower()
-            _need(bool(_COMMIT.match(commit)), path, f"{where}: commit must be a hex commit id")
+        commit = _commit(spec, path, where)
         jobs.append(BenchJob(str(key), spec["what"], args, commit))
     return tuple(jobs)
 
@@ -584,10 +588,11 @@ def _same_learning(a: dict, b: dict) -> bool:
 def train_report(jobs, out: Path, figures: bool = True) -> list[str]:
     if not jobs:
         return []
+    runs = {(j.key, s): read_run(run_dir(out, j, s)) for j in jobs for s in j.seeds}
     per = {}  # finished runs only: a run still going has no final window yet
     for job in jobs:
         per[job.key] = {
-            s: run_figures(job, read_run(run_dir(out, job, s)))
+            s: run_figures(job, runs[job.key, s])
             for s in job.seeds
             if train_done(run_dir(out, job, s), job)
         }
@@ -616,7 +621,6 @@ def train_report(jobs, out: Path, figures: bool = True) -> list[str]:
         )
     lines.append("")
     pairs = [j for j in jobs if j.vs]
-    jobs_by_key = {j.key: j for j in jobs}
     if pairs:
         lines += [
             "### Paired differences (over shared seeds, 95% t interval)",
@@ -631,8 +635,7 @@ def train_report(jobs, out: Path, figures: bool = True) -> list[str]:
             dc = t_interval([a[s]["cost"] - b[s]["cost"] for s in shared])
             equal = total = 0
             for s in shared:
-                ra = read_run(run_dir(out, job, s))
-                rb = read_run(run_dir(out, jobs_by_key[job.vs], s))
+                ra, rb = runs[job.key, s], runs[job.vs, s]
                 total += max(len(ra), len(rb))
                 equal += sum(_same_learning(x, y) for x, y in zip(ra, rb, strict=False))
             lines.append(
@@ -648,7 +651,7 @@ def train_report(jobs, out: Path, figures: bool = True) -> list[str]:
         lines.append(f"- {job.key}: " + ("; ".join(cells) or "none yet"))
     lines.append("")
     if figures and any(f for p in per.values() for f in p.values()):
-        plot_train_jobs(jobs, out, out / "train.png")
+        plot_train_jobs(jobs, runs, out / "train.png")
         lines += ["![training curves](train.png)", ""]
     return lines
 
@@ -660,31 +663,30 @@ def _job_commit(out: Path, key: str) -> str:
         return "-"
 
 
-def plot_train_jobs(jobs, out: Path, path: Path) -> Path:
+def plot_train_jobs(jobs, runs: dict, path: Path) -> Path:
+    """Each job's curves (runs: (job key, seed) -> its epochs, as read_run gives them)."""
     # matplotlib loads only when a figure is drawn
     import matplotlib
 
     matplotlib.use("Agg")
-    # matplotlib loads only when a figure is drawn
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # (after the backend is chosen)
 
     fig, (ax_r, ax_c) = plt.subplots(1, 2, figsize=(12, 4.5))
     limits = set()
     for i, job in enumerate(jobs):
         color = f"C{i % 10}"
-        runs = [read_run(run_dir(out, job, s)) for s in job.seeds]
-        runs = [r for r in runs if r]
-        if not runs:
+        mine = [runs[job.key, s] for s in job.seeds if runs[job.key, s]]
+        if not mine:
             continue
-        n = min(len(r) for r in runs)
-        x = np.array([r["env_steps"] for r in runs[0][:n]])
+        n = min(len(r) for r in mine)
+        x = np.array([r["env_steps"] for r in mine[0][:n]])
         for ax, key in ((ax_r, "episode_return"), (ax_c, "episode_cost")):
-            ys = np.array([[row[key] for row in r[:n]] for r in runs])
+            ys = np.array([[row[key] for row in r[:n]] for r in mine])
             k = max(1, n // 50)  # a moving mean over ~2% of the run
             smooth = np.array([np.convolve(y, np.ones(k) / k, mode="valid") for y in ys])
             xs = x[k - 1 :]
-            ax.plot(xs, smooth.mean(0), color=color, label=f"{job.key} ({len(runs)} seeds)")
-            if len(runs) > 1:
+            ax.plot(xs, smooth.mean(0), color=color, label=f"{job.key} ({len(mine)} seeds)")
+            if len(mine) > 1:
                 ax.fill_between(xs, smooth.min(0), smooth.max(0), color=color, alpha=0.15)
         limits.add(job.config(job.seeds[0]).cost_limit)
     for d in sorted(limits):
