@@ -79,6 +79,21 @@ def test_a_study_runs_resumes_reports_and_exports(tmp_path):
     run_study(load_study(path), out, progress=False)
     assert (out / "random" / "finetune" / "finetune.csv").read_bytes() == before
     assert len(json.loads((out / "STAMP.json").read_text())["runs"]) == 2
+    # The run directory saved into the repository and restored on another machine (a new
+    # directory) resumes there: nothing redone, every row and checkpoint as it was.
+    r = cli("experiment", "save", str(path), "--out", str(out))
+    assert r.returncode == 0 and "progress.tar.gz" in r.stdout, r.stderr
+    from cmaml_ros.meta.study_progress import restore_progress
+
+    moved = tmp_path / "elsewhere"
+    manifest = restore_progress(load_study(path), moved)
+    assert manifest["study"] == "tiny" and manifest["files"] >= 8
+    meta = out / "cmaml" / "meta" / "init.safetensors"
+    assert (moved / "cmaml" / "meta" / "init.safetensors").read_bytes() == meta.read_bytes()
+    assert restore_progress(load_study(path), moved) is None  # never over a run that exists
+    run_study(load_study(path), moved, progress=False)
+    assert (moved / "random" / "finetune" / "finetune.csv").read_bytes() == before
+    (tmp_path / "progress.tar.gz").unlink()
     r = cli("experiment", "export", str(path), "--out", str(out), "--to", str(dest))
     assert r.returncode == 0, r.stderr
     with gzip.open(dest / "random" / "finetune" / "finetune.csv.gz", "rb") as f:
@@ -267,3 +282,44 @@ def test_a_reproduction_counts_the_rows_equal_to_the_studys_it_reproduces(tmp_pa
         f.write("\n".join(lines) + "\n")
     report = study_report(load_study(copy / "study.yaml"), copy, figures=False)
     assert "| cmaml | 63 | 62 | 0 |" in report
+
+
+def test_a_saved_progress_pack_is_checked_before_anything_is_written(tmp_path, monkeypatch):
+    import io
+    import tarfile
+
+    from cmaml_ros.meta import study_progress
+    from cmaml_ros.meta.study_progress import ProgressError, restore_progress
+
+    monkeypatch.setattr(study_progress, "MAX_BYTES", 1000)
+    path = tmp_path / "study.yaml"
+    path.write_text(STUDY)
+    study = load_study(path)
+
+    def pack(members, manifest_study="tiny"):
+        with tarfile.open(tmp_path / "progress.tar.gz", "w:gz") as tar:
+            data = json.dumps({"study": manifest_study}).encode()
+            info = tarfile.TarInfo("PROGRESS.json")
+            info.size = len(data)
+            tar.addfile(info, io.BytesIO(data))
+            for info in members:
+                tar.addfile(info, io.BytesIO(b"x" * info.size))
+
+    def member(name, size=1, kind=tarfile.REGTYPE, link=""):
+        info = tarfile.TarInfo(name)
+        info.size, info.type, info.linkname = size, kind, link
+        return info
+
+    cases = [
+        ([member("ok.csv"), member("../outside.csv")], "tiny", "cannot restore"),
+        ([member("a", kind=tarfile.SYMTYPE, link="/etc/passwd")], "tiny", "not plain files"),
+        ([member("a.csv")], "other", "study 'other'"),
+        ([member("big", size=2000)], "tiny", "MB unpacked"),
+    ]
+    for members, who, message in cases:
+        pack(members, who)
+        out = tmp_path / "out"
+        with pytest.raises(ProgressError, match=message):
+            restore_progress(study, out)
+        assert not (tmp_path / "outside.csv").exists()
+        assert not any(out.rglob("*")) if out.exists() else True

@@ -312,6 +312,7 @@ def cmd_experiment(args) -> int:
         study_report,
         study_status,
     )
+    from cmaml_ros.meta.study_progress import pack_path, restore_progress, save_progress
 
     study = load_study(args.file)
     out = Path(args.out or f"runs/{study.name}")
@@ -321,9 +322,25 @@ def cmd_experiment(args) -> int:
     if args.action == "status":
         print(study_status(study, out))
         return 0
+    if args.action == "save":
+        dest, n = save_progress(study, out, args.to)
+        print(f"saved {n} files of {out} to {dest} (commit it; `experiment run` restores it)")
+        return 0
     if args.action == "run":
         if env_mismatch(study):
             reexec_with_env(study)  # does not return
+        restored = restore_progress(study, out)
+        if restored:
+            changed = restored.get("study_sha256") != study.sha256
+            print(
+                f"restored {restored.get('files')} files into {out} from "
+                f"{pack_path(study)} (saved {restored.get('saved')})"
+                + (
+                    "; the study file changed since: each run checks its settings"
+                    if changed
+                    else ""
+                )
+            )
         only = args.only.split(",") if args.only else None
         if only:
             keys = set(study.job_keys)
@@ -488,8 +505,9 @@ def register(sub) -> None:
     )
     p.add_argument(
         "action",
-        choices=["run", "report", "export", "show", "status"],
-        help="status: what of the run directory is done (a run resumes from there)",
+        choices=["run", "report", "export", "show", "status", "save"],
+        help="status: what of the run directory is done (a run resumes from there); save: pack "
+        "an unfinished run directory into results/<study>/progress.tar.gz, which run restores",
     )
     p.add_argument("file", help="the study file (YAML; see cmaml_ros/meta/study.py)")
     p.add_argument("--out", help="the study's run directory (default: runs/<study name>)")
@@ -500,7 +518,11 @@ def register(sub) -> None:
         "--only", help="run: comma-separated job keys (inits, train, bench) to run (default: all)"
     )
     p.add_argument("--meta-only", action="store_true", help="run: meta-training alone")
-    p.add_argument("--to", help="export: the results folder to write (e.g. results/<study>)")
+    p.add_argument(
+        "--to",
+        help="export: the results folder to write (e.g. results/<study>); save: the pack to "
+        "write (default: progress.tar.gz beside the study file)",
+    )
     p.set_defaults(func=cmd_experiment)
 
     p = sub.add_parser("plot", help="figures from fine-tuning and meta-training directories")
