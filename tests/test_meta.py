@@ -194,7 +194,7 @@ def test_resume_reproduces_the_uninterrupted_run(tmp_path):
 
 
 def test_smoke_profile_end_to_end(tmp_path):
-    """meta-train C-MAML and a baseline, fine-tune both and random, plot: every output parses."""
+    """meta-train C-MAML and a baseline, fine-tune C-MAML and random, plot: every output parses."""
     import csv
 
     for algo in ("cmaml-trpo-lag", "pretrain-trpo-lag"):
@@ -209,7 +209,8 @@ def test_smoke_profile_end_to_end(tmp_path):
         state = checkpoint.load(tmp_path / algo / "init")
         assert state["agent"]["obs_dim"] == 60
     ft = []
-    for init in ("cmaml-trpo-lag", "pretrain-trpo-lag", "random"):
+    # (a pretrained init fine-tunes as a meta-trained one: the same file, the same code)
+    for init in ("cmaml-trpo-lag", "random"):
         src = "random" if init == "random" else str(tmp_path / init)
         out = tmp_path / f"ft-{init}"
         r = cli(

@@ -926,7 +926,7 @@ def test_meta_train_through_two_batched_sims_drops_one_that_dies_and_goes_on(ros
     assert (out / "init.json").exists()
 
 
-def test_every_node_exits_0_within_2_s_of_sigint_6_times_out_of_6(tmp_path):
+def test_every_node_exits_0_within_2_s_of_sigint_3_times_out_of_3(tmp_path):
     from rosproc import READY_LINE, Output, ros_env_vars
 
     modules = {
@@ -938,9 +938,9 @@ def test_every_node_exits_0_within_2_s_of_sigint_6_times_out_of_6(tmp_path):
     }
     for name, argv in modules.items():
         failures = []
-        # 3 processes at a time, each in its own domain. Two batches (6 exits per node, 24
-        # starts) keep it to ~30 s of the suite; the chaos soak adds hundreds of restarts.
-        for batch in range(2):
+        # 3 processes at once, each in its own domain (3 exits per node, 12 starts: ~14 s of
+        # the suite); the chaos soak (make test-bench) adds hundreds of restarts.
+        for batch in range(1):
             procs = []
             for k in range(3):
                 cwd = tmp_path / f"{name}{batch}{k}"

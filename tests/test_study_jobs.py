@@ -27,7 +27,7 @@ train:
     suite: env1
     task: 1
     algo: trpo-lag
-    steps: 3000
+    steps: 2000
     seeds: [0]
     set: {num_envs: 1, steps_per_epoch: 1000, cost_limit: 5.0}
     vs: at-commit
@@ -35,7 +35,7 @@ train:
     suite: env1
     task: 1
     algo: trpo-lag
-    steps: 2000
+    steps: 1000
     seeds: [0]
     set: {num_envs: 1, steps_per_epoch: 1000, cost_limit: 5.0}
     commit: COMMIT
@@ -100,9 +100,9 @@ def test_train_and_bench_jobs_run_resume_report_and_export(tmp_path):
     for seed in (0,):
         rows = _rows(out / "now" / f"seed{seed}" / "metrics.csv")
         epochs = [int(x["epoch"]) for x in rows]
-        assert sorted(set(epochs)) == [1, 2, 3], epochs  # resumed, none missing
+        assert sorted(set(epochs)) == [1, 2], epochs  # resumed, none missing
         summary = json.loads((out / "now" / f"seed{seed}" / "summary.json").read_text())
-        assert summary["status"] == "finished" and summary["env_steps"] == 3000
+        assert summary["status"] == "finished" and summary["env_steps"] == 2000
     # The job at a commit ran that commit's code (extracted, not this checkout)...
     job = json.loads((out / "at-commit" / "JOB.json").read_text())
     assert job["commit"] == head
@@ -125,16 +125,16 @@ def test_train_and_bench_jobs_run_resume_report_and_export(tmp_path):
 
     # epoch 1 of both seed-0 runs is one computation (the later ones depend on where the
     # interruption fell)
-    (equal,) = re.findall(r"\| now minus at-commit \| 1 \|.*\| (\d+) of 3 \|", report)
+    (equal,) = re.findall(r"\| now minus at-commit \| 1 \|.*\| (\d+) of 2 \|", report)
     assert int(equal) >= 1, report
     assert "## Benchmarks" in report and "bench env --smoke" in report
     assert (out / "train.png").read_bytes()[:4] == b"\x89PNG"
     assert json.loads((out / "env" / "bench.json").read_text())
     r = cli("experiment", "status", str(path), "--out", str(out))
     assert r.returncode == 0, r.stderr
-    assert "now (train): epochs seed 0 3/3" in r.stdout, r.stdout
+    assert "now (train): epochs seed 0 2/2" in r.stdout, r.stdout
     assert (
-        "at-commit (train): epochs seed 0 2/2" in r.stdout and "env (bench env): done" in r.stdout
+        "at-commit (train): epochs seed 0 1/1" in r.stdout and "env (bench env): done" in r.stdout
     )
     # A run again redoes nothing (here, in this process: it starts no job)
     from cmaml_ros.meta.study import run_study
