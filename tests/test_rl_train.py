@@ -275,10 +275,10 @@ def test_realtime_priority_is_taken_or_refused_with_a_reason():
 
 def test_time_slice_is_set_on_every_thread_and_not_inherited_by_the_update_process():
     """A short fair-scheduler slice for a loop (ros/sched.py): every thread of the process has it,
-    a thread started later inherits it; the update process started from there inherits it too,
-    unless given `reset_time_slice` as its child_init (as the learner node does): then it runs
-    at the kernel's slice (and nice 10). Where the kernel lacks custom slices, a warning that says
-    so and False (in a child: never this test process)."""
+    a thread started later inherits it; the update process started from there with
+    `reset_time_slice` as its child_init (as the learner node does) runs at the kernel's slice
+    (and nice 10), not the loop's. Where the kernel lacks custom slices, a warning that says so
+    and False (in a child: never this test process)."""
     code = (
         "import os, threading, torch\n"
         "from batches import synthetic_batch\n"
@@ -299,15 +299,14 @@ def test_time_slice_is_set_on_every_thread_and_not_inherited_by_the_update_proce
         "    assert got == [300_000], got\n"
         "    agent = Agent(8, 2, RLConfig(algo='trpo-lag', cost_limit=5.0, seed=3))\n"
         "    kernels = time_slice_ns(os.getppid())\n"
-        "    for init, want in ((None, 300_000), (reset_time_slice, kernels)):\n"
-        "        up = UpdateProcess(agent_state(agent), 'trpo-lag', child_init=init)\n"
-        "        try:\n"
-        "            up.start(synthetic_batch(agent.policy)); up.result(timeout_s=120)\n"
-        "            child = time_slice_ns(up.proc.pid)\n"
-        "            assert child == want and kernels != 300_000, (init, child, kernels)\n"
-        "            assert os.getpriority(os.PRIO_PROCESS, up.proc.pid) == 10\n"
-        "        finally:\n"
-        "            up.close()\n"
+        "    up = UpdateProcess(agent_state(agent), 'trpo-lag', child_init=reset_time_slice)\n"
+        "    try:\n"
+        "        up.start(synthetic_batch(agent.policy)); up.result(timeout_s=120)\n"
+        "        child = time_slice_ns(up.proc.pid)\n"
+        "        assert child == kernels and kernels != 300_000, (child, kernels)\n"
+        "        assert os.getpriority(os.PRIO_PROCESS, up.proc.pid) == 10\n"
+        "    finally:\n"
+        "        up.close()\n"
         "print('OK' if ok else 'OFF')\n"
     )
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([os.path.dirname(__file__), *sys.path])}

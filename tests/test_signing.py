@@ -171,10 +171,8 @@ def test_the_shipped_model_is_signed_by_the_committed_release_key():
 
 
 def test_keys_sign_and_verify_from_the_command_line(tmp_path):
-    import subprocess
-    import sys
-
     import torch
+    from clirun import cli as run_cli
 
     from cmaml_ros.rl import checkpoint
 
@@ -182,13 +180,8 @@ def test_keys_sign_and_verify_from_the_command_line(tmp_path):
     run = tmp_path / "run"
     checkpoint.save(run / "init", {"agent": {"w": torch.ones(2)}})
 
-    def cli(*a):
-        return subprocess.run(
-            [sys.executable, "-m", "cmaml_ros.cli", "keys", *a],
-            capture_output=True,
-            text=True,
-            timeout=120,
-        )
+    def cli(*a):  # in this process: exit codes and messages are main()'s (clirun.py)
+        return run_cli("keys", *a)
 
     r = cli("verify", str(run), "--trusted", str(pub))
     assert r.returncode == 1 and "unsigned" in r.stderr, r.stderr
