@@ -91,6 +91,8 @@ def test_a_study_runs_resumes_reports_and_exports(tmp_path):
     meta = out / "cmaml" / "meta" / "init.safetensors"
     assert (moved / "cmaml" / "meta" / "init.safetensors").read_bytes() == meta.read_bytes()
     assert restore_progress(load_study(path), moved) is None  # never over a run that exists
+    r = cli("experiment", "restore", str(path), "--out", str(moved))
+    assert r.returncode == 2 and "holds a run already" in r.stderr, r.stderr
     run_study(load_study(path), moved, progress=False)
     assert (moved / "random" / "finetune" / "finetune.csv").read_bytes() == before
     (tmp_path / "progress.tar.gz").unlink()

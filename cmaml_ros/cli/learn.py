@@ -326,6 +326,13 @@ def cmd_experiment(args) -> int:
         dest, n = save_progress(study, out, args.to)
         print(f"saved {n} files of {out} to {dest} (commit it; `experiment run` restores it)")
         return 0
+    if args.action == "restore":  # what run does first; alone, for a run at another commit
+        restored = restore_progress(study, out, args.to)
+        if not restored:
+            where = args.to or pack_path(study)
+            raise CliError(f"nothing restored: {out} holds a run already, or {where} is missing")
+        print(f"restored {restored.get('files')} files into {out} (saved {restored.get('saved')})")
+        return 0
     if args.action == "run":
         if env_mismatch(study):
             reexec_with_env(study)  # does not return
@@ -505,9 +512,10 @@ def register(sub) -> None:
     )
     p.add_argument(
         "action",
-        choices=["run", "report", "export", "show", "status", "save"],
+        choices=["run", "report", "export", "show", "status", "save", "restore"],
         help="status: what of the run directory is done (a run resumes from there); save: pack "
-        "an unfinished run directory into results/<study>/progress.tar.gz, which run restores",
+        "an unfinished run directory into results/<study>/progress.tar.gz, which run restores "
+        "into a run directory that does not exist (restore: that step alone)",
     )
     p.add_argument("file", help="the study file (YAML; see cmaml_ros/meta/study.py)")
     p.add_argument("--out", help="the study's run directory (default: runs/<study name>)")
@@ -520,8 +528,8 @@ def register(sub) -> None:
     p.add_argument("--meta-only", action="store_true", help="run: meta-training alone")
     p.add_argument(
         "--to",
-        help="export: the results folder to write (e.g. results/<study>); save: the pack to "
-        "write (default: progress.tar.gz beside the study file)",
+        help="export: the results folder to write (e.g. results/<study>); save, restore: the "
+        "pack (default: progress.tar.gz beside the study file)",
     )
     p.set_defaults(func=cmd_experiment)
 
