@@ -652,86 +652,6 @@ def _learner(procs, ns_param: str, out, *extra):
     )
 
 
-def test_finetune_publishes_parameters_that_a_deploy_node_loads(ros, tmp_path):
-    import rclpy
-    from std_msgs.msg import UInt8MultiArray
-
-    from cmaml_ros.msgs_py.policy_msg import encode
-    from cmaml_ros.rl.nets import GaussianPolicy
-
-    _, procs = ros
-    procs.start(
-        "cmaml_ros.sim_node",
-        "--ros-args",
-        "-r",
-        "__ns:=/a",
-        "-p",
-        "suite:=env2",
-        "-p",
-        f"task:={TASK}",
-    )
-    procs.start(
-        "cmaml_ros.sim_node",
-        "--ros-args",
-        "-r",
-        "__ns:=/b",
-        "-p",
-        "suite:=env2",
-        "-p",
-        f"task:={TASK}",
-    )
-    from cmaml_ros.models import SHIPPED as MODEL
-
-    deploy = procs.start(
-        "cmaml_ros.deploy_node", "--ros-args", "-r", "__node:=deployer", "-r", "__ns:=/b",
-        "-r", "policy:=/policy", "-p", f"policy:={MODEL}", "-p", "autostart:=true",
-    )  # fmt: skip
-    # With autostart the deployer is configured (subscribed to `policy`) and active before
-    # its readiness line: once it is ready, the fine-tuner's latched policy reaches it,
-    # however short the fine-tuner's life.
-    procs.wait_ready(deploy)
-    # From the shipped meta-policy, by the fine-tuning protocol's rule (as `make demo`).
-
-    ft = _learner(
-        procs,
-        "['/a']",
-        tmp_path / "ft",
-        "-p",
-        "updates:=2",
-        "-p",
-        "steps_per_update:=500",
-        "-p",
-        "timeout_s:=20.0",
-        "-p",
-        f"init:={MODEL}",
-        "-p",
-        "finetune_profile:=safe-quick",
-    )
-    assert ft.wait(timeout=180) == 0
-    assert "initialised from cmaml-trpo-lag" in procs.output(ft)
-    bad = _learner(procs, "['/a']", tmp_path / "bad", "-p", "finetune_profile:=nope")
-    assert bad.wait(timeout=180) != 0
-    assert "finetune_profile: unknown profile 'nope'" in procs.output(bad)
-    with session():  # a corrupted policy message: rejected, the deployed policy is kept
-        node = rclpy.create_node("bad_policy")
-        pub = node.create_publisher(UInt8MultiArray, "/" + C.POLICY, C.LATCHED_QOS)
-        msg = encode(GaussianPolicy(60, 2))
-        data = bytearray(msg.data)
-        data[-1] ^= 0xFF
-        msg.data = bytes(data)
-        assert wait_until(lambda: pub.get_subscription_count() >= 1, 60), "deployer matched"
-        pub.publish(msg)
-        assert procs.outputs[deploy.pid].wait_for("rejected a policy message", 60)
-        pub.publish(encode(GaussianPolicy(48, 2)))  # the wrong observation size
-        assert wait_until(lambda: procs.output(deploy).count("rejected a policy message") >= 2, 60)
-        node.destroy_node()
-    procs.stop(deploy)
-    log = procs.output(deploy)
-    assert "loaded policy update 2" in log
-    assert "SHA-256 mismatch" in log or "rejected a policy message" in log
-    assert deploy.returncode == 0
-
-
 def test_deploy_from_the_standard_sensor_topics_acts_as_from_the_step_message(ros, tmp_path):
     """Two identical lockstep sims: one deployer reads `step`, the other builds its
     observation from imu, velocimeter, magnetometer and the lidar scans of a sim that does not
@@ -1386,10 +1306,14 @@ def test_nodes_keep_discovery_on_localhost_unless_told_otherwise():
         assert r.returncode == 0 and r.stdout.split()[-1] == want, r.stderr[-1000:]
 
 
-def test_a_deployer_with_trusted_keys_loads_signed_policies_and_refuses_the_rest(ros, tmp_path):
-    """The learner signs what it publishes; a deployer trusting its key loads those and
-    refuses a forged one (another key), a replayed one (an earlier message again) and a
-    bit-flipped one, keeping the last trusted policy."""
+def test_finetune_publishes_signed_policies_that_a_deploy_node_loads_and_it_refuses_the_rest(
+    ros, tmp_path
+):
+    """The learner fine-tunes the shipped meta-policy by the protocol's rule and signs what it
+    publishes; a deployer trusting its key loads those and refuses a forged one (another
+    key), a replayed one (an earlier message again), a bit-flipped one and one for another
+    observation size, keeping the last trusted policy. (Without trusted keys the deployer
+    loads any valid message by the same code: test_signing.py.)"""
     import rclpy
     from std_msgs.msg import UInt8MultiArray
 
@@ -1420,12 +1344,14 @@ def test_a_deployer_with_trusted_keys_loads_signed_policies_and_refuses_the_rest
         ft = _learner(
             procs, "['/a']", tmp_path / "ft", "-p", "updates:=2", "-p", "steps_per_update:=300",
             "-p", "timeout_s:=20.0", "-p", f"init:={MODEL}", "-p", f"signing_key:={key}",
+            "-p", "finetune_profile:=safe-quick",
         )  # fmt: skip
         seen = []
         assert wait_until(
             lambda: bool(seen.extend(m for _k, m in inbox.poll())) or len(seen) >= 3, 180
         )
         assert ft.wait(timeout=180) == 0
+        assert "initialised from cmaml-trpo-lag" in procs.output(ft)
         out = procs.outputs[deploy.pid]
         assert out.wait_for("loaded policy update 2", 60), procs.output(deploy)[-2000:]
         pub = node.create_publisher(UInt8MultiArray, "/" + C.POLICY, C.LATCHED_QOS)
@@ -1438,6 +1364,7 @@ def test_a_deployer_with_trusted_keys_loads_signed_policies_and_refuses_the_rest
             "not trusted": encode(GaussianPolicy(60, 2), 9, signer=load_signing_key(stranger)),
             "replayed": seen[0],
             "SHA-256 mismatch": flipped,
+            "this node needs 60/2": encode(GaussianPolicy(48, 2), 10, signer=load_signing_key(key)),
         }
         for why, msg in bad.items():
             pub.publish(msg)
@@ -1446,6 +1373,11 @@ def test_a_deployer_with_trusted_keys_loads_signed_policies_and_refuses_the_rest
     procs.stop(deploy)
     log = procs.output(deploy)
     assert "loaded policy update 9" not in log and "(2 refused so far)" in log  # + 1 corrupt
+    assert "loaded policy update 10" not in log and deploy.returncode == 0
+    # A learner given a profile that does not exist: one clear line, a non-zero exit
+    bad = _learner(procs, "['/a']", tmp_path / "bad", "-p", "finetune_profile:=nope")
+    assert bad.wait(timeout=180) != 0
+    assert "finetune_profile: unknown profile 'nope'" in procs.output(bad)
 
 
 LAUNCH = """
