@@ -325,3 +325,42 @@ def test_a_saved_progress_pack_is_checked_before_anything_is_written(tmp_path, m
             restore_progress(study, out)
         assert not (tmp_path / "outside.csv").exists()
         assert not any(out.rglob("*")) if out.exists() else True
+
+
+def test_a_pack_taken_while_the_run_writes_is_taken_again(tmp_path, monkeypatch):
+    """A file that changes while it is packed (an appended row, a replaced checkpoint) makes
+    the pack be taken again; a run that never holds still is an error, and the earlier pack
+    stands."""
+    import tarfile
+
+    from cmaml_ros.meta import study_progress
+
+    path = tmp_path / "study.yaml"
+    path.write_text(STUDY)
+    study = load_study(path)
+    out = tmp_path / "runs"
+    (out / "random" / "finetune").mkdir(parents=True)
+    (out / "STAMP.json").write_text("{}")
+    rows = out / "random" / "finetune" / "finetune.csv"
+    rows.write_text("init,task\n")
+    real = study_progress._pack
+    calls = []
+
+    def pack_while_a_row_lands(study, out, tmp, files):
+        real(study, out, tmp, files)
+        calls.append(1)
+        if len(calls) == 1 or always:
+            with rows.open("a") as f:
+                f.write(f"random,{len(calls)}\n")
+
+    monkeypatch.setattr(study_progress, "_pack", pack_while_a_row_lands)
+    always = False
+    dest, _ = study_progress.save_progress(study, out)
+    assert len(calls) == 2
+    with tarfile.open(dest) as tar:
+        assert tar.extractfile("random/finetune/finetune.csv").read() == rows.read_bytes()
+    saved = dest.read_bytes()
+    always = True
+    with pytest.raises(study_progress.ProgressError, match="kept changing"):
+        study_progress.save_progress(study, out)
+    assert dest.read_bytes() == saved and not list(tmp_path.glob("*.tmp"))

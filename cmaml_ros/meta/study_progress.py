@@ -41,8 +41,21 @@ def _files(out: Path) -> list[Path]:
         rel = p.relative_to(out)
         if set(rel.parts) & _SKIP_DIRS or p.is_symlink() or not p.is_file():
             continue
+        if p.name.endswith(".tmp"):  # a checkpoint being written; its last whole one is kept
+            continue
         keep.append(p)
     return keep
+
+
+def _state(files: list[Path]) -> list[tuple]:
+    out = []
+    for p in files:
+        try:
+            st = p.stat()
+            out.append((p, st.st_size, st.st_mtime_ns, st.st_ino))
+        except FileNotFoundError:
+            out.append((p, None))
+    return out
 
 
 def save_progress(study, out: str | Path, dest: str | Path | None = None) -> tuple[Path, int]:
@@ -51,7 +64,24 @@ def save_progress(study, out: str | Path, dest: str | Path | None = None) -> tup
     if not (out / "STAMP.json").exists():
         raise ProgressError(f"{out} is not a study's run directory (no STAMP.json)")
     dest = Path(dest) if dest else pack_path(study)
-    files = _files(out)
+    # A run may still be going: its files change only by appends and atomic replaces, so a
+    # pack during which no file changed is a state the run was in. Otherwise pack again.
+    tmp = dest.with_name(dest.name + ".tmp")
+    for _attempt in range(5):
+        files = _files(out)
+        before = _state(files)
+        try:
+            _pack(study, out, tmp, files)
+        except OSError:  # a file replaced or gone under us: a change, as below
+            continue
+        if _state(files) == before and _files(out) == files:
+            tmp.replace(dest)  # the earlier pack stands until this one is whole
+            return dest, len(files)
+    tmp.unlink(missing_ok=True)
+    raise ProgressError(f"{out} kept changing while it was packed: stop or pause the run first")
+
+
+def _pack(study, out: Path, tmp: Path, files: list[Path]) -> None:
     total = sum(p.stat().st_size for p in files)
     if total > MAX_BYTES or len(files) > MAX_MEMBERS:
         raise ProgressError(
@@ -65,9 +95,8 @@ def save_progress(study, out: str | Path, dest: str | Path | None = None) -> tup
         "files": len(files),
         "bytes": total,
     }
-    dest.parent.mkdir(parents=True, exist_ok=True)
-    tmp = dest.with_name(dest.name + ".tmp")
-    # gzip mtime 0 and sorted members: the same run directory gives the same bytes
+    tmp.parent.mkdir(parents=True, exist_ok=True)
+    # sorted members, no owners, gzip mtime 0: only what changed in the run changes the pack
     with (
         open(tmp, "wb") as raw,
         gzip.GzipFile(fileobj=raw, mode="wb", mtime=0) as gz,
@@ -83,8 +112,6 @@ def save_progress(study, out: str | Path, dest: str | Path | None = None) -> tup
             info.uname = info.gname = ""
             with p.open("rb") as f:
                 tar.addfile(info, f)
-    tmp.replace(dest)
-    return dest, len(files)
 
 
 def restore_progress(study, out: str | Path, src: str | Path | None = None) -> dict | None:
