@@ -52,3 +52,24 @@ def ros():
     procs = Procs(domain)
     yield domain, procs
     procs.stop_all()
+
+
+# The suite runs on 2 xdist workers: the wall time is the busier worker's. Files whose tests
+# start processes (ROS stacks, training runs) go first, so the minutes-long tail of the run is
+# made of short tests that even the two workers out, not one 30-s test that a worker starts
+# when the other is nearly done. Order within a file is kept.
+SLOW_FILES_FIRST = (
+    "test_study_jobs.py",
+    "test_ros.py",
+    "test_meta.py",
+    "test_study.py",
+    "test_scale.py",
+    "test_graph_daemon.py",
+    "test_offline_critic.py",
+    "test_rl_train.py",
+)
+
+
+def pytest_collection_modifyitems(config, items):
+    rank = {name: i for i, name in enumerate(SLOW_FILES_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))  # a stable sort
