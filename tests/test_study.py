@@ -96,6 +96,27 @@ def test_a_study_runs_resumes_reports_and_exports(tmp_path):
     run_study(load_study(path), moved, progress=False)
     assert (moved / "random" / "finetune" / "finetune.csv").read_bytes() == before
     (tmp_path / "progress.tar.gz").unlink()
+    # A finished meta-training made elsewhere seeds an init of another study (copied, then
+    # checked as one found in place); one of other settings is refused, naming them.
+    seeded = tmp_path / "seeded"
+    seeded.mkdir()
+    for batch, ok in ((1, True), (2, False)):
+        (seeded / "study.yaml").write_text(
+            STUDY.replace("name: tiny", "name: seeded").replace(
+                "cmaml: {meta_train: cmaml-trpo-lag, set: {meta_iterations: 1, meta_batch: 1}}",
+                "cmaml: {meta_train: cmaml-trpo-lag, meta_seed: "
+                f"{out / 'cmaml' / 'meta'}, set: {{meta_iterations: 1, meta_batch: {batch}}}}}",
+            )
+        )
+        seeded_out = seeded / f"runs{int(ok)}"
+        if ok:
+            run_study(load_study(seeded / "study.yaml"), seeded_out, progress=False, meta_only=True)
+            assert (seeded_out / "cmaml" / "meta" / "init.safetensors").read_bytes() == (
+                meta.read_bytes()
+            )
+        else:
+            with pytest.raises(StudyError, match="differs from the study's in meta_batch"):
+                run_study(load_study(seeded / "study.yaml"), seeded_out, progress=False)
     r = cli("experiment", "export", str(path), "--out", str(out), "--to", str(dest))
     assert r.returncode == 0, r.stderr
     with gzip.open(dest / "random" / "finetune" / "finetune.csv.gz", "rb") as f:
@@ -114,6 +135,14 @@ def test_a_study_runs_resumes_reports_and_exports(tmp_path):
         (("vs: random", "vs: nobody"), "vs must be an init or each"),
         (("set: {num_envs: 1, steps_per_env: 300}", "set: {num_env: 1}"), "unknown keys"),
         (("name: tiny", "name: ../tiny"), "name must be letters"),
+        (("random: {}", "random: {meta_seed: results}"), "meta_seed needs meta_train"),
+        (
+            (
+                "cmaml: {meta_train: cmaml-trpo-lag,",
+                "cmaml: {meta_train: cmaml-trpo-lag, meta_seed: x,",
+            ),
+            "meta_seed x is no finished meta-training",
+        ),
     ],
 )
 def test_bad_study_files_are_refused_with_the_reason(tmp_path, edit, message):

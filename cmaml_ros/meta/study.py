@@ -15,10 +15,11 @@ A study file (`results/<study>/study.yaml`):
     cost_limit: 5.0                # d (default: the profile's)
     inits:
       cmaml-trpo-lag: {meta_train: cmaml-trpo-lag}          # meta-trained here
-    cmaml-other-rule: {meta_from: cmaml-trpo-lag, set: {...}}  # the same init, another rule
+      cmaml-other-rule: {meta_from: cmaml-trpo-lag, set: {...}}  # the same init, another rule
       shipped: {init: cmaml_ros/models/cmaml-trpo-lag-protocol}  # a given initialisation
       random: {}                                            # a random initialisation
       pretrain: {meta_train: pretrain-trpo-lag, set: {finetune_lambda: reset}}
+      again: {meta_train: cmaml-trpo-lag, meta_seed: results/x/cmaml/meta}  # made elsewhere
     targets:
       - {init: cmaml-trpo-lag, stat: frac_updates_within_d, op: ">=", value: 0.95}
       - {init: cmaml-trpo-lag, stat: return_vs, vs: random, op: ">", value: 0}
@@ -94,7 +95,7 @@ TOP_KEYS = {
     "bench",
     "reproduces",
 }
-INIT_KEYS = {"meta_train", "meta_from", "init", "set", "algo", "cost_limit", "name"}
+INIT_KEYS = {"meta_train", "meta_seed", "meta_from", "init", "set", "algo", "cost_limit", "name"}
 TARGET_KEYS = {"init", "stat", "op", "value", "vs", "note"}
 OPS = {">=", ">", "<=", "<"}
 EXTRA_STATS = {
@@ -116,6 +117,7 @@ class StudyError(ValueError):
 class InitSpec:
     key: str
     meta_train: str | None = None  # a meta-training algorithm to run here
+    meta_seed: str | None = None  # ...or its finished run made elsewhere, copied in and checked
     meta_from: str | None = None  # or another init's meta-training (the same initialisation)
     init: str | None = None  # or a given initialisation (run directory / checkpoint)
     set: dict = field(default_factory=dict)
@@ -250,6 +252,16 @@ def load_study(path: str | Path) -> Study:
                 path,
                 f"init {key!r}: meta_train must be one of {', '.join(META_ALGOS)}",
             )
+        seed_dir = spec.get("meta_seed")
+        if seed_dir is not None:
+            _need(bool(spec.get("meta_train")), path, f"init {key!r}: meta_seed needs meta_train")
+            found = seed_path(path, str(seed_dir))
+            _need(
+                (found / "summary.json").is_file() and (found / "init.safetensors").is_file(),
+                path,
+                f"init {key!r}: meta_seed {seed_dir} is no finished meta-training "
+                "(summary.json and init.safetensors)",
+            )
         algo = spec.get("algo", "trpo-lag")
         _need(algo in ALGOS, path, f"init {key!r}: algo must be one of {', '.join(ALGOS)}")
         own = spec.get("set") or {}
@@ -262,6 +274,7 @@ def load_study(path: str | Path) -> Study:
             InitSpec(
                 key=str(key),
                 meta_train=spec.get("meta_train"),
+                meta_seed=spec.get("meta_seed"),
                 meta_from=spec.get("meta_from"),
                 init=spec.get("init"),
                 set=own,
@@ -329,6 +342,18 @@ def load_study(path: str | Path) -> Study:
         bench=bench_jobs,
         reproduces=reproduces,
     )
+
+
+def seed_path(study_path: str | Path, given: str) -> Path:
+    """A meta_seed as written: absolute, relative to the current directory, or else relative
+    to the repository that holds the study file (results/<study>/study.yaml)."""
+    p = Path(given)
+    if p.is_absolute() or p.exists():
+        return p
+    study_path = Path(study_path).resolve()
+    if study_path.parent.parent.name == "results":
+        return study_path.parents[2] / p
+    return p
 
 
 def require_frozen(study: Study) -> str:
@@ -470,6 +495,10 @@ def run_study(
         if spec.meta_train:
             m = out / spec.key / "meta"
             summary = m / "summary.json"
+            if spec.meta_seed and not m.exists():  # checked below as if it had run here
+                shutil.copytree(seed_path(study.path, spec.meta_seed), m)
+                if progress:
+                    print(f"== {spec.key}: meta-training from {spec.meta_seed}", flush=True)
             finished = summary.exists() and json.loads(summary.read_text())["status"] == "finished"
             if finished or (m / "config.json").exists():
                 check_meta_matches(m, spec, prof, d)

@@ -16,8 +16,9 @@ seeds: 3
 cost_limit: 5.0
 workers: 2
 inits:
-  cmaml:
+  cmaml:  # protocol-validation's cmaml-m4 (the same settings: margin 0.4)
     meta_train: cmaml-trpo-lag
+    meta_seed: results/protocol-validation/cmaml-m4/meta
   cmaml-noeta:
     meta_train: cmaml-trpo-lag-noeta
 targets:
