@@ -123,6 +123,11 @@ def test_a_study_runs_resumes_reports_and_exports(tmp_path):
         assert f.read() == before
     assert (dest / "REPORT.md").read_text().split("![means]")[0] == report.split("![means]")[0]
     assert (dest / "finetune_runs.png").read_bytes()[:4] == b"\x89PNG"
+    # no path of the machine that ran it: an init made in the run is named within the run
+    cfg = json.loads((dest / "cmaml" / "finetune" / "config.json").read_text())
+    assert cfg["init"] == "cmaml/meta"
+    for f in dest.rglob("*.json"):
+        assert str(out) not in f.read_text(), f
 
 
 @pytest.mark.parametrize(
@@ -288,6 +293,13 @@ def test_every_folder_of_the_results_tree_is_a_study():
         if (d / "STAMP.json").exists():
             assert (d / "README.md").exists() and (d / "REPORT.md").exists(), d
     assert sorted(p.name for p in root.iterdir() if not p.is_dir()) == []
+    # and names no path of the machine that made it (a clone has none of them)
+    import re
+
+    machine_path = re.compile(r"(?<![\w.~-])/(work|tmp|root|home|Users)/")
+    for f in root.rglob("*"):
+        if f.is_file() and f.suffix in {".md", ".json", ".yaml", ".txt", ""}:
+            assert not machine_path.search(f.read_text(errors="replace")), f
 
 
 def test_a_reproduction_counts_the_rows_equal_to_the_studys_it_reproduces(tmp_path):

@@ -915,6 +915,17 @@ _EXPORTED_INIT = (
 )
 
 
+def run_relative(path, out: Path):
+    """A path inside the run directory `out` as the run directory's own (e.g. `cmaml/meta`);
+    any other as given (random, a repository path)."""
+    if not isinstance(path, str):
+        return path
+    try:
+        return str(Path(path).resolve().relative_to(Path(out).resolve()))
+    except ValueError:
+        return path
+
+
 def export_study(study: Study, out: str | Path, dest: str | Path) -> Path:
     """Copy a study's results into `dest` (a results/<study>/ folder): every finetune.csv,
     meta-training and training metrics.csv gzip-compressed, the runs' configs and summaries,
@@ -949,6 +960,10 @@ def export_study(study: Study, out: str | Path, dest: str | Path) -> Path:
             for k in ("out", "curves"):
                 summary.pop(k, None)
             target.write_text(json.dumps(summary, indent=1) + "\n")
+        elif rel == "finetune/config.json":  # its init inside the run: relative to the run
+            cfg = json.loads(src.read_text())
+            cfg["init"] = run_relative(cfg.get("init"), out)
+            target.write_text(json.dumps(cfg, indent=1) + "\n")
         else:
             shutil.copyfile(src, target)
     if (out / "STAMP.json").exists():
