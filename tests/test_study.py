@@ -83,6 +83,8 @@ def test_a_study_runs_resumes_reports_and_exports(tmp_path):
     # directory) resumes there: nothing redone, every row and checkpoint as it was.
     r = cli("experiment", "save", str(path), "--out", str(out))
     assert r.returncode == 0 and "progress.tar.gz" in r.stdout, r.stderr
+    r = cli("experiment", "status", str(path), "--out", str(out))
+    assert "saved progress: progress.tar.gz beside the study file" in r.stdout, r.stdout
     from cmaml_ros.meta.study_progress import restore_progress
 
     moved = tmp_path / "elsewhere"

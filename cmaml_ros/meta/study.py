@@ -74,6 +74,7 @@ from cmaml_ros.meta.study_jobs import (
     run_train_jobs,
     train_report,
 )
+from cmaml_ros.meta.study_progress import pack_path, read_manifest
 from cmaml_ros.meta.variants import META_ALGOS
 from cmaml_ros.provenance import stamp
 from cmaml_ros.rl.config import ALGOS, RLConfig
@@ -887,6 +888,15 @@ def study_status(study: Study, out: str | Path) -> str:
     for job in study.bench:
         state = "done" if (out / job.key / "bench.json").exists() else "not run"
         lines.append(f"  {job.key} (bench {job.what}): {state}")
+    pack = pack_path(study)
+    if pack.exists():
+        m = read_manifest(pack)
+        lines.append(
+            f"  saved progress: {pack.name} beside the study file, {m.get('files')} files, "
+            f"saved {m.get('saved')}"
+            if m
+            else f"  saved progress: {pack} (unreadable)"
+        )
     return "\n".join(lines)
 
 

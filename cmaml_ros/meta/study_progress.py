@@ -147,3 +147,14 @@ def restore_progress(study, out: str | Path, src: str | Path | None = None) -> d
     except (tarfile.TarError, OSError, EOFError, json.JSONDecodeError) as e:
         raise ProgressError(f"{src}: cannot restore it: {e}") from None
     return manifest
+
+
+def read_manifest(src: str | Path) -> dict | None:
+    """A pack's manifest (what it holds, when it was saved), or None if it is not one."""
+    try:
+        with tarfile.open(src, mode="r:gz") as tar:
+            head = tar.extractfile(MANIFEST)
+            manifest = json.loads(head.read(1 << 16)) if head else None
+    except (tarfile.TarError, OSError, EOFError, KeyError, json.JSONDecodeError):
+        return None
+    return manifest if isinstance(manifest, dict) else None
