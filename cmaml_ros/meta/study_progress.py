@@ -131,11 +131,10 @@ def restore_progress(study, out: str | Path, src: str | Path | None = None) -> d
             bad = [m.name for m in members if not (m.isfile() or m.isdir())]
             if bad:
                 raise ProgressError(f"{src}: members that are not plain files: {bad[:3]}")
-            head = tar.extractfile(MANIFEST) if MANIFEST in tar.getnames() else None
-            if head is None:
+            manifest = _manifest(tar)
+            if manifest is None:
                 raise ProgressError(f"{src}: no {MANIFEST}: not a study's saved progress")
-            manifest = json.loads(head.read(1 << 16))
-            if not isinstance(manifest, dict) or manifest.get("study") != study.name:
+            if manifest.get("study") != study.name:
                 raise ProgressError(
                     f"{src} is study {manifest.get('study')!r}'s progress, not {study.name!r}'s"
                 )
@@ -153,8 +152,15 @@ def read_manifest(src: str | Path) -> dict | None:
     """A pack's manifest (what it holds, when it was saved), or None if it is not one."""
     try:
         with tarfile.open(src, mode="r:gz") as tar:
-            head = tar.extractfile(MANIFEST)
-            manifest = json.loads(head.read(1 << 16)) if head else None
-    except (tarfile.TarError, OSError, EOFError, KeyError, json.JSONDecodeError):
+            return _manifest(tar)
+    except (tarfile.TarError, OSError, EOFError, json.JSONDecodeError):
         return None
+
+
+def _manifest(tar: tarfile.TarFile) -> dict | None:
+    """The manifest member of an open pack (bounded read), or None if it has none."""
+    if MANIFEST not in tar.getnames():
+        return None
+    head = tar.extractfile(MANIFEST)
+    manifest = json.loads(head.read(1 << 16)) if head else None
     return manifest if isinstance(manifest, dict) else None
