@@ -27,7 +27,14 @@ $(STAMP): pyproject.toml constraints.txt scripts/build_interfaces.py $(wildcard 
 
 venv: $(STAMP)
 
+# The package's bytecode, compiled before the commands that start many processes: an editable
+# install is not compiled by pip, and where PYTHONDONTWRITEBYTECODE is set (this machine sets
+# it) every process would compile each module again (~0.1 s a node). Only stale files are
+# rewritten.
+BYTECODE = $(PY) -m compileall -q cmaml_ros > /dev/null
+
 demo: $(STAMP)
+	@$(BYTECODE)
 	$(VENV)/bin/cmaml-ros demo --out runs/demo --force
 
 # The suite on TEST_WORKERS processes (pytest-xdist; 2 = this machine's cores). The tests wait
@@ -38,11 +45,13 @@ TEST_WORKERS ?= 2
 test: $(STAMP)
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/ruff format --check .
+	@$(BYTECODE)
 	$(PY) -m pytest -q $(if $(filter-out 0,$(TEST_WORKERS)),-n $(TEST_WORKERS) --dist loadgroup)
 
 # Every benchmark at its shortest (tests/test_benchmarks.py, marker `bench`): minutes of ROS
 # stacks, one at a time (each takes a ROS domain from its pid). CI runs it after `make test`.
 test-bench: $(STAMP)
+	@$(BYTECODE)
 	$(PY) -m pytest -q -m bench tests/test_benchmarks.py
 
 bench: $(STAMP)

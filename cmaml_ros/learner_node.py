@@ -143,6 +143,7 @@ class LearnerNode:
             p.goal_lidar,
             p.timeout_s,
             discover_s=p.discover_s,
+            min_sims=p.min_sims,
             node_name="learner_meta_env",
             log=self.log,
         )

@@ -51,6 +51,9 @@
     meta_iterations: 0
     # namespaces ['*']: how long to look on the graph for nodes named sim
     discover_s: 2.0
+    # namespaces ['*']: stop looking as soon as this many sims are found (0: look for all of
+    # discover_s) [0 .. inf]
+    min_sims: 0
     # keep driving the sims while an update runs: auto (when a sim is realtime), true, false
     # [auto | true | false]
     act_during_update: auto

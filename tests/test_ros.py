@@ -804,14 +804,6 @@ def test_meta_train_through_two_batched_sims_drops_one_that_dies_and_goes_on(ros
         )
         for ns in ("/a", "/b")
     }
-    # Start the learner only once both sims answer (its discovery looks for 2 s; on a busy
-    # machine a sim can take longer than that to come up).
-    from cmaml_ros.ros import clients as tools
-
-    for ns in sims:
-        assert wait_until(
-            lambda ns=ns: _try(lambda: tools.param_get(f"{ns}/sim", "task", 2.0)) is not None, 60
-        ), f"sim {ns} never came up"
     out = tmp_path / "meta"
     learner = _learner(
         procs,
@@ -828,7 +820,9 @@ def test_meta_train_through_two_batched_sims_drops_one_that_dies_and_goes_on(ros
         "-p",
         "timeout_s:=3.0",
         "-p",
-        "discover_s:=8.0",  # a fresh process may see the graph's second sim late under load
+        "min_sims:=2",  # look until both are found (a fresh process may see one late)
+        "-p",
+        "discover_s:=60.0",
     )
     rows = out / "metrics.csv"
     assert wait_until(lambda: rows.exists() and len(rows.read_text().splitlines()) >= 2, 150)

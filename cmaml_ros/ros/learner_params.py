@@ -64,6 +64,12 @@ class LearnerParams:
     discover_s: float = param(
         2.0, "namespaces ['*']: how long to look on the graph for nodes named sim"
     )
+    min_sims: int = param(
+        0,
+        "namespaces ['*']: stop looking as soon as this many sims are found (0: look for all "
+        "of discover_s)",
+        lo=0,
+    )
     act_during_update: str = param(
         "auto",
         "keep driving the sims while an update runs: auto (when a sim is realtime), true, false",

@@ -55,13 +55,15 @@ def set_sims_task(
             raise FleetError(f"sim '{ns or '/'}' refused task {task}: {res.results[0].reason}")
 
 
-def discover_sims(node, wait_s: float = 2.0) -> list[str]:
-    """Namespaces of the sims (nodes named `sim`) on the graph, sorted."""
+def discover_sims(node, wait_s: float = 2.0, enough: int = 0) -> list[str]:
+    """Namespaces of the sims (nodes named `sim`) on the graph, sorted: those seen in wait_s,
+    or as soon as `enough` (> 0) are seen. A fleet's size is not on the graph, so without
+    `enough` the whole wait is spent (a sim that comes later joins at the next discovery)."""
     end = time.monotonic() + wait_s
     found: set[str] = set()
     while True:
         found |= {ns for name, ns in node.get_node_names_and_namespaces() if name == "sim"}
-        if time.monotonic() >= end or STOP.requested:
+        if time.monotonic() >= end or STOP.requested or (enough > 0 and len(found) >= enough):
             return sorted(found)
         time.sleep(0.1)
 
@@ -76,10 +78,12 @@ class RosTaskPool:
         node_name: str = "meta_env",
         log=None,
         discover_s: float = 2.0,
+        min_sims: int = 0,
     ):
-        """namespaces: the sims to drive; None or ['*']: every sim found on the graph."""
+        """namespaces: the sims to drive; None or ['*']: every sim found on the graph in
+        discover_s, or the first min_sims (> 0) found."""
         self.suite, self.goal_lidar, self.timeout_s = suite, goal_lidar, timeout_s
-        self.node_name, self.discover_s = node_name, discover_s
+        self.node_name, self.discover_s, self.min_sims = node_name, discover_s, min_sims
         self.log = log
         self.discover = namespaces is None or list(namespaces) == ["*"]
         self.env: RosVectorEnv | None = None
@@ -104,7 +108,7 @@ class RosTaskPool:
         while namespaces is None or not namespaces:
             probe = rclpy.create_node(f"{self.node_name}_discovery")
             try:
-                namespaces = discover_sims(probe, self.discover_s)
+                namespaces = discover_sims(probe, self.discover_s, self.min_sims)
             finally:
                 probe.destroy_node()
             if not namespaces:
