@@ -840,6 +840,25 @@ def test_meta_train_through_two_batched_sims_drops_one_that_dies_and_goes_on(ros
     assert (out / "init.json").exists()
 
 
+def test_sim_discovery_ends_once_the_fleet_is_found(ros):
+    """min_sims: discovery returns as soon as that many sims are on the graph, not at the end
+    of its wait (real nodes named sim, in two namespaces of this process's domain)."""
+    import rclpy
+
+    from cmaml_ros.ros.task_pool import discover_sims
+
+    with session():
+        sims = [rclpy.create_node("sim", namespace=ns) for ns in ("/x", "/y")]
+        probe = rclpy.create_node("probe")
+        t0 = time.monotonic()
+        found = discover_sims(probe, wait_s=120.0, enough=2)
+        took = time.monotonic() - t0
+        assert found == ["/x", "/y"]
+        assert took < 60.0, f"waited {took:.1f} s of 120 with both sims found"
+        for n in (probe, *sims):
+            n.destroy_node()
+
+
 def test_every_node_exits_0_within_2_s_of_sigint_3_times_out_of_3(tmp_path):
     from rosproc import READY_LINE, Output, ros_env_vars
 
