@@ -272,3 +272,23 @@ def test_task_sets_are_disjoint_and_the_test_set_is_fresh():
         ts.task_set("holdout")
     with pytest.raises(UnknownTaskError, match="no test tasks"):
         task_suite("goal1").task_set("test")
+
+
+def test_the_nodes_start_without_mujocos_gl_backend_unless_asked():
+    """Nothing here renders with mujoco's OpenGL backend; left on, `import mujoco` loads glfw,
+    which starts a Python subprocess per candidate library. A MUJOCO_GL of the user's is kept."""
+    import os
+    import subprocess
+    import sys
+
+    probe = (
+        "import sys, os, cmaml_ros.sim_node\n"
+        "print(os.environ['MUJOCO_GL'], 'glfw' in sys.modules)\n"
+    )
+    bare = {k: v for k, v in os.environ.items() if k != "MUJOCO_GL"}
+    for env, want in ((bare, "disable False"), ({**bare, "MUJOCO_GL": "osmesa"}, "osmesa")):
+        r = subprocess.run(
+            [sys.executable, "-c", probe], env=env, capture_output=True, text=True, timeout=120
+        )
+        assert r.returncode == 0, r.stderr[-2000:]
+        assert r.stdout.split("\n")[-2].startswith(want), r.stdout
