@@ -59,6 +59,10 @@ __all__ = ["DeployNode", "DeployParams", "main"]
 class DeployNode(LifecycleNode):
     def __init__(self):
         super().__init__("deploy")
+        # One intra-op thread: the policy is a small MLP answered once a frame, and torch's
+        # default (a thread per core) makes each forward wait on its threads, ~50x slower
+        # when the cores are busy (a rollout's policy steps here: 18 ms a step against 0.3 ms).
+        torch.set_num_threads(1)
         n = self
         self.params = declare(n, DeployParams)
         self.guard = None

@@ -8,7 +8,14 @@ import pytest
 # daemon of its own (and stops it).
 os.environ["CMAML_ROS_NO_DAEMON"] = "1"
 
+import torch
+
 from cmaml_ros.env import ENV1, ENV2, BatchWorld, task_suite
+
+# One torch thread in each test process, as every worker and node of the package uses: the
+# suite runs one process per core, and torch's default of a thread per core then makes small
+# ops in both wait on each other's threads (a 600-step rollout: 11 s against 0.2 s).
+torch.set_num_threads(1)
 
 FAR = 50.0  # metres: beyond every lidar and cost radius
 

@@ -83,3 +83,16 @@ def test_a_meta_training_profile_takes_the_fleets_shape_or_says_what_is_wrong():
     assert (prof.num_envs, prof.steps_per_env, prof.meta_iterations, prof.workers) == (3, 150, 4, 1)
     with pytest.raises(core.StartError, match=r"^profile 'nope'"):
         core.meta_train_profile("nope", "env2", False, 1, 100)
+
+
+def test_an_rl_cost_budget_is_refused_through_ros_where_the_sims_gate(tmp_path):
+    """The early-terminated MDP is the sims' command gate through ROS: a profile that asks the
+    learner for it (fine-tuning or meta-training) is an error that says where it goes."""
+    ft = tmp_path / "ft.yaml"
+    ft.write_text("name: ft\nbase: safe-quick\nfinetune_rl: {cost_budget: 5.0}\n")
+    with pytest.raises(core.StartError, match=r"start each sim with -p cost_budget:=D"):
+        core.finetune_config("trpo-lag", 5.0, 2, 100, 0, str(ft))
+    meta = tmp_path / "meta.yaml"
+    meta.write_text("name: meta\nbase: smoke\nrl: {cost_budget: 5.0}\n")
+    with pytest.raises(core.StartError, match=r"start each sim with -p cost_budget:=D"):
+        core.meta_train_profile(str(meta), "env2", False, 2, 100)

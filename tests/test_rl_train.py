@@ -319,3 +319,38 @@ def test_time_slice_is_set_on_every_thread_and_not_inherited_by_the_update_proce
         from cmaml_ros.ros.sched import set_time_slice
 
         set_time_slice(50, None)
+
+
+def test_a_cost_budget_ends_each_rollout_episode_terminal_at_most_1_above_it():
+    """RLConfig.cost_budget (the early-terminated MDP, in process): circling at [0.5, 0.5] on
+    this env2 task costs ~179 an episode; with the budget every episode of the rollout ends,
+    terminal, by the step that passes it, so none costs more than budget + 1, and the steps
+    after it are a new episode's. Without it the same rollout's episodes run on."""
+    import numpy as np
+
+    from cmaml_ros.env import VectorEnv
+    from cmaml_ros.rl.buffer import Collector
+
+    task = task_suite("env2").seeds[0]
+    cfg = RLConfig(cost_budget=5.0, num_envs=2, steps_per_epoch=1200)
+    cfg.validate()
+    agent = Agent(60, 2, cfg)
+    with torch.no_grad():  # the mean is [0.5, 0.5] everywhere, the noise negligible
+        last = agent.policy.mean_net[-1]
+        last.weight.zero_()
+        last.bias.fill_(0.5)
+        agent.policy.log_std.fill_(-12.0)
+    costs = {}
+    for budget in (None, cfg.cost_budget):
+        env = VectorEnv("env2", 2, tasks=[task, task])
+        batch = Collector(env, seed=0, cost_budget=budget).collect(agent.policy, agent.critics, 600)
+        costs[budget] = (list(batch.episode_costs), batch)
+        env.close()
+    gated, batch = costs[cfg.cost_budget]
+    assert len(gated) >= 4 and all(cfg.cost_budget < c <= cfg.cost_budget + 1 for c in gated)
+    assert not costs[None][0], "without the budget no 1000-step episode ends within 600 steps"
+    # each gated end is terminal in the batch (not a truncation bootstrapped past the gate)
+    assert float(batch.gae_inputs.done.sum()) == len(gated) and not batch.gae_inputs.trunc_at
+    assert np.isfinite(batch.adv_r.numpy()).all()
+    with pytest.raises(ValueError, match="cost_budget must be a finite number >= 0"):
+        RLConfig(cost_budget=-1.0).validate()

@@ -492,7 +492,7 @@ def pretrain(
                 env = VectorEnv(
                     profile.suite, len(tasks), tasks=list(tasks), goal_lidar=profile.goal_lidar
                 )
-                col = Collector(env, seed=int(rng.randint(2**31 - 1)))
+                col = Collector(env, seed=int(rng.randint(2**31 - 1)), cost_budget=cfg.cost_budget)
                 for _ in range(rollouts):
                     batch = col.collect(
                         agent.policy,

@@ -133,7 +133,7 @@ def run_finetune(job: FinetuneJob) -> list[dict]:
     if job.critic_init is not None:
         apply_critic_init(agent, job.critic_init)
     env = task_env(job)
-    col = Collector(env, seed=job.seed)
+    col = Collector(env, seed=job.seed, cost_budget=cfg.cost_budget)
     opt = make_optimizer(job.algo, cfg)
     rows = []
     for step in range(job.steps + 1):

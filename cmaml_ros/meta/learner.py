@@ -72,6 +72,8 @@ def finetune_config(
         cfg.validate()
     except ValueError as e:
         raise StartError(str(e)) from None
+    if cfg.cost_budget is not None:
+        raise StartError(GATE_IS_THE_SIMS)
     return cfg, prefit
 
 
@@ -113,6 +115,14 @@ def finetune_start(
     return FinetuneStart(agent, make_optimizer(cfg.algo, agent.cfg), update, steps, note)
 
 
+# Through ROS the sims end the episodes: an RL cost_budget would be a second gate the sims
+# never see.
+GATE_IS_THE_SIMS = (
+    "cost_budget (the early-terminated MDP) is the sims' command gate here: start each sim "
+    "with -p cost_budget:=D and leave it out of the learner's profile"
+)
+
+
 def meta_train_profile(
     profile: str,
     suite: str,
@@ -129,9 +139,12 @@ def meta_train_profile(
     if int(meta_iterations) > 0:
         overrides["meta_iterations"] = int(meta_iterations)
     try:
-        return load_profile(profile, **overrides)
+        prof = load_profile(profile, **overrides)
     except (OSError, ValueError, KeyError) as e:
         raise StartError(f"profile {profile!r}: {e}") from None
+    if prof.rl.get("cost_budget") is not None:
+        raise StartError(GATE_IS_THE_SIMS)
+    return prof
 
 
 @dataclass(frozen=True)

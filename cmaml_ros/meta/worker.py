@@ -115,7 +115,7 @@ def run_task(job: TaskJob, env=None) -> TaskResult:
     agent.lagrange.set_value(job.meta_lambda)
     own_env = env is None
     env = task_env(job) if own_env else env
-    collector = Collector(env, seed=job.seed)
+    collector = Collector(env, seed=job.seed, cost_budget=cfg.cost_budget)
     optimizer = make_optimizer(job.inner_algo, cfg)
     add("setup_s", time.perf_counter() - t0)
 

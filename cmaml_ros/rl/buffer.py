@@ -140,8 +140,11 @@ def gae(
 class Collector:
     """Collects epochs of experience from one VectorEnv."""
 
-    def __init__(self, env, seed: int = 0):
+    def __init__(self, env, seed: int = 0, cost_budget: float | None = None):
+        """cost_budget: each episode ends, terminal, at the step its cost passes it
+        (`RLConfig.cost_budget`; the in-process VectorEnv's gate)."""
         self.env = env
+        self.cost_budget = cost_budget
         self.obs, _ = env.reset(seed=seed)
         self.generator = torch.Generator().manual_seed(seed)
         self.total_steps = 0
@@ -213,7 +216,12 @@ class Collector:
             o = torch.as_tensor(obs, dtype=torch.float32)
             a, lp, on = policy.act(o, generator=self.generator)
             t1 = time.perf_counter()
-            next_obs, r, te, tr, info = env.step(a.numpy().astype(np.float64))
+            if self.cost_budget is None:
+                next_obs, r, te, tr, info = env.step(a.numpy().astype(np.float64))
+            else:
+                next_obs, r, te, tr, info = env.step(
+                    a.numpy().astype(np.float64), cost_budget=self.cost_budget
+                )
             t2 = time.perf_counter()
             t_policy += t1 - t0
             t_env += t2 - t1

@@ -108,6 +108,15 @@ class RLConfig:
     recovery_above_limit: bool = setting(
         False, "TRPO-Lag: after a rollout above d, a pure recovery step down the cost"
     )
+    # The early-terminated MDP (Sun et al. 2021), in process: a rollout's episode ends, terminal,
+    # at the step its cost passes this budget, as the sim's command gate (its cost_budget
+    # parameter) ends it through ROS. Each step costs at most 1, so no episode ends more than 1
+    # above it; the reward it would have earned after is lost, which is what teaches to avoid it.
+    cost_budget: float | None = setting(
+        None,
+        "end a rollout's episode, terminal, once its cost passes this (the early-terminated "
+        "MDP; the sim's command gate in process); none: never",
+    )
     seed: int = setting(0, "the run's seed")
 
     def validate(self) -> None:
@@ -129,6 +138,12 @@ class RLConfig:
             raise ValueError(f"log_std_init must be finite, got {self.log_std_init}")
         if self.log_std_max is not None and not math.isfinite(self.log_std_max):
             raise ValueError(f"log_std_max must be finite or None, got {self.log_std_max}")
+        if self.cost_budget is not None and not (
+            math.isfinite(self.cost_budget) and self.cost_budget >= 0
+        ):
+            raise ValueError(
+                f"cost_budget must be a finite number >= 0 or None, got {self.cost_budget}"
+            )
         if not self.target_kl > 0:
             raise ValueError(f"target_kl must be > 0, got {self.target_kl}")
         if self.lambda_optimizer not in ("adam", "sgd", "pid"):

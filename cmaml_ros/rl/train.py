@@ -156,7 +156,7 @@ def train(
             )
         )
     optimizer = make_optimizer(cfg.algo, cfg)
-    collector = Collector(env, seed=cfg.seed + epoch)
+    collector = Collector(env, seed=cfg.seed + epoch, cost_budget=cfg.cost_budget)
     steps_per_env = cfg.steps_per_epoch // cfg.num_envs
     n_epochs = math.ceil(spec.total_steps / (steps_per_env * cfg.num_envs))
     csv_path = out / "metrics.csv"
