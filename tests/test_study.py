@@ -407,3 +407,25 @@ def test_a_pack_taken_while_the_run_writes_is_taken_again(tmp_path, monkeypatch)
     with pytest.raises(study_progress.ProgressError, match="kept changing"):
         study_progress.save_progress(study, out)
     assert dest.read_bytes() == saved and not list(tmp_path.glob("*.tmp"))
+
+
+def test_a_study_s_status_and_a_configs_checks_load_no_torch(tmp_path):
+    """Reading a study file and checking every setting in it (RLConfig.validate, the
+    multiplier's numbers included) needs no torch: `experiment status` answers in the time
+    of its own work, not torch's import and the first optimiser's (seconds each)."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    study = Path(__file__).parents[1] / "results" / "protocol-dev" / "study.yaml"
+    probe = (
+        "import sys\n"
+        "from cmaml_ros.cli import main\n"
+        f"rc = main(['experiment', 'status', {str(study)!r}, '--out', {str(tmp_path / 'r')!r}])\n"
+        "from cmaml_ros.rl.config import RLConfig\n"
+        "RLConfig(lambda_optimizer='pid', lambda_max=3.0).validate()\n"
+        "print(rc, 'torch' in sys.modules)\n"
+    )
+    r = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert r.stdout.split("\n")[-2] == "0 False", r.stdout[-2000:]

@@ -7,6 +7,8 @@ import dataclasses
 import math
 from dataclasses import dataclass
 
+from cmaml_ros.rl.multiplier_settings import check_config as check_multiplier
+
 ALGOS = ("trpo", "trpo-lag", "cpo", "ppo", "ppo-lag")
 CPO_UNITS = ("episode", "per-step", "horizon")  # CPO's constraint value c (rl/algos.py)
 # The paper's cost limits d: 10 for CPO, 5 for the Lagrangian methods (Fig. TRPOLag_d5).
@@ -154,10 +156,7 @@ class RLConfig:
             raise ValueError(
                 f"cpo_constraint_units must be one of {', '.join(CPO_UNITS)}, got {self.cpo_constraint_units!r}"
             )
-        # torch loads only when this runs (the module imports without it)
-        from cmaml_ros.rl.lagrange import make_lagrange
-
-        make_lagrange(self)  # validates the multiplier's numbers
+        check_multiplier(self)  # what building the multiplier would refuse, without torch
 
     @property
     def cost_target(self) -> float:

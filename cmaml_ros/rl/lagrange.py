@@ -30,20 +30,14 @@ import math
 
 import torch
 
-
-def _check_limit(cost_limit: float) -> float:
-    if not math.isfinite(cost_limit) or cost_limit < 0:
-        raise ValueError(f"cost limit d must be a finite number >= 0, got {cost_limit}")
-    return float(cost_limit)
+from cmaml_ros.rl.multiplier_settings import check_ascent, check_limit, check_pid, check_window
 
 
 class _Windowed:
     """The J_c window shared by both rules."""
 
     def _init_window(self, window: int) -> None:
-        if not isinstance(window, int) or window < 0:
-            raise ValueError(f"cost window must be an int >= 0 (episodes), got {window!r}")
-        self.window = window
+        self.window = check_window(window)
         self.recent: collections.deque[float] = collections.deque(maxlen=max(window, 1))
 
     def observe_episodes(self, episode_costs, fallback: float) -> float:
@@ -89,17 +83,12 @@ class Lagrange(_Windowed):
         upper_bound: float = math.inf,
         window: int = 0,
     ):
-        self.cost_limit = _check_limit(cost_limit)
-        if init < 0 or lr <= 0:
-            raise ValueError(f"lambda init must be >= 0 and lr > 0, got {init}, {lr}")
+        self.cost_limit = check_limit(cost_limit)
+        check_ascent(init, lr, optimizer)
         self.upper_bound = upper_bound
         self.lr = lr
         self.multiplier = torch.nn.Parameter(torch.tensor(float(init)))
         optimizers = {"adam": torch.optim.Adam, "sgd": torch.optim.SGD}
-        if optimizer not in optimizers:
-            raise ValueError(
-                f"lambda optimizer must be one of {sorted(optimizers)} or 'pid', got {optimizer!r}"
-            )
         self.optimizer_name = optimizer
         self.optimizer = optimizers[optimizer]([self.multiplier], lr=lr)
         self._init_window(window)
@@ -167,17 +156,8 @@ class PIDLagrange(_Windowed):
         upper_bound: float = 100.0,
         window: int = 0,
     ):
-        self.cost_limit = _check_limit(cost_limit)
-        for name, v in (("kp", kp), ("ki", ki), ("kd", kd), ("init", init)):
-            if not (math.isfinite(v) and v >= 0):
-                raise ValueError(f"PID {name} must be a finite number >= 0, got {v}")
-        for name, v in (("ema_p", ema_p), ("ema_d", ema_d)):
-            if not 0.0 <= v < 1.0:
-                raise ValueError(f"PID {name} must be in [0, 1), got {v}")
-        if not isinstance(d_delay, int) or d_delay < 1:
-            raise ValueError(f"PID d_delay must be an int >= 1, got {d_delay!r}")
-        if not upper_bound > 0:
-            raise ValueError(f"lambda_max must be > 0, got {upper_bound}")
+        self.cost_limit = check_limit(cost_limit)
+        check_pid(kp, ki, kd, init, ema_p, ema_d, d_delay, upper_bound)
         self.kp, self.ki, self.kd = float(kp), float(ki), float(kd)
         self.d_delay, self.ema_p, self.ema_d = d_delay, float(ema_p), float(ema_d)
         self.upper_bound = float(upper_bound)
