@@ -30,7 +30,13 @@ import math
 
 import torch
 
-from cmaml_ros.rl.multiplier_settings import check_ascent, check_limit, check_pid, check_window
+from cmaml_ros.rl.multiplier_settings import (
+    PID_LAMBDA_MAX,
+    check_ascent,
+    check_limit,
+    check_pid,
+    check_window,
+)
 
 
 class _Windowed:
@@ -153,7 +159,7 @@ class PIDLagrange(_Windowed):
         d_delay: int = 10,
         ema_p: float = 0.95,
         ema_d: float = 0.95,
-        upper_bound: float = 100.0,
+        upper_bound: float = PID_LAMBDA_MAX,
         window: int = 0,
     ):
         self.cost_limit = check_limit(cost_limit)
@@ -269,7 +275,7 @@ def make_multiplier(
             kd,
             pid_d_delay,
             *pid_ema,
-            upper_bound=100.0 if upper_bound is None else upper_bound,
+            upper_bound=PID_LAMBDA_MAX if upper_bound is None else upper_bound,
             window=window,
         )
     return Lagrange(

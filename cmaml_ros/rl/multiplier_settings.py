@@ -7,6 +7,7 @@ from __future__ import annotations
 import math
 
 ASCENT_OPTIMIZERS = ("adam", "sgd")
+PID_LAMBDA_MAX = 100.0  # the PID controller's cap on lambda when lambda_max is not set
 
 
 def check_limit(cost_limit: float) -> float:
@@ -52,7 +53,7 @@ def check_config(cfg) -> None:
     if cfg.lambda_optimizer == "pid":
         check_pid(
             cfg.pid_kp, cfg.pid_ki, cfg.pid_kd, cfg.lambda_init, cfg.pid_ema_p, cfg.pid_ema_d,
-            cfg.pid_d_delay, 100.0 if cfg.lambda_max is None else cfg.lambda_max,
+            cfg.pid_d_delay, PID_LAMBDA_MAX if cfg.lambda_max is None else cfg.lambda_max,
         )  # fmt: skip
     else:
         check_ascent(cfg.lambda_init, cfg.lambda_lr, cfg.lambda_optimizer)
