@@ -167,7 +167,7 @@ def test_bench_scale_reports_every_figure(ray_local, tmp_path, capsys):
     r = json.loads(capsys.readouterr().out)
     assert r == json.loads((tmp_path / "scale.json").read_text())
     assert r["profile"] == "tiny" and r["identical_results"] is True
-    for b in ("local", "ray"):
+    for b in ("local", "ray", "local_per_task"):
         assert r[b]["iteration_s_1_worker"] > 0 and r[b]["iteration_s_2_workers"] > 0
         assert r[b]["efficiency"] == pytest.approx(r[b]["speedup"] / 2)
     assert r["ray_vs_local_2_workers"] > 0
@@ -179,6 +179,14 @@ def test_bench_scale_reports_every_figure(ray_local, tmp_path, capsys):
             "meta_gradients_s", "outer_update_s", "other_s"} <= set(parts)  # fmt: skip
     # The parts add up to the 1-worker iteration (the rest is its own part).
     assert sum(parts.values()) == pytest.approx(r["local"]["iteration_s_1_worker"], abs=0.01)
+    one_by_one = r["breakdown_s_per_iteration_1_worker_per_task"]
+    assert sum(one_by_one.values()) == pytest.approx(
+        r["local_per_task"]["iteration_s_1_worker"], abs=0.01
+    )
+    for w in ("1_worker", "2_workers"):  # per-task time over lockstep time, each measured
+        assert r[f"lockstep_speedup_{w}"] == pytest.approx(
+            r["local_per_task"][f"iteration_s_{w}"] / r["local"][f"iteration_s_{w}"]
+        )
 
 
 def test_without_ray_the_local_backend_works_and_ray_says_how_to_install(tmp_path):

@@ -3,7 +3,9 @@
 One meta-iteration of a profile (default: repro, B = 4 tasks x 10 envs x 1000 steps) is timed
 the way `MetaTrainer.train` runs it (jobs, the meta-batch on the pool, the outer update), for:
 local with 1 worker (in this process), local with n workers (`ProcessPool`), and Ray with 1 and n
-tasks in flight (`RayPool`). Every configuration starts from the same meta-agent and runs the
+tasks in flight (`RayPool`), each worker's tasks in lockstep on one env (`worker.run_tasks`, as
+MetaTrainer runs them); and local with 1 and n workers one task after the other (the per-task
+path, `lockstep=False`: the baseline of `lockstep_speedup`). Every configuration starts from the same meta-agent and runs the
 same iterations (same tasks, same seeds), interleaved one iteration at a time so that a change in
 the machine's load hits all of them alike; pools are started and warmed up (`--warmup`
 iterations, untimed) first. Every task uses one torch and one physics thread, so the 1-worker
@@ -26,10 +28,9 @@ from pathlib import Path
 
 import torch
 
-from cmaml_ros.meta.backends import import_ray, init_ray, make_pool, split_jobs
+from cmaml_ros.meta.backends import import_ray, init_ray, make_pool, run_meta_batch, split_jobs
 from cmaml_ros.meta.cmaml import MetaTrainer
 from cmaml_ros.meta.profiles import Profile, load_profile
-from cmaml_ros.meta.worker import run_serial
 from cmaml_ros.rl.trpo import policy_params
 
 TARGETS = {"efficiency": 0.8, "ray_vs_local": 1.10}
@@ -112,16 +113,25 @@ def bench_scale(
         )
     prof = profile if isinstance(profile, Profile) else load_profile(profile)
     owns_ray = init_ray(ray_address, num_cpus=max(workers, os.cpu_count() or 1))
-    configs = [("local", 1), ("local", workers), ("ray", 1), ("ray", workers)]
+    # (backend, workers, lockstep); the per-task rows are the lockstep rows' baseline
+    configs = [
+        ("local", 1, False),
+        ("local", 1, True),
+        ("local", workers, False),
+        ("local", workers, True),
+        ("ray", 1, True),
+        ("ray", workers, True),
+    ]
     load_before = os.getloadavg()
     t_start = time.perf_counter()
     trainers, pools, times = {}, {}, {c: [] for c in configs}
-    parts: dict[str, float] = {}  # the 1-worker in-process iterations, by part (timed ones)
+    parts: dict[bool, dict[str, float]] = {False: {}, True: {}}  # 1-worker iterations by part
     try:
         with tempfile.TemporaryDirectory() as tmp:
             for c in configs:
-                backend, w = c
-                trainers[c] = MetaTrainer(algo, prof, Path(tmp) / f"{backend}{w}", workers=w)
+                backend, w, lockstep = c
+                out = Path(tmp) / f"{backend}{w}{'-lockstep' if lockstep else ''}"
+                trainers[c] = MetaTrainer(algo, prof, out, workers=w, lockstep=lockstep)
                 pools[c] = make_pool(backend, w, ray_address)
             for i in range(warmup + iterations):
                 for c in configs:
@@ -130,16 +140,17 @@ def bench_scale(
                     jobs = tr.jobs(i)
                     for j in jobs:
                         j.nthread = 1  # one physics thread per task, the 1-worker run too
-                    results = pool.map(jobs) if pool else run_serial(jobs)
+                    results = run_meta_batch(pool, jobs, c[2])
                     t1 = time.perf_counter()
                     tr.apply(results)
                     dt = time.perf_counter() - t0
                     if i >= warmup:
                         times[c].append(dt)
-                        if c == ("local", 1):
-                            add_breakdown(parts, results, time.perf_counter() - t1, dt)
+                        if c[:2] == ("local", 1):
+                            add_breakdown(parts[c[2]], results, time.perf_counter() - t1, dt)
                     if progress:
-                        print(f"iteration {i} {c[0]} x{c[1]}: {dt:.2f} s", flush=True)
+                        how = "lockstep" if c[2] else "per task"
+                        print(f"iteration {i} {c[0]} x{c[1]} {how}: {dt:.2f} s", flush=True)
             transfer = transfer_cost(trainers[configs[0]].jobs(warmup + iterations))
     finally:
         for p in pools.values():
@@ -178,21 +189,33 @@ def bench_scale(
         "ray_version": import_ray().__version__,
         "ray_address": ray_address,
     }
-    for backend in ("local", "ray"):
-        t1, tn = mean[(backend, 1)], mean[(backend, workers)]
-        result[backend] = {
+    for name, backend, lockstep in (
+        ("local", "local", True),
+        ("ray", "ray", True),
+        ("local_per_task", "local", False),
+    ):
+        t1, tn = mean[(backend, 1, lockstep)], mean[(backend, workers, lockstep)]
+        result[name] = {
             "iteration_s_1_worker": t1,
             f"iteration_s_{workers}_workers": tn,
             "speedup": t1 / tn,
             "efficiency": t1 / tn / workers,
-            "times_s_1_worker": times[(backend, 1)],
-            f"times_s_{workers}_workers": times[(backend, workers)],
+            "times_s_1_worker": times[(backend, 1, lockstep)],
+            f"times_s_{workers}_workers": times[(backend, workers, lockstep)],
         }
+    for w in (1, workers):  # per-task time / lockstep time, same backend, same workers
+        key = f"lockstep_speedup_{w}_worker" + ("s" if w > 1 else "")
+        result[key] = mean[("local", w, False)] / mean[("local", w, True)]
     result["breakdown_s_per_iteration_1_worker"] = {
-        k: round(v / iterations, 3) for k, v in parts.items()
+        k: round(v / iterations, 3) for k, v in parts[True].items()
     }
-    result[f"ray_vs_local_{workers}_workers"] = mean[("ray", workers)] / mean[("local", workers)]
-    result["ray_vs_local_1_worker"] = mean[("ray", 1)] / mean[("local", 1)]
+    result["breakdown_s_per_iteration_1_worker_per_task"] = {
+        k: round(v / iterations, 3) for k, v in parts[False].items()
+    }
+    result[f"ray_vs_local_{workers}_workers"] = (
+        mean[("ray", workers, True)] / mean[("local", workers, True)]
+    )
+    result["ray_vs_local_1_worker"] = mean[("ray", 1, True)] / mean[("local", 1, True)]
     result.update(transfer)
     result["identical_results"] = identical
     result["targets"] = {
@@ -212,29 +235,35 @@ def format_scale_table(r: dict) -> str:
         f"profile {r['profile']}: {r['meta_batch']} tasks x {r['num_envs']} envs x "
         f"{r['steps_per_env']} steps, {r['iterations_timed']} timed iterations "
         f"(load {r['loadavg_before'][0]:.2f} -> {r['loadavg_after'][0]:.2f}, {r['cpu_count']} cores)",
-        f"{'backend':8} {'1 worker s':>11} {f'{w} workers s':>12} {'speed-up':>9} {'efficiency':>11}",
+        f"{'backend':14} {'1 worker s':>11} {f'{w} workers s':>12} {'speed-up':>9} {'efficiency':>11}",
     ]
-    for b in ("local", "ray"):
+    for b in ("local", "ray", "local_per_task"):
         x = r[b]
         lines.append(
-            f"{b:8} {x['iteration_s_1_worker']:11.2f} {x[f'iteration_s_{w}_workers']:12.2f} "
+            f"{b.replace('_per_task', ' 1 by 1'):14} {x['iteration_s_1_worker']:11.2f} {x[f'iteration_s_{w}_workers']:12.2f} "
             f"{x['speedup']:9.2f} {x['efficiency']:11.2f}"
         )
     lines += [
         f"ray / local at {w} workers: {r[f'ray_vs_local_{w}_workers']:.3f}",
+        f"lockstep speed-up (tasks one by one / in lockstep): 1 worker "
+        f"{r['lockstep_speedup_1_worker']:.2f}, {w} workers {r[f'lockstep_speedup_{w}_workers']:.2f}",
         f"shared payload: {r['payload_bytes']:,} bytes, put+get {r['payload_put_get_ms']:.2f} ms; "
         f"task round trip {r['task_roundtrip_with_payload_ms']:.2f} ms "
         f"(empty {r['task_roundtrip_empty_ms']:.2f} ms)",
         f"identical results: {r['identical_results']}",
     ]
-    parts = r.get("breakdown_s_per_iteration_1_worker")
-    if parts:
-        total = sum(parts.values())
-        lines.append(
-            "a 1-worker iteration by part (s): "
-            + ", ".join(
-                f"{k.removesuffix('_s')} {v:.2f} ({100 * v / total:.0f}%)"
-                for k, v in sorted(parts.items(), key=lambda kv: -kv[1])
+    for key, what in (
+        ("breakdown_s_per_iteration_1_worker", "in lockstep"),
+        ("breakdown_s_per_iteration_1_worker_per_task", "one by one"),
+    ):
+        parts = r.get(key)
+        if parts:
+            total = sum(parts.values())
+            lines.append(
+                f"a 1-worker iteration by part, tasks {what} (s): "
+                + ", ".join(
+                    f"{k.removesuffix('_s')} {v:.2f} ({100 * v / total:.0f}%)"
+                    for k, v in sorted(parts.items(), key=lambda kv: -kv[1])
+                )
             )
-        )
     return "\n".join(lines)

@@ -28,7 +28,14 @@ from collections.abc import Callable, Iterable, Iterator
 import numpy as np
 import torch
 
-from cmaml_ros.meta.worker import ProcessPool, run_task
+from cmaml_ros.meta.worker import (
+    ProcessPool,
+    lockstep_groups,
+    run_groups,
+    run_serial,
+    run_task,
+    run_tasks,
+)
 
 BACKENDS = ("local", "ray")
 RAY_INSTALL = "pip install -c constraints.txt '.[ray]'"
@@ -115,6 +122,18 @@ def make_pool(
     return RayPool(workers, address, fn)
 
 
+def run_meta_batch(pool, jobs: list, lockstep: bool = True) -> list:
+    """A meta-batch's TaskResults, in job order. pool: make_pool's (None: in this process) or
+    any pool with `map(jobs)` (e.g. sims over ROS). lockstep: the tasks of a worker run in
+    lockstep groups on one env (`worker.run_tasks`: the same results, bit for bit, sooner)
+    where the pool can; False: one task after the other (the reference path)."""
+    if pool is None:
+        return run_groups(jobs) if lockstep else run_serial(jobs)
+    if lockstep and hasattr(pool, "map_lockstep"):
+        return pool.map_lockstep(jobs)
+    return pool.map(jobs)
+
+
 # --- the jobs of one meta-batch: one shared part, small per-task parts ----------------------
 def _same(a, b) -> bool:
     """Equal values that may stand for each other bit for bit (tensors: only the same object)."""
@@ -167,14 +186,16 @@ def _init_ray_worker() -> None:
     np.seterr(all="ignore")
 
 
-def _run_ray_job(fn: Callable, shared: dict, per_task: dict):
+def _run_ray_job(fn: Callable, shared: dict, per_task: dict | list[dict]):
     """The body of one Ray task: rebuild the job from the shared part (resolved by Ray from
-    the object store) and its own fields, then run it with one torch and one physics thread."""
+    the object store) and its own fields, then run it with one torch and one physics thread.
+    per_task a list: a lockstep group's jobs, run together by `fn` (`worker.run_tasks`)."""
     _init_ray_worker()
-    job = join_job(shared, per_task)
-    if hasattr(job, "nthread"):
-        job.nthread = 1  # a task holds one CPU
-    return fn(job)
+    jobs = [join_job(shared, p) for p in (per_task if isinstance(per_task, list) else [per_task])]
+    for job in jobs:
+        if hasattr(job, "nthread"):
+            job.nthread = 1  # a task holds one CPU
+    return fn(jobs) if isinstance(per_task, list) else fn(jobs[0])
 
 
 _REMOTE: dict = {}
@@ -226,12 +247,25 @@ class RayPool:
     def map(self, jobs: list) -> list:
         return list(self.imap(jobs))
 
+    def map_lockstep(self, jobs: list) -> list:
+        """A meta-batch's results (as `map` with `run_task`), each Ray task running a group
+        of the tasks in lockstep (`worker.run_tasks`)."""
+        if not jobs:
+            return []
+        shared, per_task = split_jobs(jobs)
+        groups = lockstep_groups(per_task, self.workers)
+        return [r for rs in self._imap(shared, groups, run_tasks) for r in rs]
+
     def imap(self, jobs: Iterable) -> Iterator:
         jobs = list(jobs)
         if not jobs:
             return
-        ray = self._ray
         shared, per_task = split_jobs(jobs)
+        yield from self._imap(shared, per_task, self.fn)
+
+    def _imap(self, shared: dict, per_task: list, fn: Callable) -> Iterator:
+        ray = self._ray
+        jobs = per_task
         shared_ref = ray.put(shared)  # the meta-agent's state goes out once for the meta-batch
         remote = _remote_job(ray)
         self._in_flight = in_flight = {}  # ObjectRef -> job index
@@ -241,7 +275,7 @@ class RayPool:
             for i in range(len(jobs)):
                 while i not in done:
                     while submitted < len(jobs) and len(in_flight) < self.workers:
-                        ref = remote.remote(self.fn, shared_ref, per_task[submitted])
+                        ref = remote.remote(fn, shared_ref, per_task[submitted])
                         in_flight[ref] = submitted
                         submitted += 1
                     ready, _ = ray.wait(list(in_flight), num_returns=1)

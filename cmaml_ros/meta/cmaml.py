@@ -32,10 +32,10 @@ import torch
 from tqdm import tqdm
 
 from cmaml_ros.env import VectorEnv, suite_config, task_suite
-from cmaml_ros.meta.backends import make_pool
+from cmaml_ros.meta.backends import make_pool, run_meta_batch
 from cmaml_ros.meta.profiles import Profile
 from cmaml_ros.meta.variants import META_ALGOS, PRETRAIN, VARIANTS, Variant  # noqa: F401
-from cmaml_ros.meta.worker import TaskJob, TaskResult, run_serial
+from cmaml_ros.meta.worker import TaskJob, TaskResult
 from cmaml_ros.provenance import stamp
 from cmaml_ros.rl import checkpoint
 from cmaml_ros.rl.algos import (
@@ -208,7 +208,10 @@ class MetaTrainer:
         workers: int | None = None,
         backend: str = "local",
         ray_address: str | None = None,
+        lockstep: bool = True,
     ):
+        """lockstep: each worker runs its tasks of a meta-batch in lockstep on one env
+        (`worker.run_tasks`; the same results, bit for bit); False: one after the other."""
         if algo not in VARIANTS:
             raise ValueError(f"unknown meta algorithm {algo!r}; valid: {', '.join(META_ALGOS)}")
         # One torch thread everywhere (here and in every worker): torch's CPU kernels round
@@ -218,6 +221,7 @@ class MetaTrainer:
         self.signer = None  # an Ed25519 private key: `init` is then signed (checkpoint.sign)
         self.workers = profile.workers if workers is None else workers
         self.backend, self.ray_address = backend, ray_address  # see meta/backends.py
+        self.lockstep = lockstep
         self.cfg = rl_config_for(profile, self.variant.inner_algo, cost_limit)
         self.suite = task_suite(profile.suite)
         self.obs_dim = suite_config(profile.suite).obs_dim
@@ -405,7 +409,7 @@ class MetaTrainer:
                         break
                     t0 = time.perf_counter()
                     jobs = self.jobs(self.iteration)
-                    results = pool.map(jobs) if pool else run_serial(jobs)
+                    results = run_meta_batch(pool, jobs, self.lockstep)
                     row = self.apply(results)
                     self.iteration += 1
                     self.env_steps += per_iter

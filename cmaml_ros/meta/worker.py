@@ -9,6 +9,7 @@ distributed runs give identical results.
 
 from __future__ import annotations
 
+import math
 import multiprocessing as mp
 import signal
 import time
@@ -19,7 +20,7 @@ import torch
 
 from cmaml_ros.env import VectorEnv
 from cmaml_ros.rl.algos import agent_from_state, make_optimizer, prefit_critics
-from cmaml_ros.rl.buffer import Batch, Collector
+from cmaml_ros.rl.buffer import Batch, Collector, LockstepCollector
 from cmaml_ros.rl.config import RLConfig
 from cmaml_ros.rl.nets import CriticPair, GaussianPolicy
 from cmaml_ros.rl.trpo import flat_grad, flat_params
@@ -99,87 +100,198 @@ def task_env(job) -> VectorEnv:
     )
 
 
+class _TaskLoop:
+    """One task's inner loop, advanced one rollout at a time: `needs_batch` says whether it
+    waits for a rollout of `agent.policy` (with `agent.critics` for its advantages), `give`
+    hands it one, and `result` is its TaskResult once done. Whoever collects decides how:
+    `run_task` with a Collector of its own, `run_tasks` for several tasks in lockstep."""
+
+    def __init__(self, job: TaskJob):
+        t0 = time.perf_counter()
+        self.job = job
+        self.timing: dict[str, float] = {}
+        self.cfg = cfg = RLConfig.from_dict(job.rl_cfg)
+        self.agent = agent_from_state(job.meta_state, cfg=cfg)
+        self.agent.critics.reset(CriticPair.REWARD)  # a fresh reward critic for every task
+        self.agent.lagrange.set_value(job.meta_lambda)
+        self.optimizer = make_optimizer(job.inner_algo, cfg)
+        self.result: TaskResult | None = None
+        self._steps = self._run()
+        self.add("setup_s", time.perf_counter() - t0)
+        next(self._steps)  # up to the first rollout
+
+    @property
+    def needs_batch(self) -> bool:
+        return self.result is None
+
+    def add(self, part: str, seconds: float) -> None:
+        self.timing[part] = self.timing.get(part, 0.0) + seconds
+
+    def give(self, batch: Batch) -> None:
+        for part, seconds in batch.timing.items():
+            self.add(part, seconds)
+        try:
+            self._steps.send(batch)
+        except StopIteration as done:
+            self.result = done.value
+
+    def _run(self):
+        job, agent, cfg, add = self.job, self.agent, self.cfg, self.add
+        first = yield
+        t0 = time.perf_counter()
+        eta_grad = meta_cost_gradient(agent.policy, first)
+        norm_stats = agent.policy.obs_norm.batch_stats(first.raw_obs)
+        meta_obs = first.obs_norm if job.meta_critic_data else None
+        meta_ret_c = first.ret_c.clone() if job.meta_critic_data else None
+        add("meta_gradients_s", time.perf_counter() - t0)
+        if job.prefit_critics:
+            t0 = time.perf_counter()
+            prefit_critics(self.optimizer, agent, first, cfg)
+            add("critic_prefit_s", time.perf_counter() - t0)
+        inner = []
+        batch = first
+        for k in range(job.inner_steps):
+            if k > 0:
+                batch = yield
+            stats = self.optimizer.update(agent, batch)
+            add("policy_update_s", stats["policy_update_s"])
+            add("critic_update_s", stats["critic_update_s"])
+            inner.append(
+                {
+                    "return": batch.mean_episode_return,
+                    "cost": batch.mean_episode_cost,
+                    "lambda": stats["lambda_"],
+                }
+            )
+        post = yield
+        t0 = time.perf_counter()
+        policy_grad = lagrangian_policy_gradient(agent.policy, post, job.meta_lambda, job.use_cost)
+        critic_grad = cost_critic_gradient(agent.critics, post)
+        add("meta_gradients_s", time.perf_counter() - t0)
+        return TaskResult(
+            task=job.task,
+            policy_grad=policy_grad,
+            eta_grad=eta_grad,
+            critic_grad=critic_grad,
+            adapted_flat=flat_params(agent.policy),
+            norm_stats=norm_stats,
+            meta_return=first.mean_episode_return,
+            meta_cost=first.mean_episode_cost,
+            adapted_return=post.mean_episode_return,
+            adapted_cost=post.mean_episode_cost,
+            inner=inner,
+            meta_obs=meta_obs,
+            meta_ret_c=meta_ret_c,
+            timing=self.timing,
+        )
+
+
 def run_task(job: TaskJob, env=None) -> TaskResult:
     """One task's inner loop. `env`: a VectorEnv-like env already on the task (e.g. sims
     over ROS, `ros.task_pool.RosTaskPool`); by default one is built from the job and closed."""
     torch.set_num_threads(1)
-    timing: dict[str, float] = {}
-
-    def add(part: str, seconds: float) -> None:
-        timing[part] = timing.get(part, 0.0) + seconds
-
+    loop = _TaskLoop(job)
+    cfg = loop.cfg
     t0 = time.perf_counter()
-    cfg = RLConfig.from_dict(job.rl_cfg)
-    agent = agent_from_state(job.meta_state, cfg=cfg)
-    agent.critics.reset(CriticPair.REWARD)  # a fresh reward critic for every task
-    agent.lagrange.set_value(job.meta_lambda)
     own_env = env is None
     env = task_env(job) if own_env else env
     collector = Collector(env, seed=job.seed, cost_budget=cfg.cost_budget)
-    optimizer = make_optimizer(job.inner_algo, cfg)
-    add("setup_s", time.perf_counter() - t0)
+    loop.add("setup_s", time.perf_counter() - t0)
+    try:
+        while loop.needs_batch:
+            policy, critics = loop.agent.policy, loop.agent.critics
+            loop.give(
+                collector.collect(policy, critics, job.steps_per_env, cfg.gamma, cfg.lam, cfg.lam_c)
+            )
+    finally:
+        if own_env:
+            env.close()
+    return loop.result
 
-    def collect():
-        batch = collector.collect(
-            agent.policy, agent.critics, job.steps_per_env, cfg.gamma, cfg.lam, cfg.lam_c
-        )
-        for part, seconds in batch.timing.items():
-            add(part, seconds)
-        return batch
 
-    first = collect()
+# What the tasks of one lockstep group must share: one env steps them all.
+_LOCKSTEP_SHARED = ("suite", "goal_lidar", "num_envs", "steps_per_env", "inner_steps", "nthread")
+
+
+def run_tasks(jobs: list[TaskJob]) -> list[TaskResult]:
+    """Several tasks' inner loops in lockstep, on one VectorEnv of all their slots: each
+    task's results equal `run_task(job)`'s bit for bit (tested), in less time (one env step
+    for all the tasks' slots, one policy forward for the pre-adaptation rollouts, which all
+    come from the same meta-policy; docs/scaling.md)."""
+    if not jobs:
+        return []
+    if len(jobs) == 1:
+        return [run_task(jobs[0])]
+    torch.set_num_threads(1)
+    first = jobs[0]
+    for job in jobs[1:]:
+        differs = [f for f in _LOCKSTEP_SHARED if getattr(job, f) != getattr(first, f)]
+        if differs:
+            raise ValueError(f"tasks run in lockstep must share {', '.join(differs)}")
+    loops = [_TaskLoop(job) for job in jobs]
+    budgets = {loop.cfg.cost_budget for loop in loops}
+    gae = {(loop.cfg.gamma, loop.cfg.lam, loop.cfg.lam_c) for loop in loops}
+    if len(budgets) > 1 or len(gae) > 1:
+        raise ValueError("tasks run in lockstep must share cost_budget, gamma, lam and lam_c")
+    (cost_budget,), (gae_params,) = budgets, gae
     t0 = time.perf_counter()
-    eta_grad = meta_cost_gradient(agent.policy, first)
-    norm_stats = agent.policy.obs_norm.batch_stats(first.raw_obs)
-    meta_obs = first.obs_norm if job.meta_critic_data else None
-    meta_ret_c = first.ret_c.clone() if job.meta_critic_data else None
-    add("meta_gradients_s", time.perf_counter() - t0)
-    if job.prefit_critics:
-        t0 = time.perf_counter()
-        prefit_critics(optimizer, agent, first, cfg)
-        add("critic_prefit_s", time.perf_counter() - t0)
-    inner = []
-    batch = first
-    for k in range(job.inner_steps):
-        if k > 0:
-            batch = collect()
-        stats = optimizer.update(agent, batch)
-        add("policy_update_s", stats["policy_update_s"])
-        add("critic_update_s", stats["critic_update_s"])
-        inner.append(
-            {
-                "return": batch.mean_episode_return,
-                "cost": batch.mean_episode_cost,
-                "lambda": stats["lambda_"],
-            }
-        )
-    post = collect()
-    if own_env:
-        env.close()
-    t0 = time.perf_counter()
-    policy_grad = lagrangian_policy_gradient(agent.policy, post, job.meta_lambda, job.use_cost)
-    critic_grad = cost_critic_gradient(agent.critics, post)
-    add("meta_gradients_s", time.perf_counter() - t0)
-    return TaskResult(
-        task=job.task,
-        policy_grad=policy_grad,
-        eta_grad=eta_grad,
-        critic_grad=critic_grad,
-        adapted_flat=flat_params(agent.policy),
-        norm_stats=norm_stats,
-        meta_return=first.mean_episode_return,
-        meta_cost=first.mean_episode_cost,
-        adapted_return=post.mean_episode_return,
-        adapted_cost=post.mean_episode_cost,
-        inner=inner,
-        meta_obs=meta_obs,
-        meta_ret_c=meta_ret_c,
-        timing=timing,
+    n = first.num_envs
+    env = VectorEnv(
+        first.suite,
+        n * len(jobs),
+        tasks=[job.task for job in jobs for _ in range(n)],
+        goal_lidar=first.goal_lidar,
+        nthread=first.nthread,
     )
+    collector = LockstepCollector(env, len(jobs), [job.seed for job in jobs], cost_budget)
+    setup = (time.perf_counter() - t0) / len(jobs)
+    for loop in loops:
+        loop.add("setup_s", setup)
+    try:
+        while any(loop.needs_batch for loop in loops):
+            if not all(loop.needs_batch for loop in loops):  # every task takes as many rollouts
+                raise RuntimeError("tasks in lockstep fell out of step")
+            batches = collector.collect(
+                [loop.agent.policy for loop in loops],
+                [loop.agent.critics for loop in loops],
+                first.steps_per_env,
+                *gae_params,
+            )
+            for loop, batch in zip(loops, batches, strict=True):
+                loop.give(batch)
+    finally:
+        env.close()
+    return [loop.result for loop in loops]
 
 
 def run_serial(jobs: list[TaskJob]) -> list[TaskResult]:
+    """The jobs one after the other, each with its own env (the per-task reference)."""
     return [run_task(j) for j in jobs]
+
+
+# A lockstep group's env gain levels off by ~40 slots (docs/scaling.md); more tasks per group
+# would only hold more rollouts in memory at once.
+LOCKSTEP_MAX_TASKS = 8
+
+
+def lockstep_groups(jobs: list, workers: int = 1) -> list[list]:
+    """The jobs in contiguous groups of near-equal size, at least one per worker (where there
+    are jobs enough) and at most LOCKSTEP_MAX_TASKS each; in job order."""
+    if not jobs:
+        return []
+    count = min(len(jobs), max(workers, math.ceil(len(jobs) / LOCKSTEP_MAX_TASKS)))
+    size, extra = divmod(len(jobs), count)
+    groups, start = [], 0
+    for g in range(count):
+        end = start + size + (g < extra)
+        groups.append(jobs[start:end])
+        start = end
+    return groups
+
+
+def run_groups(jobs: list[TaskJob]) -> list[TaskResult]:
+    """The jobs in this process, in lockstep groups (`run_tasks`)."""
+    return [r for group in lockstep_groups(jobs) for r in run_tasks(group)]
 
 
 class ProcessPool:
@@ -195,6 +307,12 @@ class ProcessPool:
     def imap(self, jobs):
         """The results of `map`, yielded in job order as they come."""
         return self._pool.imap(self.fn, jobs)
+
+    def map_lockstep(self, jobs: list[TaskJob]) -> list[TaskResult]:
+        """A meta-batch's results (as `map` with `run_task`), each worker running a group
+        of the tasks in lockstep (`run_tasks`)."""
+        groups = lockstep_groups(jobs, self.workers)
+        return [r for rs in self._pool.map(run_tasks, groups, chunksize=1) for r in rs]
 
     def close(self) -> None:
         self._pool.close()

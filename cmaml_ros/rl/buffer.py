@@ -192,25 +192,9 @@ class Collector:
         meanwhile instead of waiting for GAE here)."""
         env = self.env
         b, t_len = env.num_envs, steps_per_env
-        obs_dim = env.single_observation_space.shape[0]
-        raw = np.zeros((t_len, b, obs_dim), dtype=np.float32)
-        obs_n = torch.zeros((t_len, b, obs_dim))
-        acts = torch.zeros((t_len, b, 2))
-        logps = torch.zeros((t_len, b))
-        rew = np.zeros((t_len, b), dtype=np.float32)
-        cost = np.zeros((t_len, b), dtype=np.float32)
-        term = np.zeros((t_len, b), dtype=np.float32)
-        done = np.zeros((t_len, b), dtype=np.float32)
-        trunc_at: list[tuple[int, int]] = []
-        trunc_obs: list[np.ndarray] = []
-        ep_r, ep_c, ep_l = [], [], []
+        steps = _Steps(t_len, b, env.single_observation_space.shape[0])
         t_policy = t_env = 0.0
         obs = self.obs
-        # Steps an e-stop held still without ending the episode (a realtime sim's hold,
-        # info["held"]): the command was not applied, so they are in no batch, and the step
-        # before a hold ends its segment as a terminal one (the early-terminated MDP, as in
-        # lockstep): the advantages of the steps before it see its cost, not the hold's.
-        keep = np.ones((t_len, b), dtype=bool)
         for t in range(t_len):
             t0 = time.perf_counter()
             o = torch.as_tensor(obs, dtype=torch.float32)
@@ -225,48 +209,186 @@ class Collector:
             t2 = time.perf_counter()
             t_policy += t1 - t0
             t_env += t2 - t1
-            raw[t], obs_n[t], acts[t], logps[t] = obs, on, a, lp
-            rew[t], cost[t], term[t] = r, info["cost"], te
-            d = te | tr
-            done[t] = d
+            steps.record(t, obs, on, a, lp, r, te, tr, info)
+            # Steps an e-stop held still without ending the episode (a realtime sim's hold,
+            # info["held"]): the command was not applied, so they are in no batch, and the
+            # step before a hold ends its segment as a terminal one (the early-terminated
+            # MDP, as in lockstep): the advantages of the steps before it see its cost, not
+            # the hold's.
             held = info.get("held")
             if held is not None and held.any():
-                keep[t] = ~held
+                steps.keep[t] = ~held
                 starts = held & ~self.held  # a hold begins: the step before it is terminal
                 if t > 0:  # (at t = 0 that step was in the last batch: already learned from)
-                    term[t - 1, starts] = done[t - 1, starts] = 1.0
+                    steps.term[t - 1, starts] = steps.done[t - 1, starts] = 1.0
                 self.held = held.copy()
             elif self.held.any():
                 self.held = np.zeros(b, dtype=bool)
-            if d.any():
-                for i in np.flatnonzero(tr & ~te):
-                    trunc_at.append((t, int(i)))
-                    trunc_obs.append(info["final_obs"][i])
-                m = info["_episode"]
-                ep_r.extend(info["episode"]["return"][m])
-                ep_c.extend(info["episode"]["cost"][m])
-                ep_l.extend(info["episode"]["length"][m])
             obs = next_obs
         self.obs = obs
         self.total_steps += t_len * b
+        return steps.batch(
+            obs,
+            policy,
+            critics,
+            (gamma, lam, lam_c),
+            advantages,
+            env.cfg.max_episode_steps,
+            {"rollout_env_s": t_env, "rollout_policy_s": t_policy},
+        )
 
+
+class LockstepCollector:
+    """Collects one epoch for each of G groups of slots of one VectorEnv, in lockstep: group
+    g (slots g*n .. g*n + n - 1, e.g. one task of a meta-batch) acts with its own policy and
+    its own noise generator, and gets its own Batch.
+
+    Why not G Collectors: one env step over all G*n slots costs less than G steps of n slots
+    (the world's per-step Python is shared; docs/scaling.md). Each group's Batch equals, bit
+    for bit, the one a Collector over a VectorEnv of that group's n slots alone would give
+    (tested): a slot's world depends only on its own task and actions, and each group's
+    actions come from its own forward on its own n rows with its own generator. (One forward
+    over all the rows, where the policies are equal, is not used: a matmul's rows round
+    differently with the row count, and a rollout turns the last bit into another
+    trajectory within a few steps.)
+    In-process envs only: no e-stop holds (a realtime sim's `held`) are expected here.
+    """
+
+    def __init__(self, env, groups: int, seeds: list[int], cost_budget: float | None = None):
+        if groups < 1 or env.num_envs % groups:
+            raise ValueError(f"{env.num_envs} env slots do not split into {groups} groups")
+        if len(seeds) != groups:
+            raise ValueError(f"{groups} groups need {groups} seeds, got {len(seeds)}")
+        self.env, self.groups, self.cost_budget = env, groups, cost_budget
+        self.n = env.num_envs // groups
+        # VectorEnv.reset's seed only draws random tasks (none here: every slot has its task),
+        # so one reset serves every group's seed.
+        self.obs, _ = env.reset(seed=seeds[0])
+        self.generators = [torch.Generator().manual_seed(s) for s in seeds]
+
+    def collect(
+        self,
+        policies: list[GaussianPolicy],
+        critics: list[CriticPair],
+        steps_per_env: int,
+        gamma: float = 0.99,
+        lam: float = 0.95,
+        lam_c: float = 0.95,
+    ) -> list[Batch]:
+        """steps_per_env steps of every slot, group g acting with policies[g]; one Batch per
+        group (its advantages from critics[g]). The env's time is shared equally among the
+        groups' timings."""
+        env, g_n, n = self.env, self.groups, self.n
+        if len(policies) != g_n or len(critics) != g_n:
+            raise ValueError(f"{g_n} groups need {g_n} policies and critics")
+        t_len = steps_per_env
+        steps = _Steps(t_len, env.num_envs, env.single_observation_space.shape[0])
+        t_policy = t_env = 0.0
+        obs = self.obs
+        for t in range(t_len):
+            t0 = time.perf_counter()
+            o = torch.as_tensor(obs, dtype=torch.float32)
+            parts = [
+                p.act(o[g * n : (g + 1) * n], generator=self.generators[g])
+                for g, p in enumerate(policies)
+            ]
+            a, lp, on = (torch.cat(x) for x in zip(*parts, strict=True))
+            t1 = time.perf_counter()
+            next_obs, r, te, tr, info = env.step(
+                a.numpy().astype(np.float64), cost_budget=self.cost_budget
+            )
+            t2 = time.perf_counter()
+            t_policy += t1 - t0
+            t_env += t2 - t1
+            steps.record(t, obs, on, a, lp, r, te, tr, info)
+            obs = next_obs
+        self.obs = obs
+        t_env, t_policy = t_env / g_n, t_policy / g_n
+        return [
+            steps.slots(g * n, (g + 1) * n).batch(
+                obs[g * n : (g + 1) * n],
+                policies[g],
+                critics[g],
+                (gamma, lam, lam_c),
+                True,
+                env.cfg.max_episode_steps,
+                {"rollout_env_s": t_env, "rollout_policy_s": t_policy},
+            )
+            for g in range(g_n)
+        ]
+
+
+class _Steps:
+    """One rollout's (T, B) arrays, as the steps come; `batch` makes the Batch of them."""
+
+    def __init__(self, t_len: int, b: int, obs_dim: int):
+        self.t_len, self.b, self.obs_dim = t_len, b, obs_dim
+        self.raw = np.zeros((t_len, b, obs_dim), dtype=np.float32)
+        self.obs_n = torch.zeros((t_len, b, obs_dim))
+        self.acts = torch.zeros((t_len, b, 2))
+        self.logps = torch.zeros((t_len, b))
+        self.rew = np.zeros((t_len, b), dtype=np.float32)
+        self.cost = np.zeros((t_len, b), dtype=np.float32)
+        self.term = np.zeros((t_len, b), dtype=np.float32)
+        self.done = np.zeros((t_len, b), dtype=np.float32)
+        self.keep = np.ones((t_len, b), dtype=bool)
+        # in step order, and in slot order within a step:
+        self.episodes: list[tuple[int, int, float, float, float]] = []  # (t, slot, R, C, len)
+        self.truncated: list[tuple[int, int, np.ndarray]] = []  # (t, slot, final obs)
+
+    def record(self, t, obs, on, a, lp, r, te, tr, info) -> None:
+        self.raw[t], self.obs_n[t], self.acts[t], self.logps[t] = obs, on, a, lp
+        self.rew[t], self.cost[t], self.term[t] = r, info["cost"], te
+        d = te | tr
+        self.done[t] = d
+        if d.any():
+            for i in np.flatnonzero(tr & ~te):
+                self.truncated.append((t, int(i), info["final_obs"][i]))
+            ep = info["episode"]
+            for i in np.flatnonzero(info["_episode"]):
+                self.episodes.append((t, int(i), ep["return"][i], ep["cost"][i], ep["length"][i]))
+
+    def slots(self, lo: int, hi: int) -> _Steps:
+        """The same steps of slots lo..hi-1 only (views), renumbered from 0."""
+        part = _Steps.__new__(_Steps)
+        part.t_len, part.b, part.obs_dim = self.t_len, hi - lo, self.obs_dim
+        for name in ("raw", "obs_n", "acts", "logps", "rew", "cost", "term", "done", "keep"):
+            setattr(part, name, getattr(self, name)[:, lo:hi])
+        part.episodes = [(t, i - lo, *e) for t, i, *e in self.episodes if lo <= i < hi]
+        part.truncated = [(t, i - lo, f) for t, i, f in self.truncated if lo <= i < hi]
+        return part
+
+    def batch(
+        self,
+        last_obs: np.ndarray,
+        policy: GaussianPolicy,
+        critics: CriticPair,
+        gae_params: tuple[float, float, float],
+        advantages: bool,
+        max_episode_steps: int,
+        timing: dict,
+    ) -> Batch:
         t0 = time.perf_counter()
+        obs_dim, keep = self.obs_dim, self.keep
+        trunc, episodes = self.truncated, self.episodes
         inputs = _GaeInputs(
-            obs_n=obs_n,
-            last_obs_n=policy.obs_norm(torch.as_tensor(obs, dtype=torch.float32)),
-            trunc_at=trunc_at,
+            obs_n=self.obs_n,
+            last_obs_n=policy.obs_norm(torch.as_tensor(last_obs, dtype=torch.float32)),
+            trunc_at=[(t, i) for t, i, _ in trunc],
             trunc_obs_n=(
-                policy.obs_norm(torch.as_tensor(np.stack(trunc_obs), dtype=torch.float32))
-                if trunc_at
+                policy.obs_norm(
+                    torch.as_tensor(np.stack([f for *_, f in trunc]), dtype=torch.float32)
+                )
+                if trunc
                 else None
             ),
-            rew=rew,
-            cost=cost,
-            done=done,
+            rew=self.rew,
+            cost=self.cost,
+            done=self.done,
             keep=None if keep.all() else keep,
         )
         if advantages:
-            adv_r, adv_c, ret_r, ret_c = inputs.advantages(critics, gamma, lam, lam_c)
+            adv_r, adv_c, ret_r, ret_c = inputs.advantages(critics, *gae_params)
         else:
             adv_r = adv_c = ret_r = ret_c = torch.full((int(keep.sum()),), float("nan"))
         t_gae = time.perf_counter() - t0
@@ -282,20 +404,20 @@ class Collector:
                 return x[k]
 
         return Batch(
-            obs_norm=kept(obs_n.reshape(-1, obs_dim)),
-            act=kept(acts.reshape(-1, 2)),
-            logp=kept(logps.reshape(-1)),
+            obs_norm=kept(self.obs_n.reshape(-1, obs_dim)),
+            act=kept(self.acts.reshape(-1, 2)),
+            logp=kept(self.logps.reshape(-1)),
             adv_r=adv_r,
             adv_c=adv_c,
             ret_r=ret_r,
             ret_c=ret_c,
-            raw_obs=kept(torch.as_tensor(raw.reshape(-1, obs_dim))),
-            episode_returns=np.asarray(ep_r, dtype=np.float64),
-            episode_costs=np.asarray(ep_c, dtype=np.float64),
-            episode_lengths=np.asarray(ep_l, dtype=np.float64),
-            cost_rate=float(cost[keep].mean()) if keep.any() else 0.0,
-            max_episode_steps=env.cfg.max_episode_steps,
-            timing={"rollout_env_s": t_env, "rollout_policy_s": t_policy, "gae_s": t_gae},
+            raw_obs=kept(torch.as_tensor(self.raw.reshape(-1, obs_dim))),
+            episode_returns=np.asarray([e[2] for e in episodes], dtype=np.float64),
+            episode_costs=np.asarray([e[3] for e in episodes], dtype=np.float64),
+            episode_lengths=np.asarray([e[4] for e in episodes], dtype=np.float64),
+            cost_rate=float(self.cost[keep].mean()) if keep.any() else 0.0,
+            max_episode_steps=max_episode_steps,
+            timing={**timing, "gae_s": t_gae},
             gae_inputs=inputs,
             held_steps=int((~keep).sum()),
         )
