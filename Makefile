@@ -58,6 +58,7 @@ bench: $(STAMP)
 	$(VENV)/bin/cmaml-ros bench env --out benchmarks/results/env.json
 	$(VENV)/bin/cmaml-ros bench train --out benchmarks/results/train.json
 	$(VENV)/bin/cmaml-ros bench scale --out benchmarks/results/scale.json
+	$(VENV)/bin/cmaml-ros bench finetune --out benchmarks/results/finetune.json
 
 repro: $(STAMP)  # the paper's experiment at the repro profile (a few hours on 2 cores)
 	$(VENV)/bin/cmaml-ros experiment run results/repro/study.yaml --out runs/repro

@@ -2,7 +2,7 @@
 `benchmarks/` at its shortest, completes and reports every figure. No speed is asserted (speed
 is what the benchmarks themselves measure, as ratios).
 
-`bench env` and `bench train` are cheap and run in the default suite (`make test`); `bench
+`bench env`, `bench train` and `bench finetune` are cheap and run in the default suite (`make test`); `bench
 scale` is tests/test_scale.py's. The ones that start ROS stacks for minutes are marked `bench`
 and run by `make test-bench` (CI runs it after `make test`), one at a time: each picks its own
 ROS domain from its pid, and two side by side could meet in one.
@@ -48,6 +48,16 @@ def test_bench_train_smoke_reports_the_breakdown():
             "critic_update_s",
         }
         assert 0 < x["critic_fraction"] < 1 and x["train_over_env"] > 0
+
+
+def test_bench_finetune_smoke_times_both_paths_and_compares_their_rows(tmp_path):
+    r = cli("bench", "finetune", "--smoke", "--json", "--out", str(tmp_path / "ft.json"))
+    assert r.returncode == 0, r.stderr
+    out = json.loads(r.stdout)
+    assert out == json.loads((tmp_path / "ft.json").read_text())
+    assert out["size"].startswith("smoke") and out["identical_rows"] is True
+    assert out["runs"] == 2 and out["lockstep_groups"] == [2]
+    assert out["lockstep_speedup"] == pytest.approx(out["run_s_one_by_one"] / out["run_s_lockstep"])
 
 
 @pytest.mark.bench

@@ -142,3 +142,31 @@ def test_a_pool_in_lockstep_gives_the_serial_result(tmp_path):
         pool.close()
     for a, b in zip(parallel, serial, strict=True):
         _assert_same_result(a, b)
+
+
+def test_fine_tuning_runs_in_lockstep_give_each_run_s_own_rows(tmp_path):
+    from cmaml_ros.meta.finetune import FinetuneJob, finetune_rl_config, run_finetune, run_finetunes
+    from cmaml_ros.rl.algos import Agent, agent_state
+
+    prof = load_profile("smoke", num_envs=2, steps_per_env=200)
+    cfg = finetune_rl_config(prof, "trpo-lag")
+    cfg.cost_budget = 1.5  # gated episodes end inside the rollouts
+    agent = Agent(60, 2, cfg)
+    with torch.no_grad():
+        agent.policy.mean_net[-1].bias.fill_(0.5)  # circling: into hazards, through the gate
+    init = agent_state(agent)
+    jobs = [
+        FinetuneJob("circling", init, "trpo-lag", cfg.to_dict(), "env2", False, t, s, 2, 2, 300)
+        for t, s in ((TASKS[0], 0), (TASKS[2], 0), (TASKS[0], 1))
+    ]
+    jobs.append(  # a random init beside them
+        FinetuneJob(
+            "random", None, "trpo-lag", cfg.to_dict(), "env2", False, TASKS[1], 0, 2, 2, 300
+        )
+    )
+    together = run_finetunes(jobs)
+    alone = [run_finetune(j) for j in jobs]
+    assert repr(together) == repr(alone)  # every row, every cell, exactly
+    assert len({tuple(r["cost"] for r in rows) for rows in alone[:3]}) == 3  # three different runs
+    ended = [c for rows in alone for r in rows for c in r["episode_costs"].split(";") if c != "-"]
+    assert ended and all(float(c) <= cfg.cost_budget + 1 for c in ended)

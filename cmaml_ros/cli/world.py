@@ -104,6 +104,17 @@ def cmd_bench(args) -> int:
 
         result = bench_bag(quick=args.quick, smoke=smoke)
         table = format_bag_table
+    elif args.what == "finetune":
+        from cmaml_ros.bench.finetune import bench_finetune, format_finetune_table
+
+        result = bench_finetune(
+            profile=profile_from_args(args) if args.profile != "repro" else "protocol",
+            tasks=2 if smoke else 8,
+            steps=1 if smoke else (2 if args.quick else 3),
+            rounds=1 if smoke or args.quick else 2,
+            smoke=smoke,
+        )
+        table = format_finetune_table
     elif args.what == "scale":
         from cmaml_ros.bench.scale import bench_scale, format_scale_table
         from cmaml_ros.meta.backends import BackendError, check_backend
@@ -178,9 +189,10 @@ def register(sub) -> None:
 
     p = sub.add_parser(
         "bench",
-        help="benchmarks: env (simulation, resets), train (RL steps/s), ros, scale (workers, Ray)",
+        help="benchmarks: env (simulation, resets), train (RL steps/s), ros, scale (workers, Ray), "
+        "finetune (runs one by one and in lockstep)",
     )
-    p.add_argument("what", choices=["env", "train", "ros", "scale", "bag"])
+    p.add_argument("what", choices=["env", "train", "ros", "scale", "bag", "finetune"])
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--quick", action="store_true", help="shorter timing runs (noisier)")
     p.add_argument(
@@ -199,7 +211,11 @@ def register(sub) -> None:
         help="train: critic settings to time beside the default (128:1e-3), comma-separated "
         "MINIBATCH:LR, e.g. 1024:3e-3; each is a row of the same run",
     )
-    p.add_argument("--profile", default="repro", help="scale: the profile whose iteration is timed")
+    p.add_argument(
+        "--profile",
+        default="repro",
+        help="scale: the profile whose iteration is timed; finetune: whose runs (default protocol)",
+    )
     p.add_argument("--iterations", type=int, help="scale: timed meta-iterations (default 2)")
     p.add_argument("--warmup", type=int, default=1, help="scale: untimed first iterations")
     p.add_argument("--ray-address", help="scale: a Ray cluster to join (default: a local Ray)")

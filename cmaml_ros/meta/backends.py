@@ -257,8 +257,15 @@ class RayPool:
         return [r for rs in self._imap(shared, groups, run_tasks) for r in rs]
 
     def imap(self, jobs: Iterable) -> Iterator:
+        """The results of `map`, yielded in job order as they come. jobs may be lockstep
+        groups (lists of jobs, for an `fn` of a list, e.g. `finetune.run_finetunes`)."""
         jobs = list(jobs)
         if not jobs:
+            return
+        if isinstance(jobs[0], list):
+            shared, per_task = split_jobs([j for group in jobs for j in group])
+            rest = iter(per_task)
+            yield from self._imap(shared, [[next(rest) for _ in g] for g in jobs], self.fn)
             return
         shared, per_task = split_jobs(jobs)
         yield from self._imap(shared, per_task, self.fn)

@@ -19,11 +19,11 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from cmaml_ros.env import suite_config, task_suite
+from cmaml_ros.env import VectorEnv, suite_config, task_suite
 from cmaml_ros.meta.backends import make_pool
 from cmaml_ros.meta.cmaml import prepare_out, rl_config_for
 from cmaml_ros.meta.profiles import Profile
-from cmaml_ros.meta.worker import task_env
+from cmaml_ros.meta.worker import lockstep_groups, task_env
 from cmaml_ros.provenance import stamp
 from cmaml_ros.rl import checkpoint
 from cmaml_ros.rl.algos import (
@@ -33,7 +33,7 @@ from cmaml_ros.rl.algos import (
     make_optimizer,
     prefit_critics,
 )
-from cmaml_ros.rl.buffer import Collector
+from cmaml_ros.rl.buffer import Collector, LockstepCollector
 from cmaml_ros.rl.config import RLConfig
 from cmaml_ros.rl.nets import CriticPair
 from cmaml_ros.rl.offline import apply_critic_init, load_critic
@@ -119,28 +119,34 @@ def completed_runs(csv_path: Path, steps: int) -> dict[tuple[int, int], list[dic
     }
 
 
-def run_finetune(job: FinetuneJob) -> list[dict]:
-    torch.set_num_threads(1)
-    cfg = RLConfig.from_dict(job.rl_cfg)
-    obs_dim = suite_config(job.suite).obs_dim
-    if job.init_state is None:
-        agent = Agent(obs_dim, 2, RLConfig.from_dict({**job.rl_cfg, "seed": job.seed}))
-    else:
-        agent = agent_from_state(job.init_state, obs_dim=obs_dim, cfg=cfg)
-        agent.critics.reset(CriticPair.REWARD)
-    if job.reset_lambda:
-        agent.lagrange = make_lagrange(cfg)
-    if job.critic_init is not None:
-        apply_critic_init(agent, job.critic_init)
-    env = task_env(job)
-    col = Collector(env, seed=job.seed, cost_budget=cfg.cost_budget)
-    opt = make_optimizer(job.algo, cfg)
-    rows = []
-    for step in range(job.steps + 1):
-        batch = col.collect(
-            agent.policy, agent.critics, job.steps_per_env, cfg.gamma, cfg.lam, cfg.lam_c
-        )
-        rows.append(
+class _FinetuneLoop:
+    """One fine-tuning run, advanced one rollout at a time (as worker._TaskLoop): while
+    `needs_batch`, `give` it a rollout of `agent.policy`; `rows` once done."""
+
+    def __init__(self, job: FinetuneJob):
+        self.job = job
+        self.cfg = cfg = RLConfig.from_dict(job.rl_cfg)
+        obs_dim = suite_config(job.suite).obs_dim
+        if job.init_state is None:
+            agent = Agent(obs_dim, 2, RLConfig.from_dict({**job.rl_cfg, "seed": job.seed}))
+        else:
+            agent = agent_from_state(job.init_state, obs_dim=obs_dim, cfg=cfg)
+            agent.critics.reset(CriticPair.REWARD)
+        if job.reset_lambda:
+            agent.lagrange = make_lagrange(cfg)
+        if job.critic_init is not None:
+            apply_critic_init(agent, job.critic_init)
+        self.agent = agent
+        self.opt = make_optimizer(job.algo, cfg)
+        self.rows: list[dict] = []
+
+    @property
+    def needs_batch(self) -> bool:
+        return len(self.rows) <= self.job.steps
+
+    def give(self, batch) -> None:
+        job, agent, step = self.job, self.agent, len(self.rows)
+        self.rows.append(
             {
                 "init": job.init_name,
                 "task": job.task,
@@ -154,10 +160,77 @@ def run_finetune(job: FinetuneJob) -> list[dict]:
         )
         if step < job.steps:
             if step == 0 and job.prefit_critics:
-                prefit_critics(opt, agent, batch, cfg)
-            opt.update(agent, batch)
-    env.close()
-    return rows
+                prefit_critics(self.opt, agent, batch, self.cfg)
+            self.opt.update(agent, batch)
+
+
+def run_finetune(job: FinetuneJob) -> list[dict]:
+    """One (init, task, seed) run's rows, steps 0..K, on an env of its own."""
+    torch.set_num_threads(1)
+    loop = _FinetuneLoop(job)
+    cfg = loop.cfg
+    env = task_env(job)
+    col = Collector(env, seed=job.seed, cost_budget=cfg.cost_budget)
+    try:
+        while loop.needs_batch:
+            loop.give(
+                col.collect(
+                    loop.agent.policy,
+                    loop.agent.critics,
+                    job.steps_per_env,
+                    cfg.gamma,
+                    cfg.lam,
+                    cfg.lam_c,
+                )
+            )
+    finally:
+        env.close()
+    return loop.rows
+
+
+# What the runs of one lockstep group must share: one env steps them all.
+_LOCKSTEP_SHARED = ("suite", "goal_lidar", "num_envs", "steps_per_env", "steps", "nthread")
+
+
+def run_finetunes(jobs: list[FinetuneJob]) -> list[list[dict]]:
+    """Several runs in lockstep on one VectorEnv of all their slots (rl/buffer.
+    LockstepCollector): each run's rows equal `run_finetune(job)`'s bit for bit (tested), in
+    less time (one env step for all the runs' slots; docs/scaling.md)."""
+    if len(jobs) <= 1:
+        return [run_finetune(j) for j in jobs]
+    torch.set_num_threads(1)
+    first = jobs[0]
+    for job in jobs[1:]:
+        differs = [f for f in _LOCKSTEP_SHARED if getattr(job, f) != getattr(first, f)]
+        if differs:
+            raise ValueError(f"runs in lockstep must share {', '.join(differs)}")
+    loops = [_FinetuneLoop(job) for job in jobs]
+    shared = {(lp.cfg.cost_budget, lp.cfg.gamma, lp.cfg.lam, lp.cfg.lam_c) for lp in loops}
+    if len(shared) > 1:
+        raise ValueError("runs in lockstep must share cost_budget, gamma, lam and lam_c")
+    ((cost_budget, *gae),) = shared
+    n = first.num_envs
+    env = VectorEnv(
+        first.suite,
+        n * len(jobs),
+        tasks=[job.task for job in jobs for _ in range(n)],
+        goal_lidar=first.goal_lidar,
+        nthread=first.nthread,
+    )
+    col = LockstepCollector(env, len(jobs), [job.seed for job in jobs], cost_budget)
+    try:
+        while loops[0].needs_batch:  # every run takes steps + 1 rollouts
+            batches = col.collect(
+                [lp.agent.policy for lp in loops],
+                [lp.agent.critics for lp in loops],
+                first.steps_per_env,
+                *gae,
+            )
+            for lp, batch in zip(loops, batches, strict=True):
+                lp.give(batch)
+    finally:
+        env.close()
+    return [lp.rows for lp in loops]
 
 
 def finetune_rl_config(profile: Profile, algo: str, cost_limit: float | None = None) -> RLConfig:
@@ -263,12 +336,16 @@ def finetune(
             w.writerows(rows)
         f.flush()
         bar = tqdm(total=len(jobs), desc=f"finetune {name}", unit="run", disable=not progress)
-        pool = make_pool(backend, workers, ray_address, fn=run_finetune)  # None: run here
+        # Each worker runs a group of runs in lockstep (the same rows, sooner; a group's rows
+        # are written as it ends, so an interruption loses at most a group per worker).
+        groups = lockstep_groups(jobs, workers)
+        pool = make_pool(backend, workers, ray_address, fn=run_finetunes)  # None: run here
         try:
-            for rows in pool.imap(jobs) if pool else map(run_finetune, jobs):
-                w.writerows(rows)
+            for group in pool.imap(groups) if pool else map(run_finetunes, groups):
+                for rows in group:
+                    w.writerows(rows)
                 f.flush()
-                bar.update(1)
+                bar.update(len(group))
         except BaseException:
             if pool:
                 pool.terminate()
