@@ -6,10 +6,9 @@ import pytest
 import torch
 
 from cmaml_ros.env import VectorEnv, task_suite
-from cmaml_ros.meta.backends import run_meta_batch
 from cmaml_ros.meta.cmaml import MetaTrainer
 from cmaml_ros.meta.profiles import load_profile
-from cmaml_ros.meta.worker import ProcessPool, lockstep_groups, run_serial, run_tasks
+from cmaml_ros.meta.worker import lockstep_groups, run_serial, run_tasks
 from cmaml_ros.rl.buffer import Batch, Collector, LockstepCollector
 from cmaml_ros.rl.nets import CriticPair, GaussianPolicy
 
@@ -132,18 +131,6 @@ def test_tasks_in_lockstep_must_share_the_env():
         run_tasks([jobs[0], replace(jobs[1], steps_per_env=60)])
 
 
-def test_a_pool_in_lockstep_gives_the_serial_result(tmp_path):
-    jobs = _trainer(tmp_path).jobs(0)
-    serial = run_meta_batch(None, jobs, lockstep=False)
-    pool = ProcessPool(2)
-    try:
-        parallel = run_meta_batch(pool, jobs)  # groups of 2 and 1 tasks
-    finally:
-        pool.close()
-    for a, b in zip(parallel, serial, strict=True):
-        _assert_same_result(a, b)
-
-
 def test_fine_tuning_runs_in_lockstep_give_each_run_s_own_rows(tmp_path):
     from cmaml_ros.meta.finetune import FinetuneJob, finetune_rl_config, run_finetune, run_finetunes
     from cmaml_ros.rl.algos import Agent, agent_state
@@ -156,17 +143,20 @@ def test_fine_tuning_runs_in_lockstep_give_each_run_s_own_rows(tmp_path):
         agent.policy.mean_net[-1].bias.fill_(0.5)  # circling: into hazards, through the gate
     init = agent_state(agent)
     jobs = [
-        FinetuneJob("circling", init, "trpo-lag", cfg.to_dict(), "env2", False, t, s, 2, 2, 300)
+        FinetuneJob("circling", init, "trpo-lag", cfg.to_dict(), "env2", False, t, s, 1, 2, 300)
         for t, s in ((TASKS[0], 0), (TASKS[2], 0), (TASKS[0], 1))
     ]
     jobs.append(  # a random init beside them
         FinetuneJob(
-            "random", None, "trpo-lag", cfg.to_dict(), "env2", False, TASKS[1], 0, 2, 2, 300
+            "random", None, "trpo-lag", cfg.to_dict(), "env2", False, TASKS[1], 0, 1, 2, 300
         )
     )
     together = run_finetunes(jobs)
     alone = [run_finetune(j) for j in jobs]
     assert repr(together) == repr(alone)  # every row, every cell, exactly
-    assert len({tuple(r["cost"] for r in rows) for rows in alone[:3]}) == 3  # three different runs
+    outcomes = {
+        repr([(r["return"], r["cost"], r["episode_costs"]) for r in rows]) for rows in alone
+    }
+    assert len(outcomes) == 4  # four different runs
     ended = [c for rows in alone for r in rows for c in r["episode_costs"].split(";") if c != "-"]
     assert ended and all(float(c) <= cfg.cost_budget + 1 for c in ended)

@@ -160,7 +160,9 @@ def _params(trainer):
 
 
 def test_parallel_workers_give_the_serial_result(tmp_path):
-    prof = load_profile("smoke", **TINY, meta_iterations=1)
+    # 3 tasks: on 2 workers, lockstep groups of 2 and 1 tasks; serially, one group of 3
+    # (tests/test_lockstep.py: a group's results equal each task's own run)
+    prof = load_profile("smoke", **{**TINY, "meta_batch": 3}, meta_iterations=1)
     runs = []
     for workers in (1, 2):
         out = tmp_path / f"w{workers}"
