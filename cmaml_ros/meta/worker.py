@@ -4,7 +4,9 @@
 fresh reward critic, runs N adaptation steps of the inner optimiser on the task, collects
 fresh rollouts of the adapted policy and returns the task's meta-gradient terms. It depends
 only on `job` (its env is built from the task and seed), so serial, process-parallel and
-distributed runs give identical results.
+distributed runs give identical results. `run_tasks(jobs)` runs several tasks' inner loops in
+lockstep on one env of all their slots (each worker's share of a meta-batch): the same
+results, bit for bit, sooner.
 """
 
 from __future__ import annotations
