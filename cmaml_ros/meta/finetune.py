@@ -19,11 +19,11 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from cmaml_ros.env import VectorEnv, suite_config, task_suite
+from cmaml_ros.env import suite_config, task_suite
 from cmaml_ros.meta.backends import make_pool
 from cmaml_ros.meta.cmaml import prepare_out, rl_config_for
 from cmaml_ros.meta.profiles import Profile
-from cmaml_ros.meta.worker import lockstep_groups, task_env
+from cmaml_ros.meta.worker import LOCKSTEP_SHARED, lockstep_groups, run_lockstep, task_env
 from cmaml_ros.provenance import stamp
 from cmaml_ros.rl import checkpoint
 from cmaml_ros.rl.algos import (
@@ -33,7 +33,7 @@ from cmaml_ros.rl.algos import (
     make_optimizer,
     prefit_critics,
 )
-from cmaml_ros.rl.buffer import Collector, LockstepCollector
+from cmaml_ros.rl.buffer import Collector
 from cmaml_ros.rl.config import RLConfig
 from cmaml_ros.rl.nets import CriticPair
 from cmaml_ros.rl.offline import apply_critic_init, load_critic
@@ -188,48 +188,15 @@ def run_finetune(job: FinetuneJob) -> list[dict]:
     return loop.rows
 
 
-# What the runs of one lockstep group must share: one env steps them all.
-_LOCKSTEP_SHARED = ("suite", "goal_lidar", "num_envs", "steps_per_env", "steps", "nthread")
-
-
 def run_finetunes(jobs: list[FinetuneJob]) -> list[list[dict]]:
-    """Several runs in lockstep on one VectorEnv of all their slots (rl/buffer.
-    LockstepCollector): each run's rows equal `run_finetune(job)`'s bit for bit (tested), in
-    less time (one env step for all the runs' slots; docs/scaling.md)."""
+    """Several runs in lockstep on one VectorEnv of all their slots (worker.run_lockstep):
+    each run's rows equal `run_finetune(job)`'s bit for bit (tested), in less time (one env
+    step for all the runs' slots; docs/scaling.md)."""
     if len(jobs) <= 1:
         return [run_finetune(j) for j in jobs]
     torch.set_num_threads(1)
-    first = jobs[0]
-    for job in jobs[1:]:
-        differs = [f for f in _LOCKSTEP_SHARED if getattr(job, f) != getattr(first, f)]
-        if differs:
-            raise ValueError(f"runs in lockstep must share {', '.join(differs)}")
     loops = [_FinetuneLoop(job) for job in jobs]
-    shared = {(lp.cfg.cost_budget, lp.cfg.gamma, lp.cfg.lam, lp.cfg.lam_c) for lp in loops}
-    if len(shared) > 1:
-        raise ValueError("runs in lockstep must share cost_budget, gamma, lam and lam_c")
-    ((cost_budget, *gae),) = shared
-    n = first.num_envs
-    env = VectorEnv(
-        first.suite,
-        n * len(jobs),
-        tasks=[job.task for job in jobs for _ in range(n)],
-        goal_lidar=first.goal_lidar,
-        nthread=first.nthread,
-    )
-    col = LockstepCollector(env, len(jobs), [job.seed for job in jobs], cost_budget)
-    try:
-        while loops[0].needs_batch:  # every run takes steps + 1 rollouts
-            batches = col.collect(
-                [lp.agent.policy for lp in loops],
-                [lp.agent.critics for lp in loops],
-                first.steps_per_env,
-                *gae,
-            )
-            for lp, batch in zip(loops, batches, strict=True):
-                lp.give(batch)
-    finally:
-        env.close()
+    run_lockstep(jobs, loops, (*LOCKSTEP_SHARED, "steps"))
     return [lp.rows for lp in loops]
 
 

@@ -211,32 +211,25 @@ def run_task(job: TaskJob, env=None) -> TaskResult:
     return loop.result
 
 
-# What the tasks of one lockstep group must share: one env steps them all.
-_LOCKSTEP_SHARED = ("suite", "goal_lidar", "num_envs", "steps_per_env", "inner_steps", "nthread")
+# What the jobs of one lockstep group must share: one env steps them all.
+LOCKSTEP_SHARED = ("suite", "goal_lidar", "num_envs", "steps_per_env", "nthread")
 
 
-def run_tasks(jobs: list[TaskJob]) -> list[TaskResult]:
-    """Several tasks' inner loops in lockstep, on one VectorEnv of all their slots: each
-    task's results equal `run_task(job)`'s bit for bit (tested), in less time (one env step
-    for all the tasks' slots, one policy forward for the pre-adaptation rollouts, which all
-    come from the same meta-policy; docs/scaling.md)."""
-    if not jobs:
-        return []
-    if len(jobs) == 1:
-        return [run_task(jobs[0])]
-    torch.set_num_threads(1)
+def run_lockstep(jobs: list, loops: list, shared: tuple[str, ...] = LOCKSTEP_SHARED) -> None:
+    """Drive the loops of several jobs (worker._TaskLoop, finetune._FinetuneLoop: each with
+    `agent`, `cfg`, `needs_batch` and `give`) to their end in lockstep, on one VectorEnv of all
+    their slots (rl/buffer.LockstepCollector): every loop gets the rollout a Collector on an
+    env of its own would give it, bit for bit. The jobs must share the fields `shared` and
+    their loops the cost budget and GAE settings (ValueError otherwise)."""
     first = jobs[0]
     for job in jobs[1:]:
-        differs = [f for f in _LOCKSTEP_SHARED if getattr(job, f) != getattr(first, f)]
+        differs = [f for f in shared if getattr(job, f) != getattr(first, f)]
         if differs:
-            raise ValueError(f"tasks run in lockstep must share {', '.join(differs)}")
-    loops = [_TaskLoop(job) for job in jobs]
-    budgets = {loop.cfg.cost_budget for loop in loops}
-    gae = {(loop.cfg.gamma, loop.cfg.lam, loop.cfg.lam_c) for loop in loops}
-    if len(budgets) > 1 or len(gae) > 1:
-        raise ValueError("tasks run in lockstep must share cost_budget, gamma, lam and lam_c")
-    (cost_budget,), (gae_params,) = budgets, gae
-    t0 = time.perf_counter()
+            raise ValueError(f"jobs run in lockstep must share {', '.join(differs)}")
+    settings = {(lp.cfg.cost_budget, lp.cfg.gamma, lp.cfg.lam, lp.cfg.lam_c) for lp in loops}
+    if len(settings) > 1:
+        raise ValueError("jobs run in lockstep must share cost_budget, gamma, lam and lam_c")
+    ((cost_budget, *gae),) = settings
     n = first.num_envs
     env = VectorEnv(
         first.suite,
@@ -245,25 +238,33 @@ def run_tasks(jobs: list[TaskJob]) -> list[TaskResult]:
         goal_lidar=first.goal_lidar,
         nthread=first.nthread,
     )
-    collector = LockstepCollector(env, len(jobs), [job.seed for job in jobs], cost_budget)
-    setup = (time.perf_counter() - t0) / len(jobs)
-    for loop in loops:
-        loop.add("setup_s", setup)
     try:
-        while any(loop.needs_batch for loop in loops):
-            if not all(loop.needs_batch for loop in loops):  # every task takes as many rollouts
-                raise RuntimeError("tasks in lockstep fell out of step")
+        collector = LockstepCollector(env, len(jobs), [job.seed for job in jobs], cost_budget)
+        while any(lp.needs_batch for lp in loops):
+            if not all(lp.needs_batch for lp in loops):  # every job takes as many rollouts
+                raise RuntimeError("jobs in lockstep fell out of step")
             batches = collector.collect(
-                [loop.agent.policy for loop in loops],
-                [loop.agent.critics for loop in loops],
+                [lp.agent.policy for lp in loops],
+                [lp.agent.critics for lp in loops],
                 first.steps_per_env,
-                *gae_params,
+                *gae,
             )
-            for loop, batch in zip(loops, batches, strict=True):
-                loop.give(batch)
+            for lp, batch in zip(loops, batches, strict=True):
+                lp.give(batch)
     finally:
         env.close()
-    return [loop.result for loop in loops]
+
+
+def run_tasks(jobs: list[TaskJob]) -> list[TaskResult]:
+    """Several tasks' inner loops in lockstep, on one VectorEnv of all their slots: each
+    task's results equal `run_task(job)`'s bit for bit (tested), in less time (one env step
+    for all the tasks' slots; docs/scaling.md)."""
+    if len(jobs) <= 1:
+        return [run_task(j) for j in jobs]
+    torch.set_num_threads(1)
+    loops = [_TaskLoop(job) for job in jobs]
+    run_lockstep(jobs, loops, (*LOCKSTEP_SHARED, "inner_steps"))
+    return [lp.result for lp in loops]
 
 
 def run_serial(jobs: list[TaskJob]) -> list[TaskResult]:
