@@ -58,6 +58,11 @@ def test_bench_finetune_smoke_times_both_paths_and_compares_their_rows(tmp_path)
     assert out["size"].startswith("smoke") and out["identical_rows"] is True
     assert out["runs"] == 2 and out["lockstep_groups"] == [2]
     assert out["lockstep_speedup"] == pytest.approx(out["run_s_one_by_one"] / out["run_s_lockstep"])
+    for how in ("one_by_one", "lockstep"):  # the parts add up to a run
+        parts = out["breakdown_s_per_run"][how]
+        assert {"rollout_env_s", "rollout_policy_s", "gae_s", "policy_update_s",
+                "critic_update_s", "other_s"} == set(parts)  # fmt: skip
+        assert sum(parts.values()) == pytest.approx(out[f"run_s_{how}"], abs=1e-3)
 
 
 @pytest.mark.bench

@@ -73,15 +73,21 @@ def bench_finetune(
     run_finetunes([warm, warm])
     load_before = os.getloadavg()
     times: dict[str, list[float]] = {"one_by_one": [], "lockstep": []}
+    parts: dict[str, dict[str, float]] = {"one_by_one": {}, "lockstep": {}}
     rows: dict[str, list] = {}
     for r in range(rounds):
         for how in ("one_by_one", "lockstep") if r % 2 == 0 else ("lockstep", "one_by_one"):
             t0 = time.perf_counter()
+            run_parts: dict[str, float] = {}
             if how == "one_by_one":
-                out = [run_finetune(j) for j in jobs]
+                out = [run_finetune(j, run_parts) for j in jobs]
             else:
-                out = [rs for g in groups for rs in run_finetunes(g)]
-            times[how].append(time.perf_counter() - t0)
+                out = [rs for g in groups for rs in run_finetunes(g, run_parts)]
+            dt = time.perf_counter() - t0
+            times[how].append(dt)
+            run_parts["other_s"] = dt - sum(run_parts.values())  # setup, rows, Python between
+            for part, seconds in run_parts.items():
+                parts[how][part] = parts[how].get(part, 0.0) + seconds
             rows.setdefault(how, out)
     load_after = os.getloadavg()
     runs = len(jobs)
@@ -104,6 +110,10 @@ def bench_finetune(
         "run_s_lockstep": mean["lockstep"] / runs,
         "lockstep_speedup": mean["one_by_one"] / mean["lockstep"],
         "identical_rows": repr(rows["one_by_one"]) == repr(rows["lockstep"]),
+        # seconds per run by part (the parts add up to the run: "other" is the rest)
+        "breakdown_s_per_run": {
+            how: {k: round(v / rounds / runs, 4) for k, v in p.items()} for how, p in parts.items()
+        },
     }
 
 
@@ -116,5 +126,13 @@ def format_finetune_table(r: dict) -> str:
             f"one run, each on its own env:   {r['run_s_one_by_one']:.2f} s",
             f"one run, in lockstep groups {r['lockstep_groups']}: {r['run_s_lockstep']:.2f} s",
             f"lockstep speed-up: {r['lockstep_speedup']:.2f}; identical rows: {r['identical_rows']}",
+            *(
+                f"a run by part, {how.replace('_', ' ')} (s): "
+                + ", ".join(
+                    f"{k.removesuffix('_s')} {v:.2f}"
+                    for k, v in sorted(p.items(), key=lambda kv: -kv[1])
+                )
+                for how, p in r["breakdown_s_per_run"].items()
+            ),
         ]
     )

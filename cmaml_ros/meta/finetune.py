@@ -121,10 +121,12 @@ def completed_runs(csv_path: Path, steps: int) -> dict[tuple[int, int], list[dic
 
 class _FinetuneLoop:
     """One fine-tuning run, advanced one rollout at a time (as worker._TaskLoop): while
-    `needs_batch`, `give` it a rollout of `agent.policy`; `rows` once done."""
+    `needs_batch`, `give` it a rollout of `agent.policy`; `rows` once done. `timing`: its
+    seconds by part (rollouts' env, policy and GAE, the updates; bench finetune's breakdown)."""
 
     def __init__(self, job: FinetuneJob):
         self.job = job
+        self.timing: dict[str, float] = {}
         self.cfg = cfg = RLConfig.from_dict(job.rl_cfg)
         obs_dim = suite_config(job.suite).obs_dim
         if job.init_state is None:
@@ -146,6 +148,8 @@ class _FinetuneLoop:
 
     def give(self, batch) -> None:
         job, agent, step = self.job, self.agent, len(self.rows)
+        for part, seconds in batch.timing.items():
+            self.timing[part] = self.timing.get(part, 0.0) + seconds
         self.rows.append(
             {
                 "init": job.init_name,
@@ -161,11 +165,21 @@ class _FinetuneLoop:
         if step < job.steps:
             if step == 0 and job.prefit_critics:
                 prefit_critics(self.opt, agent, batch, self.cfg)
-            self.opt.update(agent, batch)
+            stats = self.opt.update(agent, batch)
+            for part in ("policy_update_s", "critic_update_s"):
+                self.timing[part] = self.timing.get(part, 0.0) + stats[part]
 
 
-def run_finetune(job: FinetuneJob) -> list[dict]:
-    """One (init, task, seed) run's rows, steps 0..K, on an env of its own."""
+def _add_timing(timing: dict | None, loops: list[_FinetuneLoop]) -> None:
+    if timing is not None:
+        for lp in loops:
+            for part, seconds in lp.timing.items():
+                timing[part] = timing.get(part, 0.0) + seconds
+
+
+def run_finetune(job: FinetuneJob, timing: dict | None = None) -> list[dict]:
+    """One (init, task, seed) run's rows, steps 0..K, on an env of its own. timing: a dict
+    to add the run's seconds by part to."""
     torch.set_num_threads(1)
     loop = _FinetuneLoop(job)
     cfg = loop.cfg
@@ -185,18 +199,20 @@ def run_finetune(job: FinetuneJob) -> list[dict]:
             )
     finally:
         env.close()
+    _add_timing(timing, [loop])
     return loop.rows
 
 
-def run_finetunes(jobs: list[FinetuneJob]) -> list[list[dict]]:
+def run_finetunes(jobs: list[FinetuneJob], timing: dict | None = None) -> list[list[dict]]:
     """Several runs in lockstep on one VectorEnv of all their slots (worker.run_lockstep):
     each run's rows equal `run_finetune(job)`'s bit for bit (tested), in less time (one env
     step for all the runs' slots; docs/scaling.md)."""
     if len(jobs) <= 1:
-        return [run_finetune(j) for j in jobs]
+        return [run_finetune(j, timing) for j in jobs]
     torch.set_num_threads(1)
     loops = [_FinetuneLoop(job) for job in jobs]
     run_lockstep(jobs, loops, (*LOCKSTEP_SHARED, "steps"))
+    _add_timing(timing, loops)
     return [lp.rows for lp in loops]
 
 
