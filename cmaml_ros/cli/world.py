@@ -111,7 +111,7 @@ def cmd_bench(args) -> int:
             profile=profile_from_args(args) if args.profile != "repro" else "protocol",
             tasks=2 if smoke else 8,
             steps=1 if smoke else (2 if args.quick else 3),
-            rounds=1 if smoke or args.quick else 2,
+            rounds=args.iterations or (1 if smoke or args.quick else 2),
             smoke=smoke,
         )
         table = format_finetune_table
@@ -216,7 +216,11 @@ def register(sub) -> None:
         default="repro",
         help="scale: the profile whose iteration is timed; finetune: whose runs (default protocol)",
     )
-    p.add_argument("--iterations", type=int, help="scale: timed meta-iterations (default 2)")
+    p.add_argument(
+        "--iterations",
+        type=int,
+        help="scale: timed meta-iterations (default 2); finetune: rounds of both paths (default 2)",
+    )
     p.add_argument("--warmup", type=int, default=1, help="scale: untimed first iterations")
     p.add_argument("--ray-address", help="scale: a Ray cluster to join (default: a local Ray)")
     p.set_defaults(func=cmd_bench)
