@@ -300,6 +300,7 @@ def plot_demo(out: Path, task: int, rows: list[dict]) -> Path:
     bx.plot(u, [r["cost"] for r in rows], "o-", color="tab:red", label="episode cost (mean)")
     bx.axhline(COST_LIMIT, color="k", ls="--", lw=1, label=f"d = {COST_LIMIT:g}")
     bx.set_xlabel("update")
+    bx.set_xticks(u)  # updates are whole numbers
     bx.set_ylabel("cost per episode")
     bx.set_ylim(bottom=0)
     rx = bx.twinx()
