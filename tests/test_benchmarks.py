@@ -95,6 +95,7 @@ def test_bench_ros_smoke_reports_every_part():
     assert all(x["ros_steps_per_s"] > 0 and x["ratio"] > 0 for x in out["lockstep"])
     mi = out["meta_iteration"]
     assert mi["profile"] == "smoke" and mi["ratio"] > 0 and mi["ratio_two"] > 0
+    assert mi["ratio_per_task"] == pytest.approx(mi["ros_s"] / mi["inprocess_per_task_s"], abs=1e-3)
     (rt,) = out["realtime"]
     assert rt["ticks"] > 0 and {"missed", "overruns", "p99_ms"} <= set(rt)
 

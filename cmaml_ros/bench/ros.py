@@ -208,7 +208,10 @@ def _lockstep(suite: str, b: int, env_steps: int, domain: int, sims: int = 1) ->
 
 def _meta_iteration(domain: int, profile_name: str, tmp: str) -> dict:
     """One C-MAML meta-iteration of the profile: through ROS (a batched sim of the profile's
-    num_envs robots, RosTaskPool, as learner_node's meta-train) and in process (one worker)."""
+    num_envs robots, RosTaskPool, as learner_node's meta-train) and in process (one worker).
+    In process the tasks run in lockstep (MetaTrainer's default); through ROS each task has
+    the whole fleet, one task after another, so `ratio_per_task` also sets ROS beside the
+    in-process per-task path (lockstep=False), like for like."""
     from cmaml_ros.env import task_suite
     from cmaml_ros.meta.cmaml import MetaTrainer
     from cmaml_ros.meta.profiles import load_profile
@@ -217,9 +220,11 @@ def _meta_iteration(domain: int, profile_name: str, tmp: str) -> dict:
 
     prof = load_profile(profile_name, meta_iterations=1, workers=1)
 
-    def timed(where: str, pool=None, workers: int = 1) -> float:
+    def timed(where: str, pool=None, workers: int = 1, lockstep: bool = True) -> float:
         (Path(tmp) / where).mkdir(parents=True)
-        trainer = MetaTrainer("cmaml-trpo-lag", prof, Path(tmp) / where, workers=workers)
+        trainer = MetaTrainer(
+            "cmaml-trpo-lag", prof, Path(tmp) / where, workers=workers, lockstep=lockstep
+        )
         t0 = time.perf_counter()
         trainer.train(progress=False, pool=pool)
         return round(time.perf_counter() - t0, 2)
@@ -241,6 +246,8 @@ def _meta_iteration(domain: int, profile_name: str, tmp: str) -> dict:
 
     out = {"inprocess_s": timed("inprocess"), "ros_s": through_ros("ros", 1)}
     out["ratio"] = round(out["ros_s"] / out["inprocess_s"], 3)
+    out["inprocess_per_task_s"] = timed("inprocess-per-task", lockstep=False)
+    out["ratio_per_task"] = round(out["ros_s"] / out["inprocess_per_task_s"], 3)
     # Two cores each: two sims of half the robots (a task's frames stepped side by side)
     # against two in-process workers (two tasks side by side).
     out["inprocess_two_workers_s"] = timed("inprocess2", workers=2)
@@ -414,7 +421,8 @@ def format_ros_table(r: dict) -> str:
         m = r["meta_iteration"]
         lines.append(
             f"meta-iteration ({m['profile']}): ROS {m['ros_s']:.1f} s, in process "
-            f"{m['inprocess_s']:.1f} s, ratio {m['ratio']:.2f}"
+            f"{m['inprocess_s']:.1f} s, ratio {m['ratio']:.2f} (against tasks one by one in "
+            f"process, {m['inprocess_per_task_s']:.1f} s: {m['ratio_per_task']:.2f})"
         )
         if "ros_two_sims_s" in m:
             lines.append(
