@@ -176,6 +176,21 @@ class Collector:
             self.acted_steps += 1
         return n
 
+    def _mark_holds(self, steps: _Steps, t: int, info: dict) -> None:
+        """Steps an e-stop held still without ending the episode (a realtime sim's hold,
+        info["held"]): the command was not applied, so they are in no batch, and the step
+        before a hold ends its segment as a terminal one (the early-terminated MDP, as in
+        lockstep): the advantages of the steps before it see its cost, not the hold's."""
+        held = info.get("held")
+        if held is not None and held.any():
+            steps.keep[t] = ~held
+            starts = held & ~self.held  # a hold begins: the step before it is terminal
+            if t > 0:  # (at t = 0 that step was in the last batch: already learned from)
+                steps.term[t - 1, starts] = steps.done[t - 1, starts] = 1.0
+            self.held = held.copy()
+        elif self.held.any():
+            self.held = np.zeros(self.env.num_envs, dtype=bool)
+
     def collect(
         self,
         policy: GaussianPolicy,
@@ -192,39 +207,14 @@ class Collector:
         meanwhile instead of waiting for GAE here)."""
         env = self.env
         b, t_len = env.num_envs, steps_per_env
-        steps = _Steps(t_len, b, env.single_observation_space.shape[0])
-        t_policy = t_env = 0.0
-        obs = self.obs
-        for t in range(t_len):
-            t0 = time.perf_counter()
-            o = torch.as_tensor(obs, dtype=torch.float32)
-            a, lp, on = policy.act(o, generator=self.generator)
-            t1 = time.perf_counter()
-            if self.cost_budget is None:
-                next_obs, r, te, tr, info = env.step(a.numpy().astype(np.float64))
-            else:
-                next_obs, r, te, tr, info = env.step(
-                    a.numpy().astype(np.float64), cost_budget=self.cost_budget
-                )
-            t2 = time.perf_counter()
-            t_policy += t1 - t0
-            t_env += t2 - t1
-            steps.record(t, obs, on, a, lp, r, te, tr, info)
-            # Steps an e-stop held still without ending the episode (a realtime sim's hold,
-            # info["held"]): the command was not applied, so they are in no batch, and the
-            # step before a hold ends its segment as a terminal one (the early-terminated
-            # MDP, as in lockstep): the advantages of the steps before it see its cost, not
-            # the hold's.
-            held = info.get("held")
-            if held is not None and held.any():
-                steps.keep[t] = ~held
-                starts = held & ~self.held  # a hold begins: the step before it is terminal
-                if t > 0:  # (at t = 0 that step was in the last batch: already learned from)
-                    steps.term[t - 1, starts] = steps.done[t - 1, starts] = 1.0
-                self.held = held.copy()
-            elif self.held.any():
-                self.held = np.zeros(b, dtype=bool)
-            obs = next_obs
+        steps, obs, t_policy, t_env = _rollout(
+            env,
+            self.obs,
+            t_len,
+            lambda o: policy.act(o, generator=self.generator),
+            self.cost_budget,
+            self._mark_holds,
+        )
         self.obs = obs
         self.total_steps += t_len * b
         return steps.batch(
@@ -281,27 +271,15 @@ class LockstepCollector:
         env, g_n, n = self.env, self.groups, self.n
         if len(policies) != g_n or len(critics) != g_n:
             raise ValueError(f"{g_n} groups need {g_n} policies and critics")
-        t_len = steps_per_env
-        steps = _Steps(t_len, env.num_envs, env.single_observation_space.shape[0])
-        t_policy = t_env = 0.0
-        obs = self.obs
-        for t in range(t_len):
-            t0 = time.perf_counter()
-            o = torch.as_tensor(obs, dtype=torch.float32)
+
+        def act(o: torch.Tensor):
             parts = [
                 p.act(o[g * n : (g + 1) * n], generator=self.generators[g])
                 for g, p in enumerate(policies)
             ]
-            a, lp, on = (torch.cat(x) for x in zip(*parts, strict=True))
-            t1 = time.perf_counter()
-            next_obs, r, te, tr, info = env.step(
-                a.numpy().astype(np.float64), cost_budget=self.cost_budget
-            )
-            t2 = time.perf_counter()
-            t_policy += t1 - t0
-            t_env += t2 - t1
-            steps.record(t, obs, on, a, lp, r, te, tr, info)
-            obs = next_obs
+            return tuple(torch.cat(x) for x in zip(*parts, strict=True))
+
+        steps, obs, t_policy, t_env = _rollout(env, self.obs, steps_per_env, act, self.cost_budget)
         self.obs = obs
         t_env, t_policy = t_env / g_n, t_policy / g_n
         return [
@@ -316,6 +294,29 @@ class LockstepCollector:
             )
             for g in range(g_n)
         ]
+
+
+def _rollout(env, obs, t_len: int, act, cost_budget: float | None, after_step=None):
+    """t_len steps of every slot of `env` from `obs`, acting with act(obs tensor) -> (actions,
+    log-probs, normalised obs); after_step(steps, t, info): what a collector adds per step.
+    Returns (the _Steps, the observations after the last step, policy s, env s)."""
+    steps = _Steps(t_len, env.num_envs, env.single_observation_space.shape[0])
+    # (the kwarg only when there is a budget: sims over ROS take no cost_budget)
+    gate = {} if cost_budget is None else {"cost_budget": cost_budget}
+    t_policy = t_env = 0.0
+    for t in range(t_len):
+        t0 = time.perf_counter()
+        a, lp, on = act(torch.as_tensor(obs, dtype=torch.float32))
+        t1 = time.perf_counter()
+        next_obs, r, te, tr, info = env.step(a.numpy().astype(np.float64), **gate)
+        t2 = time.perf_counter()
+        t_policy += t1 - t0
+        t_env += t2 - t1
+        steps.record(t, obs, on, a, lp, r, te, tr, info)
+        if after_step is not None:
+            after_step(steps, t, info)
+        obs = next_obs
+    return steps, obs, t_policy, t_env
 
 
 class _Steps:
