@@ -272,16 +272,15 @@ class RayPool:
 
     def _imap(self, shared: dict, per_task: list, fn: Callable) -> Iterator:
         ray = self._ray
-        jobs = per_task
         shared_ref = ray.put(shared)  # the meta-agent's state goes out once for the meta-batch
         remote = _remote_job(ray)
         self._in_flight = in_flight = {}  # ObjectRef -> job index
         done: dict[int, object] = {}
         submitted = 0
         try:
-            for i in range(len(jobs)):
+            for i in range(len(per_task)):
                 while i not in done:
-                    while submitted < len(jobs) and len(in_flight) < self.workers:
+                    while submitted < len(per_task) and len(in_flight) < self.workers:
                         ref = remote.remote(fn, shared_ref, per_task[submitted])
                         in_flight[ref] = submitted
                         submitted += 1

@@ -23,7 +23,7 @@ from cmaml_ros.env import suite_config, task_suite
 from cmaml_ros.meta.backends import make_pool
 from cmaml_ros.meta.cmaml import prepare_out, rl_config_for
 from cmaml_ros.meta.profiles import Profile
-from cmaml_ros.meta.worker import LOCKSTEP_SHARED, lockstep_groups, run_lockstep, task_env
+from cmaml_ros.meta.worker import LOCKSTEP_SHARED, lockstep_groups, run_alone, run_lockstep
 from cmaml_ros.provenance import stamp
 from cmaml_ros.rl import checkpoint
 from cmaml_ros.rl.algos import (
@@ -33,7 +33,6 @@ from cmaml_ros.rl.algos import (
     make_optimizer,
     prefit_critics,
 )
-from cmaml_ros.rl.buffer import Collector
 from cmaml_ros.rl.config import RLConfig
 from cmaml_ros.rl.nets import CriticPair
 from cmaml_ros.rl.offline import apply_critic_init, load_critic
@@ -182,23 +181,7 @@ def run_finetune(job: FinetuneJob, timing: dict | None = None) -> list[dict]:
     to add the run's seconds by part to."""
     torch.set_num_threads(1)
     loop = _FinetuneLoop(job)
-    cfg = loop.cfg
-    env = task_env(job)
-    col = Collector(env, seed=job.seed, cost_budget=cfg.cost_budget)
-    try:
-        while loop.needs_batch:
-            loop.give(
-                col.collect(
-                    loop.agent.policy,
-                    loop.agent.critics,
-                    job.steps_per_env,
-                    cfg.gamma,
-                    cfg.lam,
-                    cfg.lam_c,
-                )
-            )
-    finally:
-        env.close()
+    run_alone(job, loop)
     _add_timing(timing, [loop])
     return loop.rows
 

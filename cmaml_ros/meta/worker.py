@@ -91,22 +91,55 @@ def cost_critic_gradient(critics: CriticPair, batch: Batch) -> list[torch.Tensor
     return [g[CriticPair.COST].clone() for g in grads]
 
 
-def task_env(job) -> VectorEnv:
-    """The VectorEnv of one task for a job (TaskJob or FinetuneJob): num_envs copies of it."""
+def task_env(*jobs) -> VectorEnv:
+    """The VectorEnv of one or more jobs (TaskJob or FinetuneJob; several share suite,
+    goal_lidar, num_envs and nthread: `run_lockstep` checks): each job's num_envs slots on
+    its task, in job order."""
+    first, n = jobs[0], jobs[0].num_envs
     return VectorEnv(
-        job.suite,
-        job.num_envs,
-        tasks=[job.task] * job.num_envs,
-        goal_lidar=job.goal_lidar,
-        nthread=job.nthread,
+        first.suite,
+        n * len(jobs),
+        tasks=[job.task for job in jobs for _ in range(n)],
+        goal_lidar=first.goal_lidar,
+        nthread=first.nthread,
     )
+
+
+def run_alone(job, loop, env=None) -> float:
+    """Drive a job's loop (_TaskLoop, finetune._FinetuneLoop: `agent`, `cfg`, `needs_batch`,
+    `give`) to its end with a Collector of its own, on `env` (e.g. sims over ROS) or on an
+    env built from the job and closed. Returns the seconds the env and collector took to set
+    up."""
+    cfg = loop.cfg
+    t0 = time.perf_counter()
+    own_env = env is None
+    env = task_env(job) if own_env else env
+    collector = Collector(env, seed=job.seed, cost_budget=cfg.cost_budget)
+    setup_s = time.perf_counter() - t0
+    try:
+        while loop.needs_batch:
+            loop.give(
+                collector.collect(
+                    loop.agent.policy,
+                    loop.agent.critics,
+                    job.steps_per_env,
+                    cfg.gamma,
+                    cfg.lam,
+                    cfg.lam_c,
+                )
+            )
+    finally:
+        if own_env:
+            env.close()
+    return setup_s
 
 
 class _TaskLoop:
     """One task's inner loop, advanced one rollout at a time: `needs_batch` says whether it
     waits for a rollout of `agent.policy` (with `agent.critics` for its advantages), `give`
     hands it one, and `result` is its TaskResult once done. Whoever collects decides how:
-    `run_task` with a Collector of its own, `run_tasks` for several tasks in lockstep."""
+    `run_alone` with a Collector of its own (`run_task`), `run_lockstep` for several tasks
+    (`run_tasks`)."""
 
     def __init__(self, job: TaskJob):
         t0 = time.perf_counter()
@@ -193,21 +226,7 @@ def run_task(job: TaskJob, env=None) -> TaskResult:
     over ROS, `ros.task_pool.RosTaskPool`); by default one is built from the job and closed."""
     torch.set_num_threads(1)
     loop = _TaskLoop(job)
-    cfg = loop.cfg
-    t0 = time.perf_counter()
-    own_env = env is None
-    env = task_env(job) if own_env else env
-    collector = Collector(env, seed=job.seed, cost_budget=cfg.cost_budget)
-    loop.add("setup_s", time.perf_counter() - t0)
-    try:
-        while loop.needs_batch:
-            policy, critics = loop.agent.policy, loop.agent.critics
-            loop.give(
-                collector.collect(policy, critics, job.steps_per_env, cfg.gamma, cfg.lam, cfg.lam_c)
-            )
-    finally:
-        if own_env:
-            env.close()
+    loop.add("setup_s", run_alone(job, loop, env))
     return loop.result
 
 
@@ -230,14 +249,7 @@ def run_lockstep(jobs: list, loops: list, shared: tuple[str, ...] = LOCKSTEP_SHA
     if len(settings) > 1:
         raise ValueError("jobs run in lockstep must share cost_budget, gamma, lam and lam_c")
     ((cost_budget, *gae),) = settings
-    n = first.num_envs
-    env = VectorEnv(
-        first.suite,
-        n * len(jobs),
-        tasks=[job.task for job in jobs for _ in range(n)],
-        goal_lidar=first.goal_lidar,
-        nthread=first.nthread,
-    )
+    env = task_env(*jobs)
     try:
         collector = LockstepCollector(env, len(jobs), [job.seed for job in jobs], cost_budget)
         while any(lp.needs_batch for lp in loops):
