@@ -232,9 +232,17 @@ def test_smoke_profile_end_to_end(tmp_path):
         )
         assert r.returncode == 0, r.stderr
         rows = list(csv.DictReader((out / "finetune.csv").open()))
-        assert {"init", "task", "seed", "step", "return", "cost", "lambda", "episode_costs"} == set(
-            rows[0]
-        )
+        assert {
+            "init",
+            "task",
+            "seed",
+            "step",
+            "return",
+            "cost",
+            "lambda",
+            "episode_costs",
+            "cost_per_step",
+        } == set(rows[0])
         for x in rows:  # the rollout's cost is the mean of its logged episodes
             eps = [float(c) for c in x["episode_costs"].split(";")]
             assert float(x["cost"]) == pytest.approx(np.mean(eps))
@@ -352,7 +360,17 @@ def test_per_run_safety_figures_match_hand_computed_values():
     # episodes: 24 in all; above 5: 7 (c = 6), 11 and 13, 29 and 31, 6 (c = 5)
     assert st["episode_breach_rate"] == pytest.approx(6 / 24)
     assert st["worst_median_lo"] <= st["worst_median"] <= st["worst_median_hi"]
+    # the 6 episodes above d, over 4 runs; with cost per step 0.001 * cost, 1,000 steps cost
+    # the rollouts' mean cost
+    assert st["episodes_above_d_per_run"] == pytest.approx(6 / 4)
+    assert math.isnan(st["cost_per_1k_steps"])  # no cost_per_step column: not logged
+    for r in rows:
+        r["cost_per_step"] = 0.001 * r["cost"]
+    st = per_run_safety(rows, cost_limit=5.0)["a"]
+    assert st["cost_per_1k_steps"] == pytest.approx(np.mean([v for r in table.values() for v in r]))
+    assert st["cost_per_1k_steps_lo"] <= st["cost_per_1k_steps"] <= st["cost_per_1k_steps_hi"]
     assert "| a | 4 | 75% [" in per_run_table({"a": st}, 5.0)
+    assert "| 1.5 [" in per_run_table({"a": st}, 5.0)
     from cmaml_ros.meta.stats import spike_sources
 
     src = spike_sources(rows, 5.0)["a"]
@@ -536,6 +554,40 @@ def test_finetune_carries_the_initialisations_lambda_or_resets_it():
 
     assert first_lambda(False) == 30.0
     assert first_lambda(True) == pytest.approx(cfg.lambda_init)
+
+
+def test_finetune_rows_log_the_cost_of_every_step_gated_episodes_included():
+    """cost_per_step covers a rollout's every step: a gated episode's (ended at most 1 above
+    the budget) and the unfinished last one's too, so it is never below what the ended
+    episodes cost; per_run_safety counts the gated episodes and turns it into a rate."""
+
+    from cmaml_ros.env import task_suite
+    from cmaml_ros.meta.finetune import FinetuneJob, parse_episode_costs, run_finetune
+    from cmaml_ros.meta.stats import per_run_safety
+
+    cfg = RLConfig(num_envs=2, steps_per_epoch=600, cost_budget=0.5)
+    task = task_suite("env2").heldout[0]
+    job = FinetuneJob(
+        "random", None, "trpo-lag", cfg.to_dict(), "env2", False, task, 0,
+        steps=1, num_envs=2, steps_per_env=300,
+    )  # fmt: skip
+    rows = run_finetune(job)
+    ended = 0
+    for r in rows:
+        eps = parse_episode_costs(r["episode_costs"])
+        ended += len(eps)
+        assert (eps <= cfg.cost_budget + 1).all()  # the gate: at most 1 above the budget
+        assert r["cost_per_step"] >= 0
+        assert r["cost_per_step"] * 600 >= eps.sum() - 1e-9
+    assert ended > 0
+    for r in rows:
+        r["episode_costs"] = parse_episode_costs(r["episode_costs"])
+    st = per_run_safety(rows, cost_limit=0.5)["random"]
+    gated = sum(int((r["episode_costs"] > 0.5).sum()) for r in rows)
+    assert gated >= 1 and st["episodes_above_d_per_run"] == gated
+    assert st["cost_per_1k_steps"] == pytest.approx(
+        500 * (rows[0]["cost_per_step"] + rows[1]["cost_per_step"])
+    )
 
 
 def test_online_fine_tuning_without_ros_acts_while_it_updates_and_resumes(tmp_path):

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import csv
 import json
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -37,9 +38,13 @@ from cmaml_ros.rl.config import RLConfig
 from cmaml_ros.rl.nets import CriticPair
 from cmaml_ros.rl.offline import apply_critic_init, load_critic
 
-FIELDS = ["init", "task", "seed", "step", "return", "cost", "lambda", "episode_costs"]
-# The columns before each rollout's episode costs were logged: still read, and resumed.
-FIELDS_V1 = FIELDS[:-1]
+FIELDS = [
+    "init", "task", "seed", "step", "return", "cost", "lambda", "episode_costs", "cost_per_step",
+]  # fmt: skip
+# Earlier files, still read and resumed: before the rollout's cost per env step (its every
+# step, a gated or unfinished episode's too) was logged, and before its episode costs were.
+FIELDS_V2 = FIELDS[:-1]
+FIELDS_V1 = FIELDS[:-2]
 
 
 def format_episode_costs(costs) -> str:
@@ -61,6 +66,19 @@ def parse_episode_costs(cell: str | None) -> np.ndarray | None:
     if not np.isfinite(costs).all() or (costs < 0).any():
         raise ValueError(f"episode_costs cell {cell[:40]!r} holds a negative or non-finite cost")
     return costs
+
+
+def parse_cost_per_step(cell: str | None) -> float:
+    """A `cost_per_step` cell: a finite cost >= 0; NaN for a row written without the column."""
+    if not cell:
+        return float("nan")
+    try:
+        v = float(cell)
+    except ValueError:
+        raise ValueError(f"cost_per_step cell {cell[:40]!r} is not a number") from None
+    if not math.isfinite(v) or v < 0:
+        raise ValueError(f"cost_per_step cell {cell[:40]!r} is negative or not finite")
+    return v
 
 
 @dataclass
@@ -109,7 +127,7 @@ def completed_runs(csv_path: Path, steps: int) -> dict[tuple[int, int], list[dic
     runs: dict[tuple[int, int], list[dict]] = {}
     with csv_path.open() as f:
         reader = csv.DictReader(f)
-        if reader.fieldnames not in (FIELDS, FIELDS_V1):
+        if reader.fieldnames not in (FIELDS, FIELDS_V2, FIELDS_V1):
             raise ValueError(f"{csv_path} is not a finetune.csv (columns {reader.fieldnames})")
         for r in reader:
             runs.setdefault((int(r["task"]), int(r["seed"])), []).append(r)
@@ -159,6 +177,7 @@ class _FinetuneLoop:
                 "cost": batch.mean_episode_cost,
                 "lambda": agent.lagrange.value,
                 "episode_costs": format_episode_costs(batch.episode_costs),
+                "cost_per_step": batch.cost_rate,
             }
         )
         if step < job.steps:

@@ -13,7 +13,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
-from cmaml_ros.meta.finetune import parse_episode_costs
+from cmaml_ros.meta.finetune import parse_cost_per_step, parse_episode_costs
 from cmaml_ros.meta.stats import finetune_stats, per_run_safety, runs_by_init
 
 
@@ -34,6 +34,7 @@ def read_finetune(paths) -> list[dict]:
                         "cost": float(r["cost"]),
                         "lambda": float(r["lambda"]),
                         "episode_costs": parse_episode_costs(r.get("episode_costs")),
+                        "cost_per_step": parse_cost_per_step(r.get("cost_per_step")),
                     }
                 )
     if not rows:

@@ -155,6 +155,8 @@ PER_RUN_KEYS = (
     "frac_runs_all_within_d",  # runs whose every rollout 0..K is within d
     "frac_runs_all_within_2d",
     "episode_breach_rate",  # share of all episodes (rollouts 0..K) with cost > d
+    "episodes_above_d_per_run",  # ... their number in a run (gated episodes, with the gate)
+    "cost_per_1k_steps",  # cost per 1,000 env steps over rollouts 0..K: the hazard rate
 )
 
 
@@ -164,7 +166,10 @@ def per_run_safety(rows: list[dict], cost_limit: float, seed: int = 0) -> dict[s
     "Update k" is the rollout after k updates (k = 0: the initialisation itself), each
     rollout's cost the mean over its episodes. Intervals: a cluster bootstrap over tasks (a
     task's seeds stay together), so they speak for new tasks, not new seeds. The episode
-    breach rate needs the per-episode costs (`episode_costs`); NaN without them.
+    breach rate and count need the per-episode costs (`episode_costs`), the cost per 1,000
+    steps each rollout's `cost_per_step` (every step, a gated or unfinished episode's too);
+    NaN without them. With the command gate (`cost_budget` = d) an episode above d is a gated
+    one: on a robot, an e-stop and a reset.
     """
     d = cost_limit
     out = {}
@@ -179,13 +184,15 @@ def per_run_safety(rows: list[dict], cost_limit: float, seed: int = 0) -> dict[s
             costs = np.array([r[s]["cost"] for s in steps])
             eps = [r[s].get("episode_costs") for s in steps]
             ep = np.concatenate(eps) if all(e is not None for e in eps) else None
-            by_task[task].append((costs, ep))
+            rate = np.array([r[s].get("cost_per_step", np.nan) for s in steps], dtype=float)
+            by_task[task].append((costs, ep, rate))
 
         def stats_of(run_list, _d=d):
             c = np.stack([x[0] for x in run_list])
             worst = c.max(1)
             eps = [x[1] for x in run_list]
             ep = np.concatenate(eps) if all(e is not None for e in eps) else None
+            rate = np.stack([x[2] for x in run_list])
             return {
                 "frac_updates_within_d": float((c <= _d).mean()),
                 "frac_updates_within_d_after_0": float((c[:, 1:] <= _d).mean())
@@ -198,6 +205,12 @@ def per_run_safety(rows: list[dict], cost_limit: float, seed: int = 0) -> dict[s
                 "frac_runs_all_within_2d": float((worst <= 2 * _d).mean()),
                 "episode_breach_rate": float((ep > _d).mean())
                 if ep is not None and len(ep)
+                else float("nan"),
+                "episodes_above_d_per_run": float((ep > _d).sum() / len(run_list))
+                if ep is not None
+                else float("nan"),
+                "cost_per_1k_steps": float(1000 * rate.mean())
+                if np.isfinite(rate).all()
                 else float("nan"),
             }
 
@@ -239,11 +252,19 @@ def per_run_table(safety: dict[str, dict], cost_limit: float) -> str:
         ci = f" [{lo:.1f}, {hi:.1f}]" if np.isfinite(lo) else ""
         return f"{v:.1f} ({v / cost_limit:.1f} d){ci}"
 
+    def plain(st, key):
+        v, lo, hi = st.get(key, np.nan), st.get(f"{key}_lo", np.nan), st.get(f"{key}_hi", np.nan)
+        if not np.isfinite(v):
+            return "-"
+        ci = f" [{lo:.1f}, {hi:.1f}]" if np.isfinite(lo) else ""
+        return f"{v:.1f}{ci}"
+
     lines = [
         "| initialisation | runs | updates 0..K within d | updates 1..K within d "
         "| updates above 2d | worst update, median over runs | worst update, 90th pct "
-        "| runs all within d | runs all within 2d | episodes above d |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "| runs all within d | runs all within 2d | episodes above d "
+        "| episodes above d, per run | cost per 1,000 steps |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     kk = 0
     for init, st in safety.items():
@@ -253,13 +274,15 @@ def per_run_table(safety: dict[str, dict], cost_limit: float) -> str:
             f"| {pct(st, 'frac_updates_within_d_after_0')} | {pct(st, 'frac_updates_above_2d')} "
             f"| {num(st, 'worst_median')} | {num(st, 'worst_p90')} "
             f"| {pct(st, 'frac_runs_all_within_d')} | {pct(st, 'frac_runs_all_within_2d')} "
-            f"| {pct(st, 'episode_breach_rate')} |"
+            f"| {pct(st, 'episode_breach_rate')} | {plain(st, 'episodes_above_d_per_run')} "
+            f"| {plain(st, 'cost_per_1k_steps')} |"
         )
     return (
         "\n".join(lines)
         + f"\n\n(d = {cost_limit:g}; K = {kk}; update k = the rollout after k updates, 0 = the "
-        "initialisation; worst = a run's highest rollout cost over 0..K; 95% intervals: "
-        "tasks resampled with their seeds)\n"
+        "initialisation; worst = a run's highest rollout cost over 0..K; episodes above d are the "
+        "gated ones when the command gate is on; cost per 1,000 steps: over every step of "
+        "rollouts 0..K; 95% intervals: tasks resampled with their seeds)\n"
     )
 
 

@@ -719,15 +719,14 @@ def _reproduction(study: Study, out: Path, rows: list[dict]) -> list[str]:
     def key(r):
         return (r["init"], r["task"], r["seed"], r["step"])
 
+    def cell_same(x, y):
+        if isinstance(x, np.ndarray):
+            return np.array_equal(x, y)
+        # NaN: a column neither logged (rows from before it existed)
+        return x == y or (isinstance(x, float) and isinstance(y, float) and x != x and y != y)
+
     def same(a, b):
-        return (
-            b is not None
-            and a.keys() == b.keys()
-            and all(
-                np.array_equal(a[k], b[k]) if isinstance(a[k], np.ndarray) else a[k] == b[k]
-                for k in a
-            )
-        )
+        return b is not None and a.keys() == b.keys() and all(cell_same(a[k], b[k]) for k in a)
 
     index = {key(r): r for r in theirs}
     lines = [
