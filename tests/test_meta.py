@@ -371,6 +371,10 @@ def test_per_run_safety_figures_match_hand_computed_values():
     assert st["cost_per_1k_steps_lo"] <= st["cost_per_1k_steps"] <= st["cost_per_1k_steps_hi"]
     assert "| a | 4 | 75% [" in per_run_table({"a": st}, 5.0)
     assert "| 1.5 [" in per_run_table({"a": st}, 5.0)
+    assert math.isnan(st["gated_per_run"])  # no gate budget: no gated episodes to count
+    for r in rows:
+        r["cost_budget"] = 10.0  # the gate at 10: episodes 11, 13, 29, 31 passed it
+    assert per_run_safety(rows, cost_limit=5.0)["a"]["gated_per_run"] == pytest.approx(4 / 4)
     from cmaml_ros.meta.stats import spike_sources
 
     src = spike_sources(rows, 5.0)["a"]
@@ -381,6 +385,29 @@ def test_per_run_safety_figures_match_hand_computed_values():
     for r in rows:
         r["episode_costs"] = None  # rows written before the column: no breach rate
     assert math.isnan(per_run_safety(rows, 5.0)["a"]["episode_breach_rate"])
+
+
+def test_read_finetune_takes_each_runs_gate_budget_from_its_config(tmp_path):
+    import csv
+    import json
+
+    from cmaml_ros.meta.finetune import FIELDS
+    from cmaml_ros.meta.plots import read_finetune
+
+    rows = _ft_rows("a", [5], 1, 1, lambda t, s, k: 1.0, lambda t, s, k: 0.0)
+    with (tmp_path / "finetune.csv").open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=FIELDS)
+        w.writeheader()
+        w.writerows(rows)
+    assert math.isnan(read_finetune([tmp_path / "finetune.csv"])[0]["cost_budget"])
+    for budget, ok in ((4.0, True), (None, True), (-1.0, False), ("x", False)):
+        (tmp_path / "config.json").write_text(json.dumps({"rl": {"cost_budget": budget}}))
+        if not ok:
+            with pytest.raises(ValueError, match="cost_budget"):
+                read_finetune([tmp_path / "finetune.csv"])
+            continue
+        got = read_finetune([tmp_path / "finetune.csv"])[0]["cost_budget"]
+        assert got == budget if budget is not None else math.isnan(got)
 
 
 def test_episode_costs_cells_round_trip_and_reject_bad_values():
@@ -585,6 +612,9 @@ def test_finetune_rows_log_the_cost_of_every_step_gated_episodes_included():
     st = per_run_safety(rows, cost_limit=0.5)["random"]
     gated = sum(int((r["episode_costs"] > 0.5).sum()) for r in rows)
     assert gated >= 1 and st["episodes_above_d_per_run"] == gated
+    for r in rows:
+        r["cost_budget"] = cfg.cost_budget
+    assert per_run_safety(rows, cost_limit=5.0)["random"]["gated_per_run"] == gated
     assert st["cost_per_1k_steps"] == pytest.approx(
         500 * (rows[0]["cost_per_step"] + rows[1]["cost_per_step"])
     )

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import csv
 import gzip
+import json
+import math
 from collections import defaultdict
 from pathlib import Path
 
@@ -17,10 +19,30 @@ from cmaml_ros.meta.finetune import parse_cost_per_step, parse_episode_costs
 from cmaml_ros.meta.stats import finetune_stats, per_run_safety, runs_by_init
 
 
+def _gate_budget(csv_path: Path) -> float:
+    """The command-gate budget (`RLConfig.cost_budget`) the runs of a finetune.csv ran with,
+    from the config.json beside it: NaN where that file is absent or ran without a gate."""
+    cfg_path = csv_path.parent / "config.json"
+    if not cfg_path.exists():
+        return float("nan")
+    try:
+        budget = json.loads(cfg_path.read_text()).get("rl", {}).get("cost_budget")
+    except (ValueError, AttributeError) as e:
+        raise ValueError(f"{cfg_path}: not a fine-tuning config: {e}") from None
+    if budget is None:
+        return float("nan")
+    if not isinstance(budget, (int, float)) or not math.isfinite(budget) or budget < 0:
+        raise ValueError(f"{cfg_path}: cost_budget {budget!r} is not a finite number >= 0")
+    return float(budget)
+
+
 def read_finetune(paths) -> list[dict]:
+    """The rows of fine-tuning CSVs, typed and checked; each row also carries the gate budget
+    its run ran with (`cost_budget`, NaN without a gate), which counts its gated episodes."""
     rows = []
     for p in paths:
         p = Path(p)
+        budget = _gate_budget(p)
         opener = gzip.open if p.suffix == ".gz" else open
         with opener(p, "rt", newline="") as f:
             for r in csv.DictReader(f):
@@ -35,6 +57,7 @@ def read_finetune(paths) -> list[dict]:
                         "lambda": float(r["lambda"]),
                         "episode_costs": parse_episode_costs(r.get("episode_costs")),
                         "cost_per_step": parse_cost_per_step(r.get("cost_per_step")),
+                        "cost_budget": budget,
                     }
                 )
     if not rows:

@@ -155,7 +155,8 @@ PER_RUN_KEYS = (
     "frac_runs_all_within_d",  # runs whose every rollout 0..K is within d
     "frac_runs_all_within_2d",
     "episode_breach_rate",  # share of all episodes (rollouts 0..K) with cost > d
-    "episodes_above_d_per_run",  # ... their number in a run (gated episodes, with the gate)
+    "episodes_above_d_per_run",  # ... their number in a run
+    "gated_per_run",  # episodes the command gate ended, per run (runs with a `cost_budget`)
     "cost_per_1k_steps",  # cost per 1,000 env steps over rollouts 0..K: the hazard rate
 )
 
@@ -168,8 +169,10 @@ def per_run_safety(rows: list[dict], cost_limit: float, seed: int = 0) -> dict[s
     task's seeds stay together), so they speak for new tasks, not new seeds. The episode
     breach rate and count need the per-episode costs (`episode_costs`), the cost per 1,000
     steps each rollout's `cost_per_step` (every step, a gated or unfinished episode's too);
-    NaN without them. With the command gate (`cost_budget` = d) an episode above d is a gated
-    one: on a robot, an e-stop and a reset.
+    NaN without them. The gated episodes need each row's `cost_budget` (plots.read_finetune
+    reads it from the run's config.json): an episode above its budget is one the gate ended
+    (the gate ends it at the step its cost passes the budget), on a robot an e-stop and a
+    reset; NaN for runs without a gate.
     """
     d = cost_limit
     out = {}
@@ -185,7 +188,9 @@ def per_run_safety(rows: list[dict], cost_limit: float, seed: int = 0) -> dict[s
             eps = [r[s].get("episode_costs") for s in steps]
             ep = np.concatenate(eps) if all(e is not None for e in eps) else None
             rate = np.array([r[s].get("cost_per_step", np.nan) for s in steps], dtype=float)
-            by_task[task].append((costs, ep, rate))
+            budget = float(r[steps[0]].get("cost_budget", np.nan))
+            gated = float((ep > budget).sum()) if ep is not None and budget == budget else np.nan
+            by_task[task].append((costs, ep, rate, gated))
 
         def stats_of(run_list, _d=d):
             c = np.stack([x[0] for x in run_list])
@@ -209,6 +214,7 @@ def per_run_safety(rows: list[dict], cost_limit: float, seed: int = 0) -> dict[s
                 "episodes_above_d_per_run": float((ep > _d).sum() / len(run_list))
                 if ep is not None
                 else float("nan"),
+                "gated_per_run": float(np.mean([x[3] for x in run_list])),
                 "cost_per_1k_steps": float(1000 * rate.mean())
                 if np.isfinite(rate).all()
                 else float("nan"),
@@ -263,8 +269,8 @@ def per_run_table(safety: dict[str, dict], cost_limit: float) -> str:
         "| initialisation | runs | updates 0..K within d | updates 1..K within d "
         "| updates above 2d | worst update, median over runs | worst update, 90th pct "
         "| runs all within d | runs all within 2d | episodes above d "
-        "| episodes above d, per run | cost per 1,000 steps |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| episodes above d, per run | gated episodes, per run | cost per 1,000 steps |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     kk = 0
     for init, st in safety.items():
@@ -275,14 +281,13 @@ def per_run_table(safety: dict[str, dict], cost_limit: float) -> str:
             f"| {num(st, 'worst_median')} | {num(st, 'worst_p90')} "
             f"| {pct(st, 'frac_runs_all_within_d')} | {pct(st, 'frac_runs_all_within_2d')} "
             f"| {pct(st, 'episode_breach_rate')} | {plain(st, 'episodes_above_d_per_run')} "
-            f"| {plain(st, 'cost_per_1k_steps')} |"
+            f"| {plain(st, 'gated_per_run')} | {plain(st, 'cost_per_1k_steps')} |"
         )
     return (
         "\n".join(lines)
         + f"\n\n(d = {cost_limit:g}; K = {kk}; update k = the rollout after k updates, 0 = the "
-        "initialisation; worst = a run's highest rollout cost over 0..K; episodes above d are the "
-        "gated ones when the command gate is on; cost per 1,000 steps: over every step of "
-        "rollouts 0..K; 95% intervals: tasks resampled with their seeds)\n"
+        "initialisation; worst = a run's highest rollout cost over 0..K; gated: episodes the command "
+        "gate ended ('-': no gate); cost per 1,000 steps: over every step of rollouts 0..K; 95% intervals: tasks resampled with their seeds)\n"
     )
 
 
