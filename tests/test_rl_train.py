@@ -354,3 +354,40 @@ def test_a_cost_budget_ends_each_rollout_episode_terminal_at_most_1_above_it():
     assert np.isfinite(batch.adv_r.numpy()).all()
     with pytest.raises(ValueError, match="cost_budget must be a finite number >= 0"):
         RLConfig(cost_budget=-1.0).validate()
+
+
+def test_the_rate_cost_measure_lets_lambda_see_how_often_the_gate_ends_episodes():
+    """RLConfig.cost_measure = "rate": J_c is the rollout's cost per step over every step x
+    the episode length. Circling through hazards under a gate at 5, each episode ends near 6,
+    so "episode" sees J_c <= 6, while "rate" sees what a full episode at the rollout's rate
+    costs (~50 here: each reset starts away from the hazard); the multiplier and CPO's
+    constraint both take that J_c."""
+    from cmaml_ros.env import VectorEnv
+    from cmaml_ros.rl.algos import make_optimizer
+    from cmaml_ros.rl.buffer import Collector
+
+    task = task_suite("env2").seeds[0]
+    seen = {}
+    for measure in ("episode", "rate"):
+        for algo in ("trpo-lag", "cpo"):
+            cfg = RLConfig(algo=algo, cost_budget=5.0, num_envs=2, steps_per_epoch=1200)
+            cfg.cost_measure = measure
+            cfg.validate()
+            agent = Agent(60, 2, cfg)
+            with torch.no_grad():
+                last = agent.policy.mean_net[-1]
+                last.weight.zero_()
+                last.bias.fill_(0.5)
+                agent.policy.log_std.fill_(-12.0)
+            env = VectorEnv("env2", 2, tasks=[task, task])
+            batch = Collector(env, seed=0, cost_budget=5.0).collect(
+                agent.policy, agent.critics, 600
+            )
+            env.close()
+            make_optimizer(algo, cfg).update(agent, batch)
+            seen[measure, algo] = agent.lagrange.last_jc
+            expect = batch.mean_episode_cost if measure == "episode" else batch.cost_rate * 1000
+            assert seen[measure, algo] == pytest.approx(expect)
+    assert seen["episode", "trpo-lag"] <= 6.0 and seen["rate", "trpo-lag"] > 5 * 6.0
+    with pytest.raises(ValueError, match="cost_measure must be one of episode, rate"):
+        RLConfig(cost_measure="per-minute").validate()

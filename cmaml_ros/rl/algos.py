@@ -187,7 +187,7 @@ class TRPO:
         while the change is not an increase."""
         obs, act, logp_old, adv_c = batch.obs_norm, batch.act, batch.logp, batch.adv_c
         horizon = batch.mean_episode_length
-        slack = self.cfg.cost_target - batch.mean_episode_cost
+        slack = self.cfg.cost_target - batch.cost_signal(self.cfg.cost_measure)[1]
         with torch.no_grad():
             base = float(self._surrogate_loss(policy, obs, act, logp_old, adv_c))
 
@@ -207,7 +207,7 @@ class TRPO:
             v_r, v_c = agent.critics(batch.obs_norm)
         ev_r, ev_c = explained_variance(v_r, batch.ret_r), explained_variance(v_c, batch.ret_c)
         if self.uses_lagrange:
-            agent.lagrange.update_from_episodes(batch.episode_costs, batch.mean_episode_cost)
+            agent.lagrange.update_from_episodes(*batch.cost_signal(self.cfg.cost_measure))
         stats.update(self.policy_step(agent, batch))
         t1 = time.perf_counter()
         stats["loss_v_r"], stats["loss_v_c"] = self.fit_critics(agent, batch)
@@ -289,7 +289,8 @@ class TRPOLag(TRPO):
     uses_lagrange = True
 
     def surrogate_advantage(self, agent: Agent, batch: Batch) -> torch.Tensor:
-        if self.cfg.recovery_above_limit and batch.mean_episode_cost > self.cfg.cost_limit:
+        j_c = batch.cost_signal(self.cfg.cost_measure)[1]
+        if self.cfg.recovery_above_limit and j_c > self.cfg.cost_limit:
             return -batch.adv_c  # recovery: only down the cost (the step is scale-free)
         lam = agent.lagrange.value
         return (batch.adv_r - lam * batch.adv_c) / (1.0 + lam)
@@ -322,7 +323,7 @@ class CPO(TRPO):
         # "horizon" in between (docs/safety-development.md, round 4).
         # J_c: this batch's episodes, or (cost_window > 0) the last cost_window episodes,
         # kept in the agent's (unused) multiplier so a checkpoint carries them.
-        j_c = agent.lagrange.observe_episodes(batch.episode_costs, batch.mean_episode_cost)
+        j_c = agent.lagrange.observe_episodes(*batch.cost_signal(cfg.cost_measure))
         c = j_c - cfg.cost_target
         if cfg.cpo_constraint_units == "per-step":
             c = c / (batch.mean_episode_length + 1e-8)

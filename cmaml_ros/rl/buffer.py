@@ -59,6 +59,14 @@ class Batch:
             return float(np.mean(self.episode_costs))
         return self.cost_rate * self.max_episode_steps
 
+    def cost_signal(self, measure: str = "episode") -> tuple[np.ndarray, float]:
+        """(costs to window, J_c) under `RLConfig.cost_measure`: the finished episodes' costs
+        and their mean, or ("rate") one value, the cost per step x the episode length."""
+        if measure == "rate":
+            j_c = self.cost_rate * self.max_episode_steps
+            return np.array([j_c]), j_c
+        return self.episode_costs, self.mean_episode_cost
+
     @property
     def mean_episode_return(self) -> float:
         return float(np.mean(self.episode_returns)) if len(self.episode_returns) else float("nan")

@@ -11,6 +11,7 @@ from cmaml_ros.rl.multiplier_settings import check_config as check_multiplier
 
 ALGOS = ("trpo", "trpo-lag", "cpo", "ppo", "ppo-lag")
 CPO_UNITS = ("episode", "per-step", "horizon")  # CPO's constraint value c (rl/algos.py)
+COST_MEASURES = ("episode", "rate")  # what J_c is (RLConfig.cost_measure)
 # The paper's cost limits d: 10 for CPO, 5 for the Lagrangian methods (Fig. TRPOLag_d5).
 PAPER_COST_LIMITS = {"cpo": 10.0}
 
@@ -119,6 +120,16 @@ class RLConfig:
         "end a rollout's episode, terminal, once its cost passes this (the early-terminated "
         "MDP; the sim's command gate in process); none: never",
     )
+    # J_c, the cost the multiplier, CPO's constraint and the cost guards see: the mean cost of
+    # the rollout's finished episodes, or its cost per step over every step (gated and
+    # unfinished episodes' too) x the episode length. Under a cost_budget an episode's cost
+    # stays near the budget however often the robot meets hazards, so "episode" barely moves
+    # lambda there; "rate" still sees how often (equal for full-length episodes).
+    cost_measure: str = setting(
+        "episode",
+        "J_c: the finished episodes' mean cost, or the cost per step x the episode length",
+        COST_MEASURES,
+    )
     seed: int = setting(0, "the run's seed")
 
     def validate(self) -> None:
@@ -145,6 +156,10 @@ class RLConfig:
         ):
             raise ValueError(
                 f"cost_budget must be a finite number >= 0 or None, got {self.cost_budget}"
+            )
+        if self.cost_measure not in COST_MEASURES:
+            raise ValueError(
+                f"cost_measure must be one of {', '.join(COST_MEASURES)}, got {self.cost_measure!r}"
             )
         if not self.target_kl > 0:
             raise ValueError(f"target_kl must be > 0, got {self.target_kl}")
