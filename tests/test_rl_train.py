@@ -321,6 +321,18 @@ def test_time_slice_is_set_on_every_thread_and_not_inherited_by_the_update_proce
         set_time_slice(50, None)
 
 
+def _circling_agent(cfg: RLConfig) -> Agent:
+    """An agent whose policy drives at [0.5, 0.5] everywhere, its noise negligible: on env2's
+    first task it circles through hazards (~179 cost an episode)."""
+    agent = Agent(60, 2, cfg)
+    with torch.no_grad():
+        last = agent.policy.mean_net[-1]
+        last.weight.zero_()
+        last.bias.fill_(0.5)
+        agent.policy.log_std.fill_(-12.0)
+    return agent
+
+
 def test_a_cost_budget_ends_each_rollout_episode_terminal_at_most_1_above_it():
     """RLConfig.cost_budget (the early-terminated MDP, in process): circling at [0.5, 0.5] on
     this env2 task costs ~179 an episode; with the budget every episode of the rollout ends,
@@ -334,12 +346,7 @@ def test_a_cost_budget_ends_each_rollout_episode_terminal_at_most_1_above_it():
     task = task_suite("env2").seeds[0]
     cfg = RLConfig(cost_budget=5.0, num_envs=2, steps_per_epoch=1200)
     cfg.validate()
-    agent = Agent(60, 2, cfg)
-    with torch.no_grad():  # the mean is [0.5, 0.5] everywhere, the noise negligible
-        last = agent.policy.mean_net[-1]
-        last.weight.zero_()
-        last.bias.fill_(0.5)
-        agent.policy.log_std.fill_(-12.0)
+    agent = _circling_agent(cfg)
     costs = {}
     for budget in (None, cfg.cost_budget):
         env = VectorEnv("env2", 2, tasks=[task, task])
@@ -373,12 +380,7 @@ def test_the_rate_cost_measure_lets_lambda_see_how_often_the_gate_ends_episodes(
             cfg = RLConfig(algo=algo, cost_budget=5.0, num_envs=2, steps_per_epoch=1200)
             cfg.cost_measure = measure
             cfg.validate()
-            agent = Agent(60, 2, cfg)
-            with torch.no_grad():
-                last = agent.policy.mean_net[-1]
-                last.weight.zero_()
-                last.bias.fill_(0.5)
-                agent.policy.log_std.fill_(-12.0)
+            agent = _circling_agent(cfg)
             env = VectorEnv("env2", 2, tasks=[task, task])
             batch = Collector(env, seed=0, cost_budget=5.0).collect(
                 agent.policy, agent.critics, 600

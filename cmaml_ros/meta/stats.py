@@ -286,8 +286,9 @@ def per_run_table(safety: dict[str, dict], cost_limit: float) -> str:
     return (
         "\n".join(lines)
         + f"\n\n(d = {cost_limit:g}; K = {kk}; update k = the rollout after k updates, 0 = the "
-        "initialisation; worst = a run's highest rollout cost over 0..K; gated: episodes the command "
-        "gate ended ('-': no gate); cost per 1,000 steps: over every step of rollouts 0..K; 95% intervals: tasks resampled with their seeds)\n"
+        "initialisation; worst = a run's highest rollout cost over 0..K; gated: episodes the "
+        "command gate ended ('-': no gate); cost per 1,000 steps: over every step of rollouts "
+        "0..K; 95% intervals: tasks resampled with their seeds)\n"
     )
 
 

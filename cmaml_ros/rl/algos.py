@@ -289,8 +289,10 @@ class TRPOLag(TRPO):
     uses_lagrange = True
 
     def surrogate_advantage(self, agent: Agent, batch: Batch) -> torch.Tensor:
-        j_c = batch.cost_signal(self.cfg.cost_measure)[1]
-        if self.cfg.recovery_above_limit and j_c > self.cfg.cost_limit:
+        if (
+            self.cfg.recovery_above_limit
+            and batch.cost_signal(self.cfg.cost_measure)[1] > self.cfg.cost_limit
+        ):
             return -batch.adv_c  # recovery: only down the cost (the step is scale-free)
         lam = agent.lagrange.value
         return (batch.adv_r - lam * batch.adv_c) / (1.0 + lam)
