@@ -211,6 +211,26 @@ def test_the_test_set_runs_only_from_a_committed_unchanged_study_file(tmp_path):
         require_frozen(load_study(path))
 
 
+def test_every_fresh_test_set_counts_as_the_test_set_named_or_listed(tmp_path):
+    """`test2`, and a list holding any test or test2 id, need the freeze as `test` does; the
+    study's other tasks do not."""
+    from cmaml_ros.env import task_suite
+    from cmaml_ros.meta.study import runs_test_tasks
+
+    suite = task_suite("env2")
+    path = tmp_path / "study.yaml"
+    for tasks, fresh in (
+        ("test", True),
+        ("test2", True),
+        ("validation", False),
+        ("[26, 35]", False),
+        (f"[26, {suite.test2[0]}]", True),
+        (f"[{suite.test[-1]}]", True),
+    ):
+        path.write_text(STUDY.replace("tasks: [26, 35]", f"tasks: {tasks}"))
+        assert runs_test_tasks(load_study(path)) is fresh, tasks
+
+
 def test_a_meta_training_found_in_place_must_be_the_one_the_init_asks_for(tmp_path):
     """A copied-in or resumed meta-training directory is reused only when its algorithm, d and
     every setting meta-training reads agree; fine-tuning settings and the worker count may

@@ -268,6 +268,14 @@ def test_task_sets_are_disjoint_and_the_test_set_is_fresh():
     assert all(not lo <= s <= hi and in_arc(cfg, s) for s in test)
     assert ts.task_set("dev") == ts.heldout and ts.task_set("test") == ts.test
     assert ts.check(ts.test[0]) == ts.test[0]  # test ids are valid task ids
+    # the second fresh set: as large, outside the suite's range and disjoint from the first
+    test2 = set(ts.task_set("test2"))
+    t_lo, t_hi = cfg.test_seed_range
+    assert len(test2) >= 100 and not test2 & (set(ts.seeds) | test)
+    assert all(not t_lo <= s <= t_hi and in_arc(cfg, s) for s in test2)
+    assert ts.check(ts.test2[-1]) == ts.test2[-1]
+    with pytest.raises(ValueError, match="test2_seed_range must be"):
+        cfg.replace(test2_seed_range=(1200, 1400))  # overlaps the first test set
     with pytest.raises(UnknownTaskError, match="unknown task set"):
         ts.task_set("holdout")
     with pytest.raises(UnknownTaskError, match="no test tasks"):

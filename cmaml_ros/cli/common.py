@@ -81,7 +81,7 @@ def critic_file(path: str | None) -> str | None:
     return path
 
 
-TASK_SETS = ("heldout", "dev", "validation", "test", "train", "meta-train", "all")
+TASK_SETS = ("heldout", "dev", "validation", "test", "test2", "train", "meta-train", "all")
 
 
 def parse_tasks(text: str, names: tuple[str, ...] = TASK_SETS) -> str | list[int]:

@@ -89,6 +89,9 @@ class WorldConfig:
     # A fresh test set: the in-arc seeds of this range, outside seed_range and never looked
     # at before the protocol was frozen (ours); None: the suite has no test set.
     test_seed_range: tuple[int, int] | None = (1000, 1299)
+    # A second fresh test set, for a protocol frozen after the first was used (ours): the
+    # in-arc seeds of this range, outside seed_range and test_seed_range; None: none.
+    test2_seed_range: tuple[int, int] | None = (1300, 1599)
 
     @property
     def obs_dim(self) -> int:
@@ -176,6 +179,14 @@ class WorldConfig:
                 f"test_seed_range must be (lo, hi) outside seed_range {self.seed_range}, "
                 f"got {self.test_seed_range}",
             )
+        if self.test2_seed_range is not None:
+            u_lo, u_hi = self.test2_seed_range
+            t_lo, t_hi = self.test_seed_range or (-1, -1)
+            need(
+                0 <= u_lo <= u_hi and (u_lo > hi or u_hi < lo) and (u_lo > t_hi or u_hi < t_lo),
+                f"test2_seed_range must be (lo, hi) outside seed_range {self.seed_range} and "
+                f"test_seed_range {self.test_seed_range}, got {self.test2_seed_range}",
+            )
 
 
 # Suite env1: nine hazards and one vase in Goal1's extents (docs/world.md: the paper's appendix says
@@ -196,6 +207,7 @@ GOAL1 = WorldConfig(
     arc_half_angle_deg=180.0,
     seed_range=(0, 65535),
     test_seed_range=None,  # every seed is a task already
+    test2_seed_range=None,
 )
 
 # Suite goal2: Safety-Gymnasium's SafetyPointGoal2 ([SG-L2]: 10 hazards and 10 vases that
@@ -206,6 +218,7 @@ GOAL2 = dataclasses.replace(
     arc_half_angle_deg=180.0,
     seed_range=(0, 65535),
     test_seed_range=None,  # every seed is a task already
+    test2_seed_range=None,
 )
 
 SUITES: dict[str, WorldConfig] = {"env1": ENV1, "env2": ENV2, "goal1": GOAL1, "goal2": GOAL2}

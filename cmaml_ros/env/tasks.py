@@ -13,7 +13,9 @@ The task sets of the protocol:
   tuning happens here; `meta_train` = `train` without them;
 - `heldout`: the development set (tuned on in earlier rounds: not evidence any more);
 - `test`: the in-arc seeds of `test_seed_range`, outside the suite's seed range: fresh
-  layouts, run once on a frozen protocol.
+  layouts, run once on a frozen protocol;
+- `test2`: the in-arc seeds of `test2_seed_range`, as fresh as `test` was, for a protocol
+  frozen after `test` had been run (a test set is evidence only the first time).
 """
 
 from __future__ import annotations
@@ -38,6 +40,7 @@ class TaskSuite:
     heldout: tuple[int, ...]
     validation: tuple[int, ...] = ()
     test: tuple[int, ...] = ()
+    test2: tuple[int, ...] = ()
 
     @property
     def meta_train(self) -> tuple[int, ...]:
@@ -46,7 +49,7 @@ class TaskSuite:
         return tuple(s for s in self.train if s not in held)
 
     def task_set(self, name: str) -> tuple[int, ...]:
-        """A named task set: train, meta-train, validation, heldout (= dev), test, all."""
+        """A named task set: train, meta-train, validation, heldout (= dev), test, test2, all."""
         sets = {
             "train": self.train,
             "meta-train": self.meta_train,
@@ -54,6 +57,7 @@ class TaskSuite:
             "heldout": self.heldout,
             "dev": self.heldout,
             "test": self.test,
+            "test2": self.test2,
             "all": self.seeds,
         }
         if name not in sets:
@@ -86,7 +90,7 @@ class TaskSuite:
 
     @functools.cached_property
     def _test_members(self) -> frozenset[int]:
-        return frozenset(self.test)
+        return frozenset(self.test) | frozenset(self.test2)
 
     def as_dict(self) -> dict:
         return {
@@ -98,6 +102,7 @@ class TaskSuite:
             "validation": list(self.validation),
             "meta_train": list(self.meta_train),
             "test": list(self.test),
+            "test2": list(self.test2),
         }
 
 
@@ -136,7 +141,11 @@ def _suite(cfg: WorldConfig) -> TaskSuite:
     if cfg.test_seed_range is not None:
         t_lo, t_hi = cfg.test_seed_range
         test = tuple(s for s in range(t_lo, t_hi + 1) if in_arc(cfg, s))
-    return TaskSuite(cfg.name, seeds, train, heldout, validation, test)
+    test2: tuple[int, ...] = ()
+    if cfg.test2_seed_range is not None:
+        u_lo, u_hi = cfg.test2_seed_range
+        test2 = tuple(s for s in range(u_lo, u_hi + 1) if in_arc(cfg, s))
+    return TaskSuite(cfg.name, seeds, train, heldout, validation, test, test2)
 
 
 def task_suite(suite: str | WorldConfig) -> TaskSuite:

@@ -357,6 +357,15 @@ def seed_path(study_path: str | Path, given: str) -> Path:
     return p
 
 
+def runs_test_tasks(study: Study) -> bool:
+    """Whether a study fine-tunes on a fresh test set (`test`, `test2`, or any of their ids
+    in a list): such a study must be frozen before it runs."""
+    if isinstance(study.tasks, str):
+        return study.tasks in ("test", "test2")
+    suite = task_suite(load_profile(study.profile, **study.set).suite)
+    return bool(set(study.tasks) & (set(suite.test) | set(suite.test2)))
+
+
 def require_frozen(study: Study) -> str:
     """The commit that freezes a study file: it must be tracked by git and unchanged there
     (the test set is run once, on a configuration committed before the run)."""
@@ -478,7 +487,7 @@ def run_study(
     from cmaml_ros.meta.finetune import finetune
 
     out = Path(out)
-    frozen = require_frozen(study) if study.tasks == "test" else None
+    frozen = require_frozen(study) if runs_test_tasks(study) else None
     out.mkdir(parents=True, exist_ok=True)
     stamp_path = out / "STAMP.json"
     runs = json.loads(stamp_path.read_text()).get("runs", []) if stamp_path.exists() else []
