@@ -40,6 +40,10 @@ from cmaml_ros.ros.session import READY_LINE
 
 MODEL = SHIPPED
 COST_LIMIT = 5.0  # d, the paper's TRPO-Lag limit (the safety monitor's and the learner's)
+# The command gate of the gated protocol (results/protocol-test-gate, chosen on the validation
+# tasks): an episode ends by the step whose cost passes the budget, each step costs at most
+# 1, so a gate at d - 1 ends every episode within d (a gate at d ends them at d + 1).
+GATE = COST_LIMIT - 1.0
 
 
 def _wait_ready(log: Path, proc: subprocess.Popen, timeout_s: float = 120.0) -> bool:
@@ -133,8 +137,7 @@ def run(
     procs = {
         "sim_node": _start(
             "cmaml_ros.sim_node",
-            # the command gate at d: an episode ends by the step that passes it (<= d + 1)
-            {"suite": "env2", "task": task, "mode": "lockstep", "cost_budget": COST_LIMIT},
+            {"suite": "env2", "task": task, "mode": "lockstep", "cost_budget": GATE},
             env,
             logs / "sim_node.log",
         ),

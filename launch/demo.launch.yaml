@@ -6,6 +6,7 @@ launch:
 - arg: {name: task, default: "1258"}        # an env2 test-set task (make demo's draw, seed 0)
 - arg: {name: updates, default: "4"}
 - arg: {name: cost_limit, default: "5.0"}
+- arg: {name: cost_budget, default: "4.0"}  # the command gate at d - 1: every episode ends within d
 - arg: {name: out, default: "runs/launch"}
 - arg: {name: viz, default: "false"}
 - node:
@@ -15,7 +16,7 @@ launch:
     param:
     - {from: ../config/sim_node.yaml}
     - {name: task, value: $(var task)}
-    - {name: cost_budget, value: $(var cost_limit)}   # the command gate at d
+    - {name: cost_budget, value: $(var cost_budget)}
 - node:
     pkg: cmaml_ros
     exec: safety_monitor
