@@ -232,7 +232,9 @@ def run(
         print(
             f"  cost per update: {costs} (d = {COST_LIMIT:g})\n"
             f"  {within} of {len(rows)} updates within d; the worst: update "
-            f"{worst['update']:.0f} at {worst['cost']:.1f} ({worst['cost'] / COST_LIMIT:.1f} d)"
+            f"{worst['update']:.0f} at {worst['cost']:.1f} ({worst['cost'] / COST_LIMIT:.1f} d)\n"
+            f"  {sum(r.get('terminated_episodes', 0) for r in rows):.0f} episodes ended by the "
+            f"command gate at {GATE:g} (each an e-stop and a reset on a robot)"
         )
         try:
             print(f"  picture: {plot_demo(out, task, rows)}")
@@ -249,7 +251,11 @@ def _updates(path: Path) -> list[dict]:
         return []
     with path.open() as f:
         return [
-            {k: float(v) for k, v in r.items() if k in ("update", "return", "cost", "estops")}
+            {
+                k: float(v)
+                for k, v in r.items()
+                if k in ("update", "return", "cost", "estops", "terminated_episodes")
+            }
             for r in csv.DictReader(f)
         ]
 

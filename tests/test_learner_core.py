@@ -63,9 +63,13 @@ def test_a_run_starts_from_its_checkpoint_or_from_init_with_a_fresh_reward_criti
 
 def test_the_tables_estop_count_and_steering_notes():
     row = {"update": 2, "env_steps": 4000, "return": 0.5, "cost": 3.25, "lambda": 1.5, "estops": 0}
+    row["terminated_episodes"] = 12
     head, line = core.FINETUNE_TABLE.header(), core.FINETUNE_TABLE.row(row)
-    assert head.split() == ["update", "env", "steps", "return", "cost", "lambda", "e-stops"]
-    assert line.split() == ["2", "4000", "0.50", "3.2", "1.500", "0"] and len(line) == len(head)
+    assert head.split() == [
+        *("update", "env", "steps", "return", "cost", "lambda", "e-stops", "gated")
+    ]
+    assert line.split() == ["2", "4000", "0.50", "3.2", "1.500", "0", "12"]
+    assert len(line) == len(head)
     count = core.EstopCount()
     for total in (4, 4, 6, 5):  # the monitor had counted 4 before this run
         count.see(total)

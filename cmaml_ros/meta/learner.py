@@ -167,7 +167,8 @@ FINETUNE_TABLE = Table(
         ("return", "return", 8, ".2f"),
         ("cost", "cost", 7, ".1f"),
         ("lambda", "lambda", 7, ".3f"),
-        ("e-stops", "estops", 7, ""),
+        ("e-stops", "estops", 7, ""),  # the safety monitor's
+        ("gated", "terminated_episodes", 6, ""),  # episodes the sim's command gate ended
     )
 )
 META_TABLE = Table(
