@@ -233,8 +233,8 @@ def run(
             f"  cost per update: {costs} (d = {COST_LIMIT:g})\n"
             f"  {within} of {len(rows)} updates within d; the worst: update "
             f"{worst['update']:.0f} at {worst['cost']:.1f} ({worst['cost'] / COST_LIMIT:.1f} d)\n"
-            f"  {sum(r.get('terminated_episodes', 0) for r in rows):.0f} episodes ended by the "
-            f"command gate at {GATE:g} (each an e-stop and a reset on a robot)"
+            f"  {sum(r.get('terminated_episodes', 0) for r in rows):.0f} episodes ended early "
+            f"by the command gate at {GATE:g} or an e-stop (each a reset on a robot)"
         )
         try:
             print(f"  picture: {plot_demo(out, task, rows)}")

@@ -32,6 +32,10 @@ class UnknownTaskError(ValueError):
     """A task id that is not in the suite."""
 
 
+# The task sets of fresh layouts: a study that runs any of their tasks must be frozen first.
+FRESH_SETS = ("test", "test2")
+
+
 @dataclass(frozen=True)
 class TaskSuite:
     name: str
@@ -75,7 +79,7 @@ class TaskSuite:
         if isinstance(task, bool) or not hasattr(task, "__index__"):
             raise UnknownTaskError(f"task id must be an int seed, got {task!r}")
         task = int(task)
-        if task not in self._members and task not in self._test_members:
+        if task not in self._members and task not in self.fresh_members:
             near = sorted(self.seeds, key=lambda s: abs(s - task))[:5]
             raise UnknownTaskError(
                 f"task {task} is not in suite {self.name!r} ({self.count} tasks: the seeds in "
@@ -89,8 +93,9 @@ class TaskSuite:
         return frozenset(self.seeds)
 
     @functools.cached_property
-    def _test_members(self) -> frozenset[int]:
-        return frozenset(self.test) | frozenset(self.test2)
+    def fresh_members(self) -> frozenset[int]:
+        """Every task of the FRESH_SETS (outside the suite's own seed range)."""
+        return frozenset(t for name in FRESH_SETS for t in getattr(self, name))
 
     def as_dict(self) -> dict:
         return {
@@ -137,15 +142,17 @@ def _suite(cfg: WorldConfig) -> TaskSuite:
         if s not in cfg.paper_heldout_seeds
         and _hash_below(cfg.validation_salt, cfg, s, cfg.validation_fraction)
     )
-    test: tuple[int, ...] = ()
-    if cfg.test_seed_range is not None:
-        t_lo, t_hi = cfg.test_seed_range
-        test = tuple(s for s in range(t_lo, t_hi + 1) if in_arc(cfg, s))
-    test2: tuple[int, ...] = ()
-    if cfg.test2_seed_range is not None:
-        u_lo, u_hi = cfg.test2_seed_range
-        test2 = tuple(s for s in range(u_lo, u_hi + 1) if in_arc(cfg, s))
+    test = _in_arc_range(cfg, cfg.test_seed_range)
+    test2 = _in_arc_range(cfg, cfg.test2_seed_range)
     return TaskSuite(cfg.name, seeds, train, heldout, validation, test, test2)
+
+
+def _in_arc_range(cfg: WorldConfig, seed_range: tuple[int, int] | None) -> tuple[int, ...]:
+    """The in-arc seeds of an inclusive range (a fresh test set); none for None."""
+    if seed_range is None:
+        return ()
+    lo, hi = seed_range
+    return tuple(s for s in range(lo, hi + 1) if in_arc(cfg, s))
 
 
 def task_suite(suite: str | WorldConfig) -> TaskSuite:

@@ -168,7 +168,8 @@ FINETUNE_TABLE = Table(
         ("cost", "cost", 7, ".1f"),
         ("lambda", "lambda", 7, ".3f"),
         ("e-stops", "estops", 7, ""),  # the safety monitor's
-        ("gated", "terminated_episodes", 6, ""),  # episodes the sim's command gate ended
+        # episodes the sim ended early, terminal: its command gate (or an e-stop it obeyed)
+        ("gated", "terminated_episodes", 6, ""),
     )
 )
 META_TABLE = Table(

@@ -59,6 +59,7 @@ import numpy as np
 import yaml
 
 from cmaml_ros.env import task_suite
+from cmaml_ros.env.tasks import FRESH_SETS
 from cmaml_ros.files import TooLarge, read_bounded
 from cmaml_ros.meta import stats as fstats
 from cmaml_ros.meta.profiles import Profile, load_profile, migrate_legacy
@@ -361,9 +362,9 @@ def runs_test_tasks(study: Study) -> bool:
     """Whether a study fine-tunes on a fresh test set (`test`, `test2`, or any of their ids
     in a list): such a study must be frozen before it runs."""
     if isinstance(study.tasks, str):
-        return study.tasks in ("test", "test2")
+        return study.tasks in FRESH_SETS
     suite = task_suite(load_profile(study.profile, **study.set).suite)
-    return bool(set(study.tasks) & (set(suite.test) | set(suite.test2)))
+    return not suite.fresh_members.isdisjoint(study.tasks)
 
 
 def require_frozen(study: Study) -> str:
