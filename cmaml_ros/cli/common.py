@@ -8,6 +8,7 @@ from __future__ import annotations
 import argparse
 
 from cmaml_ros.env.config import SUITES
+from cmaml_ros.env.tasks import TASK_SETS
 
 
 class CliError(Exception):
@@ -79,9 +80,6 @@ def critic_file(path: str | None) -> str | None:
     if state["target"] != "cost":
         raise CliError(f"--critic-init: {path} is a {state['target']} critic, not a cost critic")
     return path
-
-
-TASK_SETS = ("heldout", "dev", "validation", "test", "test2", "train", "meta-train", "all")
 
 
 def parse_tasks(text: str, names: tuple[str, ...] = TASK_SETS) -> str | list[int]:

@@ -32,6 +32,20 @@ class UnknownTaskError(ValueError):
     """A task id that is not in the suite."""
 
 
+# The named task sets and the TaskSuite field each reads ("dev" is the held-out set's other
+# name). One table, so the CLI's --tasks names and task_set() cannot drift apart.
+_TASK_SET_FIELDS = {
+    "heldout": "heldout",
+    "dev": "heldout",
+    "validation": "validation",
+    "test": "test",
+    "test2": "test2",
+    "train": "train",
+    "meta-train": "meta_train",
+    "all": "seeds",
+}
+TASK_SETS = tuple(_TASK_SET_FIELDS)
+
 # The task sets of fresh layouts: a study that runs any of their tasks must be frozen first.
 FRESH_SETS = ("test", "test2")
 
@@ -54,21 +68,12 @@ class TaskSuite:
 
     def task_set(self, name: str) -> tuple[int, ...]:
         """A named task set: train, meta-train, validation, heldout (= dev), test, test2, all."""
-        sets = {
-            "train": self.train,
-            "meta-train": self.meta_train,
-            "validation": self.validation,
-            "heldout": self.heldout,
-            "dev": self.heldout,
-            "test": self.test,
-            "test2": self.test2,
-            "all": self.seeds,
-        }
-        if name not in sets:
-            raise UnknownTaskError(f"unknown task set {name!r}; one of {', '.join(sets)}")
-        if not sets[name]:
+        if name not in _TASK_SET_FIELDS:
+            raise UnknownTaskError(f"unknown task set {name!r}; one of {', '.join(TASK_SETS)}")
+        tasks = getattr(self, _TASK_SET_FIELDS[name])
+        if not tasks:
             raise UnknownTaskError(f"suite {self.name!r} has no {name} tasks")
-        return sets[name]
+        return tasks
 
     @property
     def count(self) -> int:
