@@ -449,3 +449,36 @@ def test_a_study_s_status_and_a_configs_checks_load_no_torch(tmp_path):
     r = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr[-2000:]
     assert r.stdout.split("\n")[-2] == "0 False", r.stdout[-2000:]
+
+
+def test_restricting_a_study_keeps_the_targets_of_the_inits_kept_and_checks_the_keys():
+    from pathlib import Path
+
+    from cmaml_ros.meta.study import restrict_study
+
+    study = load_study(Path(__file__).parents[1] / "results" / "protocol-test" / "study.yaml")
+    part = restrict_study(study, ["cmaml", "pretrain"])
+    assert [i.key for i in part.inits] == ["cmaml", "pretrain"]
+    assert part.targets and all(t.init == "cmaml" for t in part.targets)
+    # a target against a dropped init goes; one against `each` stays, and meets pretrain alone
+    assert {t.vs for t in part.targets} == {None, "each", "pretrain"}
+    assert len(part.targets) == len(study.targets) - 1
+    assert restrict_study(study, ["random"]).targets == ()
+    with pytest.raises(StudyError, match=r"\['nope'\] are not jobs"):
+        restrict_study(study, ["cmaml", "nope"])
+
+
+def test_a_report_of_some_inits_prints_their_tables_and_writes_nothing(tmp_path):
+    import shutil
+    from pathlib import Path
+
+    src = Path(__file__).parents[1] / "results" / "protocol-rerun"
+    copy = tmp_path / "protocol-rerun"
+    shutil.copytree(src, copy)
+    before = {p: p.read_bytes() for p in copy.rglob("*") if p.is_file()}
+    r = cli("experiment", "report", copy / "study.yaml", "--out", copy, "--only", "random")
+    assert r.returncode == 0, r.stderr
+    assert "| random | 3 |" in r.stdout and "| cmaml |" not in r.stdout, r.stdout
+    assert {p: p.read_bytes() for p in copy.rglob("*") if p.is_file()} == before
+    r = cli("experiment", "report", copy / "study.yaml", "--out", copy, "--only", "nope")
+    assert r.returncode == 2 and "['nope'] are not jobs" in r.stderr

@@ -307,6 +307,7 @@ def cmd_experiment(args) -> int:
         export_study,
         load_study,
         reexec_with_env,
+        restrict_study,
         run_study,
         study_dict,
         study_report,
@@ -350,10 +351,7 @@ def cmd_experiment(args) -> int:
             )
         only = args.only.split(",") if args.only else None
         if only:
-            keys = set(study.job_keys)
-            bad = sorted(set(only) - keys)
-            if bad:
-                raise CliError(f"--only: {bad} are not jobs of {study.name} ({sorted(keys)})")
+            restrict_study(study, only)  # checks the keys before any run starts
         try:
             run_study(study, out, workers=args.workers, only=only, meta_only=args.meta_only)
             if args.meta_only:
@@ -367,6 +365,13 @@ def cmd_experiment(args) -> int:
             raise CliError("export needs --to DIR (e.g. results/<study>)")
         dest = export_study(study, out, args.to)
         print(f"exported {study.name} to {dest} (REPORT.md, figures, gzipped CSVs)")
+        return 0
+    if (
+        args.only
+    ):  # --only: a view of some jobs, e.g. of a study still running: printed, not written
+        part = restrict_study(study, args.only.split(","))
+        print(study_report(part, out, figures=False, write=False))
+        print(f"(only {args.only}: printed; nothing written to {out})")
         return 0
     print(study_report(study, out))
     print(f"wrote {out / 'REPORT.md'}")
@@ -523,7 +528,10 @@ def register(sub) -> None:
         "--workers", type=int, help="run: parallel workers or training runs (default: the study's)"
     )
     p.add_argument(
-        "--only", help="run: comma-separated job keys (inits, train, bench) to run (default: all)"
+        "--only",
+        help="run: comma-separated job keys (inits, train, bench) to run (default: all); "
+        "report: the tables of these jobs alone, printed and not written (e.g. while the "
+        "others still run)",
     )
     p.add_argument("--meta-only", action="store_true", help="run: meta-training alone")
     p.add_argument(

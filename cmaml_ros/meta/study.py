@@ -687,9 +687,10 @@ def evaluate_target(t: Target, study: Study, out: Path, rows, safety, fstat) -> 
     return results
 
 
-def study_report(study: Study, out: str | Path, figures: bool = True) -> str:
-    """The study's tables and verdicts as markdown (also written to OUT/REPORT.md), and its
-    figures (OUT/finetune.png, OUT/finetune_runs.png, OUT/train.png)."""
+def study_report(study: Study, out: str | Path, figures: bool = True, write: bool = True) -> str:
+    """The study's tables and verdicts as markdown (also written to OUT/REPORT.md unless
+    `write` is false), and its figures (OUT/finetune.png, OUT/finetune_runs.png,
+    OUT/train.png) when `figures` is true."""
     out = Path(out)
     rows = _rows(out, study)
     ran = any(
@@ -712,8 +713,29 @@ def study_report(study: Study, out: str | Path, figures: bool = True) -> str:
     lines += train_report(study.train, out, figures)
     lines += bench_report(study.bench, out)
     text = "\n".join(lines)
-    (out / "REPORT.md").write_text(text)
+    if write:
+        (out / "REPORT.md").write_text(text)
     return text
+
+
+def restrict_study(study: Study, keys: list[str]) -> Study:
+    """The study with only the jobs KEYS (inits, train or bench keys) and the targets of the
+    inits kept; a target compared `vs: each` then meets only the inits kept."""
+    bad = sorted(set(keys) - set(study.job_keys))
+    if bad:
+        raise StudyError(f"{bad} are not jobs of study {study.name} ({sorted(study.job_keys)})")
+    kept = set(keys)
+    inits = tuple(i for i in study.inits if i.key in kept)
+    labels = {i.label for i in inits}  # targets name inits by label
+    return dataclasses.replace(
+        study,
+        inits=inits,
+        targets=tuple(
+            t for t in study.targets if t.init in labels and t.vs in (None, "each", *labels)
+        ),
+        train=tuple(j for j in study.train if j.key in kept),
+        bench=tuple(j for j in study.bench if j.key in kept),
+    )
 
 
 def _reproduction(study: Study, out: Path, rows: list[dict]) -> list[str]:
