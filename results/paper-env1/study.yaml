@@ -6,6 +6,8 @@ question: >-
   improve after its first step; random's cost rises while it explores)? Each initialisation is
   meta-trained or pretrained here on env1's meta-train tasks at d = 0.75, by the frozen
   protocol's settings (results/protocol-test), and fine-tuned on env1's 28 held-out tasks.
+  Without the command gate: at d = 0.75 a gate at d - 1 has no level (the paper's question
+  here is how fast the cost comes down to d, which a gate would decide).
 profile: safe-quick
 set:
   suite: env1

@@ -4,11 +4,13 @@ question: >-
   its multiplier eta keep meta-training and fine-tuning safer than eta = 0 (the paper's
   Fig. eta-effect: meta-training cost margins and fine-tuning at d = 5)? Both meta-trained on
   the meta-train tasks with the protocol's settings (meta-training margin 0.4); fine-tuned on
-  the development set (the 23 held-out tasks: the test set is run once, by protocol-test).
+  the development set (the 23 held-out tasks: the test sets are run once, by protocol-test
+  and protocol-test-gate), under the shipped command gate at d - 1 (cost_budget = 4), so
+  the fine-tuning comparison is of the cost spent and the gated episodes.
 profile: safe-quick
 set:
   meta_tasks: meta-train
-  finetune_rl: {log_std_max: -1.0}
+  finetune_rl: {log_std_max: -1.0, cost_budget: 4.0}
   meta_cost_margin: 0.4
 tasks: dev
 steps: 20
