@@ -482,3 +482,21 @@ def test_a_report_of_some_inits_prints_their_tables_and_writes_nothing(tmp_path)
     assert {p: p.read_bytes() for p in copy.rglob("*") if p.is_file()} == before
     r = cli("experiment", "report", copy / "study.yaml", "--out", copy, "--only", "nope")
     assert r.returncode == 2 and "['nope'] are not jobs" in r.stderr
+
+
+def test_the_return_minus_randoms_column_finds_the_random_init_by_its_spec_not_its_name():
+    """The random initialisation is the init with nothing to start from, whatever its key
+    (random-gate4, random-cpo); the committed reports, recomputed by the test above, carry
+    the column for it."""
+    from pathlib import Path
+
+    from cmaml_ros.meta.study import _random_label
+
+    results = Path(__file__).parents[1] / "results"
+    assert _random_label(load_study(results / "protocol-test-gate" / "study.yaml")) == (
+        "random-gate4"
+    )
+    assert _random_label(load_study(results / "protocol-test-cpo" / "study.yaml")) == "random-cpo"
+    assert _random_label(load_study(results / "paper-eta" / "study.yaml")) == "random"  # none
+    report = (results / "protocol-gate-validation" / "REPORT.md").read_text()
+    assert "| 52 [33, 70] | -0.79 [-1.18, -0.39] |" in report  # maml-trpo-gate4's row

@@ -113,8 +113,11 @@ def paired_difference(
     return {"tasks": len(shared), "mean": float(d.mean()), "lo": lo, "hi": hi}
 
 
-def summary_table(stats: dict[str, dict], cost_limit: float, rows: list[dict]) -> str:
-    """A markdown table: one row per initialisation, at step 0 and the last step K."""
+def summary_table(
+    stats: dict[str, dict], cost_limit: float, rows: list[dict], random: str = "random"
+) -> str:
+    """A markdown table: one row per initialisation, at step 0 and the last step K; the last
+    column is each one's return minus that of the initialisation labelled RANDOM."""
     lines = [
         "| initialisation | runs | cost step 0 | mean cost steps 1..K | cost after K (median) "
         "| runs cost <= d after K | return after K [95% CI] | cost spent 0..K [95% CI] "
@@ -127,8 +130,8 @@ def summary_table(stats: dict[str, dict], cost_limit: float, rows: list[dict]) -
             continue
         k = len(st["steps"]) - 1
         kk = st["steps"][-1]
-        if init != "random" and "random" in stats:
-            diff = paired_difference(rows, init, "random", kk)
+        if init != random and random in stats:
+            diff = paired_difference(rows, init, random, kk)
             vs = f"{diff['mean']:+.2f} [{diff['lo']:+.2f}, {diff['hi']:+.2f}]"
         else:
             vs = "-"

@@ -809,6 +809,15 @@ def _per_task_table(rows: list[dict], k: int) -> list[str]:
     return [*lines, ""]
 
 
+def _random_label(study: Study) -> str:
+    """The label of the study's random initialisation: the init that names no
+    initialisation, no meta-training and none to copy ("random" when there is none)."""
+    for i in study.inits:
+        if not (i.init or i.meta_train or i.meta_seed or i.meta_from):
+            return i.label
+    return "random"
+
+
 def _finetune_report(study: Study, out: Path, rows: list[dict], figures: bool) -> list[str]:
     d = study.cost_limit if study.cost_limit is not None else _cost_limit(study, study.inits[0])
     fstat = fstats.finetune_stats(rows, d)
@@ -827,7 +836,7 @@ def _finetune_report(study: Study, out: Path, rows: list[dict], figures: bool) -
         fstats.spike_table(fstats.spike_sources(rows, d)),
         "## Means over tasks",
         "",
-        fstats.summary_table(fstat, d, rows),
+        fstats.summary_table(fstat, d, rows, random=_random_label(study)),
     ]
     lines += _per_task_table(rows, study.steps)
     if study.reproduces:
