@@ -366,9 +366,8 @@ def cmd_experiment(args) -> int:
         dest = export_study(study, out, args.to)
         print(f"exported {study.name} to {dest} (REPORT.md, figures, gzipped CSVs)")
         return 0
-    if (
-        args.only
-    ):  # --only: a view of some jobs, e.g. of a study still running: printed, not written
+    # report --only: a view of some jobs, e.g. of a study still running: printed, not written
+    if args.only:
         part = restrict_study(study, args.only.split(","))
         print(study_report(part, out, figures=False, write=False))
         print(f"(only {args.only}: printed; nothing written to {out})")
