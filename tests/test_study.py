@@ -484,6 +484,24 @@ def test_a_report_of_some_inits_prints_their_tables_and_writes_nothing(tmp_path)
     assert r.returncode == 2 and "['nope'] are not jobs" in r.stderr
 
 
+def test_an_experiment_option_given_to_an_action_it_does_not_apply_to_is_refused(tmp_path):
+    """`export --only X` would export the whole study, `status --workers 4` would do nothing:
+    both are refused before anything is read or written."""
+    from pathlib import Path
+
+    study = Path(__file__).parents[1] / "results" / "protocol-rerun" / "study.yaml"
+    dest = tmp_path / "export"
+    for args, flag in [
+        (["export", "--to", dest, "--only", "random"], "--only applies to run and report"),
+        (["status", "--workers", "4"], "--workers applies to run"),
+        (["report", "--meta-only"], "--meta-only applies to run"),
+        (["report", "--to", dest], "--to applies to export, save and restore"),
+    ]:
+        r = cli("experiment", args[0], study, "--out", tmp_path / "run", *args[1:])
+        assert r.returncode == 2 and flag in r.stderr, (args, r.stderr)
+    assert not dest.exists() and not (tmp_path / "run").exists()
+
+
 def test_the_return_minus_randoms_column_finds_the_random_init_by_its_spec_not_its_name():
     """The random initialisation is the init with nothing to start from, whatever its key
     (random-gate4, random-cpo); the committed reports, recomputed by the test above, carry

@@ -301,6 +301,16 @@ def cmd_eval(args) -> int:
     return 0
 
 
+# the actions each of experiment's options applies to: given to another, it is refused, not
+# dropped (an `export --only X` would export the whole study)
+_EXPERIMENT_OPTIONS = {
+    "workers": ("run",),
+    "only": ("run", "report"),
+    "meta_only": ("run",),
+    "to": ("export", "save", "restore"),
+}
+
+
 def cmd_experiment(args) -> int:
     from cmaml_ros.meta.study import (
         env_mismatch,
@@ -315,8 +325,14 @@ def cmd_experiment(args) -> int:
     )
     from cmaml_ros.meta.study_progress import pack_path, restore_progress, save_progress
 
+    for name, actions in _EXPERIMENT_OPTIONS.items():
+        if getattr(args, name) not in (None, False) and args.action not in actions:
+            flag = "--" + name.replace("_", "-")
+            names = ", ".join(actions[:-1]) + " and " * (len(actions) > 1) + actions[-1]
+            raise CliError(f"{flag} applies to {names}, not to {args.action}")
     study = load_study(args.file)
     out = Path(args.out or f"runs/{study.name}")
+    only = args.only.split(",") if args.only else None
     if args.action == "show":
         print(json.dumps(study_dict(study), indent=1))
         return 0
@@ -349,7 +365,6 @@ def cmd_experiment(args) -> int:
                     else ""
                 )
             )
-        only = args.only.split(",") if args.only else None
         if only:
             restrict_study(study, only)  # checks the keys before any run starts
         try:
@@ -367,8 +382,8 @@ def cmd_experiment(args) -> int:
         print(f"exported {study.name} to {dest} (REPORT.md, figures, gzipped CSVs)")
         return 0
     # report --only: a view of some jobs, e.g. of a study still running: printed, not written
-    if args.only:
-        part = restrict_study(study, args.only.split(","))
+    if only:
+        part = restrict_study(study, only)
         print(study_report(part, out, figures=False, write=False))
         print(f"(only {args.only}: printed; nothing written to {out})")
         return 0
