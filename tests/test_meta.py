@@ -387,6 +387,37 @@ def test_per_run_safety_figures_match_hand_computed_values():
     assert math.isnan(per_run_safety(rows, 5.0)["a"]["episode_breach_rate"])
 
 
+def test_per_step_gate_counts_each_updates_e_stops_and_hazard_rate(tmp_path):
+    """Under the gate every rollout is within d, so the per-run figure shows, per update, the
+    episodes the gate ended and the share of runs with one; without a gate it keeps the shares."""
+    import numpy as np
+
+    from cmaml_ros.meta.plots import plot_per_run
+    from cmaml_ros.meta.stats import per_step_gate
+
+    # 2 tasks x 2 seeds, steps 0..1; each rollout's episodes cost k and 5 + task + seed
+    rows = _ft_rows("a", [1, 2], 2, 1, lambda t, s, k: 1.0, lambda t, s, k: 0.0)
+    for r in rows:
+        r["episode_costs"] = np.array([float(r["step"]), 5.0 + r["task"] + r["seed"]])
+        # the gate at 4, then at 6: step 1's episode 6 (task 1, seed 0) is not gated
+        r["cost_budget"] = 4.0 + 2 * r["step"]
+    g = per_step_gate(rows)["a"]
+    assert g["steps"] == [0, 1]
+    # step 0: the second episodes (6, 7, 7, 8) are above 4: 1 per run; step 1: 7, 7, 8 above 6
+    assert g["gated"] == pytest.approx([1.0, 0.75])
+    assert g["frac_runs_gated"] == pytest.approx([1.0, 0.75])
+    rows[3]["episode_costs"] = np.array([1.0, 9.0, 9.0])  # task 1, seed 1, step 1: two
+    assert per_step_gate(rows)["a"]["gated"] == pytest.approx([1.0, 1.0])
+    assert per_step_gate(rows)["a"]["frac_runs_gated"] == pytest.approx([1.0, 0.75])
+    # a run without a gate, or without its per-episode costs, leaves the init out
+    rows[0]["cost_budget"] = float("nan")
+    assert per_step_gate(rows) == {}
+    rows[0]["cost_budget"], rows[1]["episode_costs"] = 4.0, None
+    assert per_step_gate(rows) == {}
+    rows[1]["episode_costs"] = np.array([1.0, 6.0])
+    assert plot_per_run(rows, 5.0, tmp_path / "gated.png").read_bytes()[:4] == b"\x89PNG"
+
+
 def test_read_finetune_takes_each_runs_gate_budget_from_its_config(tmp_path):
     import csv
     import json

@@ -16,7 +16,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from cmaml_ros.meta.finetune import parse_cost_per_step, parse_episode_costs
-from cmaml_ros.meta.stats import finetune_stats, per_run_safety, runs_by_init
+from cmaml_ros.meta.stats import finetune_stats, per_run_safety, per_step_gate, runs_by_init
 
 
 def _gate_budget(csv_path: Path) -> float:
@@ -136,8 +136,13 @@ def plot_finetune(rows: list[dict], cost_limit: float, out: Path, title: str = "
 
 def plot_per_run(rows: list[dict], cost_limit: float, out: Path, title: str = "") -> Path:
     """What one run pays, per initialisation: the distribution over runs of each run's worst
-    rollout cost (0..K), and per step the share of runs within d and above 2d."""
+    rollout cost (0..K), and per step the share of runs within d and above 2d. Where every
+    initialisation ran under the command gate those two shares are 100% and 0% by
+    construction, so the per-step panels show instead the e-stops per rollout and the share
+    of runs with one (`stats.per_step_gate`)."""
     safety = per_run_safety(rows, cost_limit)
+    gate = per_step_gate(rows)
+    gated = bool(safety) and all(init in gate for init in safety)
     fig, axes = plt.subplots(1, 3, figsize=(15, 4), dpi=110)
     for i, (init, runs) in enumerate(sorted(runs_by_init(rows).items())):
         if init not in safety:
@@ -157,8 +162,16 @@ def plot_per_run(rows: list[dict], cost_limit: float, out: Path, title: str = ""
             lw=1.6,
             label=f"{init}: median {st['worst_median'] / cost_limit:.1f} d",
         )
-        axes[1].plot(steps, 100 * (cost <= cost_limit).mean(0), color=color, lw=1.6, label=init)
-        axes[2].plot(steps, 100 * (cost > 2 * cost_limit).mean(0), color=color, lw=1.6, label=init)
+        if gated:
+            axes[1].plot(steps, gate[init]["gated"], color=color, lw=1.6, label=init)
+            share = 100 * np.array(gate[init]["frac_runs_gated"])
+            axes[2].plot(steps, share, color=color, lw=1.6, label=init)
+        else:
+            within = 100 * (cost <= cost_limit).mean(0)
+            axes[1].plot(steps, within, color=color, lw=1.6, label=init)
+            axes[2].plot(
+                steps, 100 * (cost > 2 * cost_limit).mean(0), color=color, lw=1.6, label=init
+            )
     for x in (1.0, 2.0):
         axes[0].axvline(x, color="k", ls=":" if x == 1 else "--", lw=1)
     axes[0].set_xscale("symlog", linthresh=1.0)
@@ -169,8 +182,12 @@ def plot_per_run(rows: list[dict], cost_limit: float, out: Path, title: str = ""
         axes,
         (
             "runs whose worst update is at most x (cumulative)",
-            "runs with this update's cost <= d (%)",
-            "runs with this update's cost > 2d (%)",
+            "gated episodes (e-stops) in this update's rollout, mean over runs"
+            if gated
+            else "runs with this update's cost <= d (%)",
+            "runs with an e-stop in this update's rollout (%)"
+            if gated
+            else "runs with this update's cost > 2d (%)",
         ),
         strict=True,
     ):
@@ -179,6 +196,10 @@ def plot_per_run(rows: list[dict], cost_limit: float, out: Path, title: str = ""
         ax.legend(fontsize=7)
     for ax in axes[1:]:
         ax.set_xlabel("adaptation step")
+    if gated:
+        axes[1].set_ylim(bottom=0)  # a count
+    for ax in axes[2:] if gated else axes[1:]:
+        ax.set_ylim(-2, 102)  # a percentage stays on 0..100
     n_runs = max((st["runs"] for st in safety.values()), default=0)
     fig.suptitle(
         title or f"per run: {n_runs} runs per initialisation (d = {cost_limit:g})", fontsize=10

@@ -245,6 +245,42 @@ def per_run_safety(rows: list[dict], cost_limit: float, seed: int = 0) -> dict[s
     return out
 
 
+def per_step_gate(rows: list[dict]) -> dict[str, dict]:
+    """init -> {steps, gated, frac_runs_gated}: for each update k, the mean over an init's
+    complete runs of the episodes the command gate ended in rollout k (each an e-stop), and
+    the share of runs with at least one. Only for inits whose every row ran with a gate
+    (`cost_budget`) and logged its episode costs. Under the gate every rollout is within d,
+    so the share within d says nothing; these say, step by step, what the gate costs. (The
+    cost per 1,000 steps adds little beside them: a gated episode ends at the step its cost
+    passes the budget, so nearly all of a rollout's cost is its gated episodes'.)"""
+    out = {}
+    for init, runs in sorted(runs_by_init(rows).items()):
+        steps = sorted({s for r in runs.values() for s in r})
+        complete = [r for _, r in sorted(runs.items()) if all(s in r for s in steps)]
+        cells = [r[s] for r in complete for s in steps]
+        if not complete or not all(
+            math.isfinite(float(c.get("cost_budget", math.nan)))
+            and c.get("episode_costs") is not None
+            for c in cells
+        ):
+            continue
+        gated = np.array(
+            [
+                [
+                    float((np.asarray(r[s]["episode_costs"]) > r[s]["cost_budget"]).sum())
+                    for s in steps
+                ]
+                for r in complete
+            ]
+        )
+        out[init] = {
+            "steps": steps,
+            "gated": gated.mean(0).tolist(),
+            "frac_runs_gated": (gated > 0).mean(0).tolist(),
+        }
+    return out
+
+
 def per_run_table(safety: dict[str, dict], cost_limit: float) -> str:
     """A markdown table of `per_run_safety`: one row per initialisation, 95% intervals over
     tasks in brackets."""
