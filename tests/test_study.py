@@ -125,6 +125,9 @@ def test_a_study_runs_resumes_reports_and_exports(tmp_path):
         assert f.read() == before
     assert (dest / "REPORT.md").read_text().split("![means]")[0] == report.split("![means]")[0]
     assert (dest / "finetune_runs.png").read_bytes()[:4] == b"\x89PNG"
+    # the meta-trained init's cost per meta-iteration is drawn too, from the exported .gz
+    assert "![meta-training](meta_training.png)" in (dest / "REPORT.md").read_text()
+    assert (dest / "meta_training.png").read_bytes()[:4] == b"\x89PNG"
     # no path of the machine that ran it: an init made in the run is named within the run
     cfg = json.loads((dest / "cmaml" / "finetune" / "config.json").read_text())
     assert cfg["init"] == "cmaml/meta"

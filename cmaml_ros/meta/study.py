@@ -599,14 +599,19 @@ def _spent_rows(rows: list[dict]) -> list[dict]:
     return out
 
 
-def _meta_second_half(path: Path) -> dict | None:
+def _meta_rows(path: Path) -> list[dict]:
+    """A meta-training's metrics.csv (or the .gz an export made of it), [] when absent."""
     if not path.exists() and Path(f"{path}.gz").exists():
         path = Path(f"{path}.gz")
     if not path.exists():
-        return None
+        return []
     opener = gzip.open if path.suffix == ".gz" else open
     with opener(path, "rt", newline="") as f:
-        rows = list(csv.DictReader(f))
+        return list(csv.DictReader(f))
+
+
+def _meta_second_half(path: Path) -> dict | None:
+    rows = _meta_rows(path)
     if len(rows) < 2:
         return None
     half = rows[len(rows) // 2 :]
@@ -690,7 +695,7 @@ def evaluate_target(t: Target, study: Study, out: Path, rows, safety, fstat) -> 
 def study_report(study: Study, out: str | Path, figures: bool = True, write: bool = True) -> str:
     """The study's tables and verdicts as markdown (also written to OUT/REPORT.md unless
     `write` is false), and its figures (OUT/finetune.png, OUT/finetune_runs.png,
-    OUT/train.png) when `figures` is true."""
+    OUT/meta_training.png where an init meta-trains, OUT/train.png) when `figures` is true."""
     out = Path(out)
     rows = _rows(out, study)
     ran = any(
@@ -874,11 +879,22 @@ def _finetune_report(study: Study, out: Path, rows: list[dict], figures: bool) -
         lines.append("")
     if figures:
         # matplotlib and MuJoCo and torch load only when this runs (the module imports without them)
-        from cmaml_ros.meta.plots import plot_finetune, plot_per_run
+        from cmaml_ros.meta.plots import plot_finetune, plot_meta_training, plot_per_run
 
         plot_finetune(rows, d, out / "finetune.png", f"study {study.name}")
         plot_per_run(rows, d, out / "finetune_runs.png", f"study {study.name}: per run")
         lines += ["![means](finetune.png)", "", "![per run](finetune_runs.png)", ""]
+        keys, meta_runs = ("iteration", "meta_cost", "adapted_cost"), {}
+        for spec in study.inits:
+            if m := _meta_rows(out / spec.key / "meta" / "metrics.csv"):
+                # '' (a column an older run did not write) reads as nan, as in cmaml.read_rows
+                meta_runs[spec.label] = [
+                    {k: float(r[k]) if r.get(k) not in (None, "") else math.nan for k in keys}
+                    for r in m
+                ]
+        if meta_runs:  # the meta-trainings' cost per iteration (the eta ablation's figure)
+            plot_meta_training(meta_runs, d, out / "meta_training.png")
+            lines += ["![meta-training](meta_training.png)", ""]
     return lines
 
 
