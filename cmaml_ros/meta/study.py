@@ -600,26 +600,32 @@ def _spent_rows(rows: list[dict]) -> list[dict]:
 
 
 def _meta_rows(path: Path) -> list[dict]:
-    """A meta-training's metrics.csv (or the .gz an export made of it), [] when absent."""
+    """A meta-training's metrics.csv (or the .gz an export made of it) as floats, [] when
+    absent; '' (a column an older run did not write) reads as nan, as in cmaml.read_rows
+    (which reads no .gz, and imports torch)."""
     if not path.exists() and Path(f"{path}.gz").exists():
         path = Path(f"{path}.gz")
     if not path.exists():
         return []
     opener = gzip.open if path.suffix == ".gz" else open
     with opener(path, "rt", newline="") as f:
-        return list(csv.DictReader(f))
+        return [
+            {k: float(v) if v not in ("", None) else math.nan for k, v in r.items()}
+            for r in csv.DictReader(f)
+        ]
 
 
-def _meta_second_half(path: Path) -> dict | None:
-    rows = _meta_rows(path)
+def _meta_second_half(rows: list[dict]) -> dict | None:
+    """The mean episode cost (meta and adapted) over the second half of a meta-training's
+    rows (`_meta_rows`), with its bootstrap interval; None with fewer than two rows."""
     if len(rows) < 2:
         return None
     half = rows[len(rows) // 2 :]
     vals = [
-        float(r[k])
+        r[k]
         for r in half
         for k in ("meta_cost", "adapted_cost")
-        if r.get(k) not in (None, "", "nan")
+        if not math.isnan(r.get(k, math.nan))
     ]
     if not vals:
         return None
@@ -683,7 +689,7 @@ def evaluate_target(t: Target, study: Study, out: Path, rows, safety, fstat) -> 
             diff = fstats.paired_difference(src, t.init, other, study.steps, key=key)
             add(f"{key} minus {other}'s", diff["mean"], diff["lo"], diff["hi"])
     elif t.stat == "meta_cost_second_half":
-        m = _meta_second_half(out / spec.key / "meta" / "metrics.csv")
+        m = _meta_second_half(_meta_rows(out / spec.key / "meta" / "metrics.csv"))
         label = f"meta-training cost, second half (d = {d:g})"
         if m is None:
             add(label, math.nan, math.nan, math.nan)
@@ -846,9 +852,15 @@ def _finetune_report(study: Study, out: Path, rows: list[dict], figures: bool) -
     lines += _per_task_table(rows, study.steps)
     if study.reproduces:
         lines += _reproduction(study, out, rows)
+    # each meta-training's rows, read once for the table and the figure
+    meta_runs = {
+        spec.label: m
+        for spec in study.inits
+        if (m := _meta_rows(out / spec.key / "meta" / "metrics.csv"))
+    }
     meta = []
     for spec in study.inits:
-        m = _meta_second_half(out / spec.key / "meta" / "metrics.csv")
+        m = _meta_second_half(meta_runs.get(spec.label, []))
         if m is not None:
             meta.append(
                 f"| {spec.label} | {m['value']:.1f} ({m['value'] / d:.2f} d) "
@@ -884,14 +896,6 @@ def _finetune_report(study: Study, out: Path, rows: list[dict], figures: bool) -
         plot_finetune(rows, d, out / "finetune.png", f"study {study.name}")
         plot_per_run(rows, d, out / "finetune_runs.png", f"study {study.name}: per run")
         lines += ["![means](finetune.png)", "", "![per run](finetune_runs.png)", ""]
-        keys, meta_runs = ("iteration", "meta_cost", "adapted_cost"), {}
-        for spec in study.inits:
-            if m := _meta_rows(out / spec.key / "meta" / "metrics.csv"):
-                # '' (a column an older run did not write) reads as nan, as in cmaml.read_rows
-                meta_runs[spec.label] = [
-                    {k: float(r[k]) if r.get(k) not in (None, "") else math.nan for k in keys}
-                    for r in m
-                ]
         if meta_runs:  # the meta-trainings' cost per iteration (the eta ablation's figure)
             plot_meta_training(meta_runs, d, out / "meta_training.png")
             lines += ["![meta-training](meta_training.png)", ""]
