@@ -6,7 +6,8 @@ import json
 import pytest
 from clirun import cli, cli_process
 
-from cmaml_ros.meta.study import StudyError, judge, load_study
+from cmaml_ros.meta.study import StudyError, load_study
+from cmaml_ros.meta.study_report import judge
 
 STUDY = """
 name: tiny
@@ -73,7 +74,7 @@ def test_a_study_runs_resumes_reports_and_exports(tmp_path):
     assert "cmaml: meta-train 1/1, finetune 4/4 rows (done)" in r.stdout, r.stdout
     # A second run finds everything done: nothing is redone, the rows stay (run here, not
     # through the CLI, which would re-execute this test process with the pinned environment).
-    from cmaml_ros.meta.study import run_study
+    from cmaml_ros.meta.study_run import run_study
 
     before = (out / "random" / "finetune" / "finetune.csv").read_bytes()
     run_study(load_study(path), out, progress=False)
@@ -176,7 +177,7 @@ def test_every_committed_study_report_recomputes_from_its_csvs(tmp_path):
     import shutil
     from pathlib import Path
 
-    from cmaml_ros.meta.study import study_report
+    from cmaml_ros.meta.study_report import study_report
 
     studies = sorted((Path(__file__).parents[1] / "results").glob("*/study.yaml"))
     reports = [s for s in studies if (s.parent / "REPORT.md").exists()]
@@ -333,7 +334,7 @@ def test_a_reproduction_counts_the_rows_equal_to_the_studys_it_reproduces(tmp_pa
     import shutil
     from pathlib import Path
 
-    from cmaml_ros.meta.study import study_report
+    from cmaml_ros.meta.study_report import study_report
 
     src = Path(__file__).parents[1] / "results" / "protocol-rerun"
     copy = tmp_path / "protocol-rerun"
@@ -511,7 +512,7 @@ def test_the_return_minus_randoms_column_finds_the_random_init_by_its_spec_not_i
     the column for it."""
     from pathlib import Path
 
-    from cmaml_ros.meta.study import _random_label
+    from cmaml_ros.meta.study_report import _random_label
 
     results = Path(__file__).parents[1] / "results"
     assert _random_label(load_study(results / "protocol-test-gate" / "study.yaml")) == (

@@ -137,7 +137,7 @@ def test_train_and_bench_jobs_run_resume_report_and_export(tmp_path):
         "at-commit (train): epochs seed 0 1/1" in r.stdout and "env (bench env): done" in r.stdout
     )
     # A run again redoes nothing (here, in this process: it starts no job)
-    from cmaml_ros.meta.study import run_study
+    from cmaml_ros.meta.study_run import run_study
 
     before = (out / "now" / "seed0" / "metrics.csv").read_bytes()
     run_study(load_study(path), out, progress=False)

@@ -312,18 +312,10 @@ _EXPERIMENT_OPTIONS = {
 
 
 def cmd_experiment(args) -> int:
-    from cmaml_ros.meta.study import (
-        env_mismatch,
-        export_study,
-        load_study,
-        reexec_with_env,
-        restrict_study,
-        run_study,
-        study_dict,
-        study_report,
-        study_status,
-    )
+    from cmaml_ros.meta.study import env_mismatch, load_study, restrict_study, study_dict
     from cmaml_ros.meta.study_progress import pack_path, restore_progress, save_progress
+    from cmaml_ros.meta.study_report import study_report
+    from cmaml_ros.meta.study_run import export_study, reexec_with_env, run_study, study_status
 
     for name, actions in _EXPERIMENT_OPTIONS.items():
         if getattr(args, name) not in (None, False) and args.action not in actions:
