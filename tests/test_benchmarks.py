@@ -32,13 +32,22 @@ def _script(name: str, *args: str, timeout: float) -> subprocess.CompletedProces
 
 
 def test_bench_train_smoke_reports_the_breakdown():
-    r = cli("bench", "train", "--smoke", "--json", "--suites", "env1,env2")
+    r = cli(
+        "bench", "train", "--smoke", "--json", "--suites", "env1,env2", "--critic", "256:2e-3:3"
+    )
     assert r.returncode == 0, r.stderr
     out = json.loads(r.stdout)
     assert out["size"].startswith("smoke")
-    assert {(x["suite"], x["algo"]) for x in out["results"]} == {
-        (s, a) for s in ("env1", "env2") for a in ("trpo-lag", "cpo")
-    }
+    # the default critic (128:1e-3, 10 epochs) and the one asked for, for every suite and algo
+    assert [
+        (x["suite"], x["algo"], x["critic_batch"], x["critic_lr"], x["critic_iters"])
+        for x in out["results"]
+    ] == [
+        (s, a, *c)
+        for s in ("env1", "env2")
+        for a in ("trpo-lag", "cpo")
+        for c in ((128, 1e-3, 10), (256, 2e-3, 3))
+    ]
     for x in out["results"]:
         assert set(x["breakdown_s_per_epoch"]) == {
             "rollout_env_s",
@@ -48,6 +57,12 @@ def test_bench_train_smoke_reports_the_breakdown():
             "critic_update_s",
         }
         assert 0 < x["critic_fraction"] < 1 and x["train_over_env"] > 0
+
+
+@pytest.mark.parametrize("bad", ["128", "128:1e-3:3:4", "x:1e-3", "128:1e-3:0", "0:1e-3", "128:-1"])
+def test_bench_train_refuses_a_critic_setting_that_is_not_one(bad):
+    r = cli("bench", "train", "--smoke", "--critic", bad)
+    assert r.returncode == 2 and f"--critic: {bad!r} is not MINIBATCH:LR[:EPOCHS]" in r.stderr
 
 
 def test_bench_finetune_smoke_times_both_paths_and_compares_their_rows(tmp_path):

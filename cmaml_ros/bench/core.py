@@ -154,14 +154,14 @@ def bench_train(
     steps_per_epoch: int = 20_000,
     epochs: int = 2,
     suites: tuple[str, ...] | None = None,
-    critic: tuple[tuple[int, float], ...] = (),
+    critic: tuple[tuple[int, float, int], ...] = (),
 ) -> dict:
     """Env steps per second of training, updates included, with the time breakdown per epoch,
     against the env-only rate of the same VectorEnv measured in the same run (random actions,
     the same number of steps): `train_over_env` is the fraction of the world's own speed
     that training keeps, `critic_fraction` the critic fit's share of an epoch. critic:
-    (critic_batch, critic_lr) settings to time besides the default, each a row of its own in
-    the same run (the default's row first, as the baseline)."""
+    (critic_batch, critic_lr, critic_iters) settings to time besides the default, each a row
+    of its own in the same run (the default's row first, as the baseline)."""
     # torch loads only when this runs (the module imports without it)
     import torch
 
@@ -175,13 +175,14 @@ def bench_train(
     for suite_name in suites or (suite,):
         ts = task_suite(suite_name)
         default = RLConfig()
-        settings = [(default.critic_batch, default.critic_lr), *critic]
-        for algo, (critic_batch, critic_lr) in ((a, c) for a in algos for c in settings):
+        settings = [(default.critic_batch, default.critic_lr, default.critic_iters), *critic]
+        for algo, (batch_size, lr, iters) in ((a, c) for a in algos for c in settings):
             cfg = RLConfig(
                 algo=algo,
                 steps_per_epoch=steps_per_epoch,
-                critic_batch=critic_batch,
-                critic_lr=critic_lr,
+                critic_batch=batch_size,
+                critic_lr=lr,
+                critic_iters=iters,
             )
             env = VectorEnv(suite_name, cfg.num_envs, tasks=[ts.train[0]] * cfg.num_envs)
             obs_dim = env.single_observation_space.shape[0]
@@ -218,8 +219,9 @@ def bench_train(
                     "suite": suite_name,
                     "steps_per_epoch": steps_per_epoch,
                     "num_envs": cfg.num_envs,
-                    "critic_batch": critic_batch,
-                    "critic_lr": critic_lr,
+                    "critic_batch": batch_size,
+                    "critic_lr": lr,
+                    "critic_iters": iters,
                     "env_steps_per_s": round(train_rate, 1),
                     "env_only_steps_per_s": round(env_rate, 1),
                     "train_over_env": round(train_rate / env_rate, 3),
@@ -233,15 +235,16 @@ def bench_train(
 
 def format_train_table(result: dict) -> str:
     lines = [
-        f"{'suite':6} {'algo':9} {'critic mb':>9} {'env steps/s':>12} {'of env-only':>12} "
+        f"{'suite':6} {'algo':9} {'critic mb:lr:epochs':>19} {'env steps/s':>12} {'of env-only':>12} "
         f"{'critic':>7}  breakdown (s per epoch)"
     ]
     for r in result["results"]:
         parts = ", ".join(
             f"{k.removesuffix('_s')} {v:.2f}" for k, v in r["breakdown_s_per_epoch"].items()
         )
+        critic = f"{r['critic_batch']}:{r['critic_lr']:g}:{r['critic_iters']}"
         lines.append(
-            f"{r['suite']:6} {r['algo']:9} {r['critic_batch']:>9} {r['env_steps_per_s']:>12,.0f} "
+            f"{r['suite']:6} {r['algo']:9} {critic:>19} {r['env_steps_per_s']:>12,.0f} "
             f"{r['train_over_env']:>12.2f} {100 * r['critic_fraction']:>6.0f}%  {parts}"
         )
     return "\n".join(lines)

@@ -15,6 +15,7 @@ from cmaml_ros.cli.common import (
     suite_arg,
 )
 from cmaml_ros.env.config import SUITES
+from cmaml_ros.rl.config import RLConfig
 
 
 def cmd_tasks(args) -> int:
@@ -140,12 +141,23 @@ def cmd_bench(args) -> int:
         for item in (args.critic or "").split(","):
             if item:
                 try:
-                    mb, lr = item.split(":")
-                    critic.append((int(mb), float(lr)))
-                except ValueError:
+                    fields = item.split(":")
+                    if len(fields) not in (2, 3):
+                        raise ValueError("two or three fields")
+                    setting = (
+                        int(fields[0]),
+                        float(fields[1]),
+                        int(fields[2]) if len(fields) == 3 else RLConfig().critic_iters,
+                    )
+                    RLConfig(
+                        critic_batch=setting[0], critic_lr=setting[1], critic_iters=setting[2]
+                    ).validate()
+                except ValueError as e:
                     raise CliError(
-                        f"--critic: {item!r} is not MINIBATCH:LR, e.g. 1024:3e-3"
+                        f"--critic: {item!r} is not MINIBATCH:LR[:EPOCHS] of valid settings, "
+                        f"e.g. 1024:3e-3 or 128:1e-3:3 ({e})"
                     ) from None
+                critic.append(setting)
         result = bench.bench_train(
             epochs=1 if args.quick or smoke else 2,
             suites=suites,
@@ -208,8 +220,9 @@ def register(sub) -> None:
     p.add_argument("--suites", help="train: comma-separated suites (default: env1)")
     p.add_argument(
         "--critic",
-        help="train: critic settings to time beside the default (128:1e-3), comma-separated "
-        "MINIBATCH:LR, e.g. 1024:3e-3; each is a row of the same run",
+        help="train: critic settings to time beside the default (128:1e-3:10), comma-separated "
+        "MINIBATCH:LR[:EPOCHS] (EPOCHS: critic_iters, default 10), e.g. 1024:3e-3 or 128:1e-3:3; "
+        "each is a row of the same run",
     )
     p.add_argument(
         "--profile",

@@ -161,6 +161,12 @@ class RLConfig:
             raise ValueError(
                 f"cost_measure must be one of {', '.join(COST_MEASURES)}, got {self.cost_measure!r}"
             )
+        if self.critic_iters < 1 or self.critic_batch < 1:
+            raise ValueError(
+                f"critic_iters and critic_batch must be >= 1, got {self.critic_iters}, {self.critic_batch}"
+            )
+        if not (math.isfinite(self.critic_lr) and self.critic_lr > 0):
+            raise ValueError(f"critic_lr must be a finite number > 0, got {self.critic_lr}")
         if not self.target_kl > 0:
             raise ValueError(f"target_kl must be > 0, got {self.target_kl}")
         if self.lambda_optimizer not in ("adam", "sgd", "pid"):
