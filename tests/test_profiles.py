@@ -75,7 +75,7 @@ def test_the_frozen_protocols_meta_trainings_match_their_study_inits():
     frozen protocol is its study init's, so a study that reuses it is refused nothing."""
     from pathlib import Path
 
-    from cmaml_ros.meta.study import _cost_limit, _profile, load_study
+    from cmaml_ros.meta.study import init_cost_limit, init_profile, load_study
 
     root = Path(__file__).parents[1] / "results" / "protocol-test"
     study = load_study(root / "study.yaml")
@@ -85,7 +85,7 @@ def test_the_frozen_protocols_meta_trainings_match_their_study_inits():
         if spec.meta_train and (meta / "config.json").exists():
             recorded = json.loads((meta / "config.json").read_text())["profile"]
             assert "inner_multiplier" in recorded  # the old names
-            check_meta_matches(meta, spec, _profile(study, spec), _cost_limit(study, spec))
+            check_meta_matches(meta, spec, init_profile(study, spec), init_cost_limit(study, spec))
             checked += 1
     assert checked >= 3
 
@@ -118,7 +118,7 @@ from cmaml_ros.cli.learn import train_config
 from cmaml_ros.meta.cmaml import rl_config_for
 from cmaml_ros.meta.learner import finetune_config
 from cmaml_ros.meta.profiles import load_profile
-from cmaml_ros.meta.study import _profile, load_study
+from cmaml_ros.meta.study import init_profile, load_study
 
 parser = build_parser()
 help_text = parser._subparsers._group_actions[0].choices["train"].format_help()
@@ -128,7 +128,7 @@ assert train_config(args).zoom_level == 3.0
 assert train_config(parser.parse_args(["train", "--task", "1", "--out", "x"])).zoom_level == 2.0
 assert rl_config_for(load_profile("{tmp_path / "zoom.yaml"}"), "trpo-lag").zoom_level == 4.0
 s = load_study("{study}")
-assert rl_config_for(_profile(s, s.inits[0]), "cpo").zoom_level == 5.0
+assert rl_config_for(init_profile(s, s.inits[0]), "cpo").zoom_level == 5.0
 cfg, _ = finetune_config("trpo-lag", 5.0, 2, 100, 0, finetune_profile="{tmp_path / "zoom.yaml"}")
 assert cfg.zoom_level == 4.0
 print("OK")

@@ -239,13 +239,13 @@ def test_a_meta_training_found_in_place_must_be_the_one_the_init_asks_for(tmp_pa
     """A copied-in or resumed meta-training directory is reused only when its algorithm, d and
     every setting meta-training reads agree; fine-tuning settings and the worker count may
     differ."""
-    from cmaml_ros.meta.study import _cost_limit, _profile, check_meta_matches
+    from cmaml_ros.meta.study import check_meta_matches, init_cost_limit, init_profile
 
     path = tmp_path / "study.yaml"
     path.write_text(STUDY)
     study = load_study(path)
     (spec,) = [s for s in study.inits if s.key == "cmaml"]
-    prof, d = _profile(study, spec), _cost_limit(study, spec)
+    prof, d = init_profile(study, spec), init_cost_limit(study, spec)
     m = tmp_path / "meta"
     m.mkdir()
 
@@ -280,12 +280,12 @@ def test_the_protocol_profile_and_the_shipped_model_are_the_frozen_studys_cmaml(
     from pathlib import Path
 
     from cmaml_ros.meta.profiles import load_profile
-    from cmaml_ros.meta.study import _profile
+    from cmaml_ros.meta.study import init_profile
 
     root = Path(__file__).parents[1]
     study = load_study(root / "results" / "protocol-test" / "study.yaml")
     (spec,) = [s for s in study.inits if s.key == "cmaml"]
-    frozen = {k: v for k, v in _profile(study, spec).to_dict().items() if k != "name"}
+    frozen = {k: v for k, v in init_profile(study, spec).to_dict().items() if k != "name"}
     profile = {k: v for k, v in load_profile("protocol").to_dict().items() if k != "name"}
     assert frozen == profile
     model = root / "cmaml_ros" / "models" / "cmaml-trpo-lag-protocol"

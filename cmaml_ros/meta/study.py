@@ -396,17 +396,18 @@ def env_mismatch(study: Study) -> dict:
     return {k: v for k, v in study.env.items() if os.environ.get(k) != v}
 
 
-def _profile(study: Study, spec: InitSpec):
-
+def init_profile(study: Study, spec: InitSpec):
+    """The profile an init runs with: the study's base profile, its `set`, then the init's."""
     return load_profile(study.profile, **{**study.set, **spec.set})
 
 
-def _cost_limit(study: Study, spec: InitSpec) -> float:
+def init_cost_limit(study: Study, spec: InitSpec) -> float:
+    """An init's d: its own cost_limit, else the study's, else its profile's."""
     if spec.cost_limit is not None:
         return float(spec.cost_limit)
     if study.cost_limit is not None:
         return study.cost_limit
-    return float(_profile(study, spec).cost_limit)
+    return float(init_profile(study, spec).cost_limit)
 
 
 # Profile keys that do not change what meta-training computes: fine-tuning's, and the

@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from cmaml_ros.meta import stats as fstats
-from cmaml_ros.meta.study import Study, StudyError, Target, _cost_limit, load_study
+from cmaml_ros.meta.study import Study, StudyError, Target, init_cost_limit, load_study
 from cmaml_ros.meta.study_jobs import bench_report, run_dir, train_report
 
 
@@ -95,7 +95,7 @@ def judge(op: str, target: float, lo: float, hi: float) -> str:
 def evaluate_target(t: Target, study: Study, out: Path, rows, safety, fstat) -> list[dict]:
     """One row per comparison: value, interval and verdict."""
     spec = next(s for s in study.inits if s.label == t.init)
-    d = _cost_limit(study, spec)
+    d = init_cost_limit(study, spec)
     results = []
 
     def add(label, value, lo, hi):
@@ -252,7 +252,7 @@ def _random_label(study: Study) -> str:
 
 
 def _finetune_report(study: Study, out: Path, rows: list[dict], figures: bool) -> list[str]:
-    d = study.cost_limit if study.cost_limit is not None else _cost_limit(study, study.inits[0])
+    d = study.cost_limit if study.cost_limit is not None else init_cost_limit(study, study.inits[0])
     fstat = fstats.finetune_stats(rows, d)
     safety = fstats.per_run_safety(rows, d)
     lines = []

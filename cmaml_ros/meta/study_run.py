@@ -16,9 +16,9 @@ from cmaml_ros.env import task_suite
 from cmaml_ros.meta.study import (
     Study,
     StudyError,
-    _cost_limit,
-    _profile,
     check_meta_matches,
+    init_cost_limit,
+    init_profile,
     require_frozen,
     runs_test_tasks,
     seed_path,
@@ -57,8 +57,8 @@ def run_study(
     for spec in study.inits:
         if only and spec.key not in only:
             continue
-        prof = _profile(study, spec)
-        d = _cost_limit(study, spec)
+        prof = init_profile(study, spec)
+        d = init_cost_limit(study, spec)
         src = spec.init or "random"
         if spec.meta_train:
             m = out / spec.key / "meta"
@@ -144,7 +144,7 @@ def study_status(study: Study, out: str | Path) -> str:
     out = Path(out)
     lines = [f"study {study.name} in {out}:"]
     for spec in study.inits:
-        prof = _profile(study, spec)
+        prof = init_profile(study, spec)
         parts = []
         if spec.meta_train:
             total = (
