@@ -2,6 +2,7 @@
 
 import gzip
 import json
+import re
 
 import pytest
 from clirun import cli, cli_process
@@ -188,9 +189,11 @@ def test_every_committed_study_report_recomputes_from_its_csvs(tmp_path):
         fresh = study_report(load_study(copy / "study.yaml"), copy, figures=False)
         committed = (path.parent / "REPORT.md").read_text()
 
-        # the study file's path is part of nothing in the report; figures are links only
+        # the study file's path is part of nothing in the report; figures are links only,
+        # each on a line of its own with a blank line after it
         def text(report):
-            return "\n".join(x for x in report.splitlines() if not x.startswith("![")).strip()
+            kept = "\n".join(x for x in report.splitlines() if not x.startswith("!["))
+            return re.sub(r"\n{3,}", "\n\n", kept).strip()
 
         assert text(fresh) == text(committed), path
 
