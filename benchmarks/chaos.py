@@ -250,7 +250,9 @@ def main() -> int:
             env, work,
         ),
     }  # fmt: skip
-    from cmaml_ros.ros.session import ros_session
+    import rclpy
+
+    from cmaml_ros.ros.session import exit_if_stuck, ros_session
 
     faults: list[dict] = []
     with ros_session([]):
@@ -314,12 +316,17 @@ def main() -> int:
         elapsed = time.monotonic() - t0
         codes = {name: p.stop() for name, p in procs.items()}
         accepted_rogue = _rogue_accepted(work)
-        watch.close()
-    rss = _rss_growth(procs, warmup_s)
-    result = _summary(faults, rss, codes, elapsed, watch.sent, accepted_rogue, work)
-    print(json.dumps(result, indent=1))
-    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.out).write_text(json.dumps(result, indent=1) + "\n")
+        rss = _rss_growth(procs, warmup_s)
+        result = _summary(faults, rss, codes, elapsed, watch.sent, accepted_rogue, work)
+        print(json.dumps(result, indent=1))
+        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.out).write_text(json.dumps(result, indent=1) + "\n")
+        # The result is written before this process's own DDS teardown, which runs right
+        # after peers were killed: the moment Fast DDS's teardown deadlock is likeliest
+        # (ros/session.exit_if_stuck)
+        with exit_if_stuck(10.0):
+            watch.close()
+            rclpy.shutdown()
     return 0 if result["ok"] else 1
 
 
@@ -476,4 +483,6 @@ def _summary(faults, rss, codes, elapsed, sent, accepted, work) -> dict:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    from cmaml_ros.ros.session import exit_now
+
+    exit_now(main())  # (skips the interpreter's teardown of DDS, as the nodes do)

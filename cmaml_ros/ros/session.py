@@ -10,6 +10,7 @@
 from __future__ import annotations
 
 import contextlib
+import faulthandler
 import os
 import signal
 import sys
@@ -108,6 +109,29 @@ class NodeConfigError(Exception):
     process exits 2 (a usage error, as the CLI's), without a traceback."""
 
 
+# Above the sum of a node's own bounded waits in close() (the learner's: 1 s of acks, 4 s for
+# its update process, 6 s for its action thread and executor)
+TEARDOWN_LIMIT_S = 20.0
+
+
+@contextlib.contextmanager
+def exit_if_stuck(limit_s: float = TEARDOWN_LIMIT_S) -> Iterator[None]:
+    """Bound a teardown whose work is already saved: if the block has not finished after
+    limit_s, every thread's stack goes to stderr and the process exits with status 1
+    (faulthandler prints `Timeout (0:00:20)!` first).
+
+    Why: Fast DDS 2.14 can deadlock destroying a writer while its event thread checks a
+    remote participant's lease (eProsima/Fast-DDS#6502, open upstream), most often right
+    after a peer was killed; the destroying thread then waits forever, inside a C++ call
+    that holds the GIL. faulthandler's watchdog is a C thread that needs no GIL, so it is
+    the one timer that still fires there; a Python thread would not."""
+    faulthandler.dump_traceback_later(limit_s, exit=True, file=sys.stderr)
+    try:
+        yield
+    finally:
+        faulthandler.cancel_dump_traceback_later()
+
+
 def node_main(make, argv: list[str] | None = None) -> int:
     """Run a node object (`make()` -> obj with run() and close()) inside a ROS session."""
     with ros_session(argv if argv is not None else sys.argv):
@@ -124,7 +148,11 @@ def node_main(make, argv: list[str] | None = None) -> int:
         try:
             code = node.run()
         finally:
-            node.close()
+            # close() saves what is left, then destroys the DDS entities: bounded (above),
+            # with the session's rclpy.shutdown, so a node always ends
+            with exit_if_stuck():
+                node.close()
+                rclpy.shutdown()
     return int(code or 0)
 
 
