@@ -33,3 +33,17 @@ def test_a_teardown_that_finishes_disarms_the_bound():
     r = _run(limit=1.0, inside=0, after=3)  # blocked past the limit, outside the block
     assert r.returncode == 0 and "after" in r.stdout, r.stderr[-2000:]
     assert "Timeout" not in r.stderr
+
+
+def test_an_inner_bound_that_finishes_leaves_the_outer_one_armed():
+    code = (
+        "import ctypes\n"
+        "from cmaml_ros.ros.session import exit_if_stuck\n"
+        "libc = ctypes.PyDLL(None)\n"
+        "with exit_if_stuck(0.5):\n"
+        "    with exit_if_stuck(60.0):\n"  # as a client's close_node inside a node's close
+        "        pass\n"
+        "    libc.sleep(600)\n"
+    )
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 1 and r.stderr.startswith("Timeout ("), r.stderr[-2000:]

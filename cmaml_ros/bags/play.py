@@ -22,7 +22,7 @@ from rosgraph_msgs.msg import Clock
 
 from cmaml_ros.bags.mcap_io import BagError, Channel, iter_messages, open_bag
 from cmaml_ros.ros.clients import message_class
-from cmaml_ros.ros.session import STOP
+from cmaml_ros.ros.session import STOP, close_node
 
 CLOCK = "/clock"
 
@@ -155,7 +155,7 @@ def play(
             if not STOP.requested:
                 pub.wait_for_all_acked(Duration(seconds=10))
     finally:
-        node.destroy_node()
+        close_node(node)
     return counts
 
 

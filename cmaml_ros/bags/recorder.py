@@ -42,7 +42,14 @@ from cmaml_ros.bags.mcap_io import BagWriter, qos_dict
 from cmaml_ros.msgs_py import contract as C
 from cmaml_ros.ros.clients import message_class
 from cmaml_ros.ros.params import declare, param
-from cmaml_ros.ros.session import READY_LINE, STOP, NodeConfigError, exit_now, ros_session
+from cmaml_ros.ros.session import (
+    READY_LINE,
+    STOP,
+    NodeConfigError,
+    close_node,
+    exit_now,
+    ros_session,
+)
 
 SKIP = {"/rosout", "/parameter_events", "/" + C.RECORDER_STATUS}
 STATUS_S = 0.5  # how often the status is published while counts change
@@ -221,7 +228,7 @@ def record(
             {f"dds_lost:{by_name[tid]}": str(n) for tid, n in lost.items() if n}
         )
         writer.close()
-        node.destroy_node()
+        close_node(node)
     by_id = {t.id: t.topic for t in writer.topics}
     for tid, n in writer.counts.items():
         counts[by_id[tid]] = n
@@ -257,7 +264,7 @@ def main(argv: list[str] | None = None) -> int:
         except NodeConfigError as e:
             print(f"recorder: {e}", file=sys.stderr)
             return 2
-        node.destroy_node()
+        close_node(node)
         p = dataclasses.asdict(prm)
         out = Path(p["out"])
         topics = [t for t in p["topics"] if t]

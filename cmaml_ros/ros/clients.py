@@ -23,7 +23,7 @@ from rclpy.duration import Duration
 
 from cmaml_ros.msgs_py import contract as C
 from cmaml_ros.ros.graph_daemon import node_names, topic_rows
-from cmaml_ros.ros.session import STOP, Inbox, ros_session
+from cmaml_ros.ros.session import STOP, Inbox, close_node, ros_session
 
 
 class ToolError(RuntimeError):
@@ -134,7 +134,7 @@ def topic_pub(
         # A reliable sample is not delivered if its writer is destroyed first: wait for the
         # matched readers to acknowledge it (bounded).
         pub.wait_for_all_acked(Duration(seconds=wait_s))
-        node.destroy_node()
+        close_node(node)
     return n
 
 
@@ -146,7 +146,7 @@ def service_call(name: str, type_name: str, values, timeout_s: float = 10.0):
     with ros_session():
         node = rclpy.create_node("_cmaml_ros_service_call")
         res = call_service(node, cls, name, req, timeout_s)
-        node.destroy_node()
+        close_node(node)
     return to_plain(res)
 
 
@@ -197,7 +197,7 @@ def topic_list(wait_s: float = 10.0, show_types: bool = True) -> list[str]:
     with ros_session():
         node = rclpy.create_node("_cmaml_ros_topic_list")
         topics = discover(node, wait_s)
-        node.destroy_node()
+        close_node(node)
     return topic_rows(topics, show_types)
 
 
@@ -236,7 +236,7 @@ def topic_echo(topic: str, count: int = 1, timeout_s: float = 10.0, out=print) -
                 got += 1
                 if count and got >= count:
                     break
-        node.destroy_node()
+        close_node(node)
     if count and got < count:
         raise ToolError(f"got {got} of {count} messages on {topic} within {timeout_s:.0f} s")
     return got
@@ -253,7 +253,7 @@ def topic_hz(topic: str, window_s: float = 3.0, timeout_s: float = 10.0) -> dict
                 stamps.append(time.monotonic())
             if stamps and stamps[-1] - stamps[0] >= window_s:
                 break
-        node.destroy_node()
+        close_node(node)
     if len(stamps) < 2:
         raise ToolError(f"fewer than 2 messages on {topic} within {timeout_s:.0f} s")
     span = stamps[-1] - stamps[0]
@@ -272,7 +272,7 @@ def node_list(wait_s: float = 10.0, show_hidden: bool = False) -> list[str]:
         node = rclpy.create_node("_cmaml_ros_node_list")
         discover(node, wait_s)
         pairs, me = node.get_node_names_and_namespaces(), node.get_name()
-        node.destroy_node()
+        close_node(node)
     return node_names([(n, ns) for n, ns in pairs if n != me], show_hidden)
 
 
@@ -327,7 +327,7 @@ def param_get(node_name: str, name: str, timeout_s: float = 5.0):
             GetParameters.Request(names=[name]),
             timeout_s,
         )
-        node.destroy_node()
+        close_node(node)
     value = _param_value(res.values[0]) if res.values else None
     if value is None:
         raise ToolError(f"{node_name} has no parameter {name!r}")
@@ -362,7 +362,7 @@ def param_describe(node_name: str, names: list[str] | None = None, timeout_s: fl
             GetParameters.Request(names=names),
             timeout_s,
         ).values
-        node.destroy_node()
+        close_node(node)
     types = {
         v: k.removeprefix("PARAMETER_").lower()
         for k, v in vars(ParameterType).items()
@@ -418,7 +418,7 @@ def param_set(node_name: str, name: str, text: str, timeout_s: float = 5.0) -> s
         node = rclpy.create_node("_cmaml_ros_param")
         req = SetParameters.Request(parameters=[Parameter(name=name, value=pv)])
         res = call_service(node, SetParameters, f"{node_name}/set_parameters", req, timeout_s)
-        node.destroy_node()
+        close_node(node)
     r = res.results[0]
     if not r.successful:
         raise ToolError(f"{node_name} refused {name} = {value!r}: {r.reason}")
@@ -438,7 +438,7 @@ def sim_stats(timeout_s: float = 5.0) -> dict:
             if got:
                 return {kv.key: kv.value for kv in got[-1][1].status[0].values}
     finally:
-        node.destroy_node()
+        close_node(node)
     raise TimeoutError("no sim/stats from the sim")
 
 
@@ -455,7 +455,7 @@ def lifecycle_get(node_name: str, timeout_s: float = 5.0) -> str:
     with _own_session():
         node = rclpy.create_node("_cmaml_ros_lifecycle")
         res = call_service(node, GetState, f"{node_name}/get_state", GetState.Request(), timeout_s)
-        node.destroy_node()
+        close_node(node)
     return str(res.current_state.label)
 
 
@@ -472,7 +472,7 @@ def lifecycle_set(node_name: str, transition: str, timeout_s: float = 10.0) -> s
         # The label names the transition; ChangeState takes it (with id 0) or an id.
         req = ChangeState.Request(transition=Transition(label=transition))
         res = call_service(node, ChangeState, f"{node_name}/change_state", req, timeout_s)
-        node.destroy_node()
+        close_node(node)
     after = lifecycle_get(node_name, timeout_s)
     if not res.success:
         raise ToolError(
@@ -535,7 +535,7 @@ def finetune_goal(
             res = result.result()
         finally:
             client.destroy()
-            node.destroy_node()
+            close_node(node)
     status = {
         GoalStatus.STATUS_SUCCEEDED: "succeeded",
         GoalStatus.STATUS_CANCELED: "canceled",

@@ -28,7 +28,7 @@ from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.executors import MultiThreadedExecutor
 
 from cmaml_ros.msgs_py import contract as C
-from cmaml_ros.ros.session import STOP
+from cmaml_ros.ros.session import STOP, close_node
 from cmaml_ros.ros.task_pool import FleetError, set_sims_task
 from cmaml_ros.ros.vector_env import RosEnvTimeout
 
@@ -224,4 +224,4 @@ def serve_goals(
             log.info(f"goal {how} after {ft.update - start} update(s); {checkpoint}")
     finally:
         server.close()
-        node.destroy_node()
+        close_node(node)

@@ -246,7 +246,7 @@ def serve(idle_s: float = IDLE_S) -> int:
 
     # rclpy loads only when this runs (the module imports without it)
     from cmaml_ros.ros.clients import discover
-    from cmaml_ros.ros.session import STOP, ros_session
+    from cmaml_ros.ros.session import STOP, close_node, ros_session
 
     t0 = time.monotonic()
     with ros_session([]):
@@ -294,7 +294,7 @@ def serve(idle_s: float = IDLE_S) -> int:
             server.close()
             with contextlib.suppress(FileNotFoundError):
                 path.unlink()
-            node.destroy_node()
+            close_node(node)
     return 0
 
 

@@ -98,7 +98,8 @@ def ros_session(args: list[str] | None = None) -> Iterator[None]:
         for s, h in old.items():
             signal.signal(s, h)
         if rclpy.ok():
-            rclpy.shutdown()
+            with exit_if_stuck():
+                rclpy.shutdown()
 
 
 READY_LINE = "[cmaml_ros] ready:"
@@ -125,11 +126,27 @@ def exit_if_stuck(limit_s: float = TEARDOWN_LIMIT_S) -> Iterator[None]:
     after a peer was killed; the destroying thread then waits forever, inside a C++ call
     that holds the GIL. faulthandler's watchdog is a C thread that needs no GIL, so it is
     the one timer that still fires there; a Python thread would not."""
-    faulthandler.dump_traceback_later(limit_s, exit=True, file=sys.stderr)
+    global _stuck_depth
+    # faulthandler has one such timer per process: the outermost block owns it
+    if _stuck_depth == 0:
+        faulthandler.dump_traceback_later(limit_s, exit=True, file=sys.stderr)
+    _stuck_depth += 1
     try:
         yield
     finally:
-        faulthandler.cancel_dump_traceback_later()
+        _stuck_depth -= 1
+        if _stuck_depth == 0:
+            faulthandler.cancel_dump_traceback_later()
+
+
+_stuck_depth = 0
+
+
+def close_node(node: Node, limit_s: float = 10.0) -> None:
+    """node.destroy_node(), bounded as `exit_if_stuck` bounds a teardown (for the short-lived
+    client nodes of the CLI, whose answer is in hand when they close)."""
+    with exit_if_stuck(limit_s):
+        node.destroy_node()
 
 
 def node_main(make, argv: list[str] | None = None) -> int:
