@@ -125,7 +125,7 @@ def sink_main() -> int:
 
     from cmaml_ros.msgs_py import contract as C
     from cmaml_ros.msgs_py.convert import FRAME_TOPIC_TYPES as MSG_TYPES
-    from cmaml_ros.ros.session import STOP, ros_session
+    from cmaml_ros.ros.session import STOP, close_node, ros_session
 
     types = {"/" + t: typ for t, typ in MSG_TYPES.items()}
     types |= {C.CLOCK: Clock, "/" + C.EPISODE: DiagnosticArray, "/" + C.SIM_STATS: DiagnosticArray}
@@ -149,7 +149,7 @@ def sink_main() -> int:
                 while s.handle.take_message(s.msg_type, True) is not None:
                     pass
             time.sleep(0.01)
-        node.destroy_node()
+        close_node(node)
     return 0
 
 
@@ -271,7 +271,7 @@ def replay_into_slow_reader(
     from std_msgs.msg import UInt64
 
     from cmaml_ros.bags.mcap_io import BagWriter
-    from cmaml_ros.ros.session import Inbox, ros_session
+    from cmaml_ros.ros.session import Inbox, close_node, ros_session
 
     w = BagWriter(tmp / "replay")
     tid = w.add_topic("/seq", "std_msgs/msg/UInt64", [{"reliability": "reliable", "depth": 10}])
@@ -313,7 +313,7 @@ def replay_into_slow_reader(
             if player.poll() is None:
                 player.kill()
                 player.wait()
-        node.destroy_node()
+        close_node(node)
     in_order = all(a < b for a, b in itertools.pairwise(got))
     return {
         "messages": n,

@@ -42,7 +42,7 @@ def pong_main() -> int:
 
     from cmaml_ros.msgs_py import contract as C
     from cmaml_ros.msgs_py.convert import Frame, step_message, to_time
-    from cmaml_ros.ros.session import STOP, Inbox, ros_session
+    from cmaml_ros.ros.session import STOP, Inbox, close_node, ros_session
 
     with ros_session([]):
         node = rclpy.create_node("pong")
@@ -69,7 +69,7 @@ def pong_main() -> int:
                 n += 1
                 msg.header.stamp = to_time(n)
                 pub.publish(msg)
-        node.destroy_node()
+        close_node(node)
     return 0
 
 
@@ -80,7 +80,7 @@ def _pingpong(steps: int) -> float:
 
     from cmaml_ros.msgs_py import contract as C
     from cmaml_ros.msgs_py.convert import command_message
-    from cmaml_ros.ros.session import Inbox
+    from cmaml_ros.ros.session import Inbox, close_node
 
     node = rclpy.create_node("ping")
     inbox = Inbox(node)
@@ -104,7 +104,7 @@ def _pingpong(steps: int) -> float:
     t0 = time.perf_counter()
     run(steps)
     rate = steps / (time.perf_counter() - t0)
-    node.destroy_node()
+    close_node(node)
     return rate
 
 
