@@ -17,9 +17,12 @@ print("after", flush=True)
 """
 
 
-def _run(limit: float, inside: int, after: int) -> subprocess.CompletedProcess:
-    code = SCRIPT.format(limit=limit, inside=inside, after=after)
+def _python(code: str) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+
+
+def _run(limit: float, inside: int, after: int) -> subprocess.CompletedProcess:
+    return _python(SCRIPT.format(limit=limit, inside=inside, after=after))
 
 
 def test_a_teardown_stuck_in_a_call_that_holds_the_gil_exits_with_every_stack():
@@ -45,5 +48,5 @@ def test_an_inner_bound_that_finishes_leaves_the_outer_one_armed():
         "        pass\n"
         "    libc.sleep(600)\n"
     )
-    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    r = _python(code)
     assert r.returncode == 1 and r.stderr.startswith("Timeout ("), r.stderr[-2000:]

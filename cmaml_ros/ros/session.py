@@ -5,6 +5,8 @@
   make clean exits unreliable), and teardown always runs.
 - `Inbox`: subscriptions taken through an rclpy WaitSet + `take_message` (2-4x faster than an
   executor here); `wait(timeout)` returns what arrived.
+- `exit_if_stuck()`, `close_node()`: a teardown that cannot hang the process (Fast DDS can
+  deadlock in it); `node_main` bounds every node's close() with it.
 """
 
 from __future__ import annotations
@@ -113,13 +115,15 @@ class NodeConfigError(Exception):
 # Above the sum of a node's own bounded waits in close() (the learner's: 1 s of acks, 4 s for
 # its update process, 6 s for its action thread and executor)
 TEARDOWN_LIMIT_S = 20.0
+_stuck_depth = 0  # exit_if_stuck blocks open (teardown runs on the main thread)
 
 
 @contextlib.contextmanager
 def exit_if_stuck(limit_s: float = TEARDOWN_LIMIT_S) -> Iterator[None]:
     """Bound a teardown whose work is already saved: if the block has not finished after
     limit_s, every thread's stack goes to stderr and the process exits with status 1
-    (faulthandler prints `Timeout (0:00:20)!` first).
+    (faulthandler prints e.g. `Timeout (0:00:20)!` first). Blocks nest: the outermost one's
+    limit holds.
 
     Why: Fast DDS 2.14 can deadlock destroying a writer while its event thread checks a
     remote participant's lease (eProsima/Fast-DDS#6502, open upstream), most often right
@@ -137,9 +141,6 @@ def exit_if_stuck(limit_s: float = TEARDOWN_LIMIT_S) -> Iterator[None]:
         _stuck_depth -= 1
         if _stuck_depth == 0:
             faulthandler.cancel_dump_traceback_later()
-
-
-_stuck_depth = 0
 
 
 def close_node(node: Node, limit_s: float = 10.0) -> None:
