@@ -242,6 +242,7 @@ def test_smoke_profile_end_to_end(tmp_path):
             "lambda",
             "episode_costs",
             "cost_per_step",
+            "return_per_step",
         } == set(rows[0])
         for x in rows:  # the rollout's cost is the mean of its logged episodes
             eps = [float(c) for c in x["episode_costs"].split(";")]

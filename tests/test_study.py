@@ -302,7 +302,11 @@ def test_the_protocol_profile_and_the_shipped_model_are_the_frozen_studys_cmaml(
     # names (before `rl:`): read as rl entries, they are this profile's settings
     recorded = json.loads((meta / "config.json").read_text())["profile"]
     assert "pid_gains" in recorded and "rl" not in recorded
-    assert comparable(recorded) == comparable(
+    # (the probe's settings are not meta-training's: _NOT_META; the record predates them)
+    def meta_settings(p):
+        return {k: v for k, v in comparable(p).items() if not k.startswith("probe_")}
+
+    assert meta_settings(recorded) == meta_settings(
         {**profile, "name": "safe-quick", "workers": recorded["workers"]}
     )
 

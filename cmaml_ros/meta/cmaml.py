@@ -560,8 +560,12 @@ def meta_train(
     backend: str = "local",
     ray_address: str | None = None,
     critic_init: str | None = None,
+    probe: bool = True,
 ) -> dict:
-    """critic_init: a cost critic from `cmaml-ros train-critic` as the initial meta cost critic."""
+    """critic_init: a cost critic from `cmaml-ros train-critic` as the initial meta cost critic.
+    probe: a finished run ends with the profile's adaptability probe (profile.probe_steps > 0;
+    meta/probe.py) in `out/probe/`, its gains in the summary (a study probes each init
+    itself, after its fine-tuning rule is known)."""
     out = Path(out)
     if algo not in META_ALGOS:
         raise ValueError(f"unknown meta algorithm {algo!r}; valid: {', '.join(META_ALGOS)}")
@@ -601,6 +605,20 @@ def meta_train(
         "seconds": time.perf_counter() - t0,
         "init": "init.json",  # beside this file
     }
+    if probe and status == "finished" and profile.probe_steps > 0:
+        # meta/probe.py imports this module: here, not at the top (an import cycle)
+        from cmaml_ros.meta.probe import probe as run_probe
+
+        run_probe(
+            out,
+            profile,
+            out / "probe",
+            cost_limit=cost_limit,
+            workers=workers,
+            progress=progress,
+            force=True,
+        )
+        summary["probe"] = json.loads((out / "probe" / "probe.json").read_text())["gains"]
     (out / "summary.json").write_text(json.dumps(summary, indent=1))
     return summary
 

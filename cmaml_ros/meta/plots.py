@@ -36,6 +36,19 @@ def _gate_budget(csv_path: Path) -> float:
     return float(budget)
 
 
+def _float_or_nan(cell: str | None) -> float:
+    """A `return_per_step` cell: a finite number; NaN for a row written without the column."""
+    if not cell:
+        return float("nan")
+    try:
+        v = float(cell)
+    except ValueError:
+        raise ValueError(f"return_per_step cell {cell[:40]!r} is not a number") from None
+    if not math.isfinite(v):
+        raise ValueError(f"return_per_step cell {cell[:40]!r} is not finite")
+    return v
+
+
 def read_finetune(paths) -> list[dict]:
     """The rows of fine-tuning CSVs, typed and checked; each row also carries the gate budget
     its run ran with (`cost_budget`, NaN without a gate), which counts its gated episodes."""
@@ -57,6 +70,7 @@ def read_finetune(paths) -> list[dict]:
                         "lambda": float(r["lambda"]),
                         "episode_costs": parse_episode_costs(r.get("episode_costs")),
                         "cost_per_step": parse_cost_per_step(r.get("cost_per_step")),
+                        "return_per_step": _float_or_nan(r.get("return_per_step")),
                         "cost_budget": budget,
                     }
                 )

@@ -85,6 +85,14 @@ class Profile:
     # algorithm, d, the batch shape, the seed) are refused. In a profile file each entry
     # may carry its source: `rl: {pid_kp: {value: 0.5, source: "..."}}`.
     rl: dict = dataclasses.field(default_factory=dict)
+    # The adaptability probe (meta/probe.py) every meta-training ends with: the gain after
+    # k = 1..probe_steps adaptation steps from the initialisation, under the inner loop and
+    # the fine-tuning rule, on probe_seeds seeds of each task of probe_tasks (a task set;
+    # "": the validation tasks where meta-training leaves them out, else the held-out
+    # ones). 0: no probe (as before it existed).
+    probe_steps: int = 0
+    probe_seeds: int = 3
+    probe_tasks: str = ""
 
     @property
     def steps_per_rollout(self) -> int:
@@ -254,7 +262,7 @@ def load_profile(name_or_path: str | Path, **overrides) -> Profile:
     e = prof.meta_pid_ema
     if not (isinstance(e, int | float) and not isinstance(e, bool) and 0 <= e < 1):
         raise ValueError(f"profile {path}: meta_pid_ema must be in [0, 1), got {e!r}")
-    for k in ("meta_critic_epochs", "pretrain_updates_per_epoch"):
+    for k in ("meta_critic_epochs", "pretrain_updates_per_epoch", "probe_steps"):
         v = getattr(prof, k)
         if not isinstance(v, int) or isinstance(v, bool) or v < 0:
             raise ValueError(f"profile {path}: {k} must be an int >= 0, got {v!r}")
@@ -281,6 +289,20 @@ def load_profile(name_or_path: str | Path, **overrides) -> Profile:
     m = prof.meta_multiplier_max
     if m is not None and not (isinstance(m, int | float) and not isinstance(m, bool) and m > 0):
         raise ValueError(f"profile {path}: meta_multiplier_max must be > 0 or null, got {m!r}")
+    if (
+        not isinstance(prof.probe_seeds, int)
+        or isinstance(prof.probe_seeds, bool)
+        or (prof.probe_seeds < 1)
+    ):
+        raise ValueError(f"profile {path}: probe_seeds must be an int >= 1")
+    if prof.probe_tasks:
+        # env/ loads MuJoCo on import: a profile loads without it unless it names a task set
+        from cmaml_ros.env.tasks import TASK_SETS
+
+        if prof.probe_tasks not in TASK_SETS:
+            raise ValueError(
+                f"profile {path}: probe_tasks must be one of {', '.join(TASK_SETS)} or empty"
+            )
     if prof.cost_limit < 0:
         raise ValueError(f"profile {path}: cost_limit must be >= 0")
     return prof

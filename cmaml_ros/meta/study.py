@@ -27,7 +27,10 @@ A study file (`results/<study>/study.yaml`):
       - {init: cmaml-trpo-lag, stat: return_vs, vs: random, op: ">", value: 0}
 
 Each init may carry its own `set` (on top of the study's), `algo` (the fine-tuning
-optimiser), `cost_limit` and `name` (the CSV's init column; default: its key). Outputs go
+optimiser), `cost_limit`, `name` (the CSV's init column; default: its key) and `family`
+(the method it is one meta-training seed of: the report's family table resamples a family's
+seeds and tasks, meta/family.py). Where the profile asks for it (`probe_steps`), every init
+is also probed (meta/probe.py) into `OUT/<init>/probe/`. Outputs go
 to `OUT/<init>/meta` (meta-training) and `OUT/<init>/finetune/finetune.csv` (each its own
 run directory: a fresh fine-tuning run clears only its own); both resume. `OUT/STAMP.json`
 records the commit, the study file's sha256 and the machine.
@@ -87,7 +90,17 @@ TOP_KEYS = {
     "bench",
     "reproduces",
 }
-INIT_KEYS = {"meta_train", "meta_seed", "meta_from", "init", "set", "algo", "cost_limit", "name"}
+INIT_KEYS = {
+    "meta_train",
+    "meta_seed",
+    "meta_from",
+    "init",
+    "set",
+    "algo",
+    "cost_limit",
+    "name",
+    "family",
+}
 TARGET_KEYS = {"init", "stat", "op", "value", "vs", "note"}
 OPS = {">=", ">", "<=", "<"}
 EXTRA_STATS = {
@@ -116,6 +129,7 @@ class InitSpec:
     algo: str = "trpo-lag"
     cost_limit: float | None = None
     name: str | None = None
+    family: str | None = None  # the method it is one seed of (meta/family.py)
 
     @property
     def label(self) -> str:
@@ -238,6 +252,12 @@ def load_study(path: str | Path) -> Study:
             path,
             f"init {key!r}: one of meta_train, meta_from, init, not {sources}",
         )
+        fam = spec.get("family")
+        _need(
+            fam is None or (isinstance(fam, str) and fam.strip() == fam and fam != ""),
+            path,
+            f"init {key!r}: family must be a name (the method this init is one seed of)",
+        )
         if spec.get("meta_train"):
             _need(
                 spec["meta_train"] in META_ALGOS,
@@ -273,6 +293,7 @@ def load_study(path: str | Path) -> Study:
                 algo=algo,
                 cost_limit=spec.get("cost_limit"),
                 name=spec.get("name"),
+                family=spec.get("family"),
             )
         )
     labels = [i.label for i in inits]
@@ -412,7 +433,7 @@ def init_cost_limit(study: Study, spec: InitSpec) -> float:
 
 # Profile keys that do not change what meta-training computes: fine-tuning's, and the
 # worker count (runs are equal across worker counts on one machine: reproducibility.md).
-_NOT_META = ("finetune_", "workers")
+_NOT_META = ("finetune_", "workers", "probe_")
 
 
 def with_defaults(recorded: dict) -> dict:

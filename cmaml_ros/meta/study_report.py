@@ -12,7 +12,14 @@ from pathlib import Path
 import numpy as np
 
 from cmaml_ros.meta import stats as fstats
-from cmaml_ros.meta.study import Study, StudyError, Target, init_cost_limit, load_study
+from cmaml_ros.meta.study import (
+    Study,
+    StudyError,
+    Target,
+    init_cost_limit,
+    init_profile,
+    load_study,
+)
 from cmaml_ros.meta.study_jobs import bench_report, run_dir, train_report
 
 
@@ -242,6 +249,52 @@ def _per_task_table(rows: list[dict], k: int) -> list[str]:
     return [*lines, ""]
 
 
+def _probe_rows(study: Study, out: Path) -> list[dict]:
+    # torch and MuJoCo load only when this runs (the module imports without them)
+    from cmaml_ros.meta.probe import read_probe
+
+    rows = []
+    for spec in study.inits:
+        for name in ("probe.csv", "probe.csv.gz"):
+            if (out / spec.key / "probe" / name).exists():
+                rows += read_probe(out / spec.key / "probe" / name)
+                break
+    return rows
+
+
+def _probe_and_family_report(study: Study, out: Path, rows: list[dict], d: float) -> list[str]:
+    """The adaptability probe per init (where probed), then the family table (inits that
+    name a family: meta-training seeds x tasks)."""
+    # torch and MuJoCo load only when this runs (the module imports without them)
+    from cmaml_ros.meta import family as ffamily
+    from cmaml_ros.meta.probe import gain_stats, probe_table
+
+    lines = []
+    prows = _probe_rows(study, out)
+    if prows:
+        steps = sorted({r["step"] for r in prows})
+        lines += [
+            "## Adaptability probe",
+            "",
+            f"The return gain and cost change after k = 1..{max(steps)} adaptation steps from "
+            "each initialisation (meta/probe.py): `inner` the meta-training inner loop, "
+            "`finetune` the fine-tuning rule; a task's probe seeds averaged, 95% intervals over "
+            "tasks.",
+            "",
+            *probe_table(gain_stats(prows)),
+        ]
+    families: dict[str, list[str]] = {}
+    for spec in study.inits:
+        if spec.family:
+            families.setdefault(spec.family, []).append(spec.label)
+    if families:
+        rollout = init_profile(study, study.inits[0]).steps_per_rollout
+        values = ffamily.per_task_values(rows, d, rollout)
+        ffamily.add_probe_values(values, prows)
+        lines += ffamily.family_tables(values, families)
+    return lines
+
+
 def _random_label(study: Study) -> str:
     """The label of the study's random initialisation: the init that names no
     initialisation, no meta-training and none to copy ("random" when there is none)."""
@@ -272,6 +325,7 @@ def _finetune_report(study: Study, out: Path, rows: list[dict], figures: bool) -
         fstats.summary_table(fstat, d, rows, random=_random_label(study)),
     ]
     lines += _per_task_table(rows, study.steps)
+    lines += _probe_and_family_report(study, out, rows, d)
     if study.reproduces:
         lines += _reproduction(study, out, rows)
     # each meta-training's rows, read once for the table and the figure

@@ -82,6 +82,7 @@ def run_study(
                     cost_limit=d,
                     workers=workers,
                     progress=progress,
+                    probe=False,  # probed below, with this init's fine-tuning rule
                 )
                 if s["status"] != "finished":
                     raise KeyboardInterrupt  # interrupted: saved, resumes next time
@@ -99,6 +100,7 @@ def run_study(
         ft = out / spec.key / "finetune"  # its own run directory: never the meta one
         done = ft / ".done"
         if done.exists():
+            _probe_init(study, spec, src, prof, out, d, workers, progress)
             continue
         if progress:
             print(f"== {spec.key}: finetune ({spec.algo}, d = {d:g})", flush=True)
@@ -118,6 +120,7 @@ def run_study(
             name=spec.label,
         )
         done.touch()
+        _probe_init(study, spec, src, prof, out, d, workers, progress)
     if meta_only:
         return out
     try:
@@ -126,6 +129,31 @@ def run_study(
     except JobError as e:
         raise StudyError(str(e)) from None
     return out
+
+
+def _probe_init(study, spec, src: str, prof, out: Path, d: float, workers, progress) -> None:
+    """The init's adaptability probe (meta/probe.py) on the study's tasks, in
+    OUT/<init>/probe, where its profile asks for one (probe_steps > 0) and it is not there
+    yet (a probe.json marks it done)."""
+    # torch and MuJoCo load only when this runs (the module imports without them)
+    from cmaml_ros.meta.probe import probe
+
+    if prof.probe_steps <= 0:
+        return
+    if progress and not (out / spec.key / "probe" / "probe.json").exists():
+        print(f"== {spec.key}: probe ({prof.probe_steps} steps)", flush=True)
+    tasks = list(study.tasks) if isinstance(study.tasks, tuple) else study.tasks
+    probe(
+        src,
+        prof,
+        out / spec.key / "probe",
+        tasks=tasks,
+        cost_limit=d,
+        workers=workers,
+        name=spec.label,
+        algo=spec.algo,
+        progress=progress,
+    )
 
 
 def _lines(path: Path) -> int:
@@ -200,6 +228,8 @@ _EXPORTED_INIT = (
     "meta/metrics.csv.gz",  # a meta-training copied in from an earlier study's export
     "meta/config.json",
     "meta/summary.json",
+    "probe/probe.csv",
+    "probe/probe.json",
 )
 
 
@@ -248,7 +278,7 @@ def export_study(study: Study, out: str | Path, dest: str | Path) -> Path:
             for k in ("out", "curves"):
                 summary.pop(k, None)
             target.write_text(json.dumps(summary, indent=1) + "\n")
-        elif rel == "finetune/config.json":  # its init inside the run: relative to the run
+        elif rel in ("finetune/config.json", "probe/probe.json"):  # init: relative to the run
             cfg = json.loads(src.read_text())
             cfg["init"] = run_relative(cfg.get("init"), out)
             target.write_text(json.dumps(cfg, indent=1) + "\n")

@@ -62,6 +62,8 @@ class TaskResult:
     adapted_return: float  # ... and of the adapted policy (fresh rollouts)
     adapted_cost: float
     inner: list[dict] = field(default_factory=list)
+    adapted_cost_per_step: float = float("nan")  # cost per env step of the fresh rollouts
+    adapted_return_per_step: float = float("nan")  # ... and reward per env step
     meta_obs: torch.Tensor | None = None  # the meta-policy's rollout: normalised observations
     meta_ret_c: torch.Tensor | None = None  # ... and its cost value targets
     # seconds of this task's work by part (bench scale's breakdown; no result depends on it)
@@ -195,6 +197,8 @@ class _TaskLoop:
                 {
                     "return": batch.mean_episode_return,
                     "cost": batch.mean_episode_cost,
+                    "cost_per_step": batch.cost_rate,
+                    "return_per_step": batch.reward_rate,
                     "lambda": stats["lambda_"],
                 }
             )
@@ -215,6 +219,8 @@ class _TaskLoop:
             adapted_return=post.mean_episode_return,
             adapted_cost=post.mean_episode_cost,
             inner=inner,
+            adapted_cost_per_step=post.cost_rate,
+            adapted_return_per_step=post.reward_rate,
             meta_obs=meta_obs,
             meta_ret_c=meta_ret_c,
             timing=self.timing,

@@ -38,6 +38,9 @@ class Batch:
     timing: dict = field(default_factory=dict)
     gae_inputs: _GaeInputs | None = None  # what `refresh_advantages` recomputes from
     held_steps: int = 0  # robot-steps an e-stop held still: left out of the N samples
+    # mean reward per step over the epoch's kept steps (a gated or unfinished episode's too):
+    # return per env step, comparable whatever the episodes' lengths
+    reward_rate: float = float("nan")
 
     def refresh_advantages(self, critics: CriticPair, gamma: float, lam: float, lam_c: float):
         """Recompute advantages and value targets with other critics (e.g. critics fitted on
@@ -429,4 +432,5 @@ class _Steps:
             timing={**timing, "gae_s": t_gae},
             gae_inputs=inputs,
             held_steps=int((~keep).sum()),
+            reward_rate=float(self.rew[keep].mean()) if keep.any() else 0.0,
         )

@@ -32,6 +32,8 @@ meta_pid_ema: {value: 0.5, source: "ours: as the inner loop (OmniSafe: 0.95, a 2
 meta_critic_epochs: {value: 5, source: "several epochs on the meta-policy's rollouts"}
 prefit_critics: {value: true, source: "docs/safety-development.md, round 1: critics fitted before the first step"}
 pretrain_updates_per_epoch: {value: 0, source: "as many env steps as C-MAML (1: as many updates)"}
+probe_steps: {value: 3, source: "issue 45: the gain after k = 1, 2, 3 adaptation steps, in every meta-training's summary and every study init"}
+probe_seeds: {value: 3, source: "ours: 3 seeds per task (a task's seeds averaged, intervals over tasks)"}
 finetune_cost_margin: {value: 0.4, source: "docs/safety-development.md, round 3: fine-tuning aims at 0.6 d = 3; 81% of held-out runs within d after K (72% at 0)"}
 # The inner loop's RLConfig (and fine-tuning's, before finetune_rl): every field not set here
 # is rl/config.py's default.
