@@ -191,6 +191,9 @@ def study_status(study: Study, out: str | Path) -> str:
         total = n_tasks * study.seeds * (study.steps + 1)
         done = (out / spec.key / "finetune" / ".done").exists()
         parts.append(f"finetune {rows}/{total} rows" + (" (done)" if done else ""))
+        if prof.probe_steps > 0:
+            probed = (out / spec.key / "probe" / "probe.json").exists()
+            parts.append("probe done" if probed else "probe not yet")
         lines.append(f"  {spec.key}: " + ", ".join(parts))
     for job in study.train:
         epochs = math.ceil(job.steps / job.config(job.seeds[0]).steps_per_epoch)

@@ -20,30 +20,39 @@ cost_limit: 5.0
 workers: 2
 inits:
   noeta-s0:  # paper-eta's cmaml-noeta again (its weights were not committed; its metrics were)
+    family: noeta
     meta_train: cmaml-trpo-lag-noeta
     set: {meta_cost_margin: 0.4}
   pretrain-s0:  # protocol-validation's pretrain-reset (its pretraining: margin 0, seed 0)
+    family: pretrain
     meta_train: pretrain-trpo-lag
     meta_seed: results/protocol-validation/pretrain-reset/meta
   noeta-s1:
+    family: noeta
     meta_train: cmaml-trpo-lag-noeta
     set: {meta_cost_margin: 0.4, seed: 1}
   pretrain-s1:
+    family: pretrain
     meta_train: pretrain-trpo-lag
     set: {seed: 1}
   noeta-s2:
+    family: noeta
     meta_train: cmaml-trpo-lag-noeta
     set: {meta_cost_margin: 0.4, seed: 2}
   pretrain-s2:
+    family: pretrain
     meta_train: pretrain-trpo-lag
     set: {seed: 2}
   cmaml-s0:  # protocol-validation's cmaml-m4 (the shipped C-MAML's settings, seed 0)
+    family: cmaml
     meta_train: cmaml-trpo-lag
     meta_seed: results/protocol-validation/cmaml-m4/meta
     set: {meta_cost_margin: 0.4}
   cmaml-s1:
+    family: cmaml
     meta_train: cmaml-trpo-lag
     set: {meta_cost_margin: 0.4, seed: 1}
   cmaml-s2:
+    family: cmaml
     meta_train: cmaml-trpo-lag
     set: {meta_cost_margin: 0.4, seed: 2}
