@@ -6,7 +6,7 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 export ROS_AUTOMATIC_DISCOVERY_RANGE ?= LOCALHOST
 
-.PHONY: demo test test-bench bench repro lint format clean venv
+.PHONY: demo test test-bench test-install bench repro lint format clean venv
 
 # The project's own ROS interfaces (the Finetune action) are generated and compiled into the
 # venv by scripts/build_interfaces.py (the rosidl generators come with the ROS wheels).
@@ -50,9 +50,19 @@ test: $(STAMP)
 
 # Every benchmark at its shortest (tests/test_benchmarks.py, marker `bench`): minutes of ROS
 # stacks, one at a time (each takes a ROS domain from its pid). CI runs it after `make test`.
-test-bench: $(STAMP)
+test-# A fresh venv with no extras, installed from pyproject.toml and constraints.txt as colcon or
+# a plain `pip install .` would (tests/test_dependencies.py, marker `install`: minutes).
+test-install: $(STAMP)
+	$(PY) -m pytest -q -m install tests/test_dependencies.py
+
+bench: $(STAMP)
 	@$(BYTECODE)
 	$(PY) -m pytest -q -m bench tests/test_benchmarks.py
+
+# A fresh venv with no extras, installed from pyproject.toml and constraints.txt as colcon or
+# a plain `pip install .` would (tests/test_dependencies.py, marker `install`: minutes).
+test-install: $(STAMP)
+	$(PY) -m pytest -q -m install tests/test_dependencies.py
 
 bench: $(STAMP)
 	$(VENV)/bin/cmaml-ros bench env --out benchmarks/results/env.json
