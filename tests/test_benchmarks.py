@@ -111,8 +111,26 @@ def test_bench_ros_smoke_reports_every_part():
     mi = out["meta_iteration"]
     assert mi["profile"] == "smoke" and mi["ratio"] > 0 and mi["ratio_two"] > 0
     assert mi["ratio_per_task"] == pytest.approx(mi["ros_s"] / mi["inprocess_per_task_s"], abs=1e-3)
-    (rt,) = out["realtime"]
-    assert rt["ticks"] > 0 and {"missed", "overruns", "p99_ms"} <= set(rt)
+    # every realtime case runs (each its own learner run directory): idle, busy, busy FIFO
+    cases = {(x["B"], x["load"], x["priority"] > 0) for x in out["realtime"]}
+    assert cases == {(1, "idle", False), (1, "busy", False), (1, "busy", True)}, cases
+    for rt in out["realtime"]:
+        assert rt["ticks"] > 0 and {"missed", "overruns", "p99_ms"} <= set(rt)
+
+
+def test_a_bench_node_that_fails_is_named_with_its_last_log_lines():
+    """bench ros: when a wait on its nodes fails, the error names each node, whether it
+    exited (and its code) and the last lines of its log (a real process that fails)."""
+    from cmaml_ros.bench.ros import _naming_nodes, _start
+
+    p = _start("cmaml_ros.no_such_node", 231)
+    assert p.wait(timeout=60) != 0
+    with pytest.raises(TimeoutError) as e, _naming_nodes([p]):
+        raise TimeoutError("the learner never drove the realtime sim")
+    text = str(e.value)
+    assert "the learner never drove the realtime sim" in text
+    assert "no_such_node (exited with code 1)" in text, text
+    assert "No module named cmaml_ros.no_such_node" in text, text
 
 
 @pytest.mark.bench

@@ -302,6 +302,7 @@ def test_the_protocol_profile_and_the_shipped_model_are_the_frozen_studys_cmaml(
     # names (before `rl:`): read as rl entries, they are this profile's settings
     recorded = json.loads((meta / "config.json").read_text())["profile"]
     assert "pid_gains" in recorded and "rl" not in recorded
+
     # (the probe's settings are not meta-training's: _NOT_META; the record predates them)
     def meta_settings(p):
         return {k: v for k, v in comparable(p).items() if not k.startswith("probe_")}

@@ -20,10 +20,12 @@ the nodes' parts) only when that benchmark runs.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -120,13 +122,57 @@ def own_domain() -> int:
     return domain
 
 
+_LOGS: list[str] = []  # this bench process's folder of node logs (made on first use)
+
+
 def _start(module: str, domain: int, *args: str) -> subprocess.Popen:
-    return subprocess.Popen(
-        [sys.executable, "-m", module, *args],
-        env=_env(domain),
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
+    """A node started with its stdout and stderr in a log file of its own (`p.log_path`),
+    so that a node that fails to start is named with its last lines (`_failures`)."""
+    if not _LOGS:
+        _LOGS.append(tempfile.mkdtemp(prefix="cmaml-bench-ros-logs-"))
+    log_path = os.path.join(
+        _LOGS[0], f"{module.rsplit('.', 1)[-1]}-{len(os.listdir(_LOGS[0]))}.log"
     )
+    with open(log_path, "wb") as log:
+        p = subprocess.Popen(
+            [sys.executable, "-m", module, *args],
+            env=_env(domain),
+            stdin=subprocess.DEVNULL,
+            stdout=log,
+            stderr=subprocess.STDOUT,
+        )
+    p.log_path, p.node = log_path, module.rsplit(".", 1)[-1]
+    return p
+
+
+def _tail(path: str, lines: int = 8, limit: int = 64 << 10) -> str:
+    try:
+        with open(path, "rb") as f:
+            f.seek(max(0, os.path.getsize(path) - limit))
+            text = f.read().decode("utf-8", "replace")
+    except OSError:
+        return "(no log)"
+    return "\n".join("    " + x for x in text.splitlines()[-lines:]) or "    (empty log)"
+
+
+def _failures(procs) -> str:
+    """Each node of `procs`: its state (exited with its code, or still running) and the last
+    lines of its log, as text for an error message."""
+    out = []
+    for p in procs:
+        code = p.poll()
+        state = "still running" if code is None else f"exited with code {code}"
+        out.append(f"  {p.node} ({state}), last lines of {p.log_path}:\n{_tail(p.log_path)}")
+    return "\n".join(out)
+
+
+@contextlib.contextmanager
+def _naming_nodes(procs):
+    """A wait on the nodes that fails (a timeout, a node gone) says which node and why."""
+    try:
+        yield
+    except (TimeoutError, RuntimeError, ConnectionError, OSError) as e:
+        raise TimeoutError(f"{e}\nthe nodes of this case:\n{_failures(procs)}") from e
 
 
 def _sim(
@@ -180,7 +226,7 @@ def _lockstep(suite: str, b: int, env_steps: int, domain: int, sims: int = 1) ->
     procs, names = _sims(domain, suite, b, task, sims)
     ref = VectorEnv(suite, b, tasks=[task])
     try:
-        with ros_session([]):
+        with ros_session([]), _naming_nodes(procs):
             env = RosVectorEnv(names, suite=suite, timeout_s=30.0, node_name="bench_env")
             for e in (env, ref):
                 e.reset()
@@ -234,7 +280,7 @@ def _meta_iteration(domain: int, profile_name: str, tmp: str) -> dict:
             domain, prof.suite, prof.num_envs, task_suite(prof.suite).heldout[0], n
         )
         try:
-            with ros_session([]):
+            with ros_session([]), _naming_nodes(procs):
                 pool = RosTaskPool(names, prof.suite, prof.goal_lidar, timeout_s=30.0)
                 try:
                     return timed(where, pool)
@@ -297,7 +343,8 @@ def _realtime(
     )  # fmt: skip
     learner = _start(
         "cmaml_ros.learner_node", domain, "--ros-args", "-p", "mode:=finetune",
-        "-p", f"init:={MODEL}", "-p", f"out:={os.path.join(tmp, f'rt{b}{int(loaded)}')}",
+        # a run directory per case (the learner refuses an existing run without resume)
+        "-p", f"init:={MODEL}", "-p", f"out:={tempfile.mkdtemp(prefix='rt', dir=tmp)}",
         "-p", "suite:=env2", "-p", "steps_per_update:=1000", "-p", "updates:=1000",
         "-p", "finetune_profile:=safe-quick", "-p", "timeout_s:=20.0",
         "-p", f"realtime_priority:={priority}",
@@ -306,7 +353,7 @@ def _realtime(
     )  # fmt: skip
     burners = _burners(os.cpu_count() or 1) if loaded else []
     try:
-        with ros_session([]):
+        with ros_session([]), _naming_nodes([sim, learner]):
             # Measure once the learner drives the robots: fresh commands arrive every tick.
             end = time.monotonic() + 120
             while True:
@@ -315,7 +362,7 @@ def _realtime(
                 b2 = sim_stats(10.0)
                 if int(b2["steps"]) - int(a["steps"]) > 0 and int(b2["late"]) == int(a["late"]):
                     break
-                if time.monotonic() > end:
+                if time.monotonic() > end or learner.poll() is not None:
                     raise TimeoutError("the learner never drove the realtime sim")
             before = b2
             t_from, steal_from = time.perf_counter(), steal_ms()
@@ -395,11 +442,12 @@ def bench_ros(
             )
         if "realtime" in parts:
             secs = realtime_s or (3.0 if smoke else 10.0 if quick else 120.0)
+            # every case at every size (smoke: B = 1 alone): a case the suite never runs
+            # is a case that can break unseen
             setups = [
                 (b, loaded, prio)
                 for b in ((1,) if smoke else (1, 16))
                 for loaded, prio in ((False, 0), (True, 0), (True, RT_PRIORITY))
-                if not smoke or not loaded
             ]
             say(f"realtime at 50 Hz, {len(setups)} runs of {secs:.0f} s")
             result["realtime"] = [
