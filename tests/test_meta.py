@@ -25,7 +25,7 @@ from cmaml_ros.meta.worker import (
     meta_cost_gradient,
 )
 from cmaml_ros.rl import checkpoint
-from cmaml_ros.rl.algos import Agent, make_optimizer
+from cmaml_ros.rl.algos import Agent, agent_state, make_optimizer
 from cmaml_ros.rl.config import RLConfig
 from cmaml_ros.rl.lagrange import Lagrange
 from cmaml_ros.rl.nets import CriticPair
@@ -885,3 +885,59 @@ def test_no_module_uses_another_modules_private_names():
                     f"{path.relative_to(pkg)}:{node.lineno} uses {node.value.id}.{node.attr}"
                 )
     assert bad == []
+
+
+def test_standardised_cost_advantages_rescale_the_cost_terms_of_the_meta_gradient():
+    """The lever `meta_cost_adv: standardise`: the cost term of the outer Lagrangian and the
+    eta direction use A_c / std(A_c); the reward term is untouched."""
+    agent = Agent(8, 2, RLConfig(algo="trpo-lag", seed=3))
+    batch = synthetic_batch(agent.policy)
+    batch.adv_c = batch.adv_c * 37.0  # cost advantages far from unit scale, as on env2
+    sd = float(batch.adv_c.std())
+    g_c = meta_cost_gradient(agent.policy, batch)
+    g_c_std = meta_cost_gradient(agent.policy, batch, standardize_cost_adv=True)
+    torch.testing.assert_close(g_c_std * (sd + 1e-8), g_c, rtol=1e-4, atol=1e-6)
+    g_r = lagrangian_policy_gradient(agent.policy, batch, 0.0, standardize_cost_adv=True)
+    torch.testing.assert_close(g_r, lagrangian_policy_gradient(agent.policy, batch, 0.0))
+    g = lagrangian_policy_gradient(agent.policy, batch, 2.0, standardize_cost_adv=True)
+    torch.testing.assert_close(g, g_r - 2.0 * g_c_std, rtol=1e-5, atol=1e-6)
+
+
+def test_the_inner_loop_keeps_thetas_normaliser_when_asked():
+    """The lever `inner_obs_norm: meta`: after the inner steps the adapted policy normalises
+    its inputs as theta does (the outer gradient is taken under theta's normaliser); by
+    default each inner step moves the normaliser."""
+    from cmaml_ros.env import suite_config  # (MuJoCo: this test's alone)
+    from cmaml_ros.meta.worker import TaskJob, _TaskLoop, run_alone
+
+    cfg = RLConfig(algo="trpo-lag", num_envs=1, steps_per_epoch=300, seed=1)
+    agent = Agent(suite_config("env2").obs_dim, 2, cfg)
+    state = agent_state(agent)
+    means = {}
+    for keep in (False, True):
+        job = TaskJob(
+            meta_state=state,
+            task=26,
+            seed=5,
+            inner_algo="trpo-lag",
+            rl_cfg=cfg.to_dict(),
+            suite="env2",
+            goal_lidar=False,
+            num_envs=1,
+            steps_per_env=300,
+            inner_steps=2,
+            meta_lambda=0.1,
+            use_cost=True,
+            meta_obs_norm=keep,
+        )
+        loop = _TaskLoop(job)
+        run_alone(job, loop)
+        means[keep] = loop.agent.policy.obs_norm.mean.clone()
+    torch.testing.assert_close(means[True], agent.policy.obs_norm.mean)
+    assert not torch.allclose(means[False], agent.policy.obs_norm.mean)
+
+
+@pytest.mark.parametrize(("key", "value"), [("meta_cost_adv", "scale"), ("inner_obs_norm", "x")])
+def test_a_lever_of_an_unknown_kind_is_refused(key, value):
+    with pytest.raises(ValueError, match=f"{key} must be"):
+        load_profile("smoke", **{key: value})

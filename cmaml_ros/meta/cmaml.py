@@ -301,6 +301,8 @@ class MetaTrainer:
                 nthread=1 if self.workers > 1 else None,
                 prefit_critics=p.prefit_critics,
                 meta_critic_data=p.meta_critic_epochs > 0 or p.outer_optimizer == "trust-region",
+                standardize_cost_adv=p.meta_cost_adv == "standardise",
+                meta_obs_norm=p.inner_obs_norm == "meta",
             )
             for t, s in zip(tasks, seeds, strict=True)
         ]

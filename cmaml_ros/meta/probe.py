@@ -202,6 +202,7 @@ def probe(
                 use_cost=True,
                 nthread=nthread,
                 prefit_critics=profile.prefit_critics,
+                meta_obs_norm=profile.inner_obs_norm == "meta",
             )
             for t in task_ids
             for s in probe_seeds

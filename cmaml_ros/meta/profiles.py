@@ -90,6 +90,14 @@ class Profile:
     # the fine-tuning rule, on probe_seeds seeds of each task of probe_tasks (a task set;
     # "": the validation tasks where meta-training leaves them out, else the held-out
     # ones). 0: no probe (as before it existed).
+    # Levers of the meta-objective (issue 45): the cost advantages in the meta-gradients
+    # (the outer Lagrangian's and eta's) "centre"d as GAE gives them, or "standardise"d like
+    # the reward's, so that lambda and eta weigh gradients of one scale; the inner steps'
+    # observation normaliser: "adapt" (each step moves it, so the outer gradient is taken
+    # under the adapted normaliser and applied to theta under its own) or "meta" (the inner
+    # steps keep theta's, the outer gradient is under theta's normaliser).
+    meta_cost_adv: str = "centre"
+    inner_obs_norm: str = "adapt"
     probe_steps: int = 0
     probe_seeds: int = 3
     probe_tasks: str = ""
@@ -246,6 +254,10 @@ def load_profile(name_or_path: str | Path, **overrides) -> Profile:
         raise ValueError(f"profile {path}: rl: {e}") from None
     if prof.meta_tasks not in ("train", "meta-train"):
         raise ValueError(f"profile {path}: meta_tasks must be train or meta-train")
+    if prof.meta_cost_adv not in ("centre", "standardise"):
+        raise ValueError(f"profile {path}: meta_cost_adv must be centre or standardise")
+    if prof.inner_obs_norm not in ("adapt", "meta"):
+        raise ValueError(f"profile {path}: inner_obs_norm must be adapt or meta")
     if prof.finetune_lambda not in ("carry", "reset"):
         raise ValueError(f"profile {path}: finetune_lambda must be carry or reset")
     for key in ("finetune_cost_margin", "meta_cost_margin"):

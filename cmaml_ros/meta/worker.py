@@ -11,6 +11,7 @@ results, bit for bit, sooner.
 
 from __future__ import annotations
 
+import copy
 import math
 import multiprocessing as mp
 import signal
@@ -45,6 +46,9 @@ class TaskJob:
     nthread: int | None = 1
     prefit_critics: bool = False  # fit both critics on the first rollout before the first step
     meta_critic_data: bool = False  # return the meta-policy's rollout for the meta cost critic
+    # Levers of the meta-objective (profiles.py: meta_cost_adv, inner_obs_norm):
+    standardize_cost_adv: bool = False  # cost advantages scaled to unit std in the meta-gradients
+    meta_obs_norm: bool = False  # the inner steps keep theta's observation normaliser
 
 
 @dataclass
@@ -70,20 +74,36 @@ class TaskResult:
     timing: dict = field(default_factory=dict)
 
 
+def _cost_adv(batch: Batch, standardize: bool) -> torch.Tensor:
+    """The batch's cost advantages: centred (as GAE gives them), or also scaled to unit std
+    like the reward's, so that lambda and eta weigh gradients of one scale."""
+    if not standardize:
+        return batch.adv_c
+    return batch.adv_c / (batch.adv_c.std() + 1e-8)
+
+
 def lagrangian_policy_gradient(
-    policy: GaussianPolicy, batch: Batch, lam: float, use_cost: bool = True
+    policy: GaussianPolicy,
+    batch: Batch,
+    lam: float,
+    use_cost: bool = True,
+    standardize_cost_adv: bool = False,
 ) -> torch.Tensor:
     """grad_theta E[log pi(a|s) (A_r - lambda A_c)] on `batch` (the outer Lagrangian's policy
     gradient, first-order: evaluated at the adapted parameters)."""
-    adv = batch.adv_r - lam * batch.adv_c if use_cost else batch.adv_r
+    adv_c = _cost_adv(batch, standardize_cost_adv)
+    adv = batch.adv_r - lam * adv_c if use_cost else batch.adv_r
     objective = (policy.log_prob(batch.obs_norm, batch.act) * adv).mean()
     return flat_grad(objective, policy)
 
 
-def meta_cost_gradient(policy: GaussianPolicy, batch: Batch) -> torch.Tensor:
+def meta_cost_gradient(
+    policy: GaussianPolicy, batch: Batch, standardize_cost_adv: bool = False
+) -> torch.Tensor:
     """grad_theta of the meta-policy's expected cost, E[log pi(a|s) A_c(s, a)], on the
     meta-policy's own rollouts, A_c from the meta cost critic (the eta term's direction)."""
-    return flat_grad((policy.log_prob(batch.obs_norm, batch.act) * batch.adv_c).mean(), policy)
+    adv_c = _cost_adv(batch, standardize_cost_adv)
+    return flat_grad((policy.log_prob(batch.obs_norm, batch.act) * adv_c).mean(), policy)
 
 
 def cost_critic_gradient(critics: CriticPair, batch: Batch) -> list[torch.Tensor]:
@@ -176,7 +196,7 @@ class _TaskLoop:
         job, agent, cfg, add = self.job, self.agent, self.cfg, self.add
         first = yield
         t0 = time.perf_counter()
-        eta_grad = meta_cost_gradient(agent.policy, first)
+        eta_grad = meta_cost_gradient(agent.policy, first, job.standardize_cost_adv)
         norm_stats = agent.policy.obs_norm.batch_stats(first.raw_obs)
         meta_obs = first.obs_norm if job.meta_critic_data else None
         meta_ret_c = first.ret_c.clone() if job.meta_critic_data else None
@@ -187,10 +207,13 @@ class _TaskLoop:
             add("critic_prefit_s", time.perf_counter() - t0)
         inner = []
         batch = first
+        theta_norm = copy.deepcopy(agent.policy.obs_norm.state_dict())
         for k in range(job.inner_steps):
             if k > 0:
                 batch = yield
             stats = self.optimizer.update(agent, batch)
+            if job.meta_obs_norm:  # the adapted policy sees its inputs as theta does
+                agent.policy.obs_norm.load_state_dict(theta_norm)
             add("policy_update_s", stats["policy_update_s"])
             add("critic_update_s", stats["critic_update_s"])
             inner.append(
@@ -204,7 +227,9 @@ class _TaskLoop:
             )
         post = yield
         t0 = time.perf_counter()
-        policy_grad = lagrangian_policy_gradient(agent.policy, post, job.meta_lambda, job.use_cost)
+        policy_grad = lagrangian_policy_gradient(
+            agent.policy, post, job.meta_lambda, job.use_cost, job.standardize_cost_adv
+        )
         critic_grad = cost_critic_gradient(agent.critics, post)
         add("meta_gradients_s", time.perf_counter() - t0)
         return TaskResult(
