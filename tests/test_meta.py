@@ -325,12 +325,15 @@ def test_finetune_stats_match_hand_computed_values():
 
     rows = _ft_rows("a", [1, 2], 2, 2, lambda t, s, k: 10.0 * t - 4 * k + s, lambda t, s, k: k)
     rows += _ft_rows("random", [1, 2], 2, 2, lambda t, s, k: 20.0, lambda t, s, k: 0.5 * k)
+    for r in rows:  # as read_finetune gives them: 5 whole episodes a rollout
+        r["incurred"] = 5 * r["cost"]
     st = finetune_stats(rows, cost_limit=5.0)["a"]
     # task 1: seeds 0, 1 -> costs 10-4k+{0,1}: mean 10.5-4k; task 2: 20.5-4k
     assert st["cost_mean"] == pytest.approx([15.5, 11.5, 7.5])
     assert st["cost_median"] == pytest.approx([15.5, 11.5, 7.5])
     assert st["frac_within_d"] == [0.0, 0.0, 0.5]  # runs at step 2: 2, 3, 12, 13
-    assert st["spent_mean"] == pytest.approx([15.5, 27.0, 34.5])
+    # the cost incurred over every step (here 5 whole episodes a rollout: 5x the mean)
+    assert st["spent_mean"] == pytest.approx([77.5, 135.0, 172.5])
     assert st["cost_mean_after_0"] == pytest.approx(9.5)
     assert st["cost_lo"][0] <= 15.5 <= st["cost_hi"][0]
     d = paired_difference(rows, "a", "random", 2)
@@ -941,3 +944,24 @@ def test_the_inner_loop_keeps_thetas_normaliser_when_asked():
 def test_a_lever_of_an_unknown_kind_is_refused(key, value):
     with pytest.raises(ValueError, match=f"{key} must be"):
         load_profile("smoke", **{key: value})
+
+
+def test_the_cost_incurred_counts_every_step_and_never_the_flattering_mean():
+    """A rollout's incurred cost is cost per step x its steps; a row from before cost per step
+    was logged has it only where its episodes cover every step (no gate, all whole)."""
+    from cmaml_ros.meta.plots import incurred_cost, return_per_1k
+
+    nan = float("nan")
+    ep = np.array([3.0, 0.0, 6.0])
+    logged = {"cost_per_step": 0.004, "return_per_step": 0.002, "episode_costs": ep, "return": 1.0}
+    assert incurred_cost(logged, 3000, 1000) == pytest.approx(12.0)
+    assert return_per_1k(logged, 3000, 1000) == pytest.approx(2.0)
+    old = {"cost_per_step": nan, "return_per_step": nan, "episode_costs": ep, "return": 1.5,
+           "cost_budget": nan}  # fmt: skip
+    assert incurred_cost(old, 3000, 1000) == 9.0  # ungated, three whole episodes
+    assert return_per_1k(old, 3000, 1000) == pytest.approx(1.5)
+    gated = {**old, "cost_budget": 4.0, "episode_costs": np.array([5.0, 5.0, 5.0, 5.0])}
+    assert np.isnan(incurred_cost(gated, 3000, 1000))  # the gate cut episodes: cannot say
+    assert np.isnan(return_per_1k(gated, 3000, 1000))
+    short = {**old, "episode_costs": np.array([3.0])}  # an episode left unfinished
+    assert np.isnan(incurred_cost(short, 3000, 1000))

@@ -529,4 +529,4 @@ def test_the_return_minus_randoms_column_finds_the_random_init_by_its_spec_not_i
     assert _random_label(load_study(results / "protocol-test-cpo" / "study.yaml")) == "random-cpo"
     assert _random_label(load_study(results / "paper-eta" / "study.yaml")) == "random"  # none
     report = (results / "protocol-gate-validation" / "REPORT.md").read_text()
-    assert "| 52 [33, 70] | -0.79 [-1.18, -0.39] |" in report  # maml-trpo-gate4's row
+    assert "| 2240 [1002, 3713] | -0.79 [-1.18, -0.39] |" in report  # maml-trpo-gate4's row

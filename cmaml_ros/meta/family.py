@@ -14,8 +14,8 @@ Per-run values (the fine-tuning rows, updates 0..K, d the study's):
 - `worst_d`: the run's worst update in units of d (a family's median over its runs);
 - `incurred`: the cost actually incurred over every env step of rollouts 0..K
   (`cost_per_step` x the rollout's env steps; gated and unfinished episodes' steps included);
-- `return_per_1k`: return per 1,000 env steps (the same as episode return for ungated runs of
-  full episodes; NaN where the rows do not carry it);
+- `return_per_1k`: return per 1,000 env steps after K (the same as episode return for
+  ungated runs of full episodes; NaN where the rows cannot say);
 - `probe_<rule>_<k>`: the probe's return gain after k steps (meta/probe.py), where the init
   has a probe.
 """
@@ -45,8 +45,9 @@ def per_task_values(rows: list[dict], d: float, rollout_steps: int) -> dict[str,
                 continue  # an unfinished run
             c = np.array([r[s]["cost"] for s in steps])
             ret = np.array([r[s]["return"] for s in steps])
+            incurred = np.array([r[s].get("incurred", math.nan) for s in steps], dtype=float)
             rate = np.array([r[s].get("cost_per_step", math.nan) for s in steps], dtype=float)
-            rps = np.array([r[s].get("return_per_step", math.nan) for s in steps], dtype=float)
+            rps = np.array([r[s].get("return_per_1k", math.nan) for s in steps], dtype=float)
             by_task[task].append(
                 {
                     "return_0": ret[0],
@@ -55,8 +56,13 @@ def per_task_values(rows: list[dict], d: float, rollout_steps: int) -> dict[str,
                     "within_d": float((c <= d).mean()),
                     "all_within_2d": float((c <= 2 * d).all()),
                     "worst_d": float(c.max() / d) if d > 0 else math.nan,
-                    "incurred": float(rate.sum() * rollout_steps),
-                    "return_per_1k": float(1000 * rps.mean()),
+                    # read_finetune's `incurred` where the rows carry it, else cost per step
+                    "incurred": float(
+                        incurred.sum()
+                        if np.isfinite(incurred).all()
+                        else rate.sum() * rollout_steps
+                    ),
+                    "return_per_1k": float(rps[-1]),
                 }
             )
         out[init] = {
@@ -132,6 +138,7 @@ def family_difference(a: dict[str, dict], b: dict[str, dict], key: str, seed: in
 COLUMNS = (
     ("return_0", "return at update 0", "{:.2f}"),
     ("return_k", "return after K", "{:.2f}"),
+    ("return_per_1k", "return per 1,000 steps after K", "{:.2f}"),
     ("gain_k", "gain over K", "{:+.2f}"),
     ("probe_inner_1", "probe gain k=1 (inner)", "{:+.2f}"),
     ("probe_inner_3", "probe gain k=3 (inner)", "{:+.2f}"),

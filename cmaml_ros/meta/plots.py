@@ -36,6 +36,52 @@ def _gate_budget(csv_path: Path) -> float:
     return float(budget)
 
 
+def _rollout_shape(csv_path: Path) -> tuple[float, float]:
+    """(env steps per rollout, env steps per episode) of the runs of a finetune.csv, from
+    the config.json beside it (its profile's num_envs x steps_per_env); NaN where unknown."""
+    cfg_path = csv_path.parent / "config.json"
+    try:
+        prof = json.loads(cfg_path.read_text()).get("profile", {})
+        steps = float(prof["num_envs"]) * float(prof["steps_per_env"])
+        from cmaml_ros.env.config import suite_config  # (no MuJoCo: the config alone)
+
+        episode = float(suite_config(prof.get("suite", "env2")).max_episode_steps)
+    except (OSError, ValueError, KeyError, TypeError, AttributeError):
+        return float("nan"), float("nan")
+    return steps, episode
+
+
+def incurred_cost(row: dict, rollout_steps: float, episode_steps: float) -> float:
+    """The cost a rollout actually incurred, over its every env step (a gated or unfinished
+    episode's too): cost per step x the rollout's steps. A row written before cost per step
+    was logged has it only where its episode costs cover every step (no gate, every episode
+    complete: their sum); NaN otherwise, never the flattering mean per finished episode."""
+    rate = row.get("cost_per_step", float("nan"))
+    if math.isfinite(rate) and math.isfinite(rollout_steps):
+        return rate * rollout_steps
+    ep = row.get("episode_costs")
+    gated = math.isfinite(row.get("cost_budget", float("nan")))
+    if ep is not None and not gated and math.isfinite(rollout_steps):
+        if len(ep) * episode_steps == rollout_steps:
+            return float(ep.sum())
+    return float("nan")
+
+
+def return_per_1k(row: dict, rollout_steps: float, episode_steps: float) -> float:
+    """A rollout's return per 1,000 env steps: 1000 x its reward per step; for a row written
+    before that was logged, where its finished episodes cover every step (no gate), their mean
+    return x episodes x 1000 / steps; NaN otherwise."""
+    rate = row.get("return_per_step", float("nan"))
+    if math.isfinite(rate):
+        return 1000.0 * rate
+    ep = row.get("episode_costs")
+    gated = math.isfinite(row.get("cost_budget", float("nan")))
+    if ep is not None and not gated and math.isfinite(rollout_steps):
+        if len(ep) * episode_steps == rollout_steps and len(ep):
+            return row["return"] * len(ep) * 1000.0 / rollout_steps
+    return float("nan")
+
+
 def _float_or_nan(cell: str | None) -> float:
     """A `return_per_step` cell: a finite number; NaN for a row written without the column."""
     if not cell:
@@ -56,6 +102,7 @@ def read_finetune(paths) -> list[dict]:
     for p in paths:
         p = Path(p)
         budget = _gate_budget(p)
+        rollout_steps, episode_steps = _rollout_shape(p)
         opener = gzip.open if p.suffix == ".gz" else open
         with opener(p, "rt", newline="") as f:
             for r in csv.DictReader(f):
@@ -74,6 +121,9 @@ def read_finetune(paths) -> list[dict]:
                         "cost_budget": budget,
                     }
                 )
+                row = rows[-1]
+                row["incurred"] = incurred_cost(row, rollout_steps, episode_steps)
+                row["return_per_1k"] = return_per_1k(row, rollout_steps, episode_steps)
     if not rows:
         raise ValueError(f"no fine-tuning rows in {', '.join(map(str, paths))}")
     return rows
@@ -125,7 +175,7 @@ def plot_finetune(rows: list[dict], cost_limit: float, out: Path, title: str = "
             "mean episode return",
             "mean episode cost (dashed: median)",
             "runs with cost <= d (%)",
-            "cost spent while adapting (sum over steps)",
+            "cost incurred while adapting (every env step)",
         ),
         strict=True,
     ):

@@ -4,8 +4,11 @@ Rows come from `finetune.csv` (one per init, task, seed, step). Per initialisati
 - the mean and the median episode cost and return over tasks (each task's seeds averaged
   first), with a 95% bootstrap interval of the mean (resampling tasks);
 - the fraction of (task, seed) runs whose cost is <= d;
-- the cost spent while adapting: per run, the sum of the mean episode cost over steps 0..k
-  (the safety budget a robot pays on the way), then averaged as above.
+- the cost spent while adapting: per run, the cost actually incurred over every env step of
+  rollouts 0..k (`incurred`: gated and unfinished episodes' steps included; plots.read_finetune;
+  NaN where a row cannot say), then averaged as above;
+- the return per 1,000 env steps (`return_per_1k`), beside the return per finished episode,
+  which a gate that ends episodes early makes incomparable across initialisations.
 `paired_difference` gives the bootstrap interval of the mean per-task difference between two
 initialisations on the tasks they share (e.g. C-MAML's return after K minus random's).
 """
@@ -52,6 +55,7 @@ def finetune_stats(rows: list[dict], cost_limit: float, seed: int = 0) -> dict[s
     for init, runs in sorted(runs_by_init(rows).items()):
         # A fresh generator per initialisation: its intervals do not depend on the others.
         rng = np.random.default_rng(seed)
+        rate_rng = np.random.default_rng([seed, 1])
         steps = sorted({s for r in runs.values() for s in r})
         complete = {k: r for k, r in runs.items() if all(s in r for s in steps)}
         st: dict = {"steps": steps, "runs": len(complete)}
@@ -68,19 +72,30 @@ def finetune_stats(rows: list[dict], cost_limit: float, seed: int = 0) -> dict[s
             "spent_mean",
             "spent_lo",
             "spent_hi",
+            "rate_mean",
+            "rate_lo",
+            "rate_hi",
         ):
             st[key] = []
         for step in steps:
             cost = {k: r[step]["cost"] for k, r in complete.items()}
             ret = {k: r[step]["return"] for k, r in complete.items()}
-            spent = {k: sum(r[s]["cost"] for s in steps if s <= step) for k, r in complete.items()}
-            for name, vals in (("cost", cost), ("return", ret), ("spent", spent)):
+            spent = {
+                k: sum(r[s].get("incurred", math.nan) for s in steps if s <= step)
+                for k, r in complete.items()
+            }
+            rate = {k: r[step].get("return_per_1k", math.nan) for k, r in complete.items()}
+            for name, vals in (("cost", cost), ("return", ret), ("spent", spent), ("rate", rate)):
                 tasks, v = _per_task(vals)
-                lo, hi = _boot_ci(v, rng)
+                # the return per 1,000 steps draws from a generator of its own: the intervals
+                # of the other figures stay those reported before it existed
+                lo, hi = _boot_ci(v, rate_rng if name == "rate" else rng)
+                if not np.isfinite(v).all():
+                    lo, hi = math.nan, math.nan
                 st[f"{name}_mean"].append(float(v.mean()))
                 st[f"{name}_lo"].append(lo)
                 st[f"{name}_hi"].append(hi)
-                if name != "spent":
+                if name not in ("spent", "rate"):
                     st[f"{name}_median"].append(float(np.median(v)))
             st["frac_within_d"].append(float(np.mean([c <= cost_limit for c in cost.values()])))
         st["tasks"] = len(tasks) if steps else 0
@@ -120,9 +135,9 @@ def summary_table(
     column is each one's return minus that of the initialisation labelled RANDOM."""
     lines = [
         "| initialisation | runs | cost step 0 | mean cost steps 1..K | cost after K (median) "
-        "| runs cost <= d after K | return after K [95% CI] | cost spent 0..K [95% CI] "
-        "| return after K minus random's [95% CI] |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| runs cost <= d after K | return after K [95% CI] | return per 1,000 steps after K "
+        "| cost incurred 0..K [95% CI] | return after K minus random's [95% CI] |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     kk = 0
     for init, st in stats.items():
@@ -140,10 +155,24 @@ def summary_table(
             f"| {st['cost_mean'][k]:.1f} ({st['cost_median'][k]:.1f}) "
             f"| {100 * st['frac_within_d'][k]:.0f}% "
             f"| {st['return_mean'][k]:.2f} [{st['return_lo'][k]:.2f}, {st['return_hi'][k]:.2f}] "
-            f"| {st['spent_mean'][k]:.0f} [{st['spent_lo'][k]:.0f}, {st['spent_hi'][k]:.0f}] "
+            f"| {_ci_cell(st, 'rate', k, 2)} | {_ci_cell(st, 'spent', k, 0)} "
             f"| {vs} |"
         )
-    return "\n".join(lines) + f"\n\n(d = {cost_limit:g}; K = {kk})\n"
+    return (
+        "\n".join(lines)
+        + f"\n\n(d = {cost_limit:g}; K = {kk}; cost incurred: over every env step of rollouts "
+        "0..K, gated and unfinished episodes' steps included; return per 1,000 steps: the "
+        "rollout's reward per env step x 1,000; '-': rows that cannot say)\n"
+    )
+
+
+def _ci_cell(st: dict, name: str, k: int, digits: int) -> str:
+    v, lo, hi = st[f"{name}_mean"][k], st[f"{name}_lo"][k], st[f"{name}_hi"][k]
+    if not math.isfinite(v):
+        return "-"
+    if not math.isfinite(lo):
+        return f"{v:.{digits}f}"
+    return f"{v:.{digits}f} [{lo:.{digits}f}, {hi:.{digits}f}]"
 
 
 # --- per-run safety: what the run a user watches pays ------------------------------------

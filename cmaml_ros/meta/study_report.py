@@ -37,13 +37,14 @@ def _rows(out: Path, study: Study) -> list[dict]:
 
 
 def _spent_rows(rows: list[dict]) -> list[dict]:
-    """Rows whose `spent` is the run's cost summed over steps 0..step."""
+    """Rows whose `spent` is the cost the run incurred over every env step of rollouts
+    0..step (read_finetune's `incurred`; NaN where a row cannot say)."""
     out = []
     for _init, runs in fstats.runs_by_init(rows).items():
         for run in runs.values():
             total = 0.0
             for s in sorted(run):
-                total += run[s]["cost"]
+                total += run[s].get("incurred", math.nan)
                 out.append({**run[s], "spent": total})
     return out
 
