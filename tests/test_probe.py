@@ -229,6 +229,14 @@ def test_a_study_probes_every_init_and_reports_its_families(tmp_path):
     assert info["init"] == "p0/meta"  # named within the run, no path of this machine
     assert (dest / "p0" / "probe" / "probe.csv.gz").exists()
     assert "## Families" in (dest / "REPORT.md").read_text()
+    # every meta-training's weights travel with the export, with their sha256
+    import hashlib
+
+    weights = json.loads((dest / "WEIGHTS.json").read_text())
+    assert sorted(weights) == ["p0", "p1"]
+    blob = (dest / "p1" / "meta" / "init.safetensors").read_bytes()
+    assert blob == (out / "p1" / "meta" / "init.safetensors").read_bytes()
+    assert weights["p1"]["init.safetensors"] == hashlib.sha256(blob).hexdigest()
 
 
 @pytest.mark.parametrize(

@@ -5,6 +5,7 @@ results folder (`export_study`)."""
 from __future__ import annotations
 
 import gzip
+import hashlib
 import json
 import math
 import os
@@ -231,6 +232,8 @@ _EXPORTED_INIT = (
     "meta/metrics.csv.gz",  # a meta-training copied in from an earlier study's export
     "meta/config.json",
     "meta/summary.json",
+    "meta/init.safetensors",  # each meta-training's weights (WEIGHTS.json: their sha256)
+    "meta/init.json",
     "probe/probe.csv",
     "probe/probe.json",
 )
@@ -289,5 +292,15 @@ def export_study(study: Study, out: str | Path, dest: str | Path) -> Path:
             shutil.copyfile(src, target)
     if (out / "STAMP.json").exists():
         shutil.copyfile(out / "STAMP.json", dest / "STAMP.json")
+    weights = {
+        spec.key: {
+            name: hashlib.sha256((dest / spec.key / "meta" / name).read_bytes()).hexdigest()
+            for name in ("init.safetensors", "init.json")
+        }
+        for spec in study.inits
+        if (dest / spec.key / "meta" / "init.safetensors").exists()
+    }
+    if weights:  # what a claim about these initialisations can be checked against
+        (dest / "WEIGHTS.json").write_text(json.dumps(weights, indent=1, sort_keys=True) + "\n")
     study_report(study, dest)
     return dest
