@@ -965,3 +965,34 @@ def test_the_cost_incurred_counts_every_step_and_never_the_flattering_mean():
     assert np.isnan(return_per_1k(gated, 3000, 1000))
     short = {**old, "episode_costs": np.array([3.0])}  # an episode left unfinished
     assert np.isnan(incurred_cost(short, 3000, 1000))
+
+
+def test_the_e_maml_term_weighs_each_tasks_pre_update_score_by_its_adapted_return():
+    """exploration_direction: mean_p z_p s_p, z_p the adapted return standardised against the
+    other tasks' mean; zero when every task adapts to the same return."""
+    from cmaml_ros.meta.cmaml import exploration_direction
+
+    g = torch.zeros(2)
+    rs = [_result(1, g, g, []), _result(2, g, g, [])]
+    rs[0].adapted_return, rs[1].adapted_return = 1.0, 0.0
+    rs[0].pre_score, rs[1].pre_score = torch.tensor([1.0, 0.0]), torch.tensor([0.0, 3.0])
+    # leave-one-out means 0 and 1; std 0.5: z = (2, -2); direction = (2 s1 - 2 s2) / 2
+    torch.testing.assert_close(exploration_direction(rs), torch.tensor([1.0, -3.0]))
+    rs[1].adapted_return = 1.0
+    torch.testing.assert_close(exploration_direction(rs), torch.zeros(2))
+
+
+def test_e_maml_meta_training_runs_and_moves_theta_otherwise_than_first_order(tmp_path):
+    """(whole episodes: the adapted returns the term weighs are those of finished episodes)"""
+    params = {}
+    for grad in ("first-order", "e-maml"):
+        prof = load_profile(
+            "smoke", **{**TINY, "steps_per_env": 1000}, meta_iterations=1, workers=1,
+            meta_gradient=grad,
+            outer_optimizer="trust-region", meta_critic_epochs=1,
+        )  # fmt: skip
+        tr = MetaTrainer("cmaml-trpo-lag", prof, tmp_path / grad)
+        (tmp_path / grad).mkdir()
+        assert tr.train(progress=False) == "finished"
+        params[grad] = _params(tr)
+    assert not torch.equal(params["first-order"], params["e-maml"])

@@ -86,6 +86,23 @@ def outer_policy_direction(results: list[TaskResult], eta: float) -> torch.Tenso
     return g - eta * g_eta
 
 
+def exploration_direction(results: list[TaskResult]) -> torch.Tensor:
+    """E-MAML's sampling term (Stadie et al. 2018): mean_p z_p s_p, with s_p the meta-policy's
+    score on task p's pre-update rollout (`TaskResult.pre_score`) and z_p task p's adapted
+    return standardised over the meta-batch against the other tasks' mean (a leave-one-out
+    baseline). The exact meta-gradient of the post-adaptation return has this term because the
+    pre-update rollouts, which the adaptation learns from, are sampled from theta; the
+    first-order gradient drops it, and with it any reward for exploring so as to adapt."""
+    ret = np.array([r.adapted_return for r in results], dtype=np.float64)
+    n = len(ret)
+    if n < 2 or not np.isfinite(ret).all() or any(r.pre_score is None for r in results):
+        return torch.zeros_like(results[0].policy_grad)
+    loo = (ret.sum() - ret) / (n - 1)
+    z = (ret - loo) / (ret.std() + 1e-8)
+    scores = torch.stack([r.pre_score for r in results])
+    return (torch.as_tensor(z, dtype=scores.dtype)[:, None] * scores).mean(0)
+
+
 def reptile_direction(results: list[TaskResult], theta: torch.Tensor) -> torch.Tensor:
     """Reptile's direction: the mean displacement of the adapted parameters, mean_p(theta_p - theta)."""
     return torch.stack([r.adapted_flat for r in results]).mean(0) - theta
@@ -303,6 +320,7 @@ class MetaTrainer:
                 meta_critic_data=p.meta_critic_epochs > 0 or p.outer_optimizer == "trust-region",
                 standardize_cost_adv=p.meta_cost_adv == "standardise",
                 meta_obs_norm=p.inner_obs_norm == "meta",
+                pre_score=p.meta_gradient == "e-maml",
             )
             for t, s in zip(tasks, seeds, strict=True)
         ]
@@ -317,12 +335,16 @@ class MetaTrainer:
             set_flat_params(policy, theta + p.outer_lr * direction)
         elif p.outer_optimizer == "trust-region":
             direction = outer_policy_direction(results, self.eta.value)
+            if p.meta_gradient == "e-maml":
+                direction = direction + p.meta_explore_coef * exploration_direction(results)
             obs = torch.cat([r.meta_obs for r in results])
             outer_kl = trust_region_outer_step(policy, direction, obs, p.outer_kl, self.cfg)[
                 "outer_kl"
             ]
         else:
             direction = outer_policy_direction(results, self.eta.value)
+            if p.meta_gradient == "e-maml":
+                direction = direction + p.meta_explore_coef * exploration_direction(results)
             i = 0
             for prm in policy_params(policy):  # the optimiser minimises: grad = -ascent direction
                 n = prm.numel()

@@ -129,7 +129,7 @@ def _run_inner_group(jobs: list[TaskJob]) -> list[tuple[TaskJob, object]]:
     results = run_tasks(jobs)
     for r in results:  # the meta-gradient terms are not needed here: keep the reply small
         r.policy_grad = r.eta_grad = r.adapted_flat = torch.zeros(0)
-        r.critic_grad, r.meta_obs, r.meta_ret_c = [], None, None
+        r.critic_grad, r.meta_obs, r.meta_ret_c, r.pre_score = [], None, None, None
     return list(zip(jobs, results, strict=True))
 
 

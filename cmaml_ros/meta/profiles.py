@@ -98,6 +98,12 @@ class Profile:
     # steps keep theta's, the outer gradient is under theta's normaliser).
     meta_cost_adv: str = "centre"
     inner_obs_norm: str = "adapt"
+    # The outer gradient: "first-order" (the adapted policy's gradient applied to theta) or
+    # "e-maml" (plus meta_explore_coef x the pre-update sampling term the exact gradient has:
+    # cmaml.exploration_direction), which rewards a meta-policy whose own rollouts let one
+    # adaptation step reach a higher return.
+    meta_gradient: str = "first-order"
+    meta_explore_coef: float = 1.0
     probe_steps: int = 0
     probe_seeds: int = 3
     probe_tasks: str = ""
@@ -256,6 +262,11 @@ def load_profile(name_or_path: str | Path, **overrides) -> Profile:
         raise ValueError(f"profile {path}: meta_tasks must be train or meta-train")
     if prof.meta_cost_adv not in ("centre", "standardise"):
         raise ValueError(f"profile {path}: meta_cost_adv must be centre or standardise")
+    if prof.meta_gradient not in ("first-order", "e-maml"):
+        raise ValueError(f"profile {path}: meta_gradient must be first-order or e-maml")
+    c = prof.meta_explore_coef
+    if not (isinstance(c, int | float) and not isinstance(c, bool) and c >= 0):
+        raise ValueError(f"profile {path}: meta_explore_coef must be a number >= 0, got {c!r}")
     if prof.inner_obs_norm not in ("adapt", "meta"):
         raise ValueError(f"profile {path}: inner_obs_norm must be adapt or meta")
     if prof.finetune_lambda not in ("carry", "reset"):

@@ -49,6 +49,7 @@ class TaskJob:
     # Levers of the meta-objective (profiles.py: meta_cost_adv, inner_obs_norm):
     standardize_cost_adv: bool = False  # cost advantages scaled to unit std in the meta-gradients
     meta_obs_norm: bool = False  # the inner steps keep theta's observation normaliser
+    pre_score: bool = False  # return the meta-policy's score on its own rollout (e-maml)
 
 
 @dataclass
@@ -68,6 +69,9 @@ class TaskResult:
     inner: list[dict] = field(default_factory=list)
     adapted_cost_per_step: float = float("nan")  # cost per env step of the fresh rollouts
     adapted_return_per_step: float = float("nan")  # ... and reward per env step
+    # grad_theta of the mean log-probability of the meta-policy's own (pre-update) rollout:
+    # the sampling term of the exact meta-gradient that first order drops (E-MAML)
+    pre_score: torch.Tensor | None = None
     meta_obs: torch.Tensor | None = None  # the meta-policy's rollout: normalised observations
     meta_ret_c: torch.Tensor | None = None  # ... and its cost value targets
     # seconds of this task's work by part (bench scale's breakdown; no result depends on it)
@@ -197,6 +201,11 @@ class _TaskLoop:
         first = yield
         t0 = time.perf_counter()
         eta_grad = meta_cost_gradient(agent.policy, first, job.standardize_cost_adv)
+        pre_score = (
+            flat_grad(agent.policy.log_prob(first.obs_norm, first.act).mean(), agent.policy)
+            if job.pre_score
+            else None
+        )
         norm_stats = agent.policy.obs_norm.batch_stats(first.raw_obs)
         meta_obs = first.obs_norm if job.meta_critic_data else None
         meta_ret_c = first.ret_c.clone() if job.meta_critic_data else None
@@ -246,6 +255,7 @@ class _TaskLoop:
             inner=inner,
             adapted_cost_per_step=post.cost_rate,
             adapted_return_per_step=post.reward_rate,
+            pre_score=pre_score,
             meta_obs=meta_obs,
             meta_ret_c=meta_ret_c,
             timing=self.timing,
