@@ -102,13 +102,23 @@ def test_a_fresh_venv_without_extras_runs_the_cli_and_loads_the_shipped_model(tm
     """`pip install .` with no extras, as colcon or a user does (minutes: it installs every
     dependency; `make test-install`, which CI runs after the suite): the CLI starts and the
     shipped model loads, its signature checked (signing.py's cryptography)."""
+    import shutil
     import subprocess
 
+    # a copy of the source, so that the build leaves nothing in the checkout (build/, egg-info)
+    src = tmp_path / "src"
+    shutil.copytree(
+        ROOT,
+        src,
+        ignore=shutil.ignore_patterns(
+            ".git", ".venv", "runs", "results", "history", "build", "*.egg-info", "__pycache__"
+        ),
+    )
     venv = tmp_path / "venv"
     subprocess.run([sys.executable, "-m", "venv", str(venv)], check=True, timeout=300)
     py = venv / "bin" / "python"
     r = subprocess.run(
-        [str(py), "-m", "pip", "install", "-q", "-c", str(ROOT / "constraints.txt"), str(ROOT)],
+        [str(py), "-m", "pip", "install", "-q", "-c", str(ROOT / "constraints.txt"), str(src)],
         capture_output=True,
         text=True,
         timeout=1800,

@@ -119,10 +119,10 @@ def test_every_user_file_reader_refuses_an_oversized_file_before_reading_it(tmp_
     from cmaml_ros import files
     from cmaml_ros.bags.mcap_io import BagError, open_bag
     from cmaml_ros.meta.profiles import load_profile
-    from cmaml_ros.meta.study import StudyError, load_study
     from cmaml_ros.rl import checkpoint
     from cmaml_ros.ros.launch import LaunchError, load_launch
     from cmaml_ros.signing import SignatureError, load_trusted
+    from cmaml_ros.studies.study import StudyError, load_study
 
     def huge(name: str) -> Path:
         p = tmp_path / name

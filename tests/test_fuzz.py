@@ -354,7 +354,7 @@ def test_signed_policy_messages_survive_bad_bytes_and_only_the_intact_one_loads(
 
 
 def test_study_files_survive_bad_text(tmp_path):
-    from cmaml_ros.meta.study import StudyError, load_study
+    from cmaml_ros.studies.study import StudyError, load_study
 
     text = (
         b"name: tiny\nprofile: smoke\ntasks: validation\nsteps: 2\nseeds: 1\n"

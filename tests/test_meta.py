@@ -321,7 +321,7 @@ def _ft_rows(init, tasks, seeds, steps, cost, ret):
 
 
 def test_finetune_stats_match_hand_computed_values():
-    from cmaml_ros.meta.stats import finetune_stats, paired_difference
+    from cmaml_ros.studies.stats import finetune_stats, paired_difference
 
     rows = _ft_rows("a", [1, 2], 2, 2, lambda t, s, k: 10.0 * t - 4 * k + s, lambda t, s, k: k)
     rows += _ft_rows("random", [1, 2], 2, 2, lambda t, s, k: 20.0, lambda t, s, k: 0.5 * k)
@@ -343,7 +343,7 @@ def test_finetune_stats_match_hand_computed_values():
 def test_per_run_safety_figures_match_hand_computed_values():
     import numpy as np
 
-    from cmaml_ros.meta.stats import per_run_safety, per_run_table
+    from cmaml_ros.studies.stats import per_run_safety, per_run_table
 
     # d = 5, steps 0..2. Costs per run (task, seed): (1, 0): 0 4 6 | (1, 1): 12 3 1
     # (2, 0): 2 2 2 | (2, 1): 30 0 5 ; each rollout two episodes of cost c - 1 and c + 1.
@@ -379,7 +379,7 @@ def test_per_run_safety_figures_match_hand_computed_values():
     for r in rows:
         r["cost_budget"] = 10.0  # the gate at 10: episodes 11, 13, 29, 31 passed it
     assert per_run_safety(rows, cost_limit=5.0)["a"]["gated_per_run"] == pytest.approx(4 / 4)
-    from cmaml_ros.meta.stats import spike_sources
+    from cmaml_ros.studies.stats import spike_sources
 
     src = spike_sources(rows, 5.0)["a"]
     # above d: 6 (episodes 5, 7: one bad episode), 12 (11, 13: not), 30 (29, 31: not)
@@ -396,8 +396,8 @@ def test_per_step_gate_counts_each_updates_e_stops_and_hazard_rate(tmp_path):
     episodes the gate ended and the share of runs with one; without a gate it keeps the shares."""
     import numpy as np
 
-    from cmaml_ros.meta.plots import plot_per_run
-    from cmaml_ros.meta.stats import per_step_gate
+    from cmaml_ros.studies.plots import plot_per_run
+    from cmaml_ros.studies.stats import per_step_gate
 
     # 2 tasks x 2 seeds, steps 0..1; each rollout's episodes cost k and 5 + task + seed
     rows = _ft_rows("a", [1, 2], 2, 1, lambda t, s, k: 1.0, lambda t, s, k: 0.0)
@@ -427,7 +427,7 @@ def test_read_finetune_takes_each_runs_gate_budget_from_its_config(tmp_path):
     import json
 
     from cmaml_ros.meta.finetune import FIELDS
-    from cmaml_ros.meta.plots import read_finetune
+    from cmaml_ros.studies.plots import read_finetune
 
     rows = _ft_rows("a", [5], 1, 1, lambda t, s, k: 1.0, lambda t, s, k: 0.0)
     with (tmp_path / "finetune.csv").open("w", newline="") as f:
@@ -625,7 +625,7 @@ def test_finetune_rows_log_the_cost_of_every_step_gated_episodes_included():
 
     from cmaml_ros.env import task_suite
     from cmaml_ros.meta.finetune import FinetuneJob, parse_episode_costs, run_finetune
-    from cmaml_ros.meta.stats import per_run_safety
+    from cmaml_ros.studies.stats import per_run_safety
 
     cfg = RLConfig(num_envs=2, steps_per_epoch=600, cost_budget=0.5)
     task = task_suite("env2").heldout[0]
@@ -727,17 +727,18 @@ def test_the_core_imports_no_rclpy():
 
 
 def test_the_layers_import_only_downward():
-    """env <- rl <- meta <- (ros, cli, bench, nodes): env and rl import nothing from meta or
-    above, meta nothing from ros or above, at module level or inside a function (ast: every
-    import statement); and meta/learner.py, the learner's decisions, is in the ROS-free core."""
+    """env <- rl <- meta <- studies <- (ros, cli, bench, nodes): each layer imports nothing
+    from the layers above it, at module level or inside a function (ast: every import
+    statement); and meta/learner.py, the learner's decisions, is in the ROS-free core."""
     import ast
     from pathlib import Path
 
     pkg = Path(__file__).parents[1] / "cmaml_ros"
     above = {
-        "env": ("meta", "ros", "cli", "bench", "bags", "msgs_py", "rl"),
-        "rl": ("meta", "ros", "cli", "bench", "bags", "msgs_py"),
-        "meta": ("ros", "cli", "bench", "bags", "msgs_py"),
+        "env": ("meta", "studies", "ros", "cli", "bench", "bags", "msgs_py", "rl"),
+        "rl": ("meta", "studies", "ros", "cli", "bench", "bags", "msgs_py"),
+        "meta": ("studies", "ros", "cli", "bench", "bags", "msgs_py"),
+        "studies": ("ros", "cli", "bench", "bags", "msgs_py"),
     }
     bad = []
     for layer, forbidden in above.items():
@@ -949,7 +950,7 @@ def test_a_lever_of_an_unknown_kind_is_refused(key, value):
 def test_the_cost_incurred_counts_every_step_and_never_the_flattering_mean():
     """A rollout's incurred cost is cost per step x its steps; a row from before cost per step
     was logged has it only where its episodes cover every step (no gate, all whole)."""
-    from cmaml_ros.meta.plots import incurred_cost, return_per_1k
+    from cmaml_ros.studies.plots import incurred_cost, return_per_1k
 
     nan = float("nan")
     ep = np.array([3.0, 0.0, 6.0])

@@ -1,5 +1,5 @@
 """The adaptability probe (meta/probe.py) and method-level figures over meta-training seeds
-(meta/family.py): the probe measures the very inner loop and fine-tuning rule it names, its
+(studies/family.py): the probe measures the very inner loop and fine-tuning rule it names, its
 statistics are what the rows say, and a study reports both."""
 
 import json
@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 from clirun import cli
 
-from cmaml_ros.meta import family as ffamily
 from cmaml_ros.meta.probe import PROBE_SEED0, gain_stats, per_task_gains, probe, read_probe
 from cmaml_ros.meta.profiles import load_profile
+from cmaml_ros.studies import family as ffamily
 
 TINY = {"num_envs": 1, "steps_per_env": 1000, "workers": 1}
 
@@ -205,8 +205,8 @@ inits:
 
 
 def test_a_study_probes_every_init_and_reports_its_families(tmp_path):
-    from cmaml_ros.meta.study import load_study
-    from cmaml_ros.meta.study_run import export_study, run_study
+    from cmaml_ros.studies.run import export_study, run_study
+    from cmaml_ros.studies.study import load_study
 
     path = tmp_path / "study.yaml"
     path.write_text(STUDY)
@@ -217,7 +217,7 @@ def test_a_study_probes_every_init_and_reports_its_families(tmp_path):
         rows = read_probe(out / key / "probe" / "probe.csv")
         assert {r["rule"] for r in rows} == {"inner", "finetune"}
         assert {r["task"] for r in rows} == {26, 35}
-    from cmaml_ros.meta.study_report import study_report
+    from cmaml_ros.studies.report import study_report
 
     report = study_report(study, out, figures=False)
     assert "## Adaptability probe" in report and "| p1 | inner | 2 |" in report

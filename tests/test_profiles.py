@@ -10,8 +10,8 @@ import pytest
 
 from cmaml_ros.meta.cmaml import rl_config_for
 from cmaml_ros.meta.profiles import PROFILE_OWNED_RL, load_profile
-from cmaml_ros.meta.study import InitSpec, StudyError, check_meta_matches
 from cmaml_ros.rl.config import RLConfig
+from cmaml_ros.studies.study import InitSpec, StudyError, check_meta_matches
 
 
 def test_every_rlconfig_field_is_settable_in_a_profiles_nested_rl():
@@ -75,7 +75,7 @@ def test_the_frozen_protocols_meta_trainings_match_their_study_inits():
     frozen protocol is its study init's, so a study that reuses it is refused nothing."""
     from pathlib import Path
 
-    from cmaml_ros.meta.study import init_cost_limit, init_profile, load_study
+    from cmaml_ros.studies.study import init_cost_limit, init_profile, load_study
 
     root = Path(__file__).parents[1] / "results" / "protocol-test"
     study = load_study(root / "study.yaml")
@@ -118,7 +118,7 @@ from cmaml_ros.cli.learn import train_config
 from cmaml_ros.meta.cmaml import rl_config_for
 from cmaml_ros.meta.learner import finetune_config
 from cmaml_ros.meta.profiles import load_profile
-from cmaml_ros.meta.study import init_profile, load_study
+from cmaml_ros.studies.study import init_profile, load_study
 
 parser = build_parser()
 help_text = parser._subparsers._group_actions[0].choices["train"].format_help()

@@ -7,8 +7,8 @@ import re
 import pytest
 from clirun import cli, cli_process
 
-from cmaml_ros.meta.study import StudyError, load_study
-from cmaml_ros.meta.study_report import judge
+from cmaml_ros.studies.report import judge
+from cmaml_ros.studies.study import StudyError, load_study
 
 STUDY = """
 name: tiny
@@ -75,7 +75,7 @@ def test_a_study_runs_resumes_reports_and_exports(tmp_path):
     assert "cmaml: meta-train 1/1, finetune 4/4 rows (done)" in r.stdout, r.stdout
     # A second run finds everything done: nothing is redone, the rows stay (run here, not
     # through the CLI, which would re-execute this test process with the pinned environment).
-    from cmaml_ros.meta.study_run import run_study
+    from cmaml_ros.studies.run import run_study
 
     before = (out / "random" / "finetune" / "finetune.csv").read_bytes()
     run_study(load_study(path), out, progress=False)
@@ -87,7 +87,7 @@ def test_a_study_runs_resumes_reports_and_exports(tmp_path):
     assert r.returncode == 0 and "progress.tar.gz" in r.stdout, r.stderr
     r = cli("experiment", "status", str(path), "--out", str(out))
     assert "saved progress: progress.tar.gz beside the study file" in r.stdout, r.stdout
-    from cmaml_ros.meta.study_progress import restore_progress
+    from cmaml_ros.studies.progress import restore_progress
 
     moved = tmp_path / "elsewhere"
     manifest = restore_progress(load_study(path), moved)
@@ -178,7 +178,7 @@ def test_every_committed_study_report_recomputes_from_its_csvs(tmp_path):
     import shutil
     from pathlib import Path
 
-    from cmaml_ros.meta.study_report import study_report
+    from cmaml_ros.studies.report import study_report
 
     studies = sorted((Path(__file__).parents[1] / "results").glob("*/study.yaml"))
     reports = [s for s in studies if (s.parent / "REPORT.md").exists()]
@@ -201,7 +201,7 @@ def test_every_committed_study_report_recomputes_from_its_csvs(tmp_path):
 def test_the_test_set_runs_only_from_a_committed_unchanged_study_file(tmp_path):
     import subprocess
 
-    from cmaml_ros.meta.study import require_frozen
+    from cmaml_ros.studies.study import require_frozen
 
     path = tmp_path / "study.yaml"
     path.write_text(STUDY.replace("tasks: [26, 35]", "tasks: test"))
@@ -222,7 +222,7 @@ def test_every_fresh_test_set_counts_as_the_test_set_named_or_listed(tmp_path):
     """`test2`, and a list holding any test or test2 id, need the freeze as `test` does; the
     study's other tasks do not."""
     from cmaml_ros.env import task_suite
-    from cmaml_ros.meta.study import runs_test_tasks
+    from cmaml_ros.studies.study import runs_test_tasks
 
     suite = task_suite("env2")
     path = tmp_path / "study.yaml"
@@ -242,7 +242,7 @@ def test_a_meta_training_found_in_place_must_be_the_one_the_init_asks_for(tmp_pa
     """A copied-in or resumed meta-training directory is reused only when its algorithm, d and
     every setting meta-training reads agree; fine-tuning settings and the worker count may
     differ."""
-    from cmaml_ros.meta.study import check_meta_matches, init_cost_limit, init_profile
+    from cmaml_ros.studies.study import check_meta_matches, init_cost_limit, init_profile
 
     path = tmp_path / "study.yaml"
     path.write_text(STUDY)
@@ -283,7 +283,7 @@ def test_the_protocol_profile_and_the_shipped_model_are_the_frozen_studys_cmaml(
     from pathlib import Path
 
     from cmaml_ros.meta.profiles import load_profile
-    from cmaml_ros.meta.study import init_profile
+    from cmaml_ros.studies.study import init_profile
 
     root = Path(__file__).parents[1]
     study = load_study(root / "results" / "protocol-test" / "study.yaml")
@@ -296,7 +296,7 @@ def test_the_protocol_profile_and_the_shipped_model_are_the_frozen_studys_cmaml(
     for name in ("init.safetensors", "init.json"):
         digest = hashlib.sha256((model / name).read_bytes()).hexdigest()
         assert digest == hashlib.sha256((meta / name).read_bytes()).hexdigest(), name
-    from cmaml_ros.meta.study import comparable
+    from cmaml_ros.studies.study import comparable
 
     # the shipped model's meta-training recorded the profile's inner-loop keys by their old
     # names (before `rl:`): read as rl entries, they are this profile's settings
@@ -342,7 +342,7 @@ def test_a_reproduction_counts_the_rows_equal_to_the_studys_it_reproduces(tmp_pa
     import shutil
     from pathlib import Path
 
-    from cmaml_ros.meta.study_report import study_report
+    from cmaml_ros.studies.report import study_report
 
     src = Path(__file__).parents[1] / "results" / "protocol-rerun"
     copy = tmp_path / "protocol-rerun"
@@ -365,8 +365,8 @@ def test_a_saved_progress_pack_is_checked_before_anything_is_written(tmp_path, m
     import io
     import tarfile
 
-    from cmaml_ros.meta import study_progress
-    from cmaml_ros.meta.study_progress import ProgressError, restore_progress
+    from cmaml_ros.studies import progress as study_progress
+    from cmaml_ros.studies.progress import ProgressError, restore_progress
 
     monkeypatch.setattr(study_progress, "MAX_BYTES", 1000)
     path = tmp_path / "study.yaml"
@@ -408,7 +408,7 @@ def test_a_pack_taken_while_the_run_writes_is_taken_again(tmp_path, monkeypatch)
     stands."""
     import tarfile
 
-    from cmaml_ros.meta import study_progress
+    from cmaml_ros.studies import progress as study_progress
 
     path = tmp_path / "study.yaml"
     path.write_text(STUDY)
@@ -466,7 +466,7 @@ def test_a_study_s_status_and_a_configs_checks_load_no_torch(tmp_path):
 def test_restricting_a_study_keeps_the_targets_of_the_inits_kept_and_checks_the_keys():
     from pathlib import Path
 
-    from cmaml_ros.meta.study import restrict_study
+    from cmaml_ros.studies.study import restrict_study
 
     study = load_study(Path(__file__).parents[1] / "results" / "protocol-test" / "study.yaml")
     part = restrict_study(study, ["cmaml", "pretrain"])
@@ -520,7 +520,7 @@ def test_the_return_minus_randoms_column_finds_the_random_init_by_its_spec_not_i
     the column for it."""
     from pathlib import Path
 
-    from cmaml_ros.meta.study_report import _random_label
+    from cmaml_ros.studies.report import _random_label
 
     results = Path(__file__).parents[1] / "results"
     assert _random_label(load_study(results / "protocol-test-gate" / "study.yaml")) == (

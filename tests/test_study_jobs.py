@@ -13,8 +13,9 @@ from pathlib import Path
 import pytest
 from clirun import cli
 
-from cmaml_ros.meta.study import StudyError, load_study
-from cmaml_ros.meta.study_jobs import child_env, t975, t_interval
+from cmaml_ros.studies.jobs import child_env
+from cmaml_ros.studies.stats import t975, t_interval
+from cmaml_ros.studies.study import StudyError, load_study
 
 ROOT = Path(__file__).parents[1]
 
@@ -137,7 +138,7 @@ def test_train_and_bench_jobs_run_resume_report_and_export(tmp_path):
         "at-commit (train): epochs seed 0 1/1" in r.stdout and "env (bench env): done" in r.stdout
     )
     # A run again redoes nothing (here, in this process: it starts no job)
-    from cmaml_ros.meta.study_run import run_study
+    from cmaml_ros.studies.run import run_study
 
     before = (out / "now" / "seed0" / "metrics.csv").read_bytes()
     run_study(load_study(path), out, progress=False)
@@ -156,7 +157,7 @@ def test_train_and_bench_jobs_run_resume_report_and_export(tmp_path):
 
 def test_a_changed_train_job_is_refused_not_mixed(tmp_path):
     """A run directory made by other settings is an error naming them."""
-    from cmaml_ros.meta.study_jobs import JobError, check_run_matches, load_train_jobs
+    from cmaml_ros.studies.jobs import JobError, check_run_matches, load_train_jobs
 
     (jobs,) = load_train_jobs(
         {

@@ -166,7 +166,7 @@ def cmd_train_critic(args) -> int:
 
 def cmd_finetune(args) -> int:
     from cmaml_ros.meta.finetune import finetune
-    from cmaml_ros.meta.plots import finetune_table, read_finetune
+    from cmaml_ros.studies.plots import finetune_table, read_finetune
 
     check_backend(args)
     prof = profile_from_args(args)
@@ -250,7 +250,7 @@ def cmd_plot(args) -> int:
     import json as _json
 
     from cmaml_ros.meta.cmaml import read_rows
-    from cmaml_ros.meta.plots import plot_finetune, plot_meta_training, read_finetune
+    from cmaml_ros.studies.plots import plot_finetune, plot_meta_training, read_finetune
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -272,8 +272,8 @@ def cmd_plot(args) -> int:
                 "a meta-training run"
             )
     if ft:
-        from cmaml_ros.meta.plots import plot_per_run
-        from cmaml_ros.meta.stats import (
+        from cmaml_ros.studies.plots import plot_per_run
+        from cmaml_ros.studies.stats import (
             finetune_stats,
             per_run_safety,
             per_run_table,
@@ -357,10 +357,10 @@ _EXPERIMENT_OPTIONS = {
 
 
 def cmd_experiment(args) -> int:
-    from cmaml_ros.meta.study import env_mismatch, load_study, restrict_study, study_dict
-    from cmaml_ros.meta.study_progress import pack_path, restore_progress, save_progress
-    from cmaml_ros.meta.study_report import study_report
-    from cmaml_ros.meta.study_run import export_study, reexec_with_env, run_study, study_status
+    from cmaml_ros.studies.progress import pack_path, restore_progress, save_progress
+    from cmaml_ros.studies.report import study_report
+    from cmaml_ros.studies.run import export_study, reexec_with_env, run_study, study_status
+    from cmaml_ros.studies.study import env_mismatch, load_study, restrict_study, study_dict
 
     for name, actions in _EXPERIMENT_OPTIONS.items():
         if getattr(args, name) not in (None, False) and args.action not in actions:
@@ -599,7 +599,7 @@ def register(sub) -> None:
         "an unfinished run directory into results/<study>/progress.tar.gz, which run restores "
         "into a run directory that does not exist (restore: that step alone)",
     )
-    p.add_argument("file", help="the study file (YAML; see cmaml_ros/meta/study.py)")
+    p.add_argument("file", help="the study file (YAML; see cmaml_ros/studies/study.py)")
     p.add_argument("--out", help="the study's run directory (default: runs/<study name>)")
     p.add_argument(
         "--workers", type=int, help="run: parallel workers or training runs (default: the study's)"

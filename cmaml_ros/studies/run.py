@@ -14,7 +14,11 @@ import sys
 from pathlib import Path
 
 from cmaml_ros.env import task_suite
-from cmaml_ros.meta.study import (
+from cmaml_ros.provenance import stamp
+from cmaml_ros.studies.jobs import JobError, run_bench_jobs, run_dir, run_train_jobs
+from cmaml_ros.studies.progress import pack_path, read_manifest
+from cmaml_ros.studies.report import study_report
+from cmaml_ros.studies.study import (
     Study,
     StudyError,
     check_meta_matches,
@@ -24,10 +28,6 @@ from cmaml_ros.meta.study import (
     runs_test_tasks,
     seed_path,
 )
-from cmaml_ros.meta.study_jobs import JobError, run_bench_jobs, run_dir, run_train_jobs
-from cmaml_ros.meta.study_progress import pack_path, read_manifest
-from cmaml_ros.meta.study_report import study_report
-from cmaml_ros.provenance import stamp
 
 
 def run_study(
@@ -39,7 +39,7 @@ def run_study(
     meta_only: bool = False,
 ) -> Path:
     """Meta-train (where asked) and fine-tune every initialisation, then the train jobs and
-    the benchmarks (study_jobs.py); resumes what exists. meta_only: the meta-training alone
+    the benchmarks (jobs.py); resumes what exists. meta_only: the meta-training alone
     (fine-tuning later, e.g. once its rule is chosen)."""
     # MuJoCo and torch load only when this runs (the module imports without them)
     from cmaml_ros.meta.cmaml import meta_train

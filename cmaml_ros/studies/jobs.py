@@ -54,6 +54,7 @@ from cmaml_ros.env import task_suite
 from cmaml_ros.env.config import SUITES
 from cmaml_ros.provenance import stamp
 from cmaml_ros.rl.config import ALGOS, RLConfig, paper_cost_limit
+from cmaml_ros.studies.stats import t_interval
 
 TRAIN_KEYS = {"suite", "task", "algo", "steps", "seeds", "set", "commit", "window", "vs"}
 BENCH_KEYS = {"what", "args", "commit"}
@@ -504,33 +505,6 @@ def read_run(d: Path) -> list[dict]:
                 raise JobError(f"{path}: not a metrics file: {e}") from None
             by_epoch[int(row["epoch"])] = row
     return [by_epoch[e] for e in sorted(by_epoch)]
-
-
-# Student t's 0.975 quantile for 1..30 degrees of freedom (the standard table), and the
-# Cornish-Fisher expansion beyond (within 1e-3 there): written here, not imported from scipy,
-# a large dependency for one quantile of a few seeds.
-_T975 = (12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228, 2.201, 2.179,
-         2.160, 2.145, 2.131, 2.120, 2.110, 2.101, 2.093, 2.086, 2.080, 2.074, 2.069, 2.064,
-         2.060, 2.056, 2.052, 2.048, 2.045, 2.042)  # fmt: skip
-
-
-def t975(df: int) -> float:
-    if df <= len(_T975):
-        return _T975[df - 1]
-    z = 1.959964
-    return z + (z**3 + z) / (4 * df) + (5 * z**5 + 16 * z**3 + 3 * z) / (96 * df**2)
-
-
-def t_interval(values) -> tuple[float, float, float]:
-    """(mean, lo, hi): the Student-t 95% interval of the mean (nan bounds for one value)."""
-    v = np.asarray([x for x in values if math.isfinite(x)], dtype=float)
-    if len(v) == 0:
-        return math.nan, math.nan, math.nan
-    m = float(v.mean())
-    if len(v) < 2:
-        return m, math.nan, math.nan
-    half = float(t975(len(v) - 1) * v.std(ddof=1) / math.sqrt(len(v)))
-    return m, m - half, m + half
 
 
 def run_figures(job: TrainJob, rows: list[dict]) -> dict:

@@ -16,7 +16,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from cmaml_ros.meta.finetune import parse_cost_per_step, parse_episode_costs
-from cmaml_ros.meta.stats import finetune_stats, per_run_safety, per_step_gate, runs_by_init
+from cmaml_ros.studies.stats import finetune_stats, per_run_safety, per_step_gate, runs_by_init
 
 
 def _gate_budget(csv_path: Path) -> float:

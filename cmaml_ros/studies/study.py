@@ -1,8 +1,8 @@
 """Studies as data: a YAML file names a question, the settings, the initialisations, the task
-set, the seeds and the targets; `study_run.run_study` makes every output and
-`study_report.study_report` every table and verdict from them.
-This module holds the file's format, its loading and checks; `study_run.py` runs a study
-(and reports its status, exports it), `study_report.py` makes its report.
+set, the seeds and the targets; `run.run_study` makes every output and
+`report.study_report` every table and verdict from them.
+This module holds the file's format, its loading and checks; `run.py` runs a study
+(and reports its status, exports it), `report.py` makes its report.
 
 A study file (`results/<study>/study.yaml`):
 
@@ -29,7 +29,7 @@ A study file (`results/<study>/study.yaml`):
 Each init may carry its own `set` (on top of the study's), `algo` (the fine-tuning
 optimiser), `cost_limit`, `name` (the CSV's init column; default: its key) and `family`
 (the method it is one meta-training seed of: the report's family table resamples a family's
-seeds and tasks, meta/family.py). Where the profile asks for it (`probe_steps`), every init
+seeds and tasks, studies/family.py). Where the profile asks for it (`probe_steps`), every init
 is also probed (meta/probe.py) into `OUT/<init>/probe/`. Outputs go
 to `OUT/<init>/meta` (meta-training) and `OUT/<init>/finetune/finetune.csv` (each its own
 run directory: a fresh fine-tuning run clears only its own); both resume. `OUT/STAMP.json`
@@ -61,17 +61,17 @@ import yaml
 from cmaml_ros.env import task_suite
 from cmaml_ros.env.tasks import FRESH_SETS
 from cmaml_ros.files import TooLarge, read_bounded
-from cmaml_ros.meta import stats as fstats
 from cmaml_ros.meta.profiles import Profile, load_profile, migrate_legacy
-from cmaml_ros.meta.study_jobs import (
+from cmaml_ros.meta.variants import META_ALGOS
+from cmaml_ros.rl.config import ALGOS, RLConfig
+from cmaml_ros.studies import stats as fstats
+from cmaml_ros.studies.jobs import (
     BenchJob,
     JobError,
     TrainJob,
     load_bench_jobs,
     load_train_jobs,
 )
-from cmaml_ros.meta.variants import META_ALGOS
-from cmaml_ros.rl.config import ALGOS, RLConfig
 
 TOP_KEYS = {
     "name",
@@ -129,7 +129,7 @@ class InitSpec:
     algo: str = "trpo-lag"
     cost_limit: float | None = None
     name: str | None = None
-    family: str | None = None  # the method it is one seed of (meta/family.py)
+    family: str | None = None  # the method it is one seed of (studies/family.py)
 
     @property
     def label(self) -> str:

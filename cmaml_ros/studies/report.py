@@ -11,8 +11,9 @@ from pathlib import Path
 
 import numpy as np
 
-from cmaml_ros.meta import stats as fstats
-from cmaml_ros.meta.study import (
+from cmaml_ros.studies import stats as fstats
+from cmaml_ros.studies.jobs import bench_report, run_dir, train_report
+from cmaml_ros.studies.study import (
     Study,
     StudyError,
     Target,
@@ -20,12 +21,11 @@ from cmaml_ros.meta.study import (
     init_profile,
     load_study,
 )
-from cmaml_ros.meta.study_jobs import bench_report, run_dir, train_report
 
 
 def _rows(out: Path, study: Study) -> list[dict]:
     # matplotlib and MuJoCo and torch load only when this runs (the module imports without them)
-    from cmaml_ros.meta.plots import read_finetune
+    from cmaml_ros.studies.plots import read_finetune
 
     present = []
     for s in study.inits:
@@ -267,8 +267,8 @@ def _probe_and_family_report(study: Study, out: Path, rows: list[dict], d: float
     """The adaptability probe per init (where probed), then the family table (inits that
     name a family: meta-training seeds x tasks)."""
     # torch and MuJoCo load only when this runs (the module imports without them)
-    from cmaml_ros.meta import family as ffamily
     from cmaml_ros.meta.probe import gain_stats, probe_table
+    from cmaml_ros.studies import family as ffamily
 
     lines = []
     prows = _probe_rows(study, out)
@@ -368,7 +368,7 @@ def _finetune_report(study: Study, out: Path, rows: list[dict], figures: bool) -
         lines.append("")
     if figures:
         # matplotlib and MuJoCo and torch load only when this runs (the module imports without them)
-        from cmaml_ros.meta.plots import plot_finetune, plot_meta_training, plot_per_run
+        from cmaml_ros.studies.plots import plot_finetune, plot_meta_training, plot_per_run
 
         plot_finetune(rows, d, out / "finetune.png", f"study {study.name}")
         plot_per_run(rows, d, out / "finetune_runs.png", f"study {study.name}: per run")

@@ -28,7 +28,7 @@ from collections import defaultdict
 import numpy as np
 
 from cmaml_ros.meta import probe as fprobe
-from cmaml_ros.meta.stats import runs_by_init
+from cmaml_ros.studies.stats import runs_by_init
 
 N_BOOT = 2000
 MEDIAN_KEYS = ("worst_d",)
