@@ -29,7 +29,7 @@ from cmaml_ros.rl.algos import Agent, agent_state, make_optimizer
 from cmaml_ros.rl.config import RLConfig
 from cmaml_ros.rl.lagrange import Lagrange
 from cmaml_ros.rl.nets import CriticPair
-from cmaml_ros.rl.trpo import flat_params, policy_params, set_flat_params
+from cmaml_ros.rl.trpo import flat_grad, flat_params, policy_params, set_flat_params
 
 TINY = {"meta_batch": 2, "num_envs": 1, "steps_per_env": 250, "inner_steps": 1}
 
@@ -997,3 +997,51 @@ def test_e_maml_meta_training_runs_and_moves_theta_otherwise_than_first_order(tm
         assert tr.train(progress=False) == "finished"
         params[grad] = _params(tr)
     assert not torch.equal(params["first-order"], params["e-maml"])
+
+
+def test_the_second_order_term_is_the_inner_surrogates_hessian_times_the_outer_gradient():
+    """worker.second_order_term(v) = H v, H the Hessian of E[pi/pi_old A] at theta: against
+    central finite differences of the surrogate's gradient along v."""
+    from cmaml_ros.meta.worker import inner_step_size, second_order_term
+
+    torch.manual_seed(0)
+    agent = Agent(8, 2, RLConfig(algo="trpo-lag", seed=3))
+    batch = synthetic_batch(agent.policy)
+    policy = agent.policy.double()
+    batch.obs_norm, batch.act = batch.obs_norm.double(), batch.act.double()
+    batch.logp, adv = batch.logp.double(), batch.adv_r.double()
+    theta = flat_params(policy).clone()
+    v = torch.randn(theta.shape, dtype=torch.float64)
+    hv = second_order_term(policy, batch, adv, v)
+
+    def grad_at(x):
+        set_flat_params(policy, x)
+        ratio = torch.exp(policy.log_prob(batch.obs_norm, batch.act) - batch.logp)
+        return flat_grad((ratio * adv).mean(), policy)
+
+    eps = 1e-5
+    fd = (grad_at(theta + eps * v) - grad_at(theta - eps * v)) / (2 * eps)
+    torch.testing.assert_close(hv, fd, rtol=1e-4, atol=1e-7)
+    g = torch.tensor([1.0, -2.0])
+    assert inner_step_size(3 * g, g) == pytest.approx(3.0)
+    assert inner_step_size(torch.tensor([2.0, 1.0]), g) == 0.0  # orthogonal: no step along g
+    assert inner_step_size(g, torch.zeros(2)) == 0.0
+
+
+def test_second_order_meta_training_runs_and_times_its_term(tmp_path):
+    from cmaml_ros.meta.worker import run_task
+
+    params = {}
+    for grad in ("first-order", "hessian"):
+        prof = load_profile(
+            "smoke", **{**TINY, "steps_per_env": 1000}, meta_iterations=1, workers=1,
+            meta_gradient=grad, outer_optimizer="trust-region", meta_critic_epochs=1,
+        )  # fmt: skip
+        tr = MetaTrainer("cmaml-trpo-lag", prof, tmp_path / grad)
+        (tmp_path / grad).mkdir()
+        assert tr.train(progress=False) == "finished"
+        params[grad] = _params(tr)
+        if grad == "hessian":
+            res = run_task(tr.jobs(1)[0])
+            assert res.timing["second_order_s"] > 0
+    assert not torch.equal(params["first-order"], params["hessian"])

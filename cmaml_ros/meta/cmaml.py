@@ -320,7 +320,8 @@ class MetaTrainer:
                 meta_critic_data=p.meta_critic_epochs > 0 or p.outer_optimizer == "trust-region",
                 standardize_cost_adv=p.meta_cost_adv == "standardise",
                 meta_obs_norm=p.inner_obs_norm == "meta",
-                pre_score=p.meta_gradient == "e-maml",
+                pre_score=p.meta_gradient in ("e-maml", "full"),
+                hessian=p.meta_gradient in ("hessian", "full"),
             )
             for t, s in zip(tasks, seeds, strict=True)
         ]
@@ -335,7 +336,7 @@ class MetaTrainer:
             set_flat_params(policy, theta + p.outer_lr * direction)
         elif p.outer_optimizer == "trust-region":
             direction = outer_policy_direction(results, self.eta.value)
-            if p.meta_gradient == "e-maml":
+            if p.meta_gradient in ("e-maml", "full"):
                 direction = direction + p.meta_explore_coef * exploration_direction(results)
             obs = torch.cat([r.meta_obs for r in results])
             outer_kl = trust_region_outer_step(policy, direction, obs, p.outer_kl, self.cfg)[
@@ -343,7 +344,7 @@ class MetaTrainer:
             ]
         else:
             direction = outer_policy_direction(results, self.eta.value)
-            if p.meta_gradient == "e-maml":
+            if p.meta_gradient in ("e-maml", "full"):
                 direction = direction + p.meta_explore_coef * exploration_direction(results)
             i = 0
             for prm in policy_params(policy):  # the optimiser minimises: grad = -ascent direction

@@ -98,10 +98,12 @@ class Profile:
     # steps keep theta's, the outer gradient is under theta's normaliser).
     meta_cost_adv: str = "centre"
     inner_obs_norm: str = "adapt"
-    # The outer gradient: "first-order" (the adapted policy's gradient applied to theta) or
+    # The outer gradient: "first-order" (the adapted policy's gradient applied to theta);
     # "e-maml" (plus meta_explore_coef x the pre-update sampling term the exact gradient has:
     # cmaml.exploration_direction), which rewards a meta-policy whose own rollouts let one
-    # adaptation step reach a higher return.
+    # adaptation step reach a higher return; "hessian" (MAML's second-order term through the
+    # first inner step, (I + alpha H) g: worker.second_order_term, the inner TRPO step taken
+    # as a gradient step of its length); "full": both.
     meta_gradient: str = "first-order"
     meta_explore_coef: float = 1.0
     probe_steps: int = 0
@@ -262,8 +264,10 @@ def load_profile(name_or_path: str | Path, **overrides) -> Profile:
         raise ValueError(f"profile {path}: meta_tasks must be train or meta-train")
     if prof.meta_cost_adv not in ("centre", "standardise"):
         raise ValueError(f"profile {path}: meta_cost_adv must be centre or standardise")
-    if prof.meta_gradient not in ("first-order", "e-maml"):
-        raise ValueError(f"profile {path}: meta_gradient must be first-order or e-maml")
+    if prof.meta_gradient not in ("first-order", "e-maml", "hessian", "full"):
+        raise ValueError(
+            f"profile {path}: meta_gradient must be first-order, e-maml, hessian or full"
+        )
     c = prof.meta_explore_coef
     if not (isinstance(c, int | float) and not isinstance(c, bool) and c >= 0):
         raise ValueError(f"profile {path}: meta_explore_coef must be a number >= 0, got {c!r}")

@@ -26,7 +26,7 @@ from cmaml_ros.rl.algos import agent_from_state, make_optimizer, prefit_critics
 from cmaml_ros.rl.buffer import Batch, Collector, LockstepCollector
 from cmaml_ros.rl.config import RLConfig
 from cmaml_ros.rl.nets import CriticPair, GaussianPolicy
-from cmaml_ros.rl.trpo import flat_grad, flat_params
+from cmaml_ros.rl.trpo import flat_grad, flat_params, policy_params
 
 
 @dataclass
@@ -50,6 +50,7 @@ class TaskJob:
     standardize_cost_adv: bool = False  # cost advantages scaled to unit std in the meta-gradients
     meta_obs_norm: bool = False  # the inner steps keep theta's observation normaliser
     pre_score: bool = False  # return the meta-policy's score on its own rollout (e-maml)
+    hessian: bool = False  # add MAML's second-order term to the policy gradient (hessian)
 
 
 @dataclass
@@ -108,6 +109,41 @@ def meta_cost_gradient(
     meta-policy's own rollouts, A_c from the meta cost critic (the eta term's direction)."""
     adv_c = _cost_adv(batch, standardize_cost_adv)
     return flat_grad((policy.log_prob(batch.obs_norm, batch.act) * adv_c).mean(), policy)
+
+
+def inner_step_size(delta: torch.Tensor, g_inner: torch.Tensor) -> float:
+    """The step length of a gradient step along g_inner that moves as far along it as the
+    inner (TRPO) step delta did: alpha = delta.g / g.g (0 when g is 0). The TRPO step is
+    s F^-1 g; taken as a gradient step of this size, it has the Jacobian I + alpha H, whose
+    second term is what first-order MAML drops."""
+    gg = float(g_inner @ g_inner)
+    return float(delta @ g_inner) / gg if gg > 0 and np.isfinite(gg) else 0.0
+
+
+def second_order_term(
+    policy: GaussianPolicy, batch: Batch, adv: torch.Tensor, v: torch.Tensor
+) -> torch.Tensor:
+    """H v: the Hessian of the inner surrogate E[pi/pi_old A] on the pre-update `batch` at
+    the policy's parameters, times v (double backward: the gradient of grad . v). With
+    importance ratios at theta = theta_old, this is ProMP's low-variance curvature
+    (its LVC Hessian) of the inner objective."""
+    params = policy_params(policy)  # the order of flat_grad and flat_params
+    ratio = torch.exp(policy.log_prob(batch.obs_norm, batch.act) - batch.logp)
+    surrogate = (ratio * adv).mean()
+    grads = torch.autograd.grad(surrogate, params, create_graph=True, allow_unused=True)
+    flat = torch.cat(
+        [
+            (torch.zeros_like(p) if g is None else g).reshape(-1)
+            for g, p in zip(grads, params, strict=True)
+        ]
+    )
+    hv = torch.autograd.grad(flat @ v.detach(), params, allow_unused=True)
+    return torch.cat(
+        [
+            (torch.zeros_like(p) if g is None else g).reshape(-1)
+            for g, p in zip(hv, params, strict=True)
+        ]
+    ).detach()
 
 
 def cost_critic_gradient(critics: CriticPair, batch: Batch) -> list[torch.Tensor]:
@@ -176,6 +212,8 @@ class _TaskLoop:
         self.agent.critics.reset(CriticPair.REWARD)  # a fresh reward critic for every task
         self.agent.lagrange.set_value(job.meta_lambda)
         self.optimizer = make_optimizer(job.inner_algo, cfg)
+        if job.hessian and job.inner_algo not in ("trpo-lag", "trpo"):
+            raise ValueError(f"the second-order term needs a TRPO inner step, not {job.inner_algo}")
         self.result: TaskResult | None = None
         self._steps = self._run()
         self.add("setup_s", time.perf_counter() - t0)
@@ -217,6 +255,7 @@ class _TaskLoop:
         inner = []
         batch = first
         theta_norm = copy.deepcopy(agent.policy.obs_norm.state_dict())
+        theta_policy = copy.deepcopy(agent.policy) if job.hessian else None
         for k in range(job.inner_steps):
             if k > 0:
                 batch = yield
@@ -239,6 +278,28 @@ class _TaskLoop:
         policy_grad = lagrangian_policy_gradient(
             agent.policy, post, job.meta_lambda, job.use_cost, job.standardize_cost_adv
         )
+        if job.hessian:
+            # MAML's second-order term, through the first inner step (the others: first
+            # order): (I + alpha H) g, H at theta on its own rollout, with the advantages and
+            # multiplier the inner step used (after its multiplier update)
+            t1 = time.perf_counter()
+            lam = inner[0]["lambda"] if inner else job.meta_lambda
+            adv = (
+                first.adv_r
+                if job.inner_algo == "trpo"
+                else (first.adv_r - lam * first.adv_c) / (1.0 + lam)
+            )
+            g_in = flat_grad(
+                (
+                    torch.exp(theta_policy.log_prob(first.obs_norm, first.act) - first.logp) * adv
+                ).mean(),
+                theta_policy,
+            )
+            alpha = inner_step_size(flat_params(agent.policy) - flat_params(theta_policy), g_in)
+            policy_grad = policy_grad + alpha * second_order_term(
+                theta_policy, first, adv, policy_grad
+            )
+            add("second_order_s", time.perf_counter() - t1)
         critic_grad = cost_critic_gradient(agent.critics, post)
         add("meta_gradients_s", time.perf_counter() - t0)
         return TaskResult(
