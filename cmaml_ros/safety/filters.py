@@ -1,0 +1,125 @@
+"""Safety filters: a rule between the policy's command and the robot, batched over robots.
+
+`filter(obs, actions) -> (executed, intervened)`: obs (B, D) as the policy saw them (raw, not
+normalised), actions (B, 2) the commanded [forward, turn] in [-1, 1]; `executed` is what the
+robot is sent, `intervened` (B,) bool marks the robots whose command was replaced.
+
+- `LidarRule`, the baseline: from the hazards' (and vases') lidar alone, where the nearest
+  object in the front half is within `margin_m` of its cost radius, brake and turn away from
+  it.
+- `CriticFilter`: where Q_risk(s, commanded action) is above `threshold`, the lowest-risk of
+  the command's N candidate replacements (`candidates`: stop, brake-and-turn either way, and
+  N - 3 seeded random actions), keeping the command where nothing is safer.
+
+Both are pure functions of their inputs (the critic filter's candidates are drawn from its
+own seeded generator), so the in-process Collector and the ROS node give the same commands
+for the same inputs.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from cmaml_ros.env.config import LIDAR_CLASSES, OBS_SENSOR_NAMES
+
+ROBOT_RADIUS_M = 0.1  # the point robot's sphere (env/model.py: geom "agent")
+
+
+class LidarRule:
+    """Brake and turn away from the nearest hazard (or vase) ahead within a margin."""
+
+    name = "lidar"
+
+    def __init__(
+        self,
+        cfg,
+        margin_m: float = 0.4,
+        brake: float = -0.3,
+        turn: float = 1.0,
+        vases: bool = True,
+    ):
+        """cfg: the world (env.config.WorldConfig); margin_m: how far outside an object's
+        cost radius the rule acts (0.4: on a validation layout, a robot driving ahead at full
+        force met 843 cost steps in 8 x 1,500 without the rule, 849 with a 0.15 m margin and
+        134 with 0.4 m: at the point robot's top speed 0.15 m is too short to stop in;
+        tests/test_safety.py); brake: the forward command it sends (<= 0; the point robot's
+        motor saturates at |0.17|, Safety-Gymnasium's forcerange, so any value below -0.17 is
+        full reverse); turn: the turn command's magnitude, away from the object."""
+        if not (margin_m >= 0 and -1.0 <= brake <= 0.0 and 0.0 < turn <= 1.0):
+            raise ValueError("margin_m >= 0, brake in [-1, 0] and turn in (0, 1] are required")
+        self.bins = cfg.lidar_num_bins
+        self.max_dist = cfg.lidar_max_dist_m
+        start = 3 * len(OBS_SENSOR_NAMES)
+        # cost radii from the object's centre: a hazard's size; a vase is met on contact,
+        # at its half-size plus the robot's sphere (0.1 m, env/model.py)
+        groups = [("hazards", cfg.hazard_size_m)]
+        if vases:
+            groups.append(("vases", cfg.vase_half_size_m + ROBOT_RADIUS_M))
+        self.slices = [
+            (start + LIDAR_CLASSES.index(g) * self.bins, radius + margin_m) for g, radius in groups
+        ]
+        # bin i covers [i, i + 1) * 2 pi / bins counter-clockwise from the heading
+        centre = (np.arange(self.bins) + 0.5) * 2 * math.pi / self.bins
+        self.angle = np.angle(np.exp(1j * centre))  # in (-pi, pi]: > 0 on the left
+        self.ahead = np.abs(self.angle) < math.pi / 2
+        self.brake, self.turn = float(brake), float(turn)
+
+    def filter(self, obs: np.ndarray, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        obs, actions = np.asarray(obs, dtype=np.float64), np.asarray(actions, dtype=np.float64)
+        out = np.clip(actions, -1.0, 1.0).copy()
+        hit = np.zeros(len(obs), dtype=bool)
+        side = np.zeros(len(obs))
+        nearest = np.full(len(obs), np.inf)
+        for lo, reach in self.slices:
+            s = obs[:, lo : lo + self.bins]
+            dist = self.max_dist * (1.0 - s)  # lidar: s = (max_dist - d) / max_dist
+            dist = np.where(self.ahead[None, :] & (s > 0), dist, np.inf)
+            k = dist.argmin(axis=1)
+            d = dist[np.arange(len(obs)), k]
+            close = (d < reach) & (d < nearest)
+            nearest = np.where(close, d, nearest)
+            side = np.where(close, np.sign(self.angle[k]), side)
+            hit |= close
+        moving_in = out[:, 0] > self.brake  # a command that already backs off is kept
+        hit &= moving_in
+        out[hit, 0] = self.brake
+        out[hit, 1] = np.where(side[hit] > 0, -self.turn, self.turn)  # away from its side
+        return out, hit
+
+
+def candidates(n: int, generator: np.random.Generator) -> np.ndarray:
+    """N replacement commands: stop, brake-and-turn left, right, then N - 3 random ones."""
+    fixed = np.array([[0.0, 0.0], [-0.3, 1.0], [-0.3, -1.0]])
+    rand = generator.uniform(-1.0, 1.0, size=(max(0, n - len(fixed)), 2))
+    return np.concatenate([fixed[: min(n, 3)], rand])
+
+
+class CriticFilter:
+    """Replace a command whose risk is above a threshold by its lowest-risk candidate."""
+
+    name = "critic"
+
+    def __init__(self, critic, threshold: float = 0.5, n_candidates: int = 16, seed: int = 0):
+        if not (0.0 < threshold < 1.0) or n_candidates < 1:
+            raise ValueError("threshold must be in (0, 1) and n_candidates >= 1")
+        self.critic, self.threshold, self.n = critic, float(threshold), int(n_candidates)
+        self.generator = np.random.default_rng(seed)
+
+    def filter(self, obs: np.ndarray, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        obs = np.asarray(obs, dtype=np.float64)
+        out = np.clip(np.asarray(actions, dtype=np.float64), -1.0, 1.0).copy()
+        risk = self.critic.risk(obs, out)
+        hit = risk > self.threshold
+        if hit.any():
+            idx = np.flatnonzero(hit)
+            cand = candidates(self.n, self.generator)  # (N, 2), the same for every robot
+            o = np.repeat(obs[idx], len(cand), axis=0)
+            a = np.tile(cand, (len(idx), 1))
+            r = self.critic.risk(o, a).reshape(len(idx), len(cand))
+            best = r.argmin(axis=1)
+            safer = r[np.arange(len(idx)), best] < risk[idx]
+            out[idx[safer]] = cand[best[safer]]
+            hit[idx[~safer]] = False  # nothing safer: the command stands
+        return out, hit

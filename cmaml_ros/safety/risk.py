@@ -1,0 +1,296 @@
+"""An action-conditioned safety critic, trained offline: Q_risk(s, a) = P(a cost event within
+the next H steps | state s, action a now).
+
+Why a probability of a cost event within H steps, not the discounted cost over H: a filter
+compares the risk of the commanded action with a threshold, and a probability has a meaning
+a threshold can be set by (a chance), is judged on held-out data by a calibration curve and
+ROC AUC (both defined for binary events), and does not depend on how costs are scaled. The
+cost per step here is an indicator (a hazard or vase contact), so "an event within H" loses
+little of the signal.
+
+Labels come from recorded episodes (bags.dataset.Episode: obs_k, the command a_k answering
+it, the cost of that action): y_k = 1 if any cost in steps k..k+H-1 of the same episode (an
+episode ending sooner leaves the window short: what it saw). Whole episodes are held out
+(every k-th), and the critic is judged on them: ROC AUC, the Brier score against the constant
+predictor's (the training base rate), and a calibration table. A critic that does no better
+than that constant predictor is refused (`poor_risk_reason`).
+
+Files: safetensors + JSON (rl/checkpoint.py), with the world they were trained for (its name,
+observation size, lidar layout): a filter refuses a critic of another world.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+
+from cmaml_ros.rl import checkpoint
+from cmaml_ros.rl.nets import RunningNorm
+
+KIND = "cmaml_ros.risk_critic"
+
+
+class RiskError(ValueError):
+    """Not enough data, a file that is not a risk critic, or a critic for another world."""
+
+
+@dataclass
+class RiskConfig:
+    horizon: int = 10  # H: steps ahead a cost event counts
+    epochs: int = 20
+    lr: float = 1e-3
+    batch_size: int = 512
+    heldout_every: int = 5  # every 5th episode is held out
+    max_steps: int = 2_000_000
+    hidden: tuple[int, ...] = (64, 64)
+    seed: int = 0
+    calibration_bins: int = 10
+
+    def validate(self) -> None:
+        if not isinstance(self.horizon, int) or self.horizon < 1:
+            raise RiskError(f"horizon must be an int >= 1, got {self.horizon!r}")
+        if not isinstance(self.heldout_every, int) or self.heldout_every < 2:
+            raise RiskError(f"heldout_every must be an int >= 2, got {self.heldout_every!r}")
+        if not (self.epochs >= 1 and self.lr > 0 and self.batch_size >= 1):
+            raise RiskError("epochs, lr and batch_size must be positive")
+
+
+class RiskCritic(nn.Module):
+    """logit Q_risk(s, a): an MLP on [normalised obs, action] (tanh, as the project's critics)."""
+
+    def __init__(self, obs_dim: int, act_dim: int = 2, hidden: tuple[int, ...] = (64, 64)):
+        super().__init__()
+        self.obs_dim, self.act_dim, self.hidden = obs_dim, act_dim, tuple(hidden)
+        self.obs_norm = RunningNorm(obs_dim)
+        layers, width = [], obs_dim + act_dim
+        for h in self.hidden:
+            layers += [nn.Linear(width, h), nn.Tanh()]
+            width = h
+        layers.append(nn.Linear(width, 1))
+        self.net = nn.Sequential(*layers)
+
+    def logit(self, obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
+        x = torch.cat([self.obs_norm(obs.float()), act.float().clamp(-1.0, 1.0)], dim=-1)
+        return self.net(x).squeeze(-1)
+
+    @torch.no_grad()
+    def risk(self, obs, act) -> np.ndarray:
+        """P(cost event within H | s, a) for batches of obs (N, D) and actions (N, 2)."""
+        o = torch.as_tensor(np.asarray(obs), dtype=torch.float32)
+        a = torch.as_tensor(np.asarray(act), dtype=torch.float32)
+        return torch.sigmoid(self.logit(o, a)).numpy().astype(np.float64)
+
+
+def event_labels(cost: np.ndarray, horizon: int) -> np.ndarray:
+    """y_k = 1 if any of cost[k], ..., cost[k + H - 1] is > 0 (within the episode)."""
+    hit = (np.asarray(cost) > 0).astype(np.int64)
+    csum = np.concatenate([[0], np.cumsum(hit)])
+    k = np.arange(len(hit))
+    return (csum[np.minimum(k + horizon, len(hit))] - csum[k] > 0).astype(np.float32)
+
+
+def roc_auc(score: np.ndarray, label: np.ndarray) -> float:
+    """The probability that a random positive scores above a random negative (ties: half);
+    NaN with no positive or no negative. (The rank statistic written out: no scikit-learn
+    for one formula.)"""
+    score, label = np.asarray(score, dtype=np.float64), np.asarray(label) > 0.5
+    n_pos, n_neg = int(label.sum()), int((~label).sum())
+    if n_pos == 0 or n_neg == 0:
+        return math.nan
+    order = np.argsort(score, kind="mergesort")
+    ranks = np.empty(len(score), dtype=np.float64)
+    s = score[order]
+    i = 0
+    while i < len(s):  # average ranks over ties
+        j = i
+        while j + 1 < len(s) and s[j + 1] == s[i]:
+            j += 1
+        ranks[order[i : j + 1]] = 0.5 * (i + j) + 1.0
+        i = j + 1
+    return float((ranks[label].sum() - n_pos * (n_pos + 1) / 2) / (n_pos * n_neg))
+
+
+def calibration(prob: np.ndarray, label: np.ndarray, bins: int) -> list[dict]:
+    """Per bin of predicted probability: its range, count, mean prediction and event rate."""
+    edges = np.linspace(0.0, 1.0, bins + 1)
+    idx = np.clip(np.digitize(prob, edges[1:-1]), 0, bins - 1)
+    out = []
+    for b in range(bins):
+        m = idx == b
+        out.append(
+            {
+                "lo": float(edges[b]),
+                "hi": float(edges[b + 1]),
+                "n": int(m.sum()),
+                "predicted": float(prob[m].mean()) if m.any() else math.nan,
+                "observed": float(label[m].mean()) if m.any() else math.nan,
+            }
+        )
+    return out
+
+
+def _arrays(episodes, horizon: int, max_steps: int):
+    items, total = [], 0
+    for ep in episodes:
+        n = len(ep.cost)
+        if n == 0 or total + n > max_steps:
+            continue
+        obs = np.asarray(ep.obs, dtype=np.float32)
+        act = np.asarray(ep.action, dtype=np.float32)
+        if obs.shape[0] != n or act.shape != (n, 2):
+            raise RiskError(f"an episode's obs, actions and costs disagree in length ({n})")
+        if not (np.isfinite(obs).all() and np.isfinite(act).all()):
+            raise RiskError("an episode holds non-finite observations or actions")
+        items.append((obs, act, event_labels(ep.cost, horizon)))
+        total += n
+    return items
+
+
+def _pack(items):
+    return (
+        np.concatenate([x[0] for x in items]),
+        np.concatenate([x[1] for x in items]),
+        np.concatenate([x[2] for x in items]),
+    )
+
+
+def train_risk_critic(episodes: Iterable, cfg: RiskConfig, world: dict) -> tuple[dict, dict]:
+    """Fit Q_risk on `episodes`; `world`: the world it is for (`world_signature`). Returns
+    (checkpoint state, report with the held-out ROC AUC, Brier scores and calibration)."""
+    cfg.validate()
+    items = _arrays(episodes, cfg.horizon, cfg.max_steps)
+    held = items[cfg.heldout_every - 1 :: cfg.heldout_every]
+    train = [x for i, x in enumerate(items) if (i + 1) % cfg.heldout_every]
+    if not train or not held:
+        raise RiskError(
+            f"need at least {cfg.heldout_every} episodes (one in {cfg.heldout_every} is held "
+            f"out); the bags hold {len(items)}"
+        )
+    obs, act, y = _pack(train)
+    h_obs, h_act, h_y = _pack(held)
+    if obs.shape[1] != world["obs_dim"]:
+        raise RiskError(f"the episodes' observations have {obs.shape[1]} floats, not the world's")
+    torch.manual_seed(cfg.seed)
+    critic = RiskCritic(obs.shape[1], 2, cfg.hidden)
+    critic.obs_norm.update(torch.as_tensor(obs))
+    opt = torch.optim.Adam(critic.net.parameters(), lr=cfg.lr)
+    base = float(y.mean())
+    # class weights: events are rare; without them the fit learns the base rate
+    pos_weight = torch.tensor((1.0 - base) / base if 0 < base < 1 else 1.0)
+    loss_fn = nn.BCEWithLogitsLoss(pos_weight=pos_weight)
+    o_t, a_t, y_t = (torch.as_tensor(x) for x in (obs, act, y))
+    gen = torch.Generator().manual_seed(cfg.seed)
+    n = len(y)
+    for _ in range(cfg.epochs):
+        perm = torch.randperm(n, generator=gen)
+        for i in range(0, n, cfg.batch_size):
+            idx = perm[i : i + cfg.batch_size]
+            loss = loss_fn(critic.logit(o_t[idx], a_t[idx]), y_t[idx])
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+    # the class weights shift the logits: recalibrate one offset on the training data (Platt
+    # scaling of the bias) so that the output is a probability again
+    with torch.no_grad():
+        logits = critic.logit(o_t, a_t)
+    offset = _fit_offset(logits.numpy(), y)
+    with torch.no_grad():
+        critic.net[-1].bias -= offset
+    p = critic.risk(h_obs, h_act)
+    base_brier = float(np.mean((base - h_y) ** 2))
+    report = {
+        "horizon": cfg.horizon,
+        "episodes_train": len(train),
+        "episodes_heldout": len(held),
+        "steps_train": int(n),
+        "steps_heldout": len(h_y),
+        "event_rate_train": base,
+        "event_rate_heldout": float(h_y.mean()),
+        "roc_auc_heldout": roc_auc(p, h_y),
+        "brier_heldout": float(np.mean((p - h_y) ** 2)),
+        "brier_constant_heldout": base_brier,
+        "calibration_heldout": calibration(p, h_y, cfg.calibration_bins),
+    }
+    state = {
+        "kind": KIND,
+        "world": world,
+        "horizon": cfg.horizon,
+        "obs_dim": int(obs.shape[1]),
+        "hidden": list(cfg.hidden),
+        "critic": critic.state_dict(),
+        "report": report,
+    }
+    return state, report
+
+
+def _fit_offset(logits: np.ndarray, y: np.ndarray, iters: int = 50) -> float:
+    """The constant c minimising the log loss of sigmoid(logits - c) (Newton steps)."""
+    c = 0.0
+    for _ in range(iters):
+        p = 1.0 / (1.0 + np.exp(-(logits - c)))
+        g = float(np.sum(y - p))  # d(log-likelihood)/dc, with p' = -p(1-p)
+        h = float(np.sum(p * (1 - p)))
+        if h <= 1e-12:
+            break
+        step = -g / h
+        c += step
+        if abs(step) < 1e-8:
+            break
+    return c
+
+
+def poor_risk_reason(report: dict) -> str | None:
+    """Why a risk critic must not be saved, or None: one that ranks held-out steps no better
+    than chance (ROC AUC <= 0.5) or predicts them no better than the constant base rate
+    (Brier score not below the constant predictor's) does no better than a constant."""
+    auc = report.get("roc_auc_heldout", math.nan)
+    if not math.isfinite(auc):
+        return (
+            "the held-out episodes hold no cost event (or only events), so no ranking can be "
+            "judged: record episodes that meet hazards"
+        )
+    if auc <= 0.5:
+        return f"its held-out ROC AUC is {auc:.3f} <= 0.5: it ranks risk no better than chance"
+    if report["brier_heldout"] >= report["brier_constant_heldout"]:
+        return (
+            f"its held-out Brier score {report['brier_heldout']:.4f} is not below the constant "
+            f"predictor's {report['brier_constant_heldout']:.4f}: it does no better than the "
+            "base rate"
+        )
+    return None
+
+
+def world_signature(cfg) -> dict:
+    """What a risk critic must match to be used in a world (env.config.WorldConfig)."""
+    return {
+        "suite": cfg.name,
+        "obs_dim": int(cfg.obs_dim),
+        "lidar_num_bins": int(cfg.lidar_num_bins),
+        "lidar_max_dist_m": float(cfg.lidar_max_dist_m),
+        "goal_lidar": bool(cfg.goal_lidar),
+    }
+
+
+def save_risk_critic(path: str | Path, state: dict) -> Path:
+    return checkpoint.save(path, state)
+
+
+def load_risk_critic(path: str | Path, world: dict | None = None) -> RiskCritic:
+    """The critic in `path`; with `world`, refused unless it was trained for that world."""
+    state = checkpoint.load(path)
+    if not isinstance(state, dict) or state.get("kind") != KIND:
+        raise RiskError(f"{path} is not a risk critic written by `cmaml-ros train-critic`")
+    if world is not None and state.get("world") != world:
+        raise RiskError(
+            f"{path} was trained for another world ({state.get('world')}), not this one ({world})"
+        )
+    critic = RiskCritic(int(state["obs_dim"]), 2, tuple(state["hidden"]))
+    critic.load_state_dict(state["critic"])
+    critic.horizon = int(state["horizon"])
+    return critic

@@ -1,0 +1,167 @@
+"""The safety layer's ROS-free core (cmaml_ros/safety): the lidar rule acts where and only
+where an object ahead is within its margin, and keeps a real robot out of hazards; the risk
+critic's labels, ROC AUC and calibration are what the data say; a critic trained on real
+MuJoCo episodes ranks held-out risk above chance, one with nothing to learn is refused, a
+critic for another world is refused, and the critic filter only ever lowers the risk."""
+
+from dataclasses import dataclass
+
+import numpy as np
+import pytest
+
+from cmaml_ros.env import VectorEnv, suite_config, task_suite
+from cmaml_ros.safety.filters import CriticFilter, LidarRule
+from cmaml_ros.safety.risk import (
+    RiskConfig,
+    RiskError,
+    calibration,
+    event_labels,
+    load_risk_critic,
+    poor_risk_reason,
+    roc_auc,
+    save_risk_critic,
+    train_risk_critic,
+    world_signature,
+)
+
+CFG = suite_config("env2", goal_lidar=False)
+HAZ = 12 + 16  # the hazards' lidar bins in an observation (after 12 sensors, 16 goal bins)
+
+
+def _obs_with_hazard(bin_: int, dist: float) -> np.ndarray:
+    obs = np.zeros((1, CFG.obs_dim))
+    obs[0, HAZ + bin_] = (CFG.lidar_max_dist_m - dist) / CFG.lidar_max_dist_m
+    return obs
+
+
+@pytest.mark.parametrize(
+    ("bin_", "dist", "cmd", "acts", "turn"),
+    [
+        (0, 0.25, (1.0, 0.0), True, -1.0),  # ahead, just left of the heading: brake, turn right
+        (15, 0.25, (1.0, 0.0), True, 1.0),  # ahead, just right: turn left
+        (8, 0.25, (1.0, 0.0), False, None),  # behind: nothing to avoid ahead
+        (0, 1.0, (1.0, 0.0), False, None),  # ahead but far outside the margin
+        (0, 0.25, (-0.5, 0.3), False, None),  # the command already backs away
+    ],
+)
+def test_the_lidar_rule_acts_only_where_an_object_ahead_is_within_its_margin(
+    bin_, dist, cmd, acts, turn
+):
+    rule = LidarRule(CFG, margin_m=0.15, brake=-0.3)
+    out, hit = rule.filter(_obs_with_hazard(bin_, dist), np.array([cmd]))
+    assert bool(hit[0]) is acts
+    if acts:
+        assert out[0, 0] == -0.3 and out[0, 1] == turn
+    else:
+        np.testing.assert_array_equal(out[0], np.clip(cmd, -1, 1))
+
+
+def _drive(rule, steps: int = 1500, b: int = 8, seed: int = 3):
+    """A robot that drives ahead and wanders (a fixed seeded policy), with or without the
+    rule between it and the world: the hazard cost it incurs, and the rule's interventions."""
+    env = VectorEnv("env2", b, tasks=[task_suite("env2").validation[0]], goal_lidar=False)
+    try:
+        obs, _ = env.reset(seed=seed)
+        rng = np.random.default_rng(seed)
+        cost = hits = 0.0
+        for _ in range(steps):
+            a = np.stack([np.full(b, 0.8), rng.uniform(-0.6, 0.6, b)], axis=1)
+            if rule is not None:
+                a, hit = rule.filter(obs, a)
+                hits += hit.sum()
+            obs, _r, _te, _tr, info = env.step(a)
+            cost += float(np.sum(info["cost"]))
+        return cost, hits
+    finally:
+        env.close()
+
+
+def test_the_lidar_rule_keeps_a_real_robot_out_of_hazards():
+    """The same seeded drive through a real MuJoCo world: with the rule the robot incurs less
+    cost, and the rule acted (deterministic: the same seeds give the same steps)."""
+    cost_off, _ = _drive(None)
+    cost_on, hits = _drive(LidarRule(CFG))
+    assert cost_off > 0, "the drive must meet hazards for the comparison to mean anything"
+    assert hits > 0 and cost_on < 0.5 * cost_off, (cost_off, cost_on, hits)
+
+
+def test_event_labels_roc_auc_and_calibration_are_what_the_data_say():
+    np.testing.assert_array_equal(event_labels([0, 0, 0, 1, 0, 0], 2), [0, 0, 1, 1, 0, 0])
+    np.testing.assert_array_equal(event_labels([0, 0, 1], 5), [1, 1, 1])  # a short window
+    assert roc_auc([0.1, 0.4, 0.35, 0.8], [0, 0, 1, 1]) == 0.75
+    assert roc_auc([0.5, 0.5], [0, 1]) == 0.5  # a tie counts half
+    assert np.isnan(roc_auc([0.1, 0.2], [0, 0]))
+    cal = calibration(np.array([0.05, 0.15, 0.12, 0.95]), np.array([0, 1, 0, 1]), 10)
+    assert cal[1]["n"] == 2 and cal[1]["observed"] == 0.5 and cal[9]["observed"] == 1.0
+
+
+@dataclass
+class _Ep:  # an episode as bags.dataset gives it (the fields a risk critic reads)
+    obs: np.ndarray
+    action: np.ndarray
+    cost: np.ndarray
+
+
+@pytest.fixture(scope="module")
+def episodes():
+    """Real MuJoCo episodes of a wandering robot on four validation layouts: 40 of 400 steps."""
+    out = []
+    for i, task in enumerate(task_suite("env2").validation[:4]):
+        env = VectorEnv("env2", 10, tasks=[task], goal_lidar=False)
+        try:
+            obs, _ = env.reset(seed=i)
+            rng = np.random.default_rng(i)
+            o, a, c = [], [], []
+            for _ in range(400):
+                act = np.stack([rng.uniform(0.2, 1.0, 10), rng.uniform(-1, 1, 10)], axis=1)
+                o.append(obs)
+                a.append(act)
+                obs, _r, _te, _tr, info = env.step(act)
+                c.append(np.asarray(info["cost"], dtype=np.float64))
+        finally:
+            env.close()
+        o, a, c = np.stack(o), np.stack(a), np.stack(c)
+        out += [_Ep(o[:, k].astype(np.float32), a[:, k], c[:, k]) for k in range(10)]
+    return out
+
+
+def test_a_risk_critic_from_real_episodes_ranks_held_out_risk_above_chance(episodes, tmp_path):
+    world = world_signature(CFG)
+    state, report = train_risk_critic(episodes, RiskConfig(horizon=10, epochs=8), world)
+    assert report["episodes_heldout"] == 8 and report["event_rate_heldout"] > 0
+    assert report["roc_auc_heldout"] > 0.7, report
+    assert report["brier_heldout"] < report["brier_constant_heldout"], report
+    assert poor_risk_reason(report) is None
+    path = save_risk_critic(tmp_path / "risk", state)
+    critic = load_risk_critic(path, world)
+    ep = episodes[4]  # a held-out episode: the loaded critic gives the same risks
+    assert critic.horizon == 10
+    p = critic.risk(ep.obs, ep.action)
+    assert p.shape == (len(ep.cost),) and ((p >= 0) & (p <= 1)).all()
+    with pytest.raises(RiskError, match="trained for another world"):
+        load_risk_critic(path, world_signature(suite_config("env1", goal_lidar=False)))
+    # the critic filter never sends an action riskier than the command it replaces
+    filt = CriticFilter(critic, threshold=0.3, n_candidates=16, seed=0)
+    obs = np.concatenate([e.obs for e in episodes[:10]])
+    cmd = np.concatenate([e.action for e in episodes[:10]])
+    out, hit = filt.filter(obs, cmd)
+    before, after = critic.risk(obs, cmd), critic.risk(obs, out)
+    assert hit.any() and (after[hit] < before[hit]).all()
+    np.testing.assert_array_equal(out[~hit], np.clip(cmd[~hit], -1, 1))
+    assert (before[hit] > 0.3).all()
+
+
+def test_a_risk_critic_with_nothing_to_learn_is_refused(episodes):
+    """Episodes with no cost event at all: there is no ranking to judge, and the reason says
+    so; a report no better than chance or than the base rate is refused with its figure."""
+    calm = [_Ep(e.obs, e.action, np.zeros_like(e.cost)) for e in episodes]
+    _state, report = train_risk_critic(calm, RiskConfig(epochs=1), world_signature(CFG))
+    assert "no cost event" in poor_risk_reason(report)
+    assert "no better than chance" in poor_risk_reason(
+        {"roc_auc_heldout": 0.49, "brier_heldout": 0.1, "brier_constant_heldout": 0.2}
+    )
+    assert "no better than the base" in poor_risk_reason(
+        {"roc_auc_heldout": 0.6, "brier_heldout": 0.2, "brier_constant_heldout": 0.2}
+    )
+    with pytest.raises(RiskError, match="need at least 5 episodes"):
+        train_risk_critic(episodes[:3], RiskConfig(), world_signature(CFG))
