@@ -160,3 +160,38 @@ def test_fine_tuning_runs_in_lockstep_give_each_run_s_own_rows(tmp_path):
     assert len(outcomes) == 4  # four different runs
     ended = [c for rows in alone for r in rows for c in r["episode_costs"].split(";") if c != "-"]
     assert ended and all(float(c) <= cfg.cost_budget + 1 for c in ended)
+
+
+def test_a_safety_filter_in_lockstep_gives_each_group_its_own_collectors_batch():
+    """The lidar rule between the policies and the env: each group's batch, interventions
+    included, equals its own Collector's under the same rule, bit for bit."""
+    from cmaml_ros.env import suite_config
+    from cmaml_ros.safety.filters import LidarRule
+
+    rule = LidarRule(suite_config("env2"))
+    big = VectorEnv(
+        "env2", N * len(TASKS), tasks=[t for t in TASKS for _ in range(N)], config=SHORT
+    )
+    lock = LockstepCollector(big, len(TASKS), SEEDS, safety_filter=rule, intervention_cost=1.0)
+    own = [
+        Collector(
+            VectorEnv("env2", N, tasks=[t] * N, config=SHORT),
+            seed=s,
+            safety_filter=rule,
+            intervention_cost=1.0,
+        )
+        for t, s in zip(TASKS, SEEDS, strict=True)
+    ]
+    pols = _policies(big.single_observation_space.shape[0], False)
+    torch.manual_seed(1)
+    critics = [CriticPair(big.single_observation_space.shape[0]) for _ in TASKS]
+    hits = 0
+    for g, batch in enumerate(lock.collect(pols, critics, 160)):
+        ref = own[g].collect(pols[g], critics[g], 160)
+        _assert_same_batch(batch, ref)
+        assert batch.interventions == ref.interventions
+        hits += batch.interventions
+    assert hits > 0  # the circling policies meet hazards: the rule acted
+    big.close()
+    for col in own:
+        col.env.close()

@@ -727,7 +727,7 @@ def test_the_core_imports_no_rclpy():
 
 
 def test_the_layers_import_only_downward():
-    """env <- rl <- meta <- studies <- (ros, cli, bench, nodes): each layer imports nothing
+    """env <- rl <- (safety, meta) <- studies <- (ros, cli, bench, nodes): each layer imports nothing
     from the layers above it, at module level or inside a function (ast: every import
     statement); and meta/learner.py, the learner's decisions, is in the ROS-free core."""
     import ast
@@ -739,6 +739,7 @@ def test_the_layers_import_only_downward():
         "rl": ("meta", "studies", "ros", "cli", "bench", "bags", "msgs_py"),
         "meta": ("studies", "ros", "cli", "bench", "bags", "msgs_py"),
         "studies": ("ros", "cli", "bench", "bags", "msgs_py"),
+        "safety": ("meta", "studies", "ros", "cli", "bench", "bags", "msgs_py"),
     }
     bad = []
     for layer, forbidden in above.items():

@@ -165,3 +165,47 @@ def test_a_risk_critic_with_nothing_to_learn_is_refused(episodes):
     )
     with pytest.raises(RiskError, match="need at least 5 episodes"):
         train_risk_critic(episodes[:3], RiskConfig(), world_signature(CFG))
+
+
+def _collect(rule, intervention_cost: float = 0.0):
+    import torch
+
+    from cmaml_ros.rl.buffer import Collector
+    from cmaml_ros.rl.nets import CriticPair, GaussianPolicy
+
+    env = VectorEnv("env2", 4, tasks=[task_suite("env2").validation[0]], goal_lidar=False)
+    torch.manual_seed(0)
+    policy = GaussianPolicy(CFG.obs_dim, 2, log_std=-0.5)
+    with torch.no_grad():
+        policy.mean_net[-1].bias.copy_(torch.tensor([1.0, 0.3]))  # ahead and circling
+    critics = CriticPair(CFG.obs_dim)
+    col = Collector(env, seed=2, safety_filter=rule, intervention_cost=intervention_cost)
+    try:
+        return col.collect(policy, critics, 1000)
+    finally:
+        env.close()
+
+
+def test_the_filter_in_the_collector_keeps_the_robot_out_and_prices_each_intervention():
+    """In process: the env gets the rule's actions (less cost incurred than unfiltered, the
+    same seeds); the batch holds the policy's proposed actions, counts the interventions, and
+    each one adds intervention_cost to the learning cost only (the judged cost is the
+    world's)."""
+    import torch
+
+    off = _collect(None)
+    on = _collect(LidarRule(CFG))
+    priced = _collect(LidarRule(CFG), intervention_cost=1.0)
+    assert off.interventions == 0 and on.interventions > 0
+    assert on.cost_rate < off.cost_rate, (on.cost_rate, off.cost_rate)
+    # the same trajectory with and without the price: the world's costs are the same ...
+    assert priced.interventions == on.interventions and priced.cost_rate == on.cost_rate
+    np.testing.assert_array_equal(priced.episode_costs, on.episode_costs)
+    assert torch.equal(priced.act, on.act)
+    # ... the learning cost is higher exactly where the rule acted, never lower
+    assert (priced.ret_c >= on.ret_c - 1e-5).all() and (priced.ret_c > on.ret_c + 1e-3).any()
+    # the batch holds what the policy proposed, not what was sent: the rule, a pure function
+    # of (obs, proposed action), finds exactly the interventions in it again (in the actions
+    # sent, a brake, it would find none)
+    _sent, hit = LidarRule(CFG).filter(on.raw_obs.numpy(), on.act.numpy())
+    assert int(hit.sum()) == on.interventions

@@ -9,6 +9,7 @@ observation and cutting the trace at every episode end.
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 
@@ -41,6 +42,9 @@ class Batch:
     # mean reward per step over the epoch's kept steps (a gated or unfinished episode's too):
     # return per env step, comparable whatever the episodes' lengths
     reward_rate: float = float("nan")
+    # steps a safety filter replaced the policy's action in (the batch holds the policy's own
+    # actions, the ones it proposed: how an intervention enters the update, Collector's doc)
+    interventions: int = 0
 
     def refresh_advantages(self, critics: CriticPair, gamma: float, lam: float, lam_c: float):
         """Recompute advantages and value targets with other critics (e.g. critics fitted on
@@ -149,13 +153,35 @@ def gae(
 
 
 class Collector:
-    """Collects epochs of experience from one VectorEnv."""
+    """Collects epochs of experience from one VectorEnv.
 
-    def __init__(self, env, seed: int = 0, cost_budget: float | None = None):
+    Under a safety filter (cmaml_ros.safety.filters: `filter(obs, actions) -> (sent,
+    intervened)`) the env gets the filter's actions, and the intervention enters the update
+    as Recovery RL's relabelling with a cost: the batch holds the policy's own (proposed)
+    actions and their log-probabilities with the world's outcome of what was sent, and each
+    intervened step adds `intervention_cost` to that step's learning cost. The policy so
+    learns that proposing that action there led to an override and a cost, and stops
+    proposing it; it is never credited with the filter's action, which it did not sample (an
+    on-policy step with its log-probabilities would be biased, and a cost on it would push
+    the policy away from the safe action). The judged cost (episode costs, cost per step)
+    stays the world's; `Batch.interventions` counts the overrides."""
+
+    def __init__(
+        self,
+        env,
+        seed: int = 0,
+        cost_budget: float | None = None,
+        safety_filter=None,
+        intervention_cost: float = 0.0,
+    ):
         """cost_budget: each episode ends, terminal, at the step its cost passes it
-        (`RLConfig.cost_budget`; the in-process VectorEnv's gate)."""
+        (`RLConfig.cost_budget`; the in-process VectorEnv's gate); safety_filter and
+        intervention_cost: see the class."""
+        if not (intervention_cost >= 0 and math.isfinite(intervention_cost)):
+            raise ValueError(f"intervention_cost must be >= 0, got {intervention_cost!r}")
         self.env = env
         self.cost_budget = cost_budget
+        self.safety_filter, self.intervention_cost = safety_filter, float(intervention_cost)
         self.obs, _ = env.reset(seed=seed)
         self.generator = torch.Generator().manual_seed(seed)
         self.total_steps = 0
@@ -180,7 +206,10 @@ class Collector:
         while keep_going():
             with torch.no_grad():
                 a, _, _ = policy.act(torch.as_tensor(self.obs, dtype=torch.float32), generator=gen)
-            self.obs, _r, _te, _tr, info = self.env.step(a.numpy().astype(np.float64))
+            sent = a.numpy().astype(np.float64)
+            if self.safety_filter is not None:
+                sent, _hit = self.safety_filter.filter(self.obs, sent)
+            self.obs, _r, _te, _tr, info = self.env.step(sent)
             held = info.get("held")
             self.held = held.copy() if held is not None else np.zeros_like(self.held)
             n += 1
@@ -225,6 +254,7 @@ class Collector:
             lambda o: policy.act(o, generator=self.generator),
             self.cost_budget,
             self._mark_holds,
+            self.safety_filter,
         )
         self.obs = obs
         self.total_steps += t_len * b
@@ -236,6 +266,7 @@ class Collector:
             advantages,
             env.cfg.max_episode_steps,
             {"rollout_env_s": t_env, "rollout_policy_s": t_policy},
+            self.intervention_cost,
         )
 
 
@@ -255,7 +286,18 @@ class LockstepCollector:
     In-process envs only: no e-stop holds (a realtime sim's `held`) are expected here.
     """
 
-    def __init__(self, env, groups: int, seeds: list[int], cost_budget: float | None = None):
+    def __init__(
+        self,
+        env,
+        groups: int,
+        seeds: list[int],
+        cost_budget: float | None = None,
+        safety_filter=None,
+        intervention_cost: float = 0.0,
+    ):
+        """safety_filter, intervention_cost: as Collector's (the filter acts per robot: a
+        group's batch is the one its Collector alone would give)."""
+        self.safety_filter, self.intervention_cost = safety_filter, float(intervention_cost)
         if groups < 1 or env.num_envs % groups:
             raise ValueError(f"{env.num_envs} env slots do not split into {groups} groups")
         if len(seeds) != groups:
@@ -290,7 +332,9 @@ class LockstepCollector:
             ]
             return tuple(torch.cat(x) for x in zip(*parts, strict=True))
 
-        steps, obs, t_policy, t_env = _rollout(env, self.obs, steps_per_env, act, self.cost_budget)
+        steps, obs, t_policy, t_env = _rollout(
+            env, self.obs, steps_per_env, act, self.cost_budget, None, self.safety_filter
+        )
         self.obs = obs
         t_env, t_policy = t_env / g_n, t_policy / g_n
         return [
@@ -302,15 +346,20 @@ class LockstepCollector:
                 True,
                 env.cfg.max_episode_steps,
                 {"rollout_env_s": t_env, "rollout_policy_s": t_policy},
+                self.intervention_cost,
             )
             for g in range(g_n)
         ]
 
 
-def _rollout(env, obs, t_len: int, act, cost_budget: float | None, after_step=None):
+def _rollout(
+    env, obs, t_len: int, act, cost_budget: float | None, after_step=None, safety_filter=None
+):
     """t_len steps of every slot of `env` from `obs`, acting with act(obs tensor) -> (actions,
-    log-probs, normalised obs); after_step(steps, t, info): what a collector adds per step.
-    Returns (the _Steps, the observations after the last step, policy s, env s)."""
+    log-probs, normalised obs); after_step(steps, t, info): what a collector adds per step;
+    safety_filter (cmaml_ros.safety.filters): between the policy's actions and the env, its
+    replacements marked in `steps.intervened`. Returns (the _Steps, the observations after
+    the last step, policy s, env s)."""
     steps = _Steps(t_len, env.num_envs, env.single_observation_space.shape[0])
     # (the kwarg only when there is a budget: sims over ROS take no cost_budget)
     gate = {} if cost_budget is None else {"cost_budget": cost_budget}
@@ -318,8 +367,11 @@ def _rollout(env, obs, t_len: int, act, cost_budget: float | None, after_step=No
     for t in range(t_len):
         t0 = time.perf_counter()
         a, lp, on = act(torch.as_tensor(obs, dtype=torch.float32))
+        sent = a.numpy().astype(np.float64)
+        if safety_filter is not None:
+            sent, steps.intervened[t] = safety_filter.filter(obs, sent)
         t1 = time.perf_counter()
-        next_obs, r, te, tr, info = env.step(a.numpy().astype(np.float64), **gate)
+        next_obs, r, te, tr, info = env.step(sent, **gate)
         t2 = time.perf_counter()
         t_policy += t1 - t0
         t_env += t2 - t1
@@ -344,6 +396,7 @@ class _Steps:
         self.term = np.zeros((t_len, b), dtype=np.float32)
         self.done = np.zeros((t_len, b), dtype=np.float32)
         self.keep = np.ones((t_len, b), dtype=bool)
+        self.intervened = np.zeros((t_len, b), dtype=bool)  # a safety filter replaced the action
         # in step order, and in slot order within a step:
         self.episodes: list[tuple[int, int, float, float, float]] = []  # (t, slot, R, C, len)
         self.truncated: list[tuple[int, int, np.ndarray]] = []  # (t, slot, final obs)
@@ -364,7 +417,8 @@ class _Steps:
         """The same steps of slots lo..hi-1 only (views), renumbered from 0."""
         part = _Steps.__new__(_Steps)
         part.t_len, part.b, part.obs_dim = self.t_len, hi - lo, self.obs_dim
-        for name in ("raw", "obs_n", "acts", "logps", "rew", "cost", "term", "done", "keep"):
+        names = ("raw", "obs_n", "acts", "logps", "rew", "cost", "term", "done", "keep")
+        for name in (*names, "intervened"):
             setattr(part, name, getattr(self, name)[:, lo:hi])
         part.episodes = [(t, i - lo, *e) for t, i, *e in self.episodes if lo <= i < hi]
         part.truncated = [(t, i - lo, f) for t, i, f in self.truncated if lo <= i < hi]
@@ -379,7 +433,10 @@ class _Steps:
         advantages: bool,
         max_episode_steps: int,
         timing: dict,
+        intervention_cost: float = 0.0,
     ) -> Batch:
+        """intervention_cost: added to the learning cost of each step a safety filter
+        intervened in (the judged cost, the episodes' and cost_rate, stays the world's)."""
         t0 = time.perf_counter()
         obs_dim, keep = self.obs_dim, self.keep
         trunc, episodes = self.truncated, self.episodes
@@ -395,7 +452,11 @@ class _Steps:
                 else None
             ),
             rew=self.rew,
-            cost=self.cost,
+            cost=(
+                self.cost + np.float32(intervention_cost) * self.intervened
+                if intervention_cost and self.intervened.any()
+                else self.cost
+            ),
             done=self.done,
             keep=None if keep.all() else keep,
         )
@@ -433,4 +494,5 @@ class _Steps:
             gae_inputs=inputs,
             held_steps=int((~keep).sum()),
             reward_rate=float(self.rew[keep].mean()) if keep.any() else 0.0,
+            interventions=int(self.intervened[keep].sum()),
         )

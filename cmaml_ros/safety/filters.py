@@ -8,12 +8,13 @@ robot is sent, `intervened` (B,) bool marks the robots whose command was replace
   object in the front half is within `margin_m` of its cost radius, brake and turn away from
   it.
 - `CriticFilter`: where Q_risk(s, commanded action) is above `threshold`, the lowest-risk of
-  the command's N candidate replacements (`candidates`: stop, brake-and-turn either way, and
-  N - 3 seeded random actions), keeping the command where nothing is safer.
+  N candidate replacements (`candidates`: stop, brake-and-turn either way, and N - 3 seeded
+  random actions, drawn once), keeping the command where nothing is safer.
 
-Both are pure functions of their inputs (the critic filter's candidates are drawn from its
-own seeded generator), so the in-process Collector and the ROS node give the same commands
-for the same inputs.
+Both are pure functions of their inputs (the critic filter's candidates are fixed when it is
+made), so a robot's command does not depend on which other robots share the call: the
+in-process Collector, its lockstep groups and the ROS node give the same commands for the
+same inputs.
 """
 
 from __future__ import annotations
@@ -104,8 +105,8 @@ class CriticFilter:
     def __init__(self, critic, threshold: float = 0.5, n_candidates: int = 16, seed: int = 0):
         if not (0.0 < threshold < 1.0) or n_candidates < 1:
             raise ValueError("threshold must be in (0, 1) and n_candidates >= 1")
-        self.critic, self.threshold, self.n = critic, float(threshold), int(n_candidates)
-        self.generator = np.random.default_rng(seed)
+        self.critic, self.threshold = critic, float(threshold)
+        self.candidates = candidates(int(n_candidates), np.random.default_rng(seed))
 
     def filter(self, obs: np.ndarray, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         obs = np.asarray(obs, dtype=np.float64)
@@ -114,7 +115,7 @@ class CriticFilter:
         hit = risk > self.threshold
         if hit.any():
             idx = np.flatnonzero(hit)
-            cand = candidates(self.n, self.generator)  # (N, 2), the same for every robot
+            cand = self.candidates  # (N, 2), the same for every robot and call
             o = np.repeat(obs[idx], len(cand), axis=0)
             a = np.tile(cand, (len(idx), 1))
             r = self.critic.risk(o, a).reshape(len(idx), len(cand))
