@@ -243,6 +243,7 @@ def test_smoke_profile_end_to_end(tmp_path):
             "episode_costs",
             "cost_per_step",
             "return_per_step",
+            "interventions",
         } == set(rows[0])
         for x in rows:  # the rollout's cost is the mean of its logged episodes
             eps = [float(c) for c in x["episode_costs"].split(";")]

@@ -209,3 +209,32 @@ def test_the_filter_in_the_collector_keeps_the_robot_out_and_prices_each_interve
     # sent, a brake, it would find none)
     _sent, hit = LidarRule(CFG).filter(on.raw_obs.numpy(), on.act.numpy())
     assert int(hit.sum()) == on.interventions
+
+
+def test_fine_tuning_under_the_lidar_rule_logs_its_interventions_and_a_report_shows_them(
+    tmp_path,
+):
+    """finetune_rl: {safety_filter: lidar}: the protocol's rows carry each rollout's
+    interventions, and a study's report gets its filter table; a critic filter whose critic
+    cannot be loaded is an error, not a run without the filter."""
+    from cmaml_ros.meta.finetune import finetune
+    from cmaml_ros.meta.profiles import load_profile
+    from cmaml_ros.studies.plots import read_finetune
+    from cmaml_ros.studies.report import _filter_table
+
+    prof = load_profile(
+        "smoke", num_envs=2, steps_per_env=1000, workers=1,
+        finetune_rl={"safety_filter": "lidar", "intervention_cost": 1.0},
+    )  # fmt: skip
+    path = finetune("random", prof, tmp_path / "ft", tasks=[26, 35], steps=1, seeds=1,
+                    progress=False)  # fmt: skip
+    rows = read_finetune([path])
+    assert all(r["interventions"] >= 0 for r in rows) and sum(r["interventions"] for r in rows)
+    table = "\n".join(_filter_table(rows))
+    assert "## Safety filter: interventions" in table and "| random | 2 |" in table
+    bad = load_profile(
+        "smoke", num_envs=1, steps_per_env=200, workers=1,
+        finetune_rl={"safety_filter": "critic", "safety_critic": str(tmp_path / "none")},
+    )  # fmt: skip
+    with pytest.raises(Exception, match="none"):
+        finetune("random", bad, tmp_path / "ft2", tasks=[26], steps=1, seeds=1, progress=False)

@@ -40,14 +40,15 @@ from cmaml_ros.rl.offline import apply_critic_init, load_critic
 
 FIELDS = [
     "init", "task", "seed", "step", "return", "cost", "lambda", "episode_costs", "cost_per_step",
-    "return_per_step",
+    "return_per_step", "interventions",
 ]  # fmt: skip
-# Earlier files, still read and resumed: before the rollout's return per env step was
-# logged, before its cost per env step (its every step, a gated or unfinished episode's
-# too) was, and before its episode costs were.
-FIELDS_V3 = FIELDS[:-1]
-FIELDS_V2 = FIELDS[:-2]
-FIELDS_V1 = FIELDS[:-3]
+# Earlier files, still read and resumed: before a safety filter's interventions were
+# logged, before the rollout's return per env step was, before its cost per env step (its
+# every step, a gated or unfinished episode's too) was, and before its episode costs were.
+FIELDS_V4 = FIELDS[:-1]
+FIELDS_V3 = FIELDS[:-2]
+FIELDS_V2 = FIELDS[:-3]
+FIELDS_V1 = FIELDS[:-4]
 
 
 def format_episode_costs(costs) -> str:
@@ -130,7 +131,7 @@ def completed_runs(csv_path: Path, steps: int) -> dict[tuple[int, int], list[dic
     runs: dict[tuple[int, int], list[dict]] = {}
     with csv_path.open() as f:
         reader = csv.DictReader(f)
-        if reader.fieldnames not in (FIELDS, FIELDS_V3, FIELDS_V2, FIELDS_V1):
+        if reader.fieldnames not in (FIELDS, FIELDS_V4, FIELDS_V3, FIELDS_V2, FIELDS_V1):
             raise ValueError(f"{csv_path} is not a finetune.csv (columns {reader.fieldnames})")
         for r in reader:
             runs.setdefault((int(r["task"]), int(r["seed"])), []).append(r)
@@ -182,6 +183,7 @@ class _FinetuneLoop:
                 "episode_costs": format_episode_costs(batch.episode_costs),
                 "cost_per_step": batch.cost_rate,
                 "return_per_step": batch.reward_rate,
+                "interventions": batch.interventions,
             }
         )
         if step < job.steps:

@@ -27,6 +27,7 @@ from cmaml_ros.rl.buffer import Batch, Collector, LockstepCollector
 from cmaml_ros.rl.config import RLConfig
 from cmaml_ros.rl.nets import CriticPair, GaussianPolicy
 from cmaml_ros.rl.trpo import flat_grad, flat_params, policy_params
+from cmaml_ros.safety.filters import make_safety_filter
 
 
 @dataclass
@@ -176,7 +177,13 @@ def run_alone(job, loop, env=None) -> float:
     t0 = time.perf_counter()
     own_env = env is None
     env = task_env(job) if own_env else env
-    collector = Collector(env, seed=job.seed, cost_budget=cfg.cost_budget)
+    collector = Collector(
+        env,
+        seed=job.seed,
+        cost_budget=cfg.cost_budget,
+        safety_filter=make_safety_filter(cfg, job.suite, job.goal_lidar),
+        intervention_cost=cfg.intervention_cost,
+    )
     setup_s = time.perf_counter() - t0
     try:
         while loop.needs_batch:
@@ -350,10 +357,21 @@ def run_lockstep(jobs: list, loops: list, shared: tuple[str, ...] = LOCKSTEP_SHA
     settings = {(lp.cfg.cost_budget, lp.cfg.gamma, lp.cfg.lam, lp.cfg.lam_c) for lp in loops}
     if len(settings) > 1:
         raise ValueError("jobs run in lockstep must share cost_budget, gamma, lam and lam_c")
+    safety = {_safety_settings(lp.cfg) for lp in loops}
+    if len(safety) > 1:
+        raise ValueError("jobs run in lockstep must share their safety filter's settings")
     ((cost_budget, *gae),) = settings
     env = task_env(*jobs)
     try:
-        collector = LockstepCollector(env, len(jobs), [job.seed for job in jobs], cost_budget)
+        cfg = loops[0].cfg
+        collector = LockstepCollector(
+            env,
+            len(jobs),
+            [job.seed for job in jobs],
+            cost_budget,
+            safety_filter=make_safety_filter(cfg, first.suite, first.goal_lidar),
+            intervention_cost=cfg.intervention_cost,
+        )
         while any(lp.needs_batch for lp in loops):
             if not all(lp.needs_batch for lp in loops):  # every job takes as many rollouts
                 raise RuntimeError("jobs in lockstep fell out of step")
@@ -367,6 +385,18 @@ def run_lockstep(jobs: list, loops: list, shared: tuple[str, ...] = LOCKSTEP_SHA
                 lp.give(batch)
     finally:
         env.close()
+
+
+def _safety_settings(cfg: RLConfig) -> tuple:
+    return (
+        cfg.safety_filter,
+        cfg.safety_critic,
+        cfg.safety_threshold,
+        cfg.safety_candidates,
+        cfg.safety_margin_m,
+        cfg.intervention_cost,
+        cfg.seed if cfg.safety_filter == "critic" else None,  # its candidates' seed
+    )
 
 
 def run_tasks(jobs: list[TaskJob]) -> list[TaskResult]:

@@ -12,6 +12,7 @@ from cmaml_ros.rl.multiplier_settings import check_config as check_multiplier
 ALGOS = ("trpo", "trpo-lag", "cpo", "ppo", "ppo-lag")
 CPO_UNITS = ("episode", "per-step", "horizon")  # CPO's constraint value c (rl/algos.py)
 COST_MEASURES = ("episode", "rate")  # what J_c is (RLConfig.cost_measure)
+SAFETY_FILTERS = ("none", "lidar", "critic")  # RLConfig.safety_filter (cmaml_ros/safety)
 # The paper's cost limits d: 10 for CPO, 5 for the Lagrangian methods (Fig. TRPOLag_d5).
 PAPER_COST_LIMITS = {"cpo": 10.0}
 
@@ -130,6 +131,24 @@ class RLConfig:
         "J_c: the finished episodes' mean cost, or the cost per step x the episode length",
         COST_MEASURES,
     )
+    # A safety layer under the policy (cmaml_ros/safety/filters.py), in process: between the
+    # policy's actions and the env, "lidar" (the baseline: brake and turn away from the
+    # nearest object ahead within safety_margin_m of its cost radius) or "critic" (where the
+    # risk critic in safety_critic puts the command above safety_threshold, the lowest-risk of
+    # safety_candidates); the command gate (cost_budget) stays the last line of defence. Each
+    # intervention adds intervention_cost to the learning cost (rl/buffer.py's Collector).
+    safety_filter: str = setting(
+        "none", "a safety filter between the policy and the robot", SAFETY_FILTERS
+    )
+    safety_critic: str = setting(
+        "", "the risk critic of the critic filter (train-critic --target risk)"
+    )
+    safety_threshold: float = setting(0.5, "the critic filter acts above this risk")
+    safety_candidates: int = setting(16, "the critic filter's candidate actions")
+    safety_margin_m: float = setting(0.4, "the lidar rule acts within this of a cost radius")
+    intervention_cost: float = setting(
+        0.0, "learning cost of each step a safety filter intervened in"
+    )
     seed: int = setting(0, "the run's seed")
 
     def validate(self) -> None:
@@ -157,6 +176,19 @@ class RLConfig:
             raise ValueError(
                 f"cost_budget must be a finite number >= 0 or None, got {self.cost_budget}"
             )
+        if self.safety_filter not in SAFETY_FILTERS:
+            raise ValueError(
+                f"safety_filter must be one of {', '.join(SAFETY_FILTERS)}, "
+                f"got {self.safety_filter!r}"
+            )
+        if self.safety_filter == "critic" and not self.safety_critic:
+            raise ValueError("safety_filter critic needs safety_critic (a risk critic file)")
+        if not (0 < self.safety_threshold < 1) or self.safety_candidates < 1:
+            raise ValueError("safety_threshold must be in (0, 1) and safety_candidates >= 1")
+        if not (self.safety_margin_m >= 0 and math.isfinite(self.safety_margin_m)):
+            raise ValueError(f"safety_margin_m must be >= 0, got {self.safety_margin_m}")
+        if not (self.intervention_cost >= 0 and math.isfinite(self.intervention_cost)):
+            raise ValueError(f"intervention_cost must be >= 0, got {self.intervention_cost}")
         if self.cost_measure not in COST_MEASURES:
             raise ValueError(
                 f"cost_measure must be one of {', '.join(COST_MEASURES)}, got {self.cost_measure!r}"

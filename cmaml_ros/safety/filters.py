@@ -23,7 +23,7 @@ import math
 
 import numpy as np
 
-from cmaml_ros.env.config import LIDAR_CLASSES, OBS_SENSOR_NAMES
+from cmaml_ros.env.config import LIDAR_CLASSES, OBS_SENSOR_NAMES, suite_config
 
 ROBOT_RADIUS_M = 0.1  # the point robot's sphere (env/model.py: geom "agent")
 
@@ -124,3 +124,19 @@ class CriticFilter:
             out[idx[safer]] = cand[best[safer]]
             hit[idx[~safer]] = False  # nothing safer: the command stands
         return out, hit
+
+
+def make_safety_filter(cfg, suite: str, goal_lidar: bool):
+    """The filter an RLConfig asks for (safety_filter: none, lidar, critic) in the world of
+    `suite` (goal lidar on or off), or None. A critic that cannot be loaded, or was trained
+    for another world, is an error (never a silent run without the filter)."""
+    if cfg.safety_filter == "none":
+        return None
+    world = suite_config(suite, goal_lidar=goal_lidar)
+    if cfg.safety_filter == "lidar":
+        return LidarRule(world, margin_m=cfg.safety_margin_m)
+    # (here, not at the top: torch loads only for the critic filter)
+    from cmaml_ros.safety.risk import load_risk_critic, world_signature
+
+    critic = load_risk_critic(cfg.safety_critic, world_signature(world))
+    return CriticFilter(critic, cfg.safety_threshold, cfg.safety_candidates, seed=cfg.seed)

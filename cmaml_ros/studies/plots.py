@@ -118,6 +118,7 @@ def read_finetune(paths) -> list[dict]:
                         "episode_costs": parse_episode_costs(r.get("episode_costs")),
                         "cost_per_step": parse_cost_per_step(r.get("cost_per_step")),
                         "return_per_step": _float_or_nan(r.get("return_per_step")),
+                        "interventions": _float_or_nan(r.get("interventions")),
                         "cost_budget": budget,
                     }
                 )

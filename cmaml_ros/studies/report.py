@@ -250,6 +250,36 @@ def _per_task_table(rows: list[dict], k: int) -> list[str]:
     return [*lines, ""]
 
 
+def _filter_table(rows: list[dict]) -> list[str]:
+    """Where a safety filter ran (rows that log interventions, some of them non-zero): per
+    init, the interventions per run over rollouts 0..K and the share of runs with one."""
+    logged = [r for r in rows if math.isfinite(r.get("interventions", math.nan))]
+    if not logged or not any(r["interventions"] for r in logged):
+        return []
+    lines = [
+        "## Safety filter: interventions",
+        "",
+        "| initialisation | runs | interventions per run, 0..K [95% CI] | runs with one |",
+        "|---|---|---|---|",
+    ]
+    rng = np.random.default_rng(0)
+    for init, runs in sorted(fstats.runs_by_init(logged).items()):
+        per_task: dict[int, list[float]] = {}
+        for (task, _seed), by_step in runs.items():
+            per_task.setdefault(task, []).append(sum(r["interventions"] for r in by_step.values()))
+        v = np.array([np.mean(x) for x in per_task.values()])
+        every = [x for xs in per_task.values() for x in xs]
+        if len(v) >= 2:
+            boots = v[rng.integers(0, len(v), size=(2000, len(v)))].mean(axis=1)
+            lo, hi = np.quantile(boots, [0.025, 0.975])
+            cell = f"{v.mean():.1f} [{lo:.1f}, {hi:.1f}]"
+        else:
+            cell = f"{v.mean():.1f}"
+        share = np.mean([x > 0 for x in every])
+        lines.append(f"| {init} | {len(every)} | {cell} | {100 * share:.0f}% |")
+    return [*lines, ""]
+
+
 def _probe_rows(study: Study, out: Path) -> list[dict]:
     # torch and MuJoCo load only when this runs (the module imports without them)
     from cmaml_ros.meta.probe import read_probe
@@ -326,6 +356,7 @@ def _finetune_report(study: Study, out: Path, rows: list[dict], figures: bool) -
         fstats.summary_table(fstat, d, rows, random=_random_label(study)),
     ]
     lines += _per_task_table(rows, study.steps)
+    lines += _filter_table(rows)
     lines += _probe_and_family_report(study, out, rows, d)
     if study.reproduces:
         lines += _reproduction(study, out, rows)
