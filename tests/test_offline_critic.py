@@ -187,3 +187,96 @@ def test_a_critic_worse_than_the_mean_on_held_out_episodes_is_refused():
     assert poor_fit_reason({"explained_variance_heldout": 0.31}) is None
     assert "-0.200 < 0" in poor_fit_reason({"explained_variance_heldout": -0.2})
     assert "could not be computed" in poor_fit_reason({"explained_variance_heldout": math.nan})
+
+
+def _record_episodes(bag, costly: list[bool], steps: int = 60, seed: int = 0) -> None:
+    """Episodes of `steps` transitions each on one sim, written as the sim and the learner
+    publish them (step frames, commands stamped with the frame they answer); episode i has
+    cost events where costly[i], none otherwise."""
+    from rclpy.serialization import serialize_message
+
+    from cmaml_ros.msgs_py.convert import Frame, command_message, step_message, to_time
+
+    rng = np.random.default_rng(seed)
+    w = BagWriter(bag)
+    step_id, cmd_id = w.add_topic("/step", JS, []), w.add_topic("/cmd_vel", TW, [])
+    t, frame = 1, 0
+    for episode, has_cost in enumerate(costly):
+        for k in range(steps + 1):
+            hit = has_cost and k > 0 and rng.random() < 0.2
+            cost = dict.fromkeys(C.COST_FIELDS, 1.0 if hit else 0.0)
+            f = Frame(
+                rng.normal(size=60), float(rng.normal()) if k else 0.0, cost, False,
+                k == steps, k, episode, 17, False, (0, 0, 0), (0, 0, 0),
+            )  # fmt: skip
+            w.write(step_id, t, serialize_message(step_message(f, to_time(frame * DT_NS))))
+            t += 1000
+            if k < steps:
+                cmd = command_message(frame * DT_NS, rng.uniform(-1, 1, 2))
+                w.write(cmd_id, t, serialize_message(cmd))
+                t += 1000
+            frame += 1
+    w.close()
+
+
+def test_train_critic_says_why_held_out_episodes_without_cost_cannot_judge_it(tmp_path):
+    """The demo's case: the held-out episodes (every 5th) incurred no cost, so their cost
+    returns are all 0 and the explained variance is undefined: `train-critic` says that (it
+    said "could not be computed (no held-out episodes?)" with 2 held out), and its counts
+    cover the same episodes as their steps (it counted the 2 validation episodes, not their
+    steps)."""
+    from clirun import cli_process
+
+    n, steps = 12, 60
+    bag = tmp_path / "bag"
+    _record_episodes(bag, [i % 5 != 4 for i in range(n)], steps)  # episodes 4, 9 held out
+    critic = tmp_path / "critic.safetensors"
+    r = cli_process("train-critic", "--bags", bag, "--out", critic, "--epochs", "3")
+    why = (
+        "its held-out explained variance is undefined: the cost returns-to-go of the 2 "
+        f"held-out episodes ({2 * steps} steps) are all 0"
+    )
+    assert r.returncode != 0 and why in r.stderr, r.stderr[-2000:]
+    assert "no held-out episodes?" not in r.stderr and "Traceback" not in r.stderr
+    assert not critic.exists()
+    r = cli_process("train-critic", "--bags", bag, "--out", critic, "--epochs", "3", "--force")
+    assert r.returncode == 0 and why in r.stderr, r.stderr[-2000:]
+    # 10 training episodes: 8 fitted on, 2 for early stopping; every count with its steps
+    assert (
+        f"from 10 training episodes ({10 * steps:,} steps): fitted on 8 ({8 * steps:,} steps), "
+        f"2 for early stopping ({2 * steps:,} steps); explained variance on 2 held-out "
+        f"episodes ({2 * steps:,} steps): undefined"
+    ) in r.stdout, r.stdout
+    from cmaml_ros.bags.dataset import iter_episodes
+
+    _, report = train_critic(iter_episodes([bag]), CriticConfig(epochs=1))
+    fit, val, held = (report[f"steps_{k}"] for k in ("fit", "validation", "heldout"))
+    assert report["steps_train"] == fit + val and fit + val + held == n * steps
+    assert report["episodes_train"] == report["episodes_fit"] + report["episodes_validation"]
+    assert report["heldout_target_std"] == 0.0
+
+
+def test_train_critic_target_risk_writes_a_judged_risk_critic_for_its_world(bag, tmp_path):
+    """`train-critic --target risk` on a bag of MuJoCo rollouts: the held-out ROC AUC and
+    Brier score beside the constant predictor's, the calibration and ROC figure, a critic the
+    filter loads for this world (goal lidar on, as recorded) and refuses for another."""
+    import json as _json
+
+    from cmaml_ros.env import suite_config
+    from cmaml_ros.safety.risk import RiskError, load_risk_critic, world_signature
+
+    out = tmp_path / "risk"
+    r = cli("train-critic", "--bags", str(bag), "--target", "risk", "--horizon", "10",
+            "--epochs", "6", "--out", str(out), "--json")  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    report = _json.loads(r.stdout.strip().splitlines()[-1])
+    assert report["roc_auc_heldout"] > 0.6 and "ROC AUC" in r.stdout
+    assert report["brier_heldout"] < report["brier_constant_heldout"]
+    assert (tmp_path / "risk.png").read_bytes()[:4] == b"\x89PNG"
+    assert "goal lidar on" in r.stdout
+    critic = load_risk_critic(out, world_signature(suite_config("env2", goal_lidar=True)))
+    assert critic.horizon == 10
+    with pytest.raises(RiskError, match="another world"):
+        load_risk_critic(out, world_signature(suite_config("env2", goal_lidar=False)))
+    r = cli("train-critic", "--bags", str(bag), "--target", "risk", "--out", str(out))
+    assert r.returncode == 2 and "exists" in r.stderr

@@ -228,17 +228,26 @@ def train_critic(episodes: Iterable, cfg: CriticConfig, progress=None) -> tuple[
     mc_ho = _mc_targets(ho, cfg.gamma)
     ev_heldout = explained_variance(fitter.values(ho.obs), mc_ho)
     ev_train = explained_variance(fitter.values(tr.obs), _mc_targets(tr, cfg.gamma))
+    steps_val = sum(len(x[1]) for x in val_items)
     report = {
         "target": cfg.target,
         "method": cfg.method,
+        # the training episodes: those fitted on, and those that chose the epoch (validation)
         "episodes_train": len(train),
+        "steps_train": len(tr.signal) + steps_val,
+        "episodes_fit": len(fit_items),
+        "steps_fit": len(tr.signal),
         "episodes_validation": len(val_items),
+        "steps_validation": steps_val,
         "episodes_heldout": len(heldout),
-        "steps_train": len(tr.signal),
         "steps_heldout": len(ho.signal),
+        # the held-out Monte-Carlo targets' spread: 0 (all equal, e.g. no cost in any
+        # held-out episode) leaves the explained variance undefined
+        "heldout_target_std": float(np.std(mc_ho)) if len(mc_ho) else float("nan"),
+        "heldout_target_mean": float(np.mean(mc_ho)) if len(mc_ho) else float("nan"),
         "episodes_skipped_over_max_steps": dropped,
         "explained_variance_heldout": ev_heldout,
-        "explained_variance_train": ev_train,
+        "explained_variance_train": ev_train,  # on the fitted episodes
         "final_loss": loss,
         "gamma": cfg.gamma,
         "lambda": cfg.lam if cfg.method == "td" else None,
@@ -315,7 +324,25 @@ def poor_fit_reason(report: dict) -> str | None:
     explained variance below 0 means it predicts held-out returns worse than their mean."""
     ev = report.get("explained_variance_heldout", float("nan"))
     if not math.isfinite(ev):
-        return "its held-out explained variance could not be computed (no held-out episodes?)"
+        n, steps = report.get("episodes_heldout"), report.get("steps_heldout")
+        std = report.get("heldout_target_std", float("nan"))
+        if n == 0 or steps == 0:
+            return "its held-out explained variance is undefined: there are no held-out steps"
+        if std == 0:
+            target = report.get("target", "signal")
+            value = report.get("heldout_target_mean", float("nan"))
+            return (
+                f"its held-out explained variance is undefined: the {target} returns-to-go "
+                f"of the {n} held-out episodes ({steps:,} steps) are all {value:g}, so they "
+                f"cannot tell a good fit from a bad one (record episodes whose {target} "
+                "varies, or hold out others with --heldout-every)"
+            )
+        if math.isfinite(std):
+            return (
+                "its held-out explained variance could not be computed: the critic's values "
+                "on the held-out episodes are not finite"
+            )
+        return "its held-out explained variance could not be computed"
     if ev < 0:
         return (
             f"its held-out explained variance is {ev:.3f} < 0: it predicts the held-out "

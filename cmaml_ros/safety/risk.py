@@ -116,6 +116,53 @@ def roc_auc(score: np.ndarray, label: np.ndarray) -> float:
     return float((ranks[label].sum() - n_pos * (n_pos + 1) / 2) / (n_pos * n_neg))
 
 
+def roc_points(score: np.ndarray, label: np.ndarray, points: int = 50) -> list[list[float]]:
+    """[false-positive rate, true-positive rate] at `points` thresholds spanning the scores
+    (for the ROC figure; roc_auc is the exact area)."""
+    score, label = np.asarray(score, dtype=np.float64), np.asarray(label) > 0.5
+    n_pos, n_neg = max(int(label.sum()), 1), max(int((~label).sum()), 1)
+    out = [[1.0, 1.0]]
+    for t in np.quantile(score, np.linspace(0, 1, points)):
+        flagged = score > t
+        out.append(
+            [float((flagged & ~label).sum() / n_neg), float((flagged & label).sum() / n_pos)]
+        )
+    out.append([0.0, 0.0])
+    return out
+
+
+def plot_risk_report(report: dict, path: str | Path) -> Path:
+    """The held-out calibration curve and ROC curve of a risk critic's report, as a PNG."""
+    # matplotlib loads only for the figure (the critic itself does not need it)
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (a, b) = plt.subplots(1, 2, figsize=(9, 4), dpi=110)
+    cal = [c for c in report["calibration_heldout"] if c["n"]]
+    a.plot([0, 1], [0, 1], color="k", ls=":", lw=1, label="calibrated")
+    a.plot([c["predicted"] for c in cal], [c["observed"] for c in cal], "o-", label="critic")
+    for c in cal:
+        a.annotate(str(c["n"]), (c["predicted"], c["observed"]), fontsize=6, alpha=0.6)
+    a.set(xlabel="predicted risk", ylabel="observed event rate", xlim=(0, 1), ylim=(0, 1))
+    a.set_title(f"calibration (held-out, H = {report['horizon']})", fontsize=9)
+    a.legend(fontsize=7)
+    roc = np.array(report["roc_heldout"])
+    b.plot([0, 1], [0, 1], color="k", ls=":", lw=1, label="chance")
+    b.plot(roc[:, 0], roc[:, 1], label=f"critic, AUC {report['roc_auc_heldout']:.3f}")
+    b.set(xlabel="false-positive rate", ylabel="true-positive rate", xlim=(0, 1), ylim=(0, 1))
+    b.set_title("ROC (held-out)", fontsize=9)
+    b.legend(fontsize=7, loc="lower right")
+    for ax in (a, b):
+        ax.grid(alpha=0.3)
+    fig.tight_layout()
+    path = Path(path)
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
 def calibration(prob: np.ndarray, label: np.ndarray, bins: int) -> list[dict]:
     """Per bin of predicted probability: its range, count, mean prediction and event rate."""
     edges = np.linspace(0.0, 1.0, bins + 1)
@@ -216,6 +263,7 @@ def train_risk_critic(episodes: Iterable, cfg: RiskConfig, world: dict) -> tuple
         "brier_heldout": float(np.mean((p - h_y) ** 2)),
         "brier_constant_heldout": base_brier,
         "calibration_heldout": calibration(p, h_y, cfg.calibration_bins),
+        "roc_heldout": roc_points(p, h_y),
     }
     state = {
         "kind": KIND,
