@@ -5,7 +5,7 @@
   <version>0.1.0</version>
   <description>C-MAML, constrained model-agnostic meta reinforcement learning: a MuJoCo point robot, safe RL inner loops, meta-training and on-line fine-tuning, as ROS 2 nodes</description>
   <maintainer email="cmaml-ros@example.org">cmaml_ros developers</maintainer>
-  <license>MIT</license>
+  <license>Apache-2.0</license>
 
   <exec_depend>rclpy</exec_depend>
   <exec_depend>std_msgs</exec_depend>

@@ -45,7 +45,14 @@ from cmaml_ros.rl.checkpoint import CheckpointError
 from cmaml_ros.ros.deploy_params import DeployParams
 from cmaml_ros.ros.params import declare
 from cmaml_ros.ros.sensors import SensorObserver
-from cmaml_ros.ros.session import STOP, NodeConfigError, StopRequested, exit_now, node_main
+from cmaml_ros.ros.session import (
+    STOP,
+    NodeConfigError,
+    StopRequested,
+    exit_now,
+    helper_node,
+    node_main,
+)
 from cmaml_ros.signing import SignatureError, load_trusted
 
 # Active, with no frame for this long: a lockstep sim waits for a command to a frame we never
@@ -124,7 +131,7 @@ class DeployNode(LifecycleNode):
             self.create_subscription(UInt8MultiArray, C.POLICY, self._on_policy, C.LATCHED_QOS)
         ]
         if str(p("observe").value) == "sensors":
-            self._sensor_node = rclpy.create_node("_deploy_sensors", namespace=self.get_namespace())
+            self._sensor_node = helper_node(self, "sensors")
             tol = float(p("sensor_tolerance_s").value)
             self.observer = SensorObserver(self._sensor_node, self.get_namespace(), tol)
             self._sensor_last = -1

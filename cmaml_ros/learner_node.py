@@ -40,10 +40,11 @@ from cmaml_ros.msgs_py.convert import metrics_message
 from cmaml_ros.msgs_py.policy_msg import encode
 from cmaml_ros.rl import checkpoint
 from cmaml_ros.ros.finetune_action import serve_goals
+from cmaml_ros.ros.learner_counts import FINETUNE_TABLE, LEGEND, MonitorEstops
 from cmaml_ros.ros.learner_params import LearnerParams
 from cmaml_ros.ros.params import declare
 from cmaml_ros.ros.sched import reset_time_slice, schedule_loop
-from cmaml_ros.ros.session import STOP, Inbox, NodeConfigError, exit_now, node_main
+from cmaml_ros.ros.session import STOP, NodeConfigError, ParamServer, exit_now, node_main
 from cmaml_ros.ros.task_pool import RealtimeProbe, RosTaskPool
 from cmaml_ros.ros.trace import open_trace
 from cmaml_ros.ros.vector_env import RosEnvTimeout, RosVectorEnv
@@ -65,6 +66,7 @@ class LearnerNode:
             if "mode must be one of" in str(e) and str(e).endswith("got 'deploy'"):
                 raise NodeConfigError(DEPLOY_MOVED) from None  # where the former mode went
             raise
+        self.served = ParamServer(self.node)  # param get / set answered while it trains
         self.mode, self.out, self.log = p.mode, Path(p.out), self.node.get_logger()
         self.obs_dim = suite_config(p.suite, goal_lidar=p.goal_lidar).obs_dim
         try:  # everything that can be refused is, before any sim is waited for
@@ -81,9 +83,8 @@ class LearnerNode:
         self.finetuner = self.probe = self.env = self.pool = None
         self.policy_pub = self.node.create_publisher(UInt8MultiArray, C.POLICY, C.LATCHED_QOS)
         self.metrics_pub = self.node.create_publisher(DiagnosticArray, C.METRICS, C.STATUS_QOS)
-        self.estops = core.EstopCount()  # this run's, from the safety monitor's running total
-        self.safety_inbox = Inbox(self.node)
-        self.safety_inbox.subscribe("safety", DiagnosticArray, C.SAFETY_STATUS, C.STATUS_QOS)
+        # the safety monitor's e-stops per row, up to the frames seen (ros/learner_counts.py)
+        self.estops = MonitorEstops(self.node, self._frames_seen, self.log)
         self.update = 0
         if self.mode == "meta-train":
             self._prepare_meta_train()
@@ -94,7 +95,7 @@ class LearnerNode:
             p.suite,
             p.goal_lidar,
             p.timeout_s,
-            node_name="learner_env",
+            node_name=f"{self.node.get_name()}_env",  # its helper nodes: after its own name
             connect=False,
         )
         self.env.trace = open_trace(p.trace, "learner")
@@ -112,11 +113,15 @@ class LearnerNode:
             self.metrics_pub.publish(metrics_message(self.node.get_clock().now().to_msg(), row))
 
     def _count_estops(self) -> int:
-        for _k, m in self.safety_inbox.poll():
-            for kv in (kv for st in m.status for kv in st.values):
-                if kv.key == "estops" and kv.value.isdigit():
-                    self.estops.see(int(kv.value))
-        return self.estops.count
+        return self.estops()  # this row's: since the previous row, up to the last frame seen
+
+    def _frames_seen(self) -> dict[str, int]:
+        """{each sim's step topic: the stamp of the last frame the learner has from it}."""
+        topics = [sub.topic_name for sub in self.env.inbox.subs]  # <ns>/step_batch, in order
+        return {
+            t.removesuffix(C.STEP_BATCH) + C.STEP: int(stamp)
+            for t, stamp in zip(topics, self.env.last_stamp, strict=True)
+        }
 
     def run(self) -> int:
         schedule_loop(int(self.params.realtime_priority), int(self.params.time_slice_us), self.log)
@@ -144,7 +149,7 @@ class LearnerNode:
             p.timeout_s,
             discover_s=p.discover_s,
             min_sims=p.min_sims,
-            node_name="learner_meta_env",
+            node_name=f"{self.node.get_name()}_meta_env",
             log=self.log,
         )
         try:
@@ -205,7 +210,8 @@ class LearnerNode:
         ):  # its clients discover the sims while the first batch comes
             self.probe = RealtimeProbe(self.env.ctl, self.env.namespaces)
         self.publish(ft.agent, ft.update)
-        print(core.FINETUNE_TABLE.header(), flush=True)
+        self.estops.start()  # the monitor's e-stops before this run are not this run's
+        print(f"{LEGEND}\n{FINETUNE_TABLE.header()}", flush=True)
         steering = core.Steering()
 
         def acting() -> bool:
@@ -220,7 +226,7 @@ class LearnerNode:
             if note := steering.tasks([int(t) for t in self.env.tasks], row["update"]):
                 self.log.info(note)
             self.publish(ft.agent, ft.update, row)
-            print(core.FINETUNE_TABLE.row(row), flush=True)
+            print(FINETUNE_TABLE.row(row), flush=True)
 
         def restart():
             again = core.finetune_start(
@@ -233,7 +239,7 @@ class LearnerNode:
             if p.action:
                 check = task_suite(p.suite).check
                 args = (ft, self.env, self.out, cfg.cost_limit, check, restart, acting, after)
-                serve_goals(self.node.get_namespace(), *args, self._count_estops, self.log)
+                serve_goals(self.node, *args, self._count_estops, self.log)
             else:
                 ft.run(int(p.updates), lambda: STOP.requested, acting, after, self._count_estops)
         except ValueError as e:  # an updates.csv of other columns
@@ -252,6 +258,7 @@ class LearnerNode:
         for part in (self.finetuner, self.pool, self.env):
             if part is not None:
                 part.close()
+        self.served.close()
         self.node.destroy_node()
 
 

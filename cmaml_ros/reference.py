@@ -103,7 +103,7 @@ def render() -> str:
             "|---|---|---|---|---|---|",
         ]
         for s in specs(cls):
-            ro = "yes" if s.read_only else ""
+            ro = s.read_only_text  # yes; yes, unless allow_runtime_changes:=true; or blank
             lines.append(
                 f"| `{s.name}` | {s.type} | {_value(s.default)} | {_cell(s.range_text)} | {ro} "
                 f"| {_cell(s.description)} |"

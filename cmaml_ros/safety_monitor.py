@@ -7,7 +7,9 @@ exceed d by the episode's end; ERROR once d is exceeded). Under `estop_policy`
 (`error`: on ERROR, `warn`: on WARN, `never`) it sets the latched `estop` (std_msgs/Bool);
 the `safety/clear_estop` service (std_srvs/Trigger) clears it, and so does a new episode while
 `clear_on_episode` is true. It reads the sim's `step` message, which carries the cost and the
-episode step of every frame.
+episode step of every frame. The status (every second, at every level change and e-stop, and
+once the frames pause) carries the e-stops so far (`estops`) and the frame they are counted up
+to (`frame_stamp`, of `step_topic`): a learner counts its batch's e-stops by them.
 """
 
 from __future__ import annotations
@@ -31,9 +33,9 @@ from std_msgs.msg import Bool
 from std_srvs.srv import Trigger
 
 from cmaml_ros.msgs_py import contract as C
-from cmaml_ros.msgs_py.convert import MessageError, decode_step
-from cmaml_ros.ros.params import check_choices, declare, param
-from cmaml_ros.ros.session import STOP, Inbox, exit_now, node_main
+from cmaml_ros.msgs_py.convert import MessageError, decode_step, stamp_ns
+from cmaml_ros.ros.params import check_choices, declare, param, specs
+from cmaml_ros.ros.session import STOP, Inbox, exit_now, helper_node, node_main
 
 LEVELS = {DiagnosticStatus.OK: "OK", DiagnosticStatus.WARN: "WARN", DiagnosticStatus.ERROR: "ERROR"}
 
@@ -89,13 +91,16 @@ class MonitorParams:
     """The monitor's ROS parameters (declared from these fields; config/safety_monitor.yaml
     and docs/reference.md are generated from them)."""
 
-    cost_limit: float = param(5.0, "d", lo=0.0, hi=1e6)
+    cost_limit: float = param(5.0, "d", lo=0.0, hi=1e6, safety=True)
     estop_policy: str = param(
-        "error", "when to e-stop: on ERROR, on WARN, or never", choices=("error", "warn", "never")
+        "error",
+        "when to e-stop: on ERROR, on WARN, or never",
+        choices=("error", "warn", "never"),
+        safety=True,
     )
     horizon: int = param(1000, "episode length for the projection and the forecast", lo=1)
-    sim_namespace: str = param("", "the sim to watch ('' = root)")
-    clear_on_episode: bool = param(True, "clear the e-stop when a new episode starts")
+    sim_namespace: str = param("", "the sim to watch ('' = root)", safety=True)
+    clear_on_episode: bool = param(True, "clear the e-stop when a new episode starts", safety=True)
     allow_runtime_changes: bool = param(
         False,
         "let the safety settings (cost_limit, estop_policy, clear_on_episode, sim_namespace) "
@@ -112,7 +117,7 @@ class SafetyMonitor:
         self.node.add_on_set_parameters_callback(self._check)
         self.budget = CostBudget(self.params.cost_limit, self.params.horizon)
         ns = self.params.sim_namespace.rstrip("/")
-        self.io = rclpy.create_node("_safety_monitor_io", namespace=self.node.get_namespace())
+        self.io = helper_node(self.node, "io")
         self.inbox = Inbox(self.io)
         self.inbox.subscribe("step", JointState, f"{ns}/{C.STEP}" if ns else C.STEP, C.STEP_QOS)
         self.status_pub = self.node.create_publisher(DiagnosticArray, C.SAFETY_STATUS, C.STATUS_QOS)
@@ -124,10 +129,12 @@ class SafetyMonitor:
         self.executor.add_node(self.node)
         self.estop = False
         self.estops = 0
+        self.frame_stamp = -1  # the stamp of the last frame counted (-1: none yet)
         self.level = DiagnosticStatus.OK
         self.estop_pub.publish(Bool(data=False))
 
-    SAFETY_PARAMS = ("cost_limit", "estop_policy", "clear_on_episode", "sim_namespace")
+    # read-only at runtime unless allow_runtime_changes (their descriptors say so: declare)
+    SAFETY_PARAMS = tuple(s.name for s in specs(MonitorParams) if s.safety)
 
     def _check(self, params) -> SetParametersResult:
         if not self.node.get_parameter("allow_runtime_changes").value:
@@ -176,6 +183,10 @@ class SafetyMonitor:
                 "cost_limit": b.cost_limit,
                 "estop": self.estop,
                 "estops": self.estops,
+                # what the counts above include: every frame up to this one, of this topic
+                # (a learner's table waits for the frames of its batch: ros/learner_counts.py)
+                "frame_stamp": self.frame_stamp,
+                "step_topic": self.inbox.subs[0].topic_name,
             }.items()
         ]
         arr.status = [st]
@@ -187,6 +198,7 @@ class SafetyMonitor:
         except MessageError as e:
             self.node.get_logger().warning(f"ignoring a bad step message: {e}")
             return
+        self.frame_stamp, estops = stamp_ns(msg), self.estops
         if (
             int(step["episode_step"]) == 0
             and self.estop
@@ -218,19 +230,24 @@ class SafetyMonitor:
             self.node.get_logger().warning(
                 f"E-STOP: episode cost {self.budget.cost:.0f} (d = {self.budget.cost_limit:g}, {LEVELS[level]})"
             )
-        if level != self.level:
+        if level != self.level or self.estops != estops:  # every e-stop is said at once
             self.level = level
             self._publish_status()
 
     def run(self):
-        last = 0.0
+        last, unsaid = 0.0, False
         while not STOP.requested and rclpy.ok():
-            for _k, msg in self.inbox.wait(0.05):
+            got = self.inbox.wait(0.05)
+            for _k, msg in got:
                 self._on_step(msg)
             self.executor.spin_once(timeout_sec=0.0)
-            if time.monotonic() - last > 1.0:
+            # every second, and as soon as the frames pause (a lockstep sim waiting for its
+            # learner's update): the status then counts the last frame
+            if time.monotonic() - last > 1.0 or (unsaid and not got):
                 self._publish_status()
-                last = time.monotonic()
+                last, unsaid = time.monotonic(), False
+            elif got:
+                unsaid = True
 
     def close(self):
         self.executor.remove_node(self.node)

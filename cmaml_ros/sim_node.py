@@ -49,7 +49,7 @@ from cmaml_ros.msgs_py.convert import (
 from cmaml_ros.ros import sim_params
 from cmaml_ros.ros.params import declare
 from cmaml_ros.ros.sched import schedule_loop
-from cmaml_ros.ros.session import Inbox, RateLimitedLog, exit_now, node_main
+from cmaml_ros.ros.session import Inbox, RateLimitedLog, exit_now, helper_node, node_main
 from cmaml_ros.ros.sim_fanout import FrameFanout
 from cmaml_ros.ros.sim_fleet import Fleet, Frame, new_counts
 from cmaml_ros.ros.sim_loop import run_loop
@@ -63,7 +63,7 @@ __all__ = ["MAX_ROBOTS", "MSG_TYPES", "SimNode", "SimParams", "main", "next_slot
 class SimNode:
     def __init__(self):
         self.node = rclpy.create_node("sim")
-        self.io = rclpy.create_node("_sim_io", namespace=self.node.get_namespace())
+        self.io = helper_node(self.node, "io")  # /_sim_io, or /_sim2_io for -r __node:=sim2
         log = self.node.get_logger()
         self.log, self.warn = log, RateLimitedLog(log)
         self.params = declare(self.node, SimParams)

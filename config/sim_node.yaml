@@ -23,12 +23,12 @@
     # episode; in lockstep (estop_action auto / end-episode) the step that passes it ends the
     # episode, terminal, so an e-stopped episode costs at most budget + 1; in realtime (hold)
     # the robot is held from the next tick until a new episode. Set it to the monitor's d; -1:
-    # off [-1 .. 1e+06]
+    # off [-1 .. 1e+06; read-only, unless allow_runtime_changes:=true]
     cost_budget: -1.0
     # realtime: with no fresh command for this long, the sim brakes every robot to zero velocity
     # (a dead commander must not leave the robot driving: robot drivers and ros2_control stop
     # after ~0.5 s), counts it and resumes on the next command; 0: hold the last command forever
-    # [0 .. 60]
+    # [0 .. 60; read-only, unless allow_runtime_changes:=true]
     cmd_timeout_s: 0.5
     # publish the goal lidar (false: latent goal)
     goal_lidar: false
@@ -37,7 +37,8 @@
     publish_step: true
     # what an e-stop does: end-episode (the step is terminal, its cost charged, the next episode
     # starts; the early-terminated MDP), hold (the robot stands still until cleared), auto (end-
-    # episode in lockstep, hold in realtime) [auto | end-episode | hold]
+    # episode in lockstep, hold in realtime) [auto | end-episode | hold; read-only, unless
+    # allow_runtime_changes:=true]
     estop_action: auto
     # SCHED_FIFO priority of the stepping loop, 1..99 (0: off; where the OS refuses, a warning
     # and normal priority) [0 .. 99; read-only]

@@ -68,6 +68,7 @@ def ros():
 SLOW_FILES_FIRST = (
     "test_study_jobs.py",
     "test_ros.py",
+    "test_node_graph.py",
     "test_meta.py",
     "test_study.py",
     "test_scale.py",

@@ -58,3 +58,15 @@ def test_colcon_build_installs_the_package_into_a_workspace(ros, tmp_path):
     assert r.stdout.startswith(str(site)), r.stdout + r.stderr[-1500:]
     assert r.returncode == 2 and "estop_policy must be one of" in r.stderr, r.stderr[-1500:]
     assert "Traceback" not in r.stderr
+
+
+def test_the_package_xml_and_pyproject_name_one_licence():
+    """colcon and `ros2 pkg xml` read package.xml's licence, pip and PyPI pyproject's: the
+    same SPDX identifier in both (package.xml said MIT while pyproject said Apache-2.0)."""
+    import tomllib
+    import xml.etree.ElementTree as ET
+
+    licences = [e.text.strip() for e in ET.parse(ROOT / "package.xml").getroot().iter("license")]
+    with (ROOT / "pyproject.toml").open("rb") as f:
+        declared = tomllib.load(f)["project"]["license"]
+    assert licences == [declared] == ["Apache-2.0"], (licences, declared)

@@ -1385,12 +1385,65 @@ def test_finetune_publishes_signed_policies_that_a_deploy_node_loads_and_it_refu
         node.destroy_node()
     procs.stop(deploy)
     log = procs.output(deploy)
-    assert "loaded policy update 9" not in log and "(2 refused so far)" in log  # + 1 corrupt
+    assert "loaded policy update 9" not in log and "(4 refused so far)" in log  # every one
     assert "loaded policy update 10" not in log and deploy.returncode == 0
     # A learner given a profile that does not exist: one clear line, a non-zero exit
     bad = _learner(procs, "['/a']", tmp_path / "bad", "-p", "finetune_profile:=nope")
     assert bad.wait(timeout=180) != 0
     assert "finetune_profile: unknown profile 'nope'" in procs.output(bad)
+
+
+def test_the_deploy_node_counts_every_policy_it_refuses_whatever_the_reason(ros, tmp_path):
+    """Each rejected message is one more refusal in the deployer's log, in order: a corrupt
+    one (SHA-256), one for another observation size, bad magic, an unsigned and a forged one
+    (the counter skipped the first three kinds: 3 rejections said "(2 refused so far)")."""
+    import rclpy
+    from std_msgs.msg import UInt8MultiArray
+
+    from cmaml_ros.models import RELEASE_KEYS
+    from cmaml_ros.models import SHIPPED as MODEL
+    from cmaml_ros.msgs_py.policy_msg import encode
+    from cmaml_ros.rl.nets import GaussianPolicy
+    from cmaml_ros.signing import load_signing_key, new_keypair
+
+    _, procs = ros
+    key, pub_key = new_keypair(tmp_path / "learner")
+    trusted = tmp_path / "trusted.pub"
+    trusted.write_text(pub_key.read_text() + RELEASE_KEYS.read_text())
+    stranger, _ = new_keypair(tmp_path / "stranger")
+    deploy = procs.start(
+        "cmaml_ros.deploy_node", "--ros-args", "-p", f"policy:={MODEL}",
+        "-p", "autostart:=true", "-p", f"trusted_keys:={trusted}",
+    )  # fmt: skip
+    procs.wait_ready(deploy)
+    flipped = encode(GaussianPolicy(60, 2), 3, signer=load_signing_key(key))
+    data = bytearray(flipped.data)
+    data[-5] ^= 0x01
+    flipped.data = bytes(data)
+    junk = UInt8MultiArray()
+    junk.data = b"not a policy message at all"
+    bad = [
+        ("SHA-256 mismatch", flipped),
+        ("this node needs 60/2", encode(GaussianPolicy(48, 2), 4, signer=load_signing_key(key))),
+        ("bad magic", junk),
+        ("unsigned", encode(GaussianPolicy(60, 2), 5)),
+        ("not trusted", encode(GaussianPolicy(60, 2), 6, signer=load_signing_key(stranger))),
+    ]
+    out = procs.outputs[deploy.pid]
+    with session():
+        node = rclpy.create_node("policy_forger")
+        pub = node.create_publisher(UInt8MultiArray, "/" + C.POLICY, C.LATCHED_QOS)
+        assert wait_until(lambda: pub.get_subscription_count() >= 1, 60)
+        for n, (why, msg) in enumerate(bad, start=1):
+            pub.publish(msg)  # the next only once this one is logged (a latched depth of 1)
+            assert out.wait_for(f"({n} refused so far)", 60), (why, procs.output(deploy)[-2000:])
+        node.destroy_node()
+    assert procs.stop(deploy) == 0
+    lines = [x for x in procs.output(deploy).splitlines() if "rejected a policy message" in x]
+    assert len(lines) == len(bad), lines
+    for n, ((why, _msg), line) in enumerate(zip(bad, lines, strict=True), start=1):
+        assert why in line and line.endswith(f"({n} refused so far)"), line
+    assert "loaded policy update" not in procs.output(deploy)
 
 
 LAUNCH = """
@@ -1476,8 +1529,10 @@ def test_the_ros_tools_describe_call_publish_and_stream_against_a_real_sim(ros):
     sim = procs.start("cmaml_ros.sim_node", *SIM)
     procs.wait_ready(sim)
     rows = {row[0]: row for row in tools.param_describe("/sim", None, 30.0)}
-    _name, typ, value, description, ranges, read_only = rows["cost_budget"]
-    assert (typ, value, ranges, read_only) == ("double", -1.0, "-1.0..1000000.0", False)
+    _name, typ, value, description, ranges, read_only, constraints = rows["cost_budget"]
+    # a safety setting: read-only, as `param set` finds it (test_param_read_only.py)
+    assert (typ, value, ranges, read_only) == ("double", -1.0, "-1.0..1000000.0", True)
+    assert "allow_runtime_changes:=true" in constraints and not rows["task"][5]
     assert "the command gate" in description and rows["cmd_timeout_s"][2] == 0.5
     assert tools.service_call("/" + C.RESET_SRV, "std_srvs/srv/Trigger", None, 30.0)["success"]
     twist = {"twist": {"linear": {"x": 0.5}}}

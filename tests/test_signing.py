@@ -82,7 +82,7 @@ def test_unsigned_forged_replayed_and_bit_flipped_policies_are_refused(keys):
     assert "replayed" in reasons["replayed"]
     assert "SHA-256 mismatch" in reasons["bit-flipped"]
     assert "does not verify" in reasons["header edited"]
-    assert guard.refused == 4  # the bit flip fails before the guard: corrupt, not refused
+    assert guard.refused == 5  # every one counted, the corrupt bit flip too
     assert all((target.state_dict()[k] == v).all() for k, v in before.items())  # kept
     load_into(target, encode(_policy(3), 6, signer=key), guard)  # a newer one still loads
 

@@ -16,7 +16,8 @@ readers' queues (depth 1000) this long; fewer wake-ups, about a third of the CPU
 
 It accounts for itself on `/recorder/status` (latched): per topic the messages received, those
 flushed to disk (a SIGKILL loses at most the rest) and the publishers matched, so a test or a
-launcher waits for those events instead of sleeping.
+launcher waits for those events instead of sleeping. Its parameters are its node's, answered
+from a thread of their own (`session.ParamServer`) while it records.
 """
 
 from __future__ import annotations
@@ -46,6 +47,8 @@ from cmaml_ros.ros.session import (
     READY_LINE,
     STOP,
     NodeConfigError,
+    ParamServer,
+    TakenByHand,
     close_node,
     exit_now,
     ros_session,
@@ -83,8 +86,10 @@ def record(
     flush_s: float = 0.5,
     chunk_size: int = 1 << 20,
     batch_s: float = 0.01,
+    node=None,
 ) -> dict:
-    """Record until SIGINT / SIGTERM (or max_s); returns the message count per topic."""
+    """Record until SIGINT / SIGTERM (or max_s); returns the message count per topic.
+    node: the recorder's node (its caller's, closed by it); None: one of its own."""
     typestore = get_typestore(Stores.ROS2_JAZZY)
     writer = BagWriter(
         out,
@@ -95,7 +100,9 @@ def record(
         max_bag_duration_s=max_bag_duration,
         typestore=typestore,
     )
-    node = rclpy.create_node("recorder")
+    own = node is None
+    node = rclpy.create_node("recorder") if own else node
+    taken = TakenByHand()  # read below with a wait set, never by the node's executor
     log = node.get_logger()
     status_pub = node.create_publisher(DiagnosticArray, "/" + C.RECORDER_STATUS, C.LATCHED_QOS)
     last_status: tuple = ()
@@ -170,6 +177,7 @@ def record(
                 lambda _m: None,
                 qos,
                 raw=True,
+                callback_group=taken,
                 event_callbacks=SubscriptionEventCallbacks(
                     message_lost=on_lost, use_default_callbacks=False
                 ),
@@ -228,7 +236,8 @@ def record(
             {f"dds_lost:{by_name[tid]}": str(n) for tid, n in lost.items() if n}
         )
         writer.close()
-        close_node(node)
+        if own:
+            close_node(node)
     by_id = {t.id: t.topic for t in writer.topics}
     for tid, n in writer.counts.items():
         counts[by_id[tid]] = n
@@ -258,13 +267,14 @@ class RecorderParams:
 
 def main(argv: list[str] | None = None) -> int:
     with ros_session(argv if argv is not None else sys.argv):
-        node = rclpy.create_node("_recorder_params")
+        # One node, whose parameters are the recorder's own: `param get /recorder out` asks it
+        node = rclpy.create_node("recorder")
         try:
             prm = declare(node, RecorderParams)
         except NodeConfigError as e:
             print(f"recorder: {e}", file=sys.stderr)
+            close_node(node)
             return 2
-        close_node(node)
         p = dataclasses.asdict(prm)
         out = Path(p["out"])
         topics = [t for t in p["topics"] if t]
@@ -276,18 +286,25 @@ def main(argv: list[str] | None = None) -> int:
             problems.append(f"{out} exists; refusing to overwrite a bag")
         if problems:
             print(f"recorder: {'; '.join(problems)}", file=sys.stderr)
+            close_node(node)
             return 2
-        result = record(
-            out,
-            topics,
-            float(p["discover_s"]),
-            compression=compression,
-            max_bag_size=int(p["max_bag_size"]),
-            max_bag_duration=float(p["max_bag_duration"]),
-            flush_s=float(p["flush_s"]),
-            chunk_size=int(p["chunk_size"]),
-            batch_s=float(p["batch_s"]),
-        )
+        served = ParamServer(node)
+        try:
+            result = record(
+                out,
+                topics,
+                float(p["discover_s"]),
+                compression=compression,
+                max_bag_size=int(p["max_bag_size"]),
+                max_bag_duration=float(p["max_bag_duration"]),
+                flush_s=float(p["flush_s"]),
+                chunk_size=int(p["chunk_size"]),
+                batch_s=float(p["batch_s"]),
+                node=node,
+            )
+        finally:
+            served.close()
+            close_node(node)
         counts = result["counts"]
         print(
             f"recorder: wrote {sum(counts.values())} messages on {len(counts)} topics to {out} "

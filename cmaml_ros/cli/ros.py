@@ -164,13 +164,15 @@ def cmd_param_describe(args) -> int:
     from cmaml_ros.ros import clients
 
     names = [args.name] if args.name else None
-    for name, typ, value, description, ranges, read_only in clients.param_describe(
+    for name, typ, value, description, ranges, read_only, constraints in clients.param_describe(
         args.node, names, args.timeout
     ):
         print(f"{name}:\n  type: {typ}\n  value: {value!r}\n  description: {description}")
         if ranges:
             print(f"  range: {ranges}")
-        print(f"  read-only: {'yes' if read_only else 'no'}")
+        print(f"  read-only: {'yes' if read_only else 'no'}")  # what a `param set` meets
+        if constraints:
+            print(f"  constraints: {constraints}")
     return 0
 
 

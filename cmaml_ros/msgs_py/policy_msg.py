@@ -107,7 +107,7 @@ class PolicyGuard:
     def __init__(self, trusted: dict | None = None):
         self.trusted = trusted
         self.last: dict | None = None  # run_id, update, issued_ns of the last accepted
-        self.refused = 0
+        self.refused = 0  # messages load_into refused with this guard, for any reason
 
     def check(self, header: dict) -> None:
         if self.trusted is None:
@@ -141,14 +141,25 @@ def load_into(
     policy: GaussianPolicy, msg: UInt8MultiArray, guard: PolicyGuard | None = None
 ) -> dict:
     """Validate and load a policy message into `policy`; on any problem raise and keep it.
-    guard: which messages may be loaded at all (signatures, replays); counts refusals."""
+    guard: which messages may be loaded at all (signatures, replays); it counts every message
+    refused, whatever the reason (corrupt, for another size, unsigned, replayed, ...)."""
+    try:
+        header, state = _validated(policy, msg, guard)
+    except PolicyMessageError:
+        if guard is not None:
+            guard.refused += 1
+        raise
+    policy.load_state_dict(state)
+    if guard is not None:
+        guard.accept(header)
+    return header
+
+
+def _validated(policy: GaussianPolicy, msg: UInt8MultiArray, guard: PolicyGuard | None):
+    """(header, state) of a message `policy` may load; PolicyMessageError otherwise."""
     header, state = decode(msg, policy.obs_dim, policy.act_dim)
     if guard is not None:
-        try:
-            guard.check(header)
-        except PolicyMessageError:
-            guard.refused += 1
-            raise
+        guard.check(header)
     if tuple(header.get("hidden", ())) != tuple(policy.hidden):
         raise PolicyMessageError(
             f"policy hidden sizes {header.get('hidden')} != {list(policy.hidden)}"
@@ -161,7 +172,4 @@ def load_into(
             raise PolicyMessageError(
                 f"tensor {k}: {v.dtype}{tuple(v.shape)} != {own[k].dtype}{tuple(own[k].shape)}"
             )
-    policy.load_state_dict(state)
-    if guard is not None:
-        guard.accept(header)
-    return header
+    return header, state

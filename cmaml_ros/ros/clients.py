@@ -335,8 +335,10 @@ def param_get(node_name: str, name: str, timeout_s: float = 5.0):
 
 
 def param_describe(node_name: str, names: list[str] | None = None, timeout_s: float = 5.0):
-    """[(name, type, value, description, ranges, read_only)] of the node's parameters (all of
-    them when names is None), from its list / describe / get services."""
+    """[(name, type, value, description, ranges, read_only, constraints)] of the node's
+    parameters (all of them when names is None), from its list / describe / get services.
+    read_only: what the node's descriptor says (a safety setting is read-only unless the node
+    was started with allow_runtime_changes:=true); constraints: its additional_constraints."""
     with ros_session():
         node = rclpy.create_node("_cmaml_ros_param")
         if names is None:
@@ -381,6 +383,7 @@ def param_describe(node_name: str, names: list[str] | None = None, timeout_s: fl
                 d.description,
                 ", ".join(ranges),
                 d.read_only,
+                d.additional_constraints,
             )
         )
     return out
@@ -418,10 +421,20 @@ def param_set(node_name: str, name: str, text: str, timeout_s: float = 5.0) -> s
         node = rclpy.create_node("_cmaml_ros_param")
         req = SetParameters.Request(parameters=[Parameter(name=name, value=pv)])
         res = call_service(node, SetParameters, f"{node_name}/set_parameters", req, timeout_s)
+        r = res.results[0]
+        why = r.reason
+        if not r.successful and "read-only" in why:  # rclpy's words: add the node's own why
+            (d,) = call_service(
+                node,
+                DescribeParameters,
+                f"{node_name}/describe_parameters",
+                DescribeParameters.Request(names=[name]),
+                timeout_s,
+            ).descriptors
+            why += f" ({d.additional_constraints})" if d.additional_constraints else ""
         close_node(node)
-    r = res.results[0]
     if not r.successful:
-        raise ToolError(f"{node_name} refused {name} = {value!r}: {r.reason}")
+        raise ToolError(f"{node_name} refused {name} = {value!r}: {why}")
     return f"set {node_name} {name} = {value!r}"
 
 

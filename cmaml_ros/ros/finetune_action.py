@@ -6,9 +6,10 @@ ask to start from the initialisation again; feedback comes after every update (r
 against d, the multiplier, e-stops, held steps); the result names the checkpoint. A cancel
 stops after the update in progress, saves, and ends the goal as canceled with its checkpoint.
 
-Threads: the action server lives on a node of its own, spun by a MultiThreadedExecutor in a
-background thread (the learner's own node is read through wait sets in the main thread, and
-an executor spinning it would take those messages). Accepted goals go through a bounded queue
+Threads: the action server lives on a helper node of its own (`_<learner>_action`), spun by
+a MultiThreadedExecutor in a background thread (the learner's own node answers its parameters
+from another, `session.ParamServer`, and a goal's updates must not wait for a parameter
+request, nor a request for an update). Accepted goals go through a bounded queue
 to the main thread, which runs the updates; the execute callback waits for its goal's end.
 The type is this project's (`scripts/build_interfaces.py` builds it into the venv): the ROS
 wheels on PyPI ship no action type that fits.
@@ -22,13 +23,12 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import rclpy
 from rclpy.action import ActionServer, CancelResponse, GoalResponse
 from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.executors import MultiThreadedExecutor
 
 from cmaml_ros.msgs_py import contract as C
-from cmaml_ros.ros.session import STOP, close_node
+from cmaml_ros.ros.session import STOP, close_node, helper_node
 from cmaml_ros.ros.task_pool import FleetError, set_sims_task
 from cmaml_ros.ros.vector_env import RosEnvTimeout
 
@@ -167,7 +167,7 @@ class FinetuneActionServer:
 
 
 def serve_goals(
-    namespace: str,
+    owner,
     ft,
     env,
     out: Path,
@@ -182,9 +182,12 @@ def serve_goals(
     """The learner's action mode: serve `finetune` goals one at a time until Ctrl-C, running
     each goal's updates with the OnlineFinetuner `ft` on `env` (a RosVectorEnv).
 
-    restart() -> (agent, optimizer): the initialisation again (a goal's from_init); after(row)
-    runs after each update (the learner publishes), then the goal's feedback goes out."""
-    node = rclpy.create_node("learner_action", namespace=namespace)
+    owner: the learner's node (the action is in its namespace, on a helper node named after
+    it); restart() -> (agent, optimizer): the initialisation again (a goal's from_init);
+    after(row) runs after each update (the learner publishes), then the goal's feedback goes
+    out."""
+    node = helper_node(owner, "action")  # in the learner's namespace, named after it
+    namespace = owner.get_namespace()
     server = FinetuneActionServer(node, check_task, log)
     log.info(
         f"serving {namespace.rstrip('/')}/{C.FINETUNE_ACTION} goals (cmaml_ros_interfaces/action/Finetune)"

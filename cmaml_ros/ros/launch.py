@@ -19,7 +19,9 @@ needs and starts them the way `ros2 launch` would:
         if: $(var viz)                  # optional: start it only when true (`unless`: false)
 
 Nodes start in file order, each once the one before printed its readiness line (every node
-here prints one when it is built and on the graph); `$(var NAME)` takes an `arg` (its
+here prints one when it is built and on the graph); two nodes of one name in one namespace
+are refused (`-r __node:=NAME` names only the node itself: its helper nodes are named after
+it, `session.helper_node`); `$(var NAME)` takes an `arg` (its
 default, or NAME:=VALUE on the command line). Ctrl-C or SIGTERM ends every node with SIGINT
 (the last started first), then the exit codes are reported; the launch exits 0 when every
 node did. A node that exits 0 by itself leaves the others running, unless it has
@@ -190,12 +192,15 @@ def load_launch(path: str | Path, overrides: dict[str, str] | None = None) -> La
         on_exit = body.get("on_exit")
         if on_exit not in (None, "shutdown"):
             raise LaunchError(f"{where}: on_exit must be shutdown")
-        ns = body.get("namespace") or ""
+        ns = _sub(body.get("namespace") or "", args, where)
         if not wanted:
             continue
-        launch.nodes.append(
-            NodeSpec(exe, name, argv, on_exit == "shutdown", f"{ns.rstrip('/')}/{name}")
-        )
+        label = f"/{ns.strip('/')}/{name}" if ns.strip("/") else f"/{name}"
+        if any(n.label == label for n in launch.nodes):
+            raise LaunchError(
+                f"{where}: a second node named {label}; each node needs a name of its own"
+            )
+        launch.nodes.append(NodeSpec(exe, name, argv, on_exit == "shutdown", label))
     if given:
         raise LaunchError(f"{path}: no arg named {sorted(given)}")
     if not launch.nodes:

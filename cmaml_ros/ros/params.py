@@ -12,6 +12,11 @@ range, read-only) and returns the values as a SimParams. The type is the default
 own rule), so a wrong-typed override is refused by rclpy with the name in it. `choices` are
 in the description and checked here at start (a node's set-parameters callback checks later
 changes, e.g. with `check_choices`).
+
+A `safety` field is read-only at runtime unless the node was started with
+`allow_runtime_changes:=true` (itself read-only): its descriptor then says read-only, so
+`param describe` (ours, or ros2's) says what a `param set` will meet, and rclpy refuses the
+set before any callback; its `additional_constraints` say why and how to change it.
 """
 
 from __future__ import annotations
@@ -23,6 +28,18 @@ from dataclasses import field
 
 import yaml
 
+# The read-only field that lets a node's safety settings change at runtime.
+UNLOCK = "allow_runtime_changes"
+
+
+def safety_note(name: str) -> str:
+    """Why a safety setting is read-only, and how to change it (its descriptor's
+    additional_constraints; `param set` adds it to rclpy's refusal)."""
+    return (
+        f"{name} is a safety setting, read-only at runtime: set it in the params file or on "
+        f"the command line, or start the node with {UNLOCK}:=true"
+    )
+
 
 def param(
     default,
@@ -32,11 +49,13 @@ def param(
     hi: float | None = None,
     choices: tuple[str, ...] | None = None,
     read_only: bool = False,
+    safety: bool = False,
 ):
     """A parameter field: default (a list default is copied per instance), description, an
-    inclusive range [lo, hi] for numbers, the valid strings, read-only after start."""
+    inclusive range [lo, hi] for numbers, the valid strings, read-only after start; safety:
+    read-only after start unless the node was started with allow_runtime_changes:=true."""
     meta = {"description": description, "lo": lo, "hi": hi, "choices": choices}
-    meta["read_only"] = read_only
+    meta["read_only"], meta["safety"] = read_only, safety
     if isinstance(default, list):
         return field(default_factory=lambda d=tuple(default): list(d), metadata=meta)
     return field(default=default, metadata=meta)
@@ -52,6 +71,14 @@ class ParamSpec:
     hi: float | None
     choices: tuple[str, ...] | None
     read_only: bool
+    safety: bool = False  # read-only at runtime unless allow_runtime_changes:=true
+
+    @property
+    def read_only_text(self) -> str:
+        """The reference's read-only cell: yes, yes unless unlocked at start, or nothing."""
+        if self.read_only:
+            return "yes"
+        return f"yes, unless {UNLOCK}:=true" if self.safety else ""
 
     @property
     def range_text(self) -> str:
@@ -90,19 +117,25 @@ def specs(cls) -> list[ParamSpec]:
                 m.get("hi"),
                 m.get("choices"),
                 bool(m.get("read_only", False)),
+                bool(m.get("safety", False)),
             )
         )
     return out
 
 
-def descriptor(spec: ParamSpec):
+def descriptor(spec: ParamSpec, read_only: bool | None = None):
+    """spec's ParameterDescriptor; read_only: as declared (None: spec.read_only)."""
     # ROS loads only on this path (the module imports without rclpy)
     from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 
     text = spec.description
     if spec.choices:
         text = f"{text} ({' | '.join(spec.choices)})"
-    d = ParameterDescriptor(description=text, read_only=spec.read_only)
+    d = ParameterDescriptor(
+        description=text, read_only=spec.read_only if read_only is None else bool(read_only)
+    )
+    if spec.safety:
+        d.additional_constraints = safety_note(spec.name)
     if spec.lo is not None or spec.hi is not None:
         if spec.type == "int":
             lo = int(spec.lo) if spec.lo is not None else -(2**63)
@@ -133,9 +166,13 @@ def declare(node, cls):
     from cmaml_ros.ros.session import NodeConfigError  # one line, exit 2 (node_main)
 
     values = {}
-    for s in specs(cls):
+    every = specs(cls)  # allow_runtime_changes first: the safety fields' read-only follows it
+    for s in sorted(every, key=lambda s: s.name != UNLOCK):
+        read_only = s.read_only or (s.safety and not values.get(UNLOCK, False))
         try:
-            values[s.name] = node.declare_parameter(s.name, s.default, descriptor(s)).value
+            values[s.name] = node.declare_parameter(
+                s.name, s.default, descriptor(s, read_only)
+            ).value
         except InvalidParameterValueException:
             # (rclpy keeps the command line's values here; no public accessor)
             given = getattr(node, "_parameter_overrides", {}).get(s.name)
@@ -167,7 +204,8 @@ def params_yaml(cls, node_key: str, command: str, filename: str) -> str:
         "  ros__parameters:",
     ]
     for s in specs(cls):
-        extra = [t for t in (s.range_text, "read-only" if s.read_only else "") if t]
+        read_only = s.read_only_text.replace("yes", "read-only", 1)
+        extra = [t for t in (s.range_text, read_only) if t]
         text = s.description + (f" [{'; '.join(extra)}]" if extra else "")
         for line in textwrap.wrap(text, 90):
             lines.append(f"    # {line}")

@@ -7,6 +7,9 @@
   executor here); `wait(timeout)` returns what arrived.
 - `exit_if_stuck()`, `close_node()`: a teardown that cannot hang the process (Fast DDS can
   deadlock in it); `node_main` bounds every node's close() with it.
+- `helper_node()`: a node's helper node, named after it whatever the process's remapping.
+- `ParamServer`: a node's parameter services answered from a thread of their own, so a node
+  whose loop is busy for seconds (a learner's update) still answers `param get`.
 """
 
 from __future__ import annotations
@@ -22,6 +25,8 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import rclpy
+import rclpy.executors
+from rclpy.callback_groups import CallbackGroup
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
@@ -182,6 +187,85 @@ def exit_now(code: int) -> None:
     os._exit(code)
 
 
+def fixed_name_node(name: str, namespace: str | None = None, **kw) -> Node:
+    """A node named `name` whatever the process was started with. ROS applies a command
+    line's `-r __node:=NAME` (as `ros2 launch` and `cmaml-ros launch` pass it) to every node
+    of the process, so a process's helper nodes would all take the one name, and the graph
+    would hold several nodes of that name: `node list` shows it twice or more, rosout warns
+    "Publisher already registered", and a service call to that name (`param get`) may reach a
+    helper that has no such parameter. A node-local remap comes before the process's global
+    one (rcl), so this node keeps `name`; namespace and topic remaps still apply to it. Such
+    a node offers no parameter services (it has no parameters: a `param get` to it would
+    wait for an answer that never comes) unless asked (start_parameter_services=True)."""
+    kw.setdefault("start_parameter_services", False)
+    return rclpy.create_node(
+        name, namespace=namespace, cli_args=["--ros-args", "-r", f"__node:={name}"], **kw
+    )
+
+
+def helper_node(owner: Node, role: str, **kw) -> Node:
+    """A helper node of `owner`: `_<owner's resolved name>_<role>` in owner's namespace (a
+    leading underscore hides it from `node list`, as ROS 2 does). Named after the node's own
+    resolved name, so it is unique wherever its owner's name is: `-r __node:=sim2` gives
+    /sim2 and /_sim2_io, and two learners in one namespace keep their helpers apart."""
+    return fixed_name_node(f"_{owner.get_name()}_{role}", owner.get_namespace(), **kw)
+
+
+class TakenByHand(CallbackGroup):
+    """A callback group that no executor runs: its subscriptions are read by their owner
+    with a wait set of its own (`Inbox`, the recorder). A node that is also spun (its
+    parameter services, `ParamServer`) would otherwise have the executor take their messages
+    first, into a callback that drops them."""
+
+    def can_execute(self, entity) -> bool:
+        return False
+
+    def beginning_execution(self, entity) -> bool:
+        return False
+
+    def ending_execution(self, entity) -> None:
+        return None
+
+
+class ParamServer:
+    """Answer `node`'s services, its parameter services first of all (`param get`, `list`,
+    `describe`, `set`), from a thread of its own: the node's loop may be busy for seconds
+    (a learner's update, its critic fit) and a parameter request is still answered at once
+    (the thread needs the GIL only for the answer, and Python hands it over every 5 ms;
+    torch ops and DDS waits release it). Everything else the node has that an executor runs (services, timers, callback
+    subscriptions) runs on this thread too; `Inbox` subscriptions are not its (`TakenByHand`).
+    A parameter callback then runs beside the node's loop: the nodes that use this read
+    their parameters once, at start (`ros.params.declare`). close() stops the thread
+    (within ~period_s) before the node is destroyed."""
+
+    def __init__(self, node: Node, period_s: float = 0.1):
+        self.node, self.period_s = node, period_s
+        self.executor = rclpy.executors.SingleThreadedExecutor(context=node.context)
+        self.executor.add_node(node)
+        self._stop = threading.Event()
+        self.thread = threading.Thread(
+            target=self._serve, name=f"{node.get_name()} parameters", daemon=True
+        )
+        self.thread.start()
+
+    def _serve(self) -> None:
+        while not self._stop.is_set():
+            try:
+                self.executor.spin_once(timeout_sec=self.period_s)
+            except rclpy.executors.ExternalShutdownException:
+                return
+            except Exception as e:  # a callback that raised: said, and the others still served
+                if self._stop.is_set() or not self.node.context.ok():
+                    return
+                self.node.get_logger().error(f"parameter thread: {type(e).__name__}: {e}")
+
+    def close(self, timeout_s: float = 2.0) -> None:
+        self._stop.set()
+        self.thread.join(timeout_s)
+        self.executor.remove_node(self.node)
+        self.executor.shutdown(timeout_sec=0)
+
+
 class Inbox:
     """Messages of several subscriptions of one node, received with a wait set."""
 
@@ -190,10 +274,14 @@ class Inbox:
         self.subs: list = []
         self.keys: list = []
         self._ws = None
+        self._taken = TakenByHand()
 
     def subscribe(self, key, msg_type, topic: str, qos, raw: bool = False) -> None:
-        """raw: take the serialized bytes instead of a message (for a reader of its own)."""
-        sub = self.node.create_subscription(msg_type, topic, lambda _m: None, qos, raw=raw)
+        """raw: take the serialized bytes instead of a message (for a reader of its own).
+        No executor takes its messages, even one that spins this node (`TakenByHand`)."""
+        sub = self.node.create_subscription(
+            msg_type, topic, lambda _m: None, qos, raw=raw, callback_group=self._taken
+        )
         self.subs.append(sub)
         self.keys.append(key)
         self._ws = None

@@ -4,9 +4,9 @@
 `rate_hz()`, `commands(timeout_s)` (the (B, 2) actions of each command that arrived),
 `step(actions)`, `service_control()` (services, parameters, a requested reset),
 `every_second(window, now)`, `counts`, `watchdog`, `world()`, `trace` and `stamp()`.
-Services and parameters run after the steps, in the loop's idle time: in lockstep at most
-every 20 commands (or when none came), in realtime after each tick's step, never between a
-tick and its step.
+Services and parameters run after the steps, in the loop's idle time: in lockstep after
+at most 20 commands or SERVICE_S, whichever comes first (or when none came), in realtime
+after each tick's step, never between a tick and its step.
 """
 
 from __future__ import annotations
@@ -19,12 +19,18 @@ import rclpy
 from cmaml_ros.ros.session import STOP
 from cmaml_ros.ros.sim_realtime import next_slot
 
+# Lockstep: services and parameters at least this often while commands come. 20 commands are
+# 20 round trips with the client (its policy, both processes' DDS): ~0.5 s each 20 on a
+# loaded 2-core machine, so a count alone let `param get` wait on the client's pace.
+SERVICE_S = 0.1
+
 
 def run_loop(sim) -> None:
     next_tick = time.perf_counter()
     cmd_at = next_tick  # the last fresh command (the watchdog counts from the start)
     last_action = np.zeros((sim.num_envs, 2))
     idle = 0
+    serviced = time.perf_counter()
     last_stats = time.monotonic()
     window = (last_stats, dict(sim.counts))
     trace = sim.trace
@@ -41,10 +47,10 @@ def run_loop(sim) -> None:
                     sim.step(actions)
                 idle += 1
             # Services and parameters (~0.3 ms at B = 16) after the steps, while the client
-            # works on the frame: at most every 20 commands, or when none came.
-            if not got or idle >= 20:
+            # works on the frame: after at most 20 commands or SERVICE_S, or when none came.
+            if not got or idle >= 20 or time.perf_counter() - serviced >= SERVICE_S:
                 sim.service_control()
-                idle = 0
+                idle, serviced = 0, time.perf_counter()
             next_tick = time.perf_counter()
             continue
         # Realtime: step on the clock with the newest command; none new = late, hold the last.

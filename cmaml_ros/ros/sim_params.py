@@ -8,14 +8,12 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from cmaml_ros.env import SUITES, task_suite
-from cmaml_ros.ros.params import param
+from cmaml_ros.ros.params import param, specs
 from cmaml_ros.ros.sched import SLICE_RANGE_US, TIME_SLICE_US
 
 MAX_ROBOTS = 256
 # Checked at start, and on every change (the others are checked by their declared ranges).
 CHECKED = ("suite", "task", "tasks", "mode", "rate_hz", "goal_lidar", "estop_action")
-# Read-only at runtime unless allow_runtime_changes (anyone on the DDS domain can set them).
-SAFETY_PARAMS = ("cost_budget", "cmd_timeout_s", "estop_action")
 # What a change means, said where an operator steering the sim reads it.
 CHANGE_NOTES = {
     "task": "each robot starts it at its next episode",
@@ -69,6 +67,7 @@ class SimParams:
         "monitor's d; -1: off",
         lo=-1.0,
         hi=1e6,
+        safety=True,
     )
     cmd_timeout_s: float = param(
         0.5,
@@ -78,6 +77,7 @@ class SimParams:
         "the last command forever",
         lo=0.0,
         hi=60.0,
+        safety=True,
     )
     goal_lidar: bool = param(False, "publish the goal lidar (false: latent goal)")
     publish_step: bool = param(
@@ -91,6 +91,7 @@ class SimParams:
         "episode starts; the early-terminated MDP), hold (the robot stands still until "
         "cleared), auto (end-episode in lockstep, hold in realtime)",
         choices=("auto", "end-episode", "hold"),
+        safety=True,
     )
     realtime_priority: int = param(
         0,
@@ -112,6 +113,11 @@ class SimParams:
     trace: str = param(
         "", "realtime: write a per-tick trace to this CSV (ros/trace.py; '': off)", read_only=True
     )
+
+
+# Read-only at runtime unless allow_runtime_changes (anyone on the DDS domain can set them):
+# cost_budget, cmd_timeout_s, estop_action.
+SAFETY_PARAMS = tuple(s.name for s in specs(SimParams) if s.safety)
 
 
 def change_note(name: str, value) -> str | None:

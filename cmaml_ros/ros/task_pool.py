@@ -23,7 +23,7 @@ from rcl_interfaces.srv import GetParameters, SetParameters
 
 from cmaml_ros.meta.worker import TaskJob, TaskResult, run_task
 from cmaml_ros.ros.clients import ToolError, call_client, call_service
-from cmaml_ros.ros.session import STOP, StopRequested
+from cmaml_ros.ros.session import STOP, StopRequested, fixed_name_node
 from cmaml_ros.ros.vector_env import RosEnvTimeout, RosVectorEnv
 
 
@@ -106,7 +106,7 @@ class RosTaskPool:
             self.env.close()
             self.env = None
         while namespaces is None or not namespaces:
-            probe = rclpy.create_node(f"{self.node_name}_discovery")
+            probe = fixed_name_node(f"_{self.node_name}_discovery")
             try:
                 namespaces = discover_sims(probe, self.discover_s, self.min_sims)
             finally:

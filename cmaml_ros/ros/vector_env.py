@@ -37,7 +37,7 @@ from cmaml_ros.msgs_py.convert import (
     decode_step_batch_cdr,
 )
 from cmaml_ros.ros.clients import ToolError, call_service
-from cmaml_ros.ros.session import STOP, Inbox, StopRequested
+from cmaml_ros.ros.session import STOP, Inbox, StopRequested, fixed_name_node
 
 MAX_PENDING_FRAMES = 64  # per sim: older frames nobody asked for are dropped (bounded memory)
 
@@ -81,9 +81,10 @@ class RosVectorEnv:
     ):
         # Two nodes: `io` is only ever read through the wait set (never spun, or an executor
         # would take its messages); `ctl` holds the service clients and is spun for responses.
-        # Helper nodes: a leading underscore hides them from `node list`, as ROS 2 does.
-        self.node = rclpy.create_node(f"_{node_name}_io")
-        self.ctl = rclpy.create_node(f"_{node_name}_ctl")
+        # Helper nodes: a leading underscore hides them from `node list`, as ROS 2 does; their
+        # names hold whatever `-r __node:=` the process has (a learner names them after itself).
+        self.node = fixed_name_node(f"_{node_name}_io")
+        self.ctl = fixed_name_node(f"_{node_name}_ctl")
         node = self.node
         self.namespaces = [_ns(n) for n in namespaces]
         if len(set(self.namespaces)) != len(self.namespaces):
