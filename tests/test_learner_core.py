@@ -70,10 +70,6 @@ def test_the_tables_estop_count_and_steering_notes():
     ]
     assert line.split() == ["2", "4000", "0.50", "3.2", "1.500", "0", "12"]
     assert len(line) == len(head)
-    count = core.EstopCount()
-    for total in (4, 4, 6, 5):  # the monitor had counted 4 before this run
-        count.see(total)
-    assert count.count == 2
     steer = core.Steering()
     assert steer.tasks([1, 1], 1) is None and steer.tasks([1, 1], 2) is None
     assert "changed [1, 1] -> [7, 7] during update 3" in steer.tasks([7, 7], 3)

@@ -4,8 +4,9 @@ when it is steered.
 `learner_node` is ROS around these: it checks the start (`check_start`) before it waits for any
 sim, builds the fine-tuning agent once the sims have said how many robots they have
 (`finetune_start`), or the meta-training profile for its fleet (`meta_train_profile`), prints
-`FINETUNE_TABLE` / `META_TABLE` rows, counts e-stops with an `EstopCount`, and logs what a
-`Steering` notices about task and mode changes.
+`FINETUNE_TABLE` / `META_TABLE` rows (the fine-tuning one with per-update e-stops counted
+from the monitor's status: ros/learner_counts.py), and logs what a `Steering` notices about
+task and mode changes.
 """
 
 from __future__ import annotations
@@ -184,20 +185,6 @@ META_TABLE = Table(
         ("eta", "eta", 7, ".3f"),
     )
 )
-
-
-class EstopCount:
-    """This run's e-stops from a monitor's running total: the total less its first reading
-    (the monitor counted those before this run), never decreasing."""
-
-    def __init__(self) -> None:
-        self.base: int | None = None
-        self.count = 0
-
-    def see(self, total: int) -> None:
-        if self.base is None:
-            self.base = total
-        self.count = max(self.count, total - self.base)
 
 
 class Steering:
