@@ -112,6 +112,14 @@ def cmd_meta_train(args) -> int:
     return 130 if s["status"] == "interrupted" else 0
 
 
+def _refuse_existing(out: Path, force: bool) -> None:
+    """A critic file (out.json / out.safetensors) is never overwritten without --force."""
+    if (out.with_suffix(".json").exists() or out.with_suffix(".safetensors").exists()) and not (
+        force
+    ):
+        raise CliError(f"{out} exists; pass --force to overwrite it")
+
+
 def _train_risk_critic(args) -> int:
     """`train-critic --target risk`: Q_risk(s, a) from the bags (cmaml_ros/safety/risk.py)."""
     from cmaml_ros.bags.dataset import iter_episodes
@@ -128,10 +136,7 @@ def _train_risk_critic(args) -> int:
     )
 
     out = Path(args.out)
-    if (
-        out.with_suffix(".json").exists() or out.with_suffix(".safetensors").exists()
-    ) and not args.force:
-        raise CliError(f"{out} exists; pass --force to overwrite it")
+    _refuse_existing(out, args.force)
     cfg = RiskConfig(
         horizon=args.horizon,
         epochs=args.epochs,
@@ -195,10 +200,7 @@ def cmd_train_critic(args) -> int:
         seed=args.seed,
     )
     out = Path(args.out)
-    if (
-        out.with_suffix(".json").exists() or out.with_suffix(".safetensors").exists()
-    ) and not args.force:
-        raise CliError(f"{out} exists; pass --force to overwrite it")
+    _refuse_existing(out, args.force)
 
     def progress(r, n, loss):
         print(f"  round {r}/{n}: training loss {loss:.4g}", flush=True)

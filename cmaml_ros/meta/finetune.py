@@ -235,6 +235,42 @@ def finetune_rl_config(profile: Profile, algo: str, cost_limit: float | None = N
     return cfg
 
 
+def finetune_jobs(
+    name: str,
+    state: dict | None,
+    algo: str,
+    cfg: RLConfig,
+    profile: Profile,
+    tasks,
+    seeds,
+    steps: int,
+    workers: int,
+    critic: dict | None = None,
+) -> list[FinetuneJob]:
+    """The protocol's runs of one initialisation: one job per (task, seed), in that order."""
+    return [
+        FinetuneJob(
+            name,
+            state,
+            algo,
+            cfg.to_dict(),
+            profile.suite,
+            profile.goal_lidar,
+            t,
+            s,
+            steps,
+            profile.num_envs,
+            profile.steps_per_env,
+            1 if workers > 1 else None,
+            critic,
+            profile.prefit_critics,
+            profile.finetune_lambda == "reset",
+        )
+        for t in tasks
+        for s in seeds
+    ]
+
+
 def finetune(
     init: str,
     profile: Profile,
@@ -295,27 +331,9 @@ def finetune(
         )
     )
     workers = profile.workers if workers is None else workers
-    jobs = [
-        FinetuneJob(
-            name,
-            state,
-            algo,
-            cfg.to_dict(),
-            profile.suite,
-            profile.goal_lidar,
-            t,
-            s,
-            steps,
-            profile.num_envs,
-            profile.steps_per_env,
-            1 if workers > 1 else None,
-            critic,
-            profile.prefit_critics,
-            profile.finetune_lambda == "reset",
-        )
-        for t in task_ids
-        for s in range(seeds)
-    ]
+    jobs = finetune_jobs(
+        name, state, algo, cfg, profile, task_ids, range(seeds), steps, workers, critic
+    )
     csv_path = out / "finetune.csv"
     done_rows = completed_runs(csv_path, steps) if resume else {}
     if done_rows:  # resume: keep the finished (task, seed) runs, redo the rest

@@ -32,7 +32,13 @@ from tqdm import tqdm
 from cmaml_ros.env import suite_config, task_suite
 from cmaml_ros.meta.backends import make_pool
 from cmaml_ros.meta.cmaml import prepare_out, rl_config_for
-from cmaml_ros.meta.finetune import FinetuneJob, finetune_rl_config, load_init, run_finetunes
+from cmaml_ros.meta.finetune import (
+    FinetuneJob,
+    finetune_jobs,
+    finetune_rl_config,
+    load_init,
+    run_finetunes,
+)
 from cmaml_ros.meta.profiles import Profile
 from cmaml_ros.meta.worker import TaskJob, lockstep_groups, run_tasks
 from cmaml_ros.provenance import stamp
@@ -217,27 +223,7 @@ def probe(
         )
     if "finetune" in rules:
         cfg = finetune_rl_config(profile, algo, cost_limit)
-        jobs = [
-            FinetuneJob(
-                name,
-                state,
-                algo,
-                cfg.to_dict(),
-                profile.suite,
-                profile.goal_lidar,
-                t,
-                s,
-                steps,
-                profile.num_envs,
-                profile.steps_per_env,
-                nthread,
-                None,
-                profile.prefit_critics,
-                profile.finetune_lambda == "reset",
-            )
-            for t in task_ids
-            for s in probe_seeds
-        ]
+        jobs = finetune_jobs(name, state, algo, cfg, profile, task_ids, probe_seeds, steps, workers)
 
         def finetune_rows(groups):
             return [{**r, "rule": "finetune"} for run in groups for r in run]
