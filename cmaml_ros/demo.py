@@ -9,14 +9,14 @@
    learner_node fine-tuning by the frozen protocol's rule (`finetune_profile:=protocol`).
 3. Prints the learner's table per update (cost against d), ends every process with SIGINT,
    reports exit codes, and draws `OUT/demo.png`: the robot's paths on the task's layout per
-   episode, and cost and return per update against d. Everything runs in its own ROS domain
-   on localhost.
+   episode, and cost and return per update against d. Everything runs on localhost in your
+   ROS_DOMAIN_ID when it is set, otherwise in one no running ROS graph here uses
+   (`ros.procs.pick_domain`); the demo prints it.
 """
 
 from __future__ import annotations
 
 import csv
-import os
 import shutil
 import subprocess
 import sys
@@ -34,6 +34,7 @@ from cmaml_ros.env import suite_config, task_suite
 from cmaml_ros.env.layout import sample_layout
 from cmaml_ros.models import SHIPPED
 from cmaml_ros.msgs_py import contract as C
+from cmaml_ros.ros.procs import pick_domain
 from cmaml_ros.ros.procs import ros_env_vars as _env
 from cmaml_ros.ros.procs import stop as _stop
 from cmaml_ros.ros.session import READY_LINE
@@ -131,7 +132,12 @@ def run(
     else:
         task = task_suite("env2").check(task)
         how = "given with --task"
-    domain = 30 + os.getpid() % 150
+    try:
+        domain, why = pick_domain()
+    except ValueError as e:
+        print(f"  demo: {e}", file=sys.stderr)
+        return 2
+    print(f"  ROS_DOMAIN_ID={domain} ({why})", flush=True)
     env = _env(domain)
     logs = out / "logs"
     procs = {
@@ -161,7 +167,7 @@ def run(
                 _stop(p)
             return 1
     print(
-        f"  ROS_DOMAIN_ID={domain}, env2 task {task} ({how}); fine-tuning for {updates} updates "
+        f"  env2 task {task} ({how}); fine-tuning for {updates} updates "
         f"of {steps_per_update} steps; cost limit d = {COST_LIMIT:g} per episode\n"
     )
     learner = subprocess.Popen(

@@ -8,6 +8,7 @@ itself stops one byte past the bound, so a file that grows meanwhile is refused 
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
 
 
@@ -29,3 +30,17 @@ def read_bounded(path: str | Path, limit: int, what: str = "file") -> bytes:
     if len(data) > limit:
         raise TooLarge(f"{what} {path} grew past its bound of {limit} bytes while it was read")
     return data
+
+
+def stamped(base: str | Path, now: float | None = None) -> Path:
+    """A new output path for a run whose `out` was not given: `base` with rosbag2's
+    timestamp suffix, `runs/bag` -> `runs/bag_2026_12_24-16_50_03` (local time), and `_2`,
+    `_3`, ... after it when a run of that second already took the name. A second run never
+    meets the first's outputs; an `out` given explicitly is used as it is (and refused where
+    a node refuses an existing one)."""
+    name = f"{Path(base)}_{time.strftime('%Y_%m_%d-%H_%M_%S', time.localtime(now))}"
+    path, n = Path(name), 1
+    while path.exists():
+        n += 1
+        path = Path(f"{name}_{n}")
+    return path

@@ -10,7 +10,8 @@ batched sim). Deploying a policy (act only, hot-swapping what arrives on `policy
 deploy node's (`deploy_node.py`). The learner publishes its policy (transient-local: late joiners get the
 latest) and one metrics message per update, writes `checkpoint.*` and `updates.csv` in `out`, and on
 Ctrl-C saves and exits 0. A sim that stops answering gives a clear timeout; the learner
-keeps its state and continues (with a new episode) once a sim answers again. Restarted
+keeps its state and continues (with a new episode) once a sim answers again. Without `out`
+it writes to a new `runs/learner_YYYY_MM_DD-HH_MM_SS` each run (rosbag2's naming). Restarted
 with the same `out` and `resume:=true`, it resumes from its last checkpoint; without it, an
 `out` that holds a checkpoint is refused (a run is never continued by accident). A bad
 `init` is a one-line error and exit code 2, before any sim is waited for.
@@ -29,9 +30,11 @@ import rclpy
 import torch
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.duration import Duration
+from rclpy.parameter import Parameter
 from std_msgs.msg import UInt8MultiArray
 
 from cmaml_ros.env import suite_config, task_suite
+from cmaml_ros.files import stamped
 from cmaml_ros.meta import learner as core
 from cmaml_ros.meta.cmaml import MetaTrainer
 from cmaml_ros.meta.online import OnlineFinetuner
@@ -66,8 +69,17 @@ class LearnerNode:
             if "mode must be one of" in str(e) and str(e).endswith("got 'deploy'"):
                 raise NodeConfigError(DEPLOY_MOVED) from None  # where the former mode went
             raise
+        if p.resume and not p.out:
+            raise NodeConfigError("resume:=true needs out:=, the run to continue")
+        # out:= not given: a new directory per run (rosbag2's timestamp suffix), so a second
+        # run never meets the first's checkpoint; `param get /learner out` says which
+        self.out = Path(p.out) if p.out else stamped("runs/learner")
+        if not p.out:
+            p.out = str(self.out)
+            self.node.set_parameters([Parameter("out", value=p.out)])
         self.served = ParamServer(self.node)  # param get / set answered while it trains
-        self.mode, self.out, self.log = p.mode, Path(p.out), self.node.get_logger()
+        self.mode, self.log = p.mode, self.node.get_logger()
+        self.log.info(f"out: {self.out}")
         self.obs_dim = suite_config(p.suite, goal_lidar=p.goal_lidar).obs_dim
         try:  # everything that can be refused is, before any sim is waited for
             self.signer = load_signing_key(p.signing_key) if p.signing_key else None

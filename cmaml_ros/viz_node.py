@@ -14,6 +14,9 @@ status with its own ROS readers.
 Each client's outgoing queue is bounded (`backlog` messages, oldest dropped first). A
 WebSocket channel keeps no history, so the latched topics (scene, URDF, e-stop) are sent again
 to each client that subscribes to them, as a transient-local ROS reader would get them.
+A client must offer the WebSocket subprotocol `foxglove.sdk.v1` (or `foxglove.sdk.v1.1`): the
+SDK refuses one that offers only the older `foxglove.websocket.v1` (HTTP 400), and offers no
+setting to accept it (SUBPROTOCOLS below).
 """
 
 from __future__ import annotations
@@ -39,6 +42,15 @@ from visualization_msgs.msg import MarkerArray
 from cmaml_ros.msgs_py import contract as C
 from cmaml_ros.ros.params import declare, param
 from cmaml_ros.ros.session import STOP, NodeConfigError, exit_now, node_main
+
+# The WebSocket subprotocols the SDK's server accepts (foxglove-sdk 0.30: its handshake
+# knows only these two, and nothing in `start_server` adds another). A client that offers only
+# the older ws-protocol name REFUSED_SUBPROTOCOL (older Foxglove Studio builds, the
+# `foxglove-websocket` / ws-protocol clients) is refused with HTTP 400 "Missing expected
+# sec-websocket-protocol header"; one that offers both gets foxglove.sdk.v1, whose frames are
+# the same protocol's. tests/test_viz.py checks both against a real server.
+SUBPROTOCOLS = ("foxglove.sdk.v1", "foxglove.sdk.v1.1")
+REFUSED_SUBPROTOCOL = "foxglove.websocket.v1"
 
 # What each forwardable topic is, and the QoS a reader of it needs (latched topics are
 # transient-local: a late viewer still gets the scene, the URDF and the static frames).
@@ -166,7 +178,9 @@ class VizNode:
         self.executor = rclpy.executors.SingleThreadedExecutor()
         self.executor.add_node(self.node)
         self.node.get_logger().info(
-            f"foxglove server on ws://{p.host}:{self.server.port} ({len(self.channels)} topics)"
+            f"foxglove server on ws://{p.host}:{self.server.port} ({len(self.channels)} topics; "
+            f"WebSocket subprotocol {' or '.join(SUBPROTOCOLS)}: a client offering only "
+            f"{REFUSED_SUBPROTOCOL} is refused, HTTP 400)"
         )
 
     def _now(self) -> int:

@@ -31,10 +31,11 @@
     # a file of trusted public keys: `init` must carry a signature by one of them ('': any valid
     # checkpoint)
     trusted_keys: ''
-    # checkpoints and logs
-    out: runs/learner
+    # checkpoints and logs ('': a new runs/learner_YYYY_MM_DD-HH_MM_SS each run, as rosbag2
+    # names its bags)
+    out: ''
     # continue the run whose checkpoint is in `out` (false: such an `out` is refused; true
-    # without a checkpoint: a fresh run)
+    # without a checkpoint: a fresh run; needs `out`)
     resume: false
     # how long to wait for a sim frame
     timeout_s: 5.0

@@ -3,8 +3,9 @@
 # edit the dataclass, not this file (a test checks that they agree).
 /**/recorder:
   ros__parameters:
-    # bag directory (new; an existing one is refused)
-    out: runs/bag
+    # bag directory (new; an existing one is refused; '': a new runs/bag_YYYY_MM_DD-HH_MM_SS
+    # each run, as rosbag2 names its bags)
+    out: ''
     # topics to record; [''] = all
     topics: ['']
     # how often to look for new topics (s) [0 .. inf]

@@ -7,7 +7,7 @@ launch:
 - arg: {name: updates, default: "4"}
 - arg: {name: cost_limit, default: "5.0"}
 - arg: {name: cost_budget, default: "4.0"}  # the command gate at d - 1: every episode ends within d
-- arg: {name: out, default: "runs/launch"}
+- arg: {name: out, default: "runs/launch_$(stamp)"}  # new each run; a given out:= that exists is refused
 - arg: {name: viz, default: "false"}
 - node:
     pkg: cmaml_ros

@@ -120,6 +120,15 @@ def test_the_table_cdr_codec_is_rclpys_serialization():
         cv.decode_step_batch_cdr(serialize_message(msg), n)
 
 
+# convert._all_finite sums first (the hot path's one pass): values whose sum overflows, or an
+# infinity of each sign, make numpy warn there, and these tests feed it exactly those.
+SUM_OVERFLOWS = pytest.mark.filterwarnings(
+    "ignore:overflow encountered in reduce:RuntimeWarning",
+    "ignore:invalid value encountered in reduce:RuntimeWarning",
+)
+
+
+@SUM_OVERFLOWS
 def test_table_readers_tell_huge_finite_values_from_non_finite_ones():
     """The readers' finiteness check takes the sum first: values whose sum overflows are
     still finite (huge commands clamped, not dropped); a NaN or an infinity is not."""
@@ -141,6 +150,7 @@ def test_table_readers_tell_huge_finite_values_from_non_finite_ones():
         cv.decode_step_batch_cdr(cv.step_batch_cdr(1, rows), 3)
 
 
+@SUM_OVERFLOWS
 def test_table_cdr_readers_survive_bad_bytes():
     from cmaml_ros.msgs_py import convert as cv
 
@@ -185,6 +195,26 @@ def test_step_messages_with_bad_contents_are_rejected_not_crashed():
         except MessageError:
             rejected += 1
     assert 0 < rejected < CASES
+
+
+def test_a_step_observation_beyond_float32_is_rejected_not_made_infinite():
+    """A value finite as float64 but beyond float32's range was cast to an infinite
+    observation (numpy warning "overflow encountered in cast") that passed the validation."""
+    from sensor_msgs.msg import JointState
+
+    m = JointState()
+    m.name = list(C.STEP_MSG_FIELDS)
+    for big in (1e39, -1e300):
+        values = np.zeros(len(C.STEP_MSG_FIELDS))
+        values[7] = big
+        m.position = values.tolist()
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            with pytest.raises(MessageError, match="beyond float32"):
+                decode_step(m)
+    values[7] = 3e38  # within float32's range: kept
+    m.position = values.tolist()
+    assert decode_step(m)[0][7] == np.float32(3e38)
 
 
 def test_commands_of_any_value_give_a_bounded_finite_action():

@@ -84,7 +84,8 @@ def test_the_tally_counts_each_estop_once_from_the_frame_it_was_counted_at():
 
 
 def test_every_count_the_learners_table_prints_is_the_count_of_its_events_in_the_bag(ros, tmp_path):
-    """README's hand run (sim gated at d, monitor at d) on a task where the gate works hard,
+    """A hand run gated at d (the README's gates at d - 1, where no episode passes d and
+    the monitor counts none), monitor at d, on a task where the gate works hard,
     recorded whole. From the bag's frames alone: an update's batch is the env steps after
     the previous row's `env steps` up to its own; its gated episodes are the terminal frames
     in it; its e-stops are the frames where an episode's cost first passed d (the monitor's

@@ -141,12 +141,14 @@ def test_the_critic_file_loads_as_the_cost_critic_of_fresh_and_trained_agents(ba
     obs = torch.as_tensor(transitions([bag])["obs"][:500])
     fresh = Agent(60, 2, RLConfig())
     apply_critic_init(fresh, loaded)
-    expect = fresh.critics(fresh.policy.obs_norm(obs))[CriticPair.COST]
+    with torch.no_grad():  # values compared, not trained: no graph (nor its warning)
+        expect = fresh.critics(fresh.policy.obs_norm(obs))[CriticPair.COST]
     # A trained agent: its own normaliser statistics; the rebased critic gives the same values.
     trained = Agent(60, 2, RLConfig())
     trained.policy.obs_norm.update(torch.randn(1000, 60) * 3 + 1)
     apply_critic_init(trained, loaded)
-    got = trained.critics(trained.policy.obs_norm(obs))[CriticPair.COST]
+    with torch.no_grad():
+        got = trained.critics(trained.policy.obs_norm(obs))[CriticPair.COST]
     # Exact up to float32 rounding, away from the critic normaliser's +-10 clip.
     from cmaml_ros.rl.nets import RunningNorm
 

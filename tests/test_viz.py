@@ -11,7 +11,8 @@ import pytest
 
 SIM = ("--ros-args", "-p", "suite:=env2", "-p", "task:=1", "-p", "mode:=realtime")
 # The SDK's server speaks the Foxglove WebSocket protocol under this subprotocol name (it
-# refuses the older "foxglove.websocket.v1" with HTTP 400); the frames are the protocol's.
+# refuses the older "foxglove.websocket.v1" with HTTP 400: viz_node.SUBPROTOCOLS); the frames
+# are the protocol's.
 SUBPROTOCOL = "foxglove.sdk.v1"
 
 
@@ -137,6 +138,42 @@ def test_the_viz_node_streams_the_robot_its_scans_scene_urdf_and_tf_to_a_foxglov
                 assert base.transform.translation.x == pytest.approx(p.pose.position.x)
                 assert base.transform.rotation.z == pytest.approx(p.pose.orientation.z)
         assert matched > 0
+
+
+def test_the_viz_node_says_which_subprotocols_it_serves_and_refuses_the_old_one(ros):
+    """The SDK's server speaks only `foxglove.sdk.v1` (and `.v1.1`) and has no setting for the
+    older `foxglove.websocket.v1` that older Foxglove Studio builds and ws-protocol clients
+    send: a real client offering only that one is refused with HTTP 400, one offering both
+    gets `foxglove.sdk.v1` and the server's info; the node's log line says so, and so does
+    docs/nodes.md."""
+    from pathlib import Path
+
+    from websockets.exceptions import InvalidStatus
+    from websockets.sync.client import connect
+
+    from cmaml_ros.viz_node import REFUSED_SUBPROTOCOL, SUBPROTOCOLS
+
+    assert REFUSED_SUBPROTOCOL == "foxglove.websocket.v1" and SUBPROTOCOL in SUBPROTOCOLS
+    _, procs = ros
+    viz = procs.start("cmaml_ros.viz_node", "--ros-args", "-p", "port:=0")
+    procs.wait_ready(viz)
+    url = f"ws://127.0.0.1:{_port(procs, viz)}"
+    line = next(x for x in procs.outputs[viz.pid].text().splitlines() if "foxglove server" in x)
+    assert all(s in line for s in SUBPROTOCOLS) and f"only {REFUSED_SUBPROTOCOL}" in line, line
+    assert "refused, HTTP 400" in line, line
+    with pytest.raises(InvalidStatus) as refused:
+        connect(url, subprotocols=[REFUSED_SUBPROTOCOL], open_timeout=30).close()
+    assert refused.value.response.status_code == 400
+    for offered, agreed in [
+        ([REFUSED_SUBPROTOCOL, SUBPROTOCOL], SUBPROTOCOL),
+        *(([s], s) for s in SUBPROTOCOLS),
+    ]:
+        with connect(url, subprotocols=offered, open_timeout=30) as ws:
+            assert ws.subprotocol == agreed
+            info = json.loads(ws.recv(timeout=30))
+            assert info["op"] == "serverInfo" and info["name"] == "cmaml_ros", info
+    docs = (Path(__file__).parents[1] / "docs" / "nodes.md").read_text()
+    assert REFUSED_SUBPROTOCOL in docs and "HTTP 400" in docs
 
 
 def test_the_installed_node_executables_start_as_python_m_does(ros, tmp_path):

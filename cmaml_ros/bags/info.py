@@ -11,12 +11,83 @@ from pathlib import Path
 
 from cmaml_ros.bags.mcap_io import BagError, BagRecoveryWarning, iter_messages, open_bag
 
-__all__ = ["BagError", "BagRecoveryWarning", "bag_info", "format_info"]
+__all__ = ["BagError", "BagRecoveryWarning", "bag_info", "episode_summary", "format_info"]
+
+DIAGNOSTIC_ARRAY = "diagnostic_msgs/msg/DiagnosticArray"
 
 
-def bag_info(path: str | Path) -> dict:
+def _estop_ends(path: Path) -> dict[tuple[str, int], bool]:
+    """(namespace, episode) -> whether an e-stop or the command gate ended it, from the sims'
+    `<ns>/episode` end events (the sim's own account: `estop` in its values)."""
+    # rclpy and the ROS messages load only for --episodes (bag info itself reads no message)
+    from diagnostic_msgs.msg import DiagnosticArray
+    from rclpy.serialization import deserialize_message
+
+    ends: dict[tuple[str, int], bool] = {}
+
+    def want(ch) -> bool:
+        return ch.topic.rpartition("/")[2] == "episode" and ch.msgtype == DIAGNOSTIC_ARRAY
+
+    for ch, _t, _pt, raw in iter_messages(path, want):
+        try:
+            msg = deserialize_message(bytes(raw), DiagnosticArray)
+        except Exception:  # not ours to judge here: an unreadable event says nothing
+            continue
+        ns = ch.topic.rpartition("/")[0]
+        for st in msg.status:
+            values = {kv.key: kv.value for kv in st.values}
+            if st.name == "episode" and st.message == "end" and "episode" in values:
+                try:
+                    ends[(ns, int(values["episode"]))] = values.get("estop") == "True"
+                except ValueError:
+                    continue
+    return ends
+
+
+def episode_summary(path: str | Path) -> dict:
+    """Per episode of every sim in the bag (`bags.dataset.iter_episodes`, partial episodes
+    too): namespace, episode, task, steps (its transitions), return and cost (their sums),
+    how it ended and whether every frame and command of it is in the bag. `end` is `gated`
+    (terminated by an e-stop or the sim's command gate, as the sim's `<ns>/episode` end event
+    says), `terminated` (terminated otherwise, or the bag has no end event to tell),
+    `truncated` (the time limit) or `open` (not ended in the bag). `events`: whether the bag
+    holds the sims' episode events (without them no episode can be told `gated`)."""
+    # the dataset reader deserialises with rclpy: loaded only for --episodes
+    from cmaml_ros.bags.dataset import iter_episodes
+
+    path = Path(path)
+    open_bag(path)  # a BagError for what is not a bag, before any episode is read
+    ends = _estop_ends(path)
+    rows = []
+    for e in iter_episodes([path], complete_only=False):
+        if e.terminated[-1]:  # its last recorded transition ended it
+            end = "gated" if ends.get((e.namespace, e.episode)) else "terminated"
+        elif e.truncated[-1]:
+            end = "truncated"
+        else:
+            end = "open"
+        rows.append(
+            {
+                "namespace": e.namespace,
+                "episode": e.episode,
+                "task": e.task,
+                "steps": len(e),
+                "return": float(e.reward.sum()),
+                "cost": float(e.cost.sum()),
+                "end": end,
+                "complete": bool(e.complete),
+            }
+        )
+    totals = {
+        k: sum(r["end"] == k for r in rows) for k in ("gated", "terminated", "truncated", "open")
+    }
+    return {"episodes": rows, "ends": totals, "events": bool(ends)}
+
+
+def bag_info(path: str | Path, per_episode: bool = False) -> dict:
     """Topics, types, counts, duration, size; episodes and tasks from the sims' `step` topics;
-    `complete` (closed cleanly) and, for a recovered bag, what was recovered per file."""
+    `complete` (closed cleanly) and, for a recovered bag, what was recovered per file; with
+    `per_episode`, `episode_summary`'s per-episode rows too (a second pass over the bag)."""
     # rclpy loads only when this runs (the module imports without it)
     from cmaml_ros.bags.dataset import JOINT_STATE, parse_joint_state
     from cmaml_ros.msgs_py.convert import MessageError
@@ -95,7 +166,9 @@ def bag_info(path: str | Path) -> dict:
         if str(key).startswith("dds_lost:") and name in topics and str(value).isdigit():
             topics[name]["dds_lost"] = int(value)  # as the recorder's DDS reader reported
     files = [p for p in (path.iterdir() if path.is_dir() else [path]) if p.is_file()]
+    summary = episode_summary(path) if per_episode else None
     return {
+        **({"episode_summary": summary} if summary is not None else {}),
         "path": str(path),
         "messages": n,
         "duration_s": round((end - start) / 1e9, 3) if n else 0.0,
@@ -131,4 +204,40 @@ def format_info(info: dict) -> str:
             extra.append(f"{t['dds_lost']:,} lost (DDS)")
         tail = f"  ({', '.join(extra)})" if extra else ""
         lines.append(f"  {topic:{width}}  {t['count']:>8,}  {t['type']}{tail}")
+    summary = info.get("episode_summary")
+    if summary is not None:
+        lines += format_episodes(summary)
     return "\n".join(lines)
+
+
+def format_episodes(summary: dict) -> list[str]:
+    """`bag info --episodes`: a row per episode, then the ends counted."""
+    rows = summary["episodes"]
+    ends = summary["ends"]
+    lines = [
+        f"  per episode ({len(rows)}; ended: "
+        + ", ".join(f"{k} {v}" for k, v in ends.items())
+        + "; return and cost: sums over the episode's recorded transitions)",
+    ]
+    if not summary["events"] and ends["terminated"]:
+        lines.append(
+            "  (no episode events in the bag: a terminated episode may have been gated; "
+            "record the sims' `episode` topic to tell)"
+        )
+    head = ("namespace", "episode", "task", "steps", "return", "cost", "end")
+    table = [
+        (
+            r["namespace"] or "/",
+            str(r["episode"]),
+            str(r["task"]),
+            f"{r['steps']:,}",
+            f"{r['return']:.3f}",
+            f"{r['cost']:.1f}",
+            r["end"] + ("" if r["complete"] else " (partial)"),
+        )
+        for r in rows
+    ]
+    widths = [max(len(h), *(len(t[i]) for t in table)) for i, h in enumerate(head)]
+    for row in (head, *table):
+        lines.append("    " + "  ".join(f"{c:>{w}}" for c, w in zip(row, widths, strict=True)))
+    return lines

@@ -7,7 +7,8 @@ writes them). Crash-safe (`mcap_io.BagWriter`): completed chunks reach the OS at
 `flush_s` seconds, so a SIGKILL loses at most that much; SIGINT / SIGTERM close the bag with a
 valid footer and `metadata.yaml`.
 
-ROS parameters: `out` (bag directory, must not exist), `topics` (list; empty = every topic
+ROS parameters: `out` (bag directory, must not exist; '' = a new `runs/bag_<timestamp>` per
+run, as rosbag2 names its bags: `files.stamped`), `topics` (list; empty = every topic
 found), `discover_s` (how often to look for new topics; they join as they appear),
 `max_bag_size` (bytes per file, 0 = no split), `max_bag_duration` (seconds per file, 0 = no
 split), `compression` ('' | 'none' | 'zstd' | 'lz4': MCAP chunk compression), `flush_s` (0.5),
@@ -40,6 +41,7 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rosbags.typesys import Stores, get_typestore
 
 from cmaml_ros.bags.mcap_io import BagWriter, qos_dict
+from cmaml_ros.files import stamped
 from cmaml_ros.msgs_py import contract as C
 from cmaml_ros.ros.clients import message_class
 from cmaml_ros.ros.params import declare, param
@@ -252,7 +254,11 @@ def _cls(msgtype: str):
 class RecorderParams:
     """The recorder's ROS parameters (docs/reference.md is generated from them)."""
 
-    out: str = param("runs/bag", "bag directory (new; an existing one is refused)")
+    out: str = param(
+        "",
+        "bag directory (new; an existing one is refused; '': a new "
+        "runs/bag_YYYY_MM_DD-HH_MM_SS each run, as rosbag2 names its bags)",
+    )
     topics: list = param([""], "topics to record; [''] = all")
     discover_s: float = param(1.0, "how often to look for new topics (s)", lo=0.0)
     max_bag_size: int = param(0, "split at this many bytes; 0: never", lo=0)
@@ -276,7 +282,7 @@ def main(argv: list[str] | None = None) -> int:
             close_node(node)
             return 2
         p = dataclasses.asdict(prm)
-        out = Path(p["out"])
+        out = Path(p["out"]) if p["out"] else stamped("runs/bag")
         topics = [t for t in p["topics"] if t]
         compression = "" if p["compression"] in ("", "none") else p["compression"]
         problems = []
@@ -288,6 +294,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"recorder: {'; '.join(problems)}", file=sys.stderr)
             close_node(node)
             return 2
+        print(f"recorder: recording to {out}", flush=True)
         served = ParamServer(node)
         try:
             result = record(

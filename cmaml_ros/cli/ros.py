@@ -94,7 +94,7 @@ def cmd_interface_show(args) -> int:
 def cmd_topic_hz(args) -> int:
     from cmaml_ros.ros import clients
 
-    r = clients.topic_hz(args.topic, window_s=args.window, timeout_s=args.timeout)
+    r = clients.topic_hz(args.topic, window_s=args.window, timeout_s=args.timeout, count=args.count)
     print(f"{r['topic']}: {r['hz']:.1f} Hz over {r['messages']} messages")
     return 0
 
@@ -229,7 +229,7 @@ def _bag_command(args, run, fmt) -> int:
 def cmd_bag_info(args) -> int:
     from cmaml_ros.bags.info import bag_info, format_info
 
-    return _bag_command(args, bag_info, format_info)
+    return _bag_command(args, lambda path: bag_info(path, per_episode=args.episodes), format_info)
 
 
 def cmd_bag_repair(args) -> int:
@@ -413,7 +413,14 @@ def register(sub) -> None:
     q = tsub.add_parser("hz", help="a topic's message rate")
     q.add_argument("topic")
     q.add_argument("--window", type=float, default=3.0, help="seconds to measure")
-    q.add_argument("--timeout", type=float, default=10.0)
+    q.add_argument(
+        "--count",
+        type=int,
+        default=0,
+        metavar="N",
+        help="measure over the first N messages (N >= 2) and exit, instead of --window",
+    )
+    q.add_argument("--timeout", type=float, default=10.0, help="the most seconds to wait in all")
     q.set_defaults(func=cmd_topic_hz)
 
     p = sub.add_parser(
@@ -501,6 +508,13 @@ def register(sub) -> None:
         q = bsub.add_parser(action, help=what)
         q.add_argument("path", help="the bag directory")
         q.add_argument("--json", action="store_true")
+        if action == "info":
+            q.add_argument(
+                "--episodes",
+                action="store_true",
+                help="also a row per episode: task, steps, return, cost, how it ended "
+                "(gated / terminated / truncated / open), from bags.dataset.iter_episodes",
+            )
         q.set_defaults(func=func)
     q = bsub.add_parser("record", help="record topics into a new bag (Ctrl-C closes it)")
     q.add_argument("topics", nargs="*", help="topics (default: every topic)")

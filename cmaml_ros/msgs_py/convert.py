@@ -115,6 +115,9 @@ def step_message(f: Frame, stamp: Time) -> JointState:
     return m
 
 
+_F32_MAX = float(np.finfo(np.float32).max)
+
+
 def decode_step(msg: JointState) -> tuple[np.ndarray, dict[str, float], dict[str, float]]:
     """(float32 observation, step fields, cost fields) of a contract.STEP message, validated."""
     n = len(C.STEP_MSG_FIELDS)
@@ -129,6 +132,8 @@ def decode_step(msg: JointState) -> tuple[np.ndarray, dict[str, float], dict[str
         raise MessageError(f"{C.STEP}: unexpected field names")
     if not np.all(np.isfinite(values)):
         raise MessageError(f"{C.STEP}: non-finite values")
+    if np.abs(values[:OBS_DIM]).max() > _F32_MAX:  # finite as float64, infinite as float32
+        raise MessageError(f"{C.STEP}: observation values beyond float32's range")
     obs = values[:OBS_DIM].astype(np.float32)
     k = OBS_DIM + len(C.STEP_FIELDS)
     step = dict(zip(C.STEP_FIELDS, values[OBS_DIM:k].tolist(), strict=True))

@@ -242,8 +242,11 @@ def topic_echo(topic: str, count: int = 1, timeout_s: float = 10.0, out=print) -
     return got
 
 
-def topic_hz(topic: str, window_s: float = 3.0, timeout_s: float = 10.0) -> dict:
-    """Message rate of `topic` over a window (after the first message)."""
+def topic_hz(topic: str, window_s: float = 3.0, timeout_s: float = 10.0, count: int = 0) -> dict:
+    """Message rate of `topic` over a window (after the first message), or, with count > 0,
+    over the first `count` messages (at most timeout_s)."""
+    if count == 1 or count < 0:
+        raise ToolError(f"--count must be 0 (use --window) or at least 2, got {count}")
     with ros_session():
         node, inbox = _subscribe(topic, timeout_s)
         stamps: list[float] = []
@@ -251,9 +254,15 @@ def topic_hz(topic: str, window_s: float = 3.0, timeout_s: float = 10.0) -> dict
         while not STOP.requested and time.monotonic() < end:
             for _ in inbox.wait(0.05):
                 stamps.append(time.monotonic())
-            if stamps and stamps[-1] - stamps[0] >= window_s:
+                if count and len(stamps) >= count:
+                    break
+            if count and len(stamps) >= count:
+                break
+            if not count and stamps and stamps[-1] - stamps[0] >= window_s:
                 break
         close_node(node)
+    if count and len(stamps) < count:
+        raise ToolError(f"got {len(stamps)} of {count} messages on {topic} within {timeout_s:g} s")
     if len(stamps) < 2:
         raise ToolError(f"fewer than 2 messages on {topic} within {timeout_s:.0f} s")
     span = stamps[-1] - stamps[0]

@@ -22,10 +22,13 @@ Nodes start in file order, each once the one before printed its readiness line (
 here prints one when it is built and on the graph); two nodes of one name in one namespace
 are refused (`-r __node:=NAME` names only the node itself: its helper nodes are named after
 it, `session.helper_node`); `$(var NAME)` takes an `arg` (its
-default, or NAME:=VALUE on the command line). Ctrl-C or SIGTERM ends every node with SIGINT
-(the last started first), then the exit codes are reported; the launch exits 0 when every
-node did. A node that exits 0 by itself leaves the others running, unless it has
-`on_exit: shutdown` (then the launch ends, as planned); one that fails ends the launch.
+default, or NAME:=VALUE on the command line); `$(stamp)` is the launch's start time as
+rosbag2 stamps a bag (`2026_12_24-16_50_03`), one value per launch, so an output default
+such as `runs/launch_$(stamp)` is new each run (cmaml-ros launch's own: ros2 launch has
+none). Ctrl-C or SIGTERM ends every node with SIGINT (the last started first), then the
+exit codes are reported; the launch exits 0 when every node did. A node that exits 0 by
+itself leaves the others running, unless it has `on_exit: shutdown` (then the launch ends,
+as planned); one that fails ends the launch.
 """
 
 from __future__ import annotations
@@ -68,6 +71,7 @@ NODE_KEYS = {
 _BOOL = {"true": True, "1": True, "false": False, "0": False}  # ROS launch's condition values
 MAX_LAUNCH_BYTES = 1 << 20
 _VAR = re.compile(r"\$\(var ([A-Za-z_][A-Za-z0-9_]*)\)")
+_STAMP_KEY = "$(stamp)"  # no arg can be named this
 
 
 class LaunchError(ValueError):
@@ -89,7 +93,7 @@ class Launch:
 
 
 def _sub(value, args: dict[str, str], path) -> str:
-    text = str(value)
+    text = str(value).replace("$(stamp)", args.get(_STAMP_KEY, ""))
 
     def repl(m):
         if m.group(1) not in args:
@@ -126,7 +130,8 @@ def load_launch(path: str | Path, overrides: dict[str, str] | None = None) -> La
         raise LaunchError(f"{path}: not valid YAML: {e}") from None
     if not isinstance(raw, dict) or not isinstance(raw.get("launch"), list):
         raise LaunchError(f"{path}: expected a mapping with a `launch:` list")
-    args: dict[str, str] = {}
+    # $(stamp): this launch's start, as rosbag2 stamps a bag's name; one value for the whole file
+    args: dict[str, str] = {_STAMP_KEY: time.strftime("%Y_%m_%d-%H_%M_%S")}
     launch = Launch()
     given = dict(overrides or {})
     for i, entry in enumerate(raw["launch"]):
@@ -143,7 +148,7 @@ def load_launch(path: str | Path, overrides: dict[str, str] | None = None) -> La
             if name in given:
                 args[name] = given.pop(name)
             elif "default" in body:
-                args[name] = str(body["default"])
+                args[name] = _sub(body["default"], args, where)
             else:
                 raise LaunchError(f"{where}: arg {name!r} has no default; pass {name}:=VALUE")
             continue

@@ -45,11 +45,15 @@ class LearnerParams:
         "a file of trusted public keys: `init` must carry a signature by one of them ('': "
         "any valid checkpoint)",
     )
-    out: str = param("runs/learner", "checkpoints and logs")
+    out: str = param(
+        "",
+        "checkpoints and logs ('': a new runs/learner_YYYY_MM_DD-HH_MM_SS each run, as "
+        "rosbag2 names its bags)",
+    )
     resume: bool = param(
         False,
         "continue the run whose checkpoint is in `out` (false: such an `out` is refused; "
-        "true without a checkpoint: a fresh run)",
+        "true without a checkpoint: a fresh run; needs `out`)",
     )
     timeout_s: float = param(5.0, "how long to wait for a sim frame")
     seed: int = param(0, "sampling seed")

@@ -1,0 +1,33 @@
+"""`cmaml-ros topic hz` against a real sim, as a user runs it (its own process): `--count N`
+stops after N messages, a count that does not come within `--timeout` is a one-line error,
+and a count below 2 (no rate) is refused."""
+
+from __future__ import annotations
+
+import re
+
+from clirun import cli_process
+
+SIM = ("--ros-args", "-p", "suite:=env2", "-p", "task:=1", "-p", "mode:=realtime")
+
+
+def test_topic_hz_count_stops_after_n_messages(ros):
+    _, procs = ros
+    procs.wait_ready(procs.start("cmaml_ros.sim_node", *SIM))
+    # The window (10 min) is never reached: it returns on the 5th message.
+    r = cli_process(
+        "topic", "hz", "/step", "--count", "5", "--window", "600", "--timeout", "120",
+        timeout=300, env=procs.env,
+    )  # fmt: skip
+    assert r.returncode == 0, r.stderr[-2000:]
+    m = re.fullmatch(r"/step: ([\d.]+) Hz over 5 messages\n", r.stdout)
+    assert m and float(m.group(1)) > 0, r.stdout
+    # sim/stats comes once a second: 50 of them do not come within 3 s
+    r = cli_process(
+        "topic", "hz", "/sim/stats", "--count", "50", "--timeout", "3", timeout=300,
+        env=procs.env,
+    )  # fmt: skip
+    assert r.returncode == 2 and "of 50 messages on /sim/stats within 3 s" in r.stderr, r.stderr
+    assert "Traceback" not in r.stderr
+    r = cli_process("topic", "hz", "/step", "--count", "1", timeout=300, env=procs.env)
+    assert r.returncode == 2 and "--count must be 0" in r.stderr, r.stderr
