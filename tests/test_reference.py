@@ -88,3 +88,20 @@ def test_the_readme_is_a_short_manual_whose_links_resolve_in_a_clone():
         for target in re.findall(r"\]\(([^)#\s]+)\)", text):
             if "://" not in target:
                 assert (page.parent / target).exists(), (page.name, target)
+
+
+def test_the_findings_pages_tables_are_what_the_committed_results_give():
+    """docs/findings.md's tables, made by scripts/findings.py from the committed CSVs: the
+    page says what its results say (the script's --check: every table equal)."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).parents[1]
+    r = subprocess.run(
+        [sys.executable, str(root / "scripts" / "findings.py"), "--check"],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert r.returncode == 0, r.stdout + r.stderr
