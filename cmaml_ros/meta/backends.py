@@ -18,6 +18,7 @@ the ray backend is asked for; the local backend never needs it.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import math
 import os
@@ -120,6 +121,24 @@ def make_pool(
             f"the ray backend needs --workers >= 1 (tasks in flight), got {workers!r}"
         )
     return RayPool(workers, address, fn)
+
+
+@contextlib.contextmanager
+def imap_groups(fn: Callable, groups: list, workers: int, backend: str = "local", address=None):
+    """The results of fn over `groups`, in order, from worker processes (make_pool's) where
+    workers > 1, else computed here; a failure or Ctrl-C in the block ends the workers at
+    once, otherwise they are closed when it ends."""
+    pool = make_pool(backend, workers, address, fn=fn)  # None: run here
+    try:
+        yield pool.imap(groups) if pool else map(fn, groups)
+    except BaseException:
+        if pool:
+            pool.terminate()
+            pool = None
+        raise
+    finally:
+        if pool:
+            pool.close()
 
 
 def run_meta_batch(pool, jobs: list, lockstep: bool = True) -> list:

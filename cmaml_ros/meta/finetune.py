@@ -21,7 +21,7 @@ import torch
 from tqdm import tqdm
 
 from cmaml_ros.env import suite_config, task_suite
-from cmaml_ros.meta.backends import make_pool
+from cmaml_ros.meta.backends import imap_groups
 from cmaml_ros.meta.cmaml import prepare_out, rl_config_for
 from cmaml_ros.meta.profiles import Profile
 from cmaml_ros.meta.worker import LOCKSTEP_SHARED, lockstep_groups, run_alone, run_lockstep
@@ -348,20 +348,13 @@ def finetune(
         # Each worker runs a group of runs in lockstep (the same rows, sooner; a group's rows
         # are written as it ends, so an interruption loses at most a group per worker).
         groups = lockstep_groups(jobs, workers)
-        pool = make_pool(backend, workers, ray_address, fn=run_finetunes)  # None: run here
         try:
-            for group in pool.imap(groups) if pool else map(run_finetunes, groups):
-                for rows in group:
-                    w.writerows(rows)
-                f.flush()
-                bar.update(len(group))
-        except BaseException:
-            if pool:
-                pool.terminate()
-                pool = None
-            raise
+            with imap_groups(run_finetunes, groups, workers, backend, ray_address) as results:
+                for group in results:
+                    for rows in group:
+                        w.writerows(rows)
+                    f.flush()
+                    bar.update(len(group))
         finally:
-            if pool:
-                pool.close()
             bar.close()
     return csv_path

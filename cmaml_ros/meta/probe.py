@@ -30,7 +30,7 @@ import torch
 from tqdm import tqdm
 
 from cmaml_ros.env import suite_config, task_suite
-from cmaml_ros.meta.backends import make_pool
+from cmaml_ros.meta.backends import imap_groups
 from cmaml_ros.meta.cmaml import prepare_out, rl_config_for
 from cmaml_ros.meta.finetune import (
     FinetuneJob,
@@ -258,22 +258,14 @@ def probe(
 
 def _map(jobs, workers, fn, desc, progress, to_rows) -> list[dict]:
     """fn over lockstep groups of the jobs, in worker processes where workers > 1."""
-    groups = lockstep_groups(jobs, workers)
-    pool = make_pool("local", workers, None, fn=fn)
     rows = []
     bar = tqdm(total=len(jobs), desc=desc, unit="run", disable=not progress)
     try:
-        for res in pool.imap(groups) if pool else map(fn, groups):
-            rows += to_rows(res)
-            bar.update(len(res))
-    except BaseException:
-        if pool:
-            pool.terminate()
-            pool = None
-        raise
+        with imap_groups(fn, lockstep_groups(jobs, workers), workers) as results:
+            for res in results:
+                rows += to_rows(res)
+                bar.update(len(res))
     finally:
-        if pool:
-            pool.close()
         bar.close()
     return rows
 
