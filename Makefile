@@ -50,12 +50,7 @@ test: $(STAMP)
 
 # Every benchmark at its shortest (tests/test_benchmarks.py, marker `bench`): minutes of ROS
 # stacks, one at a time (each takes a ROS domain from its pid). CI runs it after `make test`.
-test-# A fresh venv with no extras, installed from pyproject.toml and constraints.txt as colcon or
-# a plain `pip install .` would (tests/test_dependencies.py, marker `install`: minutes).
-test-install: $(STAMP)
-	$(PY) -m pytest -q -m install tests/test_dependencies.py
-
-bench: $(STAMP)
+test-bench: $(STAMP)
 	@$(BYTECODE)
 	$(PY) -m pytest -q -m bench tests/test_benchmarks.py
 
