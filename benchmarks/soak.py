@@ -163,7 +163,7 @@ def main() -> int:
 
 
 def _stats() -> dict:
-    from cmaml_ros.ros.clients import sim_stats as _sim_stats
+    from cmaml_ros.ros.calls import sim_stats as _sim_stats
     from cmaml_ros.ros.session import ros_session
 
     with ros_session([]):

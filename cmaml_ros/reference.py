@@ -21,23 +21,44 @@ REFERENCE = Path("docs") / "reference.md"
 @dataclass(frozen=True)
 class NodeDoc:
     module: str  # python -m <module>
-    params: str  # its parameter dataclass
+    params: str  # its parameter dataclass, "module:Class"
     name: str  # the node's default name
     params_file: str  # config/<this>.yaml
 
 
 NODES = (
-    NodeDoc("cmaml_ros.sim_node", "SimParams", "sim", "sim_node.yaml"),
-    NodeDoc("cmaml_ros.learner_node", "LearnerParams", "learner", "learner_node.yaml"),
-    NodeDoc("cmaml_ros.safety_monitor", "MonitorParams", "safety_monitor", "safety_monitor.yaml"),
-    NodeDoc("cmaml_ros.deploy_node", "DeployParams", "deploy", "deploy_node.yaml"),
-    NodeDoc("cmaml_ros.viz_node", "VizParams", "viz", "viz_node.yaml"),
-    NodeDoc("cmaml_ros.bags.recorder", "RecorderParams", "recorder", "recorder.yaml"),
+    NodeDoc("cmaml_ros.sim_node", "cmaml_ros.sim.params:SimParams", "sim", "sim_node.yaml"),
+    NodeDoc(
+        "cmaml_ros.learner_node",
+        "cmaml_ros.learner.params:LearnerParams",
+        "learner",
+        "learner_node.yaml",
+    ),
+    NodeDoc(
+        "cmaml_ros.safety_monitor",
+        "cmaml_ros.safety_monitor:MonitorParams",
+        "safety_monitor",
+        "safety_monitor.yaml",
+    ),
+    NodeDoc(
+        "cmaml_ros.deploy_node",
+        "cmaml_ros.deploy.params:DeployParams",
+        "deploy",
+        "deploy_node.yaml",
+    ),
+    NodeDoc("cmaml_ros.viz_node", "cmaml_ros.viz_node:VizParams", "viz", "viz_node.yaml"),
+    NodeDoc(
+        "cmaml_ros.bags.recorder",
+        "cmaml_ros.bags.recorder:RecorderParams",
+        "recorder",
+        "recorder.yaml",
+    ),
 )
 
 
-def _cls(doc: NodeDoc):
-    return getattr(importlib.import_module(doc.module), doc.params)
+def params_class(doc: NodeDoc):
+    module, name = doc.params.split(":")
+    return getattr(importlib.import_module(module), name)
 
 
 def _cell(text: str) -> str:
@@ -93,7 +114,7 @@ def render() -> str:
         "",
     ]
     for doc in NODES:
-        cls = _cls(doc)
+        cls = params_class(doc)
         lines += [
             f"### {doc.name} (`python -m {doc.module}`)",
             "",
@@ -122,7 +143,7 @@ def render() -> str:
 def params_files() -> dict[Path, str]:
     return {
         Path("config") / d.params_file: params_yaml(
-            _cls(d), f"/**/{d.name}", f"python -m {d.module}", d.params_file
+            params_class(d), f"/**/{d.name}", f"python -m {d.module}", d.params_file
         )
         for d in NODES
     }

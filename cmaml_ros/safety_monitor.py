@@ -184,7 +184,7 @@ class SafetyMonitor:
                 "estop": self.estop,
                 "estops": self.estops,
                 # what the counts above include: every frame up to this one, of this topic
-                # (a learner's table waits for the frames of its batch: ros/learner_counts.py)
+                # (a learner's table waits for the frames of its batch: learner/counts.py)
                 "frame_stamp": self.frame_stamp,
                 "step_topic": self.inbox.subs[0].topic_name,
             }.items()

@@ -3,7 +3,7 @@ import os
 import numpy as np
 import pytest
 
-# The graph tools ask a long-lived graph daemon by default (ros/graph_daemon.py); a test suite
+# The graph tools ask a long-lived graph daemon by default (cli/graph/daemon.py); a test suite
 # must leave nothing running, so its processes discover by themselves unless a test starts a
 # daemon of its own (and stops it).
 os.environ["CMAML_ROS_NO_DAEMON"] = "1"

@@ -154,7 +154,7 @@ def wait_recorder_matched(env, extra_topics=(), timeout_s=120.0):
     sees us, and the recorder's readers see a publisher on each topic. A
     reliable sample reaches exactly the readers matched when it is written, so after this the
     recorder gets every one."""
-    from cmaml_ros.ros.clients import sim_stats as _sim_stats
+    from cmaml_ros.ros.calls import sim_stats as _sim_stats
 
     node = env.node
     topics = ["/step", "/cmd_vel", *extra_topics]

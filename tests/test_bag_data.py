@@ -37,7 +37,7 @@ JS, TW = "sensor_msgs/msg/JointState", "geometry_msgs/msg/TwistStamped"
 
 
 def _env():
-    from cmaml_ros.ros.vector_env import RosVectorEnv
+    from cmaml_ros.learner.vector_env import RosVectorEnv
 
     return RosVectorEnv([""], suite="env2", timeout_s=20.0, node_name="bag_test_env")
 
@@ -212,9 +212,9 @@ def test_every_recorded_type_round_trips_split_and_zstd(ros, tmp_path):
     from rosbags.interfaces import QosReliability
     from rosbags.typesys import Stores, get_typestore
 
-    from cmaml_ros.ros.clients import message_class
+    from cmaml_ros.ros.calls import message_class
     from cmaml_ros.ros.session import Inbox
-    from cmaml_ros.sim_node import MSG_TYPES
+    from cmaml_ros.sim.node import MSG_TYPES
 
     _, procs = ros
     # The sim publishes its start-up frame before its readiness line; a recorder started

@@ -21,7 +21,7 @@ SIM = (
 
 
 def test_bag_info_episodes_gives_each_episodes_task_steps_return_cost_and_end(ros, tmp_path):
-    from cmaml_ros.ros.vector_env import RosVectorEnv
+    from cmaml_ros.learner.vector_env import RosVectorEnv
 
     _, procs = ros
     procs.wait_ready(procs.start("cmaml_ros.sim_node", *SIM))

@@ -1,4 +1,4 @@
-"""The graph daemon (ros/graph_daemon.py): `node list` asks it, it follows the graph as it
+"""The graph daemon (cli/graph/daemon.py): `node list` asks it, it follows the graph as it
 changes, it refuses what is not a request of ours, and it leaves when told."""
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ import sys
 import pytest
 from rosproc import wait_until
 
-from cmaml_ros.ros import graph_daemon
+from cmaml_ros.cli.graph import daemon as graph_daemon
 
 
 def _cli(env, *args, timeout=60):
@@ -44,7 +44,7 @@ def _daemons_of(runtime_dir) -> list[int]:
             continue
         try:
             with open(f"/proc/{d}/cmdline", "rb") as f:
-                if b"cmaml_ros.ros.graph_daemon" not in f.read():
+                if b"cmaml_ros.cli.graph.daemon" not in f.read():
                     continue
             with open(f"/proc/{d}/environ", "rb") as f:
                 if f"XDG_RUNTIME_DIR={runtime_dir}".encode() in f.read().split(b"\0"):

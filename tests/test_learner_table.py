@@ -53,7 +53,7 @@ def _statuses(bag) -> list[tuple[str, int, int]]:
     from rclpy.serialization import deserialize_message
 
     from cmaml_ros.bags.mcap_io import iter_messages
-    from cmaml_ros.ros.learner_counts import parse_status
+    from cmaml_ros.learner.counts import parse_status
 
     topic = "/" + C.SAFETY_STATUS
     return [
@@ -67,7 +67,7 @@ def test_the_tally_counts_each_estop_once_from_the_frame_it_was_counted_at():
     counted the learner's last frame, then takes the increase; a restarted monitor's new
     total is all new; a monitor that counted no frame, or watches another sim, is not
     waited for."""
-    from cmaml_ros.ros.learner_counts import EstopTally
+    from cmaml_ros.learner.counts import EstopTally
 
     t = EstopTally()
     t.see("/step", 4, 100)  # 4 e-stops before this run
@@ -96,7 +96,7 @@ def test_every_count_the_learners_table_prints_is_the_count_of_its_events_in_the
     import rclpy
 
     from cmaml_ros.models import SHIPPED as MODEL
-    from cmaml_ros.ros.clients import sim_stats
+    from cmaml_ros.ros.calls import sim_stats
 
     _, procs = ros
     sim = procs.start(

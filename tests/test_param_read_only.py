@@ -25,7 +25,7 @@ def _described_and_refused(node_name: str) -> dict[str, tuple[bool, bool]]:
         SetParameters,
     )
 
-    from cmaml_ros.ros.clients import call_service
+    from cmaml_ros.ros.calls import call_service
 
     node = rclpy.create_node("read_only_probe")
     try:
@@ -131,18 +131,17 @@ def test_the_reference_marks_every_parameter_a_node_refuses_at_runtime():
     """docs/reference.md's read-only cell: `yes` for a read-only field, `yes, unless
     allow_runtime_changes:=true` for a node's safety settings (the ones it refuses at runtime
     unless started so; the cell was blank for those), blank for the rest."""
-    import importlib
 
     from cmaml_ros import reference
-    from cmaml_ros.ros import sim_params
     from cmaml_ros.ros.params import specs
     from cmaml_ros.safety_monitor import SafetyMonitor
+    from cmaml_ros.sim import params as sim_params
 
     safety = {"sim": sim_params.SAFETY_PARAMS, "safety_monitor": SafetyMonitor.SAFETY_PARAMS}
     text = reference.render()
     for doc in reference.NODES:
         section = text.split(f"### {doc.name} (", 1)[1].split("\n### ", 1)[0].splitlines()
-        for s in specs(getattr(importlib.import_module(doc.module), doc.params)):
+        for s in specs(reference.params_class(doc)):
             row = next(x for x in section if x.startswith(f"| `{s.name}` |"))
             cell = row.split(" | ")[4].strip()
             if s.read_only:

@@ -13,7 +13,6 @@ def test_the_committed_reference_and_params_files_are_what_the_code_generates():
 
 
 def test_every_command_and_every_nodes_parameter_is_in_the_reference():
-    import importlib
 
     from cmaml_ros.cli import build_parser
 
@@ -21,7 +20,7 @@ def test_every_command_and_every_nodes_parameter_is_in_the_reference():
     for path, _parser, _help in reference._commands(build_parser(), "cmaml-ros"):
         assert f"### `{path}`" in text
     for doc in reference.NODES:
-        cls = getattr(importlib.import_module(doc.module), doc.params)
+        cls = reference.params_class(doc)
         for f in fields(cls):
             assert f"| `{f.name}` |" in text, (doc.name, f.name)
 

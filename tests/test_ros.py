@@ -27,7 +27,7 @@ SIM = ["--ros-args", "-p", "suite:=env2", "-p", f"task:={TASK}"]
 
 
 def _env(**kw):
-    from cmaml_ros.ros.vector_env import RosVectorEnv
+    from cmaml_ros.learner.vector_env import RosVectorEnv
 
     return RosVectorEnv(
         kw.pop("namespaces", [""]), suite="env2", timeout_s=kw.pop("timeout_s", 20.0), **kw
@@ -243,7 +243,7 @@ def test_sims_and_learner_find_each_other_through_a_discovery_server(ros):
     procs.start("cmaml_ros.sim_node", *SIM)
     learner = (
         "import numpy as np\n"
-        "from cmaml_ros.ros.vector_env import RosVectorEnv\n"
+        "from cmaml_ros.learner.vector_env import RosVectorEnv\n"
         "from cmaml_ros.ros.session import ros_session\n"
         "with ros_session([]):\n"
         "    env = RosVectorEnv([''], suite='env2', timeout_s=30.0)\n"
@@ -278,7 +278,7 @@ def _port_open(address: str) -> bool:
 
 
 def _stats(timeout_s=10.0) -> dict:
-    from cmaml_ros.ros.clients import sim_stats as _sim_stats
+    from cmaml_ros.ros.calls import sim_stats as _sim_stats
 
     return _sim_stats(timeout_s)
 
@@ -320,7 +320,7 @@ def test_the_shipped_params_files_load_and_name_every_parameter(ros, tmp_path, m
     changed to prove the file is read); its keys are the node's parameters."""
     import yaml
 
-    from cmaml_ros.ros import clients as tools
+    from cmaml_ros.cli.graph import tools
 
     name = module.rsplit(".", 1)[1]
     spec = yaml.safe_load((Path(__file__).parents[1] / f"config/{name}.yaml").read_text())
@@ -336,17 +336,20 @@ def test_the_shipped_params_files_load_and_name_every_parameter(ros, tmp_path, m
 
 
 @pytest.mark.parametrize(
-    "module, cls, key",
-    [("learner_node", "LearnerParams", "/**/learner"), ("viz_node", "VizParams", "/**/viz")],
+    "module, cls, key, params_file",
+    [
+        ("learner.params", "LearnerParams", "/**/learner", "learner_node"),
+        ("viz_node", "VizParams", "/**/viz", "viz_node"),
+    ],
 )
-def test_a_params_file_lists_its_nodes_dataclass(module, cls, key):
+def test_a_params_file_lists_its_nodes_dataclass(module, cls, key, params_file):
     import dataclasses
     import importlib
 
     import yaml
 
     fields = dataclasses.fields(getattr(importlib.import_module(f"cmaml_ros.{module}"), cls))
-    spec = yaml.safe_load((Path(__file__).parents[1] / f"config/{module}.yaml").read_text())
+    spec = yaml.safe_load((Path(__file__).parents[1] / f"config/{params_file}.yaml").read_text())
     params = spec[key]["ros__parameters"]
     want = {
         f.name: f.default_factory() if f.default is dataclasses.MISSING else f.default
@@ -356,7 +359,7 @@ def test_a_params_file_lists_its_nodes_dataclass(module, cls, key):
 
 
 def test_parameters_out_of_range_are_refused_with_a_reason(ros):
-    from cmaml_ros.ros import clients as tools
+    from cmaml_ros.cli.graph import tools
 
     _, procs = ros
     # Each call makes a client that must find the sim's services first: on a busy machine
@@ -463,7 +466,7 @@ def test_monitor_raises_and_clears_the_estop_and_the_sim_obeys(ros):
         assert np.allclose(held, 0.0, atol=1e-9), "the sim holds the robot while the e-stop is set"
         # Standing in a hazard the episode's cost keeps rising, so with d = 0 the monitor
         # would trip again at once; raise d first so that what is tested is the clear itself.
-        cmd = ["param", "set", "/safety_monitor", "cost_limit", "1e6"]
+        cmd = ["param", "set", "/safety_monitor", "cost_limit", "1e6", "--timeout", "60"]
         r = subprocess.run(
             [sys.executable, "-m", "cmaml_ros.cli", *cmd],
             env=procs.env,
@@ -485,7 +488,7 @@ def test_a_reset_frame_that_never_arrives_is_asked_for_again(ros):
     """A reliable sample reaches only the readers matched when it is written: a reset frame
     published before our reader matched is gone. Here the first one is dropped on purpose;
     the env asks the sim again and starts from the second reset's first frame."""
-    from cmaml_ros.ros import vector_env
+    from cmaml_ros.learner import vector_env
 
     class FirstResetFrameLost(vector_env.RosVectorEnv):
         def _drain(self, timeout_s):
@@ -561,7 +564,7 @@ def test_the_cost_budget_warns_ahead_with_the_steps_left_until_d():
 def test_in_lockstep_an_estop_ends_the_episode_with_a_terminal_step_and_nothing_frozen(ros):
     """The early-terminated MDP: the e-stopped step is terminal (its cost charged), the sim
     starts the next episode at once, and no step is ever held still for a learner to see."""
-    from cmaml_ros.ros.clients import sim_stats
+    from cmaml_ros.ros.calls import sim_stats
 
     _, procs = ros
     procs.start("cmaml_ros.sim_node", *SIM)  # estop_action auto: end-episode in lockstep
@@ -754,8 +757,8 @@ def test_finetune_as_an_action_gives_feedback_a_result_and_saves_on_cancel(ros, 
     """learner_node action:=true serves cmaml_ros_interfaces/action/Finetune: a goal sets the
     sims' task and makes its updates with feedback per update; a cancel ends the update in
     progress, saves and says canceled; a bad goal is rejected; Ctrl-C exits 0."""
+    from cmaml_ros.cli.graph import tools
     from cmaml_ros.rl import checkpoint
-    from cmaml_ros.ros import clients as tools
 
     _, procs = ros
     procs.start("cmaml_ros.sim_node", *SIM)
@@ -845,7 +848,7 @@ def test_sim_discovery_ends_once_the_fleet_is_found(ros):
     of its wait (real nodes named sim, in two namespaces of this process's domain)."""
     import rclpy
 
-    from cmaml_ros.ros.task_pool import discover_sims
+    from cmaml_ros.learner.task_pool import discover_sims
 
     with session():
         sims = [rclpy.create_node("sim", namespace=ns) for ns in ("/x", "/y")]
@@ -1076,6 +1079,11 @@ def test_recorder_writes_a_bag_that_rosbags_and_mcap_read(ros, tmp_path):
     assert {info["topics"][t]["type"] for t in (C.TF, C.TF_STATIC)} == {"tf2_msgs/msg/TFMessage"}
 
 
+# A service answer on a machine busy with other ROS processes takes seconds: a bound for
+# hangs, not a speed check.
+LIFECYCLE_T = 30.0
+
+
 def test_the_deploy_node_is_a_lifecycle_node_that_stops_the_robot_when_deactivated(ros, tmp_path):
     """configure loads the policy (one not signed by a trusted key fails the transition, the
     node stays unconfigured), nothing is commanded while inactive, activate drives the lockstep sim,
@@ -1102,28 +1110,37 @@ def test_the_deploy_node_is_a_lifecycle_node_that_stops_the_robot_when_deactivat
     procs.wait_ready(good)
     procs.wait_ready(bad)
 
-    from cmaml_ros.ros import clients
+    from cmaml_ros.cli.graph import tools as clients
 
-    assert clients.lifecycle_get("/deploy") == "unconfigured"
+    assert clients.lifecycle_get("/deploy", LIFECYCLE_T) == "unconfigured"
     r = subprocess.run(  # the verb as a user types it: a refused transition is exit status 2
-        [sys.executable, "-m", "cmaml_ros.cli", "lifecycle", "set", "/deploy", "activate"],
+        [sys.executable, "-m", "cmaml_ros.cli", "lifecycle", "set", "/deploy", "activate", "--timeout", "30"],
         env=procs.env, capture_output=True, text=True, timeout=120,
     )  # fmt: skip
     assert r.returncode == 2 and "not allowed from 'unconfigured'" in r.stderr, r.stderr
     with pytest.raises(clients.ToolError, match="now 'unconfigured'"):
-        clients.lifecycle_set("/deploy_bad", "configure")
+        clients.lifecycle_set("/deploy_bad", "configure", LIFECYCLE_T)
     procs.stop(bad)
     assert f"configure failed: cannot deploy policy '{MODEL}'" in procs.output(bad)
     assert "which is not trusted" in procs.output(bad)
-    assert clients.lifecycle_set("/deploy", "configure") == "/deploy: unconfigured -> inactive"
+    assert (
+        clients.lifecycle_set("/deploy", "configure", LIFECYCLE_T)
+        == "/deploy: unconfigured -> inactive"
+    )
     with session():
         assert int(_stats()["steps"]) == 0, "nothing commanded while unconfigured or inactive"
         node = rclpy.create_node("cmd_watch")
         inbox = Inbox(node)
         inbox.subscribe("cmd", TwistStamped, "/" + C.CMD_VEL, C.CMD_QOS)
-        assert clients.lifecycle_set("/deploy", "activate") == "/deploy: inactive -> active"
+        assert (
+            clients.lifecycle_set("/deploy", "activate", LIFECYCLE_T)
+            == "/deploy: inactive -> active"
+        )
         assert wait_until(lambda: int(_stats()["steps"]) > 50, 60), "active: the robot is driven"
-        assert clients.lifecycle_set("/deploy", "deactivate") == "/deploy: active -> inactive"
+        assert (
+            clients.lifecycle_set("/deploy", "deactivate", LIFECYCLE_T)
+            == "/deploy: active -> inactive"
+        )
         cmds: list = []
         assert wait_until(
             lambda: (
@@ -1523,7 +1540,7 @@ def test_launch_conditions_start_a_node_only_when_asked():
 def test_the_ros_tools_describe_call_publish_and_stream_against_a_real_sim(ros):
     """param list / describe, service call, topic pub and interface show (in this process,
     as the CLI calls them), and topic echo streaming until Ctrl-C (its own process)."""
-    from cmaml_ros.ros import clients as tools
+    from cmaml_ros.cli.graph import tools
 
     _, procs = ros
     sim = procs.start("cmaml_ros.sim_node", *SIM)

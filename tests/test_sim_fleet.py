@@ -1,4 +1,4 @@
-"""The sim's robots without topics (ros/sim_fleet.py): what the e-stop does to a frame."""
+"""The sim's robots without topics (sim/fleet.py): what the e-stop does to a frame."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import logging
 import numpy as np
 
 from cmaml_ros.msgs_py.convert import COL_FIELDS, COL_HELD, COL_SLOT
-from cmaml_ros.ros.sim_fleet import Fleet
+from cmaml_ros.sim.fleet import Fleet
 
 
 def _fleet(b=2):

@@ -64,7 +64,7 @@ def test_the_buffer_is_written_every_flush_and_at_close(tmp_path):
 
 
 def test_a_step_that_overran_skips_the_slots_it_took():
-    from cmaml_ros.sim_node import next_slot
+    from cmaml_ros.sim.node import next_slot
 
     assert next_slot(1.0, 1.005, 0.02) == (1.02, 0)  # on time: the next slot
     assert next_slot(1.0, 1.02, 0.02) == (1.02, 0)  # (just in time)

@@ -21,7 +21,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rosgraph_msgs.msg import Clock
 
 from cmaml_ros.bags.mcap_io import BagError, Channel, iter_messages, open_bag
-from cmaml_ros.ros.clients import message_class
+from cmaml_ros.ros.calls import message_class
 from cmaml_ros.ros.session import STOP, close_node
 
 CLOCK = "/clock"

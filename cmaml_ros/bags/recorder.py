@@ -43,7 +43,7 @@ from rosbags.typesys import Stores, get_typestore
 from cmaml_ros.bags.mcap_io import BagWriter, qos_dict
 from cmaml_ros.files import stamped
 from cmaml_ros.msgs_py import contract as C
-from cmaml_ros.ros.clients import message_class
+from cmaml_ros.ros.calls import message_class
 from cmaml_ros.ros.params import declare, param
 from cmaml_ros.ros.session import (
     READY_LINE,

@@ -168,8 +168,8 @@ def loop_rates(
     phases = PHASES if phases is None else phases
     from cmaml_ros.bags.info import bag_info
     from cmaml_ros.env import task_suite
+    from cmaml_ros.learner.vector_env import RosVectorEnv
     from cmaml_ros.ros.session import ros_session
-    from cmaml_ros.ros.vector_env import RosVectorEnv
 
     domain = 140 + os.getpid() % 40
     os.environ.update(_env(domain))

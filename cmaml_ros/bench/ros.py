@@ -208,8 +208,8 @@ def _lockstep(suite: str, b: int, env_steps: int, domain: int, sims: int = 1) ->
     a drift in the machine's speed during the run (here, in-process rates of the same setup
     have differed by 15% a few seconds apart) weighs on both alike."""
     from cmaml_ros.env import VectorEnv, task_suite
+    from cmaml_ros.learner.vector_env import RosVectorEnv
     from cmaml_ros.ros.session import ros_session
-    from cmaml_ros.ros.vector_env import RosVectorEnv
 
     task = task_suite(suite).heldout[0]
     blocks = 10
@@ -259,10 +259,10 @@ def _meta_iteration(domain: int, profile_name: str, tmp: str) -> dict:
     the whole fleet, one task after another, so `ratio_per_task` also sets ROS beside the
     in-process per-task path (lockstep=False), like for like."""
     from cmaml_ros.env import task_suite
+    from cmaml_ros.learner.task_pool import RosTaskPool
     from cmaml_ros.meta.cmaml import MetaTrainer
     from cmaml_ros.meta.profiles import load_profile
     from cmaml_ros.ros.session import ros_session
-    from cmaml_ros.ros.task_pool import RosTaskPool
 
     prof = load_profile(profile_name, meta_iterations=1, workers=1)
 
@@ -333,7 +333,7 @@ def _realtime(
     )
     from cmaml_ros.env import task_suite
     from cmaml_ros.models import SHIPPED as MODEL
-    from cmaml_ros.ros.clients import sim_stats
+    from cmaml_ros.ros.calls import sim_stats
     from cmaml_ros.ros.session import ros_session
 
     task = task_suite("env2").heldout[0]

@@ -69,7 +69,7 @@ _USAGE_ERRORS = (
     ("cmaml_ros.env.tasks", "UnknownTaskError"),
     ("cmaml_ros.env.world", "ActionError"),
     ("cmaml_ros.rl.checkpoint", "CheckpointError"),
-    ("cmaml_ros.ros.clients", "ToolError"),
+    ("cmaml_ros.ros.calls", "ToolError"),
 )
 
 

@@ -43,14 +43,14 @@ def cmd_discovery_server(args) -> int:
 
 
 def cmd_topic_list(args) -> int:
-    from cmaml_ros.ros.graph_daemon import listing
+    from cmaml_ros.cli.graph.daemon import listing
 
     print("\n".join(listing("topic", args.wait, not args.no_daemon, show=True)))
     return 0
 
 
 def cmd_topic_echo(args) -> int:
-    from cmaml_ros.ros import clients
+    from cmaml_ros.cli.graph import tools as clients
 
     clients.topic_echo(args.topic, count=1 if args.once else args.count, timeout_s=args.timeout)
     return 0
@@ -68,7 +68,7 @@ def _yaml_arg(text: str | None):
 
 
 def cmd_topic_pub(args) -> int:
-    from cmaml_ros.ros import clients
+    from cmaml_ros.cli.graph import tools as clients
 
     times = 1 if args.once else args.times
     n = clients.topic_pub(args.topic, args.type, _yaml_arg(args.values), times, args.rate)
@@ -77,7 +77,7 @@ def cmd_topic_pub(args) -> int:
 
 
 def cmd_service_call(args) -> int:
-    from cmaml_ros.ros import clients
+    from cmaml_ros.cli.graph import tools as clients
 
     res = clients.service_call(args.service, args.type, _yaml_arg(args.values), args.timeout)
     print(clients.as_yaml(res))
@@ -85,14 +85,14 @@ def cmd_service_call(args) -> int:
 
 
 def cmd_interface_show(args) -> int:
-    from cmaml_ros.ros import clients
+    from cmaml_ros.cli.graph import tools as clients
 
     print(clients.interface_show(args.type))
     return 0
 
 
 def cmd_topic_hz(args) -> int:
-    from cmaml_ros.ros import clients
+    from cmaml_ros.cli.graph import tools as clients
 
     r = clients.topic_hz(args.topic, window_s=args.window, timeout_s=args.timeout, count=args.count)
     print(f"{r['topic']}: {r['hz']:.1f} Hz over {r['messages']} messages")
@@ -100,7 +100,7 @@ def cmd_topic_hz(args) -> int:
 
 
 def cmd_node_list(args) -> int:
-    from cmaml_ros.ros.graph_daemon import listing
+    from cmaml_ros.cli.graph.daemon import listing
 
     print("\n".join(listing("node", args.wait, not args.no_daemon, show=args.all)))
     return 0
@@ -124,7 +124,7 @@ def _graph_listing_args(q) -> None:
 
 
 def cmd_daemon(args) -> int:
-    from cmaml_ros.ros import graph_daemon as d
+    from cmaml_ros.cli.graph import daemon as d
 
     if args.action == "stop":
         try:
@@ -146,14 +146,14 @@ def cmd_daemon(args) -> int:
 
 
 def cmd_param_get(args) -> int:
-    from cmaml_ros.ros import clients
+    from cmaml_ros.cli.graph import tools as clients
 
     print(clients.param_get(args.node, args.name, args.timeout))
     return 0
 
 
 def cmd_param_list(args) -> int:
-    from cmaml_ros.ros import clients
+    from cmaml_ros.cli.graph import tools as clients
 
     for name, typ, value, *_ in clients.param_describe(args.node, None, args.timeout):
         print(f"  {name} ({typ}): {value!r}")
@@ -161,7 +161,7 @@ def cmd_param_list(args) -> int:
 
 
 def cmd_param_describe(args) -> int:
-    from cmaml_ros.ros import clients
+    from cmaml_ros.cli.graph import tools as clients
 
     names = [args.name] if args.name else None
     for name, typ, value, description, ranges, read_only, constraints in clients.param_describe(
@@ -177,28 +177,28 @@ def cmd_param_describe(args) -> int:
 
 
 def cmd_param_set(args) -> int:
-    from cmaml_ros.ros import clients
+    from cmaml_ros.cli.graph import tools as clients
 
     print(clients.param_set(args.node, args.name, args.value, args.timeout))
     return 0
 
 
 def cmd_lifecycle_get(args) -> int:
-    from cmaml_ros.ros import clients
+    from cmaml_ros.cli.graph import tools as clients
 
     print(clients.lifecycle_get(args.node, args.timeout))
     return 0
 
 
 def cmd_lifecycle_set(args) -> int:
-    from cmaml_ros.ros import clients
+    from cmaml_ros.cli.graph import tools as clients
 
     print(clients.lifecycle_set(args.node, args.transition, args.timeout))
     return 0
 
 
 def cmd_action_send_goal(args) -> int:
-    from cmaml_ros.ros import clients
+    from cmaml_ros.cli.graph import tools as clients
 
     if args.updates < 1:
         raise CliError(f"--updates must be >= 1, got {args.updates}")

@@ -5,7 +5,7 @@ when it is steered.
 sim, builds the fine-tuning agent once the sims have said how many robots they have
 (`finetune_start`), or the meta-training profile for its fleet (`meta_train_profile`), prints
 `FINETUNE_TABLE` / `META_TABLE` rows (the fine-tuning one with per-update e-stops counted
-from the monitor's status: ros/learner_counts.py), and logs what a `Steering` notices about
+from the monitor's status: learner/counts.py), and logs what a `Steering` notices about
 task and mode changes.
 """
 

@@ -81,7 +81,7 @@ SIM_STATS = "sim/stats"  # diagnostic_msgs/DiagnosticArray, 1 Hz: steps, late, b
 # recorded topic (status name = topic) received, flushed (on disk), publishers matched.
 RECORDER_STATUS = "recorder/status"
 # learner (finetune, action:=true): cmaml_ros_interfaces/action/Finetune, one goal at a time
-# (ros/finetune_action.py; the type is built by scripts/build_interfaces.py)
+# (learner/finetune_action.py; the type is built by scripts/build_interfaces.py)
 FINETUNE_ACTION = "finetune"
 
 # --- learner -> sim ----------------------------------------------------------------------

@@ -16,9 +16,10 @@ def install() -> None:
         signal.signal(s, _exit_now)
 
 
-def _run(module: str) -> None:
-    """An installed node executable (`ros2 run cmaml_ros sim_node`, or `sim_node` in the venv):
-    the same as `python -m <module>`, the early signal handler included."""
+def run(module: str) -> None:
+    """An installed node executable (`ros2 run cmaml_ros sim_node`, or `sim_node` in the venv)
+    and `python -m cmaml_ros.sim_node`: `module`'s main, the early signal handler installed
+    before its imports."""
     install()
     mod = importlib.import_module(module)
     # rclpy loads only when this runs (the module imports without it)
@@ -28,24 +29,24 @@ def _run(module: str) -> None:
 
 
 def sim_node() -> None:
-    _run("cmaml_ros.sim_node")
+    run("cmaml_ros.sim.node")
 
 
 def learner_node() -> None:
-    _run("cmaml_ros.learner_node")
+    run("cmaml_ros.learner.node")
 
 
 def safety_monitor() -> None:
-    _run("cmaml_ros.safety_monitor")
+    run("cmaml_ros.safety_monitor")
 
 
 def deploy_node() -> None:
-    _run("cmaml_ros.deploy_node")
+    run("cmaml_ros.deploy.node")
 
 
 def viz_node() -> None:
-    _run("cmaml_ros.viz_node")
+    run("cmaml_ros.viz_node")
 
 
 def recorder() -> None:
-    _run("cmaml_ros.bags.recorder")
+    run("cmaml_ros.bags.recorder")

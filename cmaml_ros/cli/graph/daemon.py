@@ -5,7 +5,7 @@ A fresh process has to discover the graph before it can list it: a second or two
 that settled early can still miss a participant that answers late (measured in
 benchmarks/results/graph_tools.json). The daemon joins the graph once, waits until it has
 settled, and from then on holds the graph as DDS keeps it up to date; the tools ask it over a
-Unix socket. The first call starts it (`python -m cmaml_ros.ros.graph_daemon`, detached) and
+Unix socket. The first call starts it (`python -m cmaml_ros.cli.graph.daemon`, detached) and
 waits for its first settled answer; it leaves after `IDLE_S` without a request, or on
 `cmaml-ros daemon stop`. `--no-daemon` (or CMAML_ROS_NO_DAEMON=1) discovers in the calling
 process instead, as before.
@@ -35,6 +35,8 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+
+from cmaml_ros.cli.graph.rows import node_names, topic_rows
 
 IDLE_S = 3600.0  # a daemon with no request for this long leaves
 MAX_LINE = 1 << 16  # a request line; an answer is bounded by MAX_ANSWER
@@ -89,20 +91,6 @@ def socket_path(env: dict | None = None) -> Path:
     return runtime_dir(env) / f"graph-{hashlib.sha256(key.encode()).hexdigest()[:16]}.sock"
 
 
-# --- the client side -------------------------------------------------------------------------
-def node_names(pairs, show_hidden: bool = False) -> list[str]:
-    """'/ns/name' of (name, namespace) pairs, sorted; helper nodes (a leading underscore,
-    ROS 2's convention) only with show_hidden."""
-    return sorted(
-        f"{ns.rstrip('/')}/{n}" for n, ns in pairs if show_hidden or not n.startswith("_")
-    )
-
-
-def topic_rows(topics, show_types: bool = True) -> list[str]:
-    rows = sorted((n, list(t)) for n, t in topics)
-    return [f"{n} [{', '.join(t)}]" if show_types else n for n, t in rows]
-
-
 def listing(kind: str, wait_s: float, use_daemon: bool = True, show: bool = False) -> list[str]:
     """`node list` (show: helper nodes too) or `topic list` (show: the types): from this
     environment's daemon, started if none runs; discovered in this process when the daemon
@@ -119,11 +107,11 @@ def listing(kind: str, wait_s: float, use_daemon: bool = True, show: bool = Fals
         except DaemonUnavailable:
             pass
     # rclpy loads only when this runs (the module imports without it)
-    from cmaml_ros.ros import clients
+    from cmaml_ros.cli.graph import discovery
 
     if kind == "node":
-        return clients.node_list(wait_s, show_hidden=show)
-    return clients.topic_list(wait_s, show_types=show)
+        return discovery.node_list(wait_s, show_hidden=show)
+    return discovery.topic_list(wait_s, show_types=show)
 
 
 def _line(obj) -> bytes:
@@ -176,7 +164,7 @@ def _send(request: dict, timeout_s: float) -> dict | None:
 def start() -> None:
     """Start a daemon for this environment, detached (a second one started meanwhile leaves)."""
     subprocess.Popen(
-        [sys.executable, "-m", "cmaml_ros.ros.graph_daemon"],
+        [sys.executable, "-m", "cmaml_ros.cli.graph.daemon"],
         stdin=subprocess.DEVNULL,
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
@@ -245,7 +233,7 @@ def serve(idle_s: float = IDLE_S) -> int:
     import rclpy
 
     # rclpy loads only when this runs (the module imports without it)
-    from cmaml_ros.ros.clients import discover
+    from cmaml_ros.cli.graph.discovery import discover
     from cmaml_ros.ros.session import STOP, close_node, ros_session
 
     t0 = time.monotonic()

@@ -27,10 +27,10 @@ from rclpy.action import ActionServer, CancelResponse, GoalResponse
 from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.executors import MultiThreadedExecutor
 
+from cmaml_ros.learner.task_pool import FleetError, set_sims_task
+from cmaml_ros.learner.vector_env import RosEnvTimeout
 from cmaml_ros.msgs_py import contract as C
 from cmaml_ros.ros.session import STOP, close_node, helper_node
-from cmaml_ros.ros.task_pool import FleetError, set_sims_task
-from cmaml_ros.ros.vector_env import RosEnvTimeout
 
 MAX_UPDATES_PER_GOAL = 100_000
 

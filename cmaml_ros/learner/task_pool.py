@@ -21,10 +21,10 @@ import rclpy
 from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
 from rcl_interfaces.srv import GetParameters, SetParameters
 
+from cmaml_ros.learner.vector_env import RosEnvTimeout, RosVectorEnv
 from cmaml_ros.meta.worker import TaskJob, TaskResult, run_task
-from cmaml_ros.ros.clients import ToolError, call_client, call_service
+from cmaml_ros.ros.calls import ToolError, call_client, call_service
 from cmaml_ros.ros.session import STOP, StopRequested, fixed_name_node
-from cmaml_ros.ros.vector_env import RosEnvTimeout, RosVectorEnv
 
 
 class FleetError(RuntimeError):

@@ -17,7 +17,7 @@ import numpy as np
 import rclpy
 
 from cmaml_ros.ros.session import STOP
-from cmaml_ros.ros.sim_realtime import next_slot
+from cmaml_ros.sim.realtime import next_slot
 
 # Lockstep: services and parameters at least this often while commands come. 20 commands are
 # 20 round trips with the client (its policy, both processes' DDS): ~0.5 s each 20 on a

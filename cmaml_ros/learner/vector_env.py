@@ -36,7 +36,7 @@ from cmaml_ros.msgs_py.convert import (
     command_message,
     decode_step_batch_cdr,
 )
-from cmaml_ros.ros.clients import ToolError, call_service
+from cmaml_ros.ros.calls import ToolError, call_service
 from cmaml_ros.ros.session import STOP, Inbox, StopRequested, fixed_name_node
 
 MAX_PENDING_FRAMES = 64  # per sim: older frames nobody asked for are dropped (bounded memory)

@@ -6,14 +6,11 @@ command has a timeout (discovery, waiting for messages, service calls) and exits
 
 from __future__ import annotations
 
-import contextlib
-import importlib
 import math
 import time
 
 import rclpy
 from action_msgs.msg import GoalStatus
-from diagnostic_msgs.msg import DiagnosticArray
 from lifecycle_msgs.msg import Transition
 from lifecycle_msgs.srv import ChangeState, GetState
 from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
@@ -22,23 +19,15 @@ from rclpy.action import ActionClient
 from rclpy.duration import Duration
 
 from cmaml_ros.msgs_py import contract as C
-from cmaml_ros.ros.graph_daemon import node_names, topic_rows
+from cmaml_ros.ros.calls import (
+    ToolError,
+    call_service,
+    interface_class,
+    message_class,
+    own_session,
+    spin_until,
+)
 from cmaml_ros.ros.session import STOP, Inbox, close_node, ros_session
-
-
-class ToolError(RuntimeError):
-    pass
-
-
-def message_class(type_name: str):
-    """'sensor_msgs/msg/LaserScan' -> the class (only installed interface packages)."""
-    parts = type_name.split("/")
-    if len(parts) != 3 or parts[1] != "msg":
-        raise ToolError(f"not a message type name: {type_name!r}")
-    try:
-        return getattr(importlib.import_module(f"{parts[0]}.msg"), parts[2])
-    except (ImportError, AttributeError):
-        raise ToolError(f"message type {type_name} is not installed here") from None
 
 
 def to_plain(msg, max_items: int = 64):
@@ -53,17 +42,6 @@ def to_plain(msg, max_items: int = 64):
     if isinstance(msg, float) and not math.isfinite(msg):
         return str(msg)
     return msg
-
-
-def interface_class(type_name: str):
-    """'std_srvs/srv/Trigger' or 'std_msgs/msg/Bool' -> the class (installed packages)."""
-    parts = type_name.split("/")
-    if len(parts) != 3 or parts[1] not in ("msg", "srv", "action"):
-        raise ToolError(f"not an interface type name (pkg/msg|srv|action/Name): {type_name!r}")
-    try:
-        return getattr(importlib.import_module(f"{parts[0]}.{parts[1]}"), parts[2])
-    except (ImportError, AttributeError):
-        raise ToolError(f"interface {type_name} is not installed here") from None
 
 
 def from_plain(cls, values):
@@ -163,44 +141,6 @@ def as_yaml(obj, indent: int = 0) -> str:
     return f"{pad}{obj}"
 
 
-# The graph counts as discovered once it has not changed for this long: 1.5 of the period at
-# which every participant of ours re-announces itself (ros/fastdds_profile.xml, 0.5 s).
-SETTLE_S = 0.75
-
-
-def _graph(node) -> tuple:
-    return (
-        tuple(sorted(node.get_node_names_and_namespaces())),
-        tuple(sorted((n, tuple(t)) for n, t in node.get_topic_names_and_types())),
-    )
-
-
-def discover(node, seconds: float, settle_s: float = SETTLE_S) -> list[tuple[str, list[str]]]:
-    """The topics once discovery settles: the graph (nodes and topics) unchanged for
-    settle_s after the first other node appeared, or at most `seconds`. A fixed wait
-    either returns a partial graph on a busy machine or wastes time on an idle one."""
-    end = time.monotonic() + seconds
-    last, stable_since = None, time.monotonic()
-    while time.monotonic() < end and not STOP.requested:
-        rclpy.spin_once(node, timeout_sec=0.05)
-        now_graph, now = _graph(node), time.monotonic()
-        if now_graph != last:
-            last, stable_since = now_graph, now
-        others = [n for n, _ns in now_graph[0] if n != node.get_name()]
-        if others and now - stable_since >= settle_s:
-            break
-    return sorted(node.get_topic_names_and_types())
-
-
-def topic_list(wait_s: float = 10.0, show_types: bool = True) -> list[str]:
-    """The topics once discovery settled here (the CLI asks the graph daemon first)."""
-    with ros_session():
-        node = rclpy.create_node("_cmaml_ros_topic_list")
-        topics = discover(node, wait_s)
-        close_node(node)
-    return topic_rows(topics, show_types)
-
-
 def _resolve_type(node, topic: str, wait_s: float) -> str:
     end = time.monotonic() + wait_s
     while time.monotonic() < end and not STOP.requested:
@@ -273,18 +213,6 @@ def topic_hz(topic: str, window_s: float = 3.0, timeout_s: float = 10.0, count: 
     }
 
 
-def node_list(wait_s: float = 10.0, show_hidden: bool = False) -> list[str]:
-    """The nodes on the graph once discovery settled here (at most wait_s; the CLI asks the
-    graph daemon first); helper nodes, whose names start with an underscore (ROS 2's
-    convention), only with show_hidden."""
-    with ros_session():
-        node = rclpy.create_node("_cmaml_ros_node_list")
-        discover(node, wait_s)
-        pairs, me = node.get_node_names_and_namespaces(), node.get_name()
-        close_node(node)
-    return node_names([(n, ns) for n, ns in pairs if n != me], show_hidden)
-
-
 def _param_value(v: ParameterValue):
     t = v.type
     return {
@@ -297,33 +225,6 @@ def _param_value(v: ParameterValue):
         ParameterType.PARAMETER_DOUBLE_ARRAY: list(v.double_array_value),
         ParameterType.PARAMETER_NOT_SET: None,
     }.get(t, f"<type {t}>")
-
-
-def call_service(node, srv_type, name: str, request, timeout_s: float):
-    """One call through a client of its own, destroyed afterwards (a long-lived node that
-    calls often, e.g. a retry loop, would otherwise collect clients)."""
-    client = node.create_client(srv_type, name)
-    try:
-        return call_client(node, client, request, timeout_s)
-    finally:
-        node.destroy_client(client)
-
-
-def call_client(node, client, request, timeout_s: float):
-    """One call through an existing client of `node` (one kept between calls answers at
-    once; a new one must first discover the service)."""
-    name = client.srv_name
-    if not client.wait_for_service(timeout_sec=timeout_s):
-        raise ToolError(
-            f"service {name} not available within {timeout_s:.0f} s (is the node running?)"
-        )
-    fut = client.call_async(request)
-    end = time.monotonic() + timeout_s
-    while not fut.done():
-        rclpy.spin_once(node, timeout_sec=0.05)
-        if time.monotonic() > end or STOP.requested:
-            raise ToolError(f"no answer from {name} within {timeout_s:.0f} s")
-    return fut.result()
 
 
 def param_get(node_name: str, name: str, timeout_s: float = 5.0):
@@ -447,34 +348,12 @@ def param_set(node_name: str, name: str, text: str, timeout_s: float = 5.0) -> s
     return f"set {node_name} {name} = {value!r}"
 
 
-def sim_stats(timeout_s: float = 5.0) -> dict:
-    """The latest `sim/stats` of the sim in this domain (its key-value pairs)."""
-
-    node = rclpy.create_node("sim_stats_client")
-    inbox = Inbox(node)
-    inbox.subscribe("s", DiagnosticArray, "/" + C.SIM_STATS, C.STATUS_QOS)
-    end = time.monotonic() + timeout_s
-    try:
-        while time.monotonic() < end:
-            got = inbox.wait(0.2)
-            if got:
-                return {kv.key: kv.value for kv in got[-1][1].status[0].values}
-    finally:
-        close_node(node)
-    raise TimeoutError("no sim/stats from the sim")
-
-
 LIFECYCLE_TRANSITIONS = ("configure", "activate", "deactivate", "cleanup", "shutdown")
-
-
-def _own_session():
-    """A ROS session for a one-shot client, unless the caller already has one running."""
-    return contextlib.nullcontext() if rclpy.ok() else ros_session()
 
 
 def lifecycle_get(node_name: str, timeout_s: float = 5.0) -> str:
     """A managed node's state label (`ros2 lifecycle get`): unconfigured, inactive, ..."""
-    with _own_session():
+    with own_session():
         node = rclpy.create_node("_cmaml_ros_lifecycle")
         res = call_service(node, GetState, f"{node_name}/get_state", GetState.Request(), timeout_s)
         close_node(node)
@@ -489,7 +368,7 @@ def lifecycle_set(node_name: str, transition: str, timeout_s: float = 10.0) -> s
             f"unknown transition {transition!r}; valid: {', '.join(LIFECYCLE_TRANSITIONS)}"
         )
     before = lifecycle_get(node_name, timeout_s)
-    with _own_session():
+    with own_session():
         node = rclpy.create_node("_cmaml_ros_lifecycle")
         # The label names the transition; ChangeState takes it (with id 0) or an id.
         req = ChangeState.Request(transition=Transition(label=transition))
@@ -518,10 +397,10 @@ def finetune_goal(
     Returns (status: succeeded | canceled | aborted, the result); ToolError if no server
     answers within timeout_s or the goal is rejected."""
     # MuJoCo and torch load only when this runs (the module imports without them)
-    from cmaml_ros.ros.finetune_action import action_type
+    from cmaml_ros.learner.finetune_action import action_type
 
     Finetune = action_type()
-    with _own_session():
+    with own_session():
         node = rclpy.create_node("_cmaml_ros_action")
         client = ActionClient(node, Finetune, action)
         try:
@@ -541,7 +420,7 @@ def finetune_goal(
 
             goal = Finetune.Goal(task=int(task), updates=int(updates), from_init=bool(from_init))
             sent = client.send_goal_async(goal, feedback_callback=on_feedback)
-            _spin_until(node, sent, timeout_s)
+            spin_until(node, sent, timeout_s)
             handle = sent.result()
             if handle is None or not handle.accepted:
                 raise ToolError(f"{action}: goal rejected (the server's log says why)")
@@ -566,13 +445,3 @@ def finetune_goal(
     r = res.result
     out(f"{status}: {r.updates_done} update(s); checkpoint {r.checkpoint or '-'}")
     return status, r
-
-
-def _spin_until(node, future, timeout_s: float) -> None:
-    end = time.monotonic() + timeout_s
-    while not future.done():
-        if time.monotonic() > end:
-            raise ToolError(f"no answer within {timeout_s:g} s")
-        if STOP.requested:
-            raise KeyboardInterrupt
-        rclpy.spin_once(node, timeout_sec=0.1)

@@ -3,7 +3,7 @@
 `Fleet.step(actions, ...)` steps the in-process VectorEnv once and returns a `Frame`: the
 batch rows of every robot (the `step_batch` layout of msgs_py/convert), where to read poses
 and velocities, the episodes that ended (with what a bag's reader needs) and the robots
-whose new episode starts in the next frame. `SimNode` publishes frames (ros/sim_fanout.py);
+whose new episode starts in the next frame. `SimNode` publishes frames (sim/fanout.py);
 nothing here touches a topic, so the e-stop and gate rules are tested on their own.
 
 E-stops: `estop_all` (the `estop` topic), `estop_robot[i]` (robot<i>/estop) and `gate_held`
