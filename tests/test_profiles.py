@@ -142,3 +142,25 @@ print("OK")
         env={**__import__("os").environ, "PYTHONPATH": str(tmp_path)},
     )
     assert r.returncode == 0 and "OK" in r.stdout, r.stdout + r.stderr
+
+
+def test_finetune_rl_overrides_merge_like_rl_at_every_layer(tmp_path):
+    """The merge trap: `--set finetune_rl={...}` replaced the profile's finetune_rl (dropping
+    protocol's log-std bound) where `--set rl={...}` merged. Both merge, key by key, on the
+    CLI, in a study's top-level set and in an init's set. (No committed study's fine-tuning
+    config changes: none overrides finetune_rl on a profile that sets it without restating it,
+    and every init that sets it restates its study's keys.)"""
+    from cmaml_ros.studies.study import init_profile, load_study
+
+    prof = load_profile("protocol", finetune_rl={"target_kl": 0.05})
+    assert prof.finetune_rl == {"log_std_max": -1.0, "target_kl": 0.05}
+    assert load_profile("protocol", rl={"target_kl": 0.05}).finetune_rl == {"log_std_max": -1.0}
+    study = tmp_path / "study.yaml"
+    study.write_text(
+        "name: trap\nquestion: q\nprofile: protocol\n"
+        "set: {finetune_rl: {lambda_max: 5.0}}\ntasks: validation\nsteps: 2\nseeds: 1\n"
+        "inits:\n  a:\n    meta_train: pretrain-trpo-lag\n    set: {finetune_rl: {target_kl: 0.05}}\n"
+    )
+    s = load_study(study)
+    got = init_profile(s, s.inits[0]).finetune_rl
+    assert got == {"log_std_max": -1.0, "lambda_max": 5.0, "target_kl": 0.05}

@@ -165,16 +165,32 @@ def _unwrap(v):
     return v["value"] if isinstance(v, dict) and "value" in v else v
 
 
+# The keys that hold RLConfig fields: a layer's entries merge into the layer below, key by
+# key (`--set finetune_rl={target_kl: 0.05}` keeps the profile's log_std_max), where every
+# other key replaces.
+RL_KEYS = ("rl", "finetune_rl")
+
+
+def merge_rl_keys(below: dict, above: dict) -> dict:
+    """`above` on top of `below` (profile keys -> values), RL_KEYS merged key by key."""
+    out = {**below, **above}
+    for key in RL_KEYS:
+        if isinstance(below.get(key), dict) and isinstance(above.get(key), dict):
+            out[key] = {**below[key], **above[key]}
+    return out
+
+
 def _merge_layer(values: dict, layer: dict) -> None:
-    """A layer (a file's keys, or overrides) on top of `values`; its rl entries merge into
-    the rl below (the other keys replace)."""
+    """A layer (a file's keys, or overrides) on top of `values`: its rl and finetune_rl
+    entries merge into those below (the other keys replace)."""
     layer = migrate_legacy(layer)
-    rl = layer.pop("rl", None)
-    values.update(layer)
-    if rl is not None:
-        if not isinstance(rl, dict):
-            raise ValueError(f"rl must be a mapping of RLConfig fields, got {rl!r}")
-        values["rl"] = {**(values.get("rl") or {}), **{k: _unwrap(v) for k, v in rl.items()}}
+    for key in RL_KEYS:
+        got = layer.get(key)
+        if got is not None and not isinstance(got, dict):
+            raise ValueError(f"{key} must be a mapping of RLConfig fields, got {got!r}")
+        if got is not None:
+            layer[key] = {k: _unwrap(v) for k, v in got.items()}
+    values.update(merge_rl_keys(values, layer))
 
 
 def available() -> list[str]:

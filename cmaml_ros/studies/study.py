@@ -61,7 +61,7 @@ import yaml
 from cmaml_ros.env import task_suite
 from cmaml_ros.env.tasks import FRESH_SETS
 from cmaml_ros.files import TooLarge, read_bounded
-from cmaml_ros.meta.profiles import Profile, load_profile, migrate_legacy
+from cmaml_ros.meta.profiles import Profile, load_profile, merge_rl_keys, migrate_legacy
 from cmaml_ros.meta.variants import META_ALGOS
 from cmaml_ros.rl.config import ALGOS, RLConfig
 from cmaml_ros.studies import stats as fstats
@@ -279,7 +279,7 @@ def load_study(path: str | Path) -> Study:
         own = spec.get("set") or {}
         _need(isinstance(own, dict), path, f"init {key!r}: set must be a mapping")
         try:
-            load_profile(raw["profile"], **{**sets, **own})
+            load_profile(raw["profile"], **merge_rl_keys(sets, own))
         except (ValueError, TypeError) as e:
             raise StudyError(f"study {path}: init {key!r}: {e}") from None
         inits.append(
@@ -419,7 +419,7 @@ def env_mismatch(study: Study) -> dict:
 
 def init_profile(study: Study, spec: InitSpec):
     """The profile an init runs with: the study's base profile, its `set`, then the init's."""
-    return load_profile(study.profile, **{**study.set, **spec.set})
+    return load_profile(study.profile, **merge_rl_keys(study.set, spec.set))
 
 
 def init_cost_limit(study: Study, spec: InitSpec) -> float:
