@@ -48,11 +48,11 @@ test: $(STAMP)
 	@$(BYTECODE)
 	$(PY) -m pytest -q $(if $(filter-out 0,$(TEST_WORKERS)),-n $(TEST_WORKERS) --dist loadgroup)
 
-# Every benchmark at its shortest (tests/test_benchmarks.py, marker `bench`): minutes of ROS
-# stacks, one at a time (each takes a ROS domain from its pid). CI runs it after `make test`.
+# Every benchmark at its shortest (tests/test_benchmarks.py, marker `bench`) and docs/howto.md's
+# ROS blocks (tests/test_howto.py): minutes of ROS stacks, one at a time (each takes a ROS domain from its pid). CI runs it after `make test`.
 test-bench: $(STAMP)
 	@$(BYTECODE)
-	$(PY) -m pytest -q -m bench tests/test_benchmarks.py
+	$(PY) -m pytest -q -m bench tests/test_benchmarks.py tests/test_howto.py
 
 # A fresh venv with no extras, installed from pyproject.toml and constraints.txt as colcon or
 # a plain `pip install .` would (tests/test_dependencies.py, marker `install`: minutes).

@@ -1,10 +1,12 @@
 # The demo stack (make demo's nodes) in ROS 2's YAML launch format:
-#   cmaml-ros launch launch/demo.launch.yaml [task:=1258] [updates:=4] [viz:=true]
+#   cmaml-ros launch launch/demo.launch.yaml [task:=1258] [updates:=4] [steps_per_update:=3000]
+#   [viz:=true]
 # viz:=true also serves the live Foxglove view on ws://127.0.0.1:8765 (viz_node).
 # Set ROS_DOMAIN_ID first if other stacks run on this machine; discovery stays on localhost.
 launch:
 - arg: {name: task, default: "1258"}        # an env2 test-set task (make demo's draw, seed 0)
 - arg: {name: updates, default: "4"}
+- arg: {name: steps_per_update, default: "3000"}  # env steps a fine-tuning update collects
 - arg: {name: cost_limit, default: "5.0"}
 - arg: {name: cost_budget, default: "4.0"}  # the command gate at d - 1: every episode ends within d
 - arg: {name: out, default: "runs/launch_$(stamp)"}  # new each run; a given out:= that exists is refused
@@ -45,6 +47,6 @@ launch:
     - {name: init, value: cmaml_ros/models/cmaml-trpo-lag-protocol}
     - {name: finetune_profile, value: protocol}
     - {name: updates, value: $(var updates)}
-    - {name: steps_per_update, value: 3000}
+    - {name: steps_per_update, value: $(var steps_per_update)}
     - {name: cost_limit, value: $(var cost_limit)}
     - {name: out, value: $(var out)/learner}

@@ -105,9 +105,14 @@ class FinetuneJob:
 
 
 def init_base(init: str | Path) -> Path:
-    """The checkpoint an init names: a run directory's `init`, or the path itself."""
+    """The checkpoint an init names: a meta-training directory's `init`, a training
+    directory's `checkpoint` (`cmaml-ros train` writes no init), or the path itself."""
     path = Path(init)
-    return path / "init" if path.is_dir() else path
+    if not path.is_dir():
+        return path
+    if not (path / "init.json").exists() and (path / "checkpoint.json").exists():
+        return path / "checkpoint"
+    return path / "init"
 
 
 def load_init(init: str, trusted: dict | None = None) -> tuple[str, dict | None]:

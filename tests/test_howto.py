@@ -1,0 +1,68 @@
+"""docs/howto.md's commands run as written: each bash block marked `<!-- howto: suite -->`
+here in `make test`, each marked `bench` (ROS stacks, minutes) in `make test-bench`; `none`
+marks a block that is not run as written (it leaves processes running), and the test says
+which tests cover it. Blocks run in order, in one $OUT, as a reader would run them; each
+in its own ROS domain on localhost, with a timeout."""
+
+from __future__ import annotations
+
+import os
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+PAGE = ROOT / "docs" / "howto.md"
+BLOCK = re.compile(r"<!-- howto: (\w+) -->\n```bash\n(.*?)```", re.S)
+
+
+def blocks(kind: str) -> list[str]:
+    return [body for k, body in BLOCK.findall(PAGE.read_text()) if k == kind]
+
+
+def run_blocks(kind: str, out: Path, timeout_s: float) -> None:
+    from rosproc import next_domain
+
+    env = {
+        **os.environ,
+        "OUT": str(out),
+        "PATH": f"{Path(sys.executable).parent}{os.pathsep}{os.environ.get('PATH', '')}",
+        "ROS_DOMAIN_ID": str(next_domain()),
+        "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST",
+    }
+    for body in blocks(kind):
+        done = subprocess.run(
+            ["bash", "-euo", "pipefail", "-c", body],
+            cwd=ROOT,
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=timeout_s,
+        )
+        assert done.returncode == 0, f"{body}\n{done.stdout[-3000:]}\n{done.stderr[-3000:]}"
+
+
+def test_every_block_is_marked_and_every_mark_is_known():
+    text = PAGE.read_text()
+    assert text.count("```bash") == len(BLOCK.findall(text)) + 1  # + the set-up block
+    assert {k for k, _ in BLOCK.findall(text)} <= {"suite", "bench", "none"}
+    # the one block not run names the tests that cover what it does
+    for body in blocks("none"):
+        assert "lifecycle" in body and "viz:=true" in body
+    assert "tests/test_ros.py" in text and "tests/test_viz.py" in text
+
+
+def test_the_train_block_runs(tmp_path):
+    run_blocks("suite", tmp_path, timeout_s=300)
+    assert (tmp_path / "train" / "checkpoint.json").is_file()
+
+
+@pytest.mark.bench
+def test_the_meta_training_and_ros_blocks_run(tmp_path):
+    run_blocks("bench", tmp_path, timeout_s=600)
+    assert (tmp_path / "meta" / "init.safetensors").is_file()
+    assert (tmp_path / "ft" / "finetune.csv").is_file()
+    assert (tmp_path / "risk.json").is_file() and (tmp_path / "risk.png").is_file()
