@@ -170,7 +170,7 @@ def test_plot_takes_a_fine_tuning_csv_plain_or_gzipped(tmp_path, capsys):
 
     from cmaml_ros.cli import main
 
-    gz = Path(__file__).parents[1] / "history/development-rounds/protocol-cap5/ft-random.csv.gz"
+    gz = Path(__file__).parent / "data" / "ft-random-protocol-cap5.csv.gz"
     src = tmp_path / "ft-random.csv"
     with gzip.open(gz, "rb") as g, src.open("wb") as f:
         shutil.copyfileobj(g, f)

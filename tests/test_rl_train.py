@@ -22,7 +22,7 @@ def test_a_trpo_lag_step_lowers_the_cost_surrogate_where_trpo_does_not():
     """One update on the same batch (costs grow with turning left, rewards with going
     forward; J_c = 20 > d = 5): with the PID's lambda (15 after one update at Ki = 1) the
     TRPO-Lag step moves down the cost surrogate; TRPO's step ignores it. (A learning run on
-    the real world is `history/scripts/single_task_runs.sh`; see docs/rl.md.)"""
+    the real world is docs/rl.md's, made by `history/scripts/single_task_runs.sh` at 94e7df2.)"""
     from batches import synthetic_batch
 
     def cost_surrogate_change(algo, **kw):

@@ -315,7 +315,7 @@ def test_the_protocol_profile_and_the_shipped_model_are_the_frozen_studys_cmaml(
 def test_every_folder_of_the_results_tree_is_a_study():
     """results/<study>/ holds a study file that loads (so `experiment run` reproduces it); one
     with results has its README and REPORT.md. The development rounds, made before studies
-    were data, live in history/."""
+    were data, are in git at 94e7df2 (history/)."""
     from pathlib import Path
 
     root = Path(__file__).parents[1] / "results"
