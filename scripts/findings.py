@@ -8,7 +8,8 @@ Each table in the page sits between a marker naming what makes it and an end mar
 
 Kinds: `families STUDY` (the study's family table: meta-training seeds x tasks, two-level
 intervals), `probe STUDY` (its adaptability probe per init), `means STUDY` (its means over
-tasks). `python scripts/findings.py` rewrites every table from the results; `--check` exits 1
+tasks), `levers STUDY AGAINST` (each init of STUDY beside its baseline in AGAINST: the init
+there with the same meta-training recipe and seed). `python scripts/findings.py` rewrites every table from the results; `--check` exits 1
 naming each table that differs (tests/test_reference.py runs it), so a figure in the page is
 always the one its committed CSVs give.
 """
@@ -23,11 +24,31 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 PAGE = ROOT / "docs" / "findings.md"
 BLOCK = re.compile(
-    r"(<!-- table: (?P<kind>\w+) (?P<study>\S+) -->\n)(?P<body>.*?)(<!-- end table -->)", re.S
+    r"(<!-- table: (?P<kind>\w+) (?P<study>\S+)(?: (?P<against>\S+))? -->\n)(?P<body>.*?)"
+    r"(<!-- end table -->)",
+    re.S,
 )
 
 
-def table(kind: str, study_dir: str) -> str:
+def _values(out: Path, study) -> dict:
+    # the study machinery loads torch and matplotlib: only when a table is made
+    from cmaml_ros.studies import family as ffamily
+    from cmaml_ros.studies.report import _probe_rows, _rows
+    from cmaml_ros.studies.study import init_cost_limit, init_profile
+
+    d = study.cost_limit if study.cost_limit is not None else init_cost_limit(study, study.inits[0])
+    values = ffamily.per_task_values(
+        _rows(out, study), d, init_profile(study, study.inits[0]).steps_per_rollout
+    )
+    ffamily.add_probe_values(values, _probe_rows(study, out))
+    return values
+
+
+def _recipe(spec) -> tuple:
+    return spec.meta_train, int((spec.set or {}).get("seed", 0))
+
+
+def table(kind: str, study_dir: str, against: str | None = None) -> str:
     # the study machinery loads torch and matplotlib: only when a table is made
     from cmaml_ros.studies import family as ffamily
     from cmaml_ros.studies import stats as fstats
@@ -49,18 +70,30 @@ def table(kind: str, study_dir: str) -> str:
         ffamily.add_probe_values(values, _probe_rows(study, out))
         lines = ffamily.family_tables(values, families)
         return "\n".join(lines[2:]).strip() + "\n"  # without the report's heading
+    if kind == "levers":
+        if against is None:
+            raise ValueError("levers STUDY AGAINST: name the study of the baselines")
+        ref = load_study(ROOT / against / "study.yaml")
+        values = _values(out, study)
+        base = {_recipe(s): s.label for s in ref.inits}
+        pairs = [(s.label, f"{against}/{base.get(_recipe(s), '-')}") for s in study.inits]
+        for label, by_task in _values(ROOT / against, ref).items():
+            values[f"{against}/{label}"] = by_task
+        return "\n".join(ffamily.lever_table(values, pairs)).strip() + "\n"
     if kind == "probe":
         from cmaml_ros.meta.probe import gain_stats, probe_table
 
         return "\n".join(probe_table(gain_stats(_probe_rows(study, out)))).strip() + "\n"
     if kind == "means":
         return fstats.summary_table(fstats.finetune_stats(rows, d), d, rows).strip() + "\n"
-    raise ValueError(f"unknown table kind {kind!r} (families, probe, means)")
+    raise ValueError(f"unknown table kind {kind!r} (families, probe, means, levers)")
 
 
 def render(text: str) -> str:
     def one(m: re.Match) -> str:
-        return m.group(1) + table(m.group("kind"), m.group("study")) + m.group(5)
+        return (
+            m.group(1) + table(m.group("kind"), m.group("study"), m.group("against")) + m.group(6)
+        )
 
     return BLOCK.sub(one, text)
 

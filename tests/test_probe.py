@@ -168,6 +168,26 @@ def test_a_familys_interval_resamples_its_meta_training_seeds_too():
     assert diff["hi"] == pytest.approx(1.0)  # paired by task: the task noise cancels
 
 
+def test_a_lever_row_is_one_init_beside_its_baseline_paired_by_task():
+    """docs/findings.md's lever table: a lever's own figures over tasks, and its difference
+    from its baseline on the tasks both ran, paired by task (task noise cancels); a baseline
+    that is not there gives '-', not a number."""
+    rng = np.random.default_rng(2)
+    noise = rng.normal(0, 0.5, 12)
+    base = {t: {"return_k": float(noise[t]), "incurred": 100.0} for t in range(12)}
+    lever = {t: {"return_k": float(noise[t]) + 0.25, "incurred": 80.0} for t in range(10)}
+    lines = ffamily.lever_table(
+        {"kl05": lever, "ref/noeta-s0": base}, [("kl05", "ref/noeta-s0"), ("kl05", "ref/none")]
+    )
+    head = lines[0].split(" | ")
+    row = dict(zip(head, lines[2].split(" | "), strict=True))
+    assert row["baseline"] == "noeta-s0" and row["tasks"] == "10"
+    assert row["minus baseline: return after K"] == "+0.25 [+0.25, +0.25]"
+    assert row["minus baseline: cost incurred |"] == "-20 [-20, -20] |"
+    assert lines[3].endswith("| - | - |")  # no such baseline
+    assert ffamily.lever_table({"x": lever}, [("y", "ref/noeta-s0")]) == []
+
+
 def test_per_task_values_count_the_cost_incurred_over_every_step():
     rows = []
     for step, (ret, cost, rate) in enumerate(((0.0, 4.0, 0.004), (1.0, 12.0, 0.03))):

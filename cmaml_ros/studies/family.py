@@ -208,3 +208,47 @@ def family_tables(values: dict[str, dict], families: dict[str, list[str]]) -> li
                 lines.append(f"| {a} - {b} | " + " | ".join(cells) + " |")
         lines.append("")
     return lines
+
+
+# The lever table's columns: a lever's own figures, then its differences from its baseline
+LEVER_COLUMNS = (
+    ("probe_inner_1", "probe gain k=1 (inner)", "{:+.2f}"),
+    ("probe_inner_3", "probe gain k=3 (inner)", "{:+.2f}"),
+    ("probe_finetune_3", "probe gain k=3 (fine-tuning)", "{:+.2f}"),
+    ("return_k", "return after K", "{:.2f}"),
+    ("within_d", "updates within d", "{:.0%}"),
+    ("all_within_2d", "runs all within 2d", "{:.0%}"),
+    ("worst_d", "worst update, median (d)", "{:.1f}"),
+    ("incurred", "cost incurred 0..K", "{:.0f}"),
+)
+LEVER_DIFFS = (
+    ("probe_inner_3", "minus baseline: probe k=3 (inner)", "{:+.2f}"),
+    ("return_k", "minus baseline: return after K", "{:+.2f}"),
+    ("incurred", "minus baseline: cost incurred", "{:+.0f}"),
+)
+
+
+def lever_table(values: dict[str, dict], pairs: list[tuple[str, str]]) -> list[str]:
+    """Markdown: one row per lever (one initialisation, i.e. one meta-training seed) with its
+    figures over tasks (95% intervals by resampling tasks) and its differences from its
+    baseline, the same recipe and seed without the lever (paired by task). values: init label
+    -> task -> key -> value (the baselines' labels included); pairs: (lever, baseline)."""
+    pairs = [(a, b) for a, b in pairs if a in values]
+    if not pairs:
+        return []
+    cols = [c for c in LEVER_COLUMNS if any(_matrix({a: values[a]}, c[0])[0] for a, _ in pairs)]
+    diffs = [c for c in LEVER_DIFFS if any(_matrix({a: values[a]}, c[0])[0] for a, _ in pairs)]
+    lines = [
+        "| lever | baseline | tasks | " + " | ".join(h for _, h, _ in cols + diffs) + " |",
+        "|---|---|---|" + "---|" * (len(cols) + len(diffs)),
+    ]
+    for a, b in pairs:
+        own = {a: values[a]}
+        tasks = len(_matrix(own, "return_k")[0])
+        cells = [_cell(fmt, family_interval(own, k)) for k, _, fmt in cols]
+        if b in values:
+            cells += [_cell(fmt, family_difference(own, {b: values[b]}, k)) for k, _, fmt in diffs]
+        else:
+            cells += ["-"] * len(diffs)
+        lines.append(f"| {a} | {b.rsplit('/', 1)[-1]} | {tasks} | " + " | ".join(cells) + " |")
+    return lines
