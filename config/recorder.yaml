@@ -14,8 +14,8 @@
     max_bag_size: 0
     # split after this many s; 0: never [0 .. inf]
     max_bag_duration: 0.0
-    # MCAP chunk compression ('none' = '') [ | none | zstd | lz4]
-    compression: ''
+    # MCAP chunk compression ('' = 'none') [ | none | zstd | lz4]
+    compression: lz4
     # close and flush a chunk this often (s; > 0) [0 .. inf]
     flush_s: 0.5
     # chunk size (bytes; > 0) [0 .. inf]

@@ -11,6 +11,8 @@ launch:
 - arg: {name: cost_budget, default: "4.0"}  # the command gate at d - 1: every episode ends within d
 - arg: {name: out, default: "runs/launch_$(stamp)"}  # new each run; a given out:= that exists is refused
 - arg: {name: viz, default: "false"}
+# what the recorder keeps ("['']" = every topic), e.g. record_topics:="['/step', '/cmd_vel', '/cost']"
+- arg: {name: record_topics, default: "['']"}
 - node:
     pkg: cmaml_ros
     exec: sim_node
@@ -37,6 +39,7 @@ launch:
     name: recorder
     param:
     - {name: out, value: $(var out)/bag}
+    - {name: topics, value: $(var record_topics)}
 - node:
     pkg: cmaml_ros
     exec: learner_node

@@ -186,3 +186,25 @@ def test_wakeup_probe_reports_its_late_wakeups(mode):
     assert r.returncode == 0, r.stderr[-3000:]
     out = json.loads(r.stdout.strip().splitlines()[-1])
     assert out["mode"] == mode and out["periods"] > 0 and isinstance(out["late_over_5ms"], list)
+
+
+def test_bag_codecs_rewrites_a_bag_with_every_codec(tmp_path):
+    """benchmarks/bag_codecs.py on a bag of real sim messages: every codec's size and time,
+    the compressed ones smaller, every message written each time."""
+    from cmaml_ros.bags.mcap_io import BagWriter, iter_messages
+    from cmaml_ros.bench.bag import sim_messages
+
+    bag = tmp_path / "bag"
+    w = BagWriter(bag)
+    ids = {}
+    for i, (topic, typ, raw) in enumerate(sim_messages(20) * 5):
+        ids.setdefault(topic, w.add_topic(topic, typ, []))
+        w.write(ids[topic], 1_000 + i, raw)
+    w.close()
+    r = _script("bag_codecs.py", str(bag), "--rounds", "1", "--out", str(tmp_path / "c.json"),
+                timeout=120)  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    out = json.loads((tmp_path / "c.json").read_text())
+    assert out["messages"] == len(list(iter_messages(bag))) == 400
+    assert set(out["bytes"]) == {"none", "lz4", "zstd"}
+    assert out["size_ratio"]["lz4"] < 1 and out["size_ratio"]["zstd"] < 1

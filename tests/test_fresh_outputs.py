@@ -37,21 +37,34 @@ def _runs(cwd: Path, prefix: str) -> list[Path]:
     )
 
 
+def _bag_summary(bag: Path) -> tuple[set[str], set[str]]:
+    """(the topics, the chunk compressions) of a bag's MCAP files."""
+    from mcap.reader import make_reader
+
+    topics, codecs = set(), set()
+    for f in sorted(bag.glob("*.mcap")):
+        with f.open("rb") as fh:
+            summary = make_reader(fh).get_summary()
+        topics |= {c.topic for c in summary.channels.values()}
+        codecs |= {ci.compression for ci in summary.chunk_indexes}
+    return topics, codecs
+
+
 def test_the_launch_file_runs_twice_each_run_in_a_new_directory(ros, tmp_path):
     """launch/demo.launch.yaml as shipped but for its paths (absolute, as the test runs
-    elsewhere) and a short update: its default `out` is runs/launch_<stamp>."""
+    elsewhere) and a short update: its default `out` is runs/launch_<stamp>. The recorder
+    compresses its chunks (lz4) by default and keeps what `record_topics` names."""
     _, procs = ros
     text = (ROOT / "launch" / "demo.launch.yaml").read_text()
     assert 'default: "runs/launch_$(stamp)"' in text
     text = text.replace("../config/", f"{ROOT}/config/")
     text = text.replace("cmaml_ros/models/cmaml-trpo-lag-protocol", str(MODEL))
-    text = text.replace(
-        "{name: steps_per_update, value: 3000}", "{name: steps_per_update, value: 100}"
-    )
     launch = tmp_path / "demo.launch.yaml"
     launch.write_text(text)
-    for n in (1, 2):
-        r = _run(["cmaml_ros.cli", "launch", str(launch), "updates:=1"], procs.env, tmp_path)
+    kept = ["/step", "/cost"]
+    for n, extra in ((1, []), (2, [f"record_topics:={kept}"])):
+        args = ["cmaml_ros.cli", "launch", str(launch), "updates:=1", "steps_per_update:=100"]
+        r = _run([*args, *extra], procs.env, tmp_path)
         out = r.stdout + r.stderr
         assert r.returncode == 0, f"run {n}:\n{out[-4000:]}"
         assert "exists" not in out, out[-4000:]
@@ -59,6 +72,14 @@ def test_the_launch_file_runs_twice_each_run_in_a_new_directory(ros, tmp_path):
     for run in _runs(tmp_path, "launch"):
         assert (run / "bag" / "metadata.yaml").is_file()
         assert (run / "learner" / "updates.csv").is_file()
+        rows = (run / "learner" / "updates.csv").read_text().splitlines()[1:]
+        assert [r.split(",")[:2] for r in rows] == [["1", "100"]]  # steps_per_update:=100
+    (everything, codecs_a), (some, codecs_b) = (
+        _bag_summary(run / "bag") for run in _runs(tmp_path, "launch")
+    )
+    assert codecs_a == codecs_b == {"lz4"}
+    assert set(kept) < everything and "/pose" in everything
+    assert some == set(kept)
 
 
 def test_the_readmes_learner_command_runs_twice_and_a_given_out_is_still_refused(ros, tmp_path):

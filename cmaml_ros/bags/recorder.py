@@ -11,7 +11,7 @@ ROS parameters: `out` (bag directory, must not exist; '' = a new `runs/bag_<time
 run, as rosbag2 names its bags: `files.stamped`), `topics` (list; empty = every topic
 found), `discover_s` (how often to look for new topics; they join as they appear),
 `max_bag_size` (bytes per file, 0 = no split), `max_bag_duration` (seconds per file, 0 = no
-split), `compression` ('' | 'none' | 'zstd' | 'lz4': MCAP chunk compression), `flush_s` (0.5),
+split), `compression` ('lz4' | 'zstd' | 'none' = '': MCAP chunk compression), `flush_s` (0.5),
 `chunk_size` (bytes, 1 MiB), `batch_s` (0.01: after taking a batch, let the next gather in the
 readers' queues (depth 1000) this long; fewer wake-ups, about a third of the CPU at 600 frames/s).
 
@@ -263,8 +263,12 @@ class RecorderParams:
     discover_s: float = param(1.0, "how often to look for new topics (s)", lo=0.0)
     max_bag_size: int = param(0, "split at this many bytes; 0: never", lo=0)
     max_bag_duration: float = param(0.0, "split after this many s; 0: never", lo=0.0)
+    # lz4 by default: a real recording's chunks 3.7x smaller at the plain writer's speed
+    # (zstd 4.5x, 0.9x the speed; `cmaml-ros bench bag`, docs/bags.md)
     compression: str = param(
-        "", "MCAP chunk compression ('none' = '')", choices=("", "none", "zstd", "lz4")
+        "lz4",
+        "MCAP chunk compression ('' = 'none')",
+        choices=("", "none", "zstd", "lz4"),
     )
     flush_s: float = param(0.5, "close and flush a chunk this often (s; > 0)", lo=0.0)
     chunk_size: int = param(1 << 20, "chunk size (bytes; > 0)", lo=0)

@@ -3,7 +3,8 @@
 - write_msgs_per_s: `mcap_io.BagWriter` writing real serialized sim messages (the `step`
   JointState and the three lidar LaserScans of env2 frames, 1 : 3), crash-safe settings
   (chunks closed and flushed every 0.5 s or 1 MiB), file closed and metadata.yaml written
-  inside the timing; also with zstd chunks (detail key).
+  inside the timing; also with zstd and lz4 chunks, interleaved with the plain writes in 3
+  rounds (medians), each codec's size and write rate as a ratio to no compression.
 - read_msgs_per_s: `mcap_io.iter_messages` over that bag (raw bytes, every message).
 - loop_slowdown: a lockstep `sim_node` driven by `RosVectorEnv` from this process, phases of
   `loop_s` seconds without a recorder and with a recorder process recording every topic
@@ -54,6 +55,8 @@ def sim_messages(frames: int = 200) -> list[tuple[str, str, bytes]]:
     out = []
     for k in range(frames):
         obs, reward, term, trunc, info = env.step(rng.uniform(-1, 1, 2))
+        if term or trunc:  # a new episode (1,000 steps each)
+            obs, _ = env.reset(seed=k, options={"task": env.task})
         f = Frame(
             obs,
             reward,
@@ -328,15 +331,26 @@ def replay_into_slow_reader(
 
 def bench_bag(quick: bool = False, loop_s: float | None = None, smoke: bool = False) -> dict:
     """smoke: the smallest sizes, to check that every part runs (the figures mean nothing)."""
-    msgs = sim_messages(20 if smoke else 100 if quick else 200)
+    # 2,000 frames (8,000 messages, several chunks' worth): no chunk holds a message twice, so
+    # the codecs' sizes are those of a real recording, not of a repeated cycle
+    msgs = sim_messages(20 if smoke else 2_000)
     n = 2_000 if smoke else 100_000 if quick else 300_000
     with tempfile.TemporaryDirectory(prefix="bench_bag_") as d:
         d = Path(d)
-        write_rate, size = _write(d / "plain", msgs, n)
-        read_rate, n_read = _read(d / "plain")
-        zstd_rate, zsize = _write(d / "zstd", msgs, n, "zstd")
-        zread_rate, _ = _read(d / "zstd")
-        assert n_read == n, (n_read, n)
+        # The codecs interleaved, rounds of each (a loaded machine's speed drifts): the median
+        # write and read rate of each, and its size (the same bytes every round)
+        codecs = {"plain": "", "zstd": "zstd", "lz4": "lz4"}
+        rates: dict = {c: {"write": [], "read": []} for c in codecs}
+        sizes: dict = {}
+        for r in range(1 if smoke else 3):
+            for name, codec in codecs.items():
+                w, sizes[name] = _write(d / f"{name}{r}", msgs, n, codec)
+                got, n_read = _read(d / f"{name}{r}")
+                assert n_read == n, (name, n_read, n)
+                rates[name]["write"].append(w)
+                rates[name]["read"].append(got)
+        med = {c: {k: float(np.median(v)) for k, v in rw.items()} for c, rw in rates.items()}
+        write_rate, read_rate, size = med["plain"]["write"], med["plain"]["read"], sizes["plain"]
         loop_s = loop_s or (0.5 if smoke else 3.0)
         loops = loop_rates(loop_s, rounds=1 if smoke else 2 if quick else 4, tmp=d / "loops")
         replay = replay_into_slow_reader(1_000 if smoke else 20_000 if quick else 100_000, d)
@@ -354,12 +368,20 @@ def bench_bag(quick: bool = False, loop_s: float | None = None, smoke: bool = Fa
         "lockstep_rates": {k: [round(x, 1) for x in v] for k, v in loops["rates"].items()},
         "recorded": loops["recorded"],
         "replay_slow_reader": replay,
-        "write_msgs_per_s_zstd": round(zstd_rate),
-        "read_msgs_per_s_zstd": round(zread_rate),
+        "write_msgs_per_s_zstd": round(med["zstd"]["write"]),
+        "read_msgs_per_s_zstd": round(med["zstd"]["read"]),
+        "write_msgs_per_s_lz4": round(med["lz4"]["write"]),
+        "read_msgs_per_s_lz4": round(med["lz4"]["read"]),
         "messages": n,
         "mean_message_bytes": round(float(np.mean([len(m[2]) for m in msgs])), 1),
         "bag_bytes": size,
-        "bag_bytes_zstd": zsize,
+        "bag_bytes_zstd": sizes["zstd"],
+        "bag_bytes_lz4": sizes["lz4"],
+        # each codec against no compression, in the same rounds
+        "size_ratio_zstd": round(sizes["zstd"] / size, 3),
+        "size_ratio_lz4": round(sizes["lz4"] / size, 3),
+        "write_ratio_zstd": round(med["zstd"]["write"] / write_rate, 3),
+        "write_ratio_lz4": round(med["lz4"]["write"] / write_rate, 3),
         "write_MB_per_s": round(write_rate * size / n / 1e6, 1),
     }
 

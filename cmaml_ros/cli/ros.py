@@ -522,7 +522,11 @@ def register(sub) -> None:
     q.add_argument("--all", action="store_true", help="every topic (the default)")
     q.add_argument("--max-bag-size", type=int, help="split files at this many bytes")
     q.add_argument("--max-bag-duration", type=float, help="split files after S seconds")
-    q.add_argument("--compression", choices=["none", "zstd", "lz4"], help="MCAP chunk compression")
+    q.add_argument(
+        "--compression",
+        choices=["none", "zstd", "lz4"],
+        help="MCAP chunk compression (default: the recorder's, lz4)",
+    )
     q.set_defaults(func=cmd_bag_record)
     q = bsub.add_parser("play", help="publish a bag's messages (with /clock)")
     q.add_argument("path", help="the bag directory")
