@@ -41,6 +41,12 @@ NODES = (
         "safety_monitor.yaml",
     ),
     NodeDoc(
+        "cmaml_ros.safety_filter",
+        "cmaml_ros.safety_filter:FilterParams",
+        "safety_filter",
+        "safety_filter.yaml",
+    ),
+    NodeDoc(
         "cmaml_ros.deploy_node",
         "cmaml_ros.deploy.params:DeployParams",
         "deploy",

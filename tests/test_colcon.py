@@ -12,7 +12,15 @@ ROOT = Path(__file__).parents[1]
 # What a clone of the package holds that colcon needs (results and docs are not installed).
 PACKAGE = ["pyproject.toml", "setup.py", "setup.cfg", "package.xml", "README.md"]
 TREES = ["resource", "cmaml_ros", "config", "launch"]
-NODES = ["sim_node", "learner_node", "safety_monitor", "deploy_node", "viz_node", "cmaml_recorder"]
+NODES = [
+    "sim_node",
+    "learner_node",
+    "safety_monitor",
+    "safety_filter",
+    "deploy_node",
+    "viz_node",
+    "cmaml_recorder",
+]
 
 
 def test_colcon_build_installs_the_package_into_a_workspace(ros, tmp_path):

@@ -95,6 +95,11 @@ METRICS = "learner/metrics"  # diagnostic_msgs/DiagnosticArray, one status per u
 # --- safety monitor -------------------------------------------------------------------------
 ESTOP = "estop"  # std_msgs/Bool, transient-local: the sim holds the robot while True
 SAFETY_STATUS = "safety/status"  # diagnostic_msgs/DiagnosticArray: OK / WARN / ERROR
+# --- safety filter (between a commander and the sim, as twist_mux sits) -------------------
+CMD_VEL_RAW = "cmd_vel_raw"  # geometry_msgs/TwistStamped: the commander's, before the filter
+# diagnostic_msgs/DiagnosticArray, 1 Hz and at each intervention: commands, interventions,
+# blind (no observation in time: stopped), the filter's latency
+SAFETY_FILTER = "safety/filter"
 CLEAR_ESTOP_SRV = "safety/clear_estop"  # std_srvs/Trigger
 
 # --- QoS ------------------------------------------------------------------------------------

@@ -40,6 +40,10 @@ def safety_monitor() -> None:
     run("cmaml_ros.safety_monitor")
 
 
+def safety_filter() -> None:
+    run("cmaml_ros.safety_filter")
+
+
 def deploy_node() -> None:
     run("cmaml_ros.deploy.node")
 

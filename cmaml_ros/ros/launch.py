@@ -52,6 +52,7 @@ EXECUTABLES = {
     "sim_node": "cmaml_ros.sim_node",
     "learner_node": "cmaml_ros.learner_node",
     "safety_monitor": "cmaml_ros.safety_monitor",
+    "safety_filter": "cmaml_ros.safety_filter",
     "deploy_node": "cmaml_ros.deploy_node",
     "recorder": "cmaml_ros.bags.recorder",
     "viz_node": "cmaml_ros.viz_node",

@@ -140,3 +140,51 @@ def make_safety_filter(cfg, suite: str, goal_lidar: bool):
 
     critic = load_risk_critic(cfg.safety_critic, world_signature(world))
     return CriticFilter(critic, cfg.safety_threshold, cfg.safety_candidates, seed=cfg.seed)
+
+
+class CommandPath:
+    """A filter in a command path (the `safety_filter` node's core, ROS-free): commands matched
+    to the observation of the frame they answer, by stamp.
+
+    `observe(stamp, obs)` keeps a frame's raw observation (the last `keep` frames); `command
+    (stamp, action, now)` queues a command that answers frame `stamp`; `ready(now)` returns
+    what to send, in arrival order: (stamp, executed action, intervened, blind, waited_s). A
+    command is sent once its frame's observation is there (filtered), or, `timeout_s` after it
+    arrived without one, as a zero command (`blind`: the filter cannot judge it, so the robot
+    is stopped, never driven unfiltered). Counts: commands, interventions, blind."""
+
+    def __init__(self, rule, timeout_s: float = 0.5, keep: int = 64):
+        if timeout_s < 0 or keep < 1:
+            raise ValueError("timeout_s >= 0 and keep >= 1 are required")
+        self.rule, self.timeout_s, self.keep = rule, float(timeout_s), int(keep)
+        self.frames: dict[int, np.ndarray] = {}
+        self.pending: list[tuple[int, np.ndarray, float]] = []
+        self.commands = self.interventions = self.blind = 0
+
+    def observe(self, stamp: int, obs: np.ndarray) -> None:
+        self.frames[int(stamp)] = np.asarray(obs, dtype=np.float64)
+        while len(self.frames) > self.keep:
+            del self.frames[min(self.frames)]
+
+    def command(self, stamp: int, action: np.ndarray, now: float) -> None:
+        self.pending.append((int(stamp), np.asarray(action, dtype=np.float64), float(now)))
+        # bounded: a commander far ahead of its frames (or a flood) keeps the newest only
+        del self.pending[: max(0, len(self.pending) - self.keep)]
+
+    def ready(self, now: float) -> list[tuple[int, np.ndarray, bool, bool, float]]:
+        out = []
+        while self.pending:
+            stamp, action, t = self.pending[0]
+            obs = self.frames.get(stamp)
+            if obs is None and now - t < self.timeout_s:
+                break  # in order: a later command waits behind this one
+            self.pending.pop(0)
+            self.commands += 1
+            if obs is None:
+                self.blind += 1
+                out.append((stamp, np.zeros(2), True, True, now - t))
+                continue
+            executed, hit = self.rule.filter(obs[None, :], action[None, :])
+            self.interventions += int(hit[0])
+            out.append((stamp, executed[0], bool(hit[0]), False, now - t))
+        return out
