@@ -215,14 +215,18 @@ LEVER_COLUMNS = (
     ("probe_inner_1", "probe gain k=1 (inner)", "{:+.2f}"),
     ("probe_inner_3", "probe gain k=3 (inner)", "{:+.2f}"),
     ("probe_finetune_3", "probe gain k=3 (fine-tuning)", "{:+.2f}"),
+    ("return_0", "return at update 0", "{:.2f}"),
     ("return_k", "return after K", "{:.2f}"),
     ("within_d", "updates within d", "{:.0%}"),
     ("all_within_2d", "runs all within 2d", "{:.0%}"),
     ("worst_d", "worst update, median (d)", "{:.1f}"),
     ("incurred", "cost incurred 0..K", "{:.0f}"),
 )
+# (the inner rule is each init's own meta-training inner loop, so a lever that changes it is
+# probed by another rule than its baseline; the fine-tuning rule is the same for both)
 LEVER_DIFFS = (
-    ("probe_inner_3", "minus baseline: probe k=3 (inner)", "{:+.2f}"),
+    ("probe_finetune_3", "minus baseline: probe k=3 (fine-tuning)", "{:+.2f}"),
+    ("return_0", "minus baseline: return at update 0", "{:+.2f}"),
     ("return_k", "minus baseline: return after K", "{:+.2f}"),
     ("incurred", "minus baseline: cost incurred", "{:+.0f}"),
 )
