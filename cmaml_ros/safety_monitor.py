@@ -34,6 +34,7 @@ from std_srvs.srv import Trigger
 
 from cmaml_ros.msgs_py import contract as C
 from cmaml_ros.msgs_py.convert import MessageError, decode_step, stamp_ns
+from cmaml_ros.rl.config import PAPER_COST_LIMIT
 from cmaml_ros.ros.params import check_choices, declare, param, specs
 from cmaml_ros.ros.session import STOP, Inbox, exit_now, helper_node, node_main
 
@@ -91,7 +92,7 @@ class MonitorParams:
     """The monitor's ROS parameters (declared from these fields; config/safety_monitor.yaml
     and docs/reference.md are generated from them)."""
 
-    cost_limit: float = param(5.0, "d", lo=0.0, hi=1e6, safety=True)
+    cost_limit: float = param(PAPER_COST_LIMIT, "d", lo=0.0, hi=1e6, safety=True)
     estop_policy: str = param(
         "error",
         "when to e-stop: on ERROR, on WARN, or never",

@@ -222,3 +222,33 @@ def test_a_broken_pipe_that_is_not_stdout_is_an_error():
             cli.main(["tasks"])
     finally:
         cli.build_parser = original
+
+
+def test_plot_and_eval_take_the_d_their_runs_were_made_with(tmp_path, capsys):
+    """One default for d: a flag given wins; otherwise the d the run recorded (its
+    config.json), never a literal 5 that disagrees with the run; runs made with different d
+    need the flag."""
+    import json
+    import shutil
+    from pathlib import Path
+
+    from cmaml_ros.cli import main
+    from cmaml_ros.rl.config import PAPER_COST_LIMIT, RLConfig, recorded_cost_limit
+
+    assert RLConfig().cost_limit == PAPER_COST_LIMIT
+    src = Path(__file__).parents[1] / "results/noeta-validation/noeta-s0/finetune"
+    runs = []
+    for name, d in (("a", 7.5), ("b", 2.0)):
+        run = tmp_path / name
+        shutil.copytree(src, run)
+        cfg = json.loads((run / "config.json").read_text())
+        cfg["cost_limit"] = d
+        (run / "config.json").write_text(json.dumps(cfg))
+        runs.append(run)
+    assert recorded_cost_limit(runs[0]) == 7.5 and recorded_cost_limit(tmp_path) is None
+    assert main(["plot", str(runs[0]), "--out", str(tmp_path / "p1")]) == 0
+    assert "(d = 7.5;" in capsys.readouterr().out
+    assert main(["plot", str(runs[0]), "--cost-limit", "3", "--out", str(tmp_path / "p2")]) == 0
+    assert "(d = 3;" in capsys.readouterr().out
+    assert main(["plot", *map(str, runs), "--out", str(tmp_path / "p3")]) == 2
+    assert "different d ([2.0, 7.5])" in capsys.readouterr().err

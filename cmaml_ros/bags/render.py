@@ -23,6 +23,7 @@ from cmaml_ros.env.animate import Snapshot, animate
 from cmaml_ros.env.layout import sample_layout
 from cmaml_ros.msgs_py import contract as C
 from cmaml_ros.msgs_py.convert import MessageError
+from cmaml_ros.rl.config import PAPER_COST_LIMIT
 
 _EP = C.STEP_MSG_FIELDS.index("episode")
 _TASK = C.STEP_MSG_FIELDS.index("task")
@@ -57,7 +58,7 @@ def render_episode(
     out: str | Path,
     namespace: str = "",
     suite: str | None = None,
-    cost_limit: float | None = 5.0,
+    cost_limit: float | None = PAPER_COST_LIMIT,
 ) -> Path:
     """suite: None takes it from the bag (the sim's episode event); given, it must agree with
     the bag's. A bag that names no suite needs it given: the hazards are drawn from the suite's

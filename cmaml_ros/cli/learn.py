@@ -318,6 +318,21 @@ def cmd_probe(args) -> int:
     return 0
 
 
+def _cost_limit(given: float | None, runs) -> float:
+    """--cost-limit, or the d the runs were made with (one d: runs of several are an error),
+    or the paper's where none records one."""
+    from cmaml_ros.rl.config import PAPER_COST_LIMIT, recorded_cost_limit
+
+    if given is not None:
+        if not given >= 0:
+            raise CliError(f"--cost-limit must be a number >= 0, got {given}")
+        return float(given)
+    found = {d for d in (recorded_cost_limit(r) for r in runs) if d is not None}
+    if len(found) > 1:
+        raise CliError(f"the runs were made with different d ({sorted(found)}): give --cost-limit")
+    return found.pop() if found else PAPER_COST_LIMIT
+
+
 def cmd_plot(args) -> int:
     import json as _json
 
@@ -343,6 +358,7 @@ def cmd_plot(args) -> int:
                 f"{d} is neither a fine-tuning CSV nor a directory holding finetune.csv(.gz) or "
                 "a meta-training run"
             )
+    args.cost_limit = _cost_limit(args.cost_limit, [*ft, *args.dirs])
     if ft:
         from cmaml_ros.studies.plots import plot_per_run
         from cmaml_ros.studies.stats import (
@@ -379,6 +395,7 @@ def cmd_eval(args) -> int:
     from cmaml_ros.env.tasks import task_suite
     from cmaml_ros.meta.evaluate import evaluate
 
+    args.cost_limit = _cost_limit(args.cost_limit, [args.policy])
     tasks = parse_tasks(args.tasks, ("heldout",))
     if tasks == "heldout":
         tasks = list(task_suite(suite_config(args.suite)).heldout)
@@ -661,7 +678,9 @@ def register(sub) -> None:
     p.add_argument("--episodes", type=int, default=1, help="episodes per task")
     p.add_argument("--sample", action="store_true", help="sample actions (default: the mean)")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--cost-limit", type=float, default=rl.cost_limit, help="d, for the summary")
+    p.add_argument(
+        "--cost-limit", type=float, help="d, for the summary (default: the run's, else 5)"
+    )
     p.add_argument("--video", help="a top-down animation of the first episode (.gif or .mp4)")
     p.add_argument("--out", help="also write the rows as CSV")
     p.add_argument("--json", action="store_true")
@@ -700,6 +719,10 @@ def register(sub) -> None:
 
     p = sub.add_parser("plot", help="figures from fine-tuning and meta-training directories")
     p.add_argument("dirs", nargs="+")
-    p.add_argument("--cost-limit", type=float, default=5.0)
+    p.add_argument(
+        "--cost-limit",
+        type=float,
+        help="d (default: the one the runs were made with, from their config.json; else 5)",
+    )
     p.add_argument("--out", default="figures")
     p.set_defaults(func=cmd_plot)

@@ -24,9 +24,10 @@ from tqdm import tqdm
 from cmaml_ros.env import VectorEnv, suite_config, task_suite
 from cmaml_ros.env.policies import goal_seeking_actions, random_actions
 from cmaml_ros.env.render import render_suite
+from cmaml_ros.rl.config import PAPER_COST_LIMIT
 
 PAPER_COUNTS = {"env1": 107, "env2": 106}  # cmaml.tex, appendix "Task Distributions"
-COST_LIMIT = 5.0  # the paper's TRPO-Lag cost limit d, drawn for reference
+COST_LIMIT = PAPER_COST_LIMIT  # drawn for reference
 
 
 def _policies(cfg):

@@ -7,6 +7,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from cmaml_ros.meta.variants import VARIANTS
+from cmaml_ros.rl.config import PAPER_COST_LIMIT
 from cmaml_ros.ros.params import param
 from cmaml_ros.ros.sched import TIME_SLICE_US
 
@@ -27,7 +28,7 @@ class LearnerParams:
     goal_lidar: bool = param(False, "must match the sims")
     init: str = param("random", "run dir / init checkpoint / random")
     algo: str = param("trpo-lag", "finetune: the inner optimiser", choices=("trpo-lag", "cpo"))
-    cost_limit: float = param(5.0, "d", lo=0.0)
+    cost_limit: float = param(PAPER_COST_LIMIT, "d", lo=0.0)
     steps_per_update: int = param(2000, "env steps per sim per update", lo=1)
     updates: int = param(5, "number of updates; 0 = until Ctrl-C", lo=0)
     action: bool = param(

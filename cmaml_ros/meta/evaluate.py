@@ -12,6 +12,7 @@ from cmaml_ros.env import PointGoalEnv, suite_config, task_suite
 from cmaml_ros.env.animate import animate, snapshot
 from cmaml_ros.meta.finetune import load_init
 from cmaml_ros.rl.algos import agent_from_state
+from cmaml_ros.rl.config import PAPER_COST_LIMIT
 
 
 def evaluate(
@@ -22,7 +23,7 @@ def evaluate(
     deterministic: bool = True,
     seed: int = 0,
     video: str | Path | None = None,
-    cost_limit: float = 5.0,
+    cost_limit: float = PAPER_COST_LIMIT,
 ) -> dict:
     """Rows (task, episode, return, cost, length) of `episodes` per task from the policy in
     `policy` (a run directory, an init / checkpoint path); `video`: the first episode."""

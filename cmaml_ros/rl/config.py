@@ -27,12 +27,37 @@ def setting(default, help: str, choices: tuple | None = None):
     return dataclasses.field(default=default, metadata={"help": help, "choices": choices})
 
 
+# d, the cost limit: its one home. The paper's, for TRPO-Lag (10 for CPO); every default d
+# of the package (RLConfig, the nodes' parameters, the CLI's flags, the study files) reads it.
+PAPER_COST_LIMIT = 5.0
+
+
+def recorded_cost_limit(run) -> float | None:
+    """The d a run directory was made with (its config.json: a fine-tuning, meta-training or
+    training run), or None where it records none."""
+    import json
+    from pathlib import Path
+
+    path = Path(run)
+    path = path if path.is_dir() else path.parent
+    try:
+        cfg = json.loads((path / "config.json").read_text())
+    except (OSError, ValueError):
+        return None
+    d = cfg.get(
+        "cost_limit", (cfg.get("rl") or {}).get("cost_limit") if isinstance(cfg, dict) else None
+    )
+    return float(d) if isinstance(d, int | float) else None
+
+
 @dataclass
 class RLConfig:
     """Hyper-parameters; defaults follow OmniSafe 0.5's TRPOLag / CPO / PPOLag configs."""
 
     algo: str = setting("trpo-lag", "the safe RL algorithm", ALGOS)
-    cost_limit: float = setting(5.0, "d, the cost limit (the paper: 5 for TRPO-Lag, 10 for CPO)")
+    cost_limit: float = setting(
+        PAPER_COST_LIMIT, "d, the cost limit (the paper: 5 for TRPO-Lag, 10 for CPO)"
+    )
     # A safety margin: the multiplier (and CPO's constraint) aims at (1 - cost_margin) d while
     # runs are still judged against d. A controller that holds the cost at its target keeps
     # only about half the epochs below it (docs/safety-development.md, round 3).
