@@ -13,7 +13,7 @@ export ROS_AUTOMATIC_DISCOVERY_RANGE ?= LOCALHOST
 # Each stage prints one line; pip's own output (hundreds of lines, index warnings included)
 # goes to .venv/install.log, whose tail is shown if a stage fails.
 LOG := $(VENV)/install.log
-EXTRAS := .[dev,ray]
+EXTRAS := .[dev,ray,export]
 stage = @echo "$(1)"; $(2) >> $(LOG) 2>&1 || { echo "failed: $(1) (last lines of $(LOG)):"; tail -n 30 $(LOG); exit 1; }
 
 $(STAMP): pyproject.toml constraints.txt scripts/build_interfaces.py $(wildcard interfaces/*/*/*.idl)

@@ -1,6 +1,9 @@
 """`cmaml-ros bag info --episodes`: a row per recorded episode (task, steps, return, cost, how
 it ended), from a real lockstep sim gated by its command gate, a real recorder and a real
-MCAP bag, checked against what the driver saw step by step and the sim's own episode ends."""
+MCAP bag, checked against what the driver saw step by step and the sim's own episode ends.
+The same bag exported (`bag export`): DSRL's HDF5 keys read by h5py and a Minari dataset read
+by `minari.load_dataset`, step for step what the driver saw; a bag with a lost command
+refused unless told to leave that episode out."""
 
 from __future__ import annotations
 
@@ -104,3 +107,77 @@ def test_bag_info_episodes_gives_each_episodes_task_steps_return_cost_and_end(ro
     assert r.returncode == 0, r.stderr[-2000:]
     assert "ended: gated 0, terminated 2, truncated 1, open 1" in r.stdout, r.stdout
     assert "a terminated episode may have been gated" in r.stdout, r.stdout
+    _check_exports(bag, want, ends, tmp_path, procs.env)
+
+
+def _check_exports(bag, want, ends, tmp_path, env):
+    import os
+
+    import h5py
+
+    from cmaml_ros.bags.mcap_io import BagWriter, iter_messages
+
+    ended = want[:-1]  # the open episode has no end to learn from: left out
+    steps = sum(map(len, ended))
+    col = {k: np.array([row[i] for ep in ended for row in ep]) for i, k in enumerate("rctu")}
+    r = cli_process("bag", "export", bag, "--format", "dsrl", "--out", tmp_path / "dsrl",
+                    "--json", timeout=300, env=env)  # fmt: skip
+    assert r.returncode == 0, r.stderr[-2000:]
+    got = json.loads(r.stdout)
+    assert (got["episodes"], got["steps"], got["open_at_end"]) == (len(ended), steps, 1)
+    with h5py.File(tmp_path / "dsrl" / "dataset.hdf5") as h:
+        keys = ("observations", "next_observations", "actions", "rewards", "costs")
+        assert all(h[k].shape[0] == steps for k in (*keys, "terminals", "timeouts"))
+        assert h["observations"].shape == (steps, 60) and h["actions"].shape == (steps, 2)
+        assert np.allclose(h["rewards"][:], col["r"], atol=1e-6)  # float32, as DSRL's
+        assert np.array_equal(h["costs"][:], col["c"])
+        assert np.array_equal(h["terminals"][:], col["t"])
+        assert np.array_equal(h["timeouts"][:], col["u"])
+        gated = np.repeat([e == "gated" for e in ends[:-1]], [len(ep) for ep in ended])
+        assert np.array_equal(h["gated"][:], gated)
+        assert h.attrs["suite"] == "env2" and h.attrs["cost_limit"] == 5.0
+        assert h.attrs["tasks"] == json.dumps([TASK])
+    r = cli_process("bag", "export", bag, "--format", "minari", "--out", tmp_path / "minari",
+                    timeout=300, env=env)  # fmt: skip
+    assert r.returncode == 0, r.stderr[-2000:]
+    import minari
+
+    old = os.environ.get("MINARI_DATASETS_PATH")
+    os.environ["MINARI_DATASETS_PATH"] = str(tmp_path / "minari")
+    try:
+        ds = minari.load_dataset("cmaml_ros/bags-v0")
+        assert ds.total_episodes == len(ended) and ds.total_steps == steps
+        for e, ep in zip(ds.iterate_episodes(), ended, strict=True):
+            assert e.observations.shape == (len(ep) + 1, 60)
+            assert np.allclose(e.rewards, [row[0] for row in ep], atol=1e-9)
+            assert np.array_equal(e.infos["cost"][1:], [row[1] for row in ep])
+            assert list(e.terminations) == [row[2] for row in ep]
+            assert list(e.truncations) == [row[3] for row in ep]
+            assert set(e.infos["task"]) == {TASK}
+    finally:
+        if old is None:
+            os.environ.pop("MINARI_DATASETS_PATH")
+        else:
+            os.environ["MINARI_DATASETS_PATH"] = old
+    # A command lost in the first episode: refused, or that episode left out when asked.
+    lossy, ids, dropped = tmp_path / "lossy", {}, False
+    w = BagWriter(lossy)
+    for ch, t, _pt, raw in iter_messages(bag):
+        if ch.topic == "/cmd_vel" and not dropped:
+            dropped = True  # the first command
+            continue
+        if ch.topic not in ids:
+            ids[ch.topic] = w.add_topic(ch.topic, ch.msgtype, [])
+        w.write(ids[ch.topic], t, raw)
+    w.close()
+    r = cli_process("bag", "export", lossy, "--format", "dsrl", "--out", tmp_path / "l1",
+                    timeout=300, env=env)  # fmt: skip
+    assert r.returncode == 2 and "1 episode(s) in the bags ended with frames or commands" in (
+        r.stderr
+    ), r.stderr[-2000:]
+    r = cli_process("bag", "export", lossy, "--format", "dsrl", "--out", tmp_path / "l2",
+                    "--complete-only", "--json", timeout=300, env=env)  # fmt: skip
+    assert r.returncode == 0 and json.loads(r.stdout)["episodes"] == len(ended) - 1
+    r = cli_process("bag", "export", tmp_path, "--format", "dsrl", "--out", tmp_path / "l3",
+                    timeout=300, env=env)  # fmt: skip
+    assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr[-2000:]

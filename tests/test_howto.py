@@ -66,3 +66,4 @@ def test_the_meta_training_and_ros_blocks_run(tmp_path):
     assert (tmp_path / "meta" / "init.safetensors").is_file()
     assert (tmp_path / "ft" / "finetune.csv").is_file()
     assert (tmp_path / "risk.json").is_file() and (tmp_path / "risk.png").is_file()
+    assert (tmp_path / "minari" / "cmaml_ros" / "bags-v0" / "data" / "main_data.hdf5").is_file()

@@ -238,6 +238,40 @@ def cmd_bag_repair(args) -> int:
     return _bag_command(args, repair_bag, format_repair)
 
 
+def cmd_bag_export(args) -> int:
+    from cmaml_ros.bags.export import ExportError, export
+    from cmaml_ros.rl.config import PAPER_COST_LIMIT
+
+    try:
+        r = export(
+            args.paths,
+            args.format,
+            args.out,
+            PAPER_COST_LIMIT if args.cost_limit is None else args.cost_limit,
+            suite=args.suite,
+            complete_only=args.complete_only,
+            name=args.name,
+        )
+    except ExportError as e:
+        raise CliError(str(e)) from None
+    if args.json:
+        print(json.dumps(r))
+    else:
+        c = r["context"]
+        left = (
+            f", left out: {r['open_at_end']} still running at the end, {r['with_gaps']} with gaps"
+            if r["left_out"]
+            else ""
+        )
+        print(
+            f"wrote {r['path']} ({r['format']}): {r['episodes']} episodes, {r['steps']:,} steps"
+            f"{left}; suite {c['suite']}, d = {c['cost_limit']:g}, tasks {c['tasks']}, gated "
+            f"{c['gated_episodes']}; return {c['ref_min_return']:.2f}..{c['ref_max_return']:.2f}"
+            f", cost {c['ref_min_cost']:.1f}..{c['ref_max_cost']:.1f}"
+        )
+    return 0
+
+
 def cmd_bag_record(args) -> int:
     """The recorder node, in this process's ROS domain: this process becomes the recorder
     (exec), so SIGINT or SIGTERM to its PID, as launch tools, systemd and scripts send, reach
@@ -499,7 +533,7 @@ def register(sub) -> None:
     q.add_argument("--timeout", type=float, default=10.0, help="for the server to answer")
     q.set_defaults(func=cmd_action_send_goal)
 
-    p = sub.add_parser("bag", help="MCAP bags: info | repair | record | play")
+    p = sub.add_parser("bag", help="MCAP bags: info | repair | record | play | export")
     bsub = p.add_subparsers(dest="action", required=True, metavar="ACTION")
     for action, func, what in (
         ("info", cmd_bag_info, "what a bag holds (also a recovered one)"),
@@ -528,6 +562,25 @@ def register(sub) -> None:
         help="MCAP chunk compression (default: the recorder's, lz4)",
     )
     q.set_defaults(func=cmd_bag_record)
+    q = bsub.add_parser(
+        "export",
+        help="bags as an offline-RL dataset: DSRL's HDF5 keys or a Minari dataset "
+        "(cmaml_ros/bags/export.py)",
+    )
+    q.add_argument("paths", nargs="+", help="bag directories")
+    q.add_argument("--format", required=True, choices=["dsrl", "minari"])
+    q.add_argument("--out", required=True, help="a new directory for the dataset")
+    q.add_argument("--suite", choices=["env1", "env2", "goal1", "goal2"],
+                   help="the world, where the bag does not name it")  # fmt: skip
+    q.add_argument("--cost-limit", type=float, help="d, carried in the dataset (default 5)")
+    q.add_argument(
+        "--complete-only",
+        action="store_true",
+        help="leave incomplete episodes out (refused otherwise: never a silently short dataset)",
+    )
+    q.add_argument("--name", default="bags", help="minari: the dataset id's name")
+    q.add_argument("--json", action="store_true")
+    q.set_defaults(func=cmd_bag_export)
     q = bsub.add_parser("play", help="publish a bag's messages (with /clock)")
     q.add_argument("path", help="the bag directory")
     q.add_argument("--rate", type=float, default=1.0, help="speed factor")
