@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import contextlib
 import importlib
+import os
 import time
 
 import rclpy
@@ -18,6 +19,13 @@ from cmaml_ros.ros.session import STOP, Inbox, close_node, ros_session
 
 class ToolError(RuntimeError):
     pass
+
+
+def tool_node(kind: str):
+    """A one-shot tool's node: hidden (a leading underscore, ROS 2's convention) and named
+    after this process (`_cmaml_ros_<kind>_<pid>`, as ros2cli names its own), so two tools
+    run at once never share a name on the graph."""
+    return rclpy.create_node(f"_cmaml_ros_{kind}_{os.getpid()}")
 
 
 def message_class(type_name: str):
@@ -87,7 +95,7 @@ def own_session():
 def sim_stats(timeout_s: float = 5.0) -> dict:
     """The latest `sim/stats` of the sim in this domain (its key-value pairs)."""
 
-    node = rclpy.create_node("sim_stats_client")
+    node = tool_node("sim_stats")
     inbox = Inbox(node)
     inbox.subscribe("s", DiagnosticArray, "/" + C.SIM_STATS, C.STATUS_QOS)
     end = time.monotonic() + timeout_s

@@ -7,6 +7,7 @@ import time
 import rclpy
 
 from cmaml_ros.cli.graph.rows import node_names, topic_rows
+from cmaml_ros.ros.calls import tool_node
 from cmaml_ros.ros.session import STOP, close_node, ros_session
 
 # The graph counts as discovered once it has not changed for this long: 1.5 of the period at
@@ -41,7 +42,7 @@ def discover(node, seconds: float, settle_s: float = SETTLE_S) -> list[tuple[str
 def topic_list(wait_s: float = 10.0, show_types: bool = True) -> list[str]:
     """The topics once discovery settled here (the CLI asks the graph daemon first)."""
     with ros_session():
-        node = rclpy.create_node("_cmaml_ros_topic_list")
+        node = tool_node("topic_list")
         topics = discover(node, wait_s)
         close_node(node)
     return topic_rows(topics, show_types)
@@ -52,7 +53,7 @@ def node_list(wait_s: float = 10.0, show_hidden: bool = False) -> list[str]:
     graph daemon first); helper nodes, whose names start with an underscore (ROS 2's
     convention), only with show_hidden."""
     with ros_session():
-        node = rclpy.create_node("_cmaml_ros_node_list")
+        node = tool_node("node_list")
         discover(node, wait_s)
         pairs, me = node.get_node_names_and_namespaces(), node.get_name()
         close_node(node)

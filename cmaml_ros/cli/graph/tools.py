@@ -26,6 +26,7 @@ from cmaml_ros.ros.calls import (
     message_class,
     own_session,
     spin_until,
+    tool_node,
 )
 from cmaml_ros.ros.session import STOP, Inbox, close_node, ros_session
 
@@ -97,7 +98,7 @@ def topic_pub(
     cls = message_class(type_name)
     msg = from_plain(cls, values)
     with ros_session():
-        node = rclpy.create_node("_cmaml_ros_topic_pub")
+        node = tool_node("topic_pub")
         qos = C.LATCHED_QOS if topic.rsplit("/", 1)[-1] in ("estop", "policy") else C.CMD_QOS
         pub = node.create_publisher(cls, topic, qos)
         end = time.monotonic() + wait_s
@@ -122,7 +123,7 @@ def service_call(name: str, type_name: str, values, timeout_s: float = 10.0):
         raise ToolError(f"{type_name} is not a service type")
     req = from_plain(cls.Request, values)
     with ros_session():
-        node = rclpy.create_node("_cmaml_ros_service_call")
+        node = tool_node("service_call")
         res = call_service(node, cls, name, req, timeout_s)
         close_node(node)
     return to_plain(res)
@@ -154,7 +155,7 @@ def _resolve_type(node, topic: str, wait_s: float) -> str:
 
 
 def _subscribe(topic: str, wait_s: float):
-    node = rclpy.create_node("_cmaml_ros_topic_tool")
+    node = tool_node("topic_tool")
     cls = message_class(_resolve_type(node, topic, wait_s))
     inbox = Inbox(node)
     qos = C.LATCHED_QOS if topic.rsplit("/", 1)[-1] in ("estop", "policy") else C.STATUS_QOS
@@ -229,7 +230,7 @@ def _param_value(v: ParameterValue):
 
 def param_get(node_name: str, name: str, timeout_s: float = 5.0):
     with ros_session():
-        node = rclpy.create_node("_cmaml_ros_param")
+        node = tool_node("param")
         res = call_service(
             node,
             GetParameters,
@@ -250,7 +251,7 @@ def param_describe(node_name: str, names: list[str] | None = None, timeout_s: fl
     read_only: what the node's descriptor says (a safety setting is read-only unless the node
     was started with allow_runtime_changes:=true); constraints: its additional_constraints."""
     with ros_session():
-        node = rclpy.create_node("_cmaml_ros_param")
+        node = tool_node("param")
         if names is None:
             res = call_service(
                 node,
@@ -328,7 +329,7 @@ def param_set(node_name: str, name: str, text: str, timeout_s: float = 5.0) -> s
     else:
         pv.type, pv.string_value = ParameterType.PARAMETER_STRING, value
     with ros_session():
-        node = rclpy.create_node("_cmaml_ros_param")
+        node = tool_node("param")
         req = SetParameters.Request(parameters=[Parameter(name=name, value=pv)])
         res = call_service(node, SetParameters, f"{node_name}/set_parameters", req, timeout_s)
         r = res.results[0]
@@ -354,7 +355,7 @@ LIFECYCLE_TRANSITIONS = ("configure", "activate", "deactivate", "cleanup", "shut
 def lifecycle_get(node_name: str, timeout_s: float = 5.0) -> str:
     """A managed node's state label (`ros2 lifecycle get`): unconfigured, inactive, ..."""
     with own_session():
-        node = rclpy.create_node("_cmaml_ros_lifecycle")
+        node = tool_node("lifecycle")
         res = call_service(node, GetState, f"{node_name}/get_state", GetState.Request(), timeout_s)
         close_node(node)
     return str(res.current_state.label)
@@ -369,7 +370,7 @@ def lifecycle_set(node_name: str, transition: str, timeout_s: float = 10.0) -> s
         )
     before = lifecycle_get(node_name, timeout_s)
     with own_session():
-        node = rclpy.create_node("_cmaml_ros_lifecycle")
+        node = tool_node("lifecycle")
         # The label names the transition; ChangeState takes it (with id 0) or an id.
         req = ChangeState.Request(transition=Transition(label=transition))
         res = call_service(node, ChangeState, f"{node_name}/change_state", req, timeout_s)
@@ -401,7 +402,7 @@ def finetune_goal(
 
     Finetune = action_type()
     with own_session():
-        node = rclpy.create_node("_cmaml_ros_action")
+        node = tool_node("action")
         client = ActionClient(node, Finetune, action)
         try:
             if not client.wait_for_server(timeout_sec=timeout_s):
