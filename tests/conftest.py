@@ -67,7 +67,13 @@ def ros():
 # when the other is nearly done. Order within a file is kept.
 SLOW_FILES_FIRST = (
     "test_study_jobs.py",
-    "test_ros.py",
+    "test_sim_node.py",
+    "test_learner_node.py",
+    "test_deploy_node.py",
+    "test_safety_monitor.py",
+    "test_launch.py",
+    "test_graph_tools.py",
+    "test_recorder.py",
     "test_node_graph.py",
     "test_meta.py",
     "test_study.py",

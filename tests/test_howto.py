@@ -52,7 +52,7 @@ def test_every_block_is_marked_and_every_mark_is_known():
     # the one block not run names the tests that cover what it does
     for body in blocks("none"):
         assert "lifecycle" in body and "viz:=true" in body
-    assert "tests/test_ros.py" in text and "tests/test_viz.py" in text
+    assert "tests/test_deploy_node.py" in text and "tests/test_viz.py" in text
 
 
 def test_the_train_block_runs(tmp_path):

@@ -3,7 +3,7 @@
 Its numbers are the MuJoCo model's (`env/model.py`, Safety-Gymnasium's point.xml): a sphere
 of radius 0.1 m whose centre is 0.1 m above base_link (base_link is the robot's ground
 point: the pose topics carry z = 0), and the heading box of half-size 0.05 m at x = 0.1 m.
-`tests/test_ros.py` checks them against the compiled MuJoCo model. The robot has no joints a
+`tests/test_viz.py` checks them against the compiled MuJoCo model. The robot has no joints a
 URDF could name: its slide and hinge joints are its planar pose, which /tf carries.
 """
 
