@@ -34,13 +34,14 @@ from cmaml_ros.env import suite_config, task_suite
 from cmaml_ros.env.layout import sample_layout
 from cmaml_ros.models import SHIPPED
 from cmaml_ros.msgs_py import contract as C
+from cmaml_ros.rl.config import PAPER_COST_LIMIT
 from cmaml_ros.ros.procs import pick_domain
 from cmaml_ros.ros.procs import ros_env_vars as _env
 from cmaml_ros.ros.procs import stop as _stop
 from cmaml_ros.ros.session import READY_LINE
 
 MODEL = SHIPPED
-COST_LIMIT = 5.0  # d, the paper's TRPO-Lag limit (the safety monitor's and the learner's)
+COST_LIMIT = PAPER_COST_LIMIT  # d (the safety monitor's and the learner's)
 # The command gate of the gated protocol (results/protocol-test-gate, chosen on the validation
 # tasks): an episode ends by the step whose cost passes the budget, each step costs at most
 # 1, so a gate at d - 1 ends every episode within d (a gate at d ends them at d + 1).
@@ -83,7 +84,12 @@ def run(
     smoke_meta: bool = False,
     task: int | None = None,
     draw_seed: int = 0,
+    safety_filter: str = "none",
 ) -> int:
+    """safety_filter: none, or lidar: the safety_filter node between the learner and the sim
+    (the learner's cmd_vel remapped to cmd_vel_raw), its interventions printed and drawn."""
+    if safety_filter not in ("none", "lidar"):
+        raise ValueError(f"safety_filter must be none or lidar, got {safety_filter!r}")
     out = Path(out)
     meta = out / "meta" if smoke_meta else MODEL
     for d in ("learner", "bag", "logs"):
@@ -160,7 +166,15 @@ def run(
             logs / "recorder.log",
         ),
     }
-    for name in ("sim_node", "recorder"):  # up and on the graph before the learner starts
+    if safety_filter != "none":
+        procs["safety_filter"] = _start(
+            "cmaml_ros.safety_filter",
+            {"rule": safety_filter, "suite": "env2"},
+            env,
+            logs / "safety_filter.log",
+        )
+    ready = ("sim_node", "recorder", *(["safety_filter"] if safety_filter != "none" else []))
+    for name in ready:  # up and on the graph before the learner starts
         if not _wait_ready(logs / f"{name}.log", procs[name]):
             print(f"  demo: {name} did not start (see {logs}); stopping", file=sys.stderr)
             for p in procs.values():
@@ -194,6 +208,8 @@ def run(
             f"cost_limit:={COST_LIMIT}",
             "-p",
             "finetune_profile:=protocol",
+            # behind the safety filter: its commands go to the filter, which sends cmd_vel
+            *(["-r", f"{C.CMD_VEL}:={C.CMD_VEL_RAW}"] if safety_filter != "none" else []),
         ],
         env=env,
         stdout=subprocess.PIPE,
@@ -242,8 +258,15 @@ def run(
             f"  {sum(r.get('terminated_episodes', 0) for r in rows):.0f} episodes ended early "
             f"by the command gate at {GATE:g} or an e-stop (each a reset on a robot)"
         )
+        guard = filter_status(out / "bag") if safety_filter != "none" else None
+        if guard is not None:
+            print(
+                f"  safety filter ({guard['rule']}): {guard['interventions']} interventions in "
+                f"{guard['commands']} commands, {guard['blind']} blind; the latency it adds: "
+                f"mean {guard['latency_us_mean'] or '-'} us, max {guard['latency_us_max']} us"
+            )
         try:
-            print(f"  picture: {plot_demo(out, task, rows)}")
+            print(f"  picture: {plot_demo(out, task, rows, guard)}")
         except Exception as e:  # the run's outputs stand without the picture
             print(f"  demo: no picture ({type(e).__name__}: {e})", file=sys.stderr)
     print(f"  outputs: {out / 'learner'}/updates.csv, checkpoint.json + .safetensors")
@@ -264,6 +287,21 @@ def _updates(path: Path) -> list[dict]:
             }
             for r in csv.DictReader(f)
         ]
+
+
+def filter_status(bag: Path) -> dict | None:
+    """The safety filter's last status in the bag (its counts), or None if it holds none."""
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    last = None
+    for _ch, _t, _pt, raw in iter_messages(bag, lambda ch: ch.topic == "/" + C.SAFETY_FILTER):
+        try:
+            msg = deserialize_message(raw, DiagnosticArray)
+        except Exception:  # a torn message at a killed recorder's end says nothing
+            continue
+        if msg.status:
+            last = {kv.key: kv.value for kv in msg.status[0].values}
+    return last
 
 
 def _paths(bag: Path) -> dict[int, np.ndarray]:
@@ -288,8 +326,9 @@ def _paths(bag: Path) -> dict[int, np.ndarray]:
     return {e: np.array(p) for e, p in out.items()}
 
 
-def plot_demo(out: Path, task: int, rows: list[dict]) -> Path:
-    """OUT/demo.png: the paths per episode on the task's layout; cost and return per update."""
+def plot_demo(out: Path, task: int, rows: list[dict], guard: dict | None = None) -> Path:
+    """OUT/demo.png: the paths per episode on the task's layout; cost and return per update
+    (guard: the safety filter's counts, in the title)."""
     # matplotlib loads only when a figure is drawn
     import matplotlib
 
@@ -311,6 +350,12 @@ def plot_demo(out: Path, task: int, rows: list[dict]) -> Path:
         ax.plot(paths[e][:, 0], paths[e][:, 1], color=c, lw=0.8, alpha=0.8, label=label)
     if paths:
         ax.legend(loc="lower left", fontsize=6, ncol=2, framealpha=0.7)
+        # the whole of every path, where the robot left the layout's drawn extent
+        xy = np.concatenate(list(paths.values()))
+        (x0, x1), (y0, y1) = ax.get_xlim(), ax.get_ylim()
+        pad = 0.2
+        ax.set_xlim(min(x0, xy[:, 0].min() - pad), max(x1, xy[:, 0].max() + pad))
+        ax.set_ylim(min(y0, xy[:, 1].min() - pad), max(y1, xy[:, 1].max() + pad))
     u = [r["update"] for r in rows]
     bx.plot(u, [r["cost"] for r in rows], "o-", color="tab:red", label="episode cost (mean)")
     bx.axhline(COST_LIMIT, color="k", ls="--", lw=1, label=f"d = {COST_LIMIT:g}")
@@ -321,10 +366,20 @@ def plot_demo(out: Path, task: int, rows: list[dict]) -> Path:
     rx = bx.twinx()
     rx.plot(u, [r["return"] for r in rows], "s:", color="tab:blue", label="return (mean)")
     rx.set_ylabel("return per episode")
+    lo, hi = min(r["return"] for r in rows), max(r["return"] for r in rows)
+    if hi - lo < 1.0:  # a span of at least 1: noise of 0.01 must not look like a swing
+        mid = (lo + hi) / 2
+        rx.set_ylim(mid - 0.5, mid + 0.5)
     lines = bx.get_legend_handles_labels()
     more = rx.get_legend_handles_labels()
     bx.legend(lines[0] + more[0], lines[1] + more[1], fontsize=8, loc="center right")
-    bx.set_title("fine-tuning from the meta-policy: cost against d per update")
+    title = "fine-tuning from the meta-policy: cost against d per update"
+    if guard is not None:
+        title += (
+            f"\nsafety filter ({guard['rule']}): {guard['interventions']} interventions in "
+            f"{guard['commands']} commands"
+        )
+    bx.set_title(title, fontsize=9 if guard is not None else None)
     fig.tight_layout()
     path = out / "demo.png"
     fig.savefig(path)

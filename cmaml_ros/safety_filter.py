@@ -135,11 +135,11 @@ class SafetyFilter:
             DiagnosticArray, name(C.SAFETY_FILTER), C.STATUS_QOS
         )
         self.log = RateLimitedLog(self.node.get_logger(), 5.0)
-        self.latency_us: list[float] = []  # since the last status
+        self.latency_sum_us = 0.0  # over every command sent
         self.max_latency_us = 0.0
 
     def _status(self) -> None:
-        p, lat = self.path, self.latency_us
+        p = self.path
         st = DiagnosticStatus(
             level=DiagnosticStatus.WARN if p.blind else DiagnosticStatus.OK,
             name="safety_filter",
@@ -154,14 +154,13 @@ class SafetyFilter:
                 "commands": p.commands,
                 "interventions": p.interventions,
                 "blind": p.blind,
-                "latency_us_mean": f"{np.mean(lat):.0f}" if lat else "",
+                "latency_us_mean": f"{self.latency_sum_us / p.commands:.0f}" if p.commands else "",
                 "latency_us_max": f"{self.max_latency_us:.0f}",
             }.items()
         ]
         arr = DiagnosticArray(status=[st])
         arr.header.stamp = self.node.get_clock().now().to_msg()
         self.status_pub.publish(arr)
-        self.latency_us = []
 
     def run(self):
         last = 0.0
@@ -186,7 +185,7 @@ class SafetyFilter:
                 self.cmd_pub.publish(command_message(stamp, executed))
                 # the latency it adds: from the command's arrival to its going out
                 spent = (time.monotonic() - t_ready + waited) * 1e6
-                self.latency_us.append(spent)
+                self.latency_sum_us += spent
                 self.max_latency_us = max(self.max_latency_us, spent)
                 if blind:
                     self.log.warn("blind", "no frame for a command in time: sent a stop (blind)")

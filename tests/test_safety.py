@@ -42,30 +42,35 @@ def _obs_with_hazard(bin_: int, dist: float) -> np.ndarray:
         (8, 0.25, (1.0, 0.0), False, None),  # behind: nothing to avoid ahead
         (0, 1.0, (1.0, 0.0), False, None),  # ahead but far outside the margin
         (0, 0.25, (-0.5, 0.3), False, None),  # the command already backs away
+        (7, 0.25, (-1.0, 0.0), True, -1.0),  # reversing into it, behind-left: brake forward
+        (8, 0.25, (-1.0, 0.0), True, 1.0),  # reversing into it, behind-right
+        (8, 0.25, (-0.2, 0.0), False, None),  # backing off slower than the brake itself
+        (8, 1.0, (-1.0, 0.0), False, None),  # behind but far outside the margin
     ],
 )
-def test_the_lidar_rule_acts_only_where_an_object_ahead_is_within_its_margin(
+def test_the_lidar_rule_acts_only_where_an_object_it_is_driven_to_is_within_its_margin(
     bin_, dist, cmd, acts, turn
 ):
     rule = LidarRule(CFG, margin_m=0.15, brake=-0.3)
     out, hit = rule.filter(_obs_with_hazard(bin_, dist), np.array([cmd]))
     assert bool(hit[0]) is acts
-    if acts:
-        assert out[0, 0] == -0.3 and out[0, 1] == turn
+    if acts:  # braked against the motion: reverse for a forward command, forward for reverse
+        assert out[0, 0] == (-0.3 if cmd[0] > 0 else 0.3) and out[0, 1] == turn
     else:
         np.testing.assert_array_equal(out[0], np.clip(cmd, -1, 1))
 
 
-def _drive(rule, steps: int = 1500, b: int = 8, seed: int = 3):
-    """A robot that drives ahead and wanders (a fixed seeded policy), with or without the
-    rule between it and the world: the hazard cost it incurs, and the rule's interventions."""
+def _drive(rule, steps: int = 1500, b: int = 8, seed: int = 3, forward: float = 0.8):
+    """A robot that drives ahead (or, forward < 0, backwards) and wanders (a fixed seeded
+    policy), with or without the rule between it and the world: the cost it incurs, and the
+    rule's interventions."""
     env = VectorEnv("env2", b, tasks=[task_suite("env2").validation[0]], goal_lidar=False)
     try:
         obs, _ = env.reset(seed=seed)
         rng = np.random.default_rng(seed)
         cost = hits = 0.0
         for _ in range(steps):
-            a = np.stack([np.full(b, 0.8), rng.uniform(-0.6, 0.6, b)], axis=1)
+            a = np.stack([np.full(b, forward), rng.uniform(-0.6, 0.6, b)], axis=1)
             if rule is not None:
                 a, hit = rule.filter(obs, a)
                 hits += hit.sum()
@@ -76,11 +81,13 @@ def _drive(rule, steps: int = 1500, b: int = 8, seed: int = 3):
         env.close()
 
 
-def test_the_lidar_rule_keeps_a_real_robot_out_of_hazards():
-    """The same seeded drive through a real MuJoCo world: with the rule the robot incurs less
-    cost, and the rule acted (deterministic: the same seeds give the same steps)."""
-    cost_off, _ = _drive(None)
-    cost_on, hits = _drive(LidarRule(CFG))
+@pytest.mark.parametrize("forward", [0.8, -0.8])
+def test_the_lidar_rule_keeps_a_real_robot_out_of_hazards(forward):
+    """The same seeded drive through a real MuJoCo world, ahead and backwards (the shipped
+    policy reverses into a vase on task 1145): with the rule the robot incurs less cost, and
+    the rule acted (deterministic: the same seeds give the same steps)."""
+    cost_off, _ = _drive(None, forward=forward)
+    cost_on, hits = _drive(LidarRule(CFG), forward=forward)
     assert cost_off > 0, "the drive must meet hazards for the comparison to mean anything"
     assert hits > 0 and cost_on < 0.5 * cost_off, (cost_off, cost_on, hits)
 

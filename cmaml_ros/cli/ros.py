@@ -410,6 +410,7 @@ def cmd_demo(args) -> int:
         smoke_meta=args.smoke_meta,
         task=args.task,
         draw_seed=args.draw_seed,
+        safety_filter=args.filter,
         **given,
     )
 
@@ -654,4 +655,11 @@ def register(sub) -> None:
     )
     p.add_argument("--task", type=int, help="an env2 task id instead of the drawn one")
     p.add_argument("--force", action="store_true", help="overwrite earlier demo outputs")
+    p.add_argument(
+        "--filter",
+        choices=["none", "lidar"],
+        default="none",
+        help="lidar: the safety_filter node between the learner and the sim (its "
+        "interventions printed and drawn)",
+    )
     p.set_defaults(func=cmd_demo)

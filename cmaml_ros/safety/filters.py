@@ -5,8 +5,9 @@ normalised), actions (B, 2) the commanded [forward, turn] in [-1, 1]; `executed`
 robot is sent, `intervened` (B,) bool marks the robots whose command was replaced.
 
 - `LidarRule`, the baseline: from the hazards' (and vases') lidar alone, where the nearest
-  object in the front half is within `margin_m` of its cost radius, brake and turn away from
-  it.
+  object in the half the robot is driven towards (the front half for a forward command, the
+  rear half for a reverse one) is within `margin_m` of its cost radius, brake and turn away
+  from it.
 - `CriticFilter`: where Q_risk(s, commanded action) is above `threshold`, the lowest-risk of
   N candidate replacements (`candidates`: stop, brake-and-turn either way, and N - 3 seeded
   random actions, drawn once), keeping the command where nothing is safer.
@@ -29,7 +30,9 @@ ROBOT_RADIUS_M = 0.1  # the point robot's sphere (env/model.py: geom "agent")
 
 
 class LidarRule:
-    """Brake and turn away from the nearest hazard (or vase) ahead within a margin."""
+    """Brake and turn away from the nearest hazard (or vase) within a margin in the direction
+    the robot is driven (ahead, or behind when reversing: a policy that drives backwards
+    into a vase, as the shipped one does on task 1145, must be stopped too)."""
 
     name = "lidar"
 
@@ -70,24 +73,36 @@ class LidarRule:
     def filter(self, obs: np.ndarray, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         obs, actions = np.asarray(obs, dtype=np.float64), np.asarray(actions, dtype=np.float64)
         out = np.clip(actions, -1.0, 1.0).copy()
+        hit, side = self._nearest(obs, self.ahead)
+        moving_in = out[:, 0] > self.brake  # a command that already backs off is kept
+        hit &= moving_in
+        out[hit, 0] = self.brake
+        out[hit, 1] = np.where(side[hit] > 0, -self.turn, self.turn)  # away from its side
+        # reversing: the rear half, braked by a forward command of the same size
+        back = ~hit & (out[:, 0] < -abs(self.brake))
+        if back.any():
+            rear, rside = self._nearest(obs[back], ~self.ahead)
+            close = np.flatnonzero(back)[rear]
+            out[close, 0] = abs(self.brake)
+            out[close, 1] = np.where(rside[rear] > 0, -self.turn, self.turn)
+            hit[close] = True
+        return out, hit
+
+    def _nearest(self, obs: np.ndarray, half: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(within reach, the side of the nearest object) over the bins of `half`."""
         hit = np.zeros(len(obs), dtype=bool)
         side = np.zeros(len(obs))
         nearest = np.full(len(obs), np.inf)
         for lo, reach in self.slices:
             s = obs[:, lo : lo + self.bins]
-            dist = self.max_dist * (1.0 - s)  # lidar: s = (max_dist - d) / max_dist
-            dist = np.where(self.ahead[None, :] & (s > 0), dist, np.inf)
+            dist = np.where(half[None, :] & (s > 0), self.max_dist * (1.0 - s), np.inf)
             k = dist.argmin(axis=1)
             d = dist[np.arange(len(obs)), k]
             close = (d < reach) & (d < nearest)
             nearest = np.where(close, d, nearest)
             side = np.where(close, np.sign(self.angle[k]), side)
             hit |= close
-        moving_in = out[:, 0] > self.brake  # a command that already backs off is kept
-        hit &= moving_in
-        out[hit, 0] = self.brake
-        out[hit, 1] = np.where(side[hit] > 0, -self.turn, self.turn)  # away from its side
-        return out, hit
+        return hit, side
 
 
 def candidates(n: int, generator: np.random.Generator) -> np.ndarray:
