@@ -25,6 +25,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped
 from rclpy.serialization import deserialize_message
 
@@ -291,8 +292,6 @@ def _updates(path: Path) -> list[dict]:
 
 def filter_status(bag: Path) -> dict | None:
     """The safety filter's last status in the bag (its counts), or None if it holds none."""
-    from diagnostic_msgs.msg import DiagnosticArray
-
     last = None
     for _ch, _t, _pt, raw in iter_messages(bag, lambda ch: ch.topic == "/" + C.SAFETY_FILTER):
         try:

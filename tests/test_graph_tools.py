@@ -147,3 +147,29 @@ def test_the_ros_tools_describe_call_publish_and_stream_against_a_real_sim(ros):
     assert wait_until(lambda: sum(x.strip() == "---" for x in list(seen)) >= 2, 60), seen[-20:]
     assert echo.poll() is None
     assert procs.stop(echo) == 0
+
+
+def test_fast_dds_logs_to_stderr_and_announces_every_half_second():
+    """The project's Fast DDS profile (ros/fastdds_profile.xml, used unless the user names
+    one): its log consumer sends every level to stderr, so a tool's stdout is its answer alone
+    (a shared-memory transport error once came before `param get`'s value); participants
+    re-announce every 0.5 s."""
+    import xml.etree.ElementTree as ET
+
+    from cmaml_ros.ros.session import FASTDDS_PROFILE
+
+    ns = {"d": "http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles"}
+    root = ET.parse(FASTDDS_PROFILE).getroot()
+    assert root.tag == f"{{{ns['d']}}}dds"
+    log = root.find("d:log", ns)
+    assert log.findtext("d:use_default", namespaces=ns) == "FALSE"
+    consumers = log.findall("d:consumer", ns)
+    assert [c.findtext("d:class", namespaces=ns) for c in consumers] == ["StdoutErrConsumer"]
+    prop = consumers[0].find("d:property", ns)
+    assert prop.findtext("d:name", namespaces=ns) == "stderr_threshold"
+    assert prop.findtext("d:value", namespaces=ns) == "Log::Kind::Info"  # the least severe
+    lease = root.find(".//d:participant//d:leaseAnnouncement", ns)
+    assert (lease.findtext("d:sec", namespaces=ns), lease.findtext("d:nanosec", namespaces=ns)) == (
+        "0",
+        "500000000",
+    )

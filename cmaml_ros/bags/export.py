@@ -34,10 +34,15 @@ import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
+import gymnasium
 import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.serialization import deserialize_message
 
 from cmaml_ros.bags.dataset import Episode, iter_episodes
 from cmaml_ros.bags.info import BagError, _estop_ends, open_bag
+from cmaml_ros.bags.mcap_io import iter_messages
+from cmaml_ros.env import GYM_IDS
 from cmaml_ros.env.config import SUITES, suite_config
 
 FORMATS = ("dsrl", "minari")
@@ -58,11 +63,6 @@ class ExportEpisode:
 def _suites(bag: Path) -> dict[tuple[str, int], str]:
     """(namespace, episode) -> the suite its sim named in the episode's start event, in one
     pass over the bag's `<ns>/episode` topics."""
-    from diagnostic_msgs.msg import DiagnosticArray
-    from rclpy.serialization import deserialize_message
-
-    from cmaml_ros.bags.mcap_io import iter_messages
-
     found: dict[tuple[str, int], str] = {}
 
     def want(ch) -> bool:
@@ -150,7 +150,7 @@ def context(episodes: list[ExportEpisode], cost_limit: float) -> dict:
 
 
 def export_dsrl(episodes: list[ExportEpisode], out: Path, ctx: dict) -> Path:
-    import h5py
+    import h5py  # the export extra: loaded only for this format
 
     def cat(f, dtype):
         return np.concatenate([f(x) for x in episodes]).astype(dtype)
@@ -175,11 +175,9 @@ def export_dsrl(episodes: list[ExportEpisode], out: Path, ctx: dict) -> Path:
 
 
 def export_minari(episodes: list[ExportEpisode], out: Path, ctx: dict, name: str) -> Path:
-    import gymnasium
+    # the export extra: loaded only for this format
     import minari
     from minari.data_collector.episode_buffer import EpisodeBuffer
-
-    from cmaml_ros.env import GYM_IDS
 
     dataset_id = f"cmaml_ros/{name}-v0"
     buffers = []

@@ -4,8 +4,10 @@ CLI can take its defaults and choices from the dataclass without importing the o
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 from dataclasses import dataclass
+from pathlib import Path
 
 from cmaml_ros.rl.multiplier_settings import check_config as check_multiplier
 
@@ -35,9 +37,6 @@ PAPER_COST_LIMIT = 5.0
 def recorded_cost_limit(run) -> float | None:
     """The d a run directory was made with (its config.json: a fine-tuning, meta-training or
     training run), or None where it records none."""
-    import json
-    from pathlib import Path
-
     path = Path(run)
     path = path if path.is_dir() else path.parent
     try:

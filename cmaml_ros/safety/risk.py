@@ -137,7 +137,7 @@ def plot_risk_report(report: dict, path: str | Path) -> Path:
     import matplotlib
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # (after the backend is chosen)
 
     fig, (a, b) = plt.subplots(1, 2, figsize=(9, 4), dpi=110)
     cal = [c for c in report["calibration_heldout"] if c["n"]]
