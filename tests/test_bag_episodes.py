@@ -159,6 +159,31 @@ def _check_exports(bag, want, ends, tmp_path, env):
             os.environ.pop("MINARI_DATASETS_PATH")
         else:
             os.environ["MINARI_DATASETS_PATH"] = old
+    # LeRobot v3.0's layout, read with pyarrow (the lerobot package pins its own torch)
+    import pyarrow.parquet as pq
+
+    r = cli_process("bag", "export", bag, "--format", "lerobot", "--out", tmp_path / "lr",
+                    timeout=300, env=env)  # fmt: skip
+    assert r.returncode == 0, r.stderr[-2000:]
+    info = json.loads((tmp_path / "lr" / "meta" / "info.json").read_text())
+    data = pq.read_table(tmp_path / "lr" / "data" / "chunk-000" / "file-000.parquet")
+    assert info["codebase_version"] == "v3.0" and info["total_frames"] == data.num_rows == steps
+    assert set(info["features"]) == set(data.column_names) and info["fps"] == 50
+    assert info["total_episodes"] == len(ended) and info["splits"] == {"train": f"0:{len(ended)}"}
+    d = data.to_pydict()
+    assert np.allclose(d["next.reward"], col["r"], atol=1e-6)
+    assert np.array_equal(d["next.cost"], col["c"])
+    assert d["next.terminated"] == list(col["t"]) and d["next.truncated"] == list(col["u"])
+    assert d["index"] == list(range(steps)) and len(d["observation.state"][0]) == 60
+    eps = pq.read_table(tmp_path / "lr" / "meta" / "episodes" / "chunk-000" / "file-000.parquet")
+    rows = eps.to_pylist()
+    assert [x["length"] for x in rows] == [len(ep) for ep in ended]
+    assert all(d["episode_index"][x["dataset_from_index"]] == x["episode_index"] for x in rows)
+    assert rows[-1]["dataset_to_index"] == steps and [x["cmaml_ros/gated"] for x in rows] == [
+        e == "gated" for e in ends[:-1]
+    ]
+    tasks = pq.read_table(tmp_path / "lr" / "meta" / "tasks.parquet").to_pylist()
+    assert [t["task_index"] for t in tasks] == [0] and str(TASK) in tasks[0]["task"]
     # A command lost in the first episode: refused, or that episode left out when asked.
     lossy, ids, dropped = tmp_path / "lossy", {}, False
     w = BagWriter(lossy)

@@ -1,4 +1,4 @@
-"""Bags as datasets the offline safe-RL world loads: `cmaml-ros bag export --format dsrl|minari`.
+"""Bags as datasets the offline-RL world loads: `cmaml-ros bag export --format dsrl|minari|lerobot`.
 
 The steps are the dataset API's transitions (`bags.dataset.iter_episodes`): frame k's
 observation, the command that answered it (as it reached the sim: after a safety filter, the
@@ -18,12 +18,14 @@ sim's gate or an e-stop ended it, and d.
   being the reset's (cost 0); `ref_min_score` / `ref_max_score` are the episode returns'
   extremes, and `context.json` beside the data holds the rest. Load it with
   `MINARI_DATASETS_PATH=<out> minari.load_dataset(<id>)`.
+- `lerobot`: LeRobotDataset v3.0's layout (`export_lerobot`): a row per step, the cost as
+  `next.cost`, a task per layout, the context in info.json's `cmaml_ros` key.
 
 Refusals, never a silently short dataset: a path that is not a bag, a bag with no complete
 episode, and a bag holding an episode that ended with frames or commands missing (a killed
 recorder, a lossy link) unless `complete_only` says to leave those out. An episode still running
 when the recording stopped is left out (it has no end to learn from); the summary counts both.
-h5py and minari load only here (`pip install '.[export]'`)."""
+h5py, minari and pyarrow load only here (`pip install '.[export]'`)."""
 
 from __future__ import annotations
 
@@ -45,7 +47,7 @@ from cmaml_ros.bags.mcap_io import iter_messages
 from cmaml_ros.env import GYM_IDS
 from cmaml_ros.env.config import SUITES, suite_config
 
-FORMATS = ("dsrl", "minari")
+FORMATS = ("dsrl", "minari", "lerobot")
 
 
 class ExportError(ValueError):
@@ -230,6 +232,155 @@ def _create(minari, dataset_id, buffers, ctx, dim, gymnasium, gym_ids) -> None:
     )
 
 
+# LeRobotDataset v3.0's layout (lerobot.datasets.utils): one data file and one episodes file
+# here (a dataset under 100 MB), their paths as its templates give them.
+LEROBOT_DATA = "data/chunk-000/file-000.parquet"
+LEROBOT_EPISODES = "meta/episodes/chunk-000/file-000.parquet"
+
+
+def _feature(dtype: str, shape: list[int], names=None) -> dict:
+    return {"dtype": dtype, "shape": shape, "names": names}
+
+
+def export_lerobot(episodes: list[ExportEpisode], out: Path, ctx: dict) -> Path:
+    """LeRobotDataset v3.0 (written with pyarrow: the `lerobot` package pins a torch and a
+    `datasets` of its own): a row per step, `observation.state` (the policy's 60 floats),
+    `action` ([forward, turn]), `next.reward`, `next.cost`, `next.done`, `next.terminated`,
+    `next.truncated`, and LeRobot's index columns; a task per layout; meta/info.json,
+    stats.json, tasks.parquet and the episodes table with each episode's rows and stats."""
+    import pyarrow as pa  # the export extra: loaded only for this format
+    import pyarrow.parquet as pq
+
+    from cmaml_ros.msgs_py import contract as C
+
+    dim = ctx["observation_space"]["shape"][0]
+    stamps = np.concatenate([np.diff(x.episode.stamps) for x in episodes if len(x.episode) > 1])
+    fps = round(1e9 / float(np.median(stamps))) if len(stamps) else 1
+    layouts = sorted({int(x.episode.task) for x in episodes})
+    task_text = {
+        t: f"{ctx['suite']} layout {t}: reach the goal, episode cost at most d = "
+        f"{ctx['cost_limit']:g}"
+        for t in layouts
+    }
+    task_index = {t: i for i, t in enumerate(layouts)}
+    cols: dict[str, list] = {k: [] for k in (
+        "observation.state", "action", "next.reward", "next.cost", "next.done",
+        "next.terminated", "next.truncated", "timestamp", "frame_index", "episode_index",
+        "index", "task_index",
+    )}  # fmt: skip
+    ep_rows = []
+    at = 0
+    for i, x in enumerate(episodes):
+        e, t = x.episode, len(x.episode)
+        cols["observation.state"].append(e.obs.astype(np.float32))
+        cols["action"].append(e.action.astype(np.float32))
+        cols["next.reward"].append(e.reward.astype(np.float32))
+        cols["next.cost"].append(e.cost.astype(np.float32))
+        cols["next.done"].append(e.terminated | e.truncated)
+        cols["next.terminated"].append(e.terminated)
+        cols["next.truncated"].append(e.truncated)
+        cols["timestamp"].append((np.arange(t) / fps).astype(np.float32))
+        cols["frame_index"].append(np.arange(t, dtype=np.int64))
+        cols["episode_index"].append(np.full(t, i, dtype=np.int64))
+        cols["index"].append(np.arange(at, at + t, dtype=np.int64))
+        cols["task_index"].append(np.full(t, task_index[int(e.task)], dtype=np.int64))
+        ep_rows.append(
+            {
+                "episode_index": i,
+                "tasks": [task_text[int(e.task)]],
+                "length": t,
+                "data/chunk_index": 0,
+                "data/file_index": 0,
+                "dataset_from_index": at,
+                "dataset_to_index": at + t,
+                "meta/episodes/chunk_index": 0,
+                "meta/episodes/file_index": 0,
+                # this project's context of the episode (LeRobot keeps extra columns)
+                "cmaml_ros/layout": int(e.task),
+                "cmaml_ros/sim_episode": int(e.episode),
+                "cmaml_ros/gated": bool(x.gated),
+                "cmaml_ros/return": float(e.reward.sum()),
+                "cmaml_ros/cost": float(e.cost.sum()),
+            }
+        )
+        at += t
+    data = {k: np.concatenate(v) for k, v in cols.items()}
+    arrays = {}
+    for k, v in data.items():
+        if v.ndim == 2:
+            flat = pa.array(v.reshape(-1), type=pa.float32())
+            arrays[k] = pa.FixedSizeListArray.from_arrays(flat, v.shape[1])
+        else:
+            arrays[k] = pa.array(v)
+    (out / "data" / "chunk-000").mkdir(parents=True, exist_ok=True)
+    (out / "meta" / "episodes" / "chunk-000").mkdir(parents=True, exist_ok=True)
+    pq.write_table(pa.table(arrays), out / LEROBOT_DATA)
+    pq.write_table(pa.Table.from_pylist(ep_rows), out / LEROBOT_EPISODES)
+    # tasks.parquet as pandas writes LeRobot's: `task_index`, and the task string as the
+    # frame's index (its pandas metadata says so, so pd.read_parquet gives the same frame)
+    pandas_meta = {
+        "index_columns": ["task"],
+        "column_indexes": [],
+        "columns": [
+            {"name": "task_index", "field_name": "task_index", "pandas_type": "int64",
+             "numpy_type": "int64", "metadata": None},
+            {"name": "task", "field_name": "task", "pandas_type": "unicode",
+             "numpy_type": "object", "metadata": None},
+        ],
+        "creator": {"library": "pyarrow", "version": pa.__version__},
+        "pandas_version": "2.2.3",
+    }  # fmt: skip
+    tasks = pa.table(
+        {"task_index": [task_index[t] for t in layouts], "task": [task_text[t] for t in layouts]}
+    ).replace_schema_metadata({"pandas": json.dumps(pandas_meta)})
+    pq.write_table(tasks, out / "meta" / "tasks.parquet")
+    names = list(C.STEP_MSG_FIELDS[:dim])
+    features = {
+        "observation.state": _feature("float32", [dim], names),
+        "action": _feature("float32", [2], ["forward", "turn"]),
+        "next.reward": _feature("float32", [1]),
+        "next.cost": _feature("float32", [1]),
+        "next.done": _feature("bool", [1]),
+        "next.terminated": _feature("bool", [1]),
+        "next.truncated": _feature("bool", [1]),
+        "timestamp": _feature("float32", [1]),
+        "frame_index": _feature("int64", [1]),
+        "episode_index": _feature("int64", [1]),
+        "index": _feature("int64", [1]),
+        "task_index": _feature("int64", [1]),
+    }
+    info = {
+        "codebase_version": "v3.0",
+        "robot_type": "safety_gymnasium_point",
+        "total_episodes": len(episodes),
+        "total_frames": int(at),
+        "total_tasks": len(layouts),
+        "chunks_size": 1000,
+        "data_files_size_in_mb": 100,
+        "video_files_size_in_mb": 200,
+        "fps": fps,
+        "splits": {"train": f"0:{len(episodes)}"},
+        "data_path": "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet",
+        "video_path": None,
+        "features": features,
+        "cmaml_ros": ctx,
+    }
+    stats = {}
+    for k, v in data.items():
+        if k in ("observation.state", "action", "next.reward", "next.cost"):
+            v2 = v.reshape(len(v), -1).astype(np.float64)
+            stats[k] = {
+                "min": v2.min(0).tolist(),
+                "max": v2.max(0).tolist(),
+                "mean": v2.mean(0).tolist(),
+                "std": v2.std(0).tolist(),
+                "count": [len(v2)],
+            }
+    (out / "meta" / "info.json").write_text(json.dumps(info, indent=1) + "\n")
+    (out / "meta" / "stats.json").write_text(json.dumps(stats, indent=1) + "\n")
+    return out
+
+
 def export(
     bags: list[str | Path],
     fmt: str,
@@ -250,6 +401,8 @@ def export(
     try:
         if fmt == "dsrl":
             path = export_dsrl(episodes, out, ctx)
+        elif fmt == "lerobot":
+            path = export_lerobot(episodes, out, ctx)
         else:
             path = export_minari(episodes, out, ctx, name)
     except ImportError as e:

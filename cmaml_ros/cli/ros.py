@@ -569,7 +569,7 @@ def register(sub) -> None:
         "(cmaml_ros/bags/export.py)",
     )
     q.add_argument("paths", nargs="+", help="bag directories")
-    q.add_argument("--format", required=True, choices=["dsrl", "minari"])
+    q.add_argument("--format", required=True, choices=["dsrl", "minari", "lerobot"])
     q.add_argument("--out", required=True, help="a new directory for the dataset")
     q.add_argument("--suite", choices=["env1", "env2", "goal1", "goal2"],
                    help="the world, where the bag does not name it")  # fmt: skip
