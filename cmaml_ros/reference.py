@@ -11,7 +11,6 @@ import importlib
 from dataclasses import dataclass
 from pathlib import Path
 
-from cmaml_ros.cli import build_parser
 from cmaml_ros.ros.params import params_yaml, specs, yaml_value
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -107,7 +106,9 @@ def _flags(parser: argparse.ArgumentParser) -> list[str]:
     return rows
 
 
-def render() -> str:
+def render(parser: argparse.ArgumentParser) -> str:
+    """The page, from the nodes' dataclasses and `parser` (the CLI's: `cli.build_parser()`,
+    passed in so that this module needs nothing of the CLI)."""
     lines = [
         "# Reference",
         "",
@@ -137,7 +138,7 @@ def render() -> str:
             )
         lines.append("")
     lines += ["## Commands", ""]
-    for path, sub, help_ in _commands(build_parser(), "cmaml-ros"):
+    for path, sub, help_ in _commands(parser, "cmaml-ros"):
         lines += [f"### `{path}`", "", _cell(help_ or sub.description or ""), ""]
         rows = _flags(sub)
         if rows:
@@ -155,22 +156,22 @@ def params_files() -> dict[Path, str]:
     }
 
 
-def outputs() -> dict[Path, str]:
-    return {REFERENCE: render(), **params_files()}
+def outputs(parser: argparse.ArgumentParser) -> dict[Path, str]:
+    return {REFERENCE: render(parser), **params_files()}
 
 
-def stale(root: Path = ROOT) -> list[Path]:
+def stale(parser: argparse.ArgumentParser, root: Path = ROOT) -> list[Path]:
     """The generated files whose committed text differs from what the code gives."""
     return [
         p
-        for p, text in outputs().items()
+        for p, text in outputs(parser).items()
         if not (root / p).is_file() or (root / p).read_text() != text
     ]
 
 
-def write(root: Path = ROOT) -> list[Path]:
-    changed = stale(root)
-    for p, text in outputs().items():
+def write(parser: argparse.ArgumentParser, root: Path = ROOT) -> list[Path]:
+    changed = stale(parser, root)
+    for p, text in outputs(parser).items():
         if p in changed:
             (root / p).write_text(text)
     return changed

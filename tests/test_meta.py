@@ -502,8 +502,8 @@ def test_profile_overrides_are_typed_and_checked():
 
 
 def test_fine_tuning_aims_its_multiplier_a_margin_below_d():
-    from cmaml_ros.meta.cmaml import rl_config_for
     from cmaml_ros.meta.finetune import finetune_rl_config
+    from cmaml_ros.meta.profiles import rl_config_for
     from cmaml_ros.rl.algos import make_lagrange
 
     prof = load_profile("safe-quick", finetune_cost_margin=0.0)
@@ -799,8 +799,8 @@ def test_every_import_inside_a_function_says_why():
 
 
 def test_finetune_rl_overrides_reach_the_fine_tuning_config_only():
-    from cmaml_ros.meta.cmaml import rl_config_for
     from cmaml_ros.meta.finetune import finetune_rl_config
+    from cmaml_ros.meta.profiles import rl_config_for
 
     prof = load_profile("safe-quick", finetune_rl={"cost_line_search": True, "log_std_max": -1.0})
     cfg = finetune_rl_config(prof, "trpo-lag")

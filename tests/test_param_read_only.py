@@ -138,7 +138,9 @@ def test_the_reference_marks_every_parameter_a_node_refuses_at_runtime():
     from cmaml_ros.sim import params as sim_params
 
     safety = {"sim": sim_params.SAFETY_PARAMS, "safety_monitor": SafetyMonitor.SAFETY_PARAMS}
-    text = reference.render()
+    from cmaml_ros.cli import build_parser
+
+    text = reference.render(build_parser())
     for doc in reference.NODES:
         section = text.split(f"### {doc.name} (", 1)[1].split("\n### ", 1)[0].splitlines()
         for s in specs(reference.params_class(doc)):

@@ -23,8 +23,8 @@ def test_the_probe_is_the_meta_training_inner_loop_and_the_fine_tuning_rule(tmp_
     """Row k of the `inner` rule is the rollout the meta-training inner loop (worker.run_task
     with k steps) collects after k updates, and the `finetune` rule's rows are the protocol's
     own run on that (task, seed): bit for bit."""
-    from cmaml_ros.meta.cmaml import rl_config_for
     from cmaml_ros.meta.finetune import FinetuneJob, finetune_rl_config, run_finetune
+    from cmaml_ros.meta.profiles import rl_config_for
     from cmaml_ros.meta.worker import TaskJob, run_task
     from cmaml_ros.rl.algos import Agent, agent_state
     from cmaml_ros.rl.config import RLConfig

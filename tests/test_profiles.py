@@ -8,8 +8,7 @@ import json
 
 import pytest
 
-from cmaml_ros.meta.cmaml import rl_config_for
-from cmaml_ros.meta.profiles import PROFILE_OWNED_RL, load_profile
+from cmaml_ros.meta.profiles import PROFILE_OWNED_RL, load_profile, rl_config_for
 from cmaml_ros.rl.config import RLConfig
 from cmaml_ros.studies.study import InitSpec, StudyError, check_meta_matches
 
@@ -115,7 +114,7 @@ def test_one_edit_a_new_rl_field_reaches_the_cli_the_profile_a_study_and_the_lea
     code = f"""
 from cmaml_ros.cli import build_parser
 from cmaml_ros.cli.learn import train_config
-from cmaml_ros.meta.cmaml import rl_config_for
+from cmaml_ros.meta.profiles import rl_config_for
 from cmaml_ros.meta.learner import finetune_config
 from cmaml_ros.meta.profiles import load_profile
 from cmaml_ros.studies.study import init_profile, load_study

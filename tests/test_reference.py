@@ -9,14 +9,15 @@ from cmaml_ros.ros.params import declare, param, params_yaml, specs
 
 
 def test_the_committed_reference_and_params_files_are_what_the_code_generates():
-    assert reference.stale() == [], "run `cmaml-ros reference --write`"
+    from cmaml_ros.cli import build_parser
+
+    assert reference.stale(build_parser()) == [], "run `cmaml-ros reference --write`"
 
 
 def test_every_command_and_every_nodes_parameter_is_in_the_reference():
-
     from cmaml_ros.cli import build_parser
 
-    text = reference.render()
+    text = reference.render(build_parser())
     for path, _parser, _help in reference._commands(build_parser(), "cmaml-ros"):
         assert f"### `{path}`" in text
     for doc in reference.NODES:

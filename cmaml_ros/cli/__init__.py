@@ -49,15 +49,15 @@ def _cmd_reference(args) -> int:
     from cmaml_ros import reference
 
     if args.check:
-        stale = reference.stale()
+        stale = reference.stale(build_parser())
         for path in stale:
             print(f"stale: {path} (run `cmaml-ros reference --write`)", file=sys.stderr)
         return 1 if stale else 0
     if args.write:
-        for path in reference.write():
+        for path in reference.write(build_parser()):
             print(f"wrote {path}")
         return 0
-    print(reference.render(), end="")
+    print(reference.render(build_parser()), end="")
     return 0
 
 

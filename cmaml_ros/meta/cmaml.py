@@ -33,7 +33,7 @@ from tqdm import tqdm
 
 from cmaml_ros.env import VectorEnv, suite_config, task_suite
 from cmaml_ros.meta.backends import make_pool, run_meta_batch
-from cmaml_ros.meta.profiles import Profile
+from cmaml_ros.meta.profiles import Profile, rl_config_for
 from cmaml_ros.meta.variants import META_ALGOS, PRETRAIN, VARIANTS, Variant  # noqa: F401
 from cmaml_ros.meta.worker import TaskJob, TaskResult
 from cmaml_ros.provenance import stamp
@@ -154,26 +154,6 @@ def rollouts_per_task(profile: Profile) -> int:
     """Rollouts a task costs per meta-iteration: N adaptation rollouts (the first one is the
     meta-policy's own) plus the fresh rollout of the adapted policy."""
     return max(profile.inner_steps, 1) + 1
-
-
-def rl_config_for(profile: Profile, inner_algo: str, cost_limit: float | None = None) -> RLConfig:
-    """The inner loop's RLConfig: what the profile owns (the algorithm, d and its
-    meta-training margin, the batch shape, the multiplier's start and step, the seed), then
-    its nested `rl` (every other RLConfig field)."""
-    cfg = RLConfig(
-        algo=inner_algo,
-        cost_limit=profile.cost_limit if cost_limit is None else cost_limit,
-        cost_margin=profile.meta_cost_margin,  # fine-tuning sets its own (finetune.py)
-        num_envs=profile.num_envs,
-        steps_per_epoch=profile.steps_per_rollout,
-        lambda_init=profile.lambda_init,
-        lambda_lr=profile.lambda_lr,
-        seed=profile.seed,
-    )
-    if profile.rl:
-        cfg = RLConfig.from_dict({**cfg.to_dict(), **profile.rl})
-    cfg.validate()
-    return cfg
 
 
 def meta_multiplier(profile: Profile, cost_limit: float, init: float, lr: float) -> Multiplier:
@@ -568,11 +548,6 @@ def pretrain(
     return status
 
 
-def prepare_out(out: Path, force: bool, resume: bool) -> None:
-    """The same rules as single-task runs: never overwrite without --force."""
-    prepare_run_dir(out, force, resume)
-
-
 def meta_train(
     algo: str,
     profile: Profile,
@@ -594,7 +569,7 @@ def meta_train(
     out = Path(out)
     if algo not in META_ALGOS:
         raise ValueError(f"unknown meta algorithm {algo!r}; valid: {', '.join(META_ALGOS)}")
-    prepare_out(out, force, resume)
+    prepare_run_dir(out, force, resume)  # single-task runs' rules: never overwrite unasked
     (out / "config.json").write_text(
         json.dumps(
             {

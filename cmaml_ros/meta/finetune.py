@@ -22,8 +22,7 @@ from tqdm import tqdm
 
 from cmaml_ros.env import suite_config, task_suite
 from cmaml_ros.meta.backends import imap_groups
-from cmaml_ros.meta.cmaml import prepare_out, rl_config_for
-from cmaml_ros.meta.profiles import Profile
+from cmaml_ros.meta.profiles import Profile, rl_config_for
 from cmaml_ros.meta.worker import LOCKSTEP_SHARED, lockstep_groups, run_alone, run_lockstep
 from cmaml_ros.provenance import stamp
 from cmaml_ros.rl import checkpoint
@@ -37,6 +36,7 @@ from cmaml_ros.rl.algos import (
 from cmaml_ros.rl.config import RLConfig
 from cmaml_ros.rl.nets import CriticPair
 from cmaml_ros.rl.offline import apply_critic_init, load_critic
+from cmaml_ros.rl.train import prepare_run_dir
 
 FIELDS = [
     "init", "task", "seed", "step", "return", "cost", "lambda", "episode_costs", "cost_per_step",
@@ -317,7 +317,7 @@ def finetune(
             raise ValueError(f"{critic_init} is a {critic['target']} critic, not a cost critic")
     cfg = finetune_rl_config(profile, algo, cost_limit)
     out = Path(out)
-    prepare_out(out, force, resume=resume)
+    prepare_run_dir(out, force, resume=resume)
     # What the runs were: the profile, the agent's config (its cost target) and the judged d.
     (out / "config.json").write_text(
         json.dumps(

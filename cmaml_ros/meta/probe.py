@@ -31,7 +31,6 @@ from tqdm import tqdm
 
 from cmaml_ros.env import suite_config, task_suite
 from cmaml_ros.meta.backends import imap_groups
-from cmaml_ros.meta.cmaml import prepare_out, rl_config_for
 from cmaml_ros.meta.finetune import (
     FinetuneJob,
     finetune_jobs,
@@ -39,11 +38,12 @@ from cmaml_ros.meta.finetune import (
     load_init,
     run_finetunes,
 )
-from cmaml_ros.meta.profiles import Profile
+from cmaml_ros.meta.profiles import Profile, rl_config_for
 from cmaml_ros.meta.worker import TaskJob, lockstep_groups, run_tasks
 from cmaml_ros.provenance import stamp
 from cmaml_ros.rl.algos import Agent, agent_from_state, agent_state
 from cmaml_ros.rl.config import RLConfig
+from cmaml_ros.rl.train import prepare_run_dir
 
 RULES = ("inner", "finetune")
 FIELDS = [
@@ -186,7 +186,7 @@ def probe(
     else:
         meta_state = state
     meta_lambda = float(agent_from_state(meta_state, obs_dim=obs_dim).lagrange.value)
-    prepare_out(out, force=True, resume=False)
+    prepare_run_dir(out, force=True, resume=False)
     workers = profile.workers if workers is None else workers
     nthread = 1 if workers > 1 else None
     probe_seeds = [PROBE_SEED0 + s for s in range(seeds)]

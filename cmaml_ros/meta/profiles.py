@@ -349,3 +349,23 @@ def load_profile(name_or_path: str | Path, **overrides) -> Profile:
     if prof.cost_limit < 0:
         raise ValueError(f"profile {path}: cost_limit must be >= 0")
     return prof
+
+
+def rl_config_for(profile: Profile, inner_algo: str, cost_limit: float | None = None) -> RLConfig:
+    """The inner loop's RLConfig: what the profile owns (the algorithm, d and its
+    meta-training margin, the batch shape, the multiplier's start and step, the seed), then
+    its nested `rl` (every other RLConfig field)."""
+    cfg = RLConfig(
+        algo=inner_algo,
+        cost_limit=profile.cost_limit if cost_limit is None else cost_limit,
+        cost_margin=profile.meta_cost_margin,  # fine-tuning sets its own (finetune.py)
+        num_envs=profile.num_envs,
+        steps_per_epoch=profile.steps_per_rollout,
+        lambda_init=profile.lambda_init,
+        lambda_lr=profile.lambda_lr,
+        seed=profile.seed,
+    )
+    if profile.rl:
+        cfg = RLConfig.from_dict({**cfg.to_dict(), **profile.rl})
+    cfg.validate()
+    return cfg
