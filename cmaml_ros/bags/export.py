@@ -42,7 +42,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.serialization import deserialize_message
 
 from cmaml_ros.bags.dataset import Episode, iter_episodes
-from cmaml_ros.bags.info import BagError, _estop_ends, open_bag
+from cmaml_ros.bags.info import BagError, estop_ends, open_bag
 from cmaml_ros.bags.mcap_io import iter_messages
 from cmaml_ros.env import GYM_IDS
 from cmaml_ros.env.config import SUITES, suite_config
@@ -96,7 +96,7 @@ def read_episodes(
             open_bag(bag)
         except BagError as e:
             raise ExportError(str(e)) from None
-        ends, suites = _estop_ends(bag), _suites(bag)
+        ends, suites = estop_ends(bag), _suites(bag)
         for e in iter_episodes([bag], complete_only=False):
             if not e.complete:
                 if e.terminated[-1] or e.truncated[-1]:

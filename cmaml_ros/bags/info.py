@@ -16,7 +16,7 @@ __all__ = ["BagError", "BagRecoveryWarning", "bag_info", "episode_summary", "for
 DIAGNOSTIC_ARRAY = "diagnostic_msgs/msg/DiagnosticArray"
 
 
-def _estop_ends(path: Path) -> dict[tuple[str, int], bool]:
+def estop_ends(path: Path) -> dict[tuple[str, int], bool]:
     """(namespace, episode) -> whether an e-stop or the command gate ended it, from the sims'
     `<ns>/episode` end events (the sim's own account: `estop` in its values)."""
     # rclpy and the ROS messages load only for --episodes (bag info itself reads no message)
@@ -57,7 +57,7 @@ def episode_summary(path: str | Path) -> dict:
 
     path = Path(path)
     open_bag(path)  # a BagError for what is not a bag, before any episode is read
-    ends = _estop_ends(path)
+    ends = estop_ends(path)
     rows = []
     for e in iter_episodes([path], complete_only=False):
         if e.terminated[-1]:  # its last recorded transition ended it
