@@ -6,6 +6,8 @@
 launch:
 - arg: {name: task, default: "1258"}        # an env2 test-set task (make demo's draw, seed 0)
 - arg: {name: updates, default: "4"}
+# the learner's initialisation: a run directory or checkpoint, or random
+- arg: {name: init, default: "cmaml_ros/models/cmaml-trpo-lag-protocol"}
 - arg: {name: steps_per_update, default: "3000"}  # env steps a fine-tuning update collects
 - arg: {name: cost_limit, default: "5.0"}
 - arg: {name: cost_budget, default: "4.0"}  # the command gate at d - 1: every episode ends within d
@@ -47,7 +49,7 @@ launch:
     on_exit: shutdown                   # the stack ends when fine-tuning is done
     param:
     - {name: mode, value: finetune}
-    - {name: init, value: cmaml_ros/models/cmaml-trpo-lag-protocol}
+    - {name: init, value: $(var init)}
     - {name: finetune_profile, value: protocol}
     - {name: updates, value: $(var updates)}
     - {name: steps_per_update, value: $(var steps_per_update)}

@@ -184,6 +184,17 @@ def _check_exports(bag, want, ends, tmp_path, env):
     ]
     tasks = pq.read_table(tmp_path / "lr" / "meta" / "tasks.parquet").to_pylist()
     assert [t["task_index"] for t in tasks] == [0] and str(TASK) in tasks[0]["task"]
+    # Two recordings of one namespace (two runs, both from frame 0) are two runs' episodes,
+    # never one sim's (they were merged into one before: train-critic counted 1 of 2)
+    import shutil
+
+    from cmaml_ros.bags.dataset import iter_episodes
+
+    twin = tmp_path / "twin"
+    shutil.copytree(bag, twin)
+    one = list(iter_episodes([bag], complete_only=False))
+    two = list(iter_episodes([bag, twin], complete_only=False))
+    assert [len(e) for e in two] == [len(e) for e in one] * 2
     # A command lost in the first episode: refused, or that episode left out when asked.
     lossy, ids, dropped = tmp_path / "lossy", {}, False
     w = BagWriter(lossy)

@@ -68,4 +68,6 @@ def test_the_meta_training_and_ros_blocks_run(tmp_path):
     assert (tmp_path / "risk.json").is_file() and (tmp_path / "risk.png").is_file()
     assert (tmp_path / "minari" / "cmaml_ros" / "bags-v0" / "data" / "main_data.hdf5").is_file()
     assert (tmp_path / "filter" / "demo.png").is_file()
+    for init in ("random", "shipped"):
+        assert (tmp_path / "risk-bags" / f"{init}-1" / "bag" / "metadata.yaml").is_file()
     assert "ready:" in (tmp_path / "filter" / "logs" / "safety_filter.log").read_text()

@@ -8,9 +8,10 @@ next episode's first frame, which no command answers in between. So transition k
 is (frame k's obs, command stamped with frame k's stamp, frame k+1's reward / cost / flags /
 obs), for k = 0 .. final - 1.
 
-`iter_episodes(paths)` streams: messages are read in log-time order (several bag directories
-are merged; split files follow each other; bags whose recorder was killed are recovered, with a
-warning), and only the open episodes of each namespace are held in memory. Frames and commands
+`iter_episodes(paths)` streams: each bag's messages are read in log-time order (several bags
+are read one after another, each its own run: their sims are never merged, whatever their
+namespaces; a bag's split files follow each other; bags whose recorder was killed are
+recovered, with a warning), and only the open episodes of each namespace are held in memory. Frames and commands
 are matched by stamp, not by arrival order, and an episode is closed only after the next
 one has begun and a command newer than its frames has been read (see LAG_FRAMES), so a
 command that reached the recorder after later frames still counts. `complete_only=True`
@@ -24,6 +25,7 @@ from __future__ import annotations
 import warnings
 from collections.abc import Iterator
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 from geometry_msgs.msg import TwistStamped
@@ -218,25 +220,28 @@ def iter_episodes(
             leaf == C.CMD_VEL and ch.msgtype == TWIST_STAMPED
         )
 
-    sims: dict[str, _Namespace] = {}
     bad: dict[str, int] = {}
-    for ch, _t, _pt, raw in iter_messages(paths, want):
-        ns, leaf = _split(ch.topic)
-        sim = sims.get(ns)
-        if sim is None:
-            sim = sims[ns] = _Namespace(ns, complete_only)
-        try:
-            if leaf == C.CMD_VEL:
-                sim.command(*parse_twist_stamped(raw))
+    # One bag at a time: two recordings are two runs, whose sims may share a namespace and
+    # stamps (every run starts at frame 0); merged, their frames would be taken for one sim's.
+    for path in [paths] if isinstance(paths, str | Path) else list(paths):
+        sims: dict[str, _Namespace] = {}
+        for ch, _t, _pt, raw in iter_messages([path], want):
+            ns, leaf = _split(ch.topic)
+            sim = sims.get(ns)
+            if sim is None:
+                sim = sims[ns] = _Namespace(ns, complete_only)
+            try:
+                if leaf == C.CMD_VEL:
+                    sim.command(*parse_twist_stamped(raw))
+                    continue
+                msg = parse_joint_state(raw)
+                obs, step, cost = decode_step(msg)
+            except MessageError:
+                bad[ch.topic] = bad.get(ch.topic, 0) + 1
                 continue
-            msg = parse_joint_state(raw)
-            obs, step, cost = decode_step(msg)
-        except MessageError:
-            bad[ch.topic] = bad.get(ch.topic, 0) + 1
-            continue
-        yield from sim.frame(obs, step, cost, msg.stamp_ns)
-    for sim in sims.values():
-        yield from sim.close_all()
+            yield from sim.frame(obs, step, cost, msg.stamp_ns)
+        for sim in sims.values():
+            yield from sim.close_all()
     for topic, n in bad.items():
         warnings.warn(
             f"{topic}: {n} messages are not valid contract messages; skipped", stacklevel=2
