@@ -6,7 +6,7 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 export ROS_AUTOMATIC_DISCOVERY_RANGE ?= LOCALHOST
 
-.PHONY: demo test test-bench test-install bench repro lint format clean venv
+.PHONY: demo test test-e2e test-bench test-install bench repro lint format clean venv
 
 # The project's own ROS interfaces (the Finetune action) are generated and compiled into the
 # venv by scripts/build_interfaces.py (the rosidl generators come with the ROS wheels).
@@ -47,6 +47,12 @@ test: $(STAMP)
 	$(VENV)/bin/ruff format --check .
 	@$(BYTECODE)
 	$(PY) -m pytest -q $(if $(filter-out 0,$(TEST_WORKERS)),-n $(TEST_WORKERS) --dist loadgroup)
+
+# The end-to-end tests (marker `e2e`: whole stacks and pipelines, 10-40 s each), out of the
+# 5-minute suite; CI runs them after `make test`.
+test-e2e: $(STAMP)
+	@$(BYTECODE)
+	$(PY) -m pytest -q -m e2e $(if $(filter-out 0,$(TEST_WORKERS)),-n $(TEST_WORKERS) --dist loadgroup)
 
 # Every benchmark at its shortest (tests/test_benchmarks.py, marker `bench`) and docs/howto.md's
 # ROS blocks (tests/test_howto.py): minutes of ROS stacks, one at a time (each takes a ROS domain from its pid). CI runs it after `make test`.

@@ -9,6 +9,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
 from rosproc import Output
 
 ROOT = Path(__file__).parents[1]
@@ -50,6 +51,7 @@ def _bag_summary(bag: Path) -> tuple[set[str], set[str]]:
     return topics, codecs
 
 
+@pytest.mark.e2e
 def test_the_launch_file_runs_twice_each_run_in_a_new_directory(ros, tmp_path):
     """launch/demo.launch.yaml as shipped but for its paths (absolute, as the test runs
     elsewhere) and a short update: its default `out` is runs/launch_<stamp>. The recorder
@@ -82,6 +84,7 @@ def test_the_launch_file_runs_twice_each_run_in_a_new_directory(ros, tmp_path):
     assert some == set(kept)
 
 
+@pytest.mark.e2e
 def test_the_readmes_learner_command_runs_twice_and_a_given_out_is_still_refused(ros, tmp_path):
     _, procs = ros
     sim = procs.start("cmaml_ros.sim_node", "--ros-args", *SIM)

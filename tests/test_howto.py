@@ -55,6 +55,7 @@ def test_every_block_is_marked_and_every_mark_is_known():
     assert "tests/test_deploy_node.py" in text and "tests/test_viz.py" in text
 
 
+@pytest.mark.e2e
 def test_the_train_block_runs(tmp_path):
     run_blocks("suite", tmp_path, timeout_s=300)
     assert (tmp_path / "train" / "checkpoint.json").is_file()

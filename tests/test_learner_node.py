@@ -12,6 +12,7 @@ import subprocess
 import sys
 import time
 
+import pytest
 from rosnodes import (
     SIM,
     TASK,
@@ -78,6 +79,7 @@ def test_realtime_finetune_keeps_driving_the_robot_while_it_updates(ros, tmp_pat
     assert marks.count(MARKS["update_start"]) == 2 and marks.count(MARKS["update_end"]) == 2
 
 
+@pytest.mark.e2e
 def test_finetune_as_an_action_gives_feedback_a_result_and_saves_on_cancel(ros, tmp_path):
     """learner_node action:=true serves cmaml_ros_interfaces/action/Finetune: a goal sets the
     sims' task and makes its updates with feedback per update; a cancel ends the update in
@@ -276,6 +278,7 @@ def test_the_learner_refuses_a_bad_init_and_an_unasked_resume_in_one_line(ros, t
     assert "Traceback" not in log
 
 
+@pytest.mark.e2e
 def test_finetune_publishes_signed_policies_that_a_deploy_node_loads_and_it_refuses_the_rest(
     ros, tmp_path
 ):

@@ -195,6 +195,7 @@ def test_resume_reproduces_the_uninterrupted_run(tmp_path):
     assert a == b
 
 
+@pytest.mark.e2e
 def test_smoke_profile_end_to_end(tmp_path):
     """meta-train C-MAML and a baseline, fine-tune C-MAML and random, plot: every output parses."""
     import csv
@@ -656,6 +657,7 @@ def test_finetune_rows_log_the_cost_of_every_step_gated_episodes_included():
     )
 
 
+@pytest.mark.e2e
 def test_online_fine_tuning_without_ros_acts_while_it_updates_and_resumes(tmp_path):
     """meta/online.py, the loop learner_node runs, on the in-process VectorEnv: every update
     is checkpointed before it is logged; acting while updating (in the update process) steps

@@ -163,6 +163,7 @@ launch:
 """
 
 
+@pytest.mark.e2e
 def test_every_node_has_a_name_of_its_own_on_the_graph_started_by_launch(ros, tmp_path):
     """A launch file of every node kind (`-r __node:=NAME` for each, as ros2 launch does):
     no name on the graph twice, and `param get` on each launched node answers with the value
@@ -287,6 +288,7 @@ def _updates_done(out: Path) -> int:
         return 0
 
 
+@pytest.mark.e2e
 def test_every_node_answers_param_get_within_2_s_while_at_its_heaviest_work(ros, tmp_path):
     """A learner fine-tuning the shipped policy on a lockstep sim (its rollouts drive the sim
     as fast as it steps; its updates and critic fits keep its own process busy), with the

@@ -156,6 +156,7 @@ def test_a_failing_task_raises_its_error_in_the_driver(ray_local, tmp_path):
     assert ray_local.is_initialized()
 
 
+@pytest.mark.e2e
 def test_bench_scale_reports_every_figure(ray_local, tmp_path, capsys):
     from cmaml_ros.cli import main
 

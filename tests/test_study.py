@@ -173,6 +173,7 @@ def test_meta_from_must_name_an_init_that_meta_trains(tmp_path):
         load_study(path)
 
 
+@pytest.mark.e2e
 def test_every_committed_study_report_recomputes_from_its_csvs(tmp_path):
     """The tables of each results/<study>/REPORT.md are what its committed CSVs give."""
     import shutil

@@ -71,6 +71,7 @@ def _wait_for(pred, timeout_s: float, what: str, proc):
     raise AssertionError(f"timed out waiting for {what}")
 
 
+@pytest.mark.e2e
 def test_train_and_bench_jobs_run_resume_report_and_export(tmp_path):
     head = _head()
     path = tmp_path / "study.yaml"
