@@ -50,9 +50,11 @@ def test_every_block_is_marked_and_every_mark_is_known():
     assert text.count("```bash") == len(BLOCK.findall(text)) + 1  # + the set-up block
     assert {k for k, _ in BLOCK.findall(text)} <= {"suite", "bench", "none"}
     # the one block not run names the tests that cover what it does
-    for body in blocks("none"):
-        assert "lifecycle" in body and "viz:=true" in body
-    assert "tests/test_deploy_node.py" in text and "tests/test_viz.py" in text
+    nothing = blocks("none")
+    assert len(nothing) == 2 and "lifecycle" in nothing[0] and "viz:=true" in nothing[0]
+    assert "colcon build" in nothing[1]
+    for covers in ("tests/test_deploy_node.py", "tests/test_viz.py", "tests/test_colcon.py"):
+        assert covers in text
 
 
 @pytest.mark.e2e
