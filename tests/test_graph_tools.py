@@ -173,3 +173,27 @@ def test_fast_dds_logs_to_stderr_and_announces_every_half_second():
         "0",
         "500000000",
     )
+
+
+def test_a_reliable_readers_acknowledgement_comes_within_a_second(ros):
+    """With the project's writer profile (heartbeat every 0.1 s) a reader in another process
+    acknowledges a reliable message within 1 s: the learner waits 0.5 s for its last policy
+    and metrics to be acknowledged before it stops (with Fast DDS's 3-s default heartbeat that
+    took 2-2.5 s here, so it warned at every stop)."""
+    import rclpy
+    from rclpy.duration import Duration
+    from rosproc import session, wait_until
+    from sensor_msgs.msg import JointState
+
+    from cmaml_ros.msgs_py import contract as C
+
+    _, procs = ros
+    procs.wait_ready(procs.start("cmaml_ros.safety_monitor"))  # a reliable reader of /step
+    with session():
+        node = rclpy.create_node("ack_writer")
+        step = node.create_publisher(JointState, "/" + C.STEP, C.STEP_PUB_QOS)
+        assert wait_until(lambda: step.get_subscription_count() >= 1, 60)
+        for _ in range(3):
+            step.publish(JointState())  # (not a valid step: the monitor skips it, and acks)
+            assert step.wait_for_all_acked(Duration(seconds=1)), "no acknowledgement in 1 s"
+        node.destroy_node()
