@@ -38,12 +38,9 @@ from pathlib import Path
 
 import gymnasium
 import numpy as np
-from diagnostic_msgs.msg import DiagnosticArray
-from rclpy.serialization import deserialize_message
 
 from cmaml_ros.bags.dataset import Episode, iter_episodes
-from cmaml_ros.bags.info import BagError, estop_ends, open_bag
-from cmaml_ros.bags.mcap_io import iter_messages
+from cmaml_ros.bags.info import BagError, episode_suites, estop_ends, open_bag
 from cmaml_ros.env import GYM_IDS
 from cmaml_ros.env.config import SUITES, suite_config
 
@@ -62,26 +59,6 @@ class ExportEpisode:
     bag: str
 
 
-def _suites(bag: Path) -> dict[tuple[str, int], str]:
-    """(namespace, episode) -> the suite its sim named in the episode's start event, in one
-    pass over the bag's `<ns>/episode` topics."""
-    found: dict[tuple[str, int], str] = {}
-
-    def want(ch) -> bool:
-        return ch.topic.rpartition("/")[2] == "episode"
-
-    for ch, _t, _pt, raw in iter_messages(bag, want):
-        try:
-            msg = deserialize_message(bytes(raw), DiagnosticArray)
-        except Exception:  # a torn or foreign message says nothing (as bag info skips it)
-            continue
-        for st in msg.status:
-            values = {kv.key: kv.value for kv in st.values}
-            if st.message == "start" and "suite" in values and values.get("episode", "").isdigit():
-                found[(ch.topic.rpartition("/")[0], int(values["episode"]))] = values["suite"]
-    return found
-
-
 def read_episodes(
     bags: list[str | Path], suite: str | None = None, complete_only: bool = False
 ) -> tuple[list[ExportEpisode], dict]:
@@ -96,7 +73,7 @@ def read_episodes(
             open_bag(bag)
         except BagError as e:
             raise ExportError(str(e)) from None
-        ends, suites = estop_ends(bag), _suites(bag)
+        ends, suites = estop_ends(bag), episode_suites(bag)
         for e in iter_episodes([bag], complete_only=False):
             if not e.complete:
                 if e.terminated[-1] or e.truncated[-1]:

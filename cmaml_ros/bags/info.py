@@ -44,6 +44,29 @@ def estop_ends(path: Path) -> dict[tuple[str, int], bool]:
     return ends
 
 
+def episode_suites(path: str | Path) -> dict[tuple[str, int], str]:
+    """(namespace, episode) -> the suite its sim named in the episode's start event, in one
+    pass over the bag's `<ns>/episode` topics (a bag recorded before sims named their suite
+    has none)."""
+    # rclpy and the ROS messages load only here (bag info itself reads no message)
+    from diagnostic_msgs.msg import DiagnosticArray
+    from rclpy.serialization import deserialize_message
+
+    found: dict[tuple[str, int], str] = {}
+    for ch, _t, _pt, raw in iter_messages(
+        path, lambda ch: ch.topic.rpartition("/")[2] == "episode"
+    ):
+        try:
+            msg = deserialize_message(bytes(raw), DiagnosticArray)
+        except Exception:  # a torn or foreign message says nothing (as estop_ends skips it)
+            continue
+        for st in msg.status:
+            values = {kv.key: kv.value for kv in st.values}
+            if st.message == "start" and "suite" in values and values.get("episode", "").isdigit():
+                found[(ch.topic.rpartition("/")[0], int(values["episode"]))] = values["suite"]
+    return found
+
+
 def episode_summary(path: str | Path) -> dict:
     """Per episode of every sim in the bag (`bags.dataset.iter_episodes`, partial episodes
     too): namespace, episode, task, steps (its transitions), return and cost (their sums),

@@ -10,13 +10,12 @@ import math
 from pathlib import Path
 
 import numpy as np
-from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped
 from rclpy.serialization import deserialize_message
 from visualization_msgs.msg import MarkerArray
 
 from cmaml_ros.bags.dataset import parse_joint_state
-from cmaml_ros.bags.info import BagError
+from cmaml_ros.bags.info import BagError, episode_suites
 from cmaml_ros.bags.mcap_io import iter_messages
 from cmaml_ros.env import suite_config
 from cmaml_ros.env.animate import Snapshot, animate
@@ -38,18 +37,7 @@ def bag_suite(bag: str | Path, episode: int, namespace: str = "") -> str | None:
     """The suite the sim named in the `episode` start event of `episode` (None: the bag holds
     no such event, e.g. one recorded before sims named their suite, or without that topic)."""
     ns = "/" + namespace.strip("/") if namespace.strip("/") else ""
-    topic = f"{ns}/{C.EPISODE}"
-    found = None
-    for _ch, _t, _pt, raw in iter_messages(bag, lambda ch: ch.topic == topic):
-        try:
-            msg = deserialize_message(raw, DiagnosticArray)
-        except Exception:  # a torn or foreign message: skipped, as bag info does
-            continue
-        for st in msg.status:
-            values = {kv.key: kv.value for kv in st.values}
-            if st.message == "start" and values.get("episode") == str(episode):
-                found = values.get("suite", found)
-    return found
+    return episode_suites(bag).get((ns, int(episode)))
 
 
 def render_episode(
