@@ -20,7 +20,8 @@ data past the network. The bytes each host's link carried are reported.
 
 What it runs and checks, in order:
 1. `meta-train --backend local --workers 1`: the one-host reference (its per-iteration time is
-   the efficiency's baseline);
+   the efficiency's baseline), and `--backend ray --workers 2` on a local Ray of this
+   machine's two cores (Ray's own cost on one host, beside which the network's shows);
 2. the same with `--backend ray --workers 2` on the two-host Ray cluster: the parameters and
    the metrics (all but the seconds column) must equal the reference's bit for bit;
 3. the same again, with every process of the worker's host killed (SIGKILL) while a task runs
@@ -244,7 +245,7 @@ class Cluster:
         for kv in [*a.set, f"meta_iterations={a.iterations}"]:
             argv += ["--set", kv]
         argv += ["--workers", str(workers), "--backend", backend, "--out", str(self.work / out)]
-        if backend == "ray":
+        if backend == "ray" and role is not None:
             argv += ["--ray-address", self.head]
         log = self.work / f"{out}.log"
         if role is None:
@@ -428,6 +429,7 @@ class Cluster:
         h.up()
         report["hosts"] = {role: h.ip(role) for role in HOSTS}
         self.meta_train("local", "local", 1, None)
+        self.meta_train("ray-1-host", "ray", 2, None)  # a local Ray of this machine's 2 cores
         self.ray_start()
         before = h.link_bytes("work")
         p = self.meta_train("ray", "ray", 2, "head")
@@ -444,6 +446,10 @@ class Cluster:
             "ray_2_hosts_s": round(t_ray, 2),
             "speedup": round(t_local / t_ray, 3),
             "efficiency": round(t_local / (2 * t_ray), 3),
+            # the same Ray run on one host with both cores: what the network costs beside Ray
+            "ray_1_host_2_cpus_s": round(t_one := seconds(self.work / "ray-1-host/metrics.csv"), 2),
+            "ray_1_host_efficiency": round(t_local / (2 * t_one), 3),
+            "ray_1_host_identical": same_run(self.work / "local", self.work / "ray-1-host"),
             "worker_link_bytes": {k: after[k] - before[k] for k in after},
         }
         # the kill: every process of the worker's host, while a task of iteration 1 runs there
@@ -484,6 +490,8 @@ def verdict(r: dict) -> list[str]:
         for k in ("init_identical", "metrics_identical"):
             if not r.get(part, {}).get(k):
                 bad.append(f"{part}.{k}")
+    if not all(r.get("two_hosts", {}).get("ray_1_host_identical", {}).values() or [False]):
+        bad.append("two_hosts.ray_1_host_identical")
     killed = r.get("worker_killed", {})
     if killed.get("live_nodes_after") != 1 or not killed.get("retries_logged"):
         bad.append("worker_killed.rerun")
