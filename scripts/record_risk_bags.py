@@ -46,6 +46,8 @@ def main(argv=None) -> int:
     tasks = list(task_suite("env2").meta_train)
     if not 1 <= args.tasks <= len(tasks):
         ap.error(f"--tasks must be in 1..{len(tasks)}")
+    if args.updates < 1:  # the learner's updates:=0 fine-tunes until stopped: a run never ends
+        ap.error("--updates must be >= 1 (0 would fine-tune until stopped)")
     inits = [i.strip() for i in args.inits.split(",") if i.strip()]
     paths = {i: "random" if i == "random" else str(SHIPPED) if i == "shipped" else i for i in inits}
     for name, path in paths.items():

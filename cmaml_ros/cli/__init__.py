@@ -14,7 +14,7 @@ __all__ = ["CliError", "build_parser", "main"]
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from cmaml_ros.cli import learn, ros, world
+    from cmaml_ros.cli import learn, offline, ros, world
 
     parser = argparse.ArgumentParser(
         prog="cmaml-ros",
@@ -28,7 +28,7 @@ def build_parser() -> argparse.ArgumentParser:
         v = "unknown (not installed)"
     parser.add_argument("--version", action="version", version=f"cmaml-ros {v}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    for group in (world, learn, ros):
+    for group in (world, learn, offline, ros):
         group.register(sub)
     p = sub.add_parser(
         "reference",
