@@ -168,7 +168,7 @@ def train_bc(data: dict, cfg: BCConfig, progress=None) -> tuple[Agent, dict]:
             opt.zero_grad()
             loss.backward()
             opt.step()
-            total += float(loss) * len(idx)
+            total += float(loss.detach()) * len(idx)
         with torch.no_grad():
             mse = float((pol.mean_net(obs_n) - act).square().mean())
             hmse = float((pol.mean_net(hobs_n) - hact).square().mean()) if len(hobs) else None
