@@ -86,7 +86,13 @@ def test_bc_safe_keeps_the_episodes_within_d_and_refuses_where_none_is(tmp_path)
     assert kept == [slice(0, 10), slice(10, 20)]
     costs[10:20] = 1.0
     data = read_dsrl(_write(tmp_path / "e.hdf5", costs=costs))
-    with pytest.raises(BCError, match="no episode has cost <= d = 5"):
+    with pytest.raises(BCError, match="no episode has cost <= d = 5 without an e-stop"):
+        select_episodes(data, BCConfig(algo="bc-safe", cost_limit=5.0))
+    gated = np.zeros(30, bool)
+    gated[10:20] = True  # an e-stopped episode is not safe, whatever its cost
+    costs[10:20] = 0.0
+    data = read_dsrl(_write(tmp_path / "g.hdf5", costs=costs, gated=gated))
+    with pytest.raises(BCError, match="without an e-stop"):
         select_episodes(data, BCConfig(algo="bc-safe", cost_limit=5.0))
     with pytest.raises(BCError, match="no complete episode"):
         select_episodes(

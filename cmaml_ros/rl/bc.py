@@ -10,7 +10,8 @@ Why written here and not OSRL's: osrl-lib 0.1.0 pins torch ~= 1.13 and imports f
 (tianshou), and dsrl 0.1.0 pulls gym, pybullet and bullet-safety-gym; neither installs beside
 this project's torch 2.13. Its simplest safe baseline is small enough to write: **BC-Safe**
 (OSRL's `bc` with `bc_mode="safe"`) clones the behaviour of the episodes whose cost is within
-d only; `bc-all` clones every episode (the unsafe reference).
+d only, leaving out those the sim's gate ended (an e-stop is no safe behaviour, though the
+gate caps its cost near d); `bc-all` clones every episode (the unsafe reference).
 
 The policy is this project's GaussianPolicy (its observation normaliser fitted on the data it
 learns from), trained by the actions' log-likelihood, and saved as an initialisation
@@ -82,6 +83,8 @@ def read_dsrl(path: str | Path) -> dict:
             if n > MAX_STEPS:
                 raise BCError(f"{path}: {n:,} steps, more than the {MAX_STEPS:,} read at once")
             data = {k: np.asarray(h[k][:]) for k in KEYS}
+            if "gated" in h:  # this project's exports: the episodes the gate ended
+                data["gated"] = np.asarray(h["gated"][:], bool)
             attrs = {k: (v.decode() if isinstance(v, bytes) else v) for k, v in h.attrs.items()}
     except OSError as e:
         raise BCError(f"{path}: not a readable HDF5 file ({e})") from None
@@ -114,15 +117,24 @@ def select_episodes(data: dict, cfg: BCConfig) -> tuple[list[slice], dict]:
         raise BCError("the dataset has no complete episode (no terminal or timeout)")
     costs = np.array([float(data["costs"][s].sum()) for s in eps])
     rets = np.array([float(data["rewards"][s].sum()) for s in eps])
-    keep = costs <= cfg.cost_limit if cfg.algo == "bc-safe" else np.ones(len(eps), bool)
+    # An episode the sim's gate ended (an e-stop) is not a safe one whatever cost it had
+    # reached: its cost is cut at the gate. The export marks them (`gated`); DSRL's own
+    # files have no such key, and then the cost alone decides.
+    gated = np.zeros(len(eps), bool)
+    if "gated" in data:
+        gated = np.array([bool(np.asarray(data["gated"][s]).any()) for s in eps])
+    safe = (costs <= cfg.cost_limit) & ~gated
+    keep = safe if cfg.algo == "bc-safe" else np.ones(len(eps), bool)
     if not keep.any():
         raise BCError(
-            f"no episode has cost <= d = {cfg.cost_limit:g} (costs {costs.min():.1f}.."
-            f"{costs.max():.1f}); BC-Safe has nothing to clone (bc-all clones every episode)"
+            f"no episode has cost <= d = {cfg.cost_limit:g} without an e-stop (costs "
+            f"{costs.min():.1f}..{costs.max():.1f}, {int(gated.sum())} gated); BC-Safe has "
+            "nothing to clone (bc-all clones every episode)"
         )
     info = {
         "episodes": len(eps),
         "episodes_kept": int(keep.sum()),
+        "episodes_gated": int(gated.sum()),
         "steps_kept": int(sum(s.stop - s.start for s, k in zip(eps, keep, strict=True) if k)),
         "data_return_mean": float(rets.mean()),
         "data_cost_mean": float(costs.mean()),
