@@ -22,7 +22,7 @@ from cmaml_ros.env.config import suite_config
 from cmaml_ros.env.model import compiled_model
 from cmaml_ros.env.point_goal import PointGoalEnv, VectorEnv
 from cmaml_ros.env.tasks import task_suite
-from cmaml_ros.rl.config import RLConfig
+from cmaml_ros.rl.config import RLConfig, build_config
 
 
 def _rss_mb() -> float:
@@ -177,13 +177,9 @@ def bench_train(
         default = RLConfig()
         settings = [(default.critic_batch, default.critic_lr, default.critic_iters), *critic]
         for algo, (batch_size, lr, iters) in ((a, c) for a in algos for c in settings):
-            cfg = RLConfig(
-                algo=algo,
-                steps_per_epoch=steps_per_epoch,
-                critic_batch=batch_size,
-                critic_lr=lr,
-                critic_iters=iters,
-            )
+            case = {"algo": algo, "steps_per_epoch": steps_per_epoch}
+            case.update(critic_batch=batch_size, critic_lr=lr, critic_iters=iters)
+            cfg = build_config(("bench case", case))
             env = VectorEnv(suite_name, cfg.num_envs, tasks=[ts.train[0]] * cfg.num_envs)
             obs_dim = env.single_observation_space.shape[0]
             agent, opt, col = Agent(obs_dim, 2, cfg), make_optimizer(algo, cfg), Collector(env)

@@ -34,7 +34,7 @@ def train_config(args):
     import dataclasses
 
     from cmaml_ros.meta.profiles import parse_overrides
-    from cmaml_ros.rl.config import RLConfig, paper_cost_limit
+    from cmaml_ros.rl.config import RLConfig, build_config, paper_cost_limit
 
     given = given_config(args, RLConfig)
     algo = given.get("algo", RLConfig.algo)
@@ -58,13 +58,15 @@ def train_config(args):
     d = given.get("cost_limit")
     if d is not None and not (d >= 0 and math.isfinite(d)):
         raise CliError(f"--cost-limit must be a number >= 0, got {d}")
-    base = {**RLConfig().to_dict(), "algo": algo, "cost_limit": paper_cost_limit(algo)}
     try:
-        cfg = RLConfig.from_dict({**base, **given, **extra, **sets})
-        cfg.validate()
+        return build_config(
+            ("the paper's d", {"algo": algo, "cost_limit": paper_cost_limit(algo)}),
+            ("flags", given),
+            ("--pid", extra),
+            ("--set", sets),
+        )
     except (TypeError, ValueError) as e:
         raise CliError(str(e)) from None
-    return cfg
 
 
 def cmd_train(args) -> int:

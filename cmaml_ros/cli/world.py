@@ -15,7 +15,7 @@ from cmaml_ros.cli.common import (
     suite_arg,
 )
 from cmaml_ros.env.config import SUITES
-from cmaml_ros.rl.config import RLConfig
+from cmaml_ros.rl.config import RLConfig, build_config
 
 
 def cmd_tasks(args) -> int:
@@ -149,9 +149,10 @@ def cmd_bench(args) -> int:
                         float(fields[1]),
                         int(fields[2]) if len(fields) == 3 else RLConfig().critic_iters,
                     )
-                    RLConfig(
-                        critic_batch=setting[0], critic_lr=setting[1], critic_iters=setting[2]
-                    ).validate()
+                    case = dict(
+                        zip(("critic_batch", "critic_lr", "critic_iters"), setting, strict=True)
+                    )
+                    build_config(("--critic", case))
                 except ValueError as e:
                     raise CliError(
                         f"--critic: {item!r} is not MINIBATCH:LR[:EPOCHS] of valid settings, "

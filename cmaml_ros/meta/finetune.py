@@ -22,7 +22,7 @@ from tqdm import tqdm
 
 from cmaml_ros.env import suite_config, task_suite
 from cmaml_ros.meta.backends import imap_groups
-from cmaml_ros.meta.profiles import Profile, rl_config_for
+from cmaml_ros.meta.profiles import Profile, rl_layers
 from cmaml_ros.meta.worker import LOCKSTEP_SHARED, lockstep_groups, run_alone, run_lockstep
 from cmaml_ros.provenance import stamp
 from cmaml_ros.rl import checkpoint
@@ -33,7 +33,7 @@ from cmaml_ros.rl.algos import (
     make_optimizer,
     prefit_critics,
 )
-from cmaml_ros.rl.config import RLConfig
+from cmaml_ros.rl.config import RLConfig, build_config
 from cmaml_ros.rl.nets import CriticPair
 from cmaml_ros.rl.offline import apply_critic_init, load_critic
 from cmaml_ros.rl.train import prepare_run_dir
@@ -232,12 +232,18 @@ def run_finetunes(jobs: list[FinetuneJob], timing: dict | None = None) -> list[l
 def finetune_rl_config(profile: Profile, algo: str, cost_limit: float | None = None) -> RLConfig:
     """The fine-tuning agent's config: the profile's inner loop, its multiplier aiming at
     (1 - finetune_cost_margin) d (d: cost_limit, or the profile's)."""
-    cfg = rl_config_for(profile, algo, cost_limit)
-    cfg.cost_margin = profile.finetune_cost_margin  # cfg.cost_limit stays the judged d
-    if profile.finetune_rl:
-        cfg = RLConfig.from_dict({**cfg.to_dict(), **profile.finetune_rl})
-    cfg.validate()
-    return cfg
+    return build_config(*finetune_layers(profile, algo, cost_limit))
+
+
+def finetune_layers(profile: Profile, algo: str, cost_limit: float | None = None) -> list:
+    """The fine-tuning rule's config layers: the inner loop's (profiles.rl_layers), then its
+    own margin (d stays the judged one) and the profile's `finetune_rl`, merged key by key."""
+    margin = {"cost_margin": profile.finetune_cost_margin}
+    return [
+        *rl_layers(profile, algo, cost_limit),
+        ("fine-tuning margin", margin),
+        ("profile finetune_rl", profile.finetune_rl),
+    ]
 
 
 def finetune_jobs(

@@ -11,15 +11,15 @@ task and mode changes.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
 
-from cmaml_ros.meta.finetune import finetune_rl_config, load_init
+from cmaml_ros.meta.finetune import finetune_layers, load_init
 from cmaml_ros.meta.profiles import load_profile
 from cmaml_ros.rl import checkpoint
 from cmaml_ros.rl.algos import Agent, agent_from_state, make_optimizer
 from cmaml_ros.rl.checkpoint import CheckpointError
-from cmaml_ros.rl.config import RLConfig
+from cmaml_ros.rl.config import build_config
 from cmaml_ros.rl.nets import CriticPair
 
 
@@ -60,19 +60,19 @@ def finetune_config(
     fleet's batch (num_envs slots x steps_per_update steps)."""
 
     batch = {"num_envs": num_envs, "steps_per_epoch": steps_per_update * num_envs, "seed": seed}
-    if not finetune_profile:
-        cfg, prefit = RLConfig(algo=algo, cost_limit=float(cost_limit), **batch), False
-    else:
+    layers: list = [("node parameters", {"algo": algo, "cost_limit": float(cost_limit)})]
+    prefit = False
+    if finetune_profile:
         try:
             prof = load_profile(finetune_profile)
-            cfg = replace(finetune_rl_config(prof, algo, float(cost_limit)), **batch)
         except (ValueError, FileNotFoundError) as e:
             raise StartError(f"finetune_profile: {e}") from None
+        layers = finetune_layers(prof, algo, float(cost_limit))
         prefit = prof.prefit_critics
     try:
-        cfg.validate()
+        cfg = build_config(*layers, ("node parameters: the fleet's batch", batch))
     except ValueError as e:
-        raise StartError(str(e)) from None
+        raise StartError(f"finetune_profile: {e}" if finetune_profile else str(e)) from None
     if cfg.cost_budget is not None:
         raise StartError(GATE_IS_THE_SIMS)
     return cfg, prefit

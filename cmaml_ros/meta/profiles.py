@@ -9,7 +9,7 @@ from pathlib import Path
 import yaml
 
 from cmaml_ros.files import read_bounded
-from cmaml_ros.rl.config import RLConfig
+from cmaml_ros.rl.config import RLConfig, build_config
 
 PROFILE_DIR = Path(__file__).parent / "profiles"
 MAX_PROFILE_BYTES = 1 << 20  # a profile is a page of YAML
@@ -260,18 +260,19 @@ def load_profile(name_or_path: str | Path, **overrides) -> Profile:
             raise ValueError(f"profile {path}: meta_pid_gains must be [kp, ki, kd], got {g!r}")
         values["meta_pid_gains"] = tuple(float(x) for x in g)
     prof = Profile(**values)
-    if not isinstance(prof.finetune_rl, dict):
-        raise ValueError(f"profile {path}: finetune_rl must be a mapping of RLConfig fields")
-
+    for key in ("finetune_rl", "rl"):
+        layer = getattr(prof, key)
+        if not isinstance(layer, dict):
+            raise ValueError(f"profile {path}: {key} must be a mapping of RLConfig fields")
+        owned = sorted(set(layer) & PROFILE_OWNED_RL)
+        if owned:  # d, the algorithm, the batch and the seed have one home: the profile's keys
+            raise ValueError(
+                f"profile {path}: {key}: {owned} are the profile's own settings, not {key}'s"
+            )
     try:
         RLConfig.from_dict({**RLConfig().to_dict(), **prof.finetune_rl})
     except (TypeError, ValueError) as e:
         raise ValueError(f"profile {path}: finetune_rl: {e}") from None
-    if not isinstance(prof.rl, dict):
-        raise ValueError(f"profile {path}: rl must be a mapping of RLConfig fields")
-    owned = sorted(set(prof.rl) & PROFILE_OWNED_RL)
-    if owned:
-        raise ValueError(f"profile {path}: rl: {owned} are the profile's own settings, not rl's")
     try:
         RLConfig.from_dict({**RLConfig().to_dict(), **prof.rl}).validate()
     except (TypeError, ValueError) as e:
@@ -351,21 +352,25 @@ def load_profile(name_or_path: str | Path, **overrides) -> Profile:
     return prof
 
 
+def rl_layers(profile: Profile, inner_algo: str, cost_limit: float | None = None) -> list:
+    """The inner loop's config layers (rl/config.build_config): what the profile owns (the
+    algorithm, d and its meta-training margin, the batch shape, the multiplier's start and
+    step, the seed), a d given by the caller, then the profile's nested `rl` (every other
+    RLConfig field; it may not hold the profile's own keys, load_profile checks)."""
+    own = {
+        "algo": inner_algo,
+        "cost_limit": profile.cost_limit,
+        "cost_margin": profile.meta_cost_margin,  # fine-tuning sets its own (finetune.py)
+        "num_envs": profile.num_envs,
+        "steps_per_epoch": profile.steps_per_rollout,
+        "lambda_init": profile.lambda_init,
+        "lambda_lr": profile.lambda_lr,
+        "seed": profile.seed,
+    }
+    given = None if cost_limit is None else {"cost_limit": cost_limit}
+    return [(f"profile {profile.name}", own), ("--cost-limit", given), ("profile rl", profile.rl)]
+
+
 def rl_config_for(profile: Profile, inner_algo: str, cost_limit: float | None = None) -> RLConfig:
-    """The inner loop's RLConfig: what the profile owns (the algorithm, d and its
-    meta-training margin, the batch shape, the multiplier's start and step, the seed), then
-    its nested `rl` (every other RLConfig field)."""
-    cfg = RLConfig(
-        algo=inner_algo,
-        cost_limit=profile.cost_limit if cost_limit is None else cost_limit,
-        cost_margin=profile.meta_cost_margin,  # fine-tuning sets its own (finetune.py)
-        num_envs=profile.num_envs,
-        steps_per_epoch=profile.steps_per_rollout,
-        lambda_init=profile.lambda_init,
-        lambda_lr=profile.lambda_lr,
-        seed=profile.seed,
-    )
-    if profile.rl:
-        cfg = RLConfig.from_dict({**cfg.to_dict(), **profile.rl})
-    cfg.validate()
-    return cfg
+    """The inner loop's RLConfig (rl_layers)."""
+    return build_config(*rl_layers(profile, inner_algo, cost_limit))

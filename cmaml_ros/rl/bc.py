@@ -30,7 +30,7 @@ import torch
 
 from cmaml_ros.rl import checkpoint
 from cmaml_ros.rl.algos import Agent, agent_state
-from cmaml_ros.rl.config import RLConfig
+from cmaml_ros.rl.config import build_config
 
 ALGOS = ("bc-safe", "bc-all")
 KEYS = ("observations", "actions", "costs", "rewards", "terminals", "timeouts")
@@ -162,7 +162,8 @@ def train_bc(data: dict, cfg: BCConfig, progress=None) -> tuple[Agent, dict]:
     hobs, hact = rows(held)
     act, hact = act.clamp(-1.0, 1.0), hact.clamp(-1.0, 1.0)  # the sim's action box
     torch.manual_seed(cfg.seed)
-    rl = RLConfig(cost_limit=cfg.cost_limit, hidden=tuple(cfg.hidden), seed=cfg.seed)
+    layer = {"cost_limit": cfg.cost_limit, "hidden": list(cfg.hidden), "seed": cfg.seed}
+    rl = build_config(("offline-train", layer))
     agent = Agent(obs.shape[1], act.shape[1], rl)
     pol = agent.policy
     pol.obs_norm.update(obs)

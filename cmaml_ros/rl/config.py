@@ -257,3 +257,38 @@ class RLConfig:
         cfg = cls(**d)
         cfg.validate()
         return cfg
+
+
+# --- the one way an RLConfig is assembled -------------------------------------------------
+# Every builder (the `train` command line, a study's training job, the meta-training inner
+# loop, the fine-tuning rule, the learner node, the benchmarks) names its layers and calls
+# `build_config`. The layers the project uses, lowest first, where they apply:
+#   defaults (this dataclass) -> the paper's d for the algorithm (`train`, study jobs) ->
+#   the profile's own keys (algorithm, d, margin, batch, multiplier start, seed) -> a d given
+#   on the command line -> the profile's `rl` -> fine-tuning's margin and `finetune_rl` ->
+#   flags and overrides (`--set`, a study's `set`) -> node parameters (the fleet's batch).
+# A layer replaces the keys it names and only those, so no layer drops what one below set.
+
+
+def trace_config(*layers: tuple[str, dict | None]) -> tuple[RLConfig, dict[str, str]]:
+    """(the RLConfig of `layers` (name, keys), lowest first; for each field, the name of the
+    layer that set it: "defaults" where none did). An unknown key fails naming its layer; the
+    result is validated."""
+    values = RLConfig().to_dict()
+    source = dict.fromkeys(values, "defaults")
+    for name, layer in layers:
+        if not layer:
+            continue
+        unknown = sorted(set(layer) - set(values))
+        if unknown:
+            raise ValueError(f"{name}: unknown RL settings {unknown}")
+        values.update(layer)
+        source.update(dict.fromkeys(layer, name))
+    cfg = RLConfig.from_dict(values)
+    cfg.validate()
+    return cfg, source
+
+
+def build_config(*layers: tuple[str, dict | None]) -> RLConfig:
+    """The RLConfig of `layers` (trace_config without the trace)."""
+    return trace_config(*layers)[0]

@@ -53,7 +53,7 @@ from tqdm import tqdm
 from cmaml_ros.env import task_suite
 from cmaml_ros.env.config import SUITES
 from cmaml_ros.provenance import stamp
-from cmaml_ros.rl.config import ALGOS, RLConfig, paper_cost_limit
+from cmaml_ros.rl.config import ALGOS, RLConfig, build_config, paper_cost_limit
 from cmaml_ros.studies.stats import t_interval
 
 TRAIN_KEYS = {"suite", "task", "algo", "steps", "seeds", "set", "commit", "window", "vs"}
@@ -89,14 +89,11 @@ class TrainJob:
 
     def config(self, seed: int):
         """The RLConfig this job's run with `seed` trains with (the current code's)."""
-        base = {
-            **RLConfig().to_dict(),
-            "algo": self.algo,
-            "cost_limit": paper_cost_limit(self.algo),
-        }
-        cfg = RLConfig.from_dict({**base, **self.set, "seed": seed})
-        cfg.validate()
-        return cfg
+        return build_config(
+            ("the paper's d", {"algo": self.algo, "cost_limit": paper_cost_limit(self.algo)}),
+            ("study set", self.set),
+            ("seed", {"seed": seed}),
+        )
 
     @property
     def final_window(self) -> int:
