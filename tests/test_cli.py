@@ -132,7 +132,7 @@ def test_train_takes_any_rl_setting_by_set_and_refuses_unknown_ones():
 
     from cmaml_ros.cli import build_parser
     from cmaml_ros.cli.common import CliError
-    from cmaml_ros.cli.learn import train_config
+    from cmaml_ros.cli.learn.train import train_config
     from cmaml_ros.rl.config import RLConfig
 
     parser = build_parser()

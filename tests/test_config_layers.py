@@ -11,7 +11,7 @@ import pytest
 
 from cmaml_ros.cli import build_parser
 from cmaml_ros.cli.common import CliError
-from cmaml_ros.cli.learn import train_config
+from cmaml_ros.cli.learn.train import train_config
 from cmaml_ros.meta.finetune import finetune_layers, finetune_rl_config
 from cmaml_ros.meta.learner import StartError, finetune_config
 from cmaml_ros.meta.profiles import load_profile, rl_layers

@@ -113,7 +113,7 @@ def test_one_edit_a_new_rl_field_reaches_the_cli_the_profile_a_study_and_the_lea
     study.write_text("name: z\nprofile: smoke\nset: {rl: {zoom_level: 5.0}}\ninits: {random: {}}\n")
     code = f"""
 from cmaml_ros.cli import build_parser
-from cmaml_ros.cli.learn import train_config
+from cmaml_ros.cli.learn.train import train_config
 from cmaml_ros.meta.profiles import rl_config_for
 from cmaml_ros.meta.learner import finetune_config
 from cmaml_ros.meta.profiles import load_profile
