@@ -17,7 +17,9 @@ stops the node at start with exit 2, never a filter-less start; a command whose 
 arrive within `obs_timeout_s` is sent as a zero command (counted `blind`). The sim's command
 gate and the safety monitor's e-stop stay behind it as the last line of defence. It publishes
 `safety/filter` (diagnostic_msgs/DiagnosticArray: commands, interventions, blind, the latency
-it adds) every second and at each intervention, and logs interventions (rate-limited).
+it adds) every second and at each intervention, `safety/filter/markers` at each intervention
+(a red sphere on the robot and the count, for Foxglove's 3D panel; the safety monitor's
+`safety/status` carries the count too), and logs interventions (rate-limited).
 
 Why a node and not a rule inside the sim's gate: on a robot there is no sim, and the filter
 must sit in front of whatever drives the motors; the in-process filter (the Collector's) is
@@ -36,9 +38,11 @@ from dataclasses import dataclass
 
 import numpy as np
 import rclpy
+from builtin_interfaces.msg import Duration
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import TwistStamped
 from sensor_msgs.msg import JointState
+from visualization_msgs.msg import Marker, MarkerArray
 
 from cmaml_ros.env.config import SUITES, suite_config
 from cmaml_ros.msgs_py import contract as C
@@ -48,6 +52,7 @@ from cmaml_ros.msgs_py.convert import (
     command_message,
     decode_step,
     stamp_ns,
+    to_time,
 )
 from cmaml_ros.ros.params import declare, param
 from cmaml_ros.ros.session import (
@@ -134,6 +139,9 @@ class SafetyFilter:
         self.status_pub = self.node.create_publisher(
             DiagnosticArray, name(C.SAFETY_FILTER), C.STATUS_QOS
         )
+        self.marker_pub = self.node.create_publisher(
+            MarkerArray, name(C.SAFETY_FILTER_MARKERS), C.STATUS_QOS
+        )
         self.log = RateLimitedLog(self.node.get_logger(), 5.0)
         self.latency_sum_us = 0.0  # over every command sent
         self.max_latency_us = 0.0
@@ -162,6 +170,26 @@ class SafetyFilter:
         arr.header.stamp = self.node.get_clock().now().to_msg()
         self.status_pub.publish(arr)
 
+    def _marker(self, stamp: int) -> None:
+        """Foxglove's view of an intervention: a red sphere on the robot for half a second,
+        and the count so far above it (frame base_link, stamped with the command's frame)."""
+        t = to_time(stamp)
+        life = Duration(sec=0, nanosec=500_000_000)
+        sphere = Marker(ns="intervention", id=0, type=Marker.SPHERE, action=Marker.ADD)
+        sphere.header.frame_id, sphere.header.stamp, sphere.lifetime = C.FRAME_BASE, t, life
+        sphere.pose.position.z = 0.1
+        sphere.pose.orientation.w = 1.0
+        sphere.scale.x = sphere.scale.y = sphere.scale.z = 0.35
+        sphere.color.r, sphere.color.a = 1.0, 0.6
+        text = Marker(ns="intervention", id=1, type=Marker.TEXT_VIEW_FACING, action=Marker.ADD)
+        text.header.frame_id, text.header.stamp = C.FRAME_BASE, t
+        text.pose.position.z = 0.6
+        text.pose.orientation.w = 1.0
+        text.scale.z = 0.2
+        text.color.r = text.color.g = text.color.b = text.color.a = 1.0
+        text.text = f"filter: {self.path.interventions} interventions"
+        self.marker_pub.publish(MarkerArray(markers=[sphere, text]))
+
     def run(self):
         last = 0.0
         while not STOP.requested and rclpy.ok():
@@ -179,7 +207,7 @@ class SafetyFilter:
                         self.path.command(stamp_ns(msg), action, now)
                 except MessageError as e:
                     self.log.warn(key, f"ignoring a bad {key} message: {e}")
-            said = False
+            said, last_hit = False, None
             t_ready = time.monotonic()
             for stamp, executed, intervened, blind, waited in self.path.ready(t_ready):
                 self.cmd_pub.publish(command_message(stamp, executed))
@@ -193,7 +221,11 @@ class SafetyFilter:
                     self.log.warn(
                         "intervened", f"intervened: sent {np.round(executed, 2).tolist()}"
                     )
+                if intervened:
+                    last_hit = stamp
                 said |= intervened
+            if last_hit is not None:
+                self._marker(last_hit)
             if said or time.monotonic() - last > 1.0:
                 self._status()
                 last = time.monotonic()

@@ -121,6 +121,10 @@ class SafetyMonitor:
         self.io = helper_node(self.node, "io")
         self.inbox = Inbox(self.io)
         self.inbox.subscribe("step", JointState, f"{ns}/{C.STEP}" if ns else C.STEP, C.STEP_QOS)
+        # a safety filter's counts, where one runs in front of this sim: shown in the status
+        filt = f"{ns}/{C.SAFETY_FILTER}" if ns else C.SAFETY_FILTER
+        self.inbox.subscribe("filter", DiagnosticArray, filt, C.STATUS_QOS)
+        self.filter: dict[str, str] = {}  # the filter's last status values ({}: none heard)
         self.status_pub = self.node.create_publisher(DiagnosticArray, C.SAFETY_STATUS, C.STATUS_QOS)
         self.estop_pub = self.node.create_publisher(
             Bool, f"{ns}/{C.ESTOP}" if ns else C.ESTOP, C.LATCHED_QOS
@@ -188,10 +192,19 @@ class SafetyMonitor:
                 # (a learner's table waits for the frames of its batch: learner/counts.py)
                 "frame_stamp": self.frame_stamp,
                 "step_topic": self.inbox.subs[0].topic_name,
+                # the safety filter in front of this sim ("": none heard from)
+                "filter_interventions": self.filter.get("interventions", ""),
+                "filter_commands": self.filter.get("commands", ""),
             }.items()
         ]
         arr.status = [st]
         self.status_pub.publish(arr)
+
+    def _on_filter(self, msg) -> None:
+        """The filter's counts (bounded: only the keys shown are kept)."""
+        for st in msg.status[:1]:
+            values = {kv.key: kv.value for kv in st.values[:16]}
+            self.filter = {k: values.get(k, "")[:32] for k in ("rule", "commands", "interventions")}
 
     def _on_step(self, msg):
         try:
@@ -239,8 +252,11 @@ class SafetyMonitor:
         last, unsaid = 0.0, False
         while not STOP.requested and rclpy.ok():
             got = self.inbox.wait(0.05)
-            for _k, msg in got:
-                self._on_step(msg)
+            for key, msg in got:
+                if key == "filter":
+                    self._on_filter(msg)
+                else:
+                    self._on_step(msg)
             self.executor.spin_once(timeout_sec=0.0)
             # every second, and as soon as the frames pause (a lockstep sim waiting for its
             # learner's update): the status then counts the last frame

@@ -67,6 +67,8 @@ TOPIC_TYPES = {
     C.EPISODE: (DiagnosticArray, C.STATUS_QOS),
     C.ESTOP: (Bool, C.LATCHED_QOS),
     C.SAFETY_STATUS: (DiagnosticArray, C.STATUS_QOS),
+    C.SAFETY_FILTER: (DiagnosticArray, C.STATUS_QOS),
+    C.SAFETY_FILTER_MARKERS: (MarkerArray, C.STATUS_QOS),
     C.SIM_STATS: (DiagnosticArray, C.STATUS_QOS),
 }
 DEFAULT_TOPICS = [
@@ -80,6 +82,8 @@ DEFAULT_TOPICS = [
     C.ROBOT_DESCRIPTION,
     C.ESTOP,
     C.SAFETY_STATUS,
+    C.SAFETY_FILTER,
+    C.SAFETY_FILTER_MARKERS,
 ]
 
 

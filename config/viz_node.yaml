@@ -11,7 +11,8 @@
     sim_namespace: ''
     # topics to stream (relative to sim_namespace; /tf and /tf_static absolute); any of /tf,
     # /tf_static, pose, odom, lidar/goal, lidar/hazards, lidar/vases, cost, reward, markers,
-    # robot_description, episode, estop, safety/status, sim/stats
-    topics: [/tf, /tf_static, pose, odom, lidar/goal, lidar/hazards, lidar/vases, cost, markers, robot_description, estop, safety/status]
+    # robot_description, episode, estop, safety/status, safety/filter, safety/filter/markers,
+    # sim/stats
+    topics: [/tf, /tf_static, pose, odom, lidar/goal, lidar/hazards, lidar/vases, cost, markers, robot_description, estop, safety/status, safety/filter, safety/filter/markers]
     # outgoing messages queued per client before the oldest drop [1 .. inf]
     backlog: 1024

@@ -40,6 +40,7 @@ def test_the_filter_node_sends_what_the_in_process_rule_sends(ros):
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
     from geometry_msgs.msg import TwistStamped
+    from visualization_msgs.msg import MarkerArray
 
     from cmaml_ros.learner.vector_env import RosVectorEnv
     from cmaml_ros.msgs_py.convert import stamp_ns
@@ -50,13 +51,17 @@ def test_the_filter_node_sends_what_the_in_process_rule_sends(ros):
         "cmaml_ros.sim_node", "--ros-args", "-p", "suite:=env2", "-p", f"task:={TASK}"
     )
     filt = procs.start("cmaml_ros.safety_filter", "--ros-args", "-p", "rule:=lidar")
+    mon = procs.start("cmaml_ros.safety_monitor", "--ros-args", "-p", "cost_limit:=1000.0")
     procs.wait_ready(sim)
     procs.wait_ready(filt)
+    procs.wait_ready(mon)
     with session():
         node = rclpy.create_node("filter_watch")
         inbox = Inbox(node)
         inbox.subscribe("cmd", TwistStamped, "/" + C.CMD_VEL, C.CMD_QOS)
         inbox.subscribe("status", DiagnosticArray, "/" + C.SAFETY_FILTER, C.STATUS_QOS)
+        inbox.subscribe("markers", MarkerArray, "/" + C.SAFETY_FILTER_MARKERS, C.STATUS_QOS)
+        inbox.subscribe("monitor", DiagnosticArray, "/" + C.SAFETY_STATUS, C.STATUS_QOS)
         env = RosVectorEnv([""], suite="env2", timeout_s=30.0)
         # the test is the commander: its commands go to the filter, not to the sim
         env.cmd_pubs[0] = env.node.create_publisher(TwistStamped, "/" + C.CMD_VEL_RAW, C.CMD_QOS)
@@ -65,12 +70,18 @@ def test_the_filter_node_sends_what_the_in_process_rule_sends(ros):
         obs, _ = env.reset()
         want: dict[int, tuple[np.ndarray, bool]] = {}
         got: dict[int, np.ndarray] = {}
-        statuses = []
+        statuses, marked, monitor = [], [], []
 
         def drain():
             for key, m in inbox.poll():
                 if key == "cmd":
                     got[stamp_ns(m)] = np.array([m.twist.linear.x, m.twist.angular.z])
+                elif key == "markers":  # (stamp, the count in its text)
+                    sphere, text = m.markers
+                    assert sphere.header.frame_id == C.FRAME_BASE and sphere.type == sphere.SPHERE
+                    marked.append((stamp_ns(sphere), int(text.text.split()[1])))
+                elif key == "monitor":
+                    monitor.append({kv.key: kv.value for kv in m.status[0].values})
                 else:
                     statuses.append({kv.key: kv.value for kv in m.status[0].values})
 
@@ -95,8 +106,19 @@ def test_the_filter_node_sends_what_the_in_process_rule_sends(ros):
         last = statuses[-1]
         assert int(last["interventions"]) == hits and last["blind"] == "0", last
         assert float(last["latency_us_max"]) > 0
+        # Foxglove's markers: one per loop with an intervention, on a frame it intervened on,
+        # the last one counting them all; and the monitor's status carries the count
+        hit_stamps = {s for s, (_a, h) in want.items() if h}
+        assert marked and {s for s, _n in marked} <= hit_stamps
+        assert max(n for _s, n in marked) == hits
+        assert wait_until(
+            lambda: (drain(), bool(monitor) and monitor[-1]["filter_interventions"] == str(hits))[
+                1
+            ],
+            30,
+        ), monitor[-1:]
         node.destroy_node()
-    assert procs.stop(filt) == 0 and procs.stop(sim) == 0
+    assert procs.stop(filt) == 0 and procs.stop(sim) == 0 and procs.stop(mon) == 0
 
 
 @pytest.mark.parametrize(

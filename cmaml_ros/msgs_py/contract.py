@@ -100,6 +100,9 @@ CMD_VEL_RAW = "cmd_vel_raw"  # geometry_msgs/TwistStamped: the commander's, befo
 # diagnostic_msgs/DiagnosticArray, 1 Hz and at each intervention: commands, interventions,
 # blind (no observation in time: stopped), the filter's latency
 SAFETY_FILTER = "safety/filter"
+# visualization_msgs/MarkerArray at each intervention, for Foxglove's 3D panel: a red sphere
+# on the robot (frame base_link, half a second) and the count so far above it
+SAFETY_FILTER_MARKERS = "safety/filter/markers"
 CLEAR_ESTOP_SRV = "safety/clear_estop"  # std_srvs/Trigger
 
 # --- QoS ------------------------------------------------------------------------------------
