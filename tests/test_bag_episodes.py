@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 
 import numpy as np
+import pytest
 from clirun import cli_process
 from rosproc import session, wait_recorded, wait_recorder_matched
 
@@ -23,6 +24,8 @@ SIM = (
 )  # fmt: skip
 
 
+# A whole pipeline (a stack recorded, read and exported three ways): `make test-e2e`
+@pytest.mark.e2e
 def test_bag_info_episodes_gives_each_episodes_task_steps_return_cost_and_end(ros, tmp_path):
     from cmaml_ros.learner.vector_env import RosVectorEnv
 

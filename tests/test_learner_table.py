@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import csv
 
+import pytest
 from rosproc import recorder_status, session, wait_recorded, wait_until
 
 from cmaml_ros.env import suite_config
@@ -83,6 +84,8 @@ def test_the_tally_counts_each_estop_once_from_the_frame_it_was_counted_at():
     assert t.take() == 2  # a monitor first heard from after the start: all its e-stops
 
 
+# A whole stack (sim, monitor, recorder, learner) and its bag: `make test-e2e`
+@pytest.mark.e2e
 def test_every_count_the_learners_table_prints_is_the_count_of_its_events_in_the_bag(ros, tmp_path):
     """A hand run gated at d (the README's gates at d - 1, where no episode passes d and
     the monitor counts none), monitor at d, on a task where the gate works hard,
