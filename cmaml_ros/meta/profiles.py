@@ -18,97 +18,130 @@ MAX_PROFILE_BYTES = 1 << 20  # a profile is a page of YAML
 PROFILE_OWNED_RL = frozenset({"algo", "cost_limit", "num_envs", "steps_per_epoch", "seed"})
 
 
+def key(help: str, default=dataclasses.MISSING, choices: tuple | None = None, factory=None):
+    """A Profile field with its help (and choices) as metadata, as RLConfig's `setting`:
+    load_profile checks the choices, and `docs/reference.md` lists every key from them."""
+    meta = {"help": help, "choices": choices}
+    if factory is not None:
+        return dataclasses.field(default_factory=factory, metadata=meta)
+    return dataclasses.field(default=default, metadata=meta)
+
+
 @dataclass(frozen=True)
 class Profile:
-    name: str
-    suite: str  # task suite for meta-training and fine-tuning
-    goal_lidar: bool  # False: latent goals (the robot must search the arc)
-    cost_limit: float  # d
-    meta_iterations: int  # outer iterations
-    meta_batch: int  # B: tasks per meta-iteration
-    inner_steps: int  # N: adaptation steps per task
-    num_envs: int  # envs per task rollout
-    steps_per_env: int  # steps per env per rollout (1000 = one full episode each)
-    outer_optimizer: str  # adam | sgd | reptile | trust-region
-    outer_lr: float  # meta-policy step size
-    critic_lr: float  # meta cost critic step size
-    lambda_lr: float  # meta multiplier lambda
-    eta_lr: float  # meta multiplier eta
-    lambda_init: float
-    eta_init: float
-    pretrain_epochs: int  # TRPO-Lag pretraining baseline: epochs over mixed tasks
-    finetune_steps: int  # K adaptation steps in the fine-tuning protocol
-    finetune_seeds: int  # seeds per held-out task
-    finetune_tasks: int  # 0 = every held-out task, else the first n
-    workers: int  # parallel task workers
-    seed: int
+    name: str = key("the profile's name")
+    suite: str = key("task suite for meta-training and fine-tuning (env1, env2, goal1, goal2)")
+    goal_lidar: bool = key("the robot sees the goal (False: latent goals, searched in the arc)")
+    cost_limit: float = key("d, the cost limit (its one home in a profile)")
+    meta_iterations: int = key("outer iterations of meta-training")
+    meta_batch: int = key("B: tasks per meta-iteration")
+    inner_steps: int = key("N: adaptation steps per task")
+    num_envs: int = key("envs per task rollout")
+    steps_per_env: int = key("steps per env per rollout (1000: one full episode each)")
+    outer_optimizer: str = key(
+        "the meta-policy's outer step", choices=("adam", "sgd", "reptile", "trust-region")
+    )
+    outer_lr: float = key("the meta-policy's step size (unused by trust-region)")
+    critic_lr: float = key("the meta cost critic's step size")
+    lambda_lr: float = key("the meta multiplier lambda's step size (ascent)")
+    eta_lr: float = key("the meta cost critic's multiplier eta's step size (ascent)")
+    lambda_init: float = key("the meta lambda's start")
+    eta_init: float = key("eta's start")
+    pretrain_epochs: int = key("the pretraining baseline: epochs over the mixed tasks")
+    finetune_steps: int = key("K: updates of the fine-tuning protocol")
+    finetune_seeds: int = key("seeds per held-out task")
+    finetune_tasks: int = key("0: every held-out task, else the first n")
+    workers: int = key("parallel task workers")
+    seed: int = key("the run's seed")
     # --- the safety protocol (docs/safety.md; defaults keep the behaviour before it) ---
-    # Multipliers: "adam" (gradient ascent at lambda_lr / eta_lr) or "pid" (rl/lagrange.py).
     # (the inner loop's and fine-tuning's multiplier is an RLConfig setting: rl.lambda_optimizer)
-    meta_multiplier: str = "adam"  # the meta lambda and eta
-    meta_pid_gains: tuple[float, float, float] = (0.1, 0.01, 0.01)  # meta lambda and eta
-    meta_pid_ema: float = 0.95  # the meta PID's error and cost EMAs (OmniSafe: 0.95)
-    # The meta cost critic: epochs of regression per meta-iteration on the meta-policy's own
-    # rollouts, pooled over the meta-batch (the paper); 0: one first-order gradient step on
-    # the adapted policies' rollouts (before the safety protocol).
-    meta_critic_epochs: int = 0
-    prefit_critics: bool = False  # fit both critics on the first rollout before any step
-    pretrain_updates_per_epoch: int = 0  # 0: one per rollout (as many env steps as C-MAML)
-    # Fine-tuning's multiplier: "carry" the initialisation's (the carry-over rule, rl/algos.py)
-    # or "reset" it to lambda_init (a fresh controller) for every initialisation.
-    finetune_lambda: str = "carry"
-    # Fine-tuning's multiplier aims at (1 - margin) d, not d: a controller holding the cost
-    # at its target keeps only about half the runs strictly below it, so a safety margin
-    # is what keeps most runs within d (docs/safety-development.md). Runs are still judged against d.
-    finetune_cost_margin: float = 0.0
-    # outer_optimizer trust-region: the outer step's KL bound on the meta-policy's rollouts.
-    outer_kl: float = 0.01
-    # The meta lambda's and eta's upper bound (None: 100 for a PID, unbounded for ascent); a
-    # PID's integral is clamped there too (anti-windup), so lambda falls as soon as J_c < d.
-    meta_multiplier_max: float | None = None
-    # The tasks meta-training (and pretraining) draws from: "train" (every non-held-out task,
-    # as before validation existed) or "meta-train" (without the validation tasks, so that
-    # tuning on them is tuning on tasks the initialisation never saw).
-    meta_tasks: str = "train"
-    # Meta-training's safety margin: C-MAML's meta lambda, eta and inner-loop multiplier (and
-    # the pretrain baseline's) aim at (1 - margin) d, so that meta-training's own rollouts,
-    # not only fine-tuning's, stay near d. 0: they aim at d (before this field).
-    meta_cost_margin: float = 0.0
-    # RLConfig fields that fine-tuning (the protocol, the learner node) sets on top of the
-    # inner loop's, e.g. {cost_line_search: true, log_std_max: -1.0}; meta-training keeps
-    # the inner loop's. Unknown keys are refused at load.
-    finetune_rl: dict = dataclasses.field(default_factory=dict)
-    # The inner loop's own RLConfig, nested: any RLConfig field (meta-training's inner loop,
-    # pretraining, and a random initialisation's and the meta-policy's starting noise,
-    # rl.log_std_init; fine-tuning starts from it, then finetune_rl). A new RLConfig field is
-    # settable here with no edit to this file. The fields a profile owns itself (the
-    # algorithm, d, the batch shape, the seed) are refused. In a profile file each entry
-    # may carry its source: `rl: {pid_kp: {value: 0.5, source: "..."}}`.
-    rl: dict = dataclasses.field(default_factory=dict)
-    # The adaptability probe (meta/probe.py) every meta-training ends with: the gain after
-    # k = 1..probe_steps adaptation steps from the initialisation, under the inner loop and
-    # the fine-tuning rule, on probe_seeds seeds of each task of probe_tasks (a task set;
-    # "": the validation tasks where meta-training leaves them out, else the held-out
-    # ones). 0: no probe (as before it existed).
-    # Levers of the meta-objective (issue 45): the cost advantages in the meta-gradients
-    # (the outer Lagrangian's and eta's) "centre"d as GAE gives them, or "standardise"d like
-    # the reward's, so that lambda and eta weigh gradients of one scale; the inner steps'
-    # observation normaliser: "adapt" (each step moves it, so the outer gradient is taken
-    # under the adapted normaliser and applied to theta under its own) or "meta" (the inner
-    # steps keep theta's, the outer gradient is under theta's normaliser).
-    meta_cost_adv: str = "centre"
-    inner_obs_norm: str = "adapt"
-    # The outer gradient: "first-order" (the adapted policy's gradient applied to theta);
-    # "e-maml" (plus meta_explore_coef x the pre-update sampling term the exact gradient has:
-    # cmaml.exploration_direction), which rewards a meta-policy whose own rollouts let one
-    # adaptation step reach a higher return; "hessian" (MAML's second-order term through the
-    # first inner step, (I + alpha H) g: worker.second_order_term, the inner TRPO step taken
-    # as a gradient step of its length); "full": both.
-    meta_gradient: str = "first-order"
-    meta_explore_coef: float = 1.0
-    probe_steps: int = 0
-    probe_seeds: int = 3
-    probe_tasks: str = ""
+    meta_multiplier: str = key(
+        "the meta lambda and eta: adam or sgd ascent at lambda_lr / eta_lr, or a pid "
+        "(rl/lagrange.py)",
+        "adam",
+        ("adam", "sgd", "pid"),
+    )
+    meta_pid_gains: tuple[float, float, float] = key(
+        "the meta PID's gains [kp, ki, kd] (meta lambda and eta)", (0.1, 0.01, 0.01)
+    )
+    meta_pid_ema: float = key("the meta PID's error and cost EMAs (OmniSafe: 0.95)", 0.95)
+    meta_critic_epochs: int = key(
+        "the meta cost critic's regression epochs per meta-iteration on the meta-policy's own "
+        "rollouts, pooled over the meta-batch (the paper); 0: one first-order gradient step on "
+        "the adapted policies' rollouts",
+        0,
+    )
+    prefit_critics: bool = key("fit both critics on the first rollout before any step", False)
+    pretrain_updates_per_epoch: int = key(
+        "pretraining: 0 one update per rollout (as many env steps as C-MAML), 1 one per epoch", 0
+    )
+    finetune_lambda: str = key(
+        "fine-tuning's multiplier: carry the initialisation's, or reset it to lambda_init",
+        "carry",
+        ("carry", "reset"),
+    )
+    finetune_cost_margin: float = key(
+        "fine-tuning's multiplier aims at (1 - margin) d; runs are judged against d "
+        "(docs/safety-development.md)",
+        0.0,
+    )
+    outer_kl: float = key("trust-region: the outer step's KL bound on the meta-policy", 0.01)
+    meta_multiplier_max: float | None = key(
+        "the meta lambda's and eta's upper bound (null: 100 for a PID, unbounded for ascent); "
+        "a PID's integral is clamped there too",
+        None,
+    )
+    meta_tasks: str = key(
+        "the tasks meta-training draws from: train (every non-held-out task) or meta-train "
+        "(without the validation tasks)",
+        "train",
+        ("train", "meta-train"),
+    )
+    meta_cost_margin: float = key(
+        "meta-training's margin: the meta lambda, eta and the inner multiplier aim at "
+        "(1 - margin) d",
+        0.0,
+    )
+    finetune_rl: dict = key(
+        "RLConfig fields fine-tuning sets on top of the inner loop's, merged key by key (not "
+        "the profile's own: algo, d, batch, seed)",
+        factory=dict,
+    )
+    rl: dict = key(
+        "the inner loop's RLConfig fields, nested (not the profile's own); an entry may carry "
+        "its source: {pid_kp: {value: 0.5, source: ...}}",
+        factory=dict,
+    )
+    # Levers of the meta-objective (issue 45)
+    meta_cost_adv: str = key(
+        "the cost advantages in the meta-gradients: centred as GAE gives them, or "
+        "standardised like the reward's",
+        "centre",
+        ("centre", "standardise"),
+    )
+    inner_obs_norm: str = key(
+        "the inner steps' observation normaliser: adapt (each step moves it) or meta (they "
+        "keep theta's, so the outer gradient is under theta's)",
+        "adapt",
+        ("adapt", "meta"),
+    )
+    meta_gradient: str = key(
+        "the outer gradient: first-order; e-maml (plus meta_explore_coef x the pre-update "
+        "sampling term); hessian (MAML's second-order term through the first inner step); "
+        "full (both)",
+        "first-order",
+        ("first-order", "e-maml", "hessian", "full"),
+    )
+    meta_explore_coef: float = key("e-maml's weight on the sampling term", 1.0)
+    probe_steps: int = key(
+        "the adaptability probe after meta-training: k = 1..probe_steps (0: none)", 0
+    )
+    probe_seeds: int = key("the probe's seeds per task", 3)
+    probe_tasks: str = key(
+        "the probe's task set ('': the validation tasks where meta-training leaves them out, "
+        "else the held-out ones)",
+        "",
+    )
 
     @property
     def steps_per_rollout(self) -> int:
@@ -277,21 +310,14 @@ def load_profile(name_or_path: str | Path, **overrides) -> Profile:
         RLConfig.from_dict({**RLConfig().to_dict(), **prof.rl}).validate()
     except (TypeError, ValueError) as e:
         raise ValueError(f"profile {path}: rl: {e}") from None
-    if prof.meta_tasks not in ("train", "meta-train"):
-        raise ValueError(f"profile {path}: meta_tasks must be train or meta-train")
-    if prof.meta_cost_adv not in ("centre", "standardise"):
-        raise ValueError(f"profile {path}: meta_cost_adv must be centre or standardise")
-    if prof.meta_gradient not in ("first-order", "e-maml", "hessian", "full"):
-        raise ValueError(
-            f"profile {path}: meta_gradient must be first-order, e-maml, hessian or full"
-        )
+    for f in dataclasses.fields(Profile):  # every key with choices, from its metadata
+        choices = f.metadata.get("choices")
+        if choices and getattr(prof, f.name) not in choices:
+            said = ", ".join(choices[:-1]) + f" or {choices[-1]}"
+            raise ValueError(f"profile {path}: {f.name} must be {said}")
     c = prof.meta_explore_coef
     if not (isinstance(c, int | float) and not isinstance(c, bool) and c >= 0):
         raise ValueError(f"profile {path}: meta_explore_coef must be a number >= 0, got {c!r}")
-    if prof.inner_obs_norm not in ("adapt", "meta"):
-        raise ValueError(f"profile {path}: inner_obs_norm must be adapt or meta")
-    if prof.finetune_lambda not in ("carry", "reset"):
-        raise ValueError(f"profile {path}: finetune_lambda must be carry or reset")
     for key in ("finetune_cost_margin", "meta_cost_margin"):
         m = getattr(prof, key)
         if not (isinstance(m, int | float) and not isinstance(m, bool) and 0 <= m < 1):
@@ -301,8 +327,6 @@ def load_profile(name_or_path: str | Path, **overrides) -> Profile:
             f"profile {path}: pretrain_updates_per_epoch must be 0 (one update per rollout) "
             f"or 1 (one per epoch), got {prof.pretrain_updates_per_epoch!r}"
         )
-    if prof.meta_multiplier not in ("adam", "sgd", "pid"):
-        raise ValueError(f"profile {path}: meta_multiplier must be adam, sgd or pid")
     e = prof.meta_pid_ema
     if not (isinstance(e, int | float) and not isinstance(e, bool) and 0 <= e < 1):
         raise ValueError(f"profile {path}: meta_pid_ema must be in [0, 1), got {e!r}")
@@ -324,10 +348,6 @@ def load_profile(name_or_path: str | Path, **overrides) -> Profile:
             raise ValueError(
                 f"profile {path}: {f} must be a positive int, got {getattr(prof, f)!r}"
             )
-    if prof.outer_optimizer not in ("adam", "sgd", "reptile", "trust-region"):
-        raise ValueError(
-            f"profile {path}: outer_optimizer must be adam, sgd, reptile or trust-region"
-        )
     if not (isinstance(prof.outer_kl, int | float) and 0 < prof.outer_kl < 1):
         raise ValueError(f"profile {path}: outer_kl must be in (0, 1), got {prof.outer_kl!r}")
     m = prof.meta_multiplier_max

@@ -1,4 +1,6 @@
-"""What several `cmaml-ros` learning verbs share."""
+"""What several `cmaml-ros` learning verbs share.
+
+Imports inside the functions, on purpose (cli/learn/__init__.py)."""
 
 from __future__ import annotations
 

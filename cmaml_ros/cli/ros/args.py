@@ -1,4 +1,6 @@
-"""What several `cmaml-ros` ROS verbs share: their argument helpers."""
+"""What several `cmaml-ros` ROS verbs share: their argument helpers.
+
+Imports inside the functions, on purpose (cli/ros/__init__.py)."""
 
 from __future__ import annotations
 
