@@ -106,6 +106,38 @@ def _flags(parser: argparse.ArgumentParser) -> list[str]:
     return rows
 
 
+def _profile_keys() -> list[str]:
+    """The keys of a profile file (and of a study's `set:`), from Profile's field metadata."""
+    # here, not at the top: the nodes' part of the page needs none of meta/
+    import dataclasses
+
+    from cmaml_ros.meta.profiles import Profile
+
+    lines = [
+        "## Profile keys",
+        "",
+        "The keys of a profile file (`cmaml_ros/meta/profiles/*.yaml`), of `--set KEY=VALUE` on",
+        "`meta-train` / `finetune` / `probe`, and of a study's `set:` (top level and per init).",
+        "`rl` and `finetune_rl` hold RLConfig fields (the `train` flags below), merged key by key.",
+        "",
+        "| key | type | default | choices | description |",
+        "|---|---|---|---|---|",
+    ]
+    for f in dataclasses.fields(Profile):
+        if f.default is not dataclasses.MISSING:
+            default = _value(f.default)
+        elif f.default_factory is not dataclasses.MISSING:
+            default = _value(f.default_factory())
+        else:
+            default = "required"
+        choices = " | ".join(f.metadata.get("choices") or ())
+        lines.append(
+            f"| `{f.name}` | {_cell(str(f.type))} | {default} | {_cell(choices)} "
+            f"| {_cell(f.metadata.get('help', ''))} |"
+        )
+    return [*lines, ""]
+
+
 def render(parser: argparse.ArgumentParser) -> str:
     """The page, from the nodes' dataclasses and `parser` (the CLI's: `cli.build_parser()`,
     passed in so that this module needs nothing of the CLI)."""
@@ -137,6 +169,7 @@ def render(parser: argparse.ArgumentParser) -> str:
                 f"| {_cell(s.description)} |"
             )
         lines.append("")
+    lines += _profile_keys()
     lines += ["## Commands", ""]
     for path, sub, help_ in _commands(parser, "cmaml-ros"):
         lines += [f"### `{path}`", "", _cell(help_ or sub.description or ""), ""]

@@ -1,4 +1,4 @@
-"""Three hosts on this machine, for real: network namespaces joined by veth links (issue 49).
+"""Three hosts on this machine, for real: network namespaces joined by veth links.
 
     sudo .venv/bin/python scripts/netns_cluster.py [--profile smoke] [--set KEY=VALUE ...]
         [--iterations 2] [--json FILE] [--keep-dir DIR]

@@ -1,4 +1,4 @@
-"""The offline safe-RL round trip, end to end (issue 49; docs/bags.md):
+"""The offline safe-RL round trip, end to end (docs/bags.md):
 
     python scripts/offline_roundtrip.py --out runs/offline-roundtrip [--tasks 4] [--json FILE]
 

@@ -105,3 +105,14 @@ def test_the_findings_pages_tables_are_what_the_committed_results_give():
         timeout=600,
     )
     assert r.returncode == 0, r.stdout + r.stderr
+
+
+def test_every_profile_key_has_its_help_and_is_in_the_reference():
+    from cmaml_ros.cli import build_parser
+    from cmaml_ros.meta.profiles import Profile
+
+    page = reference.render(build_parser())
+    section = page.split("## Profile keys", 1)[1].split("## Commands", 1)[0]
+    for f in fields(Profile):
+        assert f.metadata.get("help"), f"Profile.{f.name} has no help"
+        assert f"| `{f.name}` |" in section, f.name

@@ -112,7 +112,7 @@ class Profile:
         "its source: {pid_kp: {value: 0.5, source: ...}}",
         factory=dict,
     )
-    # Levers of the meta-objective (issue 45)
+    # Levers of the meta-objective (docs/findings.md)
     meta_cost_adv: str = key(
         "the cost advantages in the meta-gradients: centred as GAE gives them, or "
         "standardised like the reward's",
