@@ -75,9 +75,8 @@ def main(argv=None) -> int:
         ]  # fmt: skip
         r = subprocess.run(cmd, env=env, cwd=ROOT, capture_output=True, text=True, timeout=3600)
         if r.returncode != 0:
-            print(
-                f"{run.name}: launch failed ({r.returncode}):\n{r.stderr[-3000:]}", file=sys.stderr
-            )
+            said = (r.stdout[-2000:] + r.stderr[-2000:]).strip()  # the launch logs to both
+            print(f"{run.name}: launch failed ({r.returncode}):\n{said}", file=sys.stderr)
             return 1
         print(f"[{k}/{len(runs)}] {run.name}: {time.monotonic() - t0:.0f} s in all", flush=True)
     print(f"next: cmaml-ros train-critic --bags {out}/*/bag --target risk --suite env2 --out F")
