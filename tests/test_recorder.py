@@ -91,7 +91,8 @@ def test_recorder_writes_a_bag_that_rosbags_and_mcap_read(ros, tmp_path):
         "/robot_description": "std_msgs/msg/String",
         **{f"/{t}": "sensor_msgs/msg/LaserScan" for t in C.LIDAR_TOPICS},
     }
-    assert named == set(want), named
+    # the safety filter's markers: in the layout, in a bag only where a filter ran (not here)
+    assert named == {*want, "/" + C.SAFETY_FILTER_MARKERS}, named
     assert {t: info["topics"][t]["type"] for t in want if t in info["topics"]} == want
     # the frame tree is recorded too: a bag's scans are placed in 3D as live ones are
     assert {info["topics"][t]["type"] for t in (C.TF, C.TF_STATIC)} == {"tf2_msgs/msg/TFMessage"}
