@@ -138,6 +138,30 @@ def _profile_keys() -> list[str]:
     return [*lines, ""]
 
 
+def _study_keys() -> list[str]:
+    """A study file's keys (`cmaml-ros experiment`), from studies/study.py's tables."""
+    # here, not at the top: the nodes' part of the page needs none of studies/
+    from cmaml_ros.studies.study import INIT_KEYS, TOP_KEYS
+
+    lines = [
+        "## Study file keys",
+        "",
+        "A study file (`results/<study>/study.yaml`, run by `cmaml-ros experiment run`); an",
+        "unknown key is refused, naming the valid ones.",
+        "",
+        "| key | meaning |",
+        "|---|---|",
+        *(f"| `{k}` | {_cell(v)} |" for k, v in TOP_KEYS.items()),
+        "",
+        "Each entry of `inits:` takes:",
+        "",
+        "| key | meaning |",
+        "|---|---|",
+        *(f"| `{k}` | {_cell(v)} |" for k, v in INIT_KEYS.items()),
+    ]
+    return [*lines, ""]
+
+
 def render(parser: argparse.ArgumentParser) -> str:
     """The page, from the nodes' dataclasses and `parser` (the CLI's: `cli.build_parser()`,
     passed in so that this module needs nothing of the CLI)."""
@@ -170,6 +194,7 @@ def render(parser: argparse.ArgumentParser) -> str:
             )
         lines.append("")
     lines += _profile_keys()
+    lines += _study_keys()
     lines += ["## Commands", ""]
     for path, sub, help_ in _commands(parser, "cmaml-ros"):
         lines += [f"### `{path}`", "", _cell(help_ or sub.description or ""), ""]

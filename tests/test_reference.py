@@ -116,3 +116,13 @@ def test_every_profile_key_has_its_help_and_is_in_the_reference():
     for f in fields(Profile):
         assert f.metadata.get("help"), f"Profile.{f.name} has no help"
         assert f"| `{f.name}` |" in section, f.name
+
+
+def test_every_study_key_is_in_the_reference_with_its_meaning():
+    from cmaml_ros.cli import build_parser
+    from cmaml_ros.studies.study import INIT_KEYS, TOP_KEYS
+
+    page = reference.render(build_parser())
+    section = page.split("## Study file keys", 1)[1].split("## Commands", 1)[0]
+    for k, meaning in (*TOP_KEYS.items(), *INIT_KEYS.items()):
+        assert meaning and f"| `{k}` |" in section, k

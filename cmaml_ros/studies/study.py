@@ -73,33 +73,34 @@ from cmaml_ros.studies.jobs import (
     load_train_jobs,
 )
 
+# A study file's keys, with what each means (docs/reference.md lists them from here).
 TOP_KEYS = {
-    "name",
-    "question",
-    "profile",
-    "set",
-    "env",
-    "tasks",
-    "steps",
-    "seeds",
-    "cost_limit",
-    "inits",
-    "targets",
-    "workers",
-    "train",
-    "bench",
-    "reproduces",
+    "name": "the study's name: its results folder, results/<name>/",
+    "question": "what the study asks, in words (its README answers it)",
+    "profile": "the profile every init starts from (a name, or a YAML path)",
+    "set": "profile keys set for every init (docs/reference.md, Profile keys)",
+    "env": "environment variables for the runs (e.g. a thread count), recorded in STAMP.json",
+    "tasks": "the tasks fine-tuned on: a task set name (default heldout; validation, test2, ...) or a list of ids",
+    "steps": "K: fine-tuning updates per run (default 20)",
+    "seeds": "fine-tuning seeds per task (default 1)",
+    "cost_limit": "d for every init (default: the profile's)",
+    "inits": "the initialisations, by key (the init keys below)",
+    "targets": "verdicts to report: init, stat, op, value, vs, note",
+    "workers": "parallel runs (default: the profile's)",
+    "train": "single-task training jobs (suite, task, algo, steps, seeds, set)",
+    "bench": "benchmark jobs",
+    "reproduces": "a results folder whose rows this study's must equal",
 }
 INIT_KEYS = {
-    "meta_train",
-    "meta_seed",
-    "meta_from",
-    "init",
-    "set",
-    "algo",
-    "cost_limit",
-    "name",
-    "family",
+    "meta_train": "a meta-training (or pretraining) algorithm to run here",
+    "meta_seed": "or that algorithm's finished run made elsewhere, copied in and checked",
+    "meta_from": "or another init's meta-training (the same initialisation)",
+    "init": "or a given initialisation (a run directory or checkpoint; none: random)",
+    "set": "profile keys for this init, on top of the study's set (rl, finetune_rl merged)",
+    "algo": "the fine-tuning algorithm (trpo-lag or cpo)",
+    "cost_limit": "d for this init",
+    "name": "the name its rows carry (default: the key)",
+    "family": "the method it is one meta-training seed of (families of seeds)",
 }
 TARGET_KEYS = {"init", "stat", "op", "value", "vs", "note"}
 OPS = {">=", ">", "<=", "<"}
@@ -189,7 +190,7 @@ def load_study(path: str | Path) -> Study:
     except yaml.YAMLError as e:
         raise StudyError(f"study {path}: not valid YAML: {e}") from None
     _need(isinstance(raw, dict), path, "must be a mapping")
-    unknown = sorted(set(raw) - TOP_KEYS)
+    unknown = sorted(set(raw) - TOP_KEYS.keys())
     _need(not unknown, path, f"unknown keys {unknown}; valid: {sorted(TOP_KEYS)}")
     _need("name" in raw, path, "missing key 'name'")
     _need(
@@ -244,7 +245,7 @@ def load_study(path: str | Path) -> Study:
     for key, spec in inits_raw.items():
         spec = spec or {}
         _need(isinstance(spec, dict), path, f"init {key!r} must be a mapping")
-        bad = sorted(set(spec) - INIT_KEYS)
+        bad = sorted(set(spec) - INIT_KEYS.keys())
         _need(not bad, path, f"init {key!r}: unknown keys {bad}; valid: {sorted(INIT_KEYS)}")
         sources = [k for k in ("meta_train", "meta_from", "init") if spec.get(k)]
         _need(
