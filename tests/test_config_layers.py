@@ -102,3 +102,22 @@ def test_every_rl_config_is_built_by_the_layered_builder():
         if n:
             found[rel] = n
     assert set(found) <= set(REBUILDS), sorted(set(found) - set(REBUILDS))
+
+
+def test_cmaml_ros_config_prints_each_field_with_the_layer_that_set_it(capsys):
+    import json
+
+    from cmaml_ros.cli import main
+
+    argv = ["config", "--profile", "protocol", "--cost-limit", "3", "--json"]
+    assert main([*argv, "--set", "finetune_rl={target_kl: 0.05}"]) == 0
+    got = json.loads(capsys.readouterr().out)
+    assert got["cost_limit"] == {"value": 3.0, "set_by": "--cost-limit"}
+    assert got["target_kl"] == {"value": 0.05, "set_by": "profile finetune_rl"}
+    assert got["log_std_max"] == {"value": -1.0, "set_by": "profile finetune_rl"}  # kept
+    assert "gamma" not in got  # a default, listed only with --all
+    assert main(["config", "--profile", "protocol", "--use", "meta-train", "--json"]) == 0
+    inner = json.loads(capsys.readouterr().out)
+    assert inner["cost_margin"]["set_by"] == "profile protocol" and "log_std_max" not in inner
+    assert main(["config", "--algo", "nope"]) == 2
+    assert "unknown algorithm 'nope'" in capsys.readouterr().err

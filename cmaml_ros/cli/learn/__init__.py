@@ -8,6 +8,7 @@ tool call or `--version` must not pay for torch, MuJoCo or rclpy it does not nee
 from __future__ import annotations
 
 from cmaml_ros.cli.learn import (
+    config,
     eval,
     experiment,
     finetune,
@@ -27,6 +28,7 @@ VERBS = (
     eval,
     experiment,
     plot,
+    config,
 )
 
 
