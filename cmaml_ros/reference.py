@@ -106,36 +106,58 @@ def _flags(parser: argparse.ArgumentParser) -> list[str]:
     return rows
 
 
-def _profile_keys() -> list[str]:
-    """The keys of a profile file (and of a study's `set:`), from Profile's field metadata."""
-    # here, not at the top: the nodes' part of the page needs none of meta/
+def _field_rows(cls) -> list[str]:
+    """A settings table from a dataclass declared with fieldspec (cmaml_ros/fieldspec.py):
+    each field's type, default, range or choices, the source of its default and its help."""
+    # here, not at the top: the nodes' part of the page needs none of it
     import dataclasses
 
-    from cmaml_ros.meta.profiles import Profile
+    from cmaml_ros.fieldspec import range_text
 
-    lines = [
-        "## Profile keys",
-        "",
-        "The keys of a profile file (`cmaml_ros/meta/profiles/*.yaml`), of `--set KEY=VALUE` on",
-        "`meta-train` / `finetune` / `probe`, and of a study's `set:` (top level and per init).",
-        "`rl` and `finetune_rl` hold RLConfig fields (the `train` flags below), merged key by key.",
-        "",
-        "| key | type | default | choices | description |",
-        "|---|---|---|---|---|",
+    rows = [
+        "| key | type | default | range / choices | source | description |",
+        "|---|---|---|---|---|---|",
     ]
-    for f in dataclasses.fields(Profile):
+    for f in dataclasses.fields(cls):
         if f.default is not dataclasses.MISSING:
             default = _value(f.default)
         elif f.default_factory is not dataclasses.MISSING:
             default = _value(f.default_factory())
         else:
             default = "required"
-        choices = " | ".join(f.metadata.get("choices") or ())
-        lines.append(
-            f"| `{f.name}` | {_cell(str(f.type))} | {default} | {_cell(choices)} "
-            f"| {_cell(f.metadata.get('help', ''))} |"
+        rows.append(
+            f"| `{f.name}` | {_cell(str(f.type))} | {default} | {_cell(range_text(f))} "
+            f"| {_cell(f.metadata.get('source') or '')} | {_cell(f.metadata.get('help', ''))} |"
         )
-    return [*lines, ""]
+    return rows
+
+
+def _profile_keys() -> list[str]:
+    """The keys of a profile file (and of a study's `set:`), and the RLConfig fields its
+    `rl` and `finetune_rl` hold, from their fields' metadata."""
+    # here, not at the top: the nodes' part of the page needs none of meta/ or rl/
+    from cmaml_ros.meta.profiles import Profile
+    from cmaml_ros.rl.config import RLConfig
+
+    return [
+        "## Profile keys",
+        "",
+        "The keys of a profile file (`cmaml_ros/meta/profiles/*.yaml`), of `--set KEY=VALUE` on",
+        "`meta-train` / `finetune` / `probe`, and of a study's `set:` (top level and per init).",
+        "`rl` and `finetune_rl` hold RL settings (the next table), merged key by key. Each key",
+        "is checked against its type and range or choices as the profile loads.",
+        "",
+        *_field_rows(Profile),
+        "",
+        "## RL settings",
+        "",
+        "The fields of `RLConfig` (`cmaml_ros/rl/config.py`): a profile's `rl` and",
+        "`finetune_rl`, a study's `set:` of a training job, and the `cmaml-ros train` flags",
+        "(`--target-kl` for `target_kl`). `cmaml-ros config` shows which layer set each one.",
+        "",
+        *_field_rows(RLConfig),
+        "",
+    ]
 
 
 def _study_keys() -> list[str]:

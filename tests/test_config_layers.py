@@ -120,4 +120,25 @@ def test_cmaml_ros_config_prints_each_field_with_the_layer_that_set_it(capsys):
     inner = json.loads(capsys.readouterr().out)
     assert inner["cost_margin"]["set_by"] == "profile protocol" and "log_std_max" not in inner
     assert main(["config", "--algo", "nope"]) == 2
-    assert "unknown algorithm 'nope'" in capsys.readouterr().err
+    assert "algo must be trpo, trpo-lag, cpo, ppo or ppo-lag, got 'nope'" in capsys.readouterr().err
+
+
+def test_a_profile_key_out_of_its_range_is_refused_by_its_fields_metadata(tmp_path):
+    """Profile keys are checked from their metadata as RLConfig's are: type, range, choices."""
+    import dataclasses
+
+    from cmaml_ros.meta.profiles import Profile
+
+    ranged = [f for f in dataclasses.fields(Profile) if f.metadata.get("within")]
+    assert len(ranged) >= 20
+    for f in ranged:
+        rng = f.metadata["within"]
+        bad = rng.lo - 1 if rng.lo > float("-inf") else rng.hi + 1
+        kind = "int" if "int" in str(f.type) else "float"
+        bad = int(bad) if kind == "int" else bad
+        with pytest.raises(ValueError, match=rf"{f.name} must be {re.escape(rng.rule(kind))}, got"):
+            load_profile("smoke", **{f.name: bad})
+    with pytest.raises(ValueError, match=r"meta_batch must be an int, got 2\.5"):
+        load_profile("smoke", meta_batch=2.5)
+    with pytest.raises(ValueError, match="prefit_critics must be a bool"):
+        load_profile("smoke", prefit_critics="yes")

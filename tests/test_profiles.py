@@ -92,7 +92,9 @@ def test_the_frozen_protocols_meta_trainings_match_their_study_inits():
 def test_one_edit_a_new_rl_field_reaches_the_cli_the_profile_a_study_and_the_learner(tmp_path):
     """The field added to RLConfig in a copy of the package, and nothing else: `cmaml-ros
     train` has its flag (type, default, help), a profile's rl: and a study's set: take it into
-    the inner loop's config, and the learner node's fine-tuning config from a profile has it."""
+    the inner loop's config, the learner node's fine-tuning config from a profile has it, its
+    range is enforced, and the generated reference lists it with its range and source. A key
+    added to Profile the same way is validated by its range and listed too."""
     import shutil
     import subprocess
     import sys
@@ -106,7 +108,21 @@ def test_one_edit_a_new_rl_field_reaches_the_cli_the_profile_a_study_and_the_lea
     anchor = '    seed: int = setting(0, "the run\'s seed")\n'
     assert anchor in text
     config.write_text(
-        text.replace(anchor, anchor + '    zoom_level: float = setting(2.0, "a new setting")\n')
+        text.replace(
+            anchor,
+            anchor
+            + '    zoom_level: float = setting(2.0, "a new setting", within="[1, 8]", '
+            + 'source="a zoom lens")\n',
+        )
+    )
+    profiles = pkg / "meta" / "profiles.py"
+    text = profiles.read_text()
+    anchor = "    probe_seeds: int = key("
+    assert anchor in text
+    profiles.write_text(
+        text.replace(
+            anchor, '    zoom_steps: int = key("a new profile key", 3, within="[1, 9]")\n' + anchor
+        )
     )
     (tmp_path / "zoom.yaml").write_text("base: smoke\nname: zoom\nrl: {zoom_level: 4.0}\n")
     study = tmp_path / "study.yaml"
@@ -130,6 +146,21 @@ s = load_study("{study}")
 assert rl_config_for(init_profile(s, s.inits[0]), "cpo").zoom_level == 5.0
 cfg, _ = finetune_config("trpo-lag", 5.0, 2, 100, 0, finetune_profile="{tmp_path / "zoom.yaml"}")
 assert cfg.zoom_level == 4.0
+try:
+    load_profile("smoke", rl={{"zoom_level": 9.0}})
+    raise SystemExit("zoom_level 9 was taken")
+except ValueError as e:
+    assert "zoom_level must be in [1, 8], got 9.0" in str(e), e
+assert load_profile("smoke").zoom_steps == 3 and load_profile("smoke", zoom_steps=9).zoom_steps == 9
+try:
+    load_profile("smoke", zoom_steps=10)
+    raise SystemExit("zoom_steps 10 was taken")
+except ValueError as e:
+    assert "zoom_steps must be an int in [1, 9], got 10" in str(e), e
+from cmaml_ros import reference
+page = reference.render(parser)
+assert "| `zoom_level` | float | `2.0` | [1, 8] | a zoom lens | a new setting |" in page, page
+assert "| `zoom_steps` | int | `3` | [1, 9] |  | a new profile key |" in page
 print("OK")
 """
     r = subprocess.run(

@@ -253,16 +253,16 @@ def test_fine_tuning_carries_the_pid_state_of_its_initialisation(tmp_path):
     )
     with pytest.raises(ValueError, match="lambda_optimizer"):
         RLConfig(lambda_optimizer="rmsprop").validate()
-    with pytest.raises(ValueError, match="PID ki"):
+    with pytest.raises(ValueError, match="pid_ki must be >= 0"):
         RLConfig(lambda_optimizer="pid", pid_ki=-1.0).validate()
 
 
 def test_negative_cost_limit_is_refused():
     with pytest.raises(ValueError, match="cost limit"):
         Lagrange(cost_limit=-1.0)
-    with pytest.raises(ValueError, match="cost limit"):
+    with pytest.raises(ValueError, match=r"cost_limit must be >= 0, got -1\.0"):
         RLConfig(cost_limit=-1.0).validate()
-    with pytest.raises(ValueError, match="unknown algorithm 'sac'"):
+    with pytest.raises(ValueError, match=r"algo must be trpo, .* or ppo-lag, got 'sac'"):
         RLConfig(algo="sac").validate()
 
 

@@ -359,7 +359,7 @@ def test_a_cost_budget_ends_each_rollout_episode_terminal_at_most_1_above_it():
     # each gated end is terminal in the batch (not a truncation bootstrapped past the gate)
     assert float(batch.gae_inputs.done.sum()) == len(gated) and not batch.gae_inputs.trunc_at
     assert np.isfinite(batch.adv_r.numpy()).all()
-    with pytest.raises(ValueError, match="cost_budget must be a finite number >= 0"):
+    with pytest.raises(ValueError, match=r"cost_budget must be >= 0, got -1\.0"):
         RLConfig(cost_budget=-1.0).validate()
 
 
@@ -391,5 +391,5 @@ def test_the_rate_cost_measure_lets_lambda_see_how_often_the_gate_ends_episodes(
             expect = batch.mean_episode_cost if measure == "episode" else batch.cost_rate * 1000
             assert seen[measure, algo] == pytest.approx(expect)
     assert seen["episode", "trpo-lag"] <= 6.0 and seen["rate", "trpo-lag"] > 5 * 6.0
-    with pytest.raises(ValueError, match="cost_measure must be one of episode, rate"):
+    with pytest.raises(ValueError, match="cost_measure must be episode or rate"):
         RLConfig(cost_measure="per-minute").validate()

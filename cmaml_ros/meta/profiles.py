@@ -8,6 +8,7 @@ from pathlib import Path
 
 import yaml
 
+from cmaml_ros.fieldspec import check_fields, spec
 from cmaml_ros.files import read_bounded
 from cmaml_ros.rl.config import RLConfig, build_config
 
@@ -18,13 +19,14 @@ MAX_PROFILE_BYTES = 1 << 20  # a profile is a page of YAML
 PROFILE_OWNED_RL = frozenset({"algo", "cost_limit", "num_envs", "steps_per_epoch", "seed"})
 
 
-def key(help: str, default=dataclasses.MISSING, choices: tuple | None = None, factory=None):
-    """A Profile field with its help (and choices) as metadata, as RLConfig's `setting`:
-    load_profile checks the choices, and `docs/reference.md` lists every key from them."""
-    meta = {"help": help, "choices": choices}
-    if factory is not None:
-        return dataclasses.field(default_factory=factory, metadata=meta)
-    return dataclasses.field(default=default, metadata=meta)
+def key(
+    help: str, default=dataclasses.MISSING, choices: tuple | None = None, factory=None, *,
+    within: str | None = None, source: str | None = None,
+):  # fmt: skip
+    """A Profile field with its help, choices or range and source as metadata, declared as
+    RLConfig's `setting` is (cmaml_ros/fieldspec.py): load_profile validates every key from
+    it, and `docs/reference.md` lists every key from it."""
+    return spec(help, default, choices=choices, within=within, source=source, factory=factory)
 
 
 @dataclass(frozen=True)
@@ -32,26 +34,36 @@ class Profile:
     name: str = key("the profile's name")
     suite: str = key("task suite for meta-training and fine-tuning (env1, env2, goal1, goal2)")
     goal_lidar: bool = key("the robot sees the goal (False: latent goals, searched in the arc)")
-    cost_limit: float = key("d, the cost limit (its one home in a profile)")
-    meta_iterations: int = key("outer iterations of meta-training")
-    meta_batch: int = key("B: tasks per meta-iteration")
-    inner_steps: int = key("N: adaptation steps per task")
-    num_envs: int = key("envs per task rollout")
-    steps_per_env: int = key("steps per env per rollout (1000: one full episode each)")
+    cost_limit: float = key(
+        "d, the cost limit (its one home in a profile)",
+        within="[0, inf)",
+        source="the paper (Fig. TRPOLag_d5)",
+    )
+    meta_iterations: int = key("outer iterations of meta-training", within="[1, inf)")
+    meta_batch: int = key("B: tasks per meta-iteration", within="[1, inf)")
+    inner_steps: int = key("N: adaptation steps per task", within="[0, inf)")
+    num_envs: int = key("envs per task rollout", within="[1, inf)")
+    steps_per_env: int = key(
+        "steps per env per rollout (1000: one full episode each)", within="[1, inf)"
+    )
     outer_optimizer: str = key(
         "the meta-policy's outer step", choices=("adam", "sgd", "reptile", "trust-region")
     )
-    outer_lr: float = key("the meta-policy's step size (unused by trust-region)")
-    critic_lr: float = key("the meta cost critic's step size")
-    lambda_lr: float = key("the meta multiplier lambda's step size (ascent)")
-    eta_lr: float = key("the meta cost critic's multiplier eta's step size (ascent)")
-    lambda_init: float = key("the meta lambda's start")
-    eta_init: float = key("eta's start")
-    pretrain_epochs: int = key("the pretraining baseline: epochs over the mixed tasks")
-    finetune_steps: int = key("K: updates of the fine-tuning protocol")
-    finetune_seeds: int = key("seeds per held-out task")
-    finetune_tasks: int = key("0: every held-out task, else the first n")
-    workers: int = key("parallel task workers")
+    outer_lr: float = key("the meta-policy's step size (unused by trust-region)", within="[0, inf)")
+    critic_lr: float = key("the meta cost critic's step size", within="[0, inf)")
+    lambda_lr: float = key("the meta multiplier lambda's step size (ascent)", within="[0, inf)")
+    eta_lr: float = key(
+        "the meta cost critic's multiplier eta's step size (ascent)", within="[0, inf)"
+    )
+    lambda_init: float = key("the meta lambda's start", within="[0, inf)")
+    eta_init: float = key("eta's start", within="[0, inf)")
+    pretrain_epochs: int = key(
+        "the pretraining baseline: epochs over the mixed tasks", within="[0, inf)"
+    )
+    finetune_steps: int = key("K: updates of the fine-tuning protocol", within="[0, inf)")
+    finetune_seeds: int = key("seeds per held-out task", within="[1, inf)")
+    finetune_tasks: int = key("0: every held-out task, else the first n", within="[0, inf)")
+    workers: int = key("parallel task workers", within="[1, inf)")
     seed: int = key("the run's seed")
     # --- the safety protocol (docs/safety.md; defaults keep the behaviour before it) ---
     # (the inner loop's and fine-tuning's multiplier is an RLConfig setting: rl.lambda_optimizer)
@@ -62,18 +74,28 @@ class Profile:
         ("adam", "sgd", "pid"),
     )
     meta_pid_gains: tuple[float, float, float] = key(
-        "the meta PID's gains [kp, ki, kd] (meta lambda and eta)", (0.1, 0.01, 0.01)
+        "the meta PID's gains [kp, ki, kd] (meta lambda and eta)",
+        (0.1, 0.01, 0.01),
+        source="OmniSafe 0.5 CPPOPID (Stooke et al. 2020)",
     )
-    meta_pid_ema: float = key("the meta PID's error and cost EMAs (OmniSafe: 0.95)", 0.95)
+    meta_pid_ema: float = key(
+        "the meta PID's error and cost EMAs (OmniSafe: 0.95)",
+        0.95,
+        within="[0, 1)",
+        source="OmniSafe 0.5 CPPOPID",
+    )
     meta_critic_epochs: int = key(
         "the meta cost critic's regression epochs per meta-iteration on the meta-policy's own "
         "rollouts, pooled over the meta-batch (the paper); 0: one first-order gradient step on "
         "the adapted policies' rollouts",
         0,
+        within="[0, inf)",
     )
     prefit_critics: bool = key("fit both critics on the first rollout before any step", False)
     pretrain_updates_per_epoch: int = key(
-        "pretraining: 0 one update per rollout (as many env steps as C-MAML), 1 one per epoch", 0
+        "pretraining: 0 one update per rollout (as many env steps as C-MAML), 1 one per epoch",
+        0,
+        (0, 1),
     )
     finetune_lambda: str = key(
         "fine-tuning's multiplier: carry the initialisation's, or reset it to lambda_init",
@@ -84,12 +106,16 @@ class Profile:
         "fine-tuning's multiplier aims at (1 - margin) d; runs are judged against d "
         "(docs/safety-development.md)",
         0.0,
+        within="[0, 1)",
     )
-    outer_kl: float = key("trust-region: the outer step's KL bound on the meta-policy", 0.01)
+    outer_kl: float = key(
+        "trust-region: the outer step's KL bound on the meta-policy", 0.01, within="(0, 1)"
+    )
     meta_multiplier_max: float | None = key(
         "the meta lambda's and eta's upper bound (null: 100 for a PID, unbounded for ascent); "
         "a PID's integral is clamped there too",
         None,
+        within="(0, inf)",
     )
     meta_tasks: str = key(
         "the tasks meta-training draws from: train (every non-held-out task) or meta-train "
@@ -101,6 +127,7 @@ class Profile:
         "meta-training's margin: the meta lambda, eta and the inner multiplier aim at "
         "(1 - margin) d",
         0.0,
+        within="[0, 1)",
     )
     finetune_rl: dict = key(
         "RLConfig fields fine-tuning sets on top of the inner loop's, merged key by key (not "
@@ -132,11 +159,13 @@ class Profile:
         "first-order",
         ("first-order", "e-maml", "hessian", "full"),
     )
-    meta_explore_coef: float = key("e-maml's weight on the sampling term", 1.0)
+    meta_explore_coef: float = key("e-maml's weight on the sampling term", 1.0, within="[0, inf)")
     probe_steps: int = key(
-        "the adaptability probe after meta-training: k = 1..probe_steps (0: none)", 0
+        "the adaptability probe after meta-training: k = 1..probe_steps (0: none)",
+        0,
+        within="[0, inf)",
     )
-    probe_seeds: int = key("the probe's seeds per task", 3)
+    probe_seeds: int = key("the probe's seeds per task", 3, within="[1, inf)")
     probe_tasks: str = key(
         "the probe's task set ('': the validation tasks where meta-training leaves them out, "
         "else the held-out ones)",
@@ -310,55 +339,10 @@ def load_profile(name_or_path: str | Path, **overrides) -> Profile:
         RLConfig.from_dict({**RLConfig().to_dict(), **prof.rl}).validate()
     except (TypeError, ValueError) as e:
         raise ValueError(f"profile {path}: rl: {e}") from None
-    for f in dataclasses.fields(Profile):  # every key with choices, from its metadata
-        choices = f.metadata.get("choices")
-        if choices and getattr(prof, f.name) not in choices:
-            said = ", ".join(choices[:-1]) + f" or {choices[-1]}"
-            raise ValueError(f"profile {path}: {f.name} must be {said}")
-    c = prof.meta_explore_coef
-    if not (isinstance(c, int | float) and not isinstance(c, bool) and c >= 0):
-        raise ValueError(f"profile {path}: meta_explore_coef must be a number >= 0, got {c!r}")
-    for key in ("finetune_cost_margin", "meta_cost_margin"):
-        m = getattr(prof, key)
-        if not (isinstance(m, int | float) and not isinstance(m, bool) and 0 <= m < 1):
-            raise ValueError(f"profile {path}: {key} must be in [0, 1), got {m!r}")
-    if prof.pretrain_updates_per_epoch not in (0, 1):
-        raise ValueError(
-            f"profile {path}: pretrain_updates_per_epoch must be 0 (one update per rollout) "
-            f"or 1 (one per epoch), got {prof.pretrain_updates_per_epoch!r}"
-        )
-    e = prof.meta_pid_ema
-    if not (isinstance(e, int | float) and not isinstance(e, bool) and 0 <= e < 1):
-        raise ValueError(f"profile {path}: meta_pid_ema must be in [0, 1), got {e!r}")
-    for k in ("meta_critic_epochs", "pretrain_updates_per_epoch", "probe_steps"):
-        v = getattr(prof, k)
-        if not isinstance(v, int) or isinstance(v, bool) or v < 0:
-            raise ValueError(f"profile {path}: {k} must be an int >= 0, got {v!r}")
-    for f in (
-        "meta_iterations",
-        "meta_batch",
-        "inner_steps",
-        "num_envs",
-        "steps_per_env",
-        "workers",
-    ):
-        if not isinstance(getattr(prof, f), int) or getattr(prof, f) < (
-            0 if f == "inner_steps" else 1
-        ):
-            raise ValueError(
-                f"profile {path}: {f} must be a positive int, got {getattr(prof, f)!r}"
-            )
-    if not (isinstance(prof.outer_kl, int | float) and 0 < prof.outer_kl < 1):
-        raise ValueError(f"profile {path}: outer_kl must be in (0, 1), got {prof.outer_kl!r}")
-    m = prof.meta_multiplier_max
-    if m is not None and not (isinstance(m, int | float) and not isinstance(m, bool) and m > 0):
-        raise ValueError(f"profile {path}: meta_multiplier_max must be > 0 or null, got {m!r}")
-    if (
-        not isinstance(prof.probe_seeds, int)
-        or isinstance(prof.probe_seeds, bool)
-        or (prof.probe_seeds < 1)
-    ):
-        raise ValueError(f"profile {path}: probe_seeds must be an int >= 1")
+    try:  # every key by its type, range or choices (fieldspec: the metadata of its field)
+        check_fields(prof)
+    except ValueError as e:
+        raise ValueError(f"profile {path}: {e}") from None
     if prof.probe_tasks:
         # env/ loads MuJoCo on import: a profile loads without it unless it names a task set
         from cmaml_ros.env.tasks import TASK_SETS
@@ -367,8 +351,6 @@ def load_profile(name_or_path: str | Path, **overrides) -> Profile:
             raise ValueError(
                 f"profile {path}: probe_tasks must be one of {', '.join(TASK_SETS)} or empty"
             )
-    if prof.cost_limit < 0:
-        raise ValueError(f"profile {path}: cost_limit must be >= 0")
     return prof
 
 

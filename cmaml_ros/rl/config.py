@@ -5,10 +5,10 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import math
 from dataclasses import dataclass
 from pathlib import Path
 
+from cmaml_ros.fieldspec import check_fields, spec
 from cmaml_ros.rl.multiplier_settings import check_config as check_multiplier
 
 ALGOS = ("trpo", "trpo-lag", "cpo", "ppo", "ppo-lag")
@@ -23,10 +23,15 @@ def paper_cost_limit(algo: str) -> float:
     return PAPER_COST_LIMITS.get(algo, RLConfig.cost_limit)
 
 
-def setting(default, help: str, choices: tuple | None = None):
-    """An RLConfig field with its help (and choices) as metadata: the `cmaml-ros train` flags
-    are generated from them (`cli/common.add_config_flags`), so a new field is one edit."""
-    return dataclasses.field(default=default, metadata={"help": help, "choices": choices})
+def setting(
+    default, help: str, choices: tuple | None = None, *, within: str | None = None,
+    source: str | None = None,
+):  # fmt: skip
+    """An RLConfig field with its help, choices or range, and the source of its default as
+    metadata (cmaml_ros/fieldspec.py): `validate` checks them, the `cmaml-ros train` flags are
+    generated from them (`cli/common.add_config_flags`) and the reference lists them, so a new
+    field is one edit."""
+    return spec(help, default, choices=choices, within=within, source=source)
 
 
 # d, the cost limit: its one home. The paper's, for TRPO-Lag (10 for CPO); every default d
@@ -55,57 +60,145 @@ class RLConfig:
 
     algo: str = setting("trpo-lag", "the safe RL algorithm", ALGOS)
     cost_limit: float = setting(
-        PAPER_COST_LIMIT, "d, the cost limit (the paper: 5 for TRPO-Lag, 10 for CPO)"
+        PAPER_COST_LIMIT,
+        "d, the cost limit (the paper: 5 for TRPO-Lag, 10 for CPO)",
+        within="[0, inf)",
+        source="the paper (Fig. TRPOLag_d5; 10 for CPO)",
     )
     # A safety margin: the multiplier (and CPO's constraint) aims at (1 - cost_margin) d while
     # runs are still judged against d. A controller that holds the cost at its target keeps
     # only about half the epochs below it (docs/safety-development.md, round 3).
     cost_margin: float = setting(
-        0.0, "safety margin m in [0, 1): lambda (or CPO's constraint) aims at (1 - m) d"
+        0.0,
+        "safety margin m in [0, 1): lambda (or CPO's constraint) aims at (1 - m) d",
+        within="[0, 1)",
     )
-    num_envs: int = setting(20, "B envs per rollout (20 x 1000 steps: one episode each)")
-    steps_per_epoch: int = setting(20_000, "env steps per epoch (OmniSafe steps_per_epoch)")
-    gamma: float = setting(0.99, "reward discount")
-    lam: float = setting(0.95, "GAE lambda, reward")
-    lam_c: float = setting(0.95, "GAE lambda, cost")
+    num_envs: int = setting(
+        20, "B envs per rollout (20 x 1000 steps: one episode each)", within="[1, inf)"
+    )
+    steps_per_epoch: int = setting(
+        20_000,
+        "env steps per epoch (OmniSafe steps_per_epoch)",
+        within="[1, inf)",
+    )
+    gamma: float = setting(0.99, "reward discount", within="[0, 1]", source="OmniSafe TRPOLag.yaml")
+    lam: float = setting(
+        0.95, "GAE lambda, reward", within="[0, 1]", source="OmniSafe TRPOLag.yaml"
+    )
+    lam_c: float = setting(
+        0.95, "GAE lambda, cost", within="[0, 1]", source="OmniSafe TRPOLag.yaml"
+    )
     hidden: tuple[int, ...] = setting(
         (64, 64), "hidden layer sizes of the actor and critic MLPs (tanh)"
     )
     log_std_init: float = setting(
         0.0, "the policy's initial state-independent log-std (0: std 1, OmniSafe's)"
     )
-    target_kl: float = setting(0.01, "TRPO/CPO trust-region radius")
-    cg_iters: int = setting(15, "conjugate gradient iterations")
-    cg_damping: float = setting(0.1, "Fisher damping: F + damping * I")
-    fvp_subsample: int = setting(
-        4, "every k-th sample in Fisher products (OmniSafe: 4 in CPO, 1 in TRPO)"
+    target_kl: float = setting(
+        0.01, "TRPO/CPO trust-region radius", within="(0, inf)", source="OmniSafe TRPOLag.yaml"
     )
-    line_search_steps: int = setting(15, "TRPO backtracking line-search tries (CPO: 20)")
-    line_search_decay: float = setting(0.8, "the line search's step shrink factor")
-    critic_lr: float = setting(1e-3, "critics' Adam learning rate")
-    critic_iters: int = setting(10, "critic epochs over the batch per update")
-    critic_batch: int = setting(128, "critic minibatch size")
-    critic_l2: float = setting(0.001, "critic weight L2 coefficient (OmniSafe critic_norm_coef)")
-    max_grad_norm: float = setting(40.0, "gradient norm clip (PPO and the critics)")
-    lambda_init: float = setting(0.001, "the Lagrange multiplier's start (OmniSafe)")
-    lambda_lr: float = setting(0.035, "the multiplier's gradient-ascent step size")
+    cg_iters: int = setting(
+        15, "conjugate gradient iterations", within="[1, inf)", source="OmniSafe TRPOLag.yaml"
+    )
+    cg_damping: float = setting(
+        0.1, "Fisher damping: F + damping * I", within="[0, inf)", source="OmniSafe TRPOLag.yaml"
+    )
+    fvp_subsample: int = setting(
+        4, "every k-th sample in Fisher products (OmniSafe: 4 in CPO, 1 in TRPO)", within="[1, inf)"
+    )
+    line_search_steps: int = setting(
+        15,
+        "TRPO backtracking line-search tries (CPO: 20)",
+        within="[1, inf)",
+    )
+    line_search_decay: float = setting(0.8, "the line search's step shrink factor", within="(0, 1)")
+    critic_lr: float = setting(
+        1e-3, "critics' Adam learning rate", within="(0, inf)", source="OmniSafe TRPOLag.yaml"
+    )
+    critic_iters: int = setting(
+        10,
+        "critic epochs over the batch per update",
+        within="[1, inf)",
+        source="OmniSafe TRPOLag.yaml update_iters",
+    )
+    critic_batch: int = setting(
+        128, "critic minibatch size", within="[1, inf)", source="OmniSafe TRPOLag.yaml batch_size"
+    )
+    critic_l2: float = setting(
+        0.001,
+        "critic weight L2 coefficient (OmniSafe critic_norm_coef)",
+        within="[0, inf)",
+        source="OmniSafe TRPOLag.yaml critic_norm_coef",
+    )
+    max_grad_norm: float = setting(
+        40.0,
+        "gradient norm clip (PPO and the critics)",
+        within="(0, inf)",
+        source="OmniSafe TRPOLag.yaml",
+    )
+    lambda_init: float = setting(
+        0.001,
+        "the Lagrange multiplier's start (OmniSafe)",
+        source="OmniSafe TRPOLag.yaml lagrangian_multiplier_init",
+        within="[0, inf)",
+    )
+    lambda_lr: float = setting(
+        0.035,
+        "the multiplier's gradient-ascent step size",
+        source="OmniSafe TRPOLag.yaml lambda_lr",
+        within="[0, inf)",
+    )
     lambda_optimizer: str = setting(
         "adam",
         "lambda's update: gradient ascent (adam, sgd) or the PID Lagrangian (rl/lagrange.py)",
         ("adam", "sgd", "pid"),
     )
     # PID Lagrangian gains (OmniSafe 0.5 CPPOPID defaults; Stooke et al. 2020)
-    pid_kp: float = setting(0.1, "PID Lagrangian: proportional gain")
-    pid_ki: float = setting(0.01, "PID Lagrangian: integral gain")
-    pid_kd: float = setting(0.01, "PID Lagrangian: derivative gain")
-    pid_d_delay: int = setting(10, "PID Lagrangian: the derivative's delay in updates")
-    pid_ema_p: float = setting(0.95, "PID Lagrangian: EMA factor of the error, in [0, 1)")
-    pid_ema_d: float = setting(0.95, "PID Lagrangian: EMA factor of the cost, in [0, 1)")
+    pid_kp: float = setting(
+        0.1,
+        "PID Lagrangian: proportional gain",
+        source="OmniSafe 0.5 CPPOPID (Stooke et al. 2020)",
+        within="[0, inf)",
+    )
+    pid_ki: float = setting(
+        0.01,
+        "PID Lagrangian: integral gain",
+        source="OmniSafe 0.5 CPPOPID (Stooke et al. 2020)",
+        within="[0, inf)",
+    )
+    pid_kd: float = setting(
+        0.01,
+        "PID Lagrangian: derivative gain",
+        source="OmniSafe 0.5 CPPOPID (Stooke et al. 2020)",
+        within="[0, inf)",
+    )
+    pid_d_delay: int = setting(
+        10,
+        "PID Lagrangian: the derivative's delay in updates",
+        source="OmniSafe 0.5 CPPOPID (Stooke et al. 2020)",
+        within="[1, inf)",
+    )
+    pid_ema_p: float = setting(
+        0.95,
+        "PID Lagrangian: EMA factor of the error, in [0, 1)",
+        source="OmniSafe 0.5 CPPOPID (Stooke et al. 2020)",
+        within="[0, 1)",
+    )
+    pid_ema_d: float = setting(
+        0.95,
+        "PID Lagrangian: EMA factor of the cost, in [0, 1)",
+        source="OmniSafe 0.5 CPPOPID (Stooke et al. 2020)",
+        within="[0, 1)",
+    )
     lambda_max: float | None = setting(
-        None, "the multiplier's upper bound (none: unbounded for ascent, 100 for pid)"
+        None,
+        "the multiplier's upper bound (none: unbounded for ascent, 100 for pid)",
+        within="(0, inf)",
     )
     cost_window: int = setting(
-        0, "J_c for lambda (CPO: its constraint): mean of the last N episodes (0: the batch)"
+        0,
+        "J_c for lambda (CPO: its constraint): mean of the last N episodes (0: the batch)",
+        within="[0, inf)",
     )
     # CPO's constraint value c: "episode" J_c - d (OmniSafe 0.5's CPO; the default: on env1 at
     # d = 5 it kept the cost 4x lower than "per-step", (J_c - d) / episode length); docs/design.md.
@@ -114,11 +207,27 @@ class RLConfig:
         "CPO's constraint c: J_c - d (OmniSafe 0.5), (J_c - d) / episode length, or (J_c - d)(1 - gamma)",
         CPO_UNITS,
     )
-    ppo_clip: float = setting(0.2, "PPO(-Lag) clip range")
-    ppo_lr: float = setting(3e-4, "PPO(-Lag) actor learning rate")
-    ppo_iters: int = setting(40, "PPO(-Lag) epochs per update (OmniSafe update_iters)")
-    ppo_batch: int = setting(64, "PPO(-Lag) minibatch size")
-    ppo_target_kl: float = setting(0.02, "PPO(-Lag): early stop of the epochs at this KL")
+    ppo_clip: float = setting(
+        0.2, "PPO(-Lag) clip range", within="(0, inf)", source="OmniSafe PPOLag.yaml"
+    )
+    ppo_lr: float = setting(
+        3e-4, "PPO(-Lag) actor learning rate", within="(0, inf)", source="OmniSafe PPOLag.yaml"
+    )
+    ppo_iters: int = setting(
+        40,
+        "PPO(-Lag) epochs per update (OmniSafe update_iters)",
+        within="[1, inf)",
+        source="OmniSafe PPOLag.yaml",
+    )
+    ppo_batch: int = setting(
+        64, "PPO(-Lag) minibatch size", within="[1, inf)", source="OmniSafe PPOLag.yaml"
+    )
+    ppo_target_kl: float = setting(
+        0.02,
+        "PPO(-Lag): early stop of the epochs at this KL",
+        within="(0, inf)",
+        source="OmniSafe PPOLag.yaml",
+    )
     # --- fine-tuning safety rules (off by default: the behaviour before them) -----------------
     # TRPO-Lag's line search also refuses a step whose linearised cost change (episode length
     # x the change of the cost surrogate, the units of CPO's "per-step" constraint) would
@@ -144,6 +253,7 @@ class RLConfig:
         None,
         "end a rollout's episode, terminal, once its cost passes this (the early-terminated "
         "MDP; the sim's command gate in process); none: never",
+        within="[0, inf)",
     )
     # J_c, the cost the multiplier, CPO's constraint and the cost guards see: the mean cost of
     # the rollout's finished episodes, or its cost per step over every step (gated and
@@ -167,72 +277,30 @@ class RLConfig:
     safety_critic: str = setting(
         "", "the risk critic of the critic filter (train-critic --target risk)"
     )
-    safety_threshold: float = setting(0.5, "the critic filter acts above this risk")
-    safety_candidates: int = setting(16, "the critic filter's candidate actions")
-    safety_margin_m: float = setting(0.4, "the lidar rule acts within this of a cost radius")
+    safety_threshold: float = setting(
+        0.5, "the critic filter acts above this risk", within="(0, 1)"
+    )
+    safety_candidates: int = setting(16, "the critic filter's candidate actions", within="[1, inf)")
+    safety_margin_m: float = setting(
+        0.4, "the lidar rule acts within this of a cost radius", within="[0, inf)"
+    )
     intervention_cost: float = setting(
-        0.0, "learning cost of each step a safety filter intervened in"
+        0.0, "learning cost of each step a safety filter intervened in", within="[0, inf)"
     )
     seed: int = setting(0, "the run's seed")
 
     def validate(self) -> None:
-        if self.algo not in ALGOS:
-            raise ValueError(f"unknown algorithm {self.algo!r}; valid: {', '.join(ALGOS)}")
-        if not math.isfinite(self.cost_limit) or self.cost_limit < 0:
-            raise ValueError(f"cost limit must be a finite number >= 0, got {self.cost_limit}")
-        if not 0.0 <= self.cost_margin < 1.0:
-            raise ValueError(f"cost_margin must be in [0, 1), got {self.cost_margin!r}")
-        if self.num_envs < 1 or self.steps_per_epoch < self.num_envs:
+        # each field by its metadata (type, range, choices: cmaml_ros/fieldspec.py), then
+        # what spans fields
+        check_fields(self)
+        if self.steps_per_epoch < self.num_envs:
             raise ValueError(
-                f"need num_envs >= 1 and steps_per_epoch >= num_envs, got {self.num_envs}, {self.steps_per_epoch}"
+                f"need steps_per_epoch >= num_envs, got {self.steps_per_epoch}, {self.num_envs}"
             )
-        for name in ("gamma", "lam", "lam_c"):
-            v = getattr(self, name)
-            if not 0.0 <= v <= 1.0:
-                raise ValueError(f"{name} must be in [0, 1], got {v}")
-        if not math.isfinite(self.log_std_init):
-            raise ValueError(f"log_std_init must be finite, got {self.log_std_init}")
-        if self.log_std_max is not None and not math.isfinite(self.log_std_max):
-            raise ValueError(f"log_std_max must be finite or None, got {self.log_std_max}")
-        if self.cost_budget is not None and not (
-            math.isfinite(self.cost_budget) and self.cost_budget >= 0
-        ):
-            raise ValueError(
-                f"cost_budget must be a finite number >= 0 or None, got {self.cost_budget}"
-            )
-        if self.safety_filter not in SAFETY_FILTERS:
-            raise ValueError(
-                f"safety_filter must be one of {', '.join(SAFETY_FILTERS)}, "
-                f"got {self.safety_filter!r}"
-            )
+        if not all(isinstance(h, int) and not isinstance(h, bool) and h >= 1 for h in self.hidden):
+            raise ValueError(f"hidden must be layer sizes >= 1, got {self.hidden!r}")
         if self.safety_filter == "critic" and not self.safety_critic:
             raise ValueError("safety_filter critic needs safety_critic (a risk critic file)")
-        if not (0 < self.safety_threshold < 1) or self.safety_candidates < 1:
-            raise ValueError("safety_threshold must be in (0, 1) and safety_candidates >= 1")
-        if not (self.safety_margin_m >= 0 and math.isfinite(self.safety_margin_m)):
-            raise ValueError(f"safety_margin_m must be >= 0, got {self.safety_margin_m}")
-        if not (self.intervention_cost >= 0 and math.isfinite(self.intervention_cost)):
-            raise ValueError(f"intervention_cost must be >= 0, got {self.intervention_cost}")
-        if self.cost_measure not in COST_MEASURES:
-            raise ValueError(
-                f"cost_measure must be one of {', '.join(COST_MEASURES)}, got {self.cost_measure!r}"
-            )
-        if self.critic_iters < 1 or self.critic_batch < 1:
-            raise ValueError(
-                f"critic_iters and critic_batch must be >= 1, got {self.critic_iters}, {self.critic_batch}"
-            )
-        if not (math.isfinite(self.critic_lr) and self.critic_lr > 0):
-            raise ValueError(f"critic_lr must be a finite number > 0, got {self.critic_lr}")
-        if not self.target_kl > 0:
-            raise ValueError(f"target_kl must be > 0, got {self.target_kl}")
-        if self.lambda_optimizer not in ("adam", "sgd", "pid"):
-            raise ValueError(
-                f"lambda_optimizer must be adam, sgd or pid, got {self.lambda_optimizer!r}"
-            )
-        if self.cpo_constraint_units not in CPO_UNITS:
-            raise ValueError(
-                f"cpo_constraint_units must be one of {', '.join(CPO_UNITS)}, got {self.cpo_constraint_units!r}"
-            )
         check_multiplier(self)  # what building the multiplier would refuse, without torch
 
     @property
