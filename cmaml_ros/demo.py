@@ -264,7 +264,9 @@ def run(
             print(
                 f"  safety filter ({guard['rule']}): {guard['interventions']} interventions in "
                 f"{guard['commands']} commands, {guard['blind']} blind; the latency it adds: "
-                f"mean {guard['latency_us_mean'] or '-'} us, max {guard['latency_us_max']} us"
+                f"mean {guard['latency_us_mean'] or '-'} us, max {guard['latency_us_max']} us\n"
+                f"  the learner saw {sum(r.get('interventions', 0) for r in rows):.0f} of them "
+                "in its batches (the commands the sim received that it had not sent)"
             )
         try:
             print(f"  picture: {plot_demo(out, task, rows, guard)}")
@@ -284,7 +286,8 @@ def _updates(path: Path) -> list[dict]:
             {
                 k: float(v)
                 for k, v in r.items()
-                if k in ("update", "return", "cost", "estops", "terminated_episodes")
+                if k
+                in ("update", "return", "cost", "estops", "terminated_episodes", "interventions")
             }
             for r in csv.DictReader(f)
         ]

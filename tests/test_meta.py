@@ -697,16 +697,18 @@ def test_online_fine_tuning_without_ros_acts_while_it_updates_and_resumes(tmp_pa
         logged = list(csv.DictReader(f))
     assert list(logged[0]) == UPDATE_FIELDS and [int(r["update"]) for r in logged] == [1, 2, 3]
     assert all(r["held_steps"] == "0" for r in logged)  # the in-process env holds no robot
-    # An updates.csv of the learner before held_steps goes on in its own columns; any other
-    # layout is refused, never appended to misaligned.
+    assert all(r["interventions"] == "0" for r in logged)  # and no filter stands between
+    # An updates.csv of the learner before held_steps (or before interventions) goes on in
+    # its own columns; any other layout is refused, never appended to misaligned.
     old = tmp_path / "old"
     old.mkdir()
-    (old / "updates.csv").write_text(",".join(UPDATE_FIELDS[:-1]) + "\n")
-    ft3 = OnlineFinetuner(env, ft.agent, make_optimizer("trpo-lag", cfg), old, 100)
-    ft3.run(1)
-    ft3.close()
-    with (old / "updates.csv").open() as f:
-        assert list(next(csv.DictReader(f))) == UPDATE_FIELDS[:-1]
+    for earlier in (UPDATE_FIELDS[:-2], UPDATE_FIELDS[:-1]):
+        (old / "updates.csv").write_text(",".join(earlier) + "\n")
+        ft3 = OnlineFinetuner(env, ft.agent, make_optimizer("trpo-lag", cfg), old, 100)
+        ft3.run(1)
+        ft3.close()
+        with (old / "updates.csv").open() as f:
+            assert list(next(csv.DictReader(f))) == earlier
     (old / "updates.csv").write_text("update,something\n")
     with pytest.raises(ValueError, match="use a new `out`"):
         OnlineFinetuner(env, ft.agent, make_optimizer("trpo-lag", cfg), old, 100).run(1)

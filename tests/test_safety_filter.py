@@ -91,8 +91,12 @@ def test_the_filter_node_sends_what_the_in_process_rule_sends(ros):
             action = goal_seeking_actions(seek, env.cfg)
             sent, hit = rule.filter(obs, action)
             want[int(env.last_stamp[0])] = (sent[0], bool(hit[0]))
-            obs, _r, _t, _tr, _info = env.step(action)  # the sim steps on the filter's command
+            obs, _r, _t, _tr, info = env.step(action)  # the sim steps on the filter's command
+            # the learner's side: the sim's row says what it received, so the env marks
+            # exactly the steps the filter replaced (what a Collector prices and counts)
+            assert bool(info["intervened"][0]) == bool(hit[0])
             drain()
+        assert env.interventions == sum(h for _s, h in want.values())
         env.close()
         assert wait_until(lambda: (drain(), set(want) <= set(got))[1], 30), "a command was lost"
         for stamp, (sent, _hit) in want.items():

@@ -6,7 +6,7 @@ import logging
 
 import numpy as np
 
-from cmaml_ros.msgs_py.convert import COL_FIELDS, COL_HELD, COL_SLOT
+from cmaml_ros.msgs_py.convert import COL_CMD, COL_FIELDS, COL_HELD, COL_SLOT
 from cmaml_ros.sim.fleet import Fleet
 
 
@@ -40,7 +40,10 @@ def test_an_estop_that_holds_keeps_the_robot_still_and_marks_its_steps_held():
         frame = fleet.step(np.ones((2, 2)), estop_ends=False, budget=-1.0)
     assert frame.rows[:, COL_HELD].tolist() == [1, 1] and not frame.ended
     assert np.allclose(fleet.env.world.qvel[:, 0:2], 0.0) and counts["estop_steps"] == 10
+    # the row says the command received, not the zero the e-stop applied (held says that)
+    assert frame.rows[:, COL_CMD : COL_CMD + 2].tolist() == [[1, 1], [1, 1]]
     fleet.set_estop(False)
-    frame = fleet.step(np.ones((2, 2)), estop_ends=False, budget=-1.0)
+    frame = fleet.step(np.array([[0.25, -0.5], [1.0, 0.0]]), estop_ends=False, budget=-1.0)
     assert frame.rows[:, COL_HELD].tolist() == [0, 0]
+    assert frame.rows[:, COL_CMD : COL_CMD + 2].tolist() == [[0.25, -0.5], [1.0, 0.0]]
     fleet.close()

@@ -228,10 +228,13 @@ class LearnerNode:
 
         def acting() -> bool:
             if self.probe is None:
-                return p.act_during_update == "true"
-            realtime = self.probe.any_realtime()
-            if note := steering.realtime(realtime):
-                self.log.info(note)
+                realtime = p.act_during_update == "true"
+            else:
+                realtime = self.probe.any_realtime()
+                if note := steering.realtime(realtime):
+                    self.log.info(note)
+            # a filter's interventions are read off lockstep frames only (RosVectorEnv)
+            self.env.check_commands = not realtime
             return realtime
 
         def after(row: dict) -> None:

@@ -27,6 +27,7 @@ from cmaml_ros.env import suite_config
 from cmaml_ros.env.point_goal import record_episode_ends
 from cmaml_ros.msgs_py import contract as C
 from cmaml_ros.msgs_py.convert import (
+    COL_CMD,
     COL_FIELDS,
     COL_HELD,
     COL_OBS,
@@ -90,6 +91,11 @@ class RosVectorEnv:
         if len(set(self.namespaces)) != len(self.namespaces):
             raise ValueError(f"duplicate sim namespaces in {namespaces}")
         self.timeout_s = timeout_s
+        # Whether each step answers the command sent for the frame before (lockstep), so a
+        # received command other than the sent one is a filter's intervention; a realtime sim
+        # steps on the newest command or its brake, so the learner turns this off there.
+        self.check_commands = True
+        self.interventions = 0  # steps whose command a filter replaced (check_commands)
         self.cfg = suite_config(suite, goal_lidar=goal_lidar)
         self.single_observation_space = gymnasium.spaces.Box(
             -np.inf, np.inf, (self.cfg.obs_dim,), np.float64
@@ -353,6 +359,14 @@ class RosVectorEnv:
         info = {k: rows[:, COL_FIELDS[k]].copy() for k in C.COST_FIELDS}
         info["goal_met"] = rows[:, COL_FIELDS["goal_met"]] > 0.5
         info["held"] = rows[:, COL_HELD] > 0.5  # held still by an e-stop: not to learn from
+        if self.check_commands:
+            # A safety filter between here and the sim (safety_filter.py) replaced the command
+            # where the sim received another than the one sent (it clips to [-1, 1] as the
+            # sim does; both are float64 on the wire, so an untouched command is equal).
+            received = rows[:, COL_CMD : COL_CMD + 2]
+            differs = np.abs(received - np.clip(actions, -1.0, 1.0)).max(axis=1) > 1e-9
+            info["intervened"] = differs & ~info["held"]
+            self.interventions += int(info["intervened"].sum())
         self.episode_return += reward
         self.episode_cost += info["cost"]
         self.episode_length += 1

@@ -39,7 +39,13 @@ UPDATE_FIELDS = [
     "acted_during_update",  # realtime sims: steps driven (not learned from) while updating
     "terminated_episodes",  # episodes of this update's batch an e-stop ended (terminal steps)
     "held_steps",  # realtime sims: robot-steps an e-stop held still, left out of the batch
+    # steps a safety filter between the learner and the sim replaced the command in (the sim's
+    # step rows say what it received; learner/vector_env.py): each costs the learner the
+    # config's intervention_cost, as in process (rl/buffer.Collector)
+    "interventions",
 ]
+# The columns of earlier learners' logs, appended to as they were (no misaligned rows).
+EARLIER_FIELDS = (UPDATE_FIELDS[:-2], UPDATE_FIELDS[:-1])
 
 
 class OnlineFinetuner:
@@ -100,7 +106,7 @@ class OnlineFinetuner:
         if not new:
             with path.open() as f:
                 header = f.readline().strip().split(",")
-            if header == UPDATE_FIELDS[:-1]:  # the learner before held_steps: keep its columns
+            if header in EARLIER_FIELDS:  # before held_steps or interventions: keep its columns
                 fields = header
             elif header != UPDATE_FIELDS:  # another log: never append misaligned rows
                 raise ValueError(
@@ -206,7 +212,11 @@ class OnlineFinetuner:
             while not should_stop() and (updates == 0 or self.update < updates):
                 if self.collector is None:
                     try:  # the collector's first reset starts new episodes in every slot
-                        self.collector = Collector(self.env, seed=self.seed + self.update)
+                        self.collector = Collector(
+                            self.env,
+                            seed=self.seed + self.update,
+                            intervention_cost=self.agent.cfg.intervention_cost,
+                        )
                         self.collector.acted_steps = self._acted_before
                     except self.retry_on as e:
                         self.log(f"{e}; retrying")
@@ -262,6 +272,7 @@ class OnlineFinetuner:
                         "acted_during_update": acted,
                         "terminated_episodes": terminated,
                         "held_steps": batch.held_steps,
+                        "interventions": batch.interventions,
                     }
                     self.save()  # checkpoint first: a logged update is always in a checkpoint
                     w.writerow(row)

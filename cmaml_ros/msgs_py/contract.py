@@ -69,8 +69,14 @@ STEP_MSG_FIELDS = tuple(f"obs{i}" for i in range(60)) + STEP_FIELDS + COST_FIELD
 # Columns: STEP_BATCH_COLUMNS (obs: 60 values; the rest: 1), all float64. `held` is 1 where an
 # e-stop held the robot still this step without ending its episode (a realtime sim's hold:
 # its command was not applied), so a learner leaves the step out of its batches.
+# `cmd_forward`, `cmd_turn`: the command the sim received for this robot this step, clipped to
+# [-1, 1] (what it applied unless an e-stop held the robot; 0 in a start frame). A learner
+# whose commands pass a safety filter (safety_filter.py) sees here where the filter replaced
+# one: the received command is not the one it sent (learner/vector_env.py, lockstep).
 STEP_BATCH = "step_batch"
-STEP_BATCH_COLUMNS = ("slot", "obs", *STEP_FIELDS, *COST_FIELDS, "held")
+STEP_BATCH_COLUMNS = (
+    "slot", "obs", *STEP_FIELDS, *COST_FIELDS, "held", "cmd_forward", "cmd_turn",
+)  # fmt: skip
 CMD_BATCH = "cmd_batch"  # columns forward, turn; row i = robot i; stamp = the frame answered
 CMD_BATCH_COLUMNS = ("forward", "turn")
 # A batched sim's robots also publish the per-robot topics above, in `robot<i>/` under the

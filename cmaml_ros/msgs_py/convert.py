@@ -144,9 +144,11 @@ def decode_step(msg: JointState) -> tuple[np.ndarray, dict[str, float], dict[str
 # --- batched steps and commands (contract.STEP_BATCH, CMD_BATCH) ------------------------------
 # The columns of a batch row, as (name, count); every value float64, row-major.
 _BATCH_COLS = tuple((n, OBS_DIM if n == "obs" else 1) for n in C.STEP_BATCH_COLUMNS)
-BATCH_ROW = sum(c for _n, c in _BATCH_COLS)  # 76: slot, obs (60), step, cost fields, held
+BATCH_ROW = sum(c for _n, c in _BATCH_COLS)  # 78: slot, obs (60), step, cost, held, command
 _COL = {n: sum(c for _m, c in _BATCH_COLS[:k]) for k, (n, _c) in enumerate(_BATCH_COLS)}
 COL_SLOT, COL_OBS, COL_HELD = _COL["slot"], _COL["obs"], _COL["held"]
+COL_CMD = _COL["cmd_forward"]  # cmd_forward, cmd_turn: the received command (2 columns)
+assert _COL["cmd_turn"] == COL_CMD + 1
 COL_FIELDS = {n: _COL[n] for n in (*C.STEP_FIELDS, *C.COST_FIELDS)}
 
 

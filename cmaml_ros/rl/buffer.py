@@ -376,6 +376,8 @@ def _rollout(
         t_policy += t1 - t0
         t_env += t2 - t1
         steps.record(t, obs, on, a, lp, r, te, tr, info)
+        if "intervened" in info:  # a filter outside the process (ROS: what the sim received)
+            steps.intervened[t] |= info["intervened"]
         if after_step is not None:
             after_step(steps, t, info)
         obs = next_obs

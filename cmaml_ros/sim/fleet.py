@@ -23,6 +23,7 @@ from cmaml_ros.env import VectorEnv
 from cmaml_ros.msgs_py import contract as C
 from cmaml_ros.msgs_py.convert import (
     BATCH_ROW,
+    COL_CMD,
     COL_FIELDS,
     COL_HELD,
     COL_OBS,
@@ -128,6 +129,7 @@ class Fleet:
         (else it holds the robot); budget: the cost gate's d (< 0: off)."""
         b = self.num_envs
         actions = np.array(actions, dtype=np.float64).reshape(b, 2)
+        received = actions.copy()  # the step row's cmd columns (before an e-stop zeroes them)
         stopped = self.estop
         ends = None
         if stopped.any():  # no actuation, no motion
@@ -186,6 +188,7 @@ class Fleet:
         for k in C.COST_FIELDS:
             rows[:, _F[k]] = info[k]
         rows[:, COL_HELD] = stopped if ends is None else stopped & ~ends
+        rows[:, COL_CMD : COL_CMD + 2] = received
         w = self.env.world
         frame = Frame(
             rows,
