@@ -86,11 +86,21 @@ def run(
     task: int | None = None,
     draw_seed: int = 0,
     safety_filter: str = "none",
+    critic: str = "",
+    threshold: float | None = None,
 ) -> int:
-    """safety_filter: none, or lidar: the safety_filter node between the learner and the sim
-    (the learner's cmd_vel remapped to cmd_vel_raw), its interventions printed and drawn."""
-    if safety_filter not in ("none", "lidar"):
-        raise ValueError(f"safety_filter must be none or lidar, got {safety_filter!r}")
+    """safety_filter: none, lidar or critic: the safety_filter node between the learner and
+    the sim (the learner's cmd_vel remapped to cmd_vel_raw), its interventions printed and
+    drawn; critic: the risk critic file of the critic rule (train-critic --target risk);
+    threshold: the risk above which it replaces a command (None: the node's default)."""
+    if safety_filter not in ("none", "lidar", "critic"):
+        raise ValueError(f"safety_filter must be none, lidar or critic, got {safety_filter!r}")
+    if (safety_filter == "critic") != bool(critic) or (
+        threshold is not None and safety_filter != "critic"
+    ):
+        raise ValueError(
+            "the critic rule needs a risk critic file; only it takes a critic and a threshold"
+        )
     out = Path(out)
     meta = out / "meta" if smoke_meta else MODEL
     for d in ("learner", "bag", "logs"):
@@ -170,7 +180,12 @@ def run(
     if safety_filter != "none":
         procs["safety_filter"] = _start(
             "cmaml_ros.safety_filter",
-            {"rule": safety_filter, "suite": "env2"},
+            {
+                "rule": safety_filter,
+                "suite": "env2",
+                **({"critic": critic} if critic else {}),
+                **({"threshold": float(threshold)} if threshold is not None else {}),
+            },
             env,
             logs / "safety_filter.log",
         )

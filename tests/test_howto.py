@@ -6,6 +6,7 @@ in its own ROS domain on localhost, with a timeout."""
 
 from __future__ import annotations
 
+import csv
 import os
 import re
 import subprocess
@@ -74,3 +75,14 @@ def test_the_meta_training_and_ros_blocks_run(tmp_path):
     for init in ("random", "shipped"):
         assert (tmp_path / "risk-bags" / f"{init}-1" / "bag" / "metadata.yaml").is_file()
     assert "ready:" in (tmp_path / "filter" / "logs" / "safety_filter.log").read_text()
+    # bags -> train-critic --target risk -> the critic rule in the command path -> fine-tuning
+    # that learns from what it saw: the learner's log counts the interventions it was told of
+    assert (tmp_path / "risk-filter.safetensors").is_file()
+    assert "ready:" in (tmp_path / "filter-critic" / "logs" / "safety_filter.log").read_text()
+    from cmaml_ros.demo import filter_status
+
+    with (tmp_path / "filter-critic" / "learner" / "updates.csv").open() as f:
+        seen = sum(int(r["interventions"]) for r in csv.DictReader(f))
+    guard = filter_status(tmp_path / "filter-critic" / "bag")
+    assert guard is not None and guard["rule"] == "critic"
+    assert 0 < seen == int(guard["interventions"]), (seen, guard)

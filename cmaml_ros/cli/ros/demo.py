@@ -22,6 +22,8 @@ def cmd_demo(args) -> int:
         task=args.task,
         draw_seed=args.draw_seed,
         safety_filter=args.filter,
+        critic=args.critic or "",
+        threshold=args.threshold,
         **given,
     )
 
@@ -48,9 +50,17 @@ def register(sub) -> None:
     p.add_argument("--force", action="store_true", help="overwrite earlier demo outputs")
     p.add_argument(
         "--filter",
-        choices=["none", "lidar"],
+        choices=["none", "lidar", "critic"],
         default="none",
-        help="lidar: the safety_filter node between the learner and the sim (its "
-        "interventions printed and drawn)",
+        help="the safety_filter node between the learner and the sim (its interventions "
+        "printed and drawn): lidar, the rule; critic, a risk critic (--critic)",
+    )
+    p.add_argument(
+        "--critic", help="--filter critic: the risk critic file (train-critic --target risk)"
+    )
+    p.add_argument(
+        "--threshold",
+        type=float,
+        help="--filter critic: replace a command whose risk is above this (the node's 0.5)",
     )
     p.set_defaults(func=cmd_demo)
