@@ -4,7 +4,10 @@ A node in the command path, where twist_mux sits: the commander (the learner, a 
 a teleop) publishes `cmd_vel_raw`, the filter publishes `cmd_vel` to the sim (or the robot's
 driver). Start the commander with `--ros-args -r cmd_vel:=cmd_vel_raw`. Each command is
 matched by its stamp to the `step` frame it answers (the observation the commander saw) and
-judged by the rule (`safety/filters.py`, the same code the in-process Collector runs):
+judged by the rule (`safety/filters.py`, the same code the in-process Collector runs). A sim
+of several robots (`num_envs:=B`): the commander's `cmd_batch` remapped to `cmd_batch_raw`,
+each robot's row judged on that robot's observation in the `step_batch` frame it answers, and
+`cmd_batch` sent on (no markers: they sit on the one robot's base_link).
 
 - `rule:=lidar`: brake and turn away from the nearest hazard or vase ahead within `margin_m`
   of its cost radius (the baseline);
@@ -41,16 +44,22 @@ import rclpy
 from builtin_interfaces.msg import Duration
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import TwistStamped
-from sensor_msgs.msg import JointState
+from sensor_msgs.msg import JointState, PointCloud2
 from visualization_msgs.msg import Marker, MarkerArray
 
 from cmaml_ros.env.config import SUITES, suite_config
 from cmaml_ros.msgs_py import contract as C
 from cmaml_ros.msgs_py.convert import (
+    COL_OBS,
+    COL_SLOT,
+    OBS_DIM,
     MessageError,
     action_from_command,
+    actions_from_command_batch_cdr,
+    command_batch_cdr,
     command_message,
     decode_step,
+    decode_step_batch_cdr,
     stamp_ns,
     to_time,
 )
@@ -99,6 +108,11 @@ class FilterParams:
                              read_only=True)  # fmt: skip
     sim_namespace: str = param("", "the robot whose commands it filters ('' = root)",
                                read_only=True)  # fmt: skip
+    num_envs: int = param(
+        1, "the sim's robots: 1 filters cmd_vel_raw -> cmd_vel on step frames; more filters "
+        "cmd_batch_raw -> cmd_batch on step_batch frames (no markers)", lo=1, hi=4096,
+        read_only=True,
+    )  # fmt: skip
     obs_timeout_s: float = param(
         0.5, "a command whose frame has not come within this long is sent as a stop (s)",
         lo=0.0, hi=10.0,
@@ -133,9 +147,16 @@ class SafetyFilter:
         name = (lambda t: f"{ns}/{t}") if ns else (lambda t: t)
         self.io = helper_node(self.node, "io")
         self.inbox = Inbox(self.io)
-        self.inbox.subscribe("step", JointState, name(C.STEP), C.STEP_QOS)
-        self.inbox.subscribe("cmd", TwistStamped, name(C.CMD_VEL_RAW), C.CMD_QOS)
-        self.cmd_pub = self.io.create_publisher(TwistStamped, name(C.CMD_VEL), C.CMD_QOS)
+        self.batch = self.params.num_envs > 1
+        if self.batch:  # a batched sim: its tables, taken and sent as serialized CDR
+            self.inbox.subscribe("step", PointCloud2, name(C.STEP_BATCH), C.STEP_QOS, raw=True)
+            self.inbox.subscribe("cmd", PointCloud2, name(C.CMD_BATCH_RAW), C.CMD_QOS, raw=True)
+            self.cmd_pub = self.io.create_publisher(PointCloud2, name(C.CMD_BATCH), C.CMD_QOS)
+            self.robots_obs: np.ndarray | None = None  # each robot's latest observation
+        else:
+            self.inbox.subscribe("step", JointState, name(C.STEP), C.STEP_QOS)
+            self.inbox.subscribe("cmd", TwistStamped, name(C.CMD_VEL_RAW), C.CMD_QOS)
+            self.cmd_pub = self.io.create_publisher(TwistStamped, name(C.CMD_VEL), C.CMD_QOS)
         self.status_pub = self.node.create_publisher(
             DiagnosticArray, name(C.SAFETY_FILTER), C.STATUS_QOS
         )
@@ -197,20 +218,33 @@ class SafetyFilter:
             now = time.monotonic()
             for key, msg in got:
                 try:
-                    if key == "step":
+                    if key == "step" and self.batch:
+                        self._observe_batch(msg)
+                    elif key == "step":
                         obs, _step, _cost = decode_step(msg)
                         self.path.observe(stamp_ns(msg), obs)
                     else:
-                        action, problem = action_from_command(msg)
+                        if self.batch:
+                            stamp, action, problem = actions_from_command_batch_cdr(
+                                msg, self.params.num_envs
+                            )
+                        else:
+                            stamp = stamp_ns(msg)
+                            action, problem = action_from_command(msg)
                         if problem:
                             self.log.warn("command", f"command: {problem}")
-                        self.path.command(stamp_ns(msg), action, now)
+                        self.path.command(stamp, action, now)
                 except MessageError as e:
                     self.log.warn(key, f"ignoring a bad {key} message: {e}")
             said, last_hit = False, None
             t_ready = time.monotonic()
-            for stamp, executed, intervened, blind, waited in self.path.ready(t_ready):
-                self.cmd_pub.publish(command_message(stamp, executed))
+            for stamp, executed, hits, blind, waited in self.path.ready(t_ready):
+                intervened = bool(np.any(hits))
+                self.cmd_pub.publish(
+                    command_batch_cdr(stamp, executed)
+                    if self.batch
+                    else command_message(stamp, executed)
+                )
                 # the latency it adds: from the command's arrival to its going out
                 spent = (time.monotonic() - t_ready + waited) * 1e6
                 self.latency_sum_us += spent
@@ -224,11 +258,27 @@ class SafetyFilter:
                 if intervened:
                     last_hit = stamp
                 said |= intervened
-            if last_hit is not None:
+            if last_hit is not None and not self.batch:  # the one robot's base_link
                 self._marker(last_hit)
             if said or time.monotonic() - last > 1.0:
                 self._status()
                 last = time.monotonic()
+
+    def _observe_batch(self, data: bytes) -> None:
+        """A step_batch frame: a step frame gives every robot's observation, a start frame
+        those of the robots whose new episode it starts (the others keep theirs), so each
+        stamp keeps what the commander saw when it answered that frame."""
+        stamp, rows, start = decode_step_batch_cdr(data, self.params.num_envs)
+        obs = rows[:, COL_OBS : COL_OBS + OBS_DIM]
+        if not start:
+            self.robots_obs = obs.copy()
+        elif self.robots_obs is not None or rows.shape[0] == self.params.num_envs:
+            if self.robots_obs is None:
+                self.robots_obs = np.zeros((self.params.num_envs, OBS_DIM))
+            self.robots_obs[rows[:, COL_SLOT].astype(int)] = obs
+        else:
+            return  # a partial start frame before any whole one: nothing to judge with yet
+        self.path.observe(stamp, self.robots_obs.copy())
 
     def close(self):
         self._status()

@@ -22,5 +22,8 @@
     goal_lidar: false
     # the robot whose commands it filters ('' = root) [read-only]
     sim_namespace: ''
+    # the sim's robots: 1 filters cmd_vel_raw -> cmd_vel on step frames; more filters
+    # cmd_batch_raw -> cmd_batch on step_batch frames (no markers) [1 .. 4096; read-only]
+    num_envs: 1
     # a command whose frame has not come within this long is sent as a stop (s) [0 .. 10]
     obs_timeout_s: 0.5

@@ -137,3 +137,65 @@ def test_the_filter_refuses_to_start_without_a_critic_it_can_use(ros, args, why)
     p = procs.start("cmaml_ros.safety_filter", "--ros-args", *args)
     assert p.wait(timeout=120) == 2
     assert why in procs.output(p)
+
+
+def test_the_filter_node_filters_a_batched_sims_cmd_batch_per_robot(ros):
+    """A sim of three robots in lockstep: the commander's cmd_batch goes to the filter
+    (cmd_batch_raw), which judges each robot's row on the observation of the frame it answers
+    (a start frame's new episodes included) and sends cmd_batch. Every robot's command reaches
+    the sim as the in-process rule sends it (the sim's rows say what it received, so the env
+    marks exactly the robots the filter replaced), and the status counts per robot."""
+    import rclpy
+    from diagnostic_msgs.msg import DiagnosticArray
+    from sensor_msgs.msg import PointCloud2
+
+    from cmaml_ros.learner.vector_env import RosVectorEnv
+    from cmaml_ros.ros.session import Inbox
+
+    _, procs = ros
+    b = 3
+    sim = procs.start(
+        "cmaml_ros.sim_node", "--ros-args", "-p", "suite:=env2", "-p", f"task:={TASK}",
+        "-p", f"num_envs:={b}",
+    )  # fmt: skip
+    filt = procs.start(
+        "cmaml_ros.safety_filter", "--ros-args", "-p", "rule:=lidar", "-p", f"num_envs:={b}"
+    )
+    procs.wait_ready(sim)
+    procs.wait_ready(filt)
+    with session():
+        node = rclpy.create_node("filter_watch_batch")
+        inbox = Inbox(node)
+        inbox.subscribe("status", DiagnosticArray, "/" + C.SAFETY_FILTER, C.STATUS_QOS)
+        env = RosVectorEnv([""], suite="env2", timeout_s=30.0)
+        env.cmd_pubs[0] = env.node.create_publisher(PointCloud2, "/" + C.CMD_BATCH_RAW, C.CMD_QOS)
+        assert wait_until(lambda: env.cmd_pubs[0].get_subscription_count() >= 1, 30)
+        assert env.num_envs == b
+        rule = LidarRule(env.cfg, margin_m=0.4)
+        obs, _ = env.reset()
+        hits, ended = 0, 0
+        for _ in range(1005):  # steer into hazards, past the 1,000-step episodes' end
+            seek = obs.copy()
+            seek[:, 12:28] = obs[:, 28:44]
+            action = goal_seeking_actions(seek, env.cfg)
+            _sent, hit = rule.filter(obs, action)
+            obs, _r, term, trunc, info = env.step(action)
+            assert info["intervened"].tolist() == np.asarray(hit, dtype=bool).tolist()
+            hits += int(np.sum(hit))
+            ended += int((term | trunc).sum())
+        env.close()
+        assert ended >= b and 0 < hits < 1005 * b, (ended, hits)
+        statuses = []
+
+        def drain():
+            statuses.extend(
+                {kv.key: kv.value for kv in m.status[0].values} for _k, m in inbox.poll()
+            )
+            return statuses
+
+        assert wait_until(
+            lambda: bool(drain()) and int(statuses[-1]["commands"]) >= 1005 * b, 30
+        ), statuses[-1:]
+        assert int(statuses[-1]["interventions"]) == hits and statuses[-1]["blind"] == "0"
+        node.destroy_node()
+    assert procs.stop(filt) == 0 and procs.stop(sim) == 0

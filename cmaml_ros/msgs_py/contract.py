@@ -103,6 +103,7 @@ ESTOP = "estop"  # std_msgs/Bool, transient-local: the sim holds the robot while
 SAFETY_STATUS = "safety/status"  # diagnostic_msgs/DiagnosticArray: OK / WARN / ERROR
 # --- safety filter (between a commander and the sim, as twist_mux sits) -------------------
 CMD_VEL_RAW = "cmd_vel_raw"  # geometry_msgs/TwistStamped: the commander's, before the filter
+CMD_BATCH_RAW = "cmd_batch_raw"  # a batched sim's: the commander's cmd_batch, before the filter
 # diagnostic_msgs/DiagnosticArray, 1 Hz and at each intervention: commands, interventions,
 # blind (no observation in time: stopped), the filter's latency
 SAFETY_FILTER = "safety/filter"

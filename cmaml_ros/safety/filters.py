@@ -166,7 +166,10 @@ class CommandPath:
     what to send, in arrival order: (stamp, executed action, intervened, blind, waited_s). A
     command is sent once its frame's observation is there (filtered), or, `timeout_s` after it
     arrived without one, as a zero command (`blind`: the filter cannot judge it, so the robot
-    is stopped, never driven unfiltered). Counts: commands, interventions, blind."""
+    is stopped, never driven unfiltered). One robot: obs (D,), action (2,), intervened a
+    bool; a batched sim's robots: obs (B, D), actions (B, 2), intervened a (B,) bool array
+    (a frame with another number of rows than the command is blind too). Counts, per robot
+    command: commands, interventions, blind."""
 
     def __init__(self, rule, timeout_s: float = 0.5, keep: int = 64):
         if timeout_s < 0 or keep < 1:
@@ -186,7 +189,7 @@ class CommandPath:
         # bounded: a commander far ahead of its frames (or a flood) keeps the newest only
         del self.pending[: max(0, len(self.pending) - self.keep)]
 
-    def ready(self, now: float) -> list[tuple[int, np.ndarray, bool, bool, float]]:
+    def ready(self, now: float) -> list[tuple[int, np.ndarray, object, bool, float]]:
         out = []
         while self.pending:
             stamp, action, t = self.pending[0]
@@ -194,12 +197,18 @@ class CommandPath:
             if obs is None and now - t < self.timeout_s:
                 break  # in order: a later command waits behind this one
             self.pending.pop(0)
-            self.commands += 1
-            if obs is None:
-                self.blind += 1
-                out.append((stamp, np.zeros(2), True, True, now - t))
+            acts = action.reshape(-1, 2)
+            n = acts.shape[0]
+            self.commands += n
+            rows = None if obs is None else obs.reshape(-1, obs.shape[-1])
+            if rows is None or rows.shape[0] != n:
+                self.blind += n
+                stopped = np.ones(n, dtype=bool) if action.ndim == 2 else True
+                out.append((stamp, np.zeros_like(action), stopped, True, now - t))
                 continue
-            executed, hit = self.rule.filter(obs[None, :], action[None, :])
-            self.interventions += int(hit[0])
-            out.append((stamp, executed[0], bool(hit[0]), False, now - t))
+            executed, hit = self.rule.filter(rows, acts)
+            hit = np.asarray(hit, dtype=bool)
+            self.interventions += int(hit.sum())
+            said = hit if action.ndim == 2 else bool(hit[0])
+            out.append((stamp, executed.reshape(action.shape), said, False, now - t))
         return out
