@@ -88,11 +88,18 @@ def run(
     safety_filter: str = "none",
     critic: str = "",
     threshold: float | None = None,
+    init: str | None = None,
 ) -> int:
     """safety_filter: none, lidar or critic: the safety_filter node between the learner and
     the sim (the learner's cmd_vel remapped to cmd_vel_raw), its interventions printed and
     drawn; critic: the risk critic file of the critic rule (train-critic --target risk);
-    threshold: the risk above which it replaces a command (None: the node's default)."""
+    threshold: the risk above which it replaces a command (None: the node's default);
+    init: another initialisation than the shipped C-MAML model (a run directory, e.g. a
+    pretrained start: results/noeta-validation/pretrain-s0/meta)."""
+    if init is not None and smoke_meta:
+        raise ValueError("--init and --smoke-meta are two initialisations: give one")
+    if init is not None and not (Path(init) / "init.json").is_file():
+        raise ValueError(f"--init {init}: no init.json there (a meta-training's run directory)")
     if safety_filter not in ("none", "lidar", "critic"):
         raise ValueError(f"safety_filter must be none, lidar or critic, got {safety_filter!r}")
     if (safety_filter == "critic") != bool(critic) or (
@@ -102,7 +109,7 @@ def run(
             "the critic rule needs a risk critic file; only it takes a critic and a threshold"
         )
     out = Path(out)
-    meta = out / "meta" if smoke_meta else MODEL
+    meta = out / "meta" if smoke_meta else Path(init) if init is not None else MODEL
     for d in ("learner", "bag", "logs"):
         if (out / d).exists():
             if not force:
@@ -115,7 +122,9 @@ def run(
     print(
         "cmaml-ros demo: sim_node + learner_node (finetune) + safety_monitor + recorder over ROS 2\n"
     )
-    if not smoke_meta:
+    if init is not None:
+        print(f"  initialisation: {meta} (--init)")
+    elif not smoke_meta:
         print(f"  meta-policy: {meta} (C-MAML-TRPO-Lag, the frozen protocol's; PROVENANCE.json)")
     elif not (meta / "init.json").exists():
         print(

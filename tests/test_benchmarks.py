@@ -116,6 +116,11 @@ def test_bench_ros_smoke_reports_every_part():
     assert cases == {(1, "idle", False), (1, "busy", False), (1, "busy", True)}, cases
     for rt in out["realtime"]:
         assert rt["ticks"] > 0 and {"missed", "overruns", "p99_ms"} <= set(rt)
+    # the safety filter in the loop: both rules (the committed risk critic), every command
+    # through it counted by the filter itself
+    assert [x["rule"] for x in out["filter"]] == ["lidar", "critic"]
+    for x in out["filter"]:
+        assert x["ratio"] > 0 and x["filter_commands"] == 200 and x["filter_latency_us_max"] > 0
 
 
 def test_a_bench_node_that_fails_is_named_with_its_last_log_lines():

@@ -103,3 +103,20 @@ def test_a_bad_ros_domain_id_is_a_one_line_error(tmp_path):
         out.thread.join(5.0)
     assert "ROS_DOMAIN_ID='300': expected a whole number in 0..232" in out.text()
     assert "Traceback" not in out.text()
+
+
+def test_the_demo_takes_another_initialisation_or_says_why_not(tmp_path):
+    """`demo --init RUN` starts from another run (the pretrained start is one flag away);
+    an init with no checkpoint, or two initialisations at once, are refused before any
+    node starts, naming the flag."""
+    import pytest
+
+    from cmaml_ros import demo
+
+    with pytest.raises(ValueError, match=r"no init\.json there"):
+        demo.run(tmp_path / "out", init=str(tmp_path))
+    with pytest.raises(ValueError, match="--init and --smoke-meta"):
+        demo.run(
+            tmp_path / "out", init="results/noeta-validation/pretrain-s0/meta", smoke_meta=True
+        )
+    assert not (tmp_path / "out").exists()

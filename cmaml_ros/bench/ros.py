@@ -9,6 +9,8 @@ All in one run, in a private ROS domain on localhost:
 - meta_iteration: one C-MAML meta-iteration of the repro profile (smoke with --quick)
   through ROS (a batched sim, `RosTaskPool`) and in process (one worker); and on two cores:
   two sims of half the robots against two in-process workers;
+- filter: the safety filter node in a lockstep loop (one robot, the lidar rule and the
+  committed risk critic): steps/s through it against straight to the sim, and its latency;
 - realtime: the sim at 50 Hz on its own clock, driven by `learner_node` fine-tuning (an
   update every 1,000 frames), B = 1 and 16, idle and with one CPU-bound process per core
   (also with the sim's and learner's loops at SCHED_FIFO priority 50, `realtime_priority`);
@@ -252,6 +254,80 @@ def _lockstep(suite: str, b: int, env_steps: int, domain: int, sims: int = 1) ->
     }
 
 
+def _filter(domain: int, rule: str, env_steps: int, critic: str = "") -> dict:
+    """What the safety filter node costs a lockstep loop: env steps/s of one robot with its
+    commands straight to the sim (cmd_vel) and through the filter (cmd_vel_raw -> filter ->
+    cmd_vel), one env swapping its publisher block by block (direct, filtered, direct, ...) so
+    that a drift in the machine's speed weighs on both alike; the latency it adds per step is
+    the difference of the two step times, and the filter's own status says what it measured
+    (mean and max, from a command's arrival to its going out)."""
+    from diagnostic_msgs.msg import DiagnosticArray
+    from geometry_msgs.msg import TwistStamped
+
+    from cmaml_ros.env import task_suite
+    from cmaml_ros.learner.vector_env import RosVectorEnv
+    from cmaml_ros.msgs_py import contract as C
+    from cmaml_ros.ros.session import Inbox, ros_session
+
+    task = task_suite("env2").heldout[0]
+    blocks, per_block = 10, max(10, env_steps // 10)
+    acts = np.random.default_rng(0).uniform(-1, 1, (blocks, per_block, 1, 2))
+    args = ("-p", f"rule:={rule}", *(("-p", f"critic:={critic}") if critic else ()))
+    procs = [
+        _sim(domain, "env2", 1, task),
+        _start("cmaml_ros.safety_filter", domain, "--ros-args", *args),
+    ]
+    try:
+        with ros_session([]), _naming_nodes(procs):
+            env = RosVectorEnv([""], suite="env2", timeout_s=30.0, node_name="bench_filter")
+            direct = env.cmd_pubs[0]
+            raw = env.node.create_publisher(TwistStamped, "/" + C.CMD_VEL_RAW, C.CMD_QOS)
+            inbox = Inbox(env.node)
+            inbox.subscribe("status", DiagnosticArray, "/" + C.SAFETY_FILTER, C.STATUS_QOS)
+            deadline = time.monotonic() + 30.0
+            while raw.get_subscription_count() < 1:  # the filter is listening
+                if time.monotonic() > deadline:
+                    raise RuntimeError(
+                        "bench ros: the safety filter never subscribed to cmd_vel_raw"
+                    )
+                time.sleep(0.01)
+            env.reset()
+            took = {"direct": 0.0, "filtered": 0.0}
+            for a in acts:
+                for name, pub in (("direct", direct), ("filtered", raw)):
+                    env.cmd_pubs[0] = pub
+                    t0 = time.perf_counter()
+                    for x in a:
+                        env.step(x)
+                    took[name] += time.perf_counter() - t0
+            status: dict = {}
+            deadline = time.monotonic() + 10.0
+            while (
+                int(status.get("commands", 0)) < blocks * per_block and time.monotonic() < deadline
+            ):
+                for _k, m in inbox.poll():
+                    status = {kv.key: kv.value for kv in m.status[0].values}
+                time.sleep(0.02)
+            env.cmd_pubs[0] = direct
+            env.close()
+    finally:
+        for p in procs:
+            _stop(p)
+    steps = blocks * per_block
+    d, f = steps / took["direct"], steps / took["filtered"]
+    return {
+        "rule": rule,
+        "direct_steps_per_s": round(d, 1),
+        "filtered_steps_per_s": round(f, 1),
+        "ratio": round(f / d, 3),
+        "added_ms_per_step": round((1 / f - 1 / d) * 1e3, 3),
+        "filter_latency_us_mean": float(status.get("latency_us_mean") or "nan"),
+        "filter_latency_us_max": float(status.get("latency_us_max") or "nan"),
+        "filter_commands": int(status.get("commands", 0)),
+        "interventions": int(status.get("interventions", 0)),
+    }
+
+
 def _meta_iteration(domain: int, profile_name: str, tmp: str) -> dict:
     """One C-MAML meta-iteration of the profile: through ROS (a batched sim of the profile's
     num_envs robots, RosTaskPool, as learner_node's meta-train) and in process (one worker).
@@ -399,7 +475,7 @@ RT_PRIORITY = 50  # the busy machine once more, with the sim's and learner's loo
 
 def bench_ros(
     quick: bool = False,
-    parts: tuple[str, ...] = ("lockstep", "meta_iteration", "realtime"),
+    parts: tuple[str, ...] = ("lockstep", "meta_iteration", "realtime", "filter"),
     realtime_s: float | None = None,
     smoke: bool = False,
 ) -> dict:
@@ -453,7 +529,20 @@ def bench_ros(
             result["realtime"] = [
                 _realtime(domain, b, secs, loaded, tmp, prio) for b, loaded, prio in setups
             ]
+        if "filter" in parts:
+            n = 200 if smoke else 2_000 if quick else 10_000
+            say("the safety filter node in a lockstep loop: the lidar rule and the risk critic")
+            result["filter"] = [_filter(domain, "lidar", n)]
+            if FILTER_CRITIC.with_suffix(".safetensors").is_file():  # the committed one
+                result["filter"].append(_filter(domain, "critic", n, str(FILTER_CRITIC)))
     return result
+
+
+# The risk critic trained from the stack's own bags (results/critic-filter-validation/), the
+# one the critic rule is measured with (found from the package in a checkout)
+FILTER_CRITIC = (
+    Path(__file__).resolve().parents[2] / "results" / "critic-filter-validation" / "critic"
+)
 
 
 def format_ros_table(r: dict) -> str:
@@ -482,6 +571,13 @@ def format_ros_table(r: dict) -> str:
             f"realtime 50 Hz, B = {x['B']:2}, {x['load']:4}, priority {x['priority']:2}: "
             f"{x['missed']} of {x['ticks']} ticks missed, {x.get('overruns', 0)} slots "
             f"skipped (the sim's step overran), p99 {x['p99_ms']:.2f} ms"
+        )
+    for x in r.get("filter", []):
+        lines.append(
+            f"safety filter ({x['rule']:6}), lockstep, 1 robot: {x['filtered_steps_per_s']:,.0f} "
+            f"against {x['direct_steps_per_s']:,.0f} steps/s direct (ratio {x['ratio']:.2f}, "
+            f"+{x['added_ms_per_step']:.2f} ms a step); its own latency mean "
+            f"{x['filter_latency_us_mean']:.0f} us, max {x['filter_latency_us_max']:.0f} us"
         )
     return "\n".join(lines)
 

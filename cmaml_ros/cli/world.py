@@ -92,12 +92,11 @@ def cmd_bench(args) -> int:
     elif args.what == "ros":
         from cmaml_ros.bench.ros import bench_ros, format_ros_table
 
-        parts = tuple((args.parts or "lockstep,meta_iteration,realtime").split(","))
-        unknown = set(parts) - {"lockstep", "meta_iteration", "realtime"}
+        known = ("lockstep", "meta_iteration", "realtime", "filter")
+        parts = tuple((args.parts or ",".join(known)).split(","))
+        unknown = set(parts) - set(known)
         if unknown:
-            raise SystemExit(
-                f"bench ros --parts: unknown {sorted(unknown)} (lockstep, meta_iteration, realtime)"
-            )
+            raise SystemExit(f"bench ros --parts: unknown {sorted(unknown)} ({', '.join(known)})")
         result = bench_ros(quick=args.quick, parts=parts, smoke=smoke)
         table = format_ros_table
     elif args.what == "bag":
@@ -216,7 +215,8 @@ def register(sub) -> None:
     )
     p.add_argument("--out", help="also write the JSON result to this file")
     p.add_argument(
-        "--parts", help="ros: comma-separated lockstep,meta_iteration,realtime (default: all)"
+        "--parts",
+        help="ros: comma-separated lockstep,meta_iteration,realtime,filter (default: all)",
     )
     p.add_argument("--suites", help="train: comma-separated suites (default: env1)")
     p.add_argument(

@@ -24,6 +24,7 @@ def cmd_demo(args) -> int:
         safety_filter=args.filter,
         critic=args.critic or "",
         threshold=args.threshold,
+        init=args.init,
         **given,
     )
 
@@ -47,6 +48,11 @@ def register(sub) -> None:
         help="the env2 test-set task is drawn uniformly with this seed (default 0)",
     )
     p.add_argument("--task", type=int, help="an env2 task id instead of the drawn one")
+    p.add_argument(
+        "--init",
+        help="another initialisation than the shipped C-MAML model: a meta-training's run "
+        "directory (e.g. results/noeta-validation/pretrain-s0/meta, a pretrained start)",
+    )
     p.add_argument("--force", action="store_true", help="overwrite earlier demo outputs")
     p.add_argument(
         "--filter",
