@@ -47,3 +47,76 @@ def test_an_estop_that_holds_keeps_the_robot_still_and_marks_its_steps_held():
     assert frame.rows[:, COL_HELD].tolist() == [0, 0]
     assert frame.rows[:, COL_CMD : COL_CMD + 2].tolist() == [[0.25, -0.5], [1.0, 0.0]]
     fleet.close()
+
+
+def _ports(fleet, counts, mode, commands, frames, stop_after, rate_hz=200.0, brake=None):
+    """The loop's ports on the real fleet: its steps' frames kept, services counted."""
+    from cmaml_ros.sim.loop import LoopPorts
+
+    served = []
+    ports = LoopPorts(
+        num_envs=fleet.num_envs,
+        mode=lambda: mode,
+        rate_hz=lambda: rate_hz,
+        commands=commands,
+        step=lambda a: frames.append(fleet.step(a, estop_ends=True, budget=-1.0)),
+        service_control=lambda: served.append(len(frames)),
+        every_second=lambda window, now: (now, dict(counts)),
+        counts=counts,
+        brake=brake or (lambda _since, last: last),
+        stamp=lambda: len(frames),
+        running=lambda: len(frames) < stop_after,
+    )
+    return ports, served
+
+
+def test_the_lockstep_loop_steps_once_per_command_in_order_and_serves_between():
+    """sim/loop.py on the sim's ROS-free parts: every command is one step of every robot,
+    in arrival order (each frame's rows carry the command received), and services run at
+    least every 20 commands, never mid-command."""
+    from cmaml_ros.sim.loop import run_loop
+
+    fleet, _ = _fleet()
+    counts = {"steps": 0, "estop_steps": 0, "estop_ends": 0, "late": 0, "overruns": 0}
+    fleet.counts = counts
+    rng = np.random.default_rng(3)
+    sent = [rng.uniform(-1, 1, (2, 2)) for _ in range(70)]
+    queue = list(sent)
+    frames: list = []
+
+    def commands(_timeout):  # up to 7 arrive at once, as a burst from the wait set would
+        got, queue[:7] = queue[:7], []
+        return got
+
+    ports, served = _ports(fleet, counts, "lockstep", commands, frames, stop_after=len(sent))
+    run_loop(ports)
+    assert len(frames) == len(sent) == counts["steps"]
+    for frame, a in zip(frames, sent, strict=True):
+        assert np.allclose(frame.rows[:, COL_CMD : COL_CMD + 2], a)
+    gaps = np.diff([0, *served])
+    assert served and gaps.max() <= 21, served  # at most 20 commands (a burst's rest) apart
+    fleet.close()
+
+
+def test_the_realtime_loop_holds_the_last_command_and_counts_ticks_without_one():
+    """Realtime: one step per tick; a tick with no fresh command is late and steps on the
+    last one, through the watchdog's hand (here: the last command, no brake)."""
+    from cmaml_ros.sim.loop import run_loop
+
+    fleet, _ = _fleet()
+    counts = {"steps": 0, "estop_steps": 0, "estop_ends": 0, "late": 0, "overruns": 0}
+    fleet.counts = counts
+    given = {3: np.full((2, 2), 0.5), 10: np.full((2, 2), -0.25)}  # fresh on these ticks
+    frames: list = []
+
+    def commands(_timeout):
+        a = given.pop(len(frames), None)
+        return [a] if a is not None else []
+
+    ports, _ = _ports(fleet, counts, "realtime", commands, frames, stop_after=15)
+    run_loop(ports)
+    received = [f.rows[0, COL_CMD : COL_CMD + 2].tolist() for f in frames]
+    assert received[:3] == [[0.0, 0.0]] * 3 and received[3:10] == [[0.5, 0.5]] * 7
+    assert received[10:] == [[-0.25, -0.25]] * 5
+    assert counts["late"] == 13 and counts["steps"] == 15
+    fleet.close()

@@ -1,9 +1,8 @@
 """The sim's stepping loop: lockstep (one step per command) or realtime (one step per tick).
 
-`run_loop(sim)` runs until SIGINT / SIGTERM. It needs of the sim only: `mode()`,
-`rate_hz()`, `commands(timeout_s)` (the (B, 2) actions of each command that arrived),
-`step(actions)`, `service_control()` (services, parameters, a requested reset),
-`every_second(window, now)`, `counts`, `watchdog`, `world()`, `trace` and `stamp()`.
+`run_loop(ports)` runs while `ports.running()`. It takes what it needs as `LoopPorts`, built
+by the node (`sim/node.py`): no call back into the node but these, and no ROS here, so the
+loop runs and is tested on the sim's ROS-free parts alone (tests/test_sim_fleet.py).
 Services and parameters run after the steps, in the loop's idle time: in lockstep after
 at most 20 commands or SERVICE_S, whichever comes first (or when none came), in realtime
 after each tick's step, never between a tick and its step.
@@ -12,11 +11,11 @@ after each tick's step, never between a tick and its step.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
+from dataclasses import dataclass
 
 import numpy as np
-import rclpy
 
-from cmaml_ros.ros.session import STOP
 from cmaml_ros.sim.realtime import next_slot
 
 # Lockstep: services and parameters at least this often while commands come. 20 commands are
@@ -25,7 +24,25 @@ from cmaml_ros.sim.realtime import next_slot
 SERVICE_S = 0.1
 
 
-def run_loop(sim) -> None:
+@dataclass(frozen=True)
+class LoopPorts:
+    """What the loop takes from a sim."""
+
+    num_envs: int
+    mode: Callable[[], str]  # "lockstep" or "realtime", read each turn (a parameter)
+    rate_hz: Callable[[], float]  # realtime's tick rate, read each tick
+    commands: Callable[[float], list]  # the (B, 2) actions of each command within timeout_s
+    step: Callable[[np.ndarray], None]  # one frame of every robot
+    service_control: Callable[[], None]  # services, parameters, a requested reset
+    every_second: Callable[[tuple, float], tuple]  # stats out; the next window (t0, counts)
+    counts: dict  # steps, late, overruns, ... (the loop adds late ticks and skipped slots)
+    brake: Callable[[float, np.ndarray], np.ndarray]  # realtime: the watchdog's actions
+    stamp: Callable[[], int]  # the last frame's stamp (the trace's)
+    running: Callable[[], bool]  # until SIGINT / SIGTERM (or the caller says stop)
+    trace: object | None = None  # ros/trace.py's Trace, or None
+
+
+def run_loop(sim: LoopPorts) -> None:
     next_tick = time.perf_counter()
     cmd_at = next_tick  # the last fresh command (the watchdog counts from the start)
     last_action = np.zeros((sim.num_envs, 2))
@@ -34,7 +51,7 @@ def run_loop(sim) -> None:
     last_stats = time.monotonic()
     window = (last_stats, dict(sim.counts))
     trace = sim.trace
-    while not STOP.requested and rclpy.ok():
+    while sim.running():
         top = time.perf_counter()
         if time.monotonic() - last_stats >= 1.0:
             last_stats = time.monotonic()
@@ -56,7 +73,7 @@ def run_loop(sim) -> None:
         # Realtime: step on the clock with the newest command; none new = late, hold the last.
         period = 1.0 / sim.rate_hz()
         fresh = False
-        while (remaining := next_tick - time.perf_counter()) > 0 and not STOP.requested:
+        while (remaining := next_tick - time.perf_counter()) > 0 and sim.running():
             for actions in sim.commands(min(remaining, 0.02)):
                 if actions is not None:
                     last_action, fresh = actions, True
@@ -65,7 +82,7 @@ def run_loop(sim) -> None:
             sim.counts["late"] += 1
         else:
             cmd_at = waited
-        action = sim.watchdog.actions(waited - cmd_at, last_action, sim.world())
+        action = sim.brake(waited - cmd_at, last_action)
         started = time.perf_counter()
         sim.step(action)
         stamp, serviced = sim.stamp(), time.perf_counter()

@@ -48,12 +48,19 @@ from cmaml_ros.msgs_py.convert import (
 )
 from cmaml_ros.ros.params import declare
 from cmaml_ros.ros.sched import schedule_loop
-from cmaml_ros.ros.session import Inbox, RateLimitedLog, exit_now, helper_node, node_main
+from cmaml_ros.ros.session import (
+    STOP,
+    Inbox,
+    RateLimitedLog,
+    exit_now,
+    helper_node,
+    node_main,
+)
 from cmaml_ros.ros.trace import open_trace
 from cmaml_ros.sim import params as sim_params
 from cmaml_ros.sim.fanout import FrameFanout
 from cmaml_ros.sim.fleet import Fleet, Frame, new_counts
-from cmaml_ros.sim.loop import run_loop
+from cmaml_ros.sim.loop import LoopPorts, run_loop
 from cmaml_ros.sim.params import MAX_ROBOTS, SimParams
 from cmaml_ros.sim.realtime import Watchdog, behind, next_slot
 
@@ -210,7 +217,22 @@ class SimNode:
             f"sim ready: suite {self._param('suite')}, {self.num_envs} robot(s), tasks "
             f"{sorted(set(self.env.tasks.tolist()))}, mode {self.mode()}"
         )
-        run_loop(self)
+        run_loop(
+            LoopPorts(
+                num_envs=self.num_envs,
+                mode=self.mode,
+                rate_hz=self.rate_hz,
+                commands=self.commands,
+                step=self.step,
+                service_control=self.service_control,
+                every_second=self.every_second,
+                counts=self.counts,
+                brake=lambda since, last: self.watchdog.actions(since, last, self.world()),
+                stamp=self.stamp,
+                running=lambda: not STOP.requested and rclpy.ok(),
+                trace=self.trace,
+            )
+        )
         self._publish_stats()
         self.log.info(f"sim stopping: {self.counts}")
 
