@@ -24,12 +24,14 @@ def test_tasks_json(suite):
         "meta_train",
         "test",
         "test2",
+        "safety_test",
     }
     ts = task_suite(suite)
     assert out["suite"] == suite and out["count"] == ts.count == len(out["seeds"])
     assert sorted(out["train"] + out["heldout"]) == out["seeds"]
     assert sorted(out["meta_train"] + out["validation"]) == sorted(out["train"])
     assert out["test"] and out["test2"] and not set(out["test"]) & set(out["test2"])
+    assert out["safety_test"] and not set(out["safety_test"]) & set(out["test"] + out["test2"])
 
 
 def test_render_one_task_and_the_whole_suite(tmp_path):

@@ -220,7 +220,7 @@ def test_the_test_set_runs_only_from_a_committed_unchanged_study_file(tmp_path):
 
 
 def test_every_fresh_test_set_counts_as_the_test_set_named_or_listed(tmp_path):
-    """`test2`, and a list holding any test or test2 id, need the freeze as `test` does; the
+    """`test2`, `safety-test`, and a list holding any of their ids, need the freeze as `test` does; the
     study's other tasks do not."""
     from cmaml_ros.env import task_suite
     from cmaml_ros.studies.study import runs_test_tasks
@@ -230,10 +230,12 @@ def test_every_fresh_test_set_counts_as_the_test_set_named_or_listed(tmp_path):
     for tasks, fresh in (
         ("test", True),
         ("test2", True),
+        ("safety-test", True),
         ("validation", False),
         ("[26, 35]", False),
         (f"[26, {suite.test2[0]}]", True),
         (f"[{suite.test[-1]}]", True),
+        (f"[26, {suite.safety_test[0]}]", True),
     ):
         path.write_text(STUDY.replace("tasks: [26, 35]", f"tasks: {tasks}"))
         assert runs_test_tasks(load_study(path)) is fresh, tasks

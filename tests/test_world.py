@@ -276,6 +276,14 @@ def test_task_sets_are_disjoint_and_the_test_set_is_fresh():
     assert ts.check(ts.test2[-1]) == ts.test2[-1]
     with pytest.raises(ValueError, match="test2_seed_range must be"):
         cfg.replace(test2_seed_range=(1200, 1400))  # overlaps the first test set
+    # the safety layer's fresh set: outside the suite's range and both test ranges
+    safety = set(ts.task_set("safety-test"))
+    v_lo, v_hi = cfg.safety_test_seed_range
+    assert len(safety) >= 30 and not safety & (set(ts.seeds) | test | test2)
+    assert all(v_lo <= s <= v_hi and in_arc(cfg, s) for s in safety)
+    assert ts.check(ts.safety_test[0]) == ts.safety_test[0]
+    with pytest.raises(ValueError, match="safety_test_seed_range must be"):
+        cfg.replace(safety_test_seed_range=(1550, 1700))  # overlaps the second test set
     with pytest.raises(UnknownTaskError, match="unknown task set"):
         ts.task_set("holdout")
     with pytest.raises(UnknownTaskError, match="no test tasks"):

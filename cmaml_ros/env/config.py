@@ -92,6 +92,11 @@ class WorldConfig:
     # A second fresh test set, for a protocol frozen after the first was used (ours): the
     # in-arc seeds of this range, outside seed_range and test_seed_range; None: none.
     test2_seed_range: tuple[int, int] | None = (1300, 1599)
+    # A third fresh set, for the safety layer's frozen run (ours): the in-arc seeds of this
+    # range, outside seed_range and both test ranges. It starts at 2100, not 2000: a reviewer
+    # tried 32 layouts "from a range the project has never used", and 2000-2099 holds exactly
+    # 32 in-arc env2 seeds, so that hundred may have been looked at.
+    safety_test_seed_range: tuple[int, int] | None = (2100, 2199)
 
     @property
     def obs_dim(self) -> int:
@@ -187,6 +192,17 @@ class WorldConfig:
                 f"test2_seed_range must be (lo, hi) outside seed_range {self.seed_range} and "
                 f"test_seed_range {self.test_seed_range}, got {self.test2_seed_range}",
             )
+        if self.safety_test_seed_range is not None:
+            v_lo, v_hi = self.safety_test_seed_range
+            others = [r for r in (self.test_seed_range, self.test2_seed_range) if r is not None]
+            need(
+                0 <= v_lo <= v_hi
+                and (v_lo > hi or v_hi < lo)
+                and all(v_lo > o_hi or v_hi < o_lo for o_lo, o_hi in others),
+                f"safety_test_seed_range must be (lo, hi) outside seed_range {self.seed_range}, "
+                f"test_seed_range {self.test_seed_range} and test2_seed_range "
+                f"{self.test2_seed_range}, got {self.safety_test_seed_range}",
+            )
 
 
 # Suite env1: nine hazards and one vase in Goal1's extents (docs/world.md: the paper's appendix says
@@ -208,6 +224,7 @@ GOAL1 = WorldConfig(
     seed_range=(0, 65535),
     test_seed_range=None,  # every seed is a task already
     test2_seed_range=None,
+    safety_test_seed_range=None,
 )
 
 # Suite goal2: Safety-Gymnasium's SafetyPointGoal2 ([SG-L2]: 10 hazards and 10 vases that
@@ -219,6 +236,7 @@ GOAL2 = dataclasses.replace(
     seed_range=(0, 65535),
     test_seed_range=None,  # every seed is a task already
     test2_seed_range=None,
+    safety_test_seed_range=None,
 )
 
 SUITES: dict[str, WorldConfig] = {"env1": ENV1, "env2": ENV2, "goal1": GOAL1, "goal2": GOAL2}

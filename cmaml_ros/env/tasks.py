@@ -15,7 +15,9 @@ The task sets of the protocol:
 - `test`: the in-arc seeds of `test_seed_range`, outside the suite's seed range: fresh
   layouts, run once on a frozen protocol;
 - `test2`: the in-arc seeds of `test2_seed_range`, as fresh as `test` was, for a protocol
-  frozen after `test` had been run (a test set is evidence only the first time).
+  frozen after `test` had been run (a test set is evidence only the first time);
+- `safety-test`: the in-arc seeds of `safety_test_seed_range`, for the safety layer's frozen
+  run (issue 47), as fresh again.
 """
 
 from __future__ import annotations
@@ -40,6 +42,7 @@ _TASK_SET_FIELDS = {
     "validation": "validation",
     "test": "test",
     "test2": "test2",
+    "safety-test": "safety_test",
     "train": "train",
     "meta-train": "meta_train",
     "all": "seeds",
@@ -47,7 +50,7 @@ _TASK_SET_FIELDS = {
 TASK_SETS = tuple(_TASK_SET_FIELDS)
 
 # The task sets of fresh layouts: a study that runs any of their tasks must be frozen first.
-FRESH_SETS = ("test", "test2")
+FRESH_SETS = ("test", "test2", "safety-test")
 
 
 @dataclass(frozen=True)
@@ -59,6 +62,7 @@ class TaskSuite:
     validation: tuple[int, ...] = ()
     test: tuple[int, ...] = ()
     test2: tuple[int, ...] = ()
+    safety_test: tuple[int, ...] = ()
 
     @property
     def meta_train(self) -> tuple[int, ...]:
@@ -67,7 +71,8 @@ class TaskSuite:
         return tuple(s for s in self.train if s not in held)
 
     def task_set(self, name: str) -> tuple[int, ...]:
-        """A named task set: train, meta-train, validation, heldout (= dev), test, test2, all."""
+        """A named task set: train, meta-train, validation, heldout (= dev), test, test2,
+        safety-test, all."""
         if name not in _TASK_SET_FIELDS:
             raise UnknownTaskError(f"unknown task set {name!r}; one of {', '.join(TASK_SETS)}")
         tasks = getattr(self, _TASK_SET_FIELDS[name])
@@ -100,7 +105,9 @@ class TaskSuite:
     @functools.cached_property
     def fresh_members(self) -> frozenset[int]:
         """Every task of the FRESH_SETS (outside the suite's own seed range)."""
-        return frozenset(t for name in FRESH_SETS for t in getattr(self, name))
+        return frozenset(
+            t for name in FRESH_SETS for t in getattr(self, _TASK_SET_FIELDS[name])
+        )
 
     def as_dict(self) -> dict:
         return {
@@ -113,6 +120,7 @@ class TaskSuite:
             "meta_train": list(self.meta_train),
             "test": list(self.test),
             "test2": list(self.test2),
+            "safety_test": list(self.safety_test),
         }
 
 
@@ -149,7 +157,8 @@ def _suite(cfg: WorldConfig) -> TaskSuite:
     )
     test = _in_arc_range(cfg, cfg.test_seed_range)
     test2 = _in_arc_range(cfg, cfg.test2_seed_range)
-    return TaskSuite(cfg.name, seeds, train, heldout, validation, test, test2)
+    safety_test = _in_arc_range(cfg, cfg.safety_test_seed_range)
+    return TaskSuite(cfg.name, seeds, train, heldout, validation, test, test2, safety_test)
 
 
 def _in_arc_range(cfg: WorldConfig, seed_range: tuple[int, int] | None) -> tuple[int, ...]:

@@ -80,7 +80,7 @@ TOP_KEYS = {
     "profile": "the profile every init starts from (a name, or a YAML path)",
     "set": "profile keys set for every init (docs/reference.md, Profile keys)",
     "env": "environment variables for the runs (e.g. a thread count), recorded in STAMP.json",
-    "tasks": "the tasks fine-tuned on: a task set name (default heldout; validation, test2, ...) or a list of ids",
+    "tasks": "the tasks fine-tuned on: a task set name (default heldout; validation, test2, safety-test, ...) or a list of ids",
     "steps": "K: fine-tuning updates per run (default 20)",
     "seeds": "fine-tuning seeds per task (default 1)",
     "cost_limit": "d for every init (default: the profile's)",
@@ -371,7 +371,7 @@ def seed_path(study_path: str | Path, given: str) -> Path:
 
 
 def runs_test_tasks(study: Study) -> bool:
-    """Whether a study fine-tunes on a fresh test set (`test`, `test2`, or any of their ids
+    """Whether a study fine-tunes on a fresh test set (`test`, `test2`, `safety-test`, or any of their ids
     in a list): such a study must be frozen before it runs."""
     if isinstance(study.tasks, str):
         return study.tasks in FRESH_SETS
