@@ -105,9 +105,7 @@ class TaskSuite:
     @functools.cached_property
     def fresh_members(self) -> frozenset[int]:
         """Every task of the FRESH_SETS (outside the suite's own seed range)."""
-        return frozenset(
-            t for name in FRESH_SETS for t in getattr(self, _TASK_SET_FIELDS[name])
-        )
+        return frozenset(t for name in FRESH_SETS for t in getattr(self, _TASK_SET_FIELDS[name]))
 
     def as_dict(self) -> dict:
         return {
