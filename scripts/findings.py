@@ -1,4 +1,5 @@
-"""docs/findings.md's tables, made from the committed results (one command).
+"""The tables of docs/findings.md and docs/safety.md, made from the committed results (one
+command).
 
 Each table in the page sits between a marker naming what makes it and an end marker:
 
@@ -9,7 +10,9 @@ Each table in the page sits between a marker naming what makes it and an end mar
 Kinds: `families STUDY` (the study's family table: meta-training seeds x tasks, two-level
 intervals), `probe STUDY` (its adaptability probe per init), `means STUDY` (its means over
 tasks), `levers STUDY AGAINST` (each init of STUDY beside its baseline in AGAINST: the init
-there with the same meta-training recipe and seed). `python scripts/findings.py` rewrites every table from the results; `--check` exits 1
+there with the same meta-training recipe and seed), `filters STUDY [OTHER]` (the safety-filter
+comparison of STUDY, with OTHER's rows on the same tasks beside it: filter off, lidar rule,
+critic, per initialisation, and the safety layer's targets; `cmaml_ros/studies/filters.py`). `python scripts/findings.py` rewrites every table from the results; `--check` exits 1
 naming each table that differs (tests/test_reference.py runs it), so a figure in the page is
 always the one its committed CSVs give.
 """
@@ -22,7 +25,7 @@ import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-PAGE = ROOT / "docs" / "findings.md"
+PAGES = (ROOT / "docs" / "findings.md", ROOT / "docs" / "safety.md")
 BLOCK = re.compile(
     r"(<!-- table: (?P<kind>\w+) (?P<study>\S+)(?: (?P<against>\S+))? -->\n)(?P<body>.*?)"
     r"(<!-- end table -->)",
@@ -84,9 +87,14 @@ def table(kind: str, study_dir: str, against: str | None = None) -> str:
         from cmaml_ros.meta.probe import gain_stats, probe_table
 
         return "\n".join(probe_table(gain_stats(_probe_rows(study, out)))).strip() + "\n"
+    if kind == "filters":
+        from cmaml_ros.studies.filters import comparison_tables
+
+        dirs = [out] + ([ROOT / against] if against else [])
+        return "\n".join(comparison_tables(dirs)).strip() + "\n"
     if kind == "means":
         return fstats.summary_table(fstats.finetune_stats(rows, d), d, rows).strip() + "\n"
-    raise ValueError(f"unknown table kind {kind!r} (families, probe, means, levers)")
+    raise ValueError(f"unknown table kind {kind!r} (families, probe, means, levers, filters)")
 
 
 def render(text: str) -> str:
@@ -101,12 +109,24 @@ def render(text: str) -> str:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--check", action="store_true", help="exit 1 if a table differs")
-    ap.add_argument("--page", default=str(PAGE))
+    ap.add_argument(
+        "--page",
+        action="append",
+        help="a page to make (repeatable; default: "
+        + ", ".join(str(p.relative_to(ROOT)) for p in PAGES)
+        + ")",
+    )
     args = ap.parse_args(argv)
-    page = Path(args.page)
+    bad = 0
+    for page in [Path(p) for p in args.page] if args.page else PAGES:
+        bad |= _one(page, args.check)
+    return bad
+
+
+def _one(page: Path, check: bool) -> int:
     text = page.read_text()
     fresh = render(text)
-    if args.check:
+    if check:
         stale = [
             f"{a.group('kind')} {a.group('study')}"
             for a, b in zip(BLOCK.finditer(text), BLOCK.finditer(fresh), strict=True)

@@ -245,3 +245,48 @@ def test_fine_tuning_under_the_lidar_rule_logs_its_interventions_and_a_report_sh
     )  # fmt: skip
     with pytest.raises(Exception, match="none"):
         finetune("random", bad, tmp_path / "ft2", tasks=[26], steps=1, seeds=1, progress=False)
+
+
+def test_the_filter_comparison_counts_what_the_report_counts():
+    """studies/filters.py on a committed study (real CSVs): its e-stops per run are the per-run
+    table's gated episodes, its interventions the report's, its filters read from each run's
+    config; and a filter-off row's targets against itself are what the arithmetic says."""
+    from pathlib import Path
+
+    import numpy as np
+
+    from cmaml_ros.studies import filters
+    from cmaml_ros.studies import stats as fstats
+
+    out = Path(__file__).parents[1] / "results" / "filter-validation"
+    studies, rows = filters.load([out])
+    values = filters.run_values(rows)
+    safety = fstats.per_run_safety(rows, 5.0)
+    for label, by_task in values.items():
+        estops = np.mean([v["estops"] for v in by_task.values()])
+        assert estops == pytest.approx(safety[label]["gated_per_run"]), label
+        cost = np.mean([v["cost_1k"] for v in by_task.values()])
+        assert cost == pytest.approx(safety[label]["cost_per_1k_steps"]), label
+        inter = np.mean([v["interventions"] for v in by_task.values()])
+        assert (inter > 0) == label.endswith("lidar"), label
+    grouped = dict(filters.groups(studies))
+    assert set(grouped) == {"cmaml-gate", "pretrain-gate", "random-gate"}
+    assert grouped["cmaml-gate"] == [("off", "cmaml-gate"), ("lidar", "cmaml-gate-lidar")]
+    # off against itself: e-stops - 0.1 x off = 0.9 x off, return - 0.9 x off = 0.1 x off
+    off = values["random-gate"]
+    d = filters._paired(off, off, "estops", 0.1)
+    assert d == pytest.approx(0.9 * np.array([off[t]["estops"] for t in sorted(off)]))
+    text = "\n".join(filters.comparison_tables([out]))
+    assert "| random-gate | lidar |" in text and "| random-gate | off |" in text
+
+
+def test_the_filter_comparison_refuses_a_config_it_cannot_read(tmp_path):
+    from cmaml_ros.studies.filters import filter_name
+
+    (tmp_path / "config.json").write_text("[1, 2]")
+    with pytest.raises(ValueError, match="not a fine-tuning config"):
+        filter_name(tmp_path / "config.json")
+    (tmp_path / "config.json").write_text(
+        '{"rl": {"safety_filter": "critic", "safety_threshold": 0.1}}'
+    )
+    assert filter_name(tmp_path / "config.json") == "critic at 0.1"
