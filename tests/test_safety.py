@@ -290,3 +290,25 @@ def test_the_filter_comparison_refuses_a_config_it_cannot_read(tmp_path):
         '{"rl": {"safety_filter": "critic", "safety_threshold": 0.1}}'
     )
     assert filter_name(tmp_path / "config.json") == "critic at 0.1"
+
+
+def test_the_in_process_risk_probe_reports_every_filter(capsys):
+    """scripts/risk_in_process.py on the committed critic, briefly: a row per filter, the
+    filter-off row without interventions, rates and risks that are probabilities."""
+    import importlib.util
+    from pathlib import Path
+
+    root = Path(__file__).parents[1]
+    spec = importlib.util.spec_from_file_location("rip", root / "scripts" / "risk_in_process.py")
+    rip = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(rip)
+    critic = str(root / "results" / "critic-filter-validation" / "critic")
+    assert (
+        rip.main([critic, "--tasks", "0", "--thresholds", "0.5", "--steps", "60", "--robots", "2"])
+        == 0
+    )
+    rows = [r.split("|")[1:-1] for r in capsys.readouterr().out.splitlines()[2:]]
+    assert [r[1].strip() for r in rows] == ["off", "lidar", "critic at 0.5"]
+    assert int(rows[0][3]) == 0
+    for r in rows:
+        assert 0.0 <= float(r[5]) <= 1.0 and 0.0 <= float(r[6]) <= 1.0
