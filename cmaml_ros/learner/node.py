@@ -114,8 +114,14 @@ class LearnerNode:
 
     def _config(self, num_envs: int):
         p = self.params
-        args = (p.algo, p.cost_limit, num_envs, p.steps_per_update, p.seed, p.finetune_profile)
-        return core.finetune_config(*args)
+        return core.finetune_config(
+            algo=p.algo,
+            cost_limit=p.cost_limit,
+            num_envs=num_envs,
+            steps_per_update=p.steps_per_update,
+            seed=p.seed,
+            finetune_profile=p.finetune_profile,
+        )
 
     def publish(self, agent, update: int, row: dict | None = None) -> None:
         """The policy (signed with signing_key) and, after an update, its metrics."""

@@ -232,7 +232,8 @@ def run_finetunes(jobs: list[FinetuneJob], timing: dict | None = None) -> list[l
 def finetune_rl_config(profile: Profile, algo: str, cost_limit: float | None = None) -> RLConfig:
     """The fine-tuning agent's config: the profile's inner loop, its multiplier aiming at
     (1 - finetune_cost_margin) d (d: cost_limit, or the profile's)."""
-    return build_config(*finetune_layers(profile, algo, cost_limit))
+    layers = finetune_layers(profile, algo, cost_limit)
+    return build_config(*layers)
 
 
 def finetune_layers(profile: Profile, algo: str, cost_limit: float | None = None) -> list:
