@@ -28,7 +28,8 @@ from pathlib import Path
 
 import numpy as np
 
-from cmaml_ros.studies.report import _rows, judge
+from cmaml_ros.studies.plots import read_finetune
+from cmaml_ros.studies.report import judge
 from cmaml_ros.studies.stats import N_BOOT, runs_by_init
 from cmaml_ros.studies.study import Study, load_study
 
@@ -139,13 +140,24 @@ def groups(studies: list[tuple[Path, Study]]) -> list[tuple[str, list[tuple[str,
     return result
 
 
+def _study_rows(out: Path, study: Study) -> list[dict]:
+    """The fine-tuning rows of the inits of `study` that have run (in `out`)."""
+    paths = []
+    for spec in study.inits:
+        for name in ("finetune.csv", "finetune.csv.gz"):
+            if (out / spec.key / "finetune" / name).exists():
+                paths.append(out / spec.key / "finetune" / name)
+                break
+    return read_finetune(paths) if paths else []
+
+
 def load(study_dirs: list[str | Path]) -> tuple[list[tuple[Path, Study]], list[dict]]:
     studies, rows = [], []
     for d in study_dirs:
         out = Path(d)
         study = load_study(out / "study.yaml")
         studies.append((out, study))
-        rows += _rows(out, study)
+        rows += _study_rows(out, study)
     seen: dict[str, Path] = {}
     for out, study in studies:
         for spec in study.inits:
