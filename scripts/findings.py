@@ -36,12 +36,12 @@ BLOCK = re.compile(
 def _values(out: Path, study) -> dict:
     # the study machinery loads torch and matplotlib: only when a table is made
     from cmaml_ros.studies import family as ffamily
-    from cmaml_ros.studies.report import _probe_rows, _rows
+    from cmaml_ros.studies.report import _probe_rows, study_rows
     from cmaml_ros.studies.study import init_cost_limit, init_profile
 
     d = study.cost_limit if study.cost_limit is not None else init_cost_limit(study, study.inits[0])
     values = ffamily.per_task_values(
-        _rows(out, study), d, init_profile(study, study.inits[0]).steps_per_rollout
+        study_rows(out, study), d, init_profile(study, study.inits[0]).steps_per_rollout
     )
     ffamily.add_probe_values(values, _probe_rows(study, out))
     return values
@@ -55,12 +55,12 @@ def table(kind: str, study_dir: str, against: str | None = None) -> str:
     # the study machinery loads torch and matplotlib: only when a table is made
     from cmaml_ros.studies import family as ffamily
     from cmaml_ros.studies import stats as fstats
-    from cmaml_ros.studies.report import _probe_rows, _rows
+    from cmaml_ros.studies.report import _probe_rows, study_rows
     from cmaml_ros.studies.study import init_cost_limit, init_profile, load_study
 
     out = ROOT / study_dir
     study = load_study(out / "study.yaml")
-    rows = _rows(out, study)
+    rows = study_rows(out, study)
     d = study.cost_limit if study.cost_limit is not None else init_cost_limit(study, study.inits[0])
     if kind == "families":
         families: dict[str, list[str]] = {}

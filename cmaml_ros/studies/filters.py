@@ -28,8 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from cmaml_ros.studies.plots import read_finetune
-from cmaml_ros.studies.report import judge
+from cmaml_ros.studies.report import judge, study_rows
 from cmaml_ros.studies.stats import N_BOOT, runs_by_init
 from cmaml_ros.studies.study import Study, load_study
 
@@ -140,24 +139,13 @@ def groups(studies: list[tuple[Path, Study]]) -> list[tuple[str, list[tuple[str,
     return result
 
 
-def _study_rows(out: Path, study: Study) -> list[dict]:
-    """The fine-tuning rows of the inits of `study` that have run (in `out`)."""
-    paths = []
-    for spec in study.inits:
-        for name in ("finetune.csv", "finetune.csv.gz"):
-            if (out / spec.key / "finetune" / name).exists():
-                paths.append(out / spec.key / "finetune" / name)
-                break
-    return read_finetune(paths) if paths else []
-
-
 def load(study_dirs: list[str | Path]) -> tuple[list[tuple[Path, Study]], list[dict]]:
     studies, rows = [], []
     for d in study_dirs:
         out = Path(d)
         study = load_study(out / "study.yaml")
         studies.append((out, study))
-        rows += _study_rows(out, study)
+        rows += study_rows(out, study)
     seen: dict[str, Path] = {}
     for out, study in studies:
         for spec in study.inits:
@@ -172,12 +160,13 @@ def comparison_tables(study_dirs: list[str | Path]) -> list[str]:
     studies, rows = load(study_dirs)
     values = run_values(rows)
     k = studies[0][1].steps
+    grouped = groups(studies)
     lines = [
         "| initialisation | filter | tasks | e-stops per run [95% CI] | interventions per run "
         f"| cost per 1,000 steps | return after K = {k} |",
         "|---|---|---|---|---|---|---|",
     ]
-    for group, members in groups(studies):
+    for group, members in grouped:
         for name, label in members:
             v = values.get(label, {})
             col = {key: np.array([v[t][key] for t in sorted(v)]) for key in KEYS}
@@ -199,7 +188,7 @@ def comparison_tables(study_dirs: list[str | Path]) -> list[str]:
         lo, hi = _boot(x)
         return f"{_cell(x, digits)} {judge(op, target, lo, hi)}"
 
-    for group, members in groups(studies):
+    for group, members in grouped:
         off = [label for name, label in members if name == "off"]
         lidar = [label for name, label in members if name == "lidar"]
         for name, label in members:

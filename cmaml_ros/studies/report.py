@@ -23,7 +23,8 @@ from cmaml_ros.studies.study import (
 )
 
 
-def _rows(out: Path, study: Study) -> list[dict]:
+def study_rows(out: Path, study: Study) -> list[dict]:
+    """The fine-tuning rows of the inits of `study` that have run (in `out`)."""
     # matplotlib and MuJoCo and torch load only when this runs (the module imports without them)
     from cmaml_ros.studies.plots import read_finetune
 
@@ -153,7 +154,7 @@ def study_report(study: Study, out: str | Path, figures: bool = True, write: boo
     `write` is false), and its figures (OUT/finetune.png, OUT/finetune_runs.png,
     OUT/meta_training.png where an init meta-trains, OUT/train.png) when `figures` is true."""
     out = Path(out)
-    rows = _rows(out, study)
+    rows = study_rows(out, study)
     ran = any(
         (run_dir(out, j, seed) / "metrics.csv").exists()
         or (run_dir(out, j, seed) / "metrics.csv.gz").exists()
@@ -185,7 +186,7 @@ def _reproduction(study: Study, out: Path, rows: list[dict]) -> list[str]:
     root = Path(__file__).resolve().parents[2]
     other = root / study.reproduces
     try:
-        theirs = _rows(other, load_study(other / "study.yaml"))
+        theirs = study_rows(other, load_study(other / "study.yaml"))
     except (StudyError, OSError) as e:
         return [f"## Reproduces {study.reproduces}", "", f"Cannot read it: {e}", ""]
 
