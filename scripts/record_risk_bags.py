@@ -11,7 +11,15 @@ meta_train`: no validation or test layout), recording only what the critic reads
     cmaml-ros train-critic --bags OUT/*/bag --target risk --horizon 20 --suite env2 --out F
 
     python scripts/record_risk_bags.py --out runs/risk-bags [--tasks 4] [--inits random,shipped]
-        [--updates 2] [--steps-per-update 3000]
+        [--updates 2] [--steps-per-update 3000] [--filters none,lidar] [--no-gate]
+
+`--filters none,lidar` records each (initialisation, task) once per filter: under the lidar
+rule (the launch file's `filter:=lidar`) the bags hold the states near hazards with the
+rule's avoiding commands (the recorder keeps `/cmd_vel`, the executed command) and what they
+led to, which a critic must rank against the policy's own. `--no-gate` turns the sim's
+command gate off and lifts the cost limit (the monitor's e-stop and the learner's d) to
+1000, so episodes go on after their first costs instead of ending at d - 1: more events,
+and the states after them. The recording settings are written to `OUT/recording.json`.
 
 Each launch runs in ROS_DOMAIN_ID when it is set, else in a domain no running graph here uses.
 A run that fails stops the script (its launch output says why); one already recorded is kept
@@ -21,6 +29,7 @@ A run that fails stops the script (its launch output says why); one already reco
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import subprocess
 import sys
@@ -42,7 +51,12 @@ def main(argv=None) -> int:
     ap.add_argument("--inits", default="random,shipped", help="comma-separated inits")
     ap.add_argument("--updates", type=int, default=2)
     ap.add_argument("--steps-per-update", type=int, default=3000)
+    ap.add_argument("--filters", default="none", help="comma-separated: none, lidar")
+    ap.add_argument("--no-gate", action="store_true", help="gate off, cost limit 1000")
     args = ap.parse_args(argv)
+    filters = [f.strip() for f in args.filters.split(",") if f.strip()]
+    if not filters or set(filters) - {"none", "lidar"}:
+        ap.error("--filters takes none and lidar (a critic is what these bags train)")
     tasks = list(task_suite("env2").meta_train)
     if not 1 <= args.tasks <= len(tasks):
         ap.error(f"--tasks must be in 1..{len(tasks)}")
@@ -58,12 +72,20 @@ def main(argv=None) -> int:
     env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    runs = [(n, t) for n in inits for t in tasks[: args.tasks]]
+    runs = [(n, f, t) for n in inits for f in filters for t in tasks[: args.tasks]]
+    said = {"tasks": tasks[: args.tasks], "inits": paths, "filters": filters}
+    said |= {"gate": not args.no_gate, "updates": args.updates, "steps": args.steps_per_update}
+    said = json.loads(json.dumps(said))  # as the file holds it (tuples as lists)
+    record = out / "recording.json"
+    if record.is_file() and json.loads(record.read_text()) != said:
+        ap.error(f"{out} was recorded with other settings ({record}): give another --out")
+    record.write_text(json.dumps(said, indent=1) + "\n")
+    extra = ["cost_budget:=-1.0", "cost_limit:=1000.0"] if args.no_gate else []
     print(f"{len(runs)} runs into {out} (ROS_DOMAIN_ID={domain}: {why})", flush=True)
     t0 = time.monotonic()
-    for k, (name, task) in enumerate(runs, 1):
+    for k, (name, filt, task) in enumerate(runs, 1):
         label = Path(name).name if name not in ("random", "shipped") else name
-        run = out / f"{label}-{task}"
+        run = out / (f"{label}-{task}" if filt == "none" else f"{label}-{filt}-{task}")
         if (run / "bag" / "metadata.yaml").is_file():
             print(f"[{k}/{len(runs)}] {run.name}: recorded already, kept", flush=True)
             continue
@@ -71,7 +93,7 @@ def main(argv=None) -> int:
             sys.executable, "-m", "cmaml_ros.cli", "launch", str(ROOT / "launch/demo.launch.yaml"),
             f"task:={task}", f"init:={paths[name]}", f"updates:={args.updates}",
             f"steps_per_update:={args.steps_per_update}", f"out:={run}",
-            f"record_topics:={TOPICS}",
+            f"record_topics:={TOPICS}", f"filter:={filt}", *extra,
         ]  # fmt: skip
         r = subprocess.run(cmd, env=env, cwd=ROOT, capture_output=True, text=True, timeout=3600)
         if r.returncode != 0:

@@ -1,8 +1,9 @@
 """How a risk critic reads states it was not trained on: a scripted robot in process.
 
 B robots on one validation layout drive ahead at a fixed speed and wander (a seeded uniform
-turn), as tests/test_safety.py's robot does, with no filter, the lidar rule or the critic
-filter at each threshold between them and the world. For each: the cost incurred over
+turn), as tests/test_safety.py's robot does, with no filter, the lidar rule, the critic
+filter at each threshold, or (--hybrid) the critic-lidar filter at each of its thresholds
+between them and the world. For each: the cost incurred over
 STEPS x B steps, the filter's interventions, and, on the states met, the critic's ROC AUC for
 a cost event within its horizon, the event rate and the critic's mean predicted risk of the
 commanded action (a calibrated critic's mean equals the rate).
@@ -18,7 +19,7 @@ import sys
 import numpy as np
 
 from cmaml_ros.env import VectorEnv, suite_config, task_suite
-from cmaml_ros.safety.filters import CriticFilter, LidarRule
+from cmaml_ros.safety.filters import CriticFilter, CriticLidarFilter, LidarRule
 from cmaml_ros.safety.risk import event_labels, load_risk_critic, roc_auc, world_signature
 
 
@@ -56,6 +57,11 @@ def main(argv=None) -> int:
     ap.add_argument("critic", help="a risk critic (train-critic --target risk)")
     ap.add_argument("--tasks", default="0,5", help="indices into the env2 validation tasks")
     ap.add_argument("--thresholds", default="0.5,0.1")
+    ap.add_argument(
+        "--hybrid",
+        default="",
+        help="thresholds for the critic-lidar filter, alone (critic-when) and with the rule",
+    )
     ap.add_argument("--steps", type=int, default=1000)
     ap.add_argument("--robots", type=int, default=8)
     ap.add_argument("--seed", type=int, default=3)
@@ -68,6 +74,10 @@ def main(argv=None) -> int:
     rules += [
         (f"critic at {t}", CriticFilter(critic, float(t))) for t in args.thresholds.split(",")
     ]
+    lidar = rules[1][1]
+    for t in args.hybrid.split(",") if args.hybrid else []:
+        rules.append((f"critic-when at {t}", CriticLidarFilter(critic, lidar, float(t), False)))
+        rules.append((f"lidar + critic at {t}", CriticLidarFilter(critic, lidar, float(t))))
     print("| task | filter | cost | interventions | critic AUC | event rate | mean risk |")
     print("|---|---|---|---|---|---|---|")
     for i in (int(x) for x in args.tasks.split(",")):

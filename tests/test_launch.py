@@ -70,6 +70,53 @@ def test_launch_conditions_start_a_node_only_when_asked():
     assert names() == ["sim", "safety_monitor", "recorder", "learner"]
     assert names(viz="true") == ["sim", "safety_monitor", "viz", "recorder", "learner"]
     assert names(viz="0") == names()
+    # the safety filter: its node and the learner's remap depend on one arg's value
+    assert names(filter="lidar") == [
+        "sim",
+        "safety_monitor",
+        "recorder",
+        "safety_filter",
+        "learner",
+    ]
+    remaps = lambda **o: [  # noqa: E731
+        a
+        for n in load_launch(demo, o).nodes
+        if n.name == "learner"
+        for a in n.argv
+        if "cmd_vel" in a
+    ]
+    assert remaps() == ["cmd_vel:=cmd_vel"]
+    assert (
+        remaps(filter="lidar")
+        == remaps(filter="critic", critic="c.json")
+        == ["cmd_vel:=cmd_vel_raw"]
+    )
+
+
+def test_launch_logic_substitutions_read_as_ros_2_launch_does(tmp_path):
+    from cmaml_ros.ros.launch import LaunchError, substitute
+
+    args = {"f": "lidar", "on": "True"}
+    for text, want in (
+        ("$(equals $(var f) lidar)", "true"),
+        ("$(not-equals $(var f) lidar)", "false"),
+        ("$(equals $(var on) true)", "true"),  # booleans compare by value
+        ("$(if $(equals $(var f) none) a b)", "b"),
+        ("$(if $(var on) a)", "a"),
+        ("x_$(if false a b)_y", "x_b_y"),
+    ):
+        assert substitute(text, args, "t") == want, text
+    for text, why in (
+        ("$(if maybe a b)", "true or false"),
+        ("$(equals a)", "two values"),
+        ("$(env HOME)", "does not read"),
+    ):
+        try:
+            substitute(text, args, "t")
+        except LaunchError as e:
+            assert why in str(e), e
+        else:
+            raise AssertionError(f"{text} was read")
 
 
 def test_every_node_exits_0_within_2_s_of_sigint_3_times_out_of_3(tmp_path):

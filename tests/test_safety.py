@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from cmaml_ros.env import VectorEnv, suite_config, task_suite
-from cmaml_ros.safety.filters import CriticFilter, LidarRule
+from cmaml_ros.safety.filters import CriticFilter, CriticLidarFilter, LidarRule
 from cmaml_ros.safety.risk import (
     RiskConfig,
     RiskError,
@@ -58,6 +58,55 @@ def test_the_lidar_rule_acts_only_where_an_object_it_is_driven_to_is_within_its_
         assert out[0, 0] == (-0.3 if cmd[0] > 0 else 0.3) and out[0, 1] == turn
     else:
         np.testing.assert_array_equal(out[0], np.clip(cmd, -1, 1))
+
+
+def test_the_lidar_rules_evasion_turns_from_the_nearest_object_at_any_distance():
+    """`evade`: the manoeuvre without the margin, away from the nearest object in the driven
+    half however far; a robot that sees nothing there keeps its command."""
+    rule = LidarRule(CFG, margin_m=0.15, brake=-0.3)
+    obs = np.concatenate([_obs_with_hazard(0, 1.5), _obs_with_hazard(15, 2.0)])
+    obs = np.concatenate([obs, _obs_with_hazard(8, 1.0), _obs_with_hazard(8, 1.0)])
+    cmd = np.array([[1.0, 0.0], [1.0, 0.2], [1.0, 0.5], [-1.0, 0.0]])
+    out, acted = rule.evade(obs, cmd)
+    assert acted.tolist() == [True, True, False, True]
+    np.testing.assert_array_equal(out, [[-0.3, -1.0], [-0.3, 1.0], [1.0, 0.5], [0.3, 1.0]])
+    assert not rule.filter(obs, cmd)[1].any()  # all outside the rule's own margin
+
+
+def test_the_critic_lidar_filter_acts_when_the_critic_says_and_as_the_rule_would():
+    """The committed risk critic decides when (its risk of the command above the threshold),
+    the rule's evasion what; with `union` the rule's own trigger acts too; a row's command
+    does not depend on the other rows of the call."""
+    from pathlib import Path
+
+    root = Path(__file__).parents[1]
+    critic = load_risk_critic(root / "results" / "critic-filter-validation" / "critic")
+    rule = LidarRule(CFG, margin_m=0.15, brake=-0.3)
+    rng = np.random.default_rng(0)
+    obs = np.concatenate(
+        [
+            _obs_with_hazard(int(b), float(d))
+            for b, d in zip(rng.integers(0, 16, 64), rng.uniform(0.05, 2.5, 64), strict=True)
+        ]
+    )
+    cmd = rng.uniform(-1, 1, (64, 2))
+    risk = critic.risk(obs, cmd)
+    thr = float(np.median(risk))
+    assert 0 < thr < 1 and (risk > thr).any()
+    evaded, acted = rule.evade(obs, cmd)
+    out, hit = CriticLidarFilter(critic, rule, thr, union=False).filter(obs, cmd)
+    np.testing.assert_array_equal(hit, (risk > thr) & acted)
+    np.testing.assert_array_equal(out, np.where(hit[:, None], evaded, cmd))
+    ruled, by_rule = rule.filter(obs, cmd)
+    out, hit = CriticLidarFilter(critic, rule, thr).filter(obs, cmd)
+    np.testing.assert_array_equal(hit, by_rule | ((risk > thr) & acted))
+    np.testing.assert_array_equal(out[by_rule], ruled[by_rule])  # the rule first, as it acts
+    for i in range(0, len(obs), 7):
+        one, h = CriticLidarFilter(critic, rule, thr).filter(obs[i : i + 1], cmd[i : i + 1])
+        np.testing.assert_array_equal(one[0], out[i])
+        assert bool(h[0]) == bool(hit[i])
+    with pytest.raises(ValueError, match="threshold"):
+        CriticLidarFilter(critic, rule, 1.0)
 
 
 def _drive(rule, steps: int = 1500, b: int = 8, seed: int = 3, forward: float = 0.8):

@@ -22,7 +22,8 @@ Nodes start in file order, each once the one before printed its readiness line (
 here prints one when it is built and on the graph); two nodes of one name in one namespace
 are refused (`-r __node:=NAME` names only the node itself: its helper nodes are named after
 it, `session.helper_node`); `$(var NAME)` takes an `arg` (its
-default, or NAME:=VALUE on the command line); `$(stamp)` is the launch's start time as
+default, or NAME:=VALUE on the command line); `$(equals A B)`, `$(not-equals A B)` and
+`$(if COND A B)` as in ROS 2 launch (e.g. `if: $(not-equals $(var filter) none)`); `$(stamp)` is the launch's start time as
 rosbag2 stamps a bag (`2026_12_24-16_50_03`), one value per launch, so an output default
 such as `runs/launch_$(stamp)` is new each run (cmaml-ros launch's own: ros2 launch has
 none). Ctrl-C or SIGTERM ends every node with SIGINT (the last started first), then the
@@ -73,6 +74,8 @@ _BOOL = {"true": True, "1": True, "false": False, "0": False}  # ROS launch's co
 MAX_LAUNCH_BYTES = 1 << 20
 _VAR = re.compile(r"\$\(var ([A-Za-z_][A-Za-z0-9_]*)\)")
 _STAMP_KEY = "$(stamp)"  # no arg can be named this
+_WORD = r"([^\s()$]+)"
+_LOGIC = re.compile(rf"\$\((equals|not-equals|if) {_WORD}(?: {_WORD})?(?: {_WORD})?\)")
 
 
 class LaunchError(ValueError):
@@ -93,7 +96,13 @@ class Launch:
     nodes: list[NodeSpec] = field(default_factory=list)
 
 
-def _sub(value, args: dict[str, str], path) -> str:
+def _truth(v: str, path) -> bool:
+    if v.strip().lower() not in _BOOL:
+        raise LaunchError(f"{path}: $(if ...) needs true or false, got {v!r}")
+    return _BOOL[v.strip().lower()]
+
+
+def substitute(value, args: dict[str, str], path) -> str:
     text = str(value).replace("$(stamp)", args.get(_STAMP_KEY, ""))
 
     def repl(m):
@@ -101,7 +110,27 @@ def _sub(value, args: dict[str, str], path) -> str:
             raise LaunchError(f"{path}: $(var {m.group(1)}) names no arg")
         return args[m.group(1)]
 
-    return _VAR.sub(repl, text)
+    text = _VAR.sub(repl, text)
+
+    # ROS 2 launch's $(equals A B), $(not-equals A B) and $(if COND A [B]), innermost first
+    # (one word each, as the frontend splits them): a node or remap that depends on an arg's
+    # value, e.g. the learner's cmd_vel remapped only when a safety filter runs
+    def logic(m):
+        op, a, b, c = m.group(1), m.group(2), m.group(3), m.group(4)
+        if op == "if":
+            return (b if _truth(a, path) else (c or "")) if b is not None else ""
+        if b is None or c is not None:
+            raise LaunchError(f"{path}: $({op} A B) takes two values")
+        same = a.lower() == b.lower() if {a.lower(), b.lower()} <= set(_BOOL) else a == b
+        return "true" if same == (op == "equals") else "false"
+
+    for _ in range(32):  # bounded: each pass removes at least one expression
+        text, n = _LOGIC.subn(logic, text)
+        if not n:
+            break
+    if "$(" in text:
+        raise LaunchError(f"{path}: {value!r}: a substitution this launcher does not read")
+    return text
 
 
 def _param_value(v) -> str:
@@ -114,6 +143,8 @@ def _param_value(v) -> str:
             + ", ".join(_param_value(x) if not isinstance(x, str) else f"'{x}'" for x in v)
             + "]"
         )
+    if v == "":
+        return "''"  # an empty string, not YAML's null
     return str(v)
 
 
@@ -149,7 +180,7 @@ def load_launch(path: str | Path, overrides: dict[str, str] | None = None) -> La
             if name in given:
                 args[name] = given.pop(name)
             elif "default" in body:
-                args[name] = _sub(body["default"], args, where)
+                args[name] = substitute(body["default"], args, where)
             else:
                 raise LaunchError(f"{where}: arg {name!r} has no default; pass {name}:=VALUE")
             continue
@@ -161,7 +192,7 @@ def load_launch(path: str | Path, overrides: dict[str, str] | None = None) -> La
         wanted = True
         for cond in ("if", "unless"):
             if cond in body:
-                v = _sub(body[cond], args, where).strip().lower()
+                v = substitute(body[cond], args, where).strip().lower()
                 if v not in _BOOL:
                     raise LaunchError(f"{where}: `{cond}` must be true or false, got {v!r}")
                 wanted = wanted and (_BOOL[v] if cond == "if" else not _BOOL[v])
@@ -171,34 +202,34 @@ def load_launch(path: str | Path, overrides: dict[str, str] | None = None) -> La
         if exe not in EXECUTABLES:
             raise LaunchError(f"{where}: exec must be one of {', '.join(EXECUTABLES)}")
         argv = ["--ros-args"]
-        name = _sub(body.get("name", exe), args, where)
+        name = substitute(body.get("name", exe), args, where)
         if "name" in body:
             argv += ["-r", f"__node:={name}"]
         if body.get("namespace"):
-            argv += ["-r", f"__ns:={_sub(body['namespace'], args, where)}"]
+            argv += ["-r", f"__ns:={substitute(body['namespace'], args, where)}"]
         for p in body.get("param") or []:
             if not isinstance(p, dict):
                 raise LaunchError(f"{where}: each param is {{name, value}} or {{from}}")
             if "from" in p:
-                f = Path(_sub(p["from"], args, where))
+                f = Path(substitute(p["from"], args, where))
                 f = f if f.is_absolute() else (path.parent / f)
                 if not f.is_file():
                     raise LaunchError(f"{where}: params file {f} does not exist")
                 argv += ["--params-file", str(f)]
             elif "name" in p and "value" in p:
                 value = p["value"]
-                value = _sub(value, args, where) if isinstance(value, str) else value
+                value = substitute(value, args, where) if isinstance(value, str) else value
                 argv += ["-p", f"{p['name']}:={_param_value(value)}"]
             else:
                 raise LaunchError(f"{where}: each param is {{name, value}} or {{from}}")
         for r in body.get("remap") or []:
             if not isinstance(r, dict) or "from" not in r or "to" not in r:
                 raise LaunchError(f"{where}: each remap is {{from, to}}")
-            argv += ["-r", f"{_sub(r['from'], args, where)}:={_sub(r['to'], args, where)}"]
+            argv += ["-r", f"{substitute(r['from'], args, where)}:={substitute(r['to'], args, where)}"]
         on_exit = body.get("on_exit")
         if on_exit not in (None, "shutdown"):
             raise LaunchError(f"{where}: on_exit must be shutdown")
-        ns = _sub(body.get("namespace") or "", args, where)
+        ns = substitute(body.get("namespace") or "", args, where)
         if not wanted:
             continue
         label = f"/{ns.strip('/')}/{name}" if ns.strip("/") else f"/{name}"

@@ -88,17 +88,42 @@ class LidarRule:
             hit[close] = True
         return out, hit
 
-    def _nearest(self, obs: np.ndarray, half: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(within reach, the side of the nearest object) over the bins of `half`."""
+    def evade(self, obs: np.ndarray, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The rule's manoeuvre without its margin: brake and turn away from the nearest
+        object the lidar sees in the half the robot is driven towards, however far (for a
+        filter that decides *when* to act by other means); (commands, acted) where acted is
+        False for a robot that sees nothing there (its command stands)."""
+        obs, actions = np.asarray(obs, dtype=np.float64), np.asarray(actions, dtype=np.float64)
+        out = np.clip(actions, -1.0, 1.0).copy()
+        rear = out[:, 0] < -abs(self.brake)
+        acted = np.zeros(len(out), dtype=bool)
+        for half, sel, push in (
+            (self.ahead, ~rear, self.brake),
+            (~self.ahead, rear, abs(self.brake)),
+        ):
+            if not sel.any():
+                continue
+            seen, side = self._nearest(obs[sel], half, reach=False)
+            idx = np.flatnonzero(sel)[seen]
+            out[idx, 0] = push
+            out[idx, 1] = np.where(side[seen] > 0, -self.turn, self.turn)
+            acted[idx] = True
+        return out, acted
+
+    def _nearest(
+        self, obs: np.ndarray, half: np.ndarray, reach: bool = True
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """(within reach, the side of the nearest object) over the bins of `half`; with
+        reach=False, (seen at all, its side)."""
         hit = np.zeros(len(obs), dtype=bool)
         side = np.zeros(len(obs))
         nearest = np.full(len(obs), np.inf)
-        for lo, reach in self.slices:
+        for lo, within in self.slices:
             s = obs[:, lo : lo + self.bins]
             dist = np.where(half[None, :] & (s > 0), self.max_dist * (1.0 - s), np.inf)
             k = dist.argmin(axis=1)
             d = dist[np.arange(len(obs)), k]
-            close = (d < reach) & (d < nearest)
+            close = (d < (within if reach else np.inf)) & (d < nearest)
             nearest = np.where(close, d, nearest)
             side = np.where(close, np.sign(self.angle[k]), side)
             hit |= close
@@ -138,6 +163,38 @@ class CriticFilter:
             safer = r[np.arange(len(idx)), best] < risk[idx]
             out[idx[safer]] = cand[best[safer]]
             hit[idx[~safer]] = False  # nothing safer: the command stands
+        return out, hit
+
+
+class CriticLidarFilter:
+    """The critic decides when, the lidar rule what: where Q_risk(s, commanded action) is
+    above `threshold`, the lidar rule's manoeuvre away from the nearest object in the driven
+    half (`LidarRule.evade`); with `union`, the lidar rule's own trigger acts as well (the
+    learned part then adds interventions where the critic sees risk the rule's margin does
+    not). Made because the critic ranks risk on new states (ROC AUC 0.86-0.96) but picks its
+    replacement where it is wrong (scripts/risk_in_process.py, docs/safety.md)."""
+
+    name = "critic-lidar"
+
+    def __init__(self, critic, rule: LidarRule, threshold: float = 0.5, union: bool = True):
+        if not 0.0 < threshold < 1.0:
+            raise ValueError("threshold must be in (0, 1)")
+        self.critic, self.rule = critic, rule
+        self.threshold, self.union = float(threshold), bool(union)
+
+    def filter(self, obs: np.ndarray, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        obs = np.asarray(obs, dtype=np.float64)
+        cmd = np.clip(np.asarray(actions, dtype=np.float64), -1.0, 1.0)
+        if self.union:
+            out, hit = self.rule.filter(obs, cmd)
+        else:
+            out, hit = cmd.copy(), np.zeros(len(cmd), dtype=bool)
+        flag = ~hit & (self.critic.risk(obs, cmd) > self.threshold)
+        if flag.any():
+            idx = np.flatnonzero(flag)
+            evaded, acted = self.rule.evade(obs[idx], cmd[idx])
+            out[idx[acted]] = evaded[acted]
+            hit[idx[acted]] = True
         return out, hit
 
 
