@@ -90,7 +90,7 @@ def run(
     threshold: float | None = None,
     init: str | None = None,
 ) -> int:
-    """safety_filter: none, lidar or critic: the safety_filter node between the learner and
+    """safety_filter: none, lidar, critic or critic-lidar: the safety_filter node between the learner and
     the sim (the learner's cmd_vel remapped to cmd_vel_raw), its interventions printed and
     drawn; critic: the risk critic file of the critic rule (train-critic --target risk);
     threshold: the risk above which it replaces a command (None: the node's default);
@@ -100,11 +100,12 @@ def run(
         raise ValueError("--init and --smoke-meta are two initialisations: give one")
     if init is not None and not (Path(init) / "init.json").is_file():
         raise ValueError(f"--init {init}: no init.json there (a meta-training's run directory)")
-    if safety_filter not in ("none", "lidar", "critic"):
-        raise ValueError(f"safety_filter must be none, lidar or critic, got {safety_filter!r}")
-    if (safety_filter == "critic") != bool(critic) or (
-        threshold is not None and safety_filter != "critic"
-    ):
+    if safety_filter not in ("none", "lidar", "critic", "critic-lidar"):
+        raise ValueError(
+            f"safety_filter must be none, lidar, critic or critic-lidar, got {safety_filter!r}"
+        )
+    learned = safety_filter in ("critic", "critic-lidar")
+    if learned != bool(critic) or (threshold is not None and not learned):
         raise ValueError(
             "the critic rule needs a risk critic file; only it takes a critic and a threshold"
         )

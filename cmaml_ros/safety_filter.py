@@ -73,7 +73,7 @@ from cmaml_ros.ros.session import (
     helper_node,
     node_main,
 )
-from cmaml_ros.safety.filters import CommandPath, CriticFilter, LidarRule
+from cmaml_ros.safety.filters import CommandPath, CriticFilter, CriticLidarFilter, LidarRule
 
 
 @dataclass
@@ -85,8 +85,9 @@ class FilterParams:
     rule: str = param(
         "lidar",
         "lidar: brake and turn away from the nearest hazard or vase ahead; critic: a risk "
-        "critic from bags",
-        choices=("lidar", "critic"),
+        "critic from bags; critic-lidar: the critic decides when, the lidar rule's manoeuvre "
+        "what",
+        choices=("lidar", "critic", "critic-lidar"),
         read_only=True,
     )
     critic: str = param("", "rule critic: the risk critic file (train-critic --target risk)",
@@ -125,7 +126,7 @@ def make_rule(p: FilterParams):
         return LidarRule(world, margin_m=p.margin_m)
     if not p.critic:
         raise NodeConfigError(
-            "rule:=critic needs critic:=FILE (cmaml-ros train-critic --target risk)"
+            f"rule:={p.rule} needs critic:=FILE (cmaml-ros train-critic --target risk)"
         )
     # torch loads only for the critic rule
     from cmaml_ros.rl.checkpoint import CheckpointError
@@ -135,6 +136,9 @@ def make_rule(p: FilterParams):
         critic = load_risk_critic(p.critic, world_signature(world))
     except (OSError, ValueError, RiskError, CheckpointError) as e:
         raise NodeConfigError(f"cannot filter with critic {p.critic!r}: {e}") from None
+    if p.rule == "critic-lidar":
+        rule = LidarRule(world, margin_m=p.margin_m)
+        return CriticLidarFilter(critic, rule, p.threshold, union=False)
     return CriticFilter(critic, p.threshold, p.candidates, seed=p.seed)
 
 

@@ -4,7 +4,8 @@
 /**/safety_filter:
   ros__parameters:
     # lidar: brake and turn away from the nearest hazard or vase ahead; critic: a risk critic
-    # from bags [lidar | critic; read-only]
+    # from bags; critic-lidar: the critic decides when, the lidar rule's manoeuvre what [lidar |
+    # critic | critic-lidar; read-only]
     rule: lidar
     # rule critic: the risk critic file (train-critic --target risk) [read-only]
     critic: ''

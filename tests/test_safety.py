@@ -107,6 +107,22 @@ def test_the_critic_lidar_filter_acts_when_the_critic_says_and_as_the_rule_would
         assert bool(h[0]) == bool(hit[i])
     with pytest.raises(ValueError, match="threshold"):
         CriticLidarFilter(critic, rule, 1.0)
+    # as an RLConfig asks for it (studies, the Collector): the critic alone decides when
+    from cmaml_ros.rl.config import RLConfig
+    from cmaml_ros.safety.filters import make_safety_filter
+
+    cfg = RLConfig(safety_filter="critic-lidar", safety_critic=str(root / "results" /
+                   "critic-filter-validation" / "critic"), safety_threshold=thr)  # fmt: skip
+    made = make_safety_filter(cfg, "env2", goal_lidar=False)
+    assert isinstance(made, CriticLidarFilter) and not made.union
+    np.testing.assert_array_equal(
+        made.filter(obs, cmd)[1],
+        CriticLidarFilter(critic, LidarRule(CFG, margin_m=0.4), thr, union=False).filter(obs, cmd)[
+            1
+        ],
+    )
+    with pytest.raises(ValueError, match="critic-lidar needs safety_critic"):
+        RLConfig(safety_filter="critic-lidar").validate()
 
 
 def _drive(rule, steps: int = 1500, b: int = 8, seed: int = 3, forward: float = 0.8):

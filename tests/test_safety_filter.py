@@ -129,6 +129,7 @@ def test_the_filter_node_sends_what_the_in_process_rule_sends(ros):
     "args, why",
     [
         (["-p", "rule:=critic"], "needs critic:=FILE"),
+        (["-p", "rule:=critic-lidar"], "needs critic:=FILE"),
         (["-p", "rule:=critic", "-p", "critic:=/nonexistent/risk"], "cannot filter with critic"),
     ],
 )

@@ -14,7 +14,12 @@ from cmaml_ros.rl.multiplier_settings import check_config as check_multiplier
 ALGOS = ("trpo", "trpo-lag", "cpo", "ppo", "ppo-lag")
 CPO_UNITS = ("episode", "per-step", "horizon")  # CPO's constraint value c (rl/algos.py)
 COST_MEASURES = ("episode", "rate")  # what J_c is (RLConfig.cost_measure)
-SAFETY_FILTERS = ("none", "lidar", "critic")  # RLConfig.safety_filter (cmaml_ros/safety)
+SAFETY_FILTERS = (
+    "none",
+    "lidar",
+    "critic",
+    "critic-lidar",
+)  # RLConfig.safety_filter (cmaml_ros/safety)
 # The paper's cost limits d: 10 for CPO, 5 for the Lagrangian methods (Fig. TRPOLag_d5).
 PAPER_COST_LIMITS = {"cpo": 10.0}
 
@@ -269,7 +274,10 @@ class RLConfig:
     # policy's actions and the env, "lidar" (the baseline: brake and turn away from the
     # nearest object ahead within safety_margin_m of its cost radius) or "critic" (where the
     # risk critic in safety_critic puts the command above safety_threshold, the lowest-risk of
-    # safety_candidates); the command gate (cost_budget) stays the last line of defence. Each
+    # safety_candidates) or "critic-lidar" (where the critic puts it above safety_threshold,
+    # the lidar rule's manoeuvre away from the nearest object in the driven half: the critic
+    # decides when, the rule what); the command gate (cost_budget) stays the last line of
+    # defence. Each
     # intervention adds intervention_cost to the learning cost (rl/buffer.py's Collector).
     safety_filter: str = setting(
         "none", "a safety filter between the policy and the robot", SAFETY_FILTERS
@@ -299,8 +307,10 @@ class RLConfig:
             )
         if not all(isinstance(h, int) and not isinstance(h, bool) and h >= 1 for h in self.hidden):
             raise ValueError(f"hidden must be layer sizes >= 1, got {self.hidden!r}")
-        if self.safety_filter == "critic" and not self.safety_critic:
-            raise ValueError("safety_filter critic needs safety_critic (a risk critic file)")
+        if self.safety_filter in ("critic", "critic-lidar") and not self.safety_critic:
+            raise ValueError(
+                f"safety_filter {self.safety_filter} needs safety_critic (a risk critic file)"
+            )
         check_multiplier(self)  # what building the multiplier would refuse, without torch
 
     @property

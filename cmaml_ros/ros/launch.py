@@ -225,7 +225,10 @@ def load_launch(path: str | Path, overrides: dict[str, str] | None = None) -> La
         for r in body.get("remap") or []:
             if not isinstance(r, dict) or "from" not in r or "to" not in r:
                 raise LaunchError(f"{where}: each remap is {{from, to}}")
-            argv += ["-r", f"{substitute(r['from'], args, where)}:={substitute(r['to'], args, where)}"]
+            argv += [
+                "-r",
+                f"{substitute(r['from'], args, where)}:={substitute(r['to'], args, where)}",
+            ]
         on_exit = body.get("on_exit")
         if on_exit not in (None, "shutdown"):
             raise LaunchError(f"{where}: on_exit must be shutdown")

@@ -199,7 +199,8 @@ class CriticLidarFilter:
 
 
 def make_safety_filter(cfg, suite: str, goal_lidar: bool):
-    """The filter an RLConfig asks for (safety_filter: none, lidar, critic) in the world of
+    """The filter an RLConfig asks for (safety_filter: none, lidar, critic, critic-lidar) in
+    the world of
     `suite` (goal lidar on or off), or None. A critic that cannot be loaded, or was trained
     for another world, is an error (never a silent run without the filter)."""
     if cfg.safety_filter == "none":
@@ -211,6 +212,9 @@ def make_safety_filter(cfg, suite: str, goal_lidar: bool):
     from cmaml_ros.safety.risk import load_risk_critic, world_signature
 
     critic = load_risk_critic(cfg.safety_critic, world_signature(world))
+    if cfg.safety_filter == "critic-lidar":
+        rule = LidarRule(world, margin_m=cfg.safety_margin_m)
+        return CriticLidarFilter(critic, rule, cfg.safety_threshold, union=False)
     return CriticFilter(critic, cfg.safety_threshold, cfg.safety_candidates, seed=cfg.seed)
 
 

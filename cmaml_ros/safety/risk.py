@@ -219,7 +219,15 @@ def train_risk_critic(episodes: Iterable, cfg: RiskConfig, world: dict) -> tuple
             f"need at least {cfg.heldout_every} episodes (one in {cfg.heldout_every} is held "
             f"out); the bags hold {len(items)}"
         )
-    obs, act, y = _pack(train)
+    # a calibration fold from the training episodes (the held-out ones stay untouched for
+    # the report): the epoch kept and the Platt scaling are chosen on it. Calibrating on the
+    # training data itself, as this did first, left the critic overconfident on new
+    # episodes (predicted 0.99 where 35% of held-out steps preceded an event, bags of the
+    # gate switched off, docs/safety.md)
+    k = cfg.heldout_every
+    calib = train[k - 2 :: k] if len(train) >= k else []
+    fit = [x for i, x in enumerate(train) if (i + 2) % k] if calib else train
+    obs, act, y = _pack(fit)
     h_obs, h_act, h_y = _pack(held)
     if obs.shape[1] != world["obs_dim"]:
         raise RiskError(f"the episodes' observations have {obs.shape[1]} floats, not the world's")
@@ -232,9 +240,11 @@ def train_risk_critic(episodes: Iterable, cfg: RiskConfig, world: dict) -> tuple
     pos_weight = torch.tensor((1.0 - base) / base if 0 < base < 1 else 1.0)
     loss_fn = nn.BCEWithLogitsLoss(pos_weight=pos_weight)
     o_t, a_t, y_t = (torch.as_tensor(x) for x in (obs, act, y))
+    c_o, c_a, c_y = (torch.as_tensor(x) for x in _pack(calib or fit))
     gen = torch.Generator().manual_seed(cfg.seed)
     n = len(y)
-    for _ in range(cfg.epochs):
+    best, best_loss, epochs_run = None, math.inf, 0
+    for epoch in range(cfg.epochs):
         perm = torch.randperm(n, generator=gen)
         for i in range(0, n, cfg.batch_size):
             idx = perm[i : i + cfg.batch_size]
@@ -242,13 +252,21 @@ def train_risk_critic(episodes: Iterable, cfg: RiskConfig, world: dict) -> tuple
             opt.zero_grad()
             loss.backward()
             opt.step()
-    # the class weights shift the logits: recalibrate one offset on the training data (Platt
-    # scaling of the bias) so that the output is a probability again
+        # the epoch whose Platt-scaled log loss on the calibration fold is lowest
+        with torch.no_grad():
+            logits = critic.logit(c_o, c_a).numpy()
+        scale = _fit_platt(logits, c_y.numpy())
+        ll = _log_loss(scale[0] * logits + scale[1], c_y.numpy())
+        if ll < best_loss:
+            best_loss, epochs_run = ll, epoch + 1
+            best = ({k_: v.clone() for k_, v in critic.state_dict().items()}, scale)
+    # the class weights shift the logits and the fit sharpens them: one slope and offset
+    # (Platt scaling) on the calibration fold make the output a probability again
+    state_dict, (a, b) = best
+    critic.load_state_dict(state_dict)
     with torch.no_grad():
-        logits = critic.logit(o_t, a_t)
-    offset = _fit_offset(logits.numpy(), y)
-    with torch.no_grad():
-        critic.net[-1].bias -= offset
+        critic.net[-1].weight *= a
+        critic.net[-1].bias.mul_(a).add_(b)
     p = critic.risk(h_obs, h_act)
     base_brier = float(np.mean((base - h_y) ** 2))
     report = {
@@ -256,6 +274,8 @@ def train_risk_critic(episodes: Iterable, cfg: RiskConfig, world: dict) -> tuple
         "episodes_train": len(train),
         "episodes_heldout": len(held),
         "steps_train": int(n),
+        "steps_calibration": len(c_y) if calib else 0,
+        "epochs_kept": epochs_run,
         "steps_heldout": len(h_y),
         "event_rate_train": base,
         "event_rate_heldout": float(h_y.mean()),
@@ -277,20 +297,41 @@ def train_risk_critic(episodes: Iterable, cfg: RiskConfig, world: dict) -> tuple
     return state, report
 
 
-def _fit_offset(logits: np.ndarray, y: np.ndarray, iters: int = 50) -> float:
-    """The constant c minimising the log loss of sigmoid(logits - c) (Newton steps)."""
-    c = 0.0
+def _log_loss(logits: np.ndarray, y: np.ndarray) -> float:
+    z = np.asarray(logits, dtype=np.float64)
+    return float(np.mean(np.logaddexp(0.0, z) - y * z))
+
+
+def _fit_platt(logits: np.ndarray, y: np.ndarray, iters: int = 100) -> tuple[float, float]:
+    """(a, b) minimising the log loss of sigmoid(a * logit + b): Platt scaling, by Newton
+    steps on the two parameters (damped: halved while a step does not lower the loss)."""
+    x = np.asarray(logits, dtype=np.float64)
+    y = np.asarray(y, dtype=np.float64)
+    w = np.array([1.0, 0.0])
+    loss = _log_loss(w[0] * x + w[1], y)
     for _ in range(iters):
-        p = 1.0 / (1.0 + np.exp(-(logits - c)))
-        g = float(np.sum(y - p))  # d(log-likelihood)/dc, with p' = -p(1-p)
-        h = float(np.sum(p * (1 - p)))
-        if h <= 1e-12:
+        p = 1.0 / (1.0 + np.exp(-(w[0] * x + w[1])))
+        g = np.array([np.sum((p - y) * x), np.sum(p - y)]) / len(x)
+        r = p * (1 - p)
+        h = np.array([[np.sum(r * x * x), np.sum(r * x)], [np.sum(r * x), np.sum(r)]]) / len(x)
+        try:
+            step = np.linalg.solve(h + 1e-9 * np.eye(2), g)
+        except np.linalg.LinAlgError:
             break
-        step = -g / h
-        c += step
-        if abs(step) < 1e-8:
+        t = 1.0
+        while t > 1e-4:
+            cand = w - t * step
+            new = _log_loss(cand[0] * x + cand[1], y)
+            if new <= loss:
+                break
+            t /= 2
+        if t <= 1e-4:  # no step lowers the loss: at the optimum
             break
-    return c
+        gained = loss - new
+        w, loss = cand, new
+        if gained < 1e-12:
+            break
+    return float(w[0]), float(w[1])
 
 
 def poor_risk_reason(report: dict) -> str | None:

@@ -69,9 +69,10 @@ def _train_risk_critic(args) -> int:
     r = report
     print(
         f"risk critic (P(a cost event within {r['horizon']} steps | s, a)) from "
-        f"{r['episodes_train']} episodes ({r['steps_train']:,} steps; events at "
-        f"{100 * r['event_rate_train']:.1f}% of them), world {world['suite']} (goal lidar "
-        f"{'on' if goal else 'off'})\n  held-out {r['episodes_heldout']} episodes "
+        f"{r['episodes_train']} episodes ({r['steps_train']:,} steps fitted, events at "
+        f"{100 * r['event_rate_train']:.1f}% of them; {r['steps_calibration']:,} for the "
+        f"epoch and the Platt scaling, kept epoch {r['epochs_kept']}), world {world['suite']} "
+        f"(goal lidar {'on' if goal else 'off'})\n  held-out {r['episodes_heldout']} episodes "
         f"({r['steps_heldout']:,} steps): ROC AUC {r['roc_auc_heldout']:.3f}, Brier "
         f"{r['brier_heldout']:.4f} (constant {r['brier_constant_heldout']:.4f})\n"
         f"  wrote {path} and {figure} (calibration, ROC)"

@@ -56,17 +56,19 @@ def register(sub) -> None:
     p.add_argument("--force", action="store_true", help="overwrite earlier demo outputs")
     p.add_argument(
         "--filter",
-        choices=["none", "lidar", "critic"],
+        choices=["none", "lidar", "critic", "critic-lidar"],
         default="none",
         help="the safety_filter node between the learner and the sim (its interventions "
-        "printed and drawn): lidar, the rule; critic, a risk critic (--critic)",
+        "printed and drawn): lidar, the rule; critic, a risk critic (--critic); critic-lidar, "
+        "the critic decides when, the rule's manoeuvre what",
     )
     p.add_argument(
-        "--critic", help="--filter critic: the risk critic file (train-critic --target risk)"
+        "--critic",
+        help="--filter critic or critic-lidar: the risk critic file (train-critic --target risk)",
     )
     p.add_argument(
         "--threshold",
         type=float,
-        help="--filter critic: replace a command whose risk is above this (the node's 0.5)",
+        help="--filter critic or critic-lidar: act where a command's risk is above this (the node's 0.5)",
     )
     p.set_defaults(func=cmd_demo)
