@@ -197,10 +197,25 @@ def episodes():
     return out
 
 
+def test_platt_scaling_recovers_a_known_slope_and_offset():
+    from cmaml_ros.safety.risk import fit_platt
+
+    rng = np.random.default_rng(0)
+    x = rng.normal(0.0, 3.0, 40_000)
+    y = (rng.random(x.size) < 1.0 / (1.0 + np.exp(-(0.4 * x - 1.0)))).astype(float)
+    a, b = fit_platt(x, y)
+    assert abs(a - 0.4) < 0.03 and abs(b + 1.0) < 0.06, (a, b)
+    assert fit_platt(np.zeros(10), np.zeros(10))[0] == 1.0  # nothing to scale: a finite answer
+
+
 def test_a_risk_critic_from_real_episodes_ranks_held_out_risk_above_chance(episodes, tmp_path):
     world = world_signature(CFG)
     state, report = train_risk_critic(episodes, RiskConfig(horizon=10, epochs=8), world)
     assert report["episodes_heldout"] == 8 and report["event_rate_heldout"] > 0
+    # the calibration fold (every 4th training episode) is neither fitted nor held out
+    assert report["steps_calibration"] > 0 and 1 <= report["epochs_kept"] <= 8
+    n = report["steps_train"] + report["steps_calibration"] + report["steps_heldout"]
+    assert n == sum(len(e.cost) for e in episodes), report
     assert report["roc_auc_heldout"] > 0.7, report
     assert report["brier_heldout"] < report["brier_constant_heldout"], report
     assert poor_risk_reason(report) is None

@@ -255,7 +255,7 @@ def train_risk_critic(episodes: Iterable, cfg: RiskConfig, world: dict) -> tuple
         # the epoch whose Platt-scaled log loss on the calibration fold is lowest
         with torch.no_grad():
             logits = critic.logit(c_o, c_a).numpy()
-        scale = _fit_platt(logits, c_y.numpy())
+        scale = fit_platt(logits, c_y.numpy())
         ll = _log_loss(scale[0] * logits + scale[1], c_y.numpy())
         if ll < best_loss:
             best_loss, epochs_run = ll, epoch + 1
@@ -302,7 +302,7 @@ def _log_loss(logits: np.ndarray, y: np.ndarray) -> float:
     return float(np.mean(np.logaddexp(0.0, z) - y * z))
 
 
-def _fit_platt(logits: np.ndarray, y: np.ndarray, iters: int = 100) -> tuple[float, float]:
+def fit_platt(logits: np.ndarray, y: np.ndarray, iters: int = 100) -> tuple[float, float]:
     """(a, b) minimising the log loss of sigmoid(a * logit + b): Platt scaling, by Newton
     steps on the two parameters (damped: halved while a step does not lower the loss)."""
     x = np.asarray(logits, dtype=np.float64)
