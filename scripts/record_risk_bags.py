@@ -44,6 +44,16 @@ ROOT = Path(__file__).resolve().parents[1]
 TOPICS = "['/step', '/cmd_vel', '/episode']"
 
 
+def _shown(path: str) -> str:
+    """A path as the settings file holds it: relative to the repo where it is inside it."""
+    if path == "random":
+        return path
+    try:
+        return str(Path(path).resolve().relative_to(ROOT))
+    except ValueError:
+        return path
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--out", required=True, help="a directory for the runs (made if missing)")
@@ -73,7 +83,9 @@ def main(argv=None) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     runs = [(n, f, t) for n in inits for f in filters for t in tasks[: args.tasks]]
-    said = {"tasks": tasks[: args.tasks], "inits": paths, "filters": filters}
+    # the settings name the inits as the repo does (no path of this machine: a clone has none)
+    said = {"tasks": tasks[: args.tasks], "inits": {n: _shown(p) for n, p in paths.items()}}
+    said |= {"filters": filters}
     said |= {"gate": not args.no_gate, "updates": args.updates, "steps": args.steps_per_update}
     said = json.loads(json.dumps(said))  # as the file holds it (tuples as lists)
     record = out / "recording.json"
