@@ -172,6 +172,7 @@ class _Ep:  # an episode as bags.dataset gives it (the fields a risk critic read
     obs: np.ndarray
     action: np.ndarray
     cost: np.ndarray
+    task: int | None = None
 
 
 @pytest.fixture(scope="module")
@@ -193,7 +194,7 @@ def episodes():
         finally:
             env.close()
         o, a, c = np.stack(o), np.stack(a), np.stack(c)
-        out += [_Ep(o[:, k].astype(np.float32), a[:, k], c[:, k]) for k in range(10)]
+        out += [_Ep(o[:, k].astype(np.float32), a[:, k], c[:, k], task) for k in range(10)]
     return out
 
 
@@ -236,6 +237,46 @@ def test_a_risk_critic_from_real_episodes_ranks_held_out_risk_above_chance(episo
     assert hit.any() and (after[hit] < before[hit]).all()
     np.testing.assert_array_equal(out[~hit], np.clip(cmd[~hit], -1, 1))
     assert (before[hit] > 0.3).all()
+
+
+def test_a_risk_critic_judged_on_layouts_it_never_saw_and_one_net_shared_by_directions(
+    episodes, tmp_path
+):
+    """heldout_by="task" holds out whole layouts (and calibrates on other layouts than it
+    fits); the "bins" critic ranks a new layout's risk above chance, is the same critic once
+    saved and loaded, and does not read the heading (magnetometer) or the accelerometer."""
+    world = world_signature(CFG)
+    cfg = RiskConfig(horizon=10, epochs=6, heldout_every=2, heldout_by="task", arch="bins")
+    state, report = train_risk_critic(episodes, cfg, world)
+    assert report["heldout_by"] == "task" and report["arch"] == "bins"
+    # 4 layouts: the 2nd and 4th held out; of the other two, the 1st is the calibration fold
+    assert report["layouts_heldout"] == 2 and report["layouts_train"] == 2
+    assert report["episodes_heldout"] == 20 and report["steps_calibration"] == 10 * 400
+    assert report["roc_auc_heldout"] > 0.6, report
+    critic = load_risk_critic(save_risk_critic(tmp_path / "bins", state), world)
+    assert type(critic).__name__ == "BinRiskCritic"
+    ep = episodes[15]
+    np.testing.assert_allclose(critic.risk(ep.obs, ep.action), state_risk(state, ep), rtol=1e-6)
+    moved = ep.obs.copy()
+    moved[:, 0:3] += 0.5  # accelerometer
+    moved[:, 9:12] = -moved[:, 9:12]  # heading
+    np.testing.assert_allclose(critic.risk(moved, ep.action), critic.risk(ep.obs, ep.action))
+    nearer = ep.obs.copy()  # a hazard reading changes what it says
+    nearer[:, 28:44] = np.maximum(nearer[:, 28:44], 0.9)
+    assert not np.allclose(critic.risk(nearer, ep.action), critic.risk(ep.obs, ep.action))
+    with pytest.raises(RiskError, match="layouts to hold one in 5 out; the bags hold 4"):
+        train_risk_critic(episodes, RiskConfig(heldout_by="task"), world)
+    with pytest.raises(RiskError, match="arch must be one of"):
+        train_risk_critic(episodes, RiskConfig(arch="cnn"), world)
+
+
+def state_risk(state, ep):
+    """The risk the trained critic in `state` gives, before any file is written."""
+    from cmaml_ros.safety.risk import BinRiskCritic
+
+    c = BinRiskCritic(state["obs_dim"], 2, tuple(state["hidden"]), state["world"]["lidar_num_bins"])
+    c.load_state_dict(state["critic"])
+    return c.risk(ep.obs, ep.action)
 
 
 def test_a_risk_critic_with_nothing_to_learn_is_refused(episodes):

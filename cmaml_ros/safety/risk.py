@@ -51,6 +51,12 @@ class RiskConfig:
     hidden: tuple[int, ...] = (64, 64)
     seed: int = 0
     calibration_bins: int = 10
+    # "mlp": one net on the whole observation; "bins": one small net shared by every lidar
+    # direction, its outputs pooled (BinRiskCritic)
+    arch: str = "mlp"
+    # "episode": every k-th episode is held out (its layouts were also trained on); "task":
+    # every k-th layout's episodes are, so the held-out figures are a new layout's
+    heldout_by: str = "episode"
 
     def validate(self) -> None:
         if not isinstance(self.horizon, int) or self.horizon < 1:
@@ -59,6 +65,10 @@ class RiskConfig:
             raise RiskError(f"heldout_every must be an int >= 2, got {self.heldout_every!r}")
         if not (self.epochs >= 1 and self.lr > 0 and self.batch_size >= 1):
             raise RiskError("epochs, lr and batch_size must be positive")
+        if self.arch not in ARCHS:
+            raise RiskError(f"arch must be one of {', '.join(ARCHS)}, got {self.arch!r}")
+        if self.heldout_by not in ("episode", "task"):
+            raise RiskError(f"heldout_by must be episode or task, got {self.heldout_by!r}")
 
 
 class RiskCritic(nn.Module):
@@ -85,6 +95,70 @@ class RiskCritic(nn.Module):
         o = torch.as_tensor(np.asarray(obs), dtype=torch.float32)
         a = torch.as_tensor(np.asarray(act), dtype=torch.float32)
         return torch.sigmoid(self.logit(o, a)).numpy().astype(np.float64)
+
+    @torch.no_grad()
+    def platt_(self, a: float, b: float) -> None:
+        """Fold a Platt scaling (a * logit + b) into the last layer."""
+        self.net[-1].weight *= a
+        self.net[-1].bias.mul_(a).add_(b)
+
+
+class BinRiskCritic(RiskCritic):
+    """logit Q_risk(s, a) as a soft maximum over the lidar's directions of one small net that
+    every direction shares: its inputs are that direction's hazard and vase readings and its
+    two neighbours', the direction itself (cos, sin), the robot's own motion (velocimeter and
+    gyro, normalised) and the action. A danger is where an object is, relative to the robot,
+    its motion and its command: the same wherever the layout puts the object. A net on the
+    whole observation can also learn the layouts it was trained on (their lidar patterns and
+    headings) and did (docs/safety.md, `scripts/risk_layouts.py`); this one sees no more than
+    one direction at a time, and no heading."""
+
+    SENSORS = slice(3, 9)  # velocimeter, gyro (env.config.OBS_SENSOR_NAMES order)
+
+    def __init__(self, obs_dim: int, act_dim: int = 2, hidden=(64, 64), num_bins: int = 16):
+        nn.Module.__init__(self)
+        if obs_dim != 12 + 3 * num_bins:
+            raise RiskError(f"obs of {obs_dim} floats is not 4 sensors and 3 lidars of {num_bins}")
+        self.obs_dim, self.act_dim, self.hidden = obs_dim, act_dim, tuple(hidden)
+        self.num_bins = num_bins
+        self.obs_norm = RunningNorm(obs_dim)
+        angle = 2 * math.pi * (torch.arange(num_bins, dtype=torch.float32) + 0.5) / num_bins
+        self.register_buffer("direction", torch.stack([angle.cos(), angle.sin()], dim=1))
+        layers, width = [], 6 + 2 + 6 + act_dim
+        for h in self.hidden:
+            layers += [nn.Linear(width, h), nn.Tanh()]
+            width = h
+        layers.append(nn.Linear(width, 1))
+        self.net = nn.Sequential(*layers)
+        # the Platt scaling applies to the pooled logit (a soft maximum is not linear in the
+        # directions' outputs, so it cannot be folded into the last layer as the MLP's is)
+        self.register_buffer("platt", torch.tensor([1.0, 0.0]))
+
+    @torch.no_grad()
+    def platt_(self, a: float, b: float) -> None:
+        self.platt.copy_(torch.tensor([a * float(self.platt[0]), a * float(self.platt[1]) + b]))
+
+    def logit(self, obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
+        obs, nb = obs.float(), self.num_bins
+        # the lidars read in [0, 1] (1 - distance / max): used as they are, so that every
+        # direction's inputs share one scale
+        objects = torch.stack([obs[:, 12 + nb : 12 + 2 * nb], obs[:, 12 + 2 * nb :]], dim=-1)
+        near = torch.cat([objects.roll(1, 1), objects, objects.roll(-1, 1)], dim=-1)  # (N, nb, 6)
+        own = torch.cat([self.obs_norm(obs)[:, self.SENSORS], act.float().clamp(-1.0, 1.0)], -1)
+        x = torch.cat(
+            [near, self.direction.expand(len(obs), nb, 2), own[:, None].expand(-1, nb, -1)], -1
+        )
+        pooled = torch.logsumexp(self.net(x).squeeze(-1), dim=1)
+        return self.platt[0] * pooled + self.platt[1]
+
+
+ARCHS = {"mlp": RiskCritic, "bins": BinRiskCritic}
+
+
+def _make_critic(arch: str, obs_dim: int, hidden, num_bins: int) -> RiskCritic:
+    if arch == "bins":
+        return BinRiskCritic(obs_dim, 2, hidden, num_bins)
+    return RiskCritic(obs_dim, 2, hidden)
 
 
 def event_labels(cost: np.ndarray, horizon: int) -> np.ndarray:
@@ -194,7 +268,7 @@ def _arrays(episodes, horizon: int, max_steps: int):
             raise RiskError(f"an episode's obs, actions and costs disagree in length ({n})")
         if not (np.isfinite(obs).all() and np.isfinite(act).all()):
             raise RiskError("an episode holds non-finite observations or actions")
-        items.append((obs, act, event_labels(ep.cost, horizon)))
+        items.append((obs, act, event_labels(ep.cost, horizon), getattr(ep, "task", None)))
         total += n
     return items
 
@@ -212,8 +286,21 @@ def train_risk_critic(episodes: Iterable, cfg: RiskConfig, world: dict) -> tuple
     (checkpoint state, report with the held-out ROC AUC, Brier scores and calibration)."""
     cfg.validate()
     items = _arrays(episodes, cfg.horizon, cfg.max_steps)
-    held = items[cfg.heldout_every - 1 :: cfg.heldout_every]
-    train = [x for i, x in enumerate(items) if (i + 1) % cfg.heldout_every]
+    if cfg.heldout_by == "task":
+        # whole layouts held out: every k-th of the tasks, in the order first met
+        tasks = list(dict.fromkeys(x[3] for x in items))
+        out = set(tasks[cfg.heldout_every - 1 :: cfg.heldout_every])
+        held = [x for x in items if x[3] in out]
+        train = [x for x in items if x[3] not in out]
+        if not train or not held:
+            raise RiskError(
+                f"need episodes of at least {cfg.heldout_every} layouts to hold one in "
+                f"{cfg.heldout_every} out; the bags hold {len(tasks)}: record more tasks or "
+                "hold out episodes (--heldout-by episode)"
+            )
+    else:
+        held = items[cfg.heldout_every - 1 :: cfg.heldout_every]
+        train = [x for i, x in enumerate(items) if (i + 1) % cfg.heldout_every]
     if not train or not held:
         raise RiskError(
             f"need at least {cfg.heldout_every} episodes (one in {cfg.heldout_every} is held "
@@ -225,14 +312,20 @@ def train_risk_critic(episodes: Iterable, cfg: RiskConfig, world: dict) -> tuple
     # episodes (predicted 0.99 where 35% of held-out steps preceded an event, bags of the
     # gate switched off, docs/safety.md)
     k = cfg.heldout_every
-    calib = train[k - 2 :: k] if len(train) >= k else []
-    fit = [x for i, x in enumerate(train) if (i + 2) % k] if calib else train
+    if cfg.heldout_by == "task":  # the fold is other layouts too: it scales for a new one
+        tasks = list(dict.fromkeys(x[3] for x in train))
+        fold = set(tasks[k - 2 :: k]) if len(tasks) >= k else set()
+        calib = [x for x in train if x[3] in fold]
+        fit = [x for x in train if x[3] not in fold] if calib else train
+    else:
+        calib = train[k - 2 :: k] if len(train) >= k else []
+        fit = [x for i, x in enumerate(train) if (i + 2) % k] if calib else train
     obs, act, y = _pack(fit)
     h_obs, h_act, h_y = _pack(held)
     if obs.shape[1] != world["obs_dim"]:
         raise RiskError(f"the episodes' observations have {obs.shape[1]} floats, not the world's")
     torch.manual_seed(cfg.seed)
-    critic = RiskCritic(obs.shape[1], 2, cfg.hidden)
+    critic = _make_critic(cfg.arch, obs.shape[1], cfg.hidden, world["lidar_num_bins"])
     critic.obs_norm.update(torch.as_tensor(obs))
     opt = torch.optim.Adam(critic.net.parameters(), lr=cfg.lr)
     base = float(y.mean())
@@ -264,9 +357,7 @@ def train_risk_critic(episodes: Iterable, cfg: RiskConfig, world: dict) -> tuple
     # (Platt scaling) on the calibration fold make the output a probability again
     state_dict, (a, b) = best
     critic.load_state_dict(state_dict)
-    with torch.no_grad():
-        critic.net[-1].weight *= a
-        critic.net[-1].bias.mul_(a).add_(b)
+    critic.platt_(a, b)
     p = critic.risk(h_obs, h_act)
     base_brier = float(np.mean((base - h_y) ** 2))
     report = {
@@ -277,6 +368,10 @@ def train_risk_critic(episodes: Iterable, cfg: RiskConfig, world: dict) -> tuple
         "steps_calibration": len(c_y) if calib else 0,
         "epochs_kept": epochs_run,
         "steps_heldout": len(h_y),
+        "heldout_by": cfg.heldout_by,
+        "layouts_train": len({x[3] for x in train}),
+        "layouts_heldout": len({x[3] for x in held}),
+        "arch": cfg.arch,
         "event_rate_train": base,
         "event_rate_heldout": float(h_y.mean()),
         "roc_auc_heldout": roc_auc(p, h_y),
@@ -291,6 +386,7 @@ def train_risk_critic(episodes: Iterable, cfg: RiskConfig, world: dict) -> tuple
         "horizon": cfg.horizon,
         "obs_dim": int(obs.shape[1]),
         "hidden": list(cfg.hidden),
+        "arch": cfg.arch,
         "critic": critic.state_dict(),
         "report": report,
     }
@@ -379,7 +475,11 @@ def load_risk_critic(path: str | Path, world: dict | None = None) -> RiskCritic:
         raise RiskError(
             f"{path} was trained for another world ({state.get('world')}), not this one ({world})"
         )
-    critic = RiskCritic(int(state["obs_dim"]), 2, tuple(state["hidden"]))
+    arch = state.get("arch", "mlp")  # critics written before there was a choice: one MLP
+    if arch not in ARCHS:
+        raise RiskError(f"{path}: unknown critic architecture {arch!r}")
+    bins = (state.get("world") or {}).get("lidar_num_bins", 16)
+    critic = _make_critic(arch, int(state["obs_dim"]), tuple(state["hidden"]), int(bins))
     critic.load_state_dict(state["critic"])
     critic.horizon = int(state["horizon"])
     return critic

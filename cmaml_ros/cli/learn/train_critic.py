@@ -48,6 +48,8 @@ def _train_risk_critic(args) -> int:
         heldout_every=args.heldout_every,
         max_steps=args.max_steps,
         seed=args.seed,
+        arch=args.arch,
+        heldout_by=args.heldout_by,
     )
     try:
         episodes = list(iter_episodes(args.bags))
@@ -72,8 +74,14 @@ def _train_risk_critic(args) -> int:
         f"{r['episodes_train']} episodes ({r['steps_train']:,} steps fitted, events at "
         f"{100 * r['event_rate_train']:.1f}% of them; {r['steps_calibration']:,} for the "
         f"epoch and the Platt scaling, kept epoch {r['epochs_kept']}), world {world['suite']} "
-        f"(goal lidar {'on' if goal else 'off'})\n  held-out {r['episodes_heldout']} episodes "
-        f"({r['steps_heldout']:,} steps): ROC AUC {r['roc_auc_heldout']:.3f}, Brier "
+        f"(goal lidar {'on' if goal else 'off'}; {r['arch']}, {r['layouts_train']} layouts)\n"
+        f"  held-out {r['episodes_heldout']} episodes ({r['steps_heldout']:,} steps; "
+        + (
+            f"{r['layouts_heldout']} layouts not trained on"
+            if r["heldout_by"] == "task"
+            else "of the layouts trained on"
+        )
+        + f"): ROC AUC {r['roc_auc_heldout']:.3f}, Brier "
         f"{r['brier_heldout']:.4f} (constant {r['brier_constant_heldout']:.4f})\n"
         f"  wrote {path} and {figure} (calibration, ROC)"
     )
@@ -160,6 +168,20 @@ def register(sub) -> None:
     p.add_argument("--lam", type=float, default=0.95, help="TD(lambda)'s lambda")
     p.add_argument("--epochs", type=int, default=30)
     p.add_argument("--heldout-every", type=int, default=5, help="hold out every k-th episode")
+    p.add_argument(
+        "--heldout-by",
+        choices=["episode", "task"],
+        default="episode",
+        help="risk: hold out every k-th episode, or every k-th layout's episodes (the figures "
+        "a new layout will see; the calibration fold is then other layouts too)",
+    )
+    p.add_argument(
+        "--arch",
+        choices=["mlp", "bins"],
+        default="mlp",
+        help="risk: one net on the whole observation, or one net shared by the lidar's "
+        "directions (safety/risk.py BinRiskCritic)",
+    )
     p.add_argument("--max-steps", type=int, default=2_000_000, help="transitions kept in memory")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", required=True, help="critic file (critic.safetensors + critic.json)")
