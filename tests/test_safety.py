@@ -411,6 +411,10 @@ def test_the_filter_comparison_refuses_a_config_it_cannot_read(tmp_path):
         '{"rl": {"safety_filter": "critic", "safety_threshold": 0.1}}'
     )
     assert filter_name(tmp_path / "config.json") == "critic at 0.1"
+    (tmp_path / "config.json").write_text(
+        '{"rl": {"safety_filter": "critic-lidar", "safety_threshold": 0.2}}'
+    )
+    assert filter_name(tmp_path / "config.json") == "critic-lidar at 0.2"
 
 
 def test_the_in_process_risk_probe_reports_every_filter(capsys):

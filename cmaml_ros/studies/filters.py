@@ -36,7 +36,7 @@ KEYS = ("estops", "interventions", "cost_1k", "return_k")
 
 
 def filter_name(config_path: Path) -> str:
-    """'off', 'lidar' or 'critic at T' from a fine-tuning config.json."""
+    """'off', 'lidar', 'critic at T' or 'critic-lidar at T' from a fine-tuning config.json."""
     try:
         rl = json.loads(Path(config_path).read_text())["rl"]
         kind = rl.get("safety_filter", "none") or "none"
@@ -44,8 +44,8 @@ def filter_name(config_path: Path) -> str:
         raise ValueError(f"{config_path}: not a fine-tuning config ({e})") from None
     if kind == "none":
         return "off"
-    if kind == "critic":
-        return f"critic at {float(rl['safety_threshold']):g}"
+    if kind in ("critic", "critic-lidar"):
+        return f"{kind} at {float(rl['safety_threshold']):g}"
     return str(kind)
 
 
