@@ -12,6 +12,7 @@ meta_train`: no validation or test layout), recording only what the critic reads
 
     python scripts/record_risk_bags.py --out runs/risk-bags [--tasks 4] [--inits random,shipped]
         [--updates 2] [--steps-per-update 3000] [--filters none,lidar] [--no-gate]
+        [--filter-by-task]
 
 `--filters none,lidar` records each (initialisation, task) once per filter: under the lidar
 rule (the launch file's `filter:=lidar`) the bags hold the states near hazards with the
@@ -63,6 +64,12 @@ def main(argv=None) -> int:
     ap.add_argument("--steps-per-update", type=int, default=3000)
     ap.add_argument("--filters", default="none", help="comma-separated: none, lidar")
     ap.add_argument("--no-gate", action="store_true", help="gate off, cost limit 1000")
+    ap.add_argument(
+        "--filter-by-task",
+        action="store_true",
+        help="each layout gets one of --filters, in turn (half the runs for two filters: more "
+        "layouts for the same time)",
+    )
     args = ap.parse_args(argv)
     filters = [f.strip() for f in args.filters.split(",") if f.strip()]
     if not filters or set(filters) - {"none", "lidar"}:
@@ -82,10 +89,14 @@ def main(argv=None) -> int:
     env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    runs = [(n, f, t) for n in inits for f in filters for t in tasks[: args.tasks]]
+    if args.filter_by_task:
+        runs = [(n, filters[j % len(filters)], t) for n in inits
+                for j, t in enumerate(tasks[: args.tasks])]  # fmt: skip
+    else:
+        runs = [(n, f, t) for n in inits for f in filters for t in tasks[: args.tasks]]
     # the settings name the inits as the repo does (no path of this machine: a clone has none)
     said = {"tasks": tasks[: args.tasks], "inits": {n: _shown(p) for n, p in paths.items()}}
-    said |= {"filters": filters}
+    said |= {"filters": filters, "filter_by_task": args.filter_by_task}
     said |= {"gate": not args.no_gate, "updates": args.updates, "steps": args.steps_per_update}
     said = json.loads(json.dumps(said))  # as the file holds it (tuples as lists)
     record = out / "recording.json"
