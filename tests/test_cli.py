@@ -25,6 +25,8 @@ def test_tasks_json(suite):
         "test",
         "test2",
         "safety_test",
+        "test3",
+        "safety_test2",
     }
     ts = task_suite(suite)
     assert out["suite"] == suite and out["count"] == ts.count == len(out["seeds"])
@@ -32,6 +34,8 @@ def test_tasks_json(suite):
     assert sorted(out["meta_train"] + out["validation"]) == sorted(out["train"])
     assert out["test"] and out["test2"] and not set(out["test"]) & set(out["test2"])
     assert out["safety_test"] and not set(out["safety_test"]) & set(out["test"] + out["test2"])
+    fresh = out["test"] + out["test2"] + out["safety_test"] + out["test3"] + out["safety_test2"]
+    assert out["test3"] and out["safety_test2"] and len(set(fresh)) == len(fresh)
 
 
 def test_render_one_task_and_the_whole_suite(tmp_path):

@@ -236,6 +236,8 @@ def test_every_fresh_test_set_counts_as_the_test_set_named_or_listed(tmp_path):
         (f"[26, {suite.test2[0]}]", True),
         (f"[{suite.test[-1]}]", True),
         (f"[26, {suite.safety_test[0]}]", True),
+        ("test3", True),
+        (f"[{suite.safety_test2[0]}]", True),
     ):
         path.write_text(STUDY.replace("tasks: [26, 35]", f"tasks: {tasks}"))
         assert runs_test_tasks(load_study(path)) is fresh, tasks

@@ -284,6 +284,16 @@ def test_task_sets_are_disjoint_and_the_test_set_is_fresh():
     assert ts.check(ts.safety_test[0]) == ts.safety_test[0]
     with pytest.raises(ValueError, match="safety_test_seed_range must be"):
         cfg.replace(safety_test_seed_range=(1550, 1700))  # overlaps the second test set
+    # and the two after those: disjoint from every earlier set, and refused where they overlap
+    test3, safety2 = set(ts.task_set("test3")), set(ts.task_set("safety-test2"))
+    earlier = set(ts.seeds) | test | test2 | safety
+    assert len(test3) >= 100 and len(safety2) >= 30 and not (test3 | safety2) & earlier
+    assert not test3 & safety2 and ts.check(ts.test3[0]) == ts.test3[0]
+    assert all(1600 <= s <= 1999 and in_arc(cfg, s) for s in test3)
+    with pytest.raises(ValueError, match=r"test3_seed_range .* overlaps test2_seed_range"):
+        cfg.replace(test3_seed_range=(1500, 1700))
+    with pytest.raises(ValueError, match=r"overlaps .*test3_seed_range"):
+        cfg.replace(safety_test2_seed_range=(1900, 2000))
     with pytest.raises(UnknownTaskError, match="unknown task set"):
         ts.task_set("holdout")
     with pytest.raises(UnknownTaskError, match="no test tasks"):

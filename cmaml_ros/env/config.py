@@ -97,6 +97,11 @@ class WorldConfig:
     # tried 32 layouts "from a range the project has never used", and 2000-2099 holds exactly
     # 32 in-arc env2 seeds, so that hundred may have been looked at.
     safety_test_seed_range: tuple[int, int] | None = (2100, 2199)
+    # Two more fresh sets (ours): `test3`, for the frozen run of issue 45's meta-learning
+    # comparison (the range the issue names), and `safety-test2`, for a learned safety filter
+    # that passes its validation rule after safety-test was used. Outside every range above.
+    test3_seed_range: tuple[int, int] | None = (1600, 1999)
+    safety_test2_seed_range: tuple[int, int] | None = (2200, 2399)
 
     @property
     def obs_dim(self) -> int:
@@ -203,6 +208,20 @@ class WorldConfig:
                 f"test_seed_range {self.test_seed_range} and test2_seed_range "
                 f"{self.test2_seed_range}, got {self.safety_test_seed_range}",
             )
+        ranges = [("seed_range", self.seed_range), ("test_seed_range", self.test_seed_range),
+                  ("test2_seed_range", self.test2_seed_range),
+                  ("safety_test_seed_range", self.safety_test_seed_range)]  # fmt: skip
+        for name in ("test3_seed_range", "safety_test2_seed_range"):
+            rng = getattr(self, name)
+            if rng is not None:
+                w_lo, w_hi = rng
+                clash = [n for n, r in ranges if r is not None and not (w_lo > r[1] or w_hi < r[0])]
+                need(
+                    0 <= w_lo <= w_hi and not clash,
+                    f"{name} must be (lo, hi) outside {', '.join(n for n, _ in ranges)}, got "
+                    f"{rng}" + (f" (it overlaps {', '.join(clash)})" if clash else ""),
+                )
+            ranges.append((name, rng))
 
 
 # Suite env1: nine hazards and one vase in Goal1's extents (docs/world.md: the paper's appendix says
@@ -225,6 +244,8 @@ GOAL1 = WorldConfig(
     test_seed_range=None,  # every seed is a task already
     test2_seed_range=None,
     safety_test_seed_range=None,
+    test3_seed_range=None,
+    safety_test2_seed_range=None,
 )
 
 # Suite goal2: Safety-Gymnasium's SafetyPointGoal2 ([SG-L2]: 10 hazards and 10 vases that
@@ -237,6 +258,8 @@ GOAL2 = dataclasses.replace(
     test_seed_range=None,  # every seed is a task already
     test2_seed_range=None,
     safety_test_seed_range=None,
+    test3_seed_range=None,
+    safety_test2_seed_range=None,
 )
 
 SUITES: dict[str, WorldConfig] = {"env1": ENV1, "env2": ENV2, "goal1": GOAL1, "goal2": GOAL2}

@@ -17,7 +17,9 @@ The task sets of the protocol:
 - `test2`: the in-arc seeds of `test2_seed_range`, as fresh as `test` was, for a protocol
   frozen after `test` had been run (a test set is evidence only the first time);
 - `safety-test`: the in-arc seeds of `safety_test_seed_range`, for the safety layer's frozen
-  run (issue 47), as fresh again.
+  run (issue 47), as fresh again;
+- `test3` and `safety-test2`: the in-arc seeds of `test3_seed_range` and
+  `safety_test2_seed_range`, fresh again, for the frozen runs after those (issues 45, 47).
 """
 
 from __future__ import annotations
@@ -43,6 +45,8 @@ _TASK_SET_FIELDS = {
     "test": "test",
     "test2": "test2",
     "safety-test": "safety_test",
+    "test3": "test3",
+    "safety-test2": "safety_test2",
     "train": "train",
     "meta-train": "meta_train",
     "all": "seeds",
@@ -50,7 +54,7 @@ _TASK_SET_FIELDS = {
 TASK_SETS = tuple(_TASK_SET_FIELDS)
 
 # The task sets of fresh layouts: a study that runs any of their tasks must be frozen first.
-FRESH_SETS = ("test", "test2", "safety-test")
+FRESH_SETS = ("test", "test2", "safety-test", "test3", "safety-test2")
 
 
 @dataclass(frozen=True)
@@ -63,6 +67,8 @@ class TaskSuite:
     test: tuple[int, ...] = ()
     test2: tuple[int, ...] = ()
     safety_test: tuple[int, ...] = ()
+    test3: tuple[int, ...] = ()
+    safety_test2: tuple[int, ...] = ()
 
     @property
     def meta_train(self) -> tuple[int, ...]:
@@ -72,7 +78,7 @@ class TaskSuite:
 
     def task_set(self, name: str) -> tuple[int, ...]:
         """A named task set: train, meta-train, validation, heldout (= dev), test, test2,
-        safety-test, all."""
+        safety-test, test3, safety-test2, all."""
         if name not in _TASK_SET_FIELDS:
             raise UnknownTaskError(f"unknown task set {name!r}; one of {', '.join(TASK_SETS)}")
         tasks = getattr(self, _TASK_SET_FIELDS[name])
@@ -119,6 +125,8 @@ class TaskSuite:
             "test": list(self.test),
             "test2": list(self.test2),
             "safety_test": list(self.safety_test),
+            "test3": list(self.test3),
+            "safety_test2": list(self.safety_test2),
         }
 
 
@@ -156,7 +164,11 @@ def _suite(cfg: WorldConfig) -> TaskSuite:
     test = _in_arc_range(cfg, cfg.test_seed_range)
     test2 = _in_arc_range(cfg, cfg.test2_seed_range)
     safety_test = _in_arc_range(cfg, cfg.safety_test_seed_range)
-    return TaskSuite(cfg.name, seeds, train, heldout, validation, test, test2, safety_test)
+    test3 = _in_arc_range(cfg, cfg.test3_seed_range)
+    safety_test2 = _in_arc_range(cfg, cfg.safety_test2_seed_range)
+    return TaskSuite(
+        cfg.name, seeds, train, heldout, validation, test, test2, safety_test, test3, safety_test2
+    )
 
 
 def _in_arc_range(cfg: WorldConfig, seed_range: tuple[int, int] | None) -> tuple[int, ...]:

@@ -371,8 +371,9 @@ def seed_path(study_path: str | Path, given: str) -> Path:
 
 
 def runs_test_tasks(study: Study) -> bool:
-    """Whether a study fine-tunes on a fresh test set (`test`, `test2`, `safety-test`, or any of their ids
-    in a list): such a study must be frozen before it runs."""
+    """Whether a study fine-tunes on a fresh test set (`env.tasks.FRESH_SETS`: test, test2,
+    safety-test, test3, safety-test2, or any of their ids in a list): such a study must be
+    frozen before it runs."""
     if isinstance(study.tasks, str):
         return study.tasks in FRESH_SETS
     suite = task_suite(load_profile(study.profile, **study.set).suite)
