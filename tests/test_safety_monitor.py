@@ -29,8 +29,8 @@ def test_monitor_raises_and_clears_the_estop_and_the_sim_obeys(ros):
     from cmaml_ros.ros.session import Inbox
 
     _, procs = ros
-    procs.start("cmaml_ros.sim_node", *SIM, "-p", "estop_action:=hold")  # realtime's behaviour
-    procs.start(
+    sim = procs.start("cmaml_ros.sim_node", *SIM, "-p", "estop_action:=hold")  # realtime's
+    monitor = procs.start(
         "cmaml_ros.safety_monitor",
         "--ros-args",
         "-p",
@@ -42,6 +42,10 @@ def test_monitor_raises_and_clears_the_estop_and_the_sim_obeys(ros):
         "-p",
         "allow_runtime_changes:=true",  # this test raises d at runtime
     )
+    # both on the graph before the env asks the sim (a loaded machine starts them slowly: CI
+    # once timed out waiting 20 s for the sim's parameter service)
+    procs.wait_ready(sim)
+    procs.wait_ready(monitor)
     with session():
         node = rclpy.create_node("estop_watch")
         inbox = Inbox(node)
@@ -116,10 +120,12 @@ def test_in_lockstep_an_estop_ends_the_episode_with_a_terminal_step_and_nothing_
     from cmaml_ros.ros.calls import sim_stats
 
     _, procs = ros
-    procs.start("cmaml_ros.sim_node", *SIM)  # estop_action auto: end-episode in lockstep
-    procs.start(
+    sim = procs.start("cmaml_ros.sim_node", *SIM)  # estop_action auto: end-episode in lockstep
+    monitor = procs.start(
         "cmaml_ros.safety_monitor", "--ros-args", "-p", "cost_limit:=0.0", "-p", "estop_policy:=error"
     )  # fmt: skip
+    procs.wait_ready(sim)
+    procs.wait_ready(monitor)
     with session():
         env = _env()
         obs, _ = env.reset()
