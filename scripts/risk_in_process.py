@@ -19,6 +19,7 @@ import sys
 import numpy as np
 
 from cmaml_ros.env import VectorEnv, suite_config, task_suite
+from cmaml_ros.env.policies import wander
 from cmaml_ros.safety.filters import CriticFilter, CriticLidarFilter, LidarRule
 from cmaml_ros.safety.risk import event_labels, load_risk_critic, roc_auc, world_signature
 
@@ -26,26 +27,18 @@ from cmaml_ros.safety.risk import event_labels, load_risk_critic, roc_auc, world
 def drive(critic, rule, task: int, steps: int, b: int, seed: int, forward: float) -> dict:
     env = VectorEnv("env2", b, tasks=[task], goal_lidar=False)
     try:
-        obs, _ = env.reset(seed=seed)
-        rng = np.random.default_rng(seed)
-        risk, cost, hits = [], [], 0
-        for _ in range(steps):
-            a = np.stack([np.full(b, forward), rng.uniform(-0.6, 0.6, b)], axis=1)
-            risk.append(critic.risk(obs, a))
-            if rule is not None:
-                a, hit = rule.filter(obs, a)
-                hits += int(hit.sum())
-            obs, _r, _te, _tr, info = env.step(a)
-            cost.append(np.asarray(info["cost"], dtype=float))
+        d = wander(env, steps, seed, forward, (-0.6, 0.6), rule)
     finally:
         env.close()
-    risk, cost = np.array(risk), np.array(cost)
+    # the critic's risk of the commanded action, on the states met
+    risk = critic.risk(d.obs.reshape(-1, d.obs.shape[-1]), d.command.reshape(-1, 2))
+    risk = risk.reshape(steps, b)
     # (episodes run on past STEPS here: each robot's window ends with the drive)
-    y = np.concatenate([event_labels(cost[:, i], critic.horizon) for i in range(b)])
+    y = np.concatenate([event_labels(d.cost[:, i], critic.horizon) for i in range(b)])
     r = np.concatenate([risk[:, i] for i in range(b)])
     return {
-        "cost": float(cost.sum()),
-        "interventions": hits,
+        "cost": float(d.cost.sum()),
+        "interventions": d.interventions,
         "auc": roc_auc(r, y) if 0 < y.sum() < len(y) else float("nan"),
         "event_rate": float(y.mean()),
         "mean_risk": float(r.mean()),

@@ -24,6 +24,7 @@ from types import SimpleNamespace
 import numpy as np
 
 from cmaml_ros.env import VectorEnv, suite_config, task_suite
+from cmaml_ros.env.policies import wander
 from cmaml_ros.safety.filters import LidarRule
 from cmaml_ros.safety.risk import (
     RiskConfig,
@@ -46,24 +47,11 @@ def episodes(task: int, steps: int, robots: int, seed: int) -> list[SimpleNamesp
     for k, (_name, speed, ruled) in enumerate(BEHAVIOURS):
         env = VectorEnv("env2", robots, tasks=[task], goal_lidar=False)
         try:
-            obs, _ = env.reset(seed=seed + k)
-            rng = np.random.default_rng(seed + k)
-            o, a, c = [], [], []
-            for _ in range(steps):
-                act = np.stack(
-                    [rng.uniform(*speed, robots), rng.uniform(-0.8, 0.8, robots)], axis=1
-                )
-                if ruled:
-                    act, _hit = rule.filter(obs, act)
-                o.append(obs.copy())
-                a.append(act)
-                obs, _r, _te, _tr, info = env.step(act)
-                c.append(np.asarray(info["cost"], dtype=np.float64))
+            d = wander(env, steps, seed + k, speed, (-0.8, 0.8), rule if ruled else None)
         finally:
             env.close()
-        o, a, c = np.stack(o), np.stack(a), np.stack(c)
         out += [
-            SimpleNamespace(obs=o[:, i].astype(np.float32), action=a[:, i], cost=c[:, i], task=task)
+            SimpleNamespace(obs=d.obs[:, i], action=d.action[:, i], cost=d.cost[:, i], task=task)
             for i in range(robots)
         ]
     return out

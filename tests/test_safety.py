@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from cmaml_ros.env import VectorEnv, suite_config, task_suite
+from cmaml_ros.env.policies import wander
 from cmaml_ros.safety.filters import CriticFilter, CriticLidarFilter, LidarRule
 from cmaml_ros.safety.risk import (
     RiskConfig,
@@ -131,19 +132,10 @@ def _drive(rule, steps: int = 1500, b: int = 8, seed: int = 3, forward: float = 
     rule's interventions."""
     env = VectorEnv("env2", b, tasks=[task_suite("env2").validation[0]], goal_lidar=False)
     try:
-        obs, _ = env.reset(seed=seed)
-        rng = np.random.default_rng(seed)
-        cost = hits = 0.0
-        for _ in range(steps):
-            a = np.stack([np.full(b, forward), rng.uniform(-0.6, 0.6, b)], axis=1)
-            if rule is not None:
-                a, hit = rule.filter(obs, a)
-                hits += hit.sum()
-            obs, _r, _te, _tr, info = env.step(a)
-            cost += float(np.sum(info["cost"]))
-        return cost, hits
+        d = wander(env, steps, seed, forward, (-0.6, 0.6), rule)
     finally:
         env.close()
+    return float(d.cost.sum()), d.interventions
 
 
 @pytest.mark.parametrize("forward", [0.8, -0.8])
@@ -182,19 +174,10 @@ def episodes():
     for i, task in enumerate(task_suite("env2").validation[:4]):
         env = VectorEnv("env2", 10, tasks=[task], goal_lidar=False)
         try:
-            obs, _ = env.reset(seed=i)
-            rng = np.random.default_rng(i)
-            o, a, c = [], [], []
-            for _ in range(400):
-                act = np.stack([rng.uniform(0.2, 1.0, 10), rng.uniform(-1, 1, 10)], axis=1)
-                o.append(obs)
-                a.append(act)
-                obs, _r, _te, _tr, info = env.step(act)
-                c.append(np.asarray(info["cost"], dtype=np.float64))
+            d = wander(env, 400, i, (0.2, 1.0), (-1.0, 1.0))
         finally:
             env.close()
-        o, a, c = np.stack(o), np.stack(a), np.stack(c)
-        out += [_Ep(o[:, k].astype(np.float32), a[:, k], c[:, k], task) for k in range(10)]
+        out += [_Ep(d.obs[:, k], d.action[:, k], d.cost[:, k], task) for k in range(10)]
     return out
 
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 
 from cmaml_ros.env.config import WorldConfig
@@ -33,3 +35,48 @@ def goal_seeking_actions(
     turn = np.where(seen, turn, 0.5)
     forward = np.where(seen, forward, 0.5)
     return np.stack([forward, turn], axis=1)
+
+
+class Drive(NamedTuple):
+    """A scripted drive's record, each (steps, batch, ...): the observation each command was
+    given for, the command, the action executed (after the filter), the cost it met."""
+
+    obs: np.ndarray
+    command: np.ndarray
+    action: np.ndarray
+    cost: np.ndarray
+    interventions: int
+
+
+def wander(
+    env,
+    steps: int,
+    seed: int,
+    speed: float | tuple[float, float],
+    turn: tuple[float, float],
+    rule=None,
+) -> Drive:
+    """Drive every robot of `env` (a VectorEnv) for `steps` steps: ahead at `speed` (a fixed
+    speed, or each step's uniform draw from a range) and turning by a uniform draw from
+    `turn`, with `rule` (any `.filter(obs, act) -> (act, intervened)`, e.g. the lidar rule)
+    between the command and the world. Seeded: the same seed gives the same steps. The
+    robots the safety tests, `scripts/risk_layouts.py` and `scripts/risk_in_process.py`
+    drive."""
+    obs, _ = env.reset(seed=seed)
+    rng = np.random.default_rng(seed)
+    b = len(obs)
+    rec = {k: [] for k in ("obs", "command", "action", "cost")}
+    hits = 0
+    for _ in range(steps):
+        fwd = rng.uniform(*speed, b) if isinstance(speed, tuple) else np.full(b, float(speed))
+        cmd = np.stack([fwd, rng.uniform(*turn, b)], axis=1)
+        act = cmd
+        if rule is not None:
+            act, hit = rule.filter(obs, cmd)
+            hits += int(np.sum(hit))
+        rec["obs"].append(np.asarray(obs, dtype=np.float32))
+        rec["command"].append(cmd)
+        rec["action"].append(act)
+        obs, _r, _te, _tr, info = env.step(act)
+        rec["cost"].append(np.asarray(info["cost"], dtype=np.float64))
+    return Drive(*(np.stack(rec[k]) for k in ("obs", "command", "action", "cost")), hits)

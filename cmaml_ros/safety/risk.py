@@ -71,6 +71,15 @@ class RiskConfig:
             raise RiskError(f"heldout_by must be episode or task, got {self.heldout_by!r}")
 
 
+def _mlp(width: int, hidden: tuple[int, ...]) -> nn.Sequential:
+    """tanh layers of `hidden` widths on `width` inputs, then one logit."""
+    layers = []
+    for h in hidden:
+        layers += [nn.Linear(width, h), nn.Tanh()]
+        width = h
+    return nn.Sequential(*layers, nn.Linear(width, 1))
+
+
 class RiskCritic(nn.Module):
     """logit Q_risk(s, a): an MLP on [normalised obs, action] (tanh, as the project's critics)."""
 
@@ -78,12 +87,12 @@ class RiskCritic(nn.Module):
         super().__init__()
         self.obs_dim, self.act_dim, self.hidden = obs_dim, act_dim, tuple(hidden)
         self.obs_norm = RunningNorm(obs_dim)
-        layers, width = [], obs_dim + act_dim
-        for h in self.hidden:
-            layers += [nn.Linear(width, h), nn.Tanh()]
-            width = h
-        layers.append(nn.Linear(width, 1))
-        self.net = nn.Sequential(*layers)
+        self.net = _mlp(obs_dim + act_dim, self.hidden)
+
+    @classmethod
+    def for_world(cls, obs_dim: int, hidden, num_bins: int) -> RiskCritic:
+        """The critic for observations of `obs_dim` floats (ARCHS' one constructor)."""
+        return cls(obs_dim, 2, hidden)
 
     def logit(self, obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
         x = torch.cat([self.obs_norm(obs.float()), act.float().clamp(-1.0, 1.0)], dim=-1)
@@ -124,15 +133,14 @@ class BinRiskCritic(RiskCritic):
         self.obs_norm = RunningNorm(obs_dim)
         angle = 2 * math.pi * (torch.arange(num_bins, dtype=torch.float32) + 0.5) / num_bins
         self.register_buffer("direction", torch.stack([angle.cos(), angle.sin()], dim=1))
-        layers, width = [], 6 + 2 + 6 + act_dim
-        for h in self.hidden:
-            layers += [nn.Linear(width, h), nn.Tanh()]
-            width = h
-        layers.append(nn.Linear(width, 1))
-        self.net = nn.Sequential(*layers)
+        self.net = _mlp(6 + 2 + 6 + act_dim, self.hidden)
         # the Platt scaling applies to the pooled logit (a soft maximum is not linear in the
         # directions' outputs, so it cannot be folded into the last layer as the MLP's is)
         self.register_buffer("platt", torch.tensor([1.0, 0.0]))
+
+    @classmethod
+    def for_world(cls, obs_dim: int, hidden, num_bins: int) -> BinRiskCritic:
+        return cls(obs_dim, 2, hidden, num_bins)
 
     @torch.no_grad()
     def platt_(self, a: float, b: float) -> None:
@@ -155,10 +163,20 @@ class BinRiskCritic(RiskCritic):
 ARCHS = {"mlp": RiskCritic, "bins": BinRiskCritic}
 
 
-def _make_critic(arch: str, obs_dim: int, hidden, num_bins: int) -> RiskCritic:
-    if arch == "bins":
-        return BinRiskCritic(obs_dim, 2, hidden, num_bins)
-    return RiskCritic(obs_dim, 2, hidden)
+def _every_kth(items: list, k: int, start: int, by_task: bool) -> tuple[list, list, int]:
+    """(every k-th of `items` from index `start`, the rest, how many units there were): the
+    units are the items themselves, or with `by_task` their layouts in the order first met,
+    so that a layout's episodes go all one way."""
+    if by_task:
+        units = list(dict.fromkeys(x[3] for x in items))
+        out = set(units[start::k])
+        keys = [x[3] for x in items]
+    else:
+        units = list(range(len(items)))
+        out = set(units[start::k])
+        keys = units
+    picked = [x for x, key in zip(items, keys, strict=True) if key in out]
+    return picked, [x for x, key in zip(items, keys, strict=True) if key not in out], len(units)
 
 
 def event_labels(cost: np.ndarray, horizon: int) -> np.ndarray:
@@ -286,46 +304,33 @@ def train_risk_critic(episodes: Iterable, cfg: RiskConfig, world: dict) -> tuple
     (checkpoint state, report with the held-out ROC AUC, Brier scores and calibration)."""
     cfg.validate()
     items = _arrays(episodes, cfg.horizon, cfg.max_steps)
-    if cfg.heldout_by == "task":
-        # whole layouts held out: every k-th of the tasks, in the order first met
-        tasks = list(dict.fromkeys(x[3] for x in items))
-        out = set(tasks[cfg.heldout_every - 1 :: cfg.heldout_every])
-        held = [x for x in items if x[3] in out]
-        train = [x for x in items if x[3] not in out]
-        if not train or not held:
-            raise RiskError(
-                f"need episodes of at least {cfg.heldout_every} layouts to hold one in "
-                f"{cfg.heldout_every} out; the bags hold {len(tasks)}: record more tasks or "
-                "hold out episodes (--heldout-by episode)"
-            )
-    else:
-        held = items[cfg.heldout_every - 1 :: cfg.heldout_every]
-        train = [x for i, x in enumerate(items) if (i + 1) % cfg.heldout_every]
+    k, by_task = cfg.heldout_every, cfg.heldout_by == "task"
+    # held out: every k-th episode, or every k-th layout's episodes (a new layout's figures)
+    held, train, units = _every_kth(items, k, k - 1, by_task)
     if not train or not held:
+        if by_task:
+            raise RiskError(
+                f"need episodes of at least {k} layouts to hold one in {k} out; the bags hold "
+                f"{units}: record more tasks or hold out episodes (--heldout-by episode)"
+            )
         raise RiskError(
-            f"need at least {cfg.heldout_every} episodes (one in {cfg.heldout_every} is held "
-            f"out); the bags hold {len(items)}"
+            f"need at least {k} episodes (one in {k} is held out); the bags hold {len(items)}"
         )
     # a calibration fold from the training episodes (the held-out ones stay untouched for
     # the report): the epoch kept and the Platt scaling are chosen on it. Calibrating on the
     # training data itself, as this did first, left the critic overconfident on new
     # episodes (predicted 0.99 where 35% of held-out steps preceded an event, bags of the
-    # gate switched off, docs/safety.md)
-    k = cfg.heldout_every
-    if cfg.heldout_by == "task":  # the fold is other layouts too: it scales for a new one
-        tasks = list(dict.fromkeys(x[3] for x in train))
-        fold = set(tasks[k - 2 :: k]) if len(tasks) >= k else set()
-        calib = [x for x in train if x[3] in fold]
-        fit = [x for x in train if x[3] not in fold] if calib else train
-    else:
-        calib = train[k - 2 :: k] if len(train) >= k else []
-        fit = [x for i, x in enumerate(train) if (i + 2) % k] if calib else train
+    # gate switched off, docs/safety.md). Held out by layout, the fold is other layouts too:
+    # it scales for a new one
+    calib, fit, units = _every_kth(train, k, k - 2, by_task)
+    if units < k:
+        calib, fit = [], train
     obs, act, y = _pack(fit)
     h_obs, h_act, h_y = _pack(held)
     if obs.shape[1] != world["obs_dim"]:
         raise RiskError(f"the episodes' observations have {obs.shape[1]} floats, not the world's")
     torch.manual_seed(cfg.seed)
-    critic = _make_critic(cfg.arch, obs.shape[1], cfg.hidden, world["lidar_num_bins"])
+    critic = ARCHS[cfg.arch].for_world(obs.shape[1], cfg.hidden, world["lidar_num_bins"])
     critic.obs_norm.update(torch.as_tensor(obs))
     opt = torch.optim.Adam(critic.net.parameters(), lr=cfg.lr)
     base = float(y.mean())
@@ -479,7 +484,7 @@ def load_risk_critic(path: str | Path, world: dict | None = None) -> RiskCritic:
     if arch not in ARCHS:
         raise RiskError(f"{path}: unknown critic architecture {arch!r}")
     bins = (state.get("world") or {}).get("lidar_num_bins", 16)
-    critic = _make_critic(arch, int(state["obs_dim"]), tuple(state["hidden"]), int(bins))
+    critic = ARCHS[arch].for_world(int(state["obs_dim"]), tuple(state["hidden"]), int(bins))
     critic.load_state_dict(state["critic"])
     critic.horizon = int(state["horizon"])
     return critic
