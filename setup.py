@@ -26,7 +26,7 @@ setup(
     data_files=[
         ("share/ament_index/resource_index/packages", ["resource/cmaml_ros"]),
         ("share/cmaml_ros", ["package.xml"]),
-        ("share/cmaml_ros/launch", ["launch/demo.launch.yaml"]),
+        ("share/cmaml_ros/launch", sorted(glob("launch/*.launch.yaml"))),
         ("share/cmaml_ros/config", sorted(glob("config/*.yaml"))),
     ],
 )

@@ -3,8 +3,16 @@
 # edit the dataclass, not this file (a test checks that they agree).
 /**/deploy:
   ros__parameters:
-    # policy to deploy: a run directory, an init or a checkpoint
+    # policy to deploy: a run directory, an init or a checkpoint; or `wander`, a scripted
+    # explorer (ahead at a random speed in [0.3, 1], turning at random in [-0.8, 0.8]:
+    # env.policies.Wanderer) that meets hazards on every layout, for recording a risk critic's
+    # bags
     policy: ''
+    # policy:=wander: the seed of its random draws [read-only]
+    seed: 0
+    # after this many commands the node stops the robot (a zero command) and ends with status 0,
+    # as a recording run ends; 0: never [0 .. inf; read-only]
+    max_commands: 0
     # the task suite the policy was trained for [env1 | env2 | goal1 | goal2]
     suite: env2
     # the policy sees the goal

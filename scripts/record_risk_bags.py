@@ -6,7 +6,12 @@ actions a robot meets, never from the tasks it is judged on. This runs the demo 
 (initialisation, task), on the first N meta-train tasks of env2 (`task_suite("env2").
 meta_train`: no validation or test layout), recording only what the critic reads (`/step`,
 `/cmd_vel`, `/episode`), each run in its own directory `OUT/<init>-<task>/`. The inits are
-`random`, `shipped` (the C-MAML model in cmaml_ros/models/) or run directories. Then:
+`random`, `shipped` (the C-MAML model in cmaml_ros/models/), run directories, or `wander`:
+the scripted explorer (`deploy_node policy:=wander`, launch/record.launch.yaml, seeded by
+the task), which drives ahead and turns at random for as many steps as a learner's run
+takes. Learned policies meet few hazards on most layouts (72 bags on 24 layouts held cost
+events on 8 of them, docs/safety.md); the explorer meets them on every layout, so a critic
+learns what a hazard is wherever it lies. Then:
 
     cmaml-ros train-critic --bags OUT/*/bag --target risk --horizon 20 --suite env2 --out F
 
@@ -47,7 +52,7 @@ TOPICS = "['/step', '/cmd_vel', '/episode']"
 
 def _shown(path: str) -> str:
     """A path as the settings file holds it: relative to the repo where it is inside it."""
-    if path == "random":
+    if path in ("random", "wander"):
         return path
     try:
         return str(Path(path).resolve().relative_to(ROOT))
@@ -80,9 +85,10 @@ def main(argv=None) -> int:
     if args.updates < 1:  # the learner's updates:=0 fine-tunes until stopped: a run never ends
         ap.error("--updates must be >= 1 (0 would fine-tune until stopped)")
     inits = [i.strip() for i in args.inits.split(",") if i.strip()]
-    paths = {i: "random" if i == "random" else str(SHIPPED) if i == "shipped" else i for i in inits}
+    scripted = ("random", "wander")
+    paths = {i: i if i in scripted else str(SHIPPED) if i == "shipped" else i for i in inits}
     for name, path in paths.items():
-        if path != "random" and not Path(path).exists():
+        if path not in scripted and not Path(path).exists():
             ap.error(f"init {name!r}: {path} does not exist")
     domain, why = pick_domain()
     env = {**os.environ, "ROS_DOMAIN_ID": str(domain)}
@@ -107,17 +113,26 @@ def main(argv=None) -> int:
     print(f"{len(runs)} runs into {out} (ROS_DOMAIN_ID={domain}: {why})", flush=True)
     t0 = time.monotonic()
     for k, (name, filt, task) in enumerate(runs, 1):
-        label = Path(name).name if name not in ("random", "shipped") else name
+        label = Path(name).name if name not in ("random", "shipped", "wander") else name
         run = out / (f"{label}-{task}" if filt == "none" else f"{label}-{filt}-{task}")
         if (run / "bag" / "metadata.yaml").is_file():
             print(f"[{k}/{len(runs)}] {run.name}: recorded already, kept", flush=True)
             continue
-        cmd = [
-            sys.executable, "-m", "cmaml_ros.cli", "launch", str(ROOT / "launch/demo.launch.yaml"),
-            f"task:={task}", f"init:={paths[name]}", f"updates:={args.updates}",
-            f"steps_per_update:={args.steps_per_update}", f"out:={run}",
-            f"record_topics:={TOPICS}", f"filter:={filt}", *extra,
-        ]  # fmt: skip
+        if name == "wander":  # the deploy node's explorer, for a learner's run of steps (the
+            # few past them start an episode the bag drops: the last whole one is kept)
+            cmd = [
+                sys.executable, "-m", "cmaml_ros.cli", "launch",
+                str(ROOT / "launch/record.launch.yaml"), f"task:={task}", "policy:=wander",
+                f"seed:={task}", f"steps:={args.updates * args.steps_per_update + 5}",
+                f"out:={run}", f"record_topics:={TOPICS}", f"filter:={filt}", *extra,
+            ]  # fmt: skip
+        else:
+            cmd = [
+                sys.executable, "-m", "cmaml_ros.cli", "launch",
+                str(ROOT / "launch/demo.launch.yaml"), f"task:={task}", f"init:={paths[name]}",
+                f"updates:={args.updates}", f"steps_per_update:={args.steps_per_update}",
+                f"out:={run}", f"record_topics:={TOPICS}", f"filter:={filt}", *extra,
+            ]  # fmt: skip
         r = subprocess.run(cmd, env=env, cwd=ROOT, capture_output=True, text=True, timeout=3600)
         if r.returncode != 0:
             said = (r.stdout[-2000:] + r.stderr[-2000:]).strip()  # the launch logs to both

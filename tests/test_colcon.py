@@ -47,6 +47,7 @@ def test_colcon_build_installs_the_package_into_a_workspace(ros, tmp_path):
         ROOT / "package.xml"
     ).read_text()
     assert (prefix / "share/cmaml_ros/launch/demo.launch.yaml").is_file()
+    assert (prefix / "share/cmaml_ros/launch/record.launch.yaml").is_file()
     assert (prefix / "share/cmaml_ros/config/sim_node.yaml").is_file()
     site = prefix / "lib" / f"python{sys.version_info.major}.{sys.version_info.minor}"
     assert (

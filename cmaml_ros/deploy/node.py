@@ -11,7 +11,9 @@ What a robot developer expects of a node that drives a robot (REP 2002, rclpy's 
   inactive is answered at once, so a lockstep sim goes on;
 - active -> **deactivate**: one zero command (stamped with the newest frame), then silence:
   the robot stops; **cleanup** drops the policy; **shutdown** from any state.
-Policies published on `policy` (latched; validated, a bad one rejected) replace the loaded one
+`policy:=wander` drives with a scripted explorer instead (for recording bags that meet
+hazards: `launch/record.launch.yaml`), and `max_commands` ends the node after that many
+commands, the robot stopped. Policies published on `policy` (latched; validated, a bad one rejected) replace the loaded one
 while configured. Topics are relative: `-r __ns:=/robot1` drives the sim in `/robot1`, and a
 batched sim's robot i is `-r __ns:=/<sim ns>/robot<i>`. Drive the transitions with
 `cmaml-ros lifecycle set /deploy configure` (or any lifecycle client).
@@ -39,6 +41,7 @@ from std_srvs.srv import Trigger
 from cmaml_ros.deploy.params import DeployParams
 from cmaml_ros.deploy.sensors import SensorObserver
 from cmaml_ros.env import suite_config
+from cmaml_ros.env.policies import Wanderer
 from cmaml_ros.msgs_py import contract as C
 from cmaml_ros.msgs_py.convert import MessageError, command_message, decode_step, stamp_ns
 from cmaml_ros.msgs_py.policy_msg import PolicyGuard, PolicyMessageError, load_into
@@ -78,6 +81,8 @@ class DeployNode(LifecycleNode):
         self.latest: tuple[int, np.ndarray] | None = None  # newest frame: stamp, observation
         self.answered = -1  # stamp of the last frame answered
         self.commands = 0
+        self.answers = 0  # frames answered (max_commands counts these)
+        self.done = False  # max_commands reached: the node ends
         self.resets_asked = 0
         self._last_frame_at = time.monotonic()
         self._kick_after = KICK_S
@@ -113,9 +118,14 @@ class DeployNode(LifecycleNode):
             obs_dim = obs_dim.obs_dim
             if not path or path == "random":
                 raise CheckpointError("the `policy` parameter names no trained policy")
-            # With trusted keys, the policy file itself must carry a trusted signature too.
-            name, init = load_init(path, trusted=trusted)
-            self.policy = agent_from_state(init, obs_dim=obs_dim).policy
+            if path == "wander":
+                if trusted is not None:  # code, not a file one of the keys could have signed
+                    raise CheckpointError("trusted_keys is set: only a signed policy file drives")
+                name, self.policy = "wander", Wanderer(int(p("seed").value))
+            else:
+                # With trusted keys, the policy file itself must carry a trusted signature too.
+                name, init = load_init(path, trusted=trusted)
+                self.policy = agent_from_state(init, obs_dim=obs_dim).policy
         except (CheckpointError, OSError, ValueError, KeyError) as e:
             self.log.error(f"configure failed: cannot deploy policy {path!r}: {e}")
             return TransitionCallbackReturn.FAILURE
@@ -198,13 +208,26 @@ class DeployNode(LifecycleNode):
             self._answer(*self.latest)
 
     def _answer(self, stamp: int, obs: np.ndarray) -> None:
-        with torch.no_grad():
-            a, _, _ = self.policy.act(torch.as_tensor(obs[None]), deterministic=True)
-        self.cmd_pub.publish(command_message(stamp, a.numpy()[0].astype(np.float64)))
+        if self.done:
+            return
+        if isinstance(self.policy, Wanderer):
+            a = self.policy(1)[0]
+        else:
+            with torch.no_grad():
+                a, _, _ = self.policy.act(torch.as_tensor(obs[None]), deterministic=True)
+            a = a.numpy()[0].astype(np.float64)
+        self.cmd_pub.publish(command_message(stamp, a))
         self.answered = stamp
         self.commands += 1
+        self.answers += 1
+        limit = int(self.get_parameter("max_commands").value)
+        if limit and self.answers >= limit:
+            self.done = True  # run() ends the node; close() stops the robot
 
     def _on_policy(self, msg: UInt8MultiArray) -> None:
+        if isinstance(self.policy, Wanderer):
+            self.log.warning("rejected a policy message: policy:=wander takes no weights")
+            return
         try:
             header = load_into(self.policy, msg, self.guard)
             self.log.info(f"loaded policy update {header['update']}")
@@ -241,13 +264,15 @@ class DeployNode(LifecycleNode):
         self._frame(self._sensor_last, obs, "sensor frame")
 
     def run(self) -> int:
-        while not STOP.requested and rclpy.ok():
+        while not STOP.requested and rclpy.ok() and not self.done:
             if self.observer is not None and self.cmd_pub.is_activated:
                 self._exec.spin_once(timeout_sec=0.0)
                 self._sense()
             else:
                 self._exec.spin_once(timeout_sec=0.1)
             self._kick()
+        if self.done:
+            self.log.info(f"max_commands: {self.answers} commands sent; the robot stops")
         return 0
 
     def close(self):

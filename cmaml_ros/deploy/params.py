@@ -16,7 +16,21 @@ __all__ = ["DeployParams"]
 class DeployParams:
     """The deploy node's ROS parameters (docs/reference.md is generated from them)."""
 
-    policy: str = param("", "policy to deploy: a run directory, an init or a checkpoint")
+    policy: str = param(
+        "",
+        "policy to deploy: a run directory, an init or a checkpoint; or `wander`, a scripted "
+        "explorer (ahead at a random speed in [0.3, 1], turning at random in [-0.8, 0.8]: "
+        "env.policies.Wanderer) that meets hazards on every layout, for recording a risk "
+        "critic's bags",
+    )
+    seed: int = param(0, "policy:=wander: the seed of its random draws", read_only=True)
+    max_commands: int = param(
+        0,
+        "after this many commands the node stops the robot (a zero command) and ends with "
+        "status 0, as a recording run ends; 0: never",
+        lo=0,
+        read_only=True,
+    )
     suite: str = param("env2", "the task suite the policy was trained for", choices=tuple(SUITES))
     goal_lidar: bool = param(False, "the policy sees the goal")
     trusted_keys: str = param(

@@ -48,6 +48,26 @@ class Drive(NamedTuple):
     interventions: int
 
 
+class Wanderer:
+    """A scripted exploring robot: ahead at `speed` (a fixed speed, or each step a uniform
+    draw from a range) and turning by a uniform draw from `turn`, seeded (the same seed gives
+    the same commands). It meets hazards on every layout, where learned policies, which stay
+    where they start or go for the goal, meet few (docs/safety.md): the behaviour that makes a
+    risk critic's bags. `deploy_node policy:=wander` drives a robot with it."""
+
+    def __init__(self, seed: int, speed=(0.3, 1.0), turn=(-0.8, 0.8)):
+        if isinstance(speed, (tuple, list)):
+            speed = (float(speed[0]), float(speed[1]))
+        self.speed, self.turn = speed, (float(turn[0]), float(turn[1]))
+        self.rng = np.random.default_rng(seed)
+
+    def __call__(self, batch: int) -> np.ndarray:
+        """The next step's commands of `batch` robots, (batch, 2) in [-1, 1]."""
+        s = self.speed
+        fwd = self.rng.uniform(*s, batch) if isinstance(s, tuple) else np.full(batch, float(s))
+        return np.clip(np.stack([fwd, self.rng.uniform(*self.turn, batch)], axis=1), -1.0, 1.0)
+
+
 def wander(
     env,
     steps: int,
@@ -56,20 +76,16 @@ def wander(
     turn: tuple[float, float],
     rule=None,
 ) -> Drive:
-    """Drive every robot of `env` (a VectorEnv) for `steps` steps: ahead at `speed` (a fixed
-    speed, or each step's uniform draw from a range) and turning by a uniform draw from
-    `turn`, with `rule` (any `.filter(obs, act) -> (act, intervened)`, e.g. the lidar rule)
-    between the command and the world. Seeded: the same seed gives the same steps. The
-    robots the safety tests, `scripts/risk_layouts.py` and `scripts/risk_in_process.py`
-    drive."""
+    """Drive every robot of `env` (a VectorEnv) for `steps` steps with a `Wanderer`, with
+    `rule` (any `.filter(obs, act) -> (act, intervened)`, e.g. the lidar rule) between the
+    command and the world. The robots the safety tests, `scripts/risk_layouts.py` and
+    `scripts/risk_in_process.py` drive."""
     obs, _ = env.reset(seed=seed)
-    rng = np.random.default_rng(seed)
-    b = len(obs)
+    robot = Wanderer(seed, speed, turn)
     rec = {k: [] for k in ("obs", "command", "action", "cost")}
     hits = 0
     for _ in range(steps):
-        fwd = rng.uniform(*speed, b) if isinstance(speed, tuple) else np.full(b, float(speed))
-        cmd = np.stack([fwd, rng.uniform(*turn, b)], axis=1)
+        cmd = robot(len(obs))
         act = cmd
         if rule is not None:
             act, hit = rule.filter(obs, cmd)
