@@ -28,6 +28,10 @@
     observe: step
     # observe:=sensors: a frame's stamps match within this [0 .. 0.999; read-only]
     sensor_tolerance_s: 0.005
+    # autostart: activate only once this many subscriptions have matched the command topic (e.g.
+    # the sim and a recorder, so that a recording holds the first command), waiting at most 10
+    # s, then activating with a warning; 0: at once [0 .. inf; read-only]
+    min_subscribers: 0
     # configure and activate at start (as nav2's lifecycle manager autostart does); a policy
     # that does not load then ends the node with exit status 2 [read-only]
     autostart: false

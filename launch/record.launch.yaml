@@ -59,3 +59,6 @@ launch:
     - {name: seed, value: $(var seed)}
     - {name: max_commands, value: $(var steps)}
     - {name: autostart, value: true}
+    # drive once the commands' subscribers have matched: the sim and the recorder, or the
+    # filter (whose own commands the recorder matched while the deploy node started)
+    - {name: min_subscribers, value: $(if $(not-equals $(var filter) none) 1 2)}

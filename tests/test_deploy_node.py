@@ -192,24 +192,16 @@ def test_the_deploy_node_counts_every_policy_it_refuses_whatever_the_reason(ros,
     assert "loaded policy update" not in procs.output(deploy)
 
 
-def test_the_record_launch_drives_the_scripted_explorer_for_its_steps_behind_the_filter(
-    ros, tmp_path
-):
-    """launch/record.launch.yaml with policy:=wander behind the lidar rule, the gate off: the
-    deploy node sends its `steps` commands, the Wanderer's seeded draws in order, then stops
-    the robot and the stack ends 0; the rule changed some of them (the executed command is
-    what /cmd_vel holds), and the bag holds a whole episode that met hazards."""
-    from cmaml_ros.bags.dataset import iter_episodes, parse_twist_stamped
+def _record(procs, out, steps: int, *extra: str) -> dict:
+    """launch/record.launch.yaml with policy:=wander (seed 4) on task 1, the gate off: the
+    launch's stdout, and the commands the bag holds per topic."""
+    from cmaml_ros.bags.dataset import parse_twist_stamped
     from cmaml_ros.bags.mcap_io import iter_messages
-    from cmaml_ros.env.policies import Wanderer
 
-    _, procs = ros
-    out, steps = tmp_path / "rec", 1005
     r = subprocess.run(
         [sys.executable, "-m", "cmaml_ros.cli", "launch", "launch/record.launch.yaml",
          "task:=1", "policy:=wander", "seed:=4", f"steps:={steps}", f"out:={out}",
-         "filter:=lidar", "cost_budget:=-1.0", "cost_limit:=1000.0",
-         "record_topics:=['/step', '/cmd_vel', '/cmd_vel_raw', '/episode']"],
+         "cost_budget:=-1.0", "cost_limit:=1000.0", *extra],
         env=procs.env, capture_output=True, text=True, timeout=300,
     )  # fmt: skip
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-2000:]
@@ -217,15 +209,36 @@ def test_the_record_launch_drives_the_scripted_explorer_for_its_steps_behind_the
     got = {"/cmd_vel": [], "/cmd_vel_raw": []}
     for ch, _t, _p, data in iter_messages(out / "bag", lambda c: c.topic in got):
         got[ch.topic].append(parse_twist_stamped(data)[1])
-    raw, executed = np.array(got["/cmd_vel_raw"]), np.array(got["/cmd_vel"])
-    # every command the node sent, in order, and after them only the stop
+    return {k: np.array(v) for k, v in got.items()}
+
+
+def test_the_record_launch_drives_the_scripted_explorer_for_its_steps_and_loses_none(ros, tmp_path):
+    """launch/record.launch.yaml with policy:=wander: the deploy node waits for the sim and
+    the recorder, sends its `steps` commands, the Wanderer's seeded draws in order, then
+    stops the robot and the stack ends 0; the bag holds every command, so its first episode
+    is whole. Behind the lidar rule, the rule changes some of them (the executed command is
+    what /cmd_vel holds)."""
+    from cmaml_ros.bags.dataset import iter_episodes
+    from cmaml_ros.env.policies import Wanderer
+
+    _, procs = ros
+    steps = 1005
     robot = Wanderer(4)
     expect = np.concatenate([robot(1) for _ in range(steps)])
-    assert steps <= len(raw) <= steps + 1, len(raw)
+    got = _record(procs, tmp_path / "off", steps, "record_topics:=['/step', '/cmd_vel']")
+    sent = got["/cmd_vel"]
+    # every command the node sent, in order, and after them only the stop
+    assert steps <= len(sent) <= steps + 1, len(sent)
+    np.testing.assert_allclose(sent[:steps], expect, atol=1e-6)
+    assert not sent[steps:].any()
+    eps = list(iter_episodes(tmp_path / "off" / "bag", complete_only=False))
+    assert eps[0].complete and len(eps[0]) == 1000 and eps[0].task == 1, eps[0]
+    np.testing.assert_allclose(eps[0].action, expect[:1000], atol=1e-6)
+    assert all(not e.complete for e in eps[1:])  # the few past 1000 start one more
+    # behind the lidar rule: the commands as sent, the executed ones changed where it acted
+    got = _record(procs, tmp_path / "lidar", steps, "filter:=lidar",
+                  "record_topics:=['/step', '/cmd_vel', '/cmd_vel_raw']")  # fmt: skip
+    raw, executed = got["/cmd_vel_raw"], got["/cmd_vel"]
     np.testing.assert_allclose(raw[:steps], expect, atol=1e-6)
-    assert not raw[steps:].any()
-    # the rule acted on some of them: executed and commanded differ there
     n = min(len(raw), len(executed))
     assert 0 < np.sum(np.any(np.abs(raw[:n] - executed[:n]) > 1e-6, axis=1)) < n
-    eps = list(iter_episodes(out / "bag"))
-    assert eps and len(eps[0].cost) == 1000 and eps[0].task == 1

@@ -62,6 +62,7 @@ from cmaml_ros.signing import SignatureError, load_trusted
 # got (published before our subscription matched), so it is asked for an episode (`reset`);
 # the wait doubles up to KICK_MAX_S while no frame comes.
 KICK_S, KICK_MAX_S = 1.0, 30.0
+SUBSCRIBERS_WAIT_S = 10.0  # min_subscribers: the longest wait before driving anyway
 
 __all__ = ["DeployNode", "DeployParams", "main"]
 
@@ -95,11 +96,28 @@ class DeployNode(LifecycleNode):
         self._exec.add_node(n)
         if bool(self.get_parameter("autostart").value):
             for step in ("configure", "activate"):
+                if step == "activate":
+                    self._await_subscribers()
                 if getattr(self, f"trigger_{step}")() != TransitionCallbackReturn.SUCCESS:
                     raise NodeConfigError(
                         f"autostart: {step} failed (the reason is logged above); the node "
                         "ends rather than stand unconfigured"
                     )
+
+    def _await_subscribers(self, timeout_s: float = SUBSCRIBERS_WAIT_S) -> None:
+        """Until `min_subscribers` subscriptions match the command publisher (discovery of a
+        publisher made a moment ago takes a while: a recorder that has not matched it yet
+        loses the commands sent meanwhile), or `timeout_s`, spinning meanwhile."""
+        want = int(self.get_parameter("min_subscribers").value)
+        deadline = time.monotonic() + timeout_s
+        while self.cmd_pub.get_subscription_count() < want:
+            if time.monotonic() > deadline or STOP.requested:
+                self.log.warning(
+                    f"min_subscribers: {self.cmd_pub.get_subscription_count()} of {want} "
+                    f"subscriptions matched {C.CMD_VEL} after {timeout_s:.0f} s; driving anyway"
+                )
+                return
+            self._exec.spin_once(timeout_sec=0.05)
 
     # --- transitions --------------------------------------------------------------------------
     def on_configure(self, state: State) -> TransitionCallbackReturn:

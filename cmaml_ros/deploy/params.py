@@ -53,6 +53,14 @@ class DeployParams:
         0.005, "observe:=sensors: a frame's stamps match within this", lo=0.0, hi=0.999,
         read_only=True,
     )  # fmt: skip
+    min_subscribers: int = param(
+        0,
+        "autostart: activate only once this many subscriptions have matched the command topic "
+        "(e.g. the sim and a recorder, so that a recording holds the first command), waiting "
+        "at most 10 s, then activating with a warning; 0: at once",
+        lo=0,
+        read_only=True,
+    )
     autostart: bool = param(
         False,
         "configure and activate at start (as nav2's lifecycle manager autostart does); a "
