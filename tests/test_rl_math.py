@@ -65,7 +65,7 @@ def test_accepted_trust_region_step_keeps_kl_within_target(algo):
         not torch.equal(a, b) for a, b in zip(before, policy_params(agent.policy), strict=True)
     )
     assert moved
-    kl = float(mean_kl(agent.policy, batch.obs_norm, m0, l0))
+    kl = float(mean_kl(agent.policy, batch.obs_norm, m0, l0).detach())
     limit = 1.5 * cfg.target_kl if algo == "cpo" else cfg.target_kl
     assert 0 < kl <= limit + 1e-7
     assert kl == pytest.approx(stats["kl"], rel=1e-5)
