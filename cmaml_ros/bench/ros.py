@@ -431,15 +431,35 @@ def _realtime(
     try:
         with ros_session([]), _naming_nodes([sim, learner]):
             # Measure once the learner drives the robots: fresh commands arrive every tick.
+            # A sim still starting (its imports take tens of seconds on a busy machine)
+            # publishes no stats yet: that is waited for too, within the same deadline.
             end = time.monotonic() + 120
+
+            def stats():
+                try:
+                    return sim_stats(10.0)
+                except TimeoutError:
+                    return None
+
             while True:
-                a = sim_stats(10.0)
+                a = stats()
                 time.sleep(1.0)  # (stats are published at 1 Hz: two readings a tick apart)
-                b2 = sim_stats(10.0)
-                if int(b2["steps"]) - int(a["steps"]) > 0 and int(b2["late"]) == int(a["late"]):
+                b2 = stats()
+                if (
+                    a is not None
+                    and b2 is not None
+                    and int(b2["steps"]) - int(a["steps"]) > 0
+                    and int(b2["late"]) == int(a["late"])
+                ):
                     break
+                if sim.poll() is not None:
+                    raise TimeoutError(f"the realtime sim exited ({sim.returncode})")
                 if time.monotonic() > end or learner.poll() is not None:
-                    raise TimeoutError("the learner never drove the realtime sim")
+                    raise TimeoutError(
+                        "the learner never drove the realtime sim"
+                        if b2 is not None
+                        else "no sim/stats from the realtime sim in 120 s"
+                    )
             before = b2
             t_from, steal_from = time.perf_counter(), steal_ms()
             time.sleep(seconds)
