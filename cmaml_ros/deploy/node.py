@@ -83,6 +83,7 @@ class DeployNode(LifecycleNode):
         self.answered = -1  # stamp of the last frame answered
         self.commands = 0
         self.answers = 0  # frames answered (max_commands counts these)
+        self.max_commands = int(self.get_parameter("max_commands").value)  # read-only
         self.done = False  # max_commands reached: the node ends
         self.resets_asked = 0
         self._last_frame_at = time.monotonic()
@@ -238,8 +239,7 @@ class DeployNode(LifecycleNode):
         self.answered = stamp
         self.commands += 1
         self.answers += 1
-        limit = int(self.get_parameter("max_commands").value)
-        if limit and self.answers >= limit:
+        if self.max_commands and self.answers >= self.max_commands:
             self.done = True  # run() ends the node; close() stops the robot
 
     def _on_policy(self, msg: UInt8MultiArray) -> None:
